@@ -1,0 +1,187 @@
+"""The ``iiwa-coop`` command line.
+
+Exit codes: 0 done, 1 the run diverged (MuJoCo warning, NaN, exploding state), 2 bad input
+(nothing was run), 130 interrupted by SIGINT, 143 terminated by SIGTERM. A run that stops
+early still writes what it recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from iiwa_coop.errors import IiwaCoopError
+
+EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 1, 2, 130, 143
+
+HEADLINE = (
+    ("status", "status", "{}"),
+    ("tracking_error_max_m", "tracking error max (m)", "{:.3e}"),
+    ("formation_error_max_m", "formation error max (m)", "{:.3e}"),
+    ("observer_error_max", "observer error max (m/s)", "{:.3e}"),
+    ("equality_residual_max", "equality residual max (m/s)", "{:.3e}"),
+    ("stretch_max_m", "payload stretch max (m)", "{:.3e}"),
+    ("weld_force_max_n", "weld force max (N)", "{:.3f}"),
+    ("joint_angle_excess_max_rad", "joint angle excess (rad)", "{:.3e}"),
+    ("joint_velocity_excess_max_rad_s", "joint speed excess (rad/s)", "{:.3e}"),
+    ("infeasible_steps", "infeasible steps", "{}"),
+    ("mujoco_warnings", "MuJoCo warnings", "{}"),
+    ("realtime_factor", "realtime factor", "{:.2f}"),
+)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, delivered like SIGINT so the loop stops and keeps what it recorded."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="iiwa-coop", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("scenario", help="scenario YAML file")
+        p.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a scenario key, e.g. --set controller.k=20 (repeatable)",
+        )
+        return p
+
+    run = scenario_command("run", "run a scenario and write its run folder")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    scenario_command("validate", "check a scenario and print its topologies; runs nothing")
+    scene = scenario_command("scene", "write the compiled MuJoCo scene of a scenario")
+    scene.add_argument("--xml", required=True, type=Path, help="output MJCF file")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    handlers: dict[str, Callable[[argparse.Namespace], int]] = {
+        "run": _cmd_run,
+        "validate": _cmd_validate,
+        "scene": _cmd_scene,
+    }
+    try:
+        return handlers[args.command](args)
+    except IiwaCoopError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt as err:
+        print("interrupted before the run started", file=sys.stderr)
+        return EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT
+
+
+def _print_warnings(warnings: list[str]) -> None:
+    for line in dict.fromkeys(warnings):
+        print(f"warning: {line}", file=sys.stderr)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.sim import build_schedule
+
+    scenario, warnings = load_scenario(args.scenario, args.overrides)
+    _print_warnings(warnings)
+    schedule = build_schedule(scenario)
+    k1, k2 = scenario.observer.k1, scenario.observer.k2
+    for t_s, graph in zip(schedule.times_s, schedule.topologies, strict=True):
+        leaders = [i + 1 for i in range(graph.n_arms) if graph.leaders[i]]
+        ok, message = graph.gain_condition(k1, k2)
+        print(
+            f"t >= {t_s:g} s: {len(graph.edges)} edges, leaders {leaders}, "
+            f"lambda_min(H) = {graph.lambda_min_h:.4f}; gain condition "
+            f"{'holds' if ok else 'VIOLATED'}: {message}"
+        )
+    print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
+    return 0
+
+
+def _cmd_scene(args: argparse.Namespace) -> int:
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.scene import build_scene
+    from iiwa_coop.sim import scene_config
+
+    scenario, warnings = load_scenario(args.scenario, args.overrides)
+    _print_warnings(warnings)
+    scene = build_scene(scene_config(scenario))
+    scene.write_xml(args.xml)
+    print(f"wrote {args.xml} ({scene.n_arms} arms, nu = {scene.model.nu})")
+    return 0
+
+
+class _Progress:
+    """One status line: simulated time, wall time, realtime factor (terminals only)."""
+
+    def __init__(self, duration_s: float, enabled: bool) -> None:
+        self.duration_s, self.enabled, self.last = duration_s, enabled, 0.0
+
+    def __call__(self, t_s: float, wall_s: float) -> None:
+        if not self.enabled or wall_s - self.last < 0.2 or wall_s < 1.0:
+            return
+        self.last = wall_s
+        frac = t_s / self.duration_s
+        bar = "#" * int(30 * frac)
+        rtf = t_s / wall_s if wall_s > 0 else 0.0
+        sys.stderr.write(
+            f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall  "
+            f"x{rtf:.2f} realtime"
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.last:
+            sys.stderr.write("\n")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.runner import run_scenario
+
+    scenario, warnings = load_scenario(args.scenario, args.overrides)
+    _print_warnings(warnings)
+    progress = _Progress(scenario.duration, sys.stderr.isatty() and not args.quiet)
+    started = time.perf_counter()
+    result = run_scenario(scenario, progress=progress)
+    progress.close()
+    _print_warnings(result.rollout.warnings)
+    metrics = result.metrics
+    _print_table(metrics)
+    print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")
+    status = result.rollout.status
+    if status == "diverged":
+        print(f"error: the run diverged: {result.rollout.message}", file=sys.stderr)
+        return EXIT_DIVERGED
+    if status == "interrupted":
+        print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)
+        return EXIT_SIGTERM if "Terminated" in result.rollout.message else EXIT_SIGINT
+    return 0
+
+
+def _print_table(metrics: dict) -> None:
+    rows = [
+        (label, fmt.format(metrics[key]))
+        for key, label, fmt in HEADLINE
+        if metrics.get(key) is not None
+    ]
+    width = max(len(label) for label, _ in rows)
+    print(f"{metrics['scenario']} ({metrics['mode']}, {metrics['method']}, {metrics['arms']} arms)")
+    for label, value in rows:
+        print(f"  {label:<{width}}  {value}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

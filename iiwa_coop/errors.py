@@ -1,0 +1,28 @@
+"""The package's own exception types: each names the key, the bad value and what is valid."""
+
+from __future__ import annotations
+
+
+class IiwaCoopError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ConfigError(IiwaCoopError):
+    """A scenario key holds a value that cannot be used.
+
+    The message is one line: ``key: got VALUE; VALID``.
+    """
+
+    def __init__(self, key: str, value: object, valid: str) -> None:
+        self.key = key
+        self.value = value
+        self.valid = valid
+        super().__init__(f"{key}: got {value!r}; {valid}")
+
+
+class SimulationError(IiwaCoopError):
+    """The simulation cannot go on (a MuJoCo warning, a NaN, an exploding state)."""
+
+    def __init__(self, message: str, time_s: float) -> None:
+        self.time_s = time_s
+        super().__init__(f"t = {time_s:.4f} s: {message}")

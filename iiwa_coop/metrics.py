@@ -1,0 +1,123 @@
+"""Pure functions from a Rollout to the numbers in ``summary.json`` (SI units).
+
+Steady-state figures (tracking, formation, observer, equality residual) are taken over
+``t >= settle_time`` (half the duration by default), as the paper's figures show the
+converged regime; limit excesses, stretch and weld figures cover the whole run.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from iiwa_coop.sim import Rollout
+
+_PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
+
+
+def displacement(series: dict[str, np.ndarray]) -> np.ndarray:
+    """``d_i(t) = r_i(t) - r_i(0)``, (T, N, 3)."""
+    ee = series["ee_pos"]
+    return ee - ee[:1]
+
+
+def tracking_error(series: dict[str, np.ndarray]) -> np.ndarray:
+    """``|d_i(t) - d_0(t)|`` per time and arm, (T, N), metres."""
+    return np.linalg.norm(displacement(series) - series["r_d"][:, None, :], axis=-1)
+
+
+def max_pairwise_spread(points: np.ndarray) -> np.ndarray:
+    """``max_ij |p_i - p_j|`` per time for points (T, N, 3), chunked over time."""
+    out = np.empty(len(points))
+    for start in range(0, len(points), _PAIR_CHUNK):
+        block = points[start : start + _PAIR_CHUNK]
+        diff = block[:, :, None, :] - block[:, None, :, :]
+        out[start : start + len(block)] = np.sqrt((diff**2).sum(-1)).max(axis=(1, 2))
+    return out
+
+
+def stretch(series: dict[str, np.ndarray]) -> np.ndarray:
+    """Largest change, over flange pairs, of the distance between two flanges, (T,)."""
+    ee = series["ee_pos"]
+    d0 = np.linalg.norm(ee[0, :, None] - ee[0, None, :], axis=-1)
+    out = np.empty(len(ee))
+    for start in range(0, len(ee), _PAIR_CHUNK):
+        block = ee[start : start + _PAIR_CHUNK]
+        dist = np.linalg.norm(block[:, :, None] - block[:, None, :], axis=-1)
+        out[start : start + len(block)] = np.abs(dist - d0).max(axis=(1, 2))
+    return out
+
+
+def limit_excess(values: np.ndarray, lo: float, hi: float) -> float:
+    """How far ``values`` go past [lo, hi]; <= 0 means inside."""
+    return float(np.max(np.maximum(values - hi, lo - values)))
+
+
+def _settled(series: dict[str, np.ndarray], settle_s: float) -> np.ndarray:
+    mask = series["t"] >= settle_s - 1e-12
+    return mask if mask.any() else np.ones_like(mask)
+
+
+def summarize(rollout: Rollout) -> dict[str, Any]:
+    """Every ``summary.json`` key of a rollout."""
+    s, series = rollout.scenario, rollout.series
+    steps = len(series.get("t", ()))
+    out: dict[str, Any] = {
+        "scenario": s.name,
+        "status": rollout.status,
+        "mode": s.mode,
+        "method": s.controller.method,
+        "arms": s.arms.count,
+        "seed": s.seed,
+        "duration_s": s.duration,
+        "simulated_s": rollout.control_steps * s.control_dt,
+        "steps": rollout.control_steps,
+        "settle_time_s": s.settle_time_s,
+    }
+    if steps:
+        out |= _motion_metrics(s, series)
+    if steps and s.mode == "physics":
+        out |= _physics_metrics(s, series)
+    wall = rollout.wall_time_s
+    out["mujoco_warnings"] = rollout.mujoco_warnings
+    out["wall_time_s"] = wall
+    out["realtime_factor"] = out["simulated_s"] / wall if wall > 0 else None
+    if rollout.message:
+        out["message"] = rollout.message
+    return out
+
+
+def _motion_metrics(s, series) -> dict[str, Any]:
+    settled = _settled(series, s.settle_time_s)
+    err = tracking_error(series)
+    out = {
+        "tracking_error_max_m": float(err[settled].max()),
+        "tracking_error_final_m": float(err[-1].max()),
+        "formation_error_max_m": float(max_pairwise_spread(displacement(series)[settled]).max()),
+        "joint_angle_excess_max_rad": limit_excess(series["q"], *s.arms.joint_limits),
+        "joint_velocity_excess_max_rad_s": limit_excess(
+            series["joint_vel_cmd"], *s.arms.velocity_limits
+        ),
+    }
+    if "vhat" in series:
+        obs = np.linalg.norm(series["vhat"] - series["v_d"][:, None, :], axis=-1)
+        out["observer_error_max"] = float(obs[settled].max())
+        out["equality_residual_max"] = float(series["equality_residual"][settled].max())
+        out["infeasible_steps"] = int(series["infeasible"].any(axis=1).sum())
+    return out
+
+
+def _physics_metrics(s, series) -> dict[str, Any]:
+    settled = _settled(series, s.settle_time_s)
+    payload_disp = series["payload_pos"] - series["payload_pos"][:1]
+    payload_err = np.linalg.norm(payload_disp - series["r_d"], axis=-1)
+    return {
+        "stretch_max_m": float(stretch(series).max()),
+        "weld_violation_max_m": float(series["weld_violation"].max()),
+        "weld_force_max_n": float(series["weld_force"].max()),
+        "payload_tracking_error_max_m": float(payload_err[settled].max()),
+        "joint_velocity_measured_excess_max_rad_s": limit_excess(
+            series["qvel"], *s.arms.velocity_limits
+        ),
+    }

@@ -1,0 +1,141 @@
+"""Scenario schema: defaults, overrides, and one clear error per bad key."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from iiwa_coop.config import (
+    HARDWARE_JOINT_LIMITS_RAD,
+    apply_override,
+    initial_joints_rad,
+    load_scenario,
+    parse_scenario,
+    scenario_to_yaml,
+)
+from iiwa_coop.errors import ConfigError
+from tests.conftest import SCENARIOS, load_raw
+
+
+@pytest.mark.parametrize("name", ["circle10", "rhodonea6"])
+def test_shipped_scenarios_parse(name):
+    scenario, warnings = load_scenario(SCENARIOS / f"{name}.yaml")
+    assert scenario.name == name
+    assert warnings == []
+
+
+def test_circle10_holds_the_papers_parameters():
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml")
+    assert (s.arms.count, s.controller.eps, s.controller.alpha) == (10, 5e-5, 7)
+    assert (s.observer.k1, s.observer.k2, s.observer.k3) == (5, 20, 20)
+    assert s.arms.joint_limits == [-1.5, 1.5] and s.arms.velocity_limits == [-0.7, 0.7]
+    assert s.topology.leaders == [3, 5, 8, 10]
+    assert s.settle_time_s == 5.0
+
+
+def test_initial_joints_follow_the_papers_distribution():
+    raw = load_raw("circle10")
+    raw["arms"]["count"] = 200
+    raw["arms"]["joint_limits"] = [-2.0, 2.0]
+    s, _ = parse_scenario(raw)
+    q0 = initial_joints_rad(s)
+    assert q0.shape == (200, 7)
+    assert abs(q0.mean() - 1.0) < 0.01 and abs(q0.std() - 0.1) < 0.005
+    assert np.array_equal(q0, initial_joints_rad(s))  # seeded
+
+
+def test_override_parses_yaml_values():
+    raw = load_raw("circle10")
+    apply_override(raw, "controller.k=20")
+    apply_override(raw, "arms.count=12")
+    apply_override(raw, "output.video=false")
+    s, _ = parse_scenario(raw)
+    assert s.controller.k == 20 and s.arms.count == 12 and s.output.video is False
+
+
+def test_resolved_yaml_round_trips():
+    s, _ = load_scenario(SCENARIOS / "rhodonea6.yaml")
+    import yaml
+
+    again, _ = parse_scenario(yaml.safe_load(scenario_to_yaml(s)))
+    assert again == s
+
+
+def _error(raw) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(raw)
+    return info.value
+
+
+@pytest.mark.parametrize(
+    ("override", "key", "fragment"),
+    [
+        ("controller.kk=3", "controller.kk", "did you mean 'k'"),
+        ("duration=0", "duration", "> 0"),
+        ("duration=-1", "duration", "> 0"),
+        ("duration=.nan", "duration", "finite"),
+        ("duration=.inf", "duration", "finite"),
+        ("timestep=0", "timestep", "> 0"),
+        ("controller.eps=-1e-5", "controller.eps", "> 0"),
+        ("observer.k1=0", "observer.k1", "> 0"),
+        ("observer.k2=.nan", "observer.k2", "finite"),
+        ("observer.k3=-2", "observer.k3", "> 0"),
+        ("control_dt=0.0015", "control_dt", "whole multiple"),
+        ("arms.count=1", "arms.count", ">= 2"),
+        ("arms.count=100000", "arms.count", "<= 200"),
+        ("arms.count=2.5", "arms.count", "integer"),
+        ("duration=ten", "duration", "number"),
+        ("controller.method=magic", "controller.method", "'rnn'"),
+        ("trajectory.type=spiral", "trajectory.type", "circle"),
+        ("arms.joint_limits=[1, -1]", "arms.joint_limits", "min < max"),
+        ("arms.velocity_limits=[0.7, 0.7]", "arms.velocity_limits", "min < max"),
+        ("topology.leaders=[3, 5, 11]", "topology.leaders[2]", ""),
+        ("topology.edges=[[1, 1], [1, 2]]", "topology.edges[0]", ""),
+        ("arms.joint_limits=[-0.5, 0.5]", "arms.initial_joints", "joint_limits"),
+    ],
+)
+def test_bad_values_name_key_value_and_valid(override, key, fragment):
+    raw = load_raw("circle10")
+    apply_override(raw, override)
+    err = _error(raw)
+    assert err.key.startswith(key), err
+    assert fragment in str(err)
+    assert "\n" not in str(err)
+
+
+def test_missing_required_key():
+    raw = load_raw("circle10")
+    del raw["arms"]["count"]
+    err = _error(raw)
+    assert err.key == "arms.count" and "required" in str(err)
+
+
+def test_initial_joints_beyond_hardware_range():
+    raw = load_raw("circle10")
+    raw["arms"]["joint_limits"] = [-3.0, 3.0]
+    raw["arms"]["initial_joints"] = {"values": [[0, 2.5, 0, 0, 0, 0, 0]]}
+    err = _error(raw)
+    assert "hardware" in str(err) and "joint 2" in err.key
+    assert math.isclose(HARDWARE_JOINT_LIMITS_RAD[1], np.deg2rad(120))
+
+
+def test_switch_times_must_increase_inside_the_run():
+    raw = load_raw("rhodonea6")
+    raw["topology"]["switches"][0]["at"] = 12.0
+    assert _error(raw).key == "topology.switches[0].at"
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("name: x\narms: {count: 3\n")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert "line" in str(info.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        load_scenario(tmp_path / "nope.yaml")
+    assert "nope.yaml" in str(info.value)
