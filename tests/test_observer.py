@@ -1,0 +1,174 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.observer import VelocityObserver
+from iiwa_coop.topology import Topology, local_disagreement, named_graph_edges, own_weight
+from iiwa_coop.trajectory import Circle
+
+# A connected 10-arm graph in the spirit of the paper's Fig. 1 (which gives only the
+# leaders, 3, 5, 8 and 10; the edges are this project's choice, NOTES.md 6).
+FIG1_EDGES = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 5], [5, 6], [6, 7], [6, 8], [7, 9], [8, 10]]
+FIG1_EDGES += [[9, 10]]
+FIG1_LEADERS = [3, 5, 8, 10]
+K1, K2, K3 = 5.0, 20.0, 20.0  # the paper's circle case (Sec. V-A)
+DT_S = 1e-3
+CIRCLE = Circle(radius_m=0.1, period_s=10.0)
+
+
+def _run_circle(
+    topo: Topology, dt_s: float, implicit: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Observer fed the circle's v_d, c recomputed every period from the current vhat."""
+    obs = VelocityObserver(topo.n_arms, K1, K2, K3)
+    weight = own_weight(topo.msg_dst, topo.leaders) if implicit else None
+    n_steps = round(10.0 / dt_s)
+    t = np.arange(n_steps + 1) * dt_s
+    v_d = CIRCLE.velocity(t)
+    vhat = np.zeros((n_steps + 1, topo.n_arms, 3))
+    for k in range(n_steps):
+        c = local_disagreement(obs.vhat, obs.vhat[topo.msg_src], topo.msg_dst, topo.leaders, v_d[k])
+        vhat[k + 1] = obs.advance(c, dt_s, weight)
+    return t, np.linalg.norm(vhat - v_d[:, None, :], axis=2).max(axis=1)
+
+
+@pytest.fixture(scope="module")
+def fig1() -> Topology:
+    return Topology.from_config(10, FIG1_EDGES, FIG1_LEADERS)
+
+
+@pytest.fixture(scope="module")
+def circle_run(fig1: Topology) -> tuple[np.ndarray, np.ndarray]:
+    return _run_circle(fig1, DT_S)
+
+
+def test_circle_on_ten_arms_converges(
+    fig1: Topology, circle_run: tuple[np.ndarray, np.ndarray]
+) -> None:
+    assert fig1.gain_condition(K1, K2)[0]
+    t, err = circle_run
+    # measured 4.26e-4 m/s (max over arms of |vhat_i - v_d|, over 5 s <= t <= 10 s)
+    assert err[t >= 5.0].max() < 2e-3
+    assert err[0] == pytest.approx(2.0 * np.pi * 0.1 / 10.0)
+
+
+def test_circle_floor_is_the_sampling_lag(
+    fig1: Topology, circle_run: tuple[np.ndarray, np.ndarray]
+) -> None:
+    # With messages sampled once per period, at steady state each arm's estimate lags
+    # v_d by delta_i periods, H delta = diag(H) (a period per hop, averaged over the
+    # neighbours); on the circle |dv_d/dt| = R w^2 is constant.
+    delta = np.linalg.solve(fig1.h_matrix, fig1.h_diagonal)
+    predicted = delta.max() * DT_S * 0.1 * (2.0 * np.pi / 10.0) ** 2
+    t, err = circle_run
+    assert err[t >= 5.0].max() == pytest.approx(predicted, rel=0.02)
+
+
+def test_holding_the_sign_instead_chatters(fig1: Topology) -> None:
+    # Why own_weight matters: with sgn(c) held over the period (explicit), z chatters
+    # by k3 dt each period; measured 5.8e-3 m/s at dt = 1 ms, 2.7e-3 at 0.5 ms.
+    t, err = _run_circle(fig1, DT_S, implicit=False)
+    t_half, err_half = _run_circle(fig1, DT_S / 2, implicit=False)
+    assert err[t >= 5.0].max() > 2e-3
+    ratio = err[t >= 5.0].max() / err_half[t_half >= 5.0].max()
+    assert ratio == pytest.approx(2.0, rel=0.2)  # first order in dt: it is the sampling
+
+
+def test_one_leader_alone_follows_constant_vd_exponentially_then_exactly() -> None:
+    v_d = np.array([0.05, -0.02, 0.03])
+    obs = VelocityObserver(1, K1, K2, K3)
+    t = np.arange(1, 3001) * DT_S
+    err = np.array([np.abs(obs.advance(obs.vhat - v_d, DT_S, np.ones(1)) - v_d).max() for _ in t])
+    # the linear part alone decays as e^{-3 t} (roots -3 +- i sqrt(11) of s^2 + 6 s + 20)
+    envelope = np.abs(v_d).max() * np.sqrt(1.0 + 9.0 / 11.0) * np.exp(-3.0 * t)
+    assert np.all(err <= envelope)
+    assert err[t >= 1.0].max() < 1e-12  # the sign term reaches v_d in finite time
+
+
+def _linear_error(dt_s: float) -> float:
+    """k3 = 0, one leader: max deviation from the closed-form continuous solution."""
+    v_d = np.array([0.05, -0.02, 0.03])
+    obs = VelocityObserver(1, K1, K2, 0.0)
+    n = round(3.0 / dt_s)
+    t = np.arange(1, n + 1) * dt_s
+    vhat = np.array([obs.advance(obs.vhat - v_d, dt_s, np.ones(1))[0] for _ in t])
+    w = np.sqrt(11.0)
+    exact = v_d * (1.0 - (np.exp(-3.0 * t) * (np.cos(w * t) + 3.0 / w * np.sin(w * t)))[:, None])
+    return float(np.abs(vhat - exact).max())
+
+
+def test_linear_observer_matches_closed_form_to_first_order_in_dt() -> None:
+    coarse, fine = _linear_error(2e-3), _linear_error(1e-3)
+    assert fine < 1e-3 * 0.05  # measured 3.95e-5 m/s against |v_d| = 0.05 m/s
+    assert coarse / fine == pytest.approx(2.0, rel=0.05)
+
+
+def test_one_step_equals_ode_solution_with_c_held() -> None:
+    rng = np.random.default_rng(0)
+    obs = VelocityObserver(4, K1, K2, K3)
+    obs.vhat = rng.normal(size=(4, 3))
+    obs.z = rng.normal(size=(4, 3))
+    c = rng.normal(size=(4, 3))  # far from 0: the sign term saturates, sgn(c) throughout
+    vhat0, z0 = obs.vhat.copy(), obs.z.copy()
+    got = obs.advance(c, DT_S, np.full(4, 2.0))
+    g = K2 * c + K3 * np.sign(c)
+
+    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
+        vhat, z = y.reshape(2, 4, 3)
+        return np.concatenate([(-(K1 + 1.0) * vhat - z).ravel(), g.ravel()])
+
+    sol = solve_ivp(
+        rhs, (0.0, DT_S), np.concatenate([vhat0.ravel(), z0.ravel()]), rtol=1e-12, atol=1e-14
+    )
+    vhat_ode, z_ode = sol.y[:, -1].reshape(2, 4, 3)
+    np.testing.assert_allclose(got, vhat_ode, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(obs.z, z_ode, rtol=1e-10, atol=1e-14)
+
+
+def test_equilibrium_is_held_exactly() -> None:
+    # vhat = v_d, z = -(k1 + 1) v_d is the rest point of (7) for constant v_d; the implicit
+    # sign keeps it there instead of chattering around it.
+    v_d = np.array([0.1, -0.05, 0.02])
+    obs = VelocityObserver(1, K1, K2, K3)
+    obs.vhat = v_d[None].copy()
+    obs.z = -(K1 + 1.0) * v_d[None]
+    for _ in range(100):
+        obs.advance(obs.vhat - v_d, DT_S, np.ones(1))
+    np.testing.assert_allclose(obs.vhat[0], v_d, atol=1e-15)
+
+
+def test_each_row_uses_only_its_own_inputs() -> None:
+    rng = np.random.default_rng(1)
+    a, b = VelocityObserver(5, K1, K2, K3), VelocityObserver(5, K1, K2, K3)
+    c = rng.normal(size=(5, 3)) * 1e-4
+    weight = np.array([1.0, 2.0, 3.0, 2.0, 1.0])
+    first = a.advance(c, DT_S, weight)
+    c[3] += 1.0
+    weight[3] = 5.0
+    second = b.advance(c, DT_S, weight)
+    np.testing.assert_array_equal(np.delete(first, 3, axis=0), np.delete(second, 3, axis=0))
+    assert not np.allclose(first[3], second[3])
+
+
+def test_gain_condition_is_flagged_when_k1_is_too_large() -> None:
+    # a 10-arm path led from one end has lambda_min(H) = 4 sin^2(pi / 42) ~ 0.0224
+    topo = Topology.from_config(10, named_graph_edges("path", 10), [1])
+    assert topo.lambda_min_h == pytest.approx(4.0 * np.sin(np.pi / 42.0) ** 2, rel=1e-12)
+    ok, message = topo.gain_condition(K1, K2)
+    assert not ok
+    assert "k1 = 5" in message
+    assert topo.gain_condition(1.0, K2)[0]
+
+
+@pytest.mark.parametrize(("k1", "k2", "k3"), [(-1.0, 20.0, 20.0), (5.0, 0.0, 20.0), (5, 20, -1)])
+def test_bad_gains_raise(k1: float, k2: float, k3: float) -> None:
+    with pytest.raises(ConfigError, match=r"observer\.k"):
+        VelocityObserver(3, k1, k2, k3)
+
+
+def test_advance_rejects_wrong_shape() -> None:
+    with pytest.raises(ValueError, match="shape"):
+        VelocityObserver(3, K1, K2, K3).advance(np.zeros((2, 3)), DT_S, np.ones(3))
