@@ -1,0 +1,526 @@
+"""The MuJoCo scene: N iiwa 7 arms on a ring, welded to one free payload (built with MjSpec).
+
+Each arm is a fresh copy of ``assets/iiwa7/iiwa7.xml`` attached with the prefix ``arm{i}/``
+(1-based) to a frame on a pedestal. Its base is yawed so that the flange, at the arm's initial
+joints, reaches towards the ring's centre. The payload's grasp sites are put exactly at the
+flanges' initial poses, so every weld holds at t = 0. Weld ``i`` (equality id ``weld_ids[i]``)
+is a site-to-site ``mjEQ_WELD``; its torquescale is 0 for a point grasp, 1 for a rigid one.
+
+The payload is the first body of the tree (its free joint is qpos 0..6, dofs 0..5), the arms
+follow in order. This matters for speed: every weld couples the payload's dofs with one arm's,
+and MuJoCo's sparse factorisation eliminates the highest dofs first, so a payload placed last
+fills the constraint Hessian in (measured at N = 100: mj_step 7 ms instead of 0.66 ms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.etree import ElementTree
+
+import mujoco
+import numpy as np
+
+from iiwa_coop.errors import ConfigError, IiwaCoopError
+
+ARM_XML_PATH = Path(__file__).resolve().parents[1] / "assets" / "iiwa7" / "iiwa7.xml"
+ARM_DOF = 7
+GRASPS = ("point", "rigid")
+
+PEDESTAL_HEIGHT_M = 0.3
+PEDESTAL_RADIUS_M = 0.14
+BASE_SPACING_M = 0.6  # least distance between neighbouring bases on the ring
+GRASP_RING_MARGIN_M = 0.3  # default ring radius >= farthest flange reach + this
+WELD_SOLREF = (0.004, 1.0)
+WELD_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+WELD_TORQUESCALE_INDEX = 10  # eq_data[10] of a weld
+# Contact bits: arms have contype 2 (set in iiwa7.xml), the payload contype 4, conaffinity 0,
+# so they touch the floor only (arm-arm, arm-payload and self contacts are off).
+PAYLOAD_CONTYPE = 4
+FLOOR_CONAFFINITY = 2 | PAYLOAD_CONTYPE
+PAYLOAD_SPOKE_RADIUS_M = 0.012
+PAYLOAD_RIM_RADIUS_M = 0.018
+OFFSCREEN_SIZE_PX = (1920, 1080)
+CAMERA_FOVY_DEG = 45.0
+CAMERA_NAMES = ("overview", "top")
+
+
+@dataclass(frozen=True, eq=False)
+class SceneConfig:
+    """What the scene is built from. ``initial_joints_rad`` is (arm_count, 7), stored read-only."""
+
+    arm_count: int
+    initial_joints_rad: np.ndarray
+    payload_mass_kg: float = 2.0
+    grasp: str = "point"
+    timestep_s: float = 0.001
+    seed: int = 0
+    placement_jitter_m: float = 0.02
+    actuator_kv: float = 100.0
+    ring_radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.arm_count, bool) or not isinstance(self.arm_count, int | np.integer):
+            raise ConfigError("arm_count", self.arm_count, "an integer >= 2")
+        if self.arm_count < 2:
+            raise ConfigError("arm_count", self.arm_count, "an integer >= 2")
+        q = np.array(self.initial_joints_rad, dtype=float)
+        if q.shape != (self.arm_count, ARM_DOF) or not np.all(np.isfinite(q)):
+            raise ConfigError(
+                "initial_joints_rad",
+                f"array of shape {q.shape}",
+                f"finite values of shape ({self.arm_count}, {ARM_DOF})",
+            )
+        q.flags.writeable = False
+        object.__setattr__(self, "initial_joints_rad", q)
+        _require_positive("payload_mass_kg", self.payload_mass_kg)
+        _require_positive("timestep_s", self.timestep_s)
+        _require_positive("actuator_kv", self.actuator_kv)
+        if self.ring_radius_m is not None:
+            _require_positive("ring_radius_m", self.ring_radius_m)
+        if not np.isfinite(self.placement_jitter_m) or self.placement_jitter_m < 0:
+            raise ConfigError("placement_jitter_m", self.placement_jitter_m, "a number >= 0")
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int | np.integer)
+            or self.seed < 0
+        ):
+            raise ConfigError("seed", self.seed, "an integer >= 0")
+        if self.grasp not in GRASPS:
+            raise ConfigError("grasp", self.grasp, f"one of {', '.join(GRASPS)}")
+
+
+def _require_positive(key: str, value: float) -> None:
+    if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
+        raise ConfigError(key, value, "a finite number > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """A compiled scene and the indices a controller needs. All index arrays are read-only.
+
+    Arm ``i`` (0-based row, named ``arm{i+1}/``) owns ``qpos_adr[i]``, ``dof_adr[i]``,
+    ``actuator_ids[i]``, ``flange_site_ids[i]``, ``grasp_site_ids[i]`` and ``weld_ids[i]``.
+    """
+
+    config: SceneConfig
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    n_arms: int
+    qpos_adr: np.ndarray
+    dof_adr: np.ndarray
+    actuator_ids: np.ndarray
+    flange_site_ids: np.ndarray
+    grasp_site_ids: np.ndarray
+    weld_ids: np.ndarray
+    payload_body_id: int
+    payload_qpos_adr: int
+    camera_names: tuple[str, ...]
+    _joint_ids: np.ndarray = field(init=False, repr=False)
+    _arm_of_weld: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_joint_ids", self.model.dof_jntid[self.dof_adr])
+        arm_of_weld = np.full(self.model.neq, -1, dtype=int)
+        arm_of_weld[self.weld_ids] = np.arange(self.n_arms)
+        object.__setattr__(self, "_arm_of_weld", arm_of_weld)
+        for name in ("qpos_adr", "dof_adr", "actuator_ids", "flange_site_ids", "grasp_site_ids"):
+            getattr(self, name).flags.writeable = False
+        for arr in (self.weld_ids, self._joint_ids, self._arm_of_weld):
+            arr.flags.writeable = False
+
+    def make_data(self) -> mujoco.MjData:
+        """A fresh MjData at keyframe ``home`` (initial joints, payload pose), after mj_forward."""
+        data = mujoco.MjData(self.model)
+        mujoco.mj_resetDataKeyframe(self.model, data, self.model.key("home").id)
+        mujoco.mj_forward(self.model, data)
+        return data
+
+    def flange_positions(self, data: mujoco.MjData) -> np.ndarray:
+        """(N, 3) world positions of the flange sites ``arm{i}/attachment_site``."""
+        return data.site_xpos[self.flange_site_ids]
+
+    def flange_jacobians(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3, 7) translational flange Jacobians, world frame, each arm's own joint columns.
+
+        Equals ``mj_jacSite`` restricted to ``dof_adr[i]``: every arm joint is a hinge, whose
+        column is ``axis_k x (p_flange - anchor_k)`` with ``xaxis``/``xanchor`` from
+        mj_kinematics, evaluated for all arms at once.
+        """
+        axis = data.xaxis[self._joint_ids]  # (N, 7, 3)
+        lever = data.site_xpos[self.flange_site_ids][:, None, :] - data.xanchor[self._joint_ids]
+        if out is None:
+            out = np.empty((self.n_arms, 3, ARM_DOF))
+        out[:, 0] = axis[..., 1] * lever[..., 2] - axis[..., 2] * lever[..., 1]
+        out[:, 1] = axis[..., 2] * lever[..., 0] - axis[..., 0] * lever[..., 2]
+        out[:, 2] = axis[..., 0] * lever[..., 1] - axis[..., 1] * lever[..., 0]
+        return out
+
+    def weld_violation_m(self, data: mujoco.MjData) -> np.ndarray:
+        """(N,) distance between each flange site and its payload grasp site."""
+        gap = data.site_xpos[self.flange_site_ids] - data.site_xpos[self.grasp_site_ids]
+        return np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
+    def weld_force_n(self, data: mujoco.MjData) -> np.ndarray:
+        """(N,) norm of the translational constraint force of each weld; 0 where inactive.
+
+        A weld's constraint rows are contiguous in ``efc_*``; its first 3 rows are the
+        translational ones.
+        """
+        nefc = data.nefc
+        rows = np.flatnonzero(data.efc_type[:nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        force = np.zeros(self.n_arms)
+        if rows.size == 0:
+            return force
+        eq_ids = data.efc_id[rows]
+        is_first = np.ones(rows.size, dtype=bool)
+        is_first[1:] = eq_ids[1:] != eq_ids[:-1]
+        first = rows[is_first]
+        arms = self._arm_of_weld[eq_ids[is_first]]
+        mine = arms >= 0
+        f = data.efc_force[first[mine, None] + np.arange(3)]
+        force[arms[mine]] = np.sqrt(np.einsum("ij,ij->i", f, f))
+        return force
+
+    def set_arm_joints(self, data: mujoco.MjData, q: np.ndarray) -> None:
+        """Kinematic mode: write (N, 7) joint angles, then mj_kinematics and mj_comPos."""
+        data.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_comPos(self.model, data)
+
+    def write_xml(self, path: str | Path) -> Path:
+        """Write the scene as MJCF; it reloads with MjModel.from_xml_path (no external files).
+
+        ``spec.to_xml()`` prints 6 significant digits, which would open the welds by about
+        1e-6 m. The numbers the welds' alignment rests on (arm base frames, payload pose and
+        geom masses, grasp sites, the home keyframe) are rewritten at full precision, so the
+        reloaded welds start satisfied too. Other numbers keep 6 digits (joint ranges to 3e-7).
+        """
+        path = Path(path)
+        path.write_text(_full_precision_xml(self.spec))
+        return path
+
+
+def _full_precision_xml(spec: mujoco.MjSpec) -> str:
+    root = ElementTree.fromstring(spec.to_xml())
+    world = root.find("worldbody")
+    for frame in world.findall("frame"):
+        source = spec.frame(frame.get("name"))
+        _set_exact(frame, pos=source.pos, quat=source.quat)
+    payload = world.find("body[@name='payload']")
+    _set_exact(payload, pos=spec.body("payload").pos)
+    for geom in payload.findall("geom"):
+        _set_exact(geom, mass=[spec.geom(geom.get("name")).mass])
+    for site in payload.findall("site"):
+        source = spec.site(site.get("name"))
+        _set_exact(site, pos=source.pos, quat=source.quat)
+    _set_exact(root.find("keyframe/key[@name='home']"), qpos=spec.key("home").qpos)
+    return ElementTree.tostring(root, encoding="unicode")
+
+
+def _set_exact(element: ElementTree.Element, **values: np.ndarray) -> None:
+    for name, value in values.items():
+        element.set(name, " ".join(repr(float(v)) for v in value))
+
+
+def build_scene(config: SceneConfig) -> Scene:
+    """Compile the N-arm scene described by ``config``."""
+    arm_model = mujoco.MjModel.from_xml_path(str(ARM_XML_PATH))
+    _check_joint_ranges(config.initial_joints_rad, arm_model.jnt_range)
+    flange_pos_base, flange_rot_base = _flange_poses(arm_model, config.initial_joints_rad)
+    ring_radius_m = config.ring_radius_m or _default_ring_radius(config.arm_count, flange_pos_base)
+    base_pos, base_yaw = _ring_placement(config, ring_radius_m, flange_pos_base)
+    yaw_rot = _yaw_matrices(base_yaw)
+    grasp_pos = np.einsum("nij,nj->ni", yaw_rot, flange_pos_base) + base_pos
+    grasp_rot = yaw_rot @ flange_rot_base
+
+    spec = mujoco.MjSpec()
+    spec.modelname = f"iiwa_coop_{config.arm_count}arms"
+    spec.compiler.degree = False
+    spec.option.timestep = config.timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    _add_environment(spec, base_pos, ring_radius_m, float(grasp_pos[:, 2].mean()))
+    payload_pos = grasp_pos.mean(axis=0)
+    _add_payload(spec, payload_pos, grasp_pos, grasp_rot, config.payload_mass_kg)
+    for i in range(config.arm_count):
+        _attach_arm(spec, i + 1, base_pos[i], base_yaw[i], config.actuator_kv)
+    torquescale = 0.0 if config.grasp == "point" else 1.0
+    for i in range(1, config.arm_count + 1):
+        _add_weld(spec, i, torquescale)
+    home_qpos = np.concatenate([payload_pos, [1.0, 0, 0, 0], config.initial_joints_rad.ravel()])
+    spec.add_key(name="home", qpos=home_qpos, ctrl=np.zeros(config.arm_count * ARM_DOF))
+    model = spec.compile()
+    return _index_scene(config, spec, model, home_qpos)
+
+
+def _check_joint_ranges(q: np.ndarray, jnt_range: np.ndarray) -> None:
+    outside = (q < jnt_range[:, 0]) | (q > jnt_range[:, 1])
+    if np.any(outside):
+        arm, joint = np.argwhere(outside)[0]
+        raise ConfigError(
+            f"initial_joints_rad[{arm}][{joint}]",
+            float(q[arm, joint]),
+            f"within the joint range [{jnt_range[joint, 0]:.4f}, {jnt_range[joint, 1]:.4f}] rad",
+        )
+
+
+def _flange_poses(arm_model: mujoco.MjModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Flange position (N, 3) and rotation (N, 3, 3) in each arm's base frame at joints q."""
+    data = mujoco.MjData(arm_model)
+    site = arm_model.site("attachment_site").id
+    pos, rot = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
+    for i, q_i in enumerate(q):
+        data.qpos[:] = q_i
+        mujoco.mj_kinematics(arm_model, data)
+        pos[i] = data.site_xpos[site]
+        rot[i] = data.site_xmat[site].reshape(3, 3)
+    return pos, rot
+
+
+def _default_ring_radius(arm_count: int, flange_pos_base: np.ndarray) -> float:
+    """Bases at least BASE_SPACING_M apart, and every flange short of the ring's centre."""
+    spacing_radius = BASE_SPACING_M / (2.0 * np.sin(np.pi / arm_count))
+    reach_radius = np.linalg.norm(flange_pos_base[:, :2], axis=1).max() + GRASP_RING_MARGIN_M
+    return float(max(spacing_radius, reach_radius))
+
+
+def _ring_placement(
+    config: SceneConfig, ring_radius_m: float, flange_pos_base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Base positions (N, 3) on top of the pedestals, and yaws (N,) that point each arm's
+    initial flange at the ring's centre."""
+    n = config.arm_count
+    angle = 2.0 * np.pi * np.arange(n) / n
+    jitter = np.random.default_rng(config.seed).uniform(
+        -config.placement_jitter_m, config.placement_jitter_m, size=(n, 2)
+    )
+    base_pos = np.column_stack(
+        [ring_radius_m * np.cos(angle), ring_radius_m * np.sin(angle), np.zeros(n)]
+    )
+    base_pos[:, :2] += jitter
+    base_pos[:, 2] = PEDESTAL_HEIGHT_M
+    towards_centre = np.arctan2(-base_pos[:, 1], -base_pos[:, 0])
+    reach_angle = np.arctan2(flange_pos_base[:, 1], flange_pos_base[:, 0])
+    return base_pos, towards_centre - reach_angle
+
+
+def _yaw_matrices(yaw: np.ndarray) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros((len(yaw), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    return rot
+
+
+def _mat_to_quat(rot: np.ndarray) -> np.ndarray:
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot).ravel())
+    return quat
+
+
+def _attach_arm(spec: mujoco.MjSpec, i: int, pos: np.ndarray, yaw: float, kv: float) -> None:
+    arm = mujoco.MjSpec.from_file(str(ARM_XML_PATH))
+    for key in list(arm.keys):
+        arm.delete(key)
+    for body in arm.bodies:
+        if body.name != "world":
+            body.gravcomp = 1.0
+    for actuator in arm.actuators:
+        actuator.set_to_velocity(kv=kv)
+    frame = spec.worldbody.add_frame(
+        name=f"mount{i}", pos=pos, quat=[np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0)]
+    )
+    spec.attach(arm, prefix=f"arm{i}/", frame=frame)
+
+
+def _add_payload(
+    spec: mujoco.MjSpec,
+    payload_pos: np.ndarray,
+    grasp_pos: np.ndarray,
+    grasp_rot: np.ndarray,
+    mass_kg: float,
+) -> None:
+    """A free hub-spokes-rim body through the grasp points, its mass spread by volume."""
+    body = spec.worldbody.add_body(name="payload", pos=payload_pos, gravcomp=1.0)
+    body.add_freejoint(name="payload/free")
+    local = grasp_pos - payload_pos
+    segments = [(np.zeros(3), p, PAYLOAD_SPOKE_RADIUS_M) for p in local]
+    order = np.argsort(np.arctan2(local[:, 1], local[:, 0]))
+    rim_pairs = (
+        [(order[0], order[1])] if len(order) == 2 else zip(order, np.roll(order, -1), strict=True)
+    )
+    segments += [(local[a], local[b], PAYLOAD_RIM_RADIUS_M) for a, b in rim_pairs]
+    volumes = [
+        np.pi * r**2 * np.linalg.norm(b - a) + 4.0 / 3.0 * np.pi * r**3 for a, b, r in segments
+    ]
+    hub_radius_m, hub_half_m = 0.06, 0.015
+    hub_volume = np.pi * hub_radius_m**2 * 2.0 * hub_half_m
+    density = mass_kg / (sum(volumes) + hub_volume)
+    common = {"contype": PAYLOAD_CONTYPE, "conaffinity": 0, "material": "payload"}
+    body.add_geom(
+        name="payload/hub",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[hub_radius_m, hub_half_m, 0],
+        mass=density * hub_volume,
+        **common,
+    )
+    for k, ((a, b, r), vol) in enumerate(zip(segments, volumes, strict=True)):
+        body.add_geom(
+            name=f"payload/segment{k}",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[r, 0, 0],
+            fromto=np.concatenate([a, b]),
+            mass=density * vol,
+            **common,
+        )
+    for i, (p, rot) in enumerate(zip(local, grasp_rot, strict=True), start=1):
+        body.add_site(
+            name=f"payload/grasp{i}",
+            pos=p,
+            quat=_mat_to_quat(rot),
+            size=[0.03, 0, 0],
+            rgba=[0.1, 0.8, 0.2, 0.5],
+            group=2,
+        )
+
+
+def _add_weld(spec: mujoco.MjSpec, i: int, torquescale: float) -> None:
+    weld = spec.add_equality(
+        name=f"weld{i}",
+        type=mujoco.mjtEq.mjEQ_WELD,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        name1=f"arm{i}/attachment_site",
+        name2=f"payload/grasp{i}",
+        solref=WELD_SOLREF,
+        solimp=WELD_SOLIMP,
+    )
+    weld.data[WELD_TORQUESCALE_INDEX] = torquescale
+
+
+def _add_environment(
+    spec: mujoco.MjSpec, base_pos: np.ndarray, ring_radius_m: float, focus_z_m: float
+) -> None:
+    """Floor, pedestals, sky, lights, cameras and the offscreen framebuffer size."""
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE_PX
+    spec.visual.global_.azimuth, spec.visual.global_.elevation = -90.0, -25.0
+    spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
+    spec.visual.rgba.haze = [0.15, 0.25, 0.35, 1.0]
+    spec.add_texture(
+        name="skybox",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.3, 0.5, 0.7],
+        rgb2=[0.0, 0.0, 0.0],
+        width=512,
+        height=3072,
+    )
+    spec.add_texture(
+        name="groundplane",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        mark=mujoco.mjtMark.mjMARK_EDGE,
+        rgb1=[0.2, 0.3, 0.4],
+        rgb2=[0.1, 0.2, 0.3],
+        markrgb=[0.8, 0.8, 0.8],
+        width=300,
+        height=300,
+    )
+    ground = spec.add_material(name="groundplane", texrepeat=[5.0, 5.0], texuniform=True)
+    ground.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "groundplane"
+    spec.add_material(name="pedestal", rgba=[0.35, 0.36, 0.38, 1.0])
+    spec.add_material(name="payload", rgba=[0.15, 0.45, 0.85, 1.0], specular=0.5)
+    world = spec.worldbody
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="groundplane",
+        contype=0,
+        conaffinity=FLOOR_CONAFFINITY,
+    )
+    for i, p in enumerate(base_pos, start=1):
+        world.add_geom(
+            name=f"pedestal{i}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[PEDESTAL_RADIUS_M, PEDESTAL_HEIGHT_M / 2.0, 0],
+            pos=[p[0], p[1], PEDESTAL_HEIGHT_M / 2.0],
+            material="pedestal",
+            contype=0,
+            conaffinity=0,
+        )
+    view_radius_m = ring_radius_m + 0.35
+    world.add_light(
+        name="sun",
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        pos=[0, 0, 3.0 + view_radius_m],
+        dir=[0.3, 0.2, -1.0],
+        diffuse=[0.6, 0.6, 0.6],
+        castshadow=True,
+    )
+    focus = np.array([0.0, 0.0, 0.5 * focus_z_m])
+    elevation = np.deg2rad(30.0)
+    distance_m = 2.1 * view_radius_m + 0.8
+    eye = focus + distance_m * np.array([0.0, -np.cos(elevation), np.sin(elevation)])
+    world.add_camera(name="overview", pos=eye, quat=_look_at(eye, focus), fovy=CAMERA_FOVY_DEG)
+    height_m = 1.05 * view_radius_m / np.tan(np.deg2rad(CAMERA_FOVY_DEG / 2.0))
+    world.add_camera(
+        name="top",
+        pos=focus + np.array([0.0, 0.0, height_m]),
+        quat=[1, 0, 0, 0],
+        fovy=CAMERA_FOVY_DEG,
+    )
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera quaternion looking from eye to target with world z up (cameras look along -z)."""
+    back = (eye - target) / np.linalg.norm(eye - target)
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    return _mat_to_quat(np.column_stack([right, up, back]))
+
+
+def _index_scene(
+    config: SceneConfig, spec: mujoco.MjSpec, model: mujoco.MjModel, home_qpos: np.ndarray
+) -> Scene:
+    n = config.arm_count
+    joint_ids = np.array(
+        [
+            [model.joint(f"arm{i}/joint{k}").id for k in range(1, ARM_DOF + 1)]
+            for i in range(1, n + 1)
+        ]
+    )
+    payload_joint = model.joint("payload/free")
+    qpos_adr = model.jnt_qposadr[joint_ids]
+    # The home key was written assuming the payload first, then the arms in order: check it.
+    if not (
+        np.array_equal(qpos_adr.ravel(), 7 + np.arange(n * ARM_DOF))
+        and payload_joint.qposadr[0] == 0
+        and np.array_equal(model.key("home").qpos, home_qpos)
+    ):
+        raise IiwaCoopError("unexpected qpos layout in the compiled scene")
+    if not np.all(model.jnt_type[joint_ids] == mujoco.mjtJoint.mjJNT_HINGE):
+        raise IiwaCoopError("every arm joint must be a hinge")
+    return Scene(
+        config=config,
+        spec=spec,
+        model=model,
+        n_arms=n,
+        qpos_adr=qpos_adr,
+        dof_adr=model.jnt_dofadr[joint_ids],
+        actuator_ids=np.array(
+            [
+                [model.actuator(f"arm{i}/actuator{k}").id for k in range(1, ARM_DOF + 1)]
+                for i in range(1, n + 1)
+            ]
+        ),
+        flange_site_ids=np.array(
+            [model.site(f"arm{i}/attachment_site").id for i in range(1, n + 1)]
+        ),
+        grasp_site_ids=np.array([model.site(f"payload/grasp{i}").id for i in range(1, n + 1)]),
+        weld_ids=np.array([model.equality(f"weld{i}").id for i in range(1, n + 1)]),
+        payload_body_id=model.body("payload").id,
+        payload_qpos_adr=int(payload_joint.qposadr[0]),
+        camera_names=CAMERA_NAMES,
+    )
