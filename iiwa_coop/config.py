@@ -13,6 +13,7 @@ from __future__ import annotations
 import difflib
 import math
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -27,6 +28,7 @@ MAX_ARMS = 200
 HARDWARE_JOINT_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
 HARDWARE_JOINT_SPEEDS_RAD_S = np.deg2rad([98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0])
 N_JOINTS = 7
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -189,6 +191,7 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
         raise ConfigError(f"--set {key}", text, "expected a YAML value") from None
+    value = _number_or_text(value)
     parts = key.split(".")
     node = raw
     for depth, part in enumerate(parts[:-1]):
@@ -200,6 +203,13 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
     node[parts[-1]] = value
 
 
+def _number_or_text(value: Any) -> Any:
+    """YAML 1.1 reads ``1e-5`` (no dot) as text; on the command line it means a number."""
+    if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
 def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
     try:
         scenario = Scenario.model_validate(raw)
@@ -208,7 +218,7 @@ def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
     return scenario, check_scenario(scenario)
 
 
-def _key_of(loc: tuple, model: type[BaseModel]) -> str:
+def _key_of(loc: tuple) -> str:
     parts: list[str] = []
     for item in loc:
         if isinstance(item, int):
@@ -251,7 +261,7 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
 def _first_error(err: ValidationError, raw: dict[str, Any]) -> ConfigError:
     first = err.errors()[0]
     loc, kind = first["loc"], first["type"]
-    key = _key_of(loc, Scenario)
+    key = _key_of(loc)
     if kind == "extra_forbidden":
         valid = _section_fields(loc)
         close = difflib.get_close_matches(str(loc[-1]), valid, n=1)

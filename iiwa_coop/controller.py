@@ -38,7 +38,7 @@ from iiwa_coop.rnn import (
     solve_exact,
     velocity_bounds,
 )
-from iiwa_coop.topology import local_disagreement
+from iiwa_coop.topology import local_disagreement, own_weight
 from iiwa_coop.trajectory import Trajectory
 
 
@@ -206,7 +206,7 @@ class CooperativeController:
         )
         qps = ArmQPs(sensing.jac, u, lo, hi)
         x = self.solver.solve(qps, dt_s)
-        self.observer.advance(c, dt_s)
+        self.observer.advance(c, dt_s, own_weight(heard.dst, heard.leaders))
         residual = equality_residual(qps, x)
         self._signals = {
             "vhat": vhat,

@@ -203,6 +203,7 @@ def _row(t_s, sensing, cmd, trajectory, controller, scene, data, physics) -> dic
     if physics:
         row["qvel"] = data.qvel[scene.dof_adr]
         row["payload_pos"] = data.xpos[scene.payload_body_id]
+        row["payload_quat"] = data.xquat[scene.payload_body_id]
         row["weld_violation"] = scene.weld_violation_m(data)
         row["weld_force"] = scene.weld_force_n(data)
     return row

@@ -39,6 +39,7 @@ def test_initial_joints_follow_the_papers_distribution():
     raw = load_raw("circle10")
     raw["arms"]["count"] = 200
     raw["arms"]["joint_limits"] = [-2.0, 2.0]
+    raw["topology"] = {"graph": "ring", "leaders": [1]}
     s, _ = parse_scenario(raw)
     q0 = initial_joints_rad(s)
     assert q0.shape == (200, 7)
@@ -50,6 +51,11 @@ def test_override_parses_yaml_values():
     raw = load_raw("circle10")
     apply_override(raw, "controller.k=20")
     apply_override(raw, "arms.count=12")
+    apply_override(
+        raw,
+        "topology.edges=[[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 7], [7, 8], "
+        "[8, 9], [9, 10], [10, 11], [11, 12]]",
+    )
     apply_override(raw, "output.video=false")
     s, _ = parse_scenario(raw)
     assert s.controller.k == 20 and s.arms.count == 12 and s.output.video is False
@@ -103,6 +109,13 @@ def test_bad_values_name_key_value_and_valid(override, key, fragment):
     assert err.key.startswith(key), err
     assert fragment in str(err)
     assert "\n" not in str(err)
+
+
+def test_component_without_leader_names_its_arms():
+    raw = load_raw("circle10")
+    apply_override(raw, "arms.count=12")
+    err = _error(raw)
+    assert err.key == "topology.leaders" and "arms [11]" in str(err)
 
 
 def test_missing_required_key():

@@ -1,0 +1,84 @@
+"""Metrics against closed-form synthetic rollouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iiwa_coop.config import parse_scenario
+from iiwa_coop.metrics import max_pairwise_spread, stretch, summarize, tracking_error
+from iiwa_coop.sim import Rollout
+from tests.conftest import load_raw
+
+
+def _scenario(mode="kinematic", n=3):
+    raw = load_raw("circle10")
+    raw["mode"], raw["arms"]["count"], raw["duration"] = mode, n, 1.0
+    raw["topology"] = {"graph": "ring", "leaders": [1]}
+    return parse_scenario(raw)[0]
+
+
+def _series(n=3, steps=101, physics=False):
+    t = np.linspace(0.0, 1.0, steps)
+    r_d = np.stack([0.1 * t, np.zeros_like(t), np.zeros_like(t)], axis=1)
+    base = np.arange(n)[:, None] * np.array([1.0, 0.0, 0.0])
+    ee = base[None] + r_d[:, None, :]
+    # arm 2 lags by 0.002 * t in y from the start
+    ee[:, 1, 1] += 0.002 * t
+    series = {
+        "t": t,
+        "ee_pos": ee,
+        "r_d": r_d,
+        "v_d": np.tile([0.1, 0.0, 0.0], (steps, 1)),
+        "q": np.full((steps, n, 7), 0.5),
+        "joint_vel_cmd": np.full((steps, n, 7), 0.2),
+        "vhat": np.tile([0.1, 0.0, 0.003], (steps, n, 1)),
+        "equality_residual": np.full((steps, n), 1e-7),
+        "infeasible": np.zeros((steps, n), bool),
+    }
+    if physics:
+        series |= {
+            "payload_pos": r_d + 1.0,
+            "weld_violation": np.full((steps, n), 2e-6),
+            "weld_force": np.full((steps, n), 3.0),
+            "qvel": np.full((steps, n, 7), 0.1),
+        }
+    return series
+
+
+def test_tracking_error_is_the_displacement_mismatch():
+    err = tracking_error(_series())
+    np.testing.assert_allclose(err[:, 1], 0.002 * np.linspace(0, 1, 101), atol=1e-15)
+    np.testing.assert_allclose(err[:, [0, 2]], 0.0, atol=1e-15)
+
+
+def test_summary_kinematic():
+    m = summarize(Rollout(_scenario(), _series(), control_steps=101, wall_time_s=0.5))
+    assert m["tracking_error_max_m"] == pytest.approx(0.002)
+    assert m["tracking_error_final_m"] == pytest.approx(0.002)
+    assert m["formation_error_max_m"] == pytest.approx(0.002)
+    assert m["observer_error_max"] == pytest.approx(0.003)
+    assert m["joint_angle_excess_max_rad"] == pytest.approx(0.5 - 1.5)
+    assert m["joint_velocity_excess_max_rad_s"] == pytest.approx(0.2 - 0.7)
+    assert m["infeasible_steps"] == 0
+    assert "stretch_max_m" not in m
+
+
+def test_summary_physics():
+    m = summarize(Rollout(_scenario("physics"), _series(physics=True), control_steps=101))
+    # arm 2 drifts 2 mm sideways from neighbours 1 m away: the distance grows by sqrt(1 + d^2) - 1
+    assert m["stretch_max_m"] == pytest.approx(np.sqrt(1 + 0.002**2) - 1, rel=1e-9)
+    assert m["payload_tracking_error_max_m"] == pytest.approx(0.0, abs=1e-15)
+    assert (m["weld_violation_max_m"], m["weld_force_max_n"]) == (2e-6, 3.0)
+
+
+def test_pairwise_spread_and_stretch_match_brute_force():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(1100, 6, 3))
+    brute = np.array(
+        [max(np.linalg.norm(p[i] - p[j]) for i in range(6) for j in range(6)) for p in pts]
+    )
+    np.testing.assert_allclose(max_pairwise_spread(pts), brute)
+    d0 = np.linalg.norm(pts[0][:, None] - pts[0][None], axis=-1)
+    brute_stretch = [np.abs(np.linalg.norm(p[:, None] - p[None], axis=-1) - d0).max() for p in pts]
+    np.testing.assert_allclose(stretch({"ee_pos": pts}), brute_stretch)
