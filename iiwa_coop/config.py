@@ -103,11 +103,13 @@ class Line(_Section):
 
 
 class Observer(_Section):
-    """Gains of the velocity observer (7)."""
+    """Gains of the velocity observer (7), and how each arm holds what it hears between
+    samples (``first_order``: extrapolated from the last two; ``zero_order``: held)."""
 
     k1: Positive = 5.0
     k2: Positive = 20.0
     k3: Positive = 20.0
+    hold: Literal["first_order", "zero_order"] = "first_order"
 
 
 class Controller(_Section):

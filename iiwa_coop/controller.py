@@ -62,6 +62,7 @@ class Gains:
     k1: float
     k2: float
     k3: float
+    observer_hold: str = "first_order"
 
 
 @dataclass(frozen=True)
@@ -181,15 +182,21 @@ class CooperativeController:
         self.gains, self.bounds, self.network = gains, bounds, network
         self.trajectory, self.solver = trajectory, solver
         self.k_feedback = gains.k if feedback else 0.0
-        self.observer = VelocityObserver(n_arms, gains.k1, gains.k2, gains.k3)
+        self.observer = self._new_observer(n_arms)
         self.ee_pos0 = np.zeros((n_arms, 3))
+        self._topology_index = 0
         self._signals: dict[str, np.ndarray] = {}
 
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
         self.ee_pos0 = sensing.ee_pos.copy()
-        self.observer = VelocityObserver(n_arms, self.gains.k1, self.gains.k2, self.gains.k3)
+        self.observer = self._new_observer(n_arms)
+        self._topology_index = 0
         self.solver.reset()
+
+    def _new_observer(self, n_arms: int) -> VelocityObserver:
+        g = self.gains
+        return VelocityObserver(n_arms, g.k1, g.k2, g.k3, hold=g.observer_hold)
 
     def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:
         v_d = self.trajectory.velocity(t_s)
@@ -197,6 +204,9 @@ class CooperativeController:
         vhat = self.observer.vhat.copy()
         disp = sensing.ee_pos - self.ee_pos0
         heard = self.network.exchange(t_s, vhat, disp)
+        if heard.topology_index != self._topology_index:
+            self._topology_index = heard.topology_index
+            self.observer.forget_history()
         c = local_disagreement(vhat, heard.vhat, heard.dst, heard.leaders, v_d)
         e = local_disagreement(disp, heard.disp, heard.dst, heard.leaders, d_0)
         u = vhat - self.k_feedback * e  # (10); (8) when k = 0

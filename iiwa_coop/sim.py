@@ -88,7 +88,7 @@ def build_controller(s: Scenario, schedule: Schedule, trajectory: Trajectory) ->
     if method == "hold":
         return HoldController(n_arms)
     c, o = s.controller, s.observer
-    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3)
+    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
     solvers = {"qp": ExactQPSolver, "pinv": PinvSolver}
     solver = solvers[method](n_arms) if method in solvers else RNNSolver(n_arms, c.eps, c.rnn_step)

@@ -20,10 +20,10 @@ CIRCLE = Circle(radius_m=0.1, period_s=10.0)
 
 
 def _run_circle(
-    topo: Topology, dt_s: float, implicit: bool = True
+    topo: Topology, dt_s: float, implicit: bool = True, hold: str = "zero_order"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observer fed the circle's v_d, c recomputed every period from the current vhat."""
-    obs = VelocityObserver(topo.n_arms, K1, K2, K3)
+    obs = VelocityObserver(topo.n_arms, K1, K2, K3, hold=hold)
     weight = own_weight(topo.msg_dst, topo.leaders) if implicit else None
     n_steps = round(10.0 / dt_s)
     t = np.arange(n_steps + 1) * dt_s
@@ -65,6 +65,48 @@ def test_circle_floor_is_the_sampling_lag(
     predicted = delta.max() * DT_S * 0.1 * (2.0 * np.pi / 10.0) ** 2
     t, err = circle_run
     assert err[t >= 5.0].max() == pytest.approx(predicted, rel=0.02)
+
+
+def test_first_order_hold_cuts_the_sampling_lag(
+    fig1: Topology, circle_run: tuple[np.ndarray, np.ndarray]
+) -> None:
+    # Extrapolating what is heard from the last two samples removes the O(h |v_d'|) lag;
+    # what is left is the differencing of the neighbours' own sliding corrections.
+    # Measured (max over 5 s <= t <= 10 s): 2.2e-4 m/s at h = 1 ms and 5.8e-5 at 0.5 ms,
+    # against 4.26e-4 and 2.13e-4 for the zero-order hold: second order against first.
+    t, err_zoh = circle_run
+    t, err = _run_circle(fig1, DT_S, hold="first_order")
+    t_half, err_half = _run_circle(fig1, DT_S / 2, hold="first_order")
+    settled, settled_half = err[t >= 5.0].max(), err_half[t_half >= 5.0].max()
+    assert settled < 0.6 * err_zoh[t >= 5.0].max()
+    assert settled / settled_half > 3.0
+
+
+def test_first_order_step_equals_ode_solution_with_a_ramp_heard() -> None:
+    # Two periods: the first records what is heard, the second extrapolates it as a ramp.
+    rng = np.random.default_rng(1)
+    obs = VelocityObserver(4, K1, K2, K3, hold="first_order")
+    obs.vhat, obs.z = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    w = np.full((4, 1), 2.0)
+    # heard far below w vhat: c >> 0 and sgn(c) = +1 throughout the period
+    heard0, slope = rng.normal(size=(4, 3)) - 10.0, 50.0 * rng.normal(size=(4, 3))
+    obs.advance(w * obs.vhat - heard0, DT_S, w[:, 0])
+    heard1 = heard0 + slope * DT_S
+    c = w * obs.vhat - heard1
+    vhat0, z0 = obs.vhat.copy(), obs.z.copy()
+    got = obs.advance(c, DT_S, w[:, 0])
+
+    def rhs(s: float, y: np.ndarray) -> np.ndarray:
+        vhat, z = y.reshape(2, 4, 3)
+        c_held_own = c - s * slope  # own value held, heard part ramping
+        return np.concatenate([(-(K1 + 1.0) * vhat - z).ravel(), (K2 * c_held_own + K3).ravel()])
+
+    sol = solve_ivp(
+        rhs, (0.0, DT_S), np.concatenate([vhat0.ravel(), z0.ravel()]), rtol=1e-12, atol=1e-14
+    )
+    vhat_ode, z_ode = sol.y[:, -1].reshape(2, 4, 3)
+    np.testing.assert_allclose(got, vhat_ode, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(obs.z, z_ode, rtol=1e-9, atol=1e-13)
 
 
 def test_holding_the_sign_instead_chatters(fig1: Topology) -> None:
