@@ -5,9 +5,14 @@
 # Chosen here (the paper does not give them): the graph's edges (Fig. 1 shows the graph
 # but not its edge list: we use a ring with two chords, connected, lambda_min(H) printed
 # by `iiwa-coop validate`), the feedback gain k = 10, the circle's plane (horizontal) and
-# start point (r_d(0) on the circle), and the payload (2 kg, point grasps).
+# start point (r_d(0) on the circle), the payload (2 kg, point grasps), and the seed of the
+# initial joints. Seed 1 drives two arms' joints onto their +-1.5 rad bounds (the limits are
+# exercised) while every QP (12) stays feasible. Seeds 0 and 4 push arm 10 (seed 0) into a
+# pose where joints 4 and 6 sit on their bounds and no joint velocity inside the bounds
+# gives the commanded task velocity: the QP is infeasible for about 2 s, the RNN's lambda
+# winds up, and the tracking error reaches 1e-2 m. Try `--set seed=0` to see it.
 name: circle10
-seed: 0
+seed: 1
 mode: physics
 duration: 10.0
 timestep: 0.001
