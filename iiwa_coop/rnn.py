@@ -709,13 +709,32 @@ def kkt_residuals(
 def infeasible_arms(qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6) -> np.ndarray:
     """(N,) bool: arm i's bounds make ``J_i x = u_i`` unreachable (12 has no solution).
 
-    Cheap on the common path: an arm whose ``x`` is in the box and meets (12a) to
-    ``residual_tol`` is feasible; only the others are checked exactly (daqp).
+    Cheap on the common path, with a certificate of feasibility per arm: ``x`` itself if
+    it is in the box and meets (12b) to ``residual_tol``, else its least-norm correction
+    ``x + J^T (J J^T)^-1 (u - J x)``, which meets (12b) exactly, if that is in the box.
+    Only arms with neither (near or at infeasibility) are checked exactly (daqp).
     """
+    x = np.asarray(x, np.float64)
     residual = np.empty(qps.jac.shape[0])
-    outside = _residuals(qps.jac, qps.task_vel, qps.lo, qps.hi, np.asarray(x, np.float64), residual)
+    outside = _residuals(qps.jac, qps.task_vel, qps.lo, qps.hi, x, residual)
+    unsure = ~((residual <= residual_tol) & (outside <= residual_tol))
+    if unsure.any():
+        unsure[unsure] = ~_corrected_in_box(qps, x, unsure, residual_tol)
     flags = np.zeros(len(residual), dtype=bool)
-    for i in np.flatnonzero(~((residual <= residual_tol) & (outside <= residual_tol))):
+    for i in np.flatnonzero(unsure):
         x_i, _ = solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
         flags[i] = x_i is None
     return flags
+
+
+def _corrected_in_box(qps: ArmQPs, x: np.ndarray, arms: np.ndarray, tol: float) -> np.ndarray:
+    """For the selected arms: is ``x + J^T (J J^T)^-1 (u - J x)`` inside [lo - tol, hi + tol]?"""
+    jac, x_sel = qps.jac[arms], x[arms]
+    gap = qps.task_vel[arms] - np.einsum("nij,nj->ni", jac, x_sel)
+    gram = np.einsum("nij,nkj->nik", jac, jac)
+    try:
+        step = np.linalg.solve(gram, gap[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # a singular J: leave the decision to the exact check
+        return np.zeros(len(x_sel), dtype=bool)
+    corrected = x_sel + np.einsum("nij,ni->nj", jac, step)
+    return np.all((corrected >= qps.lo[arms] - tol) & (corrected <= qps.hi[arms] + tol), axis=1)

@@ -118,8 +118,13 @@ class Scene:
     camera_names: tuple[str, ...]
     _joint_ids: np.ndarray = field(init=False, repr=False)
     _arm_of_weld: np.ndarray = field(init=False, repr=False)
+    _welds_in_arm_order: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        in_order = self.model.neq == self.n_arms and np.array_equal(
+            self.weld_ids, np.arange(self.n_arms)
+        )
+        object.__setattr__(self, "_welds_in_arm_order", bool(in_order))
         object.__setattr__(self, "_joint_ids", self.model.dof_jntid[self.dof_adr])
         arm_of_weld = np.full(self.model.neq, -1, dtype=int)
         arm_of_weld[self.weld_ids] = np.arange(self.n_arms)
@@ -167,6 +172,10 @@ class Scene:
         A weld's constraint rows are contiguous in ``efc_*``; its first 3 rows are the
         translational ones.
         """
+        if data.ne == 6 * self.n_arms and self._welds_in_arm_order:
+            # every weld active: MuJoCo puts equality rows first, six per weld, in eq order
+            f = data.efc_force[: 6 * self.n_arms].reshape(self.n_arms, 6)[:, :3]
+            return np.sqrt(np.einsum("ij,ij->i", f, f))
         nefc = data.nefc
         rows = np.flatnonzero(data.efc_type[:nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
         force = np.zeros(self.n_arms)

@@ -412,7 +412,8 @@ def test_infeasible_arms_checks_only_the_suspects(monkeypatch: pytest.MonkeyPatc
     lo, hi = -0.5 * np.ones((3, 7)), 0.5 * np.ones((3, 7))
     qps = ArmQPs(jac, u, lo, hi)
     x = np.zeros((3, 7))
-    x[0] = solve_exact(jac[0], u[0], lo[0], hi[0])[0]  # arm 0 solved; arm 2 not yet
+    x[0] = solve_exact(jac[0], u[0], lo[0], hi[0])[0]  # arm 0 solved; arm 2 not yet, but
+    # its least-norm correction from x = 0 lies in the box: a certificate without daqp
     calls = []
 
     def counting(*args):
@@ -421,7 +422,7 @@ def test_infeasible_arms_checks_only_the_suspects(monkeypatch: pytest.MonkeyPatc
 
     monkeypatch.setattr(rnn_module, "solve_exact", counting)
     np.testing.assert_array_equal(infeasible_arms(qps, x), [False, True, False])
-    assert len(calls) == 2  # arms 1 and 2 only: arm 0 passed the cheap test
+    assert len(calls) == 1  # arm 1 only: arms 0 and 2 passed the cheap tests
 
 
 def test_bad_input_is_rejected() -> None:
