@@ -100,11 +100,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     k1, k2 = scenario.observer.k1, scenario.observer.k2
     for t_s, graph in zip(schedule.times_s, schedule.topologies, strict=True):
         leaders = [i + 1 for i in range(graph.n_arms) if graph.leaders[i]]
-        ok, message = graph.gain_condition(k1, k2)
+        ok, _ = graph.gain_condition(k1, k2)
         print(
             f"t >= {t_s:g} s: {len(graph.edges)} edges, leaders {leaders}, "
-            f"lambda_min(H) = {graph.lambda_min_h:.4f}; gain condition "
-            f"{'holds' if ok else 'VIOLATED'}: {message}"
+            f"lambda_min(H) = {graph.lambda_min_h:.4f}; gain condition k1 < 4 k2 lambda_min(H): "
+            f"{k1:g} < {4 * k2 * graph.lambda_min_h:.4g} {'holds' if ok else 'is VIOLATED'}"
         )
     print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
     return 0

@@ -1,0 +1,58 @@
+"""The loop: the hold floor in physics mode, and kinematic mode's integration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iiwa_coop.config import load_scenario
+from iiwa_coop.metrics import summarize
+from iiwa_coop.scene import build_scene
+from iiwa_coop.sim import scene_config, simulate
+from tests.conftest import SCENARIOS
+
+
+def _scenario(*overrides):
+    return load_scenario(SCENARIOS / "circle10.yaml", ["output.video=false", *overrides])[0]
+
+
+def test_hold_keeps_the_payload_still():
+    s = _scenario("controller.method=hold", "duration=2")
+    rollout = simulate(s)
+    m = summarize(rollout)
+    drift = np.linalg.norm(rollout.series["payload_pos"] - rollout.series["payload_pos"][0], axis=1)
+    assert m["mujoco_warnings"] == 0
+    assert m["stretch_max_m"] < 1e-4
+    assert drift.max() < 1e-3  # gravity is compensated
+    assert rollout.series["t"].shape == (2000,)
+
+
+def test_kinematic_mode_integrates_the_command():
+    s = _scenario("mode=kinematic", "duration=0.2")
+    series = simulate(s).series
+    dt = s.control_dt
+    np.testing.assert_allclose(
+        series["q"][1:], series["q"][:-1] + dt * series["joint_vel_cmd"][:-1], atol=1e-12
+    )
+
+
+def test_recorded_flange_positions_are_mujocos(tmp_path):
+    s = _scenario("mode=kinematic", "duration=0.05")
+    series = simulate(s).series
+    scene = build_scene(scene_config(s))
+    data = scene.make_data()
+    scene.set_arm_joints(data, series["q"][-1])
+    np.testing.assert_allclose(scene.flange_positions(data), series["ee_pos"][-1], atol=1e-12)
+
+
+def test_physics_follows_the_command_velocity():
+    s = _scenario("duration=1")
+    series = simulate(s).series
+    lag = np.abs(series["qvel"][200:] - series["joint_vel_cmd"][200:]).max()
+    assert lag < 0.05  # rad/s: velocity servos at kv = 100 track the RNN's command
+
+
+@pytest.mark.parametrize("every", [1, 10])
+def test_record_every(every):
+    s = _scenario("mode=kinematic", "duration=0.1", f"output.record_every={every}")
+    assert len(simulate(s).series["t"]) == 100 // every
