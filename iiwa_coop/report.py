@@ -1,0 +1,108 @@
+"""``report.md``: one page per run with the scenario, the metrics, the figures and the video.
+
+Links are relative to the run folder, so the folder can be moved or zipped whole. A file
+that does not exist (a figure that was not drawn, a video that could not be made) is not
+linked.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from iiwa_coop.config import Scenario
+from iiwa_coop.outputs import write_text
+
+FIGURE_TITLES = {
+    "arm1_path": "Arm 1's path and the desired path (Fig. 2a)",
+    "joint_angles": "Joint angles with their bounds (Fig. 2b)",
+    "joint_speeds": "Joint speeds with their bounds (Fig. 2c)",
+    "lambda": "The RNN's costate lambda (Fig. 2d)",
+    "observer_error": "Observer error |vhat_i - v_d| (Fig. 2e)",
+    "position_error": "Position error |d_i - d_0| (Fig. 2f)",
+    "equality_residual": "Equality residual |J_i x - vhat_i + k e_i| (Fig. 2g)",
+    "displacement": "r_i(t) - r_i(0) per axis (Fig. 2h-j)",
+    "payload_stretch": "Payload stretch (physics mode)",
+    "weld_force": "Grasp weld forces (physics mode)",
+}
+
+
+def _link(target: Path, folder: Path) -> str:
+    return Path(os.path.relpath(target, folder)).as_posix()
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}" if math.isfinite(value) and abs(value) >= 1e-3 else f"{value:.3e}"
+    return str(value)
+
+
+def parameter_lines(s: Scenario) -> list[str]:
+    """The scenario's key parameters, one markdown bullet each."""
+    topo = s.topology
+    graph = f"{len(topo.edges)} edges" if topo.edges is not None else f"graph {topo.graph}"
+    switches = "; ".join(
+        f"at {sw.at:g} s to leaders {sw.leaders}"
+        + (f", {len(sw.edges)} edges" if sw.edges is not None else f", graph {sw.graph}")
+        for sw in topo.switches
+    )
+    traj = s.trajectory.model_dump()
+    c, o = s.controller, s.observer
+    return [
+        f"- mode: {s.mode}; method: {c.method}; seed: {s.seed}",
+        f"- duration: {s.duration:g} s; timestep: {s.timestep:g} s; control period: "
+        f"{s.control_dt:g} s",
+        f"- arms: {s.arms.count}; joint bounds {s.arms.joint_limits} rad; joint speed bounds "
+        f"{s.arms.velocity_limits} rad/s",
+        f"- payload: {s.payload.mass:g} kg, {s.payload.grasp} grasps",
+        f"- topology: {graph}, leaders {topo.leaders}"
+        + (f"; switches {switches}" if switches else ""),
+        "- trajectory: " + ", ".join(f"{k} {v}" for k, v in traj.items()),
+        f"- observer (7): k1 = {o.k1:g}, k2 = {o.k2:g}, k3 = {o.k3:g}",
+        f"- controller: k = {c.k:g}, alpha = {c.alpha:g}, eps = {c.eps:g}"
+        + (f", RNN step {c.rnn_step:g} s" if c.rnn_step is not None else ""),
+    ]
+
+
+def metrics_table(metrics: dict[str, Any]) -> list[str]:
+    rows = ["| metric | value |", "| --- | --- |"]
+    rows += [f"| {key} | {_format(value)} |" for key, value in metrics.items()]
+    return rows
+
+
+def write_report(
+    folder: str | os.PathLike,
+    scenario: Scenario,
+    metrics: dict[str, Any],
+    figures: dict[str, Path],
+    graph_figures: list[Path],
+    video: Path | None,
+    warnings: list[str],
+) -> Path:
+    """Write ``folder/report.md`` and return its path."""
+    folder = Path(folder)
+    lines = [f"# {scenario.name}", "", *parameter_lines(scenario), ""]
+    status = metrics.get("status", "unknown")
+    lines += [f"Status: **{status}**" + (f": {metrics['message']}" if "message" in metrics else "")]
+    if warnings:
+        lines += ["", "## Warnings", "", *(f"- {w}" for w in dict.fromkeys(warnings))]
+    lines += ["", "## Metrics", "", *metrics_table(metrics)]
+    if video is not None and Path(video).is_file():
+        lines += ["", "## Video", "", f"[{Path(video).name}]({_link(Path(video), folder)})"]
+    graphs = [Path(p) for p in graph_figures if Path(p).is_file()]
+    if graphs:
+        lines += ["", "## Communication topologies", ""]
+        lines += [f"![{p.stem}]({_link(p, folder)})" for p in graphs]
+    drawn = {name: Path(p) for name, p in figures.items() if Path(p).is_file()}
+    if drawn:
+        lines += ["", "## Figures"]
+        for name, path in drawn.items():
+            title = FIGURE_TITLES.get(name, name)
+            lines += ["", f"### {title}", "", f"![{name}]({_link(path, folder)})"]
+    path = folder / "report.md"
+    write_text(path, "\n".join(lines) + "\n")
+    return path
