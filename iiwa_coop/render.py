@@ -58,11 +58,13 @@ class Replay:
     """Per-frame arrays of a rollout, world frame: what each video frame shows."""
 
     rows: np.ndarray  # (F,) recorded row shown in each frame
+    t_s: np.ndarray  # (F,) its time, s
     q: np.ndarray  # (F, N, 7) joint angles, rad
     payload_pos: np.ndarray  # (F, 3) payload body position, m
     payload_quat: np.ndarray  # (F, 4) payload orientation (w, x, y, z)
     desired_pos: np.ndarray  # (F, 3) payload(0) + r_d(t), m
     leaders: np.ndarray  # (F, N) bool, leaders of the topology in force
+    topology: np.ndarray  # (F,) index of the topology in force
     desired_path: np.ndarray  # (P, 3) the whole desired path, decimated, m
 
 
@@ -97,14 +99,15 @@ def payload_world_pose(rollout: Rollout, scene: Scene) -> tuple[np.ndarray, np.n
     return pos, np.broadcast_to(home[3:], (len(pos), 4))
 
 
-def leaders_per_row(rollout: Rollout) -> np.ndarray:
-    """(T, N) bool: the recorded leaders, or the schedule's when none were recorded."""
+def topology_per_row(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) index of the topology in force and (T, N) its leaders: as recorded, or from the
+    schedule when the controller recorded none (hold)."""
     series = rollout.series
-    if "leaders" in series:
-        return series["leaders"].astype(bool)
+    if "leaders" in series and "topology_index" in series:
+        return series["topology_index"].astype(int), series["leaders"].astype(bool)
     schedule = build_schedule(rollout.scenario)
-    index = [schedule.index_at(float(t)) for t in series["t"]]
-    return np.array([schedule.topologies[k].leaders for k in index], bool)
+    index = np.array([schedule.index_at(float(t)) for t in series["t"]], int)
+    return index, np.array([schedule.topologies[k].leaders for k in index], bool)
 
 
 def build_replay(rollout: Rollout, scene: Scene, fps: float) -> Replay:
@@ -115,13 +118,16 @@ def build_replay(rollout: Rollout, scene: Scene, fps: float) -> Replay:
     desired = pos[0] + series["r_d"]
     stride = max(1, -(-len(desired) // MAX_PATH_SEGMENTS))
     path = np.concatenate([desired[::stride], desired[-1:]])
+    topology, leaders = topology_per_row(rollout)
     return Replay(
         rows=rows,
+        t_s=series["t"][rows],
         q=series["q"][rows],
         payload_pos=pos[rows],
         payload_quat=quat[rows],
         desired_pos=desired[rows],
-        leaders=leaders_per_row(rollout)[rows],
+        leaders=leaders[rows],
+        topology=topology[rows],
         desired_path=path,
     )
 
@@ -201,6 +207,15 @@ def decorate(scn: mujoco.MjvScene, replay: Replay, k: int, owners: np.ndarray) -
     _sphere(scn, replay.desired_pos[k], DESIRED_POINT_RADIUS_M, DESIRED_RGBA)
 
 
+def frame_label(replay: Replay, k: int) -> tuple[str, str]:
+    """The corner text of frame k: time, topology in force and its leaders (1-based)."""
+    leaders = ", ".join(str(i + 1) for i in np.flatnonzero(replay.leaders[k]))
+    return (
+        "time\ntopology\nleaders (magenta)",
+        f"{replay.t_s[k]:.2f} s\n{replay.topology[k] + 1}\n{leaders}",
+    )
+
+
 def _render_model(scene: Scene, width: int, height: int) -> mujoco.MjModel:
     """A copy of the scene's model set up for cheap offscreen frames of this size."""
     model = copy.copy(scene.model)
@@ -242,7 +257,7 @@ class OffscreenRenderer:
             warnings.simplefilter("ignore")
             self._context = gl_context_class()(width, height)
             self._context.make_current()
-            self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+            self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         self.scene = mujoco.MjvScene(model, maxgeom=MAX_SCENE_GEOMS)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
@@ -265,10 +280,19 @@ class OffscreenRenderer:
             self.scene,
         )
 
-    def render(self) -> np.ndarray:
-        """The scene as a new (height, width, 3) uint8 image, top row first."""
+    def render(self, label: tuple[str, str] | None = None) -> np.ndarray:
+        """The scene as a new (height, width, 3) uint8 image, top row first; ``label``
+        (left and right column) is written in the top-left corner."""
         self._context.make_current()
         mujoco.mjr_render(self._rect, self.scene, self._mjr)
+        if label is not None:
+            mujoco.mjr_overlay(
+                mujoco.mjtFont.mjFONT_NORMAL,
+                mujoco.mjtGridPos.mjGRID_TOPLEFT,
+                self._rect,
+                *label,
+                self._mjr,
+            )
         mujoco.mjr_readPixels(self._pixels, None, self._rect, self._mjr)
         return np.flipud(self._pixels).copy()
 
@@ -315,7 +339,7 @@ def frames(
             )
             renderer.update_scene(data, camera_id)
             decorate(renderer.scene, replay, k, owners)
-            yield renderer.render()
+            yield renderer.render(frame_label(replay, k))
 
 
 def _ffmpeg() -> tuple[bool, str]:

@@ -18,19 +18,21 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.render import (
     build_replay,
     decorate,
+    frame_label,
     frame_rows,
     geom_owners,
-    leaders_per_row,
     render_video,
     set_replay_state,
+    topology_per_row,
     video_duration_s,
 )
 from iiwa_coop.scene import build_scene
 from iiwa_coop.sim import Rollout, scene_config, simulate
-from iiwa_coop.viewer import view_scenario
+from iiwa_coop.viewer import LiveLoop, view_scenario
 from tests.conftest import SCENARIOS
 
 CHANGED_LEVELS = 40  # a pixel "changed" between frames if a channel moved this much
+LABEL_ROWS = 80  # the corner label (time, topology, leaders) lies above this pixel row
 SMALL_ARMS = ["arms.count=3", "topology.edges=[[1,2],[2,3]]", "topology.leaders=[1]"]
 
 
@@ -77,7 +79,7 @@ def test_video_has_the_configured_frames_and_size(physics_run, physics_video):
 def test_frames_change_while_the_arms_move_and_not_when_frozen(physics_run, physics_video):
     rollout, scene, out = physics_run
     _, frames = physics_video
-    assert changed_pixels(frames).min() >= 5
+    assert changed_pixels(frames[:, LABEL_ROWS:]).min() >= 5
     s = rollout.scenario
     small = s.model_copy(
         update={"output": s.output.model_copy(update={"width": 320, "height": 240})}
@@ -88,7 +90,8 @@ def test_frames_change_while_the_arms_move_and_not_when_frozen(physics_run, phys
     path, _ = render_video(Rollout(small, frozen), scene, out / "frozen.mp4")
     still = read_frames(path)
     assert still.shape[1:] == (240, 320, 3)
-    assert changed_pixels(still).max() == 0
+    assert changed_pixels(still[:, LABEL_ROWS:]).max() == 0
+    assert (changed_pixels(still[:, :LABEL_ROWS]) > 0).mean() > 0.9  # the clock runs
 
 
 def test_replayed_state_is_the_recorded_state(physics_run):
@@ -138,15 +141,17 @@ def test_leaders_follow_the_schedule_and_their_tint_switches():
         "r_d": np.zeros((4, 3)),
     }
     rollout = Rollout(s, series)
-    leaders = leaders_per_row(rollout)
+    topology, leaders = topology_per_row(rollout)
     assert [list(np.flatnonzero(row) + 1) for row in leaders] == [[1, 3], [1, 3], [2, 6], [2, 6]]
+    assert topology.tolist() == [0, 0, 1, 1]
 
     replay = build_replay(rollout, scene, fps=1.0)  # frames at 0..5 s: rows 0, 1, 1, 1, 1, 2
     owners = geom_owners(scene)
     scn = mujoco.MjvScene(scene.model, maxgeom=2000)
-    tinted_arms = []
+    tinted_arms, labels = [], []
     for row in (0, 2):
         k = int(np.flatnonzero(replay.rows == row)[0])
+        labels.append(frame_label(replay, k)[1])
         mujoco.mjv_updateScene(
             scene.model,
             data,
@@ -165,6 +170,7 @@ def test_leaders_follow_the_schedule_and_their_tint_switches():
                     tinted.add(int(owners[g.objid]) + 1)
         tinted_arms.append(sorted(tinted))
     assert tinted_arms == [[1, 3], [2, 6]]
+    assert labels == ["0.00 s\n1\n1, 3", "5.00 s\n2\n2, 6"]
 
 
 def test_unknown_camera_gives_a_line_not_an_error(physics_run):
@@ -248,3 +254,20 @@ def test_viewer_without_a_display_prints_one_line_and_returns_1(
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert err.startswith("error: cannot open the viewer: ") and expected in err
+
+
+@pytest.mark.parametrize("mode", ["physics", "kinematic"])
+def test_viewer_loop_reproduces_the_simulation(mode):
+    """The live loop is the simulation's loop: after k control periods its joints are the
+    ones `simulate` recorded at the start of period k."""
+    s, _ = load_scenario(
+        SCENARIOS / "circle10.yaml", ["duration=0.05", f"mode={mode}", *SMALL_ARMS]
+    )
+    recorded = simulate(s).series["q"]
+    scene = build_scene(scene_config(s))
+    loop = LiveLoop(s, scene)
+    for step in range(len(recorded) - 1):
+        loop.step(step)
+    q_live = loop.data.qpos[scene.qpos_adr]
+    np.testing.assert_allclose(q_live, recorded[-1], rtol=0, atol=1e-12)
+    assert np.abs(recorded[-1] - recorded[0]).max() > 1e-4  # the arms did move
