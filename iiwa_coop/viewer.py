@@ -17,7 +17,8 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.config import Scenario, initial_joints_rad
-from iiwa_coop.controller import Controller, Sensing
+from iiwa_coop.controller import Sensing
+from iiwa_coop.faults import FaultPlan
 from iiwa_coop.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
 from iiwa_coop.scene import Scene, build_scene
 from iiwa_coop.sim import build_controller, build_schedule, build_trajectory, scene_config
@@ -61,12 +62,17 @@ def _draw_desired_path(
     add_polyline(scn, path, DESIRED_RGBA, DESIRED_WIDTH_PX)
 
 
-class _LiveLoop:
-    """One control period at a time, as in ``sim.simulate``; the payload follows the mean
-    flange displacement in kinematic mode."""
+class LiveLoop:
+    """One control period at a time, as in ``sim.simulate`` (faults included: sensor noise
+    on what the controller sees, stuck joints on what the actuators get); the payload
+    follows the mean flange displacement in kinematic mode."""
 
-    def __init__(self, s: Scenario, scene: Scene, controller: Controller) -> None:
-        self.s, self.scene, self.controller = s, scene, controller
+    def __init__(self, s: Scenario, scene: Scene) -> None:
+        self.s, self.scene = s, scene
+        self.trajectory = build_trajectory(s)
+        schedule = build_schedule(s)
+        self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
+        self.controller = build_controller(s, schedule, self.trajectory, self.faults)
         self.data = scene.make_data()
         self.jac = np.zeros((scene.n_arms, 3, 7))
         self.q = initial_joints_rad(s)
@@ -74,13 +80,21 @@ class _LiveLoop:
         self.ee0 = scene.flange_positions(self.data).copy()
         adr = scene.payload_qpos_adr
         self.payload0 = self.data.qpos[adr : adr + 3].copy()
-        controller.reset(_sense(scene, self.data, self.jac))
+        self.controller.reset(_sense(scene, self.data, self.jac))
 
-    def step(self, t_s: float) -> None:
-        s, scene, data = self.s, self.scene, self.data
+    def step(self, step: int) -> None:
+        """Advance control period ``step`` (from 0)."""
+        s, scene, data, faults = self.s, self.scene, self.data, self.faults
         if s.mode == "physics":
             mujoco.mj_step1(scene.model, data)
-        cmd = self.controller.command(t_s, _sense(scene, data, self.jac), s.control_dt)
+        seen = _sense(scene, data, self.jac)
+        noise = None if faults is None else faults.sensor_noise(step)
+        if noise is not None:
+            seen = Sensing(seen.q, seen.ee_pos + noise, seen.jac)
+        cmd = self.controller.command(step * s.control_dt, seen, s.control_dt)
+        stuck = None if faults is None else faults.stuck_joints(step)
+        if stuck is not None:
+            cmd = np.where(stuck, 0.0, cmd)
         if s.mode == "physics":
             data.ctrl[scene.actuator_ids] = cmd
             mujoco.mj_step2(scene.model, data)
@@ -110,17 +124,16 @@ def view_scenario(scenario: Scenario) -> int:
 
     s = scenario
     scene = build_scene(scene_config(s))
-    trajectory = build_trajectory(s)
-    loop = _LiveLoop(s, scene, build_controller(s, build_schedule(s), trajectory))
+    loop = LiveLoop(s, scene)
     n_control = round(s.duration / s.control_dt)
     per_sync = max(1, round(SYNC_PERIOD_S / s.control_dt))
     with mujoco.viewer.launch_passive(scene.model, loop.data) as handle:
-        _draw_desired_path(handle.user_scn, loop.payload0, trajectory, s.duration)
+        _draw_desired_path(handle.user_scn, loop.payload0, loop.trajectory, s.duration)
         wall0 = time.perf_counter()
         for step in range(n_control):
             if not handle.is_running():
                 return 0
-            loop.step(step * s.control_dt)
+            loop.step(step)
             if not loop.healthy():
                 t_s = step * s.control_dt
                 print(f"error: the state turned non-finite at t = {t_s:.3f} s", file=sys.stderr)
