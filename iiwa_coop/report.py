@@ -15,7 +15,7 @@ from typing import Any
 from iiwa_coop.config import Scenario
 from iiwa_coop.outputs import write_text
 
-FIGURE_TITLES = {
+FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figures
     "arm1_path": "Arm 1's path and the desired path (Fig. 2a)",
     "joint_angles": "Joint angles with their bounds (Fig. 2b)",
     "joint_speeds": "Joint speeds with their bounds (Fig. 2c)",
@@ -97,7 +97,12 @@ def write_report(
     if graphs:
         lines += ["", "## Communication topologies", ""]
         lines += [f"![{p.stem}]({_link(p, folder)})" for p in graphs]
-    drawn = {name: Path(p) for name, p in figures.items() if Path(p).is_file()}
+    order = {name: k for k, name in enumerate(FIGURE_TITLES)}
+    drawn = {
+        name: Path(p)
+        for name, p in sorted(figures.items(), key=lambda item: order.get(item[0], len(order)))
+        if Path(p).is_file()
+    }
     if drawn:
         lines += ["", "## Figures"]
         for name, path in drawn.items():

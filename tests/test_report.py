@@ -16,8 +16,9 @@ def test_report_links_only_existing_files(tmp_path):
     scenario, _ = load_scenario(SCENARIOS / "rhodonea6.yaml", [f"output.dir={tmp_path}"])
     folder = tmp_path / "run"
     (folder / "figures").mkdir(parents=True)
-    present = {"joint_angles": folder / "figures" / "joint_angles.png"}
-    present["joint_angles"].write_bytes(b"png")
+    present = {name: folder / "figures" / f"{name}.png" for name in ("weld_force", "joint_angles")}
+    for path in present.values():
+        path.write_bytes(b"png")
     figures = {**present, "lambda": folder / "figures" / "lambda.png"}  # lambda: not drawn
     graph = folder / "figures" / "topology_1.png"
     graph.write_bytes(b"png")
@@ -30,7 +31,11 @@ def test_report_links_only_existing_files(tmp_path):
     text = path.read_text()
     assert path == folder / "report.md"
     links = LINK.findall(text)
-    assert sorted(links) == ["figures/joint_angles.png", "figures/topology_1.png"]
+    assert links == [  # the video is missing; figures in the paper's order
+        "figures/topology_1.png",
+        "figures/joint_angles.png",
+        "figures/weld_force.png",
+    ]
     assert all((folder / link).is_file() for link in links)
     assert text.startswith("# rhodonea6\n")
     assert "| tracking_error_max_m | 1.250e-04 |" in text
