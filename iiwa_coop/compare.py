@@ -1,0 +1,269 @@
+"""Run several controllers on one scenario and compare them (the paper's Sec. V-B, Fig. 3).
+
+Every method runs on the same scenario, seed, scene and initial state; only
+``controller.method`` changes. The comparison folder holds:
+
+- ``compare.csv``: one row per method, one column per ``summary.json`` key;
+- ``compare.md``: the same numbers as a markdown table (metrics down, methods across);
+- ``summary.json``: ``{method: summary}``; ``scenario.yaml``: the scenario as it ran;
+- ``fig3_position_error.png``: the paper's Fig. 3, the normalised position error in x,
+  y and z for every method on one time axis (see :func:`normalised_axis_error`);
+- ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, get_args
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from iiwa_coop import outputs
+from iiwa_coop.config import Method, Scenario, load_scenario, parse_scenario, scenario_to_yaml
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.metrics import displacement, summarize, tracking_error
+from iiwa_coop.scene import build_scene
+from iiwa_coop.sim import Rollout, scene_config, simulate
+
+METHODS: tuple[str, ...] = get_args(Method)
+DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
+DEFAULT_OUT_DIR = Path("compare")
+AXES = ("x", "y", "z")
+DPI = 110
+FLAT_AXIS_REL = 1e-6  # an axis whose r_d range is below this fraction of the largest is flat
+
+
+@dataclass
+class CompareResult:
+    """What :func:`compare_methods` ran and wrote. ``stopped`` is True if a run was
+    interrupted (the methods after it were not run)."""
+
+    scenario: Scenario
+    folder: Path
+    rollouts: dict[str, Rollout]
+    metrics: dict[str, dict[str, Any]]
+    table: str
+    files: dict[str, Path]
+    stopped: bool
+
+
+def parse_methods(text: str) -> list[str]:
+    """``"rnn,no_feedback"`` -> ``["rnn", "no_feedback"]``; each name once, in order."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    if not names:
+        raise ConfigError("--methods", text, f"expected one or more of {', '.join(METHODS)}")
+    for name in names:
+        if name not in METHODS:
+            raise ConfigError("--methods", name, f"expected one of {', '.join(METHODS)}")
+    return list(dict.fromkeys(names))
+
+
+def with_method(scenario: Scenario, method: str) -> Scenario:
+    """The same scenario with ``controller.method`` replaced (re-validated)."""
+    raw = scenario.model_dump(mode="json")
+    raw["controller"]["method"] = method
+    return parse_scenario(raw)[0]
+
+
+def compare_methods(
+    scenario: Scenario,
+    methods: list[str],
+    out_dir: str | Path,
+    progress: Callable[[str, float, float], None] | None = None,
+) -> CompareResult:
+    """Run ``methods`` on ``scenario`` one after the other and write the comparison into
+    ``out_dir`` (created if missing). ``progress(method, t_s, wall_s)`` is called during
+    each run. A diverged run is kept and compared; an interrupted one stops the series."""
+    for name in methods:
+        if name not in METHODS:
+            raise ConfigError("--methods", name, f"expected one of {', '.join(METHODS)}")
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
+    scene = build_scene(scene_config(scenario))
+    rollouts: dict[str, Rollout] = {}
+    stopped = False
+    for name in methods:
+        report = None if progress is None else _bind(progress, name)
+        rollout = simulate(with_method(scenario, name), scene=scene, progress=report)
+        rollouts[name] = rollout
+        if rollout.status == "interrupted":
+            stopped = True
+            break
+    metrics = {name: summarize(r) for name, r in rollouts.items()}
+    table = markdown_table(metrics)
+    files = _write_outputs(folder, rollouts, metrics, table)
+    return CompareResult(scenario, folder, rollouts, metrics, table, files, stopped)
+
+
+def _bind(progress: Callable[[str, float, float], None], name: str):
+    return lambda t_s, wall_s: progress(name, t_s, wall_s)
+
+
+def _write_outputs(folder, rollouts, metrics, table) -> dict[str, Path]:
+    files = {
+        "csv": folder / "compare.csv",
+        "table": folder / "compare.md",
+        "summary": folder / "summary.json",
+        "fig3": folder / "fig3_position_error.png",
+        "tracking": folder / "tracking_error.png",
+    }
+    outputs.write_text(files["csv"], csv_text(metrics))
+    outputs.write_text(files["table"], table + "\n")
+    outputs.write_json(files["summary"], metrics)
+    _save(fig3_position_error(rollouts), files["fig3"])
+    _save(tracking_error_figure(rollouts), files["tracking"])
+    return files
+
+
+def metric_keys(metrics: dict[str, dict[str, Any]]) -> list[str]:
+    """Every key of every summary, in first-seen order."""
+    return list(dict.fromkeys(key for summary in metrics.values() for key in summary))
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool | int | np.integer):
+        return str(value)
+    if isinstance(value, float | np.floating):
+        return f"{value:.4g}" if value == 0.0 or 1e-3 <= abs(value) < 1e4 else f"{value:.3e}"
+    return str(value).replace("|", "/").replace("\n", " ")
+
+
+def markdown_table(metrics: dict[str, dict[str, Any]]) -> str:
+    """Metrics down, methods across; a blank cell where a method has no such metric."""
+    methods = list(metrics)
+    lines = [
+        "| metric | " + " | ".join(methods) + " |",
+        "| --- | " + " | ".join("---:" for _ in methods) + " |",
+    ]
+    for key in metric_keys(metrics):
+        cells = [_cell(metrics[m].get(key)) for m in methods]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def csv_text(metrics: dict[str, dict[str, Any]]) -> str:
+    """One row per method; floats at full precision (repr)."""
+    keys = metric_keys(metrics)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(keys)
+    for summary in metrics.values():
+        writer.writerow(["" if summary.get(k) is None else summary[k] for k in keys])
+    return buffer.getvalue()
+
+
+def axis_scales_m(r_d: np.ndarray) -> np.ndarray:
+    """(3,) the range ``max_t r_d,a - min_t r_d,a`` of each axis; an axis along which
+    the path does not move (the circle's z) takes the largest range instead."""
+    ranges = np.ptp(r_d, axis=0)
+    largest = ranges.max()
+    if largest <= 0.0:
+        return np.ones(3)
+    return np.where(ranges > FLAT_AXIS_REL * largest, ranges, largest)
+
+
+def normalised_axis_error(series: dict[str, np.ndarray]) -> np.ndarray:
+    """(T, 3) Fig. 3's normalised position error: per axis a,
+    ``max_i |d_i,a(t) - d_0,a(t)| / range_a``, the worst arm's error along a divided by
+    the range of the desired path along a (:func:`axis_scales_m`).
+
+    The paper says only that the error of all robots is normalised per axis; dividing by
+    the path's extent makes the three axes comparable and the figure unit-free.
+    """
+    err = np.abs(displacement(series) - series["r_d"][:, None, :]).max(axis=1)
+    return err / axis_scales_m(series["r_d"])
+
+
+def fig3_position_error(rollouts: dict[str, Rollout]) -> Figure:
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for name, rollout in rollouts.items():
+        if not rollout.series:
+            continue
+        err = normalised_axis_error(rollout.series)
+        for a, ax in enumerate(axes):
+            ax.plot(rollout.series["t"], err[:, a], label=name, linewidth=1.0)
+    for a, ax in enumerate(axes):
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{AXES[a]}: max_i |d_i - d_0| / range")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper")
+    axes[0].set_title("Normalised position error per axis (Fig. 3)")
+    axes[-1].set_xlabel("t (s)")
+    return fig
+
+
+def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
+    fig = Figure(figsize=(9, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for name, rollout in rollouts.items():
+        if rollout.series:
+            ax.plot(rollout.series["t"], tracking_error(rollout.series).max(axis=1), label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("max_i |d_i(t) - d_0(t)| (m)")
+    ax.set_title("Tracking error")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.legend(loc="outside right upper")
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> None:
+    fig.savefig(path, dpi=DPI)
+
+
+def main_compare(args: argparse.Namespace) -> int:
+    """``iiwa-coop compare SCENARIO [--methods a,b] [--set K=V] [--out DIR] [--quiet]``.
+
+    ``args`` holds ``scenario``, ``methods`` (comma-separated), ``overrides`` (list),
+    ``out`` (base folder or None: ``compare/``) and ``quiet``. Writes
+    ``<out>/<name>-<timestamp>/``, prints the table; returns the exit code (0 done,
+    1 a run diverged, 130/143 interrupted). Bad input raises ConfigError before any run.
+    """
+    methods = parse_methods(args.methods)
+    scenario, warnings = load_scenario(args.scenario, list(args.overrides))
+    for line in dict.fromkeys(warnings):
+        print(f"warning: {line}", file=sys.stderr)
+    folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name)
+    started = time.perf_counter()
+    result = compare_methods(scenario, methods, folder, progress=_progress_line(args.quiet))
+    if not args.quiet and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    print(result.table)
+    print(f"compare folder: {folder} ({time.perf_counter() - started:.1f} s)")
+    return _exit_code(result)
+
+
+def _progress_line(quiet: bool) -> Callable[[str, float, float], None] | None:
+    if quiet or not sys.stderr.isatty():
+        return None
+
+    def report(method: str, t_s: float, wall_s: float) -> None:
+        sys.stderr.write(f"\r{method:<12} {t_s:7.2f} s sim  {wall_s:6.1f} s wall")
+        sys.stderr.flush()
+
+    return report
+
+
+def _exit_code(result: CompareResult) -> int:
+    from iiwa_coop.cli import EXIT_DIVERGED, EXIT_SIGINT, EXIT_SIGTERM
+
+    for name, rollout in result.rollouts.items():
+        if rollout.status == "interrupted":
+            print(f"stopped during {name}: {rollout.message}; saved", file=sys.stderr)
+            return EXIT_SIGTERM if "Terminated" in rollout.message else EXIT_SIGINT
+    diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
+    for name in diverged:
+        print(f"error: {name} diverged: {result.rollouts[name].message}", file=sys.stderr)
+    return EXIT_DIVERGED if diverged else 0

@@ -1,0 +1,33 @@
+"""The benchmark suite runs (``--quick``) and prints its table; numbers are not judged."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.conftest import ROOT
+
+
+def test_benchmarks_quick(tmp_path):
+    out = tmp_path / "results.json"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    for heading in ("1. closed loop", "2. scaling", "3. per-arm solve", "4. kinematic mode"):
+        assert heading in done.stdout
+    results = json.loads(out.read_text())
+    assert results["quick"] is True
+    for key in ("cpu_model", "cpu_count", "python", "mujoco", "numpy"):
+        assert results["machine"][key]
+    assert [r["arms"] for r in results["scaling"]] == [2, 5]
+    assert results["solve"]["qps"] == 50
+    assert {r["solver"].split(",")[0] for r in results["solve"]["rows"]} >= {
+        "RNN (16)",
+        "daqp (solve_exact)",
+    }

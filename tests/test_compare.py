@@ -1,0 +1,120 @@
+"""``compare``: one scenario, several methods, one table and two figures."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+
+import numpy as np
+import pytest
+
+from iiwa_coop.compare import (
+    axis_scales_m,
+    compare_methods,
+    main_compare,
+    markdown_table,
+    normalised_axis_error,
+    parse_methods,
+    with_method,
+)
+from iiwa_coop.config import parse_scenario
+from iiwa_coop.errors import ConfigError
+from tests.conftest import load_raw
+
+METHODS = ["rnn", "no_feedback", "hold"]
+
+
+def _short(duration_s: float = 1.0, mode: str = "kinematic"):
+    raw = load_raw("circle10")
+    raw["duration"], raw["mode"] = duration_s, mode
+    return parse_scenario(raw)[0]
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    return compare_methods(_short(), METHODS, tmp_path_factory.mktemp("cmp") / "out")
+
+
+def test_compare_writes_table_and_figures(result):
+    for key in ("csv", "table", "summary", "fig3", "tracking"):
+        path = result.files[key]
+        assert path.is_file() and path.stat().st_size > 0, key
+    assert (result.folder / "scenario.yaml").is_file()
+    for key in ("fig3", "tracking"):
+        assert result.files[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert result.files["table"].read_text().strip() == result.table
+    assert not result.stopped
+
+
+def test_table_has_every_metric_per_method(result):
+    lines = result.table.splitlines()
+    assert lines[0] == "| metric | rnn | no_feedback | hold |"
+    keys = {line.split("|")[1].strip() for line in lines[2:]}
+    for summary in result.metrics.values():
+        assert set(summary) <= keys
+    assert "wall_time_s" in keys and "tracking_error_max_m" in keys
+    rows = list(csv.DictReader(result.files["csv"].open()))
+    assert [r["method"] for r in rows] == METHODS
+    for row, method in zip(rows, METHODS, strict=True):
+        assert float(row["tracking_error_max_m"]) == result.metrics[method]["tracking_error_max_m"]
+
+
+def test_methods_share_seed_and_start(result):
+    q0 = [r.series["q"][0] for r in result.rollouts.values()]
+    for q in q0[1:]:
+        np.testing.assert_array_equal(q, q0[0])
+    ranked = [result.metrics[m]["tracking_error_max_m"] for m in METHODS]
+    assert ranked[0] < ranked[1] < ranked[2]  # feedback < no feedback < standing still
+
+
+def test_normalised_axis_error_closed_form():
+    t = np.linspace(0.0, 1.0, 11)
+    r_d = np.stack([0.2 * t, 0.05 * t, np.zeros_like(t)], axis=1)  # z flat
+    ee = np.zeros((11, 2, 3)) + r_d[:, None, :]
+    ee[:, 1] += np.array([0.01, -0.002, 0.004]) * t[:, None]  # arm 2 drifts
+    err = normalised_axis_error({"ee_pos": ee, "r_d": r_d})
+    np.testing.assert_allclose(axis_scales_m(r_d), [0.2, 0.05, 0.2])
+    np.testing.assert_allclose(err, np.array([0.01 / 0.2, 0.002 / 0.05, 0.004 / 0.2]) * t[:, None])
+
+
+def test_markdown_table_blank_for_missing():
+    table = markdown_table({"a": {"x": 1.5, "y": None}, "b": {"x": 2e-7, "z": "ok"}})
+    assert table.splitlines()[2:] == ["| x | 1.5 | 2.000e-07 |", "| y |  |  |", "| z |  | ok |"]
+
+
+def test_unknown_method_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"--methods: got 'rrn'; expected one of hold, rnn"):
+        parse_methods("rnn,rrn")
+    with pytest.raises(ConfigError, match="--methods"):
+        parse_methods(" , ")
+    assert parse_methods("qp, rnn,qp") == ["qp", "rnn"]
+
+
+def test_with_method_changes_only_the_method():
+    s = _short()
+    t = with_method(s, "pinv")
+    assert t.controller.method == "pinv"
+    assert t.model_dump() | {"controller": None} == s.model_dump() | {"controller": None}
+    assert t.controller.k == s.controller.k
+
+
+def test_main_compare(tmp_path, write_scenario, capsys):
+    raw = load_raw("circle10")
+    raw["duration"], raw["mode"] = 0.2, "kinematic"
+    path = write_scenario(raw)
+    args = argparse.Namespace(
+        scenario=str(path),
+        methods="rnn,qp",
+        overrides=["controller.k=5"],
+        out=tmp_path / "c",
+        quiet=True,
+    )
+    assert main_compare(args) == 0
+    out = capsys.readouterr().out
+    assert "| metric | rnn | qp |" in out and "compare folder:" in out
+    (folder,) = (tmp_path / "c").iterdir()
+    assert folder.name.startswith("circle10-")
+    assert "k: 5.0" in (folder / "scenario.yaml").read_text()
+    bad = argparse.Namespace(**{**vars(args), "methods": "rnn,bogus"})
+    with pytest.raises(ConfigError):
+        main_compare(bad)
