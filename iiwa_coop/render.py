@@ -42,7 +42,9 @@ NO_GL_HELP = (
     "or install OSMesa (apt-get install libosmesa6) and set MUJOCO_GL=osmesa"
 )
 GL_PROBLEM_ENV = "IIWA_COOP_GL_PROBLEM"
-GL_BACKENDS = ("egl", "osmesa", "glfw")
+GL_BACKENDS = {"egl": "egl", "osmesa": "osmesa"} | dict.fromkeys(
+    ("glfw", "glx", "enable", "enabled", "on", "true", "1", ""), "glfw"
+)  # MUJOCO_GL value -> mujoco.<module> with its GLContext
 MAX_SCENE_GEOMS = 10_000
 # Tessellation of capsules and cylinders (MuJoCo's default 28/16): on llvmpipe the frame
 # cost is mostly vertex work, and 16/8 takes it from about 40 to 28 ms at 640x480.
@@ -235,12 +237,14 @@ def _camera_id(model: mujoco.MjModel, name: str) -> int:
 
 
 def gl_context_class() -> type:
-    """The GLContext class of the backend MUJOCO_GL names now (egl, osmesa or glfw; unset
-    means glfw, as in MuJoCo). Read at render time, not at ``import mujoco``, so a script
-    that imported mujoco before iiwa_coop still renders headless with EGL."""
-    backend = os.environ.get("MUJOCO_GL", "").strip().lower() or "glfw"
-    if backend not in GL_BACKENDS:
-        raise RuntimeError(f"MUJOCO_GL={backend} is not one of {', '.join(GL_BACKENDS)}")
+    """The GLContext class of the backend MUJOCO_GL names now: egl, osmesa, or GLFW (for
+    glfw, glx, enable/on/true/1 or unset, as in MuJoCo on Linux). Read at render time, not
+    at ``import mujoco``, so a script that imported mujoco before iiwa_coop still renders
+    headless with EGL. Raises RuntimeError for any other value (disable, ...)."""
+    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    backend = GL_BACKENDS.get(requested)
+    if backend is None:
+        raise RuntimeError("this value disables GL or names no backend")
     return importlib.import_module(f"mujoco.{backend}").GLContext
 
 
