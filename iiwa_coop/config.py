@@ -22,13 +22,25 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.faults import FAULT_MODELS, Fault, check_faults
 
 MAX_ARMS = 200
 # KUKA LBR iiwa 7 R800 hardware joint ranges, rad (NOTES.md).
 HARDWARE_JOINT_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
 HARDWARE_JOINT_SPEEDS_RAD_S = np.deg2rad([98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0])
 N_JOINTS = 7
-_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 as PyYAML reads it, except that ``1e-5`` (no dot) is a number, as in YAML 1.2."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+    list("-+0123456789."),
+)
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -62,7 +74,7 @@ class Arms(_Section):
 
 
 class Payload(_Section):
-    mass: Positive = 2.0
+    mass: Annotated[float, Field(ge=MIN_PAYLOAD_MASS_KG, allow_inf_nan=False)] = 2.0
     grasp: Literal["point", "rigid"] = "point"
 
 
@@ -149,6 +161,7 @@ class Scenario(_Section):
     observer: Observer = Observer()
     controller: Controller = Controller()
     output: Output = Output()
+    faults: list[Fault] = []
 
     @property
     def settle_time_s(self) -> float:
@@ -173,15 +186,26 @@ def read_yaml(path: str | os.PathLike) -> dict[str, Any]:
     if not file.is_file():
         raise ConfigError("scenario", str(path), "expected an existing YAML file")
     try:
-        raw = yaml.safe_load(file.read_text())
+        raw = yaml.load(file.read_text(), Loader=_Loader)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise ConfigError(f"{path} ({where})", problem, "expected valid YAML") from None
+        raise _yaml_error(str(path), err) from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            "scenario", str(path), f"expected a UTF-8 text file ({err.reason})"
+        ) from None
     if not isinstance(raw, dict):
         raise ConfigError("scenario", raw, "expected a YAML mapping of keys to values")
     return raw
+
+
+def _yaml_error(path: str, err: yaml.YAMLError) -> ConfigError:
+    mark, context = getattr(err, "problem_mark", None), getattr(err, "context_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    valid = "expected valid YAML"
+    if context is not None and getattr(err, "context", None):
+        valid += f" ({err.context} that starts at line {context.line + 1})"
+    return ConfigError(f"{path} {where}", problem, valid)
 
 
 def apply_override(raw: dict[str, Any], item: str) -> None:
@@ -190,10 +214,9 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
     if not sep or not key:
         raise ConfigError("--set", item, "expected KEY=VALUE, e.g. controller.k=20")
     try:
-        value = yaml.safe_load(text)
+        value = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError:
         raise ConfigError(f"--set {key}", text, "expected a YAML value") from None
-    value = _number_or_text(value)
     parts = key.split(".")
     node = raw
     for depth, part in enumerate(parts[:-1]):
@@ -205,13 +228,6 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
     node[parts[-1]] = value
 
 
-def _number_or_text(value: Any) -> Any:
-    """YAML 1.1 reads ``1e-5`` (no dot) as text; on the command line it means a number."""
-    if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
-        return float(value)
-    return value
-
-
 def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
     try:
         scenario = Scenario.model_validate(raw)
@@ -220,12 +236,25 @@ def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
     return scenario, check_scenario(scenario)
 
 
+_TAGGED = {
+    "trajectory": {"circle": Circle, "rhodonea": Rhodonea, "line": Line},
+    "faults": FAULT_MODELS,
+}
+
+
+def _tags_after(parts: list[str]) -> dict[str, type[BaseModel]]:
+    """The discriminated union's models, if ``parts`` ends at a union-typed value."""
+    if not parts:
+        return {}
+    return _TAGGED.get(re.sub(r"\[\d+\]$", "", parts[-1]), {})
+
+
 def _key_of(loc: tuple) -> str:
     parts: list[str] = []
     for item in loc:
         if isinstance(item, int):
             parts[-1] += f"[{item}]"
-        elif item in ("circle", "rhodonea", "line") and parts and parts[-1] == "trajectory":
+        elif item in _tags_after(parts):
             continue  # the discriminated union's tag is not a key of the file
         else:
             parts.append(str(item))
@@ -233,21 +262,27 @@ def _key_of(loc: tuple) -> str:
 
 
 def _section_fields(loc: tuple) -> list[str]:
-    """The valid keys of the section that holds ``loc``'s last key."""
+    """The valid keys (as written in the file) of the section that holds ``loc``'s last key."""
     model: Any = Scenario
+    names: list[str] = []
     for item in loc[:-1]:
         if isinstance(item, int):
+            names[-1] += f"[{item}]"
             continue
-        if model is Scenario and item == "trajectory":
+        tagged = _tags_after(names)
+        if item in tagged:
+            model = tagged[item]
             continue
-        if item in ("circle", "rhodonea", "line"):
-            model = {"circle": Circle, "rhodonea": Rhodonea, "line": Line}[item]
+        names.append(str(item))
+        if _tags_after(names):
             continue
         field = model.model_fields.get(str(item))
         if field is None:
             return []
         model = _model_in(field.annotation)
-    return list(model.model_fields) if model else []
+    if model is None:
+        return []
+    return [f.alias or name for name, f in model.model_fields.items()]
 
 
 def _model_in(annotation: Any) -> type[BaseModel] | None:
@@ -273,15 +308,11 @@ def _first_error(err: ValidationError, raw: dict[str, Any]) -> ConfigError:
         )
     if kind == "missing":
         return ConfigError(key, None, "this key is required")
-    if kind == "union_tag_invalid":
-        return ConfigError(key + ".type", first["input"].get("type"), _tag_choices(first))
-    if kind == "union_tag_not_found":
-        return ConfigError(key + ".type", None, "required: one of circle, rhodonea, line")
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        tags = ", ".join(_tags_after(key.split(".")))
+        value = first["input"].get("type") if isinstance(first["input"], dict) else None
+        return ConfigError(key + ".type", value, f"expected one of {tags}")
     return ConfigError(key, first["input"], _describe(first))
-
-
-def _tag_choices(error: dict[str, Any]) -> str:
-    return f"expected one of {error['ctx']['expected_tags']}"
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -294,6 +325,10 @@ def _describe(error: dict[str, Any]) -> str:
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         sign = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}.get(kind, "<=")
         return f"expected a number {sign} {next(iter(ctx.values()))}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return "expected a section (a mapping of keys to values)"
+    if kind == "list_type":
+        return "expected a list"
     return "expected " + error["msg"].removeprefix("Input should be ").removeprefix("Value ")
 
 
@@ -301,10 +336,11 @@ def check_scenario(s: Scenario) -> list[str]:
     """Checks across keys. Raises ConfigError on the first error; returns warnings."""
     warnings: list[str] = []
     _check_timing(s)
-    _check_bounds(s)
-    initial_joints_rad(s)
+    warnings += _check_bounds(s)
+    q0 = initial_joints_rad(s)
     warnings += _check_topology(s)
-    warnings += _check_trajectory(s)
+    warnings += check_faults(s)
+    _check_trajectory(s, q0)
     _check_output(s)
     return warnings
 
@@ -321,13 +357,23 @@ def _check_timing(s: Scenario) -> None:
         raise ConfigError("settle_time", s.settle_time, f"expected < duration ({s.duration})")
 
 
-def _check_bounds(s: Scenario) -> None:
-    for key, (lo, hi) in (
-        ("arms.joint_limits", s.arms.joint_limits),
-        ("arms.velocity_limits", s.arms.velocity_limits),
+def _check_bounds(s: Scenario) -> list[str]:
+    """min < max for both bounds; a warning where they go beyond the iiwa's hardware."""
+    warnings = []
+    for key, (lo, hi), hardware, what in (
+        ("arms.joint_limits", s.arms.joint_limits, HARDWARE_JOINT_LIMITS_RAD, "range"),
+        ("arms.velocity_limits", s.arms.velocity_limits, HARDWARE_JOINT_SPEEDS_RAD_S, "top speed"),
     ):
         if lo >= hi:
             raise ConfigError(key, [lo, hi], "expected [min, max] with min < max")
+        beyond = np.flatnonzero((lo < -hardware) | (hi > hardware))
+        if beyond.size:
+            limits = ", ".join(f"{hardware[j]:.3f}" for j in beyond)
+            warnings.append(
+                f"{key}: [{lo}, {hi}] goes beyond the iiwa's hardware {what} on joints "
+                f"{(beyond + 1).tolist()} (+-{limits})"
+            )
+    return warnings
 
 
 def initial_joints_rad(s: Scenario) -> np.ndarray:
@@ -424,12 +470,74 @@ def _gain_warnings(s: Scenario) -> list[str]:
     return warnings
 
 
-def _check_trajectory(s: Scenario) -> list[str]:
+def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
+    """The path's peak speed must be reachable by every arm at its initial joints in every
+    direction, inside the joint-speed bounds (12c); later in the run it is counted instead
+    (``infeasible_steps``), as it depends on where the arms go."""
+    from iiwa_coop.rnn import velocity_bounds
+    from iiwa_coop.sim import build_trajectory
+    from iiwa_coop.trajectory import max_speed_m_s
+
     if s.trajectory.type == "line" and not np.any(s.trajectory.direction):
         raise ConfigError(
             "trajectory.direction", s.trajectory.direction, "expected a nonzero vector"
         )
-    return []
+    if s.controller.method == "hold":
+        return
+    peak = max_speed_m_s(build_trajectory(s), s.duration)
+    lo, hi = velocity_bounds(q0, *s.arms.joint_limits, *s.arms.velocity_limits, s.controller.alpha)
+    jac = arm_jacobians(q0)
+    reach = [worst_direction_speed_m_s(jac[i], lo[i], hi[i]) for i in range(len(q0))]
+    arm = int(np.argmin(reach))
+    if peak > reach[arm]:
+        raise ConfigError(
+            "trajectory (peak speed, m/s)",
+            round(peak, 6),
+            f"expected <= {reach[arm]:.6g} m/s, the speed arm {arm + 1} can reach in its worst "
+            f"direction at its initial joints inside arms.velocity_limits "
+            f"{s.arms.velocity_limits} and the escape bounds (12c, controller.alpha = "
+            f"{s.controller.alpha:g}); slow the trajectory or widen arms.velocity_limits",
+        )
+
+
+def arm_jacobians(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 7) flange translational Jacobians of a lone iiwa at joints q (N, 7), in
+    its base frame (m/rad)."""
+    import mujoco
+
+    from iiwa_coop.scene import ARM_XML_PATH
+
+    model = mujoco.MjModel.from_xml_path(str(ARM_XML_PATH))
+    data = mujoco.MjData(model)
+    site = model.site("attachment_site").id
+    jac = np.zeros((len(q), 3, model.nv))
+    for i, q_i in enumerate(q):
+        data.qpos[:] = q_i
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacSite(model, data, jac[i], None, site)
+    return jac
+
+
+def worst_direction_speed_m_s(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest speed s such that every task velocity v with |v| <= s is J x for some
+    lo <= x <= hi: the distance from 0 to the boundary of the zonotope {J x}.
+
+    That distance is the least support h(n) = sum_k max(n.J_k lo_k, n.J_k hi_k) over the
+    zonotope's facet normals, which in 3-D are the unit cross products +-(J_a x J_b) of
+    pairs of columns. 0 when the zonotope is flat (J loses rank) or 0 is not inside it.
+    """
+    cols = np.asarray(jac, float).T
+    a, b = np.triu_indices(len(cols), k=1)
+    normals = np.cross(cols[a], cols[b])
+    length = np.linalg.norm(normals, axis=1)
+    keep = length > 1e-12 * max(float(length.max()), 1e-300)
+    if not keep.any():
+        return 0.0
+    proj = (normals[keep] / length[keep, None]) @ cols.T
+    up = np.maximum(proj * lo, proj * hi).sum(axis=1)
+    down = np.maximum(-proj * lo, -proj * hi).sum(axis=1)
+    return max(0.0, float(min(up.min(), down.min())))
 
 
 def _check_output(s: Scenario) -> None:
@@ -443,4 +551,4 @@ def _check_output(s: Scenario) -> None:
 
 def scenario_to_yaml(s: Scenario) -> str:
     """The resolved scenario, as it ran, in the file format."""
-    return yaml.safe_dump(s.model_dump(mode="json"), sort_keys=False)
+    return yaml.safe_dump(s.model_dump(mode="json", by_alias=True), sort_keys=False)

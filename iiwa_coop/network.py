@@ -4,6 +4,19 @@ Arm i receives, from every neighbour j of the topology in force, j's velocity es
 ``vhat_j`` and displacement ``d_j = r_j(t) - r_j(0)``. Only leaders (``b_i = 1``) hear the
 command node (``v_d``, ``d_0``). Messages are kept per directed pair (src -> dst), so the
 controller computes arm i's row only from arm i's own state and what was delivered to it.
+
+With communication faults (:class:`~iiwa_coop.faults.FaultPlan`) every directed pair of the
+schedule has a mailbox holding the last value received and the step it was sent at:
+
+- a pair is *up* when the topology in force sends it and no ``link_down`` cuts it; a pair
+  that is not up is not delivered and its mailbox is emptied (the receiver knows the link
+  is gone and drops the neighbour from its sums, a_ij = 0);
+- a message arrives on an up pair unless ``packet_loss`` drops it; under ``delay`` the one
+  arriving at step n carries the sender's value of step n - steps (nothing arrives before
+  step ``steps``);
+- an up pair whose mailbox holds a value is delivered, so after a loss the receiver keeps
+  using the last value it received;
+- ``leader_loss`` clears b_i from its time on.
 """
 
 from __future__ import annotations
@@ -12,35 +25,113 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from iiwa_coop.faults import FaultPlan
 from iiwa_coop.topology import Schedule
 
 
 @dataclass(frozen=True)
 class Delivery:
-    """The messages delivered in one control period."""
+    """The messages delivered in one control period.
+
+    ``irregular`` (N,) bool, only with communication faults: arm i heard at least one
+    message whose age changed since the last period (held after a loss, the start or end
+    of a delay), so a hold that extrapolates from the last two samples should restart.
+    """
 
     dst: np.ndarray  # (E,) receiving arm of each message
     vhat: np.ndarray  # (E, 3) the sender's velocity estimate, as received
     disp: np.ndarray  # (E, 3) the sender's displacement d_j, as received
     leaders: np.ndarray  # (N,) bool: who hears the command node now
     topology_index: int  # which entry of the schedule is in force
+    irregular: np.ndarray | None = None
 
 
 class Network:
     """Delivers neighbour messages through the switching topology of a :class:`Schedule`.
 
     ``centralized=True`` makes every arm a leader (B = I): the information upper bound.
+    ``faults`` with communication faults routes every exchange through the mailboxes;
+    without, the exchange is a plain gather.
     """
 
-    def __init__(self, schedule: Schedule, centralized: bool = False) -> None:
+    def __init__(
+        self, schedule: Schedule, centralized: bool = False, faults: FaultPlan | None = None
+    ) -> None:
         self.schedule = schedule
         self._links = [(t.msg_src, t.msg_dst) for t in schedule.topologies]
         self._leaders = [
             np.ones(t.n_arms, bool) if centralized else np.asarray(t.leaders, bool)
             for t in schedule.topologies
         ]
+        has_network_faults = faults is not None and faults.has_network
+        self._mail = _Mailboxes(schedule, faults) if has_network_faults else None
 
     def exchange(self, t_s: float, vhat: np.ndarray, disp: np.ndarray) -> Delivery:
         k = self.schedule.index_at(t_s)
+        if self._mail is not None:
+            return self._mail.exchange(t_s, k, vhat, disp, self._leaders[k])
         src, dst = self._links[k]
         return Delivery(dst, vhat[src], disp[src], self._leaders[k], k)
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        """Counts of the last exchange, with communication faults only: ``links_up``
+        (directed pairs up) and ``messages_lost`` (dropped by packet loss)."""
+        return {} if self._mail is None else self._mail.counts
+
+
+class _Mailboxes:
+    """One mailbox per directed pair of ``schedule.message_pairs``, and a ring buffer of
+    what every arm sent over the last ``max_delay_steps + 1`` periods."""
+
+    def __init__(self, schedule: Schedule, faults: FaultPlan) -> None:
+        self.faults = faults
+        pairs = schedule.message_pairs
+        self.src, self.dst = pairs[:, 0], pairs[:, 1]
+        self.in_topology = [schedule.active_mask(k) for k in range(len(schedule.topologies))]
+        n_pairs, n_arms = len(pairs), schedule.n_arms
+        self.depth = faults.max_delay_steps + 1
+        self.sent_vhat = np.zeros((self.depth, n_arms, 3))
+        self.sent_disp = np.zeros((self.depth, n_arms, 3))
+        self.box_vhat = np.zeros((n_pairs, 3))
+        self.box_disp = np.zeros((n_pairs, 3))
+        self.sent_step = np.full(n_pairs, -1, np.int64)  # -1: empty
+        self.age_prev = np.full(n_pairs, -1, np.int64)
+        self.n_arms = n_arms
+        self.counts: dict[str, np.ndarray] = {}
+
+    def exchange(
+        self, t_s: float, k: int, vhat: np.ndarray, disp: np.ndarray, leaders: np.ndarray
+    ) -> Delivery:
+        f = self.faults
+        step = f.step_of(t_s)
+        slot = step % self.depth
+        self.sent_vhat[slot], self.sent_disp[slot] = vhat, disp
+        up = self.in_topology[k] & f.links_up(step)
+        delay = f.delay_steps(step)
+        lost = f.lost(step)
+        arrive = up.copy() if delay <= step else np.zeros_like(up)
+        if lost is not None:
+            arrive &= ~lost
+        if arrive.any():
+            old = (step - delay) % self.depth
+            self.box_vhat[arrive] = self.sent_vhat[old, self.src[arrive]]
+            self.box_disp[arrive] = self.sent_disp[old, self.src[arrive]]
+            self.sent_step[arrive] = step - delay
+        self.sent_step[~up] = -1
+        deliver = self.sent_step >= 0
+        age = np.where(deliver, step - self.sent_step, -1)
+        changed = deliver & (age != self.age_prev)
+        self.age_prev = age
+        irregular = np.bincount(self.dst[changed], minlength=self.n_arms) > 0
+        self.counts = {
+            "links_up": np.array(up.sum()),
+            "messages_lost": np.array(0 if lost is None else (up & lost).sum()),
+        }
+        return Delivery(
+            self.dst[deliver],
+            self.box_vhat[deliver],
+            self.box_disp[deliver],
+            leaders & ~f.lost_leaders(step),
+            k,
+            irregular,
+        )

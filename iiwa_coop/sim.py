@@ -29,7 +29,8 @@ from iiwa_coop.controller import (
     RNNSolver,
     Sensing,
 )
-from iiwa_coop.errors import SimulationError
+from iiwa_coop.errors import ConfigError, IiwaCoopError, SimulationError
+from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
 from iiwa_coop.topology import Schedule, Topology
@@ -83,7 +84,10 @@ def build_trajectory(s: Scenario) -> Trajectory:
     return make_trajectory(kind, **{names.get(k, k): v for k, v in params.items()})
 
 
-def build_controller(s: Scenario, schedule: Schedule, trajectory: Trajectory) -> Controller:
+def build_controller(
+    s: Scenario, schedule: Schedule, trajectory: Trajectory, faults: FaultPlan | None = None
+) -> Controller:
+    """The controller of ``controller.method``; ``faults`` feeds its network."""
     method, n_arms = s.controller.method, s.arms.count
     if method == "hold":
         return HoldController(n_arms)
@@ -92,21 +96,20 @@ def build_controller(s: Scenario, schedule: Schedule, trajectory: Trajectory) ->
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
     solvers = {"qp": ExactQPSolver, "pinv": PinvSolver}
     solver = solvers[method](n_arms) if method in solvers else RNNSolver(n_arms, c.eps, c.rnn_step)
-    network = Network(schedule, centralized=method == "centralized")
+    network = Network(schedule, centralized=method == "centralized", faults=faults)
     feedback = method != "no_feedback"
     return CooperativeController(gains, bounds, network, trajectory, solver, feedback)
 
 
 class _Recorder:
-    """Preallocated arrays, one row per recorded control period."""
+    """Preallocated arrays, one row per recorded control period. A row counts only once
+    all of it is written, so an interruption mid-row leaves the earlier rows whole."""
 
-    def __init__(self, n_rows: int, every: int) -> None:
-        self.n_rows, self.every, self.rows = n_rows, every, 0
+    def __init__(self, n_rows: int) -> None:
+        self.n_rows, self.rows = n_rows, 0
         self.arrays: dict[str, np.ndarray] = {}
 
-    def record(self, step: int, values: dict[str, np.ndarray | float]) -> None:
-        if step % self.every:
-            return
+    def record(self, values: dict[str, np.ndarray | float]) -> None:
         if not self.arrays:
             self.arrays = {
                 k: np.zeros((self.n_rows, *np.shape(v)), np.asarray(v).dtype)
@@ -124,12 +127,30 @@ def _warning_count(data: mujoco.MjData) -> int:
     return sum(int(data.warning[i].number) for i in range(int(mujoco.mjtWarning.mjNWARNING)))
 
 
-def _warning_names(data: mujoco.MjData) -> str:
-    return ", ".join(
-        f"{mujoco.mjtWarning(i).name} x{data.warning[i].number}"
-        for i in range(int(mujoco.mjtWarning.mjNWARNING))
-        if data.warning[i].number
-    )
+def _warning_names(scene: Scene, data: mujoco.MjData) -> str:
+    """E.g. ``mjWARN_BADQACC x1 (last at arm 3 joint 2)``: where MuJoCo says it happened."""
+    names = []
+    for i in range(int(mujoco.mjtWarning.mjNWARNING)):
+        if data.warning[i].number:
+            where = _warning_place(scene, mujoco.mjtWarning(i), int(data.warning[i].lastinfo))
+            names.append(f"{mujoco.mjtWarning(i).name} x{data.warning[i].number}{where}")
+    return ", ".join(names)
+
+
+def _warning_place(scene: Scene, kind: mujoco.mjtWarning, info: int) -> str:
+    """The arm and joint of a bad-state warning's dof / qpos index (MuJoCo's lastinfo)."""
+    index = {
+        mujoco.mjtWarning.mjWARN_BADQACC: scene.dof_adr,
+        mujoco.mjtWarning.mjWARN_BADQVEL: scene.dof_adr,
+        mujoco.mjtWarning.mjWARN_BADQPOS: scene.qpos_adr,
+    }.get(kind)
+    if index is None:
+        return ""
+    hit = np.argwhere(index == info)
+    if not len(hit):
+        return " (last at the payload)"
+    arm, joint = hit[0]
+    return f" (last at arm {arm + 1} joint {joint + 1})"
 
 
 def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
@@ -138,84 +159,191 @@ def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
     return Sensing(q, scene.flange_positions(data), jac)
 
 
+def _build_scene(s: Scenario) -> Scene:
+    try:
+        return build_scene(scene_config(s))
+    except ValueError as err:  # MuJoCo's compiler rejected the scene
+        raise ConfigError(
+            "scenario", str(err).splitlines()[0], "expected a scene MuJoCo can compile"
+        ) from None
+
+
+class _Loop:
+    """The state of one run: scene, controller, faults, recorder, and where it got to."""
+
+    def __init__(self, s: Scenario, scene: Scene | None) -> None:
+        self.s = s
+        self.scene = scene or _build_scene(s)
+        self.trajectory = build_trajectory(s)
+        schedule = build_schedule(s)
+        self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
+        self.controller = build_controller(s, schedule, self.trajectory, self.faults)
+        self.network = getattr(self.controller, "network", None)
+        self.data = self.scene.make_data()
+        self.physics = s.mode == "physics"
+        self.n_control = round(s.duration / s.control_dt)
+        self.rec = _Recorder(self.n_control // s.output.record_every + 1)
+        self.jac = np.zeros((self.scene.n_arms, 3, 7))
+        self.q_kin = initial_joints_rad(s)
+        self.scene.set_arm_joints(self.data, self.q_kin)
+        self.controller.reset(_sense(self.scene, self.data, self.jac))
+        self.step = 0
+
+    def run(self, progress: Callable[[float, float], None] | None, wall0: float) -> None:
+        s, scene, data, model = self.s, self.scene, self.data, self.scene.model
+        controller, faults, physics = self.controller, self.faults, self.physics
+        dt, every = s.control_dt, s.output.record_every
+        for step in range(self.n_control):
+            self.step = step
+            t_s = step * dt
+            if physics:
+                mujoco.mj_step1(model, data)
+            sensing = _sense(scene, data, self.jac)
+            _check_state(sensing, scene, data, t_s, physics)
+            seen = sensing if faults is None else self._measured(step, sensing)
+            cmd = controller.command(t_s, seen, dt)
+            if step % every == 0:
+                self.rec.record(self._row(step, t_s, sensing, seen, cmd))
+            _check_command(cmd, t_s)
+            target = cmd if faults is None else self._actuated(step, cmd)
+            if physics:
+                data.ctrl[scene.actuator_ids] = target
+                mujoco.mj_step2(model, data)
+                for _ in range(s.steps_per_control - 1):
+                    mujoco.mj_step(model, data)
+            else:
+                self.q_kin = self.q_kin + target * dt
+                scene.set_arm_joints(data, self.q_kin)
+            if progress is not None and step % 200 == 0:
+                progress(t_s, time.perf_counter() - wall0)
+        self.step = self.n_control
+        if physics and _warning_count(data):
+            t_end = self.n_control * dt
+            raise SimulationError(f"MuJoCo warning: {_warning_names(scene, data)}", t_end)
+
+    def _measured(self, step: int, sensing: Sensing) -> Sensing:
+        noise = self.faults.sensor_noise(step)
+        if noise is None:
+            return sensing
+        return Sensing(sensing.q, sensing.ee_pos + noise, sensing.jac)
+
+    def _actuated(self, step: int, cmd: np.ndarray) -> np.ndarray:
+        stuck = self.faults.stuck_joints(step)
+        return cmd if stuck is None else np.where(stuck, 0.0, cmd)
+
+    def _row(self, step: int, t_s: float, sensing: Sensing, seen: Sensing, cmd) -> dict:
+        data, scene = self.data, self.scene
+        row = {
+            "t": t_s,
+            "q": sensing.q,
+            "joint_vel_cmd": cmd,
+            "ee_pos": sensing.ee_pos,
+            "r_d": self.trajectory.displacement(t_s),
+            "v_d": self.trajectory.velocity(t_s),
+            **self.controller.telemetry(),
+        }
+        if self.physics:
+            row["qvel"] = data.qvel[scene.dof_adr]
+            row["payload_pos"] = data.xpos[scene.payload_body_id]
+            row["payload_quat"] = data.xquat[scene.payload_body_id]
+            row["weld_violation"] = scene.weld_violation_m(data)
+            row["weld_force"] = scene.weld_force_n(data)
+        if self.faults is not None:
+            row["fault_active"] = self.faults.active(step)
+            if self.network is not None:
+                row |= self.network.telemetry()
+            if self.faults.has_sensor:
+                row["ee_pos_measured"] = seen.ee_pos
+        return row
+
+    def controller_failure(self, err: Exception) -> str:
+        """Why the controller could not go on: a joint so far past its bound that the
+        speed bounds (12c) are empty, or else the error itself."""
+        q = self.data.qpos[self.scene.qpos_adr] if self.physics else self.q_kin
+        lo, hi = self.s.arms.joint_limits
+        excess = np.maximum(q - hi, lo - q)
+        arm, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        t_s = self.step * self.s.control_dt
+        if excess[arm, joint] <= 0:
+            return f"t = {t_s:.4f} s: the controller cannot go on: {err}"
+        return (
+            f"t = {t_s:.4f} s: arm {arm + 1} joint {joint + 1} is at {q[arm, joint]:.4f} rad, "
+            f"{excess[arm, joint]:.4f} rad outside arms.joint_limits [{lo}, {hi}], where the "
+            f"joint-speed bounds (12c) are empty: the controller cannot go on"
+        )
+
+
 def simulate(
     s: Scenario,
     scene: Scene | None = None,
     progress: Callable[[float, float], None] | None = None,
 ) -> Rollout:
-    """Run scenario ``s``. Never raises for a divergence or an interruption: the Rollout
-    then holds what was recorded up to that point, with its status and message."""
-    scene = scene or build_scene(scene_config(s))
-    trajectory = build_trajectory(s)
-    controller = build_controller(s, build_schedule(s), trajectory)
-    model, data = scene.model, scene.make_data()
-    physics = s.mode == "physics"
-    n_control = round(s.duration / s.control_dt)
-    rec = _Recorder(n_control // s.output.record_every + 1, s.output.record_every)
+    """Run scenario ``s``. Never raises for a divergence or an interruption (SIGINT, or
+    SIGTERM delivered as a KeyboardInterrupt, also while the scene is built): the Rollout
+    then holds what was recorded up to that point, with its status and message. Bad input
+    found while building (a scene MuJoCo cannot compile) raises ConfigError."""
     rollout = Rollout(s, {})
-    jac = np.zeros((scene.n_arms, 3, 7))
-    q_kin = initial_joints_rad(s)
-    scene.set_arm_joints(data, q_kin)
-    controller.reset(_sense(scene, data, jac))
     wall0 = time.perf_counter()
-    step = 0
     try:
-        for step in range(n_control):
-            t_s = step * s.control_dt
-            if physics:
-                mujoco.mj_step1(model, data)
-            sensing = _sense(scene, data, jac)
-            cmd = controller.command(t_s, sensing, s.control_dt)
-            rec.record(step, _row(t_s, sensing, cmd, trajectory, controller, scene, data, physics))
-            _check_state(cmd, sensing, scene, data, t_s, physics)
-            if physics:
-                data.ctrl[scene.actuator_ids] = cmd
-                mujoco.mj_step2(model, data)
-                for _ in range(s.steps_per_control - 1):
-                    mujoco.mj_step(model, data)
-            else:
-                q_kin = q_kin + cmd * s.control_dt
-                scene.set_arm_joints(data, q_kin)
-            if progress is not None and step % 200 == 0:
-                progress(t_s, time.perf_counter() - wall0)
-        rollout.control_steps = n_control
-    except SimulationError as err:
-        rollout.status, rollout.message, rollout.control_steps = "diverged", str(err), step
+        loop = _Loop(s, scene)
     except KeyboardInterrupt as err:
-        rollout.status, rollout.control_steps = "interrupted", step
-        rollout.message = f"interrupted by {type(err).__name__} at t = {step * s.control_dt:.3f} s"
+        return _stopped(rollout, err, 0.0, wall0)
+    try:
+        loop.run(progress, wall0)
+    except SimulationError as err:
+        rollout.status, rollout.message = "diverged", str(err)
+    except (IiwaCoopError, np.linalg.LinAlgError, FloatingPointError) as err:
+        rollout.status, rollout.message = "diverged", loop.controller_failure(err)
+    except KeyboardInterrupt as err:
+        _stopped(rollout, err, loop.step * s.control_dt, wall0)
+    rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
-    rollout.mujoco_warnings = _warning_count(data)
-    rollout.series = rec.series()
+    rollout.mujoco_warnings = _warning_count(loop.data)
+    rollout.series = loop.rec.series()
     return rollout
 
 
-def _row(t_s, sensing, cmd, trajectory, controller, scene, data, physics) -> dict:
-    row = {
-        "t": t_s,
-        "q": sensing.q,
-        "joint_vel_cmd": cmd,
-        "ee_pos": sensing.ee_pos,
-        "r_d": trajectory.displacement(t_s),
-        "v_d": trajectory.velocity(t_s),
-        **controller.telemetry(),
-    }
-    if physics:
-        row["qvel"] = data.qvel[scene.dof_adr]
-        row["payload_pos"] = data.xpos[scene.payload_body_id]
-        row["payload_quat"] = data.xquat[scene.payload_body_id]
-        row["weld_violation"] = scene.weld_violation_m(data)
-        row["weld_force"] = scene.weld_force_n(data)
-    return row
+def _stopped(rollout: Rollout, err: KeyboardInterrupt, t_s: float, wall0: float) -> Rollout:
+    rollout.status = "interrupted"
+    rollout.message = f"interrupted by {type(err).__name__} at t = {t_s:.3f} s"
+    rollout.wall_time_s = time.perf_counter() - wall0
+    return rollout
 
 
-def _check_state(cmd, sensing, scene, data, t_s, physics) -> None:
-    if not (np.isfinite(cmd).all() and np.isfinite(sensing.q).all()):
-        raise SimulationError("NaN in the joint angles or the command", t_s)
+def completion_warnings(rollout: Rollout) -> list[str]:
+    """Warnings about a finished run that the scenario could not rule out beforehand: QP
+    (12) infeasible (the bounds cannot give the task velocity) in some recorded periods."""
+    series = rollout.series
+    if "infeasible" not in series or not series["infeasible"].any():
+        return []
+    rows = series["infeasible"].any(axis=1)
+    first = int(np.argmax(rows))
+    arms = (np.flatnonzero(series["infeasible"].any(axis=0)) + 1).tolist()
+    return [
+        f"the QP (12) was infeasible in {int(rows.sum())} of {len(rows)} recorded control "
+        f"periods (first at t = {series['t'][first]:.3f} s; arms {arms}): the joint bounds "
+        "could not give the task velocity there, so tracking is not guaranteed; slow the "
+        "trajectory or widen arms.velocity_limits / arms.joint_limits"
+    ]
+
+
+def _check_command(cmd: np.ndarray, t_s: float) -> None:
+    if not np.isfinite(cmd).all():
+        arm, joint = np.argwhere(~np.isfinite(cmd))[0]
+        raise SimulationError(f"NaN in the command of arm {arm + 1} joint {joint + 1}", t_s)
+
+
+def _check_state(sensing: Sensing, scene: Scene, data, t_s: float, physics: bool) -> None:
+    """The measured state, before the controller sees it: finite, no MuJoCo warning, no
+    joint faster than MAX_JOINT_SPEED_RAD_S."""
+    if not (np.isfinite(sensing.q).all() and np.isfinite(sensing.ee_pos).all()):
+        finite = np.isfinite(sensing.q).all(axis=1) & np.isfinite(sensing.ee_pos).all(axis=1)
+        arm = int(np.argmin(finite))
+        raise SimulationError(f"NaN in the measured state of arm {arm + 1}", t_s)
     if not physics:
         return
     if _warning_count(data):
-        raise SimulationError(f"MuJoCo warning: {_warning_names(data)}", t_s)
+        raise SimulationError(f"MuJoCo warning: {_warning_names(scene, data)}", t_s)
     speed = np.abs(data.qvel[scene.dof_adr])
     if speed.max() > MAX_JOINT_SPEED_RAD_S:
         arm, joint = np.unravel_index(speed.argmax(), speed.shape)
