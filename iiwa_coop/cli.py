@@ -62,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
     run = scenario_command("run", "run a scenario and write its run folder")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     scenario_command("validate", "check a scenario and print its topologies; runs nothing")
+    scenario_command("view", "watch a scenario live in MuJoCo's viewer (needs a display)")
     scene = scenario_command("scene", "write the compiled MuJoCo scene of a scenario")
     scene.add_argument("--xml", required=True, type=Path, help="output MJCF file")
     return parser
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         "run": _cmd_run,
         "validate": _cmd_validate,
         "scene": _cmd_scene,
+        "view": _cmd_view,
     }
     try:
         return handlers[args.command](args)
@@ -123,6 +125,15 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.viewer import view_scenario
+
+    scenario, warnings = load_scenario(args.scenario, args.overrides)
+    _print_warnings(warnings)
+    return view_scenario(scenario)
+
+
 class _Progress:
     """One status line: simulated time, wall time, realtime factor (terminals only)."""
 
@@ -157,7 +168,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     result = run_scenario(scenario, progress=progress)
     progress.close()
-    _print_warnings(result.rollout.warnings)
+    _print_warnings(result.rollout.warnings[len(warnings) :])
     metrics = result.metrics
     _print_table(metrics)
     print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")

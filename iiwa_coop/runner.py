@@ -1,4 +1,4 @@
-"""One run end to end: scenario in, Rollout, metrics and the run folder out."""
+"""One run end to end: scenario in; Rollout, metrics, figures, video and report out."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from typing import Any
 from iiwa_coop import outputs
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.metrics import summarize
-from iiwa_coop.sim import Rollout, simulate
+from iiwa_coop.scene import Scene, build_scene
+from iiwa_coop.sim import Rollout, build_schedule, scene_config, simulate
 
 
 @dataclass
@@ -20,6 +21,7 @@ class RunResult:
     metrics: dict[str, Any]
     folder: Path | None
     warnings: list[str]
+    video: Path | None = None
 
 
 def run_scenario(
@@ -28,19 +30,45 @@ def run_scenario(
     write: bool = True,
     progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
-    """Run a scenario (a YAML path or a parsed Scenario). With ``write``, the run folder
-    gets ``scenario.yaml``, ``summary.json`` and ``timeseries.npz`` even when the run
-    diverged or was interrupted."""
+    """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
+
+    With ``write``, the run folder gets ``scenario.yaml`` first, then ``timeseries.npz``
+    and ``summary.json`` (also when the run diverged or was interrupted), then the figures,
+    the video and ``report.md`` as the scenario's ``output`` asks.
+    """
     warnings: list[str] = []
     if not isinstance(scenario, Scenario):
         scenario, warnings = load_scenario(scenario, list(overrides))
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
         outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
-    rollout = simulate(scenario, progress=progress)
-    rollout.warnings = warnings
+    scene = build_scene(scene_config(scenario))
+    rollout = simulate(scenario, scene=scene, progress=progress)
+    rollout.warnings = warnings + rollout.warnings
     metrics = summarize(rollout)
+    result = RunResult(rollout, metrics, folder, rollout.warnings)
     if folder is not None:
         outputs.write_npz(folder / "timeseries.npz", rollout.series)
         outputs.write_json(folder / "summary.json", metrics)
-    return RunResult(rollout, metrics, folder, warnings)
+        result.video = _write_views(folder, scene, rollout, metrics)
+    return result
+
+
+def _write_views(folder: Path, scene: Scene, rollout: Rollout, metrics: dict) -> Path | None:
+    """Figures, video and report.md; a missing GL context costs only the video."""
+    from iiwa_coop.plots import graph_figures, make_figures
+    from iiwa_coop.render import render_video
+    from iiwa_coop.report import write_report
+
+    s = rollout.scenario
+    video = None
+    if s.output.video and rollout.series:
+        video, reason = render_video(rollout, scene, folder / "video.mp4")
+        if reason:
+            rollout.warnings.append(reason)
+    figures, graphs = {}, []
+    if s.output.plots and rollout.series:
+        figures = make_figures(rollout, folder / "figures")
+        graphs = [path for path, _ in graph_figures(build_schedule(s), folder / "figures")]
+    write_report(folder, s, metrics, figures, graphs, video, rollout.warnings)
+    return video

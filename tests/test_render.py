@@ -228,11 +228,6 @@ def test_no_display_glfw_gives_the_no_video_line(tmp_path):
     assert_no_video_line(run_without_gl(tmp_path, "glfw"), tmp_path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="MuJoCo 4.0.1 raises RuntimeError inside `import mujoco` for an invalid MUJOCO_GL, "
-    "before render.py runs; needs the MUJOCO_GL guard in iiwa_coop/__init__.py",
-)
 def test_invalid_mujoco_gl_gives_the_no_video_line(tmp_path):
     assert_no_video_line(run_without_gl(tmp_path, "invalid"), tmp_path)
 
