@@ -116,8 +116,8 @@ def timers(targets: list[tuple[object, str, str]]) -> Iterator[dict[str, list[fl
         if not hasattr(owner, attr):
             continue
         original = getattr(owner, attr)
-        totals[label] = [0.0, 0.0]
-        setattr(owner, attr, _timed(original, totals[label]))
+        slot = totals.setdefault(label, [0.0, 0.0])
+        setattr(owner, attr, _timed(original, slot))
         saved.append((owner, attr, original))
     try:
         yield totals
@@ -174,7 +174,6 @@ LOOP_PARTS = [
     (mujoco, "mj_step2", "mj_step2"),
     (mujoco, "mj_step", "mj_step (substeps)"),
     (sim, "_sense", "sense (q, flange pos, J)"),
-    (sim, "_row", "record: build row"),
     (getattr(sim, "_Loop", None), "_row", "record: build row"),
     (sim._Recorder, "record", "record: store row"),
     (sim, "_check_state", "state checks"),
@@ -182,14 +181,11 @@ LOOP_PARTS = [
 ]
 COMMAND_PARTS = [
     (Network, "exchange", "network.exchange"),
-    (controller_module, "local_disagreement", "local_disagreement (c, e)"),
+    (controller_module, "local_disagreement_pair", "local_disagreement (c, e)"),
     (controller_module, "velocity_bounds", "velocity_bounds (12c)"),
-    (controller_module, "ArmQPs", "ArmQPs (checks)"),
     (RNNSolver, "solve", "RNN (16) advance"),
     (VelocityObserver, "advance", "observer (7) advance"),
-    (controller_module, "own_weight", "own_weight"),
-    (controller_module, "equality_residual", "equality_residual"),
-    (controller_module, "infeasible_arms", "infeasible_arms"),
+    (controller_module, "qp_checks", "QP checks (residual, feasibility)"),
 ]
 
 
@@ -634,9 +630,10 @@ def report(results: dict[str, Any]) -> str:
     elif so["mink"]:
         lines += [
             f"   mink: configuration.update median {so['mink']['update_median_us']:.1f} us (not"
-            " in the solve time); mink solves min |J dq + e|^2 + 1e-12 |dq|^2 with e the SE(3)",
-            "   log error to p + u dt, dq = x dt, the box as inequalities: a damped least-squares"
-            " tracking step, not J x = u exactly",
+            " in the solve time). mink solves min |J dq + e|^2 + 1e-12 |dq|^2, e the SE(3) error",
+            "   to p + u dt, dq = x dt, the box as inequalities: J x = u in least squares, and",
+            "   the null-space part of x (which (12) fixes by least norm) is set by the 1e-12",
+            "   damping against round-off in J^T J (condition ~1e11)",
         ]
     kin = results["kinematic"]
     lines += ["", f"4. kinematic mode, circle10, {kin['duration_s']:g} s:"]
