@@ -62,6 +62,14 @@ def _parser() -> argparse.ArgumentParser:
     run = scenario_command("run", "run a scenario and write its run folder")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     scenario_command("validate", "check a scenario and print its topologies; runs nothing")
+    compare = scenario_command("compare", "run several methods on one scenario side by side")
+    compare.add_argument(
+        "--methods",
+        default="rnn,no_feedback,pinv,qp",
+        help="comma-separated: hold, rnn, no_feedback, pinv, qp, centralized",
+    )
+    compare.add_argument("--out", type=Path, default=None, help="base folder (default compare/)")
+    compare.add_argument("--quiet", action="store_true", help="no progress line")
     scenario_command("view", "watch a scenario live in MuJoCo's viewer (needs a display)")
     scene = scenario_command("scene", "write the compiled MuJoCo scene of a scenario")
     scene.add_argument("--xml", required=True, type=Path, help="output MJCF file")
@@ -76,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         "validate": _cmd_validate,
         "scene": _cmd_scene,
         "view": _cmd_view,
+        "compare": _cmd_compare,
     }
     try:
         return handlers[args.command](args)
@@ -123,6 +132,12 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     scene.write_xml(args.xml)
     print(f"wrote {args.xml} ({scene.n_arms} arms, nu = {scene.model.nu})")
     return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from iiwa_coop.compare import main_compare
+
+    return main_compare(args)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
