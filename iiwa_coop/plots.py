@@ -286,12 +286,12 @@ def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]
 
 def _graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
     """Arms on a circle, counter-clockwise from the right (as placed in the scene); the
-    command node at the centre."""
+    command node outside it, top left, so that no edge runs through it."""
     angle = 2 * np.pi * np.arange(n_arms) / n_arms
     pos: dict[int | str, tuple[float, float]] = {
         i: (float(np.cos(a)), float(np.sin(a))) for i, a in enumerate(angle)
     }
-    pos["command"] = (0.0, 0.0)
+    pos["command"] = (-1.45, 1.45)
     return pos
 
 
@@ -314,8 +314,8 @@ def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
     nx.draw_networkx_labels(graph, pos, {i: str(i + 1) for i in range(n_arms)}, ax=ax)
     ax.scatter(*pos["command"], marker="*", s=600, color="gold", edgecolors="black", zorder=3)
     ax.annotate("0", pos["command"], xytext=(8, 8), textcoords="offset points")
-    ax.set_xlim(-1.3, 1.3)
-    ax.set_ylim(-1.3, 1.3)
+    ax.set_xlim(-1.75, 1.3)
+    ax.set_ylim(-1.3, 1.75)
     ax.set_aspect("equal")
     ax.axis("off")
     return len(nodes.get_offsets())
