@@ -296,7 +296,9 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
 
 
 def _first_error(err: ValidationError, raw: dict[str, Any]) -> ConfigError:
-    first = err.errors()[0]
+    errors = err.errors()
+    # A misspelt key also makes its correct spelling missing: report the misspelling.
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc, kind = first["loc"], first["type"]
     key = _key_of(loc)
     if kind == "extra_forbidden":
@@ -431,7 +433,7 @@ def _check_topology(s: Scenario) -> list[str]:
     for key, entry in entries:
         if (entry.edges is None) == (entry.graph is None):
             raise ConfigError(key, "edges and graph", "expected exactly one of edges or graph")
-        edges = topology_edges(s, entry)
+        edges = entry.edges if entry.edges is not None else topology_edges(s, entry)
         warnings += check_graph(s.arms.count, edges, entry.leaders, key)
     previous = 0.0
     for k, sw in enumerate(s.topology.switches):

@@ -33,9 +33,9 @@ from iiwa_coop.topology import Schedule
 class Delivery:
     """The messages delivered in one control period.
 
-    ``irregular`` (N,) bool, only with communication faults: arm i heard at least one
-    message whose age changed since the last period (held after a loss, the start or end
-    of a delay), so a hold that extrapolates from the last two samples should restart.
+    ``irregular`` (N,) bool, only with communication faults: arm i heard, on a pair it also
+    heard last period, a message whose age changed (held after a loss, the start or end of
+    a delay), so a hold that extrapolates from the last two samples should restart.
     """
 
     dst: np.ndarray  # (E,) receiving arm of each message
@@ -120,7 +120,7 @@ class _Mailboxes:
         self.sent_step[~up] = -1
         deliver = self.sent_step >= 0
         age = np.where(deliver, step - self.sent_step, -1)
-        changed = deliver & (age != self.age_prev)
+        changed = deliver & (self.age_prev >= 0) & (age != self.age_prev)
         self.age_prev = age
         irregular = np.bincount(self.dst[changed], minlength=self.n_arms) > 0
         self.counts = {

@@ -42,7 +42,10 @@ MAX_JOINT_SPEED_RAD_S = 50.0
 
 @dataclass
 class Rollout:
-    """What one run recorded. ``series`` maps names to arrays over recorded periods."""
+    """What one run recorded. ``series`` maps names to arrays over recorded periods;
+    ``warnings`` holds what the run found that the scenario could not rule out (see
+    :func:`completion_warnings`); ``scene`` is the scene it ran in (None if interrupted
+    before it was built)."""
 
     scenario: Scenario
     series: dict[str, np.ndarray]
@@ -52,6 +55,7 @@ class Rollout:
     mujoco_warnings: int = 0
     control_steps: int = 0
     warnings: list[str] = field(default_factory=list)
+    scene: Scene | None = None
 
 
 def scene_config(s: Scenario) -> SceneConfig:
@@ -119,7 +123,15 @@ class _Recorder:
             self.arrays[k][self.rows] = v
         self.rows += 1
 
+    def keep(self, n_rows: int) -> None:
+        """Forget the rows after the first ``n_rows``."""
+        self.rows = min(self.rows, n_rows)
+
     def series(self) -> dict[str, np.ndarray]:
+        """The rows written: the arrays themselves when full, else copies of their heads
+        (so a run stopped early does not hold its unused rows)."""
+        if self.rows == self.n_rows:
+            return dict(self.arrays)
         return {k: v[: self.rows].copy() for k, v in self.arrays.items()}
 
 
@@ -182,7 +194,8 @@ class _Loop:
         self.data = self.scene.make_data()
         self.physics = s.mode == "physics"
         self.n_control = round(s.duration / s.control_dt)
-        self.rec = _Recorder(self.n_control // s.output.record_every + 1)
+        every = s.output.record_every
+        self.rec = _Recorder((self.n_control + every - 1) // every)
         self.jac = np.zeros((self.scene.n_arms, 3, 7))
         self.q_kin = initial_joints_rad(s)
         self.scene.set_arm_joints(self.data, self.q_kin)
@@ -202,10 +215,10 @@ class _Loop:
             _check_state(sensing, scene, data, t_s, physics)
             seen = sensing if faults is None else self._measured(step, sensing)
             cmd = controller.command(t_s, seen, dt)
-            if step % every == 0:
-                self.rec.record(self._row(step, t_s, sensing, seen, cmd))
-            _check_command(cmd, t_s)
             target = cmd if faults is None else self._actuated(step, cmd)
+            if step % every == 0:
+                self.rec.record(self._row(step, t_s, sensing, seen, cmd, target))
+            _check_command(cmd, t_s)
             if physics:
                 data.ctrl[scene.actuator_ids] = target
                 mujoco.mj_step2(model, data)
@@ -231,7 +244,7 @@ class _Loop:
         stuck = self.faults.stuck_joints(step)
         return cmd if stuck is None else np.where(stuck, 0.0, cmd)
 
-    def _row(self, step: int, t_s: float, sensing: Sensing, seen: Sensing, cmd) -> dict:
+    def _row(self, step: int, t_s: float, sensing: Sensing, seen: Sensing, cmd, target) -> dict:
         data, scene = self.data, self.scene
         row = {
             "t": t_s,
@@ -254,6 +267,8 @@ class _Loop:
                 row |= self.network.telemetry()
             if self.faults.has_sensor:
                 row["ee_pos_measured"] = seen.ee_pos
+            if self.faults.has_actuator:
+                row["joint_vel_target"] = target
         return row
 
     def controller_failure(self, err: Exception) -> str:
@@ -280,8 +295,10 @@ def simulate(
 ) -> Rollout:
     """Run scenario ``s``. Never raises for a divergence or an interruption (SIGINT, or
     SIGTERM delivered as a KeyboardInterrupt, also while the scene is built): the Rollout
-    then holds what was recorded up to that point, with its status and message. Bad input
-    found while building (a scene MuJoCo cannot compile) raises ConfigError."""
+    then holds what was recorded up to that point, with its status and message: an
+    interrupted run the rows of the ``control_steps`` periods it finished, a diverged one
+    also the row of the period whose command was not finite. Bad input found while
+    building (a scene MuJoCo cannot compile) raises ConfigError."""
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
     try:
@@ -296,10 +313,14 @@ def simulate(
         rollout.status, rollout.message = "diverged", loop.controller_failure(err)
     except KeyboardInterrupt as err:
         _stopped(rollout, err, loop.step * s.control_dt, wall0)
+        every = s.output.record_every
+        loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
     rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
+    rollout.scene = loop.scene
+    rollout.warnings = completion_warnings(rollout)
     return rollout
 
 
