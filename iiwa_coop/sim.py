@@ -36,7 +36,7 @@ from iiwa_coop.scene import Scene, SceneConfig, build_scene
 from iiwa_coop.topology import Schedule, Topology
 from iiwa_coop.trajectory import Trajectory, make_trajectory
 
-# Beyond this joint speed the state is taken to have exploded.
+# Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
 
 
@@ -136,7 +136,7 @@ class _Recorder:
 
 
 def _warning_count(data: mujoco.MjData) -> int:
-    return sum(int(data.warning[i].number) for i in range(int(mujoco.mjtWarning.mjNWARNING)))
+    return int(data.warning.number.sum())
 
 
 def _warning_names(scene: Scene, data: mujoco.MjData) -> str:
@@ -363,10 +363,14 @@ def _check_state(sensing: Sensing, scene: Scene, data, t_s: float, physics: bool
         raise SimulationError(f"NaN in the measured state of arm {arm + 1}", t_s)
     if not physics:
         return
-    if _warning_count(data):
+    if data.warning.number.any():
         raise SimulationError(f"MuJoCo warning: {_warning_names(scene, data)}", t_s)
-    speed = np.abs(data.qvel[scene.dof_adr])
-    if speed.max() > MAX_JOINT_SPEED_RAD_S:
+    if np.abs(data.qvel).max() > MAX_JOINT_SPEED_RAD_S:
+        speed = np.abs(data.qvel[scene.dof_adr])
+        if speed.max() <= MAX_JOINT_SPEED_RAD_S:
+            raise SimulationError(
+                "state exploded: the payload's velocity passed 50 m/s or rad/s", t_s
+            )
         arm, joint = np.unravel_index(speed.argmax(), speed.shape)
         raise SimulationError(
             f"state exploded: arm {arm + 1} joint {joint + 1} at {speed.max():.1f} rad/s", t_s

@@ -6,10 +6,20 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
+from scipy.optimize import linprog
 
 from iiwa_coop.cli import main
+from iiwa_coop.config import (
+    arm_jacobians,
+    initial_joints_rad,
+    parse_scenario,
+    worst_direction_speed_m_s,
+)
+from iiwa_coop.scene import build_scene
+from iiwa_coop.sim import scene_config
 from tests.conftest import load_raw
 
 
@@ -146,6 +156,16 @@ def test_initial_joints_beyond_the_hardware_range(capsys, circle10_file):
     _assert_one_error_line(err, "arms.initial_joints (arm 1, joint 2)", "2.5", "hardware range")
 
 
+def test_exponents_without_a_dot_are_numbers_in_files_too(capsys, tmp_path):
+    """YAML 1.1 reads 5e-5 as text; the scenario reader takes it as YAML 1.2 does."""
+    text = (Path(__file__).parents[1] / "scenarios" / "circle10.yaml").read_text()
+    path = tmp_path / "exponent.yaml"
+    path.write_text(text.replace("eps: 5.0e-5", "eps: 5e-5"))
+    assert "eps: 5e-5" in path.read_text()
+    code, _, err = _cli(capsys, "validate", str(path))
+    assert code == 0, err
+
+
 def test_missing_required_key(capsys, tmp_path):
     raw = load_raw("circle10")
     del raw["arms"]["count"]
@@ -237,3 +257,62 @@ def test_unusual_choices_warn_once_and_pass(capsys, circle10_file, overrides, fr
     matching = [line for line in _warnings(err) if fragment in line]
     assert len(matching) == 1, err
     assert "valid" in out
+
+
+# ----------------------------------------------------- the peak-speed check at the start
+
+
+def _ray_speed(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray, direction: np.ndarray) -> float:
+    """max t such that J x = t n for some lo <= x <= hi (an LP in x and t)."""
+    n = direction / np.linalg.norm(direction)
+    result = linprog(
+        c=np.r_[np.zeros(7), -1.0],
+        A_eq=np.column_stack([jac, -n]),
+        b_eq=np.zeros(3),
+        bounds=[*zip(lo, hi, strict=True), (0, None)],
+        method="highs",
+    )
+    assert result.status == 0
+    return float(result.x[-1])
+
+
+def test_the_worst_direction_speed_is_the_least_reachable_speed_of_the_lp():
+    """No direction reaches less (150 random ones, by LP), and along the normals of the
+    zonotope's facets, J_a x J_b, the LP reaches exactly that speed."""
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        jac = 0.4 * rng.standard_normal((3, 7))
+        lo, hi = -rng.uniform(0.1, 0.7, 7), rng.uniform(0.1, 0.7, 7)
+        speed = worst_direction_speed_m_s(jac, lo, hi)
+        assert speed > 0.05
+        rays = [_ray_speed(jac, lo, hi, d) for d in rng.standard_normal((150, 3))]
+        assert min(rays) >= speed * (1 - 1e-9)
+        normals = [
+            sign * np.cross(jac[:, a], jac[:, b])
+            for a in range(7)
+            for b in range(a + 1, 7)
+            for sign in (1, -1)
+        ]
+        least = min(_ray_speed(jac, lo, hi, n) for n in normals)
+        assert least == pytest.approx(speed, rel=1e-9)
+
+
+def test_the_worst_direction_speed_of_a_flat_zonotope_is_zero():
+    jac = np.zeros((3, 7))
+    jac[:2] = np.random.default_rng(0).standard_normal((2, 7))
+    assert worst_direction_speed_m_s(jac, -np.ones(7), np.ones(7)) == 0.0
+
+
+def test_the_lone_arm_jacobians_are_the_scenes_up_to_the_base_yaw():
+    s, _ = parse_scenario(load_raw("circle10"))
+    scene = build_scene(scene_config(s))
+    data = scene.make_data()
+    in_scene = scene.flange_jacobians(data)
+    lone = arm_jacobians(initial_joints_rad(s))
+    assert np.allclose(
+        np.linalg.svd(in_scene, compute_uv=False), np.linalg.svd(lone, compute_uv=False), atol=1e-12
+    )
+    # one rotation about z maps each lone arm's Jacobian onto the scene's
+    for world, base in zip(in_scene, lone, strict=True):
+        rot, *_ = np.linalg.lstsq(base.T, world.T, rcond=None)
+        assert np.allclose(rot.T @ rot, np.eye(3), atol=1e-9) and np.isclose(rot[2, 2], 1.0)
