@@ -27,19 +27,27 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.network import Network
-from iiwa_coop.observer import VelocityObserver
+from iiwa_coop.observer import VelocityObserver, observer_step
 from iiwa_coop.rnn import (
     ArmQPs,
     ProjectionRNN,
-    equality_residual,
-    infeasible_arms,
+    certify,
+    check_and_advance,
+    check_unsure,
+    scalar_bounds_into,
     solve_exact,
     velocity_bounds,
 )
-from iiwa_coop.topology import local_disagreement, own_weight
+from iiwa_coop.topology import disagreement_pair_into
 from iiwa_coop.trajectory import Trajectory
+
+JOINTS = 7
+FEASIBILITY_TOL = 1e-6
+"""Residual tolerance of the feasibility certificate (:func:`iiwa_coop.rnn.infeasible_arms`)."""
 
 
 @dataclass(frozen=True)
@@ -186,6 +194,13 @@ class CooperativeController:
         self.ee_pos0 = np.zeros((n_arms, 3))
         self._topology_index = 0
         self._signals: dict[str, np.ndarray] = {}
+        self._scratch: tuple[np.ndarray, np.ndarray] | None = None
+        self._params_key: tuple[float, float] | None = None
+        self._params_array = np.zeros(0)
+        self._no_restart = np.zeros(n_arms, dtype=np.bool_)
+        limits = (bounds.angle_min, bounds.angle_max, bounds.speed_min, bounds.speed_max)
+        velocity_bounds(np.zeros((1, JOINTS)), *limits, gains.alpha)  # ConfigError if bad
+        self._limits = np.array((*limits, gains.alpha), dtype=np.float64)
 
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
@@ -199,35 +214,263 @@ class CooperativeController:
         return VelocityObserver(n_arms, g.k1, g.k2, g.k3, hold=g.observer_hold)
 
     def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:
+        """One period of the scheme, in compiled kernels: :func:`_task_and_bounds` (c_i,
+        e_i, u_i, (12c)), the solver, :func:`_observe_and_certify` (observer (7), residual
+        (12a), feasibility certificate); with the RNN all three in one (:func:`_rnn_period`)."""
         v_d = self.trajectory.velocity(t_s)
         d_0 = self.trajectory.displacement(t_s)
-        vhat = self.observer.vhat.copy()
+        vhat = self.observer.vhat  # the observer replaces, never mutates, its vhat
         disp = sensing.ee_pos - self.ee_pos0
         heard = self.network.exchange(t_s, vhat, disp)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
             self.observer.forget_history()
-        c = local_disagreement(vhat, heard.vhat, heard.dst, heard.leaders, v_d)
-        e = local_disagreement(disp, heard.disp, heard.dst, heard.leaders, d_0)
-        u = vhat - self.k_feedback * e  # (10); (8) when k = 0
-        b = self.bounds
-        lo, hi = velocity_bounds(
-            sensing.q, b.angle_min, b.angle_max, b.speed_min, b.speed_max, self.gains.alpha
-        )
-        qps = ArmQPs(sensing.jac, u, lo, hi)
-        x = self.solver.solve(qps, dt_s)
-        self.observer.advance(c, dt_s, own_weight(heard.dst, heard.leaders))
-        residual = equality_residual(qps, x)
+        n_arms = len(vhat)
+        if np.shape(sensing.q) != (n_arms, JOINTS):
+            raise ConfigError("Sensing.q", np.shape(sensing.q), f"shape ({n_arms}, {JOINTS})")
+        work3, work7 = self._work(n_arms)
+        # fresh, contiguous, writable: one compiled specialisation for every network
+        dst, leaders = np.array(heard.dst, dtype=np.int64), np.array(heard.leaders, np.bool_)
+        restart = self._no_restart if heard.irregular is None else heard.irregular
+        jac = np.ascontiguousarray(sensing.jac, dtype=np.float64)
+        state = self.observer.step_state(dt_s)
+        if isinstance(self.solver, RNNSolver):
+            rnn = self.solver.rnn
+            params = self._params(dt_s, rnn.check_call(jac.shape, dt_s), rnn.tau_cap)
+            delivered, status, held, n_unsure, e, weight, *observed, residual, infeasible = (
+                _rnn_period(
+                    *state[:4],
+                    heard.vhat,
+                    heard.disp,
+                    dst,
+                    leaders,
+                    disp,
+                    v_d,
+                    d_0,
+                    sensing.q,
+                    jac,
+                    restart,
+                    state[4],
+                    state[5],
+                    params,
+                    work3,
+                    work7,
+                    rnn.x,
+                    rnn.lam,
+                    rnn.steps,
+                )
+            )
+            self._check_delivered(delivered, heard.dst, n_arms)
+            rnn.finish(status, held, work7[0], work7[1])
+            x = rnn.x
+        else:
+            e, weight = np.empty_like(vhat), np.empty(n_arms)
+            delivered = _task_and_bounds(
+                vhat,
+                heard.vhat,
+                v_d.reshape(1, -1),
+                disp,
+                heard.disp,
+                d_0.reshape(1, -1),
+                dst,
+                leaders,
+                self.k_feedback,
+                sensing.q,
+                self._limits,
+                work3[0],
+                e,
+                weight,
+                work3[1],
+                work7[0],
+                work7[1],
+            )
+            self._check_delivered(delivered, heard.dst, n_arms)
+            x = self.solver.solve(ArmQPs.unchecked(jac, work3[1], work7[0], work7[1]), dt_s)
+            observed = [np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)]
+            residual, infeasible = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
+            n_unsure = _observe_and_certify(
+                *state[:4],
+                work3[0],
+                weight,
+                restart,
+                state[4],
+                state[5],
+                *observed,
+                jac,
+                work3[1],
+                work7[0],
+                work7[1],
+                x,
+                residual,
+                infeasible,
+            )
+        self.observer.step_commit(observed[0], weight, observed[1], observed[2])
+        if n_unsure:
+            check_unsure(ArmQPs.unchecked(jac, work3[1], work7[0], work7[1]), infeasible)
         self._signals = {
             "vhat": vhat,
             "lam": self.solver.lam,
             "formation_error": e,
             "equality_residual": residual,
-            "infeasible": infeasible_arms(qps, x),
+            "infeasible": infeasible,
             "leaders": heard.leaders,
             "topology_index": np.array(heard.topology_index),
         }
         return x
 
+    @staticmethod
+    def _check_delivered(delivered: bool, dst: np.ndarray, n_arms: int) -> None:
+        if not delivered:
+            raise ConfigError("Delivery.dst", dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+
+    def _work(self, n_arms: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per-period scratch that nothing keeps: (c, u) and (lo, hi)."""
+        if self._scratch is None or self._scratch[0].shape[1] != n_arms:
+            self._scratch = (np.empty((2, n_arms, 3)), np.empty((2, n_arms, JOINTS)))
+            self._no_restart = np.zeros(n_arms, dtype=np.bool_)
+        return self._scratch
+
+    def _params(self, dt_s: float, tau_total: float, tau_cap: float) -> np.ndarray:
+        """What :func:`_rnn_period` reads as ``params`` (see there)."""
+        if self._params_key != (dt_s, tau_cap):
+            self._params_array = np.array(
+                (*self._limits, self.k_feedback, FEASIBILITY_TOL, tau_total, tau_cap)
+            )
+            self._params_key = (dt_s, tau_cap)
+        return self._params_array
+
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._signals
+
+
+@njit(cache=True)
+def _task_and_bounds(
+    vhat, heard_vhat, v_d, disp, heard_disp, d_0, dst, leaders, k, q, limits, c, e, w, u, lo, hi
+) -> bool:
+    """c_i (7), e_i (9) and own_weight from what arm i heard, u_i = vhat_i - k e_i (10), and
+    the bounds (12c) from ``limits`` = (angle min, max, speed min, max, alpha). Row i uses
+    arm i's own values and the messages addressed to it only. False if a message is
+    addressed to no arm."""
+    if not disagreement_pair_into(
+        vhat, heard_vhat, v_d, disp, heard_disp, d_0, dst, leaders, c, e, w
+    ):
+        return False
+    for i in range(u.shape[0]):
+        for r in range(u.shape[1]):
+            u[i, r] = vhat[i, r] - k * e[i, r]
+    scalar_bounds_into(q, limits[0], limits[1], limits[2], limits[3], limits[4], lo, hi)
+    return True
+
+
+@njit(cache=True)
+def _observe_and_certify(
+    vhat,
+    z,
+    heard_prev,
+    w_prev,
+    c,
+    w,
+    restart,
+    ramp_on,
+    coeffs,
+    heard,
+    vhat_out,
+    z_out,
+    jac,
+    u,
+    lo,
+    hi,
+    x,
+    residual,
+    unsure,
+) -> int:
+    """The observer's step (7) from c, and the residual (12a) and feasibility certificate
+    of the solver's x; returns the number of arms left unsure (:func:`certify`)."""
+    observer_step(
+        vhat, z, heard_prev, w_prev, c, w, restart, True, ramp_on, coeffs, heard, vhat_out, z_out
+    )
+    return certify(jac, u, lo, hi, x, FEASIBILITY_TOL, residual, unsure)
+
+
+@njit(cache=True)
+def _rnn_period(
+    vhat,
+    z,
+    heard_prev,
+    w_prev,
+    heard_vhat,
+    heard_disp,
+    dst,
+    leaders,
+    disp,
+    v_d,
+    d_0,
+    q,
+    jac,
+    restart,
+    ramp_on,
+    coeffs,
+    params,
+    work3,
+    work7,
+    x,
+    lam,
+    steps,
+):
+    """:func:`_task_and_bounds`, the RNN (16) (:func:`iiwa_coop.rnn.check_and_advance`) and
+    :func:`_observe_and_certify` in one call (each call from Python costs microseconds).
+
+    ``params`` = (angle min, max, speed min, max, alpha, k, certificate tolerance, period /
+    eps, step cap / eps); ``work3`` = (c, u), ``work7`` = (lo, hi) are scratch. Returns
+    ``(delivered, status, held_arms, n_unsure, e, own_weight, heard, vhat, z, residual,
+    unsure)``; past a failed stage (not delivered, status != 0) the arrays are unset."""
+    n_arms, dim = vhat.shape
+    c, u, lo, hi = work3[0], work3[1], work7[0], work7[1]
+    e, w = np.empty_like(vhat), np.empty(n_arms)
+    heard, vhat_out, z_out = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
+    residual, unsure = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
+    delivered = _task_and_bounds(
+        vhat,
+        heard_vhat,
+        v_d.reshape((1, dim)),
+        disp,
+        heard_disp,
+        d_0.reshape((1, dim)),
+        dst,
+        leaders,
+        params[5],
+        q,
+        params[:5],
+        c,
+        e,
+        w,
+        u,
+        lo,
+        hi,
+    )
+    status, held, n_unsure = 0, 0, 0
+    if delivered:
+        status, held = check_and_advance(jac, u, lo, hi, x, lam, params[7], params[8], steps)
+    if delivered and status == 0:
+        n_unsure = _observe_and_certify(
+            vhat,
+            z,
+            heard_prev,
+            w_prev,
+            c,
+            w,
+            restart,
+            ramp_on,
+            coeffs,
+            heard,
+            vhat_out,
+            z_out,
+            jac,
+            u,
+            lo,
+            hi,
+            x,
+            residual,
+            unsure,
+        )
+    return delivered, status, held, n_unsure, e, w, heard, vhat_out, z_out, residual, unsure

@@ -14,6 +14,7 @@ i's row depends only on its own state and its neighbours' messages.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from iiwa_coop.errors import ConfigError
 
@@ -92,58 +93,130 @@ class VelocityObserver:
         self._heard_prev: np.ndarray | None = None  # m_i of the previous period
         self._weight_prev: np.ndarray | None = None
         self._dt_s = -1.0
-        self._coeffs = (1.0, 0.0, 0.0)
+        self._coeffs = np.zeros(9)
+        self._zero_weight: np.ndarray | None = None
+        self._restart_none: np.ndarray | None = None
 
-    def _step_coeffs(self, dt_s: float) -> tuple[float, float, float, float]:
+    def _step_coeffs(self, dt_s: float) -> np.ndarray:
+        """What :func:`observer_step` reads as ``k`` (the step's coefficients and gains)."""
         if dt_s != self._dt_s:
             a = self.k1 + 1.0
             p1 = float(-np.expm1(-a * dt_s)) / a
             p2 = (dt_s - p1) / a
-            self._coeffs = (float(np.exp(-a * dt_s)), p1, p2, (dt_s * dt_s / 2 - p2) / a)
-            self._dt_s = dt_s
+            p3 = (dt_s * dt_s / 2 - p2) / a
+            decay = float(np.exp(-a * dt_s))
+            z_ramp = self.k2 * dt_s**2 / 2
+            coeffs = (decay, p1, p2, p3 * self.k2, p2 * self.k3, z_ramp, dt_s, self.k2, self.k3)
+            self._coeffs, self._dt_s = np.array(coeffs), dt_s
         return self._coeffs
 
     def forget_history(self) -> None:
         """Restart the first-order hold: the next period extrapolates nothing (a switch)."""
         self._heard_prev = None
 
-    def _heard_rate(self, c: np.ndarray, w: np.ndarray, dt_s: float) -> np.ndarray:
-        """m1_i: the rate of change of what arm i hears, from its last two samples."""
-        heard = w * self.vhat - c
-        prev, prev_w = self._heard_prev, self._weight_prev
-        self._heard_prev, self._weight_prev = heard, w
-        if self.hold == "zero_order" or prev is None:
-            return np.zeros_like(c)
-        return np.where(w == prev_w, (heard - prev) / dt_s, 0.0)
-
     def advance(
-        self, c: np.ndarray, dt_s: float, own_weight: np.ndarray | None = None
+        self,
+        c: np.ndarray,
+        dt_s: float,
+        own_weight: np.ndarray | None = None,
+        restart: np.ndarray | None = None,
     ) -> np.ndarray:
         """Integrate (7) over one period ``dt_s`` from the disagreement ``c`` (N, n_task).
 
         ``own_weight`` (N,): sum_j a_ij + b_i for the messages and leaders that made c
         (``iiwa_coop.topology.own_weight(dst, leaders)``); it selects the implicit sign
-        and the first-order hold (both need it). Returns the new vhat (a fresh array;
-        earlier returns are never modified).
+        and the first-order hold (both need it). ``restart`` (N,) bool, optional: arms whose
+        first-order hold restarts this period (what they heard changed age: a loss, a
+        delay). Returns the new vhat (a fresh array; earlier returns are never modified).
         """
-        c = np.asarray(c, dtype=float)
+        c = np.asarray(c, dtype=np.float64)
         if c.shape != self.vhat.shape:
             raise ValueError(f"c has shape {c.shape}, expected {self.vhat.shape}")
         if not dt_s > 0.0:
             raise ValueError(f"dt_s = {dt_s} must be > 0")
-        decay, p1, p2, p3 = self._step_coeffs(dt_s)
-        linear_rate = self.k2 * c
-        if own_weight is None:
-            free_vhat = decay * self.vhat - p1 * self.z - p2 * linear_rate
-            sigma = np.sign(c)
-            ramp = np.zeros_like(c)
+        implicit = own_weight is not None
+        if implicit:
+            w = np.asarray(own_weight, dtype=np.float64).reshape(-1)
+            if w.shape != (len(c),):
+                raise ValueError(f"own_weight has shape {w.shape}, expected ({len(c)},)")
         else:
-            w = np.asarray(own_weight, dtype=float).reshape(-1, 1)
-            ramp = self._heard_rate(c, w, dt_s)
-            free_vhat = decay * self.vhat - p1 * self.z - p2 * linear_rate + p3 * self.k2 * ramp
-            q = c + w * (free_vhat - self.vhat) - dt_s * ramp
-            beta = w * (p2 * self.k3)
-            sigma = np.where(np.abs(q) < beta, q / np.maximum(beta, 1e-300), np.sign(q))
-        self.vhat = free_vhat - (p2 * self.k3) * sigma
-        self.z = self.z + dt_s * (linear_rate + self.k3 * sigma) - (self.k2 * dt_s**2 / 2) * ramp
-        return self.vhat
+            w = self._no_weight(len(c))
+        state = self.step_state(dt_s, implicit)
+        heard, new_vhat, new_z = np.empty_like(c), np.empty_like(c), np.empty_like(c)
+        restart = self._no_restart(len(c)) if restart is None else np.asarray(restart, np.bool_)
+        observer_step(*state[:4], c, w, restart, implicit, *state[4:], heard, new_vhat, new_z)
+        self.step_commit(heard if implicit else None, w, new_vhat, new_z)
+        return new_vhat
+
+    def step_state(self, dt_s: float, implicit: bool = True) -> tuple:
+        """What :func:`observer_step` reads besides c, the weight and ``restart``: ``(vhat,
+        z, heard_prev, weight_prev, ramp_on, coeffs)``, for a caller that runs the step in
+        its own compiled kernel (the controller); :meth:`step_commit` takes the results."""
+        vhat = np.asarray(self.vhat, dtype=np.float64)
+        z = np.asarray(self.z, dtype=np.float64)
+        prev = self._heard_prev if implicit else None
+        ramp_on = prev is not None and self.hold == "first_order"
+        if prev is None:  # never read (ramp_on is False)
+            prev, w_prev = vhat, self._no_weight(len(vhat))
+        else:
+            w_prev = self._weight_prev
+        return vhat, z, prev, w_prev, ramp_on, self._step_coeffs(dt_s)
+
+    def step_commit(
+        self, heard: np.ndarray | None, weight: np.ndarray, vhat: np.ndarray, z: np.ndarray
+    ) -> None:
+        """Take the results of a step run from :meth:`step_state`; ``heard`` None for the
+        explicit step (which keeps no history)."""
+        if heard is not None:
+            self._heard_prev, self._weight_prev = heard, weight
+        self.vhat, self.z = vhat, z
+
+    def _no_weight(self, n_arms: int) -> np.ndarray:
+        if self._zero_weight is None or self._zero_weight.size != n_arms:
+            self._zero_weight = np.zeros(n_arms)
+        return self._zero_weight
+
+    def _no_restart(self, n_arms: int) -> np.ndarray:
+        if self._restart_none is None or self._restart_none.size != n_arms:
+            self._restart_none = np.zeros(n_arms, dtype=np.bool_)
+        return self._restart_none
+
+
+@njit(cache=True)
+def _sign(v: float) -> float:
+    """np.sign: -1, 0 or 1 (NaN stays NaN)."""
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return 0.0 if v == 0.0 else v
+
+
+@njit(cache=True)
+def observer_step(
+    vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, k, heard, vhat_out, z_out
+):
+    """One exact step of (7) per element (see :class:`VelocityObserver`).
+
+    ``k`` = (decay, p1, p2, p3 k2, p2 k3, k2 h^2 / 2, h, k2, k3). Writes ``heard`` (m_i,
+    the heard part of c), ``vhat_out`` and ``z_out``; the operations and their order are
+    those of the array expressions in the class docstring, element by element."""
+    decay, p1, p2, p3k2, p2k3, z_ramp = k[0], k[1], k[2], k[3], k[4], k[5]
+    dt, k2, k3 = k[6], k[7], k[8]
+    n_arms, dim = c.shape
+    for i in range(n_arms):
+        w_i = w[i]
+        extrapolate = ramp_on and w_i == w_prev[i] and not restart[i]
+        beta = w_i * p2k3
+        for d in range(dim):
+            heard[i, d] = w_i * vhat[i, d] - c[i, d]
+            ramp = (heard[i, d] - heard_prev[i, d]) / dt if extrapolate else 0.0
+            rate = k2 * c[i, d]
+            free = decay * vhat[i, d] - p1 * z[i, d] - p2 * rate + p3k2 * ramp
+            if implicit:
+                q = c[i, d] + w_i * (free - vhat[i, d]) - dt * ramp
+                sigma = q / max(beta, 1e-300) if abs(q) < beta else _sign(q)
+            else:
+                sigma = _sign(c[i, d])
+            vhat_out[i, d] = free - p2k3 * sigma
+            z_out[i, d] = z[i, d] + dt * (rate + k3 * sigma) - z_ramp * ramp

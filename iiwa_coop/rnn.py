@@ -108,15 +108,21 @@ def velocity_bounds(
         lo, hi: (N, m) arrays.
     """
     q = np.asarray(q, dtype=np.float64)
-    limits = (joint_min, joint_max, vel_min, vel_max)
-    if q.ndim == 2 and all(isinstance(v, float | int) for v in limits):
+    if q.ndim == 2 and _all_scalars(joint_min, joint_max, vel_min, vel_max):
         if not (joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf):
             _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
-        return _scalar_bounds(q, *(float(v) for v in limits), float(alpha))
+        return _scalar_bounds(
+            q, float(joint_min), float(joint_max), float(vel_min), float(vel_max), float(alpha)
+        )
     _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
     lo = np.maximum(alpha * (np.subtract(joint_min, q)), vel_min)
     hi = np.minimum(alpha * (np.subtract(joint_max, q)), vel_max)
     return lo, hi
+
+
+def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
+    num = float | int
+    return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
 
 
 def _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha) -> None:
@@ -133,11 +139,18 @@ def _scalar_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha):
     """(12c) for scalar limits, in one pass (the common case, every control period)."""
     lo = np.empty_like(q)
     hi = np.empty_like(q)
+    scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
+    return lo, hi
+
+
+@njit(cache=True)
+def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi) -> None:
+    """(12c) into ``lo``, ``hi`` for scalar limits already checked by
+    :func:`velocity_bounds` (compiled: for callers inside a compiled kernel)."""
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
             lo[i, j] = max(alpha * (joint_min - q[i, j]), vel_min)
             hi[i, j] = min(alpha * (joint_max - q[i, j]), vel_max)
-    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -167,6 +180,18 @@ class ArmQPs:
         ):
             if getattr(self, name).shape != shape:
                 raise ConfigError(f"ArmQPs.{name}", getattr(self, name).shape, f"shape {shape}")
+
+    @classmethod
+    def unchecked(
+        cls, jac: np.ndarray, task_vel: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> ArmQPs:
+        """The per-period constructor: takes C-contiguous float64 arrays of the shapes above
+        as they are (no copies, no checks; :meth:`ProjectionRNN.advance` still checks the
+        shapes, the finiteness and lo <= hi)."""
+        qps = object.__new__(cls)
+        for name, arr in (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi)):
+            object.__setattr__(qps, name, arr)
+        return qps
 
 
 # ---------------------------------------------------------------------------------------
@@ -528,6 +553,26 @@ def _advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, u
     return held_arms
 
 
+@njit(cache=True)
+def check_and_advance(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
+    """:func:`_check_inputs`, then (if it passed) :func:`_advance_all` with fresh scratch:
+    ``(status, held_arms)`` (compiled: :meth:`ProjectionRNN.advance` and the controller's
+    kernel; :meth:`ProjectionRNN.finish` reads the result)."""
+    status = _check_inputs(jac, u, lo, hi, x, lam)
+    if status != 0:
+        return status, 0
+    n_task, n_joints = jac.shape[1], jac.shape[2]
+    mode = np.zeros(n_joints, dtype=np.int64)
+    kmat = np.zeros((n_task, n_task))
+    umat = np.zeros((n_task, n_task))
+    vec = np.zeros((3 + n_joints + 8, max(n_joints, n_task)))
+    band = SWITCH_BAND_W
+    held = _advance_all(
+        jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, umat, vec, steps
+    )
+    return 0, held
+
+
 # ---------------------------------------------------------------------------------------
 # The network
 # ---------------------------------------------------------------------------------------
@@ -574,46 +619,46 @@ class ProjectionRNN:
         self.lam = np.zeros((self.n_arms, self.n_task))
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
         self.held_arms = 0
-        self._tau_cap = math.inf if step_s is None else step_s / eps
-        self._mode = np.zeros(self.n_joints, dtype=np.int64)
-        self._kmat = np.zeros((self.n_task, self.n_task))
-        self._umat = np.zeros((self.n_task, self.n_task))
-        self._vec = np.zeros((3 + self.n_joints + 8, max(self.n_joints, self.n_task)))
+        self.tau_cap = math.inf if step_s is None else step_s / eps  # step cap, units of eps
 
     def advance(self, qps: ArmQPs, duration_s: float) -> np.ndarray:
         """Integrate (16) over ``duration_s`` with the QPs (12) held; returns ``self.x``
         (the live state: copy it to keep it)."""
-        if qps.jac.shape != (self.n_arms, self.n_task, self.n_joints):
-            raise ConfigError(
-                "ArmQPs.jac", qps.jac.shape, f"shape {(self.n_arms, self.n_task, self.n_joints)}"
-            )
-        if not duration_s >= 0.0:
-            raise ConfigError("duration_s", duration_s, "a number >= 0 (s)")
-        status = _check_inputs(qps.jac, qps.task_vel, qps.lo, qps.hi, self.x, self.lam)
-        if status > 0:
-            i = status - 1
-            raise ConfigError(
-                "ArmQPs.lo", qps.lo[i].tolist(), f"<= ArmQPs.hi = {qps.hi[i].tolist()} (arm {i})"
-            )
-        if status < 0:
-            raise ConfigError("ArmQPs", f"arm {-status - 1}", "finite entries and state")
-        self.held_arms = _advance_all(
+        tau_total = self.check_call(qps.jac.shape, duration_s)
+        status, held_arms = check_and_advance(
             qps.jac,
             qps.task_vel,
             qps.lo,
             qps.hi,
             self.x,
             self.lam,
-            duration_s / self.eps,
-            self._tau_cap,
-            SWITCH_BAND_W,
-            self._mode,
-            self._kmat,
-            self._umat,
-            self._vec,
+            tau_total,
+            self.tau_cap,
             self.steps,
         )
+        self.finish(status, held_arms, qps.lo, qps.hi)
         return self.x
+
+    def check_call(self, jac_shape: tuple[int, ...], duration_s: float) -> float:
+        """Check a call's shapes and duration; returns the duration in units of eps."""
+        if jac_shape != (self.n_arms, self.n_task, self.n_joints):
+            raise ConfigError(
+                "ArmQPs.jac", jac_shape, f"shape {(self.n_arms, self.n_task, self.n_joints)}"
+            )
+        if not duration_s >= 0.0:
+            raise ConfigError("duration_s", duration_s, "a number >= 0 (s)")
+        return duration_s / self.eps
+
+    def finish(self, status: int, held_arms: int, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Take the result of :func:`check_and_advance` (ConfigError for bad input)."""
+        if status > 0:
+            i = status - 1
+            raise ConfigError(
+                "ArmQPs.lo", lo[i].tolist(), f"<= ArmQPs.hi = {hi[i].tolist()} (arm {i})"
+            )
+        if status < 0:
+            raise ConfigError("ArmQPs", f"arm {-status - 1}", "finite entries and state")
+        self.held_arms = held_arms
 
     def reset(self, x: np.ndarray | None = None, lam: np.ndarray | None = None) -> None:
         """Set the state (zeros where not given)."""
@@ -714,27 +759,92 @@ def infeasible_arms(qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6) -> n
     ``x + J^T (J J^T)^-1 (u - J x)``, which meets (12b) exactly, if that is in the box.
     Only arms with neither (near or at infeasibility) are checked exactly (daqp).
     """
+    return qp_checks(qps, x, residual_tol)[1]
+
+
+def qp_checks(
+    qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`equality_residual` and :func:`infeasible_arms` of the same ``x``, in one pass
+    (the per-period path): ``(residual, infeasible)``."""
     x = np.asarray(x, np.float64)
-    residual = np.empty(qps.jac.shape[0])
-    outside = _residuals(qps.jac, qps.task_vel, qps.lo, qps.hi, x, residual)
-    unsure = ~((residual <= residual_tol) & (outside <= residual_tol))
-    if unsure.any():
-        unsure[unsure] = ~_corrected_in_box(qps, x, unsure, residual_tol)
-    flags = np.zeros(len(residual), dtype=bool)
-    for i in np.flatnonzero(unsure):
+    n_arms = qps.jac.shape[0]
+    residual, flags = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
+    if certify(qps.jac, qps.task_vel, qps.lo, qps.hi, x, residual_tol, residual, flags):
+        check_unsure(qps, flags)
+    return residual, flags
+
+
+def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
+    """Decide the arms that :func:`certify` left unsure exactly (daqp), in place:
+    ``flags`` (N,) bool becomes :func:`infeasible_arms`."""
+    for i in np.flatnonzero(flags):
         x_i, _ = solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
         flags[i] = x_i is None
-    return flags
 
 
-def _corrected_in_box(qps: ArmQPs, x: np.ndarray, arms: np.ndarray, tol: float) -> np.ndarray:
-    """For the selected arms: is ``x + J^T (J J^T)^-1 (u - J x)`` inside [lo - tol, hi + tol]?"""
-    jac, x_sel = qps.jac[arms], x[arms]
-    gap = qps.task_vel[arms] - np.einsum("nij,nj->ni", jac, x_sel)
-    gram = np.einsum("nij,nkj->nik", jac, jac)
-    try:
-        step = np.linalg.solve(gram, gap[..., None])[..., 0]
-    except np.linalg.LinAlgError:  # a singular J: leave the decision to the exact check
-        return np.zeros(len(x_sel), dtype=bool)
-    corrected = x_sel + np.einsum("nij,ni->nj", jac, step)
-    return np.all((corrected >= qps.lo[arms] - tol) & (corrected <= qps.hi[arms] + tol), axis=1)
+@njit(cache=True)
+def certify(jac, u, lo, hi, x, tol, residual, unsure) -> int:
+    """Fills ``residual`` (12a) and ``unsure``: neither ``x`` nor its least-norm correction
+    ``x + J^T (J J^T)^-1 (u - J x)`` is a feasible point of (12) to ``tol``. Returns the
+    number of unsure arms (compiled: :func:`qp_checks` and the controller's kernel)."""
+    n_arms, n_task, n_joints = jac.shape
+    outside = _residuals(jac, u, lo, hi, x, residual)
+    gram = np.empty((n_task, n_task))
+    step = np.empty(n_task)
+    n_unsure = 0
+    for i in range(n_arms):
+        unsure[i] = not (residual[i] <= tol and outside[i] <= tol)
+        if not unsure[i]:
+            continue
+        for r in range(n_task):
+            acc = u[i, r]
+            for j in range(n_joints):
+                acc -= jac[i, r, j] * x[i, j]
+            step[r] = acc
+            for c in range(n_task):
+                acc = 0.0
+                for j in range(n_joints):
+                    acc += jac[i, r, j] * jac[i, c, j]
+                gram[r, c] = acc
+        if not _solve_in_place(gram, step):
+            continue  # a singular J: leave the decision to the exact check
+        in_box = True
+        for j in range(n_joints):
+            corrected = x[i, j]
+            for r in range(n_task):
+                corrected += jac[i, r, j] * step[r]
+            in_box = in_box and lo[i, j] - tol <= corrected <= hi[i, j] + tol
+        unsure[i] = not in_box
+    for i in range(n_arms):
+        n_unsure += unsure[i]
+    return n_unsure
+
+
+@njit(cache=True)
+def _solve_in_place(a, b) -> bool:
+    """Gaussian elimination with partial pivoting: b <- a^-1 b (a is overwritten); False
+    if a is singular (a zero pivot)."""
+    n = b.size
+    for k in range(n):
+        p = k
+        for r in range(k + 1, n):
+            if abs(a[r, k]) > abs(a[p, k]):
+                p = r
+        if a[p, k] == 0.0:
+            return False
+        if p != k:
+            for c in range(n):
+                a[k, c], a[p, c] = a[p, c], a[k, c]
+            b[k], b[p] = b[p], b[k]
+        for r in range(k + 1, n):
+            f = a[r, k] / a[k, k]
+            for c in range(k, n):
+                a[r, c] -= f * a[k, c]
+            b[r] -= f * b[k]
+    for k in range(n - 1, -1, -1):
+        acc = b[k]
+        for c in range(k + 1, n):
+            acc -= a[k, c] * b[c]
+        b[k] = acc / a[k, k]
+    return True

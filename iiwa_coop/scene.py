@@ -20,6 +20,7 @@ from xml.etree import ElementTree
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from iiwa_coop.errors import ConfigError, IiwaCoopError
 
@@ -152,13 +153,11 @@ class Scene:
         column is ``axis_k x (p_flange - anchor_k)`` with ``xaxis``/``xanchor`` from
         mj_kinematics, evaluated for all arms at once.
         """
-        axis = data.xaxis[self._joint_ids]  # (N, 7, 3)
-        lever = data.site_xpos[self.flange_site_ids][:, None, :] - data.xanchor[self._joint_ids]
         if out is None:
             out = np.empty((self.n_arms, 3, ARM_DOF))
-        out[:, 0] = axis[..., 1] * lever[..., 2] - axis[..., 2] * lever[..., 1]
-        out[:, 1] = axis[..., 2] * lever[..., 0] - axis[..., 0] * lever[..., 2]
-        out[:, 2] = axis[..., 0] * lever[..., 1] - axis[..., 1] * lever[..., 0]
+        _hinge_jacobians(
+            data.xaxis, data.xanchor, data.site_xpos, self._joint_ids, self.flange_site_ids, out
+        )
         return out
 
     def weld_violation_m(self, data: mujoco.MjData) -> np.ndarray:
@@ -208,6 +207,19 @@ class Scene:
         path = Path(path)
         path.write_text(_full_precision_xml(self.spec))
         return path
+
+
+@njit(cache=True)
+def _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, out) -> None:
+    """out[i, :, k] = axis x (p_flange - anchor) of arm i's hinge k (world frame)."""
+    for i in range(joint_ids.shape[0]):
+        p = site_xpos[site_ids[i]]
+        for k in range(joint_ids.shape[1]):
+            a, c = xaxis[joint_ids[i, k]], xanchor[joint_ids[i, k]]
+            l0, l1, l2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+            out[i, 0, k] = a[1] * l2 - a[2] * l1
+            out[i, 1, k] = a[2] * l0 - a[0] * l2
+            out[i, 2, k] = a[0] * l1 - a[1] * l0
 
 
 def _full_precision_xml(spec: mujoco.MjSpec) -> str:

@@ -1,0 +1,237 @@
+"""The controller: its compiled per-period path against the step-by-step composition of the
+modules' public functions, and the distributed property (arm i's command and estimate use
+only arm i's state and what its neighbours send)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from iiwa_coop.config import initial_joints_rad, load_scenario
+from iiwa_coop.controller import (
+    CooperativeController,
+    Gains,
+    JointBounds,
+    PinvSolver,
+    RNNSolver,
+    Sensing,
+)
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.network import Network
+from iiwa_coop.observer import VelocityObserver
+from iiwa_coop.rnn import (
+    ArmQPs,
+    ProjectionRNN,
+    equality_residual,
+    infeasible_arms,
+    velocity_bounds,
+)
+from iiwa_coop.scene import Scene, build_scene
+from iiwa_coop.sim import build_schedule, build_trajectory, scene_config
+from iiwa_coop.topology import Schedule, Topology, local_disagreement, own_weight
+from tests.conftest import SCENARIOS
+
+DT_S = 1e-3
+# circle10's graph (scenarios/circle10.yaml), 0-based: arm 0's neighbours are 1 and 9
+ARM, NEIGHBOUR, NON_NEIGHBOUR = 0, 1, 4
+
+
+@pytest.fixture(scope="module")
+def circle10():
+    s = load_scenario(SCENARIOS / "circle10.yaml", ["mode=kinematic"])[0]
+    return s, build_scene(scene_config(s))
+
+
+def _controller(s, solver, schedule: Schedule | None = None) -> CooperativeController:
+    c, o = s.controller, s.observer
+    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
+    bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
+    network = Network(schedule or build_schedule(s))
+    return CooperativeController(gains, bounds, network, build_trajectory(s), solver)
+
+
+def _switching_schedule(s) -> Schedule:
+    """circle10's graph, then at 0.02 s a ring led by arms 1 and 6 (exercises the switch)."""
+    first = build_schedule(s).topologies[0]
+    ring = Topology(10, tuple((i, (i + 1) % 10) for i in range(10)), np.isin(range(10), [0, 5]))
+    return Schedule((0.0, 0.02), (first, ring))
+
+
+class Kinematic:
+    """The kinematic loop of sim.py: q += x dt, sensing from MuJoCo's kinematics."""
+
+    def __init__(self, scene: Scene, q0: np.ndarray) -> None:
+        self.scene, self.data, self.q = scene, scene.make_data(), q0.copy()
+        self.jac = np.zeros((scene.n_arms, 3, 7))
+        scene.set_arm_joints(self.data, self.q)
+
+    def sense(self) -> Sensing:
+        self.scene.flange_jacobians(self.data, out=self.jac)
+        ee_pos = self.scene.flange_positions(self.data)
+        return Sensing(self.data.qpos[self.scene.qpos_adr], ee_pos, self.jac.copy())
+
+    def step(self, x: np.ndarray) -> None:
+        self.q = self.q + DT_S * x
+        self.scene.set_arm_joints(self.data, self.q)
+
+
+class StepByStep:
+    """The scheme composed from the modules' public functions, one call per equation."""
+
+    def __init__(self, s, solver, schedule: Schedule | None = None) -> None:
+        c, o = s.controller, s.observer
+        self.s, self.solver = s, solver
+        self.network = Network(schedule or build_schedule(s))
+        self.trajectory = build_trajectory(s)
+        self.observer = VelocityObserver(s.arms.count, o.k1, o.k2, o.k3, hold=o.hold)
+        self.k, self.alpha = c.k, c.alpha
+        self.ee_pos0 = np.zeros((s.arms.count, 3))
+        self.topology_index = 0
+
+    def reset(self, sensing: Sensing) -> None:
+        self.ee_pos0 = sensing.ee_pos.copy()
+
+    def command(self, t_s: float, sensing: Sensing) -> tuple[np.ndarray, dict]:
+        v_d, d_0 = self.trajectory.velocity(t_s), self.trajectory.displacement(t_s)
+        vhat = self.observer.vhat.copy()
+        disp = sensing.ee_pos - self.ee_pos0
+        heard = self.network.exchange(t_s, vhat, disp)
+        if heard.topology_index != self.topology_index:
+            self.topology_index = heard.topology_index
+            self.observer.forget_history()
+        c = local_disagreement(vhat, heard.vhat, heard.dst, heard.leaders, v_d)
+        e = local_disagreement(disp, heard.disp, heard.dst, heard.leaders, d_0)
+        u = vhat - self.k * e  # (10)
+        limits = (*self.s.arms.joint_limits, *self.s.arms.velocity_limits)
+        lo, hi = velocity_bounds(sensing.q, *limits, self.alpha)  # (12c)
+        qps = ArmQPs(sensing.jac, u, lo, hi)
+        x = self.solver.solve(qps, DT_S).copy()
+        self.observer.advance(c, DT_S, own_weight(heard.dst, heard.leaders))
+        signals = {
+            "vhat": vhat,
+            "formation_error": e,
+            "equality_residual": equality_residual(qps, x),
+            "infeasible": infeasible_arms(qps, x),
+        }
+        return x, signals
+
+
+def _make_solver(kind: str, s):
+    if kind == "pinv":
+        return PinvSolver(s.arms.count)
+    return RNNSolver(s.arms.count, s.controller.eps, s.controller.rnn_step)
+
+
+@pytest.mark.parametrize(("solver", "switching"), [("rnn", False), ("rnn", True), ("pinv", False)])
+def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switching):
+    """60 periods of the closed loop (a topology switch at 0.02 s where asked): the
+    compiled path gives the same command, signals and observer state, bit for bit."""
+    s, scene = circle10
+    schedule = _switching_schedule(s) if switching else None
+    fast = _controller(s, _make_solver(solver, s), schedule)
+    slow = StepByStep(s, _make_solver(solver, s), schedule)
+    loop = Kinematic(scene, initial_joints_rad(s))
+    fast.reset(loop.sense())
+    slow.reset(loop.sense())
+    for step in range(60):
+        t_s = step * DT_S
+        sensing = loop.sense()
+        x = fast.command(t_s, sensing, DT_S)
+        x_ref, signals = slow.command(t_s, sensing)
+        np.testing.assert_array_equal(x, x_ref)
+        for name, value in signals.items():
+            np.testing.assert_array_equal(fast.telemetry()[name], value, err_msg=name)
+        np.testing.assert_array_equal(fast.observer.vhat, slow.observer.vhat)
+        np.testing.assert_array_equal(fast.observer.z, slow.observer.z)
+        np.testing.assert_array_equal(fast.solver.lam, slow.solver.lam)
+        loop.step(x)
+    assert np.abs(fast.observer.vhat).max() > 1e-3  # the estimates did move
+    assert fast.telemetry()["topology_index"] == (1 if switching else 0)
+
+
+@pytest.fixture(scope="module", params=["rnn", "pinv"])
+def running(circle10, request):
+    """A controller 40 periods into the circle, and the sensing of period 40."""
+    s, scene = circle10
+    controller = _controller(s, _make_solver(request.param, s))
+    loop = Kinematic(scene, initial_joints_rad(s))
+    controller.reset(loop.sense())
+    for step in range(40):
+        loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
+    return controller, loop.sense(), 40 * DT_S
+
+
+def _period(controller, sensing, t_s, vhat_shift=None, ee_shift=None):
+    """One period from a copy of ``controller``: (command, arm estimates after it)."""
+    c = copy.deepcopy(controller)
+    if vhat_shift is not None:
+        arm, delta = vhat_shift
+        c.observer.vhat = c.observer.vhat.copy()
+        c.observer.vhat[arm] += delta
+    ee_pos = sensing.ee_pos.copy()
+    if ee_shift is not None:
+        ee_pos[ee_shift[0]] += ee_shift[1]
+    x = c.command(t_s, Sensing(sensing.q, ee_pos, sensing.jac), DT_S).copy()
+    return x, c.observer.vhat.copy(), c
+
+
+def test_non_neighbours_leave_an_arm_alone(running):
+    """Moving arm 5's flange (or its estimate) changes nothing in arm 1's period: it is no
+    neighbour of arm 1 in circle10's graph. Arm 5 itself does feel it."""
+    controller, sensing, t_s = running
+    x0, vhat0, _ = _period(controller, sensing, t_s)
+    for shift in ({"ee_shift": (NON_NEIGHBOUR, 1e-3)}, {"vhat_shift": (NON_NEIGHBOUR, 1e-3)}):
+        x, vhat, _ = _period(controller, sensing, t_s, **shift)
+        np.testing.assert_array_equal(x[ARM], x0[ARM])
+        np.testing.assert_array_equal(vhat[ARM], vhat0[ARM])
+        assert not np.array_equal(x[NON_NEIGHBOUR], x0[NON_NEIGHBOUR]) or not np.array_equal(
+            vhat[NON_NEIGHBOUR], vhat0[NON_NEIGHBOUR]
+        )
+
+
+def test_neighbours_reach_an_arm(running):
+    """A neighbour's flange enters arm 1's formation error (9) and so its command in the
+    same period; a neighbour's estimate enters c_1 (7), so arm 1's estimate now and its
+    command in the next period."""
+    controller, sensing, t_s = running
+    x0, vhat0, c0 = _period(controller, sensing, t_s)
+    x, _, _ = _period(controller, sensing, t_s, ee_shift=(NEIGHBOUR, 1e-3))
+    assert np.abs(x[ARM] - x0[ARM]).max() > 1e-6
+    x, vhat, c1 = _period(controller, sensing, t_s, vhat_shift=(NEIGHBOUR, 1e-3))
+    np.testing.assert_array_equal(x[ARM], x0[ARM])
+    assert np.abs(vhat[ARM] - vhat0[ARM]).max() > 1e-9
+    t_next = t_s + DT_S
+    next0 = c0.command(t_next, sensing, DT_S)[ARM].copy()
+    next1 = c1.command(t_next, sensing, DT_S)[ARM].copy()
+    assert not np.array_equal(next0, next1)
+
+
+def test_bad_bounds_and_sensing_are_refused(circle10):
+    s, _ = circle10
+    c, o = s.controller, s.observer
+    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
+    network = Network(build_schedule(s))
+    with pytest.raises(ConfigError, match=r"^joint_min: got"):
+        CooperativeController(
+            gains, JointBounds(1.0, -1.0, -0.7, 0.7), network, build_trajectory(s), PinvSolver(10)
+        )
+    controller = _controller(s, _make_solver("rnn", s))
+    sensing = Sensing(np.zeros((10, 6)), np.zeros((10, 3)), np.zeros((10, 3, 7)))
+    with pytest.raises(ConfigError, match=r"^Sensing.q: got \(10, 6\)"):
+        controller.command(0.0, sensing, DT_S)
+
+
+def test_rnn_state_is_the_solvers(circle10):
+    """The compiled path advances the solver's own network: its x is the command."""
+    s, scene = circle10
+    controller = _controller(s, _make_solver("rnn", s))
+    loop = Kinematic(scene, initial_joints_rad(s))
+    controller.reset(loop.sense())
+    for step in range(5):  # at t = 0, vhat = e = 0: u = 0 and x stays 0
+        x = controller.command(step * DT_S, loop.sense(), DT_S)
+        loop.step(x)
+    rnn: ProjectionRNN = controller.solver.rnn
+    assert x is rnn.x and np.abs(x).max() > 0.0
+    assert rnn.steps.min() >= 1 and rnn.held_arms == 0
