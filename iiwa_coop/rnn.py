@@ -55,8 +55,8 @@ the piece's linear model differs from ``P`` by at most that much. The result is 
 round-off and the band: halving ``step_s`` (a cap on the step length) changes ``x`` by
 round-off only.
 
-The compiled kernel loops over the arms, allocates nothing, and is deterministic (numba,
-``fastmath`` off, sequential).
+The compiled kernel loops over the arms, allocates only its scratch (a few small arrays
+per call), and is deterministic (numba, ``fastmath`` off, sequential).
 """
 
 from __future__ import annotations

@@ -214,3 +214,75 @@ def test_bad_gains_raise(k1: float, k2: float, k3: float) -> None:
 def test_advance_rejects_wrong_shape() -> None:
     with pytest.raises(ValueError, match="shape"):
         VelocityObserver(3, K1, K2, K3).advance(np.zeros((2, 3)), DT_S, np.ones(3))
+
+
+def _array_step(obs_state, c, dt_s, k1, k2, k3, w=None, ramp=None):
+    """One step of (7) in array form (the class docstring's formulas): (vhat, z)."""
+    vhat, z = obs_state
+    a = k1 + 1.0
+    p1 = float(-np.expm1(-a * dt_s)) / a
+    p2 = (dt_s - p1) / a
+    p3 = (dt_s * dt_s / 2 - p2) / a
+    decay = float(np.exp(-a * dt_s))
+    linear_rate = k2 * c
+    if w is None:
+        free_vhat = decay * vhat - p1 * z - p2 * linear_rate
+        sigma, ramp = np.sign(c), np.zeros_like(c)
+    else:
+        free_vhat = decay * vhat - p1 * z - p2 * linear_rate + p3 * k2 * ramp
+        q = c + w * (free_vhat - vhat) - dt_s * ramp
+        beta = w * (p2 * k3)
+        sigma = np.where(np.abs(q) < beta, q / np.maximum(beta, 1e-300), np.sign(q))
+    new_z = z + dt_s * (linear_rate + k3 * sigma) - (k2 * dt_s**2 / 2) * ramp
+    return free_vhat - (p2 * k3) * sigma, new_z
+
+
+@pytest.mark.parametrize("hold", ["first_order", "zero_order"])
+@pytest.mark.parametrize("implicit", [True, False])
+def test_compiled_step_equals_the_array_formulas_to_the_bit(hold: str, implicit: bool) -> None:
+    """Random c (zeros included), weights that change now and then, a forgotten history:
+    the compiled step gives the array formulas' vhat and z exactly."""
+    rng = np.random.default_rng(4)
+    n_arms, k1, k2, k3 = 7, 3.0, 15.0, 0.0 if hold == "zero_order" and implicit else 12.0
+    obs = VelocityObserver(n_arms, k1, k2, k3, hold=hold)
+    state, heard_prev, w_prev = (obs.vhat.copy(), obs.z.copy()), None, None
+    for step in range(60):
+        c = rng.normal(size=(n_arms, 3)) * 10.0 ** rng.integers(-8, 1)
+        c[step % n_arms] = 0.0
+        w = rng.integers(1, 4, size=n_arms).astype(float) if step % 9 == 4 else np.full(n_arms, 2.0)
+        dt_s = DT_S if step < 50 else 2 * DT_S
+        if step == 30:
+            obs.forget_history()
+            heard_prev = None
+        if implicit:
+            heard = w[:, None] * state[0] - c
+            ramp = np.zeros_like(c)
+            if hold == "first_order" and heard_prev is not None:
+                ramp = np.where(w[:, None] == w_prev, (heard - heard_prev) / dt_s, 0.0)
+            heard_prev, w_prev = heard, w[:, None]
+            state = _array_step(state, c, dt_s, k1, k2, k3, w[:, None], ramp)
+        else:
+            state = _array_step(state, c, dt_s, k1, k2, k3)
+        got = obs.advance(c, dt_s, w if implicit else None)
+        np.testing.assert_array_equal(got, state[0])
+        np.testing.assert_array_equal(obs.z, state[1])
+
+
+def test_restart_drops_the_ramp_of_the_flagged_arms_only() -> None:
+    """``restart`` (a message's age changed) restarts the first-order hold per arm: the
+    flagged arm steps as after forget_history, the others extrapolate as usual."""
+    rng = np.random.default_rng(8)
+    weight = np.full(4, 2.0)
+    history = [rng.normal(size=(4, 3)) * 1e-3 for _ in range(3)]
+    usual, forgot, flagged = (VelocityObserver(4, K1, K2, K3) for _ in range(3))
+    for obs in (usual, forgot, flagged):
+        for c in history[:2]:
+            obs.advance(c, DT_S, weight)
+    forgot.forget_history()
+    usual.advance(history[2], DT_S, weight)
+    forgot.advance(history[2], DT_S, weight)
+    flagged.advance(history[2], DT_S, weight, restart=np.array([True, False, False, False]))
+    np.testing.assert_array_equal(flagged.vhat[0], forgot.vhat[0])
+    np.testing.assert_array_equal(flagged.z[0], forgot.z[0])
+    np.testing.assert_array_equal(flagged.vhat[1:], usual.vhat[1:])
+    assert not np.array_equal(usual.vhat[0], forgot.vhat[0])  # the ramp did matter

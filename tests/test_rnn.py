@@ -22,6 +22,7 @@ from iiwa_coop.rnn import (
     equality_residual,
     infeasible_arms,
     kkt_residuals,
+    qp_checks,
     solve_exact,
     velocity_bounds,
 )
@@ -441,3 +442,48 @@ def test_bad_input_is_rejected() -> None:
         net.advance(
             ArmQPs(np.ones((3, 3, 7)), np.zeros((3, 3)), -np.ones((3, 7)), np.ones((3, 7))), DT_S
         )
+
+
+def test_qp_checks_are_the_residual_and_the_exact_verdict(problems: Problems) -> None:
+    """On the 500 QPs, at x* nudged (certificate by correction), at x = 0 with u scaled
+    beyond reach (infeasible), and mixed: qp_checks gives equality_residual, and its
+    infeasible flags are daqp's verdict on the QP itself."""
+    q = problems.qps
+    rng = np.random.default_rng(2)
+    far = ArmQPs(q.jac, q.task_vel * rng.choice([1.0, 30.0], size=(len(q.jac), 1)), q.lo, q.hi)
+    for qps, x in ((q, problems.x_star + 1e-5), (far, np.zeros_like(problems.x_star))):
+        residual, infeasible = qp_checks(qps, x)
+        np.testing.assert_array_equal(residual, equality_residual(qps, x))
+        np.testing.assert_array_equal(infeasible, infeasible_arms(qps, x))
+        exact = [
+            solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])[0] is None
+            for i in range(len(x))
+        ]
+        np.testing.assert_array_equal(infeasible, exact)
+    assert 50 < infeasible.sum() < 450  # both verdicts occur
+
+
+def test_a_singular_jacobian_goes_to_the_exact_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    """J with two equal rows: J J^T is singular, the least-norm correction is undefined,
+    so the arm is decided by daqp (feasible here: u lies in J's range)."""
+    jac = np.zeros((1, 3, 7))
+    jac[0, 0, 0] = jac[0, 1, 0] = 1.0
+    jac[0, 2, 1] = 1.0
+    qps = ArmQPs(jac, np.array([[0.1, 0.1, 0.2]]), -np.ones((1, 7)), np.ones((1, 7)))
+    calls = []
+
+    def counting(*args):
+        calls.append(1)
+        return solve_exact(*args)
+
+    monkeypatch.setattr(rnn_module, "solve_exact", counting)
+    residual, infeasible = qp_checks(qps, np.zeros((1, 7)))
+    np.testing.assert_allclose(residual, [math.sqrt(0.06)], rtol=1e-15)
+    assert not infeasible[0] and len(calls) == 1
+
+
+def test_unchecked_qps_keep_the_arrays_given(problems: Problems) -> None:
+    q = problems.qps
+    fast = ArmQPs.unchecked(q.jac, q.task_vel, q.lo, q.hi)
+    assert fast.jac is q.jac and fast.task_vel is q.task_vel and fast.lo is q.lo
+    assert fast.hi is q.hi

@@ -332,3 +332,20 @@ def test_joints_outside_the_range_are_refused():
     q[1, 3] = 2.5  # joint 4 is limited to 120 deg = 2.094 rad
     with pytest.raises(ConfigError, match=r"initial_joints_rad\[1\]\[3\]"):
         build_scene(SceneConfig(arm_count=3, initial_joints_rad=q))
+
+
+def test_flange_jacobians_are_the_hinge_cross_products_to_the_bit():
+    """Against the array form axis_k x (p_flange - anchor_k) over MuJoCo's xaxis, xanchor."""
+    scene = make_scene(10)
+    data = scene.make_data()
+    scene.set_arm_joints(data, paper_initial_joints(10, seed=9))
+    joints = scene.model.dof_jntid[scene.dof_adr]
+    axis = data.xaxis[joints]
+    lever = data.site_xpos[scene.flange_site_ids][:, None, :] - data.xanchor[joints]
+    want = np.stack([np.cross(a, b) for a, b in zip(axis, lever, strict=True)]).transpose(0, 2, 1)
+    cross = np.empty_like(want)
+    cross[:, 0] = axis[..., 1] * lever[..., 2] - axis[..., 2] * lever[..., 1]
+    cross[:, 1] = axis[..., 2] * lever[..., 0] - axis[..., 0] * lever[..., 2]
+    cross[:, 2] = axis[..., 0] * lever[..., 1] - axis[..., 1] * lever[..., 0]
+    np.testing.assert_allclose(cross, want, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(scene.flange_jacobians(data), cross)

@@ -10,6 +10,7 @@ from iiwa_coop.topology import (
     Topology,
     check_graph,
     local_disagreement,
+    local_disagreement_pair,
     named_graph_edges,
     own_weight,
 )
@@ -261,3 +262,57 @@ def test_own_weight_is_the_diagonal_of_h_for_what_is_delivered() -> None:
     without_own = local_disagreement(np.zeros_like(own), received, dst, topo.leaders, np.zeros(2))
     weight = own_weight(dst, topo.leaders)
     np.testing.assert_allclose(with_own - without_own, weight[:, None] * own, atol=1e-12)
+
+
+def _bincount_disagreement(own, received, dst, leaders, reference):
+    """The array form of local_disagreement (np.bincount over the messages)."""
+    n_arms, dim = own.shape
+    in_degree = np.bincount(dst, minlength=n_arms).astype(float)
+    slots = (dst[:, None] * dim + np.arange(dim)).ravel()
+    received_sum = np.bincount(slots, weights=received.ravel(), minlength=n_arms * dim)
+    b = np.asarray(leaders, dtype=float)[:, None]
+    leader_term = b * np.where(b != 0.0, own - reference, 0.0)
+    return in_degree[:, None] * own - received_sum.reshape(n_arms, dim) + leader_term
+
+
+def test_compiled_disagreements_equal_the_array_form_to_the_bit() -> None:
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        n_arms = int(rng.integers(2, 25))
+        topo = _random_topology(rng, n_arms, p=0.3)
+        keep = rng.random(topo.msg_dst.size) < 0.8  # some messages lost
+        dst = topo.msg_dst[keep]
+        own_a, own_b = rng.normal(size=(n_arms, 3)), rng.normal(size=(n_arms, 3))
+        rec_a, rec_b = rng.normal(size=(dst.size, 3)), rng.normal(size=(dst.size, 3))
+        ref = rng.normal(size=3) if trial % 2 else rng.normal(size=(n_arms, 3))
+        want_a = _bincount_disagreement(own_a, rec_a, dst, topo.leaders, ref)
+        want_b = _bincount_disagreement(own_b, rec_b, dst, topo.leaders, ref)
+        np.testing.assert_array_equal(
+            local_disagreement(own_a, rec_a, dst, topo.leaders, ref), want_a
+        )
+        as_float = topo.leaders.astype(float)
+        np.testing.assert_array_equal(local_disagreement(own_a, rec_a, dst, as_float, ref), want_a)
+        got_a, got_b, weight = local_disagreement_pair(
+            own_a, rec_a, ref, own_b, rec_b, ref, dst, topo.leaders
+        )
+        np.testing.assert_array_equal(got_a, want_a)
+        np.testing.assert_array_equal(got_b, want_b)
+        np.testing.assert_array_equal(weight, own_weight(dst, topo.leaders))
+
+
+def test_a_message_to_no_arm_is_refused() -> None:
+    own = np.zeros((3, 3))
+    for dst in (np.array([0, 3]), np.array([-1, 1])):
+        with pytest.raises(ValueError, match=r"outside arms 0\.\.2"):
+            local_disagreement(own, np.zeros((2, 3)), dst, np.ones(3, bool), np.zeros(3))
+        with pytest.raises(ValueError, match=r"outside arms 0\.\.2"):
+            local_disagreement_pair(
+                own,
+                np.zeros((2, 3)),
+                np.zeros(3),
+                own,
+                np.zeros((2, 3)),
+                np.zeros(3),
+                dst,
+                np.ones(3, bool),
+            )
