@@ -35,8 +35,9 @@ from iiwa_coop.observer import VelocityObserver, observer_step
 from iiwa_coop.rnn import (
     ArmQPs,
     ProjectionRNN,
+    advance_all,
     certify,
-    check_and_advance,
+    check_inputs,
     check_unsure,
     scalar_bounds_into,
     solve_exact,
@@ -417,7 +418,7 @@ def _rnn_period(
     lam,
     steps,
 ):
-    """:func:`_task_and_bounds`, the RNN (16) (:func:`iiwa_coop.rnn.check_and_advance`) and
+    """:func:`_task_and_bounds`, the RNN (16) (:func:`iiwa_coop.rnn.advance_all`) and
     :func:`_observe_and_certify` in one call (each call from Python costs microseconds).
 
     ``params`` = (angle min, max, speed min, max, alpha, k, certificate tolerance, period /
@@ -450,8 +451,9 @@ def _rnn_period(
     )
     status, held, n_unsure = 0, 0, 0
     if delivered:
-        status, held = check_and_advance(jac, u, lo, hi, x, lam, params[7], params[8], steps)
+        status = check_inputs(jac, u, lo, hi, x, lam)
     if delivered and status == 0:
+        held = advance_all(jac, u, lo, hi, x, lam, params[7], params[8], steps)
         n_unsure = _observe_and_certify(
             vhat,
             z,

@@ -361,7 +361,7 @@ def _classify(w: float, lo: float, hi: float) -> int:
 
 
 @njit(cache=True)
-def _check_inputs(jac, u, lo, hi, x, lam) -> int:
+def check_inputs(jac, u, lo, hi, x, lam) -> int:
     """0 if fine; i + 1 if arm i has lo > hi; -(i + 1) if arm i has a non-finite entry."""
     n_arms, n_task, n_joints = jac.shape
     for i in range(n_arms):
@@ -529,8 +529,15 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, u
 
 
 @njit(cache=True)
-def _advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, umat, vec, steps):
-    """Integrate (16) for every arm; returns the number of arms that hit the step cap."""
+def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
+    """Integrate (16) for every arm (inputs checked by :func:`check_inputs`); returns the
+    number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
+    (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
+    n_task, n_joints = jac.shape[1], jac.shape[2]
+    mode = np.zeros(n_joints, dtype=np.int64)
+    kmat = np.zeros((n_task, n_task))
+    umat = np.zeros((n_task, n_task))
+    vec = np.zeros((3 + n_joints + 8, max(n_joints, n_task)))
     held_arms = 0
     for i in range(jac.shape[0]):
         n_steps, held = _advance_arm(
@@ -542,7 +549,7 @@ def _advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, u
             lam[i],
             tau_total,
             tau_cap,
-            band,
+            SWITCH_BAND_W,
             mode,
             kmat,
             umat,
@@ -551,26 +558,6 @@ def _advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, u
         steps[i] = n_steps
         held_arms += held
     return held_arms
-
-
-@njit(cache=True)
-def check_and_advance(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
-    """:func:`_check_inputs`, then (if it passed) :func:`_advance_all` with fresh scratch:
-    ``(status, held_arms)`` (compiled: :meth:`ProjectionRNN.advance` and the controller's
-    kernel; :meth:`ProjectionRNN.finish` reads the result)."""
-    status = _check_inputs(jac, u, lo, hi, x, lam)
-    if status != 0:
-        return status, 0
-    n_task, n_joints = jac.shape[1], jac.shape[2]
-    mode = np.zeros(n_joints, dtype=np.int64)
-    kmat = np.zeros((n_task, n_task))
-    umat = np.zeros((n_task, n_task))
-    vec = np.zeros((3 + n_joints + 8, max(n_joints, n_task)))
-    band = SWITCH_BAND_W
-    held = _advance_all(
-        jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, umat, vec, steps
-    )
-    return 0, held
 
 
 # ---------------------------------------------------------------------------------------
@@ -625,17 +612,9 @@ class ProjectionRNN:
         """Integrate (16) over ``duration_s`` with the QPs (12) held; returns ``self.x``
         (the live state: copy it to keep it)."""
         tau_total = self.check_call(qps.jac.shape, duration_s)
-        status, held_arms = check_and_advance(
-            qps.jac,
-            qps.task_vel,
-            qps.lo,
-            qps.hi,
-            self.x,
-            self.lam,
-            tau_total,
-            self.tau_cap,
-            self.steps,
-        )
+        args = (qps.jac, qps.task_vel, qps.lo, qps.hi, self.x, self.lam)
+        status = check_inputs(*args)
+        held_arms = 0 if status else advance_all(*args, tau_total, self.tau_cap, self.steps)
         self.finish(status, held_arms, qps.lo, qps.hi)
         return self.x
 
@@ -650,7 +629,8 @@ class ProjectionRNN:
         return duration_s / self.eps
 
     def finish(self, status: int, held_arms: int, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Take the result of :func:`check_and_advance` (ConfigError for bad input)."""
+        """Take the results of :func:`check_inputs` and :func:`advance_all` (ConfigError
+        for bad input)."""
         if status > 0:
             i = status - 1
             raise ConfigError(
