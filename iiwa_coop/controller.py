@@ -195,7 +195,6 @@ class CooperativeController:
         self.ee_pos0 = np.zeros((n_arms, 3))
         self._topology_index = 0
         self._signals: dict[str, np.ndarray] = {}
-        self._scratch: tuple[np.ndarray, np.ndarray] | None = None
         self._params_key: tuple[float, float] | None = None
         self._params_array = np.zeros(0)
         self._no_restart = np.zeros(n_arms, dtype=np.bool_)
@@ -227,87 +226,22 @@ class CooperativeController:
             self._topology_index = heard.topology_index
             self.observer.forget_history()
         n_arms = len(vhat)
-        if np.shape(sensing.q) != (n_arms, JOINTS):
-            raise ConfigError("Sensing.q", np.shape(sensing.q), f"shape ({n_arms}, {JOINTS})")
-        work3, work7 = self._work(n_arms)
+        if sensing.q.shape != (n_arms, JOINTS):
+            raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {JOINTS})")
+        if len(self._no_restart) != n_arms:
+            self._no_restart = np.zeros(n_arms, dtype=np.bool_)
+        restart = self._no_restart if heard.irregular is None else heard.irregular
         # fresh, contiguous, writable: one compiled specialisation for every network
         dst, leaders = np.array(heard.dst, dtype=np.int64), np.array(heard.leaders, np.bool_)
-        restart = self._no_restart if heard.irregular is None else heard.irregular
+        received = (heard.vhat, heard.disp, dst, leaders)
         jac = np.ascontiguousarray(sensing.jac, dtype=np.float64)
-        state = self.observer.step_state(dt_s)
-        if isinstance(self.solver, RNNSolver):
-            rnn = self.solver.rnn
-            params = self._params(dt_s, rnn.check_call(jac.shape, dt_s), rnn.tau_cap)
-            delivered, status, held, n_unsure, e, weight, *observed, residual, infeasible = (
-                _rnn_period(
-                    *state[:4],
-                    heard.vhat,
-                    heard.disp,
-                    dst,
-                    leaders,
-                    disp,
-                    v_d,
-                    d_0,
-                    sensing.q,
-                    jac,
-                    restart,
-                    state[4],
-                    state[5],
-                    params,
-                    work3,
-                    work7,
-                    rnn.x,
-                    rnn.lam,
-                    rnn.steps,
-                )
-            )
-            self._check_delivered(delivered, heard.dst, n_arms)
-            rnn.finish(status, held, work7[0], work7[1])
-            x = rnn.x
-        else:
-            e, weight = np.empty_like(vhat), np.empty(n_arms)
-            delivered = _task_and_bounds(
-                vhat,
-                heard.vhat,
-                v_d.reshape(1, -1),
-                disp,
-                heard.disp,
-                d_0.reshape(1, -1),
-                dst,
-                leaders,
-                self.k_feedback,
-                sensing.q,
-                self._limits,
-                work3[0],
-                e,
-                weight,
-                work3[1],
-                work7[0],
-                work7[1],
-            )
-            self._check_delivered(delivered, heard.dst, n_arms)
-            x = self.solver.solve(ArmQPs.unchecked(jac, work3[1], work7[0], work7[1]), dt_s)
-            observed = [np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)]
-            residual, infeasible = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
-            n_unsure = _observe_and_certify(
-                *state[:4],
-                work3[0],
-                weight,
-                restart,
-                state[4],
-                state[5],
-                *observed,
-                jac,
-                work3[1],
-                work7[0],
-                work7[1],
-                x,
-                residual,
-                infeasible,
-            )
+        step = self._rnn_step if isinstance(self.solver, RNNSolver) else self._solver_step
+        x, e, weight, observed, residual, infeasible, qps = step(
+            dt_s, vhat, disp, v_d, d_0, received, sensing.q, jac, restart
+        )
         self.observer.step_commit(observed[0], weight, observed[1], observed[2])
-        if n_unsure:
-            check_unsure(ArmQPs.unchecked(jac, work3[1], work7[0], work7[1]), infeasible)
+        if qps is not None:  # arms the certificate left unsure: decide them exactly
+            check_unsure(qps, infeasible)
         self._signals = {
             "vhat": vhat,
             "lam": self.solver.lam,
@@ -319,29 +253,108 @@ class CooperativeController:
         }
         return x
 
-    @staticmethod
-    def _check_delivered(delivered: bool, dst: np.ndarray, n_arms: int) -> None:
+    def _rnn_step(self, dt_s, vhat, disp, v_d, d_0, received, q, jac, restart) -> tuple:
+        """The RNN's period in one kernel; returns what :meth:`command` takes (the QPs only
+        where the certificate left arms unsure, rebuilt: the same operations as inside)."""
+        rnn = self.solver.rnn
+        tau_total = rnn.check_call(jac.shape, dt_s)
+        *state, ramp_on, coeffs = self.observer.step_state(dt_s)
+        params = self._params(dt_s, tau_total, rnn.tau_cap, coeffs)
+        delivered, status, held, n_unsure, e, weight, *observed, residual, infeasible = _rnn_period(
+            *state,
+            *received,
+            disp,
+            v_d,
+            d_0,
+            q,
+            jac,
+            restart,
+            ramp_on,
+            params,
+            rnn.x,
+            rnn.lam,
+            rnn.steps,
+        )
         if not delivered:
-            raise ConfigError("Delivery.dst", dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+            raise _undelivered(received[2], len(vhat))
+        if status or n_unsure:
+            qps = self._qps(jac, vhat, e, q)
+            rnn.finish(status, held, qps.lo, qps.hi)
+            return rnn.x, e, weight, observed, residual, infeasible, qps
+        rnn.held_arms = held
+        return rnn.x, e, weight, observed, residual, infeasible, None
 
-    def _work(self, n_arms: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per-period scratch that nothing keeps: (c, u) and (lo, hi)."""
-        if self._scratch is None or self._scratch[0].shape[1] != n_arms:
-            self._scratch = (np.empty((2, n_arms, 3)), np.empty((2, n_arms, JOINTS)))
-            self._no_restart = np.zeros(n_arms, dtype=np.bool_)
-        return self._scratch
+    def _solver_step(self, dt_s, vhat, disp, v_d, d_0, received, q, jac, restart) -> tuple:
+        """Any other solver: the two kernels around ``solver.solve``."""
+        n_arms = len(vhat)
+        c, u, e = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
+        lo, hi, weight = np.empty((n_arms, JOINTS)), np.empty((n_arms, JOINTS)), np.empty(n_arms)
+        refs = (v_d.reshape(1, -1), d_0.reshape(1, -1))
+        heard_vhat, heard_disp, dst, leaders = received
+        if not _task_and_bounds(
+            vhat,
+            heard_vhat,
+            refs[0],
+            disp,
+            heard_disp,
+            refs[1],
+            dst,
+            leaders,
+            self.k_feedback,
+            q,
+            self._limits,
+            c,
+            e,
+            weight,
+            u,
+            lo,
+            hi,
+        ):
+            raise _undelivered(dst, n_arms)
+        qps = ArmQPs.unchecked(jac, u, lo, hi)
+        x = self.solver.solve(qps, dt_s)
+        *state, ramp_on, coeffs = self.observer.step_state(dt_s)
+        observed = (np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat))
+        residual, infeasible = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
+        n_unsure = _observe_and_certify(
+            *state,
+            c,
+            weight,
+            restart,
+            ramp_on,
+            coeffs,
+            *observed,
+            jac,
+            u,
+            lo,
+            hi,
+            x,
+            residual,
+            infeasible,
+        )
+        return x, e, weight, observed, residual, infeasible, qps if n_unsure else None
 
-    def _params(self, dt_s: float, tau_total: float, tau_cap: float) -> np.ndarray:
+    def _qps(self, jac: np.ndarray, vhat: np.ndarray, e: np.ndarray, q: np.ndarray) -> ArmQPs:
+        """The period's QPs (12) from e and q, as :func:`_task_and_bounds` forms them."""
+        lo, hi = velocity_bounds(q, *self._limits[:4], self._limits[4])
+        return ArmQPs.unchecked(jac, vhat - self.k_feedback * e, lo, hi)
+
+    def _params(
+        self, dt_s: float, tau_total: float, tau_cap: float, coeffs: np.ndarray
+    ) -> np.ndarray:
         """What :func:`_rnn_period` reads as ``params`` (see there)."""
         if self._params_key != (dt_s, tau_cap):
-            self._params_array = np.array(
-                (*self._limits, self.k_feedback, FEASIBILITY_TOL, tau_total, tau_cap)
-            )
+            head = (*self._limits, self.k_feedback, FEASIBILITY_TOL, tau_total, tau_cap)
+            self._params_array = np.concatenate([head, coeffs])
             self._params_key = (dt_s, tau_cap)
         return self._params_array
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._signals
+
+
+def _undelivered(dst: np.ndarray, n_arms: int) -> ConfigError:
+    return ConfigError("Delivery.dst", dst.tolist(), f"arm ids in 0..{n_arms - 1}")
 
 
 @njit(cache=True)
@@ -410,24 +423,25 @@ def _rnn_period(
     jac,
     restart,
     ramp_on,
-    coeffs,
     params,
-    work3,
-    work7,
     x,
     lam,
     steps,
 ):
     """:func:`_task_and_bounds`, the RNN (16) (:func:`iiwa_coop.rnn.advance_all`) and
-    :func:`_observe_and_certify` in one call (each call from Python costs microseconds).
+    :func:`_observe_and_certify` in one call (each call from Python costs microseconds,
+    and more for every array passed).
 
     ``params`` = (angle min, max, speed min, max, alpha, k, certificate tolerance, period /
-    eps, step cap / eps); ``work3`` = (c, u), ``work7`` = (lo, hi) are scratch. Returns
-    ``(delivered, status, held_arms, n_unsure, e, own_weight, heard, vhat, z, residual,
-    unsure)``; past a failed stage (not delivered, status != 0) the arrays are unset."""
+    eps, step cap / eps, then the observer's coefficients, ``k`` of
+    :func:`iiwa_coop.observer.observer_step`). Returns ``(delivered, status, held_arms,
+    n_unsure, e, own_weight, heard, vhat, z, residual, unsure)``; past a failed stage (not
+    delivered, status != 0) the arrays are unset."""
     n_arms, dim = vhat.shape
-    c, u, lo, hi = work3[0], work3[1], work7[0], work7[1]
-    e, w = np.empty_like(vhat), np.empty(n_arms)
+    n_joints = q.shape[1]
+    c, u, e = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
+    lo, hi = np.empty((n_arms, n_joints)), np.empty((n_arms, n_joints))
+    w = np.empty(n_arms)
     heard, vhat_out, z_out = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
     residual, unsure = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
     delivered = _task_and_bounds(
@@ -463,7 +477,7 @@ def _rnn_period(
             w,
             restart,
             ramp_on,
-            coeffs,
+            params[9:],
             heard,
             vhat_out,
             z_out,

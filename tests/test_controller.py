@@ -124,18 +124,26 @@ def _make_solver(kind: str, s):
     return RNNSolver(s.arms.count, s.controller.eps, s.controller.rnn_step)
 
 
-@pytest.mark.parametrize(("solver", "switching"), [("rnn", False), ("rnn", True), ("pinv", False)])
-def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switching):
-    """60 periods of the closed loop (a topology switch at 0.02 s where asked): the
-    compiled path gives the same command, signals and observer state, bit for bit."""
+@pytest.mark.parametrize(
+    ("solver", "switching", "seed", "periods"),
+    [("rnn", False, 1, 60), ("rnn", True, 1, 60), ("pinv", False, 1, 60), ("rnn", False, 0, 2980)],
+)
+def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switching, seed, periods):
+    """The closed loop (a topology switch at 0.02 s where asked; with seed 0 arm 10's QP
+    turns infeasible at 2.955 s): the compiled path gives the same command, signals and
+    observer state as the step-by-step composition, bit for bit."""
     s, scene = circle10
+    if seed != s.seed:
+        s = load_scenario(SCENARIOS / "circle10.yaml", ["mode=kinematic", f"seed={seed}"])[0]
+        scene = build_scene(scene_config(s))
     schedule = _switching_schedule(s) if switching else None
     fast = _controller(s, _make_solver(solver, s), schedule)
     slow = StepByStep(s, _make_solver(solver, s), schedule)
     loop = Kinematic(scene, initial_joints_rad(s))
     fast.reset(loop.sense())
     slow.reset(loop.sense())
-    for step in range(60):
+    infeasible = 0
+    for step in range(periods):
         t_s = step * DT_S
         sensing = loop.sense()
         x = fast.command(t_s, sensing, DT_S)
@@ -146,9 +154,11 @@ def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switchi
         np.testing.assert_array_equal(fast.observer.vhat, slow.observer.vhat)
         np.testing.assert_array_equal(fast.observer.z, slow.observer.z)
         np.testing.assert_array_equal(fast.solver.lam, slow.solver.lam)
+        infeasible += int(signals["infeasible"].any())
         loop.step(x)
     assert np.abs(fast.observer.vhat).max() > 1e-3  # the estimates did move
     assert fast.telemetry()["topology_index"] == (1 if switching else 0)
+    assert (infeasible > 0) == (seed == 0)
 
 
 @pytest.fixture(scope="module", params=["rnn", "pinv"])
