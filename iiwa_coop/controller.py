@@ -18,7 +18,10 @@ The baselines differ in one place each (``controller.method``):
 - ``hold``: zero joint velocity; the physics floor.
 
 The arrays are stacked over arms for speed, but row i uses only arm i's own sensing and
-the messages delivered to arm i.
+the messages delivered to arm i (tests/test_controller.py changes a non-neighbour's state
+and checks that arm i's command does not move). Each period runs in compiled kernels
+composed from the modules' own (:func:`_rnn_period` with the RNN: one call from Python),
+and gives the step-by-step composition of the modules' public functions to the bit.
 """
 
 from __future__ import annotations
@@ -194,6 +197,7 @@ class CooperativeController:
         self.observer = self._new_observer(n_arms)
         self.ee_pos0 = np.zeros((n_arms, 3))
         self._topology_index = 0
+        self._index_signal = np.array(0)
         self._signals: dict[str, np.ndarray] = {}
         self._params_key: tuple[float, float] | None = None
         self._params_array = np.zeros(0)
@@ -207,6 +211,7 @@ class CooperativeController:
         self.ee_pos0 = sensing.ee_pos.copy()
         self.observer = self._new_observer(n_arms)
         self._topology_index = 0
+        self._index_signal = np.array(0)
         self.solver.reset()
 
     def _new_observer(self, n_arms: int) -> VelocityObserver:
@@ -224,6 +229,7 @@ class CooperativeController:
         heard = self.network.exchange(t_s, vhat, disp)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
+            self._index_signal = np.array(heard.topology_index)
             self.observer.forget_history()
         n_arms = len(vhat)
         if sensing.q.shape != (n_arms, JOINTS):
@@ -232,7 +238,7 @@ class CooperativeController:
             self._no_restart = np.zeros(n_arms, dtype=np.bool_)
         restart = self._no_restart if heard.irregular is None else heard.irregular
         # fresh, contiguous, writable: one compiled specialisation for every network
-        dst, leaders = np.array(heard.dst, dtype=np.int64), np.array(heard.leaders, np.bool_)
+        dst, leaders = heard.dst.copy(), heard.leaders.copy()
         received = (heard.vhat, heard.disp, dst, leaders)
         jac = np.ascontiguousarray(sensing.jac, dtype=np.float64)
         step = self._rnn_step if isinstance(self.solver, RNNSolver) else self._solver_step
@@ -249,7 +255,7 @@ class CooperativeController:
             "equality_residual": residual,
             "infeasible": infeasible,
             "leaders": heard.leaders,
-            "topology_index": np.array(heard.topology_index),
+            "topology_index": self._index_signal,
         }
         return x
 
