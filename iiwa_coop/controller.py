@@ -142,6 +142,9 @@ class RNNSolver:
         self.rnn.reset()
 
 
+_RNN_SOLVE = RNNSolver.solve  # the fused period stands for exactly this solve
+
+
 class ExactQPSolver:
     """The QP (12) solved to optimality each period; infeasible arms get the nearest
     point of the box to the minimum-norm solution (the RNN's limit is not defined there)."""
@@ -241,7 +244,10 @@ class CooperativeController:
         dst, leaders = heard.dst.copy(), heard.leaders.copy()
         received = (heard.vhat, heard.disp, dst, leaders)
         jac = np.ascontiguousarray(sensing.jac, dtype=np.float64)
-        step = self._rnn_step if isinstance(self.solver, RNNSolver) else self._solver_step
+        # the RNN's own solve runs inside one kernel; any other solve (a subclass's, or a
+        # wrapper that records or times it) is called as it is
+        fused = isinstance(self.solver, RNNSolver) and type(self.solver).solve is _RNN_SOLVE
+        step = self._rnn_step if fused else self._solver_step
         x, e, weight, observed, residual, infeasible, qps = step(
             dt_s, vhat, disp, v_d, d_0, received, sensing.q, jac, restart
         )

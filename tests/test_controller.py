@@ -245,3 +245,29 @@ def test_rnn_state_is_the_solvers(circle10):
     rnn: ProjectionRNN = controller.solver.rnn
     assert x is rnn.x and np.abs(x).max() > 0.0
     assert rnn.steps.min() >= 1 and rnn.held_arms == 0
+
+
+def test_a_wrapped_solve_is_called_every_period(circle10, monkeypatch):
+    """Replacing RNNSolver.solve (a subclass, a spy) takes the path through it: it sees
+    every period's QPs (12), and the commands are the same to the bit."""
+    s, scene = circle10
+    seen = []
+    plain = _controller(s, _make_solver("rnn", s))
+    spied = _controller(s, _make_solver("rnn", s))
+    solve = RNNSolver.solve
+
+    def spy(self, qps, dt_s):
+        seen.append(qps.task_vel.copy())
+        return solve(self, qps, dt_s)
+
+    loop = Kinematic(scene, initial_joints_rad(s))
+    plain.reset(loop.sense())
+    spied.reset(loop.sense())
+    for step in range(20):
+        sensing = loop.sense()
+        x = plain.command(step * DT_S, sensing, DT_S).copy()
+        with monkeypatch.context() as patch:
+            patch.setattr(RNNSolver, "solve", spy)
+            np.testing.assert_array_equal(spied.command(step * DT_S, sensing, DT_S), x)
+        loop.step(x)
+    assert len(seen) == 20
