@@ -291,6 +291,7 @@ class FaultPlan:
         self.has_network = any(self._by_type[t] for t in network_types)
         self.has_sensor = bool(self._by_type["sensor_noise"])
         self.has_actuator = bool(self._by_type["actuator_fault"])
+        self._network_cache: dict[bytes, tuple[np.ndarray, int, np.ndarray]] = {}
         self.max_delay_steps = max(
             (self.faults[k].steps for k in self._by_type["delay"]), default=0
         )
@@ -308,6 +309,17 @@ class FaultPlan:
 
     def _on(self, k: int, step: int) -> bool:
         return bool(self._start[k] <= step < self._end[k])
+
+    def network_state(self, step: int) -> tuple[np.ndarray, int, np.ndarray]:
+        """``(links_up, delay_steps, lost_leaders)`` now, computed once per set of faults
+        in force (read-only arrays)."""
+        key = self.active(step).tobytes()
+        state = self._network_cache.get(key)
+        if state is None:
+            up, lost = self.links_up(step), self.lost_leaders(step)
+            up.flags.writeable = lost.flags.writeable = False
+            state = self._network_cache[key] = (up, self.delay_steps(step), lost)
+        return state
 
     def links_up(self, step: int) -> np.ndarray:
         """(P,) bool: False for the pairs a link_down fault cuts now."""

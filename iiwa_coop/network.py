@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.topology import Schedule
@@ -97,6 +98,7 @@ class _Mailboxes:
         self.sent_step = np.full(n_pairs, -1, np.int64)  # -1: empty
         self.age_prev = np.full(n_pairs, -1, np.int64)
         self.n_arms = n_arms
+        self._no_loss = np.zeros(n_pairs, np.bool_)
         self.counts: dict[str, np.ndarray] = {}
 
     def exchange(
@@ -106,32 +108,70 @@ class _Mailboxes:
         step = f.step_of(t_s)
         slot = step % self.depth
         self.sent_vhat[slot], self.sent_disp[slot] = vhat, disp
-        up = self.in_topology[k] & f.links_up(step)
-        delay = f.delay_steps(step)
+        links_up, delay, lost_leaders = f.network_state(step)
         lost = f.lost(step)
-        arrive = up.copy() if delay <= step else np.zeros_like(up)
-        if lost is not None:
-            arrive &= ~lost
-        if arrive.any():
-            old = (step - delay) % self.depth
-            self.box_vhat[arrive] = self.sent_vhat[old, self.src[arrive]]
-            self.box_disp[arrive] = self.sent_disp[old, self.src[arrive]]
-            self.sent_step[arrive] = step - delay
-        self.sent_step[~up] = -1
-        deliver = self.sent_step >= 0
-        age = np.where(deliver, step - self.sent_step, -1)
-        changed = deliver & (self.age_prev >= 0) & (age != self.age_prev)
-        self.age_prev = age
-        irregular = np.bincount(self.dst[changed], minlength=self.n_arms) > 0
-        self.counts = {
-            "links_up": np.array(up.sum()),
-            "messages_lost": np.array(0 if lost is None else (up & lost).sum()),
-        }
-        return Delivery(
-            self.dst[deliver],
-            self.box_vhat[deliver],
-            self.box_disp[deliver],
-            leaders & ~f.lost_leaders(step),
-            k,
+        n_pairs = self.src.size
+        out_dst = np.empty(n_pairs, np.int64)
+        out_vhat, out_disp = np.empty((n_pairs, 3)), np.empty((n_pairs, 3))
+        irregular = np.zeros(self.n_arms, np.bool_)
+        counts = np.zeros(3, np.int64)
+        _deliver(
+            step,
+            delay,
+            self.in_topology[k] & links_up,
+            self._no_loss if lost is None else lost,
+            self.src,
+            self.dst,
+            self.sent_vhat,
+            self.sent_disp,
+            self.box_vhat,
+            self.box_disp,
+            self.sent_step,
+            self.age_prev,
+            out_dst,
+            out_vhat,
+            out_disp,
             irregular,
+            counts,
         )
+        n, n_up, n_lost = counts
+        self.counts = {"links_up": np.array(n_up), "messages_lost": np.array(n_lost)}
+        return Delivery(
+            out_dst[:n], out_vhat[:n], out_disp[:n], leaders & ~lost_leaders, k, irregular
+        )
+
+
+@njit(cache=True)
+def _deliver(
+    step, delay, up, lost, src, dst, sent_vhat, sent_disp, box_vhat, box_disp, sent_step,
+    age_prev, out_dst, out_vhat, out_disp, irregular, counts,
+):  # fmt: skip
+    """One period of the mailboxes (module docstring), pair by pair in order. Writes the
+    delivered messages to ``out_*`` and ``counts`` = (delivered, up, lost)."""
+    depth = sent_vhat.shape[0]
+    n = 0
+    for p in range(src.size):
+        if not up[p]:
+            sent_step[p] = -1
+            age_prev[p] = -1
+            continue
+        counts[1] += 1
+        if lost[p]:
+            counts[2] += 1
+        elif step >= delay:
+            old = (step - delay) % depth
+            box_vhat[p] = sent_vhat[old, src[p]]
+            box_disp[p] = sent_disp[old, src[p]]
+            sent_step[p] = step - delay
+        if sent_step[p] < 0:
+            age_prev[p] = -1
+            continue
+        age = step - sent_step[p]
+        if age_prev[p] >= 0 and age != age_prev[p]:
+            irregular[dst[p]] = True
+        age_prev[p] = age
+        out_dst[n] = dst[p]
+        out_vhat[n] = box_vhat[p]
+        out_disp[n] = box_disp[p]
+        n += 1
+    counts[0] = n

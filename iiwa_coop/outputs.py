@@ -13,8 +13,6 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -45,25 +43,43 @@ def new_run_folder(base: str | os.PathLike, name: str) -> Path:
     raise ConfigError("output.dir", str(base), f"no free run folder name for {name}-{stamp}")
 
 
-@contextmanager
-def signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM until the block ends, then deliver the first one caught, so
-    a block of writes is never cut short. Only in the main thread (elsewhere a no-op)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = {
-        sig: signal.signal(sig, lambda signum, _: caught.append(signum))
-        for sig in _DEFERRED_SIGNALS
-    }
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
+class DeferredSignals:
+    """While active (``with``), SIGINT and SIGTERM only mark a stop: the first one caught
+    is kept in ``pending`` (its number; 0: none). :meth:`deliver` puts the handlers back and
+    hands that signal to the handler that was in place, which raises there (KeyboardInterrupt
+    for SIGINT by default, the CLI's Terminated for SIGTERM); leaving the block delivers it
+    too. So a stop lands where the caller chooses: between two control periods, after a
+    whole file. Ignored signals stay ignored; outside the main thread this is a no-op."""
+
+    def __init__(self) -> None:
+        self.pending = 0
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> DeferredSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in _DEFERRED_SIGNALS:
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self._previous[sig] = signal.signal(sig, self._catch)
+        return self
+
+    def _catch(self, signum: int, frame: Any) -> None:
+        self.pending = self.pending or signum
+
+    def deliver(self) -> None:
+        for sig, handler in self._previous.items():
             signal.signal(sig, signal.SIG_DFL if handler is None else handler)
-        if caught:
-            signal.raise_signal(caught[0])
+        self._previous = {}
+        if self.pending:
+            signum, self.pending = self.pending, 0
+            signal.raise_signal(signum)
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.deliver()
+
+
+def signals_deferred() -> DeferredSignals:
+    """Hold SIGINT and SIGTERM over a block of writes, so that none is cut short."""
+    return DeferredSignals()
 
 
 def _atomic(path: Path, write) -> None:

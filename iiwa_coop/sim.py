@@ -32,6 +32,7 @@ from iiwa_coop.controller import (
 from iiwa_coop.errors import ConfigError, IiwaCoopError, SimulationError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
+from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
 from iiwa_coop.topology import Schedule, Topology
 from iiwa_coop.trajectory import Trajectory, make_trajectory
@@ -202,12 +203,19 @@ class _Loop:
         self.controller.reset(_sense(self.scene, self.data, self.jac))
         self.step = 0
 
-    def run(self, progress: Callable[[float, float], None] | None, wall0: float) -> None:
+    def run(
+        self,
+        progress: Callable[[float, float], None] | None,
+        wall0: float,
+        signals: DeferredSignals,
+    ) -> None:
         s, scene, data, model = self.s, self.scene, self.data, self.scene.model
         controller, faults, physics = self.controller, self.faults, self.physics
         dt, every = s.control_dt, s.output.record_every
         for step in range(self.n_control):
             self.step = step
+            if signals.pending:  # a stop lands here, between two whole periods
+                signals.deliver()
             t_s = step * dt
             if physics:
                 mujoco.mj_step1(model, data)
@@ -293,26 +301,30 @@ def simulate(
     scene: Scene | None = None,
     progress: Callable[[float, float], None] | None = None,
 ) -> Rollout:
-    """Run scenario ``s``. Never raises for a divergence or an interruption (SIGINT, or
-    SIGTERM delivered as a KeyboardInterrupt, also while the scene is built): the Rollout
-    then holds what was recorded up to that point, with its status and message: an
-    interrupted run the rows of the ``control_steps`` periods it finished, a diverged one
-    also the row of the period whose command was not finite. Bad input found while
+    """Run scenario ``s``. Never raises for a divergence or an interruption: SIGINT and
+    SIGTERM (also while the scene is built) stop the run between two control periods,
+    through the handlers in place (see :class:`~iiwa_coop.outputs.DeferredSignals`). The
+    Rollout then holds what was recorded up to that point, with its status and message:
+    an interrupted run the rows of the ``control_steps`` periods it finished, a diverged
+    one also the row of the period whose command was not finite. Bad input found while
     building (a scene MuJoCo cannot compile) raises ConfigError."""
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
+    loop: _Loop | None = None
     try:
-        loop = _Loop(s, scene)
-    except KeyboardInterrupt as err:
-        return _stopped(rollout, err, 0.0, wall0)
-    try:
-        loop.run(progress, wall0)
+        with DeferredSignals() as signals:
+            loop = _Loop(s, scene)
+            loop.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)
     except (IiwaCoopError, np.linalg.LinAlgError, FloatingPointError) as err:
+        if loop is None:
+            raise  # bad input found while building
         rollout.status, rollout.message = "diverged", loop.controller_failure(err)
     except KeyboardInterrupt as err:
-        _stopped(rollout, err, loop.step * s.control_dt, wall0)
+        _stopped(rollout, err, 0.0 if loop is None else loop.step * s.control_dt, wall0)
+        if loop is None:
+            return rollout
         every = s.output.record_every
         loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
     rollout.control_steps = loop.step

@@ -205,6 +205,43 @@ def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
     assert np.allclose(rollout.series["t"], np.arange(0, 20, 3) * 1e-3)
 
 
+class _Term(KeyboardInterrupt):
+    """Stands in for the CLI's Terminated."""
+
+
+def _raise_term(signum, frame):
+    raise _Term
+
+
+def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
+    """SIGTERM sent from inside the controller at step 20: step 20 finishes, the run stops
+    before step 21, and the handler in place (here raising _Term) is the one that ran."""
+    from iiwa_coop import sim
+
+    signal.signal(signal.SIGTERM, _raise_term)
+    real = sim.build_controller
+
+    def signalled_at_step_20(*args):
+        controller = real(*args)
+        command = controller.command
+
+        def maybe_signal(t_s, sensing, dt_s):
+            x = command(t_s, sensing, dt_s)
+            if round(t_s / dt_s) == 20:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return x
+
+        controller.command = maybe_signal
+        return controller
+
+    monkeypatch.setattr(sim, "build_controller", signalled_at_step_20)
+    rollout = simulate(_scenario("duration=0.1"))
+    assert (rollout.status, rollout.control_steps) == ("interrupted", 21)
+    assert rollout.message == "interrupted by _Term at t = 0.021 s"
+    assert {len(v) for v in rollout.series.values()} == {21}
+    assert signal.getsignal(signal.SIGTERM) is _raise_term
+
+
 # --------------------------------------------------------------------------- interruption
 
 
