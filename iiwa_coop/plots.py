@@ -1,6 +1,7 @@
 """Figures of a run, after the paper's Fig. 2, and its communication graphs (Fig. 1, Fig. 4).
 
-Every time plot marks the topology switches with dotted vertical lines. Long runs are
+Every time plot marks the topology switches with dotted vertical lines and shades the
+windows of the scenario's faults. Long runs are
 decimated for drawing with a min/max envelope (each bin keeps its lowest and its highest
 sample, in time order), so no spike is hidden. Arms are labelled 1-based, as in the paper.
 Figures are drawn on bare matplotlib ``Figure`` objects (Agg through ``savefig``): no pyplot
@@ -22,6 +23,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from iiwa_coop.faults import FaultWindow, fault_windows
 from iiwa_coop.metrics import displacement, stretch, tracking_error
 from iiwa_coop.sim import Rollout
 from iiwa_coop.topology import Schedule
@@ -78,6 +80,13 @@ def _mark_switches(ax: Axes, switches: np.ndarray) -> None:
         ax.axvline(t_s, **SWITCH_STYLE, label="topology switch" if k == 0 else None)
 
 
+def _mark_faults(ax: Axes, windows: list[FaultWindow]) -> None:
+    """Shade each fault's time window, one colour per fault, labelled in the legend."""
+    cmap = matplotlib.colormaps["Set2"]
+    for k, window in enumerate(windows):
+        ax.axvspan(window.start_s, window.end_s, color=cmap(k % 8), alpha=0.18, label=window.label)
+
+
 def _arm_lines(
     ax: Axes,
     t: np.ndarray,
@@ -123,9 +132,11 @@ def _time_figure(
     axes = fig.subplots(len(panels), 1, sharex=True)
     axes = list(np.atleast_1d(axes))
     switches = switch_times_s(rollout)
+    windows = fault_windows(rollout.scenario)
     for ax, (ylabel, draw) in zip(axes, panels, strict=True):
         draw(ax)
         _mark_switches(ax, switches)
+        _mark_faults(ax, windows)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time t (s)")

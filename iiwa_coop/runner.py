@@ -11,8 +11,8 @@ from typing import Any
 from iiwa_coop import outputs
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.metrics import summarize
-from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import Rollout, build_schedule, scene_config, simulate
+from iiwa_coop.scene import Scene
+from iiwa_coop.sim import Rollout, build_schedule, simulate
 
 
 @dataclass
@@ -33,8 +33,8 @@ def run_scenario(
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
     With ``write``, the run folder gets ``scenario.yaml`` first, then ``timeseries.npz``
-    and ``summary.json`` (also when the run diverged or was interrupted), then the figures,
-    the video and ``report.md`` as the scenario's ``output`` asks.
+    and ``summary.json`` (also when the run diverged or was interrupted), then, unless it
+    was interrupted, the figures, the video and ``report.md`` as ``output`` asks.
     """
     warnings: list[str] = []
     if not isinstance(scenario, Scenario):
@@ -42,15 +42,16 @@ def run_scenario(
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
         outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
-    scene = build_scene(scene_config(scenario))
-    rollout = simulate(scenario, scene=scene, progress=progress)
+    rollout = simulate(scenario, progress=progress)
     rollout.warnings = warnings + rollout.warnings
     metrics = summarize(rollout)
     result = RunResult(rollout, metrics, folder, rollout.warnings)
     if folder is not None:
-        outputs.write_npz(folder / "timeseries.npz", rollout.series)
-        outputs.write_json(folder / "summary.json", metrics)
-        result.video = _write_views(folder, scene, rollout, metrics)
+        with outputs.signals_deferred():
+            outputs.write_npz(folder / "timeseries.npz", rollout.series)
+            outputs.write_json(folder / "summary.json", metrics)
+        if rollout.scene is not None and rollout.status != "interrupted":
+            result.video = _write_views(folder, rollout.scene, rollout, metrics)
     return result
 
 

@@ -103,3 +103,25 @@ def test_envelope_keeps_every_spike_and_the_extremes():
     x_short, v_short = envelope(t[:100], y[:100])
     np.testing.assert_array_equal(v_short, y[:100])
     np.testing.assert_array_equal(x_short[:, 0], t[:100])
+
+
+def test_fault_windows_are_shaded_on_time_plots(tmp_path):
+    from matplotlib.figure import Figure
+
+    from iiwa_coop.faults import fault_windows
+    from iiwa_coop.plots import _mark_faults
+
+    raw = load_raw("circle10")
+    raw["faults"] = [
+        {"type": "link_down", "edge": [1, 2], "from": 0.2, "to": 0.6},
+        {"type": "sensor_noise", "std": 1e-4},
+    ]
+    raw.update(duration=1.0)
+    scenario, _ = parse_scenario(raw)
+    ax = Figure().subplots()
+    _mark_faults(ax, fault_windows(scenario))
+    spans = [p.get_x() for p in ax.patches], [p.get_width() for p in ax.patches]
+    np.testing.assert_allclose(spans[0], [0.2, 0.0])
+    np.testing.assert_allclose(spans[1], [0.4, 1.0])
+    labels = ax.get_legend_handles_labels()[1]
+    assert len(labels) == 2 and "link_down" in labels[0]
