@@ -181,13 +181,36 @@ def _build_scene(s: Scenario) -> Scene:
         ) from None
 
 
+class _SampledTrajectory:
+    """The trajectory evaluated once per control period and shared by the controller and
+    the recorder (both ask for the same ``t``)."""
+
+    def __init__(self, trajectory: Trajectory) -> None:
+        self.trajectory = trajectory
+        self._t_s: float | None = None
+
+    def _sample(self, t_s: float) -> None:
+        if t_s != self._t_s:
+            self._d = self.trajectory.displacement(t_s)
+            self._v = self.trajectory.velocity(t_s)
+            self._t_s = t_s
+
+    def displacement(self, t_s: float) -> np.ndarray:
+        self._sample(t_s)
+        return self._d
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        self._sample(t_s)
+        return self._v
+
+
 class _Loop:
     """The state of one run: scene, controller, faults, recorder, and where it got to."""
 
     def __init__(self, s: Scenario, scene: Scene | None) -> None:
         self.s = s
         self.scene = scene or _build_scene(s)
-        self.trajectory = build_trajectory(s)
+        self.trajectory = _SampledTrajectory(build_trajectory(s))
         schedule = build_schedule(s)
         self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
         self.controller = build_controller(s, schedule, self.trajectory, self.faults)
