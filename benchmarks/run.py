@@ -174,7 +174,7 @@ LOOP_PARTS = [
     (mujoco, "mj_step2", "mj_step2"),
     (mujoco, "mj_step", "mj_step (substeps)"),
     (sim, "_sense", "sense (q, flange pos, J)"),
-    (getattr(sim, "_Loop", None), "_row", "record: build row"),
+    (getattr(sim, "Loop", None), "_row", "record: build row"),
     (sim._Recorder, "record", "record: store row"),
     (sim, "_check_state", "state checks"),
     *COMMAND,

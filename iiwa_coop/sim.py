@@ -204,7 +204,7 @@ class _SampledTrajectory:
         return self._v
 
 
-class _Loop:
+class Loop:
     """The state of one run: scene, controller, faults, recorder, and where it got to."""
 
     def __init__(self, s: Scenario, scene: Scene | None) -> None:
@@ -232,38 +232,47 @@ class _Loop:
         wall0: float,
         signals: DeferredSignals,
     ) -> None:
-        s, scene, data, model = self.s, self.scene, self.data, self.scene.model
-        controller, faults, physics = self.controller, self.faults, self.physics
-        dt, every = s.control_dt, s.output.record_every
+        dt, every = self.s.control_dt, self.s.output.record_every
         for step in range(self.n_control):
             self.step = step
             if signals.pending:  # a stop lands here, between two whole periods
                 signals.deliver()
-            t_s = step * dt
-            if physics:
-                mujoco.mj_step1(model, data)
-            sensing = _sense(scene, data, self.jac)
-            _check_state(sensing, scene, data, t_s, physics)
-            seen = sensing if faults is None else self._measured(step, sensing)
-            cmd = controller.command(t_s, seen, dt)
-            target = cmd if faults is None else self._actuated(step, cmd)
-            if step % every == 0:
-                self.rec.record(self._row(step, t_s, sensing, seen, cmd, target))
-            _check_command(cmd, t_s)
-            if physics:
-                data.ctrl[scene.actuator_ids] = target
-                mujoco.mj_step2(model, data)
-                for _ in range(s.steps_per_control - 1):
-                    mujoco.mj_step(model, data)
-            else:
-                self.q_kin = self.q_kin + target * dt
-                scene.set_arm_joints(data, self.q_kin)
+            self.advance(step, self._record if step % every == 0 else None)
             if progress is not None and step % 200 == 0:
-                progress(t_s, time.perf_counter() - wall0)
+                progress(step * dt, time.perf_counter() - wall0)
         self.step = self.n_control
-        if physics and _warning_count(data):
+        if self.physics and _warning_count(self.data):
             t_end = self.n_control * dt
-            raise SimulationError(f"MuJoCo warning: {_warning_names(scene, data)}", t_end)
+            raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
+
+    def advance(self, step: int, on_command: Callable[..., None] | None = None) -> np.ndarray:
+        """One control period: sense, check, command, actuate, step. ``on_command(step,
+        t_s, sensing, seen, cmd, target)`` sees the period's state before it is stepped.
+        Returns the joint-velocity target that went to the arms."""
+        s, scene, data = self.s, self.scene, self.data
+        t_s = step * s.control_dt
+        if self.physics:
+            mujoco.mj_step1(scene.model, data)
+        sensing = _sense(scene, data, self.jac)
+        _check_state(sensing, scene, data, t_s, self.physics)
+        seen = sensing if self.faults is None else self._measured(step, sensing)
+        cmd = self.controller.command(t_s, seen, s.control_dt)
+        target = cmd if self.faults is None else self._actuated(step, cmd)
+        if on_command is not None:
+            on_command(step, t_s, sensing, seen, cmd, target)
+        _check_command(cmd, t_s)
+        if self.physics:
+            data.ctrl[scene.actuator_ids] = target
+            mujoco.mj_step2(scene.model, data)
+            for _ in range(s.steps_per_control - 1):
+                mujoco.mj_step(scene.model, data)
+        else:
+            self.q_kin = self.q_kin + target * s.control_dt
+            scene.set_arm_joints(data, self.q_kin)
+        return target
+
+    def _record(self, step, t_s, sensing, seen, cmd, target) -> None:
+        self.rec.record(self._row(step, t_s, sensing, seen, cmd, target))
 
     def _measured(self, step: int, sensing: Sensing) -> Sensing:
         noise = self.faults.sensor_noise(step)
@@ -333,10 +342,10 @@ def simulate(
     building (a scene MuJoCo cannot compile) raises ConfigError."""
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
-    loop: _Loop | None = None
+    loop: Loop | None = None
     try:
         with DeferredSignals() as signals:
-            loop = _Loop(s, scene)
+            loop = Loop(s, scene)
             loop.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)

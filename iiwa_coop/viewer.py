@@ -1,6 +1,6 @@
 """Watch a scenario live: MuJoCo's passive viewer with the controller in the loop.
 
-The loop is the one of :mod:`iiwa_coop.sim` (sense, command, actuate, step), paced to real
+The loop is :class:`iiwa_coop.sim.Loop` (sense, command, actuate, step), paced to real
 time, with the desired path of the payload drawn in the viewer. Nothing is recorded: use
 ``iiwa-coop run`` for numbers. The viewer needs a display; without one, ``view_scenario``
 prints one line saying so and returns 1.
@@ -16,12 +16,11 @@ import warnings
 import mujoco
 import numpy as np
 
-from iiwa_coop.config import Scenario, initial_joints_rad
-from iiwa_coop.controller import Sensing
-from iiwa_coop.faults import FaultPlan
+from iiwa_coop.config import Scenario
+from iiwa_coop.errors import SimulationError
 from iiwa_coop.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
 from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import build_controller, build_schedule, build_trajectory, scene_config
+from iiwa_coop.sim import Loop, scene_config
 from iiwa_coop.trajectory import Trajectory
 
 SYNC_PERIOD_S = 1.0 / 60.0  # simulated time between viewer refreshes
@@ -47,11 +46,6 @@ def display_problem() -> str | None:
     return None
 
 
-def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
-    scene.flange_jacobians(data, out=jac)
-    return Sensing(data.qpos[scene.qpos_adr], scene.flange_positions(data), jac)
-
-
 def _draw_desired_path(
     scn: mujoco.MjvScene, start_m: np.ndarray, traj: Trajectory, duration_s: float
 ) -> None:
@@ -62,60 +56,33 @@ def _draw_desired_path(
     add_polyline(scn, path, DESIRED_RGBA, DESIRED_WIDTH_PX)
 
 
-class LiveLoop:
-    """One control period at a time, as in ``sim.simulate`` (faults included: sensor noise
-    on what the controller sees, stuck joints on what the actuators get); the payload
-    follows the mean flange displacement in kinematic mode."""
+class LiveLoop(Loop):
+    """The simulation's loop (:class:`iiwa_coop.sim.Loop`, faults included), one control
+    period at a time; in kinematic mode the payload is carried along rigidly by the mean
+    flange displacement, so that it follows the arms on screen."""
 
     def __init__(self, s: Scenario, scene: Scene) -> None:
-        self.s, self.scene = s, scene
-        self.trajectory = build_trajectory(s)
-        schedule = build_schedule(s)
-        self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
-        self.controller = build_controller(s, schedule, self.trajectory, self.faults)
-        self.data = scene.make_data()
-        self.jac = np.zeros((scene.n_arms, 3, 7))
-        self.q = initial_joints_rad(s)
-        scene.set_arm_joints(self.data, self.q)
+        super().__init__(s, scene)
         self.ee0 = scene.flange_positions(self.data).copy()
         adr = scene.payload_qpos_adr
         self.payload0 = self.data.qpos[adr : adr + 3].copy()
-        self.controller.reset(_sense(scene, self.data, self.jac))
 
-    def step(self, step: int) -> None:
+    def step_period(self, step: int) -> None:
         """Advance control period ``step`` (from 0)."""
-        s, scene, data, faults = self.s, self.scene, self.data, self.faults
-        if s.mode == "physics":
-            mujoco.mj_step1(scene.model, data)
-        seen = _sense(scene, data, self.jac)
-        noise = None if faults is None else faults.sensor_noise(step)
-        if noise is not None:
-            seen = Sensing(seen.q, seen.ee_pos + noise, seen.jac)
-        cmd = self.controller.command(step * s.control_dt, seen, s.control_dt)
-        stuck = None if faults is None else faults.stuck_joints(step)
-        if stuck is not None:
-            cmd = np.where(stuck, 0.0, cmd)
-        if s.mode == "physics":
-            data.ctrl[scene.actuator_ids] = cmd
-            mujoco.mj_step2(scene.model, data)
-            for _ in range(s.steps_per_control - 1):
-                mujoco.mj_step(scene.model, data)
+        self.advance(step)
+        if self.physics:
             return
-        self.q = self.q + cmd * s.control_dt
-        scene.set_arm_joints(data, self.q)
+        scene, data = self.scene, self.data
         moved = (scene.flange_positions(data) - self.ee0).mean(axis=0)
         adr = scene.payload_qpos_adr
         data.qpos[adr : adr + 3] = self.payload0 + moved
         mujoco.mj_kinematics(scene.model, data)
 
-    def healthy(self) -> bool:
-        return bool(np.isfinite(self.data.qpos).all())
-
 
 def view_scenario(scenario: Scenario) -> int:
     """Run ``scenario`` live in the passive viewer, in real time, until its duration is
     over (the window then stays open) or the window is closed. Returns 0, or 1 with one
-    line on stderr when there is no display or the state turned non-finite."""
+    line on stderr when there is no display or the run diverged."""
     problem = display_problem()
     if problem is not None:
         print(f"error: cannot open the viewer: {problem}; use `iiwa-coop run`", file=sys.stderr)
@@ -133,10 +100,10 @@ def view_scenario(scenario: Scenario) -> int:
         for step in range(n_control):
             if not handle.is_running():
                 return 0
-            loop.step(step)
-            if not loop.healthy():
-                t_s = step * s.control_dt
-                print(f"error: the state turned non-finite at t = {t_s:.3f} s", file=sys.stderr)
+            try:
+                loop.step_period(step)
+            except SimulationError as err:
+                print(f"error: the run diverged: {err}", file=sys.stderr)
                 return 1
             if step % per_sync == 0:
                 handle.sync()

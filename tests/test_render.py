@@ -262,7 +262,7 @@ def test_viewer_loop_reproduces_the_simulation(mode):
     scene = build_scene(scene_config(s))
     loop = LiveLoop(s, scene)
     for step in range(len(recorded) - 1):
-        loop.step(step)
+        loop.step_period(step)
     q_live = loop.data.qpos[scene.qpos_adr]
     np.testing.assert_allclose(q_live, recorded[-1], rtol=0, atol=1e-12)
     assert np.abs(recorded[-1] - recorded[0]).max() > 1e-4  # the arms did move
