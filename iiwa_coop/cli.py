@@ -154,14 +154,18 @@ class _Progress:
     """One status line: simulated time, wall time, realtime factor (terminals only)."""
 
     def __init__(self, duration_s: float, enabled: bool) -> None:
-        self.duration_s, self.enabled, self.last = duration_s, enabled, 0.0
+        self.duration_s, self.enabled = duration_s, enabled
+        self.shown_s = 0.0
+        self.state = (0.0, 0.0)
 
     def __call__(self, t_s: float, wall_s: float) -> None:
-        if not self.enabled or wall_s - self.last < 0.2 or wall_s < 1.0:
-            return
-        self.last = wall_s
-        frac = t_s / self.duration_s
-        bar = "#" * int(30 * frac)
+        self.state = (t_s, wall_s)
+        if self.enabled and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
+            self.shown_s = wall_s
+            self._draw(t_s, wall_s)
+
+    def _draw(self, t_s: float, wall_s: float) -> None:
+        bar = "#" * int(30 * t_s / self.duration_s)
         rtf = t_s / wall_s if wall_s > 0 else 0.0
         sys.stderr.write(
             f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall  "
@@ -169,8 +173,10 @@ class _Progress:
         )
         sys.stderr.flush()
 
-    def close(self) -> None:
-        if self.enabled and self.last:
+    def close(self, t_s: float, wall_s: float) -> None:
+        """The final state (the loop reports only every 200 periods), then a new line."""
+        if self.enabled and self.shown_s:
+            self._draw(t_s, wall_s)
             sys.stderr.write("\n")
 
 
@@ -183,7 +189,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = _Progress(scenario.duration, sys.stderr.isatty() and not args.quiet)
     started = time.perf_counter()
     result = run_scenario(scenario, progress=progress)
-    progress.close()
+    rollout = result.rollout
+    progress.close(rollout.control_steps * scenario.control_dt, rollout.wall_time_s)
     _print_warnings(result.rollout.warnings[len(warnings) :])
     metrics = result.metrics
     _print_table(metrics)

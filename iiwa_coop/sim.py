@@ -241,6 +241,8 @@ class Loop:
             if progress is not None and step % 200 == 0:
                 progress(step * dt, time.perf_counter() - wall0)
         self.step = self.n_control
+        if progress is not None:
+            progress(self.n_control * dt, time.perf_counter() - wall0)
         if self.physics and _warning_count(self.data):
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
