@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from iiwa_coop.errors import IiwaCoopError
+from iiwa_coop.errors import ConfigError, IiwaCoopError
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 1, 2, 130, 143
 
@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     except IiwaCoopError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as err:  # e.g. the disk filled up while a run folder was written
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_DIVERGED
     except KeyboardInterrupt as err:
         print("interrupted", file=sys.stderr)
         return EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT
@@ -124,13 +127,16 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _cmd_scene(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
-    from iiwa_coop.scene import build_scene
-    from iiwa_coop.sim import scene_config
+    from iiwa_coop.sim import build_scene_checked
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
-    scene = build_scene(scene_config(scenario))
-    scene.write_xml(args.xml)
+    scene = build_scene_checked(scenario)
+    try:
+        scene.write_xml(args.xml)
+    except OSError as err:
+        valid = f"expected a writable file path ({err.strerror})"
+        raise ConfigError("--xml", str(args.xml), valid) from None
     print(f"wrote {args.xml} ({scene.n_arms} arms, nu = {scene.model.nu})")
     return 0
 
@@ -188,10 +194,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _print_warnings(warnings)
     progress = _Progress(scenario.duration, sys.stderr.isatty() and not args.quiet)
     started = time.perf_counter()
-    result = run_scenario(scenario, progress=progress)
+    result = run_scenario(scenario, progress=progress, warnings=warnings)
     rollout = result.rollout
     progress.close(rollout.control_steps * scenario.control_dt, rollout.wall_time_s)
-    _print_warnings(result.rollout.warnings[len(warnings) :])
+    _print_warnings([line for line in result.rollout.warnings if line not in warnings])
     metrics = result.metrics
     _print_table(metrics)
     print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")

@@ -30,8 +30,7 @@ from iiwa_coop import outputs
 from iiwa_coop.config import Method, Scenario, load_scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import Rollout, scene_config, simulate
+from iiwa_coop.sim import Rollout, build_scene_checked, simulate
 
 METHODS: tuple[str, ...] = get_args(Method)
 DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
@@ -88,7 +87,7 @@ def compare_methods(
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
-    scene = build_scene(scene_config(scenario))
+    scene = build_scene_checked(scenario)
     rollouts: dict[str, Rollout] = {}
     stopped = False
     for name in methods:

@@ -126,7 +126,7 @@ class Observer(_Section):
 
 class Controller(_Section):
     """``k``: formation feedback gain (10); ``alpha``: escape-velocity gain (12c);
-    ``eps``: the RNN's time constant (16); ``rnn_step``: its integration sub-step (s)."""
+    ``eps``: the RNN's time constant (16); ``rnn_step``: a cap on its exact integration step (s)."""
 
     method: Method = "rnn"
     k: NonNegative = 10.0

@@ -2,7 +2,10 @@
 
 Steady-state figures (tracking, formation, observer, equality residual) are taken over
 ``t >= settle_time`` (half the duration by default), as the paper's figures show the
-converged regime; limit excesses, stretch and weld figures cover the whole run.
+converged regime; limit excesses, stretch and weld figures cover the whole run. All are
+taken over the recorded control periods (every one, unless ``output.record_every > 1``),
+except ``infeasible_steps``, which counts every period. The last recorded period starts at
+``duration - control_dt``: ``tracking_error_final_m`` is taken there.
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "settle_time_s": s.settle_time_s,
     }
     if steps:
-        out |= _motion_metrics(s, series)
+        out |= _motion_metrics(rollout)
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)
     wall = rollout.wall_time_s
@@ -88,7 +91,8 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
     return out
 
 
-def _motion_metrics(s, series) -> dict[str, Any]:
+def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
+    s, series = rollout.scenario, rollout.series
     settled = _settled(series, s.settle_time_s)
     err = tracking_error(series)
     out = {
@@ -104,7 +108,8 @@ def _motion_metrics(s, series) -> dict[str, Any]:
         obs = np.linalg.norm(series["vhat"] - series["v_d"][:, None, :], axis=-1)
         out["observer_error_max"] = float(obs[settled].max())
         out["equality_residual_max"] = float(series["equality_residual"][settled].max())
-        out["infeasible_steps"] = int(series["infeasible"].any(axis=1).sum())
+        recorded = int(series["infeasible"].any(axis=1).sum())
+        out["infeasible_steps"] = recorded + rollout.unrecorded_infeasible_periods
     return out
 
 

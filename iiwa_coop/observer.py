@@ -58,9 +58,11 @@ class VelocityObserver:
     linear part is then integrated exactly with this ramp (the extra term p3 k2 m1,
     p3 = (h^2/2 - p2) / a), and the implicit sign predicts c_i(h) with the ramp too. The
     lag drops from O(h |v_d'|) to O(h^2 |v_d''|): on the circle case the observer error
-    falls from 4.3e-4 to about 1e-5 m/s. Where the heard set changes (a switch, a lost or
-    late message, a lost leader: ``own_weight`` changes, or :meth:`forget_history` is
-    called) the ramp restarts at zero for one period, so stale data is never extrapolated.
+    falls from 4.3e-4 to 2.2e-4 m/s at h = 1 ms and from 2.1e-4 to 5.8e-5 at
+    h = 0.5 ms (second order against first), on rhodonea6 from 2.8e-3 to 1.3e-4. Where
+    the heard set changes (a switch, a lost or late message, a lost leader: ``own_weight``
+    changes, or :meth:`forget_history` is called) the ramp restarts at zero for one
+    period, so stale data is never extrapolated.
 
     Gains: the paper asks k1, k2, k3 > 0; k1 >= 0 and k3 >= 0 are accepted too (k3 = 0 is
     the linear observer, exact only for a constant v_d).

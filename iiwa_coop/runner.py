@@ -29,14 +29,16 @@ def run_scenario(
     overrides: list[str] = (),
     write: bool = True,
     progress: Callable[[float, float], None] | None = None,
+    warnings: list[str] = (),
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
     With ``write``, the run folder gets ``scenario.yaml`` first, then ``timeseries.npz``
     and ``summary.json`` (also when the run diverged or was interrupted), then, unless it
     was interrupted, the figures, the video and ``report.md`` as ``output`` asks.
+    ``warnings``: those found when a parsed Scenario was loaded, for the report.
     """
-    warnings: list[str] = []
+    warnings = list(warnings)
     if not isinstance(scenario, Scenario):
         scenario, warnings = load_scenario(scenario, list(overrides))
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None

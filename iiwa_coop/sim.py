@@ -57,6 +57,7 @@ class Rollout:
     control_steps: int = 0
     warnings: list[str] = field(default_factory=list)
     scene: Scene | None = None
+    unrecorded_infeasible_periods: int = 0  # with output.record_every > 1
 
 
 def scene_config(s: Scenario) -> SceneConfig:
@@ -172,7 +173,7 @@ def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
     return Sensing(q, scene.flange_positions(data), jac)
 
 
-def _build_scene(s: Scenario) -> Scene:
+def build_scene_checked(s: Scenario) -> Scene:
     try:
         return build_scene(scene_config(s))
     except ValueError as err:  # MuJoCo's compiler rejected the scene
@@ -209,7 +210,7 @@ class Loop:
 
     def __init__(self, s: Scenario, scene: Scene | None) -> None:
         self.s = s
-        self.scene = scene or _build_scene(s)
+        self.scene = scene or build_scene_checked(s)
         self.trajectory = _SampledTrajectory(build_trajectory(s))
         schedule = build_schedule(s)
         self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
@@ -225,6 +226,7 @@ class Loop:
         self.scene.set_arm_joints(self.data, self.q_kin)
         self.controller.reset(_sense(self.scene, self.data, self.jac))
         self.step = 0
+        self.unrecorded_infeasible = 0
 
     def run(
         self,
@@ -237,7 +239,10 @@ class Loop:
             self.step = step
             if signals.pending:  # a stop lands here, between two whole periods
                 signals.deliver()
-            self.advance(step, self._record if step % every == 0 else None)
+            recorded = step % every == 0
+            self.advance(step, self._record if recorded else None)
+            if not recorded:
+                self._count_unrecorded()
             if progress is not None and step % 200 == 0:
                 progress(step * dt, time.perf_counter() - wall0)
         self.step = self.n_control
@@ -272,6 +277,12 @@ class Loop:
             self.q_kin = self.q_kin + target * s.control_dt
             scene.set_arm_joints(data, self.q_kin)
         return target
+
+    def _count_unrecorded(self) -> None:
+        """Infeasible periods that no recorded row holds, so that none goes uncounted."""
+        infeasible = self.controller.telemetry().get("infeasible")
+        if infeasible is not None and infeasible.any():
+            self.unrecorded_infeasible += 1
 
     def _record(self, step, t_s, sensing, seen, cmd, target) -> None:
         self.rec.record(self._row(step, t_s, sensing, seen, cmd, target))
@@ -366,6 +377,7 @@ def simulate(
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
     rollout.scene = loop.scene
+    rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     rollout.warnings = completion_warnings(rollout)
     return rollout
 
@@ -415,7 +427,9 @@ def _check_state(sensing: Sensing, scene: Scene, data, t_s: float, physics: bool
         speed = np.abs(data.qvel[scene.dof_adr])
         if speed.max() <= MAX_JOINT_SPEED_RAD_S:
             raise SimulationError(
-                "state exploded: the payload's velocity passed 50 m/s or rad/s", t_s
+                f"state exploded: the payload's velocity passed {MAX_JOINT_SPEED_RAD_S:g} "
+                "m/s or rad/s",
+                t_s,
             )
         arm, joint = np.unravel_index(speed.argmax(), speed.shape)
         raise SimulationError(

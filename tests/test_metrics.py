@@ -52,6 +52,25 @@ def test_tracking_error_is_the_displacement_mismatch():
     np.testing.assert_allclose(err[:, [0, 2]], 0.0, atol=1e-15)
 
 
+def test_steady_state_metrics_skip_the_transient_before_settle():
+    series = _series()
+    before = (series["t"] > 0) & (series["t"] < 0.5)  # settle_time: half the 1 s run
+    series["ee_pos"][before, 0, 2] += 0.05  # a 5 cm start-up transient of arm 1
+    series["equality_residual"][before] = 1.0
+    series["vhat"][before] = 9.0
+    m = summarize(Rollout(_scenario(), series, control_steps=101))
+    assert m["tracking_error_max_m"] == pytest.approx(0.002)
+    assert m["equality_residual_max"] == pytest.approx(1e-7)
+    assert m["observer_error_max"] == pytest.approx(0.003)
+
+
+def test_infeasible_steps_count_unrecorded_periods():
+    series = _series()
+    series["infeasible"][[3, 7], 1] = True
+    rollout = Rollout(_scenario(), series, control_steps=101, unrecorded_infeasible_periods=4)
+    assert summarize(rollout)["infeasible_steps"] == 6
+
+
 def test_summary_kinematic():
     m = summarize(Rollout(_scenario(), _series(), control_steps=101, wall_time_s=0.5))
     assert m["tracking_error_max_m"] == pytest.approx(0.002)

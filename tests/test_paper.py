@@ -88,4 +88,4 @@ def test_position_feedback_beats_eq_8(circle_kinematic):
     _, with_feedback = circle_kinematic
     _, without = _run("circle10", "mode=kinematic", "controller.k=0")
     print(with_feedback["tracking_error_max_m"], without["tracking_error_max_m"])
-    assert without["tracking_error_max_m"] > 5 * with_feedback["tracking_error_max_m"]
+    assert without["tracking_error_max_m"] > 20 * with_feedback["tracking_error_max_m"]  # 78x

@@ -55,4 +55,17 @@ def test_physics_follows_the_command_velocity():
 @pytest.mark.parametrize("every", [1, 10])
 def test_record_every(every):
     s = _scenario("mode=kinematic", "duration=0.1", f"output.record_every={every}")
-    assert len(simulate(s).series["t"]) == 100 // every
+    t = simulate(s).series["t"]
+    assert len(t) == 100 // every
+    np.testing.assert_allclose(t, np.arange(len(t)) * every * s.control_dt, atol=1e-15)
+
+
+def test_record_every_still_counts_every_infeasible_period():
+    # seed 0 goes infeasible from about 2.95 s (see scenarios/circle10.yaml)
+    runs = {
+        every: summarize(simulate(_scenario("mode=kinematic", "seed=0", "duration=3.2",
+                                            f"output.record_every={every}")))
+        for every in (1, 7)
+    }  # fmt: skip
+    assert runs[1]["infeasible_steps"] > 100
+    assert runs[7]["infeasible_steps"] == runs[1]["infeasible_steps"]
