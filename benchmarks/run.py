@@ -38,7 +38,6 @@ from iiwa_coop import sim
 from iiwa_coop.config import Scenario, parse_scenario, read_yaml
 from iiwa_coop.controller import CooperativeController, RNNSolver
 from iiwa_coop.network import Network
-from iiwa_coop.observer import VelocityObserver
 from iiwa_coop.rnn import ArmQPs, ProjectionRNN, solve_exact
 from iiwa_coop.scene import ARM_XML_PATH, Scene, build_scene
 
@@ -109,12 +108,12 @@ def run_once(s: Scenario, scene: Scene) -> sim.Rollout:
 @contextmanager
 def timers(targets: list[tuple[object, str, str]]) -> Iterator[dict[str, list[float]]]:
     """Wrap ``owner.attr`` for each target with a timer; yields ``{label: [seconds, calls]}``.
-    Targets whose attribute does not exist (code renamed or moved) are skipped."""
+    A target that no longer exists (code renamed or moved) is an error, not a silent gap."""
     totals: dict[str, list[float]] = {}
     saved = []
     for owner, attr, label in targets:
         if not hasattr(owner, attr):
-            continue
+            raise AttributeError(f"benchmark target {owner!r}.{attr} is gone: update the parts")
         original = getattr(owner, attr)
         slot = totals.setdefault(label, [0.0, 0.0])
         setattr(owner, attr, _timed(original, slot))
@@ -174,18 +173,16 @@ LOOP_PARTS = [
     (mujoco, "mj_step2", "mj_step2"),
     (mujoco, "mj_step", "mj_step (substeps)"),
     (sim, "_sense", "sense (q, flange pos, J)"),
-    (getattr(sim, "Loop", None), "_row", "record: build row"),
+    (sim.Loop, "_row", "record: build row"),
     (sim._Recorder, "record", "record: store row"),
     (sim, "_check_state", "state checks"),
     *COMMAND,
 ]
 COMMAND_PARTS = [
     (Network, "exchange", "network.exchange"),
-    (controller_module, "local_disagreement_pair", "local_disagreement (c, e)"),
-    (controller_module, "velocity_bounds", "velocity_bounds (12c)"),
-    (RNNSolver, "solve", "RNN (16) advance"),
-    (VelocityObserver, "advance", "observer (7) advance"),
-    (controller_module, "qp_checks", "QP checks (residual, feasibility)"),
+    # the one compiled call per period of the rnn method (wrapping RNNSolver.solve instead
+    # would send the controller down its two-call path for replaced solvers)
+    (controller_module, "_rnn_period", "compiled period: (7), (9), (12c), (16), checks"),
 ]
 
 
@@ -583,7 +580,7 @@ def report(results: dict[str, Any]) -> str:
     lines += ["   where the time goes (us per control step, instrumented run):"]
     lines += [table(["part", "rnn", "hold"], rows)]
     if rnn_b["missing"]:
-        lines.append(f"   (not found, not timed: {', '.join(rnn_b['missing'])})")
+        lines.append(f"   (not called in this run: {', '.join(rnn_b['missing'])})")
     sc = results["scaling"]
     lines += ["", "2. scaling, ring, 30% leaders, physics:"]
     lines.append(
