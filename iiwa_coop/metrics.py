@@ -62,6 +62,14 @@ def _settled(series: dict[str, np.ndarray], settle_s: float) -> np.ndarray:
     return mask if mask.any() else np.ones_like(mask)
 
 
+def realtime_factor(rollout: Rollout) -> float | None:
+    """Simulated over wall time of the periods after the first: the first one carries the
+    one-time start-up (scene build, numba compiling on a cold cache), in ``startup_s``."""
+    running_s = rollout.wall_time_s - rollout.startup_s
+    simulated_s = (rollout.control_steps - 1) * rollout.scenario.control_dt
+    return simulated_s / running_s if running_s > 0 and simulated_s > 0 else None
+
+
 def summarize(rollout: Rollout) -> dict[str, Any]:
     """Every ``summary.json`` key of a rollout."""
     s, series = rollout.scenario, rollout.series
@@ -82,10 +90,10 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         out |= _motion_metrics(rollout)
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)
-    wall = rollout.wall_time_s
     out["mujoco_warnings"] = rollout.mujoco_warnings
-    out["wall_time_s"] = wall
-    out["realtime_factor"] = out["simulated_s"] / wall if wall > 0 else None
+    out["wall_time_s"] = rollout.wall_time_s
+    out["startup_s"] = rollout.startup_s
+    out["realtime_factor"] = realtime_factor(rollout)
     if rollout.message:
         out["message"] = rollout.message
     return out

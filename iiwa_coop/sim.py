@@ -52,7 +52,8 @@ class Rollout:
     series: dict[str, np.ndarray]
     status: str = "completed"  # completed | diverged | interrupted
     message: str = ""
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # building the scene and controller, then every period
+    startup_s: float = 0.0  # of which: until the first period was done (JIT compile, cold)
     mujoco_warnings: int = 0
     control_steps: int = 0
     warnings: list[str] = field(default_factory=list)
@@ -227,6 +228,7 @@ class Loop:
         self.controller.reset(_sense(self.scene, self.data, self.jac))
         self.step = 0
         self.unrecorded_infeasible = 0
+        self.first_period_done: float | None = None
 
     def run(
         self,
@@ -243,6 +245,8 @@ class Loop:
             self.advance(step, self._record if recorded else None)
             if not recorded:
                 self._count_unrecorded()
+            if step == 0:
+                self.first_period_done = time.perf_counter()
             if progress is not None and step % 200 == 0:
                 progress(step * dt, time.perf_counter() - wall0)
         self.step = self.n_control
@@ -374,6 +378,8 @@ def simulate(
         loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
     rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
+    if loop.first_period_done is not None:
+        rollout.startup_s = loop.first_period_done - wall0
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
     rollout.scene = loop.scene

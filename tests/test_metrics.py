@@ -83,6 +83,13 @@ def test_summary_kinematic():
     assert "stretch_max_m" not in m
 
 
+def test_realtime_factor_leaves_out_the_start_up():
+    rollout = Rollout(_scenario(), _series(), control_steps=101, wall_time_s=9.0, startup_s=8.0)
+    m = summarize(rollout)
+    assert m["realtime_factor"] == pytest.approx(100 * 0.001 / 1.0)
+    assert (m["wall_time_s"], m["startup_s"]) == (9.0, 8.0)
+
+
 def test_summary_physics():
     m = summarize(Rollout(_scenario("physics"), _series(physics=True), control_steps=101))
     # arm 2 drifts 2 mm sideways from neighbours 1 m away: the distance grows by sqrt(1 + d^2) - 1
