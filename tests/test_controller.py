@@ -19,6 +19,7 @@ from iiwa_coop.controller import (
     Sensing,
 )
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.observer import VelocityObserver
 from iiwa_coop.rnn import (
@@ -48,7 +49,9 @@ def _controller(s, solver, schedule: Schedule | None = None) -> CooperativeContr
     c, o = s.controller, s.observer
     gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
-    network = Network(schedule or build_schedule(s))
+    schedule = schedule or build_schedule(s)
+    faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
+    network = Network(schedule, faults=faults)
     return CooperativeController(gains, bounds, network, build_trajectory(s), solver)
 
 
@@ -199,6 +202,31 @@ def test_non_neighbours_leave_an_arm_alone(running):
         assert not np.array_equal(x[NON_NEIGHBOUR], x0[NON_NEIGHBOUR]) or not np.array_equal(
             vhat[NON_NEIGHBOUR], vhat0[NON_NEIGHBOUR]
         )
+
+
+@pytest.fixture(scope="module")
+def running_with_faults(circle10):
+    """As ``running``, through a faulty network: lost and late messages, a lost leader."""
+    faults = (
+        "faults=[{type: packet_loss, probability: 0.3}, {type: delay, steps: 2, from: 0.01},"
+        " {type: leader_loss, arm: 5, at: 0.02}]"
+    )
+    s = load_scenario(SCENARIOS / "circle10.yaml", ["mode=kinematic", faults])[0]
+    _, scene = circle10
+    controller = _controller(s, _make_solver("rnn", s))
+    loop = Kinematic(scene, initial_joints_rad(s))
+    controller.reset(loop.sense())
+    lost = 0
+    for step in range(40):
+        loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
+        lost += int(controller.network.telemetry()["messages_lost"])
+    assert lost > 50  # the faults are in force
+    return controller, loop.sense(), 40 * DT_S
+
+
+def test_non_neighbours_leave_an_arm_alone_through_faults(running_with_faults):
+    """The mailboxes of the faulty network are per directed pair: still no leak."""
+    test_non_neighbours_leave_an_arm_alone(running_with_faults)
 
 
 def test_neighbours_reach_an_arm(running):
