@@ -107,6 +107,7 @@ def _print_warnings(warnings: list[str]) -> None:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.faults import fault_windows
     from iiwa_coop.sim import build_schedule
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
@@ -121,6 +122,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             f"lambda_min(H) = {graph.lambda_min_h:.4f}; gain condition k1 < 4 k2 lambda_min(H): "
             f"{k1:g} < {4 * k2 * graph.lambda_min_h:.4g} {'holds' if ok else 'is VIOLATED'}"
         )
+    for window in fault_windows(scenario):
+        print(f"{window.label}: in force for {window.start_s:g} s <= t < {window.end_s:g} s")
     print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
     return 0
 

@@ -69,6 +69,13 @@ def test_validate_prints_every_topology(capsys):
     assert out.splitlines()[-1].endswith("valid (6 arms, physics mode)")
 
 
+def test_validate_lists_the_fault_windows(capsys):
+    faults = "faults=[{type: link_down, edge: [1, 2], from: 2.0, to: 4.0}]"
+    assert main(["validate", str(SCENARIOS / "circle10.yaml"), "--set", faults]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any("link_down" in line and "2 s <= t < 4 s" in line for line in lines)
+
+
 def test_scene_writes_xml_that_mujoco_loads(tmp_path):
     import mujoco
 
