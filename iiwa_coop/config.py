@@ -23,12 +23,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FAULT_MODELS, Fault, check_faults
+from iiwa_coop.scene import ARM_DOF
 
 MAX_ARMS = 200
 # KUKA LBR iiwa 7 R800 hardware joint ranges, rad (NOTES.md).
 HARDWARE_JOINT_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
 HARDWARE_JOINT_SPEEDS_RAD_S = np.deg2rad([98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0])
-N_JOINTS = 7
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
 
 
@@ -386,7 +386,7 @@ def initial_joints_rad(s: Scenario) -> np.ndarray:
     init = s.arms.initial_joints
     if init.values is None:
         rng = np.random.default_rng(s.seed)
-        q0 = init.mean + init.std * rng.standard_normal((n, N_JOINTS))
+        q0 = init.mean + init.std * rng.standard_normal((n, ARM_DOF))
     else:
         q0 = _explicit_joints(init.values, n)
     lo, hi = s.arms.joint_limits
@@ -407,8 +407,8 @@ def initial_joints_rad(s: Scenario) -> np.ndarray:
 
 def _explicit_joints(values: list[list[float]], n: int) -> np.ndarray:
     rows = [len(row) for row in values]
-    if any(r != N_JOINTS for r in rows):
-        bad = next(i for i, r in enumerate(rows) if r != N_JOINTS)
+    if any(r != ARM_DOF for r in rows):
+        bad = next(i for i, r in enumerate(rows) if r != ARM_DOF)
         raise ConfigError(
             f"arms.initial_joints.values[{bad}]", values[bad], "expected 7 joint angles (rad)"
         )

@@ -46,10 +46,10 @@ from iiwa_coop.rnn import (
     solve_exact,
     velocity_bounds,
 )
+from iiwa_coop.scene import ARM_DOF
 from iiwa_coop.topology import disagreement_pair_into
 from iiwa_coop.trajectory import Trajectory
 
-JOINTS = 7
 FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`iiwa_coop.rnn.infeasible_arms`)."""
 
@@ -206,7 +206,7 @@ class CooperativeController:
         self._params_array = np.zeros(0)
         self._no_restart = np.zeros(n_arms, dtype=np.bool_)
         limits = (bounds.angle_min, bounds.angle_max, bounds.speed_min, bounds.speed_max)
-        velocity_bounds(np.zeros((1, JOINTS)), *limits, gains.alpha)  # ConfigError if bad
+        velocity_bounds(np.zeros((1, ARM_DOF)), *limits, gains.alpha)  # ConfigError if bad
         self._limits = np.array((*limits, gains.alpha), dtype=np.float64)
 
     def reset(self, sensing: Sensing) -> None:
@@ -235,8 +235,8 @@ class CooperativeController:
             self._index_signal = np.array(heard.topology_index)
             self.observer.forget_history()
         n_arms = len(vhat)
-        if sensing.q.shape != (n_arms, JOINTS):
-            raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {JOINTS})")
+        if sensing.q.shape != (n_arms, ARM_DOF):
+            raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {ARM_DOF})")
         if len(self._no_restart) != n_arms:
             self._no_restart = np.zeros(n_arms, dtype=np.bool_)
         restart = self._no_restart if heard.irregular is None else heard.irregular
@@ -300,7 +300,7 @@ class CooperativeController:
         """Any other solver: the two kernels around ``solver.solve``."""
         n_arms = len(vhat)
         c, u, e = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
-        lo, hi, weight = np.empty((n_arms, JOINTS)), np.empty((n_arms, JOINTS)), np.empty(n_arms)
+        lo, hi, weight = np.empty((n_arms, ARM_DOF)), np.empty((n_arms, ARM_DOF)), np.empty(n_arms)
         refs = (v_d.reshape(1, -1), d_0.reshape(1, -1))
         heard_vhat, heard_disp, dst, leaders = received
         if not _task_and_bounds(

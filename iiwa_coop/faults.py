@@ -37,12 +37,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.scene import ARM_DOF
 
 if TYPE_CHECKING:
     from iiwa_coop.config import Scenario
     from iiwa_coop.topology import Schedule
 
-N_JOINTS = 7
 _Finite = Annotated[float, Field(allow_inf_nan=False)]
 _Edge = Annotated[list[int], Field(min_length=2, max_length=2)]
 
@@ -179,7 +179,7 @@ def check_faults(s: Scenario) -> list[str]:
         if fault.type in ("leader_loss", "actuator_fault"):
             _check_id(f"{key}.arm", fault.arm, n, "arm")
         if fault.type == "actuator_fault":
-            _check_id(f"{key}.joint", fault.joint, N_JOINTS, "joint")
+            _check_id(f"{key}.joint", fault.joint, ARM_DOF, "joint")
         if fault.type == "leader_loss" and not centralized and fault.arm not in leaders_ever:
             warnings.append(f"{key}.arm: arm {fault.arm} is never a leader; no effect")
         if fault.type == "delay" and fault.steps * s.control_dt >= duration:
@@ -368,7 +368,7 @@ class FaultPlan:
         stuck = None
         for k in self._by_type["actuator_fault"]:
             if self._on(k, step):
-                stuck = np.zeros((self.n_arms, N_JOINTS), bool) if stuck is None else stuck
+                stuck = np.zeros((self.n_arms, ARM_DOF), bool) if stuck is None else stuck
                 stuck[self.faults[k].arm - 1, self.faults[k].joint - 1] = True
         return stuck
 
