@@ -15,6 +15,7 @@ fills the constraint Hessian in (measured at N = 100: mj_step 7 ms instead of 0.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -24,7 +25,17 @@ from numba import njit
 
 from iiwa_coop.errors import ConfigError, IiwaCoopError
 
-ARM_XML_PATH = Path(__file__).resolve().parents[1] / "assets" / "iiwa7" / "iiwa7.xml"
+
+def _arm_xml_path() -> Path:
+    """The arm model: ``assets/`` beside the package (a checkout, an editable install),
+    else the copy that the wheel carries as ``iiwa_coop.assets``."""
+    beside = Path(__file__).resolve().parents[1] / "assets" / "iiwa7" / "iiwa7.xml"
+    if beside.is_file():
+        return beside
+    return Path(str(resources.files("iiwa_coop.assets") / "iiwa7" / "iiwa7.xml"))
+
+
+ARM_XML_PATH = _arm_xml_path()
 ARM_DOF = 7
 GRASPS = ("point", "rigid")
 
