@@ -19,10 +19,10 @@ from iiwa_coop.errors import ConfigError
 from tests.conftest import SCENARIOS, load_raw
 
 
-@pytest.mark.parametrize("name", ["circle10", "rhodonea6"])
-def test_shipped_scenarios_parse(name):
-    scenario, warnings = load_scenario(SCENARIOS / f"{name}.yaml")
-    assert scenario.name == name
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_scenarios_parse(path):
+    scenario, warnings = load_scenario(path)
+    assert scenario.name == path.stem
     assert warnings == []
 
 
