@@ -43,7 +43,12 @@ def _on_sigterm(signum, frame) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="iiwa-coop", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="iiwa-coop",
+        description="KUKA iiwa arms carrying one payload under distributed RNN control "
+        "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
+        epilog="exit codes: 0 done, 1 diverged, 2 bad input, 130 SIGINT, 143 SIGTERM",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
