@@ -1,7 +1,7 @@
 """Speed and step-halving accuracy of the RNN (16) on a realistic QP (12) sequence.
 
 The QP sequence comes from a kinematic closed loop in the spirit of the circle case
-(Sec. V-A): N arms of the paper's DH chain (NOTES.md, Table 1) start at
+(Sec. V-A): N arms (the lone arm model, which is the DH chain of NOTES.md Table 1) start at
 ``q = 0.1 randn + 1``, and each tracks a 0.1 m circle (10 s period) with
 ``u = v_d - k (p - p_d)``, k = 10, bounds (12c) at +-1.5 rad, +-0.7 rad/s, alpha = 7,
 eps = 5e-5 s, a 1 ms control period and ``q += dt x``. (The observer is left out: it
@@ -16,34 +16,29 @@ from __future__ import annotations
 import argparse
 import time
 
+import mujoco
 import numpy as np
 
 from iiwa_coop.rnn import ArmQPs, ProjectionRNN, velocity_bounds
+from iiwa_coop.scene import ARM_XML_PATH
 
-DH_D_M = np.array([0.34, 0.0, 0.4, 0.0, 0.4, 0.0, 0.126])
-DH_ALPHA_RAD = np.array([np.pi / 2] * 6 + [0.0])
 EPS_S, DT_S, ALPHA, GAIN_K = 5e-5, 1e-3, 7.0, 10.0
 ANGLE_MAX_RAD, SPEED_MAX_RAD_S = 1.5, 0.7
+ARM = mujoco.MjModel.from_xml_path(str(ARM_XML_PATH))
+ARM_DATA = mujoco.MjData(ARM)
+FLANGE = ARM.site("attachment_site").id
 
 
 def flange_pos_jac(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) flange positions and (N, 3, 7) geometric translational Jacobians."""
-    n_arms = len(q)
-    rot = np.tile(np.eye(3), (n_arms, 1, 1))
-    pos = np.zeros((n_arms, 3))
-    axes, origins = [], []
-    for i in range(7):
-        axes.append(rot[:, :, 2].copy())
-        origins.append(pos.copy())
-        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
-        ca, sa = np.cos(DH_ALPHA_RAD[i]), np.sin(DH_ALPHA_RAD[i])
-        local = np.zeros((n_arms, 3, 3))
-        local[:, 0] = np.stack([ct, -st * ca, st * sa], axis=1)
-        local[:, 1] = np.stack([st, ct * ca, -ct * sa], axis=1)
-        local[:, 2] = np.stack([np.zeros(n_arms), np.full(n_arms, sa), np.full(n_arms, ca)], 1)
-        pos = pos + rot[:, :, 2] * DH_D_M[i]
-        rot = rot @ local
-    jac = np.stack([np.cross(z, pos - o) for z, o in zip(axes, origins, strict=True)], axis=2)
+    """(N, 3) flange positions and (N, 3, 7) translational Jacobians of the lone arm model
+    (``assets/iiwa7/iiwa7.xml``, the DH chain of Table 1: tests/test_model.py)."""
+    pos, jac = np.zeros((len(q), 3)), np.zeros((len(q), 3, ARM.nv))
+    for i, q_i in enumerate(q):
+        ARM_DATA.qpos[:] = q_i
+        mujoco.mj_kinematics(ARM, ARM_DATA)
+        mujoco.mj_comPos(ARM, ARM_DATA)
+        pos[i] = ARM_DATA.site_xpos[FLANGE]
+        mujoco.mj_jacSite(ARM, ARM_DATA, jac[i], None, FLANGE)
     return pos, jac
 
 
