@@ -24,16 +24,11 @@ import mujoco
 import numpy as np
 
 import iiwa_coop.controller as controller_module
+from iiwa_coop.build import build_controller, build_schedule, build_trajectory, scene_config
 from iiwa_coop.config import Scenario, initial_joints_rad, load_scenario
 from iiwa_coop.controller import Sensing
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import (
-    build_controller,
-    build_schedule,
-    build_trajectory,
-    scene_config,
-    simulate,
-)
+from iiwa_coop.sim import simulate
 
 CIRCLE10 = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 

@@ -15,10 +15,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from iiwa_coop.build import scene_config
 from iiwa_coop.config import load_scenario
 from iiwa_coop.render import frames, render_video
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import scene_config, simulate
+from iiwa_coop.sim import simulate
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 

@@ -35,11 +35,14 @@ import numpy as np
 
 from iiwa_coop import controller as controller_module
 from iiwa_coop import sim
+from iiwa_coop.arm import ARM_XML_PATH
+from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario, parse_scenario, read_yaml
 from iiwa_coop.controller import CooperativeController, RNNSolver
 from iiwa_coop.network import Network
 from iiwa_coop.rnn import ArmQPs, ProjectionRNN, solve_exact
-from iiwa_coop.scene import ARM_XML_PATH, Scene, build_scene
+from iiwa_coop.rollout import Rollout
+from iiwa_coop.scene import Scene, build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -98,7 +101,7 @@ def ring_raw(n_arms: int) -> dict[str, Any]:
     return raw
 
 
-def run_once(s: Scenario, scene: Scene) -> sim.Rollout:
+def run_once(s: Scenario, scene: Scene) -> Rollout:
     rollout = sim.simulate(s, scene=scene)
     if rollout.status != "completed" or rollout.mujoco_warnings:
         raise RuntimeError(f"{s.name} {s.controller.method}: {rollout.status} {rollout.message}")
@@ -145,7 +148,7 @@ COMMAND = [(CooperativeController, "command", "controller.command")]
 def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, float]]:
     """Median wall time per simulated second of each method (interleaved), and for
     controllers with ``command``, its median share per control step."""
-    scene = build_scene(sim.scene_config(s))
+    scene = build_scene(scene_config(s))
     variants = {m: with_method(s, m) for m in methods}
     for m in methods:  # warm-up: compiled kernels, caches
         run_once(variants[m].model_copy(update={"duration": 0.01}), scene)
@@ -188,7 +191,7 @@ COMMAND_PARTS = [
 
 def breakdown(s: Scenario) -> dict[str, Any]:
     """Microseconds per control step in each part of the loop (one instrumented run)."""
-    scene = build_scene(sim.scene_config(s))
+    scene = build_scene(scene_config(s))
     with timers(LOOP_PARTS + COMMAND_PARTS) as spent:
         rollout = run_once(s, scene)
     steps = rollout.control_steps
@@ -422,7 +425,7 @@ def bench_solve(settings: Settings) -> dict[str, Any]:
     s = scenario(raw)
     if settings.solve_record_s is not None:
         s = scenario(raw, duration=settings.solve_record_s)
-    scene = build_scene(sim.scene_config(s))
+    scene = build_scene(scene_config(s))
     recorded = record_periods(s, scene)
     n_arms = s.arms.count
     pick = np.linspace(0, len(recorded) - 1, max(1, settings.solve_qps // n_arms)).round()

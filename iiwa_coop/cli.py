@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from iiwa_coop.errors import ConfigError, IiwaCoopError
+from iiwa_coop.errors import ConfigError, IiwaCoopError, Terminated
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 1, 2, 130, 143
 
@@ -32,10 +32,6 @@ HEADLINE = (
     ("mujoco_warnings", "MuJoCo warnings", "{}"),
     ("realtime_factor", "realtime factor", "{:.2f}"),
 )
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, delivered like SIGINT so the loop stops and keeps what it recorded."""
 
 
 def _on_sigterm(signum, frame) -> None:
@@ -111,9 +107,9 @@ def _print_warnings(warnings: list[str]) -> None:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    from iiwa_coop.build import build_schedule
     from iiwa_coop.config import load_scenario
     from iiwa_coop.faults import fault_windows
-    from iiwa_coop.sim import build_schedule
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
@@ -134,8 +130,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_scene(args: argparse.Namespace) -> int:
+    from iiwa_coop.build import build_scene_checked
     from iiwa_coop.config import load_scenario
-    from iiwa_coop.sim import build_scene_checked
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
@@ -215,7 +211,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_DIVERGED
     if status == "interrupted":
         print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)
-        return EXIT_SIGTERM if "Terminated" in result.rollout.message else EXIT_SIGINT
+        return EXIT_SIGTERM if rollout.stop_signal == "SIGTERM" else EXIT_SIGINT
     return 0
 
 

@@ -27,10 +27,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from iiwa_coop import outputs
+from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Method, Scenario, load_scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
-from iiwa_coop.sim import Rollout, build_scene_checked, simulate
+from iiwa_coop.rollout import Rollout
+from iiwa_coop.sim import simulate
 
 METHODS: tuple[str, ...] = get_args(Method)
 DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
@@ -261,7 +263,7 @@ def _exit_code(result: CompareResult) -> int:
     for name, rollout in result.rollouts.items():
         if rollout.status == "interrupted":
             print(f"stopped during {name}: {rollout.message}; saved", file=sys.stderr)
-            return EXIT_SIGTERM if "Terminated" in rollout.message else EXIT_SIGINT
+            return EXIT_SIGTERM if rollout.stop_signal == "SIGTERM" else EXIT_SIGINT
     diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
     for name in diverged:
         print(f"error: {name} diverged: {result.rollouts[name].message}", file=sys.stderr)

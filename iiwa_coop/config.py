@@ -21,14 +21,16 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from iiwa_coop.arm import (
+    ARM_DOF,
+    HARDWARE_JOINT_LIMITS_RAD,
+    HARDWARE_JOINT_SPEEDS_RAD_S,
+    flange_jacobians,
+)
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FAULT_MODELS, Fault, check_faults
-from iiwa_coop.scene import ARM_DOF
 
 MAX_ARMS = 200
-# KUKA LBR iiwa 7 R800 hardware joint ranges, rad (NOTES.md).
-HARDWARE_JOINT_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
-HARDWARE_JOINT_SPEEDS_RAD_S = np.deg2rad([98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0])
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
 
 
@@ -476,8 +478,8 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
     """The path's peak speed must be reachable by every arm at its initial joints in every
     direction, inside the joint-speed bounds (12c); later in the run it is counted instead
     (``infeasible_steps``), as it depends on where the arms go."""
+    from iiwa_coop.build import build_trajectory
     from iiwa_coop.rnn import velocity_bounds
-    from iiwa_coop.sim import build_trajectory
     from iiwa_coop.trajectory import max_speed_m_s
 
     if s.trajectory.type == "line" and not np.any(s.trajectory.direction):
@@ -488,7 +490,7 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
         return
     peak = max_speed_m_s(build_trajectory(s), s.duration)
     lo, hi = velocity_bounds(q0, *s.arms.joint_limits, *s.arms.velocity_limits, s.controller.alpha)
-    jac = arm_jacobians(q0)
+    jac = flange_jacobians(q0)
     reach = [worst_direction_speed_m_s(jac[i], lo[i], hi[i]) for i in range(len(q0))]
     arm = int(np.argmin(reach))
     if peak > reach[arm]:
@@ -500,25 +502,6 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
             f"{s.arms.velocity_limits} and the escape bounds (12c, controller.alpha = "
             f"{s.controller.alpha:g}); slow the trajectory or widen arms.velocity_limits",
         )
-
-
-def arm_jacobians(q: np.ndarray) -> np.ndarray:
-    """(N, 3, 7) flange translational Jacobians of a lone iiwa at joints q (N, 7), in
-    its base frame (m/rad)."""
-    import mujoco
-
-    from iiwa_coop.scene import ARM_XML_PATH
-
-    model = mujoco.MjModel.from_xml_path(str(ARM_XML_PATH))
-    data = mujoco.MjData(model)
-    site = model.site("attachment_site").id
-    jac = np.zeros((len(q), 3, model.nv))
-    for i, q_i in enumerate(q):
-        data.qpos[:] = q_i
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        mujoco.mj_jacSite(model, data, jac[i], None, site)
-    return jac
 
 
 def worst_direction_speed_m_s(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:

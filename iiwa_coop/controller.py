@@ -32,6 +32,7 @@ from typing import Protocol
 import numpy as np
 from numba import njit
 
+from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.network import Network
 from iiwa_coop.observer import VelocityObserver, observer_step
@@ -46,7 +47,6 @@ from iiwa_coop.rnn import (
     solve_exact,
     velocity_bounds,
 )
-from iiwa_coop.scene import ARM_DOF
 from iiwa_coop.topology import disagreement_pair_into
 from iiwa_coop.trajectory import Trajectory
 

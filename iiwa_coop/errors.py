@@ -26,3 +26,8 @@ class SimulationError(IiwaCoopError):
     def __init__(self, message: str, time_s: float) -> None:
         self.time_s = time_s
         super().__init__(f"t = {time_s:.4f} s: {message}")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised by the CLI's handler like SIGINT's KeyboardInterrupt, so that a run
+    stops between two control periods and keeps what it recorded."""

@@ -36,8 +36,8 @@ import networkx as nx
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.scene import ARM_DOF
 
 if TYPE_CHECKING:
     from iiwa_coop.config import Scenario

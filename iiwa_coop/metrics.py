@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from iiwa_coop.sim import Rollout
+from iiwa_coop.rollout import Rollout
 
 _PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
 

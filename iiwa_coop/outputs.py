@@ -47,12 +47,14 @@ class DeferredSignals:
     """While active (``with``), SIGINT and SIGTERM only mark a stop: the first one caught
     is kept in ``pending`` (its number; 0: none). :meth:`deliver` puts the handlers back and
     hands that signal to the handler that was in place, which raises there (KeyboardInterrupt
-    for SIGINT by default, the CLI's Terminated for SIGTERM); leaving the block delivers it
-    too. So a stop lands where the caller chooses: between two control periods, after a
-    whole file. Ignored signals stay ignored; outside the main thread this is a no-op."""
+    for SIGINT by default, :class:`~iiwa_coop.errors.Terminated` for SIGTERM in the CLI);
+    leaving the block delivers it too. So a stop lands where the caller chooses: between two
+    control periods, after a whole file; ``delivered`` then says which signal it was. Ignored
+    signals stay ignored; outside the main thread this is a no-op."""
 
     def __init__(self) -> None:
         self.pending = 0
+        self.delivered = 0  # the signal last handed on by deliver() (0: none)
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> DeferredSignals:
@@ -71,6 +73,7 @@ class DeferredSignals:
         self._previous = {}
         if self.pending:
             signum, self.pending = self.pending, 0
+            self.delivered = signum
             signal.raise_signal(signum)
 
     def __exit__(self, *exc_info: object) -> None:

@@ -25,7 +25,7 @@ from matplotlib.lines import Line2D
 
 from iiwa_coop.faults import FaultWindow, fault_windows
 from iiwa_coop.metrics import displacement, stretch, tracking_error
-from iiwa_coop.sim import Rollout
+from iiwa_coop.rollout import Rollout
 from iiwa_coop.topology import Schedule
 
 MAX_POINTS = 2000  # drawn points per line

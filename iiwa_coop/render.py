@@ -24,8 +24,8 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
-from iiwa_coop.sim import Rollout, build_schedule
 
 DESIRED_RGBA = np.array([1.0, 1.0, 1.0, 0.9], np.float32)
 TRACE_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
@@ -107,7 +107,9 @@ def topology_per_row(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
     series = rollout.series
     if "leaders" in series and "topology_index" in series:
         return series["topology_index"].astype(int), series["leaders"].astype(bool)
-    schedule = build_schedule(rollout.scenario)
+    schedule = rollout.schedule
+    if schedule is None:
+        raise ValueError("the rollout records no topology and carries no schedule")
     index = np.array([schedule.index_at(float(t)) for t in series["t"]], int)
     return index, np.array([schedule.topologies[k].leaders for k in index], bool)
 

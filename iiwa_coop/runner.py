@@ -11,8 +11,9 @@ from typing import Any
 from iiwa_coop import outputs
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.metrics import summarize
+from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
-from iiwa_coop.sim import Rollout, build_schedule, simulate
+from iiwa_coop.sim import simulate
 
 
 @dataclass
@@ -72,6 +73,7 @@ def _write_views(folder: Path, scene: Scene, rollout: Rollout, metrics: dict) ->
     figures, graphs = {}, []
     if s.output.plots and rollout.series:
         figures = make_figures(rollout, folder / "figures")
-        graphs = [path for path, _ in graph_figures(build_schedule(s), folder / "figures")]
+    if s.output.plots and rollout.schedule is not None:
+        graphs = [path for path, _ in graph_figures(rollout.schedule, folder / "figures")]
     write_report(folder, s, metrics, figures, graphs, video, rollout.warnings)
     return video

@@ -15,7 +15,6 @@ fills the constraint Hessian in (measured at N = 100: mj_step 7 ms instead of 0.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -23,20 +22,9 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from iiwa_coop.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.errors import ConfigError, IiwaCoopError
 
-
-def _arm_xml_path() -> Path:
-    """The arm model: ``assets/`` beside the package (a checkout, an editable install),
-    else the copy that the wheel carries as ``iiwa_coop.assets``."""
-    beside = Path(__file__).resolve().parents[1] / "assets" / "iiwa7" / "iiwa7.xml"
-    if beside.is_file():
-        return beside
-    return Path(str(resources.files("iiwa_coop.assets") / "iiwa7" / "iiwa7.xml"))
-
-
-ARM_XML_PATH = _arm_xml_path()
-ARM_DOF = 7
 GRASPS = ("point", "rigid")
 
 PEDESTAL_HEIGHT_M = 0.3
@@ -257,9 +245,8 @@ def _set_exact(element: ElementTree.Element, **values: np.ndarray) -> None:
 
 def build_scene(config: SceneConfig) -> Scene:
     """Compile the N-arm scene described by ``config``."""
-    arm_model = mujoco.MjModel.from_xml_path(str(ARM_XML_PATH))
-    _check_joint_ranges(config.initial_joints_rad, arm_model.jnt_range)
-    flange_pos_base, flange_rot_base = _flange_poses(arm_model, config.initial_joints_rad)
+    _check_joint_ranges(config.initial_joints_rad)
+    flange_pos_base, flange_rot_base = flange_poses(config.initial_joints_rad)
     ring_radius_m = config.ring_radius_m or _default_ring_radius(config.arm_count, flange_pos_base)
     base_pos, base_yaw = _ring_placement(config, ring_radius_m, flange_pos_base)
     yaw_rot = _yaw_matrices(base_yaw)
@@ -285,28 +272,16 @@ def build_scene(config: SceneConfig) -> Scene:
     return _index_scene(config, spec, model, home_qpos)
 
 
-def _check_joint_ranges(q: np.ndarray, jnt_range: np.ndarray) -> None:
-    outside = (q < jnt_range[:, 0]) | (q > jnt_range[:, 1])
+def _check_joint_ranges(q: np.ndarray) -> None:
+    outside = np.abs(q) > HARDWARE_JOINT_LIMITS_RAD
     if np.any(outside):
         arm, joint = np.argwhere(outside)[0]
+        limit = HARDWARE_JOINT_LIMITS_RAD[joint]
         raise ConfigError(
             f"initial_joints_rad[{arm}][{joint}]",
             float(q[arm, joint]),
-            f"within the joint range [{jnt_range[joint, 0]:.4f}, {jnt_range[joint, 1]:.4f}] rad",
+            f"within the joint range [{-limit:.4f}, {limit:.4f}] rad",
         )
-
-
-def _flange_poses(arm_model: mujoco.MjModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flange position (N, 3) and rotation (N, 3, 3) in each arm's base frame at joints q."""
-    data = mujoco.MjData(arm_model)
-    site = arm_model.site("attachment_site").id
-    pos, rot = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
-    for i, q_i in enumerate(q):
-        data.qpos[:] = q_i
-        mujoco.mj_kinematics(arm_model, data)
-        pos[i] = data.site_xpos[site]
-        rot[i] = data.site_xmat[site].reshape(3, 3)
-    return pos, rot
 
 
 def _default_ring_radius(arm_count: int, flange_pos_base: np.ndarray) -> float:

@@ -10,102 +10,31 @@ Two modes (``mode``):
 
 from __future__ import annotations
 
+import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
-from iiwa_coop.config import Scenario, initial_joints_rad, topology_edges
-from iiwa_coop.controller import (
-    Controller,
-    CooperativeController,
-    ExactQPSolver,
-    Gains,
-    HoldController,
-    JointBounds,
-    PinvSolver,
-    RNNSolver,
-    Sensing,
+from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.build import (
+    build_controller,
+    build_fault_plan,
+    build_scene_checked,
+    build_schedule,
+    build_trajectory,
 )
-from iiwa_coop.errors import ConfigError, IiwaCoopError, SimulationError
-from iiwa_coop.faults import FaultPlan
-from iiwa_coop.network import Network
+from iiwa_coop.config import Scenario, initial_joints_rad
+from iiwa_coop.controller import Sensing
+from iiwa_coop.errors import IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.outputs import DeferredSignals
-from iiwa_coop.scene import Scene, SceneConfig, build_scene
-from iiwa_coop.topology import Schedule, Topology
-from iiwa_coop.trajectory import Trajectory, make_trajectory
+from iiwa_coop.rollout import Rollout, completion_warnings
+from iiwa_coop.scene import Scene
+from iiwa_coop.trajectory import Trajectory
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
-
-
-@dataclass
-class Rollout:
-    """What one run recorded. ``series`` maps names to arrays over recorded periods;
-    ``warnings`` holds what the run found that the scenario could not rule out (see
-    :func:`completion_warnings`); ``scene`` is the scene it ran in (None if interrupted
-    before it was built)."""
-
-    scenario: Scenario
-    series: dict[str, np.ndarray]
-    status: str = "completed"  # completed | diverged | interrupted
-    message: str = ""
-    wall_time_s: float = 0.0  # building the scene and controller, then every period
-    startup_s: float = 0.0  # of which: until the first period was done (JIT compile, cold)
-    mujoco_warnings: int = 0
-    control_steps: int = 0
-    warnings: list[str] = field(default_factory=list)
-    scene: Scene | None = None
-    unrecorded_infeasible_periods: int = 0  # with output.record_every > 1
-
-
-def scene_config(s: Scenario) -> SceneConfig:
-    return SceneConfig(
-        arm_count=s.arms.count,
-        initial_joints_rad=initial_joints_rad(s),
-        payload_mass_kg=s.payload.mass,
-        grasp=s.payload.grasp,
-        timestep_s=s.timestep,
-        seed=s.seed,
-        placement_jitter_m=s.arms.placement_jitter,
-        actuator_kv=s.arms.actuator_kv,
-    )
-
-
-def build_schedule(s: Scenario) -> Schedule:
-    entries = [(0.0, s.topology)] + [(sw.at, sw) for sw in s.topology.switches]
-    graphs = tuple(
-        Topology.from_config(s.arms.count, topology_edges(s, entry), entry.leaders)
-        for _, entry in entries
-    )
-    return Schedule(tuple(t for t, _ in entries), graphs)
-
-
-def build_trajectory(s: Scenario) -> Trajectory:
-    params = s.trajectory.model_dump()
-    kind = params.pop("type")
-    names = {"radius": "radius_m", "amplitude": "amplitude_m", "period": "period_s"}
-    names["speed"] = "speed_m_s"
-    return make_trajectory(kind, **{names.get(k, k): v for k, v in params.items()})
-
-
-def build_controller(
-    s: Scenario, schedule: Schedule, trajectory: Trajectory, faults: FaultPlan | None = None
-) -> Controller:
-    """The controller of ``controller.method``; ``faults`` feeds its network."""
-    method, n_arms = s.controller.method, s.arms.count
-    if method == "hold":
-        return HoldController(n_arms)
-    c, o = s.controller, s.observer
-    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
-    bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
-    solvers = {"qp": ExactQPSolver, "pinv": PinvSolver}
-    solver = solvers[method](n_arms) if method in solvers else RNNSolver(n_arms, c.eps, c.rnn_step)
-    network = Network(schedule, centralized=method == "centralized", faults=faults)
-    feedback = method != "no_feedback"
-    return CooperativeController(gains, bounds, network, trajectory, solver, feedback)
 
 
 class _Recorder:
@@ -174,15 +103,6 @@ def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
     return Sensing(q, scene.flange_positions(data), jac)
 
 
-def build_scene_checked(s: Scenario) -> Scene:
-    try:
-        return build_scene(scene_config(s))
-    except ValueError as err:  # MuJoCo's compiler rejected the scene
-        raise ConfigError(
-            "scenario", str(err).splitlines()[0], "expected a scene MuJoCo can compile"
-        ) from None
-
-
 class _SampledTrajectory:
     """The trajectory evaluated once per control period and shared by the controller and
     the recorder (both ask for the same ``t``)."""
@@ -213,16 +133,16 @@ class Loop:
         self.s = s
         self.scene = scene or build_scene_checked(s)
         self.trajectory = _SampledTrajectory(build_trajectory(s))
-        schedule = build_schedule(s)
-        self.faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
-        self.controller = build_controller(s, schedule, self.trajectory, self.faults)
+        self.schedule = build_schedule(s)
+        self.faults = build_fault_plan(s, self.schedule)
+        self.controller = build_controller(s, self.schedule, self.trajectory, self.faults)
         self.network = getattr(self.controller, "network", None)
         self.data = self.scene.make_data()
         self.physics = s.mode == "physics"
         self.n_control = round(s.duration / s.control_dt)
         every = s.output.record_every
         self.rec = _Recorder((self.n_control + every - 1) // every)
-        self.jac = np.zeros((self.scene.n_arms, 3, 7))
+        self.jac = np.zeros((self.scene.n_arms, 3, ARM_DOF))
         self.q_kin = initial_joints_rad(s)
         self.scene.set_arm_joints(self.data, self.q_kin)
         self.controller.reset(_sense(self.scene, self.data, self.jac))
@@ -360,8 +280,9 @@ def simulate(
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
     loop: Loop | None = None
+    signals = DeferredSignals()
     try:
-        with DeferredSignals() as signals:
+        with signals:
             loop = Loop(s, scene)
             loop.run(progress, wall0, signals)
     except SimulationError as err:
@@ -371,7 +292,8 @@ def simulate(
             raise  # bad input found while building
         rollout.status, rollout.message = "diverged", loop.controller_failure(err)
     except KeyboardInterrupt as err:
-        _stopped(rollout, err, 0.0 if loop is None else loop.step * s.control_dt, wall0)
+        t_s = 0.0 if loop is None else loop.step * s.control_dt
+        _stopped(rollout, err, signals.delivered, t_s, wall0)
         if loop is None:
             return rollout
         every = s.output.record_every
@@ -383,33 +305,23 @@ def simulate(
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
     rollout.scene = loop.scene
+    rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     rollout.warnings = completion_warnings(rollout)
     return rollout
 
 
-def _stopped(rollout: Rollout, err: KeyboardInterrupt, t_s: float, wall0: float) -> Rollout:
+def _stopped(
+    rollout: Rollout, err: KeyboardInterrupt, signum: int, t_s: float, wall0: float
+) -> Rollout:
+    """Mark ``rollout`` interrupted by ``err``, raised for signal ``signum`` (0: raised
+    directly, which counts as SIGINT unless it is :class:`~iiwa_coop.errors.Terminated`)."""
     rollout.status = "interrupted"
+    sigterm = signum == signal.SIGTERM or isinstance(err, Terminated)
+    rollout.stop_signal = "SIGTERM" if sigterm else "SIGINT"
     rollout.message = f"interrupted by {type(err).__name__} at t = {t_s:.3f} s"
     rollout.wall_time_s = time.perf_counter() - wall0
     return rollout
-
-
-def completion_warnings(rollout: Rollout) -> list[str]:
-    """Warnings about a finished run that the scenario could not rule out beforehand: QP
-    (12) infeasible (the bounds cannot give the task velocity) in some recorded periods."""
-    series = rollout.series
-    if "infeasible" not in series or not series["infeasible"].any():
-        return []
-    rows = series["infeasible"].any(axis=1)
-    first = int(np.argmax(rows))
-    arms = (np.flatnonzero(series["infeasible"].any(axis=0)) + 1).tolist()
-    return [
-        f"the QP (12) was infeasible in {int(rows.sum())} of {len(rows)} recorded control "
-        f"periods (first at t = {series['t'][first]:.3f} s; arms {arms}): the joint bounds "
-        "could not give the task velocity there, so tracking is not guaranteed; slow the "
-        "trajectory or widen arms.velocity_limits / arms.joint_limits"
-    ]
 
 
 def _check_command(cmd: np.ndarray, t_s: float) -> None:

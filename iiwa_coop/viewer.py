@@ -16,11 +16,12 @@ import warnings
 import mujoco
 import numpy as np
 
+from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario
 from iiwa_coop.errors import SimulationError
 from iiwa_coop.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
 from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import Loop, scene_config
+from iiwa_coop.sim import Loop
 from iiwa_coop.trajectory import Trajectory
 
 SYNC_PERIOD_S = 1.0 / 60.0  # simulated time between viewer refreshes

@@ -11,15 +11,11 @@ import pytest
 import yaml
 from scipy.optimize import linprog
 
+from iiwa_coop.arm import flange_jacobians
+from iiwa_coop.build import scene_config
 from iiwa_coop.cli import main
-from iiwa_coop.config import (
-    arm_jacobians,
-    initial_joints_rad,
-    parse_scenario,
-    worst_direction_speed_m_s,
-)
+from iiwa_coop.config import initial_joints_rad, parse_scenario, worst_direction_speed_m_s
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import scene_config
 from tests.conftest import load_raw
 
 
@@ -308,7 +304,7 @@ def test_the_lone_arm_jacobians_are_the_scenes_up_to_the_base_yaw():
     scene = build_scene(scene_config(s))
     data = scene.make_data()
     in_scene = scene.flange_jacobians(data)
-    lone = arm_jacobians(initial_joints_rad(s))
+    lone = flange_jacobians(initial_joints_rad(s))
     assert np.allclose(
         np.linalg.svd(in_scene, compute_uv=False), np.linalg.svd(lone, compute_uv=False), atol=1e-12
     )

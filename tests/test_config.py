@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from iiwa_coop.arm import HARDWARE_JOINT_LIMITS_RAD
 from iiwa_coop.config import (
-    HARDWARE_JOINT_LIMITS_RAD,
     apply_override,
     initial_joints_rad,
     load_scenario,

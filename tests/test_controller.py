@@ -9,6 +9,7 @@ import copy
 import numpy as np
 import pytest
 
+from iiwa_coop.build import build_schedule, build_trajectory, scene_config
 from iiwa_coop.config import initial_joints_rad, load_scenario
 from iiwa_coop.controller import (
     CooperativeController,
@@ -30,7 +31,6 @@ from iiwa_coop.rnn import (
     velocity_bounds,
 )
 from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import build_schedule, build_trajectory, scene_config
 from iiwa_coop.topology import Schedule, Topology, local_disagreement, own_weight
 from tests.conftest import SCENARIOS
 

@@ -7,7 +7,7 @@ import pytest
 
 from iiwa_coop.config import parse_scenario
 from iiwa_coop.metrics import max_pairwise_spread, stretch, summarize, tracking_error
-from iiwa_coop.sim import Rollout
+from iiwa_coop.rollout import Rollout
 from tests.conftest import load_raw
 
 

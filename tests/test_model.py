@@ -6,7 +6,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from iiwa_coop.scene import ARM_XML_PATH
+from iiwa_coop.arm import (
+    ARM_DOF,
+    ARM_XML_PATH,
+    FLANGE_SITE,
+    HARDWARE_JOINT_LIMITS_RAD,
+    flange_jacobians,
+    flange_poses,
+)
 
 # Table 1 of the paper, standard DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
 DH_D_M = (0.34, 0.0, 0.4, 0.0, 0.4, 0.0, 0.126)
@@ -136,3 +143,29 @@ def test_names_follow_menagerie(arm):
         model.joint(f"joint{i}")
         model.actuator(f"actuator{i}")
     assert model.site("attachment_site").bodyid[0] == model.body("link7").id
+
+
+def test_arm_module_kinematics_equal_mujoco(arm):
+    """iiwa_coop.arm's numpy DH chain (used where MuJoCo is not loaded) against MuJoCo's
+    forward kinematics and site Jacobian of the same model."""
+    model, data = arm
+    site = model.site(FLANGE_SITE).id
+    q = random_joints(model, 50, seed=3)
+    pos, rot = flange_poses(q)
+    jac = flange_jacobians(q)
+    expected = np.zeros((3, model.nv))
+    for i, q_i in enumerate(q):
+        data.qpos[:] = q_i
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacSite(model, data, expected, None, site)
+        np.testing.assert_allclose(pos[i], data.site_xpos[site], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rot[i], data.site_xmat[site].reshape(3, 3), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(jac[i], expected, rtol=0, atol=1e-12)
+
+
+def test_arm_module_limits_are_the_models(arm):
+    model, _ = arm
+    assert model.nq == model.nu == ARM_DOF
+    np.testing.assert_array_equal(model.jnt_range[:, 1], HARDWARE_JOINT_LIMITS_RAD)
+    np.testing.assert_allclose(HARDWARE_JOINT_LIMITS_RAD, np.deg2rad(KUKA_RANGE_DEG), atol=1e-15)

@@ -10,9 +10,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from iiwa_coop.build import build_schedule
 from iiwa_coop.config import parse_scenario
 from iiwa_coop.plots import envelope, graph_figures, make_figures, switch_times_s
-from iiwa_coop.sim import build_schedule, simulate
+from iiwa_coop.sim import simulate
 from tests.conftest import load_raw
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

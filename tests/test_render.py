@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from iiwa_coop.build import build_schedule, scene_config
 from iiwa_coop.config import load_scenario
 from iiwa_coop.render import (
     build_replay,
@@ -26,8 +27,9 @@ from iiwa_coop.render import (
     topology_per_row,
     video_duration_s,
 )
+from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import Rollout, scene_config, simulate
+from iiwa_coop.sim import simulate
 from iiwa_coop.viewer import LiveLoop, view_scenario
 from tests.conftest import SCENARIOS
 
@@ -87,7 +89,8 @@ def test_frames_change_while_the_arms_move_and_not_when_frozen(physics_run, phys
     frozen = {
         k: v if k == "t" else np.repeat(v[:1], len(v), axis=0) for k, v in rollout.series.items()
     }
-    path, _ = render_video(Rollout(small, frozen), scene, out / "frozen.mp4")
+    frozen_rollout = Rollout(small, frozen, schedule=rollout.schedule)
+    path, _ = render_video(frozen_rollout, scene, out / "frozen.mp4")
     still = read_frames(path)
     assert still.shape[1:] == (240, 320, 3)
     assert changed_pixels(still[:, LABEL_ROWS:]).max() == 0
@@ -140,7 +143,7 @@ def test_leaders_follow_the_schedule_and_their_tint_switches():
         "ee_pos": np.repeat(scene.flange_positions(data)[None], 4, axis=0),
         "r_d": np.zeros((4, 3)),
     }
-    rollout = Rollout(s, series)
+    rollout = Rollout(s, series, schedule=build_schedule(s))
     topology, leaders = topology_per_row(rollout)
     assert [list(np.flatnonzero(row) + 1) for row in leaders] == [[1, 3], [1, 3], [2, 6], [2, 6]]
     assert topology.tolist() == [0, 0, 1, 1]
@@ -188,7 +191,8 @@ NO_GL_SCRIPT = textwrap.dedent(
     from iiwa_coop.config import load_scenario
     from iiwa_coop.render import render_video
     from iiwa_coop.scene import build_scene
-    from iiwa_coop.sim import scene_config, simulate
+    from iiwa_coop.build import scene_config
+    from iiwa_coop.sim import simulate
 
     s, _ = load_scenario({scenario!r}, {overrides!r})
     scene = build_scene(scene_config(s))

@@ -20,9 +20,10 @@ from iiwa_coop import outputs
 from iiwa_coop.cli import main
 from iiwa_coop.config import apply_override, parse_scenario
 from iiwa_coop.metrics import summarize
+from iiwa_coop.rollout import Rollout, completion_warnings
 from iiwa_coop.runner import run_scenario
 from iiwa_coop.scene import Scene
-from iiwa_coop.sim import Rollout, completion_warnings, simulate
+from iiwa_coop.sim import simulate
 from tests.conftest import ROOT, load_raw
 
 QUIET = ["output.video=false", "output.plots=false"]
@@ -146,12 +147,12 @@ def test_a_joint_thrown_past_its_bounds_ends_the_run_and_says_where():
 
 
 def test_interrupted_while_building_returns_an_empty_rollout(monkeypatch):
-    from iiwa_coop import sim
+    from iiwa_coop import build
 
     def interrupted(_):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(sim, "build_scene", interrupted)
+    monkeypatch.setattr(build, "build_scene", interrupted)
     rollout = simulate(_scenario("duration=0.1"))
     assert (rollout.status, rollout.series, rollout.scene) == ("interrupted", {}, None)
     assert summarize(rollout)["steps"] == 0
@@ -202,6 +203,7 @@ def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
     rollout = simulate(_scenario("duration=0.1", "output.record_every=3"))
     assert (rollout.status, rollout.control_steps) == ("interrupted", 20)
     assert rollout.message == "interrupted by KeyboardInterrupt at t = 0.020 s"
+    assert rollout.stop_signal == "SIGINT"
     assert np.allclose(rollout.series["t"], np.arange(0, 20, 3) * 1e-3)
 
 
@@ -238,6 +240,7 @@ def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
     rollout = simulate(_scenario("duration=0.1"))
     assert (rollout.status, rollout.control_steps) == ("interrupted", 21)
     assert rollout.message == "interrupted by _Term at t = 0.021 s"
+    assert rollout.stop_signal == "SIGTERM"  # the signal caught, whatever its handler raised
     assert {len(v) for v in rollout.series.values()} == {21}
     assert signal.getsignal(signal.SIGTERM) is _raise_term
 

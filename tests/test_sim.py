@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from iiwa_coop.build import scene_config
 from iiwa_coop.config import load_scenario
 from iiwa_coop.metrics import summarize
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import scene_config, simulate
+from iiwa_coop.sim import simulate
 from tests.conftest import SCENARIOS
 
 

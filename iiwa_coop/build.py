@@ -1,0 +1,88 @@
+"""The assembly step: a validated :class:`~iiwa_coop.config.Scenario` in, the objects a run
+is made of out (scene, topology schedule, trajectory, fault plan, controller).
+
+Nothing below this module reads a Scenario's loaders; :mod:`iiwa_coop.sim` runs what this
+module builds.
+"""
+
+from __future__ import annotations
+
+from iiwa_coop.config import Scenario, initial_joints_rad, topology_edges
+from iiwa_coop.controller import (
+    Controller,
+    CooperativeController,
+    ExactQPSolver,
+    Gains,
+    HoldController,
+    JointBounds,
+    PinvSolver,
+    RNNSolver,
+)
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.faults import FaultPlan
+from iiwa_coop.network import Network
+from iiwa_coop.scene import Scene, SceneConfig, build_scene
+from iiwa_coop.topology import Schedule, Topology
+from iiwa_coop.trajectory import Trajectory, make_trajectory
+
+
+def scene_config(s: Scenario) -> SceneConfig:
+    return SceneConfig(
+        arm_count=s.arms.count,
+        initial_joints_rad=initial_joints_rad(s),
+        payload_mass_kg=s.payload.mass,
+        grasp=s.payload.grasp,
+        timestep_s=s.timestep,
+        seed=s.seed,
+        placement_jitter_m=s.arms.placement_jitter,
+        actuator_kv=s.arms.actuator_kv,
+    )
+
+
+def build_scene_checked(s: Scenario) -> Scene:
+    """The scenario's scene; a scene MuJoCo's compiler rejects is bad input (ConfigError)."""
+    try:
+        return build_scene(scene_config(s))
+    except ValueError as err:
+        raise ConfigError(
+            "scenario", str(err).splitlines()[0], "expected a scene MuJoCo can compile"
+        ) from None
+
+
+def build_schedule(s: Scenario) -> Schedule:
+    entries = [(0.0, s.topology)] + [(sw.at, sw) for sw in s.topology.switches]
+    graphs = tuple(
+        Topology.from_config(s.arms.count, topology_edges(s, entry), entry.leaders)
+        for _, entry in entries
+    )
+    return Schedule(tuple(t for t, _ in entries), graphs)
+
+
+def build_trajectory(s: Scenario) -> Trajectory:
+    params = s.trajectory.model_dump()
+    kind = params.pop("type")
+    names = {"radius": "radius_m", "amplitude": "amplitude_m", "period": "period_s"}
+    names["speed"] = "speed_m_s"
+    return make_trajectory(kind, **{names.get(k, k): v for k, v in params.items()})
+
+
+def build_fault_plan(s: Scenario, schedule: Schedule) -> FaultPlan | None:
+    """The scenario's faults resolved to control steps; None without faults."""
+    return FaultPlan.from_scenario(s, schedule) if s.faults else None
+
+
+def build_controller(
+    s: Scenario, schedule: Schedule, trajectory: Trajectory, faults: FaultPlan | None = None
+) -> Controller:
+    """The controller of ``controller.method``; ``faults`` feeds its network."""
+    method, n_arms = s.controller.method, s.arms.count
+    if method == "hold":
+        return HoldController(n_arms)
+    c, o = s.controller, s.observer
+    gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
+    bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
+    solvers = {"qp": ExactQPSolver, "pinv": PinvSolver}
+    solver = solvers[method](n_arms) if method in solvers else RNNSolver(n_arms, c.eps, c.rnn_step)
+    network = Network(schedule, centralized=method == "centralized", faults=faults)
+    feedback = method != "no_feedback"
+    return CooperativeController(gains, bounds, network, trajectory, solver, feedback)
