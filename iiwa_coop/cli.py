@@ -74,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
     scenario_command("view", "watch a scenario live in MuJoCo's viewer (needs a display)")
     scene = scenario_command("scene", "write the compiled MuJoCo scene of a scenario")
     scene.add_argument("--xml", required=True, type=Path, help="output MJCF file")
+    from iiwa_coop.sweep.command import add_arguments as add_sweep_arguments
+
+    add_sweep_arguments(sub)
     return parser
 
 
@@ -87,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         "scene": _cmd_scene,
         "view": _cmd_view,
         "compare": _cmd_compare,
+        "sweep": _cmd_sweep,
+        "sweep-report": _cmd_sweep_report,
     }
     try:
         return handlers[args.command](args)
@@ -149,6 +154,18 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from iiwa_coop.compare import main_compare
 
     return main_compare(args)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from iiwa_coop.sweep.command import main_sweep
+
+    return main_sweep(args)
+
+
+def _cmd_sweep_report(args: argparse.Namespace) -> int:
+    from iiwa_coop.sweep.command import main_sweep_report
+
+    return main_sweep_report(args)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:

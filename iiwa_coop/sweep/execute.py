@@ -1,0 +1,349 @@
+"""Running a sweep on Ray: one task per run, results appended to the sweep folder as they come.
+
+Without ``--address`` a local Ray instance is started with ``--workers`` CPUs, bound to the
+loopback interface, and shut down at the end; with one, the sweep joins that cluster. Each
+run is a task (:func:`run_task`) that parses the base scenario with its overrides exactly as
+``iiwa-coop run`` does and returns its summary; Ray reuses worker processes, so imports and
+numba's compiled kernels (loaded from its on-disk cache) are paid once per worker.
+
+What comes back is appended to ``results.jsonl`` at once, one whole line per run, flushed
+and fsynced, with SIGINT and SIGTERM held over the write. A run that diverges or raises is a
+result like any other; a worker killed under a task is retried once (``max_retries=1``),
+then recorded as ``lost``. SIGINT or SIGTERM stops scheduling, lets the running tasks
+finish for ``grace_s`` (a second signal: at once), cancels the rest and keeps everything
+that finished; ``--resume`` then runs only the runs that have no line.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import socket
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from iiwa_coop import __version__, outputs
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
+
+RESULTS = "results.jsonl"
+SWEEP_FILE = "sweep.yaml"
+RECORDED = ("completed", "diverged", "invalid", "raised", "lost")  # a result; else missing
+EXIT_DONE, EXIT_SIGINT, EXIT_SIGTERM = 0, 130, 143
+
+
+def run_task(base_raw: dict[str, Any], run: dict[str, Any], keep: str) -> dict[str, Any]:
+    """One run, on a Ray worker: the base mapping with the run's ``--set`` overrides, as
+    ``iiwa-coop run BASE --set ...`` parses and runs it. Never raises for a run's own
+    failure: bad input is ``invalid``, an exception ``raised``, with its message."""
+    from iiwa_coop.runner import run_scenario
+
+    started = time.perf_counter()
+    out: dict[str, Any] = {"id": run["id"], "host": socket.gethostname(), "pid": os.getpid()}
+    try:
+        with tempfile.TemporaryDirectory(prefix="iiwa-coop-run-") as tmp:
+            extra = [f"output.dir={json.dumps(tmp)}"] if keep == "all" else []
+            scenario, warnings = scenario_of(base_raw, [*run["set"], *extra])
+            result = run_scenario(scenario, write=keep == "all", warnings=warnings)
+            out["files"] = _kept_files(result, keep)
+        metrics = result.metrics
+        out |= {"status": metrics["status"], "message": metrics.get("message", "")}
+        out |= {"metrics": metrics, "warnings": result.warnings}
+    except ConfigError as err:
+        out |= {"status": "invalid", "message": str(err)}
+    except Exception as err:  # a bug or a library failure: this run's result, not the sweep's
+        out |= {"status": "raised", "message": f"{type(err).__name__}: {err}"}
+    out["task_wall_s"] = time.perf_counter() - started
+    return out
+
+
+def _kept_files(result, keep: str) -> dict[str, bytes]:
+    """The files of ``runs/<id>/`` that ``keep`` asks for, as bytes (the worker may be on
+    another machine than the sweep folder)."""
+    if keep == "all":
+        return {
+            str(path.relative_to(result.folder)): path.read_bytes()
+            for path in sorted(result.folder.rglob("*"))
+            if path.is_file()
+        }
+    if keep == "timeseries":
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **result.rollout.series)
+        summary = json.dumps(result.metrics, indent=2, allow_nan=True) + "\n"
+        return {"timeseries.npz": buffer.getvalue(), "summary.json": summary.encode()}
+    return {}
+
+
+class StopRequests:
+    """SIGINT / SIGTERM while a sweep runs: counted, never raised (a result line is never
+    cut short). Restores the previous handlers on exit."""
+
+    def __init__(self) -> None:
+        self.count, self.signum = 0, 0
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._catch)
+        return self
+
+    def _catch(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        self.signum = self.signum or signum
+
+    def __exit__(self, *exc_info: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+@dataclass
+class Progress:
+    """done / failed / running, runs per minute and time left, on one line."""
+
+    total: int
+    enabled: bool
+    done: int = 0
+    failed: int = 0
+    running: int = 0
+    started: float = field(default_factory=time.perf_counter)
+    shown: float = 0.0
+
+    def update(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        period = 0.5 if self.enabled else 30.0
+        if not force and now - self.shown < period:
+            return
+        self.shown = now
+        elapsed_min = (now - self.started) / 60
+        rate = self.done / elapsed_min if elapsed_min > 0 else 0.0
+        left = f"~{(self.total - self.done) / rate:.1f} min left" if rate > 0 else "time left: -"
+        line = (
+            f"{self.done}/{self.total} done, {self.failed} failed, {self.running} running, "
+            f"{rate:.1f} runs/min, {left}"
+        )
+        end = "\r" if self.enabled and not force else "\n"
+        sys.stderr.write(("\r" if self.enabled else "") + line + end)
+        sys.stderr.flush()
+
+
+def new_sweep_folder(out_dir: str | os.PathLike, sweep: Sweep) -> Path:
+    """``out_dir/<name>-<timestamp>/`` with the resolved ``sweep.yaml`` in it."""
+    folder = outputs.new_run_folder(out_dir, sweep.name)
+    outputs.write_text(folder / SWEEP_FILE, yaml.safe_dump(resolved(sweep), sort_keys=False))
+    (folder / RESULTS).touch()
+    return folder
+
+
+def resolved(sweep: Sweep) -> dict[str, Any]:
+    """What ``sweep.yaml`` holds: the sweep file, the base scenario as read, every run."""
+    return {
+        "sweep": sweep.spec.model_dump(mode="json", exclude_none=True),
+        "base_path": str(sweep.base_path),
+        "version": __version__,
+        "git_commit": _git_commit(sweep.base_path.parent),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "varied_keys": sweep.varied_keys,
+        "base_scenario": sweep.base_raw,
+        "runs": [run.as_dict() for run in sweep.runs],
+    }
+
+
+def _git_commit(where: Path) -> str | None:
+    import subprocess
+
+    for folder in (Path(__file__).resolve().parent, where):
+        try:
+            proc = subprocess.run(
+                ["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True, text=True,
+                timeout=10, check=False,
+            )  # fmt: skip
+        except OSError:
+            return None
+        if proc.returncode == 0:
+            return proc.stdout.strip()
+    return None
+
+
+def load_folder(folder: str | os.PathLike) -> tuple[Sweep, list[dict[str, Any]]]:
+    """A sweep folder's Sweep (from its ``sweep.yaml``) and its result lines."""
+    path = Path(folder)
+    file = path / SWEEP_FILE
+    if not file.is_file():
+        raise ConfigError("sweep folder", str(folder), f"expected a folder holding {SWEEP_FILE}")
+    try:
+        stored = yaml.safe_load(file.read_text())
+        spec = SweepFile.model_validate(stored["sweep"])
+        runs = [Run(r["id"], r["point"], r["seed"], tuple(r["set"])) for r in stored["runs"]]
+        sweep = Sweep(
+            spec, Path(stored["base_path"]), stored["base_scenario"], runs, stored["varied_keys"]
+        )
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        valid = "expected a sweep.yaml written by iiwa-coop sweep"
+        raise ConfigError(str(file), type(err).__name__, valid) from None
+    return sweep, read_results(path / RESULTS)
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """Whole lines only: a last line without its newline (a writer killed mid-line) is
+    ignored, and cut off when the file is next appended to."""
+    if not path.is_file():
+        return []
+    text = path.read_text()
+    lines = text.split("\n")[:-1] if not text.endswith("\n") else text.splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+class ResultsFile:
+    """``results.jsonl`` opened for appending: one whole line per write, flushed to disk."""
+
+    def __init__(self, path: Path) -> None:
+        size = path.stat().st_size if path.exists() else 0
+        text = path.read_bytes() if size else b""
+        whole = text.rfind(b"\n") + 1
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        if whole != size:
+            os.ftruncate(self._fd, whole)
+
+    def append(self, line: dict[str, Any]) -> None:
+        data = (json.dumps(line, allow_nan=True) + "\n").encode()
+        with outputs.signals_deferred():
+            written = os.write(self._fd, data)
+            if written != len(data):
+                raise OSError(f"results.jsonl: wrote {written} of {len(data)} bytes")
+            os.fsync(self._fd)
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+def ray_environment(address: str | None) -> None:
+    """Before Ray is first imported (it reads these then): no usage reports; and for a local
+    instance, or a cluster on a loopback address, Ray's node address is 127.0.0.1, so that
+    every server it starts binds to the loopback interface alone (Ray's own switch for
+    single-machine use; otherwise it binds to all interfaces)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address is None or address.split(":")[0] in ("127.0.0.1", "localhost"):
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+
+def start_ray(workers: int | None, address: str | None) -> None:
+    """Start a local Ray instance (no address) with ``workers`` CPUs, or join a cluster."""
+    import ray
+
+    kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "warning"}
+    try:
+        if address is None:  # "local": a new instance, even if a cluster runs here
+            cpus = workers or os.cpu_count()
+            ray.init(address="local", num_cpus=cpus, include_dashboard=False, **kwargs)
+        else:
+            ray.init(address=address, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        raise ConfigError(
+            "--address", address, f"expected a running Ray cluster, e.g. from `ray start "
+            f"--head` ({str(err).strip().splitlines()[0][:120]})",
+        ) from None  # fmt: skip
+
+
+def execute(
+    sweep: Sweep, folder: Path, done: set[str], grace_s: float = 30.0, show: bool = True
+) -> int:
+    """Run every run of ``sweep`` not in ``done`` on the Ray instance this process is
+    connected to, appending to ``folder/results.jsonl``. Returns the exit code: 0 when every
+    run has its line, 130 / 143 when SIGINT / SIGTERM stopped it."""
+    import ray
+
+    task = ray.remote(max_retries=1, retry_exceptions=False)(run_task)
+    base_ref = ray.put(sweep.base_raw)
+    todo = [run for run in sweep.runs if run.id not in done]
+    window = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+    progress = Progress(len(sweep.runs), show and sys.stderr.isatty(), done=len(done))
+    results = ResultsFile(folder / RESULTS)
+    pending: dict[Any, tuple[Run, float]] = {}
+    queue: Iterator[Run] = iter(todo)
+    try:
+        with StopRequests() as stop:
+            deadline = None
+            while True:
+                while not stop.count and len(pending) < window:
+                    run = next(queue, None)
+                    if run is None:
+                        break
+                    name = f"iiwa-coop run {run.id}"
+                    ref = task.options(name=name).remote(base_ref, run.as_dict(), sweep.spec.keep)
+                    pending[ref] = (run, time.perf_counter())
+                if not pending:
+                    break
+                if stop.count and deadline is None:
+                    deadline = time.perf_counter() + grace_s
+                if deadline is not None and (stop.count > 1 or time.perf_counter() > deadline):
+                    for ref in pending:
+                        ray.cancel(ref, force=True)
+                    break
+                progress.running = len(pending)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
+                for ref in ready:
+                    run, submitted = pending.pop(ref)
+                    line = _result_line(sweep, run, ref, submitted)
+                    if line is not None and not (stop.count and line["status"] == "interrupted"):
+                        _keep(folder, run, line.pop("files", {}))
+                        results.append(line)
+                        progress.done += 1
+                        progress.failed += line["status"] != "completed"
+                progress.update()
+            progress.running = 0
+            progress.update(force=True)
+            signum = stop.signum
+    finally:
+        results.close()
+    if signum:
+        return EXIT_SIGTERM if signum == signal.SIGTERM else EXIT_SIGINT
+    return EXIT_DONE
+
+
+def _result_line(sweep: Sweep, run: Run, ref: Any, submitted: float) -> dict[str, Any] | None:
+    """The results line of a finished task; None for a task cancelled by a stop."""
+    import ray
+    from ray.exceptions import RayError, TaskCancelledError
+
+    base = {"id": run.id, "overrides": run.point, "seed": run.seed, "set": list(run.overrides)}
+    try:
+        out = ray.get(ref)
+    except TaskCancelledError:
+        return None
+    except RayError as err:  # the worker died twice (SIGKILL, out of memory) or its node
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        out = {"status": "lost", "message": f"{type(err).__name__}: {first}"[:500]}
+    line = base | {"status": out["status"], "message": out.get("message", "")}
+    metrics = out.get("metrics", {})
+    line["success"] = out["status"] == "completed" and sweep.success(metrics)
+    line |= {"host": out.get("host"), "pid": out.get("pid"), "task_wall_s": out.get("task_wall_s")}
+    line["sweep_wall_s"] = time.perf_counter() - submitted
+    line["simulate_s"] = metrics.get("wall_time_s")
+    line["metrics"] = metrics
+    line["warnings"] = out.get("warnings", [])
+    line["files"] = out.get("files", {})
+    return line
+
+
+def _keep(folder: Path, run: Run, files: dict[str, bytes]) -> None:
+    if not files:
+        return
+    target = folder / "runs" / run.id
+    for relative, data in files.items():
+        path = target / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f".{path.name}.part")
+        partial.write_bytes(data)
+        os.replace(partial, path)  # a reader sees the whole file or none

@@ -1,0 +1,254 @@
+"""Sweeps on a real Ray instance, through the command line: local, a cluster on this machine,
+SIGINT and --resume, a diverging run and a worker killed with SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+import yaml
+
+from iiwa_coop.cli import main
+from iiwa_coop.sweep.spec import TIMING_METRICS
+from tests.conftest import ROOT, SCENARIOS
+
+CIRCLE10 = SCENARIOS / "circle10.yaml"
+LOOPBACK = ("127.0.0.1", "::1", "::ffff:127.0.0.1")
+QUIET = {"output.video": False, "output.plots": False}
+
+
+def _sweep_file(tmp_path: Path, **body) -> Path:
+    body = {"name": "t", "base": str(CIRCLE10)} | body
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    return path
+
+
+def _sweep(*args: str, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "iiwa_coop.cli", "sweep", *args],
+        capture_output=True, text=True, timeout=timeout, cwd=ROOT, **popen,
+    )  # fmt: skip
+
+
+def _start(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "iiwa_coop.cli", "sweep", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+    )  # fmt: skip
+
+
+def _folder(out: Path) -> Path:
+    (folder,) = out.iterdir()
+    return folder
+
+
+def _lines(folder: Path) -> list[dict]:
+    text = (folder / "results.jsonl").read_text()
+    assert text == "" or text.endswith("\n"), "a half-written line"
+    return [json.loads(line) for line in text.splitlines()]
+
+
+def _finished(out: Path) -> int:
+    """Lines in the sweep folder under ``out`` so far (0 before it exists)."""
+    results = [path / "results.jsonl" for path in out.glob("*")]
+    return len(_lines(results[0].parent)) if results and results[0].exists() else 0
+
+
+def _untimed(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k not in TIMING_METRICS}
+
+
+def _assert_same_as_iiwa_coop_run(line: dict, tmp_path: Path) -> Path:
+    """The run, repeated through ``iiwa-coop run`` with the line's overrides, gives the same
+    summary.json key for key except the timings. Returns its run folder."""
+    out = tmp_path / f"cli-{line['id']}"
+    sets = [arg for item in line["set"] for arg in ("--set", item)]
+    assert main(["run", str(CIRCLE10), "--quiet", *sets, "--set", f"output.dir={out}"]) == 0
+    run_folder = _folder(out)
+    summary = json.loads((run_folder / "summary.json").read_text())
+    assert summary.keys() == line["metrics"].keys()
+    assert _untimed(line["metrics"]) == _untimed(summary)
+    return run_folder
+
+
+def _listening(processes: list[psutil.Process]) -> list[tuple[str, str]]:
+    found = []
+    for proc in processes:
+        try:
+            found += [(proc.name(), c.laddr.ip) for c in proc.net_connections(kind="inet")
+                      if c.status == psutil.CONN_LISTEN]  # fmt: skip
+        except psutil.Error:
+            continue
+    return found
+
+
+def _six_run_sweep(tmp_path: Path, **extra) -> Path:
+    return _sweep_file(
+        tmp_path, set={"mode": "kinematic", "duration": 0.3} | QUIET,
+        grid={"controller.k": [0, 10]}, seeds=3,
+        success={"status": "completed", "tracking_error_max_m": {"le": 2.0e-3}}, **extra,
+    )  # fmt: skip
+
+
+def test_a_six_run_sweep_on_local_ray_equals_iiwa_coop_run(tmp_path, capsys):
+    path = _six_run_sweep(tmp_path, keep="timeseries")
+    proc = _sweep(str(path), "--workers", "2", "--out", str(tmp_path / "out"))
+    assert proc.returncode == 0, proc.stderr
+    assert "6 runs (2 grid x 3 seeds); 6 to run; estimated" in proc.stdout
+    folder = _folder(tmp_path / "out")
+    lines = _lines(folder)
+    assert sorted(line["id"] for line in lines) == [f"{i:04d}" for i in range(6)]
+    assert {line["status"] for line in lines} == {"completed"}
+    csv_rows = (folder / "results.csv").read_text().splitlines()
+    assert len(csv_rows) == 7 and csv_rows[0].startswith("id,seed,controller.k,status")
+    report = (folder / "report.md").read_text()
+    assert "runs: 6 of 6 recorded, complete" in report
+    for figure in ("by_k", "success", "ecdf"):
+        assert (folder / "figures" / f"{figure}.png").stat().st_size > 10_000
+    stored = yaml.safe_load((folder / "sweep.yaml").read_text())
+    assert stored["version"] and len(stored["runs"]) == 6
+    for line in sorted(lines, key=lambda ln: ln["id"]):
+        assert line["seed"] == line["metrics"]["seed"] and line["host"] == socket.gethostname()
+        assert line["success"] == (line["metrics"]["tracking_error_max_m"] <= 2.0e-3)
+        cli_folder = _assert_same_as_iiwa_coop_run(line, tmp_path)
+        mine = np.load(folder / "runs" / line["id"] / "timeseries.npz")
+        theirs = np.load(cli_folder / "timeseries.npz")
+        assert mine.files == theirs.files
+        for key in mine.files:
+            assert np.array_equal(mine[key], theirs[key]), key
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
+    """``ray start --head`` on 127.0.0.1 in a subprocess; the sweep joins it with
+    ``--address``. Stopped in a finally by ending that process (``ray start --block`` stops
+    what it started), not with ``ray stop``, which would stop every Ray on the machine."""
+    port = _free_port()
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's sockets live there
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
+    ray_cli = str(Path(sys.executable).parent / "ray")
+    head = subprocess.Popen(
+        [ray_cli, "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+         "--port", str(port), "--num-cpus", "2", "--include-dashboard=false",
+         "--disable-usage-stats", "--temp-dir", temp_dir],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while subprocess.run(
+            [ray_cli, "status", "--address", f"127.0.0.1:{port}"], env=env,
+            capture_output=True, timeout=60,
+        ).returncode:  # fmt: skip
+            assert time.monotonic() < deadline and head.poll() is None, "the head did not start"
+            time.sleep(1)
+        path = _six_run_sweep(tmp_path)
+        proc = _sweep(str(path), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"))
+        assert proc.returncode == 0, proc.stderr
+        assert "on the cluster at 127.0.0.1:" in proc.stdout
+        lines = _lines(_folder(tmp_path / "o"))
+        assert sorted(line["id"] for line in lines) == [f"{i:04d}" for i in range(6)]
+        for line in lines[:2]:
+            _assert_same_as_iiwa_coop_run(line, tmp_path)
+        cluster = [psutil.Process(head.pid), *psutil.Process(head.pid).children(recursive=True)]
+        listening = _listening(cluster)
+        assert any(name == "gcs_server" for name, _ in listening)
+        assert all(ip in LOOPBACK for _, ip in listening), listening
+    finally:
+        head.terminate()
+        head.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_sigint_keeps_what_finished_and_resume_runs_only_the_missing(tmp_path):
+    path = _sweep_file(
+        tmp_path, set={"mode": "kinematic", "duration": 1.5} | QUIET,
+        grid={"controller.k": [0, 10]}, seeds=4,
+    )  # fmt: skip
+    out = tmp_path / "out"
+    proc = _start(str(path), "--workers", "1", "--grace", "0", "--out", str(out))
+    try:
+        deadline = time.monotonic() + 240
+        while _finished(out) < 2:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    folder = _folder(out)
+    first = _lines(folder)
+    done = len(first)
+    assert 2 <= done < 8 and len({line["id"] for line in first}) == done
+    assert "INCOMPLETE" in (folder / "report.md").read_text()
+    again = _sweep("--resume", str(folder), "--workers", "2")
+    assert again.returncode == 0, again.stderr
+    assert f"8 runs (2 grid x 4 seeds); {8 - done} to run;" in again.stdout
+    lines = _lines(folder)
+    assert lines[:done] == first
+    assert sorted(line["id"] for line in lines) == [f"{i:04d}" for i in range(8)]
+    assert "runs: 8 of 8 recorded, complete" in (folder / "report.md").read_text()
+
+
+def _titled(root: psutil.Process, title: str) -> psutil.Process | None:
+    """The descendant whose command line Ray set to ``ray::<task name>``."""
+    for child in root.children(recursive=True):
+        try:
+            if " ".join(child.cmdline()).startswith(f"ray::{title}"):
+                return child
+        except psutil.Error:
+            continue
+    return None
+
+
+@pytest.mark.slow
+def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_completes(tmp_path):
+    """Run 0001 diverges (a 1e30 kg payload); the worker of run 0002 is killed with SIGKILL,
+    and again on Ray's one retry: it is recorded as lost. Everything listens on loopback."""
+    path = _sweep_file(
+        tmp_path, set={"mode": "physics", "duration": 0.3} | QUIET,
+        samples=[{"payload.mass": 2.0}, {"payload.mass": 1.0e30}, {"duration": 300.0}],
+    )  # fmt: skip
+    proc = _start(str(path), "--workers", "2", "--out", str(tmp_path / "out"))
+    try:
+        driver = psutil.Process(proc.pid)
+        killed: list[int] = []
+        deadline = time.monotonic() + 240
+        while len(killed) < 2:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            worker = _titled(driver, "iiwa-coop run 0002")
+            if worker is not None and worker.pid not in killed:
+                if not killed:
+                    everyone = [driver, *driver.children(recursive=True)]
+                    listening = _listening(everyone)
+                    assert listening and all(ip in LOOPBACK for _, ip in listening), listening
+                worker.send_signal(signal.SIGKILL)
+                killed.append(worker.pid)
+            time.sleep(0.1)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    lines = {line["id"]: line for line in _lines(_folder(tmp_path / "out"))}
+    assert lines["0000"]["status"] == "completed"
+    assert lines["0001"]["status"] == "diverged"
+    assert "state exploded" in lines["0001"]["message"]
+    assert lines["0002"]["status"] == "lost" and "Worker" in lines["0002"]["message"]
+    assert "recorded 3/3 runs (1 completed, 1 diverged, 1 lost)" in stdout
