@@ -479,7 +479,7 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
     direction, inside the joint-speed bounds (12c); later in the run it is counted instead
     (``infeasible_steps``), as it depends on where the arms go."""
     from iiwa_coop.build import build_trajectory
-    from iiwa_coop.rnn import velocity_bounds
+    from iiwa_coop.qp import velocity_bounds
     from iiwa_coop.trajectory import max_speed_m_s
 
     if s.trajectory.type == "line" and not np.any(s.trajectory.direction):

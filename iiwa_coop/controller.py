@@ -20,38 +20,46 @@ The baselines differ in one place each (``controller.method``):
 The arrays are stacked over arms for speed, but row i uses only arm i's own sensing and
 the messages delivered to arm i (tests/test_controller.py changes a non-neighbour's state
 and checks that arm i's command does not move). Each period runs in compiled kernels
-composed from the modules' own (:func:`_rnn_period` with the RNN: one call from Python),
-and gives the step-by-step composition of the modules' public functions to the bit.
+composed from the modules' own: the solver owns the period (:meth:`RNNSolver.period` is
+one compiled call from Python, the other solvers call two kernels around their ``solve``),
+and it gives the step-by-step composition of the modules' public functions to the bit
+(tests/test_controller.py keeps that readable composition).
+
+The kernels take named data: the scalars as record arrays (:data:`iiwa_coop.qp.QP_PARAMS`,
+:data:`iiwa_coop.observer.OBSERVER_COEFFS`, :data:`RNN_PARAMS`) and the arrays flat, which
+the compiled entries bundle into the NamedTuples :class:`Messages`, :class:`ObserverState`
+and :class:`Work` (a NamedTuple passed from Python costs microseconds per call; built
+inside, nothing measurable).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numba import njit
 
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.network import Network
+from iiwa_coop.network import Delivery, Network
 from iiwa_coop.observer import VelocityObserver, observer_step
-from iiwa_coop.rnn import (
+from iiwa_coop.qp import (
     ArmQPs,
-    ProjectionRNN,
-    advance_all,
     certify,
-    check_inputs,
     check_unsure,
-    scalar_bounds_into,
+    kkt_into,
+    period_qps_into,
+    qp_params,
     solve_exact,
     velocity_bounds,
 )
+from iiwa_coop.rnn import ProjectionRNN, advance_all, check_inputs
 from iiwa_coop.topology import disagreement_pair_into
 from iiwa_coop.trajectory import Trajectory
 
-FEASIBILITY_TOL = 1e-6
-"""Residual tolerance of the feasibility certificate (:func:`iiwa_coop.rnn.infeasible_arms`)."""
+RNN_PARAMS = np.dtype([("tau_period", np.float64), ("tau_cap", np.float64)])
+"""The RNN's call: the period and the step cap in units of eps (one record)."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +111,7 @@ class HoldController:
     """Zero joint velocity: the cost floor of the physics loop."""
 
     def __init__(self, n_arms: int) -> None:
-        self._zeros = np.zeros((n_arms, 7))
+        self._zeros = np.zeros((n_arms, ARM_DOF))
 
     def reset(self, sensing: Sensing) -> None:
         del sensing
@@ -115,6 +123,103 @@ class HoldController:
         return {}
 
 
+class Messages(NamedTuple):
+    """What the arms heard: message p carries ``sent_vhat[src[p]]``, ``sent_disp[src[p]]``
+    to arm ``dst[p]`` (:class:`iiwa_coop.network.Delivery`); ``leaders`` (N,) bool."""
+
+    src: np.ndarray
+    dst: np.ndarray
+    sent_vhat: np.ndarray
+    sent_disp: np.ndarray
+    leaders: np.ndarray
+
+
+class ObserverState(NamedTuple):
+    """The observer's state and step (:meth:`VelocityObserver.step_state`), and which
+    arms restart their first-order hold this period."""
+
+    vhat: np.ndarray  # (N, 3) m/s
+    z: np.ndarray  # (N, 3)
+    heard_prev: np.ndarray  # (N, 3) m_i of the previous period
+    weight_prev: np.ndarray  # (N,)
+    restart: np.ndarray  # (N,) bool
+    ramp_on: bool
+    coeffs: np.ndarray  # (1,) OBSERVER_COEFFS
+
+
+class Work(NamedTuple):
+    """What one period computes, preallocated (valid until the next period): the QPs (12)
+    ``u``, ``lo``, ``hi``; ``c`` (7), ``e`` (9); the observer's new state (``heard``,
+    ``weight``, ``vhat``, ``z``); the residual (12a), the certificate's verdict and the
+    KKT residuals of the solver's point; the gathered messages."""
+
+    c: np.ndarray
+    e: np.ndarray
+    u: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    heard: np.ndarray
+    weight: np.ndarray
+    vhat: np.ndarray
+    z: np.ndarray
+    residual: np.ndarray
+    infeasible: np.ndarray
+    kkt_primal: np.ndarray
+    kkt_dual: np.ndarray
+    kkt_complementarity: np.ndarray
+    heard_vhat: np.ndarray
+    heard_disp: np.ndarray
+
+    @classmethod
+    def empty(cls, n_arms: int, n_messages: int) -> Work:
+        def rows(*shape: int) -> np.ndarray:
+            return np.zeros((n_arms, *shape))
+
+        return cls(
+            c=rows(3),
+            e=rows(3),
+            u=rows(3),
+            lo=rows(ARM_DOF),
+            hi=rows(ARM_DOF),
+            heard=rows(3),
+            weight=np.zeros(n_arms),
+            vhat=rows(3),
+            z=rows(3),
+            residual=np.zeros(n_arms),
+            infeasible=np.zeros(n_arms, dtype=np.bool_),
+            kkt_primal=np.zeros(n_arms),
+            kkt_dual=np.zeros(n_arms),
+            kkt_complementarity=np.zeros(n_arms),
+            heard_vhat=np.zeros((n_messages, 3)),
+            heard_disp=np.zeros((n_messages, 3)),
+        )
+
+
+class PeriodInputs(NamedTuple):
+    """Everything one period of the scheme reads (Python side)."""
+
+    messages: Messages
+    observer: ObserverState
+    v_d: np.ndarray  # (3,) m/s
+    d_0: np.ndarray  # (3,) m
+    disp: np.ndarray  # (N, 3) flange displacements d_i, m
+    q: np.ndarray  # (N, 7) rad
+    jac: np.ndarray  # (N, 3, 7) m/rad
+    qp_params: np.ndarray  # (1,) QP_PARAMS
+    work: Work
+
+
+class PeriodStatus(NamedTuple):
+    """What a period's kernel reports: every message addressed to an arm; the RNN's
+    input check (0 fine, see :func:`iiwa_coop.rnn.check_inputs`); arms that hit the RNN's
+    step cap; arms that the certificate left unsure (to decide exactly)."""
+
+    delivered: bool
+    status: int
+    held_arms: int
+    n_unsure: int
+
+
 class JointSolver(Protocol):
     """Maps the per-arm QPs (12) of one period to joint velocities."""
 
@@ -122,14 +227,40 @@ class JointSolver(Protocol):
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray: ...
 
+    def period(self, inputs: PeriodInputs, dt_s: float) -> tuple[np.ndarray, PeriodStatus]:
+        """The whole period around the solve: (7), (9), (10), (12c), the solve, the
+        observer's step and the checks; returns the command and the status."""
+        ...
+
     def reset(self) -> None: ...
 
 
+class SplitPeriod:
+    """The period as two kernels around ``self.solve`` (for solvers that are not compiled)."""
+
+    lam: np.ndarray
+
+    def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
+        raise NotImplementedError
+
+    def period(self, inputs: PeriodInputs, dt_s: float) -> tuple[np.ndarray, PeriodStatus]:
+        m, o, w = inputs.messages, inputs.observer, inputs.work
+        refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
+        if not _task_kernel(*m, *o, *refs, *w):
+            return inputs.work.u, PeriodStatus(False, 0, 0, 0)
+        x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi), dt_s)
+        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, *w)
+        return x, PeriodStatus(True, 0, 0, n_unsure)
+
+
 class RNNSolver:
-    """The recurrent network (16), integrated over the control period."""
+    """The recurrent network (16), integrated over the control period; its period is one
+    compiled call (:func:`_rnn_period`)."""
 
     def __init__(self, n_arms: int, eps: float, step_s: float | None) -> None:
         self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s)
+        self._params = np.zeros(1, dtype=RNN_PARAMS)
+        self._params_dt_s = -1.0
 
     @property
     def lam(self) -> np.ndarray:
@@ -138,20 +269,31 @@ class RNNSolver:
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         return self.rnn.advance(qps, dt_s)
 
+    def period(self, inputs: PeriodInputs, dt_s: float) -> tuple[np.ndarray, PeriodStatus]:
+        rnn = self.rnn
+        tau_period = rnn.check_call(inputs.jac.shape, dt_s)
+        if dt_s != self._params_dt_s:
+            self._params["tau_period"], self._params["tau_cap"] = tau_period, rnn.tau_cap
+            self._params_dt_s = dt_s
+        m, o, w = inputs.messages, inputs.observer, inputs.work
+        refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
+        state = (rnn.x, rnn.lam, rnn.steps, self._params)
+        result = _rnn_period(*m, *o, *refs, *state, *w)
+        if result.delivered:
+            rnn.finish(result.status, result.held_arms, w.lo, w.hi)
+        return rnn.x, result
+
     def reset(self) -> None:
         self.rnn.reset()
 
 
-_RNN_SOLVE = RNNSolver.solve  # the fused period stands for exactly this solve
-
-
-class ExactQPSolver:
+class ExactQPSolver(SplitPeriod):
     """The QP (12) solved to optimality each period; infeasible arms get the nearest
     point of the box to the minimum-norm solution (the RNN's limit is not defined there)."""
 
     def __init__(self, n_arms: int) -> None:
         self.lam = np.zeros((n_arms, 3))
-        self._x = np.zeros((n_arms, 7))
+        self._x = np.zeros((n_arms, ARM_DOF))
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         for i in range(len(qps.jac)):
@@ -167,7 +309,7 @@ class ExactQPSolver:
         self._x[:] = 0.0
 
 
-class PinvSolver:
+class PinvSolver(SplitPeriod):
     """Resolved rate: ``x = J^+ u``, then clipped to [lo, hi] (Sec. III-B's foil)."""
 
     def __init__(self, n_arms: int) -> None:
@@ -200,31 +342,41 @@ class CooperativeController:
         self.observer = self._new_observer(n_arms)
         self.ee_pos0 = np.zeros((n_arms, 3))
         self._topology_index = 0
-        self._index_signal = np.array(0)
-        self._signals: dict[str, np.ndarray] = {}
-        self._params_key: tuple[float, float] | None = None
-        self._params_array = np.zeros(0)
         self._no_restart = np.zeros(n_arms, dtype=np.bool_)
         limits = (bounds.angle_min, bounds.angle_max, bounds.speed_min, bounds.speed_max)
         velocity_bounds(np.zeros((1, ARM_DOF)), *limits, gains.alpha)  # ConfigError if bad
-        self._limits = np.array((*limits, gains.alpha), dtype=np.float64)
+        self.qp_params = qp_params(limits, gains.alpha, self.k_feedback)
+        self._works = self._new_works(n_arms)
+        self._flip = 0
+        self._signals: dict[str, np.ndarray] = {}
 
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
         self.ee_pos0 = sensing.ee_pos.copy()
         self.observer = self._new_observer(n_arms)
         self._topology_index = 0
-        self._index_signal = np.array(0)
+        self._works = self._new_works(n_arms)
         self.solver.reset()
 
     def _new_observer(self, n_arms: int) -> VelocityObserver:
         g = self.gains
         return VelocityObserver(n_arms, g.k1, g.k2, g.k3, hold=g.observer_hold)
 
+    def _new_works(self, n_arms: int) -> tuple[Work, Work]:
+        """Two sets of outputs, used in turn: a period reads the observer's state from the
+        set that the previous period wrote."""
+        n_messages = max(1, int(self.network.schedule.message_pairs.shape[0]))
+        return Work.empty(n_arms, n_messages), Work.empty(n_arms, n_messages)
+
+    @property
+    def work(self) -> Work:
+        """The last period's outputs (the QPs (12) included)."""
+        return self._works[1 - self._flip]
+
     def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:
-        """One period of the scheme, in compiled kernels: :func:`_task_and_bounds` (c_i,
-        e_i, u_i, (12c)), the solver, :func:`_observe_and_certify` (observer (7), residual
-        (12a), feasibility certificate); with the RNN all three in one (:func:`_rnn_period`)."""
+        """One period of the scheme: the network's messages, then the solver's period
+        (:meth:`JointSolver.period`); arms that the certificate left unsure are decided
+        exactly (daqp)."""
         v_d = self.trajectory.velocity(t_s)
         d_0 = self.trajectory.displacement(t_s)
         vhat = self.observer.vhat  # the observer replaces, never mutates, its vhat
@@ -232,273 +384,172 @@ class CooperativeController:
         heard = self.network.exchange(t_s, vhat, disp)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
-            self._index_signal = np.array(heard.topology_index)
             self.observer.forget_history()
         n_arms = len(vhat)
         if sensing.q.shape != (n_arms, ARM_DOF):
             raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {ARM_DOF})")
-        if len(self._no_restart) != n_arms:
-            self._no_restart = np.zeros(n_arms, dtype=np.bool_)
-        restart = self._no_restart if heard.irregular is None else heard.irregular
-        # fresh, contiguous, writable: one compiled specialisation for every network
-        dst, leaders = heard.dst.copy(), heard.leaders.copy()
-        received = (heard.vhat, heard.disp, dst, leaders)
-        jac = np.ascontiguousarray(sensing.jac, dtype=np.float64)
-        # the RNN's own solve runs inside one kernel; any other solve (a subclass's, or a
-        # wrapper that records or times it) is called as it is
-        fused = isinstance(self.solver, RNNSolver) and type(self.solver).solve is _RNN_SOLVE
-        step = self._rnn_step if fused else self._solver_step
-        x, e, weight, observed, residual, infeasible, qps = step(
-            dt_s, vhat, disp, v_d, d_0, received, sensing.q, jac, restart
+        work = self._works[self._flip]
+        inputs = PeriodInputs(
+            _messages(heard),
+            self._observer_state(dt_s, heard),
+            v_d,
+            d_0,
+            disp,
+            sensing.q,
+            np.ascontiguousarray(sensing.jac, dtype=np.float64),
+            self.qp_params,
+            work,
         )
-        self.observer.step_commit(observed[0], weight, observed[1], observed[2])
-        if qps is not None:  # arms the certificate left unsure: decide them exactly
-            check_unsure(qps, infeasible)
+        x, result = self.solver.period(inputs, dt_s)
+        if not result.delivered:
+            raise ConfigError("Delivery.dst", heard.dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+        self.observer.step_commit(work.heard, work.weight, work.vhat, work.z)
+        self._flip = 1 - self._flip
+        if result.n_unsure:  # arms the certificate left unsure: decide them exactly
+            check_unsure(ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi), work.infeasible)
         self._signals = {
             "vhat": vhat,
             "lam": self.solver.lam,
-            "formation_error": e,
-            "equality_residual": residual,
-            "infeasible": infeasible,
+            "formation_error": work.e,
+            "equality_residual": work.residual,
+            "kkt_primal": work.kkt_primal,
+            "kkt_dual": work.kkt_dual,
+            "kkt_complementarity": work.kkt_complementarity,
+            "infeasible": work.infeasible,
             "leaders": heard.leaders,
-            "topology_index": self._index_signal,
+            "topology_index": np.array(heard.topology_index),
         }
         return x
 
-    def _rnn_step(self, dt_s, vhat, disp, v_d, d_0, received, q, jac, restart) -> tuple:
-        """The RNN's period in one kernel; returns what :meth:`command` takes (the QPs only
-        where the certificate left arms unsure, rebuilt: the same operations as inside)."""
-        rnn = self.solver.rnn
-        tau_total = rnn.check_call(jac.shape, dt_s)
-        *state, ramp_on, coeffs = self.observer.step_state(dt_s)
-        params = self._params(dt_s, tau_total, rnn.tau_cap, coeffs)
-        delivered, status, held, n_unsure, e, weight, *observed, residual, infeasible = _rnn_period(
-            *state,
-            *received,
-            disp,
-            v_d,
-            d_0,
-            q,
-            jac,
-            restart,
-            ramp_on,
-            params,
-            rnn.x,
-            rnn.lam,
-            rnn.steps,
-        )
-        if not delivered:
-            raise _undelivered(received[2], len(vhat))
-        if status or n_unsure:
-            qps = self._qps(jac, vhat, e, q)
-            rnn.finish(status, held, qps.lo, qps.hi)
-            return rnn.x, e, weight, observed, residual, infeasible, qps
-        rnn.held_arms = held
-        return rnn.x, e, weight, observed, residual, infeasible, None
-
-    def _solver_step(self, dt_s, vhat, disp, v_d, d_0, received, q, jac, restart) -> tuple:
-        """Any other solver: the two kernels around ``solver.solve``."""
-        n_arms = len(vhat)
-        c, u, e = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
-        lo, hi, weight = np.empty((n_arms, ARM_DOF)), np.empty((n_arms, ARM_DOF)), np.empty(n_arms)
-        refs = (v_d.reshape(1, -1), d_0.reshape(1, -1))
-        heard_vhat, heard_disp, dst, leaders = received
-        if not _task_and_bounds(
-            vhat,
-            heard_vhat,
-            refs[0],
-            disp,
-            heard_disp,
-            refs[1],
-            dst,
-            leaders,
-            self.k_feedback,
-            q,
-            self._limits,
-            c,
-            e,
-            weight,
-            u,
-            lo,
-            hi,
-        ):
-            raise _undelivered(dst, n_arms)
-        qps = ArmQPs.unchecked(jac, u, lo, hi)
-        x = self.solver.solve(qps, dt_s)
-        *state, ramp_on, coeffs = self.observer.step_state(dt_s)
-        observed = (np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat))
-        residual, infeasible = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
-        n_unsure = _observe_and_certify(
-            *state,
-            c,
-            weight,
-            restart,
-            ramp_on,
-            coeffs,
-            *observed,
-            jac,
-            u,
-            lo,
-            hi,
-            x,
-            residual,
-            infeasible,
-        )
-        return x, e, weight, observed, residual, infeasible, qps if n_unsure else None
-
-    def _qps(self, jac: np.ndarray, vhat: np.ndarray, e: np.ndarray, q: np.ndarray) -> ArmQPs:
-        """The period's QPs (12) from e and q, as :func:`_task_and_bounds` forms them."""
-        lo, hi = velocity_bounds(q, *self._limits[:4], self._limits[4])
-        return ArmQPs.unchecked(jac, vhat - self.k_feedback * e, lo, hi)
-
-    def _params(
-        self, dt_s: float, tau_total: float, tau_cap: float, coeffs: np.ndarray
-    ) -> np.ndarray:
-        """What :func:`_rnn_period` reads as ``params`` (see there)."""
-        if self._params_key != (dt_s, tau_cap):
-            head = (*self._limits, self.k_feedback, FEASIBILITY_TOL, tau_total, tau_cap)
-            self._params_array = np.concatenate([head, coeffs])
-            self._params_key = (dt_s, tau_cap)
-        return self._params_array
+    def _observer_state(self, dt_s: float, heard: Delivery) -> ObserverState:
+        vhat, z, heard_prev, weight_prev, ramp_on, coeffs = self.observer.step_state(dt_s)
+        restart = self._no_restart if heard.irregular is None else heard.irregular
+        if restart.shape != (len(vhat),):
+            restart = np.zeros(len(vhat), dtype=np.bool_)
+        return ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._signals
 
 
-def _undelivered(dst: np.ndarray, n_arms: int) -> ConfigError:
-    return ConfigError("Delivery.dst", dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+def _messages(heard: Delivery) -> Messages:
+    return Messages(heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, heard.leaders)
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled stages and entries
+# ---------------------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def _task_and_bounds(
-    vhat, heard_vhat, v_d, disp, heard_disp, d_0, dst, leaders, k, q, limits, c, e, w, u, lo, hi
-) -> bool:
-    """c_i (7), e_i (9) and own_weight from what arm i heard, u_i = vhat_i - k e_i (10), and
-    the bounds (12c) from ``limits`` = (angle min, max, speed min, max, alpha). Row i uses
-    arm i's own values and the messages addressed to it only. False if a message is
-    addressed to no arm."""
+def _task_stage(m, o, v_d, d_0, disp, q, p, w) -> bool:
+    """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
+    (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm."""
+    for k in range(m.src.size):
+        for r in range(3):
+            w.heard_vhat[k, r] = m.sent_vhat[m.src[k], r]
+            w.heard_disp[k, r] = m.sent_disp[m.src[k], r]
+    n_msg = m.src.size
+    dim = o.vhat.shape[1]
     if not disagreement_pair_into(
-        vhat, heard_vhat, v_d, disp, heard_disp, d_0, dst, leaders, c, e, w
+        o.vhat,
+        w.heard_vhat[:n_msg],
+        v_d.reshape((1, dim)),
+        disp,
+        w.heard_disp[:n_msg],
+        d_0.reshape((1, dim)),
+        m.dst,
+        m.leaders,
+        w.c,
+        w.e,
+        w.weight,
     ):
         return False
-    for i in range(u.shape[0]):
-        for r in range(u.shape[1]):
-            u[i, r] = vhat[i, r] - k * e[i, r]
-    scalar_bounds_into(q, limits[0], limits[1], limits[2], limits[3], limits[4], lo, hi)
+    period_qps_into(o.vhat, w.e, q, p[0], w.u, w.lo, w.hi)
     return True
 
 
 @njit(cache=True)
-def _observe_and_certify(
-    vhat,
-    z,
-    heard_prev,
-    w_prev,
-    c,
-    w,
-    restart,
-    ramp_on,
-    coeffs,
-    heard,
-    vhat_out,
-    z_out,
-    jac,
-    u,
-    lo,
-    hi,
-    x,
-    residual,
-    unsure,
-) -> int:
-    """The observer's step (7) from c, and the residual (12a) and feasibility certificate
-    of the solver's x; returns the number of arms left unsure (:func:`certify`)."""
+def _finish_stage(o, jac, p, x, lam, w) -> int:
+    """The observer's step (7) from c, then the residual (12a), the feasibility
+    certificate and the KKT residuals of the solver's ``(x, lam)``; returns the number of
+    arms the certificate left unsure."""
     observer_step(
-        vhat, z, heard_prev, w_prev, c, w, restart, True, ramp_on, coeffs, heard, vhat_out, z_out
+        o.vhat,
+        o.z,
+        o.heard_prev,
+        o.weight_prev,
+        w.c,
+        w.weight,
+        o.restart,
+        True,
+        o.ramp_on,
+        o.coeffs,
+        w.heard,
+        w.vhat,
+        w.z,
     )
-    return certify(jac, u, lo, hi, x, FEASIBILITY_TOL, residual, unsure)
+    kkt_into(jac, w.u, w.lo, w.hi, x, lam, w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
+    return certify(jac, w.u, w.lo, w.hi, x, p[0].feasibility_tol, w.residual, w.infeasible)
+
+
+@njit(cache=True)
+def _task_kernel(
+    src, dst, sent_vhat, sent_disp, leaders,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
+    v_d, d_0, disp, q, jac, qp_params,
+    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+) -> bool:  # fmt: skip
+    """:func:`_task_stage` from flat arguments (the entry before a Python solve)."""
+    m = Messages(src, dst, sent_vhat, sent_disp, leaders)
+    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    w = Work(
+        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    )  # fmt: skip
+    return _task_stage(m, o, v_d, d_0, disp, q, qp_params, w)
+
+
+@njit(cache=True)
+def _finish_kernel(
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs, jac, qp_params, x, lam,
+    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+) -> int:  # fmt: skip
+    """:func:`_finish_stage` from flat arguments (the entry after a Python solve)."""
+    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    w = Work(
+        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    )  # fmt: skip
+    return _finish_stage(o, jac, qp_params, x, lam, w)
 
 
 @njit(cache=True)
 def _rnn_period(
-    vhat,
-    z,
-    heard_prev,
-    w_prev,
-    heard_vhat,
-    heard_disp,
-    dst,
-    leaders,
-    disp,
-    v_d,
-    d_0,
-    q,
-    jac,
-    restart,
-    ramp_on,
-    params,
-    x,
-    lam,
-    steps,
-):
-    """:func:`_task_and_bounds`, the RNN (16) (:func:`iiwa_coop.rnn.advance_all`) and
-    :func:`_observe_and_certify` in one call (each call from Python costs microseconds,
-    and more for every array passed).
-
-    ``params`` = (angle min, max, speed min, max, alpha, k, certificate tolerance, period /
-    eps, step cap / eps, then the observer's coefficients, ``k`` of
-    :func:`iiwa_coop.observer.observer_step`). Returns ``(delivered, status, held_arms,
-    n_unsure, e, own_weight, heard, vhat, z, residual, unsure)``; past a failed stage (not
-    delivered, status != 0) the arrays are unset."""
-    n_arms, dim = vhat.shape
-    n_joints = q.shape[1]
-    c, u, e = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
-    lo, hi = np.empty((n_arms, n_joints)), np.empty((n_arms, n_joints))
-    w = np.empty(n_arms)
-    heard, vhat_out, z_out = np.empty_like(vhat), np.empty_like(vhat), np.empty_like(vhat)
-    residual, unsure = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
-    delivered = _task_and_bounds(
-        vhat,
-        heard_vhat,
-        v_d.reshape((1, dim)),
-        disp,
-        heard_disp,
-        d_0.reshape((1, dim)),
-        dst,
-        leaders,
-        params[5],
-        q,
-        params[:5],
-        c,
-        e,
-        w,
-        u,
-        lo,
-        hi,
-    )
-    status, held, n_unsure = 0, 0, 0
-    if delivered:
-        status = check_inputs(jac, u, lo, hi, x, lam)
-    if delivered and status == 0:
-        held = advance_all(jac, u, lo, hi, x, lam, params[7], params[8], steps)
-        n_unsure = _observe_and_certify(
-            vhat,
-            z,
-            heard_prev,
-            w_prev,
-            c,
-            w,
-            restart,
-            ramp_on,
-            params[9:],
-            heard,
-            vhat_out,
-            z_out,
-            jac,
-            u,
-            lo,
-            hi,
-            x,
-            residual,
-            unsure,
-        )
-    return delivered, status, held, n_unsure, e, w, heard, vhat_out, z_out, residual, unsure
+    src, dst, sent_vhat, sent_disp, leaders,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
+    v_d, d_0, disp, q, jac, qp_params,
+    x, lam, steps, rnn_params,
+    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+) -> PeriodStatus:  # fmt: skip
+    """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
+    (:func:`iiwa_coop.rnn.advance_all`) over ``rnn_params`` (:data:`RNN_PARAMS`), then
+    :func:`_finish_stage`. Past a failed stage the outputs are unset."""
+    m = Messages(src, dst, sent_vhat, sent_disp, leaders)
+    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    w = Work(
+        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
+        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    )  # fmt: skip
+    if not _task_stage(m, o, v_d, d_0, disp, q, qp_params, w):
+        return PeriodStatus(False, 0, 0, 0)
+    status = check_inputs(jac, w.u, w.lo, w.hi, x, lam)
+    if status != 0:
+        return PeriodStatus(True, status, 0, 0)
+    r = rnn_params[0]
+    held = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
+    n_unsure = _finish_stage(o, jac, qp_params, x, lam, w)
+    return PeriodStatus(True, 0, held, n_unsure)

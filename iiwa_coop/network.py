@@ -32,19 +32,35 @@ from iiwa_coop.topology import Schedule
 
 @dataclass(frozen=True)
 class Delivery:
-    """The messages delivered in one control period.
+    """The messages delivered in one control period: message p carries
+    ``sent_vhat[src[p]]`` and ``sent_disp[src[p]]`` to arm ``dst[p]``.
+
+    Without faults ``sent_*`` are the senders' own arrays and ``src`` the topology's senders
+    (the controller's kernel gathers them); with faults ``sent_*`` hold the messages as
+    delivered and ``src`` is 0, 1, 2, ...
 
     ``irregular`` (N,) bool, only with communication faults: arm i heard, on a pair it also
     heard last period, a message whose age changed (held after a loss, the start or end of
     a delay), so a hold that extrapolates from the last two samples should restart.
     """
 
+    src: np.ndarray  # (E,) row of sent_* that message p carries
     dst: np.ndarray  # (E,) receiving arm of each message
-    vhat: np.ndarray  # (E, 3) the sender's velocity estimate, as received
-    disp: np.ndarray  # (E, 3) the sender's displacement d_j, as received
+    sent_vhat: np.ndarray  # (S, 3) velocity estimates sent
+    sent_disp: np.ndarray  # (S, 3) displacements d_j sent
     leaders: np.ndarray  # (N,) bool: who hears the command node now
     topology_index: int  # which entry of the schedule is in force
     irregular: np.ndarray | None = None
+
+    @property
+    def vhat(self) -> np.ndarray:
+        """(E, 3) the sender's velocity estimate of each message, as received."""
+        return self.sent_vhat[self.src]
+
+    @property
+    def disp(self) -> np.ndarray:
+        """(E, 3) the sender's displacement d_j of each message, as received."""
+        return self.sent_disp[self.src]
 
 
 class Network:
@@ -59,9 +75,12 @@ class Network:
         self, schedule: Schedule, centralized: bool = False, faults: FaultPlan | None = None
     ) -> None:
         self.schedule = schedule
-        self._links = [(t.msg_src, t.msg_dst) for t in schedule.topologies]
+        self._links = [
+            (np.array(t.msg_src, np.int64), np.array(t.msg_dst, np.int64))
+            for t in schedule.topologies
+        ]
         self._leaders = [
-            np.ones(t.n_arms, bool) if centralized else np.asarray(t.leaders, bool)
+            np.ones(t.n_arms, bool) if centralized else np.array(t.leaders, bool)
             for t in schedule.topologies
         ]
         has_network_faults = faults is not None and faults.has_network
@@ -72,7 +91,7 @@ class Network:
         if self._mail is not None:
             return self._mail.exchange(t_s, k, vhat, disp, self._leaders[k])
         src, dst = self._links[k]
-        return Delivery(dst, vhat[src], disp[src], self._leaders[k], k)
+        return Delivery(src, dst, vhat, disp, self._leaders[k], k)
 
     def telemetry(self) -> dict[str, np.ndarray]:
         """Counts of the last exchange, with communication faults only: ``links_up``
@@ -99,6 +118,7 @@ class _Mailboxes:
         self.age_prev = np.full(n_pairs, -1, np.int64)
         self.n_arms = n_arms
         self._no_loss = np.zeros(n_pairs, np.bool_)
+        self._rows = np.arange(n_pairs, dtype=np.int64)
         self.counts: dict[str, np.ndarray] = {}
 
     def exchange(
@@ -137,7 +157,13 @@ class _Mailboxes:
         n, n_up, n_lost = counts
         self.counts = {"links_up": np.array(n_up), "messages_lost": np.array(n_lost)}
         return Delivery(
-            out_dst[:n], out_vhat[:n], out_disp[:n], leaders & ~lost_leaders, k, irregular
+            self._rows[:n],
+            out_dst[:n],
+            out_vhat[:n],
+            out_disp[:n],
+            leaders & ~lost_leaders,
+            k,
+            irregular,
         )
 
 

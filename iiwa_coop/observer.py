@@ -20,6 +20,21 @@ from iiwa_coop.errors import ConfigError
 
 HOLDS = ("first_order", "zero_order")
 
+OBSERVER_COEFFS = np.dtype(
+    [
+        ("decay", np.float64),  # e^{-a h}
+        ("p1", np.float64),  # (1 - e^{-a h}) / a
+        ("p2", np.float64),  # (h - p1) / a
+        ("p3_k2", np.float64),  # p3 k2, p3 = (h^2 / 2 - p2) / a
+        ("p2_k3", np.float64),  # p2 k3
+        ("z_ramp", np.float64),  # k2 h^2 / 2
+        ("dt", np.float64),  # h, s
+        ("k2", np.float64),
+        ("k3", np.float64),
+    ]
+)
+"""One period's coefficients of the exact step of (7) (:class:`VelocityObserver`), a record."""
+
 
 class VelocityObserver:
     """Observer (7), stacked over arms: ``vhat`` and ``z`` are (N, n_task).
@@ -95,21 +110,32 @@ class VelocityObserver:
         self._heard_prev: np.ndarray | None = None  # m_i of the previous period
         self._weight_prev: np.ndarray | None = None
         self._dt_s = -1.0
-        self._coeffs = np.zeros(9)
+        self._coeffs = np.zeros(1, dtype=OBSERVER_COEFFS)
         self._zero_weight: np.ndarray | None = None
         self._restart_none: np.ndarray | None = None
 
     def _step_coeffs(self, dt_s: float) -> np.ndarray:
-        """What :func:`observer_step` reads as ``k`` (the step's coefficients and gains)."""
+        """The (1,) :data:`OBSERVER_COEFFS` record that :func:`observer_step` reads."""
         if dt_s != self._dt_s:
             a = self.k1 + 1.0
             p1 = float(-np.expm1(-a * dt_s)) / a
             p2 = (dt_s - p1) / a
             p3 = (dt_s * dt_s / 2 - p2) / a
-            decay = float(np.exp(-a * dt_s))
-            z_ramp = self.k2 * dt_s**2 / 2
-            coeffs = (decay, p1, p2, p3 * self.k2, p2 * self.k3, z_ramp, dt_s, self.k2, self.k3)
-            self._coeffs, self._dt_s = np.array(coeffs), dt_s
+            values = {
+                "decay": float(np.exp(-a * dt_s)),
+                "p1": p1,
+                "p2": p2,
+                "p3_k2": p3 * self.k2,
+                "p2_k3": p2 * self.k3,
+                "z_ramp": self.k2 * dt_s**2 / 2,
+                "dt": dt_s,
+                "k2": self.k2,
+                "k3": self.k3,
+            }
+            coeffs = np.zeros(1, dtype=OBSERVER_COEFFS)
+            for name, value in values.items():
+                coeffs[name] = value
+            self._coeffs, self._dt_s = coeffs, dt_s
         return self._coeffs
 
     def forget_history(self) -> None:
@@ -196,15 +222,16 @@ def _sign(v: float) -> float:
 
 @njit(cache=True)
 def observer_step(
-    vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, k, heard, vhat_out, z_out
+    vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, coeffs, heard, vhat_out, z_out
 ):
     """One exact step of (7) per element (see :class:`VelocityObserver`).
 
-    ``k`` = (decay, p1, p2, p3 k2, p2 k3, k2 h^2 / 2, h, k2, k3). Writes ``heard`` (m_i,
-    the heard part of c), ``vhat_out`` and ``z_out``; the operations and their order are
-    those of the array expressions in the class docstring, element by element."""
-    decay, p1, p2, p3k2, p2k3, z_ramp = k[0], k[1], k[2], k[3], k[4], k[5]
-    dt, k2, k3 = k[6], k[7], k[8]
+    ``coeffs`` is a (1,) :data:`OBSERVER_COEFFS` record. Writes ``heard`` (m_i, the heard
+    part of c), ``vhat_out`` and ``z_out``; the operations and their order are those of
+    the array expressions in the class docstring, element by element."""
+    k = coeffs[0]
+    decay, p1, p2, p3k2, p2k3, z_ramp = k.decay, k.p1, k.p2, k.p3_k2, k.p2_k3, k.z_ramp
+    dt, k2, k3 = k.dt, k.k2, k.k3
     n_arms, dim = c.shape
     for i in range(n_arms):
         w_i = w[i]

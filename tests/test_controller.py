@@ -18,18 +18,20 @@ from iiwa_coop.controller import (
     PinvSolver,
     RNNSolver,
     Sensing,
+    SplitPeriod,
 )
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.rnn import (
+from iiwa_coop.qp import (
     ArmQPs,
-    ProjectionRNN,
     equality_residual,
     infeasible_arms,
+    kkt_residuals,
     velocity_bounds,
 )
+from iiwa_coop.rnn import ProjectionRNN
 from iiwa_coop.scene import Scene, build_scene
 from iiwa_coop.topology import Schedule, Topology, local_disagreement, own_weight
 from tests.conftest import SCENARIOS
@@ -110,6 +112,7 @@ class StepByStep:
         limits = (*self.s.arms.joint_limits, *self.s.arms.velocity_limits)
         lo, hi = velocity_bounds(sensing.q, *limits, self.alpha)  # (12c)
         qps = ArmQPs(sensing.jac, u, lo, hi)
+        self.qps = qps
         x = self.solver.solve(qps, DT_S).copy()
         self.observer.advance(c, DT_S, own_weight(heard.dst, heard.leaders))
         signals = {
@@ -119,6 +122,15 @@ class StepByStep:
             "infeasible": infeasible_arms(qps, x),
         }
         return x, signals
+
+    def kkt_residuals(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The KKT residuals of the last period's QPs at (x, the solver's lam), per arm."""
+        q, lam = self.qps, self.solver.lam
+        rows = [
+            kkt_residuals(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i], x[i], lam[i])
+            for i in range(len(x))
+        ]
+        return {name: np.array([r[name] for r in rows]) for name in rows[0]}
 
 
 def _make_solver(kind: str, s):
@@ -154,6 +166,10 @@ def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switchi
         np.testing.assert_array_equal(x, x_ref)
         for name, value in signals.items():
             np.testing.assert_array_equal(fast.telemetry()[name], value, err_msg=name)
+        kkt = slow.kkt_residuals(x_ref)
+        for name in ("primal", "dual", "complementarity"):
+            got = fast.telemetry()[f"kkt_{name}"]
+            np.testing.assert_allclose(got, kkt[name], rtol=1e-9, atol=1e-15, err_msg=name)
         np.testing.assert_array_equal(fast.observer.vhat, slow.observer.vhat)
         np.testing.assert_array_equal(fast.observer.z, slow.observer.z)
         np.testing.assert_array_equal(fast.solver.lam, slow.solver.lam)
@@ -275,27 +291,27 @@ def test_rnn_state_is_the_solvers(circle10):
     assert rnn.steps.min() >= 1 and rnn.held_arms == 0
 
 
-def test_a_wrapped_solve_is_called_every_period(circle10, monkeypatch):
-    """Replacing RNNSolver.solve (a subclass, a spy) takes the path through it: it sees
-    every period's QPs (12), and the commands are the same to the bit."""
+class SplitRNN(RNNSolver):
+    """The RNN through the split period: two kernels around ``RNNSolver.solve``."""
+
+    period = SplitPeriod.period
+
+
+def test_the_fused_rnn_period_is_the_split_one(circle10):
+    """The RNN's one-call period (:meth:`RNNSolver.period`) and the split period of the
+    other solvers around the same solve give the same commands, signals and state to the
+    bit, over 60 periods with bounds active."""
     s, scene = circle10
-    seen = []
-    plain = _controller(s, _make_solver("rnn", s))
-    spied = _controller(s, _make_solver("rnn", s))
-    solve = RNNSolver.solve
-
-    def spy(self, qps, dt_s):
-        seen.append(qps.task_vel.copy())
-        return solve(self, qps, dt_s)
-
+    fused = _controller(s, _make_solver("rnn", s))
+    split = _controller(s, SplitRNN(s.arms.count, s.controller.eps, s.controller.rnn_step))
     loop = Kinematic(scene, initial_joints_rad(s))
-    plain.reset(loop.sense())
-    spied.reset(loop.sense())
-    for step in range(20):
+    fused.reset(loop.sense())
+    split.reset(loop.sense())
+    for step in range(60):
         sensing = loop.sense()
-        x = plain.command(step * DT_S, sensing, DT_S).copy()
-        with monkeypatch.context() as patch:
-            patch.setattr(RNNSolver, "solve", spy)
-            np.testing.assert_array_equal(spied.command(step * DT_S, sensing, DT_S), x)
+        x = fused.command(step * DT_S, sensing, DT_S).copy()
+        np.testing.assert_array_equal(split.command(step * DT_S, sensing, DT_S), x)
+        for name, value in fused.telemetry().items():
+            np.testing.assert_array_equal(split.telemetry()[name], value, err_msg=name)
         loop.step(x)
-    assert len(seen) == 20
+    assert np.abs(x).max() > 0.0

@@ -13,12 +13,10 @@ import pytest
 import scipy.linalg
 from numba import njit
 
-import iiwa_coop.rnn as rnn_module
+import iiwa_coop.qp as qp_module
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.rnn import (
+from iiwa_coop.qp import (
     ArmQPs,
-    ProjectionRNN,
-    _mode_functions,
     equality_residual,
     infeasible_arms,
     kkt_residuals,
@@ -26,6 +24,7 @@ from iiwa_coop.rnn import (
     solve_exact,
     velocity_bounds,
 )
+from iiwa_coop.rnn import ProjectionRNN, _mode_functions
 
 EPS_S = 5e-5  # the paper's eps (Sec. V-A)
 DT_S = 1e-3
@@ -421,7 +420,7 @@ def test_infeasible_arms_checks_only_the_suspects(monkeypatch: pytest.MonkeyPatc
         calls.append(1)
         return solve_exact(*args)
 
-    monkeypatch.setattr(rnn_module, "solve_exact", counting)
+    monkeypatch.setattr(qp_module, "solve_exact", counting)
     np.testing.assert_array_equal(infeasible_arms(qps, x), [False, True, False])
     assert len(calls) == 1  # arm 1 only: arms 0 and 2 passed the cheap tests
 
@@ -476,7 +475,7 @@ def test_a_singular_jacobian_goes_to_the_exact_check(monkeypatch: pytest.MonkeyP
         calls.append(1)
         return solve_exact(*args)
 
-    monkeypatch.setattr(rnn_module, "solve_exact", counting)
+    monkeypatch.setattr(qp_module, "solve_exact", counting)
     residual, infeasible = qp_checks(qps, np.zeros((1, 7)))
     np.testing.assert_allclose(residual, [math.sqrt(0.06)], rtol=1e-15)
     assert not infeasible[0] and len(calls) == 1

@@ -1,0 +1,389 @@
+"""The per-arm QP (12) as data: its bounds (12c), the exact solver, KKT residuals and the
+feasibility certificate. The network (16) that solves it is :mod:`iiwa_coop.rnn`.
+
+Per arm i, with task dimension n = 3 and m = 7 joints, the QP (12) is::
+
+    minimize    |x|^2 / 2
+    subject to  J_i x = u_i                 (12a)
+                lo_i <= x <= hi_i           (12b)
+
+with the task velocity (10) ``u_i = vhat_i - k e_i`` and the escape-velocity bounds (12c)::
+
+    lo = max(alpha (theta_min - theta), dtheta_min)
+    hi = min(alpha (theta_max - theta), dtheta_max)
+
+Both are formed in one place, :func:`period_qps_into`, for the controller's compiled period
+and for its Python side. :func:`solve_exact` solves (12) with daqp (the reference);
+:func:`kkt_residuals` and the compiled :func:`kkt_into` measure how far a point is from its
+KKT conditions; :func:`certify` proves feasibility cheaply and leaves the unsure arms to
+daqp (:func:`check_unsure`).
+"""
+
+from __future__ import annotations
+
+import math
+from ctypes import c_int
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+from numba import njit
+
+from iiwa_coop.errors import ConfigError
+
+FEASIBILITY_TOL = 1e-6
+"""Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""
+
+_DAQP_OPTIMAL = (1, 2)
+
+QP_PARAMS = np.dtype(
+    [
+        ("angle_min", np.float64),  # rad
+        ("angle_max", np.float64),
+        ("speed_min", np.float64),  # rad/s
+        ("speed_max", np.float64),
+        ("alpha", np.float64),  # escape gain (12c), 1/s
+        ("k", np.float64),  # formation feedback gain (10), 1/s
+        ("feasibility_tol", np.float64),  # of the certificate
+    ]
+)
+"""The scalars that make a period's QPs (12) from the estimates and errors (one record)."""
+
+
+def qp_params(limits: tuple[float, float, float, float], alpha: float, k: float) -> np.ndarray:
+    """A (1,) :data:`QP_PARAMS` record of the angle and speed limits, alpha and k."""
+    params = np.zeros(1, dtype=QP_PARAMS)
+    for name, value in zip(QP_PARAMS.names, (*limits, alpha, k, FEASIBILITY_TOL), strict=True):
+        params[name] = value
+    return params
+
+
+def velocity_bounds(
+    q: np.ndarray,
+    joint_min: float | np.ndarray,
+    joint_max: float | np.ndarray,
+    vel_min: float | np.ndarray,
+    vel_max: float | np.ndarray,
+    alpha: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Escape-velocity joint-speed bounds (12c), rad/s.
+
+    ``lo = max(alpha (theta_min - q), dtheta_min)``, ``hi = min(alpha (theta_max - q),
+    dtheta_max)``. With ``lo <= x <= hi`` and Euler steps ``q += dt x`` with ``alpha dt <= 1``,
+    a joint inside its range never leaves it.
+
+    Args:
+        q: (N, m) joint angles, rad.
+        joint_min, joint_max: angle limits, rad; scalars, (m,) or (N, m).
+        vel_min, vel_max: speed limits, rad/s; scalars, (m,) or (N, m).
+        alpha: escape gain, 1/s (> 0).
+
+    Returns:
+        lo, hi: (N, m) arrays.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim == 2 and _all_scalars(joint_min, joint_max, vel_min, vel_max):
+        if not (joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf):
+            _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
+        return _scalar_bounds(
+            q, float(joint_min), float(joint_max), float(vel_min), float(vel_max), float(alpha)
+        )
+    _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
+    lo = np.maximum(alpha * (np.subtract(joint_min, q)), vel_min)
+    hi = np.minimum(alpha * (np.subtract(joint_max, q)), vel_max)
+    return lo, hi
+
+
+def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
+    num = float | int
+    return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
+
+
+def _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha) -> None:
+    if not (math.isfinite(alpha) and alpha > 0.0):
+        raise ConfigError("alpha", alpha, "a finite number > 0 (1/s)")
+    if np.any(np.greater_equal(joint_min, joint_max)):
+        raise ConfigError("joint_min", joint_min, "below joint_max elementwise")
+    if np.any(np.greater_equal(vel_min, vel_max)):
+        raise ConfigError("vel_min", vel_min, "below vel_max elementwise")
+
+
+@njit(cache=True)
+def _scalar_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha):
+    """(12c) for scalar limits, in one pass (the common case, every control period)."""
+    lo = np.empty_like(q)
+    hi = np.empty_like(q)
+    scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
+    return lo, hi
+
+
+@njit(cache=True)
+def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi) -> None:
+    """(12c) into ``lo``, ``hi`` for scalar limits already checked by
+    :func:`velocity_bounds` (compiled: for callers inside a compiled kernel)."""
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            lo[i, j] = max(alpha * (joint_min - q[i, j]), vel_min)
+            hi[i, j] = min(alpha * (joint_max - q[i, j]), vel_max)
+
+
+@njit(cache=True)
+def period_qps_into(vhat, e, q, p, u, lo, hi) -> None:
+    """The period's QPs: the task velocities (10) ``u = vhat - k e`` and the bounds (12c),
+    from the record ``p`` (:data:`QP_PARAMS`), into ``u``, ``lo``, ``hi`` (compiled)."""
+    for i in range(u.shape[0]):
+        for r in range(u.shape[1]):
+            u[i, r] = vhat[i, r] - p.k * e[i, r]
+    scalar_bounds_into(q, p.angle_min, p.angle_max, p.speed_min, p.speed_max, p.alpha, lo, hi)
+
+
+@dataclass(frozen=True)
+class ArmQPs:
+    """The QPs (12) of all N arms for one control period, stacked.
+
+    ``jac`` (N, n, m) translational Jacobians, m/rad; ``task_vel`` (N, n) the task velocities
+    ``u_i = vhat_i - k e_i`` (10), m/s; ``lo``, ``hi`` (N, m) the bounds (12c), rad/s.
+    """
+
+    jac: np.ndarray
+    task_vel: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("jac", "task_vel", "lo", "hi"):
+            arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            object.__setattr__(self, name, arr)
+        if self.jac.ndim != 3:
+            raise ConfigError("ArmQPs.jac", self.jac.shape, "shape (N, n, m)")
+        n_arms, n_task, n_joints = self.jac.shape
+        for name, shape in (
+            ("task_vel", (n_arms, n_task)),
+            ("lo", (n_arms, n_joints)),
+            ("hi", (n_arms, n_joints)),
+        ):
+            if getattr(self, name).shape != shape:
+                raise ConfigError(f"ArmQPs.{name}", getattr(self, name).shape, f"shape {shape}")
+
+    @classmethod
+    def unchecked(
+        cls, jac: np.ndarray, task_vel: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> ArmQPs:
+        """The per-period constructor: takes C-contiguous float64 arrays of the shapes above
+        as they are (no copies, no checks; :meth:`ProjectionRNN.advance` still checks the
+        shapes, the finiteness and lo <= hi)."""
+        qps = object.__new__(cls)
+        for name, arr in (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi)):
+            object.__setattr__(qps, name, arr)
+        return qps
+
+
+# ---------------------------------------------------------------------------------------
+# Residuals and the exact reference
+# ---------------------------------------------------------------------------------------
+
+
+def equality_residual(qps: ArmQPs, x: np.ndarray) -> np.ndarray:
+    """(N,) ``|J_i x_i - u_i|`` (12a), m/s."""
+    residual = np.empty(qps.jac.shape[0])
+    _residuals(qps.jac, qps.task_vel, qps.lo, qps.hi, np.asarray(x, np.float64), residual)
+    return residual
+
+
+@njit(cache=True)
+def _residuals(jac, u, lo, hi, x, residual) -> np.ndarray:
+    """Fills ``residual`` with ``|J x - u|`` per arm; returns how far x leaves its box."""
+    n_arms, n_task, n_joints = jac.shape
+    outside = np.zeros(n_arms)
+    for i in range(n_arms):
+        total = 0.0
+        for r in range(n_task):
+            acc = -u[i, r]
+            for j in range(n_joints):
+                acc += jac[i, r, j] * x[i, j]
+            total += acc * acc
+        residual[i] = math.sqrt(total)
+        for j in range(n_joints):
+            outside[i] = max(outside[i], lo[i, j] - x[i, j], x[i, j] - hi[i, j])
+    return outside
+
+
+def solve_exact(
+    jac: np.ndarray, task_vel: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """One arm's QP (12) solved by daqp (dual active set, exact to round-off).
+
+    Returns ``x*`` and ``lam*``, the equality multiplier in the RNN's convention
+    (``x* = P_[lo,hi](J^T lam*)``, the equilibrium of (16)); ``(None, None)`` if the bounds
+    make ``J x = u`` unreachable.
+    """
+    jac = np.asarray(jac, dtype=np.float64)
+    n_task, n_joints = jac.shape
+    upper = np.concatenate([hi, task_vel]).astype(np.float64)
+    lower = np.concatenate([lo, task_vel]).astype(np.float64)
+    sense = np.zeros(n_joints + n_task, dtype=c_int)
+    sense[n_joints:] = 5  # equality rows
+    x, _, exitflag, info = daqp.solve(
+        np.eye(n_joints), np.zeros(n_joints), jac, upper, lower, sense
+    )
+    if exitflag not in _DAQP_OPTIMAL:
+        return None, None
+    # daqp's Lagrangian adds +y^T (J x - u): the RNN's lam is -y.
+    return np.array(x), -np.array(info["lam"][n_joints:])
+
+
+def kkt_residuals(
+    jac: np.ndarray,
+    task_vel: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    x: np.ndarray,
+    lam: np.ndarray,
+) -> dict[str, float]:
+    """KKT residuals of (12) at ``(x, lam)`` for one arm (infinity norms).
+
+    - ``equality``: ``|J x - u|``; ``bound``: how far x leaves [lo, hi]; ``primal``: the larger.
+    - ``dual``: ``|x - P_[lo,hi](J^T lam)|``, the fixed-point form of stationarity.
+    - ``complementarity``: with the bound multipliers ``z = J^T lam - x`` split into its
+      upper (z > 0) and lower (z < 0) parts, ``max_j |z_j| * (distance of x_j to that bound)``.
+    """
+    jac, x, lam = np.asarray(jac), np.asarray(x), np.asarray(lam)
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    equality = float(np.max(np.abs(jac @ x - task_vel)))
+    bound = float(max(np.max(lo - x), np.max(x - hi), 0.0))
+    w = jac.T @ lam
+    z = w - x
+    slack = np.where(z > 0.0, np.abs(hi - x), np.abs(x - lo))
+    return {
+        "primal": max(equality, bound),
+        "equality": equality,
+        "bound": bound,
+        "dual": float(np.max(np.abs(x - np.clip(w, lo, hi)))),
+        "complementarity": float(np.max(np.abs(z) * slack)),
+    }
+
+
+def infeasible_arms(qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6) -> np.ndarray:
+    """(N,) bool: arm i's bounds make ``J_i x = u_i`` unreachable (12 has no solution).
+
+    Cheap on the common path, with a certificate of feasibility per arm: ``x`` itself if
+    it is in the box and meets (12b) to ``residual_tol``, else its least-norm correction
+    ``x + J^T (J J^T)^-1 (u - J x)``, which meets (12b) exactly, if that is in the box.
+    Only arms with neither (near or at infeasibility) are checked exactly (daqp).
+    """
+    return qp_checks(qps, x, residual_tol)[1]
+
+
+def qp_checks(
+    qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`equality_residual` and :func:`infeasible_arms` of the same ``x``, in one pass
+    (the per-period path): ``(residual, infeasible)``."""
+    x = np.asarray(x, np.float64)
+    n_arms = qps.jac.shape[0]
+    residual, flags = np.empty(n_arms), np.empty(n_arms, dtype=np.bool_)
+    if certify(qps.jac, qps.task_vel, qps.lo, qps.hi, x, residual_tol, residual, flags):
+        check_unsure(qps, flags)
+    return residual, flags
+
+
+def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
+    """Decide the arms that :func:`certify` left unsure exactly (daqp), in place:
+    ``flags`` (N,) bool becomes :func:`infeasible_arms`."""
+    for i in np.flatnonzero(flags):
+        x_i, _ = solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
+        flags[i] = x_i is None
+
+
+@njit(cache=True)
+def certify(jac, u, lo, hi, x, tol, residual, unsure) -> int:
+    """Fills ``residual`` (12a) and ``unsure``: neither ``x`` nor its least-norm correction
+    ``x + J^T (J J^T)^-1 (u - J x)`` is a feasible point of (12) to ``tol``. Returns the
+    number of unsure arms (compiled: :func:`qp_checks` and the controller's kernel)."""
+    n_arms, n_task, n_joints = jac.shape
+    outside = _residuals(jac, u, lo, hi, x, residual)
+    gram = np.empty((n_task, n_task))
+    step = np.empty(n_task)
+    n_unsure = 0
+    for i in range(n_arms):
+        unsure[i] = not (residual[i] <= tol and outside[i] <= tol)
+        if not unsure[i]:
+            continue
+        for r in range(n_task):
+            acc = u[i, r]
+            for j in range(n_joints):
+                acc -= jac[i, r, j] * x[i, j]
+            step[r] = acc
+            for c in range(n_task):
+                acc = 0.0
+                for j in range(n_joints):
+                    acc += jac[i, r, j] * jac[i, c, j]
+                gram[r, c] = acc
+        if not _solve_in_place(gram, step):
+            continue  # a singular J: leave the decision to the exact check
+        in_box = True
+        for j in range(n_joints):
+            corrected = x[i, j]
+            for r in range(n_task):
+                corrected += jac[i, r, j] * step[r]
+            in_box = in_box and lo[i, j] - tol <= corrected <= hi[i, j] + tol
+        unsure[i] = not in_box
+    for i in range(n_arms):
+        n_unsure += unsure[i]
+    return n_unsure
+
+
+@njit(cache=True)
+def _solve_in_place(a, b) -> bool:
+    """Gaussian elimination with partial pivoting: b <- a^-1 b (a is overwritten); False
+    if a is singular (a zero pivot)."""
+    n = b.size
+    for k in range(n):
+        p = k
+        for r in range(k + 1, n):
+            if abs(a[r, k]) > abs(a[p, k]):
+                p = r
+        if a[p, k] == 0.0:
+            return False
+        if p != k:
+            for c in range(n):
+                a[k, c], a[p, c] = a[p, c], a[k, c]
+            b[k], b[p] = b[p], b[k]
+        for r in range(k + 1, n):
+            f = a[r, k] / a[k, k]
+            for c in range(k, n):
+                a[r, c] -= f * a[k, c]
+            b[r] -= f * b[k]
+    for k in range(n - 1, -1, -1):
+        acc = b[k]
+        for c in range(k + 1, n):
+            acc -= a[k, c] * b[c]
+        b[k] = acc / a[k, k]
+    return True
+
+
+@njit(cache=True)
+def kkt_into(jac, u, lo, hi, x, lam, primal, dual, complementarity) -> None:
+    """Per arm, the KKT residuals of (12) at ``(x, lam)`` as :func:`kkt_residuals` defines
+    them (infinity norms), into (N,) ``primal``, ``dual``, ``complementarity`` (compiled:
+    the controller's telemetry)."""
+    n_arms, n_task, n_joints = jac.shape
+    for i in range(n_arms):
+        worst = 0.0
+        for r in range(n_task):
+            acc = -u[i, r]
+            for j in range(n_joints):
+                acc += jac[i, r, j] * x[i, j]
+            worst = max(worst, abs(acc))
+        stationarity, slackness = 0.0, 0.0
+        for j in range(n_joints):
+            xj = x[i, j]
+            worst = max(worst, lo[i, j] - xj, xj - hi[i, j])
+            w = 0.0
+            for r in range(n_task):
+                w += jac[i, r, j] * lam[i, r]
+            stationarity = max(stationarity, abs(xj - min(max(w, lo[i, j]), hi[i, j])))
+            z = w - xj
+            slack = abs(hi[i, j] - xj) if z > 0.0 else abs(xj - lo[i, j])
+            slackness = max(slackness, abs(z) * slack)
+        primal[i], dual[i], complementarity[i] = worst, stationarity, slackness
