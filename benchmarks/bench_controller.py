@@ -116,7 +116,7 @@ class PartTimer:
         return timed
 
 
-MODULE_PARTS = ("_rnn_period", "_task_and_bounds", "_observe_and_certify")
+MODULE_PARTS = ("_rnn_period", "_task_kernel", "_finish_kernel")
 
 
 def instrument(controller, timer: PartTimer) -> None:

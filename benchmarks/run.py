@@ -40,7 +40,8 @@ from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario, parse_scenario, read_yaml
 from iiwa_coop.controller import CooperativeController, RNNSolver
 from iiwa_coop.network import Network
-from iiwa_coop.rnn import ArmQPs, ProjectionRNN, solve_exact
+from iiwa_coop.qp import ArmQPs, solve_exact
+from iiwa_coop.rnn import ProjectionRNN
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene, build_scene
 
@@ -277,23 +278,21 @@ class Recorded:
 def record_periods(s: Scenario, scene: Scene) -> list[Recorded]:
     """Run ``s`` with the RNN and keep every period's QPs and the RNN's prior state."""
     periods: list[Recorded] = []
-    q_now: list[np.ndarray] = []
-    command, solve = CooperativeController.command, RNNSolver.solve
+    period = RNNSolver.period
 
-    def command_spy(self, t_s, sensing, dt_s):
-        q_now[:] = [sensing.q.copy()]
-        return command(self, t_s, sensing, dt_s)
+    def period_spy(self, inputs, dt_s):
+        x_prev, lam_prev = self.rnn.x.copy(), self.rnn.lam.copy()
+        out = period(self, inputs, dt_s)
+        w = inputs.work
+        qps = ArmQPs(inputs.jac.copy(), w.u.copy(), w.lo.copy(), w.hi.copy())
+        periods.append(Recorded(qps, x_prev, lam_prev, inputs.q.copy()))
+        return out
 
-    def solve_spy(self, qps, dt_s):
-        copied = ArmQPs(qps.jac.copy(), qps.task_vel.copy(), qps.lo.copy(), qps.hi.copy())
-        periods.append(Recorded(copied, self.rnn.x.copy(), self.rnn.lam.copy(), q_now[0]))
-        return solve(self, qps, dt_s)
-
-    CooperativeController.command, RNNSolver.solve = command_spy, solve_spy
+    RNNSolver.period = period_spy  # type: ignore[method-assign]
     try:
         run_once(with_method(s, "rnn"), scene)
     finally:
-        CooperativeController.command, RNNSolver.solve = command, solve
+        RNNSolver.period = period  # type: ignore[method-assign]
     return periods
 
 
