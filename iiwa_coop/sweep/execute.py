@@ -110,10 +110,11 @@ class StopRequests:
 
 @dataclass
 class Progress:
-    """done / failed / running, runs per minute and time left, on one line."""
+    """done / failed / running, runs per minute and time left: redrawn in place on a
+    terminal (``tty``), else a line every 30 s (``lines``), or nothing (``off``)."""
 
     total: int
-    enabled: bool
+    mode: str
     done: int = 0
     failed: int = 0
     running: int = 0
@@ -122,7 +123,9 @@ class Progress:
 
     def update(self, force: bool = False) -> None:
         now = time.perf_counter()
-        period = 0.5 if self.enabled else 30.0
+        period = 0.5 if self.mode == "tty" else 30.0
+        if self.mode == "off":
+            return
         if not force and now - self.shown < period:
             return
         self.shown = now
@@ -133,8 +136,8 @@ class Progress:
             f"{self.done}/{self.total} done, {self.failed} failed, {self.running} running, "
             f"{rate:.1f} runs/min, {left}"
         )
-        end = "\r" if self.enabled and not force else "\n"
-        sys.stderr.write(("\r" if self.enabled else "") + line + end)
+        tty = self.mode == "tty"
+        sys.stderr.write(("\r" if tty else "") + line + ("\r" if tty and not force else "\n"))
         sys.stderr.flush()
 
 
@@ -268,7 +271,8 @@ def execute(
     base_ref = ray.put(sweep.base_raw)
     todo = [run for run in sweep.runs if run.id not in done]
     window = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-    progress = Progress(len(sweep.runs), show and sys.stderr.isatty(), done=len(done))
+    mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
+    progress = Progress(len(sweep.runs), mode, done=len(done))
     results = ResultsFile(folder / RESULTS)
     pending: dict[Any, tuple[Run, float]] = {}
     queue: Iterator[Run] = iter(todo)
