@@ -252,3 +252,23 @@ def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_complete
     assert "state exploded" in lines["0001"]["message"]
     assert lines["0002"]["status"] == "lost" and "Worker" in lines["0002"]["message"]
     assert "recorded 3/3 runs (1 completed, 1 diverged, 1 lost)" in stdout
+
+
+@pytest.mark.slow
+def test_keep_all_brings_each_run_folder_back_from_its_worker(tmp_path):
+    """``keep: all``: the run's own folder (scenario, summary, series, figures, report),
+    written on the worker and carried back through Ray into ``runs/<id>/``."""
+    path = _sweep_file(
+        tmp_path, set={"mode": "kinematic", "duration": 0.2, "output.video": False},
+        seeds=[5], keep="all",
+    )  # fmt: skip
+    proc = _sweep(str(path), "--workers", "1", "--out", str(tmp_path / "out"))
+    assert proc.returncode == 0, proc.stderr
+    folder = _folder(tmp_path / "out")
+    run = folder / "runs" / "0000"
+    names = {p.relative_to(run).as_posix() for p in run.rglob("*") if p.is_file()}
+    assert {"scenario.yaml", "summary.json", "timeseries.npz", "report.md"} <= names
+    assert any(name.startswith("figures/") and name.endswith(".png") for name in names)
+    (line,) = _lines(folder)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary == line["metrics"] and summary["seed"] == 5

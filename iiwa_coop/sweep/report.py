@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from iiwa_coop import outputs
 from iiwa_coop.sweep.execute import RESULTS, load_folder
@@ -32,6 +33,7 @@ from iiwa_coop.sweep.spec import SUMMARY_METRICS, Sweep, format_value
 Z95 = 1.959963984540054  # standard normal quantile of 0.975
 DPI = 110
 MAX_ECDF_CURVES = 16
+MAX_COLOURS = 6  # a second varied key with at most this many values colours the points
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -158,7 +160,9 @@ def make_figures(folder: Path, sweep: Sweep, lines: list[dict[str, Any]]) -> lis
     made = []
     keys = _scalar_keys(sweep)
     for key in keys:
-        made.append(_by_key_figure(folder / f"by_{short(key)}.png", sweep, lines, key))
+        others = [k for k in keys if k != key and len(_values_of(sweep, k)) <= MAX_COLOURS]
+        by = others[0] if others else None
+        made.append(_by_key_figure(folder / f"by_{short(key)}.png", sweep, lines, key, by))
     if len(keys) >= 2:
         made.append(_heatmap_figure(folder / "heatmap.png", sweep, lines, keys[0], keys[1]))
     made.append(_success_figure(folder / "success.png", sweep, lines))
@@ -171,11 +175,13 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str) -> Path:
-    """One panel per metric: its values over the seeds, per value of ``key``."""
+def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str, by: str | None) -> Path:
+    """One panel per metric: its values over the seeds, per value of ``key``; the points
+    coloured by the value of ``by`` (another varied key), if any."""
     metrics = sweep.spec.metrics
     fig = Figure(figsize=(4.2 * len(metrics), 3.6), layout="constrained")
     values = _values_of(sweep, key)
+    colours = {json.dumps(v): f"C{i}" for i, v in enumerate(_values_of(sweep, by))} if by else {}
     rng = np.random.default_rng(0)
     for ax, name in zip(fig.subplots(1, len(metrics), squeeze=False)[0], metrics, strict=True):
         per_value = [
@@ -189,14 +195,21 @@ def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str) -> Pat
                 [v if len(v) else [np.nan] for v in finite], positions=positions,
                 widths=0.5, showfliers=False,
             )  # fmt: skip
-        for pos, v in zip(positions, finite, strict=True):
-            ax.plot(pos + rng.uniform(-0.15, 0.15, len(v)), v, ".", alpha=0.4, color="C0")
+        for pos, value in zip(positions, values, strict=True):
+            at = [ln for ln in lines if _at(ln, key, value) and np.isfinite(metric(ln, name))]
+            y = np.array([metric(ln, name) for ln in at])
+            c = [colours.get(json.dumps(ln["overrides"].get(by)), "C0") for ln in at]
+            ax.scatter(pos + rng.uniform(-0.15, 0.15, len(y)), y, s=8, alpha=0.5, c=c)
         if _log_scale(np.concatenate(finite) if finite else np.array([])):
             ax.set_yscale("log")
         ax.set_xticks(positions, [format_value(v) for v in values])
         ax.set_xlabel(key)
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
+    if by:
+        handles = [Line2D([], [], marker="o", linestyle="", color=c) for c in colours.values()]
+        labels = [f"{short(by)}={_cut(format_value(json.loads(v)))}" for v in colours]
+        fig.legend(handles, labels, loc="outside right upper", fontsize=7)
     fig.suptitle(f"{sweep.name}: metrics per {key} (each point a run)", fontsize=10)
     return _save(fig, path)
 
@@ -243,7 +256,9 @@ def _cells(fig, ax: Axes, grid, xs, ys, kx, ky, title, text, cmap, limits=(None,
     ax.set_title(title, fontsize=9)
     for i, row in enumerate(text):
         for j, label in enumerate(row):
-            ax.text(j, i, label, ha="center", va="center", fontsize=7, color="white")
+            light = image.norm(grid[i][j]) > 0.6 if np.isfinite(grid[i][j]) else False
+            colour = "black" if light else "white"
+            ax.text(j, i, label, ha="center", va="center", fontsize=7, color=colour)
 
 
 def is_success(sweep: Sweep, line: dict[str, Any]) -> bool:
