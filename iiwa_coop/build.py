@@ -7,7 +7,7 @@ module builds.
 
 from __future__ import annotations
 
-from iiwa_coop.config import Scenario, initial_joints_rad, topology_edges
+from iiwa_coop.config import Scenario, initial_joints_rad
 from iiwa_coop.controller import (
     Controller,
     CooperativeController,
@@ -22,8 +22,8 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
-from iiwa_coop.topology import Schedule, Topology
-from iiwa_coop.trajectory import Trajectory, make_trajectory
+from iiwa_coop.topology import Schedule
+from iiwa_coop.trajectory import Trajectory
 
 
 def scene_config(s: Scenario) -> SceneConfig:
@@ -50,20 +50,13 @@ def build_scene_checked(s: Scenario) -> Scene:
 
 
 def build_schedule(s: Scenario) -> Schedule:
-    entries = [(0.0, s.topology)] + [(sw.at, sw) for sw in s.topology.switches]
-    graphs = tuple(
-        Topology.from_config(s.arms.count, topology_edges(s, entry), entry.leaders)
-        for _, entry in entries
-    )
-    return Schedule(tuple(t for t, _ in entries), graphs)
+    """The graph at t = 0 and each switch's, with the times they come into force."""
+    entries = s.graph_entries()
+    return Schedule(tuple(t for _, t, _ in entries), tuple(s.graph(e) for _, _, e in entries))
 
 
 def build_trajectory(s: Scenario) -> Trajectory:
-    params = s.trajectory.model_dump()
-    kind = params.pop("type")
-    names = {"radius": "radius_m", "amplitude": "amplitude_m", "period": "period_s"}
-    names["speed"] = "speed_m_s"
-    return make_trajectory(kind, **{names.get(k, k): v for k, v in params.items()})
+    return s.trajectory.build()
 
 
 def build_fault_plan(s: Scenario, schedule: Schedule) -> FaultPlan | None:

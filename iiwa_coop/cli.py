@@ -3,6 +3,9 @@
 Exit codes: 0 done, 1 the run diverged (MuJoCo warning, NaN, exploding state), 2 bad input
 (nothing was run), 130 interrupted by SIGINT, 143 terminated by SIGTERM. A run that stops
 early still writes what it recorded.
+
+Each subcommand imports the modules it runs when it runs, so that ``--help`` and
+``validate`` load neither MuJoCo nor numba.
 """
 
 from __future__ import annotations
@@ -13,8 +16,12 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from iiwa_coop.errors import ConfigError, IiwaCoopError, Terminated
+
+if TYPE_CHECKING:
+    from iiwa_coop.rollout import Rollout
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 1, 2, 130, 143
 
@@ -112,15 +119,14 @@ def _print_warnings(warnings: list[str]) -> None:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from iiwa_coop.build import build_schedule
     from iiwa_coop.config import load_scenario
     from iiwa_coop.faults import fault_windows
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
-    schedule = build_schedule(scenario)
     k1, k2 = scenario.observer.k1, scenario.observer.k2
-    for t_s, graph in zip(schedule.times_s, schedule.topologies, strict=True):
+    for _, t_s, entry in scenario.graph_entries():
+        graph = scenario.graph(entry)
         leaders = [i + 1 for i in range(graph.n_arms) if graph.leaders[i]]
         ok, _ = graph.gain_condition(k1, k2)
         print(
@@ -151,9 +157,39 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from iiwa_coop.compare import main_compare
+    """Writes ``<out>/<name>-<timestamp>/`` (default ``compare/``) and prints the table."""
+    from iiwa_coop import outputs
+    from iiwa_coop.compare import DEFAULT_OUT_DIR, compare_methods, parse_methods
+    from iiwa_coop.config import load_scenario
 
-    return main_compare(args)
+    methods = parse_methods(args.methods)
+    scenario, warnings = load_scenario(args.scenario, args.overrides)
+    _print_warnings(warnings)
+    folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name)
+    started = time.perf_counter()
+    progress = None if args.quiet or not sys.stderr.isatty() else _compare_progress
+    result = compare_methods(scenario, methods, folder, progress=progress)
+    if progress is not None:
+        sys.stderr.write("\n")
+    print(result.table)
+    print(f"compare folder: {folder} ({time.perf_counter() - started:.1f} s)")
+    for name, rollout in result.rollouts.items():
+        if rollout.status == "interrupted":
+            print(f"stopped during {name}: {rollout.message}; saved", file=sys.stderr)
+            return _stop_code(rollout)
+    diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
+    for name in diverged:
+        print(f"error: {name} diverged: {result.rollouts[name].message}", file=sys.stderr)
+    return EXIT_DIVERGED if diverged else 0
+
+
+def _compare_progress(method: str, t_s: float, wall_s: float) -> None:
+    sys.stderr.write(f"\r{method:<12} {t_s:7.2f} s sim  {wall_s:6.1f} s wall")
+    sys.stderr.flush()
+
+
+def _stop_code(rollout: Rollout) -> int:
+    return EXIT_SIGTERM if rollout.stop_signal == "SIGTERM" else EXIT_SIGINT
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -228,7 +264,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_DIVERGED
     if status == "interrupted":
         print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)
-        return EXIT_SIGTERM if rollout.stop_signal == "SIGTERM" else EXIT_SIGINT
+        return _stop_code(rollout)
     return 0
 
 

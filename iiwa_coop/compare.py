@@ -13,11 +13,8 @@ Every method runs on the same scenario, seed, scene and initial state; only
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
-import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +25,7 @@ from matplotlib.figure import Figure
 
 from iiwa_coop import outputs
 from iiwa_coop.build import build_scene_checked
-from iiwa_coop.config import Method, Scenario, load_scenario, parse_scenario, scenario_to_yaml
+from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
 from iiwa_coop.rollout import Rollout
@@ -222,49 +219,3 @@ def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
 
 def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=DPI)
-
-
-def main_compare(args: argparse.Namespace) -> int:
-    """``iiwa-coop compare SCENARIO [--methods a,b] [--set K=V] [--out DIR] [--quiet]``.
-
-    ``args`` holds ``scenario``, ``methods`` (comma-separated), ``overrides`` (list),
-    ``out`` (base folder or None: ``compare/``) and ``quiet``. Writes
-    ``<out>/<name>-<timestamp>/``, prints the table; returns the exit code (0 done,
-    1 a run diverged, 130/143 interrupted). Bad input raises ConfigError before any run.
-    """
-    methods = parse_methods(args.methods)
-    scenario, warnings = load_scenario(args.scenario, list(args.overrides))
-    for line in dict.fromkeys(warnings):
-        print(f"warning: {line}", file=sys.stderr)
-    folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name)
-    started = time.perf_counter()
-    result = compare_methods(scenario, methods, folder, progress=_progress_line(args.quiet))
-    if not args.quiet and sys.stderr.isatty():
-        sys.stderr.write("\n")
-    print(result.table)
-    print(f"compare folder: {folder} ({time.perf_counter() - started:.1f} s)")
-    return _exit_code(result)
-
-
-def _progress_line(quiet: bool) -> Callable[[str, float, float], None] | None:
-    if quiet or not sys.stderr.isatty():
-        return None
-
-    def report(method: str, t_s: float, wall_s: float) -> None:
-        sys.stderr.write(f"\r{method:<12} {t_s:7.2f} s sim  {wall_s:6.1f} s wall")
-        sys.stderr.flush()
-
-    return report
-
-
-def _exit_code(result: CompareResult) -> int:
-    from iiwa_coop.cli import EXIT_DIVERGED, EXIT_SIGINT, EXIT_SIGTERM
-
-    for name, rollout in result.rollouts.items():
-        if rollout.status == "interrupted":
-            print(f"stopped during {name}: {rollout.message}; saved", file=sys.stderr)
-            return EXIT_SIGTERM if rollout.stop_signal == "SIGTERM" else EXIT_SIGINT
-    diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
-    for name in diverged:
-        print(f"error: {name} diverged: {result.rollouts[name].message}", file=sys.stderr)
-    return EXIT_DIVERGED if diverged else 0

@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.disagreement import disagreement_pair_into
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.network import Delivery, Network
 from iiwa_coop.observer import VelocityObserver, observer_step
@@ -55,7 +56,6 @@ from iiwa_coop.qp import (
     velocity_bounds,
 )
 from iiwa_coop.rnn import ProjectionRNN, advance_all, check_inputs
-from iiwa_coop.topology import disagreement_pair_into
 from iiwa_coop.trajectory import Trajectory
 
 RNN_PARAMS = np.dtype([("tau_period", np.float64), ("tau_cap", np.float64)])

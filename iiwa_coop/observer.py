@@ -7,7 +7,7 @@ NOTES.md 4):
     vhat_i' = -(k1 + 1) vhat_i - z_i,      vhat_i(0) = 0
 
 (7) writes z_i as the integral inside it; sgn acts per component. The caller computes c
-with ``iiwa_coop.topology.local_disagreement`` from what the network delivered, so arm
+with ``iiwa_coop.disagreement.local_disagreement`` from what the network delivered, so arm
 i's row depends only on its own state and its neighbours' messages.
 """
 

@@ -11,6 +11,9 @@ from typing import Any
 from iiwa_coop import outputs
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.metrics import summarize
+from iiwa_coop.plots import graph_figures, make_figures
+from iiwa_coop.render import render_video
+from iiwa_coop.report import write_report
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
 from iiwa_coop.sim import simulate
@@ -60,10 +63,6 @@ def run_scenario(
 
 def _write_views(folder: Path, scene: Scene, rollout: Rollout, metrics: dict) -> Path | None:
     """Figures, video and report.md; a missing GL context costs only the video."""
-    from iiwa_coop.plots import graph_figures, make_figures
-    from iiwa_coop.render import render_video
-    from iiwa_coop.report import write_report
-
     s = rollout.scenario
     video = None
     if s.output.video and rollout.series:

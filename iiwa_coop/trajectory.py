@@ -10,12 +10,11 @@ here are this project's choice.
 
 from __future__ import annotations
 
-import inspect
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from iiwa_coop.errors import ConfigError
 
@@ -139,38 +138,40 @@ class Line:
         return np.broadcast_to(self.speed_m_s * np.array(self.direction), shape).copy()
 
 
-TRAJECTORY_KINDS: dict[str, type] = {"circle": Circle, "rhodonea": Rhodonea, "line": Line}
-
-
-def make_trajectory(kind: str, **params: object) -> Trajectory:
-    """Build a trajectory by name; ConfigError names an unknown kind or parameter."""
-    if kind not in TRAJECTORY_KINDS:
-        raise ConfigError("trajectory.kind", kind, f"one of {', '.join(TRAJECTORY_KINDS)}")
-    cls = TRAJECTORY_KINDS[kind]
-    known = list(inspect.signature(cls).parameters)
-    for name in params:
-        if name not in known:
-            raise ConfigError(
-                f"trajectory.{name}", params[name], f"{kind} takes {', '.join(known)}"
-            )
-    return cls(**params)
-
-
 def max_speed_m_s(traj: Trajectory, duration_s: float) -> float:
     """max |v_d(t)| over 0 <= t <= duration_s.
 
-    Dense sampling (20001 points), then a bounded 1-D refinement around the best sample,
-    so the peak between samples is found too (to about 1e-9 relative on smooth paths).
+    Dense sampling (20001 points), then a golden-section refinement between the best
+    sample's neighbours, so the peak between samples is found too (to about 1e-9 relative
+    on smooth paths).
     """
     _check_positive("duration_s", duration_s)
     t = np.linspace(0.0, duration_s, 20001)
     speed = np.linalg.norm(traj.velocity(t), axis=1)
     best = int(np.argmax(speed))
-    lo, hi = t[max(best - 1, 0)], t[min(best + 1, t.size - 1)]
-    refined = minimize_scalar(
-        lambda s: -float(np.linalg.norm(traj.velocity(s))),
-        bounds=(lo, hi),
-        method="bounded",
-        options={"xatol": 1e-12 * max(duration_s, 1.0)},
+    lo, hi = float(t[max(best - 1, 0)]), float(t[min(best + 1, t.size - 1)])
+    refined = _golden_max(
+        lambda s: float(np.linalg.norm(traj.velocity(s))), lo, hi, 1e-12 * max(duration_s, 1.0)
     )
-    return max(float(speed[best]), -float(refined.fun))
+    return max(float(speed[best]), refined)
+
+
+_INV_PHI = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def _golden_max(f: Callable[[float], float], lo: float, hi: float, tol: float) -> float:
+    """The largest value of ``f`` found by golden-section search on [lo, hi], down to an
+    interval of ``tol`` (for ``f`` unimodal there)."""
+    a, b = lo, hi
+    c, d = b - _INV_PHI * (b - a), a + _INV_PHI * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc >= fd:
+            b, d, fd = d, c, fc
+            c = b - _INV_PHI * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + _INV_PHI * (b - a)
+            fd = f(d)
+    return max(fc, fd, f(lo), f(hi))

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 
 import numpy as np
 import pytest
 
+from iiwa_coop.cli import main
 from iiwa_coop.compare import (
     axis_scales_m,
     compare_methods,
-    main_compare,
     markdown_table,
     normalised_axis_error,
     parse_methods,
@@ -98,23 +97,18 @@ def test_with_method_changes_only_the_method():
     assert t.controller.k == s.controller.k
 
 
-def test_main_compare(tmp_path, write_scenario, capsys):
+def test_compare_command(tmp_path, write_scenario, capsys):
     raw = load_raw("circle10")
     raw["duration"], raw["mode"] = 0.2, "kinematic"
     path = write_scenario(raw)
-    args = argparse.Namespace(
-        scenario=str(path),
-        methods="rnn,qp",
-        overrides=["controller.k=5"],
-        out=tmp_path / "c",
-        quiet=True,
-    )
-    assert main_compare(args) == 0
+    args = ["compare", str(path), "--methods", "rnn,qp", "--set", "controller.k=5", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "| metric | rnn | qp |" in out and "compare folder:" in out
     (folder,) = (tmp_path / "c").iterdir()
     assert folder.name.startswith("circle10-")
     assert "k: 5.0" in (folder / "scenario.yaml").read_text()
-    bad = argparse.Namespace(**{**vars(args), "methods": "rnn,bogus"})
-    with pytest.raises(ConfigError):
-        main_compare(bad)
+    bad = ["compare", str(path), "--methods", "rnn,bogus", "--out", str(tmp_path / "bad")]
+    assert main(bad) == 2
+    assert "--methods: got 'bogus'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

@@ -152,3 +152,14 @@ def test_missing_file(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_scenario(tmp_path / "nope.yaml")
     assert "nope.yaml" in str(info.value)
+
+
+def test_the_pre_run_bounds_are_the_controllers_bit_for_bit():
+    """config's numpy (12c) (no compiled code) against the controller's (qp.py)."""
+    from iiwa_coop.bounds import velocity_bounds as numpy_bounds
+    from iiwa_coop.qp import velocity_bounds as controller_bounds
+
+    q = np.random.default_rng(0).uniform(-2.0, 2.0, (20, 7))
+    for limits in ((-1.5, 1.5, -0.7, 0.7), (np.full(7, -1.2), 1.3, -0.5, np.full(7, 0.9))):
+        for got, want in zip(numpy_bounds(q, *limits, 7.0), controller_bounds(q, *limits, 7.0)):
+            np.testing.assert_array_equal(got, want)

@@ -20,6 +20,7 @@ from iiwa_coop.controller import (
     Sensing,
     SplitPeriod,
 )
+from iiwa_coop.disagreement import local_disagreement
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
@@ -33,7 +34,7 @@ from iiwa_coop.qp import (
 )
 from iiwa_coop.rnn import ProjectionRNN
 from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.topology import Schedule, Topology, local_disagreement, own_weight
+from iiwa_coop.topology import Schedule, Topology, own_weight
 from tests.conftest import SCENARIOS
 
 DT_S = 1e-3

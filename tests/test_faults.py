@@ -8,15 +8,8 @@ import pytest
 import yaml
 
 from iiwa_coop.config import apply_override, parse_scenario, scenario_to_yaml
-from iiwa_coop.faults import (
-    Delay,
-    FaultPlan,
-    LeaderLoss,
-    LinkDown,
-    PacketLoss,
-    SensorNoise,
-    fault_windows,
-)
+from iiwa_coop.config.schema import Delay, LeaderLoss, LinkDown, PacketLoss, SensorNoise
+from iiwa_coop.faults import FaultPlan, fault_windows
 from iiwa_coop.metrics import stretch, summarize, tracking_error
 from iiwa_coop.network import Network
 from iiwa_coop.sim import simulate

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from iiwa_coop.disagreement import local_disagreement
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.topology import Topology, local_disagreement, named_graph_edges, own_weight
+from iiwa_coop.topology import Topology, named_graph_edges, own_weight
 from iiwa_coop.trajectory import Circle
 
 # A connected 10-arm graph in the spirit of the paper's Fig. 1 (which gives only the

@@ -3,6 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from iiwa_coop.config.schema import CircleSpec, LineSpec, RhodoneaSpec
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.trajectory import (
     PLANES,
@@ -10,7 +11,6 @@ from iiwa_coop.trajectory import (
     Line,
     Rhodonea,
     Trajectory,
-    make_trajectory,
     max_speed_m_s,
 )
 
@@ -105,26 +105,28 @@ def test_max_speed_matches_closed_form(
     assert max_speed_m_s(traj, duration_s) == pytest.approx(expected, rel=1e-9)
 
 
-def test_make_trajectory_builds_each_kind() -> None:
-    assert make_trajectory("circle", radius_m=0.2) == Circle(radius_m=0.2)
-    assert make_trajectory("rhodonea", petals=3) == Rhodonea(petals=3)
-    assert make_trajectory("line", direction=[0, 2, 0]) == Line((0.0, 1.0, 0.0))
+def test_each_schema_section_builds_its_trajectory() -> None:
+    """The file's keys (radius, period, speed, ...) map onto the path's parameters."""
+    circle = CircleSpec(type="circle", radius=0.2, period=4.0, plane="xz").build()
+    assert circle == Circle(radius_m=0.2, period_s=4.0, plane="xz")
+    rose = RhodoneaSpec(type="rhodonea", amplitude=0.05, petals=3.0, period=8.0).build()
+    assert rose == Rhodonea(amplitude_m=0.05, petals=3.0, period_s=8.0)
+    line = LineSpec(type="line", direction=[0.0, 2.0, 0.0], speed=0.02).build()
+    assert line == Line((0.0, 1.0, 0.0), speed_m_s=0.02)
 
 
 @pytest.mark.parametrize(
     ("kind", "params", "key", "fragment"),
     [
-        ("spiral", {}, "trajectory.kind", "one of circle, rhodonea, line"),
-        ("circle", {"radius": 0.1}, "trajectory.radius", "circle takes radius_m, period_s, plane"),
-        ("circle", {"plane": "zx"}, "trajectory.plane", "one of xy, xz, yz"),
-        ("circle", {"radius_m": -0.1}, "trajectory.radius_m", "> 0"),
-        ("rhodonea", {"period_s": 0.0}, "trajectory.period_s", "> 0"),
-        ("line", {"direction": (0, 0, 0)}, "trajectory.direction", "non-zero"),
-        ("line", {"direction": (1, 0)}, "trajectory.direction", "three finite numbers"),
-        ("line", {"speed_m_s": float("nan")}, "trajectory.speed_m_s", ">= 0"),
+        (Circle, {"plane": "zx"}, "trajectory.plane", "one of xy, xz, yz"),
+        (Circle, {"radius_m": -0.1}, "trajectory.radius_m", "> 0"),
+        (Rhodonea, {"period_s": 0.0}, "trajectory.period_s", "> 0"),
+        (Line, {"direction": (0, 0, 0)}, "trajectory.direction", "non-zero"),
+        (Line, {"direction": (1, 0)}, "trajectory.direction", "three finite numbers"),
+        (Line, {"speed_m_s": float("nan")}, "trajectory.speed_m_s", ">= 0"),
     ],
 )
-def test_make_trajectory_errors(kind: str, params: dict, key: str, fragment: str) -> None:
+def test_trajectory_errors(kind: type, params: dict, key: str, fragment: str) -> None:
     with pytest.raises(ConfigError, match=fragment) as info:
-        make_trajectory(kind, **params)
+        kind(**params)
     assert info.value.key == key

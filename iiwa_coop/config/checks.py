@@ -1,0 +1,274 @@
+"""Checks across keys, after the schema has checked each key on its own: the timing, the
+joint bounds against the hardware, the initial joints, the graphs against the arm count,
+the faults against the graphs and the duration, the path's peak speed against what the arms
+can reach, and the output folder.
+
+:func:`check_scenario` raises :class:`~iiwa_coop.errors.ConfigError` on the first error
+(one line naming the key, the value and what is valid) and returns warnings: legal but
+unusual choices, never raised.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+
+from iiwa_coop.arm import (
+    ARM_DOF,
+    HARDWARE_JOINT_LIMITS_RAD,
+    HARDWARE_JOINT_SPEEDS_RAD_S,
+    flange_jacobians,
+)
+from iiwa_coop.bounds import velocity_bounds
+from iiwa_coop.config.schema import AnyFault, Scenario
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.topology import check_graph
+from iiwa_coop.trajectory import max_speed_m_s
+
+
+def check_scenario(s: Scenario) -> list[str]:
+    """Checks across keys. Raises ConfigError on the first error; returns warnings."""
+    warnings: list[str] = []
+    _check_timing(s)
+    warnings += _check_bounds(s)
+    q0 = initial_joints_rad(s)
+    warnings += _check_topology(s)
+    warnings += check_faults(s)
+    _check_trajectory(s, q0)
+    _check_output(s)
+    return warnings
+
+
+def _check_timing(s: Scenario) -> None:
+    ratio = s.control_dt / s.timestep
+    if not math.isclose(ratio, round(ratio), rel_tol=0, abs_tol=1e-9) or round(ratio) < 1:
+        raise ConfigError(
+            "control_dt", s.control_dt, f"expected a whole multiple of timestep ({s.timestep})"
+        )
+    if s.control_dt > s.duration:
+        raise ConfigError("control_dt", s.control_dt, f"expected <= duration ({s.duration})")
+    if s.settle_time is not None and s.settle_time >= s.duration:
+        raise ConfigError("settle_time", s.settle_time, f"expected < duration ({s.duration})")
+
+
+def _check_bounds(s: Scenario) -> list[str]:
+    """min < max for both bounds; a warning where they go beyond the iiwa's hardware."""
+    warnings = []
+    for key, (lo, hi), hardware, what in (
+        ("arms.joint_limits", s.arms.joint_limits, HARDWARE_JOINT_LIMITS_RAD, "range"),
+        ("arms.velocity_limits", s.arms.velocity_limits, HARDWARE_JOINT_SPEEDS_RAD_S, "top speed"),
+    ):
+        if lo >= hi:
+            raise ConfigError(key, [lo, hi], "expected [min, max] with min < max")
+        beyond = np.flatnonzero((lo < -hardware) | (hi > hardware))
+        if beyond.size:
+            limits = ", ".join(f"{hardware[j]:.3f}" for j in beyond)
+            warnings.append(
+                f"{key}: [{lo}, {hi}] goes beyond the iiwa's hardware {what} on joints "
+                f"{(beyond + 1).tolist()} (+-{limits})"
+            )
+    return warnings
+
+
+def initial_joints_rad(s: Scenario) -> np.ndarray:
+    """The (N, 7) initial joint angles (:meth:`~iiwa_coop.config.schema.InitialJoints.draw`),
+    checked against the scenario's joint bounds and the hardware range."""
+    q0 = s.arms.initial_joints.draw(s.arms.count, s.seed)
+    lo, hi = s.arms.joint_limits
+    for arm, joint in zip(*np.nonzero((q0 < lo) | (q0 > hi)), strict=True):
+        raise ConfigError(
+            f"arms.initial_joints (arm {arm + 1}, joint {joint + 1})",
+            round(float(q0[arm, joint]), 6),
+            f"expected inside arms.joint_limits [{lo}, {hi}]",
+        )
+    for arm, joint in zip(*np.nonzero(np.abs(q0) > HARDWARE_JOINT_LIMITS_RAD), strict=True):
+        raise ConfigError(
+            f"arms.initial_joints (arm {arm + 1}, joint {joint + 1})",
+            round(float(q0[arm, joint]), 6),
+            f"expected inside the iiwa's hardware range +-{HARDWARE_JOINT_LIMITS_RAD[joint]:.4f}",
+        )
+    return q0
+
+
+def _check_topology(s: Scenario) -> list[str]:
+    warnings: list[str] = []
+    for key, _, entry in s.graph_entries():
+        if (entry.edges is None) == (entry.graph is None):
+            raise ConfigError(key, "edges and graph", "expected exactly one of edges or graph")
+        edges = entry.edges if entry.edges is not None else s.edge_list(entry)
+        warnings += check_graph(s.arms.count, edges, entry.leaders, key)
+    previous = 0.0
+    for k, sw in enumerate(s.topology.switches):
+        if not previous < sw.at < s.duration:
+            raise ConfigError(
+                f"topology.switches[{k}].at",
+                sw.at,
+                f"expected increasing switch times inside the run ({previous}, {s.duration})",
+            )
+        previous = sw.at
+    for key, _, entry in s.graph_entries():
+        ok, message = s.graph(entry).gain_condition(s.observer.k1, s.observer.k2)
+        if not ok:
+            warnings.append(f"{key}: {message}")
+    return warnings
+
+
+def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
+    """The path's peak speed must be reachable by every arm at its initial joints in every
+    direction, inside the joint-speed bounds (12c); later in the run it is counted instead
+    (``infeasible_steps``), as it depends on where the arms go."""
+    if s.trajectory.type == "line" and not np.any(s.trajectory.direction):
+        raise ConfigError(
+            "trajectory.direction", s.trajectory.direction, "expected a nonzero vector"
+        )
+    if s.controller.method == "hold":
+        return
+    peak = max_speed_m_s(s.trajectory.build(), s.duration)
+    lo, hi = velocity_bounds(q0, *s.arms.joint_limits, *s.arms.velocity_limits, s.controller.alpha)
+    jac = flange_jacobians(q0)
+    reach = [worst_direction_speed_m_s(jac[i], lo[i], hi[i]) for i in range(len(q0))]
+    arm = int(np.argmin(reach))
+    if peak > reach[arm]:
+        raise ConfigError(
+            "trajectory (peak speed, m/s)",
+            round(peak, 6),
+            f"expected <= {reach[arm]:.6g} m/s, the speed arm {arm + 1} can reach in its worst "
+            f"direction at its initial joints inside arms.velocity_limits "
+            f"{s.arms.velocity_limits} and the escape bounds (12c, controller.alpha = "
+            f"{s.controller.alpha:g}); slow the trajectory or widen arms.velocity_limits",
+        )
+
+
+def worst_direction_speed_m_s(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest speed s such that every task velocity v with |v| <= s is J x for some
+    lo <= x <= hi: the distance from 0 to the boundary of the zonotope {J x}.
+
+    That distance is the least support h(n) = sum_k max(n.J_k lo_k, n.J_k hi_k) over the
+    zonotope's facet normals, which in 3-D are the unit cross products +-(J_a x J_b) of
+    pairs of columns. 0 when the zonotope is flat (J loses rank) or 0 is not inside it.
+    """
+    cols = np.asarray(jac, float).T
+    a, b = np.triu_indices(len(cols), k=1)
+    normals = np.cross(cols[a], cols[b])
+    length = np.linalg.norm(normals, axis=1)
+    keep = length > 1e-12 * max(float(length.max()), 1e-300)
+    if not keep.any():
+        return 0.0
+    proj = (normals[keep] / length[keep, None]) @ cols.T
+    up = np.maximum(proj * lo, proj * hi).sum(axis=1)
+    down = np.maximum(-proj * lo, -proj * hi).sum(axis=1)
+    return max(0.0, float(min(up.min(), down.min())))
+
+
+def _check_output(s: Scenario) -> None:
+    target = Path(s.output.dir)
+    probe = target
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ConfigError("output.dir", s.output.dir, "expected a folder this user can write")
+
+
+# ------------------------------------------------------------------------------------ faults
+
+
+def check_faults(s: Scenario) -> list[str]:
+    """Check ``s.faults`` against the arms, graphs and duration; raise ConfigError on the
+    first error, return warnings (faults with no effect, components left without a leader)."""
+    n, duration = s.arms.count, s.duration
+    entries = [entry for _, _, entry in s.graph_entries()]
+    graph_edges = {(min(a, b), max(a, b)) for entry in entries for a, b in s.edge_list(entry)}
+    leaders_ever = {a for entry in entries for a in entry.leaders}
+    centralized = s.controller.method == "centralized"
+    warnings: list[str] = []
+    for k, fault in enumerate(s.faults):
+        key = f"faults[{k}]"
+        _check_window(key, fault, duration)
+        if fault.type == "link_down":
+            edges = [(f"{key}.edge", fault.edge)]
+        elif fault.type == "packet_loss":
+            edges = [(f"{key}.edges[{m}]", e) for m, e in enumerate(fault.edges or [])]
+        else:
+            edges = []
+        for edge_key, edge in edges:
+            _check_edge(edge_key, edge, n)
+            if (min(edge), max(edge)) not in graph_edges:
+                warnings.append(f"{edge_key}: {edge} is never an edge of the graph; no effect")
+        if fault.type in ("leader_loss", "actuator_fault"):
+            _check_id(f"{key}.arm", fault.arm, n, "arm")
+        if fault.type == "actuator_fault":
+            _check_id(f"{key}.joint", fault.joint, ARM_DOF, "joint")
+        if fault.type == "leader_loss" and not centralized and fault.arm not in leaders_ever:
+            warnings.append(f"{key}.arm: arm {fault.arm} is never a leader; no effect")
+        if fault.type == "delay" and fault.steps * s.control_dt >= duration:
+            raise ConfigError(
+                f"{key}.steps", fault.steps, f"expected a delay shorter than the run ({duration} s)"
+            )
+    return warnings + _leaderless_warnings(s)
+
+
+def _check_window(key: str, fault: AnyFault, duration_s: float) -> None:
+    start, end = fault.window_s(duration_s)
+    start_key = f"{key}.at" if fault.type == "leader_loss" else f"{key}.from"
+    if not 0.0 <= start < duration_s:
+        raise ConfigError(start_key, start, f"expected a time inside the run [0, {duration_s})")
+    if not start < end <= duration_s:
+        raise ConfigError(
+            f"{key}.to", end, f"expected from ({start:g}) < to <= duration ({duration_s:g})"
+        )
+
+
+def _check_id(key: str, value: int, count: int, what: str) -> None:
+    if not 1 <= value <= count:
+        raise ConfigError(key, value, f"expected a {what} id, an integer in 1..{count}")
+
+
+def _check_edge(key: str, edge: list[int], n_arms: int) -> None:
+    for value in edge:
+        if not 1 <= value <= n_arms:
+            raise ConfigError(key, edge, f"expected a pair [i, j] of arm ids in 1..{n_arms}")
+    if edge[0] == edge[1]:
+        raise ConfigError(key, edge, "expected two different arms (no self-loops)")
+
+
+def _leaderless_warnings(s: Scenario) -> list[str]:
+    """Components that link_down and leader_loss faults leave without a leader, per interval
+    over which the graph, the links down and the leaders lost are all constant."""
+    entries = [entry for _, _, entry in s.graph_entries()]
+    starts = [t for _, t, _ in s.graph_entries()]
+    cuts = [f for f in s.faults if f.type in ("link_down", "leader_loss")]
+    times = sorted({*starts, *(t for f in cuts for t in f.window_s(s.duration))} - {s.duration})
+    warnings = []
+    for a, b in zip(times, [*times[1:], s.duration], strict=True):
+        k = int(np.searchsorted(starts, a, side="right")) - 1
+        active = [
+            (i, f)
+            for i, f in enumerate(s.faults)
+            if f in cuts and f.window_s(s.duration)[0] <= a < f.window_s(s.duration)[1]
+        ]
+        if not active:
+            continue
+        down = {(min(f.edge), max(f.edge)) for _, f in active if f.type == "link_down"}
+        lost = {f.arm for _, f in active if f.type == "leader_loss"}
+        leaders = (
+            set(range(1, s.arms.count + 1))
+            if s.controller.method == "centralized"
+            else set(entries[k].leaders)
+        ) - lost
+        graph = nx.Graph()
+        graph.add_nodes_from(range(1, s.arms.count + 1))
+        graph.add_edges_from(
+            e for e in ((min(p), max(p)) for p in s.edge_list(entries[k])) if e not in down
+        )
+        causes = ", ".join(f"faults[{i}]" for i, _ in active)
+        for component in nx.connected_components(graph):
+            if not component & leaders:
+                warnings.append(
+                    f"faults: for {a:g} s <= t < {b:g} s arms {sorted(component)} have no leader "
+                    f"in their component ({causes}): they cannot learn the command and will drift"
+                )
+    return warnings

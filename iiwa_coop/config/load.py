@@ -1,0 +1,216 @@
+"""Reading a scenario: YAML text, ``--set`` overrides, the schema, the cross-key checks, and
+the translation of pydantic's errors into one line per bad key.
+
+:func:`load_scenario` is the one way in: read the file's text, parse it as YAML, apply the
+overrides, validate (:func:`parse_scenario`: the schema of :mod:`iiwa_coop.config.schema`,
+then :func:`~iiwa_coop.config.checks.check_scenario`). Every step raises
+:class:`~iiwa_coop.errors.ConfigError` with one line naming the key, the value and what is
+valid; warnings (legal but unusual choices) are returned, never raised.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
+
+from iiwa_coop.config.checks import check_scenario
+from iiwa_coop.config.schema import FAULT_MODELS, TRAJECTORY_MODELS, Scenario
+from iiwa_coop.errors import ConfigError
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 as PyYAML reads it, except that ``1e-5`` (no dot) is a number, as in YAML 1.2."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+    list("-+0123456789."),
+)
+
+
+def load_scenario(
+    path: str | os.PathLike[str], overrides: Sequence[str] = ()
+) -> tuple[Scenario, list[str]]:
+    """Read the file's text, parse it as YAML, apply the overrides, validate. Returns the
+    scenario and its warnings."""
+    raw = read_yaml(path)
+    for item in overrides:
+        apply_override(raw, item)
+    return parse_scenario(raw)
+
+
+def read_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The scenario file as a mapping (not yet validated)."""
+    return parse_yaml(read_text(path), str(path))
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    file = Path(path)
+    if not file.is_file():
+        raise ConfigError("scenario", str(path), "expected an existing YAML file")
+    try:
+        return file.read_text()
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            "scenario", str(path), f"expected a UTF-8 text file ({err.reason})"
+        ) from None
+
+
+def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    """YAML ``text`` (from ``source``, for messages) as a mapping of keys to values."""
+    try:
+        raw = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise _yaml_error(source, err) from None
+    if not isinstance(raw, dict):
+        raise ConfigError("scenario", raw, "expected a YAML mapping of keys to values")
+    return raw
+
+
+def _yaml_error(path: str, err: yaml.YAMLError) -> ConfigError:
+    mark, context = getattr(err, "problem_mark", None), getattr(err, "context_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    valid = "expected valid YAML"
+    if context is not None and getattr(err, "context", None):
+        valid += f" ({err.context} that starts at line {context.line + 1})"
+    return ConfigError(f"{path} {where}", problem, valid)
+
+
+def apply_override(raw: dict[str, Any], item: str) -> None:
+    """Apply one ``--set a.b=c`` override in place; ``c`` is parsed as YAML."""
+    key, sep, text = item.partition("=")
+    if not sep or not key:
+        raise ConfigError("--set", item, "expected KEY=VALUE, e.g. controller.k=20")
+    try:
+        value = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {key}", text, "expected a YAML value") from None
+    parts = key.split(".")
+    node = raw
+    for depth, part in enumerate(parts[:-1]):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            where = ".".join(parts[: depth + 1])
+            raise ConfigError(f"--set {key}", item, f"{where} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
+    """Validate a mapping against the schema, then across keys. Returns the scenario and
+    its warnings."""
+    try:
+        scenario = Scenario.model_validate(raw)
+    except ValidationError as err:
+        raise _first_error(err) from None
+    return scenario, check_scenario(scenario)
+
+
+_TAGGED = {"trajectory": TRAJECTORY_MODELS, "faults": FAULT_MODELS}
+
+
+def _tags_after(parts: list[str]) -> dict[str, type[BaseModel]]:
+    """The discriminated union's models, if ``parts`` ends at a union-typed value."""
+    if not parts:
+        return {}
+    return _TAGGED.get(re.sub(r"\[\d+\]$", "", parts[-1]), {})
+
+
+def _key_of(loc: tuple[int | str, ...]) -> str:
+    parts: list[str] = []
+    for item in loc:
+        if isinstance(item, int):
+            parts[-1] += f"[{item}]"
+        elif item in _tags_after(parts):
+            continue  # the discriminated union's tag is not a key of the file
+        else:
+            parts.append(str(item))
+    return ".".join(parts)
+
+
+def _section_fields(loc: tuple[int | str, ...]) -> list[str]:
+    """The valid keys (as written in the file) of the section that holds ``loc``'s last key."""
+    model: Any = Scenario
+    names: list[str] = []
+    for item in loc[:-1]:
+        if isinstance(item, int):
+            names[-1] += f"[{item}]"
+            continue
+        tagged = _tags_after(names)
+        if item in tagged:
+            model = tagged[item]
+            continue
+        names.append(str(item))
+        if _tags_after(names):
+            continue
+        field = model.model_fields.get(str(item))
+        if field is None:
+            return []
+        model = _model_in(field.annotation)
+    if model is None:
+        return []
+    return [f.alias or name for name, f in model.model_fields.items()]
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _first_error(err: ValidationError) -> ConfigError:
+    errors = err.errors()
+    # A misspelt key also makes its correct spelling missing: report the misspelling.
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
+    loc, kind = first["loc"], first["type"]
+    key = _key_of(loc)
+    if kind == "extra_forbidden":
+        valid = _section_fields(loc)
+        close = difflib.get_close_matches(str(loc[-1]), valid, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        return ConfigError(
+            key, first["input"], f"unknown key; {hint}valid keys: {', '.join(valid)}"
+        )
+    if kind == "missing":
+        return ConfigError(key, None, "this key is required")
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        tags = ", ".join(_tags_after(key.split(".")))
+        value = first["input"].get("type") if isinstance(first["input"], dict) else None
+        return ConfigError(key + ".type", value, f"expected one of {tags}")
+    return ConfigError(key, first["input"], _describe(first))
+
+
+def _describe(error: ErrorDetails) -> str:
+    ctx = error.get("ctx") or {}
+    kind = error["type"]
+    if kind == "literal_error":
+        return f"expected one of {ctx['expected']}"
+    if kind == "finite_number":
+        return "expected a finite number"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        sign = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}.get(kind, "<=")
+        return f"expected a number {sign} {next(iter(ctx.values()))}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return "expected a section (a mapping of keys to values)"
+    if kind == "list_type":
+        return "expected a list"
+    return "expected " + error["msg"].removeprefix("Input should be ").removeprefix("Value ")
+
+
+def scenario_to_yaml(s: Scenario) -> str:
+    """The resolved scenario, as it ran, in the file format."""
+    return yaml.safe_dump(s.model_dump(mode="json", by_alias=True), sort_keys=False)

@@ -1,0 +1,111 @@
+"""The package's import graph: no cycles, and the data-only modules load neither MuJoCo nor
+numba (checked in a fresh interpreter)."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import networkx as nx
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "iiwa_coop"
+# Where an import inside a function is allowed: the command line imports each subcommand's
+# modules when it runs (a fast --help and validate); the package's lazy run_scenario.
+LAZY_IMPORTERS = {"iiwa_coop.cli", "iiwa_coop"}
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
+
+
+def _imports(tree: ast.Module) -> list[tuple[str, bool]]:
+    """``(module, inside_a_function)`` of every iiwa_coop import, outside TYPE_CHECKING."""
+    found: list[tuple[str, bool]] = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            for child in node.orelse:
+                visit(child, in_function)
+            return
+        if isinstance(node, ast.Import):
+            found.extend((alias.name, in_function) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:  # `from iiwa_coop import outputs` imports a module
+                sub = f"{node.module}.{alias.name}"
+                found.append((sub if sub in MODULES else node.module, in_function))
+        inner = in_function or isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        for child in ast.iter_child_nodes(node):
+            visit(child, inner)
+
+    visit(tree, False)
+    return [(name, lazy) for name, lazy in found if name.split(".")[0] == "iiwa_coop"]
+
+
+def _graph() -> nx.DiGraph:
+    """Module -> the modules it imports, with the packages each import runs first (not
+    the root package, which imports nothing at load time)."""
+    graph = nx.DiGraph()
+    for name, path in MODULES.items():
+        graph.add_node(name)
+        for target, _ in _imports(ast.parse(path.read_text())):
+            parts = target.split(".")
+            for depth in range(2, len(parts) + 1):
+                parent = ".".join(parts[:depth])
+                if parent != name and not name.startswith(parent + "."):
+                    graph.add_edge(name, parent)
+    return graph
+
+
+def test_the_graph_is_read():
+    graph = _graph()
+    assert graph.has_edge("iiwa_coop.sim", "iiwa_coop.build")
+    assert graph.has_edge("iiwa_coop.faults", "iiwa_coop.config")  # runs config/__init__
+    assert graph.has_edge("iiwa_coop.cli", "iiwa_coop.runner")  # inside a function
+
+
+def test_no_import_cycles():
+    cycles = list(nx.simple_cycles(_graph()))
+    assert cycles == []
+
+
+def test_the_cli_is_the_only_top():
+    graph = _graph()
+    assert list(graph.predecessors("iiwa_coop.cli")) == []
+    below_build = nx.descendants(graph, "iiwa_coop.build")
+    assert not below_build & {"iiwa_coop.cli", "iiwa_coop.runner", "iiwa_coop.sim"}
+
+
+def test_imports_inside_functions_only_where_allowed():
+    lazy = {
+        (name, target)
+        for name, path in MODULES.items()
+        for target, in_function in _imports(ast.parse(path.read_text()))
+        if in_function and name not in LAZY_IMPORTERS
+    }
+    assert lazy == set()
+
+
+@pytest.mark.parametrize(
+    "module", ["iiwa_coop.config", "iiwa_coop.metrics", "iiwa_coop.rollout", "iiwa_coop.cli"]
+)
+def test_data_modules_load_neither_mujoco_nor_numba(module):
+    script = (
+        f"import json, sys; import {module}; "
+        "print(json.dumps([m for m in ('mujoco', 'numba') if m in sys.modules]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert json.loads(out.stdout) == []
