@@ -161,5 +161,6 @@ def test_the_pre_run_bounds_are_the_controllers_bit_for_bit():
 
     q = np.random.default_rng(0).uniform(-2.0, 2.0, (20, 7))
     for limits in ((-1.5, 1.5, -0.7, 0.7), (np.full(7, -1.2), 1.3, -0.5, np.full(7, 0.9))):
-        for got, want in zip(numpy_bounds(q, *limits, 7.0), controller_bounds(q, *limits, 7.0)):
-            np.testing.assert_array_equal(got, want)
+        got, want = numpy_bounds(q, *limits, 7.0), controller_bounds(q, *limits, 7.0)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])

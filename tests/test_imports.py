@@ -13,9 +13,16 @@ import networkx as nx
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "iiwa_coop"
-# Where an import inside a function is allowed: the command line imports each subcommand's
-# modules when it runs (a fast --help and validate); the package's lazy run_scenario.
-LAZY_IMPORTERS = {"iiwa_coop.cli", "iiwa_coop"}
+# Where an import inside a function is allowed (never to dodge a cycle: the cycle test sees
+# these imports too): the command line imports each subcommand's modules when it runs (a
+# fast --help and validate), the package its lazy run_scenario, and a sweep's Ray task the
+# simulation on the worker only.
+LAZY_IMPORTERS = {
+    "iiwa_coop",
+    "iiwa_coop.cli",
+    "iiwa_coop.sweep.command",
+    "iiwa_coop.sweep.execute",
+}
 
 
 def _module_name(path: Path) -> str:
