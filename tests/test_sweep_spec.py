@@ -193,3 +193,14 @@ def test_the_shipped_sweeps_are_valid():
         sweep = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
         assert len(sweep.runs) == count, name
         assert json.dumps([r.as_dict() for r in sweep.runs])  # storable in sweep.yaml
+
+
+def test_numbers_read_as_in_scenario_files_and_set_adds_to_every_run(tmp_path):
+    """``1e-5`` (YAML 1.2 style) is a number in the sweep file and in ``--set``, as in
+    scenario files; ``--set`` items join the file's ``set``."""
+    path = tmp_path / "s.yaml"
+    path.write_text(f"name: s\nbase: {CIRCLE10}\ngrid: {{controller.eps: [1e-5]}}\n")
+    (run,) = load_sweep(path, ["duration=2e-1"]).runs
+    assert run.point == {"controller.eps": 1.0e-5}
+    scenario, _ = load_scenario(CIRCLE10, list(run.overrides))
+    assert scenario.controller.eps == 1.0e-5 and scenario.duration == 0.2

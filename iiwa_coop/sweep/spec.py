@@ -150,7 +150,9 @@ def load_sweep(path: str | os.PathLike, extra_set: Sequence[str] = ()) -> Sweep:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ConfigError("--set", item, "expected KEY=VALUE, e.g. controller.k=20")
-        raw.setdefault("set", {})[key] = yaml.safe_load(text)
+        scratch: dict[str, Any] = {}
+        apply_override(scratch, f"value={text}")  # parsed as --set parses it for `run`
+        raw.setdefault("set", {})[key] = scratch["value"]
     spec = _parse(raw)
     base_path = (Path(path).resolve().parent / spec.base).resolve()
     if not base_path.is_file():
@@ -159,20 +161,14 @@ def load_sweep(path: str | os.PathLike, extra_set: Sequence[str] = ()) -> Sweep:
 
 
 def _read_sweep_yaml(path: str | os.PathLike) -> dict[str, Any]:
-    file = Path(path)
-    if not file.is_file():
+    """The sweep file, read as scenario files are (``1e-5`` is a number)."""
+    if not Path(path).is_file():
         raise ConfigError("sweep", str(path), "expected an existing sweep YAML file")
     try:
-        raw = yaml.safe_load(file.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("sweep", str(path), f"expected valid YAML ({_first_line(err)})") from None
-    if not isinstance(raw, dict):
-        raise ConfigError("sweep", str(path), "expected a YAML mapping of keys to values")
-    return raw
-
-
-def _first_line(err: Exception) -> str:
-    return str(err).strip().splitlines()[0]
+        return read_yaml(path)
+    except ConfigError as err:
+        key = "sweep" if err.key == "scenario" else err.key
+        raise ConfigError(key, err.value, err.valid) from None
 
 
 _VALID = {  # where pydantic's message would name a union's inner types
