@@ -284,7 +284,7 @@ def _success_figure(path: Path, sweep: Sweep, lines: list[dict]) -> Path:
     ax.set_xlabel("success rate, 95 % Wilson interval")
     ax.invert_yaxis()
     ax.grid(alpha=0.3)
-    ax.set_title(f"{sweep.name}: success ({_criteria(sweep)})", fontsize=9)
+    ax.set_title(f"{sweep.name}: success\n({_criteria(sweep)})", fontsize=8)
     return _save(fig, path)
 
 
@@ -317,11 +317,14 @@ def _ecdf_figure(path: Path, sweep: Sweep, lines: list[dict]) -> Path:
     return _save(fig, path)
 
 
+_SYMBOLS = {"le": "<=", "lt": "<", "ge": ">=", "gt": ">", "eq": "=="}
+
+
 def _criteria(sweep: Sweep) -> str:
     parts = []
     for key, want in sweep.spec.success.items():
         if isinstance(want, dict):
-            parts += [f"{key} {op} {format_value(v)}" for op, v in want.items()]
+            parts += [f"{key} {_SYMBOLS[op]} {format_value(v)}" for op, v in want.items()]
         else:
             parts.append(f"{key} = {format_value(want)}")
     return ", ".join(parts) or "status completed"
