@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+from importlib import metadata
+from typing import Any
 
-__version__ = "0.1.0"
+try:
+    __version__ = metadata.version("iiwa-coop")  # pyproject.toml holds the one number
+except metadata.PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 __all__ = ["run_scenario"]
 
 _GL_OFF = ("disable", "disabled", "off", "false", "0")
@@ -39,7 +44,7 @@ def _choose_gl_backend() -> None:
 _choose_gl_backend()
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     """``from iiwa_coop import run_scenario`` without importing MuJoCo for every submodule."""
     if name == "run_scenario":
         from iiwa_coop.runner import run_scenario

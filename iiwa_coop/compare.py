@@ -102,11 +102,18 @@ def compare_methods(
     return CompareResult(scenario, folder, rollouts, metrics, table, files, stopped)
 
 
-def _bind(progress: Callable[[str, float, float], None], name: str):
+def _bind(
+    progress: Callable[[str, float, float], None], name: str
+) -> Callable[[float, float], None]:
     return lambda t_s, wall_s: progress(name, t_s, wall_s)
 
 
-def _write_outputs(folder, rollouts, metrics, table) -> dict[str, Path]:
+def _write_outputs(
+    folder: Path,
+    rollouts: dict[str, Rollout],
+    metrics: dict[str, dict[str, Any]],
+    table: str,
+) -> dict[str, Path]:
     files = {
         "csv": folder / "compare.csv",
         "table": folder / "compare.md",
@@ -133,7 +140,8 @@ def _cell(value: Any) -> str:
     if isinstance(value, bool | int | np.integer):
         return str(value)
     if isinstance(value, float | np.floating):
-        return f"{value:.4g}" if value == 0.0 or 1e-3 <= abs(value) < 1e4 else f"{value:.3e}"
+        number = float(value)
+        return f"{number:.4g}" if number == 0.0 or 1e-3 <= abs(number) < 1e4 else f"{number:.3e}"
     return str(value).replace("|", "/").replace("\n", " ")
 
 

@@ -20,6 +20,21 @@ class ConfigError(IiwaCoopError):
         super().__init__(f"{key}: got {value!r}; {valid}")
 
 
+class UsageError(IiwaCoopError):
+    """A function was called with arguments no caller in this package should pass (a shape,
+    a dtype): a programmer's mistake, not bad input. The CLI reports it as an internal
+    error, never as exit code 2.
+
+    The message is one line: ``name: got VALUE; expected EXPECTED``.
+    """
+
+    def __init__(self, name: str, value: object, expected: str) -> None:
+        self.name = name
+        self.value = value
+        self.expected = expected
+        super().__init__(f"{name}: got {value!r}; expected {expected}")
+
+
 class SimulationError(IiwaCoopError):
     """The simulation cannot go on (a MuJoCo warning, a NaN, an exploding state)."""
 

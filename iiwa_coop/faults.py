@@ -9,12 +9,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.config.schema import FAULT_MODELS, AnyFault, Scenario
+from iiwa_coop.config.schema import (
+    ActuatorFault,
+    AnyFault,
+    Delay,
+    LeaderLoss,
+    LinkDown,
+    PacketLoss,
+    Scenario,
+    SensorNoise,
+)
 from iiwa_coop.topology import Schedule
+
+F = TypeVar("F", bound=AnyFault)
 
 
 @dataclass(frozen=True)
@@ -78,17 +90,22 @@ class FaultPlan:
         self._rngs = [np.random.default_rng([seed, k]) for k in range(len(self.faults))]
         self._pairs = [_pair_indices(f, message_pairs) for f in self.faults]
         self.n_pairs = len(message_pairs)
-        self._by_type = {
-            t: [k for k, f in enumerate(self.faults) if f.type == t] for t in FAULT_MODELS
-        }
-        network_types = ("link_down", "packet_loss", "delay", "leader_loss")
-        self.has_network = any(self._by_type[t] for t in network_types)
-        self.has_sensor = bool(self._by_type["sensor_noise"])
-        self.has_actuator = bool(self._by_type["actuator_fault"])
+        self._link_down = self._of(LinkDown)
+        self._packet_loss = self._of(PacketLoss)
+        self._delay = self._of(Delay)
+        self._leader_loss = self._of(LeaderLoss)
+        self._sensor_noise = self._of(SensorNoise)
+        self._actuator_fault = self._of(ActuatorFault)
+        network = (self._link_down, self._packet_loss, self._delay, self._leader_loss)
+        self.has_network = any(network)
+        self.has_sensor = bool(self._sensor_noise)
+        self.has_actuator = bool(self._actuator_fault)
         self._network_cache: dict[bytes, tuple[np.ndarray, int, np.ndarray]] = {}
-        self.max_delay_steps = max(
-            (self.faults[k].steps for k in self._by_type["delay"]), default=0
-        )
+        self.max_delay_steps = max((f.steps for _, f in self._delay), default=0)
+
+    def _of(self, kind: type[F]) -> list[tuple[int, F]]:
+        """``(index, fault)`` of the faults of one type."""
+        return [(k, f) for k, f in enumerate(self.faults) if isinstance(f, kind)]
 
     @classmethod
     def from_scenario(cls, s: Scenario, schedule: Schedule) -> FaultPlan:
@@ -118,7 +135,7 @@ class FaultPlan:
     def links_up(self, step: int) -> np.ndarray:
         """(P,) bool: False for the pairs a link_down fault cuts now."""
         up = np.ones(self.n_pairs, bool)
-        for k in self._by_type["link_down"]:
+        for k, _ in self._link_down:
             if self._on(k, step):
                 up[self._pairs[k]] = False
         return up
@@ -127,43 +144,43 @@ class FaultPlan:
         """(P,) bool: messages packet loss drops now; None if no packet_loss fault is on.
         Each fault draws once per pair it covers, on every step it is in force."""
         lost = None
-        for k in self._by_type["packet_loss"]:
+        for k, loss in self._packet_loss:
             if self._on(k, step):
                 pairs = self._pairs[k]
-                drop = self._rngs[k].random(pairs.size) < self.faults[k].probability
+                drop = self._rngs[k].random(pairs.size) < loss.probability
                 lost = np.zeros(self.n_pairs, bool) if lost is None else lost
                 lost[pairs[drop]] = True
         return lost
 
     def delay_steps(self, step: int) -> int:
         """The largest delay in force now, in control periods (0: none)."""
-        on = [self.faults[k].steps for k in self._by_type["delay"] if self._on(k, step)]
+        on = [f.steps for k, f in self._delay if self._on(k, step)]
         return max(on, default=0)
 
     def lost_leaders(self, step: int) -> np.ndarray:
         """(N,) bool: arms that no longer hear the command."""
         lost = np.zeros(self.n_arms, bool)
-        for k in self._by_type["leader_loss"]:
+        for k, f in self._leader_loss:
             if self._on(k, step):
-                lost[self.faults[k].arm - 1] = True
+                lost[f.arm - 1] = True
         return lost
 
     def sensor_noise(self, step: int) -> np.ndarray | None:
         """(N, 3) noise to add to the measured flange positions (m); None if none is on."""
         noise = None
-        for k in self._by_type["sensor_noise"]:
+        for k, f in self._sensor_noise:
             if self._on(k, step):
-                draw = self.faults[k].std * self._rngs[k].standard_normal((self.n_arms, 3))
+                draw = f.std * self._rngs[k].standard_normal((self.n_arms, 3))
                 noise = draw if noise is None else noise + draw
         return noise
 
     def stuck_joints(self, step: int) -> np.ndarray | None:
         """(N, 7) bool: joints whose velocity target is held at zero now; None if none."""
         stuck = None
-        for k in self._by_type["actuator_fault"]:
+        for k, f in self._actuator_fault:
             if self._on(k, step):
                 stuck = np.zeros((self.n_arms, ARM_DOF), bool) if stuck is None else stuck
-                stuck[self.faults[k].arm - 1, self.faults[k].joint - 1] = True
+                stuck[f.arm - 1, f.joint - 1] = True
         return stuck
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from iiwa_coop.config import Scenario
 from iiwa_coop.rollout import Rollout
 
 _PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
@@ -121,7 +122,7 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
     return out
 
 
-def _physics_metrics(s, series) -> dict[str, Any]:
+def _physics_metrics(s: Scenario, series: dict[str, np.ndarray]) -> dict[str, Any]:
     settled = _settled(series, s.settle_time_s)
     payload_disp = series["payload_pos"] - series["payload_pos"][:1]
     payload_err = np.linalg.norm(payload_disp - series["r_d"], axis=-1)

@@ -13,8 +13,9 @@ import signal
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -85,12 +86,12 @@ def signals_deferred() -> DeferredSignals:
     return DeferredSignals()
 
 
-def _atomic(path: Path, write) -> None:
+def _atomic(path: Path, write: Callable[[BinaryIO], object]) -> None:
     with signals_deferred():
         _write_and_rename(path, write)
 
 
-def _write_and_rename(path: Path, write) -> None:
+def _write_and_rename(path: Path, write: Callable[[BinaryIO], object]) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
@@ -112,4 +113,4 @@ def write_json(path: str | os.PathLike, payload: dict[str, Any]) -> None:
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
-    _atomic(Path(path), lambda handle: np.savez_compressed(handle, **arrays))
+    _atomic(Path(path), lambda handle: np.savez_compressed(handle, allow_pickle=False, **arrays))

@@ -29,7 +29,7 @@ import daqp
 import numpy as np
 from numba import njit
 
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, UsageError
 
 FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""
@@ -155,7 +155,7 @@ class ArmQPs:
             arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
             object.__setattr__(self, name, arr)
         if self.jac.ndim != 3:
-            raise ConfigError("ArmQPs.jac", self.jac.shape, "shape (N, n, m)")
+            raise UsageError("ArmQPs.jac", self.jac.shape, "shape (N, n, m)")
         n_arms, n_task, n_joints = self.jac.shape
         for name, shape in (
             ("task_vel", (n_arms, n_task)),
@@ -163,7 +163,7 @@ class ArmQPs:
             ("hi", (n_arms, n_joints)),
         ):
             if getattr(self, name).shape != shape:
-                raise ConfigError(f"ArmQPs.{name}", getattr(self, name).shape, f"shape {shape}")
+                raise UsageError(f"ArmQPs.{name}", getattr(self, name).shape, f"shape {shape}")
 
     @classmethod
     def unchecked(

@@ -51,10 +51,11 @@ def completion_warnings(rollout: Rollout) -> list[str]:
     if "infeasible" not in series or not series["infeasible"].any():
         return []
     rows = series["infeasible"].any(axis=1)
+    recorded = len(series["infeasible"])
     first = int(np.argmax(rows))
     arms = (np.flatnonzero(series["infeasible"].any(axis=0)) + 1).tolist()
     return [
-        f"the QP (12) was infeasible in {int(rows.sum())} of {len(rows)} recorded control "
+        f"the QP (12) was infeasible in {int(rows.sum())} of {recorded} recorded control "
         f"periods (first at t = {series['t'][first]:.3f} s; arms {arms}): the joint bounds "
         "could not give the task velocity there, so tracking is not guaranteed; slow the "
         "trajectory or widen arms.velocity_limits / arms.joint_limits"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,10 +30,10 @@ class RunResult:
 
 def run_scenario(
     scenario: str | os.PathLike | Scenario,
-    overrides: list[str] = (),
+    overrides: Sequence[str] = (),
     write: bool = True,
     progress: Callable[[float, float], None] | None = None,
-    warnings: list[str] = (),
+    warnings: Sequence[str] = (),
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 

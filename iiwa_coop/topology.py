@@ -71,8 +71,9 @@ def _random_connected_graph(n_arms: int, seed: int, edge_probability: float) -> 
 
 
 def _is_arm_id(value: object, n_arms: int) -> bool:
-    is_int = isinstance(value, int | np.integer) and not isinstance(value, bool)
-    return is_int and 1 <= value <= n_arms
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        return False
+    return bool(1 <= value <= n_arms)
 
 
 def check_graph(

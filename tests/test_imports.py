@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import ast
 import json
+import re
 import subprocess
 import sys
+import tomllib
+from importlib import metadata
 from pathlib import Path
 
 import networkx as nx
@@ -116,3 +119,59 @@ def test_data_modules_load_neither_mujoco_nor_numba(module):
         [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120
     )
     assert json.loads(out.stdout) == []
+
+
+def _declared_distributions() -> set[str]:
+    project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]
+    names = (re.split(r"[<>=!~\[; ]", spec, maxsplit=1)[0] for spec in project["dependencies"])
+    return {_canonical(name) for name in names}
+
+
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def test_declared_dependencies_are_the_imported_ones():
+    """Every third-party module the package imports at run time comes from a declared
+    distribution, and every declared distribution is imported."""
+    imported = {
+        target.split(".")[0]
+        for path in MODULES.values()
+        for target in _third_party(ast.parse(path.read_text()))
+    }
+    providers = metadata.packages_distributions()
+    declared = _declared_distributions()
+    used: set[str] = set()
+    for module in sorted(imported):
+        dists = {_canonical(d) for d in providers.get(module, [])}
+        assert dists & declared, f"{module} (from {dists or 'nowhere'}) is not declared"
+        used |= dists & declared
+    assert declared - used == set()
+
+
+def _third_party(tree: ast.Module) -> list[str]:
+    """Top-level names of the non-stdlib, non-iiwa_coop modules imported (not under
+    TYPE_CHECKING)."""
+    names: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            node.body = []  # ast.walk reaches the guarded imports only through the body
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.append(node.module)
+    return [
+        n
+        for n in names
+        if n.split(".")[0] not in sys.stdlib_module_names and n.split(".")[0] != "iiwa_coop"
+    ]
+
+
+def test_the_wheel_lists_every_subpackage():
+    """pyproject.toml names the packages one by one (assets/ is mapped in): a new
+    subpackage left out would be missing from the wheel."""
+    setuptools = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]
+    listed = set(setuptools["setuptools"]["packages"]) - {"iiwa_coop.assets"}
+    found = {_module_name(p) for p in PACKAGE.rglob("__init__.py")}
+    assert listed == found

@@ -14,7 +14,7 @@ import scipy.linalg
 from numba import njit
 
 import iiwa_coop.qp as qp_module
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.qp import (
     ArmQPs,
     equality_residual,
@@ -430,7 +430,7 @@ def test_bad_input_is_rejected() -> None:
         ProjectionRNN(2, 0.0)
     with pytest.raises(ConfigError, match=r"^n_arms: got"):
         ProjectionRNN(0, EPS_S)
-    with pytest.raises(ConfigError, match=r"^ArmQPs.task_vel: got"):
+    with pytest.raises(UsageError, match=r"^ArmQPs.task_vel: got .*; expected shape"):
         ArmQPs(np.zeros((2, 3, 7)), np.zeros((2, 2)), np.zeros((2, 7)), np.zeros((2, 7)))
     net = ProjectionRNN(2, EPS_S)
     lo = -np.ones((2, 7))

@@ -128,7 +128,8 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
     if s.controller.method == "hold":
         return
     peak = max_speed_m_s(s.trajectory.build(), s.duration)
-    lo, hi = velocity_bounds(q0, *s.arms.joint_limits, *s.arms.velocity_limits, s.controller.alpha)
+    (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
+    lo, hi = velocity_bounds(q0, q_min, q_max, v_min, v_max, s.controller.alpha)
     jac = flange_jacobians(q0)
     reach = [worst_direction_speed_m_s(jac[i], lo[i], hi[i]) for i in range(len(q0))]
     arm = int(np.argmin(reach))

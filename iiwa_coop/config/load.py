@@ -15,15 +15,17 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
-from pydantic_core import ErrorDetails
 
 from iiwa_coop.config.checks import check_scenario
 from iiwa_coop.config.schema import FAULT_MODELS, TRAJECTORY_MODELS, Scenario
 from iiwa_coop.errors import ConfigError
+
+if TYPE_CHECKING:
+    from pydantic_core import ErrorDetails
 
 
 class _Loader(yaml.SafeLoader):

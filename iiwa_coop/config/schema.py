@@ -39,9 +39,10 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from iiwa_coop import topology, trajectory
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.topology import Topology, named_graph_edges
+from iiwa_coop.trajectory import Circle, Line, Rhodonea
 
 MAX_ARMS = 200
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
@@ -120,11 +121,11 @@ class _GraphSpec(_Section):
             return [(int(a), int(b)) for a, b in self.edges]
         if self.graph is None:
             raise ConfigError("topology", "neither edges nor graph", "expected one of them")
-        return topology.named_graph_edges(self.graph, n_arms, seed, edge_probability)
+        return named_graph_edges(self.graph, n_arms, seed, edge_probability)
 
-    def build(self, n_arms: int, seed: int, edge_probability: float) -> topology.Topology:
+    def build(self, n_arms: int, seed: int, edge_probability: float) -> Topology:
         edges = self.edge_list(n_arms, seed, edge_probability)
-        return topology.Topology.from_config(n_arms, edges, self.leaders)
+        return Topology.from_config(n_arms, edges, self.leaders)
 
 
 class SwitchSpec(_GraphSpec):
@@ -147,8 +148,8 @@ class CircleSpec(_Section):
     period: Positive = 10.0
     plane: Plane = "xy"
 
-    def build(self) -> trajectory.Circle:
-        return trajectory.Circle(self.radius, self.period, self.plane)
+    def build(self) -> Circle:
+        return Circle(self.radius, self.period, self.plane)
 
 
 class RhodoneaSpec(_Section):
@@ -158,8 +159,8 @@ class RhodoneaSpec(_Section):
     period: Positive = 10.0
     plane: Plane = "xy"
 
-    def build(self) -> trajectory.Rhodonea:
-        return trajectory.Rhodonea(self.amplitude, self.petals, self.period, self.plane)
+    def build(self) -> Rhodonea:
+        return Rhodonea(self.amplitude, self.petals, self.period, self.plane)
 
 
 class LineSpec(_Section):
@@ -167,9 +168,9 @@ class LineSpec(_Section):
     direction: Annotated[list[Finite], Field(min_length=3, max_length=3)] = [1.0, 0.0, 0.0]
     speed: Positive = 0.01
 
-    def build(self) -> trajectory.Line:
+    def build(self) -> Line:
         x, y, z = self.direction
-        return trajectory.Line((x, y, z), self.speed)
+        return Line((x, y, z), self.speed)
 
 
 TrajectorySpec = Annotated[CircleSpec | RhodoneaSpec | LineSpec, Field(discriminator="type")]
@@ -325,6 +326,6 @@ class Scenario(_Section):
         """The 1-based edges of one of :meth:`graph_entries`."""
         return entry.edge_list(self.arms.count, self.seed, self.topology.edge_probability)
 
-    def graph(self, entry: _GraphSpec) -> topology.Topology:
+    def graph(self, entry: _GraphSpec) -> Topology:
         """One of :meth:`graph_entries` as a :class:`~iiwa_coop.topology.Topology`."""
         return entry.build(self.arms.count, self.seed, self.topology.edge_probability)

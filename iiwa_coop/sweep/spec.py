@@ -40,8 +40,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from iiwa_coop.config import Scenario, apply_override, parse_scenario, read_yaml
+from iiwa_coop.config.schema import FAULT_MODELS
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.faults import FAULT_MODELS
 
 # Every key of summary.json (iiwa_coop.metrics.summarize); a test holds this to real runs.
 SUMMARY_METRICS = (
