@@ -23,6 +23,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -33,12 +36,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from iiwa_coop import controller as controller_module
 from iiwa_coop import sim
 from iiwa_coop.arm import ARM_XML_PATH
 from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario, parse_scenario, read_yaml
-from iiwa_coop.controller import CooperativeController, RNNSolver
+from iiwa_coop.controller import RNNSolver, SplitPeriod
 from iiwa_coop.network import Network
 from iiwa_coop.qp import ArmQPs, solve_exact
 from iiwa_coop.rnn import ProjectionRNN
@@ -47,8 +49,11 @@ from iiwa_coop.scene import Scene, build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
+RING100 = ROOT / "scenarios" / "ring100.yaml"
 LEADER_SHARE = 0.3
-TARGET_RNN_OVER_HOLD = 1.5
+TARGET_LOOP_OVER_BARE = 1.5
+TARGET_RNN_OVER_HOLD = 1.25
+TARGET_RING100_RNN_OVER_HOLD = 1.3
 TARGET_PER_ARM_GROWTH = 1.5
 TARGET_REALTIME_N10 = 5.0
 
@@ -64,12 +69,14 @@ class Settings:
     solve_qps: int
     solve_record_s: float | None  # None: the scenario's own duration
     kinematic_s: float | None
+    ring_s: float
+    cold_reps: int
 
     @classmethod
     def make(cls, quick: bool, reps: int | None) -> Settings:
         if quick:
-            return cls(reps or 1, 0.2, (2, 5), 0.2, 50, 0.05, 0.2)
-        return cls(reps or 3, None, (2, 5, 10, 20, 50, 100), 2.0, 1000, None, None)
+            return cls(reps or 1, 0.2, (2, 5), 0.2, 50, 0.05, 0.2, 0.05, 1)
+        return cls(reps or 3, None, (2, 5, 10, 20, 50, 100), 2.0, 1000, None, None, 2.0, 3)
 
 
 # ---------------------------------------------------------------------------------------
@@ -102,17 +109,61 @@ def ring_raw(n_arms: int) -> dict[str, Any]:
     return raw
 
 
-def run_once(s: Scenario, scene: Scene) -> Rollout:
-    rollout = sim.simulate(s, scene=scene)
+def run_once(s: Scenario, scene: Scene, part_times: dict[str, float] | None = None) -> Rollout:
+    rollout = sim.simulate(s, scene=scene, part_times=part_times)
     if rollout.status != "completed" or rollout.mujoco_warnings:
         raise RuntimeError(f"{s.name} {s.controller.method}: {rollout.status} {rollout.message}")
     return rollout
 
 
+def loop_per_sim_s(rollout: Rollout) -> float:
+    """Wall seconds per simulated second of the loop after start-up (the first period,
+    which compiles or loads the kernels, and everything before it, left out)."""
+    periods = rollout.control_steps - 1
+    return (rollout.wall_time_s - rollout.startup_s) / (periods * rollout.scenario.control_dt)
+
+
+def bare_per_sim_s(scene: Scene, steps: int) -> float:
+    """Wall seconds per simulated second of ``mj_step`` alone on ``scene``'s compiled model
+    (zero control, from the home keyframe): the physics floor."""
+    model, data = scene.model, scene.make_data()
+    start = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    return (time.perf_counter() - start) / (steps * model.opt.timestep)
+
+
+def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, Any]]:
+    """Median wall time per simulated second of each method's loop after start-up
+    (interleaved), its median command time per control step (the loop's timing hook,
+    :class:`iiwa_coop.sim.Loop`), and the median of bare ``mj_step`` on the same scene
+    (``bare``, interleaved with them); ``reps`` the values of each repetition."""
+    scene = build_scene(scene_config(s))
+    variants = {m: with_method(s, m) for m in methods}
+    for m in methods:  # warm-up: compiled kernels, caches
+        run_once(variants[m].model_copy(update={"duration": 0.01}), scene)
+    per_s: dict[str, list[float]] = {m: [] for m in [*methods, "bare"]}
+    command_s: dict[str, list[float]] = {m: [] for m in methods}
+    n_steps = round(s.duration / s.timestep)
+    for _ in range(reps):
+        per_s["bare"].append(bare_per_sim_s(scene, n_steps))
+        for m in methods:
+            parts: dict[str, float] = {}
+            rollout = run_once(variants[m], scene, parts)
+            per_s[m].append(loop_per_sim_s(rollout))
+            command_s[m].append(parts["command"] / rollout.control_steps)
+    out: dict[str, dict[str, Any]] = {
+        m: {"wall_per_sim_s": float(np.median(v)), "reps": v} for m, v in per_s.items()
+    }
+    for m, c in command_s.items():
+        out[m]["command_s"] = float(np.median(c))
+    return out
+
+
 @contextmanager
 def timers(targets: list[tuple[object, str, str]]) -> Iterator[dict[str, list[float]]]:
-    """Wrap ``owner.attr`` for each target with a timer; yields ``{label: [seconds, calls]}``.
-    A target that no longer exists (code renamed or moved) is an error, not a silent gap."""
+    """Wrap ``owner.attr`` (public methods) for each target with a timer; yields
+    ``{label: [seconds, calls]}``. A target that no longer exists is an error."""
     totals: dict[str, list[float]] = {}
     saved = []
     for owner, attr, label in targets:
@@ -129,6 +180,13 @@ def timers(targets: list[tuple[object, str, str]]) -> Iterator[dict[str, list[fl
             setattr(owner, attr, original)
 
 
+COMMAND_PARTS = [
+    (Network, "exchange", "network.exchange"),
+    (RNNSolver, "period", "solver period: (7), (9), (10), (12c), (16), checks"),
+    (SplitPeriod, "period", "solver period: kernels around solve"),
+]
+
+
 def _timed(function: Callable, slot: list[float]) -> Callable:
     clock = time.perf_counter
 
@@ -143,99 +201,106 @@ def _timed(function: Callable, slot: list[float]) -> Callable:
     return wrapped
 
 
-COMMAND = [(CooperativeController, "command", "controller.command")]
-
-
-def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, float]]:
-    """Median wall time per simulated second of each method (interleaved), and for
-    controllers with ``command``, its median share per control step."""
-    scene = build_scene(scene_config(s))
-    variants = {m: with_method(s, m) for m in methods}
-    for m in methods:  # warm-up: compiled kernels, caches
-        run_once(variants[m].model_copy(update={"duration": 0.01}), scene)
-    per_s: dict[str, list[float]] = {m: [] for m in methods}
-    command_s: dict[str, list[float]] = {m: [] for m in methods}
-    for _ in range(reps):
-        for m in methods:
-            with timers(COMMAND) as spent:
-                rollout = run_once(variants[m], scene)
-            simulated = rollout.control_steps * s.control_dt
-            per_s[m].append(rollout.wall_time_s / simulated)
-            command_s[m].append(spent["controller.command"][0] / rollout.control_steps)
-    return {
-        m: {"wall_per_sim_s": float(np.median(per_s[m])), "command_s": float(np.median(c))}
-        for m, c in command_s.items()
-    }
+def ratio_spread(num: list[float], den: list[float]) -> dict[str, float]:
+    """Median, min and max of the per-repetition ratios num[k] / den[k]."""
+    r = np.array(num) / np.array(den)
+    return {"median": float(np.median(r)), "min": float(r.min()), "max": float(r.max())}
 
 
 # ---------------------------------------------------------------------------------------
 # 1. Closed loop against the physics floor, and where the time goes
 # ---------------------------------------------------------------------------------------
 
-LOOP_PARTS = [
-    (mujoco, "mj_step1", "mj_step1"),
-    (mujoco, "mj_step2", "mj_step2"),
-    (mujoco, "mj_step", "mj_step (substeps)"),
-    (sim, "_sense", "sense (q, flange pos, J)"),
-    (sim.Loop, "_row", "record: build row"),
-    (sim._Recorder, "record", "record: store row"),
-    (sim, "_check_state", "state checks"),
-    *COMMAND,
-]
-COMMAND_PARTS = [
-    (Network, "exchange", "network.exchange"),
-    # the one compiled call per period of the rnn method (wrapping RNNSolver.solve instead
-    # would send the controller down its two-call path for replaced solvers)
-    (controller_module, "_rnn_period", "compiled period: (7), (9), (12c), (16), checks"),
-]
-
 
 def breakdown(s: Scenario) -> dict[str, Any]:
-    """Microseconds per control step in each part of the loop (one instrumented run)."""
+    """Microseconds per control step in each part of the loop (its timing hook) and, in
+    the command, the network's exchange and the solver's period (one instrumented run)."""
     scene = build_scene(scene_config(s))
-    with timers(LOOP_PARTS + COMMAND_PARTS) as spent:
-        rollout = run_once(s, scene)
+    run_once(s.model_copy(update={"duration": 0.01}), scene)
+    parts: dict[str, float] = {}
+    with timers(COMMAND_PARTS) as spent:
+        rollout = run_once(s, scene, parts)
     steps = rollout.control_steps
-    us = {k: 1e6 * v[0] / steps for k, v in spent.items()}
     loop = 1e6 * rollout.wall_time_s / steps
-    top = [label for _, _, label in LOOP_PARTS if label in us]
-    inner = [label for _, _, label in COMMAND_PARTS if label in us]
-    parts = {label: us[label] for label in top}
-    parts["loop: other (Python, progress)"] = loop - sum(parts.values())
-    command = {label: us[label] for label in inner}
-    if "controller.command" in us:
-        command["command: other (trajectory, dicts)"] = us["controller.command"] - sum(
-            command.values()
-        )
-    return {
-        "loop_us_per_step": loop,
-        "parts_us": parts,
-        "command_parts_us": command,
-        "missing": list(dict.fromkeys(t[2] for t in LOOP_PARTS + COMMAND_PARTS if t[2] not in us)),
-    }
+    us = {k: 1e6 * v / steps for k, v in parts.items()}
+    us["loop: other (Python, progress, start-up)"] = loop - sum(us.values())
+    command = {label: 1e6 * v[0] / steps for label, v in spent.items() if v[1]}
+    if command:
+        command["command: other"] = us["command"] - sum(command.values())
+    return {"loop_us_per_step": loop, "parts_us": us, "command_parts_us": command}
 
 
 def bench_closed_loop(settings: Settings) -> dict[str, Any]:
+    """circle10 physics: the loop of ``rnn`` and ``hold`` against bare ``mj_step`` on the
+    same compiled scene, ratios per repetition (targets (a) and (b))."""
     raw = circle10_raw()
     s = scenario(raw, mode="physics")
     if settings.closed_loop_s is not None:
         s = scenario(raw, mode="physics", duration=settings.closed_loop_s)
     runs = timed_runs(s, ["rnn", "hold"], settings.reps)
-    ratio = runs["rnn"]["wall_per_sim_s"] / runs["hold"]["wall_per_sim_s"]
+    rnn, hold, bare = (runs[m]["reps"] for m in ("rnn", "hold", "bare"))
     return {
         "scenario": s.name,
         "duration_s": s.duration,
+        "reps": settings.reps,
         "rnn_wall_per_sim_s": runs["rnn"]["wall_per_sim_s"],
         "hold_wall_per_sim_s": runs["hold"]["wall_per_sim_s"],
-        "ratio_rnn_over_hold": ratio,
-        "target_ratio": TARGET_RNN_OVER_HOLD,
+        "bare_wall_per_sim_s": runs["bare"]["wall_per_sim_s"],
+        "loop_over_bare": ratio_spread(rnn, bare),
+        "hold_over_bare": ratio_spread(hold, bare),
+        "ratio_rnn_over_hold": ratio_spread(rnn, hold),
         "breakdown": {m: breakdown(with_method(s, m)) for m in ("rnn", "hold")},
     }
 
 
-# ---------------------------------------------------------------------------------------
-# 2. Scaling with the number of arms
-# ---------------------------------------------------------------------------------------
+def bench_ring100(settings: Settings) -> dict[str, Any]:
+    """ring100 (scenarios/ring100.yaml) physics: ``rnn`` over ``hold`` and the realtime
+    factor (target (c))."""
+    s = parse_scenario({**read_yaml(RING100), "mode": "physics", "duration": settings.ring_s})[0]
+    runs = timed_runs(s, ["rnn", "hold"], settings.reps)
+    return {
+        "duration_s": s.duration,
+        "rnn_over_hold": ratio_spread(runs["rnn"]["reps"], runs["hold"]["reps"]),
+        "loop_over_bare": ratio_spread(runs["rnn"]["reps"], runs["bare"]["reps"]),
+        "realtime_factor_rnn": 1.0 / runs["rnn"]["wall_per_sim_s"],
+        "realtime_factor_hold": 1.0 / runs["hold"]["wall_per_sim_s"],
+    }
+
+
+COLD_START = """
+import json, time
+t0 = time.perf_counter()
+from iiwa_coop.build import scene_config
+from iiwa_coop.config import load_scenario
+from iiwa_coop.scene import build_scene
+from iiwa_coop.sim import simulate
+t1 = time.perf_counter()
+s = load_scenario({path!r}, ["duration=0.002", "mode=physics"])[0]
+scene = build_scene(scene_config(s))
+t2 = time.perf_counter()
+rollout = simulate(s, scene=scene)
+t3 = time.perf_counter()
+assert rollout.status == "completed", rollout.message
+print(json.dumps({{"import_s": t1 - t0, "scene_s": t2 - t1, "first_run_s": t3 - t2}}))
+"""
+
+
+def bench_cold_start(reps: int) -> dict[str, Any]:
+    """circle10 physics from an empty numba cache, in fresh processes (target (d)): the
+    imports, the scene build, and a 2-period run (compiling every kernel it calls);
+    medians over ``reps`` processes."""
+    rows = []
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            code = COLD_START.format(path=str(CIRCLE10))
+            done = subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+            )
+            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    out["total_s"] = out["import_s"] + out["scene_s"] + out["first_run_s"]
+    return out
 
 
 def bench_scaling(settings: Settings) -> list[dict[str, Any]]:
@@ -557,6 +622,10 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def _spread(r: dict[str, float]) -> str:
+    return f"{r['median']:.2f} [{r['min']:.2f}, {r['max']:.2f}]"
+
+
 def report(results: dict[str, Any]) -> str:
     m, cl = results["machine"], results["closed_loop"]
     lines = [
@@ -564,16 +633,35 @@ def report(results: dict[str, Any]) -> str:
         f"python {m['python']}, mujoco {m['mujoco']}, numpy {m['numpy']}, numba {m['numba']}"
         + (" [quick]" if results["quick"] else ""),
         "",
-        f"1. closed loop, {cl['scenario']} physics, {cl['duration_s']:g} s:",
+        f"1. closed loop, {cl['scenario']} physics, {cl['duration_s']:g} s, "
+        f"{cl['reps']} repetitions (ratios per repetition: median [min, max]):",
         table(
             ["method", "wall s / sim s", "realtime factor"],
             [
-                ["rnn", cl["rnn_wall_per_sim_s"], 1 / cl["rnn_wall_per_sim_s"]],
-                ["hold", cl["hold_wall_per_sim_s"], 1 / cl["hold_wall_per_sim_s"]],
+                [m, cl[f"{m}_wall_per_sim_s"], 1 / cl[f"{m}_wall_per_sim_s"]]
+                for m in ("rnn", "hold", "bare")
             ],
         ),
-        f"   rnn / hold = {cl['ratio_rnn_over_hold']:.2f} (target <= {TARGET_RNN_OVER_HOLD})",
+        f"   (a) loop / bare mj_step = {_spread(cl['loop_over_bare'])} "
+        f"(target <= {TARGET_LOOP_OVER_BARE}); hold / bare = {_spread(cl['hold_over_bare'])}",
+        f"   (b) rnn / hold = {_spread(cl['ratio_rnn_over_hold'])} "
+        f"(target <= {TARGET_RNN_OVER_HOLD})",
     ]
+    ring = results.get("ring100")
+    if ring:
+        lines.append(
+            f"   (c) ring100, {ring['duration_s']:g} s: rnn / hold = "
+            f"{_spread(ring['rnn_over_hold'])} (target <= {TARGET_RING100_RNN_OVER_HOLD}), "
+            f"loop / bare = {_spread(ring['loop_over_bare'])}, realtime factor "
+            f"{ring['realtime_factor_rnn']:.2f} (hold {ring['realtime_factor_hold']:.2f})"
+        )
+    cold = results.get("cold_start")
+    if cold:
+        lines.append(
+            f"   (d) cold start (empty numba cache): {cold['total_s']:.1f} s = imports "
+            f"{cold['import_s']:.1f} + scene {cold['scene_s']:.2f} + first run (compiles) "
+            f"{cold['first_run_s']:.1f}"
+        )
     rnn_b, hold_b = cl["breakdown"]["rnn"], cl["breakdown"]["hold"]
     parts = list(dict.fromkeys([*rnn_b["parts_us"], *hold_b["parts_us"]]))
     rows = [[p, rnn_b["parts_us"].get(p, 0.0), hold_b["parts_us"].get(p, 0.0)] for p in parts]
@@ -581,8 +669,8 @@ def report(results: dict[str, Any]) -> str:
     rows.append(["loop total", rnn_b["loop_us_per_step"], hold_b["loop_us_per_step"]])
     lines += ["   where the time goes (us per control step, instrumented run):"]
     lines += [table(["part", "rnn", "hold"], rows)]
-    if rnn_b["missing"]:
-        lines.append(f"   (not called in this run: {', '.join(rnn_b['missing'])})")
+    if "scaling" not in results:
+        return "\n".join(lines)
     sc = results["scaling"]
     lines += ["", "2. scaling, ring, 30% leaders, physics:"]
     lines.append(
@@ -666,16 +754,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="a few seconds (for tests)")
     parser.add_argument("--reps", type=int, default=None, help="repetitions (median)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results.json")
+    parser.add_argument(
+        "--targets", action="store_true", help="only section 1 with ring100 and the cold start"
+    )
     args = parser.parse_args(argv)
     settings = Settings.make(args.quick, args.reps)
     cpu = pin_to_one_cpu()
     results: dict[str, Any] = {"machine": machine(cpu), "quick": args.quick}
     results["settings"] = settings.__dict__
     results["closed_loop"] = bench_closed_loop(settings)
-    results["scaling"] = bench_scaling(settings)
-    results["targets"] = targets(results)
-    results["solve"] = bench_solve(settings)
-    results["kinematic"] = bench_kinematic(settings)
+    results["ring100"] = bench_ring100(settings)
+    results["cold_start"] = bench_cold_start(settings.cold_reps)
+    if not args.targets:
+        results["scaling"] = bench_scaling(settings)
+        results["targets"] = targets(results)
+        results["solve"] = bench_solve(settings)
+        results["kinematic"] = bench_kinematic(settings)
     print(report(results))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -61,6 +61,11 @@ from iiwa_coop.trajectory import Trajectory
 RNN_PARAMS = np.dtype([("tau_period", np.float64), ("tau_cap", np.float64)])
 """The RNN's call: the period and the step cap in units of eps (one record)."""
 
+PERIOD_STATUS = np.dtype(
+    [("delivered", np.bool_), ("status", np.int64), ("held_arms", np.int64), ("n_unsure", np.int64)]
+)
+"""What the RNN's period kernel reports (one record; see :class:`PeriodStatus`)."""
+
 
 @dataclass(frozen=True)
 class Sensing:
@@ -261,6 +266,7 @@ class RNNSolver:
         self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s)
         self._params = np.zeros(1, dtype=RNN_PARAMS)
         self._params_dt_s = -1.0
+        self._status = np.zeros(1, dtype=PERIOD_STATUS)
 
     @property
     def lam(self) -> np.ndarray:
@@ -277,8 +283,9 @@ class RNNSolver:
             self._params_dt_s = dt_s
         m, o, w = inputs.messages, inputs.observer, inputs.work
         refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
-        state = (rnn.x, rnn.lam, rnn.steps, self._params)
-        result = _rnn_period(*m, *o, *refs, *state, *w)
+        state = (rnn.x, rnn.lam, rnn.steps, self._params, self._status)
+        _rnn_period(*m, *o, *refs, *state, *w)
+        result = PeriodStatus(*self._status[0].item())
         if result.delivered:
             rnn.finish(result.status, result.held_arms, w.lo, w.hi)
         return rnn.x, result
@@ -349,12 +356,14 @@ class CooperativeController:
         self._works = self._new_works(n_arms)
         self._flip = 0
         self._signals: dict[str, np.ndarray] = {}
+        self._index_signal = np.array(0)
 
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
         self.ee_pos0 = sensing.ee_pos.copy()
         self.observer = self._new_observer(n_arms)
         self._topology_index = 0
+        self._index_signal = np.array(0)
         self._works = self._new_works(n_arms)
         self.solver.reset()
 
@@ -384,6 +393,7 @@ class CooperativeController:
         heard = self.network.exchange(t_s, vhat, disp)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
+            self._index_signal = np.array(heard.topology_index)
             self.observer.forget_history()
         n_arms = len(vhat)
         if sensing.q.shape != (n_arms, ARM_DOF):
@@ -417,7 +427,7 @@ class CooperativeController:
             "kkt_complementarity": work.kkt_complementarity,
             "infeasible": work.infeasible,
             "leaders": heard.leaders,
-            "topology_index": np.array(heard.topology_index),
+            "topology_index": self._index_signal,
         }
         return x
 
@@ -531,25 +541,28 @@ def _rnn_period(
     src, dst, sent_vhat, sent_disp, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
     v_d, d_0, disp, q, jac, qp_params,
-    x, lam, steps, rnn_params,
+    x, lam, steps, rnn_params, status_out,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-) -> PeriodStatus:  # fmt: skip
+) -> None:  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
     (:func:`iiwa_coop.rnn.advance_all`) over ``rnn_params`` (:data:`RNN_PARAMS`), then
-    :func:`_finish_stage`. Past a failed stage the outputs are unset."""
+    :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
+    ``status_out``. Past a failed stage the outputs are unset."""
     m = Messages(src, dst, sent_vhat, sent_disp, leaders)
     o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
     w = Work(
         c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
         kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
+    out = status_out[0]
+    out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
     if not _task_stage(m, o, v_d, d_0, disp, q, qp_params, w):
-        return PeriodStatus(False, 0, 0, 0)
-    status = check_inputs(jac, w.u, w.lo, w.hi, x, lam)
-    if status != 0:
-        return PeriodStatus(True, status, 0, 0)
+        return
+    out.delivered = True
+    out.status = check_inputs(jac, w.u, w.lo, w.hi, x, lam)
+    if out.status != 0:
+        return
     r = rnn_params[0]
-    held = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
-    n_unsure = _finish_stage(o, jac, qp_params, x, lam, w)
-    return PeriodStatus(True, 0, held, n_unsure)
+    out.held_arms = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
+    out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, w)

@@ -83,8 +83,9 @@ class Network:
             np.ones(t.n_arms, bool) if centralized else np.array(t.leaders, bool)
             for t in schedule.topologies
         ]
-        has_network_faults = faults is not None and faults.has_network
-        self._mail = _Mailboxes(schedule, faults) if has_network_faults else None
+        self._mail = None
+        if faults is not None and faults.has_network:
+            self._mail = _Mailboxes(schedule, faults)
 
     def exchange(self, t_s: float, vhat: np.ndarray, disp: np.ndarray) -> Delivery:
         k = self.schedule.index_at(t_s)

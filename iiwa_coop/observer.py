@@ -169,10 +169,12 @@ class VelocityObserver:
                 raise ValueError(f"own_weight has shape {w.shape}, expected ({len(c)},)")
         else:
             w = self._no_weight(len(c))
-        state = self.step_state(dt_s, implicit)
+        vhat, z, prev, w_prev, ramp_on, coeffs = self.step_state(dt_s, implicit)
         heard, new_vhat, new_z = np.empty_like(c), np.empty_like(c), np.empty_like(c)
         restart = self._no_restart(len(c)) if restart is None else np.asarray(restart, np.bool_)
-        observer_step(*state[:4], c, w, restart, implicit, *state[4:], heard, new_vhat, new_z)
+        observer_step(
+            vhat, z, prev, w_prev, c, w, restart, implicit, ramp_on, coeffs, heard, new_vhat, new_z
+        )
         self.step_commit(heard if implicit else None, w, new_vhat, new_z)
         return new_vhat
 
@@ -183,11 +185,10 @@ class VelocityObserver:
         vhat = np.asarray(self.vhat, dtype=np.float64)
         z = np.asarray(self.z, dtype=np.float64)
         prev = self._heard_prev if implicit else None
+        w_prev = self._weight_prev
         ramp_on = prev is not None and self.hold == "first_order"
-        if prev is None:  # never read (ramp_on is False)
+        if prev is None or w_prev is None:  # never read (ramp_on is False)
             prev, w_prev = vhat, self._no_weight(len(vhat))
-        else:
-            w_prev = self._weight_prev
         return vhat, z, prev, w_prev, ramp_on, self._step_coeffs(dt_s)
 
     def step_commit(

@@ -53,7 +53,8 @@ QP_PARAMS = np.dtype(
 def qp_params(limits: tuple[float, float, float, float], alpha: float, k: float) -> np.ndarray:
     """A (1,) :data:`QP_PARAMS` record of the angle and speed limits, alpha and k."""
     params = np.zeros(1, dtype=QP_PARAMS)
-    for name, value in zip(QP_PARAMS.names, (*limits, alpha, k, FEASIBILITY_TOL), strict=True):
+    values = (*limits, alpha, k, FEASIBILITY_TOL)
+    for name, value in zip(QP_PARAMS.names or (), values, strict=True):
         params[name] = value
     return params
 

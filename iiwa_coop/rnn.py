@@ -82,8 +82,8 @@ def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
     eigenvalues); ``v`` receives the orthonormal eigenvectors as columns."""
     n = a.shape[0]
     for r in range(n):
-        for c in range(n):
-            v[r, c] = 1.0 if r == c else 0.0
+        for col in range(n):
+            v[r, col] = 1.0 if r == col else 0.0
     for sweep in range(64):
         off = 0.0
         for p in range(n - 1):
@@ -103,6 +103,7 @@ def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
                     a[q, p] = 0.0
                     continue
                 theta = (aqq - app) / (2.0 * apq)
+                t: float
                 if abs(theta) > 1e150:
                     t = 0.5 / theta
                 else:

@@ -14,6 +14,7 @@ fills the constraint Hessian in (measured at N = 100: mj_step 7 ms instead of 0.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree
@@ -116,22 +117,22 @@ class Scene:
     payload_body_id: int
     payload_qpos_adr: int
     camera_names: tuple[str, ...]
-    _joint_ids: np.ndarray = field(init=False, repr=False)
+    joint_ids: np.ndarray = field(init=False, repr=False)  # (N, 7) each arm's hinge ids
     _arm_of_weld: np.ndarray = field(init=False, repr=False)
-    _welds_in_arm_order: bool = field(init=False, repr=False)
+    welds_in_arm_order: bool = field(init=False, repr=False)  # weld i is equality i
 
     def __post_init__(self) -> None:
         in_order = self.model.neq == self.n_arms and np.array_equal(
             self.weld_ids, np.arange(self.n_arms)
         )
-        object.__setattr__(self, "_welds_in_arm_order", bool(in_order))
-        object.__setattr__(self, "_joint_ids", self.model.dof_jntid[self.dof_adr])
+        object.__setattr__(self, "welds_in_arm_order", bool(in_order))
+        object.__setattr__(self, "joint_ids", self.model.dof_jntid[self.dof_adr])
         arm_of_weld = np.full(self.model.neq, -1, dtype=int)
         arm_of_weld[self.weld_ids] = np.arange(self.n_arms)
         object.__setattr__(self, "_arm_of_weld", arm_of_weld)
         for name in ("qpos_adr", "dof_adr", "actuator_ids", "flange_site_ids", "grasp_site_ids"):
             getattr(self, name).flags.writeable = False
-        for arr in (self.weld_ids, self._joint_ids, self._arm_of_weld):
+        for arr in (self.weld_ids, self.joint_ids, self._arm_of_weld):
             arr.flags.writeable = False
 
     def make_data(self) -> mujoco.MjData:
@@ -155,7 +156,7 @@ class Scene:
         if out is None:
             out = np.empty((self.n_arms, 3, ARM_DOF))
         _hinge_jacobians(
-            data.xaxis, data.xanchor, data.site_xpos, self._joint_ids, self.flange_site_ids, out
+            data.xaxis, data.xanchor, data.site_xpos, self.joint_ids, self.flange_site_ids, out
         )
         return out
 
@@ -170,7 +171,7 @@ class Scene:
         A weld's constraint rows are contiguous in ``efc_*``; its first 3 rows are the
         translational ones.
         """
-        if data.ne == 6 * self.n_arms and self._welds_in_arm_order:
+        if data.ne == 6 * self.n_arms and self.welds_in_arm_order:
             # every weld active: MuJoCo puts equality rows first, six per weld, in eq order
             f = data.efc_force[: 6 * self.n_arms].reshape(self.n_arms, 6)[:, :3]
             return np.sqrt(np.einsum("ij,ij->i", f, f))
@@ -221,21 +222,121 @@ def _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, out) -> Non
             out[i, 2, k] = a[0] * l1 - a[1] * l0
 
 
+SENSED_FINE, SENSED_NAN, SENSED_WARNING, SENSED_FAST = 0, 1, 2, 3
+"""What :func:`sense_into` found: a fine state, a non-finite measured state, a MuJoCo
+warning, a speed beyond the limit."""
+
+
+@njit(cache=True)
+def sense_into(
+    xaxis, xanchor, site_xpos, qpos, qvel, warnings, joint_ids, site_ids, qpos_adr,
+    check_physics, max_speed, q, ee_pos, jac,
+) -> int:  # fmt: skip
+    """The arms' measured state into ``q`` (N, 7), ``ee_pos`` (N, 3), ``jac`` (N, 3, 7),
+    and its checks (compiled: once per control period). Returns :data:`SENSED_FINE`, or
+    the first failed check: a non-finite joint angle or flange position, then with
+    ``check_physics`` a MuJoCo warning counted, then any ``|qvel|`` beyond ``max_speed``."""
+    _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, jac)
+    finite = True
+    for i in range(q.shape[0]):
+        for k in range(q.shape[1]):
+            q[i, k] = qpos[qpos_adr[i, k]]
+            finite = finite and math.isfinite(q[i, k])
+        for r in range(3):
+            ee_pos[i, r] = site_xpos[site_ids[i], r]
+            finite = finite and math.isfinite(ee_pos[i, r])
+    if not finite:
+        return SENSED_NAN
+    if not check_physics:
+        return SENSED_FINE
+    for k in range(warnings.size):
+        if warnings[k] != 0:
+            return SENSED_WARNING
+    for k in range(qvel.size):
+        if abs(qvel[k]) > max_speed:
+            return SENSED_FAST
+    return SENSED_FINE
+
+
+@njit(cache=True)
+def physics_signals_into(
+    qvel, site_xpos, efc_force, n_eq_rows, dof_adr, flange_ids, grasp_ids, welds_in_order,
+    qvel_out, violation_out, force_out,
+) -> bool:  # fmt: skip
+    """The recorded physics signals: the arms' joint speeds, each weld's gap (m) and, where
+    every weld is active in arm order (six rows each, MuJoCo's equality rows first), its
+    translational force (N). False where the force needs the general path
+    (:meth:`Scene.weld_force_n`)."""
+    n_arms = dof_adr.shape[0]
+    for i in range(n_arms):
+        for k in range(dof_adr.shape[1]):
+            qvel_out[i, k] = qvel[dof_adr[i, k]]
+        gap = 0.0
+        for r in range(3):
+            d = site_xpos[flange_ids[i], r] - site_xpos[grasp_ids[i], r]
+            gap += d * d
+        violation_out[i] = math.sqrt(gap)
+    if not (welds_in_order and n_eq_rows == 6 * n_arms):
+        return False
+    for i in range(n_arms):
+        f = 0.0
+        for r in range(3):
+            f += efc_force[6 * i + r] * efc_force[6 * i + r]
+        force_out[i] = math.sqrt(f)
+    return True
+
+
+class Sensor:
+    """The arms' measured state of one MjData, every control period, through the compiled
+    :func:`sense_into` and :func:`physics_signals_into` (the views of ``data`` and the
+    scene's indices are taken once)."""
+
+    def __init__(self, scene: Scene, data: mujoco.MjData, max_speed: float) -> None:
+        self.scene, self.data, self.max_speed = scene, data, float(max_speed)
+        self._state = (data.xaxis, data.xanchor, data.site_xpos, data.qpos, data.qvel)
+        self._warnings = data.warning.number  # a view: counts as MuJoCo updates them
+        self._arms = (scene.joint_ids, scene.flange_site_ids, scene.qpos_adr)
+        self._welds = (scene.dof_adr, scene.flange_site_ids, scene.grasp_site_ids)
+        self._in_order = scene.welds_in_arm_order
+
+    def sense(self, q: np.ndarray, ee_pos: np.ndarray, jac: np.ndarray, physics: bool) -> int:
+        """:func:`sense_into` (returns its verdict, :data:`SENSED_FINE` if all is well)."""
+        return sense_into(
+            *self._state, self._warnings, *self._arms, physics, self.max_speed, q, ee_pos, jac
+        )
+
+    def physics_signals(self, qvel: np.ndarray, violation: np.ndarray, force: np.ndarray) -> None:
+        """The joint speeds (N, 7), weld gaps (N,) m and weld forces (N,) N into the arrays."""
+        data = self.data
+        if not physics_signals_into(
+            data.qvel, data.site_xpos, data.efc_force, data.ne, *self._welds, self._in_order,
+            qvel, violation, force,
+        ):  # fmt: skip
+            force[:] = self.scene.weld_force_n(data)
+
+
 def _full_precision_xml(spec: mujoco.MjSpec) -> str:
     root = ElementTree.fromstring(spec.to_xml())
-    world = root.find("worldbody")
+    world = _child(root, "worldbody")
     for frame in world.findall("frame"):
         source = spec.frame(frame.get("name"))
         _set_exact(frame, pos=source.pos, quat=source.quat)
-    payload = world.find("body[@name='payload']")
+    payload = _child(world, "body[@name='payload']")
     _set_exact(payload, pos=spec.body("payload").pos)
     for geom in payload.findall("geom"):
-        _set_exact(geom, mass=[spec.geom(geom.get("name")).mass])
+        _set_exact(geom, mass=np.array([spec.geom(geom.get("name")).mass]))
     for site in payload.findall("site"):
         source = spec.site(site.get("name"))
         _set_exact(site, pos=source.pos, quat=source.quat)
-    _set_exact(root.find("keyframe/key[@name='home']"), qpos=spec.key("home").qpos)
+    _set_exact(_child(root, "keyframe/key[@name='home']"), qpos=spec.key("home").qpos)
     return ElementTree.tostring(root, encoding="unicode")
+
+
+def _child(element: ElementTree.Element, path: str) -> ElementTree.Element:
+    found = element.find(path)
+    if found is None:
+        raise IiwaCoopError(f"MuJoCo's MJCF lacks {path}")
+    return found
 
 
 def _set_exact(element: ElementTree.Element, **values: np.ndarray) -> None:

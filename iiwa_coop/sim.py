@@ -10,12 +10,14 @@ Two modes (``mode``):
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 from collections.abc import Callable
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.build import (
@@ -30,30 +32,39 @@ from iiwa_coop.controller import Sensing
 from iiwa_coop.errors import IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.rollout import Rollout, completion_warnings
-from iiwa_coop.scene import Scene
+from iiwa_coop.scene import Scene, Sensor
 from iiwa_coop.trajectory import Trajectory
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
+SAMPLE_BLOCK = 1024  # control periods of the path sampled at once
+LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
+ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
+PHYSICS_SERIES = ("qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force")
 
 
 class _Recorder:
-    """Preallocated arrays, one row per recorded control period. A row counts only once
-    all of it is written, so an interruption mid-row leaves the earlier rows whole."""
+    """Preallocated arrays, one row per recorded control period, in the order of the
+    first row's names. A row counts only once all of it is written, so an interruption
+    mid-row leaves the earlier rows whole."""
 
     def __init__(self, n_rows: int) -> None:
         self.n_rows, self.rows = n_rows, 0
         self.arrays: dict[str, np.ndarray] = {}
+        self._dests: list[np.ndarray] = []
 
-    def record(self, values: dict[str, np.ndarray | float]) -> None:
+    def record(self, names: list[str], values: list) -> None:
+        """Write one row: ``values[k]`` of series ``names[k]`` (the same names every row)."""
         if not self.arrays:
             self.arrays = {
                 k: np.zeros((self.n_rows, *np.shape(v)), np.asarray(v).dtype)
-                for k, v in values.items()
+                for k, v in zip(names, values, strict=True)
             }
-        for k, v in values.items():
-            self.arrays[k][self.rows] = v
-        self.rows += 1
+            self._dests = list(self.arrays.values())
+        row = self.rows
+        for dest, value in zip(self._dests, values, strict=True):
+            dest[row] = value
+        self.rows = row + 1
 
     def keep(self, n_rows: int) -> None:
         """Forget the rows after the first ``n_rows``."""
@@ -97,42 +108,63 @@ def _warning_place(scene: Scene, kind: mujoco.mjtWarning, info: int) -> str:
     return f" (last at arm {arm + 1} joint {joint + 1})"
 
 
-def _sense(scene: Scene, data: mujoco.MjData, jac: np.ndarray) -> Sensing:
-    scene.flange_jacobians(data, out=jac)
-    q = data.qpos[scene.qpos_adr]
-    return Sensing(q, scene.flange_positions(data), jac)
-
-
 class _SampledTrajectory:
-    """The trajectory evaluated once per control period and shared by the controller and
-    the recorder (both ask for the same ``t``)."""
+    """The trajectory sampled at the control periods, ``SAMPLE_BLOCK`` periods at a time
+    (one vectorised evaluation), shared by the controller and the recorder. Times off the
+    control grid, and arrays of times, are evaluated directly."""
 
-    def __init__(self, trajectory: Trajectory) -> None:
-        self.trajectory = trajectory
-        self._t_s: float | None = None
+    def __init__(self, trajectory: Trajectory, dt_s: float) -> None:
+        self.trajectory, self.dt_s = trajectory, dt_s
+        self._first = 0
+        self._d = self._v = np.zeros((0, 3))
+        self._t_last: float | None = None
+        self._last = (self._d, self._v)
 
-    def _sample(self, t_s: float) -> None:
-        if t_s != self._t_s:
+    def at_step(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(d_0, v_d)`` of period ``step`` (views into the block)."""
+        k = step - self._first
+        if not 0 <= k < len(self._d):
+            t_s = np.arange(step, step + SAMPLE_BLOCK) * self.dt_s
             self._d = self.trajectory.displacement(t_s)
             self._v = self.trajectory.velocity(t_s)
-            self._t_s = t_s
+            self._first, k = step, 0
+        return self._d[k], self._v[k]
 
-    def displacement(self, t_s: float) -> np.ndarray:
-        self._sample(t_s)
-        return self._d
+    def _sample(self, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The sample at ``t_s`` if it is a control period's time, else None."""
+        if not isinstance(t_s, float | int) or t_s < 0.0:
+            return None
+        if t_s == self._t_last:  # the controller asks for both at the same t
+            return self._last
+        step = round(t_s / self.dt_s)
+        if step * self.dt_s != t_s:
+            return None
+        self._t_last, self._last = t_s, self.at_step(step)
+        return self._last
 
-    def velocity(self, t_s: float) -> np.ndarray:
-        self._sample(t_s)
-        return self._v
+    def displacement(self, t_s: float | np.ndarray) -> np.ndarray:
+        sample = self._sample(t_s)
+        return self.trajectory.displacement(t_s) if sample is None else sample[0]
+
+    def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
+        sample = self._sample(t_s)
+        return self.trajectory.velocity(t_s) if sample is None else sample[1]
 
 
 class Loop:
-    """The state of one run: scene, controller, faults, recorder, and where it got to."""
+    """The state of one run: scene, controller, faults, recorder, and where it got to.
 
-    def __init__(self, s: Scenario, scene: Scene | None) -> None:
+    ``part_times``, if given, is the public timing hook: every period adds its seconds in
+    ``mj_step``, ``sense`` (measuring and checking the state), ``command`` (the
+    controller), ``record`` (a row, or counting an unrecorded infeasible period) and
+    ``actuate`` (checking the command, writing it to the actuators or integrating it)."""
+
+    def __init__(
+        self, s: Scenario, scene: Scene | None, part_times: dict[str, float] | None = None
+    ) -> None:
         self.s = s
         self.scene = scene or build_scene_checked(s)
-        self.trajectory = _SampledTrajectory(build_trajectory(s))
+        self.trajectory = _SampledTrajectory(build_trajectory(s), s.control_dt)
         self.schedule = build_schedule(s)
         self.faults = build_fault_plan(s, self.schedule)
         self.controller = build_controller(s, self.schedule, self.trajectory, self.faults)
@@ -142,10 +174,29 @@ class Loop:
         self.n_control = round(s.duration / s.control_dt)
         every = s.output.record_every
         self.rec = _Recorder((self.n_control + every - 1) // every)
-        self.jac = np.zeros((self.scene.n_arms, 3, ARM_DOF))
+        n_arms = self.scene.n_arms
+        self.sensor = Sensor(self.scene, self.data, MAX_JOINT_SPEED_RAD_S)
+        self.sensing = Sensing(
+            np.zeros((n_arms, ARM_DOF)), np.zeros((n_arms, 3)), np.zeros((n_arms, 3, ARM_DOF))
+        )
+        self._qvel, self._weld_gap, self._weld_force = (
+            np.zeros((n_arms, ARM_DOF)),
+            np.zeros(n_arms),
+            np.zeros(n_arms),
+        )
+        body = self.scene.payload_body_id
+        self._payload_pos, self._payload_quat = self.data.xpos[body], self.data.xquat[body]
+        self._ctrl = _actuator_rows(self.scene, self.data)
+        self.part_times = part_times
+        if part_times is not None:
+            for part in LOOP_PARTS:
+                part_times.setdefault(part, 0.0)
+        self._names: list[str] = []
         self.q_kin = initial_joints_rad(s)
         self.scene.set_arm_joints(self.data, self.q_kin)
-        self.controller.reset(_sense(self.scene, self.data, self.jac))
+        sensing = self.sensing
+        self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False)  # checked from step 0
+        self.controller.reset(sensing)
         self.step = 0
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
@@ -161,10 +212,7 @@ class Loop:
             self.step = step
             if signals.pending:  # a stop lands here, between two whole periods
                 signals.deliver()
-            recorded = step % every == 0
-            self.advance(step, self._record if recorded else None)
-            if not recorded:
-                self._count_unrecorded()
+            self.advance(step, step % every == 0)
             if step == 0:
                 self.first_period_done = time.perf_counter()
             if progress is not None and step % 200 == 0:
@@ -176,31 +224,55 @@ class Loop:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def advance(self, step: int, on_command: Callable[..., None] | None = None) -> np.ndarray:
-        """One control period: sense, check, command, actuate, step. ``on_command(step,
-        t_s, sensing, seen, cmd, target)`` sees the period's state before it is stepped.
-        Returns the joint-velocity target that went to the arms."""
-        s, scene, data = self.s, self.scene, self.data
+    def advance(self, step: int, record: bool = False) -> np.ndarray:
+        """One control period: sense, check, command, (record,) actuate, step. Returns the
+        joint-velocity target that went to the arms."""
+        s, scene, data, times = self.s, self.scene, self.data, self.part_times
         t_s = step * s.control_dt
+        clock = time.perf_counter
+        t0 = clock()
         if self.physics:
             mujoco.mj_step1(scene.model, data)
-        sensing = _sense(scene, data, self.jac)
-        _check_state(sensing, scene, data, t_s, self.physics)
+        t1 = clock()
+        sensing = self._sense(t_s)
         seen = sensing if self.faults is None else self._measured(step, sensing)
+        t2 = clock()
         cmd = self.controller.command(t_s, seen, s.control_dt)
         target = cmd if self.faults is None else self._actuated(step, cmd)
-        if on_command is not None:
-            on_command(step, t_s, sensing, seen, cmd, target)
-        _check_command(cmd, t_s)
+        t3 = clock()
+        if record:
+            self._record(step, t_s, seen, cmd, target)
+        else:
+            self._count_unrecorded()
+        t4 = clock()
+        if not all_finite(cmd):
+            _check_command(cmd, t_s)
         if self.physics:
-            data.ctrl[scene.actuator_ids] = target
+            self._ctrl[:] = target
+            t5 = clock()
             mujoco.mj_step2(scene.model, data)
             for _ in range(s.steps_per_control - 1):
                 mujoco.mj_step(scene.model, data)
         else:
             self.q_kin = self.q_kin + target * s.control_dt
             scene.set_arm_joints(data, self.q_kin)
+            t5 = clock()
+        if times is not None:
+            t6 = clock()
+            times["mj_step"] += (t1 - t0) + (t6 - t5)
+            times["sense"] += t2 - t1
+            times["command"] += t3 - t2
+            times["record"] += t4 - t3
+            times["actuate"] += t5 - t4
         return target
+
+    def _sense(self, t_s: float) -> Sensing:
+        """Measure the arms into ``self.sensing``; SimulationError if the state is bad."""
+        sensing = self.sensing
+        if self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, self.physics):
+            _check_state(sensing, self.scene, self.data, t_s, self.physics)
+            raise SimulationError("the measured state failed a check", t_s)
+        return sensing
 
     def _count_unrecorded(self) -> None:
         """Infeasible periods that no recorded row holds, so that none goes uncounted."""
@@ -208,44 +280,50 @@ class Loop:
         if infeasible is not None and infeasible.any():
             self.unrecorded_infeasible += 1
 
-    def _record(self, step, t_s, sensing, seen, cmd, target) -> None:
-        self.rec.record(self._row(step, t_s, sensing, seen, cmd, target))
-
     def _measured(self, step: int, sensing: Sensing) -> Sensing:
+        assert self.faults is not None
         noise = self.faults.sensor_noise(step)
         if noise is None:
             return sensing
         return Sensing(sensing.q, sensing.ee_pos + noise, sensing.jac)
 
     def _actuated(self, step: int, cmd: np.ndarray) -> np.ndarray:
+        assert self.faults is not None
         stuck = self.faults.stuck_joints(step)
         return cmd if stuck is None else np.where(stuck, 0.0, cmd)
 
-    def _row(self, step: int, t_s: float, sensing: Sensing, seen: Sensing, cmd, target) -> dict:
-        data, scene = self.data, self.scene
-        row = {
-            "t": t_s,
-            "q": sensing.q,
-            "joint_vel_cmd": cmd,
-            "ee_pos": sensing.ee_pos,
-            "r_d": self.trajectory.displacement(t_s),
-            "v_d": self.trajectory.velocity(t_s),
-            **self.controller.telemetry(),
-        }
+    def _record(self, step: int, t_s: float, seen: Sensing, cmd, target) -> None:
+        """One row: what was measured and commanded, the path, the controller's signals,
+        the physics' and the faults'."""
+        d_0, v_d = self.trajectory.at_step(step)
+        telemetry = self.controller.telemetry()
+        values = [t_s, self.sensing.q, cmd, self.sensing.ee_pos, d_0, v_d, *telemetry.values()]
         if self.physics:
-            row["qvel"] = data.qvel[scene.dof_adr]
-            row["payload_pos"] = data.xpos[scene.payload_body_id]
-            row["payload_quat"] = data.xquat[scene.payload_body_id]
-            row["weld_violation"] = scene.weld_violation_m(data)
-            row["weld_force"] = scene.weld_force_n(data)
-        if self.faults is not None:
-            row["fault_active"] = self.faults.active(step)
-            if self.network is not None:
-                row |= self.network.telemetry()
-            if self.faults.has_sensor:
-                row["ee_pos_measured"] = seen.ee_pos
-            if self.faults.has_actuator:
-                row["joint_vel_target"] = target
+            self.sensor.physics_signals(self._qvel, self._weld_gap, self._weld_force)
+            values += [
+                self._qvel,
+                self._payload_pos,
+                self._payload_quat,
+                self._weld_gap,
+                self._weld_force,
+            ]
+        extra = {} if self.faults is None else self._fault_signals(step, seen, target)
+        values += extra.values()
+        if not self._names:
+            self._names = [*ROW_HEAD, *telemetry, *(PHYSICS_SERIES if self.physics else ())]
+            self._names += extra
+        self.rec.record(self._names, values)
+
+    def _fault_signals(self, step: int, seen: Sensing, target: np.ndarray) -> dict:
+        faults = self.faults
+        assert faults is not None
+        row = {"fault_active": faults.active(step)}
+        if self.network is not None:
+            row |= self.network.telemetry()
+        if faults.has_sensor:
+            row["ee_pos_measured"] = seen.ee_pos
+        if faults.has_actuator:
+            row["joint_vel_target"] = target
         return row
 
     def controller_failure(self, err: Exception) -> str:
@@ -269,6 +347,7 @@ def simulate(
     s: Scenario,
     scene: Scene | None = None,
     progress: Callable[[float, float], None] | None = None,
+    part_times: dict[str, float] | None = None,
 ) -> Rollout:
     """Run scenario ``s``. Never raises for a divergence or an interruption: SIGINT and
     SIGTERM (also while the scene is built) stop the run between two control periods,
@@ -276,14 +355,15 @@ def simulate(
     Rollout then holds what was recorded up to that point, with its status and message:
     an interrupted run the rows of the ``control_steps`` periods it finished, a diverged
     one also the row of the period whose command was not finite. Bad input found while
-    building (a scene MuJoCo cannot compile) raises ConfigError."""
+    building (a scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the
+    loop's timing hook (:class:`Loop`), seconds per part summed over the periods."""
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
     loop: Loop | None = None
     signals = DeferredSignals()
     try:
         with signals:
-            loop = Loop(s, scene)
+            loop = Loop(s, scene, part_times)
             loop.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)
@@ -298,6 +378,7 @@ def simulate(
             return rollout
         every = s.output.record_every
         loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
+    assert loop is not None  # a failure while building raised or returned above
     rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
     if loop.first_period_done is not None:
@@ -322,6 +403,24 @@ def _stopped(
     rollout.message = f"interrupted by {type(err).__name__} at t = {t_s:.3f} s"
     rollout.wall_time_s = time.perf_counter() - wall0
     return rollout
+
+
+@njit(cache=True)
+def all_finite(a: np.ndarray) -> bool:
+    """Every entry of ``a`` finite (compiled: the per-period check of the command)."""
+    for v in a.flat:  # noqa: SIM110 (numba: a plain loop, no generator)
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def _actuator_rows(scene: Scene, data: mujoco.MjData) -> np.ndarray:
+    """``data.ctrl`` as (N, 7) rows of the arms' actuators, a view (the scenes built here
+    have no other actuators, in arm order)."""
+    ids = scene.actuator_ids
+    if not np.array_equal(ids.ravel(), np.arange(ids.size)) or data.ctrl.size != ids.size:
+        raise IiwaCoopError("the scene's actuators are not the arms' joints in arm order")
+    return data.ctrl.reshape(ids.shape)
 
 
 def _check_command(cmd: np.ndarray, t_s: float) -> None:

@@ -93,7 +93,8 @@ def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
 
 
 def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, capsys):
-    """A trajectory that turns NaN at t = 0.05 s: the leaders' estimates follow."""
+    """A trajectory that turns NaN at t = 0.05 s (asked at one time or at many, as the
+    loop samples it): the leaders' estimates follow."""
     from iiwa_coop import sim
 
     real = sim.build_trajectory
@@ -107,7 +108,7 @@ def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, ca
 
         def velocity(self, t_s):
             v = self.inner.velocity(t_s)
-            return v * np.nan if np.max(t_s) >= 0.05 else v
+            return np.where(np.asarray(t_s)[..., None] >= 0.05, np.nan, v)
 
     monkeypatch.setattr(sim, "build_trajectory", lambda s: Poisoned(real(s)))
     code = main(["run", str(_scenario_file(tmp_path, "duration=0.2")), "--quiet"])

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iiwa_coop.build import scene_config
+from iiwa_coop.build import build_trajectory, scene_config
 from iiwa_coop.config import load_scenario
 from iiwa_coop.metrics import summarize
 from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.sim import LOOP_PARTS, SAMPLE_BLOCK, simulate
 from tests.conftest import SCENARIOS
 
 
@@ -70,3 +70,26 @@ def test_record_every_still_counts_every_infeasible_period():
     }  # fmt: skip
     assert runs[1]["infeasible_steps"] > 100
     assert runs[7]["infeasible_steps"] == runs[1]["infeasible_steps"]
+
+
+def test_the_timing_hook_times_every_part_of_the_loop():
+    """``part_times`` (the loop's public timing hook) holds every part, each spent, and
+    together no more than the run's wall time."""
+    parts: dict[str, float] = {}
+    rollout = simulate(_scenario("duration=0.05"), part_times=parts)
+    assert set(parts) == set(LOOP_PARTS)
+    assert all(v > 0.0 for v in parts.values()), parts
+    assert sum(parts.values()) <= rollout.wall_time_s
+
+
+def test_the_recorded_path_is_the_trajectory_at_every_period():
+    """The path is sampled a block of periods at a time (vectorised) for the controller and
+    the recorder: it equals the trajectory asked at each period's time alone, across a
+    block boundary."""
+    s = _scenario("mode=kinematic", f"duration={(SAMPLE_BLOCK + 5) * 1e-3}")
+    series = simulate(s).series
+    path = build_trajectory(s)
+    d_0 = np.array([path.displacement(t) for t in series["t"]])
+    v_d = np.array([path.velocity(t) for t in series["t"]])
+    np.testing.assert_allclose(series["r_d"], d_0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(series["v_d"], v_d, rtol=0, atol=1e-15)
