@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -41,8 +42,6 @@ PAYLOAD_CONTYPE = 4
 FLOOR_CONAFFINITY = 2 | PAYLOAD_CONTYPE
 PAYLOAD_SPOKE_RADIUS_M = 0.012
 PAYLOAD_RIM_RADIUS_M = 0.018
-OFFSCREEN_SIZE_PX = (1920, 1080)
-CAMERA_FOVY_DEG = 45.0
 CAMERA_NAMES = ("overview", "top")
 
 
@@ -354,14 +353,11 @@ def build_scene(config: SceneConfig) -> Scene:
     grasp_pos = np.einsum("nij,nj->ni", yaw_rot, flange_pos_base) + base_pos
     grasp_rot = yaw_rot @ flange_rot_base
 
-    spec = mujoco.MjSpec()
+    spec = _environment(config.timestep_s)
     spec.modelname = f"iiwa_coop_{config.arm_count}arms"
-    spec.compiler.degree = False
-    spec.option.timestep = config.timestep_s
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    _add_environment(spec, base_pos, ring_radius_m, float(grasp_pos[:, 2].mean()))
     payload_pos = grasp_pos.mean(axis=0)
     _add_payload(spec, payload_pos, grasp_pos, grasp_rot, config.payload_mass_kg)
+    _place_environment(spec, base_pos, ring_radius_m, float(grasp_pos[:, 2].mean()))
     for i in range(config.arm_count):
         _attach_arm(spec, i + 1, base_pos[i], base_yaw[i], config.actuator_kv)
     torquescale = 0.0 if config.grasp == "point" else 1.0
@@ -504,51 +500,38 @@ def _add_weld(spec: mujoco.MjSpec, i: int, torquescale: float) -> None:
     weld.data[WELD_TORQUESCALE_INDEX] = torquescale
 
 
-def _add_environment(
+def _environment_xml_path() -> Path:
+    """The static environment: ``assets/`` beside the package (a checkout, an editable
+    install), else the copy that the wheel carries as ``iiwa_coop.assets``."""
+    beside = Path(__file__).resolve().parents[1] / "assets" / "environment.xml"
+    if beside.is_file():
+        return beside
+    return Path(str(resources.files("iiwa_coop.assets") / "environment.xml"))
+
+
+ENVIRONMENT_XML_PATH = _environment_xml_path()
+
+
+def _environment(timestep_s: float) -> mujoco.MjSpec:
+    """The static environment (``assets/environment.xml``: floor, sky, materials, light,
+    cameras), checked against the contact bits the payload relies on."""
+    spec = mujoco.MjSpec.from_file(str(ENVIRONMENT_XML_PATH))
+    spec.option.timestep = timestep_s
+    floor = spec.geom("floor")
+    if floor is None or floor.conaffinity != FLOOR_CONAFFINITY or spec.body("payload"):
+        raise IiwaCoopError(
+            f"{ENVIRONMENT_XML_PATH}: expected a floor with conaffinity "
+            f"{FLOOR_CONAFFINITY} and no bodies"
+        )
+    return spec
+
+
+def _place_environment(
     spec: mujoco.MjSpec, base_pos: np.ndarray, ring_radius_m: float, focus_z_m: float
 ) -> None:
-    """Floor, pedestals, sky, lights, cameras and the offscreen framebuffer size."""
-    spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE_PX
-    spec.visual.global_.azimuth, spec.visual.global_.elevation = -90.0, -25.0
-    spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
-    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
-    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
-    spec.visual.rgba.haze = [0.15, 0.25, 0.35, 1.0]
-    spec.add_texture(
-        name="skybox",
-        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.3, 0.5, 0.7],
-        rgb2=[0.0, 0.0, 0.0],
-        width=512,
-        height=3072,
-    )
-    spec.add_texture(
-        name="groundplane",
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        mark=mujoco.mjtMark.mjMARK_EDGE,
-        rgb1=[0.2, 0.3, 0.4],
-        rgb2=[0.1, 0.2, 0.3],
-        markrgb=[0.8, 0.8, 0.8],
-        width=300,
-        height=300,
-    )
-    ground = spec.add_material(name="groundplane", texrepeat=[5.0, 5.0], texuniform=True)
-    ground.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "groundplane"
-    spec.add_material(name="pedestal", rgba=[0.35, 0.36, 0.38, 1.0])
-    spec.add_material(name="payload", rgba=[0.15, 0.45, 0.85, 1.0], specular=0.5)
-    world = spec.worldbody
-    world.add_geom(
-        name="floor",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0, 0, 0.05],
-        material="groundplane",
-        contype=0,
-        conaffinity=FLOOR_CONAFFINITY,
-    )
+    """A pedestal under every arm, and the light and cameras placed for the ring's size."""
     for i, p in enumerate(base_pos, start=1):
-        world.add_geom(
+        spec.worldbody.add_geom(
             name=f"pedestal{i}",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[PEDESTAL_RADIUS_M, PEDESTAL_HEIGHT_M / 2.0, 0],
@@ -558,26 +541,16 @@ def _add_environment(
             conaffinity=0,
         )
     view_radius_m = ring_radius_m + 0.35
-    world.add_light(
-        name="sun",
-        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-        pos=[0, 0, 3.0 + view_radius_m],
-        dir=[0.3, 0.2, -1.0],
-        diffuse=[0.6, 0.6, 0.6],
-        castshadow=True,
-    )
+    spec.light("sun").pos = [0, 0, 3.0 + view_radius_m]
     focus = np.array([0.0, 0.0, 0.5 * focus_z_m])
     elevation = np.deg2rad(30.0)
     distance_m = 2.1 * view_radius_m + 0.8
     eye = focus + distance_m * np.array([0.0, -np.cos(elevation), np.sin(elevation)])
-    world.add_camera(name="overview", pos=eye, quat=_look_at(eye, focus), fovy=CAMERA_FOVY_DEG)
-    height_m = 1.05 * view_radius_m / np.tan(np.deg2rad(CAMERA_FOVY_DEG / 2.0))
-    world.add_camera(
-        name="top",
-        pos=focus + np.array([0.0, 0.0, height_m]),
-        quat=[1, 0, 0, 0],
-        fovy=CAMERA_FOVY_DEG,
-    )
+    overview = spec.camera("overview")
+    overview.pos, overview.quat = eye, _look_at(eye, focus)
+    top = spec.camera("top")
+    height_m = 1.05 * view_radius_m / np.tan(np.deg2rad(top.fovy / 2.0))
+    top.pos = focus + np.array([0.0, 0.0, height_m])
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.scene import PEDESTAL_RADIUS_M, Scene, SceneConfig, build_scene
+from iiwa_coop.scene import (
+    ENVIRONMENT_XML_PATH,
+    PEDESTAL_RADIUS_M,
+    Scene,
+    SceneConfig,
+    build_scene,
+)
 
 ARM_COUNTS = (2, 10, 50)
 
@@ -349,3 +355,20 @@ def test_flange_jacobians_are_the_hinge_cross_products_to_the_bit():
     cross[:, 2] = axis[..., 0] * lever[..., 1] - axis[..., 1] * lever[..., 0]
     np.testing.assert_allclose(cross, want, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(scene.flange_jacobians(data), cross)
+
+
+def test_the_static_environment_is_the_mjcf_file(scene):
+    """Floor, sky, materials, light and cameras come from assets/environment.xml (loaded
+    with MjSpec.from_file); the arms are attached under their prefixes, and the payload
+    stays the first body of the tree (the sparse factorisation's fill-in depends on it)."""
+    env = mujoco.MjSpec.from_file(str(ENVIRONMENT_XML_PATH)).compile()
+    model = scene.model
+    assert env.nbody == 1  # the world alone
+    for kind, count in (("tex", env.ntex), ("mat", env.nmat), ("cam", env.ncam), ("light", 1)):
+        names = [getattr(env, kind)(k).name for k in range(count)]
+        assert names == [getattr(model, kind)(k).name for k in range(count)], kind
+    assert (model.vis.global_.offwidth, model.vis.global_.offheight) == (1920, 1080)
+    np.testing.assert_array_equal(model.mat_rgba[: env.nmat], env.mat_rgba)
+    assert model.geom("floor").conaffinity[0] == env.geom("floor").conaffinity[0]
+    assert model.body(1).name == "payload" and model.body(2).name == "arm1/link0"
+    assert model.body_parentid[model.body("arm1/link0").id] == 0
