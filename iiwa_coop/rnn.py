@@ -52,6 +52,7 @@ per call), and is deterministic (numba, ``fastmath`` off, sequential).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -69,6 +70,26 @@ _KAPPA_SPLIT = 0.2  # below: real-eigenvalue formulas; above: cosine/sine formul
 _SERIES_ARG = 1e-6  # |(1/4 - kappa) tau^2| below which sinh(q tau)/q uses its series
 _SHORT_STEP = 0.25  # tau max(1, sqrt(kappa)) below which the mode functions use Taylor series
 _SERIES_TERMS = 18
+
+
+class Scratch(NamedTuple):
+    """One arm's working arrays in :func:`_advance_arm` (reused from arm to arm)."""
+
+    mode: np.ndarray  # (m,) -1, 0, 1: joint clipped at lo, free, clipped at hi
+    kmat: np.ndarray  # (n, n) K = J_F J_F^T, overwritten by its eigenvalues
+    umat: np.ndarray  # (n, n) K's eigenvectors U
+    w: np.ndarray  # (m,) J^T lam
+    wd: np.ndarray  # (m,) its derivative
+    colnorm: np.ndarray  # (m,) |J_j|
+    jtu: np.ndarray  # (m, n) J^T U
+    kappa: np.ndarray  # (n,) the modes' eigenvalues
+    jcc: np.ndarray  # (n,) J_C c_C
+    g: np.ndarray  # (n,) U^T (u - J_C c_C)
+    jx: np.ndarray  # (n,) J x
+    lam_dot: np.ndarray  # (n,) lam'
+    jcx_dot: np.ndarray  # (n,) J_C x_C'
+    m: np.ndarray  # (n,) the modes m_k
+    ell: np.ndarray  # (n,) the modes l_k = m_k + m_k'
 
 
 # ---------------------------------------------------------------------------------------
@@ -258,28 +279,21 @@ def check_inputs(jac, u, lo, hi, x, lam) -> int:
 
 
 @njit(cache=True)
-def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, mode, kmat, umat, vec):
-    """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece.
+def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc):
+    """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece,
+    in the scratch ``sc`` (:class:`Scratch`).
 
     Returns ``(steps, held)``; ``held`` is 1 if ``MAX_STEPS_PER_ARM`` was reached and the
     rest of the interval was integrated without looking for switches.
     """
     n_task, n_joints = jac.shape
     stop = 0.5 * band
-    # vec rows: 0 w, 1 w', 2 |J_j|, 3 J^T U (n columns), then n-length scratch rows
-    w, wd, colnorm = vec[0], vec[1], vec[2]
-    jtu = vec[3 : 3 + n_joints, :n_task]
-    base = 3 + n_joints
+    mode, kmat, umat, w, wd, colnorm, jtu = (
+        sc.mode, sc.kmat, sc.umat, sc.w, sc.wd, sc.colnorm, sc.jtu
+    )  # fmt: skip
     kap, jcc, gvec, jx, lamd, jcxd, mvec, lvec = (
-        vec[base, :n_task],
-        vec[base + 1, :n_task],
-        vec[base + 2, :n_task],
-        vec[base + 3, :n_task],
-        vec[base + 4, :n_task],
-        vec[base + 5, :n_task],
-        vec[base + 6, :n_task],
-        vec[base + 7, :n_task],
-    )
+        sc.kappa, sc.jcc, sc.g, sc.jx, sc.lam_dot, sc.jcx_dot, sc.m, sc.ell
+    )  # fmt: skip
     for j in range(n_joints):
         wj, cn = 0.0, 0.0
         for r in range(n_task):
@@ -412,10 +426,23 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
     (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
     n_task, n_joints = jac.shape[1], jac.shape[2]
-    mode = np.zeros(n_joints, dtype=np.int64)
-    kmat = np.zeros((n_task, n_task))
-    umat = np.zeros((n_task, n_task))
-    vec = np.zeros((3 + n_joints + 8, max(n_joints, n_task)))
+    scratch = Scratch(
+        np.zeros(n_joints, dtype=np.int64),
+        np.zeros((n_task, n_task)),
+        np.zeros((n_task, n_task)),
+        np.zeros(n_joints),
+        np.zeros(n_joints),
+        np.zeros(n_joints),
+        np.zeros((n_joints, n_task)),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+    )
     held_arms = 0
     for i in range(jac.shape[0]):
         n_steps, held = _advance_arm(
@@ -428,10 +455,7 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
             tau_total,
             tau_cap,
             SWITCH_BAND_W,
-            mode,
-            kmat,
-            umat,
-            vec,
+            scratch,
         )
         steps[i] = n_steps
         held_arms += held
