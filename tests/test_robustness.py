@@ -269,7 +269,7 @@ def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name)
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the run never started"
             time.sleep(0.05)
-        time.sleep(1.5)  # the scene is built and the loop under way
+        time.sleep(3.0)  # the scene is built and the loop under way (also on a loaded machine)
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
     finally:
