@@ -452,7 +452,7 @@ def _messages(heard: Delivery) -> Messages:
 
 
 @njit(cache=True)
-def _task_stage(m, o, v_d, d_0, disp, q, p, w) -> bool:
+def _task_stage(m, o, v_d, d_0, disp, q, p, w):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
     (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm."""
     for k in range(m.src.size):
@@ -480,7 +480,7 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w) -> bool:
 
 
 @njit(cache=True)
-def _finish_stage(o, jac, p, x, lam, w) -> int:
+def _finish_stage(o, jac, p, x, lam, w):
     """The observer's step (7) from c, then the residual (12a), the feasibility
     certificate and the KKT residuals of the solver's ``(x, lam)``; returns the number of
     arms the certificate left unsure."""
@@ -510,7 +510,7 @@ def _task_kernel(
     v_d, d_0, disp, q, jac, qp_params,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-) -> bool:  # fmt: skip
+):  # fmt: skip
     """:func:`_task_stage` from flat arguments (the entry before a Python solve)."""
     m = Messages(src, dst, sent_vhat, sent_disp, leaders)
     o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
@@ -526,7 +526,7 @@ def _finish_kernel(
     vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs, jac, qp_params, x, lam,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-) -> int:  # fmt: skip
+):  # fmt: skip
     """:func:`_finish_stage` from flat arguments (the entry after a Python solve)."""
     o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
     w = Work(
@@ -544,7 +544,7 @@ def _rnn_period(
     x, lam, steps, rnn_params, status_out,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-) -> None:  # fmt: skip
+):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
     (:func:`iiwa_coop.rnn.advance_all`) over ``rnn_params`` (:data:`RNN_PARAMS`), then
     :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record

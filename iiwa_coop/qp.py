@@ -100,7 +100,7 @@ def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
     return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
 
 
-def _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha) -> None:
+def _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha):
     if not (math.isfinite(alpha) and alpha > 0.0):
         raise ConfigError("alpha", alpha, "a finite number > 0 (1/s)")
     if np.any(np.greater_equal(joint_min, joint_max)):
@@ -119,7 +119,7 @@ def _scalar_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha):
 
 
 @njit(cache=True)
-def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi) -> None:
+def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi):
     """(12c) into ``lo``, ``hi`` for scalar limits already checked by
     :func:`velocity_bounds` (compiled: for callers inside a compiled kernel)."""
     for i in range(q.shape[0]):
@@ -129,7 +129,7 @@ def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
 
 
 @njit(cache=True)
-def period_qps_into(vhat, e, q, p, u, lo, hi) -> None:
+def period_qps_into(vhat, e, q, p, u, lo, hi):
     """The period's QPs: the task velocities (10) ``u = vhat - k e`` and the bounds (12c),
     from the record ``p`` (:data:`QP_PARAMS`), into ``u``, ``lo``, ``hi`` (compiled)."""
     for i in range(u.shape[0]):
@@ -192,7 +192,7 @@ def equality_residual(qps: ArmQPs, x: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _residuals(jac, u, lo, hi, x, residual) -> np.ndarray:
+def _residuals(jac, u, lo, hi, x, residual):
     """Fills ``residual`` with ``|J x - u|`` per arm; returns how far x leaves its box."""
     n_arms, n_task, n_joints = jac.shape
     outside = np.zeros(n_arms)
@@ -297,7 +297,7 @@ def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def certify(jac, u, lo, hi, x, tol, residual, unsure) -> int:
+def certify(jac, u, lo, hi, x, tol, residual, unsure):
     """Fills ``residual`` (12a) and ``unsure``: neither ``x`` nor its least-norm correction
     ``x + J^T (J J^T)^-1 (u - J x)`` is a feasible point of (12) to ``tol``. Returns the
     number of unsure arms (compiled: :func:`qp_checks` and the controller's kernel)."""
@@ -335,7 +335,7 @@ def certify(jac, u, lo, hi, x, tol, residual, unsure) -> int:
 
 
 @njit(cache=True)
-def _solve_in_place(a, b) -> bool:
+def _solve_in_place(a, b):
     """Gaussian elimination with partial pivoting: b <- a^-1 b (a is overwritten); False
     if a is singular (a zero pivot)."""
     n = b.size
@@ -364,7 +364,7 @@ def _solve_in_place(a, b) -> bool:
 
 
 @njit(cache=True)
-def kkt_into(jac, u, lo, hi, x, lam, primal, dual, complementarity) -> None:
+def kkt_into(jac, u, lo, hi, x, lam, primal, dual, complementarity):
     """Per arm, the KKT residuals of (12) at ``(x, lam)`` as :func:`kkt_residuals` defines
     them (infinity norms), into (N,) ``primal``, ``dual``, ``complementarity`` (compiled:
     the controller's telemetry)."""

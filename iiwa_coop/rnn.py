@@ -260,7 +260,7 @@ def _classify(w: float, lo: float, hi: float) -> int:
 
 
 @njit(cache=True)
-def check_inputs(jac, u, lo, hi, x, lam) -> int:
+def check_inputs(jac, u, lo, hi, x, lam):
     """0 if fine; i + 1 if arm i has lo > hi; -(i + 1) if arm i has a non-finite entry."""
     n_arms, n_task, n_joints = jac.shape
     for i in range(n_arms):

@@ -209,7 +209,7 @@ class Scene:
 
 
 @njit(cache=True)
-def _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, out) -> None:
+def _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, out):
     """out[i, :, k] = axis x (p_flange - anchor) of arm i's hinge k (world frame)."""
     for i in range(joint_ids.shape[0]):
         p = site_xpos[site_ids[i]]
@@ -230,7 +230,7 @@ warning, a speed beyond the limit."""
 def sense_into(
     xaxis, xanchor, site_xpos, qpos, qvel, warnings, joint_ids, site_ids, qpos_adr,
     check_physics, max_speed, q, ee_pos, jac,
-) -> int:  # fmt: skip
+):  # fmt: skip
     """The arms' measured state into ``q`` (N, 7), ``ee_pos`` (N, 3), ``jac`` (N, 3, 7),
     and its checks (compiled: once per control period). Returns :data:`SENSED_FINE`, or
     the first failed check: a non-finite joint angle or flange position, then with
@@ -261,7 +261,7 @@ def sense_into(
 def physics_signals_into(
     qvel, site_xpos, efc_force, n_eq_rows, dof_adr, flange_ids, grasp_ids, welds_in_order,
     qvel_out, violation_out, force_out,
-) -> bool:  # fmt: skip
+):  # fmt: skip
     """The recorded physics signals: the arms' joint speeds, each weld's gap (m) and, where
     every weld is active in arm order (six rows each, MuJoCo's equality rows first), its
     translational force (N). False where the force needs the general path

@@ -292,7 +292,9 @@ class Loop:
         stuck = self.faults.stuck_joints(step)
         return cmd if stuck is None else np.where(stuck, 0.0, cmd)
 
-    def _record(self, step: int, t_s: float, seen: Sensing, cmd, target) -> None:
+    def _record(
+        self, step: int, t_s: float, seen: Sensing, cmd: np.ndarray, target: np.ndarray
+    ) -> None:
         """One row: what was measured and commanded, the path, the controller's signals,
         the physics' and the faults'."""
         d_0, v_d = self.trajectory.at_step(step)
@@ -429,7 +431,9 @@ def _check_command(cmd: np.ndarray, t_s: float) -> None:
         raise SimulationError(f"NaN in the command of arm {arm + 1} joint {joint + 1}", t_s)
 
 
-def _check_state(sensing: Sensing, scene: Scene, data, t_s: float, physics: bool) -> None:
+def _check_state(
+    sensing: Sensing, scene: Scene, data: mujoco.MjData, t_s: float, physics: bool
+) -> None:
     """The measured state, before the controller sees it: finite, no MuJoCo warning, no
     joint faster than MAX_JOINT_SPEED_RAD_S."""
     if not (np.isfinite(sensing.q).all() and np.isfinite(sensing.ee_pos).all()):
