@@ -1,8 +1,9 @@
 """The ``iiwa-coop`` command line.
 
 Exit codes: 0 done, 1 the run diverged (MuJoCo warning, NaN, exploding state), 2 bad input
-(nothing was run), 70 an internal error (a bug: please report it), 130 interrupted by SIGINT,
-143 terminated by SIGTERM. A run that stops early still writes what it recorded.
+(nothing was run), 3 this machine lacks what the command needs (``view`` without a display),
+70 an internal error (a bug: please report it), 130 interrupted by SIGINT, 143 terminated by
+SIGTERM. A run that stops early still writes what it recorded.
 
 Each subcommand imports the modules it runs when it runs, so that ``--help`` and
 ``validate`` load neither MuJoCo nor numba.
@@ -19,12 +20,19 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from iiwa_coop.errors import ConfigError, IiwaCoopError, Terminated, UsageError
+from iiwa_coop.errors import (
+    ConfigError,
+    EnvironmentProblem,
+    IiwaCoopError,
+    Terminated,
+    UsageError,
+)
 
 if TYPE_CHECKING:
     from iiwa_coop.rollout import Rollout
 
-EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_SIGINT, EXIT_SIGTERM = 1, 2, 70, 130, 143
+EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 
 HEADLINE = (
     ("status", "status", "{}"),
@@ -51,8 +59,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="iiwa-coop",
         description="KUKA iiwa arms carrying one payload under distributed RNN control "
         "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
-        epilog="exit codes: 0 done, 1 diverged, 2 bad input, 70 internal error, 130 SIGINT, "
-        "143 SIGTERM",
+        epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 no display (view), "
+        "70 internal error, 130 SIGINT, 143 SIGTERM",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -107,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:  # a bug, not the user's input
         print(f"internal error (a bug in iiwa-coop; please report it): {err}", file=sys.stderr)
         return EXIT_INTERNAL
+    except EnvironmentProblem as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_ENVIRONMENT
     except IiwaCoopError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -35,6 +35,11 @@ class UsageError(IiwaCoopError):
         super().__init__(f"{name}: got {value!r}; expected {expected}")
 
 
+class EnvironmentProblem(IiwaCoopError):
+    """This machine lacks what a command needs (a display for the viewer); the input may be
+    fine. The CLI exits with its own code (3) for it."""
+
+
 class SimulationError(IiwaCoopError):
     """The simulation cannot go on (a MuJoCo warning, a NaN, an exploding state)."""
 

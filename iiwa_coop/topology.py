@@ -112,6 +112,15 @@ def check_graph(
     graph = nx.Graph()
     graph.add_nodes_from(range(1, n_arms + 1))
     graph.add_edges_from(seen_edges)
+    unreached = sorted(a for a in graph if graph.degree(a) == 0 and a not in seen_leaders)
+    if len(unreached) > 1 or (unreached and seen_edges):
+        linked = sorted(a for a in graph if graph.degree(a) > 0)
+        raise ConfigError(
+            f"{key}.edges",
+            f"edges over arms {_id_ranges(linked)}",
+            f"arms {unreached} are in no edge and no leader, so they can never learn the "
+            f"command: link them (there are {n_arms} arms) or make them leaders",
+        )
     for component in nx.connected_components(graph):
         if not component & seen_leaders:
             raise ConfigError(
@@ -121,6 +130,17 @@ def check_graph(
                 "never learn the command; make one of them a leader or link them to a leader",
             )
     return warnings
+
+
+def _id_ranges(ids: list[int]) -> str:
+    """``[1, 2, 3, 5]`` -> ``"1 to 3, 5"``."""
+    runs: list[list[int]] = []
+    for i in ids:
+        if runs and i == runs[-1][-1] + 1:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    return ", ".join(f"{r[0]} to {r[-1]}" if len(r) > 2 else ", ".join(map(str, r)) for r in runs)
 
 
 @dataclass(frozen=True, eq=False)

@@ -80,30 +80,30 @@ class Circle:
 class Rhodonea:
     """Rose r_d = A cos(k phi) (cos phi, sin phi) in the plane, phi = 2 pi t / period.
 
-    ``petals`` is the k of r = A cos(k phi): an integer k traces 2k petals per period when
-    k is even and k petals (each twice) when k is odd. Starts at the tip (A, 0).
+    An integer k traces 2k petals per period when k is even and k petals (each twice) when
+    k is odd. Starts at the tip (A, 0).
     """
 
     amplitude_m: float = 0.1
-    petals: float = 4.0
+    k: float = 4.0
     period_s: float = 10.0
     plane: str = "xy"
 
     def __post_init__(self) -> None:
         _check_positive("trajectory.amplitude_m", self.amplitude_m)
-        _check_positive("trajectory.petals", self.petals)
+        _check_positive("trajectory.k", self.k)
         _check_positive("trajectory.period_s", self.period_s)
         _check_plane(self.plane)
 
     def displacement(self, t_s: float | np.ndarray) -> np.ndarray:
         phi = 2.0 * np.pi * np.asarray(t_s, dtype=float) / self.period_s
-        radius = self.amplitude_m * np.cos(self.petals * phi)
+        radius = self.amplitude_m * np.cos(self.k * phi)
         return _in_plane(self.plane, radius * np.cos(phi) - self.amplitude_m, radius * np.sin(phi))
 
     def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
         rate = 2.0 * np.pi / self.period_s
         phi = rate * np.asarray(t_s, dtype=float)
-        k = self.petals
+        k = self.k
         radius = self.amplitude_m * np.cos(k * phi)
         radius_rate = -self.amplitude_m * k * np.sin(k * phi)
         u = radius_rate * np.cos(phi) - radius * np.sin(phi)

@@ -18,14 +18,13 @@ import numpy as np
 
 from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario
-from iiwa_coop.errors import SimulationError
+from iiwa_coop.errors import EnvironmentProblem, SimulationError
 from iiwa_coop.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
 from iiwa_coop.scene import Scene, build_scene
 from iiwa_coop.sim import Loop
 from iiwa_coop.trajectory import Trajectory
 
 SYNC_PERIOD_S = 1.0 / 60.0  # simulated time between viewer refreshes
-EXIT_NO_DISPLAY = 1
 
 
 def display_problem() -> str | None:
@@ -83,11 +82,10 @@ class LiveLoop(Loop):
 def view_scenario(scenario: Scenario) -> int:
     """Run ``scenario`` live in the passive viewer, in real time, until its duration is
     over (the window then stays open) or the window is closed. Returns 0, or 1 with one
-    line on stderr when there is no display or the run diverged."""
+    line on stderr when the run diverged; raises EnvironmentProblem without a display."""
     problem = display_problem()
     if problem is not None:
-        print(f"error: cannot open the viewer: {problem}; use `iiwa-coop run`", file=sys.stderr)
-        return EXIT_NO_DISPLAY
+        raise EnvironmentProblem(f"cannot open the viewer: {problem}; use `iiwa-coop run`")
     import mujoco.viewer
 
     s = scenario

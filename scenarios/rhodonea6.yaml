@@ -25,7 +25,7 @@ topology:
     - at: 5.0
       edges: [[1, 3], [3, 5], [5, 1], [2, 4], [4, 6], [6, 2], [1, 2]]
       leaders: [2, 6]
-trajectory: {type: rhodonea, amplitude: 0.08, petals: 2, period: 10.0, plane: xy}
+trajectory: {type: rhodonea, amplitude: 0.08, k: 2, period: 10.0, plane: xy}
 observer: {k1: 7, k2: 20, k3: 10}
 controller: {method: rnn, k: 10, alpha: 10, eps: 5.0e-5}
 output: {dir: runs, video: true, plots: true}

@@ -87,7 +87,6 @@ CASES = [
     ("topology.leaders=[3, 5, 11]", "topology.leaders[2]", "11", "1..10"),
     ("topology.edges=[[1, 2], [2, 11]]", "topology.edges[1]", "[2, 11]", "1..10"),
     ("topology.edges=[[1, 1], [1, 2]]", "topology.edges[0]", "[1, 1]", "no self-loops"),
-    ("arms.count=12", "topology.leaders", "[3, 5, 8, 10]", "arms [11] form a connected"),
     (
         "topology.switches=[{at: 20.0, graph: ring, leaders: [1]}]",
         "topology.switches[0].at",
@@ -132,6 +131,19 @@ CASES = [
     ("faults=[{type: sensor_noise, std: 1e-4, from: 20.0}]", "faults[0].from", "20.0", "[0, 10"),
     ("faults=[{type: packet_loss, probability: 1.5}]", "faults[0].probability", "1.5", "<= 1"),
     ("faults=[{type: delay}]", "faults[0].steps", "None", "required"),
+    (
+        "arms.count=12",
+        "topology.edges",
+        "'edges over arms 1 to 10'",
+        "arms [11, 12] are in no edge and no leader",
+    ),
+    ("name=my run", "name", "'my run'", "letters, digits, '_', '.' and '-' only (no spaces)"),
+    (
+        "trajectory={type: rhodonea, petals: 2}",
+        "trajectory.petals",
+        "2",
+        "renamed: write trajectory.k (the k of r = A cos(k phi)",
+    ),
 ]
 
 

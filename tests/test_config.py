@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 
 from iiwa_coop.arm import HARDWARE_JOINT_LIMITS_RAD
 from iiwa_coop.config import (
@@ -63,10 +64,8 @@ def test_override_parses_yaml_values():
 
 def test_resolved_yaml_round_trips():
     s, _ = load_scenario(SCENARIOS / "rhodonea6.yaml")
-    import yaml
-
     again, _ = parse_scenario(yaml.safe_load(scenario_to_yaml(s)))
-    assert again == s
+    assert again == s.model_copy(update={"settle_time": s.settle_time_s})
 
 
 def _error(raw) -> ConfigError:
@@ -113,9 +112,18 @@ def test_bad_values_name_key_value_and_valid(override, key, fragment):
 
 def test_component_without_leader_names_its_arms():
     raw = load_raw("circle10")
-    apply_override(raw, "arms.count=12")
+    apply_override(raw, "arms.count=4")
+    apply_override(raw, "topology={edges: [[1, 2], [3, 4]], leaders: [1]}")
     err = _error(raw)
-    assert err.key == "topology.leaders" and "arms [11]" in str(err)
+    assert err.key == "topology.leaders" and "arms [3, 4] form a connected component" in str(err)
+
+
+def test_arms_beyond_the_edge_list_are_named_together():
+    raw = load_raw("circle10")
+    apply_override(raw, "arms.count=13")
+    err = _error(raw)
+    assert err.key == "topology.edges"
+    assert "arms [11, 12, 13] are in no edge" in str(err) and "over arms 1 to 10" in str(err)
 
 
 def test_missing_required_key():
@@ -164,3 +172,11 @@ def test_the_pre_run_bounds_are_the_controllers_bit_for_bit():
         got, want = numpy_bounds(q, *limits, 7.0), controller_bounds(q, *limits, 7.0)
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_the_resolved_scenario_fills_in_the_settle_time():
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml", ["duration=4"])
+    resolved = yaml.safe_load(scenario_to_yaml(s))
+    assert resolved["settle_time"] == 2.0
+    again, _ = parse_scenario(resolved)
+    assert again.settle_time_s == s.settle_time_s

@@ -4,6 +4,7 @@ replayed states equal to the recorded ones, and a clean line instead of a video 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from iiwa_coop.build import build_schedule, scene_config
+from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
 from iiwa_coop.render import (
     build_replay,
@@ -30,12 +32,16 @@ from iiwa_coop.render import (
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import build_scene
 from iiwa_coop.sim import simulate
-from iiwa_coop.viewer import LiveLoop, view_scenario
+from iiwa_coop.viewer import LiveLoop
 from tests.conftest import SCENARIOS
 
 CHANGED_LEVELS = 40  # a pixel "changed" between frames if a channel moved this much
 LABEL_ROWS = 80  # the corner label (time, topology, leaders) lies above this pixel row
 SMALL_ARMS = ["arms.count=3", "topology.edges=[[1,2],[2,3]]", "topology.leaders=[1]"]
+
+
+def _set(overrides: list[str]) -> list[str]:
+    return [arg for item in overrides for arg in ("--set", item)]
 
 
 def read_frames(path) -> np.ndarray:
@@ -240,16 +246,20 @@ def test_invalid_mujoco_gl_gives_the_no_video_line(tmp_path):
     ("display", "expected"),
     [(None, "no display (DISPLAY and WAYLAND_DISPLAY are unset)"), (":97", "GLFW cannot open")],
 )
-def test_viewer_without_a_display_prints_one_line_and_returns_1(
-    display, expected, monkeypatch, capsys
+def test_viewer_without_a_display_prints_one_line_and_exits_3(
+    display, expected, monkeypatch, capsys, tmp_path
 ):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if display is None:
         monkeypatch.delenv("DISPLAY", raising=False)
     else:
         monkeypatch.setenv("DISPLAY", display)  # no X server answers there
-    s, _ = load_scenario(SCENARIOS / "circle10.yaml", SMALL_ARMS)
-    assert view_scenario(s) == 1
+    previous = signal.getsignal(signal.SIGTERM)  # main() installs its own
+    try:
+        code = main(["view", str(SCENARIOS / "circle10.yaml"), *_set(SMALL_ARMS)])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert code == 3  # the environment, not the input (2) nor a divergence (1)
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert err.startswith("error: cannot open the viewer: ") and expected in err

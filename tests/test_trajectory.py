@@ -109,8 +109,8 @@ def test_each_schema_section_builds_its_trajectory() -> None:
     """The file's keys (radius, period, speed, ...) map onto the path's parameters."""
     circle = CircleSpec(type="circle", radius=0.2, period=4.0, plane="xz").build()
     assert circle == Circle(radius_m=0.2, period_s=4.0, plane="xz")
-    rose = RhodoneaSpec(type="rhodonea", amplitude=0.05, petals=3.0, period=8.0).build()
-    assert rose == Rhodonea(amplitude_m=0.05, petals=3.0, period_s=8.0)
+    rose = RhodoneaSpec(type="rhodonea", amplitude=0.05, k=3.0, period=8.0).build()
+    assert rose == Rhodonea(amplitude_m=0.05, k=3.0, period_s=8.0)
     line = LineSpec(type="line", direction=[0.0, 2.0, 0.0], speed=0.02).build()
     assert line == Line((0.0, 1.0, 0.0), speed_m_s=0.02)
 

@@ -21,7 +21,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from iiwa_coop.config.checks import check_scenario
-from iiwa_coop.config.schema import FAULT_MODELS, TRAJECTORY_MODELS, Scenario
+from iiwa_coop.config.schema import FAULT_MODELS, NAME_PATTERN, TRAJECTORY_MODELS, Scenario
 from iiwa_coop.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -119,6 +119,13 @@ def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
 
 
 _TAGGED = {"trajectory": TRAJECTORY_MODELS, "faults": FAULT_MODELS}
+# Keys that were renamed: old key -> (new key, what the new one means).
+RENAMED_KEYS = {
+    "trajectory.petals": (
+        "trajectory.k",
+        "the k of r = A cos(k phi), the same number: k = 2 draws four petals, k = 3 three",
+    ),
+}
 
 
 def _tags_after(parts: list[str]) -> dict[str, type[BaseModel]]:
@@ -180,6 +187,9 @@ def _first_error(err: ValidationError) -> ConfigError:
     first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc, kind = first["loc"], first["type"]
     key = _key_of(loc)
+    if kind == "extra_forbidden" and key in RENAMED_KEYS:
+        new, meaning = RENAMED_KEYS[key]
+        return ConfigError(key, first["input"], f"renamed: write {new} ({meaning})")
     if kind == "extra_forbidden":
         valid = _section_fields(loc)
         close = difflib.get_close_matches(str(loc[-1]), valid, n=1)
@@ -210,9 +220,14 @@ def _describe(error: ErrorDetails) -> str:
         return "expected a section (a mapping of keys to values)"
     if kind == "list_type":
         return "expected a list"
+    if kind == "string_pattern_mismatch" and ctx.get("pattern") == NAME_PATTERN:
+        return (
+            "expected letters, digits, '_', '.' and '-' only (no spaces): it names the run folder"
+        )
     return "expected " + error["msg"].removeprefix("Input should be ").removeprefix("Value ")
 
 
 def scenario_to_yaml(s: Scenario) -> str:
-    """The resolved scenario, as it ran, in the file format."""
-    return yaml.safe_dump(s.model_dump(mode="json", by_alias=True), sort_keys=False)
+    """The resolved scenario, as it ran, in the file format (defaults filled in)."""
+    resolved = s.model_dump(mode="json", by_alias=True) | {"settle_time": s.settle_time_s}
+    return yaml.safe_dump(resolved, sort_keys=False)

@@ -46,6 +46,7 @@ from iiwa_coop.trajectory import Circle, Line, Rhodonea
 
 MAX_ARMS = 200
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
+NAME_PATTERN = r"^[A-Za-z0-9_.-]+$"  # the scenario's name starts its run folder's name
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -153,14 +154,16 @@ class CircleSpec(_Section):
 
 
 class RhodoneaSpec(_Section):
+    """``r = amplitude cos(k phi)``: an integer k draws 2k petals when even, k when odd."""
+
     type: Literal["rhodonea"]
     amplitude: Positive = 0.1
-    petals: Positive = 4.0
+    k: Positive = 4.0
     period: Positive = 10.0
     plane: Plane = "xy"
 
     def build(self) -> Rhodonea:
-        return Rhodonea(self.amplitude, self.petals, self.period, self.plane)
+        return Rhodonea(self.amplitude, self.k, self.period, self.plane)
 
 
 class LineSpec(_Section):
@@ -291,7 +294,7 @@ FAULT_MODELS: dict[str, type[BaseModel]] = {
 
 
 class Scenario(_Section):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    name: Annotated[str, Field(min_length=1, pattern=NAME_PATTERN)]
     seed: Annotated[int, Field(ge=0)] = 0
     mode: Literal["physics", "kinematic"] = "physics"
     duration: Positive = 10.0
