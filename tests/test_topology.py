@@ -105,7 +105,7 @@ def test_named_graph_rejects_unknown_kind_and_bad_probability() -> None:
         ([[1, 2]], [], "scn.topology.leaders", "at least one leader"),
         ([[1, 2]], [1, 2, 6], "scn.topology.leaders[2]", "integer in 1..5"),
         ([[1, 2], [2, 3], [4, 5]], [2], "scn.topology.leaders", r"arms \[4, 5\]"),
-        ([[1, 2], [2, 3], [3, 4]], [2], "scn.topology.leaders", r"arms \[5\]"),
+        ([[1, 2], [2, 3], [3, 4]], [2], "scn.topology.edges", r"arms \[5\] are in no edge"),
     ],
 )
 def test_check_graph_errors_name_key_and_arms(
