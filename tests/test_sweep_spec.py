@@ -13,6 +13,7 @@ import yaml
 
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.runner import run_scenario
 from iiwa_coop.sweep.report import ecdf, wilson_interval
 from iiwa_coop.sweep.spec import SUMMARY_METRICS, format_value, load_sweep
@@ -204,3 +205,12 @@ def test_numbers_read_as_in_scenario_files_and_set_adds_to_every_run(tmp_path):
     assert run.point == {"controller.eps": 1.0e-5}
     scenario, _ = load_scenario(CIRCLE10, list(run.overrides))
     assert scenario.controller.eps == 1.0e-5 and scenario.duration == 0.2
+
+
+def test_a_seed_dependent_check_is_left_to_the_runs_only_with_several_seeds(tmp_path):
+    """Initial joints 1.45 + 0.2 randn leave +-1.5 rad for most seeds: with seeds, those runs
+    are recorded as invalid by their tasks; with the base seed alone it is bad input."""
+    bad = {"arms.initial_joints.mean": 1.45, "arms.initial_joints.std": 0.2}
+    assert len(load_sweep(_sweep_file(tmp_path, {"set": bad, "seeds": 3}, "a.yaml")).runs) == 3
+    with pytest.raises(ConfigError, match=r"^arms.initial_joints \(arm \d+, joint \d+\) \(run"):
+        load_sweep(_sweep_file(tmp_path, {"set": bad}, "b.yaml"))

@@ -40,7 +40,7 @@ from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
 RESULTS = "results.jsonl"
 SWEEP_FILE = "sweep.yaml"
 RECORDED = ("completed", "diverged", "invalid", "raised", "lost")  # a result; else missing
-EXIT_DONE, EXIT_SIGINT, EXIT_SIGTERM = 0, 130, 143
+EXIT_DONE, EXIT_INCOMPLETE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
 
 
 def run_task(base_raw: dict[str, Any], run: dict[str, Any], keep: str) -> dict[str, Any]:
@@ -264,7 +264,8 @@ def execute(
 ) -> int:
     """Run every run of ``sweep`` not in ``done`` on the Ray instance this process is
     connected to, appending to ``folder/results.jsonl``. Returns the exit code: 0 when every
-    run has its line, 130 / 143 when SIGINT / SIGTERM stopped it."""
+    run has its line, 130 / 143 when SIGINT / SIGTERM stopped it, 1 when runs were
+    interrupted on their workers (a stop from outside: no line, ``--resume`` runs them)."""
     import ray
 
     task = ray.remote(max_retries=1, retry_exceptions=False)(run_task)
@@ -300,7 +301,7 @@ def execute(
                 for ref in ready:
                     run, submitted = pending.pop(ref)
                     line = _result_line(sweep, run, ref, submitted)
-                    if line is not None and not (stop.count and line["status"] == "interrupted"):
+                    if line is not None and line["status"] in RECORDED:  # else: left to resume
                         _keep(folder, run, line.pop("files", {}))
                         results.append(line)
                         progress.done += 1
@@ -313,6 +314,10 @@ def execute(
         results.close()
     if signum:
         return EXIT_SIGTERM if signum == signal.SIGTERM else EXIT_SIGINT
+    missing = len(sweep.runs) - progress.done
+    if missing:  # runs stopped from outside the sweep (a worker's SIGTERM): resume them
+        print(f"error: {missing} runs were interrupted on their workers; resume", file=sys.stderr)
+        return EXIT_INCOMPLETE
     return EXIT_DONE
 
 

@@ -418,17 +418,22 @@ def format_value(value: Any) -> str:
     return text if same else json.dumps(value)
 
 
+# Checks of the initial joints (drawn from the seed) and what depends on them.
+_SEED_DEPENDENT = ("arms.initial_joints (arm", "trajectory (peak speed")
+
+
 def _check_values(sweep: Sweep, firsts: list[Run]) -> list[str]:
     """Parse every distinct set of overrides (at the first seed) with the scenario schema,
     so that a bad value stops the sweep before anything runs. Seed-dependent checks (the
-    initial joints inside their bounds) are left to the runs, which record them."""
+    initial joints inside their bounds, the path's speed reachable from them) are left to
+    the runs when there are several seeds: each run records its own as ``invalid``."""
     warnings: list[str] = []
     for run in firsts:
         try:
             _, found = scenario_of(sweep.base_raw, run.overrides)
         except ConfigError as err:
-            if err.key.startswith("arms.initial_joints (arm"):
-                continue  # depends on the seed: recorded as that run's result
+            if err.key.startswith(_SEED_DEPENDENT) and len(firsts) < len(sweep.runs):
+                continue  # depends on the seed: recorded as that run's result (invalid)
             where = ", ".join(f"{k}={format_value(v)}" for k, v in run.point.items())
             key = f"{err.key} (run {run.id}: {where or 'base'})"
             raise ConfigError(key, err.value, err.valid) from None
