@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import subprocess
 import sys
 
@@ -214,3 +215,15 @@ def test_a_seed_dependent_check_is_left_to_the_runs_only_with_several_seeds(tmp_
     assert len(load_sweep(_sweep_file(tmp_path, {"set": bad, "seeds": 3}, "a.yaml")).runs) == 3
     with pytest.raises(ConfigError, match=r"^arms.initial_joints \(arm \d+, joint \d+\) \(run"):
         load_sweep(_sweep_file(tmp_path, {"set": bad}, "b.yaml"))
+
+
+def test_an_address_where_nothing_listens_exits_2_at_once(tmp_path, capsys):
+    path = _sweep_file(tmp_path, {"seeds": 1})
+    with socket.socket() as probe:  # a port that was free a moment ago
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    args = ["sweep", str(path), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"error: --address: got '127.0.0.1:{port}'; expected a running Ray")
+    assert not (tmp_path / "o").exists()

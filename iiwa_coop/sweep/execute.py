@@ -246,6 +246,8 @@ def start_ray(workers: int | None, address: str | None) -> None:
     import ray
 
     kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "warning"}
+    if address is not None and ":" in address:
+        _probe(address)  # Ray itself retries an unreachable address for minutes
     try:
         if address is None:  # "local": a new instance, even if a cluster runs here
             cpus = workers or os.cpu_count()
@@ -257,6 +259,18 @@ def start_ray(workers: int | None, address: str | None) -> None:
             "--address", address, f"expected a running Ray cluster, e.g. from `ray start "
             f"--head` ({str(err).strip().splitlines()[0][:120]})",
         ) from None  # fmt: skip
+
+
+def _probe(address: str, timeout_s: float = 5.0) -> None:
+    """Something accepts connections at HOST:PORT (a ConfigError at once if not)."""
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            return
+    except (OSError, ValueError) as err:
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else "bad port"
+        valid = f"expected a running Ray cluster's HOST:PORT (`ray start --head`; {reason})"
+        raise ConfigError("--address", address, valid) from None
 
 
 def execute(
