@@ -15,6 +15,7 @@ from iiwa_coop.controller import (
     Gains,
     HoldController,
     JointBounds,
+    JointSolver,
     PinvSolver,
     RNNSolver,
 )
@@ -74,8 +75,13 @@ def build_controller(
     c, o = s.controller, s.observer
     gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
-    solvers = {"qp": ExactQPSolver, "pinv": PinvSolver}
-    solver = solvers[method](n_arms) if method in solvers else RNNSolver(n_arms, c.eps, c.rnn_step)
+    solver: JointSolver
+    if method == "qp":
+        solver = ExactQPSolver(n_arms)
+    elif method == "pinv":
+        solver = PinvSolver(n_arms)
+    else:
+        solver = RNNSolver(n_arms, c.eps, c.rnn_step)
     network = Network(schedule, centralized=method == "centralized", faults=faults)
     feedback = method != "no_feedback"
     return CooperativeController(gains, bounds, network, trajectory, solver, feedback)

@@ -228,7 +228,10 @@ class PeriodStatus(NamedTuple):
 class JointSolver(Protocol):
     """Maps the per-arm QPs (12) of one period to joint velocities."""
 
-    lam: np.ndarray  # (N, 3) equality multipliers (zeros where the solver has none)
+    @property
+    def lam(self) -> np.ndarray:
+        """(N, 3) equality multipliers (zeros where the solver has none)."""
+        ...
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray: ...
 

@@ -83,3 +83,18 @@ def test_scene_writes_xml_that_mujoco_loads(tmp_path):
     assert main(["scene", str(SCENARIOS / "rhodonea6.yaml"), "--xml", str(path)]) == 0
     model = mujoco.MjModel.from_xml_path(str(path))
     assert (model.nu, model.neq) == (42, 6)
+
+
+def test_the_summary_times_each_part_of_the_run(tmp_path, capsys):
+    code = main([
+        "run", str(SCENARIOS / "circle10.yaml"), "--quiet",
+        "--set", "duration=0.2", "--set", f"output.dir={tmp_path}", "--set", "mode=kinematic",
+        "--set", "output.video=false",
+    ])  # fmt: skip
+    assert code == 0
+    (folder,) = tmp_path.iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["video_s"] is None  # not made
+    assert summary["plots_s"] > 0 and (folder / "figures").is_dir()
+    parts = summary["wall_time_s"] + summary["plots_s"]
+    assert parts <= summary["total_s"] <= parts + 30.0  # loading, writing, report

@@ -375,7 +375,9 @@ def test_the_same_scenario_repeats_bit_for_bit_with_random_faults(tmp_path):
     summaries = []
     for folder in folders:
         summary = json.loads((folder / "summary.json").read_text())
-        summary.pop("wall_time_s"), summary.pop("realtime_factor"), summary.pop("startup_s")
+        for timing in ("wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s"):
+            summary.pop(timing)
+        summary.pop("total_s")
         summaries.append(summary)
     assert summaries[0] == summaries[1]
     assert summaries[0]["tracking_error_max_m"] > 0

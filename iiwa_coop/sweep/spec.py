@@ -51,9 +51,9 @@ SUMMARY_METRICS = (
     "observer_error_max", "equality_residual_max", "infeasible_steps", "stretch_max_m",
     "weld_violation_max_m", "weld_force_max_n", "payload_tracking_error_max_m",
     "joint_velocity_measured_excess_max_rad_s", "mujoco_warnings", "wall_time_s", "startup_s",
-    "realtime_factor", "message",
+    "realtime_factor", "plots_s", "video_s", "total_s", "message",
 )  # fmt: skip
-TIMING_METRICS = ("wall_time_s", "startup_s", "realtime_factor")
+TIMING_METRICS = ("wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s", "total_s")
 # Derived in the report from summary metrics: wall ms per control period per arm.
 DERIVED_METRICS = ("period_cost_per_arm_ms",)
 DEFAULT_METRICS = ("tracking_error_max_m", "stretch_max_m", "weld_force_max_n", "infeasible_steps")
@@ -441,7 +441,9 @@ def _check_values(sweep: Sweep, firsts: list[Run]) -> list[str]:
     return list(dict.fromkeys(warnings))
 
 
-def scenario_of(base_raw: dict[str, Any], overrides: tuple[str, ...] | list[str]):
+def scenario_of(
+    base_raw: dict[str, Any], overrides: tuple[str, ...] | list[str]
+) -> tuple[Scenario, list[str]]:
     """The scenario (and warnings) of the base mapping with ``--set`` overrides, exactly as
     :func:`iiwa_coop.config.load_scenario` reads a file with them."""
     raw = copy.deepcopy(base_raw)
