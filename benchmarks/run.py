@@ -1,11 +1,15 @@
 """The benchmark suite: closed-loop cost, scaling with the arm count, per-arm QP solves.
 
-1. Closed loop against the physics floor: wall time per simulated second of circle10
-   (physics) with ``rnn`` and with ``hold`` (zero velocity), and where the time goes
-   (timers wrapped around the loop's parts).
+1. Closed loop against the physics floor, circle10 (physics): wall time per simulated
+   second of the loop after start-up with ``rnn`` and with ``hold`` (zero velocity), and
+   of bare ``mj_step`` on the same compiled scene; the ratios per repetition, median and
+   spread: (a) loop / bare, (b) rnn / hold; (c) ring100's rnn / hold and realtime factor;
+   (d) the cold start (imports, scene build, first run compiling every kernel, from an
+   empty numba cache, in fresh processes); where the time goes (the loop's timing hook,
+   ``simulate(part_times=...)``, and timers around the public ``Network.exchange`` and
+   ``JointSolver.period``).
 2. Scaling: N arms on a ring, 30% leaders, physics, ``rnn`` and ``hold``; the controller's
-   own cost per arm, timed directly (``CooperativeController.command``) and as the
-   difference to ``hold``.
+   own cost per arm (the hook's ``command`` part) and the difference to ``hold``.
 3. Per-arm solve: QPs (12) recorded from circle10's closed loop, solved by the RNN (16)
    over one control period (warm-started from the closed loop's state, and from zero),
    by daqp (``solve_exact``), and by mink's ``solve_ik``; time and distance to the exact
@@ -14,7 +18,8 @@
 
 Runs side by side in one process (methods interleaved in every repetition), pinned to one
 CPU; medians over the repetitions. Writes ``benchmarks/results.json`` (or ``--out``) with
-the machine's description. Run by hand: ``python benchmarks/run.py [--quick]``.
+the machine's description. Run by hand: ``python benchmarks/run.py [--quick] [--targets]``
+(``--targets``: section 1 with (c) and (d) only).
 """
 
 from __future__ import annotations
