@@ -28,7 +28,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -36,6 +36,9 @@ import yaml
 from iiwa_coop import __version__, outputs
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
+
+if TYPE_CHECKING:  # the runner loads MuJoCo: only the Ray task imports it, at run time
+    from iiwa_coop.runner import RunResult
 
 RESULTS = "results.jsonl"
 SWEEP_FILE = "sweep.yaml"
@@ -68,10 +71,10 @@ def run_task(base_raw: dict[str, Any], run: dict[str, Any], keep: str) -> dict[s
     return out
 
 
-def _kept_files(result, keep: str) -> dict[str, bytes]:
+def _kept_files(result: RunResult, keep: str) -> dict[str, bytes]:
     """The files of ``runs/<id>/`` that ``keep`` asks for, as bytes (the worker may be on
     another machine than the sweep folder)."""
-    if keep == "all":
+    if keep == "all" and result.folder is not None:  # keep: all wrote the run folder
         return {
             str(path.relative_to(result.folder)): path.read_bytes()
             for path in sorted(result.folder.rglob("*"))
@@ -79,7 +82,7 @@ def _kept_files(result, keep: str) -> dict[str, bytes]:
         }
     if keep == "timeseries":
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, **result.rollout.series)
+        np.savez_compressed(buffer, allow_pickle=False, **result.rollout.series)
         summary = json.dumps(result.metrics, indent=2, allow_nan=True) + "\n"
         return {"timeseries.npz": buffer.getvalue(), "summary.json": summary.encode()}
     return {}

@@ -245,7 +245,20 @@ def _at(line: dict[str, Any], key: str, value: Any) -> bool:
     return line["overrides"].get(key) == value
 
 
-def _cells(fig, ax: Axes, grid, xs, ys, kx, ky, title, text, cmap, limits=(None, None)) -> None:
+def _cells(
+    fig: Figure,
+    ax: Axes,
+    grid: np.ndarray,
+    xs: list[Any],
+    ys: list[Any],
+    kx: str,
+    ky: str,
+    title: str,
+    text: list[list[str]],
+    cmap: str,
+    limits: tuple[float | None, float | None] = (None, None),
+) -> None:
+    """One heatmap panel: ``grid[i, j]`` at (xs[j], ys[i]), each cell labelled ``text[i][j]``."""
     low, high = limits
     image = ax.imshow(grid, origin="lower", cmap=cmap, aspect="auto", vmin=low, vmax=high)
     fig.colorbar(image, ax=ax)
@@ -256,7 +269,8 @@ def _cells(fig, ax: Axes, grid, xs, ys, kx, ky, title, text, cmap, limits=(None,
     ax.set_title(title, fontsize=9)
     for i, row in enumerate(text):
         for j, label in enumerate(row):
-            light = image.norm(grid[i][j]) > 0.6 if np.isfinite(grid[i][j]) else False
+            shade = float(np.asarray(image.norm(grid[i, j])))  # 0..1 along the colour map
+            light = bool(np.isfinite(grid[i, j])) and shade > 0.6
             colour = "black" if light else "white"
             ax.text(j, i, label, ha="center", va="center", fontsize=7, color=colour)
 
