@@ -7,7 +7,7 @@ module builds.
 
 from __future__ import annotations
 
-from iiwa_coop.config import Scenario, initial_joints_rad
+from iiwa_coop.config import Scenario
 from iiwa_coop.controller import (
     Controller,
     CooperativeController,
@@ -22,6 +22,7 @@ from iiwa_coop.controller import (
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
+from iiwa_coop.reach import start_joints_rad
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
 from iiwa_coop.topology import Schedule
 from iiwa_coop.trajectory import Trajectory
@@ -30,7 +31,7 @@ from iiwa_coop.trajectory import Trajectory
 def scene_config(s: Scenario) -> SceneConfig:
     return SceneConfig(
         arm_count=s.arms.count,
-        initial_joints_rad=initial_joints_rad(s),
+        initial_joints_rad=start_joints_rad(s),
         payload_mass_kg=s.payload.mass,
         grasp=s.payload.grasp,
         timestep_s=s.timestep,

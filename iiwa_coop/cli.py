@@ -77,9 +77,14 @@ def _parser() -> argparse.ArgumentParser:
         )
         return p
 
+    strict = "an arm whose flange path leaves its reach is an error (exit 2), not a warning"
     run = scenario_command("run", "run a scenario and write its run folder")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    scenario_command("validate", "check a scenario and print its topologies; runs nothing")
+    run.add_argument("--strict", action="store_true", help=strict)
+    validate = scenario_command(
+        "validate", "check a scenario, print its topologies and reachability; runs nothing"
+    )
+    validate.add_argument("--strict", action="store_true", help=strict)
     compare = scenario_command("compare", "run several methods on one scenario side by side")
     compare.add_argument(
         "--methods",
@@ -137,9 +142,13 @@ def _print_warnings(warnings: list[str]) -> None:
 def _cmd_validate(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.faults import fault_windows
+    from iiwa_coop.reach import check_reach
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
-    _print_warnings(warnings)
+    reach = check_reach(scenario)
+    if args.strict and reach.failing:
+        raise reach.error()
+    _print_warnings(warnings + reach.warnings())
     k1, k2 = scenario.observer.k1, scenario.observer.k2
     for _, t_s, entry in scenario.graph_entries():
         graph = scenario.graph(entry)
@@ -152,6 +161,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         )
     for window in fault_windows(scenario):
         print(f"{window.label}: in force for {window.start_s:g} s <= t < {window.end_s:g} s")
+    for arm in reach.arms:
+        print(f"reachability: {arm.line()}")
     print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
     return 0
 
@@ -261,9 +272,14 @@ class _Progress:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.reach import check_reach
     from iiwa_coop.runner import run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
+    reach = check_reach(scenario)
+    if args.strict and reach.failing:
+        raise reach.error()
+    warnings += reach.warnings()
     _print_warnings(warnings)
     progress = _Progress(scenario.duration, sys.stderr.isatty() and not args.quiet)
     started = time.perf_counter()

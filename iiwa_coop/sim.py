@@ -27,7 +27,7 @@ from iiwa_coop.build import (
     build_schedule,
     build_trajectory,
 )
-from iiwa_coop.config import Scenario, initial_joints_rad
+from iiwa_coop.config import Scenario
 from iiwa_coop.controller import Sensing
 from iiwa_coop.errors import IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.outputs import DeferredSignals
@@ -192,7 +192,7 @@ class Loop:
             for part in LOOP_PARTS:
                 part_times.setdefault(part, 0.0)
         self._names: list[str] = []
-        self.q_kin = initial_joints_rad(s)
+        self.q_kin = self.scene.config.initial_joints_rad.copy()
         self.scene.set_arm_joints(self.data, self.q_kin)
         sensing = self.sensing
         self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False)  # checked from step 0

@@ -64,11 +64,14 @@ class _Section(BaseModel):
 
 class InitialJoints(_Section):
     """Initial joint angles: ``mean + std * randn`` per joint (the paper's Sec. V-A), or
-    explicit ``values``: one list of 7 angles for every arm, or one list per arm."""
+    explicit ``values``: one list of 7 angles for every arm, or one list per arm. With
+    ``reachable``, each arm keeps the flange where these put it and uses its redundancy to
+    start where its whole path stays inside the joint bounds (:mod:`iiwa_coop.reach`)."""
 
     mean: Finite = 1.0
     std: NonNegative = 0.1
     values: list[list[Finite]] | None = None
+    reachable: bool = False
 
     def draw(self, n_arms: int, seed: int) -> np.ndarray:
         """The (n_arms, 7) angles, rad: ``values``, or drawn from ``seed`` (the paper's

@@ -1,0 +1,538 @@
+"""Reachability of each arm's flange path inside the joint bounds, known before running.
+
+At consensus the formation (9)-(10) asks arm ``i``'s flange to follow
+``r_i(t) = r_i(0) + d_0(t)``, ``d_0 = r_d(t) - r_d(0)``. The QP (12) can give the task
+velocity ``u_i`` only while that target stays inside the arm's workspace within the joint
+bounds ``{FK(q) : lo <= q <= hi}`` (``arms.joint_limits``, the bounds of (12c)); where it leaves
+it, no objective and no solver can follow it. This module answers, before a run:
+
+- :func:`check_reach`: per arm, the windows of time in which the target is out of reach of
+  every configuration, and the worst miss (the distance from the target to the reachable set),
+  by bounded inverse kinematics along the path: each sample warm-started from the previous
+  one, and, where that misses, restarted from random configurations;
+- :func:`reachable_start`: a start with the flange on the same grasp point whose own
+  continuous joint path stays inside the bounds with the largest margin (``reachable: true``).
+
+Time resolution: the miss is 1-Lipschitz in the target, so between two samples at which the
+target moves by at most ``SAMPLE_STEP_M`` the miss exceeds the sampled one by at most
+``SAMPLE_STEP_M / 2``; any window that misses by more than ``MISS_TOL_M + SAMPLE_STEP_M / 2``
+is found, and window edges are known to half a sample. Samples this close also keep the
+warm-started solve on the branch the controller follows: a Gauss-Newton step from the previous
+sample is the minimum-norm joint step, which is what the QP's objective picks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from iiwa_coop.arm import (
+    ARM_DOF,
+    DH_A_M,
+    DH_ALPHA_RAD,
+    DH_D_M,
+    HARDWARE_JOINT_LIMITS_RAD,
+    flange_poses,
+)
+from iiwa_coop.bounds import velocity_bounds
+from iiwa_coop.config import Scenario, initial_joints_rad
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.scene import SceneConfig, build_scene
+from iiwa_coop.trajectory import max_speed_m_s
+
+SAMPLE_STEP_M = 1e-3  # the target moves at most this far between two samples
+MAX_SAMPLE_S = 0.05  # and samples are at most this far apart in time
+MISS_TOL_M = 1e-5  # a sample is out of reach where the best configuration misses by more
+RESTARTS = 24  # random configurations tried per arm at each sample the warm start misses
+START_CANDIDATES = 24  # random configurations on the grasp point tried by reachable_start
+MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start is marginal
+_MAX_ITER = 60
+_CONVERGED_M = 1e-12
+
+# The DH chain of arm.py (Table 1), as constants of the compiled kernel below.
+_DH_D_M, _DH_A_M = DH_D_M.copy(), DH_A_M.copy()
+_DH_COS_ALPHA, _DH_SIN_ALPHA = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
+
+
+@njit(cache=True)
+def _flange_row(q, pos, jac, frames) -> None:
+    """pos (3,) = p_7 and jac (3, 7) columns z_k x (p_7 - p_k) of arm.py's DH chain at q (7,),
+    compiled: :func:`iiwa_coop.arm.flange_poses` and ``flange_jacobians`` in one pass.
+    ``frames`` (7, 2, 3): scratch for the joint axes z_k and origins p_k."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    for k in range(ARM_DOF):
+        frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2] = r02, r12, r22
+        frames[k, 1, 0], frames[k, 1, 1], frames[k, 1, 2] = px, py, pz
+        c, s = np.cos(q[k]), np.sin(q[k])
+        ca, sa, d, a = _DH_COS_ALPHA[k], _DH_SIN_ALPHA[k], _DH_D_M[k], _DH_A_M[k]
+        # R Rz(theta) Rx(alpha), row by row; p + R Rz(theta) (a, 0, d)
+        x0, y0 = r00 * c + r01 * s, -r00 * s + r01 * c
+        x1, y1 = r10 * c + r11 * s, -r10 * s + r11 * c
+        x2, y2 = r20 * c + r21 * s, -r20 * s + r21 * c
+        px, py, pz = px + d * r02 + a * x0, py + d * r12 + a * x1, pz + d * r22 + a * x2
+        r00, r01, r02 = x0, y0 * ca + r02 * sa, -y0 * sa + r02 * ca
+        r10, r11, r12 = x1, y1 * ca + r12 * sa, -y1 * sa + r12 * ca
+        r20, r21, r22 = x2, y2 * ca + r22 * sa, -y2 * sa + r22 * ca
+    pos[0], pos[1], pos[2] = px, py, pz
+    for k in range(ARM_DOF):
+        ax, ay, az = frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2]
+        dx, dy, dz = px - frames[k, 1, 0], py - frames[k, 1, 1], pz - frames[k, 1, 2]
+        jac[0, k] = ay * dz - az * dy
+        jac[1, k] = az * dx - ax * dz
+        jac[2, k] = ax * dy - ay * dx
+
+
+def flange_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Flange position (B, 3) and translational Jacobian (B, 3, 7) of a lone iiwa at joints
+    q (B, 7), in its base frame (m, m/rad), by the compiled kernel the IK runs on."""
+    q = np.ascontiguousarray(q, dtype=float)
+    pos, jac = np.empty((len(q), 3)), np.empty((len(q), 3, ARM_DOF))
+    frames = np.empty((ARM_DOF, 2, 3))
+    for b in range(len(q)):
+        _flange_row(q[b], pos[b], jac[b], frames)
+    return pos, jac
+
+
+@njit(cache=True)
+def _damped_step(jac, err, held, mu, step) -> None:
+    """step = Jf^T (Jf Jf^T + mu I)^-1 e, Jf = jac without the held columns (Cholesky 3x3)."""
+    a = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(ARM_DOF):
+                if not held[k]:
+                    acc += jac[i, k] * jac[j, k]
+            a[i, j] = acc
+        a[i, i] += mu
+    l00 = np.sqrt(a[0, 0])
+    l10, l20 = a[1, 0] / l00, a[2, 0] / l00
+    l11 = np.sqrt(a[1, 1] - l10 * l10)
+    l21 = (a[2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(a[2, 2] - l20 * l20 - l21 * l21)
+    y0 = err[0] / l00
+    y1 = (err[1] - l10 * y0) / l11
+    y2 = (err[2] - l20 * y0 - l21 * y1) / l22
+    w2 = y2 / l22
+    w1 = (y1 - l21 * w2) / l11
+    w0 = (y0 - l10 * w1 - l20 * w2) / l00
+    for k in range(ARM_DOF):
+        step[k] = 0.0 if held[k] else jac[0, k] * w0 + jac[1, k] * w1 + jac[2, k] * w2
+
+
+@njit(cache=True)
+def _ik_row(q, target, lo, hi, max_iter) -> float:
+    """Bounded IK of one arm in place (see :func:`solve_bounded_ik`); returns the miss."""
+    frames = np.empty((ARM_DOF, 2, 3))
+    pos, jac, err = np.empty(3), np.empty((3, ARM_DOF)), np.empty(3)
+    pos_new, jac_new, err_new = np.empty(3), np.empty((3, ARM_DOF)), np.empty(3)
+    q_new, step = np.empty(ARM_DOF), np.empty(ARM_DOF)
+    held = np.zeros(ARM_DOF, dtype=np.bool_)
+    for k in range(ARM_DOF):
+        q[k] = min(max(q[k], lo[k]), hi[k])
+    _flange_row(q, pos, jac, frames)
+    err[:] = target - pos
+    miss = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+    mu = 1e-6
+    for _ in range(max_iter):
+        if miss <= _CONVERGED_M:
+            break
+        for k in range(ARM_DOF):
+            grad = jac[0, k] * err[0] + jac[1, k] * err[1] + jac[2, k] * err[2]
+            # held on its bound where the descent direction points out
+            held[k] = (q[k] <= lo[k] + 1e-12 and grad < 0) or (q[k] >= hi[k] - 1e-12 and grad > 0)
+        _damped_step(jac, err, held, mu, step)
+        for k in range(ARM_DOF):
+            q_new[k] = min(max(q[k] + step[k], lo[k]), hi[k])
+        _flange_row(q_new, pos_new, jac_new, frames)
+        err_new[:] = target - pos_new
+        miss_new = np.sqrt(err_new[0] ** 2 + err_new[1] ** 2 + err_new[2] ** 2)
+        if miss_new < miss:
+            gain = miss - miss_new
+            q[:], jac[:], err[:], miss = q_new, jac_new, err_new, miss_new
+            mu = max(mu / 4.0, 1e-12)
+            if gain < 1e-10:
+                break
+        else:
+            mu *= 8.0
+            if mu > 1e2:
+                break
+    return miss
+
+
+@njit(cache=True)
+def _ik_batch(q, target, lo, hi, max_iter, miss) -> None:
+    for b in range(q.shape[0]):
+        miss[b] = _ik_row(q[b], target[b], lo, hi, max_iter)
+
+
+@njit(cache=True)
+def _track_batch(q, targets, lo, hi, give_up_m, path, miss) -> None:
+    for b in range(q.shape[0]):
+        for k in range(targets.shape[1]):
+            miss[b, k] = _ik_row(q[b], targets[b, k], lo, hi, _MAX_ITER)
+            path[b, k] = q[b]
+            if miss[b, k] > give_up_m:
+                path[b, k + 1 :] = q[b]
+                break
+
+
+def solve_bounded_ik(
+    q: np.ndarray, target: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int = _MAX_ITER
+) -> tuple[np.ndarray, np.ndarray]:
+    """min |FK(q) - target| subject to lo <= q <= hi, for a batch (B, 7) of starts.
+
+    Projected Levenberg-Marquardt: joints on a bound whose descent direction points out are
+    held; the damped minimum-norm step ``J^T (J J^T + mu I)^-1 e`` of the others is clipped
+    into the box and kept where it lowers the miss (mu shrinks), else retried (mu grows).
+    Returns the joints and the miss (B,) in metres: a local minimum, the global one when it
+    is 0 up to round-off.
+    """
+    q = np.array(q, dtype=float)
+    miss = np.empty(len(q))
+    target = np.ascontiguousarray(target, dtype=float)
+    _ik_batch(q, target, np.asarray(lo, float), np.asarray(hi, float), max_iter, miss)
+    return q, miss
+
+
+def track_path(
+    q_start: np.ndarray,
+    targets: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    give_up_m: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Follow targets (B, T, 3) from q_start (B, 7), each sample warm-started from the last:
+    the joint path (B, T, 7) and the miss (B, T) along one continuous branch. A row that
+    misses by more than ``give_up_m`` is no longer followed (its later misses are inf)."""
+    q = np.array(q_start, dtype=float)
+    targets = np.ascontiguousarray(targets, dtype=float)
+    path = np.empty((*targets.shape[:2], ARM_DOF))
+    miss = np.full(targets.shape[:2], np.inf)
+    _track_batch(q, targets, np.asarray(lo, float), np.asarray(hi, float), give_up_m, path, miss)
+    return path, miss
+
+
+@dataclass(frozen=True)
+class ArmReach:
+    """One arm's answer. ``windows_s``: the [start, end] times (s) in which no configuration
+    inside the bounds reaches the target (by more than MISS_TOL_M); ``worst_miss_m``: the
+    largest distance from the target to the reachable set. Along the continuous path from
+    the arm's start: ``margin_rad``, the smallest distance of any joint to its bound (None
+    where that path loses the target); ``speed_clearance_m_s``, the least distance of v_d
+    inside the task velocities that joint speeds within (12c) give (< 0: outside);
+    ``velocity_from_s``, the first time at which v_d is outside (the QP (12) turns
+    infeasible there, before the target leaves the reach)."""
+
+    arm: int  # 1-based
+    windows_s: tuple[tuple[float, float], ...]
+    worst_miss_m: float
+    margin_rad: float | None
+    speed_clearance_m_s: float
+    velocity_from_s: float | None
+
+    def line(self) -> str:
+        if self.windows_s:
+            spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in self.windows_s)
+            where = (
+                f"target out of reach {spans}, missing by up to {1e3 * self.worst_miss_m:.1f} mm"
+            )
+        else:
+            where = "reachable over the whole path"
+        if self.velocity_from_s is not None:
+            start = f"(12) infeasible from {self.velocity_from_s:.2f} s"
+        else:
+            margin = "" if self.margin_rad is None else f"joint margin {self.margin_rad:.3f} rad, "
+            start = f"{margin}speed clearance {1e3 * self.speed_clearance_m_s:.1f} mm/s"
+        return f"arm {self.arm}: {where}; on its start's path: {start}"
+
+
+@dataclass(frozen=True)
+class ReachReport:
+    times_s: np.ndarray  # (T,)
+    miss_m: np.ndarray  # (N, T) distance from each arm's target to its reachable set
+    start_miss_m: np.ndarray  # (N, T) miss along the continuous path from each arm's start
+    arms: tuple[ArmReach, ...]
+    peak_speed_m_s: float  # max |v_d|
+    start_warnings: tuple[str, ...] = ()  # of reachable_start, with initial_joints.reachable
+
+    @property
+    def unreachable(self) -> tuple[ArmReach, ...]:
+        """Arms whose target leaves the reach of every configuration (issue 13's check)."""
+        return tuple(a for a in self.arms if a.windows_s)
+
+    @property
+    def failing(self) -> tuple[ArmReach, ...]:
+        """Arms whose QP (12) the check finds infeasible: out of reach, or v_d outside what
+        the bounds (12c) give along the start's path."""
+        return tuple(a for a in self.arms if a.windows_s or a.velocity_from_s is not None)
+
+    @property
+    def marginal(self) -> tuple[ArmReach, ...]:
+        """Arms not failing whose start's path keeps less than MARGINAL_CLEARANCE of the
+        path's peak speed between v_d and the edge of what the bounds (12c) give."""
+        edge = MARGINAL_CLEARANCE * self.peak_speed_m_s
+        return tuple(a for a in self.arms if a not in self.failing and a.speed_clearance_m_s < edge)
+
+    def warnings(self) -> list[str]:
+        """Load-time warnings of ``run``: failing arms, then marginal ones."""
+        lines = list(self.start_warnings) + [f"reachability: {a.line()}" for a in self.failing]
+        return lines + [
+            f"reachability: arm {a.arm}: its start's path passes "
+            f"{1e3 * a.speed_clearance_m_s:.1f} mm/s from the edge of the joint-speed bounds "
+            f"(12c) (< {100 * MARGINAL_CLEARANCE:g} % of the path's peak "
+            f"{1e3 * self.peak_speed_m_s:.1f} mm/s): the QP (12) may turn infeasible"
+            for a in self.marginal
+        ]
+
+    def error(self) -> ConfigError:
+        """The ``--strict`` error: one line naming the first failing arm."""
+        first, more = self.failing[0], len(self.failing) - 1
+        if first.windows_s:
+            spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in first.windows_s)
+            what = f"arm {first.arm} out of reach {spans}, by {1e3 * first.worst_miss_m:.1f} mm"
+        else:
+            what = f"arm {first.arm}: (12) infeasible from {first.velocity_from_s:.2f} s"
+        return ConfigError(
+            "arms.initial_joints",
+            what + (f" (and {more} more arms)" if more else ""),
+            "a flange path inside arms.joint_limits (see iiwa-coop validate)",
+        )
+
+
+def peak_speed_m_s(s: Scenario) -> float:
+    return max_speed_m_s(s.trajectory.build(), s.duration)
+
+
+def sample_times_s(s: Scenario) -> np.ndarray:
+    """Sample times over [0, duration]: the target moves at most SAMPLE_STEP_M between two."""
+    speed = peak_speed_m_s(s)
+    step_s = min(MAX_SAMPLE_S, SAMPLE_STEP_M / speed) if speed > 0 else MAX_SAMPLE_S
+    return np.linspace(0.0, s.duration, int(np.ceil(s.duration / step_s)) + 1)
+
+
+def joint_box(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds (7,) of (12c): arms.joint_limits inside the arm model's own joint ranges."""
+    lo, hi = s.arms.joint_limits
+    return np.maximum(lo, -HARDWARE_JOINT_LIMITS_RAD), np.minimum(hi, HARDWARE_JOINT_LIMITS_RAD)
+
+
+def flange_targets(s: Scenario, q0: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+    """(N, T, 3) targets r_i(0) + d_0(t) in each arm's base frame, for the scene built from
+    the start q0 (N, 7): p_i(q0) + R_i^T d_0(t), R_i the base's orientation in the world."""
+    d0 = s.trajectory.build().displacement(times_s)  # (T, 3)
+    p0, _ = flange_poses(q0)
+    return p0[:, None, :] + np.einsum("nji,tj->nti", base_rotations(s, q0), d0)
+
+
+_BASES: dict[str, np.ndarray] = {}
+
+
+def base_rotations(s: Scenario, q0: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) world orientation of each arm's base in the scene built from the start q0:
+    the scene yaws each base so that its flange reaches towards the ring's centre, which
+    depends on the arm count, the flange positions, the seed and the placement jitter."""
+    key = s.model_dump_json(include={"seed", "arms"}) + repr(q0.tolist())
+    if key not in _BASES:
+        placement = SceneConfig(
+            arm_count=s.arms.count,
+            initial_joints_rad=q0,
+            seed=s.seed,
+            placement_jitter_m=s.arms.placement_jitter,
+        )
+        scene = build_scene(placement)
+        data = scene.make_data()
+        base_ids = [scene.model.body(f"arm{i + 1}/link0").id for i in range(s.arms.count)]
+        _BASES[key] = data.xmat[base_ids].reshape(-1, 3, 3).copy()
+    return _BASES[key]
+
+
+def start_joints_rad(s: Scenario) -> np.ndarray:
+    """The (N, 7) joints a run starts from: the scenario's initial joints or, with
+    ``arms.initial_joints.reachable``, :func:`reachable_start` on their grasp points."""
+    q0 = initial_joints_rad(s)
+    return reachable_start(s, q0).joints_rad if s.arms.initial_joints.reachable else q0
+
+
+def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
+    """Per arm, where its flange target leaves the reachable set within the joint bounds.
+
+    Two passes over the samples of :func:`sample_times_s`: the continuous path from the
+    arm's start q0 (default: the scenario's initial joints), then, at every sample where that
+    path misses, RESTARTS random configurations plus the best of the previous sample; the
+    miss is the least of all. Random draws come from the scenario seed (repeatable).
+    """
+    q0 = start_joints_rad(s) if q0 is None else np.asarray(q0, float)
+    times = sample_times_s(s)
+    targets = flange_targets(s, q0, times)
+    lo, hi = joint_box(s)
+    path, start_miss = track_path(q0, targets, lo, hi)
+    miss = _restarted_miss(targets, path, start_miss, lo, hi, np.random.default_rng(s.seed))
+    margin = np.minimum(path - lo, hi - path).min(axis=(1, 2))
+    shortfall = velocity_shortfall_m_s(s, path, _task_velocities(s, q0, times))
+    answers = tuple(
+        ArmReach(
+            arm=i + 1,
+            windows_s=_windows(times, miss[i] > MISS_TOL_M),
+            worst_miss_m=float(miss[i].max()),
+            margin_rad=float(margin[i]) if start_miss[i].max() <= MISS_TOL_M else None,
+            speed_clearance_m_s=-float(shortfall[i].max()),
+            velocity_from_s=_first_time(times, shortfall[i] > 0),
+        )
+        for i in range(len(q0))
+    )
+    start_warnings = (
+        reachable_start(s, initial_joints_rad(s)).warnings
+        if s.arms.initial_joints.reachable
+        else ()
+    )
+    return ReachReport(times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings)
+
+
+def _restarted_miss(targets, path, start_miss, lo, hi, rng) -> np.ndarray:
+    """(N, T) least miss: the start's path, or, where that misses, RESTARTS random joints, the
+    start's joints there and the best of the previous such sample, each solved to the end."""
+    miss = start_miss.copy()
+    warm = path[:, 0].copy()
+    for k in np.flatnonzero((start_miss > MISS_TOL_M).any(axis=0)):
+        arms = np.flatnonzero(start_miss[:, k] > MISS_TOL_M)
+        seeds = rng.uniform(lo, hi, size=(arms.size, RESTARTS + 2, ARM_DOF))
+        seeds[:, 0], seeds[:, 1] = warm[arms], path[arms, k]
+        goal = np.repeat(targets[arms, k], RESTARTS + 2, axis=0)
+        q, found = solve_bounded_ik(seeds.reshape(-1, ARM_DOF), goal, lo, hi)
+        found, q = found.reshape(arms.size, -1), q.reshape(arms.size, -1, ARM_DOF)
+        best = np.argmin(found, axis=1)
+        miss[arms, k] = np.minimum(miss[arms, k], found[np.arange(arms.size), best])
+        warm[arms] = q[np.arange(arms.size), best]
+    return miss
+
+
+def _first_time(times_s: np.ndarray, flags: np.ndarray) -> float | None:
+    return float(times_s[np.argmax(flags)]) if flags.any() else None
+
+
+def _task_velocities(s: Scenario, q0: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+    """(N, T, 3) v_d(t) in each arm's base frame."""
+    velocity = s.trajectory.build().velocity(times_s)
+    return np.einsum("nji,tj->nti", base_rotations(s, q0), velocity)
+
+
+def velocity_shortfall_m_s(s: Scenario, path: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(..., T) how far the task velocity (..., T, 3) lies outside the zonotope J(q) [lo, hi]
+    of joint velocities inside (12c) along the joints path (..., T, 7); <= 0 inside.
+
+    The zonotope's facet normals are the unit cross products n of pairs of Jacobian columns,
+    its support h(n) = sum_k max(n.J_k lo_k, n.J_k hi_k): the shortfall is max_n (n.v - h(n)).
+    """
+    flat = np.ascontiguousarray(path.reshape(-1, ARM_DOF))
+    (q_min, q_max), (dq_min, dq_max) = s.arms.joint_limits, s.arms.velocity_limits
+    v_lo, v_hi = velocity_bounds(flat, q_min, q_max, dq_min, dq_max, s.controller.alpha)
+    out = np.empty(len(flat))
+    _shortfall_batch(flat, np.ascontiguousarray(velocity.reshape(-1, 3)), v_lo, v_hi, out)
+    return out.reshape(path.shape[:-1])
+
+
+@njit(cache=True)
+def _shortfall_batch(q, velocity, v_lo, v_hi, out) -> None:
+    frames, pos, jac = np.empty((ARM_DOF, 2, 3)), np.empty(3), np.empty((3, ARM_DOF))
+    normal = np.empty(3)
+    for b in range(q.shape[0]):
+        _flange_row(q[b], pos, jac, frames)
+        scale = 0.0
+        for i in range(ARM_DOF):
+            scale = max(scale, jac[0, i] ** 2 + jac[1, i] ** 2 + jac[2, i] ** 2)
+        worst = -np.inf
+        for i in range(ARM_DOF):
+            for j in range(i + 1, ARM_DOF):
+                normal[0] = jac[1, i] * jac[2, j] - jac[2, i] * jac[1, j]
+                normal[1] = jac[2, i] * jac[0, j] - jac[0, i] * jac[2, j]
+                normal[2] = jac[0, i] * jac[1, j] - jac[1, i] * jac[0, j]
+                length = np.sqrt(normal @ normal)
+                if length <= 1e-9 * scale:
+                    continue  # parallel columns (joint 7's is 0: the flange is on its axis)
+                normal /= length
+                for sign in (1.0, -1.0):
+                    support = 0.0
+                    for k in range(ARM_DOF):
+                        proj = sign * (normal[0] * jac[0, k] + normal[1] * jac[1, k])
+                        proj += sign * normal[2] * jac[2, k]
+                        support += max(proj * v_lo[b, k], proj * v_hi[b, k])
+                    worst = max(worst, sign * (normal @ velocity[b]) - support)
+        out[b] = worst
+
+
+def _windows(times_s: np.ndarray, out: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """[first, last] sample times of each run of consecutive True samples."""
+    edges = np.diff(np.concatenate([[0], out.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return tuple((float(times_s[a]), float(times_s[b])) for a, b in zip(starts, ends, strict=True))
+
+
+@dataclass(frozen=True)
+class ReachableStart:
+    """Per arm, the configuration ``joints_rad`` (N, 7) on its grasp point whose continuous
+    path keeps the largest ``speed_clearance_m_s`` (N,) (see :class:`ArmReach`), and that
+    path's smallest joint margin ``margin_rad`` (N,); nan where no start follows the path.
+    ``warnings``: the arms for which no start follows the path inside the bounds."""
+
+    joints_rad: np.ndarray
+    margin_rad: np.ndarray
+    speed_clearance_m_s: np.ndarray
+    warnings: tuple[str, ...]
+
+
+_STARTS: dict[str, ReachableStart] = {}
+
+
+def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
+    """A start for ``arms.initial_joints.reachable``: the flange stays where q_grasp (N, 7)
+    puts it (so the scene and its grasp points are unchanged) and the redundancy picks the
+    joints. START_CANDIDATES random configurations per arm are pulled onto the grasp point
+    by bounded IK (to 1e-10 m), each follows the path by :func:`track_path`, and of those
+    whose path stays within reach, the one whose task velocity keeps the largest clearance
+    inside the bounds (12c) wins. The arm's own q_grasp is a candidate too. Cached.
+
+    This cannot help an arm whose target leaves the reach of every configuration: the
+    target path p_i(0) + R_i^T d_0(t) depends on the grasp point only, not on the joints.
+    """
+    key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
+    key += repr(np.asarray(q_grasp).tolist())
+    if key not in _STARTS:
+        _STARTS[key] = _search_start(s, np.asarray(q_grasp, float))
+    return _STARTS[key]
+
+
+def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
+    n_arms, n_cand = len(q_grasp), START_CANDIDATES + 1
+    times = sample_times_s(s)
+    targets = flange_targets(s, q_grasp, times)
+    lo, hi = joint_box(s)
+    seeds = np.random.default_rng(s.seed).uniform(lo, hi, size=(n_arms, n_cand, ARM_DOF))
+    seeds[:, 0] = q_grasp
+    grasp = np.repeat(targets[:, 0], n_cand, axis=0)
+    cand, miss0 = solve_bounded_ik(seeds.reshape(-1, ARM_DOF), grasp, lo, hi, max_iter=300)
+    path, miss = track_path(cand, np.repeat(targets, n_cand, axis=0), lo, hi, give_up_m=MISS_TOL_M)
+    follows = (miss0 <= 1e-10) & (miss.max(axis=1) <= MISS_TOL_M)
+    velocity = np.repeat(_task_velocities(s, q_grasp, times), n_cand, axis=0)
+    clearance = -velocity_shortfall_m_s(s, path, velocity).max(axis=1)
+    score = np.where(follows, clearance, -np.inf).reshape(n_arms, n_cand)
+    best = np.arange(n_arms) * n_cand + np.argmax(score, axis=1)
+    margin = np.minimum(path[best] - lo, hi - path[best]).min(axis=(1, 2))
+    found = follows[best]
+    joints = np.where(found[:, None], cand[best], q_grasp)
+    warnings = tuple(
+        f"arms.initial_joints.reachable: arm {i + 1}: no configuration on its grasp point "
+        f"follows the path inside arms.joint_limits ({n_cand} tried; see iiwa-coop validate)"
+        for i in np.flatnonzero(~found)
+    ) + tuple(
+        f"arms.initial_joints.reachable: arm {i + 1}: on the best start's path the bounds "
+        f"(12c) cannot give the task velocity (short by {-1e3 * clearance[best[i]]:.1f} mm/s)"
+        for i in np.flatnonzero(found & (clearance[best] <= 0))
+    )
+    nan = np.full(n_arms, np.nan)
+    return ReachableStart(
+        joints, np.where(found, margin, nan), np.where(found, clearance[best], nan), warnings
+    )
