@@ -10,8 +10,12 @@ it, no objective and no solver can follow it. This module answers, before a run:
   every configuration, and the worst miss (the distance from the target to the reachable set),
   by bounded inverse kinematics along the path: each sample warm-started from the previous
   one, and, where that misses, restarted from random configurations;
+- along the continuous path from the arm's start: the smallest joint margin, and how close
+  the task velocity v_d comes to the edge of what joint speeds within (12c) give (the QP
+  turns infeasible there, usually a little before the target leaves the reach);
 - :func:`reachable_start`: a start with the flange on the same grasp point whose own
-  continuous joint path stays inside the bounds with the largest margin (``reachable: true``).
+  continuous joint path stays within reach with the largest such clearance
+  (``arms.initial_joints.reachable: true``).
 
 Time resolution: the miss is 1-Lipschitz in the target, so between two samples at which the
 target moves by at most ``SAMPLE_STEP_M`` the miss exceeds the sampled one by at most
@@ -34,10 +38,11 @@ from iiwa_coop.arm import (
     DH_ALPHA_RAD,
     DH_D_M,
     HARDWARE_JOINT_LIMITS_RAD,
+    flange_jacobians,
     flange_poses,
 )
 from iiwa_coop.bounds import velocity_bounds
-from iiwa_coop.config import Scenario, initial_joints_rad
+from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.scene import SceneConfig, build_scene
 from iiwa_coop.trajectory import max_speed_m_s
@@ -492,7 +497,8 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     puts it (so the scene and its grasp points are unchanged) and the redundancy picks the
     joints. START_CANDIDATES random configurations per arm are pulled onto the grasp point
     by bounded IK (to 1e-10 m), each follows the path by :func:`track_path`, and of those
-    whose path stays within reach, the one whose task velocity keeps the largest clearance
+    whose path stays within reach (and whose start passes the load-time peak-speed check in
+    every direction), the one whose task velocity keeps the largest clearance
     inside the bounds (12c) wins. The arm's own q_grasp is a candidate too. Cached.
 
     This cannot help an arm whose target leaves the reach of every configuration: the
@@ -515,7 +521,7 @@ def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     grasp = np.repeat(targets[:, 0], n_cand, axis=0)
     cand, miss0 = solve_bounded_ik(seeds.reshape(-1, ARM_DOF), grasp, lo, hi, max_iter=300)
     path, miss = track_path(cand, np.repeat(targets, n_cand, axis=0), lo, hi, give_up_m=MISS_TOL_M)
-    follows = (miss0 <= 1e-10) & (miss.max(axis=1) <= MISS_TOL_M)
+    follows = (miss0 <= 1e-10) & (miss.max(axis=1) <= MISS_TOL_M) & _fast_enough(s, cand)
     velocity = np.repeat(_task_velocities(s, q_grasp, times), n_cand, axis=0)
     clearance = -velocity_shortfall_m_s(s, path, velocity).max(axis=1)
     score = np.where(follows, clearance, -np.inf).reshape(n_arms, n_cand)
@@ -536,3 +542,14 @@ def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     return ReachableStart(
         joints, np.where(found, margin, nan), np.where(found, clearance[best], nan), warnings
     )
+
+
+def _fast_enough(s: Scenario, q: np.ndarray) -> np.ndarray:
+    """(B,) whether joints q (B, 7) pass the load-time check of the path's peak speed: every
+    direction at that speed is reachable inside (12c) (config.worst_direction_speed_m_s)."""
+    (q_min, q_max), (dq_min, dq_max) = s.arms.joint_limits, s.arms.velocity_limits
+    lo, hi = velocity_bounds(q, q_min, q_max, dq_min, dq_max, s.controller.alpha)
+    jac = flange_jacobians(q)
+    peak = peak_speed_m_s(s)
+    speeds = [worst_direction_speed_m_s(j, a, b) for j, a, b in zip(jac, lo, hi, strict=True)]
+    return np.array(speeds) >= peak
