@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iiwa_coop import reach
 from iiwa_coop.config import load_scenario
 from iiwa_coop.reach import check_reach
 from iiwa_coop.runner import run_scenario
@@ -98,23 +99,24 @@ def summarise(rows: list[dict]) -> str:
     )
 
 
-def timing(scenario_path: str, seeds: range, repeats: int = 5) -> str:
-    """Median seconds of load_scenario alone and of load plus check_reach (what validate
-    adds), in this process after one warm-up (numba's cache and the imports are warm)."""
+def timing(scenario_path: str, seeds: range, start: str, repeats: int = 5) -> str:
+    """Median seconds of load_scenario alone and of check_reach (what validate adds), in
+    this process after one warm-up (imports and numba's kernels warm, no cached scene)."""
     check_reach(load_scenario(scenario_path, ["seed=0"])[0])
     load_s, check_s = [], []
     for seed in seeds:
         for _ in range(repeats):
             t0 = time.perf_counter()
-            s, _ = load_scenario(scenario_path, [f"seed={seed}"])
+            s = load(scenario_path, seed, start)
             t1 = time.perf_counter()
+            reach.clear_caches()  # the scene is built again, as in a fresh validate
             check_reach(s)
             load_s.append(t1 - t0)
             check_s.append(time.perf_counter() - t1)
-    load, check = float(np.median(load_s)), float(np.median(check_s))
+    load_med, check = float(np.median(load_s)), float(np.median(check_s))
     return (
-        f"{scenario_path}: load {load:.3f} s, reachability check {check:.3f} s "
-        f"(median of {len(check_s)}; check / load = {check / load:.1f})"
+        f"{scenario_path} ({start} start): load {load_med:.3f} s, reachability check {check:.3f} s "
+        f"(median of {len(check_s)}; check / load = {check / load_med:.1f})"
     )
 
 
@@ -129,7 +131,7 @@ def main() -> None:
     parser.add_argument("--recheck", action="store_true", help="redo the check on cached runs")
     args = parser.parse_args()
     if args.timing:
-        print(timing(args.scenario, range(args.first, args.first + args.seeds)))
+        print(timing(args.scenario, range(args.first, args.first + args.seeds), args.start))
         return
     done = {}
     if args.cache.exists():

@@ -355,6 +355,12 @@ def base_rotations(s: Scenario, q0: np.ndarray) -> np.ndarray:
     return _BASES[key]
 
 
+def clear_caches() -> None:
+    """Forget the cached base orientations and reachable starts."""
+    _BASES.clear()
+    _STARTS.clear()
+
+
 def start_joints_rad(s: Scenario) -> np.ndarray:
     """The (N, 7) joints a run starts from: the scenario's initial joints or, with
     ``arms.initial_joints.reachable``, :func:`reachable_start` on their grasp points."""
