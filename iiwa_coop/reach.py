@@ -27,7 +27,7 @@ sample is the minimum-norm joint step, which is what the QP's objective picks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -52,6 +52,7 @@ MAX_SAMPLE_S = 0.05  # and samples are at most this far apart in time
 MISS_TOL_M = 1e-5  # a sample is out of reach where the best configuration misses by more
 RESTARTS = 24  # random configurations tried per arm at each sample the warm start misses
 START_CANDIDATES = 24  # random configurations on the grasp point tried by reachable_start
+REDRAWS = 20  # fresh draws of an arm's initial joints when no start on its grasp point serves
 MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start is marginal
 _MAX_ITER = 60
 _CONVERGED_M = 1e-12
@@ -499,22 +500,50 @@ _STARTS: dict[str, ReachableStart] = {}
 
 
 def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
-    """A start for ``arms.initial_joints.reachable``: the flange stays where q_grasp (N, 7)
-    puts it (so the scene and its grasp points are unchanged) and the redundancy picks the
-    joints. START_CANDIDATES random configurations per arm are pulled onto the grasp point
-    by bounded IK (to 1e-10 m), each follows the path by :func:`track_path`, and of those
-    whose path stays within reach (and whose start passes the load-time peak-speed check in
-    every direction), the one whose task velocity keeps the largest clearance
-    inside the bounds (12c) wins. The arm's own q_grasp is a candidate too. Cached.
+    """A start for ``arms.initial_joints.reachable``. First the redundancy: the flange stays
+    where q_grasp (N, 7) puts it and START_CANDIDATES random configurations per arm are
+    pulled onto that grasp point by bounded IK (to 1e-10 m); each follows the path by
+    :func:`track_path`, and of those whose path stays within reach (and whose start passes
+    the load-time peak-speed check in every direction), the one whose task velocity keeps
+    the largest clearance inside the bounds (12c) wins. The arm's own q_grasp is a
+    candidate too. Cached.
 
-    This cannot help an arm whose target leaves the reach of every configuration: the
-    target path p_i(0) + R_i^T d_0(t) depends on the grasp point only, not on the joints.
+    No configuration helps an arm whose target leaves the reach of every configuration:
+    the target path p_i(0) + R_i^T d_0(t) depends on the grasp point only. For such an arm
+    the initial joints are drawn again from the scenario's ``mean + std * randn`` (up to
+    REDRAWS times, seeded), which moves its grasp point (the scene places the payload's grasp
+    sites where the flanges start), until a start serves; with explicit ``values`` they are
+    kept and the arm is warned about.
     """
     key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
     key += repr(np.asarray(q_grasp).tolist())
     if key not in _STARTS:
-        _STARTS[key] = _search_start(s, np.asarray(q_grasp, float))
+        _STARTS[key] = _redrawn_start(s, np.asarray(q_grasp, float))
     return _STARTS[key]
+
+
+def _redrawn_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
+    """:func:`_search_start`, then fresh draws of the initial joints for the arms it fails."""
+    start = _search_start(s, q_grasp)
+    spec = s.arms.initial_joints
+    if spec.values is not None:
+        return start
+    lo, hi = joint_box(s)
+    rng = np.random.default_rng([s.seed, REDRAWS])  # a stream apart from the first draw's
+    q, redrawn = q_grasp.copy(), np.zeros(len(q_grasp), bool)
+    for _ in range(REDRAWS):
+        lost = np.isnan(start.margin_rad)
+        if not lost.any():
+            break
+        draws = spec.mean + spec.std * rng.standard_normal((int(lost.sum()), ARM_DOF))
+        q[lost], redrawn = np.clip(draws, lo, hi), redrawn | lost
+        start = _search_start(s, q)
+    moved = tuple(
+        f"arms.initial_joints.reachable: arm {i + 1}: no start on its drawn grasp point "
+        "follows the path; its initial joints were drawn again (a new grasp point)"
+        for i in np.flatnonzero(redrawn & ~np.isnan(start.margin_rad))
+    )
+    return replace(start, warnings=moved + start.warnings)
 
 
 def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:

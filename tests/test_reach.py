@@ -191,13 +191,30 @@ def test_reachable_start_runs_without_an_infeasible_period():
     assert not rollout.series["infeasible"].any()
 
 
-def test_no_reachable_start_is_said_at_load(capsys):
-    """Seed 0, arm 10: the target leaves the reach of every configuration, so no start on
-    the grasp point can follow it."""
+def test_an_arm_no_start_can_serve_is_drawn_again_and_said_at_load(capsys):
+    """Seed 0, arm 10: the target leaves the reach of every configuration on its grasp
+    point, so its initial joints are drawn again (a new grasp point), and validate says so."""
     args = ["validate", str(CIRCLE10), "--set", "seed=0", "--set"]
     assert main([*args, "arms.initial_joints.reachable=true"]) == 0
     lines = [w for w in capsys.readouterr().err.splitlines() if "initial_joints.reachable" in w]
-    assert len(lines) == 1 and "arm 10: no configuration on its grasp point" in lines[0]
+    assert len(lines) == 1 and "arm 10: no start on its drawn grasp point" in lines[0]
+    s = circle10(0, "arms.initial_joints.reachable=true")
+    paper, start = initial_joints_rad(s), start_joints_rad(s)
+    moved = np.flatnonzero(
+        np.abs(flange_kinematics(start)[0] - flange_kinematics(paper)[0]).max(1) > 1e-9
+    )
+    assert moved.tolist() == [9]  # only arm 10's grasp point moved
+    assert all(not a.windows_s for a in check_reach(s).arms)
+
+
+@pytest.mark.slow
+def test_a_redrawn_start_runs_seed_0_without_an_infeasible_period():
+    """The paper's start of seed 0 is infeasible from 2.955 s (arm 10); the reachable start
+    is not, and tracks within the paper's 1e-4 m."""
+    s = circle10(0, "arms.initial_joints.reachable=true")
+    metrics = run_scenario(s, write=False).metrics
+    assert metrics["infeasible_steps"] == 0
+    assert metrics["tracking_error_max_m"] < 1e-4
 
 
 def test_validate_prints_the_report_and_strict_is_one_error_line(capsys):

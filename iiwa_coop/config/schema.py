@@ -66,7 +66,8 @@ class InitialJoints(_Section):
     """Initial joint angles: ``mean + std * randn`` per joint (the paper's Sec. V-A), or
     explicit ``values``: one list of 7 angles for every arm, or one list per arm. With
     ``reachable``, each arm keeps the flange where these put it and uses its redundancy to
-    start where its whole path stays inside the joint bounds (:mod:`iiwa_coop.reach`)."""
+    start where its whole path stays inside the joint bounds; an arm that no configuration
+    on that grasp point can serve gets a fresh draw (a new grasp point) (:mod:`iiwa_coop.reach`)."""
 
     mean: Finite = 1.0
     std: NonNegative = 0.1
