@@ -63,7 +63,7 @@ _DH_COS_ALPHA, _DH_SIN_ALPHA = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
 
 
 @njit(cache=True)
-def _flange_row(q, pos, jac, frames) -> None:
+def _flange_row(q, pos, jac, frames):
     """pos (3,) = p_7 and jac (3, 7) columns z_k x (p_7 - p_k) of arm.py's DH chain at q (7,),
     compiled: :func:`iiwa_coop.arm.flange_poses` and ``flange_jacobians`` in one pass.
     ``frames`` (7, 2, 3): scratch for the joint axes z_k and origins p_k."""
@@ -103,7 +103,7 @@ def flange_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def _damped_step(jac, err, held, mu, step) -> None:
+def _damped_step(jac, err, held, mu, step):
     """step = Jf^T (Jf Jf^T + mu I)^-1 e, Jf = jac without the held columns (Cholesky 3x3)."""
     a = np.zeros((3, 3))
     for i in range(3):
@@ -130,7 +130,7 @@ def _damped_step(jac, err, held, mu, step) -> None:
 
 
 @njit(cache=True)
-def _ik_row(q, target, lo, hi, max_iter) -> float:
+def _ik_row(q, target, lo, hi, max_iter):
     """Bounded IK of one arm in place (see :func:`solve_bounded_ik`); returns the miss."""
     frames = np.empty((ARM_DOF, 2, 3))
     pos, jac, err = np.empty(3), np.empty((3, ARM_DOF)), np.empty(3)
@@ -170,13 +170,13 @@ def _ik_row(q, target, lo, hi, max_iter) -> float:
 
 
 @njit(cache=True)
-def _ik_batch(q, target, lo, hi, max_iter, miss) -> None:
+def _ik_batch(q, target, lo, hi, max_iter, miss):
     for b in range(q.shape[0]):
         miss[b] = _ik_row(q[b], target[b], lo, hi, max_iter)
 
 
 @njit(cache=True)
-def _track_batch(q, targets, lo, hi, give_up_m, path, miss) -> None:
+def _track_batch(q, targets, lo, hi, give_up_m, path, miss):
     for b in range(q.shape[0]):
         for k in range(targets.shape[1]):
             miss[b, k] = _ik_row(q[b], targets[b, k], lo, hi, _MAX_ITER)
@@ -448,7 +448,7 @@ def velocity_shortfall_m_s(s: Scenario, path: np.ndarray, velocity: np.ndarray) 
 
 
 @njit(cache=True)
-def _shortfall_batch(q, velocity, v_lo, v_hi, out) -> None:
+def _shortfall_batch(q, velocity, v_lo, v_hi, out):
     frames, pos, jac = np.empty((ARM_DOF, 2, 3)), np.empty(3), np.empty((3, ARM_DOF))
     normal = np.empty(3)
     for b in range(q.shape[0]):
