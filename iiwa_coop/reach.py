@@ -404,7 +404,14 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
     return ReachReport(times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings)
 
 
-def _restarted_miss(targets, path, start_miss, lo, hi, rng) -> np.ndarray:
+def _restarted_miss(
+    targets: np.ndarray,
+    path: np.ndarray,
+    start_miss: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """(N, T) least miss: the start's path, or, where that misses, RESTARTS random joints, the
     start's joints there and the best of the previous such sample, each solved to the end."""
     miss = start_miss.copy()
