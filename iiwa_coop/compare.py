@@ -6,9 +6,13 @@ Every method runs on the same scenario, seed, scene and initial state; only
 - ``compare.csv``: one row per method, one column per ``summary.json`` key;
 - ``compare.md``: the same numbers as a markdown table (metrics down, methods across);
 - ``summary.json``: ``{method: summary}``; ``scenario.yaml``: the scenario as it ran;
-- ``fig3_position_error.png``: the paper's Fig. 3, the normalised position error in x,
-  y and z for every method on one time axis (see :func:`normalised_axis_error`);
+- ``fig3_position_error.png``: the paper's Fig. 3, the tracking error per axis x, y and z
+  for every method on one time axis, normalised by the path's extent along each axis that
+  moves and in metres along an axis that does not (see :func:`normalised_axis_error`);
 - ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method.
+
+Both figures are drawn under the package's style and written as 150 dpi PNGs, plus a copy
+in ``output.figure_format`` when set.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
+from iiwa_coop.plots import figure_style, save_figure, set_log_scale
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.sim import simulate
 
@@ -35,7 +40,6 @@ METHODS: tuple[str, ...] = get_args(Method)
 DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
 DEFAULT_OUT_DIR = Path("compare")
 AXES = ("x", "y", "z")
-DPI = 110
 FLAT_AXIS_REL = 1e-6  # an axis whose r_d range is below this fraction of the largest is flat
 
 
@@ -124,8 +128,11 @@ def _write_outputs(
     outputs.write_text(files["csv"], csv_text(metrics))
     outputs.write_text(files["table"], table + "\n")
     outputs.write_json(files["summary"], metrics)
-    _save(fig3_position_error(rollouts), files["fig3"])
-    _save(tracking_error_figure(rollouts), files["tracking"])
+    scenario = next(iter(rollouts.values())).scenario
+    with figure_style():
+        extra = scenario.output.figure_format
+        save_figure(fig3_position_error(rollouts), files["fig3"], extra)
+        save_figure(tracking_error_figure(rollouts), files["tracking"], extra)
     return files
 
 
@@ -169,61 +176,79 @@ def csv_text(metrics: dict[str, dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
-def axis_scales_m(r_d: np.ndarray) -> np.ndarray:
-    """(3,) the range ``max_t r_d,a - min_t r_d,a`` of each axis; an axis along which
-    the path does not move (the circle's z) takes the largest range instead."""
+def flat_axes(r_d: np.ndarray) -> np.ndarray:
+    """(3,) bool: the axes along which the desired path does not move (the circle's z):
+    range below FLAT_AXIS_REL of the largest axis's range."""
     ranges = np.ptp(r_d, axis=0)
-    largest = ranges.max()
-    if largest <= 0.0:
-        return np.ones(3)
-    return np.where(ranges > FLAT_AXIS_REL * largest, ranges, largest)
+    return ranges <= FLAT_AXIS_REL * ranges.max()
+
+
+def axis_scales_m(r_d: np.ndarray) -> np.ndarray:
+    """(3,) the range ``max_t r_d,a - min_t r_d,a`` of each axis that moves; 1 m for a
+    flat axis (:func:`flat_axes`), whose error is then shown in metres."""
+    return np.where(flat_axes(r_d), 1.0, np.ptp(r_d, axis=0))
 
 
 def normalised_axis_error(series: dict[str, np.ndarray]) -> np.ndarray:
-    """(T, 3) Fig. 3's normalised position error: per axis a,
-    ``max_i |d_i,a(t) - d_0,a(t)| / range_a``, the worst arm's error along a divided by
-    the range of the desired path along a (:func:`axis_scales_m`).
+    """(T, 3) Fig. 3's per-axis tracking error: per axis a, ``max_i |d_i,a(t) - d_0,a(t)|``,
+    the worst arm's error along a, divided by the range of the desired path along a, or
+    in metres along an axis that does not move (:func:`axis_scales_m`).
 
     The paper says only that the error of all robots is normalised per axis; dividing by
-    the path's extent makes the three axes comparable and the figure unit-free.
+    the path's extent makes the moving axes comparable and unit-free. Along a flat axis
+    there is no extent to divide by, so the error stays absolute.
     """
     err = np.abs(displacement(series) - series["r_d"][:, None, :]).max(axis=1)
     return err / axis_scales_m(series["r_d"])
 
 
+def fig3_axis_label(axis: int, r_d: np.ndarray) -> tuple[str, str]:
+    """(y label, panel title) of Fig. 3's panel for ``axis``: what the error is divided by,
+    or that it is absolute."""
+    name = AXES[axis]
+    error = rf"$\max_i |d_{{i,{name}}} - d_{{0,{name}}}|$"
+    if flat_axes(r_d)[axis]:
+        return f"{name} error (m)", f"{name}: {error} in metres (the path does not move in {name})"
+    extent_mm = 1e3 * np.ptp(r_d[:, axis])
+    return (
+        f"{name} error / {extent_mm:.3g} mm",
+        f"{name}: {error} divided by the path's extent in {name}, {extent_mm:.3g} mm",
+    )
+
+
 def fig3_position_error(rollouts: dict[str, Rollout]) -> Figure:
-    fig = Figure(figsize=(9, 8), layout="constrained")
+    fig = Figure(figsize=(8, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
-    for name, rollout in rollouts.items():
-        if not rollout.series:
-            continue
-        err = normalised_axis_error(rollout.series)
+    drawn = {name: r for name, r in rollouts.items() if r.series}
+    errors = {name: normalised_axis_error(r.series) for name, r in drawn.items()}
+    for name, rollout in drawn.items():
         for a, ax in enumerate(axes):
-            ax.plot(rollout.series["t"], err[:, a], label=name, linewidth=1.0)
-    for a, ax in enumerate(axes):
-        ax.set_yscale("log")
-        ax.set_ylabel(f"{AXES[a]}: max_i |d_i - d_0| / range")
-        ax.grid(True, which="both", alpha=0.3)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper")
-    axes[0].set_title("Normalised position error per axis (Fig. 3)")
-    axes[-1].set_xlabel("t (s)")
+            ax.plot(rollout.series["t"], errors[name][:, a], label=name, linewidth=1.1)
+    if drawn:
+        r_d = next(iter(drawn.values())).series["r_d"]
+        for a, ax in enumerate(axes):
+            set_log_scale(ax, np.concatenate([err[:, a] for err in errors.values()]))
+            ylabel, title = fig3_axis_label(a, r_d)
+            ax.set_ylabel(ylabel)
+            ax.set_title(title, loc="left", fontsize="medium")
+        axes[-1].set_xlim(0.0, max(float(r.series["t"][-1]) for r in drawn.values()))
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=4)
+    fig.suptitle("tracking error per axis, worst arm, every method (Fig. 3)")
+    axes[-1].set_xlabel("time t (s)")
     return fig
 
 
 def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
-    fig = Figure(figsize=(9, 4.5), layout="constrained")
+    fig = Figure(figsize=(8, 4.2), layout="constrained")
     ax = fig.subplots()
-    for name, rollout in rollouts.items():
-        if rollout.series:
-            ax.plot(rollout.series["t"], tracking_error(rollout.series).max(axis=1), label=name)
-    ax.set_yscale("log")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("max_i |d_i(t) - d_0(t)| (m)")
-    ax.set_title("Tracking error")
-    ax.grid(True, which="both", alpha=0.3)
-    fig.legend(loc="outside right upper")
+    drawn = {name: r for name, r in rollouts.items() if r.series}
+    worst = {name: tracking_error(r.series).max(axis=1) for name, r in drawn.items()}
+    for name, rollout in drawn.items():
+        ax.plot(rollout.series["t"], worst[name], label=name)
+    if drawn:
+        set_log_scale(ax, np.concatenate(list(worst.values())))
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel(r"$\max_i |d_i(t) - d_0(t)|$ (m)")
+    ax.set_title("tracking error, worst arm, every method")
+    fig.legend(loc="outside lower center", ncols=4)
     return fig
-
-
-def _save(fig: Figure, path: Path) -> None:
-    fig.savefig(path, dpi=DPI)

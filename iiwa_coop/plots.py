@@ -1,39 +1,67 @@
 """Figures of a run, after the paper's Fig. 2, and its communication graphs (Fig. 1, Fig. 4).
 
-Every time plot marks the topology switches with dotted vertical lines and shades the
-windows of the scenario's faults. Long runs are
-decimated for drawing with a min/max envelope (each bin keeps its lowest and its highest
-sample, in time order), so no spike is hidden. Arms are labelled 1-based, as in the paper.
-Figures are drawn on bare matplotlib ``Figure`` objects (Agg through ``savefig``): no pyplot
-state, no display needed.
+Every figure is drawn under the package's style file (``styles/iiwa_coop.mplstyle``) and
+written as a 150 dpi PNG, plus a PDF or SVG copy when ``output.figure_format`` asks. Every
+time plot marks the topology switches with dotted vertical lines and shades the windows of
+the scenario's faults. Lengths are shown in the SI unit that suits their size (m, mm, um),
+so no axis carries offset text. Log panels start at the data's floor (the 1st percentile of
+the positive samples, a decade down), so a single exact zero at t = 0 cannot stretch them.
+Long runs are decimated for drawing with a min/max envelope (each bin keeps its lowest and
+its highest sample, in time order), so no spike is hidden. Arms and joints are 1-based, as
+in the paper. Figures are bare matplotlib ``Figure`` objects (Agg through ``savefig``): no
+pyplot state, no display needed.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import matplotlib
+import matplotlib.style
 import networkx as nx
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 
 from iiwa_coop.faults import FaultWindow, fault_windows
-from iiwa_coop.metrics import displacement, stretch, tracking_error
+from iiwa_coop.metrics import displacement, tracking_error
+from iiwa_coop.render import LEADER_RGBA
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.topology import Schedule
 
+STYLE_PATH = Path(__file__).with_name("styles") / "iiwa_coop.mplstyle"
+PNG_DPI = 150
 MAX_POINTS = 2000  # drawn points per line
-DPI = 110
-LEGEND_MAX_ARMS = 12  # beyond this, a colour bar replaces the legend
-BOUND_STYLE = {"color": "red", "linestyle": "--", "linewidth": 1.0}
+LEGEND_MAX_ARMS = 12  # beyond this, a colour bar replaces the per-arm legend
+FIG_WIDTH_IN = 8.0
+PANEL_HEIGHT_IN = 2.3
+ARM_LINE = {"linewidth": 0.8, "alpha": 0.85}
+JOINT_LINE = {"linewidth": 0.6, "alpha": 0.75}  # one line per arm and joint
+BOUND_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0, "zorder": 4}
 SWITCH_STYLE = {"color": "black", "linestyle": ":", "linewidth": 1.2}
-DESIRED_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2}
+DESIRED_STYLE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 1.6, "zorder": 5}
+BOUND_HIT_TOL = 1e-3  # a joint within this of a bound (rad, rad/s) has reached it
+MAX_HIT_LABELS = 4  # bound hits named on the panel; the rest are counted
+LOG_FLOOR_PERCENTILE = 1.0
+FEW_LEGEND_ENTRIES = 3  # up to this many, the legend sits below the panels in one row
+NOISE_BINS = 250  # noisy error signals are drawn as their maximum per bin of time
+LEADER_COLOUR = tuple(float(c) for c in LEADER_RGBA[:3])  # as in the video
+# (scale, name): the first whose scale is <= the largest magnitude is used
+LENGTH_UNITS = ((1.0, "m"), (1e-3, "mm"), (1e-6, "µm"), (1e-9, "nm"))
+SPEED_UNITS = ((1.0, "m/s"), (1e-3, "mm/s"), (1e-6, "µm/s"), (1e-9, "nm/s"))
+
+
+@contextmanager
+def figure_style() -> Iterator[None]:
+    """The package's matplotlib style, for drawing and saving a figure."""
+    with matplotlib.style.context(STYLE_PATH):
+        yield
 
 
 def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
@@ -57,10 +85,40 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
     return np.asarray(t, float)[idx], np.take_along_axis(y2, idx, axis=0)
 
 
+def unit_for(values: np.ndarray, units=LENGTH_UNITS) -> tuple[float, str]:
+    """(scale, name) of the largest unit in which ``max |values|`` is at least 1."""
+    peak = float(np.nanmax(np.abs(values))) if np.size(values) else 0.0
+    if not np.isfinite(peak) or peak == 0.0:
+        return units[0]
+    return next(((s, name) for s, name in units if peak >= s), units[-1])
+
+
+def log_floor(values: np.ndarray) -> float | None:
+    """The bottom of a log axis for ``values``: their positive samples' 1st percentile,
+    rounded down to a decade (None if none is positive)."""
+    positive = np.asarray(values, float)
+    positive = positive[np.isfinite(positive) & (positive > 0)]
+    if not positive.size:
+        return None
+    return float(10.0 ** np.floor(np.log10(np.percentile(positive, LOG_FLOOR_PERCENTILE))))
+
+
+def set_log_scale(ax: Axes, values: np.ndarray) -> None:
+    ax.set_yscale("log")
+    floor = log_floor(values)
+    if floor is not None:
+        ax.set_ylim(bottom=floor)
+
+
 def arm_colours(n_arms: int) -> np.ndarray:
     """(N, 4) one colour per arm: tab10 up to 10 arms, else viridis."""
     cmap = matplotlib.colormaps["tab10" if n_arms <= 10 else "viridis"]
     return cmap(np.arange(n_arms) if n_arms <= 10 else np.linspace(0, 1, n_arms))
+
+
+def joint_colours(n_joints: int) -> np.ndarray:
+    """(7, 4) one colour per joint (Dark2: seven distinct hues)."""
+    return matplotlib.colormaps["Dark2"](np.arange(n_joints) % 8)
 
 
 def switch_times_s(rollout: Rollout) -> np.ndarray:
@@ -87,212 +145,467 @@ def _mark_faults(ax: Axes, windows: list[FaultWindow]) -> None:
         ax.axvspan(window.start_s, window.end_s, color=cmap(k % 8), alpha=0.18, label=window.label)
 
 
-def _arm_lines(
-    ax: Axes,
-    t: np.ndarray,
-    y: np.ndarray,
-    colours: np.ndarray,
-    log: bool = False,
-    linewidth: float = 1.0,
-) -> None:
-    """Plot y (T, N, ...) with one colour per arm (axis 1), every trailing line alike."""
+def _arm_label(arm: int, n_arms: int) -> str:
+    """Legend label of an arm's lines; hidden (leading _) when a colour bar stands in."""
+    return f"arm {arm + 1}" if n_arms <= LEGEND_MAX_ARMS else f"_arm {arm + 1}"
+
+
+def _arm_lines(ax: Axes, t: np.ndarray, y: np.ndarray, scale: float = 1.0) -> None:
+    """Plot y (T, N) / scale with one colour per arm, labelled 'arm i'."""
+    n = y.shape[1]
+    colours = arm_colours(n)
     x, v = envelope(t, y)
-    per_arm = int(np.prod(y.shape[2:], dtype=int))
-    for arm in range(y.shape[1]):
-        cols = slice(arm * per_arm, (arm + 1) * per_arm)
-        ax.plot(x[:, cols], v[:, cols], color=colours[arm], linewidth=linewidth)
-    if log:
-        ax.set_yscale("log")
+    for arm in range(n):
+        ax.plot(x[:, arm], v[:, arm] / scale, color=colours[arm], **ARM_LINE)
+        ax.lines[-1].set_label(_arm_label(arm, n))
 
 
-def _arm_key(fig: Figure, axes: list[Axes], colours: np.ndarray) -> None:
-    """A legend 'arm 1..N' (small N) or a colour bar over arm ids (large N)."""
-    n = len(colours)
-    if n <= LEGEND_MAX_ARMS:
-        handles = [Line2D([], [], color=c, label=f"arm {i + 1}") for i, c in enumerate(colours)]
-        extra, labels = axes[0].get_legend_handles_labels()
-        fig.legend(
-            handles + extra,
-            [h.get_label() for h in handles] + labels,
-            loc="outside right center",
-            fontsize="small",
+def _figure_legend(fig: Figure, axes: list[Axes], n_arms: int | None) -> None:
+    """One legend beside the panels: every labelled curve once, in drawing order; for
+    many arms (n_arms > LEGEND_MAX_ARMS) a colour bar over the arm ids as well."""
+    seen: dict[str, object] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(label, handle)
+    if seen:
+        few = len(seen) <= FEW_LEGEND_ENTRIES
+        legend = fig.legend(
+            list(seen.values()),
+            list(seen),
+            loc="outside lower center" if few else "outside right upper",
+            ncols=len(seen) if few else 1,
         )
-        return
-    mappable = ScalarMappable(cmap="viridis", norm=Normalize(1, n))
-    fig.colorbar(mappable, ax=axes, label="arm")
+        for line in legend.get_lines():  # the legend's own copies: thick enough to read
+            line.set_linewidth(max(2.0, line.get_linewidth()))
+            line.set_alpha(1.0)
+    if n_arms is not None and n_arms > LEGEND_MAX_ARMS:
+        mappable = ScalarMappable(cmap="viridis", norm=Normalize(1, n_arms))
+        fig.colorbar(mappable, ax=axes, label="arm", location="right")
 
 
-def _time_figure(
-    rollout: Rollout,
-    title: str,
-    panels: list[tuple[str, Callable[[Axes], None]]],
-) -> Figure:
-    """One figure of stacked time panels sharing the time axis, switches marked."""
-    fig = Figure(figsize=(9, max(4.0, 2.6 * len(panels) + 1.0)), layout="constrained")
-    axes = fig.subplots(len(panels), 1, sharex=True)
-    axes = list(np.atleast_1d(axes))
+def _suptitle(fig: Figure, rollout: Rollout, title: str) -> None:
+    s = rollout.scenario
+    fig.suptitle(f"{title}\n{s.name}, {s.mode} mode, {s.controller.method}")
+
+
+Panel = tuple[str, Callable[[Axes], None]]  # (y label with unit, draw)
+
+
+def _time_figure(rollout: Rollout, title: str, panels: list[Panel], arm_key: bool = True) -> Figure:
+    """Stacked time panels sharing the time axis, switches and faults marked, one legend."""
+    height = max(3.6, PANEL_HEIGHT_IN * len(panels) + 1.3)
+    fig = Figure(figsize=(FIG_WIDTH_IN, height), layout="constrained")
+    axes = list(np.atleast_1d(fig.subplots(len(panels), 1, sharex=True)))
+    _decorate_time_axes(rollout, axes, panels)
+    _suptitle(fig, rollout, title)
+    _figure_legend(fig, axes, rollout.scenario.arms.count if arm_key else None)
+    return fig
+
+
+def _decorate_time_axes(rollout: Rollout, axes: list[Axes], panels: list[Panel]) -> None:
     switches = switch_times_s(rollout)
     windows = fault_windows(rollout.scenario)
+    t = rollout.series["t"]
     for ax, (ylabel, draw) in zip(axes, panels, strict=True):
         draw(ax)
         _mark_switches(ax, switches)
         _mark_faults(ax, windows)
         ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
+        ax.set_xlim(t[0], t[-1])
     axes[-1].set_xlabel("time t (s)")
-    s = rollout.scenario
-    fig.suptitle(f"{title}\n{s.name}, {s.mode} mode, {s.controller.method}", fontsize="medium")
-    _arm_key(fig, axes, arm_colours(s.arms.count))
-    return fig
 
 
-def _bounds(ax: Axes, lo: float, hi: float, unit: str) -> None:
-    ax.axhline(lo, **BOUND_STYLE, label=f"bounds [{lo:g}, {hi:g}] {unit}")
-    ax.axhline(hi, **BOUND_STYLE)
+# ------------------------------------------------------------------------- joints and bounds
 
 
-def _arm1_path(rollout: Rollout) -> Figure:
-    """Fig. 2(a): arm 1's flange path and the desired path through its start, world frame."""
-    series = rollout.series
-    ee = series["ee_pos"][:, 0]
-    desired = ee[0] + series["r_d"]
-    stride = max(1, -(-len(ee) // MAX_POINTS))
-    fig = Figure(figsize=(7, 6), layout="constrained")
-    ax = fig.add_subplot(projection="3d")
-    ax.plot(*desired[::stride].T, **DESIRED_STYLE, label="desired r_1(0) + r_d(t)")
-    ax.plot(*ee[::stride].T, color="tab:blue", linewidth=1.5, label="arm 1 flange r_1(t)")
-    ax.scatter(*ee[0], color="tab:green", marker="o", label="start")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.set_aspect("equal")  # metres alike on all axes: z detail is in "displacement"
-    s = rollout.scenario
-    ax.set_title(f"arm 1 path, world frame\n{s.name}, {s.mode} mode", fontsize="medium")
-    ax.legend(loc="upper left", fontsize="small")
-    return fig
+def bound_hits(
+    t: np.ndarray, y: np.ndarray, lo: float, hi: float, tol: float = BOUND_HIT_TOL
+) -> list[tuple[int, int, float, float]]:
+    """(arm, joint, first time s, bound) for every arm and joint of y (T, N, 7) that comes
+    within ``tol`` of a bound, ordered by that time (0-based arm and joint)."""
+    at_hi, at_lo = y >= hi - tol, y <= lo + tol
+    hits = []
+    for arm, joint in zip(*np.nonzero((at_hi | at_lo).any(axis=0)), strict=True):
+        row = int(np.argmax(at_hi[:, arm, joint] | at_lo[:, arm, joint]))
+        bound = hi if at_hi[row, arm, joint] else lo
+        hits.append((int(arm), int(joint), float(t[row]), bound))
+    return sorted(hits, key=lambda hit: hit[2])
 
 
-def _figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
-    """Name -> builder for every figure this rollout has the series for."""
-    s, series = rollout.scenario, rollout.series
-    t = series["t"]
-    colours = arm_colours(s.arms.count)
-    n_joints = series["q"].shape[2]
+def _joint_panel(t: np.ndarray, y: np.ndarray, lo: float, hi: float, unit: str):
+    """y (T, N, 7): one colour per joint, every arm a thin line; bounds dashed; the first
+    time each arm and joint reaches a bound marked, the first few named."""
 
-    def lines(y, log=False, extra=None):
-        def draw(ax):
-            _arm_lines(ax, t, y, colours, log=log)
-            if extra is not None:
-                extra(ax)
-
-        return draw
-
-    builders: dict[str, Callable[[], Figure]] = {
-        "arm1_path": lambda: _arm1_path(rollout),
-        "joint_angles": lambda: _time_figure(
-            rollout,
-            f"joint angles theta (all {n_joints} joints of every arm)",
-            [
-                (
-                    "theta (rad)",
-                    lines(series["q"], extra=lambda ax: _bounds(ax, *s.arms.joint_limits, "rad")),
-                )
-            ],
-        ),
-        "joint_speeds": lambda: _time_figure(
-            rollout, "joint speeds (all joints of every arm)", _speed_panels(rollout, lines)
-        ),
-        "position_error": lambda: _time_figure(
-            rollout,
-            "position error |d_i(t) - d_0(t)|, d_i = r_i(t) - r_i(0), d_0 = r_d(t) - r_d(0)",
-            [("error (m)", lines(tracking_error(series), log=True))],
-        ),
-        "displacement": lambda: _time_figure(
-            rollout,
-            "r_i(t) - r_i(0) per axis (dashed: desired r_d(t) - r_d(0))",
-            [
-                (f"{axis} (m)", _displacement_panel(t, series, k, colours))
-                for k, axis in enumerate("xyz")
-            ],
-        ),
-    }
-    if "lam" in series:
-        builders["lambda"] = lambda: _time_figure(
-            rollout,
-            "RNN costate lambda (16), per task axis",
-            [(f"lambda_{axis}", lines(series["lam"][:, :, k])) for k, axis in enumerate("xyz")],
-        )
-    if "vhat" in series:
-        observer_error = np.linalg.norm(series["vhat"] - series["v_d"][:, None, :], axis=-1)
-        builders["observer_error"] = lambda: _time_figure(
-            rollout,
-            "observer error |vhat_i(t) - v_d(t)|",
-            [("error (m/s)", lines(observer_error, log=True))],
-        )
-    if "equality_residual" in series:
-        builders["equality_residual"] = lambda: _time_figure(
-            rollout,
-            "equality residual |J_i x_i - vhat_i + k e_i|",
-            [("residual (m/s)", lines(series["equality_residual"], log=True))],
-        )
-    if "weld_force" in series:
-        builders["payload_stretch"] = lambda: _time_figure(
-            rollout,
-            "payload stretch: largest change of a flange-to-flange distance",
-            [("stretch (m)", lambda ax: _single_line(ax, t, stretch(series)))],
-        )
-        builders["weld_force"] = lambda: _time_figure(
-            rollout,
-            "grasp weld force (translational constraint force per weld)",
-            [("force (N)", lines(series["weld_force"]))],
-        )
-    return builders
-
-
-def _speed_panels(rollout: Rollout, lines) -> list[tuple[str, Callable[[Axes], None]]]:
-    s, series = rollout.scenario, rollout.series
-
-    def with_bounds(ax):
-        _bounds(ax, *s.arms.velocity_limits, "rad/s")
-
-    panels = [("commanded x (rad/s)", lines(series["joint_vel_cmd"], extra=with_bounds))]
-    if "qvel" in series:
-        panels.append(("measured (rad/s)", lines(series["qvel"], extra=with_bounds)))
-    return panels
-
-
-def _displacement_panel(t, series, axis: int, colours) -> Callable[[Axes], None]:
-    def draw(ax):
-        _arm_lines(ax, t, displacement(series)[:, :, axis], colours)
-        x, v = envelope(t, series["r_d"][:, axis])
-        ax.plot(x[:, 0], v[:, 0], **DESIRED_STYLE, label="desired")
+    def draw(ax: Axes) -> None:
+        n_arms, n_joints = y.shape[1:]
+        colours = joint_colours(n_joints)
+        x, v = envelope(t, y)
+        v = v.reshape(len(v), n_arms, n_joints)
+        x = x.reshape(len(x), n_arms, n_joints)
+        for joint, arm in itertools.product(range(n_joints), range(n_arms)):
+            label = f"joint {joint + 1}" if arm == 0 else None
+            ax.plot(
+                x[:, arm, joint], v[:, arm, joint], color=colours[joint], label=label, **JOINT_LINE
+            )
+        ax.axhline(lo, **BOUND_STYLE, label=f"bounds {lo:g}, {hi:g} {unit}")
+        ax.axhline(hi, **BOUND_STYLE)
+        _mark_bound_hits(ax, bound_hits(t, y, lo, hi), colours)
+        margin = 0.08 * (hi - lo)
+        ax.set_ylim(min(lo, float(y.min())) - margin, max(hi, float(y.max())) + margin)
 
     return draw
 
 
-def _single_line(ax: Axes, t: np.ndarray, y: np.ndarray) -> None:
-    x, v = envelope(t, y)
-    ax.plot(x[:, 0], v[:, 0], color="tab:purple", linewidth=1.2)
+def _mark_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
+    if not hits:
+        return
+    times = [h[2] for h in hits]
+    values = [h[3] for h in hits]
+    ax.scatter(
+        times,
+        values,
+        s=36,
+        facecolors="none",
+        edgecolors=[colours[h[1]] for h in hits],
+        linewidths=1.5,
+        zorder=6,
+        label="bound reached (first time)",
+    )
+    for arm, joint, t_s, bound in hits[:MAX_HIT_LABELS]:
+        ax.annotate(
+            f"arm {arm + 1} j{joint + 1}",
+            (t_s, bound),
+            xytext=(4, 4 if bound > 0 else -12),
+            textcoords="offset points",
+            fontsize=9,
+            color=colours[joint],
+            zorder=7,
+        )
+    if len(hits) > MAX_HIT_LABELS:
+        ax.text(
+            0.99,
+            0.02,
+            f"{len(hits)} arm-joints reach a bound; first {MAX_HIT_LABELS} named",
+            transform=ax.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=9,
+        )
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+def _joint_figure(rollout: Rollout, title: str, panels: list[Panel]) -> Figure:
+    return _time_figure(rollout, title, panels, arm_key=False)
+
+
+def _joint_angles(rollout: Rollout) -> Figure:
+    s, series = rollout.scenario, rollout.series
+    lo, hi = s.arms.joint_limits
+    panel = (r"$\theta$ (rad)", _joint_panel(series["t"], series["q"], lo, hi, "rad"))
+    return _joint_figure(rollout, r"joint angles $\theta_i(t)$, every arm (Fig. 2b)", [panel])
+
+
+def _joint_speeds(rollout: Rollout) -> Figure:
+    s, series = rollout.scenario, rollout.series
+    lo, hi = s.arms.velocity_limits
+    t = series["t"]
+    panels = [
+        (
+            r"commanded $\dot\theta$ (rad/s)",
+            _joint_panel(t, series["joint_vel_cmd"], lo, hi, "rad/s"),
+        )
+    ]
+    if "qvel" in series:
+        panels.append(
+            (r"measured $\dot\theta$ (rad/s)", _joint_panel(t, series["qvel"], lo, hi, "rad/s"))
+        )
+    return _joint_figure(rollout, r"joint speeds $\dot\theta_i(t)$, every arm (Fig. 2c)", panels)
+
+
+# ------------------------------------------------------------------------- paths and errors
+
+
+def moving_axes(r_d: np.ndarray) -> tuple[int, int, int]:
+    """The task axes ordered by how far the desired path moves along them: the two of the
+    plane first (in x, y, z order), then the third."""
+    order = np.argsort(-np.ptp(r_d, axis=0), kind="stable")
+    a, b = sorted(order[:2])
+    return int(a), int(b), int(order[2])
+
+
+def _arm1_path(rollout: Rollout) -> Figure:
+    """Fig. 2(a): arm 1's flange displacement d_1 = r_1(t) - r_1(0) against the desired
+    d_0 = r_d(t) - r_d(0): in the plane the path moves in (equal aspect), and along the
+    third axis over time."""
+    series = rollout.series
+    t, d1, d0 = series["t"], displacement(series)[:, 0], series["r_d"]
+    a, b, c = moving_axes(d0)
+    names = "xyz"
+    fig = Figure(figsize=(FIG_WIDTH_IN, 4.4), layout="constrained")
+    plane, third = fig.subplots(1, 2, width_ratios=[1.0, 1.15])
+    scale, unit = unit_for(np.concatenate([d1[:, [a, b]], d0[:, [a, b]]]))
+    stride = max(1, -(-len(t) // MAX_POINTS))
+    plane.plot(
+        d1[::stride, a] / scale,
+        d1[::stride, b] / scale,
+        color="tab:blue",
+        linewidth=4.0,
+        alpha=0.55,
+        label=r"arm 1 flange $d_1(t)$",
+    )
+    plane.plot(
+        d0[::stride, a] / scale, d0[::stride, b] / scale, **DESIRED_STYLE, label=r"desired $d_0(t)$"
+    )
+    plane.plot(0.0, 0.0, "o", color="tab:green", markersize=7, zorder=6, label="start")
+    plane.set_aspect("equal", adjustable="datalim")
+    plane.set_xlabel(f"{names[a]} displacement ({unit})")
+    plane.set_ylabel(f"{names[b]} displacement ({unit})")
+    plane.set_title(f"in the {names[a]}{names[b]} plane")
+    scale_c, unit_c = unit_for(np.concatenate([d1[:, c], d0[:, c]]))
+    x, v = envelope(t, np.stack([d1[:, c], d0[:, c]], axis=1))
+    third.plot(x[:, 0], v[:, 0] / scale_c, color="tab:blue", linewidth=1.2)
+    third.plot(x[:, 1], v[:, 1] / scale_c, **DESIRED_STYLE)
+    third.set_xlim(t[0], t[-1])
+    third.set_xlabel("time t (s)")
+    third.set_ylabel(f"{names[c]} displacement ({unit_c})")
+    third.set_title(f"along {names[c]}")
+    _suptitle(fig, rollout, "arm 1 path, displacement from its start (Fig. 2a)")
+    _figure_legend(fig, [plane], None)
+    return fig
+
+
+def _displacement(rollout: Rollout) -> Figure:
+    """Fig. 2(h)-(j): d_i per axis for every arm, the desired d_0 dashed on top."""
+    series = rollout.series
+    t, d, d0 = series["t"], displacement(series), series["r_d"]
+
+    def panel(axis: int) -> Panel:
+        scale, unit = unit_for(np.concatenate([d[:, :, axis].ravel(), d0[:, axis]]))
+
+        def draw(ax: Axes) -> None:
+            _arm_lines(ax, t, d[:, :, axis], scale)
+            x, v = envelope(t, d0[:, axis])
+            ax.plot(x[:, 0], v[:, 0] / scale, **DESIRED_STYLE, label=r"desired $d_0(t)$")
+
+        return f"{'xyz'[axis]} ({unit})", draw
+
+    return _time_figure(
+        rollout,
+        r"displacement $d_i(t) = r_i(t) - r_i(0)$ per axis (Fig. 2h-j)",
+        [panel(k) for k in range(3)],
+    )
+
+
+def _log_arm_panel(t: np.ndarray, y: np.ndarray) -> Callable[[Axes], None]:
+    def draw(ax: Axes) -> None:
+        _arm_lines(ax, t, y)
+        set_log_scale(ax, y)
+
+    return draw
+
+
+def _tracking_error(rollout: Rollout) -> Figure:
+    series = rollout.series
+    return _time_figure(
+        rollout,
+        r"tracking error $|d_i(t) - d_0(t)|$, every arm (Fig. 2f)",
+        [("tracking error (m)", _log_arm_panel(series["t"], tracking_error(series)))],
+    )
+
+
+def _observer(rollout: Rollout) -> Figure:
+    """Fig. 2(e): each arm's estimate vhat_i against v_d per axis (left), and the observer
+    error |vhat_i - v_d| on a log scale (right: worst and median arm, all arms shaded)."""
+    series = rollout.series
+    t, vhat, v_d = series["t"], series["vhat"], series["v_d"]
+    fig = Figure(figsize=(FIG_WIDTH_IN + 1.5, 6.6), layout="constrained")
+    mosaic = fig.subplot_mosaic(
+        [["x", "error"], ["y", "error"], ["z", "error"]], width_ratios=[1.2, 1.0]
+    )
+    panels: list[Panel] = []
+    for k, axis in enumerate("xyz"):
+        scale, unit = unit_for(np.concatenate([vhat[:, :, k].ravel(), v_d[:, k]]), SPEED_UNITS)
+
+        def draw(ax: Axes, k: int = k, scale: float = scale) -> None:
+            _arm_lines(ax, t, vhat[:, :, k], scale)
+            x, v = envelope(t, v_d[:, k])
+            ax.plot(x[:, 0], v[:, 0] / scale, **DESIRED_STYLE, label=r"desired $v_d(t)$")
+
+        panels.append((rf"$\hat v_{{i,{axis}}}$ ({unit})", draw))
+    estimate_axes = [mosaic[a] for a in "xyz"]
+    for ax in estimate_axes[:2]:
+        ax.sharex(estimate_axes[2])
+        ax.tick_params(labelbottom=False)
+    _decorate_time_axes(rollout, estimate_axes, panels)
+    error = np.linalg.norm(vhat - v_d[:, None, :], axis=-1)
+    _error_band(mosaic["error"], t, error)
+    _decorate_time_axes(
+        rollout, [mosaic["error"]], [(r"$|\hat v_i - v_d|$, max per bin (m/s)", lambda ax: None)]
+    )
+    mosaic["error"].set_title("observer error")
+    mosaic["x"].set_title(r"estimates $\hat v_i$ against $v_d$")
+    _suptitle(fig, rollout, "velocity observer (7): estimates and error (Fig. 2e)")
+    _figure_legend(fig, [*estimate_axes, mosaic["error"]], rollout.scenario.arms.count)
+    return fig
+
+
+def bin_max(t: np.ndarray, y: np.ndarray, n_bins: int = NOISE_BINS):
+    """(t_mid (B,), y_max (B, ...)): the maximum of y (T, ...) over each of B equal runs
+    of rows, at the runs' mid times; short series come back whole."""
+    if len(t) <= 2 * n_bins:
+        return np.asarray(t, float), np.asarray(y, float)
+    edges = np.linspace(0, len(t), n_bins + 1).astype(int)
+    y_max = np.maximum.reduceat(np.asarray(y, float), edges[:-1], axis=0)
+    return 0.5 * (t[edges[:-1]] + t[edges[1:] - 1]), y_max
+
+
+def _error_band(ax: Axes, t: np.ndarray, error: np.ndarray) -> None:
+    """error (T, N) on a log scale, as its maximum per bin of time: the worst arm (black),
+    the median arm (grey) and the range over arms shaded; readable for any N."""
+    t_mid, per_arm = bin_max(t, error)
+    ax.fill_between(
+        t_mid,
+        per_arm.min(axis=1),
+        per_arm.max(axis=1),
+        color="0.6",
+        alpha=0.35,
+        linewidth=0,
+        label="range over arms",
+    )
+    ax.plot(t_mid, np.median(per_arm, axis=1), color="0.35", label="median arm")
+    ax.plot(t_mid, per_arm.max(axis=1), color="black", label="worst arm")
+    set_log_scale(ax, per_arm)
+
+
+def _lambda(rollout: Rollout) -> Figure:
+    """Fig. 2(d): the RNN's costate. J^T lambda is a joint speed (rad/s) and J maps rad/s
+    to m/s, so lambda is in 1/(m s) with radians counted as 1."""
+    series = rollout.series
+    t, lam = series["t"], series["lam"]
+
+    def panel(k: int) -> Panel:
+        return rf"$\lambda_{{i,{'xyz'[k]}}}$ (1/(m s))", lambda ax: _arm_lines(ax, t, lam[:, :, k])
+
+    return _time_figure(
+        rollout,
+        r"RNN costate $\lambda_i$ (16), per task axis (Fig. 2d)",
+        [panel(k) for k in range(3)],
+    )
+
+
+def _equality_residual(rollout: Rollout) -> Figure:
+    """Fig. 2(g), per arm; the residual is noise-like, so each arm's line is its maximum
+    over bins of time (a spike stays visible, and so does which arm has it)."""
+    series = rollout.series
+    t_mid, per_arm = bin_max(series["t"], series["equality_residual"])
+    bin_ms = 1e3 * (series["t"][-1] - series["t"][0]) / max(1, len(t_mid))
+    return _time_figure(
+        rollout,
+        r"equality residual $|J_i\dot\theta_i - \hat v_i + k e_i|$ (Fig. 2g)",
+        [(f"residual, max per {bin_ms:.0f} ms (m/s)", _log_arm_panel(t_mid, per_arm))],
+    )
+
+
+def stretch_with_pair(ee_pos: np.ndarray, chunk: int = 512) -> tuple[np.ndarray, tuple[int, int]]:
+    """(T,) the largest change over flange pairs of their distance, and the (0-based) pair
+    whose change is largest over the run."""
+    d0 = np.linalg.norm(ee_pos[0, :, None] - ee_pos[0, None, :], axis=-1)
+    out = np.empty(len(ee_pos))
+    worst = np.zeros_like(d0)
+    for start in range(0, len(ee_pos), chunk):
+        block = ee_pos[start : start + chunk]
+        change = np.abs(np.linalg.norm(block[:, :, None] - block[:, None, :], axis=-1) - d0)
+        out[start : start + len(block)] = change.max(axis=(1, 2))
+        worst = np.maximum(worst, change.max(axis=0))
+    i, j = np.unravel_index(np.argmax(worst), worst.shape)
+    return out, (int(min(i, j)), int(max(i, j)))
+
+
+def _payload_stretch(rollout: Rollout) -> Figure:
+    series = rollout.series
+    t = series["t"]
+    stretch, (i, j) = stretch_with_pair(series["ee_pos"])
+    scale, unit = unit_for(stretch)
+
+    def draw(ax: Axes) -> None:
+        x, v = envelope(t, stretch)
+        ax.plot(
+            x[:, 0],
+            v[:, 0] / scale,
+            color="tab:purple",
+            linewidth=1.2,
+            label=f"max over flange pairs (largest: arms {i + 1} and {j + 1})",
+        )
+        ax.set_ylim(bottom=0.0)
+
+    return _time_figure(
+        rollout,
+        "payload stretch: largest change of a flange-to-flange distance",
+        [(f"stretch ({unit})", draw)],
+        arm_key=False,
+    )
+
+
+def _weld_force(rollout: Rollout) -> Figure:
+    series = rollout.series
+    t = series["t"]
+    return _time_figure(
+        rollout,
+        "grasp weld force (translational constraint force per weld)",
+        [("force (N)", lambda ax: _arm_lines(ax, t, series["weld_force"]))],
+    )
+
+
+def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
+    """Name -> builder for every figure this rollout has the series for."""
+    series = rollout.series
+    builders: dict[str, Callable[[], Figure]] = {
+        "arm1_path": lambda: _arm1_path(rollout),
+        "joint_angles": lambda: _joint_angles(rollout),
+        "joint_speeds": lambda: _joint_speeds(rollout),
+        "tracking_error": lambda: _tracking_error(rollout),
+        "displacement": lambda: _displacement(rollout),
+    }
+    optional = {
+        "lambda": ("lam", _lambda),
+        "observer": ("vhat", _observer),
+        "equality_residual": ("equality_residual", _equality_residual),
+        "payload_stretch": ("weld_force", _payload_stretch),
+        "weld_force": ("weld_force", _weld_force),
+    }
+    for name, (needs, build) in optional.items():
+        if needs in series:
+            builders[name] = lambda build=build: build(rollout)
+    return builders
+
+
+def save_figure(fig: Figure, path: Path, extra_format: str | None = None) -> Path:
+    """Write ``path`` (PNG, 150 dpi) and, if asked, the same figure as ``pdf`` or ``svg``
+    beside it. Returns the PNG's path."""
+    fig.savefig(path, dpi=PNG_DPI)
+    if extra_format is not None:
+        fig.savefig(path.with_suffix(f".{extra_format}"))
     return path
 
 
 def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]:
-    """Write every figure the rollout has data for as ``folder/<name>.png``; returns
-    name -> path. Names: arm1_path, joint_angles, joint_speeds, position_error,
-    displacement, and where recorded lambda, observer_error, equality_residual,
-    payload_stretch, weld_force. Nothing is drawn for a rollout with no rows."""
+    """Write every figure the rollout has data for as ``folder/<name>.png`` (and a copy in
+    ``output.figure_format``); returns name -> PNG path. Names: arm1_path, joint_angles,
+    joint_speeds, tracking_error, displacement, and where recorded lambda, observer,
+    equality_residual, payload_stretch, weld_force. Nothing is drawn for a rollout with
+    no rows."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     if not len(rollout.series.get("t", ())):
         return {}
-    return {
-        name: _save(build(), folder / f"{name}.png")
-        for name, build in _figure_builders(rollout).items()
-    }
+    extra = rollout.scenario.output.figure_format
+    out = {}
+    with figure_style():
+        for name, build in figure_builders(rollout).items():
+            out[name] = save_figure(build(), folder / f"{name}.png", extra)
+    return out
+
+
+# ------------------------------------------------------------------------- communication graphs
 
 
 def _graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
@@ -307,22 +620,24 @@ def _graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
 
 
 def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
-    """Draw one graph: arms 1..N as nodes (leaders filled), the command node 0 as a star,
-    leaders joined to it by dashed lines. Returns the number of arm nodes drawn."""
+    """Draw one graph: arms 1..N as nodes (leaders filled in the video's leader colour),
+    the command node 0 as a star, leaders joined to it by dashed lines. Returns the
+    number of arm nodes drawn."""
     graph = nx.Graph()
     graph.add_nodes_from(range(n_arms))
     graph.add_edges_from(edges)
     pos = _graph_layout(n_arms)
-    leader_ids = [int(i) for i in np.flatnonzero(leaders)]
-    nx.draw_networkx_edges(graph, pos, ax=ax, width=1.5, edge_color="0.3")
-    for i in leader_ids:
-        (x0, y0), (x1, y1) = pos["command"], pos[i]
-        ax.plot([x0, x1], [y0, y1], color="tab:red", linestyle="--", linewidth=1.2)
-    colours = ["tab:red" if leaders[i] else "white" for i in range(n_arms)]
+    node_size = 520 if n_arms <= 20 else max(40, 520 * 20 // n_arms)
+    nx.draw_networkx_edges(graph, pos, ax=ax, width=1.5, edge_color="0.3", node_size=node_size)
+    for i in np.flatnonzero(leaders):
+        (x0, y0), (x1, y1) = pos["command"], pos[int(i)]
+        ax.plot([x0, x1], [y0, y1], color=LEADER_COLOUR, linestyle="--", linewidth=1.2)
+    colours = [LEADER_COLOUR if leaders[i] else "white" for i in range(n_arms)]
     nodes = nx.draw_networkx_nodes(
-        graph, pos, ax=ax, node_color=colours, edgecolors="black", node_size=520
+        graph, pos, ax=ax, node_color=colours, edgecolors="black", node_size=node_size
     )
-    nx.draw_networkx_labels(graph, pos, {i: str(i + 1) for i in range(n_arms)}, ax=ax)
+    if n_arms <= 30:
+        nx.draw_networkx_labels(graph, pos, {i: str(i + 1) for i in range(n_arms)}, ax=ax)
     ax.scatter(*pos["command"], marker="*", s=600, color="gold", edgecolors="black", zorder=3)
     ax.annotate("0", pos["command"], xytext=(8, 8), textcoords="offset points")
     ax.set_xlim(-1.75, 1.3)
@@ -332,24 +647,26 @@ def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
     return len(nodes.get_offsets())
 
 
-def graph_figures(schedule: Schedule, folder: str | os.PathLike) -> list[tuple[Path, int]]:
+def graph_figures(
+    schedule: Schedule, folder: str | os.PathLike, extra_format: str | None = None
+) -> list[tuple[Path, int]]:
     """One picture per topology of the schedule, ``folder/topology_<k>.png`` (k from 1).
     Returns (path, number of arm nodes drawn) for each."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     ends = [*schedule.times_s[1:], None]
-    for k, (topo, start, end) in enumerate(
-        zip(schedule.topologies, schedule.times_s, ends, strict=True), start=1
-    ):
-        fig = Figure(figsize=(5.2, 5.6), layout="constrained")
-        ax = fig.subplots()
-        n_drawn = draw_topology(ax, topo.n_arms, topo.edges, topo.leaders)
-        leaders = ", ".join(str(i + 1) for i in np.flatnonzero(topo.leaders))
-        span = f"{start:g} s <= t < {end:g} s" if end is not None else f"t >= {start:g} s"
-        ax.set_title(
-            f"topology {k}: {span}\nleaders {leaders} (dashed: hear the command, star 0)",
-            fontsize="medium",
-        )
-        out.append((_save(fig, folder / f"topology_{k}.png"), n_drawn))
+    with figure_style():
+        for k, (topo, start, end) in enumerate(
+            zip(schedule.topologies, schedule.times_s, ends, strict=True), start=1
+        ):
+            fig = Figure(figsize=(5.2, 5.6), layout="constrained")
+            ax = fig.subplots()
+            n_drawn = draw_topology(ax, topo.n_arms, topo.edges, topo.leaders)
+            leaders = ", ".join(str(i + 1) for i in np.flatnonzero(topo.leaders))
+            span = f"{start:g} s <= t < {end:g} s" if end is not None else f"t >= {start:g} s"
+            ax.set_title(
+                f"topology {k}: {span}\nleaders {leaders} (filled; dashed: hear the command 0)"
+            )
+            out.append((save_figure(fig, folder / f"topology_{k}.png", extra_format), n_drawn))
     return out

@@ -16,12 +16,12 @@ from iiwa_coop.config import Scenario
 from iiwa_coop.outputs import write_text
 
 FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figures
-    "arm1_path": "Arm 1's path and the desired path (Fig. 2a)",
+    "arm1_path": "Arm 1's path against the desired path (Fig. 2a)",
     "joint_angles": "Joint angles with their bounds (Fig. 2b)",
     "joint_speeds": "Joint speeds with their bounds (Fig. 2c)",
     "lambda": "The RNN's costate lambda (Fig. 2d)",
-    "observer_error": "Observer error |vhat_i - v_d| (Fig. 2e)",
-    "position_error": "Position error |d_i - d_0| (Fig. 2f)",
+    "observer": "Observer estimates vhat_i against v_d, and the observer error (Fig. 2e)",
+    "tracking_error": "Tracking error |d_i - d_0| (Fig. 2f)",
     "equality_residual": "Equality residual |J_i x - vhat_i + k e_i| (Fig. 2g)",
     "displacement": "r_i(t) - r_i(0) per axis (Fig. 2h-j)",
     "payload_stretch": "Payload stretch (physics mode)",

@@ -86,7 +86,8 @@ def _write_views(
     if s.output.plots and rollout.series:
         figures = make_figures(rollout, folder / "figures")
     if s.output.plots and rollout.schedule is not None:
-        graphs = [path for path, _ in graph_figures(rollout.schedule, folder / "figures")]
+        extra = s.output.figure_format
+        graphs = [p for p, _ in graph_figures(rollout.schedule, folder / "figures", extra)]
     if s.output.plots:
         metrics["plots_s"] = time.perf_counter() - started
     write_report(folder, s, metrics, figures, graphs, video, rollout.warnings)

@@ -72,8 +72,8 @@ def test_normalised_axis_error_closed_form():
     ee = np.zeros((11, 2, 3)) + r_d[:, None, :]
     ee[:, 1] += np.array([0.01, -0.002, 0.004]) * t[:, None]  # arm 2 drifts
     err = normalised_axis_error({"ee_pos": ee, "r_d": r_d})
-    np.testing.assert_allclose(axis_scales_m(r_d), [0.2, 0.05, 0.2])
-    np.testing.assert_allclose(err, np.array([0.01 / 0.2, 0.002 / 0.05, 0.004 / 0.2]) * t[:, None])
+    np.testing.assert_allclose(axis_scales_m(r_d), [0.2, 0.05, 1.0])  # z: absolute, in m
+    np.testing.assert_allclose(err, np.array([0.01 / 0.2, 0.002 / 0.05, 0.004]) * t[:, None])
 
 
 def test_markdown_table_blank_for_missing():

@@ -4,21 +4,34 @@ pictures draw one node per arm, one picture per topology."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import imageio.v3 as iio
+import matplotlib.colors
 import numpy as np
 import pytest
 
 from iiwa_coop.build import build_schedule
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.plots import envelope, graph_figures, make_figures, switch_times_s
+from iiwa_coop.plots import (
+    bound_hits,
+    envelope,
+    figure_builders,
+    figure_style,
+    graph_figures,
+    log_floor,
+    make_figures,
+    save_figure,
+    switch_times_s,
+    unit_for,
+)
 from iiwa_coop.sim import simulate
 from tests.conftest import load_raw
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-ALWAYS = {"arm1_path", "joint_angles", "joint_speeds", "position_error", "displacement"}
-CONTROLLER = {"lambda", "observer_error", "equality_residual"}
+ALWAYS = {"arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement"}
+CONTROLLER = {"lambda", "observer", "equality_residual"}
 PHYSICS = {"payload_stretch", "weld_force"}
 
 
@@ -126,3 +139,130 @@ def test_fault_windows_are_shaded_on_time_plots(tmp_path):
     np.testing.assert_allclose(spans[1], [0.4, 1.0])
     labels = ax.get_legend_handles_labels()[1]
     assert len(labels) == 2 and "link_down" in labels[0]
+
+
+# ------------------------------------------------------------------ what a reader sees
+
+UNIT = re.compile(r"\((m|mm|µm|nm|m/s|mm/s|µm/s|nm/s|rad|rad/s|N|s|1/\(m s\))\)$")
+ARM = re.compile(r"arm \d+")
+
+
+def curves(ax) -> list:
+    """The data lines of an axes (not the axhline/axvline markers)."""
+    return [line for line in ax.lines if len(line.get_xdata()) > 2]
+
+
+def legend_texts(fig) -> list[str]:
+    return [text.get_text() for legend in fig.legends for text in legend.get_texts()]
+
+
+def drawn_figures(rollout, tmp_path):
+    """name -> Figure, each drawn and saved (so tick labels and offset texts exist)."""
+    out = {}
+    with figure_style():
+        for name, build in figure_builders(rollout).items():
+            fig = build()
+            save_figure(fig, tmp_path / f"{name}.png")
+            out[name] = fig
+    return out
+
+
+@pytest.fixture(scope="module")
+def circle_figures(circle_physics, tmp_path_factory):
+    return drawn_figures(circle_physics, tmp_path_factory.mktemp("figs"))
+
+
+def test_every_axis_names_its_unit_and_has_no_offset_text(circle_figures):
+    for name, fig in circle_figures.items():
+        for ax in fig.axes:
+            if not ax.get_ylabel():  # a colour bar
+                continue
+            assert UNIT.search(ax.get_ylabel()), (name, ax.get_ylabel())
+            assert UNIT.search(ax.get_xlabel()) or not ax.get_xlabel(), (name, ax.get_xlabel())
+            assert ax.xaxis.get_offset_text().get_text() == "", name
+            assert ax.yaxis.get_offset_text().get_text() == "", (name, ax.get_ylabel())
+        assert fig.axes[-1].get_xlabel() == "time t (s)" or name == "arm1_path"
+
+
+def test_legend_lists_exactly_the_curves_drawn(circle_physics, circle_figures):
+    """Every labelled curve is in the one legend, once; no entry without an artist."""
+    n_arms = circle_physics.scenario.arms.count
+    for name, fig in circle_figures.items():
+        texts = legend_texts(fig)
+        assert len(texts) == len(set(texts)), name
+        labelled = {
+            artist.get_label()
+            for ax in fig.axes
+            for artist in [*ax.lines, *ax.collections, *ax.patches]
+            if not artist.get_label().startswith("_")
+        }
+        assert set(texts) == labelled, name
+        for ax in fig.axes:
+            arms = [line.get_label() for line in curves(ax) if ARM.fullmatch(line.get_label())]
+            if arms:  # one curve per arm
+                assert sorted(arms) == sorted(f"arm {i + 1}" for i in range(n_arms)), name
+    stretch = circle_figures["payload_stretch"]
+    assert len(curves(stretch.axes[0])) == 1
+    (text,) = legend_texts(stretch)
+    assert re.fullmatch(r"max over flange pairs \(largest: arms \d+ and \d+\)", text)
+
+
+def test_joints_are_coloured_by_joint_and_bound_hits_named(circle_physics, circle_figures):
+    n_arms = circle_physics.scenario.arms.count
+    fig = circle_figures["joint_angles"]
+    ax = fig.axes[0]
+    by_label = {}
+    for line in curves(ax):
+        by_label.setdefault(line.get_label(), []).append(line.get_color())
+    joints = {f"joint {k}" for k in range(1, 8)}
+    assert joints <= set(legend_texts(fig))
+    lines_per_joint = {}
+    for line in curves(ax):
+        colour = tuple(np.round(matplotlib.colors.to_rgba(line.get_color()), 6))
+        lines_per_joint[colour] = lines_per_joint.get(colour, 0) + 1
+    assert sorted(lines_per_joint.values()) == [n_arms] * 7  # 7 colours, one line per arm
+    bound_styles = [line.get_linestyle() for line in ax.lines if len(line.get_xdata()) == 2]
+    assert bound_styles == ["--", "--"]
+
+
+def test_bound_hits_found_where_a_joint_reaches_its_bound():
+    t = np.linspace(0.0, 1.0, 101)
+    y = np.zeros((101, 2, 7))
+    y[40:, 1, 3] = 1.5  # arm 2, joint 4 on the upper bound from t = 0.4 s
+    y[70:, 0, 6] = -1.4995  # arm 1, joint 7 within tolerance of the lower bound
+    y[:, 0, 0] = 1.49  # 10 mrad short: not a hit
+    hits = bound_hits(t, y, -1.5, 1.5)
+    assert hits == [(1, 3, pytest.approx(0.4), 1.5), (0, 6, pytest.approx(0.7), -1.5)]
+
+
+def test_arm1_path_has_equal_aspect_and_the_desired_path_on_top(circle_figures):
+    plane = circle_figures["arm1_path"].axes[0]
+    actual, desired = (line for line in plane.lines if len(line.get_xdata()) > 2)
+    assert desired.get_zorder() > actual.get_zorder()
+    assert plane.get_aspect() == 1.0
+    assert plane.get_xlabel() == "x displacement (mm)"  # a 0.1 m circle, from its start
+
+
+def test_figure_format_writes_a_copy(circle_physics, tmp_path):
+    s = circle_physics.scenario
+    svg = s.model_copy(update={"output": s.output.model_copy(update={"figure_format": "svg"})})
+    figures = make_figures(replace(circle_physics, scenario=svg), tmp_path)
+    for name, png in figures.items():
+        assert png.suffix == ".png"
+        assert png.with_suffix(".svg").read_text().lstrip().startswith("<?xml"), name
+    bad = {**s.model_dump(mode="json"), "output": {"figure_format": "gif"}}
+    with pytest.raises(Exception, match="figure_format"):
+        parse_scenario(bad)
+
+
+def test_log_floor_ignores_an_exact_start_and_float_dust():
+    error = np.r_[0.0, 1e-15, np.full(1000, 3e-5)]
+    assert log_floor(error) == pytest.approx(1e-5)
+    assert log_floor(np.zeros(4)) is None
+
+
+def test_units_follow_the_size_of_the_values():
+    assert unit_for(np.array([0.2])) == (1e-3, "mm")
+    assert unit_for(np.array([-3e-5, 1e-6])) == (1e-6, "µm")
+    assert unit_for(np.array([1.5])) == (1.0, "m")
+    assert unit_for(np.zeros(3)) == (1.0, "m")

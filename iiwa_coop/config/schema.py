@@ -216,8 +216,10 @@ class Output(_Section):
     fps: Annotated[int, Field(ge=1, le=240)] = 30
     width: Annotated[int, Field(ge=16, le=3840)] = 640
     height: Annotated[int, Field(ge=16, le=2160)] = 480
-    camera: str = "overview"
+    camera: str = "auto"  # framed on the team and the path; or a camera of the scene
     record_every: Annotated[int, Field(ge=1)] = 1
+    figure_format: Literal["pdf", "svg"] | None = None  # a copy of each PNG figure
+    video_layout: Literal["scene", "scene+path"] = "scene+path"
 
 
 # ------------------------------------------------------------------------------------ faults
