@@ -4,7 +4,8 @@ with EGL on Mesa llvmpipe).
 Reports the frame loop alone (replay, overlays, mjr_render, readback) and the whole
 ``render_video`` call (GL context, frames, H.264 encoding by ffmpeg in its own process).
 
-    python benchmarks/bench_render.py [--duration 5] [--mode physics] [--camera overview]
+    python benchmarks/bench_render.py [--duration 5] [--mode physics] [--camera auto]
+        [--layout scene+path]
 """
 
 from __future__ import annotations
@@ -28,13 +29,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds")
     parser.add_argument("--mode", default="physics", choices=["physics", "kinematic"])
-    parser.add_argument("--camera", default="overview")
+    parser.add_argument("--camera", default="auto")
+    parser.add_argument("--layout", default="scene+path", choices=["scene", "scene+path"])
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         overrides = [
             f"duration={args.duration}",
             f"mode={args.mode}",
             f"output.camera={args.camera}",
+            f"output.video_layout={args.layout}",
             "output.width=640",
             "output.height=480",
             f"output.dir={tmp}",
@@ -45,10 +48,10 @@ def main() -> None:
         o = s.output
         print(
             f"circle10, {args.mode}, {args.duration:g} s at {o.fps} fps, {o.width}x{o.height}, "
-            f"camera {o.camera}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
+            f"camera {o.camera}, layout {o.video_layout}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
         )
 
-        stream = frames(rollout, scene, o.width, o.height, o.fps, o.camera)
+        stream = frames(rollout, scene, o.width, o.height, o.fps, o.camera, o.video_layout)
         started = time.perf_counter()
         next(stream)
         first_s = time.perf_counter() - started

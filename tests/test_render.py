@@ -17,14 +17,21 @@ import pytest
 
 from iiwa_coop.build import build_schedule, scene_config
 from iiwa_coop.cli import main
-from iiwa_coop.config import load_scenario
+from iiwa_coop.config import load_scenario, parse_scenario
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.render import (
+    FRAME_MARGIN,
     build_replay,
+    camera_axes,
     decorate,
     frame_label,
+    frame_points,
     frame_rows,
+    frames,
     geom_owners,
+    project,
     render_video,
+    scene_width,
     set_replay_state,
     topology_per_row,
     video_duration_s,
@@ -280,3 +287,73 @@ def test_viewer_loop_reproduces_the_simulation(mode):
     q_live = loop.data.qpos[scene.qpos_adr]
     np.testing.assert_allclose(q_live, recorded[-1], rtol=0, atol=1e-12)
     assert np.abs(recorded[-1] - recorded[0]).max() > 1e-4  # the arms did move
+
+
+# ------------------------------------------------------------------ what a viewer sees
+
+PANEL_CHANGED_SHARE = 0.01  # of the path panel's pixels, between the first and last frame
+TRACE_GROWTH_PX = 150
+
+
+def test_path_panel_shows_the_motion(physics_run, physics_video):
+    """Between the first and the last frame the trace grows along the path: the path
+    panel (right of the scene) changes in more than 1 % of its pixels, below the clock."""
+    rollout, _, _ = physics_run
+    _, video = physics_video
+    o = rollout.scenario.output
+    assert o.video_layout == "scene+path"
+    panel = video[:, LABEL_ROWS:, scene_width(o.width, o.video_layout) :]
+    diff = np.abs(panel[-1].astype(int) - panel[0].astype(int)).max(axis=2) > CHANGED_LEVELS
+    assert diff.mean() > PANEL_CHANGED_SHARE, diff.mean()
+    # the yellow trace: after 1 s, a tenth of the circle, about 65 px long and 4 px wide
+    assert yellow_pixels(panel[-1]) - yellow_pixels(panel[0]) > TRACE_GROWTH_PX
+
+
+def yellow_pixels(image: np.ndarray) -> int:
+    return int(((image[..., 0] > 200) & (image[..., 1] > 170) & (image[..., 2] < 80)).sum())
+
+
+def test_scene_layout_fills_the_frame_with_the_scene(physics_run):
+    rollout, scene, _ = physics_run
+    first = next(frames(rollout, scene, 320, 240, 10.0, "auto", "scene"))
+    assert first.shape == (240, 320, 3)
+    assert scene_width(640, "scene") == 640 and scene_width(640, "scene+path") == 384
+
+
+def test_framing_fits_every_point_tightly():
+    """The auto camera's distance puts every point inside the frame (margin included) and
+    the outermost one on its edge: checked by projecting with an independent pinhole."""
+    rng = np.random.default_rng(3)
+    points = rng.uniform([-1.5, -1.0, 0.0], [1.5, 1.2, 1.0], size=(200, 3))
+    width, height, fovy = 384, 480, 45.0
+    lookat, distance = frame_points(points, 60.0, -50.0, fovy, width / height)
+    forward, _, up = camera_axes(60.0, -50.0)
+    pixels = project(points, lookat - distance * forward, forward, up, fovy, width, height)
+    ndc = np.abs(pixels / [width / 2, height / 2] - 1.0)  # 0 at the centre, 1 at the edge
+    assert ndc.max() == pytest.approx(FRAME_MARGIN, abs=0.01)
+    assert ndc.max(axis=0).min() < FRAME_MARGIN + 1e-9
+
+
+def test_camera_axes_match_mujocos_free_camera(physics_run):
+    _, scene, _ = physics_run
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.azimuth, camera.elevation, camera.distance = 60.0, -50.0, 3.0
+    scn = mujoco.MjvScene(scene.model, maxgeom=2000)
+    data = scene.make_data()
+    mujoco.mj_forward(scene.model, data)
+    mujoco.mjv_updateScene(
+        scene.model, data, mujoco.MjvOption(), None, camera, mujoco.mjtCatBit.mjCAT_ALL, scn
+    )
+    forward, _, up = camera_axes(60.0, -50.0)
+    np.testing.assert_allclose(scn.camera[0].forward, forward, atol=1e-6)
+    np.testing.assert_allclose(scn.camera[0].up, up, atol=1e-6)
+
+
+def test_video_layout_is_validated():
+    raw = {"name": "x", "arms": {"count": 2}, "topology": {"edges": [[1, 2]], "leaders": [1]}}
+    raw["trajectory"] = {"type": "circle", "radius": 0.1, "period": 10.0, "plane": "xy"}
+    scenario, _ = parse_scenario(raw)
+    assert scenario.output.video_layout == "scene+path" and scenario.output.camera == "auto"
+    with pytest.raises(ConfigError, match=r"output\.video_layout"):
+        parse_scenario({**raw, "output": {"video_layout": "side"}})
