@@ -26,8 +26,10 @@ import networkx as nx
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
+from matplotlib.collections import PathCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from iiwa_coop.faults import FaultWindow, fault_windows
 from iiwa_coop.metrics import displacement, tracking_error
@@ -48,8 +50,11 @@ SWITCH_STYLE = {"color": "black", "linestyle": ":", "linewidth": 1.2}
 DESIRED_STYLE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 1.6, "zorder": 5}
 BOUND_HIT_TOL = 1e-3  # a joint within this of a bound (rad, rad/s) has reached it
 MAX_HIT_LABELS = 4  # bound hits named on the panel; the rest are counted
+HIT_LABEL_WIDTH = 0.15  # of the axes' width, per named bound hit
 LOG_FLOOR_PERCENTILE = 1.0
 FEW_LEGEND_ENTRIES = 3  # up to this many, the legend sits below the panels in one row
+MAX_LISTED_IDS = 12  # arm ids written out in a title
+FAULT_LABEL_PREFIX = "faults["  # fault windows' labels (faults.fault_label)
 NOISE_BINS = 250  # noisy error signals are drawn as their maximum per bin of time
 LEADER_COLOUR = tuple(float(c) for c in LEADER_RGBA[:3])  # as in the video
 # (scale, name): the first whose scale is <= the largest magnitude is used
@@ -104,10 +109,14 @@ def log_floor(values: np.ndarray) -> float | None:
 
 
 def set_log_scale(ax: Axes, values: np.ndarray) -> None:
+    """Log y axis from the data's floor; over more than a decade only decades are labelled."""
     ax.set_yscale("log")
     floor = log_floor(values)
-    if floor is not None:
-        ax.set_ylim(bottom=floor)
+    if floor is None:
+        return
+    ax.set_ylim(bottom=floor)
+    if np.nanmax(values) >= 10.0 * floor:
+        ax.yaxis.set_minor_formatter(NullFormatter())
 
 
 def arm_colours(n_arms: int) -> np.ndarray:
@@ -161,26 +170,36 @@ def _arm_lines(ax: Axes, t: np.ndarray, y: np.ndarray, scale: float = 1.0) -> No
 
 
 def _figure_legend(fig: Figure, axes: list[Axes], n_arms: int | None) -> None:
-    """One legend beside the panels: every labelled curve once, in drawing order; for
-    many arms (n_arms > LEGEND_MAX_ARMS) a colour bar over the arm ids as well."""
+    """The figure's legend: every labelled curve once, in drawing order, beside the panels
+    (below them for a few entries); the fault windows in a second legend below; for many
+    arms (n_arms > LEGEND_MAX_ARMS) a colour bar over the arm ids as well."""
     seen: dict[str, object] = {}
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
             seen.setdefault(label, handle)
-    if seen:
-        few = len(seen) <= FEW_LEGEND_ENTRIES
-        legend = fig.legend(
-            list(seen.values()),
-            list(seen),
-            loc="outside lower center" if few else "outside right upper",
-            ncols=len(seen) if few else 1,
-        )
-        for line in legend.get_lines():  # the legend's own copies: thick enough to read
-            line.set_linewidth(max(2.0, line.get_linewidth()))
-            line.set_alpha(1.0)
+    faults = {label: h for label, h in seen.items() if label.startswith(FAULT_LABEL_PREFIX)}
+    curves = {label: h for label, h in seen.items() if label not in faults}
+    if len(curves) <= FEW_LEGEND_ENTRIES:  # one legend below the panels
+        ncols = 2 if faults else max(1, len(curves))
+        if seen:
+            _legend(fig, {**curves, **faults}, "outside lower center", ncols)
+    else:  # the curves beside the panels, the fault windows below them
+        _legend(fig, curves, "outside right upper", 1)
+        if faults:
+            _legend(fig, faults, "outside lower center", 2)
     if n_arms is not None and n_arms > LEGEND_MAX_ARMS:
         mappable = ScalarMappable(cmap="viridis", norm=Normalize(1, n_arms))
         fig.colorbar(mappable, ax=axes, label="arm", location="right")
+
+
+def _legend(fig: Figure, entries: dict[str, object], loc: str, ncols: int) -> None:
+    legend = fig.legend(list(entries.values()), list(entries), loc=loc, ncols=ncols)
+    for line in legend.get_lines():  # the legend's own copies: thick enough to read
+        line.set_linewidth(max(2.0, line.get_linewidth()))
+        line.set_alpha(1.0)
+    for handle in legend.legend_handles:  # a marker of many colours: drawn neutral
+        if isinstance(handle, PathCollection):
+            handle.set_edgecolor("black")
 
 
 def _suptitle(fig: Figure, rollout: Rollout, title: str) -> None:
@@ -271,25 +290,35 @@ def _mark_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
         zorder=6,
         label="bound reached (first time)",
     )
-    for arm, joint, t_s, bound in hits[:MAX_HIT_LABELS]:
+    _name_bound_hits(ax, hits[:MAX_HIT_LABELS], colours)
+    if len(hits) > MAX_HIT_LABELS:
+        note = f"{len(hits)} arm-joints reach a bound; the first {MAX_HIT_LABELS} are named"
+        ax.set_title(note, loc="right", fontsize=9)
+
+
+def _name_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
+    """Label each hit 'arm i jk' in a row just inside its bound, spread along time so that
+    no two labels overlap, with an arrow to its marker."""
+    lines = [line for line in ax.lines if len(line.get_xdata()) > 2]
+    t_all = np.concatenate([line.get_xdata() for line in lines]) if lines else np.zeros(1)
+    t0, t1 = float(t_all.min()), float(t_all.max())
+    span = max(t1 - t0, 1e-9)
+    last_x = {True: -np.inf, False: -np.inf}  # per bound side: the previous label's start
+    for arm, joint, t_s, bound in hits:
+        upper = bound > 0
+        x = min(max((t_s - t0) / span, last_x[upper] + HIT_LABEL_WIDTH), 1.0 - HIT_LABEL_WIDTH)
+        last_x[upper] = x
         ax.annotate(
             f"arm {arm + 1} j{joint + 1}",
             (t_s, bound),
-            xytext=(4, 4 if bound > 0 else -12),
-            textcoords="offset points",
+            xytext=(x, 0.80 if upper else 0.20),
+            textcoords="axes fraction",
             fontsize=9,
             color=colours[joint],
+            va="center",
+            bbox={"facecolor": "white", "alpha": 0.8, "linewidth": 0, "pad": 1.0},
+            arrowprops={"arrowstyle": "-", "color": colours[joint], "linewidth": 0.8},
             zorder=7,
-        )
-    if len(hits) > MAX_HIT_LABELS:
-        ax.text(
-            0.99,
-            0.02,
-            f"{len(hits)} arm-joints reach a bound; first {MAX_HIT_LABELS} named",
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=9,
         )
 
 
@@ -647,6 +676,15 @@ def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
     return len(nodes.get_offsets())
 
 
+def id_list(ids: np.ndarray, at_most: int = MAX_LISTED_IDS) -> str:
+    """'3, 5, 8, 10', or for a long list its first and last few and the count."""
+    ids = [str(int(i)) for i in ids]
+    if len(ids) <= at_most:
+        return ", ".join(ids)
+    half = at_most // 2
+    return f"{', '.join(ids[:half])}, ..., {', '.join(ids[-2:])} ({len(ids)} arms)"
+
+
 def graph_figures(
     schedule: Schedule, folder: str | os.PathLike, extra_format: str | None = None
 ) -> list[tuple[Path, int]]:
@@ -663,10 +701,11 @@ def graph_figures(
             fig = Figure(figsize=(5.2, 5.6), layout="constrained")
             ax = fig.subplots()
             n_drawn = draw_topology(ax, topo.n_arms, topo.edges, topo.leaders)
-            leaders = ", ".join(str(i + 1) for i in np.flatnonzero(topo.leaders))
+            leaders = id_list(np.flatnonzero(topo.leaders) + 1)
             span = f"{start:g} s <= t < {end:g} s" if end is not None else f"t >= {start:g} s"
             ax.set_title(
-                f"topology {k}: {span}\nleaders {leaders} (filled; dashed: hear the command 0)"
+                f"topology {k}: {span}\nleaders (filled): {leaders}\n"
+                "dashed: a leader hears the command, node 0"
             )
             out.append((save_figure(fig, folder / f"topology_{k}.png", extra_format), n_drawn))
     return out
