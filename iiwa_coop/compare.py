@@ -6,7 +6,7 @@ Every method runs on the same scenario, seed, scene and initial state; only
 - ``compare.csv``: one row per method, one column per ``summary.json`` key;
 - ``compare.md``: the same numbers as a markdown table (metrics down, methods across);
 - ``summary.json``: ``{method: summary}``; ``scenario.yaml``: the scenario as it ran;
-- ``fig3_position_error.png``: the paper's Fig. 3, the tracking error per axis x, y and z
+- ``fig3_tracking_error.png``: the paper's Fig. 3, the tracking error per axis x, y and z
   for every method on one time axis, normalised by the path's extent along each axis that
   moves and in metres along an axis that does not (see :func:`normalised_axis_error`);
 - ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method.
@@ -122,7 +122,7 @@ def _write_outputs(
         "csv": folder / "compare.csv",
         "table": folder / "compare.md",
         "summary": folder / "summary.json",
-        "fig3": folder / "fig3_position_error.png",
+        "fig3": folder / "fig3_tracking_error.png",
         "tracking": folder / "tracking_error.png",
     }
     outputs.write_text(files["csv"], csv_text(metrics))
@@ -131,7 +131,7 @@ def _write_outputs(
     scenario = next(iter(rollouts.values())).scenario
     with figure_style():
         extra = scenario.output.figure_format
-        save_figure(fig3_position_error(rollouts), files["fig3"], extra)
+        save_figure(fig3_tracking_error(rollouts), files["fig3"], extra)
         save_figure(tracking_error_figure(rollouts), files["tracking"], extra)
     return files
 
@@ -216,7 +216,7 @@ def fig3_axis_label(axis: int, r_d: np.ndarray) -> tuple[str, str]:
     )
 
 
-def fig3_position_error(rollouts: dict[str, Rollout]) -> Figure:
+def fig3_tracking_error(rollouts: dict[str, Rollout]) -> Figure:
     fig = Figure(figsize=(8, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     drawn = {name: r for name, r in rollouts.items() if r.series}

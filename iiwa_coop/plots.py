@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import matplotlib.style
@@ -43,11 +45,16 @@ MAX_POINTS = 2000  # drawn points per line
 LEGEND_MAX_ARMS = 12  # beyond this, a colour bar replaces the per-arm legend
 FIG_WIDTH_IN = 8.0
 PANEL_HEIGHT_IN = 2.3
-ARM_LINE = {"linewidth": 0.8, "alpha": 0.85}
-JOINT_LINE = {"linewidth": 0.6, "alpha": 0.75}  # one line per arm and joint
-BOUND_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0, "zorder": 4}
-SWITCH_STYLE = {"color": "black", "linestyle": ":", "linewidth": 1.2}
-DESIRED_STYLE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 1.6, "zorder": 5}
+ARM_LINE: dict[str, Any] = {"linewidth": 0.8, "alpha": 0.85}
+JOINT_LINE: dict[str, Any] = {"linewidth": 0.6, "alpha": 0.75}  # one line per arm and joint
+BOUND_STYLE: dict[str, Any] = {"color": "0.25", "linestyle": "--", "linewidth": 1.0, "zorder": 4}
+SWITCH_STYLE: dict[str, Any] = {"color": "black", "linestyle": ":", "linewidth": 1.2}
+DESIRED_STYLE: dict[str, Any] = {
+    "color": "black",
+    "linestyle": (0, (4, 2)),
+    "linewidth": 1.6,
+    "zorder": 5,
+}
 BOUND_HIT_TOL = 1e-3  # a joint within this of a bound (rad, rad/s) has reached it
 MAX_HIT_LABELS = 4  # bound hits named on the panel; the rest are counted
 HIT_LABEL_WIDTH = 0.15  # of the axes' width, per named bound hit
@@ -58,8 +65,9 @@ FAULT_LABEL_PREFIX = "faults["  # fault windows' labels (faults.fault_label)
 NOISE_BINS = 250  # noisy error signals are drawn as their maximum per bin of time
 LEADER_COLOUR = tuple(float(c) for c in LEADER_RGBA[:3])  # as in the video
 # (scale, name): the first whose scale is <= the largest magnitude is used
-LENGTH_UNITS = ((1.0, "m"), (1e-3, "mm"), (1e-6, "µm"), (1e-9, "nm"))
-SPEED_UNITS = ((1.0, "m/s"), (1e-3, "mm/s"), (1e-6, "µm/s"), (1e-9, "nm/s"))
+Units = tuple[tuple[float, str], ...]
+LENGTH_UNITS: Units = ((1.0, "m"), (1e-3, "mm"), (1e-6, "µm"), (1e-9, "nm"))
+SPEED_UNITS: Units = ((1.0, "m/s"), (1e-3, "mm/s"), (1e-6, "µm/s"), (1e-9, "nm/s"))
 
 
 @contextmanager
@@ -69,7 +77,9 @@ def figure_style() -> Iterator[None]:
         yield
 
 
-def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
+def envelope(
+    t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
     """Decimate ``y`` (T, ...) over time to at most ``max_points`` rows per line.
 
     Returns (x, v), both (P, K) with K the product of y's trailing axes: each of P/2 bins
@@ -90,7 +100,7 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
     return np.asarray(t, float)[idx], np.take_along_axis(y2, idx, axis=0)
 
 
-def unit_for(values: np.ndarray, units=LENGTH_UNITS) -> tuple[float, str]:
+def unit_for(values: np.ndarray, units: Units = LENGTH_UNITS) -> tuple[float, str]:
     """(scale, name) of the largest unit in which ``max |values|`` is at least 1."""
     peak = float(np.nanmax(np.abs(values))) if np.size(values) else 0.0
     if not np.isfinite(peak) or peak == 0.0:
@@ -193,7 +203,7 @@ def _figure_legend(fig: Figure, axes: list[Axes], n_arms: int | None) -> None:
 
 
 def _legend(fig: Figure, entries: dict[str, object], loc: str, ncols: int) -> None:
-    legend = fig.legend(list(entries.values()), list(entries), loc=loc, ncols=ncols)
+    legend = fig.legend(list(entries.values()), list(entries), loc=loc, ncols=ncols)  # type: ignore[call-overload]
     for line in legend.get_lines():  # the legend's own copies: thick enough to read
         line.set_linewidth(max(2.0, line.get_linewidth()))
         line.set_alpha(1.0)
@@ -237,9 +247,12 @@ def _decorate_time_axes(rollout: Rollout, axes: list[Axes], panels: list[Panel])
 # ------------------------------------------------------------------------- joints and bounds
 
 
+BoundHit = tuple[int, int, float, float]  # (arm, joint, first time s, bound), 0-based
+
+
 def bound_hits(
     t: np.ndarray, y: np.ndarray, lo: float, hi: float, tol: float = BOUND_HIT_TOL
-) -> list[tuple[int, int, float, float]]:
+) -> list[BoundHit]:
     """(arm, joint, first time s, bound) for every arm and joint of y (T, N, 7) that comes
     within ``tol`` of a bound, ordered by that time (0-based arm and joint)."""
     at_hi, at_lo = y >= hi - tol, y <= lo + tol
@@ -251,7 +264,9 @@ def bound_hits(
     return sorted(hits, key=lambda hit: hit[2])
 
 
-def _joint_panel(t: np.ndarray, y: np.ndarray, lo: float, hi: float, unit: str):
+def _joint_panel(
+    t: np.ndarray, y: np.ndarray, lo: float, hi: float, unit: str
+) -> Callable[[Axes], None]:
     """y (T, N, 7): one colour per joint, every arm a thin line; bounds dashed; the first
     time each arm and joint reaches a bound marked, the first few named."""
 
@@ -275,7 +290,7 @@ def _joint_panel(t: np.ndarray, y: np.ndarray, lo: float, hi: float, unit: str):
     return draw
 
 
-def _mark_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
+def _mark_bound_hits(ax: Axes, hits: list[BoundHit], colours: np.ndarray) -> None:
     if not hits:
         return
     times = [h[2] for h in hits]
@@ -296,10 +311,10 @@ def _mark_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
         ax.set_title(note, loc="right", fontsize=9)
 
 
-def _name_bound_hits(ax: Axes, hits, colours: np.ndarray) -> None:
+def _name_bound_hits(ax: Axes, hits: list[BoundHit], colours: np.ndarray) -> None:
     """Label each hit 'arm i jk' in a row just inside its bound, spread along time so that
     no two labels overlap, with an arrow to its marker."""
-    lines = [line for line in ax.lines if len(line.get_xdata()) > 2]
+    lines = [line for line in ax.lines if np.size(line.get_xdata()) > 2]
     t_all = np.concatenate([line.get_xdata() for line in lines]) if lines else np.zeros(1)
     t0, t1 = float(t_all.min()), float(t_all.max())
     span = max(t1 - t0, 1e-9)
@@ -477,7 +492,9 @@ def _observer(rollout: Rollout) -> Figure:
     return fig
 
 
-def bin_max(t: np.ndarray, y: np.ndarray, n_bins: int = NOISE_BINS):
+def bin_max(
+    t: np.ndarray, y: np.ndarray, n_bins: int = NOISE_BINS
+) -> tuple[np.ndarray, np.ndarray]:
     """(t_mid (B,), y_max (B, ...)): the maximum of y (T, ...) over each of B equal runs
     of rows, at the runs' mid times; short series come back whole."""
     if len(t) <= 2 * n_bins:
@@ -603,7 +620,7 @@ def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
     }
     for name, (needs, build) in optional.items():
         if needs in series:
-            builders[name] = lambda build=build: build(rollout)
+            builders[name] = partial(build, rollout)
     return builders
 
 
@@ -648,7 +665,9 @@ def _graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
     return pos
 
 
-def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
+def draw_topology(
+    ax: Axes, n_arms: int, edges: Sequence[tuple[int, int]], leaders: np.ndarray
+) -> int:
     """Draw one graph: arms 1..N as nodes (leaders filled in the video's leader colour),
     the command node 0 as a star, leaders joined to it by dashed lines. Returns the
     number of arm nodes drawn."""
@@ -678,11 +697,11 @@ def draw_topology(ax: Axes, n_arms: int, edges, leaders: np.ndarray) -> int:
 
 def id_list(ids: np.ndarray, at_most: int = MAX_LISTED_IDS) -> str:
     """'3, 5, 8, 10', or for a long list its first and last few and the count."""
-    ids = [str(int(i)) for i in ids]
-    if len(ids) <= at_most:
-        return ", ".join(ids)
+    names = [str(int(i)) for i in ids]
+    if len(names) <= at_most:
+        return ", ".join(names)
     half = at_most // 2
-    return f"{', '.join(ids[:half])}, ..., {', '.join(ids[-2:])} ({len(ids)} arms)"
+    return f"{', '.join(names[:half])}, ..., {', '.join(names[-2:])} ({len(names)} arms)"
 
 
 def graph_figures(

@@ -15,7 +15,7 @@ show.
 
 With ``output.video_layout: scene+path`` (the default) a second panel (right) shows the
 payload's path in the plane it moves in, zoomed to the path: the desired path, the trace,
-both points now, a scale bar, the current payload error in mm, and the time, topology and
+both points now, a scale bar, the current payload tracking error in mm, and the time, topology and
 leaders. With ``scene`` that text sits in the scene's top-left corner instead.
 """
 
@@ -26,7 +26,7 @@ import importlib
 import itertools
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Generator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -337,7 +337,9 @@ def frame_points(
     return lookat, distance
 
 
-def auto_camera(model: mujoco.MjModel, data: mujoco.MjData, replay: Replay, aspect: float):
+def auto_camera(
+    model: mujoco.MjModel, data: mujoco.MjData, replay: Replay, aspect: float
+) -> mujoco.MjvCamera:
     """A free camera framed on the team at the first frame and the whole desired path."""
     arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith("arm")]
     points = np.concatenate(
@@ -400,7 +402,7 @@ class ArmNumbers:
         self.font = _font(height_px / 26)
         self.pixels: np.ndarray | None = None
 
-    def place(self, glcam, fovy_deg: float, width: int, height: int) -> None:
+    def place(self, glcam: mujoco.MjvGLCamera, fovy_deg: float, width: int, height: int) -> None:
         """Project the numbers once, with the camera the first frame was drawn with."""
         eye = np.array(glcam.pos, float)
         forward, up = np.array(glcam.forward, float), np.array(glcam.up, float)
@@ -433,7 +435,7 @@ class PathPanel:
     """The video's right-hand panel: the payload's path in its plane, zoomed to it.
 
     A static background (title, frame, desired path, scale bar, legend) is drawn once; each
-    frame adds the trace so far, the desired point and the payload now, the payload error
+    frame adds the trace so far, the desired point and the payload now, the payload tracking error
     in mm, and the time, topology and leaders."""
 
     def __init__(self, replay: Replay, width: int, height: int) -> None:
@@ -548,7 +550,7 @@ class PathPanel:
         leaders = self.fit(f"leaders {leaders}", fonts["m"])
         draw.text((left, 52 * u), leaders, font=fonts["m"], fill=_rgb(LEADER_RGBA))
         y = self.box[3] + 14 * u
-        draw.text((left, y), "payload error now", font=fonts["s"], fill=PANEL_FG)
+        draw.text((left, y), "payload tracking error now", font=fonts["s"], fill=PANEL_FG)
         error = f"{self.error_mm[k]:.3f} mm"
         draw.text((left, y + 18 * u), error, font=fonts["l"], fill=_rgb(TRACE_RGBA))
         for n, label in enumerate(replay.faults[k][:MAX_FAULT_LINES]):
@@ -632,6 +634,8 @@ class OffscreenRenderer:
     def render(self, label: tuple[str, str] | None = None) -> np.ndarray:
         """The scene as a new (height, width, 3) uint8 image, top row first; ``label``
         (left and right column) is written in the top-left corner."""
+        if self._context is None:
+            raise RuntimeError("the renderer is closed")
         self._context.make_current()
         mujoco.mjr_render(self._rect, self.scene, self._mjr)
         if label is not None:
@@ -646,7 +650,7 @@ class OffscreenRenderer:
         return np.flipud(self._pixels).copy()
 
     def close(self) -> None:
-        if self._mjr is not None:
+        if self._mjr is not None and self._context is not None:
             with self._context.as_current():
                 self._mjr.free()
             self._mjr = None
@@ -683,7 +687,7 @@ def frames(
     fps: float,
     camera: str,
     layout: str = "scene+path",
-) -> Iterator[np.ndarray]:
+) -> Generator[np.ndarray, None, None]:
     """The video's frames, (height, width, 3) uint8 each: the scene, and for
     ``layout="scene+path"`` the path panel beside it. Opens the GL context lazily: the
     first ``next`` raises what MuJoCo raises when none can be made."""

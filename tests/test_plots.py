@@ -271,13 +271,13 @@ def test_units_follow_the_size_of_the_values():
 def test_compare_fig3_says_its_normalisation_and_keeps_a_flat_axis_in_metres(circle_physics):
     """Circle in x-y: x and y are divided by the path's extent, z is absolute;
     the log axes start at the data's floor, not at float dust near 1e-14."""
-    from iiwa_coop.compare import fig3_position_error
+    from iiwa_coop.compare import fig3_tracking_error
 
     series = dict(circle_physics.series)
     series["ee_pos"] = series["ee_pos"].copy()
     series["ee_pos"][0, :, 2] += 1e-16  # an exact start: dust that must not set the floor
     with figure_style():
-        fig = fig3_position_error({"rnn": replace(circle_physics, series=series)})
+        fig = fig3_tracking_error({"rnn": replace(circle_physics, series=series)})
     labels = [ax.get_ylabel() for ax in fig.axes]
     x_mm, y_mm = 1e3 * np.ptp(series["r_d"][:, :2], axis=0)
     assert labels == [f"x error / {x_mm:.3g} mm", f"y error / {y_mm:.3g} mm", "z error (m)"]
