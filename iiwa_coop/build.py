@@ -23,6 +23,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.reach import start_joints_rad
+from iiwa_coop.rnn import Resolution
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
 from iiwa_coop.topology import Schedule
 from iiwa_coop.trajectory import Trajectory
@@ -77,12 +78,13 @@ def build_controller(
     gains = Gains(c.k, c.alpha, c.eps, c.rnn_step, o.k1, o.k2, o.k3, o.hold)
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
     solver: JointSolver
+    resolution = Resolution(c.redundancy, c.centring_gain, c.infeasible, c.least_squares_leak)
     if method == "qp":
-        solver = ExactQPSolver(n_arms)
+        solver = ExactQPSolver(n_arms, resolution)
     elif method == "pinv":
         solver = PinvSolver(n_arms)
     else:
-        solver = RNNSolver(n_arms, c.eps, c.rnn_step)
+        solver = RNNSolver(n_arms, c.eps, c.rnn_step, resolution)
     network = Network(schedule, centralized=method == "centralized", faults=faults)
     feedback = method != "no_feedback"
     return CooperativeController(gains, bounds, network, trajectory, solver, feedback)

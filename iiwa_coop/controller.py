@@ -47,19 +47,39 @@ from iiwa_coop.network import Delivery, Network
 from iiwa_coop.observer import VelocityObserver, observer_step
 from iiwa_coop.qp import (
     ArmQPs,
+    centring_into,
+    centring_term,
     certify,
     check_unsure,
     kkt_into,
     period_qps_into,
     qp_params,
     solve_exact,
+    solve_least_squares,
     velocity_bounds,
 )
-from iiwa_coop.rnn import ProjectionRNN, advance_all, check_inputs
+from iiwa_coop.rnn import (
+    PAPER,
+    ProjectionRNN,
+    Resolution,
+    advance_all,
+    advance_resolved,
+    check_inputs,
+)
 from iiwa_coop.trajectory import Trajectory
 
-RNN_PARAMS = np.dtype([("tau_period", np.float64), ("tau_cap", np.float64)])
-"""The RNN's call: the period and the step cap in units of eps (one record)."""
+RNN_PARAMS = np.dtype(
+    [
+        ("tau_period", np.float64),
+        ("tau_cap", np.float64),
+        ("centring", np.bool_),
+        ("centring_gain", np.float64),
+        ("least_squares", np.bool_),
+        ("sigma", np.float64),
+    ]
+)
+"""The RNN's call: the period and the step cap in units of eps, and its
+:class:`iiwa_coop.rnn.Resolution` (centring and its gain, least squares and its sigma)."""
 
 PERIOD_STATUS = np.dtype(
     [("delivered", np.bool_), ("status", np.int64), ("held_arms", np.int64), ("n_unsure", np.int64)]
@@ -244,9 +264,11 @@ class JointSolver(Protocol):
 
 
 class SplitPeriod:
-    """The period as two kernels around ``self.solve`` (for solvers that are not compiled)."""
+    """The period as two kernels around ``self.solve`` (for solvers that are not compiled);
+    with ``resolution.redundancy: centring`` the QPs carry the centring term."""
 
     lam: np.ndarray
+    resolution: Resolution = PAPER
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         raise NotImplementedError
@@ -256,20 +278,41 @@ class SplitPeriod:
         refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
         if not _task_kernel(*m, *o, *refs, *w):
             return inputs.work.u, PeriodStatus(False, 0, 0, 0)
-        x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi), dt_s)
-        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, *w)
+        linear = None
+        if self.resolution.redundancy == "centring":
+            p = inputs.qp_params[0]
+            gain = self.resolution.centring_gain
+            linear = centring_term(inputs.q, p["angle_min"], p["angle_max"], gain)
+        x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi, linear), dt_s)
+        lin = np.zeros_like(x) if linear is None else linear
+        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, lin, *w)
         return x, PeriodStatus(True, 0, 0, n_unsure)
 
 
 class RNNSolver:
     """The recurrent network (16), integrated over the control period; its period is one
-    compiled call (:func:`_rnn_period`)."""
+    compiled call (:func:`_rnn_period`).
 
-    def __init__(self, n_arms: int, eps: float, step_s: float | None) -> None:
-        self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s)
+    With ``resolution.infeasible: least_squares``, an arm runs the least-squares form in
+    the period after the one whose QP (12) was certified infeasible (the certificate
+    decides a period's QP after its solve, daqp deciding the unsure arms), and the paper's
+    (16) in the period after a feasible one."""
+
+    def __init__(
+        self, n_arms: int, eps: float, step_s: float | None, resolution: Resolution = PAPER
+    ) -> None:
+        self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s, resolution=resolution)
+        self.resolution = resolution
         self._params = np.zeros(1, dtype=RNN_PARAMS)
+        self._params["centring"] = resolution.redundancy == "centring"
+        self._params["centring_gain"] = resolution.centring_gain
+        self._params["least_squares"] = resolution.infeasible == "least_squares"
+        self._params["sigma"] = self.rnn.sigma
         self._params_dt_s = -1.0
         self._status = np.zeros(1, dtype=PERIOD_STATUS)
+        self._linear = np.zeros_like(self.rnn.x)
+        self._least_squares = np.zeros(n_arms, dtype=np.bool_)
+        self._last_infeasible: np.ndarray | None = None
 
     @property
     def lam(self) -> np.ndarray:
@@ -284,9 +327,15 @@ class RNNSolver:
         if dt_s != self._params_dt_s:
             self._params["tau_period"], self._params["tau_cap"] = tau_period, rnn.tau_cap
             self._params_dt_s = dt_s
+        if self.resolution.infeasible == "least_squares" and self._last_infeasible is not None:
+            np.copyto(self._least_squares, self._last_infeasible)  # decided in full by now
         m, o, w = inputs.messages, inputs.observer, inputs.work
+        self._last_infeasible = w.infeasible
         refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
-        state = (rnn.x, rnn.lam, rnn.steps, self._params, self._status)
+        state = (
+            rnn.x, rnn.lam, rnn.steps, self._linear, rnn.slack, self._least_squares,
+            self._params, self._status,
+        )  # fmt: skip
         _rnn_period(*m, *o, *refs, *state, *w)
         result = PeriodStatus(*self._status[0].item())
         if result.delivered:
@@ -295,20 +344,29 @@ class RNNSolver:
 
     def reset(self) -> None:
         self.rnn.reset()
+        self._least_squares[:] = False
+        self._last_infeasible = None
 
 
 class ExactQPSolver(SplitPeriod):
-    """The QP (12) solved to optimality each period; infeasible arms get the nearest
-    point of the box to the minimum-norm solution (the RNN's limit is not defined there)."""
+    """The QP (12) solved to optimality each period, with the objective of
+    ``resolution.redundancy``. Infeasible arms get, with ``infeasible: paper``, the nearest
+    point of the box to the minimum-norm solution (the RNN's limit is not defined there),
+    with ``least_squares`` the least-squares form's optimum (the RNN's limit there)."""
 
-    def __init__(self, n_arms: int) -> None:
+    def __init__(self, n_arms: int, resolution: Resolution = PAPER) -> None:
         self.lam = np.zeros((n_arms, 3))
         self._x = np.zeros((n_arms, ARM_DOF))
+        self.resolution = resolution
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         for i in range(len(qps.jac)):
-            x, lam = solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
-            if x is None:
+            arm = (qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
+            x, lam = solve_exact(*arm, qps.arm_linear(i))
+            if x is None and self.resolution.infeasible == "least_squares":
+                leak = self.resolution.least_squares_leak
+                x, lam = solve_least_squares(*arm, leak, qps.arm_linear(i))
+            elif x is None:
                 x = np.clip(np.linalg.pinv(qps.jac[i]) @ qps.task_vel[i], qps.lo[i], qps.hi[i])
                 lam = np.zeros(3)
             self._x[i], self.lam[i] = x, lam
@@ -483,10 +541,10 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w):
 
 
 @njit(cache=True)
-def _finish_stage(o, jac, p, x, lam, w):
+def _finish_stage(o, jac, p, x, lam, linear, w):
     """The observer's step (7) from c, then the residual (12a), the feasibility
-    certificate and the KKT residuals of the solver's ``(x, lam)``; returns the number of
-    arms the certificate left unsure."""
+    certificate and the KKT residuals of the solver's ``(x, lam)`` (objective's linear term
+    ``linear``); returns the number of arms the certificate left unsure."""
     observer_step(
         o.vhat,
         o.z,
@@ -502,7 +560,7 @@ def _finish_stage(o, jac, p, x, lam, w):
         w.vhat,
         w.z,
     )
-    kkt_into(jac, w.u, w.lo, w.hi, x, lam, w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
+    kkt_into(jac, w.u, w.lo, w.hi, x, lam, linear, w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
     return certify(jac, w.u, w.lo, w.hi, x, p[0].feasibility_tol, w.residual, w.infeasible)
 
 
@@ -526,7 +584,7 @@ def _task_kernel(
 
 @njit(cache=True)
 def _finish_kernel(
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs, jac, qp_params, x, lam,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs, jac, qp_params, x, lam, linear,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
@@ -536,7 +594,7 @@ def _finish_kernel(
         c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
         kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    return _finish_stage(o, jac, qp_params, x, lam, w)
+    return _finish_stage(o, jac, qp_params, x, lam, linear, w)
 
 
 @njit(cache=True)
@@ -544,12 +602,13 @@ def _rnn_period(
     src, dst, sent_vhat, sent_disp, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
     v_d, d_0, disp, q, jac, qp_params,
-    x, lam, steps, rnn_params, status_out,
+    x, lam, steps, linear, slack, least_squares, rnn_params, status_out,
     c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
     kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
-    (:func:`iiwa_coop.rnn.advance_all`) over ``rnn_params`` (:data:`RNN_PARAMS`), then
+    (:func:`iiwa_coop.rnn.advance_all`, or :func:`iiwa_coop.rnn.advance_resolved` with
+    centring or arms in ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
     :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
     ``status_out``. Past a failed stage the outputs are unset."""
     m = Messages(src, dst, sent_vhat, sent_disp, leaders)
@@ -567,5 +626,17 @@ def _rnn_period(
     if out.status != 0:
         return
     r = rnn_params[0]
-    out.held_arms = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
-    out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, w)
+    n_least_squares = 0
+    for i in range(least_squares.size):
+        n_least_squares += least_squares[i]
+    if r.centring:
+        p = qp_params[0]
+        centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
+    if r.centring or n_least_squares > 0:
+        out.held_arms = advance_resolved(
+            jac, w.u, w.lo, w.hi, x, lam, linear, slack, least_squares, r.sigma,
+            r.tau_period, r.tau_cap, steps,
+        )  # fmt: skip
+    else:
+        out.held_arms = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
+    out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, linear, w)

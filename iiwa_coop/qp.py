@@ -14,6 +14,8 @@ with the task velocity (10) ``u_i = vhat_i - k e_i`` and the escape-velocity bou
 
 Both are formed in one place, :func:`period_qps_into`, for the controller's compiled period
 and for its Python side. :func:`solve_exact` solves (12) with daqp (the reference);
+:func:`solve_least_squares` solves the always-feasible least-squares form used while an arm's
+(12) is infeasible (``controller.infeasible: least_squares``, docs/redundancy.md);
 :func:`kkt_residuals` and the compiled :func:`kkt_into` measure how far a point is from its
 KKT conditions; :func:`certify` proves feasibility cheaply and leaves the unsure arms to
 daqp (:func:`check_unsure`).
@@ -138,21 +140,47 @@ def period_qps_into(vhat, e, q, p, u, lo, hi):
     scalar_bounds_into(q, p.angle_min, p.angle_max, p.speed_min, p.speed_max, p.alpha, lo, hi)
 
 
+@njit(cache=True)
+def centring_into(q, angle_min, angle_max, gain, linear):
+    """The joint-centring linear term ``c = gain (q - q_mid) / (range / 2)^2`` of the
+    objective ``|x|^2 / 2 + c^T x`` (``controller.redundancy: centring``), into ``linear``
+    (N, m), 1/s with ``gain`` in rad^2/s: it is the gradient of
+    ``gain / 2 sum_j ((q_j - q_mid) / (range / 2))^2``, so the optimum moves the joints toward
+    the middle of their range within the null space of J (compiled)."""
+    mid = 0.5 * (angle_min + angle_max)
+    scale = gain / (0.5 * (angle_max - angle_min)) ** 2
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            linear[i, j] = scale * (q[i, j] - mid)
+
+
+def centring_term(q: np.ndarray, angle_min: float, angle_max: float, gain: float) -> np.ndarray:
+    """(N, m) :func:`centring_into` of the joint angles ``q`` (N, m), rad."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    linear = np.empty_like(q)
+    centring_into(q, float(angle_min), float(angle_max), float(gain), linear)
+    return linear
+
+
 @dataclass(frozen=True)
 class ArmQPs:
     """The QPs (12) of all N arms for one control period, stacked.
 
     ``jac`` (N, n, m) translational Jacobians, m/rad; ``task_vel`` (N, n) the task velocities
-    ``u_i = vhat_i - k e_i`` (10), m/s; ``lo``, ``hi`` (N, m) the bounds (12c), rad/s.
+    ``u_i = vhat_i - k e_i`` (10), m/s; ``lo``, ``hi`` (N, m) the bounds (12c), rad/s;
+    ``linear`` (N, m) the objective's linear term ``c`` (``|x|^2 / 2 + c^T x``), rad/s, or
+    None for the paper's ``|x|^2 / 2``.
     """
 
     jac: np.ndarray
     task_vel: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    linear: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in ("jac", "task_vel", "lo", "hi"):
+        names = ("jac", "task_vel", "lo", "hi") + (() if self.linear is None else ("linear",))
+        for name in names:
             arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
             object.__setattr__(self, name, arr)
         if self.jac.ndim != 3:
@@ -162,21 +190,32 @@ class ArmQPs:
             ("task_vel", (n_arms, n_task)),
             ("lo", (n_arms, n_joints)),
             ("hi", (n_arms, n_joints)),
+            ("linear", (n_arms, n_joints)),
         ):
-            if getattr(self, name).shape != shape:
+            if getattr(self, name) is not None and getattr(self, name).shape != shape:
                 raise UsageError(f"ArmQPs.{name}", getattr(self, name).shape, f"shape {shape}")
 
     @classmethod
     def unchecked(
-        cls, jac: np.ndarray, task_vel: np.ndarray, lo: np.ndarray, hi: np.ndarray
+        cls,
+        jac: np.ndarray,
+        task_vel: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        linear: np.ndarray | None = None,
     ) -> ArmQPs:
         """The per-period constructor: takes C-contiguous float64 arrays of the shapes above
         as they are (no copies, no checks; :meth:`ProjectionRNN.advance` still checks the
         shapes, the finiteness and lo <= hi)."""
         qps = object.__new__(cls)
-        for name, arr in (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi)):
+        fields = (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi))
+        for name, arr in (*fields, ("linear", linear)):
             object.__setattr__(qps, name, arr)
         return qps
+
+    def arm_linear(self, i: int) -> np.ndarray | None:
+        """Arm i's linear term, or None."""
+        return None if self.linear is None else self.linear[i]
 
 
 # ---------------------------------------------------------------------------------------
@@ -210,13 +249,18 @@ def _residuals(jac, u, lo, hi, x, residual):
 
 
 def solve_exact(
-    jac: np.ndarray, task_vel: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    jac: np.ndarray,
+    task_vel: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    linear: np.ndarray | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """One arm's QP (12) solved by daqp (dual active set, exact to round-off).
+    """One arm's QP (12) solved by daqp (dual active set, exact to round-off), with the
+    objective ``|x|^2 / 2 + c^T x`` if a ``linear`` term c is given.
 
     Returns ``x*`` and ``lam*``, the equality multiplier in the RNN's convention
-    (``x* = P_[lo,hi](J^T lam*)``, the equilibrium of (16)); ``(None, None)`` if the bounds
-    make ``J x = u`` unreachable.
+    (``x* = P_[lo,hi](J^T lam* - c)``, the equilibrium of (16)); ``(None, None)`` if the
+    bounds make ``J x = u`` unreachable.
     """
     jac = np.asarray(jac, dtype=np.float64)
     n_task, n_joints = jac.shape
@@ -224,13 +268,52 @@ def solve_exact(
     lower = np.concatenate([lo, task_vel]).astype(np.float64)
     sense = np.zeros(n_joints + n_task, dtype=c_int)
     sense[n_joints:] = 5  # equality rows
-    x, _, exitflag, info = daqp.solve(
-        np.eye(n_joints), np.zeros(n_joints), jac, upper, lower, sense
-    )
+    f = np.zeros(n_joints) if linear is None else np.asarray(linear, dtype=np.float64)
+    x, _, exitflag, info = daqp.solve(np.eye(n_joints), f, jac, upper, lower, sense)
     if exitflag not in _DAQP_OPTIMAL:
         return None, None
     # daqp's Lagrangian adds +y^T (J x - u): the RNN's lam is -y.
     return np.array(x), -np.array(info["lam"][n_joints:])
+
+
+_DAQP_INF = 1e30  # daqp's "no bound"
+
+
+def solve_least_squares(
+    jac: np.ndarray,
+    task_vel: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    leak: float,
+    linear: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares form of (12) that ``controller.infeasible: least_squares`` solves
+    while an arm's (12) is infeasible, exactly (daqp)::
+
+        minimize    |x|^2 / 2 + c^T x + |s|^2 / 2
+        subject to  J x + sigma s = u,   lo <= x <= hi,      sigma = sqrt(leak)
+
+    which is always feasible and equals ``min |J x - u|^2 / (2 leak) + |x|^2 / 2 + c^T x``
+    over the box: the bounded least-squares point, regularised by ``leak``. Returns ``x*``
+    and ``lam* = s* / sigma = (u - J x*) / leak`` (the RNN's convention).
+    """
+    jac = np.asarray(jac, dtype=np.float64)
+    n_task, n_joints = jac.shape
+    sigma = math.sqrt(leak)
+    a = np.hstack([jac, sigma * np.eye(n_task)])
+    inf = np.full(n_task, _DAQP_INF)
+    upper = np.concatenate([hi, inf, task_vel]).astype(np.float64)
+    lower = np.concatenate([lo, -inf, task_vel]).astype(np.float64)
+    n_vars = n_joints + n_task
+    sense = np.zeros(n_vars + n_task, dtype=c_int)
+    sense[n_vars:] = 5  # equality rows
+    f = np.zeros(n_vars)
+    if linear is not None:
+        f[:n_joints] = linear
+    y, _, exitflag, info = daqp.solve(np.eye(n_vars), f, a, upper, lower, sense)
+    if exitflag not in _DAQP_OPTIMAL:  # not expected: the problem is always feasible
+        raise RuntimeError(f"daqp exit flag {exitflag} on the least-squares form of (12)")
+    return np.array(y[:n_joints]), -np.array(info["lam"][n_vars:])
 
 
 def kkt_residuals(
@@ -240,12 +323,14 @@ def kkt_residuals(
     hi: np.ndarray,
     x: np.ndarray,
     lam: np.ndarray,
+    linear: np.ndarray | None = None,
 ) -> dict[str, float]:
-    """KKT residuals of (12) at ``(x, lam)`` for one arm (infinity norms).
+    """KKT residuals of (12) at ``(x, lam)`` for one arm (infinity norms), with the
+    objective's linear term c if given (zero otherwise).
 
     - ``equality``: ``|J x - u|``; ``bound``: how far x leaves [lo, hi]; ``primal``: the larger.
-    - ``dual``: ``|x - P_[lo,hi](J^T lam)|``, the fixed-point form of stationarity.
-    - ``complementarity``: with the bound multipliers ``z = J^T lam - x`` split into its
+    - ``dual``: ``|x - P_[lo,hi](J^T lam - c)|``, the fixed-point form of stationarity.
+    - ``complementarity``: with the bound multipliers ``z = J^T lam - c - x`` split into its
       upper (z > 0) and lower (z < 0) parts, ``max_j |z_j| * (distance of x_j to that bound)``.
     """
     jac, x, lam = np.asarray(jac), np.asarray(x), np.asarray(lam)
@@ -253,6 +338,8 @@ def kkt_residuals(
     equality = float(np.max(np.abs(jac @ x - task_vel)))
     bound = float(max(np.max(lo - x), np.max(x - hi), 0.0))
     w = jac.T @ lam
+    if linear is not None:
+        w = w - linear
     z = w - x
     slack = np.where(z > 0.0, np.abs(hi - x), np.abs(x - lo))
     return {
@@ -364,10 +451,10 @@ def _solve_in_place(a, b):
 
 
 @njit(cache=True)
-def kkt_into(jac, u, lo, hi, x, lam, primal, dual, complementarity):
-    """Per arm, the KKT residuals of (12) at ``(x, lam)`` as :func:`kkt_residuals` defines
-    them (infinity norms), into (N,) ``primal``, ``dual``, ``complementarity`` (compiled:
-    the controller's telemetry)."""
+def kkt_into(jac, u, lo, hi, x, lam, linear, primal, dual, complementarity):
+    """Per arm, the KKT residuals of (12) at ``(x, lam)`` with the linear term ``linear``
+    (N, m) as :func:`kkt_residuals` defines them (infinity norms), into (N,) ``primal``,
+    ``dual``, ``complementarity`` (compiled: the controller's telemetry)."""
     n_arms, n_task, n_joints = jac.shape
     for i in range(n_arms):
         worst = 0.0
@@ -380,7 +467,7 @@ def kkt_into(jac, u, lo, hi, x, lam, primal, dual, complementarity):
         for j in range(n_joints):
             xj = x[i, j]
             worst = max(worst, lo[i, j] - xj, xj - hi[i, j])
-            w = 0.0
+            w = -linear[i, j]
             for r in range(n_task):
                 w += jac[i, r, j] * lam[i, r]
             stationarity = max(stationarity, abs(xj - min(max(w, lo[i, j]), hi[i, j])))

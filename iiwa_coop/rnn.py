@@ -52,6 +52,7 @@ per call), and is deterministic (numba, ``fastmath`` off, sequential).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -425,24 +426,7 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     """Integrate (16) for every arm (inputs checked by :func:`check_inputs`); returns the
     number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
     (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
-    n_task, n_joints = jac.shape[1], jac.shape[2]
-    scratch = Scratch(
-        np.zeros(n_joints, dtype=np.int64),
-        np.zeros((n_task, n_task)),
-        np.zeros((n_task, n_task)),
-        np.zeros(n_joints),
-        np.zeros(n_joints),
-        np.zeros(n_joints),
-        np.zeros((n_joints, n_task)),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-    )
+    scratch = _new_scratch(jac.shape[1], jac.shape[2])
     held_arms = 0
     for i in range(jac.shape[0]):
         n_steps, held = _advance_arm(
@@ -462,9 +446,142 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     return held_arms
 
 
+@njit(cache=True)
+def _new_scratch(n_task, n_joints):
+    return Scratch(
+        np.zeros(n_joints, dtype=np.int64),
+        np.zeros((n_task, n_task)),
+        np.zeros((n_task, n_task)),
+        np.zeros(n_joints),
+        np.zeros(n_joints),
+        np.zeros(n_joints),
+        np.zeros((n_joints, n_task)),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+        np.zeros(n_task),
+    )
+
+
+SLACK_BOUND = 1e12
+"""The slack joints' bounds in the least-squares form: never reached (|s| = |u - J x| /
+sigma at the equilibrium), finite so that every input stays finite."""
+
+
+@njit(cache=True)
+def advance_resolved(
+    jac, u, lo, hi, x, lam, linear, slack, least_squares, sigma, tau_total, tau_cap, steps
+):
+    """Integrate the network for every arm with the objective ``|x|^2 / 2 + c^T x``
+    (``linear`` (N, m) holds c) and, for the arms flagged in ``least_squares`` (N,), the
+    least-squares form with the slack ``s`` (``slack`` (N, n), zeroed for the others).
+
+    Both reduce to (16) itself, so :func:`_advance_arm` integrates them exactly:
+
+    - the linear term is a shift, ``x~ = x + c``: ``eps x~' = -x~ + P_[lo+c, hi+c](J^T lam)``,
+      ``eps lam' = (u + J c) - J x~``, which is (16) on the shifted QP and, in x, is
+      ``eps x' = -x + P_[lo,hi](J^T lam - c)``;
+    - the least-squares form is (16) on the augmented QP with ``J~ = [J, sigma I]`` and the
+      slack unbounded: ``eps s' = -s + sigma lam``, ``eps lam' = u - J x - sigma s``.
+
+    Returns the number of arms that hit the step cap (as :func:`advance_all`)."""
+    n_arms, n_task, n_joints = jac.shape
+    n_aug = n_joints + n_task
+    plain, augmented = _new_scratch(n_task, n_joints), _new_scratch(n_task, n_aug)
+    jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
+    lo_s, hi_s, x_s = np.empty(n_joints), np.empty(n_joints), np.empty(n_joints)
+    jac_a, lo_a, hi_a, x_a = (
+        np.zeros((n_task, n_aug)), np.empty(n_aug), np.empty(n_aug), np.empty(n_aug)
+    )  # fmt: skip
+    held_arms = 0
+    for i in range(n_arms):
+        for r in range(n_task):
+            acc = u[i, r]
+            for j in range(n_joints):
+                acc += jac[i, r, j] * linear[i, j]
+            u_s[r] = acc
+        for j in range(n_joints):
+            c = linear[i, j]
+            lo_s[j], hi_s[j], x_s[j] = lo[i, j] + c, hi[i, j] + c, x[i, j] + c
+        if least_squares[i]:
+            for r in range(n_task):
+                for j in range(n_joints):
+                    jac_a[r, j] = jac[i, r, j]
+                jac_a[r, n_joints + r] = sigma
+                lo_a[n_joints + r], hi_a[n_joints + r] = -SLACK_BOUND, SLACK_BOUND
+                x_a[n_joints + r] = slack[i, r]
+            lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
+            n_steps, held = _advance_arm(
+                jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
+                augmented,
+            )  # fmt: skip
+            x_s[:] = x_a[:n_joints]
+            slack[i, :] = x_a[n_joints:]
+        else:
+            for r in range(n_task):
+                slack[i, r] = 0.0
+                for j in range(n_joints):
+                    jac_s[r, j] = jac[i, r, j]
+            n_steps, held = _advance_arm(
+                jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W, plain
+            )
+        for j in range(n_joints):
+            x[i, j] = x_s[j] - linear[i, j]
+        steps[i] = n_steps
+        held_arms += held
+    return held_arms
+
+
 # ---------------------------------------------------------------------------------------
 # The network
 # ---------------------------------------------------------------------------------------
+
+
+REDUNDANCY = ("min_norm", "centring")
+INFEASIBLE = ("paper", "least_squares")
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """How the network resolves the redundancy and an infeasible QP (docs/redundancy.md).
+
+    - ``redundancy``: ``min_norm``, the paper's ``|x|^2 / 2`` (12); ``centring``,
+      ``|x|^2 / 2 + c^T x`` with ``c = centring_gain (q - q_mid) / (range / 2)^2``
+      (:func:`iiwa_coop.qp.centring_into`), rad^2/s.
+    - ``infeasible``: ``paper``, (16) always (lam winds up while (12) is infeasible);
+      ``least_squares``, while an arm's (12) is certified infeasible, the least-squares form
+      (:func:`iiwa_coop.qp.solve_least_squares`) with ``least_squares_leak`` (1/s, the
+      ``mu = sigma^2`` of ``|J x - u|^2 / (2 mu)``): its point is the bounded least-squares
+      one and ``|lam| = |u - J x| / mu`` stays bounded.
+    """
+
+    redundancy: str = "min_norm"
+    centring_gain: float = 2.0
+    infeasible: str = "paper"
+    least_squares_leak: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if self.redundancy not in REDUNDANCY:
+            raise ConfigError("controller.redundancy", self.redundancy, " | ".join(REDUNDANCY))
+        if self.infeasible not in INFEASIBLE:
+            raise ConfigError("controller.infeasible", self.infeasible, " | ".join(INFEASIBLE))
+        if not (math.isfinite(self.centring_gain) and self.centring_gain >= 0.0):
+            raise ConfigError("controller.centring_gain", self.centring_gain, "a number >= 0")
+        leak = self.least_squares_leak
+        if not (math.isfinite(leak) and leak > 0.0):
+            raise ConfigError("controller.least_squares_leak", leak, "a finite number > 0")
+
+    @property
+    def paper(self) -> bool:
+        """The paper's scheme (16) exactly."""
+        return self.redundancy == "min_norm" and self.infeasible == "paper"
+
+
+PAPER = Resolution()
 
 
 class ProjectionRNN:
@@ -482,6 +599,10 @@ class ProjectionRNN:
     equilibrium: x is pushed onto the box's boundary and lam winds up (grows without bound)
     until u is reachable again.
 
+    With ``qps.linear`` (a linear term c) the network is ``eps x' = -x + P(J^T lam - c)``;
+    the arms flagged in ``least_squares`` run the least-squares form with the slack state
+    ``slack`` (N, n) (:func:`advance_resolved`, ``resolution.least_squares_leak``).
+
     After a call, ``steps`` (N,) holds the number of exact steps each arm took, and
     ``held_arms`` the number of arms that reached ``MAX_STEPS_PER_ARM`` (0 in every case
     measured)."""
@@ -493,6 +614,7 @@ class ProjectionRNN:
         step_s: float | None = None,
         n_joints: int = 7,
         n_task: int = 3,
+        resolution: Resolution = PAPER,
     ) -> None:
         if not (isinstance(n_arms, int | np.integer) and n_arms >= 1):
             raise ConfigError("n_arms", n_arms, "an integer >= 1")
@@ -506,17 +628,34 @@ class ProjectionRNN:
         self.n_joints, self.n_task = int(n_joints), int(n_task)
         self.x = np.zeros((self.n_arms, self.n_joints))
         self.lam = np.zeros((self.n_arms, self.n_task))
+        self.slack = np.zeros((self.n_arms, self.n_task))
+        self.resolution = resolution
+        self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
         self.held_arms = 0
         self.tau_cap = math.inf if step_s is None else step_s / eps  # step cap, units of eps
 
-    def advance(self, qps: ArmQPs, duration_s: float) -> np.ndarray:
+    def advance(
+        self, qps: ArmQPs, duration_s: float, least_squares: np.ndarray | None = None
+    ) -> np.ndarray:
         """Integrate (16) over ``duration_s`` with the QPs (12) held; returns ``self.x``
-        (the live state: copy it to keep it)."""
+        (the live state: copy it to keep it). ``least_squares`` (N,) bool: the arms to run
+        in the least-squares form (none if None)."""
         tau_total = self.check_call(qps.jac.shape, duration_s)
         args = (qps.jac, qps.task_vel, qps.lo, qps.hi, self.x, self.lam)
         status = check_inputs(*args)
-        held_arms = 0 if status else advance_all(*args, tau_total, self.tau_cap, self.steps)
+        if status:
+            held_arms = 0
+        elif qps.linear is None and (least_squares is None or not least_squares.any()):
+            held_arms = advance_all(*args, tau_total, self.tau_cap, self.steps)
+        else:
+            linear = np.zeros_like(self.x) if qps.linear is None else qps.linear
+            if not np.isfinite(linear).all():
+                raise ConfigError("ArmQPs.linear", "non-finite", "finite entries")
+            flags = np.zeros(self.n_arms, np.bool_) if least_squares is None else least_squares
+            held_arms = advance_resolved(
+                *args, linear, self.slack, flags, self.sigma, tau_total, self.tau_cap, self.steps
+            )
         self.finish(status, held_arms, qps.lo, qps.hi)
         return self.x
 
@@ -546,3 +685,4 @@ class ProjectionRNN:
         """Set the state (zeros where not given)."""
         self.x[:] = 0.0 if x is None else x
         self.lam[:] = 0.0 if lam is None else lam
+        self.slack[:] = 0.0

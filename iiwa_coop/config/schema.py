@@ -200,13 +200,21 @@ class Observer(_Section):
 
 class ControllerSpec(_Section):
     """``k``: formation feedback gain (10); ``alpha``: escape-velocity gain (12c);
-    ``eps``: the RNN's time constant (16); ``rnn_step``: a cap on its exact integration step (s)."""
+    ``eps``: the RNN's time constant (16); ``rnn_step``: a cap on its exact integration step (s).
+    ``redundancy``: the QP's objective, ``min_norm`` (12) or ``centring`` (``|x|^2/2 + c^T x``,
+    ``c = centring_gain (q - q_mid) / (range/2)^2``, rad^2/s); ``infeasible``: ``paper`` (16)
+    always, or ``least_squares`` while an arm's QP is infeasible (``least_squares_leak``, 1/s);
+    docs/redundancy.md. The defaults are the paper's."""
 
     method: Method = "rnn"
     k: NonNegative = 10.0
     alpha: Positive = 7.0
     eps: Positive = 5.0e-5
     rnn_step: Positive | None = None
+    redundancy: Literal["min_norm", "centring"] = "min_norm"
+    centring_gain: NonNegative = 2.0
+    infeasible: Literal["paper", "least_squares"] = "paper"
+    least_squares_leak: Positive = 1.0e-3
 
 
 class Output(_Section):
