@@ -104,7 +104,7 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
     s, series = rollout.scenario, rollout.series
     settled = _settled(series, s.settle_time_s)
     err = tracking_error(series)
-    out = {
+    out: dict[str, Any] = {
         "tracking_error_max_m": float(err[settled].max()),
         "tracking_error_final_m": float(err[-1].max()),
         "formation_error_max_m": float(max_pairwise_spread(displacement(series)[settled]).max()),
