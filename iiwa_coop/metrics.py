@@ -122,7 +122,8 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
         period_s = s.control_dt * s.output.record_every  # recorded periods only
         per_arm = series["infeasible"].sum(axis=0) * period_s
         out["infeasible_s_per_arm"] = [round(float(v), 9) for v in per_arm]
-        out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
+        if "lam" in series:
+            out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
     return out
 
 

@@ -55,7 +55,7 @@ def test_a_bad_key_exits_2_without_traceback(tmp_path):
     assert "Traceback" not in proc.stderr + proc.stdout
     assert proc.stderr.strip().splitlines() == [
         "error: controller.kk: got 3; unknown key; did you mean 'k'? valid keys: method, k, "
-        "alpha, eps, rnn_step"
+        "alpha, eps, rnn_step, redundancy, centring_gain, infeasible, least_squares_leak"
     ]
     assert not any(tmp_path.iterdir())
 
