@@ -89,9 +89,9 @@ def test_centring_problems_differ_from_min_norm(centring: CentringProblems) -> N
     x_min_norm = np.array(
         [solve_exact(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i])[0] for i in range(len(q.jac))]
     )
-    # measured: the centring term moves the optimum by up to 2.5 rad/s, median 0.27
-    assert np.median(np.abs(x_min_norm - centring.x_star).max(axis=1)) > 0.05
-    assert centring.active.any(axis=1).mean() > 0.3  # measured 0.68
+    # measured: the centring term moves the optimum by up to 1.41 rad/s, median 0.40
+    assert np.median(np.abs(x_min_norm - centring.x_star).max(axis=1)) > 0.1
+    assert centring.active.any(axis=1).mean() > 0.8  # measured 0.964
     assert centring.kkt_max(centring.x_star, centring.lam_star).max() < 1e-12
 
 
@@ -140,10 +140,11 @@ def test_centring_integration_matches_independent_rk4(centring: CentringProblems
     qps = ArmQPs(q.jac[sub], q.task_vel[sub], q.lo[sub], q.hi[sub], q.linear[sub])  # type: ignore[index]
     net = ProjectionRNN(40, EPS_S)
     net.advance(qps, DT_S)
-    x_rk4, lam_rk4 = _rk4_centring(qps, DT_S / EPS_S, 0.005)
-    # measured 1.1e-10 rad/s (RK4's own error at h = eps / 200)
-    assert np.abs(net.x - x_rk4).max() < 1e-8
-    assert np.abs(net.lam - lam_rk4).max() < 1e-8
+    x_rk4, lam_rk4 = _rk4_centring(qps, DT_S / EPS_S, 0.0025)
+    # measured 1.2e-9 (x, rad/s) and 1.2e-9 (lam): RK4's own error, which falls like h^2
+    # here (the projection's kinks): 1.0e-8, 4.3e-9, 1.2e-9 at h = 0.01, 0.005, 0.0025
+    assert np.abs(net.x - x_rk4).max() < 5e-9
+    assert np.abs(net.lam - lam_rk4).max() < 5e-9
 
 
 def test_zero_centring_and_no_least_squares_is_the_paper_bit_for_bit() -> None:
@@ -310,7 +311,7 @@ def test_least_squares_keeps_lambda_bounded_in_the_loop() -> None:
         per_arm = summary["infeasible_s_per_arm"]
         assert per_arm[9] > 0.5 and max(per_arm[:9]) == 0.0
         assert summary["infeasible_steps"] == round(per_arm[9] / 1e-3)
-    # measured: 1.0e3 (paper) against 86 (least squares; 27 before 2.955 s)
+    # measured over 4 s: 735 (paper) against 80 (least squares; 11 before 2.95 s)
     assert paper["lambda_abs_max"] > 5.0 * resolved["lambda_abs_max"]
     assert resolved["lambda_abs_max"] < 200.0
 
