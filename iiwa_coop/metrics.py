@@ -1,10 +1,12 @@
 """Pure functions from a Rollout to the numbers in ``summary.json`` (SI units).
 
-Steady-state figures (tracking, formation, observer, equality residual) are taken over
-``t >= settle_time`` (half the duration by default), as the paper's figures show the
-converged regime; limit excesses, stretch and weld figures cover the whole run. All are
-taken over the recorded control periods (every one, unless ``output.record_every > 1``),
-except ``infeasible_steps``, which counts every period. The last recorded period starts at
+Steady-state figures (tracking, formation, observer, equality residual, the static weld
+forces) are taken over ``t >= settle_time`` (half the duration by default), as the paper's
+figures show the converged regime; limit excesses, stretch and the other weld figures cover
+the whole run. ``weld_force_static_n`` is per arm, the median translational weld force over
+the settled window; ``payload_weight_n`` is ``m g``. All are taken over the recorded control
+periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps``, which
+counts every period. The last recorded period starts at
 ``duration - control_dt``: ``tracking_error_final_m`` is taken there.
 """
 
@@ -18,6 +20,7 @@ from iiwa_coop.config import Scenario
 from iiwa_coop.rollout import Rollout
 
 _PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
+GRAVITY_M_S2 = 9.81  # MuJoCo's default |gravity|, which the scenes keep
 
 
 def displacement(series: dict[str, np.ndarray]) -> np.ndarray:
@@ -135,6 +138,8 @@ def _physics_metrics(s: Scenario, series: dict[str, np.ndarray]) -> dict[str, An
         "stretch_max_m": float(stretch(series).max()),
         "weld_violation_max_m": float(series["weld_violation"].max()),
         "weld_force_max_n": float(series["weld_force"].max()),
+        "weld_force_static_n": np.median(series["weld_force"][settled], axis=0).tolist(),
+        "payload_weight_n": s.payload.mass * GRAVITY_M_S2,
         "payload_tracking_error_max_m": float(payload_err[settled].max()),
         "joint_velocity_measured_excess_max_rad_s": limit_excess(
             series["qvel"], *s.arms.velocity_limits

@@ -6,6 +6,14 @@ joints, reaches towards the ring's centre. The payload's grasp sites are put exa
 flanges' initial poses, so every weld holds at t = 0. Weld ``i`` (equality id ``weld_ids[i]``)
 is a site-to-site ``mjEQ_WELD``; its torquescale is 0 for a point grasp, 1 for a rigid one.
 
+Weight: the arms' links have gravcomp 1 (an iiwa's controller compensates its own links'
+weight), the payload none: the welds carry its weight. Each arm's joint controller knows its
+share of the load (KUKA's "load data": the payload's mass over N, at the flange) and adds
+its gravity torque ``J_i^T (0, 0, m g / N)`` through a motor actuator on every joint,
+``arm{i}/load{k}`` (:meth:`Scene.load_torques_into`). The KUKA torque limits clamp the sum
+of the velocity servo's and the load torque on each joint (MuJoCo's joint
+``actuatorfrcrange``); the servo keeps its own forcerange too.
+
 The payload is the first body of the tree (its free joint is qpos 0..6, dofs 0..5), the arms
 follow in order. This matters for speed: every weld couples the payload's dofs with one arm's,
 and MuJoCo's sparse factorisation eliminates the highest dofs first, so a payload placed last
@@ -100,7 +108,9 @@ class Scene:
     """A compiled scene and the indices a controller needs. All index arrays are read-only.
 
     Arm ``i`` (0-based row, named ``arm{i+1}/``) owns ``qpos_adr[i]``, ``dof_adr[i]``,
-    ``actuator_ids[i]``, ``flange_site_ids[i]``, ``grasp_site_ids[i]`` and ``weld_ids[i]``.
+    ``actuator_ids[i]`` (its velocity servos), ``load_actuator_ids[i]`` (its load torques),
+    ``flange_site_ids[i]``, ``grasp_site_ids[i]`` and ``weld_ids[i]``. ``load_share_n`` is
+    the vertical force each flange holds up, ``m g / N``.
     """
 
     config: SceneConfig
@@ -110,6 +120,8 @@ class Scene:
     qpos_adr: np.ndarray
     dof_adr: np.ndarray
     actuator_ids: np.ndarray
+    load_actuator_ids: np.ndarray
+    load_share_n: float
     flange_site_ids: np.ndarray
     grasp_site_ids: np.ndarray
     weld_ids: np.ndarray
@@ -129,13 +141,21 @@ class Scene:
         arm_of_weld = np.full(self.model.neq, -1, dtype=int)
         arm_of_weld[self.weld_ids] = np.arange(self.n_arms)
         object.__setattr__(self, "_arm_of_weld", arm_of_weld)
-        for name in ("qpos_adr", "dof_adr", "actuator_ids", "flange_site_ids", "grasp_site_ids"):
+        for name in (
+            "qpos_adr",
+            "dof_adr",
+            "actuator_ids",
+            "load_actuator_ids",
+            "flange_site_ids",
+            "grasp_site_ids",
+        ):
             getattr(self, name).flags.writeable = False
         for arr in (self.weld_ids, self.joint_ids, self._arm_of_weld):
             arr.flags.writeable = False
 
     def make_data(self) -> mujoco.MjData:
-        """A fresh MjData at keyframe ``home`` (initial joints, payload pose), after mj_forward."""
+        """A fresh MjData at keyframe ``home`` (initial joints, payload pose, the load
+        torques of that pose, zero velocity targets), after mj_forward."""
         data = mujoco.MjData(self.model)
         mujoco.mj_resetDataKeyframe(self.model, data, self.model.key("home").id)
         mujoco.mj_forward(self.model, data)
@@ -157,6 +177,13 @@ class Scene:
         _hinge_jacobians(
             data.xaxis, data.xanchor, data.site_xpos, self.joint_ids, self.flange_site_ids, out
         )
+        return out
+
+    def load_torques_into(self, jac: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Each arm's gravity torque of its share of the payload, ``J_i^T f_share`` with
+        ``f_share = (0, 0, m g / N)``, into ``out`` (N, 7) from the flange Jacobians ``jac``
+        (N, 3, 7): only the arm's own Jacobian's vertical row and the shared constant."""
+        np.multiply(jac[:, 2, :], self.load_share_n, out=out)
         return out
 
     def weld_violation_m(self, data: mujoco.MjData) -> np.ndarray:
@@ -360,13 +387,30 @@ def build_scene(config: SceneConfig) -> Scene:
     _place_environment(spec, base_pos, ring_radius_m, float(grasp_pos[:, 2].mean()))
     for i in range(config.arm_count):
         _attach_arm(spec, i + 1, base_pos[i], base_yaw[i], config.actuator_kv)
+    for i in range(1, config.arm_count + 1):
+        _add_load_motors(spec, i)
     torquescale = 0.0 if config.grasp == "point" else 1.0
     for i in range(1, config.arm_count + 1):
         _add_weld(spec, i, torquescale)
     home_qpos = np.concatenate([payload_pos, [1.0, 0, 0, 0], config.initial_joints_rad.ravel()])
-    spec.add_key(name="home", qpos=home_qpos, ctrl=np.zeros(config.arm_count * ARM_DOF))
+    spec.add_key(name="home", qpos=home_qpos, ctrl=np.zeros(2 * config.arm_count * ARM_DOF))
     model = spec.compile()
-    return _index_scene(config, spec, model, home_qpos)
+    scene = _index_scene(config, spec, model, home_qpos)
+    _set_home_load_torques(scene)
+    return scene
+
+
+def _set_home_load_torques(scene: Scene) -> None:
+    """The home key's load-actuator controls: the load torques of the home pose."""
+    model = scene.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.key_qpos[0]
+    mujoco.mj_kinematics(model, data)
+    torques = scene.load_torques_into(
+        scene.flange_jacobians(data), np.empty((scene.n_arms, ARM_DOF))
+    )
+    model.key_ctrl[0, scene.load_actuator_ids.ravel()] = torques.ravel()
+    scene.spec.key("home").ctrl = model.key_ctrl[0].copy()
 
 
 def _check_joint_ranges(q: np.ndarray) -> None:
@@ -436,6 +480,19 @@ def _attach_arm(spec: mujoco.MjSpec, i: int, pos: np.ndarray, yaw: float, kv: fl
     spec.attach(arm, prefix=f"arm{i}/", frame=frame)
 
 
+def _add_load_motors(spec: mujoco.MjSpec, i: int) -> None:
+    """Arm ``i``'s load torques: a motor on each joint, and the joint's KUKA torque limit
+    (its velocity servo's forcerange) on the sum of both actuators' torques."""
+    for k in range(1, ARM_DOF + 1):
+        joint = spec.joint(f"arm{i}/joint{k}")
+        servo = spec.actuator(f"arm{i}/actuator{k}")
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        joint.actfrcrange = servo.forcerange
+        spec.add_actuator(
+            name=f"arm{i}/load{k}", target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
+
+
 def _add_payload(
     spec: mujoco.MjSpec,
     payload_pos: np.ndarray,
@@ -444,7 +501,7 @@ def _add_payload(
     mass_kg: float,
 ) -> None:
     """A free hub-spokes-rim body through the grasp points, its mass spread by volume."""
-    body = spec.worldbody.add_body(name="payload", pos=payload_pos, gravcomp=1.0)
+    body = spec.worldbody.add_body(name="payload", pos=payload_pos)
     body.add_freejoint(name="payload/free")
     local = grasp_pos - payload_pos
     segments = [(np.zeros(3), p, PAYLOAD_SPOKE_RADIUS_M) for p in local]
@@ -590,12 +647,9 @@ def _index_scene(
         n_arms=n,
         qpos_adr=qpos_adr,
         dof_adr=model.jnt_dofadr[joint_ids],
-        actuator_ids=np.array(
-            [
-                [model.actuator(f"arm{i}/actuator{k}").id for k in range(1, ARM_DOF + 1)]
-                for i in range(1, n + 1)
-            ]
-        ),
+        actuator_ids=_actuator_ids(model, n, "actuator"),
+        load_actuator_ids=_actuator_ids(model, n, "load"),
+        load_share_n=float(-model.opt.gravity[2] * model.body_mass[model.body("payload").id] / n),
         flange_site_ids=np.array(
             [model.site(f"arm{i}/attachment_site").id for i in range(1, n + 1)]
         ),
@@ -604,4 +658,14 @@ def _index_scene(
         payload_body_id=model.body("payload").id,
         payload_qpos_adr=int(payload_joint.qposadr[0]),
         camera_names=CAMERA_NAMES,
+    )
+
+
+def _actuator_ids(model: mujoco.MjModel, n: int, name: str) -> np.ndarray:
+    """(n, 7) ids of the actuators ``arm{i}/{name}{k}``."""
+    return np.array(
+        [
+            [model.actuator(f"arm{i}/{name}{k}").id for k in range(1, ARM_DOF + 1)]
+            for i in range(1, n + 1)
+        ]
     )

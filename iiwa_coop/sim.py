@@ -3,7 +3,9 @@
 Two modes (``mode``):
 
 - ``physics``: MuJoCo steps the welded scene; the joint-velocity command goes to velocity
-  actuators, and the arms are measured from MuJoCo every control period.
+  actuators, each arm's load torque (its share of the payload's weight through its own
+  flange Jacobian, :meth:`~iiwa_coop.scene.Scene.load_torques_into`) to its load motors,
+  and the arms are measured from MuJoCo every control period.
 - ``kinematic``: as in the paper, the joint angles are integrated from the command,
   ``q <- q + x dt``, and MuJoCo only evaluates forward kinematics and Jacobians.
 """
@@ -186,7 +188,10 @@ class Loop:
         )
         body = self.scene.payload_body_id
         self._payload_pos, self._payload_quat = self.data.xpos[body], self.data.xquat[body]
-        self._ctrl = _actuator_rows(self.scene, self.data)
+        self._ctrl = _actuator_rows(self.scene, self.data, self.scene.actuator_ids, 0)
+        self._load_ctrl = _actuator_rows(
+            self.scene, self.data, self.scene.load_actuator_ids, self.scene.actuator_ids.size
+        )
         self.part_times = part_times
         if part_times is not None:
             for part in LOOP_PARTS:
@@ -249,6 +254,7 @@ class Loop:
             _check_command(cmd, t_s)
         if self.physics:
             self._ctrl[:] = target
+            self.scene.load_torques_into(self.sensing.jac, self._load_ctrl)
             t5 = clock()
             mujoco.mj_step2(scene.model, data)
             for _ in range(s.steps_per_control - 1):
@@ -416,13 +422,15 @@ def all_finite(a: np.ndarray) -> bool:
     return True
 
 
-def _actuator_rows(scene: Scene, data: mujoco.MjData) -> np.ndarray:
-    """``data.ctrl`` as (N, 7) rows of the arms' actuators, a view (the scenes built here
-    have no other actuators, in arm order)."""
-    ids = scene.actuator_ids
-    if not np.array_equal(ids.ravel(), np.arange(ids.size)) or data.ctrl.size != ids.size:
+def _actuator_rows(scene: Scene, data: mujoco.MjData, ids: np.ndarray, first: int) -> np.ndarray:
+    """``data.ctrl`` of the actuators ``ids`` as (N, 7) rows, a view: the scenes built here
+    have the velocity servos first, then the load motors, each in arm order."""
+    if (
+        not np.array_equal(ids.ravel(), first + np.arange(ids.size))
+        or data.ctrl.size != 2 * scene.actuator_ids.size
+    ):
         raise IiwaCoopError("the scene's actuators are not the arms' joints in arm order")
-    return data.ctrl.reshape(ids.shape)
+    return data.ctrl[first : first + ids.size].reshape(ids.shape)
 
 
 def _check_command(cmd: np.ndarray, t_s: float) -> None:

@@ -82,7 +82,7 @@ def test_scene_writes_xml_that_mujoco_loads(tmp_path):
     path = tmp_path / "scene.xml"
     assert main(["scene", str(SCENARIOS / "rhodonea6.yaml"), "--xml", str(path)]) == 0
     model = mujoco.MjModel.from_xml_path(str(path))
-    assert (model.nu, model.neq) == (42, 6)
+    assert (model.nu, model.neq) == (84, 6)  # per joint a velocity servo and a load motor
 
 
 def test_the_summary_times_each_part_of_the_run(tmp_path, capsys):

@@ -96,6 +96,18 @@ def test_summary_physics():
     assert m["stretch_max_m"] == pytest.approx(np.sqrt(1 + 0.002**2) - 1, rel=1e-9)
     assert m["payload_tracking_error_max_m"] == pytest.approx(0.0, abs=1e-15)
     assert (m["weld_violation_max_m"], m["weld_force_max_n"]) == (2e-6, 3.0)
+    assert m["weld_force_static_n"] == [3.0, 3.0, 3.0]
+    assert m["payload_weight_n"] == pytest.approx(2.0 * 9.81, rel=1e-15)  # circle10's 2 kg
+
+
+def test_weld_force_static_is_the_settled_median_per_arm():
+    series = _series(physics=True)
+    settled = series["t"] >= 0.5  # half the 1 s run: 51 periods
+    series["weld_force"][~settled] = 50.0  # a start-up transient, not static
+    series["weld_force"][settled] = np.linspace(0.0, 1.0, 51)[:, None] + np.arange(3)
+    m = summarize(Rollout(_scenario("physics"), series, control_steps=101))
+    assert m["weld_force_static_n"] == pytest.approx([0.5, 1.5, 2.5], abs=1e-15)
+    assert m["weld_force_max_n"] == 50.0
 
 
 def test_pairwise_spread_and_stretch_match_brute_force():

@@ -57,7 +57,7 @@ def relative_angle_rad(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
 
 def test_names_and_sizes(scene):
     model, n = scene.model, scene.n_arms
-    assert model.nu == 7 * n
+    assert model.nu == 2 * 7 * n  # a velocity servo and a load motor per joint
     assert model.neq == n
     assert model.nq == 7 * n + 7
     for i in range(1, n + 1):
@@ -70,6 +70,9 @@ def test_names_and_sizes(scene):
             actuator = model.actuator(f"arm{i}/actuator{k}")
             assert actuator.id == scene.actuator_ids[i - 1, k - 1]
             assert actuator.trnid[0] == joint.id
+            load = model.actuator(f"arm{i}/load{k}")
+            assert load.id == scene.load_actuator_ids[i - 1, k - 1] == 7 * n + actuator.id
+            assert load.trnid[0] == joint.id
     names = [model.body(b).name for b in range(model.nbody)]
     assert not any(name.startswith(("arm0/", f"arm{n + 1}/")) for name in names)
     assert model.jnt_type[model.body_jntadr[scene.payload_body_id]] == mujoco.mjtJoint.mjJNT_FREE
@@ -132,6 +135,7 @@ def test_random_small_velocity_targets_step_cleanly(scene):
 
 
 def test_zero_velocity_holds_formation_and_payload():
+    """The payload weighs 2 kg; the home key's load torques hold it up."""
     scene = make_scene(10)
     model, data = scene.model, scene.make_data()
 
@@ -206,8 +210,6 @@ def test_weld_force_is_the_payload_constraint_force():
     constraint force is exactly weld 1's translational force; an inactive weld reads 0."""
     scene = make_scene(2, grasp="rigid")
     model, data = scene.model, scene.make_data()
-    assert scene.weld_force_n(data).max() < 1e-6  # nothing to carry: gravity compensated
-    model.body_gravcomp[scene.payload_body_id] = 0.0
     data.eq_active[scene.weld_ids[1]] = 0
     for _ in range(50):
         mujoco.mj_step(model, data)
@@ -234,6 +236,9 @@ def test_written_xml_reloads_identically(tmp_path):
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
     mujoco.mj_forward(model, data)
     np.testing.assert_array_equal(data.qpos, scene.make_data().qpos)
+    np.testing.assert_allclose(data.ctrl, scene.make_data().ctrl, rtol=1e-5, atol=1e-9)
+    np.testing.assert_array_equal(model.jnt_actfrcrange, scene.model.jnt_actfrcrange)
+    np.testing.assert_array_equal(model.jnt_actfrclimited, scene.model.jnt_actfrclimited)
     flange = [model.site(f"arm{i}/attachment_site").id for i in range(1, 11)]
     grasp = [model.site(f"payload/grasp{i}").id for i in range(1, 11)]
     assert np.linalg.norm(data.site_xpos[flange] - data.site_xpos[grasp], axis=1).max() <= 1e-9
@@ -245,7 +250,7 @@ def test_physics_options_and_contacts(scene):
     assert model.opt.timestep == 0.001
     arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith("arm")]
     assert np.all(model.body_gravcomp[arm_bodies] == 1.0)
-    assert model.body_gravcomp[scene.payload_body_id] == 1.0
+    assert model.body_gravcomp[scene.payload_body_id] == 0.0  # the welds carry its weight
     assert model.body_mass[scene.payload_body_id] == pytest.approx(2.0, rel=1e-12)
     arm_geoms = np.isin(model.geom_bodyid, arm_bodies)
     payload_geoms = model.geom_bodyid == scene.payload_body_id
@@ -261,6 +266,34 @@ def test_physics_options_and_contacts(scene):
     )
     torque = np.tile([176.0, 176, 110, 110, 110, 40, 40], scene.n_arms)
     np.testing.assert_array_equal(model.actuator_forcerange[scene.actuator_ids.ravel(), 1], torque)
+    # the KUKA limits clamp the sum of servo and load torque on every joint
+    joints = scene.joint_ids.ravel()
+    assert np.all(model.jnt_actfrclimited[joints])
+    np.testing.assert_array_equal(model.jnt_actfrcrange[joints], np.c_[-torque, torque])
+    load = scene.load_actuator_ids.ravel()  # plain motors: torque = ctrl
+    assert np.all(model.actuator_gainprm[load, 0] == 1.0)
+    assert np.all(model.actuator_biastype[load] == mujoco.mjtBias.mjBIAS_NONE)
+    assert not np.any(model.actuator_ctrllimited[load] | model.actuator_forcelimited[load])
+
+
+def test_load_torques_are_the_flange_share_of_the_weight():
+    """``J_i^T (0, 0, m g / N)`` against mj_jacSite; the home key holds them; the joint
+    torque limit clamps servo plus load torque."""
+    scene = make_scene(3, payload_mass_kg=6.0)
+    model, data = scene.model, scene.make_data()
+    assert scene.load_share_n == pytest.approx(6.0 * 9.81 / 3, rel=1e-12)
+    torques = scene.load_torques_into(scene.flange_jacobians(data), np.empty((3, 7)))
+    full = np.zeros((3, model.nv))
+    for i in range(3):
+        mujoco.mj_jacSite(model, data, full, None, int(scene.flange_site_ids[i]))
+        expected = full[:, scene.dof_adr[i]].T @ [0.0, 0.0, 6.0 * 9.81 / 3]
+        np.testing.assert_allclose(torques[i], expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(data.ctrl[scene.load_actuator_ids], torques, atol=1e-12)
+    assert np.all(data.ctrl[scene.actuator_ids] == 0.0)
+    data.ctrl[scene.load_actuator_ids[0, 0]] = 150.0
+    data.ctrl[scene.actuator_ids[0, 0]] = 10.0  # the servo adds kv * 10 = 1000 N m
+    mujoco.mj_forward(model, data)
+    assert data.qfrc_actuator[scene.dof_adr[0, 0]] == pytest.approx(176.0, rel=1e-12)
 
 
 def test_arms_face_the_payload_and_bases_keep_apart(scene):

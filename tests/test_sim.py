@@ -24,7 +24,7 @@ def test_hold_keeps_the_payload_still():
     drift = np.linalg.norm(rollout.series["payload_pos"] - rollout.series["payload_pos"][0], axis=1)
     assert m["mujoco_warnings"] == 0
     assert m["stretch_max_m"] < 1e-4
-    assert drift.max() < 1e-3  # gravity is compensated
+    assert drift.max() < 1e-3  # the load torques hold its weight up
     assert rollout.series["t"].shape == (2000,)
 
 
