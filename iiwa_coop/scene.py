@@ -129,6 +129,7 @@ class Scene:
     payload_qpos_adr: int
     camera_names: tuple[str, ...]
     joint_ids: np.ndarray = field(init=False, repr=False)  # (N, 7) each arm's hinge ids
+    load_torque_limit_nm: np.ndarray = field(init=False, repr=False)  # (N, 7) KUKA limits
     _arm_of_weld: np.ndarray = field(init=False, repr=False)
     welds_in_arm_order: bool = field(init=False, repr=False)  # weld i is equality i
 
@@ -138,6 +139,8 @@ class Scene:
         )
         object.__setattr__(self, "welds_in_arm_order", bool(in_order))
         object.__setattr__(self, "joint_ids", self.model.dof_jntid[self.dof_adr])
+        limit = self.model.jnt_actfrcrange[self.joint_ids, 1]
+        object.__setattr__(self, "load_torque_limit_nm", limit)
         arm_of_weld = np.full(self.model.neq, -1, dtype=int)
         arm_of_weld[self.weld_ids] = np.arange(self.n_arms)
         object.__setattr__(self, "_arm_of_weld", arm_of_weld)
@@ -150,7 +153,7 @@ class Scene:
             "grasp_site_ids",
         ):
             getattr(self, name).flags.writeable = False
-        for arr in (self.weld_ids, self.joint_ids, self._arm_of_weld):
+        for arr in (self.weld_ids, self.joint_ids, self.load_torque_limit_nm, self._arm_of_weld):
             arr.flags.writeable = False
 
     def make_data(self) -> mujoco.MjData:
@@ -182,9 +185,10 @@ class Scene:
     def load_torques_into(self, jac: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Each arm's gravity torque of its share of the payload, ``J_i^T f_share`` with
         ``f_share = (0, 0, m g / N)``, into ``out`` (N, 7) from the flange Jacobians ``jac``
-        (N, 3, 7): only the arm's own Jacobian's vertical row and the shared constant."""
+        (N, 3, 7): only the arm's own Jacobian's vertical row and the shared constant. Each
+        is cut to its joint's torque limit, as a drive cuts its torque command."""
         np.multiply(jac[:, 2, :], self.load_share_n, out=out)
-        return out
+        return np.clip(out, -self.load_torque_limit_nm, self.load_torque_limit_nm, out=out)
 
     def weld_violation_m(self, data: mujoco.MjData) -> np.ndarray:
         """(N,) distance between each flange site and its payload grasp site."""

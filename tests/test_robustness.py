@@ -76,7 +76,7 @@ def _keep_sigterm_handler():
 
 
 def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
-    """10^30 kg: the arms' joints pass 50 rad/s within 5 ms."""
+    """10^30 kg, weighing 10^31 N on the welds: the arms' joints pass 50 rad/s in 1 ms."""
     path = _scenario_file(tmp_path, "payload.mass=1e30", "duration=1")
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(path), "--quiet"],
@@ -87,9 +87,9 @@ def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
     )
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
-    assert "error: the run diverged: t = 0.0050 s: state exploded: arm" in proc.stderr
+    assert "error: the run diverged: t = 0.0010 s: state exploded: arm" in proc.stderr
     summary = _assert_complete(_run_folder(tmp_path), "diverged")
-    assert summary["steps"] == 5 and "state exploded" in summary["message"]
+    assert summary["steps"] == 1 and "state exploded" in summary["message"]
 
 
 def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, capsys):

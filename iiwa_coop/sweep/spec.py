@@ -50,9 +50,10 @@ SUMMARY_METRICS = (
     "formation_error_max_m", "joint_angle_excess_max_rad", "joint_velocity_excess_max_rad_s",
     "observer_error_max", "equality_residual_max", "infeasible_steps", "infeasible_s_per_arm",
     "lambda_abs_max", "stretch_max_m",
-    "weld_violation_max_m", "weld_force_max_n", "payload_tracking_error_max_m",
-    "joint_velocity_measured_excess_max_rad_s", "mujoco_warnings", "wall_time_s", "startup_s",
-    "realtime_factor", "plots_s", "video_s", "total_s", "message",
+    "weld_violation_max_m", "weld_force_max_n", "weld_force_static_n", "payload_weight_n",
+    "payload_tracking_error_max_m", "joint_velocity_measured_excess_max_rad_s",
+    "mujoco_warnings", "wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s",
+    "total_s", "message",
 )  # fmt: skip
 TIMING_METRICS = ("wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s", "total_s")
 # Derived in the report from summary metrics: wall ms per control period per arm.
