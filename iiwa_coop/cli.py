@@ -1,19 +1,26 @@
 """The ``iiwa-coop`` command line.
 
-Exit codes: 0 done, 1 the run diverged (MuJoCo warning, NaN, exploding state), 2 bad input
-(nothing was run), 3 this machine lacks what the command needs (``view`` without a display),
-70 an internal error (a bug: please report it), 130 interrupted by SIGINT, 143 terminated by
-SIGTERM. A run that stops early still writes what it recorded.
+Exit codes: 0 done, 1 the run diverged (MuJoCo warning, NaN, exploding state) or failed
+(out of memory, a full disk), 2 bad input (nothing was run, no folder left), 3 this machine
+lacks what the command needs (``view`` without a display), 70 an internal error (a bug:
+please report it), 130 interrupted by SIGINT, 143 terminated by SIGTERM. A run that stops
+early still writes what it recorded, and its ``summary.json`` status says which of these
+it was. Every error that reaches :func:`main` becomes one ``error:`` line on stderr
+(:func:`error_line`), never a traceback.
 
-Each subcommand imports the modules it runs when it runs, so that ``--help`` and
-``validate`` load neither MuJoCo nor numba.
+Each subcommand imports the modules it runs when it runs, so that ``--help`` loads neither
+MuJoCo nor numba (``validate`` compiles the scene, to check its cameras; numba stays out).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
+import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +33,7 @@ from iiwa_coop.errors import (
     IiwaCoopError,
     Terminated,
     UsageError,
+    short_repr,
 )
 
 if TYPE_CHECKING:
@@ -33,6 +41,10 @@ if TYPE_CHECKING:
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+MAX_ERROR_CHARS = 300
+PROGRESS_EVERY_S = 5.0  # a progress line this often when stderr is not a terminal
+# Errors of the file system that say the input (a path the user chose) is bad.
+BAD_PATH_ERRNOS = {errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES}
 
 HEADLINE = (
     ("status", "status", "{}"),
@@ -59,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="iiwa-coop",
         description="KUKA iiwa arms carrying one payload under distributed RNN control "
         "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
-        epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 no display (view), "
+        epilog="exit codes: 0 done, 1 diverged or failed, 2 bad input, 3 no display (view), "
         "70 internal error, 130 SIGINT, 143 SIGTERM",
     )
     sub = parser.add_subparsers(dest="command", required=True)
@@ -78,13 +90,17 @@ def _parser() -> argparse.ArgumentParser:
         return p
 
     strict = "an arm whose flange path leaves its reach is an error (exit 2), not a warning"
+    force_help = "run even where the estimated cost passes its limit (see validate)"
     run = scenario_command("run", "run a scenario and write its run folder")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")
     run.add_argument("--strict", action="store_true", help=strict)
+    run.add_argument("--force", action="store_true", help=force_help)
     validate = scenario_command(
-        "validate", "check a scenario, print its topologies and reachability; runs nothing"
+        "validate",
+        "check a scenario, print its topologies, reachability and cost; runs nothing",
     )
     validate.add_argument("--strict", action="store_true", help=strict)
+    validate.add_argument("--force", action="store_true", help="accept a cost past its limit")
     compare = scenario_command("compare", "run several methods on one scenario side by side")
     compare.add_argument(
         "--methods",
@@ -93,9 +109,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     compare.add_argument("--out", type=Path, default=None, help="base folder (default compare/)")
     compare.add_argument("--quiet", action="store_true", help="no progress line")
+    compare.add_argument("--force", action="store_true", help=force_help)
     scenario_command("view", "watch a scenario live in MuJoCo's viewer (needs a display)")
     scene = scenario_command("scene", "write the compiled MuJoCo scene of a scenario")
     scene.add_argument("--xml", required=True, type=Path, help="output MJCF file")
+    scene.add_argument("--force", action="store_true", help="write over an existing file")
+    runs = sub.add_parser("runs", help="list the run folders in DIR: status, duration, error")
+    runs.add_argument("dir", nargs="?", default="runs", help="base folder (default runs/)")
     from iiwa_coop.sweep.command import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub)
@@ -103,6 +123,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    for stream in (sys.stdout, sys.stderr):  # an ASCII terminal still gets every line
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            reconfigure(errors="backslashreplace")
     args = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started ignoring it
@@ -112,26 +136,73 @@ def main(argv: list[str] | None = None) -> int:
         "scene": _cmd_scene,
         "view": _cmd_view,
         "compare": _cmd_compare,
+        "runs": _cmd_runs,
         "sweep": _cmd_sweep,
         "sweep-report": _cmd_sweep_report,
     }
     try:
-        return handlers[args.command](args)
-    except UsageError as err:  # a bug, not the user's input
-        print(f"internal error (a bug in iiwa-coop; please report it): {err}", file=sys.stderr)
-        return EXIT_INTERNAL
-    except EnvironmentProblem as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_ENVIRONMENT
-    except IiwaCoopError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except OSError as err:  # e.g. the disk filled up while a run folder was written
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_DIVERGED
-    except KeyboardInterrupt as err:
-        print("interrupted", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT
+        code = handlers[args.command](args)
+    except SystemExit:
+        raise
+    except BaseException as err:  # every error ends as one line and its exit code
+        code, line = error_line(err)
+        _say(line)
+        return code
+    try:
+        sys.stdout.flush()
+    except OSError as err:  # what was done is done (and on disk): say so, keep its code
+        _say(f"warning: standard output: {_os_reason(err)}; its text was lost")
+    return code
+
+
+def _os_reason(err: OSError) -> str:
+    from iiwa_coop.outputs import describe_os_error
+
+    return describe_os_error(err)
+
+
+def error_line(err: BaseException) -> tuple[int, str]:
+    """The exit code and the one stderr line of an error that reached the top."""
+    if isinstance(err, KeyboardInterrupt):
+        return (EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT), "interrupted"
+    if isinstance(err, UsageError):  # a bug, not the user's input
+        return EXIT_INTERNAL, _cut(f"internal error (a bug in iiwa-coop; please report it): {err}")
+    if isinstance(err, EnvironmentProblem):
+        return EXIT_ENVIRONMENT, _cut(f"error: {err}")
+    if isinstance(err, IiwaCoopError):
+        return EXIT_BAD_INPUT, _cut(f"error: {err}")
+    if isinstance(err, RecursionError):
+        return EXIT_BAD_INPUT, "error: input nested too deeply (RecursionError)"
+    if isinstance(err, MemoryError):
+        return EXIT_DIVERGED, "error: out of memory (MemoryError); nothing more was written"
+    if isinstance(err, UnicodeError):
+        return EXIT_BAD_INPUT, _cut(f"error: text that cannot be encoded or decoded: {err}")
+    if isinstance(err, OSError):
+        where = f"{short_repr(str(err.filename))}: " if err.filename is not None else ""
+        if err.errno == errno.ENOSPC and err.filename is None:
+            where = "writing the output: "
+        code = EXIT_BAD_INPUT if err.errno in BAD_PATH_ERRNOS else EXIT_DIVERGED
+        return code, _cut(f"error: {where}{_os_reason(err)}")
+    return EXIT_INTERNAL, _cut(
+        f"internal error (a bug in iiwa-coop; please report it): {type(err).__name__}: {err}"
+    )
+
+
+def _cut(line: str) -> str:
+    line = " ".join(line.split())  # one line, whatever the message held
+    return line if len(line) <= MAX_ERROR_CHARS else line[: MAX_ERROR_CHARS - 3] + "..."
+
+
+def _say(line: str) -> None:
+    """Write one line to stderr; if stdout cannot take its buffered text (a full device),
+    drop that text rather than fail again at exit."""
+    with contextlib.suppress(OSError):
+        print(line, file=sys.stderr, flush=True)
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def _print_warnings(warnings: list[str]) -> None:
@@ -141,10 +212,14 @@ def _print_warnings(warnings: list[str]) -> None:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.config.checks import check_cost, describe_cost, estimate_cost
     from iiwa_coop.faults import fault_windows
     from iiwa_coop.reach import check_reach
+    from iiwa_coop.runner import prepare_scene
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
+    cost = estimate_cost(scenario) if args.force else check_cost(scenario)
+    prepare_scene(scenario)  # MuJoCo compiles it; output.camera must be one of its cameras
     reach = check_reach(scenario)
     if args.strict and reach.failing:
         raise reach.error()
@@ -163,6 +238,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"{window.label}: in force for {window.start_s:g} s <= t < {window.end_s:g} s")
     for arm in reach.arms:
         print(f"reachability: {arm.line()}")
+    print(f"cost: {describe_cost(cost)}")
     print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
     return 0
 
@@ -173,6 +249,7 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
+    _check_xml_target(args.xml, Path(args.scenario), args.force)
     scene = build_scene_checked(scenario)
     try:
         scene.write_xml(args.xml)
@@ -183,19 +260,38 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_xml_target(xml: Path, scenario: Path, force: bool) -> None:
+    """Never write over the scenario itself; over another file only with ``--force``."""
+    try:
+        exists = xml.exists()
+        same = exists and scenario.exists() and xml.samefile(scenario)
+    except OSError as err:
+        raise ConfigError("--xml", str(xml), f"expected a usable path ({err.strerror})") from None
+    if same:
+        raise ConfigError("--xml", str(xml), "expected a file other than the scenario itself")
+    if exists and not force:
+        raise ConfigError("--xml", str(xml), "the file exists; pass --force to write over it")
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Writes ``<out>/<name>-<timestamp>/`` (default ``compare/``) and prints the table."""
     from iiwa_coop import outputs
     from iiwa_coop.compare import DEFAULT_OUT_DIR, compare_methods, parse_methods
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.config.checks import check_cost
+    from iiwa_coop.runner import prepare_scene
 
     methods = parse_methods(args.methods)
     scenario, warnings = load_scenario(args.scenario, args.overrides)
+    if not args.force:
+        check_cost(scenario)
+    scene = prepare_scene(scenario)
     _print_warnings(warnings)
-    folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name)
+    key = "--out" if args.out is not None else "output.dir"
+    folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name, key)
     started = time.perf_counter()
     progress = None if args.quiet or not sys.stderr.isatty() else _compare_progress
-    result = compare_methods(scenario, methods, folder, progress=progress)
+    result = compare_methods(scenario, methods, folder, progress=progress, scene=scene)
     if progress is not None:
         sys.stderr.write("\n")
     print(result.table)
@@ -241,18 +337,45 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 class _Progress:
-    """One status line: simulated time, wall time, realtime factor (terminals only)."""
+    """Simulated time, wall time, realtime factor: one redrawn status line on a terminal,
+    else one line every PROGRESS_EVERY_S (also while one long control period runs: a
+    heartbeat thread repeats the last state), none when ``quiet``."""
 
-    def __init__(self, duration_s: float, enabled: bool) -> None:
-        self.duration_s, self.enabled = duration_s, enabled
+    def __init__(self, duration_s: float, terminal: bool, quiet: bool) -> None:
+        self.duration_s, self.terminal, self.quiet = duration_s, terminal, quiet
         self.shown_s = 0.0
         self.state = (0.0, 0.0)
+        self.started = time.perf_counter()
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        if not quiet and not terminal:
+            threading.Thread(target=self._heartbeat, daemon=True).start()
 
     def __call__(self, t_s: float, wall_s: float) -> None:
         self.state = (t_s, wall_s)
-        if self.enabled and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
+        if self.quiet:
+            return
+        if self.terminal and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
             self.shown_s = wall_s
             self._draw(t_s, wall_s)
+        elif not self.terminal and wall_s - self.shown_s >= PROGRESS_EVERY_S:
+            self._line(t_s, wall_s)
+
+    def _heartbeat(self) -> None:
+        while not self._done.wait(PROGRESS_EVERY_S / 2):
+            wall_s = time.perf_counter() - self.started
+            if wall_s - self.shown_s >= PROGRESS_EVERY_S:
+                self._line(self.state[0], wall_s)
+
+    def _line(self, t_s: float, wall_s: float) -> None:
+        with self._lock:
+            self.shown_s = wall_s
+            with contextlib.suppress(OSError, ValueError):
+                print(
+                    f"progress: {t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
     def _draw(self, t_s: float, wall_s: float) -> None:
         bar = "#" * int(30 * t_s / self.duration_s)
@@ -263,27 +386,38 @@ class _Progress:
         )
         sys.stderr.flush()
 
+    def stop(self) -> None:
+        """No more heartbeat lines."""
+        self._done.set()
+
     def close(self, t_s: float, wall_s: float) -> None:
         """The final state (the loop reports only every 200 periods), then a new line."""
-        if self.enabled and self.shown_s:
+        self.stop()
+        if self.terminal and not self.quiet and self.shown_s:
             self._draw(t_s, wall_s)
             sys.stderr.write("\n")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.config.checks import check_cost
     from iiwa_coop.reach import check_reach
     from iiwa_coop.runner import run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
+    if not args.force:
+        check_cost(scenario)  # before the reach check, whose samples grow with the duration
     reach = check_reach(scenario)
     if args.strict and reach.failing:
         raise reach.error()
     warnings += reach.warnings()
     _print_warnings(warnings)
-    progress = _Progress(scenario.duration, sys.stderr.isatty() and not args.quiet)
+    progress = _Progress(scenario.duration, sys.stderr.isatty(), args.quiet)
     started = time.perf_counter()
-    result = run_scenario(scenario, progress=progress, warnings=warnings)
+    try:
+        result = run_scenario(scenario, progress=progress, warnings=warnings, force=args.force)
+    finally:
+        progress.stop()
     rollout = result.rollout
     progress.close(rollout.control_steps * scenario.control_dt, rollout.wall_time_s)
     _print_warnings([line for line in result.rollout.warnings if line not in warnings])
@@ -294,9 +428,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if status == "diverged":
         print(f"error: the run diverged: {result.rollout.message}", file=sys.stderr)
         return EXIT_DIVERGED
+    if status == "failed":
+        print(f"error: {result.rollout.message}", file=sys.stderr)
+        return EXIT_DIVERGED
     if status == "interrupted":
         print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)
         return _stop_code(rollout)
+    return 0
+
+
+def _cmd_runs(args: argparse.Namespace) -> int:
+    from iiwa_coop.outputs import list_runs
+
+    rows = list_runs(args.dir)
+    if not rows:
+        print(f"no run folders in {args.dir}")
+        return 0
+    width = max(len(r["name"]) for r in rows)
+    print(f"{'name':<{width}}  {'status':<11}  {'duration':>9}  tracking error max")
+    for r in rows:
+        print(f"{r['name']:<{width}}  {r['status']:<11}  {r['duration']:>9}  {r['tracking']}")
     return 0
 
 

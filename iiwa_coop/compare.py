@@ -34,6 +34,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
 from iiwa_coop.plots import figure_style, save_figure, set_log_scale
 from iiwa_coop.rollout import Rollout
+from iiwa_coop.scene import Scene
 from iiwa_coop.sim import simulate
 
 METHODS: tuple[str, ...] = get_args(Method)
@@ -80,6 +81,7 @@ def compare_methods(
     methods: list[str],
     out_dir: str | Path,
     progress: Callable[[str, float, float], None] | None = None,
+    scene: Scene | None = None,
 ) -> CompareResult:
     """Run ``methods`` on ``scenario`` one after the other and write the comparison into
     ``out_dir`` (created if missing). ``progress(method, t_s, wall_s)`` is called during
@@ -90,7 +92,7 @@ def compare_methods(
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
-    scene = build_scene_checked(scenario)
+    scene = scene or build_scene_checked(scenario)
     rollouts: dict[str, Rollout] = {}
     stopped = False
     for name in methods:

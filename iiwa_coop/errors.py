@@ -2,6 +2,25 @@
 
 from __future__ import annotations
 
+import reprlib
+
+MAX_VALUE_CHARS = 80  # an echoed value is cut to this many characters, with an ellipsis
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, MAX_VALUE_CHARS, MAX_VALUE_CHARS
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+
+
+def short_repr(value: object, limit: int = MAX_VALUE_CHARS) -> str:
+    """``repr(value)`` cut to ``limit`` characters. Bounded in time and memory whatever the
+    value holds (a YAML alias bomb, a 5 MB string, a list nested 900 deep): only the first
+    few items of each container, three levels deep, are looked at."""
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # a value whose repr fails still gets a message
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
 
 class IiwaCoopError(Exception):
     """Base class of every error this package raises on purpose."""
@@ -10,14 +29,18 @@ class IiwaCoopError(Exception):
 class ConfigError(IiwaCoopError):
     """A scenario key holds a value that cannot be used.
 
-    The message is one line: ``key: got VALUE; VALID``.
+    The message is one line: ``key: got VALUE; VALID``, VALUE cut to :data:`MAX_VALUE_CHARS`.
     """
 
     def __init__(self, key: str, value: object, valid: str) -> None:
         self.key = key
         self.value = value
         self.valid = valid
-        super().__init__(f"{key}: got {value!r}; {valid}")
+        super().__init__(f"{key}: got {short_repr(value)}; {valid}")
+
+
+class CostError(ConfigError):
+    """A scenario that would take more time or memory than allowed (``--force`` runs it)."""
 
 
 class UsageError(IiwaCoopError):

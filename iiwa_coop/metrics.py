@@ -2,8 +2,10 @@
 
 Steady-state figures (tracking, formation, observer, equality residual, the static weld
 forces) are taken over ``t >= settle_time`` (half the duration by default), as the paper's
-figures show the converged regime; limit excesses, stretch and the other weld figures cover
-the whole run. ``weld_force_static_n`` is per arm, the median translational weld force over
+figures show the converged regime (the whole run where no recorded period is that late:
+``metrics_window_s`` says which recorded times were used); limit excesses, stretch and the
+other weld figures cover the whole run. ``weld_force_static_n`` is per arm, the median
+translational weld force over
 the settled window; ``payload_weight_n`` is ``m g``. All are taken over the recorded control
 periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps``, which
 counts every period. The last recorded period starts at
@@ -91,6 +93,8 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "settle_time_s": s.settle_time_s,
     }
     if steps:
+        window_t = series["t"][_settled(series, s.settle_time_s)]
+        out["metrics_window_s"] = [float(window_t[0]), float(window_t[-1])]
         out |= _motion_metrics(rollout)
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from iiwa_coop.scene import Scene
     from iiwa_coop.topology import Schedule
 
-Status = Literal["completed", "diverged", "interrupted"]
+Status = Literal["completed", "diverged", "failed", "interrupted"]  # failed: not written
 StopSignal = Literal["SIGINT", "SIGTERM"]
 
 

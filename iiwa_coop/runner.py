@@ -1,16 +1,35 @@
-"""One run end to end: scenario in; Rollout, metrics, figures, video and report out."""
+"""One run end to end: scenario in; Rollout, metrics, figures, video and report out.
+
+The run folder's life: everything that can be checked before the simulation is checked
+first (the scenario, its cost, the compiled scene and its camera), and only then is the
+folder made, so bad input never leaves one. ``summary.json`` is written first (``status:
+running``, with the pid and host of the process), then ``scenario.yaml``, the time series,
+and ``summary.json`` again, last, with the final status and ``outputs``: the files the
+folder holds. The final status is the one the CLI's exit code says: ``completed`` (0),
+``diverged`` or ``failed`` (1: an error while writing, e.g. a full disk), ``interrupted``
+(130 / 143, also during figures or video).
+"""
 
 from __future__ import annotations
 
 import os
+import signal
+import socket
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import mujoco
+import numpy as np
+
 from iiwa_coop import outputs
+from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
+from iiwa_coop.config.checks import check_cost
+from iiwa_coop.errors import ConfigError, Terminated
 from iiwa_coop.metrics import summarize
 from iiwa_coop.plots import graph_figures, make_figures
 from iiwa_coop.render import render_video
@@ -18,6 +37,8 @@ from iiwa_coop.report import write_report
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
 from iiwa_coop.sim import simulate
+
+MIN_MOTION_FRACTION = 0.01  # below this share of the commanded path, the payload "did not move"
 
 
 @dataclass
@@ -29,42 +50,194 @@ class RunResult:
     video: Path | None = None
 
 
+def prepare_scene(s: Scenario) -> Scene:
+    """The compiled scene, with ``output.camera`` checked in it (ConfigError)."""
+    scene = build_scene_checked(s)
+    if s.output.video:
+        check_camera(scene, s.output.camera)
+    return scene
+
+
+def check_camera(scene: Scene, name: str) -> None:
+    if mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
+        names = [scene.model.camera(i).name for i in range(scene.model.ncam)]
+        raise ConfigError("output.camera", name, f"expected one of {', '.join(names)}")
+
+
 def run_scenario(
     scenario: str | os.PathLike | Scenario,
     overrides: Sequence[str] = (),
     write: bool = True,
     progress: Callable[[float, float], None] | None = None,
     warnings: Sequence[str] = (),
+    force: bool = False,
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
-    With ``write``, the run folder gets ``scenario.yaml`` first, then ``timeseries.npz``
-    and ``summary.json`` (also when the run diverged or was interrupted), then, unless it
-    was interrupted, the figures, the video and ``report.md`` as ``output`` asks, and
-    ``summary.json`` again with the time they took. ``warnings``: those found when a
-    parsed Scenario was loaded, for the report.
+    Bad input (ConfigError; also a cost past the limits of
+    :func:`~iiwa_coop.config.checks.check_cost` unless ``force``) is raised before any
+    folder exists. With ``write``, the run folder is written as the module says; unless
+    the run was interrupted, the figures, the video and ``report.md`` as ``output`` asks,
+    and the time they took (``plots_s``, ``video_s``, ``total_s``) in the last summary.json.
+    ``warnings``: those found when a parsed Scenario was loaded, for the report.
     """
     started = time.perf_counter()
     warnings = list(warnings)
     if not isinstance(scenario, Scenario):
         scenario, warnings = load_scenario(scenario, list(overrides))
+    if not force:
+        check_cost(scenario)
+    scene = prepare_scene(scenario)
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
-        outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
-    rollout = simulate(scenario, progress=progress)
-    rollout.warnings = warnings + rollout.warnings
+        _start_folder(folder, scenario)
+    rollout = simulate(scenario, scene=scene, progress=progress)
+    rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)
     metrics = summarize(rollout) | {"plots_s": None, "video_s": None}
     metrics["total_s"] = time.perf_counter() - started
+    rollout.warnings += window_warnings(metrics)
     result = RunResult(rollout, metrics, folder, rollout.warnings)
     if folder is not None:
-        with outputs.signals_deferred():
-            outputs.write_npz(folder / "timeseries.npz", rollout.series)
-            outputs.write_json(folder / "summary.json", metrics)
-        if rollout.scene is not None and rollout.status != "interrupted":
-            result.video = _write_views(folder, rollout.scene, rollout, metrics)
-            metrics["total_s"] = time.perf_counter() - started
-            outputs.write_json(folder / "summary.json", metrics)
+        _write_folder(result, started)
     return result
+
+
+def _start_folder(folder: Path, s: Scenario) -> None:
+    """summary.json (running), then scenario.yaml; a stop meanwhile is recorded as such."""
+    summary = _running_summary(s)
+    try:
+        outputs.write_json(folder / "summary.json", summary)
+        outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(s))
+    except KeyboardInterrupt as err:
+        stop = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+        summary |= {"status": "interrupted", "message": f"interrupted by {stop} before the run"}
+        with outputs.signals_deferred():
+            outputs.write_json(folder / "summary.json", summary)
+        raise
+
+
+def _running_summary(s: Scenario) -> dict[str, Any]:
+    return {
+        "scenario": s.name,
+        "status": "running",
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "outputs": ["scenario.yaml", "summary.json"],
+    }
+
+
+def _write_folder(result: RunResult, started: float) -> None:
+    """The time series, the views, and summary.json last, whatever stops them (``total_s``:
+    the wall seconds since ``started``, a perf_counter reading)."""
+    folder, rollout = result.folder, result.rollout
+    assert folder is not None
+    stops = _Stops()
+    try:
+        with stops:
+            outputs.write_npz(folder / "timeseries.npz", rollout.series)
+            _write_summary(result, "running")  # the metrics on disk before the slow views
+            if rollout.scene is not None and rollout.status != "interrupted":
+                result.video = _write_views(folder, rollout.scene, rollout, result.metrics)
+    except KeyboardInterrupt as err:
+        _mark_interrupted(rollout, err, "while the run folder was written")
+    except (OSError, MemoryError) as err:
+        rollout.status = "failed"
+        rollout.message = f"writing the run folder: {_describe(err)}"
+    if stops.caught and rollout.status != "interrupted":  # one a library swallowed
+        _mark_interrupted(rollout, _signal_error(stops.caught), "while the run folder was written")
+    result.metrics["status"] = rollout.status
+    result.metrics["total_s"] = time.perf_counter() - started
+    if rollout.message:
+        result.metrics["message"] = rollout.message
+    with outputs.signals_deferred():
+        _write_summary(result)
+
+
+def _describe(err: BaseException) -> str:
+    if isinstance(err, OSError):
+        where = f"{Path(err.filename).name}: " if err.filename else ""
+        return where + outputs.describe_os_error(err)
+    return "out of memory (MemoryError)"
+
+
+def _write_summary(result: RunResult, status: str | None = None) -> None:
+    """summary.json with the metrics, ``outputs`` and ``status`` (default: the final one)."""
+    assert result.folder is not None
+    files = sorted({"summary.json", *_files_in(result.folder)}, key=lambda p: (p.count("/"), p))
+    summary = result.metrics | {"outputs": files} | ({"status": status} if status else {})
+    outputs.write_json(result.folder / "summary.json", summary)
+
+
+def _files_in(folder: Path) -> list[str]:
+    return [
+        str(p.relative_to(folder))
+        for p in folder.rglob("*")
+        if p.is_file() and not p.name.startswith(".")
+    ]
+
+
+def _mark_interrupted(rollout: Rollout, err: KeyboardInterrupt, when: str) -> None:
+    rollout.status = "interrupted"
+    rollout.stop_signal = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+    rollout.message = f"interrupted by {rollout.stop_signal} {when}"
+
+
+def _signal_error(signum: int) -> KeyboardInterrupt:
+    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+class _Stops:
+    """SIGINT / SIGTERM while the folder is written: remembered, then raised as the CLI's
+    handlers would (KeyboardInterrupt / Terminated). A library that swallows the exception
+    (one raised inside a weakref callback, say) cannot hide the stop: ``caught`` keeps it."""
+
+    def __init__(self) -> None:
+        self.caught = 0
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stops:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) not in (signal.SIG_IGN, signal.SIG_DFL):
+                    self._previous[sig] = signal.signal(sig, self._catch)
+        return self
+
+    def _catch(self, signum: int, frame: Any) -> None:
+        self.caught = self.caught or signum
+        raise _signal_error(signum)
+
+    def __exit__(self, *exc_info: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def motion_warnings(rollout: Rollout) -> list[str]:
+    """A run whose payload (the flanges' mean, in kinematic mode) moved less than
+    MIN_MOTION_FRACTION of the commanded path: the arms did not follow."""
+    series = rollout.series
+    if rollout.status != "completed" or len(series.get("t", ())) < 2:
+        return []
+    moved_pos = series["payload_pos"] if "payload_pos" in series else series["ee_pos"].mean(1)
+    commanded = float(np.linalg.norm(np.diff(series["r_d"], axis=0), axis=1).sum())
+    moved = float(np.linalg.norm(np.diff(moved_pos, axis=0), axis=1).sum())
+    if commanded <= 0.0 or moved >= MIN_MOTION_FRACTION * commanded:
+        return []
+    return [
+        f"the payload moved {moved:.3g} m along a commanded path of {commanded:.3g} m "
+        f"({100 * moved / commanded:.2g} %, under {100 * MIN_MOTION_FRACTION:g} %): the arms "
+        "did not carry it; check payload.mass, arms.actuator_kv and the faults"
+    ]
+
+
+def window_warnings(metrics: dict[str, Any]) -> list[str]:
+    window = metrics.get("metrics_window_s")
+    if window is None or window[0] >= metrics["settle_time_s"] - 1e-12:
+        return []
+    return [
+        f"no recorded period after settle_time ({metrics['settle_time_s']:g} s): the "
+        f"steady-state metrics cover the whole run, {window[0]:g} s to {window[1]:g} s"
+    ]
 
 
 def _write_views(

@@ -122,9 +122,11 @@ class Line:
         direction = np.asarray(self.direction, dtype=float)
         if direction.shape != (3,) or not np.all(np.isfinite(direction)):
             raise ConfigError("trajectory.direction", self.direction, "three finite numbers")
-        norm = float(np.linalg.norm(direction))
-        if norm == 0.0:
+        largest = float(np.abs(direction).max())
+        if largest == 0.0:
             raise ConfigError("trajectory.direction", self.direction, "a non-zero vector")
+        direction = direction / largest  # so that the norm cannot overflow (1e308 entries)
+        norm = float(np.linalg.norm(direction))
         if not (np.isfinite(self.speed_m_s) and self.speed_m_s >= 0.0):
             raise ConfigError("trajectory.speed_m_s", self.speed_m_s, "a finite number >= 0")
         object.__setattr__(self, "direction", tuple((direction / norm).tolist()))

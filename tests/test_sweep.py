@@ -77,6 +77,7 @@ def _assert_same_as_iiwa_coop_run(line: dict, tmp_path: Path) -> Path:
     assert main(["run", str(CIRCLE10), "--quiet", *sets, "--set", f"output.dir={out}"]) == 0
     run_folder = _folder(out)
     summary = json.loads((run_folder / "summary.json").read_text())
+    assert {"scenario.yaml", "summary.json", "timeseries.npz"} <= set(summary.pop("outputs"))
     assert summary.keys() == line["metrics"].keys()
     assert _untimed(line["metrics"]) == _untimed(summary)
     return run_folder

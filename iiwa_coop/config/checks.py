@@ -25,7 +25,7 @@ from iiwa_coop.arm import (
 )
 from iiwa_coop.bounds import velocity_bounds
 from iiwa_coop.config.schema import AnyFault, Scenario
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, CostError
 from iiwa_coop.topology import check_graph
 from iiwa_coop.trajectory import max_speed_m_s
 
@@ -40,6 +40,8 @@ def check_scenario(s: Scenario) -> list[str]:
     warnings += check_faults(s)
     _check_trajectory(s, q0)
     _check_output(s)
+    warnings += _check_recording(s)
+    warnings += plausibility_warnings(s)
     return warnings
 
 
@@ -165,13 +167,212 @@ def worst_direction_speed_m_s(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     return max(0.0, float(min(up.min(), down.min())))
 
 
+RUN_FOLDER_SUFFIX_CHARS = len("-20260101-120000-999")  # what new_run_folder adds to name
+
+
 def _check_output(s: Scenario) -> None:
-    target = Path(s.output.dir)
-    probe = target
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
+    """``output.dir`` names a folder this user can write (``~`` expanded), whose path and
+    run folder names fit the file system's limits."""
+    if not s.output.dir.strip():
+        raise ConfigError("output.dir", s.output.dir, "expected a folder name (not empty)")
+    target = Path(s.output.dir).expanduser()
+    name_max = _name_max(target)
+    for part in target.parts:
+        if len(os.fsencode(part)) > name_max:
+            raise ConfigError(
+                "output.dir", s.output.dir, f"expected folder names of at most {name_max} bytes"
+            )
+    if len(os.fsencode(s.name)) + RUN_FOLDER_SUFFIX_CHARS > name_max:
+        limit = name_max - RUN_FOLDER_SUFFIX_CHARS
+        raise ConfigError(
+            "name", s.name, f"expected at most {limit} bytes (the run folder adds a timestamp)"
+        )
+    try:
+        probe = target.absolute()
+        while not probe.exists():
+            probe = probe.parent
+        writable = probe.is_dir() and os.access(probe, os.W_OK)
+    except OSError as err:
+        valid = f"expected a usable path ({err.strerror})"
+        raise ConfigError("output.dir", s.output.dir, valid) from None
+    if not writable:
         raise ConfigError("output.dir", s.output.dir, "expected a folder this user can write")
+
+
+def _name_max(path: Path) -> int:
+    """The longest file name (bytes) where ``path`` would be created (255 if unknown)."""
+    probe = path.absolute()
+    for folder in (probe, *probe.parents):
+        try:
+            return int(os.pathconf(folder, "PC_NAME_MAX"))
+        except (OSError, ValueError):
+            continue
+    return 255
+
+
+MIN_RECORDED_ROWS = 10
+
+
+def _check_recording(s: Scenario) -> list[str]:
+    """Enough recorded rows for the metrics, and a steady-state window that holds some."""
+    periods = round(s.duration / s.control_dt)
+    every = s.output.record_every
+    rows = -(-periods // every)
+    if every > 1 and rows < min(MIN_RECORDED_ROWS, periods):
+        most = max(1, periods // MIN_RECORDED_ROWS)
+        raise ConfigError(
+            "output.record_every",
+            every,
+            f"expected at most {most}, so that at least {MIN_RECORDED_ROWS} of the {periods} "
+            "control periods are recorded",
+        )
+    last_row_s = (rows - 1) * every * s.control_dt
+    if s.settle_time_s > last_row_s + 1e-12:
+        return [
+            f"settle_time: {s.settle_time_s:g} s is after the last recorded period "
+            f"(t = {last_row_s:g} s): the steady-state window is empty, so the metrics cover "
+            "the whole run (summary.json: metrics_window_s)"
+        ]
+    return []
+
+
+# Ranges outside which a value, legal as it is, describes no real set-up: a warning.
+RATED_PAYLOAD_PER_ARM_KG = 7.0  # the iiwa 7's rated payload
+PLAUSIBLE_ACTUATOR_KV = (1.0, 1e5)
+PLAUSIBLE_JITTER_M = 0.2
+
+
+MAX_JITTER_M = 100.0  # beyond, MuJoCo's compiler fails on the scene's size
+
+
+def plausibility_warnings(s: Scenario) -> list[str]:
+    """Physically absurd values, kept (a user may mean them) but named with the range that
+    makes sense; refused where the scene could not even be built."""
+    if s.arms.placement_jitter > MAX_JITTER_M:
+        raise ConfigError(
+            "arms.placement_jitter",
+            s.arms.placement_jitter,
+            f"expected <= {MAX_JITTER_M:g} m (plausible: 0 to {PLAUSIBLE_JITTER_M:g} m)",
+        )
+    warnings = []
+    heaviest = RATED_PAYLOAD_PER_ARM_KG * s.arms.count
+    if s.payload.mass > 10 * heaviest:
+        warnings.append(
+            f"payload.mass: {s.payload.mass:g} kg is more than ten times what {s.arms.count} "
+            f"iiwa 7 arms are rated to carry ({heaviest:g} kg, 7 kg each); plausible: "
+            f"{MIN_PLAUSIBLE_PAYLOAD_KG:g} to {heaviest:g} kg"
+        )
+    lo, hi = PLAUSIBLE_ACTUATOR_KV
+    if not lo <= s.arms.actuator_kv <= hi:
+        warnings.append(
+            f"arms.actuator_kv: {s.arms.actuator_kv:g} is outside the plausible range "
+            f"{lo:g} to {hi:g} (N m s/rad): the arms will not follow their commands"
+        )
+    if s.arms.placement_jitter > PLAUSIBLE_JITTER_M:
+        warnings.append(
+            f"arms.placement_jitter: {s.arms.placement_jitter:g} m is outside the plausible "
+            f"range 0 to {PLAUSIBLE_JITTER_M:g} m: the bases are placed that far from their ring"
+        )
+    for k, fault in enumerate(s.faults):
+        if fault.type == "packet_loss" and fault.probability >= 1.0 and fault.edges is None:
+            start, end = fault.window_s(s.duration)
+            if start <= 0.0 and end >= s.duration:
+                warnings.append(
+                    f"faults[{k}].probability: 1 on every link for the whole run: no message "
+                    "ever crosses the network (plausible: below 1)"
+                )
+    return warnings
+
+
+MIN_PLAUSIBLE_PAYLOAD_KG = 0.01
+
+
+# ------------------------------------------------------------------------------------- cost
+
+MAX_PHYSICS_STEPS = 10**8
+MAX_CONTROL_PERIODS = 10**8
+MAX_RNN_STEPS = 10**9  # arms x periods x RNN sub-steps (with controller.rnn_step)
+RNN_STEPS_CAP_PER_ARM = 20_000  # rnn.MAX_STEPS_PER_ARM: the sub-steps of one arm and period
+ROW_BYTES_PER_ARM = 420  # measured: 248 (kinematic) to 408 (physics with faults)
+ROW_BYTES_FIXED = 200
+
+
+def estimate_cost(s: Scenario) -> dict[str, float]:
+    """What a run of ``s`` will take: physics steps, control periods, recorded rows, the
+    recorder's memory (bytes), RNN sub-steps (with ``controller.rnn_step``; else adaptive,
+    not counted) and video frames."""
+    periods = round(s.duration / s.control_dt)
+    rows = -(-periods // s.output.record_every)
+    rnn = 0
+    if s.controller.rnn_step is not None and s.controller.method in ("rnn", "no_feedback"):
+        per_period = min(math.ceil(s.control_dt / s.controller.rnn_step), RNN_STEPS_CAP_PER_ARM)
+        rnn = periods * s.arms.count * per_period
+    return {
+        "physics_steps": periods * s.steps_per_control if s.mode == "physics" else 0,
+        "control_periods": periods,
+        "recorded_rows": rows,
+        "recorder_bytes": rows * (ROW_BYTES_FIXED + ROW_BYTES_PER_ARM * s.arms.count),
+        "rnn_steps": rnn,
+        "video_frames": math.ceil(s.duration * s.output.fps) if s.output.video else 0,
+    }
+
+
+def memory_bytes() -> int:
+    """This machine's physical memory (bytes); 8 GiB if it cannot be told."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (OSError, ValueError, AttributeError):
+        return 8 << 30
+
+
+def cost_limits() -> dict[str, float]:
+    return {
+        "physics_steps": MAX_PHYSICS_STEPS,
+        "control_periods": MAX_CONTROL_PERIODS,
+        "recorder_bytes": memory_bytes() // 2,
+        "rnn_steps": MAX_RNN_STEPS,
+        "video_frames": MAX_CONTROL_PERIODS,
+    }
+
+
+def describe_cost(cost: dict[str, float]) -> str:
+    return (
+        f"{cost['physics_steps']:.3g} physics steps, {cost['control_periods']:.3g} control "
+        f"periods, {cost['recorded_rows']:.3g} recorded rows ({_size(cost['recorder_bytes'])} "
+        f"recorder), {cost['rnn_steps']:.3g} fixed RNN sub-steps, "
+        f"{cost['video_frames']:.3g} video frames"
+    )
+
+
+def _size(n_bytes: float) -> str:
+    for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n_bytes >= scale:
+            return f"{n_bytes / scale:.3g} {unit}"
+    return f"{n_bytes:.0f} B"
+
+
+_COST_KEYS = {
+    "physics_steps": "duration / timestep",
+    "control_periods": "duration / control_dt",
+    "recorder_bytes": "duration / control_dt / output.record_every x arms.count",
+    "rnn_steps": "controller.rnn_step",
+    "video_frames": "duration x output.fps",
+}
+
+
+def check_cost(s: Scenario) -> dict[str, float]:
+    """The estimate of :func:`estimate_cost`; CostError where it passes a limit."""
+    cost, limits = estimate_cost(s), cost_limits()
+    for key, limit in limits.items():
+        if cost[key] > limit:
+            shown = _size(limit) if key == "recorder_bytes" else f"{limit:.3g}"
+            value = _size(cost[key]) if key == "recorder_bytes" else f"{cost[key]:.3g}"
+            raise CostError(
+                _COST_KEYS[key],
+                f"{value} {key.replace('_', ' ')}",
+                f"expected at most {shown}; pass --force to run it anyway",
+            )
+    return cost
 
 
 # ------------------------------------------------------------------------------------ faults

@@ -27,9 +27,37 @@ from iiwa_coop.errors import ConfigError
 if TYPE_CHECKING:
     from pydantic_core import ErrorDetails
 
+MAX_SCENARIO_BYTES = 1 << 20  # a scenario file is at most 1 MiB
+MAX_NESTING = 32  # sections and lists inside each other, at most
+_BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's C parser if built
 
-class _Loader(yaml.SafeLoader):
-    """YAML 1.1 as PyYAML reads it, except that ``1e-5`` (no dot) is a number, as in YAML 1.2."""
+
+class _Loader(_BaseLoader):  # type: ignore[misc, valid-type]
+    """YAML 1.1 as PyYAML reads it (with libyaml's C parser where PyYAML has it), except that
+    ``1e-5`` (no dot) is a number, as in YAML 1.2, and that a mapping must not repeat a key
+    and its keys must be text."""
+
+    source = "scenario"
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        self.flatten_mapping(node)
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            if not isinstance(key, str):
+                raise ConfigError(
+                    f"{self.source} line {line}", key, "expected a text key (a key name)"
+                )
+            if key in seen:
+                raise ConfigError(
+                    f"{self.source} line {line}",
+                    key,
+                    f"duplicate key: '{key}' is already set at line {seen[key]}; "
+                    "write each key once",
+                )
+            seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -56,26 +84,76 @@ def read_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def read_text(path: str | os.PathLike[str]) -> str:
+    """The file's text: an existing UTF-8 file of at most :data:`MAX_SCENARIO_BYTES`."""
     file = Path(path)
-    if not file.is_file():
-        raise ConfigError("scenario", str(path), "expected an existing YAML file")
     try:
-        return file.read_text()
+        if not file.is_file():
+            raise ConfigError("scenario", str(path), "expected an existing YAML file")
+        size = file.stat().st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise ConfigError(
+                "scenario",
+                str(path),
+                f"expected a file of at most {MAX_SCENARIO_BYTES} bytes (1 MiB); "
+                f"this one has {size} bytes",
+            )
+        return file.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
         raise ConfigError(
             "scenario", str(path), f"expected a UTF-8 text file ({err.reason})"
+        ) from None
+    except OSError as err:
+        raise ConfigError(
+            "scenario", str(path), f"expected a readable file ({err.strerror})"
         ) from None
 
 
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
     """YAML ``text`` (from ``source``, for messages) as a mapping of keys to values."""
-    try:
-        raw = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as err:
-        raise _yaml_error(source, err) from None
+    raw = load_yaml_value(text, source)
     if not isinstance(raw, dict):
         raise ConfigError("scenario", raw, "expected a YAML mapping of keys to values")
     return raw
+
+
+def load_yaml_value(text: str, source: str) -> Any:
+    """One YAML value, bounded: no aliases (``*name``: a few lines of them can stand for
+    billions of values), at most :data:`MAX_NESTING` levels, no repeated keys. The text is
+    scanned event by event before anything is built from it."""
+    if len(text) > MAX_SCENARIO_BYTES:
+        raise ConfigError(
+            source, f"{len(text)} characters", f"expected at most {MAX_SCENARIO_BYTES} (1 MiB)"
+        )
+    try:
+        _check_events(text, source)
+        loader = _Loader(text)
+        loader.source = source
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
+    except yaml.YAMLError as err:
+        raise _yaml_error(source, err) from None
+    except RecursionError:
+        raise ConfigError(source, text, f"expected at most {MAX_NESTING} nested levels") from None
+
+
+def _check_events(text: str, source: str) -> None:
+    depth = 0
+    for event in yaml.parse(text, Loader=_Loader):
+        line = f"{source} line {event.start_mark.line + 1}"
+        if isinstance(event, yaml.AliasEvent):
+            raise ConfigError(
+                line, f"*{event.anchor}", "expected no YAML aliases (*name); write the value out"
+            )
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_NESTING:
+                raise ConfigError(
+                    line, "nested lists or sections", f"expected at most {MAX_NESTING} levels"
+                )
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
 
 
 def _yaml_error(path: str, err: yaml.YAMLError) -> ConfigError:
@@ -93,10 +171,7 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
     key, sep, text = item.partition("=")
     if not sep or not key:
         raise ConfigError("--set", item, "expected KEY=VALUE, e.g. controller.k=20")
-    try:
-        value = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError:
-        raise ConfigError(f"--set {key}", text, "expected a YAML value") from None
+    value = load_yaml_value(text, f"--set {key}")
     parts = key.split(".")
     node = raw
     for depth, part in enumerate(parts[:-1]):
@@ -138,7 +213,7 @@ def _tags_after(parts: list[str]) -> dict[str, type[BaseModel]]:
 def _key_of(loc: tuple[int | str, ...]) -> str:
     parts: list[str] = []
     for item in loc:
-        if isinstance(item, int):
+        if isinstance(item, int) and parts:
             parts[-1] += f"[{item}]"
         elif item in _tags_after(parts):
             continue  # the discriminated union's tag is not a key of the file
@@ -152,7 +227,7 @@ def _section_fields(loc: tuple[int | str, ...]) -> list[str]:
     model: Any = Scenario
     names: list[str] = []
     for item in loc[:-1]:
-        if isinstance(item, int):
+        if isinstance(item, int) and names:
             names[-1] += f"[{item}]"
             continue
         tagged = _tags_after(names)
