@@ -22,6 +22,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
@@ -41,7 +42,7 @@ if TYPE_CHECKING:
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
-MAX_ERROR_CHARS = 300
+MAX_ERROR_CHARS = 299  # so that a line with its newline is under 300
 PROGRESS_EVERY_S = 5.0  # a progress line this often when stderr is not a terminal
 # Errors of the file system that say the input (a path the user chose) is bad.
 BAD_PATH_ERRNOS = {errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES}
@@ -128,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         if reconfigure is not None:
             reconfigure(errors="backslashreplace")
     args = _parser().parse_args(argv)
+    shown, warnings.showwarning = warnings.showwarning, _show_warning
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started ignoring it
     handlers: dict[str, Callable[[argparse.Namespace], int]] = {
@@ -140,25 +142,64 @@ def main(argv: list[str] | None = None) -> int:
         "sweep": _cmd_sweep,
         "sweep-report": _cmd_sweep_report,
     }
+    stdout = sys.stdout
+    sys.stdout = guarded = _GuardedStdout(stdout)
     try:
         code = handlers[args.command](args)
+        guarded.flush()
     except SystemExit:
         raise
     except BaseException as err:  # every error ends as one line and its exit code
         code, line = error_line(err)
         _say(line)
-        return code
-    try:
-        sys.stdout.flush()
-    except OSError as err:  # what was done is done (and on disk): say so, keep its code
-        _say(f"warning: standard output: {_os_reason(err)}; its text was lost")
+    finally:
+        sys.stdout, warnings.showwarning = stdout, shown
+    if guarded.error is not None:  # what was done is done (and on disk): say so, keep its code
+        _say(f"warning: standard output: {_os_reason(guarded.error)}; its text was lost")
     return code
+
+
+class _GuardedStdout:
+    """stdout that cannot fail a command: the first OSError (a full device, a closed pipe)
+    is kept in ``error`` and later text dropped."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.error = inner, None
+
+    def write(self, text: str) -> int:
+        if self.error is None:
+            try:
+                return self.inner.write(text)
+            except OSError as err:
+                self._failed(err)
+        return len(text)
+
+    def flush(self) -> None:
+        if self.error is None:
+            try:
+                self.inner.flush()
+            except OSError as err:
+                self._failed(err)
+
+    def _failed(self, err: OSError) -> None:
+        self.error = err
+        with contextlib.suppress(OSError, ValueError):  # the text in its buffer goes nowhere
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self.inner.fileno())
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
 
 
 def _os_reason(err: OSError) -> str:
     from iiwa_coop.outputs import describe_os_error
 
     return describe_os_error(err)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning (numpy's overflow, say) as one ``warning:`` line, no source echo."""
+    where = f"{Path(filename).name}:{lineno}"
+    _say(_cut(f"warning: {category.__name__} ({where}): {message}"))
 
 
 def error_line(err: BaseException) -> tuple[int, str]:
@@ -194,15 +235,8 @@ def _cut(line: str) -> str:
 
 
 def _say(line: str) -> None:
-    """Write one line to stderr; if stdout cannot take its buffered text (a full device),
-    drop that text rather than fail again at exit."""
-    with contextlib.suppress(OSError):
+    with contextlib.suppress(OSError, ValueError):
         print(line, file=sys.stderr, flush=True)
-    try:
-        sys.stdout.flush()
-    except (OSError, ValueError):
-        with contextlib.suppress(OSError, ValueError):
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def _print_warnings(warnings: list[str]) -> None:
@@ -302,7 +336,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             return _stop_code(rollout)
     diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
     for name in diverged:
-        print(f"error: {name} diverged: {result.rollouts[name].message}", file=sys.stderr)
+        _say(_cut(f"error: {name} diverged: {result.rollouts[name].message}"))
     return EXIT_DIVERGED if diverged else 0
 
 
@@ -426,10 +460,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")
     status = result.rollout.status
     if status == "diverged":
-        print(f"error: the run diverged: {result.rollout.message}", file=sys.stderr)
+        _say(_cut(f"error: the run diverged: {result.rollout.message}"))
         return EXIT_DIVERGED
     if status == "failed":
-        print(f"error: {result.rollout.message}", file=sys.stderr)
+        _say(_cut(f"error: {result.rollout.message}"))
         return EXIT_DIVERGED
     if status == "interrupted":
         print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)

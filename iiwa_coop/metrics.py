@@ -77,7 +77,13 @@ def realtime_factor(rollout: Rollout) -> float | None:
 
 
 def summarize(rollout: Rollout) -> dict[str, Any]:
-    """Every ``summary.json`` key of a rollout."""
+    """Every ``summary.json`` key of a rollout. A state that grew past float range gives
+    ``inf`` (JSON ``Infinity``), without numpy's overflow warnings."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _summarize(rollout)
+
+
+def _summarize(rollout: Rollout) -> dict[str, Any]:
     s, series = rollout.scenario, rollout.series
     steps = len(series.get("t", ()))
     out: dict[str, Any] = {

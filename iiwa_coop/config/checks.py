@@ -129,7 +129,14 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
         )
     if s.controller.method == "hold":
         return
-    peak = max_speed_m_s(s.trajectory.build(), s.duration)
+    with np.errstate(over="ignore", invalid="ignore"):
+        peak = max_speed_m_s(s.trajectory.build(), s.duration)
+    if not math.isfinite(peak):
+        raise ConfigError(
+            "trajectory (peak speed, m/s)",
+            peak,
+            "expected a finite speed; lengthen trajectory.period or shrink the path",
+        )
     (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
     lo, hi = velocity_bounds(q0, q_min, q_max, v_min, v_max, s.controller.alpha)
     jac = flange_jacobians(q0)
@@ -360,6 +367,15 @@ _COST_KEYS = {
 }
 
 
+_COST_NAMES = {
+    "physics_steps": "physics steps",
+    "control_periods": "control periods",
+    "recorder_bytes": "of recorder memory",
+    "rnn_steps": "RNN sub-steps",
+    "video_frames": "video frames",
+}
+
+
 def check_cost(s: Scenario) -> dict[str, float]:
     """The estimate of :func:`estimate_cost`; CostError where it passes a limit."""
     cost, limits = estimate_cost(s), cost_limits()
@@ -369,7 +385,7 @@ def check_cost(s: Scenario) -> dict[str, float]:
             value = _size(cost[key]) if key == "recorder_bytes" else f"{cost[key]:.3g}"
             raise CostError(
                 _COST_KEYS[key],
-                f"{value} {key.replace('_', ' ')}",
+                f"{value} {_COST_NAMES[key]}",
                 f"expected at most {shown}; pass --force to run it anyway",
             )
     return cost
