@@ -26,7 +26,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TextIO
 
 from iiwa_coop.errors import (
     ConfigError,
@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         "sweep-report": _cmd_sweep_report,
     }
     stdout = sys.stdout
-    sys.stdout = guarded = _GuardedStdout(stdout)
+    guarded = _GuardedStdout(stdout)
+    sys.stdout = guarded
     try:
         code = handlers[args.command](args)
         guarded.flush()
@@ -163,8 +164,9 @@ class _GuardedStdout:
     """stdout that cannot fail a command: the first OSError (a full device, a closed pipe)
     is kept in ``error`` and later text dropped."""
 
-    def __init__(self, inner) -> None:
-        self.inner, self.error = inner, None
+    def __init__(self, inner: TextIO) -> None:
+        self.inner = inner
+        self.error: OSError | None = None
 
     def write(self, text: str) -> int:
         if self.error is None:
@@ -186,7 +188,7 @@ class _GuardedStdout:
         with contextlib.suppress(OSError, ValueError):  # the text in its buffer goes nowhere
             os.dup2(os.open(os.devnull, os.O_WRONLY), self.inner.fileno())
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
 
@@ -196,7 +198,14 @@ def _os_reason(err: OSError) -> str:
     return describe_os_error(err)
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
     """A Python warning (numpy's overflow, say) as one ``warning:`` line, no source echo."""
     where = f"{Path(filename).name}:{lineno}"
     _say(_cut(f"warning: {category.__name__} ({where}): {message}"))

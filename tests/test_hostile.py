@@ -249,7 +249,7 @@ def test_case09_stdout_on_a_full_device(tmp_path):
         (UnicodeEncodeError("ascii", "é", 0, 1, "ordinal not in range"), 2, "encoded"),
         (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), 2, "decoded"),
         (KeyboardInterrupt(), 130, "interrupted"),
-        (ValueError("a bug\nover lines " + "z" * 500), 1, "ValueError"),
+        (ValueError("a bug\nover lines " + "z" * 500), 70, "internal error"),
     ],
 )
 def test_case10_the_top_level_handler_maps_every_error(monkeypatch, capsys, err, code, words):

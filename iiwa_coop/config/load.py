@@ -32,7 +32,7 @@ MAX_NESTING = 32  # sections and lists inside each other, at most
 _BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's C parser if built
 
 
-class _Loader(_BaseLoader):  # type: ignore[misc, valid-type]
+class _Loader(_BaseLoader):
     """YAML 1.1 as PyYAML reads it (with libyaml's C parser where PyYAML has it), except that
     ``1e-5`` (no dot) is a number, as in YAML 1.2, and that a mapping must not repeat a key
     and its keys must be text."""

@@ -46,7 +46,7 @@ from iiwa_coop.errors import ConfigError
 # Every key of summary.json (iiwa_coop.metrics.summarize); a test holds this to real runs.
 SUMMARY_METRICS = (
     "scenario", "status", "mode", "method", "arms", "seed", "duration_s", "simulated_s",
-    "steps", "settle_time_s", "tracking_error_max_m", "tracking_error_final_m",
+    "steps", "settle_time_s", "metrics_window_s", "tracking_error_max_m", "tracking_error_final_m",
     "formation_error_max_m", "joint_angle_excess_max_rad", "joint_velocity_excess_max_rad_s",
     "observer_error_max", "equality_residual_max", "infeasible_steps", "infeasible_s_per_arm",
     "lambda_abs_max", "stretch_max_m",
