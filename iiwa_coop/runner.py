@@ -32,7 +32,7 @@ from iiwa_coop.config.checks import check_cost
 from iiwa_coop.errors import ConfigError, Terminated
 from iiwa_coop.metrics import summarize
 from iiwa_coop.plots import graph_figures, make_figures
-from iiwa_coop.render import render_video
+from iiwa_coop.render import AUTO_CAMERA, render_video
 from iiwa_coop.report import write_report
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
@@ -59,8 +59,11 @@ def prepare_scene(s: Scenario) -> Scene:
 
 
 def check_camera(scene: Scene, name: str) -> None:
+    """``auto`` (framed on the team and the path) or a camera of the compiled scene."""
+    if name == AUTO_CAMERA:
+        return
     if mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
-        names = [scene.model.camera(i).name for i in range(scene.model.ncam)]
+        names = [AUTO_CAMERA, *(scene.model.camera(i).name for i in range(scene.model.ncam))]
         raise ConfigError("output.camera", name, f"expected one of {', '.join(names)}")
 
 

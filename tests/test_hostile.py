@@ -384,7 +384,7 @@ def series_t(r_d: np.ndarray) -> np.ndarray:
 def test_case15_an_unknown_camera_is_refused_at_load(tmp_path):
     for command in ("validate", "run"):
         line = _refused(command, str(CIRCLE10), *QUICK, "--set", "output.camera=nope", cwd=tmp_path)
-        assert line == "error: output.camera: got 'nope'; expected one of overview, top"
+        assert line == "error: output.camera: got 'nope'; expected one of auto, overview, top"
     assert not (tmp_path / "runs").exists()
 
 
