@@ -107,7 +107,7 @@ class Gains:
     k1: float
     k2: float
     k3: float
-    observer_hold: str = "first_order"
+    observer_hold: str = "shared_rate"
 
 
 @dataclass(frozen=True)
@@ -150,18 +150,21 @@ class HoldController:
 
 class Messages(NamedTuple):
     """What the arms heard: message p carries ``sent_vhat[src[p]]``, ``sent_disp[src[p]]``
-    to arm ``dst[p]`` (:class:`iiwa_coop.network.Delivery`); ``leaders`` (N,) bool."""
+    and ``sent_rate[src[p]]`` to arm ``dst[p]`` (:class:`iiwa_coop.network.Delivery`);
+    ``leaders`` (N,) bool."""
 
     src: np.ndarray
     dst: np.ndarray
     sent_vhat: np.ndarray
     sent_disp: np.ndarray
+    sent_rate: np.ndarray
     leaders: np.ndarray
 
 
 class ObserverState(NamedTuple):
-    """The observer's state and step (:meth:`VelocityObserver.step_state`), and which
-    arms restart their first-order hold this period."""
+    """The observer's state and step (:meth:`VelocityObserver.step_state`), which arms
+    restart their first-order hold this period, and the command node's rate a_d (what
+    leaders hear besides v_d under the shared-rate hold)."""
 
     vhat: np.ndarray  # (N, 3) m/s
     z: np.ndarray  # (N, 3)
@@ -169,24 +172,29 @@ class ObserverState(NamedTuple):
     weight_prev: np.ndarray  # (N,)
     restart: np.ndarray  # (N,) bool
     ramp_on: bool
+    shared: bool
+    command_rate: np.ndarray  # (3,) a_d, m/s^2
     coeffs: np.ndarray  # (1,) OBSERVER_COEFFS
 
 
 class Work(NamedTuple):
     """What one period computes, preallocated (valid until the next period): the QPs (12)
-    ``u``, ``lo``, ``hi``; ``c`` (7), ``e`` (9); the observer's new state (``heard``,
-    ``weight``, ``vhat``, ``z``); the residual (12a), the certificate's verdict and the
-    KKT residuals of the solver's point; the gathered messages."""
+    ``u``, ``lo``, ``hi``; ``c`` (7), ``e`` (9); the heard rates (``heard_rate``, the
+    shared-rate hold's ramp); the observer's new state (``heard``, ``weight``, ``vhat``,
+    ``z``, ``rate``); the residual (12a), the certificate's verdict and the KKT residuals
+    of the solver's point; the gathered messages."""
 
     c: np.ndarray
     e: np.ndarray
     u: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    heard_rate: np.ndarray
     heard: np.ndarray
     weight: np.ndarray
     vhat: np.ndarray
     z: np.ndarray
+    rate: np.ndarray
     residual: np.ndarray
     infeasible: np.ndarray
     kkt_primal: np.ndarray
@@ -206,10 +214,12 @@ class Work(NamedTuple):
             u=rows(3),
             lo=rows(ARM_DOF),
             hi=rows(ARM_DOF),
+            heard_rate=rows(3),
             heard=rows(3),
             weight=np.zeros(n_arms),
             vhat=rows(3),
             z=rows(3),
+            rate=rows(3),
             residual=np.zeros(n_arms),
             infeasible=np.zeros(n_arms, dtype=np.bool_),
             kkt_primal=np.zeros(n_arms),
@@ -418,6 +428,7 @@ class CooperativeController:
         self._flip = 0
         self._signals: dict[str, np.ndarray] = {}
         self._index_signal = np.array(0)
+        self._v_d_prev: np.ndarray | None = None
 
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
@@ -426,6 +437,7 @@ class CooperativeController:
         self._topology_index = 0
         self._index_signal = np.array(0)
         self._works = self._new_works(n_arms)
+        self._v_d_prev = None
         self.solver.reset()
 
     def _new_observer(self, n_arms: int) -> VelocityObserver:
@@ -451,7 +463,7 @@ class CooperativeController:
         d_0 = self.trajectory.displacement(t_s)
         vhat = self.observer.vhat  # the observer replaces, never mutates, its vhat
         disp = sensing.ee_pos - self.ee_pos0
-        heard = self.network.exchange(t_s, vhat, disp)
+        heard = self.network.exchange(t_s, vhat, disp, self.observer.rate)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
             self._index_signal = np.array(heard.topology_index)
@@ -462,7 +474,7 @@ class CooperativeController:
         work = self._works[self._flip]
         inputs = PeriodInputs(
             _messages(heard),
-            self._observer_state(dt_s, heard),
+            self._observer_state(dt_s, heard, v_d),
             v_d,
             d_0,
             disp,
@@ -474,7 +486,8 @@ class CooperativeController:
         x, result = self.solver.period(inputs, dt_s)
         if not result.delivered:
             raise ConfigError("Delivery.dst", heard.dst.tolist(), f"arm ids in 0..{n_arms - 1}")
-        self.observer.step_commit(work.heard, work.weight, work.vhat, work.z)
+        self.observer.step_commit(work.heard, work.weight, work.vhat, work.z, work.rate)
+        self._v_d_prev = v_d
         self._flip = 1 - self._flip
         if result.n_unsure:  # arms the certificate left unsure: decide them exactly
             check_unsure(ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi), work.infeasible)
@@ -492,19 +505,32 @@ class CooperativeController:
         }
         return x
 
-    def _observer_state(self, dt_s: float, heard: Delivery) -> ObserverState:
-        vhat, z, heard_prev, weight_prev, ramp_on, coeffs = self.observer.step_state(dt_s)
+    def _observer_state(self, dt_s: float, heard: Delivery, v_d: np.ndarray) -> ObserverState:
+        vhat, z, heard_prev, weight_prev, ramp_on, shared, coeffs = self.observer.step_state(dt_s)
         restart = self._no_restart if heard.irregular is None else heard.irregular
         if restart.shape != (len(vhat),):
             restart = np.zeros(len(vhat), dtype=np.bool_)
-        return ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+        a_d = command_rate(v_d, self._v_d_prev, dt_s)
+        return ObserverState(
+            vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, a_d, coeffs
+        )
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._signals
 
 
+def command_rate(v_d: np.ndarray, v_d_prev: np.ndarray | None, dt_s: float) -> np.ndarray:
+    """The command node's rate a_d = (v_d - v_d_prev) / dt_s (zero at the first period):
+    what the leaders hear besides v_d under the shared-rate hold."""
+    if v_d_prev is None:
+        return np.zeros_like(v_d, dtype=np.float64)
+    return np.asarray((v_d - v_d_prev) / dt_s, dtype=np.float64)
+
+
 def _messages(heard: Delivery) -> Messages:
-    return Messages(heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, heard.leaders)
+    return Messages(
+        heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, heard.sent_rate, heard.leaders
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -536,8 +562,23 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w):
         w.weight,
     ):
         return False
+    _heard_rates(m, o.command_rate, w.heard_rate)
     period_qps_into(o.vhat, w.e, q, p[0], w.u, w.lo, w.hi)
     return True
+
+
+@njit(cache=True)
+def _heard_rates(m, command_rate, out):
+    """out[i] = sum_j a_ij rate_j + b_i a_d over the messages addressed to arm i, in
+    message order (the shared-rate hold's ramp, :func:`iiwa_coop.observer.observer_step`)."""
+    out[:] = 0.0
+    for k in range(m.src.size):
+        for r in range(out.shape[1]):
+            out[m.dst[k], r] += m.sent_rate[m.src[k], r]
+    for i in range(out.shape[0]):
+        if m.leaders[i]:
+            for r in range(out.shape[1]):
+                out[i, r] += command_rate[r]
 
 
 @njit(cache=True)
@@ -555,10 +596,13 @@ def _finish_stage(o, jac, p, x, lam, linear, w):
         o.restart,
         True,
         o.ramp_on,
+        o.shared,
+        w.heard_rate,
         o.coeffs,
         w.heard,
         w.vhat,
         w.z,
+        w.rate,
     )
     kkt_into(jac, w.u, w.lo, w.hi, x, lam, linear, w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
     return certify(jac, w.u, w.lo, w.hi, x, p[0].feasibility_tol, w.residual, w.infeasible)
@@ -566,56 +610,63 @@ def _finish_stage(o, jac, p, x, lam, linear, w):
 
 @njit(cache=True)
 def _task_kernel(
-    src, dst, sent_vhat, sent_disp, leaders,
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
+    src, dst, sent_vhat, sent_disp, sent_rate, leaders,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
     v_d, d_0, disp, q, jac, qp_params,
-    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """:func:`_task_stage` from flat arguments (the entry before a Python solve)."""
-    m = Messages(src, dst, sent_vhat, sent_disp, leaders)
-    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
+    o = ObserverState(
+        vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
+    )
     w = Work(
-        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+        c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+        infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
     return _task_stage(m, o, v_d, d_0, disp, q, qp_params, w)
 
 
 @njit(cache=True)
 def _finish_kernel(
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs, jac, qp_params, x, lam, linear,
-    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
+    jac, qp_params, x, lam, linear,
+    c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """:func:`_finish_stage` from flat arguments (the entry after a Python solve)."""
-    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    o = ObserverState(
+        vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
+    )
     w = Work(
-        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+        c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+        infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
     return _finish_stage(o, jac, qp_params, x, lam, linear, w)
 
 
 @njit(cache=True)
 def _rnn_period(
-    src, dst, sent_vhat, sent_disp, leaders,
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs,
+    src, dst, sent_vhat, sent_disp, sent_rate, leaders,
+    vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
     v_d, d_0, disp, q, jac, qp_params,
     x, lam, steps, linear, slack, least_squares, rnn_params, status_out,
-    c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-    kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
     (:func:`iiwa_coop.rnn.advance_all`, or :func:`iiwa_coop.rnn.advance_resolved` with
     centring or arms in ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
     :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
     ``status_out``. Past a failed stage the outputs are unset."""
-    m = Messages(src, dst, sent_vhat, sent_disp, leaders)
-    o = ObserverState(vhat, z, heard_prev, weight_prev, restart, ramp_on, coeffs)
+    m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
+    o = ObserverState(
+        vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
+    )
     w = Work(
-        c, e, u, lo, hi, heard, weight, vhat_out, z_out, residual, infeasible,
-        kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+        c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
+        infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0

@@ -1,9 +1,11 @@
 """What each arm hears from its neighbours: the messages ``vhat_j`` and ``d_j`` (NOTES.md).
 
 Arm i receives, from every neighbour j of the topology in force, j's velocity estimate
-``vhat_j`` and displacement ``d_j = r_j(t) - r_j(0)``. Only leaders (``b_i = 1``) hear the
-command node (``v_d``, ``d_0``). Messages are kept per directed pair (src -> dst), so the
-controller computes arm i's row only from arm i's own state and what was delivered to it.
+``vhat_j`` and displacement ``d_j = r_j(t) - r_j(0)``, and j's estimate ``rate_j`` of the
+command's rate of change (the observer's shared-rate hold, :mod:`iiwa_coop.observer`).
+Only leaders (``b_i = 1``) hear the command node (``v_d``, ``d_0``, and its rate). Messages
+are kept per directed pair (src -> dst), so the controller computes arm i's row only from
+arm i's own state and what was delivered to it.
 
 With communication faults (:class:`~iiwa_coop.faults.FaultPlan`) every directed pair of the
 schedule has a mailbox holding the last value received and the step it was sent at:
@@ -33,7 +35,7 @@ from iiwa_coop.topology import Schedule
 @dataclass(frozen=True)
 class Delivery:
     """The messages delivered in one control period: message p carries
-    ``sent_vhat[src[p]]`` and ``sent_disp[src[p]]`` to arm ``dst[p]``.
+    ``sent_vhat[src[p]]``, ``sent_disp[src[p]]`` and ``sent_rate[src[p]]`` to arm ``dst[p]``.
 
     Without faults ``sent_*`` are the senders' own arrays and ``src`` the topology's senders
     (the controller's kernel gathers them); with faults ``sent_*`` hold the messages as
@@ -50,6 +52,7 @@ class Delivery:
     sent_disp: np.ndarray  # (S, 3) displacements d_j sent
     leaders: np.ndarray  # (N,) bool: who hears the command node now
     topology_index: int  # which entry of the schedule is in force
+    sent_rate: np.ndarray  # (S, 3) estimates of the command's rate sent, m/s^2
     irregular: np.ndarray | None = None
 
     @property
@@ -61,6 +64,11 @@ class Delivery:
     def disp(self) -> np.ndarray:
         """(E, 3) the sender's displacement d_j of each message, as received."""
         return self.sent_disp[self.src]
+
+    @property
+    def rate(self) -> np.ndarray:
+        """(E, 3) the sender's estimate of the command's rate of each message, as received."""
+        return self.sent_rate[self.src]
 
 
 class Network:
@@ -87,12 +95,18 @@ class Network:
         if faults is not None and faults.has_network:
             self._mail = _Mailboxes(schedule, faults)
 
-    def exchange(self, t_s: float, vhat: np.ndarray, disp: np.ndarray) -> Delivery:
+    def exchange(
+        self, t_s: float, vhat: np.ndarray, disp: np.ndarray, rate: np.ndarray | None = None
+    ) -> Delivery:
+        """The messages of the period at ``t_s``; ``rate`` None: the senders share no rate
+        estimate (holds other than shared-rate), sent as zeros."""
         k = self.schedule.index_at(t_s)
+        if rate is None:
+            rate = np.zeros_like(vhat)
         if self._mail is not None:
-            return self._mail.exchange(t_s, k, vhat, disp, self._leaders[k])
+            return self._mail.exchange(t_s, k, vhat, disp, rate, self._leaders[k])
         src, dst = self._links[k]
-        return Delivery(src, dst, vhat, disp, self._leaders[k], k)
+        return Delivery(src, dst, vhat, disp, self._leaders[k], k, rate)
 
     def telemetry(self) -> dict[str, np.ndarray]:
         """Counts of the last exchange, with communication faults only: ``links_up``
@@ -113,8 +127,10 @@ class _Mailboxes:
         self.depth = faults.max_delay_steps + 1
         self.sent_vhat = np.zeros((self.depth, n_arms, 3))
         self.sent_disp = np.zeros((self.depth, n_arms, 3))
+        self.sent_rate = np.zeros((self.depth, n_arms, 3))
         self.box_vhat = np.zeros((n_pairs, 3))
         self.box_disp = np.zeros((n_pairs, 3))
+        self.box_rate = np.zeros((n_pairs, 3))
         self.sent_step = np.full(n_pairs, -1, np.int64)  # -1: empty
         self.age_prev = np.full(n_pairs, -1, np.int64)
         self.n_arms = n_arms
@@ -123,17 +139,24 @@ class _Mailboxes:
         self.counts: dict[str, np.ndarray] = {}
 
     def exchange(
-        self, t_s: float, k: int, vhat: np.ndarray, disp: np.ndarray, leaders: np.ndarray
+        self,
+        t_s: float,
+        k: int,
+        vhat: np.ndarray,
+        disp: np.ndarray,
+        rate: np.ndarray,
+        leaders: np.ndarray,
     ) -> Delivery:
         f = self.faults
         step = f.step_of(t_s)
         slot = step % self.depth
-        self.sent_vhat[slot], self.sent_disp[slot] = vhat, disp
+        self.sent_vhat[slot], self.sent_disp[slot], self.sent_rate[slot] = vhat, disp, rate
         links_up, delay, lost_leaders = f.network_state(step)
         lost = f.lost(step)
         n_pairs = self.src.size
         out_dst = np.empty(n_pairs, np.int64)
         out_vhat, out_disp = np.empty((n_pairs, 3)), np.empty((n_pairs, 3))
+        out_rate = np.empty((n_pairs, 3))
         irregular = np.zeros(self.n_arms, np.bool_)
         counts = np.zeros(3, np.int64)
         _deliver(
@@ -145,13 +168,16 @@ class _Mailboxes:
             self.dst,
             self.sent_vhat,
             self.sent_disp,
+            self.sent_rate,
             self.box_vhat,
             self.box_disp,
+            self.box_rate,
             self.sent_step,
             self.age_prev,
             out_dst,
             out_vhat,
             out_disp,
+            out_rate,
             irregular,
             counts,
         )
@@ -164,14 +190,15 @@ class _Mailboxes:
             out_disp[:n],
             leaders & ~lost_leaders,
             k,
+            out_rate[:n],
             irregular,
         )
 
 
 @njit(cache=True)
 def _deliver(
-    step, delay, up, lost, src, dst, sent_vhat, sent_disp, box_vhat, box_disp, sent_step,
-    age_prev, out_dst, out_vhat, out_disp, irregular, counts,
+    step, delay, up, lost, src, dst, sent_vhat, sent_disp, sent_rate, box_vhat, box_disp,
+    box_rate, sent_step, age_prev, out_dst, out_vhat, out_disp, out_rate, irregular, counts,
 ):  # fmt: skip
     """One period of the mailboxes (module docstring), pair by pair in order. Writes the
     delivered messages to ``out_*`` and ``counts`` = (delivered, up, lost)."""
@@ -189,6 +216,7 @@ def _deliver(
             old = (step - delay) % depth
             box_vhat[p] = sent_vhat[old, src[p]]
             box_disp[p] = sent_disp[old, src[p]]
+            box_rate[p] = sent_rate[old, src[p]]
             sent_step[p] = step - delay
         if sent_step[p] < 0:
             age_prev[p] = -1
@@ -200,5 +228,6 @@ def _deliver(
         out_dst[n] = dst[p]
         out_vhat[n] = box_vhat[p]
         out_disp[n] = box_disp[p]
+        out_rate[n] = box_rate[p]
         n += 1
     counts[0] = n

@@ -18,7 +18,7 @@ from numba import njit
 
 from iiwa_coop.errors import ConfigError
 
-HOLDS = ("first_order", "zero_order")
+HOLDS = ("shared_rate", "first_order", "zero_order")
 
 OBSERVER_COEFFS = np.dtype(
     [
@@ -65,19 +65,34 @@ class VelocityObserver:
 
     Hold of what arm i hears (``hold``). The lag above comes from holding the messages
     (``vhat_j``, and ``v_d`` for leaders) constant over the period: a zero-order hold,
-    ``hold="zero_order"``. With ``hold="first_order"`` (the default) arm i extrapolates
-    what it hears linearly from its last two samples, the standard first-order hold of
-    sampled-data control. Write c_i = w_i vhat_i - m_i, with m_i = sum_j a_ij vhat_j
-    + b_i v_d the heard part; arm i knows m_i = w_i vhat_i - c_i, keeps the previous one,
-    and over the period takes m_i(s) = m_i + s m1_i, m1_i = (m_i - m_i^prev) / h. The
-    linear part is then integrated exactly with this ramp (the extra term p3 k2 m1,
-    p3 = (h^2/2 - p2) / a), and the implicit sign predicts c_i(h) with the ramp too. The
-    lag drops from O(h |v_d'|) to O(h^2 |v_d''|): on the circle case the observer error
-    falls from 4.3e-4 to 2.2e-4 m/s at h = 1 ms and from 2.1e-4 to 5.8e-5 at
-    h = 0.5 ms (second order against first), on rhodonea6 from 2.8e-3 to 1.3e-4. Where
-    the heard set changes (a switch, a lost or late message, a lost leader: ``own_weight``
-    changes, or :meth:`forget_history` is called) the ramp restarts at zero for one
-    period, so stale data is never extrapolated.
+    ``hold="zero_order"``. Write c_i = w_i vhat_i - m_i, with m_i = sum_j a_ij vhat_j
+    + b_i v_d the heard part; the other holds take m_i(s) = m_i + s m1_i over the period,
+    integrate the linear part exactly with this ramp (the extra term p3 k2 m1,
+    p3 = (h^2/2 - p2) / a) and let the implicit sign predict c_i(h) with the ramp too.
+    They differ in where the ramp m1_i comes from:
+
+    - ``hold="first_order"``: a finite difference of what arm i heard,
+      m1_i = (m_i - m_i^prev) / h, the standard first-order hold of sampled-data control.
+      Where the heard set changes (a switch, a lost or late message, a lost leader:
+      ``own_weight`` changes, or :meth:`forget_history` is called) the ramp restarts at
+      zero for one period. It is unstable on many graphs: once the implicit sign can zero
+      the disagreement within a period (sliding), it sets vhat_i(h) = m_i(h) / w_i, so a
+      deviation x of the estimates obeys x+ = M (2 x - x-), M = W^-1 A over the non-command
+      part (W = diag(w)). Per eigenvalue mu of M that is z^2 - 2 mu z + mu = 0, with a root
+      outside the unit circle whenever mu < -1/3 (star: -0.96, paths and even rings: near
+      -1): the finite difference doubles each switch of the sign term, the saturation
+      |sigma| <= 1 bounds the growth, and round-off becomes a bounded chaotic error
+      (3e-3 m/s on an 8-arm star under a constant command).
+    - ``hold="shared_rate"`` (the default): every arm keeps an estimate ``rate`` of the
+      command's rate of change v_d' and sends it with vhat_j; m1_i = sum_j a_ij rate_j
+      + b_i a_d (``heard_rate``; a_d, the command node's finite difference of v_d, for
+      leaders), and the new estimate is rate_i = m1_i / w_i. The rates are a zero-order
+      consensus of their own, fed by nothing the sign term does, so the ramp cannot
+      amplify a switch: the deviation map is x+ = M x (+ a rate error that itself decays
+      as M^n), stable as the zero-order hold's (|mu| < 1 whenever every component has a
+      leader). Under a constant command rate_i = 0 exactly and the hold is the zero-order
+      one; on the circle case the observer error falls to 2.5e-6 m/s (first-order
+      2.1e-4, zero-order 4.3e-4, tests/test_observer.py).
 
     Gains: the paper asks k1, k2, k3 > 0; k1 >= 0 and k3 >= 0 are accepted too (k3 = 0 is
     the linear observer, exact only for a constant v_d).
@@ -90,7 +105,7 @@ class VelocityObserver:
         k2: float,
         k3: float,
         n_task: int = 3,
-        hold: str = "first_order",
+        hold: str = "shared_rate",
     ) -> None:
         if hold not in HOLDS:
             raise ConfigError("observer.hold", hold, f"expected one of {', '.join(HOLDS)}")
@@ -106,6 +121,7 @@ class VelocityObserver:
         self.k3 = float(k3)
         self.vhat = np.zeros((n_arms, n_task))
         self.z = np.zeros((n_arms, n_task))
+        self.rate = np.zeros((n_arms, n_task))  # estimate of v_d', m/s^2 (shared_rate)
         self.hold = hold
         self._heard_prev: np.ndarray | None = None  # m_i of the previous period
         self._weight_prev: np.ndarray | None = None
@@ -148,14 +164,18 @@ class VelocityObserver:
         dt_s: float,
         own_weight: np.ndarray | None = None,
         restart: np.ndarray | None = None,
+        heard_rate: np.ndarray | None = None,
     ) -> np.ndarray:
         """Integrate (7) over one period ``dt_s`` from the disagreement ``c`` (N, n_task).
 
         ``own_weight`` (N,): sum_j a_ij + b_i for the messages and leaders that made c
         (``iiwa_coop.topology.own_weight(dst, leaders)``); it selects the implicit sign
-        and the first-order hold (both need it). ``restart`` (N,) bool, optional: arms whose
-        first-order hold restarts this period (what they heard changed age: a loss, a
-        delay). Returns the new vhat (a fresh array; earlier returns are never modified).
+        and the holds that extrapolate (all need it). ``restart`` (N,) bool, optional: arms
+        whose first-order hold restarts this period (what they heard changed age: a loss, a
+        delay). ``heard_rate`` (N, n_task), required by the shared-rate hold with
+        ``own_weight``: sum_j a_ij rate_j + b_i a_d over the same messages (the neighbours'
+        :attr:`rate`, the command's rate a_d for leaders). Returns the new vhat (a fresh
+        array; earlier returns are never modified); :attr:`rate` is the arm's new estimate.
         """
         c = np.asarray(c, dtype=np.float64)
         if c.shape != self.vhat.shape:
@@ -169,36 +189,53 @@ class VelocityObserver:
                 raise ValueError(f"own_weight has shape {w.shape}, expected ({len(c)},)")
         else:
             w = self._no_weight(len(c))
-        vhat, z, prev, w_prev, ramp_on, coeffs = self.step_state(dt_s, implicit)
+        vhat, z, prev, w_prev, ramp_on, shared, coeffs = self.step_state(dt_s, implicit)
+        if shared:
+            if heard_rate is None:
+                raise ValueError("the shared_rate hold needs heard_rate")
+            rates = np.asarray(heard_rate, dtype=np.float64)
+            if rates.shape != c.shape:
+                raise ValueError(f"heard_rate has shape {rates.shape}, expected {c.shape}")
+        else:
+            rates = c  # never read
         heard, new_vhat, new_z = np.empty_like(c), np.empty_like(c), np.empty_like(c)
+        new_rate = np.empty_like(c)
         restart = self._no_restart(len(c)) if restart is None else np.asarray(restart, np.bool_)
         observer_step(
-            vhat, z, prev, w_prev, c, w, restart, implicit, ramp_on, coeffs, heard, new_vhat, new_z
-        )
-        self.step_commit(heard if implicit else None, w, new_vhat, new_z)
+            vhat, z, prev, w_prev, c, w, restart, implicit, ramp_on, shared, rates, coeffs,
+            heard, new_vhat, new_z, new_rate,
+        )  # fmt: skip
+        self.step_commit(heard if implicit else None, w, new_vhat, new_z, new_rate)
         return new_vhat
 
     def step_state(self, dt_s: float, implicit: bool = True) -> tuple:
-        """What :func:`observer_step` reads besides c, the weight and ``restart``: ``(vhat,
-        z, heard_prev, weight_prev, ramp_on, coeffs)``, for a caller that runs the step in
-        its own compiled kernel (the controller); :meth:`step_commit` takes the results."""
+        """What :func:`observer_step` reads besides c, the weight, ``restart`` and the heard
+        rates: ``(vhat, z, heard_prev, weight_prev, ramp_on, shared, coeffs)``, for a caller
+        that runs the step in its own compiled kernel (the controller); :meth:`step_commit`
+        takes the results. ``shared``: the ramp is the heard rates (shared-rate hold)."""
         vhat = np.asarray(self.vhat, dtype=np.float64)
         z = np.asarray(self.z, dtype=np.float64)
         prev = self._heard_prev if implicit else None
         w_prev = self._weight_prev
         ramp_on = prev is not None and self.hold == "first_order"
+        shared = implicit and self.hold == "shared_rate"
         if prev is None or w_prev is None:  # never read (ramp_on is False)
             prev, w_prev = vhat, self._no_weight(len(vhat))
-        return vhat, z, prev, w_prev, ramp_on, self._step_coeffs(dt_s)
+        return vhat, z, prev, w_prev, ramp_on, shared, self._step_coeffs(dt_s)
 
     def step_commit(
-        self, heard: np.ndarray | None, weight: np.ndarray, vhat: np.ndarray, z: np.ndarray
+        self,
+        heard: np.ndarray | None,
+        weight: np.ndarray,
+        vhat: np.ndarray,
+        z: np.ndarray,
+        rate: np.ndarray,
     ) -> None:
         """Take the results of a step run from :meth:`step_state`; ``heard`` None for the
         explicit step (which keeps no history)."""
         if heard is not None:
             self._heard_prev, self._weight_prev = heard, weight
-        self.vhat, self.z = vhat, z
+        self.vhat, self.z, self.rate = vhat, z, rate
 
     def _no_weight(self, n_arms: int) -> np.ndarray:
         if self._zero_weight is None or self._zero_weight.size != n_arms:
@@ -223,13 +260,17 @@ def _sign(v: float) -> float:
 
 @njit(cache=True)
 def observer_step(
-    vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, coeffs, heard, vhat_out, z_out
-):
+    vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, shared, heard_rate, coeffs,
+    heard, vhat_out, z_out, rate_out,
+):  # fmt: skip
     """One exact step of (7) per element (see :class:`VelocityObserver`).
 
-    ``coeffs`` is a (1,) :data:`OBSERVER_COEFFS` record. Writes ``heard`` (m_i, the heard
-    part of c), ``vhat_out`` and ``z_out``; the operations and their order are those of
-    the array expressions in the class docstring, element by element."""
+    ``coeffs`` is a (1,) :data:`OBSERVER_COEFFS` record. The ramp m1 is ``heard_rate``
+    where ``shared``, the finite difference of the heard part where ``ramp_on`` (and the
+    arm's heard set is unchanged), else 0. Writes ``heard`` (m_i, the heard part of c),
+    ``vhat_out``, ``z_out`` and ``rate_out`` (m1_i / w_i, the arm's estimate of v_d');
+    the operations and their order are those of the array expressions in the class
+    docstring, element by element."""
     k = coeffs[0]
     decay, p1, p2, p3k2, p2k3, z_ramp = k.decay, k.p1, k.p2, k.p3_k2, k.p2_k3, k.z_ramp
     dt, k2, k3 = k.dt, k.k2, k.k3
@@ -240,7 +281,12 @@ def observer_step(
         beta = w_i * p2k3
         for d in range(dim):
             heard[i, d] = w_i * vhat[i, d] - c[i, d]
-            ramp = (heard[i, d] - heard_prev[i, d]) / dt if extrapolate else 0.0
+            if shared:
+                ramp = heard_rate[i, d]
+            elif extrapolate:
+                ramp = (heard[i, d] - heard_prev[i, d]) / dt
+            else:
+                ramp = 0.0
             rate = k2 * c[i, d]
             free = decay * vhat[i, d] - p1 * z[i, d] - p2 * rate + p3k2 * ramp
             if implicit:
@@ -250,3 +296,4 @@ def observer_step(
                 sigma = _sign(c[i, d])
             vhat_out[i, d] = free - p2k3 * sigma
             z_out[i, d] = z[i, d] + dt * (rate + k3 * sigma) - z_ramp * ramp
+            rate_out[i, d] = ramp / w_i if w_i > 0.0 else 0.0

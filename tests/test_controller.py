@@ -34,6 +34,7 @@ from iiwa_coop.qp import (
 )
 from iiwa_coop.rnn import ProjectionRNN
 from iiwa_coop.scene import Scene, build_scene
+from iiwa_coop.sim import simulate
 from iiwa_coop.topology import Schedule, Topology, own_weight
 from tests.conftest import SCENARIOS
 
@@ -95,6 +96,7 @@ class StepByStep:
         self.k, self.alpha = c.k, c.alpha
         self.ee_pos0 = np.zeros((s.arms.count, 3))
         self.topology_index = 0
+        self.v_d_prev: np.ndarray | None = None
 
     def reset(self, sensing: Sensing) -> None:
         self.ee_pos0 = sensing.ee_pos.copy()
@@ -103,10 +105,16 @@ class StepByStep:
         v_d, d_0 = self.trajectory.velocity(t_s), self.trajectory.displacement(t_s)
         vhat = self.observer.vhat.copy()
         disp = sensing.ee_pos - self.ee_pos0
-        heard = self.network.exchange(t_s, vhat, disp)
+        heard = self.network.exchange(t_s, vhat, disp, self.observer.rate.copy())
         if heard.topology_index != self.topology_index:
             self.topology_index = heard.topology_index
             self.observer.forget_history()
+        # the shared-rate hold: the neighbours' rates, and the command's rate for leaders
+        a_d = np.zeros(3) if self.v_d_prev is None else (v_d - self.v_d_prev) / DT_S
+        self.v_d_prev = v_d
+        heard_rate = np.zeros_like(vhat)
+        np.add.at(heard_rate, heard.dst, heard.rate)
+        heard_rate[heard.leaders] += a_d
         c = local_disagreement(vhat, heard.vhat, heard.dst, heard.leaders, v_d)
         e = local_disagreement(disp, heard.disp, heard.dst, heard.leaders, d_0)
         u = vhat - self.k * e  # (10)
@@ -115,7 +123,7 @@ class StepByStep:
         qps = ArmQPs(sensing.jac, u, lo, hi)
         self.qps = qps
         x = self.solver.solve(qps, DT_S).copy()
-        self.observer.advance(c, DT_S, own_weight(heard.dst, heard.leaders))
+        self.observer.advance(c, DT_S, own_weight(heard.dst, heard.leaders), heard_rate=heard_rate)
         signals = {
             "vhat": vhat,
             "formation_error": e,
@@ -173,6 +181,7 @@ def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switchi
             np.testing.assert_allclose(got, kkt[name], rtol=1e-9, atol=1e-15, err_msg=name)
         np.testing.assert_array_equal(fast.observer.vhat, slow.observer.vhat)
         np.testing.assert_array_equal(fast.observer.z, slow.observer.z)
+        np.testing.assert_array_equal(fast.observer.rate, slow.observer.rate)
         np.testing.assert_array_equal(fast.solver.lam, slow.solver.lam)
         infeasible += int(signals["infeasible"].any())
         loop.step(x)
@@ -316,3 +325,48 @@ def test_the_fused_rnn_period_is_the_split_one(circle10):
             np.testing.assert_array_equal(split.telemetry()[name], value, err_msg=name)
         loop.step(x)
     assert np.abs(x).max() > 0.0
+
+
+def _replay_observer(s, v_d: np.ndarray) -> np.ndarray:
+    """The readable :class:`VelocityObserver` through the scenario's network (faults
+    included), fed only the command velocity ``v_d`` (K, 3) of each period: (K, N, 3)."""
+    schedule = build_schedule(s)
+    faults = FaultPlan.from_scenario(s, schedule) if s.faults else None
+    network, dt_s = Network(schedule, faults=faults), s.control_dt
+    o = s.observer
+    obs = VelocityObserver(s.arms.count, o.k1, o.k2, o.k3, hold=o.hold)
+    vhat, index, no_disp = np.zeros((len(v_d), s.arms.count, 3)), 0, np.zeros_like(obs.vhat)
+    for k in range(len(v_d)):
+        vhat[k] = obs.vhat
+        heard = network.exchange(k * dt_s, obs.vhat, no_disp, obs.rate)
+        if heard.topology_index != index:
+            index = heard.topology_index
+            obs.forget_history()
+        a_d = (v_d[k] - v_d[k - 1]) / dt_s if k > 0 else np.zeros(3)
+        heard_rate = np.zeros_like(obs.vhat)
+        np.add.at(heard_rate, heard.dst, heard.rate)
+        heard_rate[heard.leaders] += a_d
+        c = local_disagreement(obs.vhat, heard.vhat, heard.dst, heard.leaders, v_d[k])
+        weight = own_weight(heard.dst, heard.leaders)
+        obs.advance(c, dt_s, weight, heard.irregular, heard_rate)
+    return vhat
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rhodonea6", "circle10_faults"])
+def test_the_readable_observer_replays_a_whole_run(name):
+    """The estimates recorded over a whole 10 s kinematic run by the compiled period
+    (rhodonea6 switches its graph at 5 s; circle10_faults loses packets, a link, a leader
+    and delays messages) against the readable :class:`VelocityObserver` fed only the
+    recorded command velocity through the same network: they agree to 1e-12 m/s at every
+    period. (With the first-order hold the two drifted 1.7e-3 m/s apart: round-off grew
+    into its chaotic error.)"""
+    overrides = ["mode=kinematic", "output.video=false", "output.plots=false"]
+    s = load_scenario(SCENARIOS / f"{name}.yaml", overrides)[0]
+    assert s.observer.hold == "shared_rate"  # the default
+    rollout = simulate(s)
+    assert rollout.status == "completed", rollout.message
+    series = rollout.series
+    assert len(series["t"]) == round(s.duration / s.control_dt)
+    replay = _replay_observer(s, series["v_d"])
+    np.testing.assert_allclose(series["vhat"], replay, rtol=0.0, atol=1e-12)

@@ -269,8 +269,16 @@ def test_losing_the_only_leader_warns_and_drifts(fault_free):
     assert len(warnings) == 1 and "have no leader" in warnings[0]
     err = tracking_error(rollout.series).max(axis=1)
     before = err[_window(rollout.series, 0.4, 0.5)].max()
-    assert before < 1e-3
-    assert err[-1] > 1e-2 and err[-1] > 20 * before  # measured 0.11 m at 2 s
+    # With one leader the error of the observer's reaching phase decays slowly: measured
+    # 3.3e-3 m over 0.4 to 0.5 s (shared-rate and zero-order holds; 5.7e-4 with the
+    # first-order hold, whose overshoot happened to offset it).
+    kept, _, _ = _run([], "topology.leaders=[3]")
+    kept_end = tracking_error(kept.series).max(axis=1)[-1]
+    assert before < 5e-3
+    # measured at 2 s: 1.2e-2 m (the arms go on with the last command rate they shared;
+    # 0.11 m with the first-order hold), against 1.25e-3 m keeping the leader
+    assert err[-1] > 1e-2 and err[-1] > 3 * before
+    assert err[-1] > 5 * kept_end
     assert not rollout.series["leaders"][_window(rollout.series, 0.5)].any()
 
 

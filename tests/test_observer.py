@@ -4,11 +4,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from iiwa_coop.build import build_schedule
+from iiwa_coop.config import load_scenario
 from iiwa_coop.disagreement import local_disagreement
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.topology import Topology, named_graph_edges, own_weight
+from iiwa_coop.observer import HOLDS, VelocityObserver
+from iiwa_coop.topology import Schedule, Topology, named_graph_edges, own_weight
 from iiwa_coop.trajectory import Circle
+from tests.conftest import SCENARIOS
 
 # A connected 10-arm graph in the spirit of the paper's Fig. 1 (which gives only the
 # leaders, 3, 5, 8 and 10; the edges are this project's choice, NOTES.md 6).
@@ -20,19 +23,54 @@ DT_S = 1e-3
 CIRCLE = Circle(radius_m=0.1, period_s=10.0)
 
 
+def heard_rates(obs: VelocityObserver, topo: Topology, a_d: np.ndarray) -> np.ndarray:
+    """sum_j a_ij rate_j + b_i a_d: the neighbours' rate estimates as sent, plus the
+    command's rate for leaders (what the shared-rate hold extrapolates with)."""
+    out = np.zeros_like(obs.vhat)
+    np.add.at(out, topo.msg_dst, obs.rate[topo.msg_src])
+    out[topo.leaders] += a_d
+    return out
+
+
+def run_observer(
+    schedule: Schedule | Topology,
+    v_d: np.ndarray,
+    dt_s: float,
+    hold: str,
+    implicit: bool = True,
+    vhat0: np.ndarray | None = None,
+    gains: tuple[float, float, float] = (K1, K2, K3),
+) -> np.ndarray:
+    """The distributed observer alone, fed v_d[k] (K, 3) at period k: every arm's c from
+    its own vhat and its neighbours' messages; (K, N, 3) the estimates at each period."""
+    if isinstance(schedule, Topology):
+        schedule = Schedule((0.0,), (schedule,))
+    n_arms = schedule.topologies[0].n_arms
+    obs = VelocityObserver(n_arms, *gains, hold=hold)
+    if vhat0 is not None:
+        obs.vhat = vhat0.copy()
+    vhat = np.zeros((len(v_d), n_arms, 3))
+    vhat[0], index = obs.vhat, 0
+    for k in range(len(v_d) - 1):
+        if schedule.index_at(k * dt_s) != index:
+            index = schedule.index_at(k * dt_s)
+            obs.forget_history()
+        topo = schedule.topologies[index]
+        a_d = (v_d[k] - v_d[k - 1]) / dt_s if k > 0 else np.zeros(3)
+        rates = heard_rates(obs, topo, a_d)
+        c = local_disagreement(obs.vhat, obs.vhat[topo.msg_src], topo.msg_dst, topo.leaders, v_d[k])
+        weight = own_weight(topo.msg_dst, topo.leaders) if implicit else None
+        vhat[k + 1] = obs.advance(c, dt_s, weight, heard_rate=rates)
+    return vhat
+
+
 def _run_circle(
     topo: Topology, dt_s: float, implicit: bool = True, hold: str = "zero_order"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observer fed the circle's v_d, c recomputed every period from the current vhat."""
-    obs = VelocityObserver(topo.n_arms, K1, K2, K3, hold=hold)
-    weight = own_weight(topo.msg_dst, topo.leaders) if implicit else None
-    n_steps = round(10.0 / dt_s)
-    t = np.arange(n_steps + 1) * dt_s
+    t = np.arange(round(10.0 / dt_s) + 1) * dt_s
     v_d = CIRCLE.velocity(t)
-    vhat = np.zeros((n_steps + 1, topo.n_arms, 3))
-    for k in range(n_steps):
-        c = local_disagreement(obs.vhat, obs.vhat[topo.msg_src], topo.msg_dst, topo.leaders, v_d[k])
-        vhat[k + 1] = obs.advance(c, dt_s, weight)
+    vhat = run_observer(topo, v_d, dt_s, hold, implicit)
     return t, np.linalg.norm(vhat - v_d[:, None, :], axis=2).max(axis=1)
 
 
@@ -88,7 +126,7 @@ def test_first_order_step_equals_ode_solution_with_a_ramp_heard() -> None:
     rng = np.random.default_rng(1)
     obs = VelocityObserver(4, K1, K2, K3, hold="first_order")
     obs.vhat, obs.z = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
-    w = np.full((4, 1), 2.0)
+    w = np.full((4, 1), 2.0)  # (the shared-rate hold's step: the next test)
     # heard far below w vhat: c >> 0 and sgn(c) = +1 throughout the period
     heard0, slope = rng.normal(size=(4, 3)) - 10.0, 50.0 * rng.normal(size=(4, 3))
     obs.advance(w * obs.vhat - heard0, DT_S, w[:, 0])
@@ -122,7 +160,7 @@ def test_holding_the_sign_instead_chatters(fig1: Topology) -> None:
 
 def test_one_leader_alone_follows_constant_vd_exponentially_then_exactly() -> None:
     v_d = np.array([0.05, -0.02, 0.03])
-    obs = VelocityObserver(1, K1, K2, K3)
+    obs = VelocityObserver(1, K1, K2, K3, hold="zero_order")
     t = np.arange(1, 3001) * DT_S
     err = np.array([np.abs(obs.advance(obs.vhat - v_d, DT_S, np.ones(1)) - v_d).max() for _ in t])
     # the linear part alone decays as e^{-3 t} (roots -3 +- i sqrt(11) of s^2 + 6 s + 20)
@@ -134,7 +172,7 @@ def test_one_leader_alone_follows_constant_vd_exponentially_then_exactly() -> No
 def _linear_error(dt_s: float) -> float:
     """k3 = 0, one leader: max deviation from the closed-form continuous solution."""
     v_d = np.array([0.05, -0.02, 0.03])
-    obs = VelocityObserver(1, K1, K2, 0.0)
+    obs = VelocityObserver(1, K1, K2, 0.0, hold="zero_order")
     n = round(3.0 / dt_s)
     t = np.arange(1, n + 1) * dt_s
     vhat = np.array([obs.advance(obs.vhat - v_d, dt_s, np.ones(1))[0] for _ in t])
@@ -151,7 +189,7 @@ def test_linear_observer_matches_closed_form_to_first_order_in_dt() -> None:
 
 def test_one_step_equals_ode_solution_with_c_held() -> None:
     rng = np.random.default_rng(0)
-    obs = VelocityObserver(4, K1, K2, K3)
+    obs = VelocityObserver(4, K1, K2, K3, hold="zero_order")
     obs.vhat = rng.normal(size=(4, 3))
     obs.z = rng.normal(size=(4, 3))
     c = rng.normal(size=(4, 3))  # far from 0: the sign term saturates, sgn(c) throughout
@@ -175,11 +213,11 @@ def test_equilibrium_is_held_exactly() -> None:
     # vhat = v_d, z = -(k1 + 1) v_d is the rest point of (7) for constant v_d; the implicit
     # sign keeps it there instead of chattering around it.
     v_d = np.array([0.1, -0.05, 0.02])
-    obs = VelocityObserver(1, K1, K2, K3)
+    obs = VelocityObserver(1, K1, K2, K3)  # shared-rate hold, a constant command: rate 0
     obs.vhat = v_d[None].copy()
     obs.z = -(K1 + 1.0) * v_d[None]
     for _ in range(100):
-        obs.advance(obs.vhat - v_d, DT_S, np.ones(1))
+        obs.advance(obs.vhat - v_d, DT_S, np.ones(1), heard_rate=np.zeros((1, 3)))
     np.testing.assert_allclose(obs.vhat[0], v_d, atol=1e-15)
 
 
@@ -187,13 +225,17 @@ def test_each_row_uses_only_its_own_inputs() -> None:
     rng = np.random.default_rng(1)
     a, b = VelocityObserver(5, K1, K2, K3), VelocityObserver(5, K1, K2, K3)
     c = rng.normal(size=(5, 3)) * 1e-4
+    rates = rng.normal(size=(5, 3)) * 1e-2
     weight = np.array([1.0, 2.0, 3.0, 2.0, 1.0])
-    first = a.advance(c, DT_S, weight)
+    first = a.advance(c, DT_S, weight, heard_rate=rates)
     c[3] += 1.0
+    rates[3] += 1.0
     weight[3] = 5.0
-    second = b.advance(c, DT_S, weight)
-    np.testing.assert_array_equal(np.delete(first, 3, axis=0), np.delete(second, 3, axis=0))
+    second = b.advance(c, DT_S, weight, heard_rate=rates)
+    for got, want in ((second, first), (b.rate, a.rate), (b.z, a.z)):
+        np.testing.assert_array_equal(np.delete(got, 3, axis=0), np.delete(want, 3, axis=0))
     assert not np.allclose(first[3], second[3])
+    assert not np.allclose(a.rate[3], b.rate[3])
 
 
 def test_gain_condition_is_flagged_when_k1_is_too_large() -> None:
@@ -238,7 +280,7 @@ def _array_step(obs_state, c, dt_s, k1, k2, k3, w=None, ramp=None):
     return free_vhat - (p2 * k3) * sigma, new_z
 
 
-@pytest.mark.parametrize("hold", ["first_order", "zero_order"])
+@pytest.mark.parametrize("hold", ["shared_rate", "first_order", "zero_order"])
 @pytest.mark.parametrize("implicit", [True, False])
 def test_compiled_step_equals_the_array_formulas_to_the_bit(hold: str, implicit: bool) -> None:
     """Random c (zeros included), weights that change now and then, a forgotten history:
@@ -255,18 +297,21 @@ def test_compiled_step_equals_the_array_formulas_to_the_bit(hold: str, implicit:
         if step == 30:
             obs.forget_history()
             heard_prev = None
+        rates = rng.normal(size=(n_arms, 3)) * 10.0 ** rng.integers(-6, 0)
         if implicit:
             heard = w[:, None] * state[0] - c
-            ramp = np.zeros_like(c)
+            ramp = rates if hold == "shared_rate" else np.zeros_like(c)
             if hold == "first_order" and heard_prev is not None:
                 ramp = np.where(w[:, None] == w_prev, (heard - heard_prev) / dt_s, 0.0)
             heard_prev, w_prev = heard, w[:, None]
             state = _array_step(state, c, dt_s, k1, k2, k3, w[:, None], ramp)
         else:
             state = _array_step(state, c, dt_s, k1, k2, k3)
-        got = obs.advance(c, dt_s, w if implicit else None)
+        got = obs.advance(c, dt_s, w if implicit else None, heard_rate=rates)
         np.testing.assert_array_equal(got, state[0])
         np.testing.assert_array_equal(obs.z, state[1])
+        if implicit and hold == "shared_rate":
+            np.testing.assert_array_equal(obs.rate, rates / w[:, None])
 
 
 def test_restart_drops_the_ramp_of_the_flagged_arms_only() -> None:
@@ -275,7 +320,7 @@ def test_restart_drops_the_ramp_of_the_flagged_arms_only() -> None:
     rng = np.random.default_rng(8)
     weight = np.full(4, 2.0)
     history = [rng.normal(size=(4, 3)) * 1e-3 for _ in range(3)]
-    usual, forgot, flagged = (VelocityObserver(4, K1, K2, K3) for _ in range(3))
+    usual, forgot, flagged = (VelocityObserver(4, K1, K2, K3, hold="first_order") for _ in range(3))
     for obs in (usual, forgot, flagged):
         for c in history[:2]:
             obs.advance(c, DT_S, weight)
@@ -287,3 +332,121 @@ def test_restart_drops_the_ramp_of_the_flagged_arms_only() -> None:
     np.testing.assert_array_equal(flagged.z[0], forgot.z[0])
     np.testing.assert_array_equal(flagged.vhat[1:], usual.vhat[1:])
     assert not np.array_equal(usual.vhat[0], forgot.vhat[0])  # the ramp did matter
+
+
+# --- The holds' stability (issue 13, section 2) ------------------------------------------
+
+V_LINE = np.array([0.03, -0.01, 0.02])  # a constant command velocity along a line, m/s
+STAR_T_S = 6.0
+
+
+def _star() -> Topology:
+    """8 arms, hub arm 1, the only leader arm 5 (a leaf)."""
+    return Topology.from_config(8, [[1, j] for j in range(2, 9)], [5])
+
+
+def _named(kind: str) -> Topology:
+    return Topology.from_config(8, named_graph_edges(kind, 8), [1])
+
+
+def _scenario_graphs() -> list[tuple[str, Topology, tuple[float, float, float]]]:
+    """Every graph of every shipped scenario, with the scenario's observer gains."""
+    graphs = []
+    for path in sorted(SCENARIOS.glob("*.yaml")):
+        s = load_scenario(path)[0]
+        gains = (s.observer.k1, s.observer.k2, s.observer.k3)
+        for k, topo in enumerate(build_schedule(s).topologies):
+            graphs.append((f"{path.stem}[{k}]", topo, gains))
+    return graphs
+
+
+GRAPHS = [("star", _star(), (K1, K2, K3))]
+GRAPHS += [(kind, _named(kind), (K1, K2, K3)) for kind in ("path", "complete")]
+GRAPHS += _scenario_graphs()
+
+
+def _constant_command(topo: Topology, hold: str, gains, vhat0=None) -> np.ndarray:
+    v_d = np.tile(V_LINE, (round(STAR_T_S / DT_S) + 1, 1))
+    return run_observer(topo, v_d, DT_S, hold, vhat0=vhat0, gains=gains)
+
+
+@pytest.mark.parametrize("hold", ["shared_rate", "zero_order"])
+def test_constant_command_on_a_star_converges_to_round_off(hold: str) -> None:
+    # measured 1.25e-16 m/s (both holds) over t >= 5 s
+    vhat = _constant_command(_star(), hold, (K1, K2, K3))
+    assert np.abs(vhat[round(5.0 / DT_S) :] - V_LINE).max() < 1e-12
+
+
+def test_first_order_hold_turns_round_off_into_chaos_on_a_star() -> None:
+    """Why first_order is no longer the default: on the star its sliding regime maps a
+    deviation x to M (2 x - x_prev), which has a root outside the unit circle for M's
+    eigenvalue -0.96; the saturated sign term bounds it (measured 1.5e-3 m/s over
+    t >= 5 s, and 2.4e-3 m/s from a 1e-12 change of one initial estimate)."""
+    topo = _star()
+    vhat = _constant_command(topo, "first_order", (K1, K2, K3))
+    assert np.abs(vhat[round(5.0 / DT_S) :] - V_LINE).max() > 1e-4
+    m = np.diag(1.0 / topo.h_diagonal) @ (np.diag(topo.h_diagonal) - topo.h_matrix)
+    assert np.linalg.eigvals(m).real.min() < -1.0 / 3.0
+
+
+@pytest.mark.parametrize(("name", "topo", "gains"), GRAPHS, ids=[g[0] for g in GRAPHS])
+@pytest.mark.parametrize("hold", ["shared_rate", "zero_order"])
+def test_constant_command_converges_and_round_off_stays_round_off(name, topo, gains, hold):
+    """On star, path, complete and every shipped scenario's graphs: the error decays to
+    round-off (below 1e-12 m/s over t >= 5 s; measured 1.4e-17 to 5.1e-16), and a 1e-12
+    m/s change of one initial estimate changes the estimates by at most 1e-9 m/s once the
+    sign term slides (t >= 1 s; measured 0 to 2e-17 on every graph, first-order 2.4e-3).
+    While the estimates are still reaching v_d (t < 0.4 s) the change peaks at 7e-7 m/s on
+    circle10 and 6e-5 on rhodonea6, the same for both holds (under a constant command
+    their steps coincide): entering the sliding regime a period earlier or later moves z by
+    up to k3 h, and the implicit sign's z estimates the equivalent control with gain
+    ~ 2 / (w h) (a discretisation property of (7)'s sign term, not of the hold)."""
+    del name
+    vhat = _constant_command(topo, hold, gains)
+    vhat0 = np.zeros((topo.n_arms, 3))
+    vhat0[0, 0] = 1e-12
+    perturbed = _constant_command(topo, hold, gains, vhat0)
+    assert np.abs(vhat[round(5.0 / DT_S) :] - V_LINE).max() < 1e-12
+    assert np.abs(perturbed - vhat)[round(1.0 / DT_S) :].max() <= 1e-9
+
+
+def test_shared_rate_hold_cuts_the_sampling_lag_further(fig1: Topology) -> None:
+    # The rates converge to v_d' by their own consensus, so the heard part is extrapolated
+    # with the command's rate, not with the differenced sliding corrections. Measured (max
+    # over 5 s <= t <= 10 s): 2.46e-6 m/s, against 2.07e-4 (first-order) and 4.26e-4
+    # (zero-order).
+    t, err_first = _run_circle(fig1, DT_S, hold="first_order")
+    t, err = _run_circle(fig1, DT_S, hold="shared_rate")
+    assert err[t >= 5.0].max() < 1e-5
+    assert err[t >= 5.0].max() < 0.05 * err_first[t >= 5.0].max()
+
+
+def test_shared_rate_step_equals_ode_solution_with_the_rate_heard() -> None:
+    rng = np.random.default_rng(3)
+    obs = VelocityObserver(4, K1, K2, K3)
+    assert obs.hold == HOLDS[0] == "shared_rate"  # the default
+    obs.vhat, obs.z = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    w = np.full((4, 1), 3.0)
+    heard, rates = rng.normal(size=(4, 3)) - 10.0, 50.0 * rng.normal(size=(4, 3))
+    c = w * obs.vhat - heard  # c >> 0: sgn(c) = +1 throughout the period
+    vhat0, z0 = obs.vhat.copy(), obs.z.copy()
+    got = obs.advance(c, DT_S, w[:, 0], heard_rate=rates)
+
+    def rhs(s: float, y: np.ndarray) -> np.ndarray:
+        vhat, z = y.reshape(2, 4, 3)
+        return np.concatenate(
+            [(-(K1 + 1.0) * vhat - z).ravel(), (K2 * (c - s * rates) + K3).ravel()]
+        )
+
+    sol = solve_ivp(
+        rhs, (0.0, DT_S), np.concatenate([vhat0.ravel(), z0.ravel()]), rtol=1e-12, atol=1e-14
+    )
+    vhat_ode, z_ode = sol.y[:, -1].reshape(2, 4, 3)
+    np.testing.assert_allclose(got, vhat_ode, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(obs.z, z_ode, rtol=1e-9, atol=1e-13)
+    np.testing.assert_array_equal(obs.rate, rates / w)  # the estimate it sends next
+
+
+def test_shared_rate_hold_needs_the_heard_rates() -> None:
+    with pytest.raises(ValueError, match="heard_rate"):
+        VelocityObserver(3, K1, K2, K3).advance(np.zeros((3, 3)), DT_S, np.ones(3))

@@ -190,12 +190,14 @@ TRAJECTORY_MODELS: dict[str, type[BaseModel]] = {
 
 class Observer(_Section):
     """Gains of the velocity observer (7), and how each arm holds what it hears between
-    samples (``first_order``: extrapolated from the last two; ``zero_order``: held)."""
+    samples (``shared_rate``: extrapolated with the command's rate, estimated by consensus
+    and sent with the estimates; ``first_order``: extrapolated from the last two samples,
+    unstable on star and path graphs; ``zero_order``: held)."""
 
     k1: Positive = 5.0
     k2: Positive = 20.0
     k3: Positive = 20.0
-    hold: Literal["first_order", "zero_order"] = "first_order"
+    hold: Literal["shared_rate", "first_order", "zero_order"] = "shared_rate"
 
 
 class ControllerSpec(_Section):
