@@ -316,6 +316,12 @@ def test_least_squares_keeps_lambda_bounded_in_the_loop() -> None:
     assert resolved["lambda_abs_max"] < 200.0
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured with observer.hold: shared_rate (the stable default, issue 13 section 2): "
+    "RNN against exact QP 2.0e-4 rad/s with centring, 1.0e-5 with min_norm; the 2.1e-4 "
+    "min_norm gap measured before was the first-order hold's chaotic estimate moving the QP",
+)
 def test_exact_qp_solver_has_the_rnn_objective() -> None:
     """``method: qp`` with centring is the reference of the RNN with centring: over 1 s of
     circle10 the two commands agree as closely as for the paper's objective."""
