@@ -188,7 +188,7 @@ def test_the_recorder_estimate_covers_what_a_run_records():
 
 
 def test_case05_a_long_run_off_a_terminal_prints_progress_lines(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.2)
+    monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.02)  # a warm 1.5 s kinematic run takes ~0.3 s
     args = ["run", str(CIRCLE10), "--set", "mode=kinematic", "--set", "duration=1.5", *NO_VIEWS]
     assert main([*args, "--set", f"output.dir={tmp_path / 'a'}"]) == 0
     lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("progress:")]

@@ -272,4 +272,6 @@ def test_keep_all_brings_each_run_folder_back_from_its_worker(tmp_path):
     assert any(name.startswith("figures/") and name.endswith(".png") for name in names)
     (line,) = _lines(folder)
     summary = json.loads((run / "summary.json").read_text())
+    files = summary.pop("outputs")  # the folder's own list of what it holds, not a metric
     assert summary == line["metrics"] and summary["seed"] == 5
+    assert set(files) <= names
