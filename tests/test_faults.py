@@ -273,7 +273,11 @@ def test_losing_the_only_leader_warns_and_drifts(fault_free):
     # 3.3e-3 m over 0.4 to 0.5 s (shared-rate and zero-order holds; 5.7e-4 with the
     # first-order hold, whose overshoot happened to offset it).
     kept, _, _ = _run([], "topology.leaders=[3]")
-    kept_end = tracking_error(kept.series).max(axis=1)[-1]
+    kept_err = tracking_error(kept.series).max(axis=1)
+    kept_end = kept_err[-1]
+    # until the loss the run is the one that keeps its leader, to the bit
+    upto = _window(rollout.series, 0.0, 0.5)
+    np.testing.assert_array_equal(err[upto], kept_err[upto])
     assert before < 5e-3
     # measured at 2 s: 1.2e-2 m (the arms go on with the last command rate they shared;
     # 0.11 m with the first-order hold), against 1.25e-3 m keeping the leader
