@@ -311,9 +311,15 @@ def test_case10_sigint_at_any_moment_leaves_a_status_that_matches_the_exit_code(
         time.sleep(delay_s)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode in (0, 130), err
         assert "Traceback" not in err and "Exception ignored" not in err, err
         folders = _folders(out)
+        if proc.returncode == -signal.SIGINT:
+            # the signal came before the interpreter had installed its handler (a cold start
+            # in a fresh venv): the OS ended it, which a shell reports as 130, before
+            # anything was written
+            assert not folders and not err, err
+            continue
+        assert proc.returncode in (0, 130), err
         if folders:
             status = _summary(folders[0])["status"]
             assert status == {0: "completed", 130: "interrupted"}[proc.returncode]
