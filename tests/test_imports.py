@@ -146,7 +146,12 @@ def test_declared_dependencies_are_the_imported_ones():
         dists = {_canonical(d) for d in providers.get(module, [])}
         assert dists & declared, f"{module} (from {dists or 'nowhere'}) is not declared"
         used |= dists & declared
-    assert declared - used == set()
+    assert declared - used == set(LOADED_BY_NUMBA)
+
+
+# Declared but never imported by name: numba compiles np.dot, @ and np.linalg inside njit
+# code through scipy's BLAS/LAPACK and raises "scipy 0.16+ is required" without it.
+LOADED_BY_NUMBA = {"scipy"}
 
 
 def _third_party(tree: ast.Module) -> list[str]:
