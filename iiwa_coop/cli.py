@@ -506,5 +506,15 @@ def _print_table(metrics: dict) -> None:
         print(f"  {label:<{width}}  {value}")
 
 
+def entry() -> None:
+    """The ``iiwa-coop`` process: :func:`main`, then exit with its code. Once main has
+    returned, the run's status is on disk: a signal while the interpreter shuts down (which
+    would otherwise end the process by SIGINT itself) no longer changes the exit code."""
+    code = main()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
