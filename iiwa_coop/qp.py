@@ -31,7 +31,8 @@ import daqp
 import numpy as np
 from numba import njit
 
-from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop import bounds
+from iiwa_coop.errors import UsageError
 
 FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""
@@ -85,30 +86,19 @@ def velocity_bounds(
         lo, hi: (N, m) arrays.
     """
     q = np.asarray(q, dtype=np.float64)
-    if q.ndim == 2 and _all_scalars(joint_min, joint_max, vel_min, vel_max):
-        if not (joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf):
-            _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
+    valid = _all_scalars(joint_min, joint_max, vel_min, vel_max) and (
+        joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf
+    )
+    if q.ndim == 2 and valid:  # the common case, compiled
         return _scalar_bounds(
             q, float(joint_min), float(joint_max), float(vel_min), float(vel_max), float(alpha)
         )
-    _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha)
-    lo = np.maximum(alpha * (np.subtract(joint_min, q)), vel_min)
-    hi = np.minimum(alpha * (np.subtract(joint_max, q)), vel_max)
-    return lo, hi
+    return bounds.velocity_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha)  # checks
 
 
 def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
     num = float | int
     return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
-
-
-def _check_bound_args(joint_min, joint_max, vel_min, vel_max, alpha):
-    if not (math.isfinite(alpha) and alpha > 0.0):
-        raise ConfigError("alpha", alpha, "a finite number > 0 (1/s)")
-    if np.any(np.greater_equal(joint_min, joint_max)):
-        raise ConfigError("joint_min", joint_min, "below joint_max elementwise")
-    if np.any(np.greater_equal(vel_min, vel_max)):
-        raise ConfigError("vel_min", vel_min, "below vel_max elementwise")
 
 
 @njit(cache=True)
