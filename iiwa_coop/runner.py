@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -193,26 +194,40 @@ def _signal_error(signum: int) -> KeyboardInterrupt:
 class _Stops:
     """SIGINT / SIGTERM while the folder is written: remembered, then raised as the CLI's
     handlers would (KeyboardInterrupt / Terminated). A library that swallows the exception
-    (one raised inside a weakref callback, say) cannot hide the stop: ``caught`` keeps it."""
+    (one raised inside a weakref callback or ``__del__``, which Python reports as
+    "Exception ignored") cannot hide the stop: ``caught`` keeps it, and that report is not
+    printed, since the stop is recorded in the summary instead."""
 
     def __init__(self) -> None:
         self.caught = 0
         self._previous: dict[int, Any] = {}
+        self._previous_unraisable: Callable[[Any], object] | None = None
 
     def __enter__(self) -> _Stops:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 if signal.getsignal(sig) not in (signal.SIG_IGN, signal.SIG_DFL):
                     self._previous[sig] = signal.signal(sig, self._catch)
+        if self._previous:
+            self._previous_unraisable = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
         return self
 
     def _catch(self, signum: int, frame: Any) -> None:
         self.caught = self.caught or signum
         raise _signal_error(signum)
 
+    def _unraisable(self, unraisable: Any) -> None:
+        if self.caught and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            return  # our own stop, swallowed by a callback: ``caught`` has it
+        assert self._previous_unraisable is not None
+        self._previous_unraisable(unraisable)
+
     def __exit__(self, *exc_info: object) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        if self._previous_unraisable is not None:
+            sys.unraisablehook = self._previous_unraisable
 
 
 def motion_warnings(rollout: Rollout) -> list[str]:

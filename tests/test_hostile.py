@@ -15,6 +15,7 @@ import stat
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -292,6 +293,36 @@ def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_
     assert summary["outputs"] == sorted(on_disk, key=lambda p: (p.count("/"), p))
     assert "timeseries.npz" in summary["outputs"]
     assert ("report.md" in summary["outputs"]) == swallow  # the report comes after
+
+
+def test_case10_a_sigint_inside_a_weakref_callback_is_recorded_not_printed(
+    monkeypatch, capsys, tmp_path
+):
+    """The CI failure of stop 8: a SIGINT landing in matplotlib's weakref callback was
+    swallowed by Python with an "Exception ignored ... Traceback" report on stderr. The
+    stop must still be the run's status, and nothing but the one stop line printed."""
+    real = runner.make_figures
+
+    class Node:
+        pass
+
+    def interrupted(*args, **kwargs):
+        out = real(*args, **kwargs)
+        node = Node()
+        ref = weakref.ref(node, lambda _: (os.kill(os.getpid(), signal.SIGINT), time.sleep(0.5)))
+        del node  # the callback runs, the signal lands inside it, Python swallows the stop
+        assert ref() is None
+        return out
+
+    reported: list = []  # what Python would print as "Exception ignored in ..."
+    monkeypatch.setattr(sys, "unraisablehook", reported.append)
+    monkeypatch.setattr(runner, "make_figures", interrupted)
+    args = ["run", str(CIRCLE10), *QUICK, "--set", "output.video=false"]
+    code = main([*args, "--set", f"output.dir={tmp_path}"])
+    err = capsys.readouterr().err
+    summary = _summary(_only_folder(tmp_path))
+    assert code == 130 and summary["status"] == "interrupted", (code, summary["status"])
+    assert not reported and "Traceback" not in err, (reported, err)
 
 
 @pytest.mark.slow
