@@ -152,6 +152,12 @@ class _SampledTrajectory:
         sample = self._sample(t_s)
         return self.trajectory.velocity(t_s) if sample is None else sample[1]
 
+    def rotation(self, t_s: float | np.ndarray) -> np.ndarray:
+        return self.trajectory.rotation(t_s)
+
+    def angular_velocity(self, t_s: float | np.ndarray) -> np.ndarray:
+        return self.trajectory.angular_velocity(t_s)
+
 
 class Loop:
     """The state of one run: scene, controller, faults, recorder, and where it got to.

@@ -21,7 +21,13 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from iiwa_coop.config.checks import check_scenario
-from iiwa_coop.config.schema import FAULT_MODELS, NAME_PATTERN, TRAJECTORY_MODELS, Scenario
+from iiwa_coop.config.schema import (
+    FAULT_MODELS,
+    NAME_PATTERN,
+    ORIENTATION_MODELS,
+    TRAJECTORY_MODELS,
+    Scenario,
+)
 from iiwa_coop.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -193,7 +199,11 @@ def parse_scenario(raw: dict[str, Any]) -> tuple[Scenario, list[str]]:
     return scenario, check_scenario(scenario)
 
 
-_TAGGED = {"trajectory": TRAJECTORY_MODELS, "faults": FAULT_MODELS}
+_TAGGED = {
+    "trajectory": TRAJECTORY_MODELS,
+    "faults": FAULT_MODELS,
+    "orientation": ORIENTATION_MODELS,
+}
 # Keys that were renamed: old key -> (new key, what the new one means).
 RENAMED_KEYS = {
     "trajectory.petals": (

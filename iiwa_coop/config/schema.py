@@ -34,15 +34,24 @@ is :mod:`iiwa_coop.faults`.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.topology import Topology, named_graph_edges
-from iiwa_coop.trajectory import Circle, Line, Rhodonea
+from iiwa_coop.trajectory import (
+    HOLD,
+    Circle,
+    Line,
+    Orientation,
+    Oscillation,
+    Product,
+    Rhodonea,
+    Waypoints,
+)
 
 MAX_ARMS = 200
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
@@ -147,17 +156,96 @@ class TopologySpec(_GraphSpec):
     switches: list[SwitchSpec] = []
 
 
-class CircleSpec(_Section):
+Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+
+def _vector3(values: list[float]) -> tuple[float, float, float]:
+    x, y, z = values
+    return (x, y, z)
+
+
+class HoldSpec(_Section):
+    """Hold the payload's initial orientation (the default)."""
+
+    type: Literal["hold"]
+
+    def build(self) -> Orientation:
+        return HOLD
+
+
+class OscillateSpec(_Section):
+    """A sinusoidal angle ``amplitude sin(2 pi t / period)`` (rad) about the fixed world
+    ``axis``."""
+
+    type: Literal["oscillate"]
+    axis: Vector3 = [1.0, 0.0, 0.0]
+    amplitude: Annotated[float, Field(ge=-np.pi, le=np.pi, allow_inf_nan=False)] = 0.1
+    period: Positive = 10.0
+
+    def build(self) -> Orientation:
+        return Oscillation(_vector3(self.axis), self.amplitude, self.period)
+
+
+class WaypointSpec(_Section):
+    """The orientation ``exp(axis_angle)`` (rad, world frame, relative to the initial one),
+    reached at rest at time ``t`` (s)."""
+
+    t: Positive
+    axis_angle: Vector3
+
+
+class WaypointsSpec(_Section):
+    """Rest-to-rest turns through the waypoints ``points``, in time order, from the initial
+    orientation at t = 0; held after the last."""
+
+    type: Literal["waypoints"]
+    points: Annotated[list[WaypointSpec], Field(min_length=1)]
+
+    def build(self) -> Orientation:
+        return Waypoints(
+            tuple(w.t for w in self.points),
+            tuple(_vector3(w.axis_angle) for w in self.points),
+        )
+
+
+OrientationPart = Annotated[HoldSpec | OscillateSpec | WaypointsSpec, Field(discriminator="type")]
+ORIENTATION_MODELS: dict[str, type[BaseModel]] = {
+    "hold": HoldSpec,
+    "oscillate": OscillateSpec,
+    "waypoints": WaypointsSpec,
+}
+
+
+def _as_parts(value: Any) -> Any:
+    """One orientation section, or a list of them (their product, in order)."""
+    return [value] if isinstance(value, dict) else value
+
+
+class _PathSpec(_Section):
+    """What every path has: the payload's desired orientation (``trajectory.orientation``),
+    one section or a list of them whose product ``R_1 R_2 ...`` it is (each part turns
+    about axes carried by the parts before it); ``[]`` holds the initial orientation."""
+
+    orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = []
+
+    def build_orientation(self) -> Orientation:
+        parts = tuple(part.build() for part in self.orientation if part.type != "hold")
+        if not parts:
+            return HOLD
+        return parts[0] if len(parts) == 1 else Product(parts)
+
+
+class CircleSpec(_PathSpec):
     type: Literal["circle"]
     radius: Positive = 0.1
     period: Positive = 10.0
     plane: Plane = "xy"
 
     def build(self) -> Circle:
-        return Circle(self.radius, self.period, self.plane)
+        return Circle(self.radius, self.period, self.plane, self.build_orientation())
 
 
-class RhodoneaSpec(_Section):
+class RhodoneaSpec(_PathSpec):
     """``r = amplitude cos(k phi)``: an integer k draws 2k petals when even, k when odd."""
 
     type: Literal["rhodonea"]
@@ -167,17 +255,16 @@ class RhodoneaSpec(_Section):
     plane: Plane = "xy"
 
     def build(self) -> Rhodonea:
-        return Rhodonea(self.amplitude, self.k, self.period, self.plane)
+        return Rhodonea(self.amplitude, self.k, self.period, self.plane, self.build_orientation())
 
 
-class LineSpec(_Section):
+class LineSpec(_PathSpec):
     type: Literal["line"]
-    direction: Annotated[list[Finite], Field(min_length=3, max_length=3)] = [1.0, 0.0, 0.0]
+    direction: Vector3 = [1.0, 0.0, 0.0]
     speed: Positive = 0.01
 
     def build(self) -> Line:
-        x, y, z = self.direction
-        return Line((x, y, z), self.speed)
+        return Line(_vector3(self.direction), self.speed, self.build_orientation())
 
 
 TrajectorySpec = Annotated[CircleSpec | RhodoneaSpec | LineSpec, Field(discriminator="type")]
