@@ -15,9 +15,11 @@ textbook formulas lose accuracy:
   (1 - cos theta) n n^T`` (its largest column), the sign of n from the skew part, and the
   angle from ``atan2(|skew|, cos theta)``, which is accurate at both ends.
 
-The compiled ``*_into`` functions work on one rotation (the controller's kernels call
-them); :func:`exp`, :func:`log`, :func:`hat` and :func:`vee` take stacks (..., 3) or
-(..., 3, 3). tests/test_so3.py checks them against scipy's rotations.
+:func:`exp`, :func:`log`, :func:`hat` and :func:`vee` take stacks (..., 3) or (..., 3, 3)
+(numpy). :func:`exp_into` and :func:`log_into` are the same formulas on one rotation in
+plain scalar code, which :mod:`iiwa_coop.pose` compiles for the controller's kernels; this
+module itself loads no compiler (the scenario's checks use it). tests/test_so3.py checks
+both against scipy's rotations.
 """
 
 from __future__ import annotations
@@ -25,14 +27,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 _SMALL_ANGLE = 1e-4  # rad: below it the Taylor series (error < theta^6 / 5040 ~ 2e-28)
 _NEAR_PI_COS = -0.5  # cos theta below it (theta > 2 pi / 3): the axis from the symmetric part
 
 
-@njit(cache=True)
-def exp_into(phi, out):
+def exp_into(phi: np.ndarray, out: np.ndarray) -> None:
     """``out`` (3, 3) <- exp([phi]x) for one rotation vector ``phi`` (3,), rad."""
     x, y, z = phi[0], phi[1], phi[2]
     theta2 = x * x + y * y + z * z
@@ -55,8 +55,7 @@ def exp_into(phi, out):
     out[2, 1] = b * y * z + a * x
 
 
-@njit(cache=True)
-def log_into(rot, out):
+def log_into(rot: np.ndarray, out: np.ndarray) -> None:
     """``out`` (3,) <- the rotation vector of ``rot`` (3, 3), angle in [0, pi], rad."""
     sx = 0.5 * (rot[2, 1] - rot[1, 2])
     sy = 0.5 * (rot[0, 2] - rot[2, 0])
@@ -72,58 +71,19 @@ def log_into(rot, out):
             scale = theta / sin_theta
         out[0], out[1], out[2] = scale * sx, scale * sy, scale * sz
         return
-    # near pi: (R + R^T) / 2 - cos(theta) I = (1 - cos(theta)) n n^T
-    one_minus_cos = 1.0 - cos_theta
+    # near pi: (R + R^T) / 2 - cos(theta) I = (1 - cos(theta)) n n^T, its largest column
     k = 0
     for r in range(1, 3):
         if rot[r, r] > rot[k, k]:
             k = r
-    col0 = 0.5 * (rot[0, k] + rot[k, 0])
-    col1 = 0.5 * (rot[1, k] + rot[k, 1])
-    col2 = 0.5 * (rot[2, k] + rot[k, 2])
-    if k == 0:
-        col0 -= cos_theta
-    elif k == 1:
-        col1 -= cos_theta
-    else:
-        col2 -= cos_theta
-    norm = math.sqrt(col0 * col0 + col1 * col1 + col2 * col2)  # = (1 - cos) |n_k|
-    if norm == 0.0:  # not a rotation matrix; keep the result finite
-        norm = one_minus_cos
+    col0 = 0.5 * (rot[0, k] + rot[k, 0]) - (cos_theta if k == 0 else 0.0)
+    col1 = 0.5 * (rot[1, k] + rot[k, 1]) - (cos_theta if k == 1 else 0.0)
+    col2 = 0.5 * (rot[2, k] + rot[k, 2]) - (cos_theta if k == 2 else 0.0)
+    norm = math.sqrt(col0 * col0 + col1 * col1 + col2 * col2)  # (1 - cos) |n_k| > 0
     n0, n1, n2 = col0 / norm, col1 / norm, col2 / norm
-    if n0 * sx + n1 * sy + n2 * sz < 0.0:  # sin(theta) n = skew part, sin(theta) >= 0
+    if n0 * sx + n1 * sy + n2 * sz < 0.0:  # sin(theta) n is the skew part, sin(theta) >= 0
         n0, n1, n2 = -n0, -n1, -n2
     out[0], out[1], out[2] = theta * n0, theta * n1, theta * n2
-
-
-@njit(cache=True)
-def _exp_stack(phi, out):
-    for k in range(phi.shape[0]):
-        exp_into(phi[k], out[k])
-
-
-@njit(cache=True)
-def _log_stack(rot, out):
-    for k in range(rot.shape[0]):
-        log_into(rot[k], out[k])
-
-
-def exp(phi: np.ndarray) -> np.ndarray:
-    """exp([phi]x): rotation vectors (..., 3), rad, to rotation matrices (..., 3, 3)."""
-    phi = np.asarray(phi, dtype=np.float64)
-    flat = np.ascontiguousarray(phi.reshape(-1, 3))
-    out = np.empty((flat.shape[0], 3, 3))
-    _exp_stack(flat, out)
-    return out.reshape((*phi.shape[:-1], 3, 3))
-
-
-def log(rot: np.ndarray) -> np.ndarray:
-    """The rotation vectors (..., 3), angles in [0, pi], of rotation matrices (..., 3, 3)."""
-    rot = np.asarray(rot, dtype=np.float64)
-    flat = np.ascontiguousarray(rot.reshape(-1, 3, 3))
-    out = np.empty((flat.shape[0], 3))
-    _log_stack(flat, out)
-    return out.reshape(rot.shape[:-1])
 
 
 def hat(w: np.ndarray) -> np.ndarray:
@@ -141,3 +101,42 @@ def vee(mat: np.ndarray) -> np.ndarray:
     mat = np.asarray(mat, dtype=np.float64)
     skew = 0.5 * (mat - np.swapaxes(mat, -1, -2))
     return np.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], axis=-1)
+
+
+def exp(phi: np.ndarray) -> np.ndarray:
+    """exp([phi]x): rotation vectors (..., 3), rad, to rotation matrices (..., 3, 3)."""
+    phi = np.asarray(phi, dtype=np.float64)
+    theta2 = np.sum(phi * phi, axis=-1)[..., None, None]
+    small = theta2 < _SMALL_ANGLE * _SMALL_ANGLE
+    theta = np.sqrt(np.where(small, 1.0, theta2))
+    half = np.sin(0.5 * theta)
+    a = np.where(small, 1.0 - theta2 / 6.0 + theta2**2 / 120.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, 2.0 * half * half / theta**2)
+    k = hat(phi)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def log(rot: np.ndarray) -> np.ndarray:
+    """The rotation vectors (..., 3), angles in [0, pi], of rotation matrices (..., 3, 3)."""
+    rot = np.asarray(rot, dtype=np.float64)
+    skew = vee(rot)
+    sin_theta = np.linalg.norm(skew, axis=-1)
+    cos_theta = 0.5 * (np.trace(rot, axis1=-2, axis2=-1) - 1.0)
+    theta = np.arctan2(sin_theta, cos_theta)
+    small = theta < _SMALL_ANGLE
+    t2 = theta * theta
+    scale = np.where(
+        small, 1.0 + t2 / 6.0 + 7.0 * t2 * t2 / 360.0, theta / np.where(small, 1.0, sin_theta)
+    )
+    out = scale[..., None] * skew
+    near = cos_theta < _NEAR_PI_COS
+    if np.any(near):
+        r, c, s, th = rot[near], cos_theta[near], skew[near], theta[near]
+        k = np.argmax(np.diagonal(r, axis1=-2, axis2=-1), axis=-1)
+        rows = np.arange(len(k))
+        col = 0.5 * (r[rows, :, k] + r[rows, k, :])
+        col[rows, k] -= c
+        axis = col / np.linalg.norm(col, axis=-1, keepdims=True)
+        axis *= np.where(np.sum(axis * s, axis=-1) < 0.0, -1.0, 1.0)[:, None]
+        out[near] = th[:, None] * axis
+    return out

@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from iiwa_coop import so3
+
+exp_into = njit(cache=True)(so3.exp_into)  # compiled as iiwa_coop.pose compiles them
+log_into = njit(cache=True)(so3.log_into)
 
 
 def _rotation_vectors(n: int, seed: int) -> np.ndarray:
@@ -27,25 +31,52 @@ def _rotation_vectors(n: int, seed: int) -> np.ndarray:
 PHI = _rotation_vectors(1000, seed=14)
 
 
-def test_exp_equals_scipy() -> None:
+def _exp_one_by_one(phi: np.ndarray) -> np.ndarray:
+    out = np.empty((len(phi), 3, 3))
+    for k in range(len(phi)):
+        exp_into(phi[k], out[k])
+    return out
+
+
+def _log_one_by_one(rot: np.ndarray) -> np.ndarray:
+    out = np.empty((len(rot), 3))
+    for k in range(len(rot)):
+        log_into(rot[k], out[k])
+    return out
+
+
+EXPS = {"numpy": so3.exp, "compiled": _exp_one_by_one}
+LOGS = {"numpy": so3.log, "compiled": _log_one_by_one}
+
+
+@pytest.mark.parametrize("form", list(EXPS))
+def test_exp_equals_scipy(form: str) -> None:
     expected = Rotation.from_rotvec(PHI).as_matrix()
-    np.testing.assert_allclose(so3.exp(PHI), expected, rtol=0, atol=2e-15)
+    np.testing.assert_allclose(EXPS[form](PHI), expected, rtol=0, atol=2e-15)
 
 
-def test_log_equals_scipy() -> None:
+@pytest.mark.parametrize("form", list(LOGS))
+def test_log_equals_scipy(form: str) -> None:
     rot = Rotation.from_rotvec(PHI).as_matrix()
     expected = Rotation.from_matrix(rot).as_rotvec()
-    got = so3.log(rot)
+    got = LOGS[form](rot)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
     np.testing.assert_allclose(got, PHI, rtol=0, atol=1e-13)  # and the angle stays < pi
 
 
-def test_log_at_exactly_pi_is_a_half_turn_about_the_axis() -> None:
+def test_the_compiled_forms_equal_the_numpy_ones() -> None:
+    rot = Rotation.from_rotvec(PHI).as_matrix()
+    np.testing.assert_allclose(_exp_one_by_one(PHI), so3.exp(PHI), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(_log_one_by_one(rot), so3.log(rot), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("form", list(LOGS))
+def test_log_at_exactly_pi_is_a_half_turn_about_the_axis(form: str) -> None:
     rng = np.random.default_rng(3)
     axis = rng.standard_normal((200, 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     rot = Rotation.from_rotvec(np.pi * axis).as_matrix()
-    phi = so3.log(rot)
+    phi = LOGS[form](rot)
     np.testing.assert_allclose(np.linalg.norm(phi, axis=1), np.pi, rtol=0, atol=1e-14)
     # +-pi n are the same rotation: compare the matrices and the axis up to its sign
     np.testing.assert_allclose(so3.exp(phi), rot, rtol=0, atol=1e-14)
