@@ -516,11 +516,15 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     candidate too. Cached.
 
     No configuration helps an arm whose target leaves the reach of every configuration:
-    the target path p_i(0) + R_i^T d_0(t) depends on the grasp point only. For such an arm
-    the initial joints are drawn again from the scenario's ``mean + std * randn`` (up to
+    the target path p_i(0) + R_i^T d_0(t) depends on the grasp point only. For such an arm,
+    and for one whose best start is speed-marginal (its path keeps less than
+    MARGINAL_CLEARANCE of the peak path speed inside (12c), where the controller's own
+    redundancy resolution, which departs from the IK path, can turn the QP infeasible), the
+    initial joints are drawn again from the scenario's ``mean + std * randn`` (up to
     REDRAWS times, seeded), which moves its grasp point (the scene places the payload's grasp
-    sites where the flanges start), until a start serves; with explicit ``values`` they are
-    kept and the arm is warned about.
+    sites where the flanges start); a draw is kept where it raises the arm's clearance, and
+    the redraws stop once every arm has a clearance above the margin. With explicit
+    ``values`` the joints are kept and the arm is warned about.
     """
     key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
     key += repr(np.asarray(q_grasp).tolist())
@@ -530,27 +534,42 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
 
 
 def _redrawn_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
-    """:func:`_search_start`, then fresh draws of the initial joints for the arms it fails."""
+    """:func:`_search_start`, then fresh draws of the initial joints for the arms without a
+    start that follows the path with a speed clearance of MARGINAL_CLEARANCE; a draw is
+    kept for the arms whose clearance it raises."""
     start = _search_start(s, q_grasp)
     spec = s.arms.initial_joints
     if spec.values is not None:
         return start
     lo, hi = joint_box(s)
+    wanted_m_s = MARGINAL_CLEARANCE * peak_speed_m_s(s)
     rng = np.random.default_rng([s.seed, REDRAWS])  # a stream apart from the first draw's
     q, redrawn = q_grasp.copy(), np.zeros(len(q_grasp), bool)
     for _ in range(REDRAWS):
-        lost = np.isnan(start.margin_rad)
-        if not lost.any():
+        short = ~(start.speed_clearance_m_s >= wanted_m_s)  # nan: no start follows the path
+        if not short.any():
             break
-        draws = spec.mean + spec.std * rng.standard_normal((int(lost.sum()), ARM_DOF))
-        q[lost], redrawn = np.clip(draws, lo, hi), redrawn | lost
-        start = _search_start(s, q)
+        trial_q = q.copy()
+        trial_q[short] = np.clip(
+            spec.mean + spec.std * rng.standard_normal((short.sum(), ARM_DOF)), lo, hi
+        )
+        trial = _search_start(s, trial_q)
+        better = short & (_clearance_or_worst(trial) > _clearance_or_worst(start))
+        if better.any():  # every base's yaw depends on all grasp points: search q anew
+            q[better], redrawn = trial_q[better], redrawn | better
+            start = trial if np.array_equal(better, short) else _search_start(s, q)
     moved = tuple(
         f"arms.initial_joints.reachable: arm {i + 1}: no start on its drawn grasp point "
-        "follows the path; its initial joints were drawn again (a new grasp point)"
-        for i in np.flatnonzero(redrawn & ~np.isnan(start.margin_rad))
+        "follows the path with a speed clearance above "
+        f"{100 * MARGINAL_CLEARANCE:g} % of the peak path speed; its initial joints were "
+        "drawn again (a new grasp point)"
+        for i in np.flatnonzero(redrawn)
     )
     return replace(start, warnings=moved + start.warnings)
+
+
+def _clearance_or_worst(start: ReachableStart) -> np.ndarray:
+    return np.nan_to_num(start.speed_clearance_m_s, nan=-np.inf)
 
 
 def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
@@ -571,18 +590,22 @@ def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     margin = np.minimum(path[best] - lo, hi - path[best]).min(axis=(1, 2))
     found = follows[best]
     joints = np.where(found[:, None], cand[best], q_grasp)
-    warnings = tuple(
+    clearance_m_s = np.where(found, clearance[best], np.nan)
+    margin_rad = np.where(found, margin, np.nan)
+    return ReachableStart(joints, margin_rad, clearance_m_s, _start_warnings(clearance_m_s))
+
+
+def _start_warnings(clearance_m_s: np.ndarray) -> tuple[str, ...]:
+    """Per arm: no start follows the path (nan), or its best one cannot give v_d (<= 0)."""
+    return tuple(
         f"arms.initial_joints.reachable: arm {i + 1}: no configuration on its grasp point "
-        f"follows the path inside arms.joint_limits ({n_cand} tried; see iiwa-coop validate)"
-        for i in np.flatnonzero(~found)
-    ) + tuple(
-        f"arms.initial_joints.reachable: arm {i + 1}: on the best start's path the bounds "
-        f"(12c) cannot give the task velocity (short by {-1e3 * clearance[best[i]]:.1f} mm/s)"
-        for i in np.flatnonzero(found & (clearance[best] <= 0))
-    )
-    nan = np.full(n_arms, np.nan)
-    return ReachableStart(
-        joints, np.where(found, margin, nan), np.where(found, clearance[best], nan), warnings
+        f"follows the path inside arms.joint_limits ({START_CANDIDATES + 1} tried; see "
+        "iiwa-coop validate)"
+        if np.isnan(c)
+        else f"arms.initial_joints.reachable: arm {i + 1}: on the best start's path the "
+        f"bounds (12c) cannot give the task velocity (short by {-1e3 * c:.1f} mm/s)"
+        for i, c in enumerate(clearance_m_s)
+        if not c > 0
     )
 
 

@@ -13,11 +13,13 @@ from iiwa_coop.arm import ARM_XML_PATH, flange_jacobians, flange_poses
 from iiwa_coop.cli import main
 from iiwa_coop.config import initial_joints_rad, load_scenario
 from iiwa_coop.reach import (
+    MARGINAL_CLEARANCE,
     MISS_TOL_M,
     check_reach,
     flange_kinematics,
     flange_targets,
     joint_box,
+    peak_speed_m_s,
     reachable_start,
     sample_times_s,
     solve_bounded_ik,
@@ -205,6 +207,24 @@ def test_an_arm_no_start_can_serve_is_drawn_again_and_said_at_load(capsys):
     )
     assert moved.tolist() == [9]  # only arm 10's grasp point moved
     assert all(not a.windows_s for a in check_reach(s).arms)
+
+
+def test_a_speed_marginal_arm_is_drawn_again_and_its_qp_stays_feasible():
+    """Seed 95, arm 1: every start on its grasp point follows the path, but the best keeps
+    only 0.9 mm/s between v_d and the edge of (12c), and the controller's own redundancy
+    resolution (which departs from the IK path) made the QP infeasible for 324 periods at
+    4.79 to 5.11 s. Redrawn, every arm keeps MARGINAL_CLEARANCE of the peak speed, only arm
+    1's grasp point moved, and the run stays feasible through that time."""
+    s = circle10(95, "arms.initial_joints.reachable=true", "controller.redundancy=centring",
+                 "controller.infeasible=least_squares", "duration=5.5")  # fmt: skip
+    paper, start = initial_joints_rad(s), reachable_start(s, initial_joints_rad(s))
+    assert start.speed_clearance_m_s.min() >= MARGINAL_CLEARANCE * peak_speed_m_s(s)
+    moved = np.flatnonzero(
+        np.abs(flange_kinematics(start.joints_rad)[0] - flange_kinematics(paper)[0]).max(1) > 1e-9
+    )
+    assert moved.tolist() == [0]
+    assert any("arm 1: no start on its drawn grasp point" in w for w in start.warnings)
+    assert not run_scenario(s, write=False).rollout.series["infeasible"].any()
 
 
 @pytest.mark.slow
