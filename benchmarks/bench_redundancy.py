@@ -30,6 +30,11 @@ VARIANTS = {
         "controller.infeasible=least_squares",
     ],
     "min_norm+least_squares": ["controller.infeasible=least_squares"],
+    "centring+ls, eps 1e-5": [
+        "controller.redundancy=centring",
+        "controller.infeasible=least_squares",
+        "controller.eps=1e-5",
+    ],
 }
 LEVEL_M = 1e-4
 
@@ -53,10 +58,12 @@ def recovery(seed: int, overrides: list[str]) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(WINDOW_END_S))
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     args = parser.parse_args()
     for seed in args.seeds:
         end_s = WINDOW_END_S.get(seed, float("nan"))
-        for name, overrides in VARIANTS.items():
+        for name in args.variants:
+            overrides = VARIANTS[name]
             r = recovery(seed, overrides)
             print(
                 f"seed {seed:3d} {name:24s} below {LEVEL_M:g} m from {r['below_from_s']:.3f} s "

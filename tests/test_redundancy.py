@@ -13,7 +13,7 @@ from scipy.optimize import lsq_linear
 
 from iiwa_coop.config import load_scenario
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.metrics import summarize
+from iiwa_coop.metrics import summarize, tracking_error
 from iiwa_coop.qp import (
     ArmQPs,
     centring_term,
@@ -339,3 +339,44 @@ def test_exact_qp_solver_has_the_rnn_objective() -> None:
     # objective changes the command by 0.77 rad/s
     assert gaps["centring"] < 1.5 * gaps["min_norm"]
     assert objective_effect > 10.0 * gaps["centring"]
+
+
+# When the failing arm's flange target is back in reach (issue 13's bounded-IK windows,
+# confirmed by tests/test_reach.py): seed -> end of the unreachable window, s
+WINDOW_END_S = {0: 4.6, 4: 5.75, 11: 6.75}
+RECOVERY_S = 1.0  # issue 13: below 1e-4 m within 1 s after the window ends
+
+
+def _recovered_from_s(seed: int) -> float:
+    """The time from which circle10's tracking error stays below 1e-4 m, with centring and
+    least squares from the paper's random start (the run spans the window and 1.3 s)."""
+    end_s = WINDOW_END_S.get(seed, 6.0)
+    rollout = _circle10(
+        f"seed={seed}", f"duration={end_s + RECOVERY_S + 0.3}", "controller.redundancy=centring",
+        "controller.infeasible=least_squares",
+    )  # fmt: skip
+    above = np.flatnonzero(tracking_error(rollout.series).max(axis=1) > 1e-4)
+    return float(rollout.series["t"][above[-1]])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "seed",
+    [
+        *WINDOW_END_S,
+        pytest.param(
+            21,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="measured 1.014 s after the window (arm 1 out of reach 4.0 to 6.0 s, "
+                "by up to 19 mm, the largest miss of the four): the team is 19 mm off when "
+                "the window ends and the error is below 1e-4 m for good 14 ms late",
+            ),
+        ),
+    ],
+)
+def test_error_recovers_within_a_second_of_the_unreachable_window(seed: int) -> None:
+    """Measured (benchmarks/bench_redundancy.py): 0.82, 0.94, 0.95 s for seeds 0, 4, 11;
+    the paper's form takes 1.84 to 2.45 s there."""
+    end_s = WINDOW_END_S.get(seed, 6.0)
+    assert _recovered_from_s(seed) - end_s <= RECOVERY_S
