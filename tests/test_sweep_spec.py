@@ -190,7 +190,14 @@ def test_ecdf_steps_through_each_value():
 
 
 def test_the_shipped_sweeps_are_valid():
-    counts = {"seeds200": 400, "network": 80, "gains": 48, "scale": 36, "convergence": 800}
+    counts = {
+        "seeds200": 400,
+        "network": 80,
+        "gains": 48,
+        "scale": 36,
+        "convergence": 1000,
+        "convergence_rhodonea6": 600,
+    }
     for name, count in counts.items():
         sweep = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
         assert len(sweep.runs) == count, name
