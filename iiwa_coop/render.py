@@ -567,7 +567,7 @@ class PathPanel:
         return text.rstrip(", ") + "…"
 
 
-def _render_model(scene: Scene, width: int, height: int) -> mujoco.MjModel:
+def render_model(scene: Scene, width: int, height: int) -> mujoco.MjModel:
     """A copy of the scene's model set up for cheap offscreen frames of this size."""
     model = copy.copy(scene.model)
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
@@ -691,7 +691,7 @@ def frames(
     """The video's frames, (height, width, 3) uint8 each: the scene, and for
     ``layout="scene+path"`` the path panel beside it. Opens the GL context lazily: the
     first ``next`` raises what MuJoCo raises when none can be made."""
-    model = _render_model(scene, width, height)
+    model = render_model(scene, width, height)
     replay = build_replay(rollout, scene, fps)
     owners = geom_owners(scene)
     data = mujoco.MjData(model)

@@ -30,7 +30,7 @@ from iiwa_coop.build import (
     build_trajectory,
 )
 from iiwa_coop.config import Scenario
-from iiwa_coop.controller import Sensing
+from iiwa_coop.controller import Controller, Sensing
 from iiwa_coop.errors import IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.rollout import Rollout, completion_warnings
@@ -165,17 +165,28 @@ class Loop:
     ``part_times``, if given, is the public timing hook: every period adds its seconds in
     ``mj_step``, ``sense`` (measuring and checking the state), ``command`` (the
     controller), ``record`` (a row, or counting an unrecorded infeasible period) and
-    ``actuate`` (checking the command, writing it to the actuators or integrating it)."""
+    ``actuate`` (checking the command, writing it to the actuators or integrating it).
+
+    A period is :meth:`sense_period`, the controller's command, then :meth:`finish_period`:
+    the run (:meth:`advance`) and the environments of :mod:`iiwa_coop.envs` (which take the
+    command from their agents, ``controller`` then standing for them) share these two
+    halves. ``controller`` (default: the scenario's) is reset here, on the first sensing."""
 
     def __init__(
-        self, s: Scenario, scene: Scene | None, part_times: dict[str, float] | None = None
+        self,
+        s: Scenario,
+        scene: Scene | None,
+        part_times: dict[str, float] | None = None,
+        controller: Controller | None = None,
     ) -> None:
         self.s = s
         self.scene = scene or build_scene_checked(s)
         self.trajectory = _SampledTrajectory(build_trajectory(s), s.control_dt)
         self.schedule = build_schedule(s)
         self.faults = build_fault_plan(s, self.schedule)
-        self.controller = build_controller(s, self.schedule, self.trajectory, self.faults)
+        self.controller = controller or build_controller(
+            s, self.schedule, self.trajectory, self.faults
+        )
         self.network = getattr(self.controller, "network", None)
         self.data = self.scene.make_data()
         self.physics = s.mode == "physics"
@@ -208,6 +219,7 @@ class Loop:
         sensing = self.sensing
         self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False)  # checked from step 0
         self.controller.reset(sensing)
+        self._seen = sensing
         self.step = 0
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
@@ -238,21 +250,40 @@ class Loop:
     def advance(self, step: int, record: bool = False) -> np.ndarray:
         """One control period: sense, check, command, (record,) actuate, step. Returns the
         joint-velocity target that went to the arms."""
+        seen = self.sense_period(step)
+        t2 = time.perf_counter()
+        cmd = self.controller.command(step * self.s.control_dt, seen, self.s.control_dt)
+        if self.part_times is not None:
+            self.part_times["command"] += time.perf_counter() - t2
+        return self.finish_period(step, cmd, record)
+
+    def sense_period(self, step: int) -> Sensing:
+        """The first half of period ``step``: the state's kinematics (physics), then the
+        arms measured and checked; returns what the controller sees (sensor faults
+        applied). SimulationError if the state is bad."""
+        times = self.part_times
+        t0 = time.perf_counter()
+        if self.physics:
+            mujoco.mj_step1(self.scene.model, self.data)
+        t1 = time.perf_counter()
+        sensing = self._sense(step * self.s.control_dt)
+        self._seen = sensing if self.faults is None else self._measured(step, sensing)
+        if times is not None:
+            times["mj_step"] += t1 - t0
+            times["sense"] += time.perf_counter() - t1
+        return self._seen
+
+    def finish_period(self, step: int, cmd: np.ndarray, record: bool = False) -> np.ndarray:
+        """The second half of period ``step``, after :meth:`sense_period`: the joint-velocity
+        command ``cmd`` (N, 7) (record,) checked, actuated (actuator faults applied) and
+        stepped over the period. Returns the target that went to the arms."""
         s, scene, data, times = self.s, self.scene, self.data, self.part_times
         t_s = step * s.control_dt
         clock = time.perf_counter
-        t0 = clock()
-        if self.physics:
-            mujoco.mj_step1(scene.model, data)
-        t1 = clock()
-        sensing = self._sense(t_s)
-        seen = sensing if self.faults is None else self._measured(step, sensing)
-        t2 = clock()
-        cmd = self.controller.command(t_s, seen, s.control_dt)
-        target = cmd if self.faults is None else self._actuated(step, cmd)
         t3 = clock()
+        target = cmd if self.faults is None else self._actuated(step, cmd)
         if record:
-            self._record(step, t_s, seen, cmd, target)
+            self._record(step, t_s, self._seen, cmd, target)
         else:
             self._count_unrecorded()
         t4 = clock()
@@ -270,10 +301,7 @@ class Loop:
             scene.set_arm_joints(data, self.q_kin)
             t5 = clock()
         if times is not None:
-            t6 = clock()
-            times["mj_step"] += (t1 - t0) + (t6 - t5)
-            times["sense"] += t2 - t1
-            times["command"] += t3 - t2
+            times["mj_step"] += clock() - t5
             times["record"] += t4 - t3
             times["actuate"] += t5 - t4
         return target

@@ -121,9 +121,11 @@ def test_data_modules_load_neither_mujoco_nor_numba(module):
     assert json.loads(out.stdout) == []
 
 
-def _declared_distributions() -> set[str]:
+def _declared_distributions(extra: str | None = None) -> set[str]:
+    """The main dependencies, or those of an optional extra."""
     project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]
-    names = (re.split(r"[<>=!~\[; ]", spec, maxsplit=1)[0] for spec in project["dependencies"])
+    specs = project["dependencies"] if extra is None else project["optional-dependencies"][extra]
+    names = (re.split(r"[<>=!~\[; ]", spec, maxsplit=1)[0] for spec in specs)
     return {_canonical(name) for name in names}
 
 
@@ -131,22 +133,48 @@ def _canonical(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def test_declared_dependencies_are_the_imported_ones():
-    """Every third-party module the package imports at run time comes from a declared
-    distribution, and every declared distribution is imported."""
+# The subpackage that may import an optional extra: iiwa_coop.envs, the `envs` extra.
+EXTRA_OF = {"iiwa_coop.envs": "envs"}
+
+
+def _used_distributions(modules: list[str], declared: set[str]) -> set[str]:
+    """The declared distributions the modules' third-party imports come from (each import
+    must come from one)."""
     imported = {
         target.split(".")[0]
-        for path in MODULES.values()
-        for target in _third_party(ast.parse(path.read_text()))
+        for name in modules
+        for target in _third_party(ast.parse(MODULES[name].read_text()))
     }
     providers = metadata.packages_distributions()
-    declared = _declared_distributions()
     used: set[str] = set()
     for module in sorted(imported):
         dists = {_canonical(d) for d in providers.get(module, [])}
         assert dists & declared, f"{module} (from {dists or 'nowhere'}) is not declared"
         used |= dists & declared
+    return used
+
+
+def _in_extra(name: str) -> bool:
+    return any(name == sub or name.startswith(sub + ".") for sub in EXTRA_OF)
+
+
+def test_declared_dependencies_are_the_imported_ones():
+    """Every third-party module the package imports at run time comes from a declared
+    distribution, and every declared distribution is imported."""
+    declared = _declared_distributions()
+    used = _used_distributions([m for m in MODULES if not _in_extra(m)], declared)
     assert declared - used == set(LOADED_BY_NUMBA)
+
+
+@pytest.mark.parametrize(("subpackage", "extra"), EXTRA_OF.items())
+def test_an_extra_is_what_its_subpackage_imports(subpackage, extra):
+    """The subpackage imports from the main dependencies and its extra, every one of the
+    extra's distributions, and the test extra holds the extra (CI installs .[test])."""
+    main, optional = _declared_distributions(), _declared_distributions(extra)
+    modules = [m for m in MODULES if m == subpackage or m.startswith(subpackage + ".")]
+    used = _used_distributions(modules, main | optional)
+    assert optional <= used
+    assert optional <= _declared_distributions("test")
 
 
 # Declared but never imported by name: numba compiles np.dot, @ and np.linalg inside njit

@@ -1,0 +1,274 @@
+"""What both environments share: the scenario and its seeds, one episode stepped period by
+period through the run's own loop, the reward's terms and the offscreen view.
+
+An episode is a :class:`~iiwa_coop.sim.Loop` driven from outside: ``reset`` builds the loop
+and takes the first half of period 0 (:meth:`~iiwa_coop.sim.Loop.sense_period`); each
+``step`` hands the agents' joint velocities to the second half
+(:meth:`~iiwa_coop.sim.Loop.finish_period`) and then senses the next period. The physics, the
+kinematic mode, the faults and the recorded rows are the run's, so an episode's
+:meth:`Episode.rollout` has the run's metrics (:func:`iiwa_coop.metrics.summarize`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.build import build_scene_checked
+from iiwa_coop.config import Scenario
+from iiwa_coop.config.load import apply_override, parse_scenario, read_yaml
+from iiwa_coop.controller import Sensing
+from iiwa_coop.errors import IiwaCoopError, SimulationError, UsageError
+from iiwa_coop.network import Network
+from iiwa_coop.render import (
+    AUTO_AZIMUTH_DEG,
+    AUTO_CAMERA,
+    AUTO_ELEVATION_DEG,
+    FRAME_BALL_M,
+    OffscreenRenderer,
+    frame_points,
+    named_camera,
+    render_model,
+    set_replay_state,
+)
+from iiwa_coop.rollout import Rollout, completion_warnings
+from iiwa_coop.scene import Scene
+from iiwa_coop.sim import Loop
+
+SEED_LIMIT = 2**31  # scenario seeds drawn by reset(seed=None) after a seeded reset
+
+
+class ScenarioSource:
+    """A scenario file or :class:`~iiwa_coop.config.Scenario` with overrides, validated
+    once per seed. ``overrides``: keys as for ``--set`` (``controller.k``), or with ``__``
+    for the dots (``controller__k=20``, as a Python keyword), values as Python objects;
+    a bad one raises :class:`~iiwa_coop.errors.ConfigError` naming it."""
+
+    def __init__(self, scenario: str | os.PathLike[str] | Scenario, overrides: Mapping) -> None:
+        if isinstance(scenario, Scenario):
+            self.raw = scenario.model_dump(mode="json", by_alias=True)
+        else:
+            self.raw = read_yaml(scenario)
+        for key, value in overrides.items():
+            apply_override(self.raw, f"{key.replace('__', '.')}={json.dumps(value)}")
+        self.base, self.warnings = parse_scenario(self.raw)
+        self._scenes: dict[int, tuple[Scenario, Scene]] = {}
+
+    def at_seed(self, seed: int) -> tuple[Scenario, Scene]:
+        """The scenario with ``seed`` (placement jitter, initial joints, reachable start,
+        random faults) and its compiled scene; the last one is kept."""
+        if seed not in self._scenes:
+            s = self.base
+            if seed != s.seed:
+                s = parse_scenario(self.raw | {"seed": seed})[0]
+            self._scenes = {seed: (s, build_scene_checked(s))}
+        return self._scenes[seed]
+
+
+def next_seed(rng: np.random.Generator) -> int:
+    """A scenario seed drawn from the environment's generator."""
+    return int(rng.integers(SEED_LIMIT))
+
+
+class AgentsCommand:
+    """The loop's controller when the agents command: never asked for a command. Carries the
+    environment's network (None for one agent), whose counts the loop records with faults."""
+
+    def __init__(self, network: Network | None = None) -> None:
+        self.network = network
+
+    def reset(self, sensing: Sensing) -> None:
+        del sensing
+
+    def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:
+        raise UsageError("AgentsCommand.command", t_s, "the agents' actions, through step()")
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        return {}
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """What a period left, for the reward (true state, after the step; metres, radians):
+    ``tracking_error_m`` (N,) ``|d_i - d_0|``; ``stretch_m`` the largest change of a flange
+    pair's distance since the start (the welds' stretch, as ``stretch_max_m``);
+    ``joint_excess_rad`` (N,) the sum over an arm's joints of how far they are past
+    ``arms.joint_limits``; ``weld_force_n`` (N,) the welds' translational forces (physics;
+    zeros in kinematic mode)."""
+
+    tracking_error_m: np.ndarray
+    stretch_m: float
+    joint_excess_rad: np.ndarray
+    weld_force_n: np.ndarray
+
+
+class Episode:
+    """One episode: ``scenario`` in ``scene`` with the agents commanding (``network``: the
+    one the agents' messages go through, or None)."""
+
+    def __init__(self, s: Scenario, scene: Scene, network: Network | None = None) -> None:
+        self.s, self.scene = s, scene
+        self.loop = Loop(s, scene, controller=AgentsCommand(network))
+        self.n_arms, self.n_steps = scene.n_arms, self.loop.n_control
+        self.step = 0
+        self.done = False
+        self.message = ""
+        self.ee_pos0 = self.loop.sensing.ee_pos.copy()  # true, at the start
+        self.dist0 = _pair_distances(self.ee_pos0)
+        self.joint_vel = np.zeros((self.n_arms, ARM_DOF))  # the last target
+        self._weld_force = np.zeros(self.n_arms)
+        self._qvel, self._weld_gap = np.zeros((self.n_arms, ARM_DOF)), np.zeros(self.n_arms)
+        body = scene.payload_body_id
+        self._payload_pos = self.loop.data.xpos[body]  # views: MuJoCo's pose now
+        self._payload_quat = self.loop.data.xquat[body]
+        self.seen = self.loop.sense_period(0)
+
+    @property
+    def t_s(self) -> float:
+        return self.step * self.s.control_dt
+
+    def advance(self, joint_vel: np.ndarray) -> bool:
+        """Period ``self.step`` with the targets ``joint_vel`` (N, 7), then the next one's
+        sensing. Returns True if the state diverged (``message`` says how)."""
+        if self.done:
+            raise UsageError("step", "after the episode ended", "reset() first")
+        loop, every = self.loop, self.s.output.record_every
+        try:
+            self.joint_vel = loop.finish_period(self.step, joint_vel, self.step % every == 0)
+            self.step += 1
+            loop.step = self.step
+            self.seen = loop.sense_period(self.step)
+        except SimulationError as err:
+            self.message = str(err)
+        except (IiwaCoopError, np.linalg.LinAlgError, FloatingPointError) as err:
+            self.message = loop.controller_failure(err)
+        self.done = bool(self.message) or self.step >= self.n_steps
+        return bool(self.message)
+
+    @property
+    def truncated(self) -> bool:
+        return self.step >= self.n_steps and not self.message
+
+    def joint_speeds(self) -> np.ndarray:
+        """(N, 7) measured joint speeds (physics), or the last targets (kinematic)."""
+        if self.loop.physics:
+            return self.loop.data.qvel[self.scene.dof_adr]
+        return self.joint_vel.copy()
+
+    def payload_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position (3,) and quaternion (4,): MuJoCo's (physics) or, kinematic, the home
+        pose moved by the arms' mean flange displacement (as the video shows it)."""
+        if self.loop.physics:
+            return self._payload_pos.copy(), self._payload_quat.copy()
+        home = self.scene.model.key("home").qpos
+        adr = self.scene.payload_qpos_adr
+        pos = home[adr : adr + 3] + (self.loop.sensing.ee_pos - self.ee_pos0).mean(axis=0)
+        return pos, home[adr + 3 : adr + 7].copy()
+
+    def desired(self) -> tuple[np.ndarray, np.ndarray]:
+        """``d_0`` and ``v_d`` (3,) of the period now."""
+        d_0, v_d = self.loop.trajectory.at_step(self.step)
+        return d_0.copy(), v_d.copy()
+
+    def terms(self) -> RewardTerms:
+        """The reward's terms at the state now (true, not as measured)."""
+        ee = self.loop.sensing.ee_pos
+        d_0, _ = self.loop.trajectory.at_step(self.step)
+        lo, hi = self.s.arms.joint_limits
+        q = self.loop.sensing.q
+        if self.loop.physics:
+            self.loop.sensor.physics_signals(self._qvel, self._weld_gap, self._weld_force)
+        return RewardTerms(
+            tracking_error_m=np.linalg.norm(ee - self.ee_pos0 - d_0, axis=1),
+            stretch_m=float(np.abs(_pair_distances(ee) - self.dist0).max()),
+            joint_excess_rad=np.maximum(np.maximum(q - hi, lo - q), 0.0).sum(axis=1),
+            weld_force_n=self._weld_force.copy(),
+        )
+
+    def rollout(self) -> Rollout:
+        """What the episode recorded, as a run's :class:`~iiwa_coop.rollout.Rollout`."""
+        loop = self.loop
+        rollout = Rollout(self.s, loop.rec.series(), message=self.message)
+        rollout.status = "diverged" if self.message else "completed"
+        rollout.control_steps = self.step
+        rollout.mujoco_warnings = int(loop.data.warning.number.sum())
+        rollout.scene, rollout.schedule = self.scene, loop.schedule
+        rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
+        rollout.warnings = completion_warnings(rollout)
+        return rollout
+
+
+def _pair_distances(points: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+
+
+class View:
+    """Offscreen frames of an episode's state now, through the run's renderer
+    (:class:`~iiwa_coop.render.OffscreenRenderer`; ``MUJOCO_GL=egl`` without a display):
+    the scenario's ``output.width`` x ``output.height`` and ``output.camera`` (``auto``:
+    framed on the team and the whole desired path)."""
+
+    def __init__(self, episode: Episode) -> None:
+        s, scene = episode.s, episode.scene
+        self.width, self.height = s.output.width, s.output.height
+        self.model = render_model(scene, self.width, self.height)
+        self.data = mujoco.MjData(self.model)
+        self.scene = scene
+        self._renderer: OffscreenRenderer | None = None
+        self.camera = self._camera(episode)
+
+    def _camera(self, episode: Episode) -> mujoco.MjvCamera:
+        s = episode.s
+        if s.output.camera != AUTO_CAMERA:
+            return named_camera(self.model, s.output.camera)
+        self.show(episode)
+        arms = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith("arm")]
+        times_s = np.linspace(0.0, s.duration, 200)
+        path = episode.payload_pose()[0] + episode.loop.trajectory.trajectory.displacement(times_s)
+        points = np.concatenate([self.data.xpos[arms], path])
+        lookat, distance = frame_points(
+            points,
+            AUTO_AZIMUTH_DEG,
+            AUTO_ELEVATION_DEG,
+            float(self.model.vis.global_.fovy),
+            self.width / self.height,
+            radius_m=FRAME_BALL_M,
+        )
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.lookat[:] = lookat
+        camera.distance = distance
+        camera.azimuth, camera.elevation = AUTO_AZIMUTH_DEG, AUTO_ELEVATION_DEG
+        return camera
+
+    def show(self, episode: Episode) -> None:
+        pos, quat = episode.payload_pose()
+        set_replay_state(self.scene, self.model, self.data, episode.loop.sensing.q, pos, quat)
+
+    def frame(self, episode: Episode) -> np.ndarray:
+        """(height, width, 3) uint8 of the state now."""
+        self.show(episode)
+        if self._renderer is None:
+            self._renderer = OffscreenRenderer(self.model, self.width, self.height)
+        self._renderer.update_scene(self.data, self.camera)
+        return self._renderer.render((f"t = {episode.t_s:.3f} s", ""))
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def info_of(episode: Episode) -> dict[str, Any]:
+    """The ``info`` both environments return: the time, the period, and how it ended."""
+    info: dict[str, Any] = {"t_s": episode.t_s, "step": episode.step}
+    if episode.message:
+        info["message"] = episode.message
+    return info

@@ -1,0 +1,208 @@
+"""The Gymnasium environment: one agent commands every arm (``iiwa_coop/CoopTransport-v0``).
+
+A step is one control period of the scenario (``control_dt``), run by the same code as
+``iiwa-coop run`` (:mod:`iiwa_coop.envs.episode`). The action is
+
+- ``action_space="joint_velocity"`` (default): the (N, 7) joint-velocity targets, rad/s,
+  in the Box of ``arms.velocity_limits`` (not clipped: a target outside them is sent as it
+  is, and counted by the run's ``joint_velocity_excess_max_rad_s``);
+- ``action_space="task"``: each arm's task velocity ``u_i`` (N, 3), m/s, in
+  +-``TASK_SPEED_LIMIT_M_S``, turned into joint velocities by the paper's QP (12) with the
+  bounds (12c), solved by the recurrent network (16) over the period (its state carried
+  from period to period, as in the paper's controller).
+
+The observation (a ``Dict``, float64, world frame) holds the arms' joint angles ``q`` and
+speeds ``qvel`` (N, 7) (measured in physics mode; the last targets in kinematic mode), the
+flange positions ``ee_pos`` (N, 3) and translational Jacobians ``jac`` (N, 3, 7) (as the
+arms measure them, sensor faults included), the payload's pose ``payload_pos`` (3,) and
+``payload_quat`` (4,), and the desired displacement ``r_d`` = ``d_0(t)`` and velocity ``v_d``
+(3,) of the period now. Its Boxes are loose physical bounds (``WORLD_BOUND_M``).
+
+The default reward of a step (:func:`default_reward`, from the state the step reached) is
+``-(mean_i |d_i - d_0| + stretch + sum of joint-angle excess)``, in metres and radians,
+weights 1: the team's tracking error, the welds' stretch (the largest change of a flange
+pair's distance) and how far joints are past ``arms.joint_limits``. ``reward=`` takes any
+callable of :class:`~iiwa_coop.envs.episode.RewardTerms` to a float instead.
+
+``terminated`` is True when the state diverges (a MuJoCo warning, a NaN, an exploding
+speed, a non-finite action: ``info["message"]`` says which); ``truncated`` once
+``duration`` is simulated. ``reset(seed=s)`` runs the scenario with ``seed: s`` (it drives
+the placement jitter, the initial joints, the reachable start and random faults), bit for
+bit the same every time; ``reset()`` first runs the scenario's own seed, and after a seeded
+reset draws the next one from the environment's generator.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.config import Scenario
+from iiwa_coop.envs.episode import (
+    Episode,
+    RewardTerms,
+    ScenarioSource,
+    View,
+    info_of,
+    next_seed,
+)
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.qp import ArmQPs, velocity_bounds
+from iiwa_coop.rnn import ProjectionRNN, Resolution
+from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
+
+TASK_SPEED_LIMIT_M_S = 1.0  # the task action's Box
+# The observation's Boxes: the iiwa's joints stay within +-pi (its ranges are at most
+# +-175 deg), speeds within the loop's divergence check; positions (m), Jacobians (m/rad)
+# and path velocities (m/s) within this loose bound.
+WORLD_BOUND_M = 10.0
+ActionKind = Literal["joint_velocity", "task"]
+Observation = dict[str, np.ndarray]
+
+
+def default_reward(terms: RewardTerms) -> float:
+    """``-(mean tracking error + stretch + joint-angle excess)``, metres and radians."""
+    return -float(terms.tracking_error_m.mean() + terms.stretch_m + terms.joint_excess_rad.sum())
+
+
+def _box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
+    """A float64 Box of ``[-bound, bound]``, or ``[bound, high]``."""
+    low, high = (-bound, bound) if high is None else (bound, high)
+    return spaces.Box(low, high, shape, np.float64)
+
+
+class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
+    """N iiwa arms carrying one payload along the scenario's path (module docstring).
+
+    ``scenario``: a YAML path or a :class:`~iiwa_coop.config.Scenario`; ``overrides`` as
+    ``--set`` (``duration=2.0``, ``arms__count=3``)."""
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012
+
+    def __init__(
+        self,
+        scenario: str | os.PathLike[str] | Scenario,
+        *,
+        action_space: ActionKind = "joint_velocity",
+        reward: Callable[[RewardTerms], float] = default_reward,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if action_space not in ("joint_velocity", "task"):
+            raise ConfigError("action_space", action_space, "joint_velocity or task")
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError("render_mode", render_mode, "None or rgb_array")
+        self.source = ScenarioSource(scenario, overrides)
+        s = self.source.base
+        self.action_kind, self.reward_of, self.render_mode = action_space, reward, render_mode
+        self.metadata = {**self.metadata, "render_fps": s.output.fps}
+        n = s.arms.count
+        if action_space == "task":
+            self.action_space = _box((n, 3), TASK_SPEED_LIMIT_M_S)
+        else:
+            self.action_space = _box((n, ARM_DOF), *s.arms.velocity_limits)
+        self.observation_space: spaces.Dict = spaces.Dict(  # type: ignore[assignment]
+            {
+                "q": _box((n, ARM_DOF), np.pi),
+                "qvel": _box((n, ARM_DOF), MAX_JOINT_SPEED_RAD_S),
+                "ee_pos": _box((n, 3), WORLD_BOUND_M),
+                "jac": _box((n, 3, ARM_DOF), WORLD_BOUND_M),
+                "payload_pos": _box((3,), WORLD_BOUND_M),
+                "payload_quat": _box((4,), 1.0),
+                "r_d": _box((3,), WORLD_BOUND_M),
+                "v_d": _box((3,), WORLD_BOUND_M),
+            }
+        )
+        self._scenario_seed = s.seed
+        self._seeded = False
+        self.episode: Episode | None = None
+        self._view: View | None = None
+        self._rnn: ProjectionRNN | None = None
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario of the episode now (its seed is the last reset's)."""
+        return self.episode.s if self.episode is not None else self.source.base
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Observation, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._scenario_seed, self._seeded = int(seed), True
+        elif self._seeded:
+            self._scenario_seed = next_seed(self.np_random)
+        s, scene = self.source.at_seed(self._scenario_seed)
+        self.episode = Episode(s, scene)
+        if self._view is not None and self._view.scene is not scene:
+            self._view.close()
+            self._view = None
+        if self.action_kind == "task":
+            c = s.controller
+            resolution = Resolution(
+                c.redundancy, c.centring_gain, c.infeasible, c.least_squares_leak
+            )
+            self._rnn = ProjectionRNN(s.arms.count, c.eps, c.rnn_step, resolution=resolution)
+        return self._observe(), info_of(self.episode)
+
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        episode = self._live()
+        joint_vel = self._joint_velocities(np.asarray(action, dtype=np.float64))
+        diverged = episode.advance(joint_vel)
+        terms = episode.terms()
+        reward = float(self.reward_of(terms))
+        info = info_of(episode) | {"terms": asdict(terms)}
+        return self._observe(), reward, diverged, episode.truncated, info
+
+    def _live(self) -> Episode:
+        if self.episode is None:
+            raise ConfigError("step", "before reset()", "reset() first")
+        return self.episode
+
+    def _joint_velocities(self, action: np.ndarray) -> np.ndarray:
+        """The action as (N, 7) targets: as given, or through the QP (12) for ``task``."""
+        episode = self._live()
+        if self._rnn is None:
+            return action.reshape(episode.n_arms, ARM_DOF)
+        s, seen = episode.s, episode.seen
+        (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
+        lo, hi = velocity_bounds(seen.q, q_min, q_max, v_min, v_max, s.controller.alpha)
+        qps = ArmQPs(seen.jac, action.reshape(episode.n_arms, 3), lo, hi)
+        return self._rnn.advance(qps, s.control_dt).copy()
+
+    def _observe(self) -> Observation:
+        episode = self._live()
+        seen = episode.seen
+        payload_pos, payload_quat = episode.payload_pose()
+        r_d, v_d = episode.desired()
+        return {
+            "q": seen.q.copy(),
+            "qvel": episode.joint_speeds(),
+            "ee_pos": seen.ee_pos.copy(),
+            "jac": seen.jac.copy(),
+            "payload_pos": payload_pos,
+            "payload_quat": payload_quat,
+            "r_d": r_d,
+            "v_d": v_d,
+        }
+
+    def render(self) -> np.ndarray | None:
+        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        episode = self._live()
+        if self._view is None:
+            self._view = View(episode)
+        return self._view.frame(episode)
+
+    def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
