@@ -10,8 +10,16 @@ import gymnasium
 
 from iiwa_coop.envs.episode import RewardTerms
 from iiwa_coop.envs.gym_env import CoopTransportEnv, default_reward
+from iiwa_coop.envs.parallel_env import CoopTransportParallelEnv, default_rewards
 
-__all__ = ["ENV_ID", "CoopTransportEnv", "RewardTerms", "default_reward"]
+__all__ = [
+    "ENV_ID",
+    "CoopTransportEnv",
+    "CoopTransportParallelEnv",
+    "RewardTerms",
+    "default_reward",
+    "default_rewards",
+]
 
 ENV_ID = "iiwa_coop/CoopTransport-v0"
 

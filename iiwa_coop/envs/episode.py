@@ -12,6 +12,7 @@ kinematic mode, the faults and the recorded rows are the run's, so an episode's
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.build import build_scene_checked
@@ -98,15 +100,45 @@ class AgentsCommand:
 class RewardTerms:
     """What a period left, for the reward (true state, after the step; metres, radians):
     ``tracking_error_m`` (N,) ``|d_i - d_0|``; ``stretch_m`` the largest change of a flange
-    pair's distance since the start (the welds' stretch, as ``stretch_max_m``);
+    pair's distance since the start (what the welds stretch, as the run's ``stretch_max_m``);
     ``joint_excess_rad`` (N,) the sum over an arm's joints of how far they are past
-    ``arms.joint_limits``; ``weld_force_n`` (N,) the welds' translational forces (physics;
-    zeros in kinematic mode)."""
+    ``arms.joint_limits``."""
 
     tracking_error_m: np.ndarray
     stretch_m: float
     joint_excess_rad: np.ndarray
-    weld_force_n: np.ndarray
+
+    def as_info(self) -> dict[str, Any]:
+        return {
+            "tracking_error_m": self.tracking_error_m,
+            "stretch_m": self.stretch_m,
+            "joint_excess_rad": self.joint_excess_rad,
+        }
+
+
+@njit(cache=True)
+def _terms_into(ee, ee0, d_0, dist0, q, q_min, q_max, tracking, excess):
+    """:class:`RewardTerms` into ``tracking`` and ``excess`` (N,); returns the stretch."""
+    n = ee.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for r in range(3):
+            gap = ee[i, r] - ee0[i, r] - d_0[r]
+            acc += gap * gap
+        tracking[i] = math.sqrt(acc)
+        past = 0.0
+        for j in range(q.shape[1]):
+            past += max(q[i, j] - q_max, q_min - q[i, j], 0.0)
+        excess[i] = past
+    stretch = 0.0
+    for i in range(n):
+        for k in range(i + 1, n):
+            acc = 0.0
+            for r in range(3):
+                gap = ee[i, r] - ee[k, r]
+                acc += gap * gap
+            stretch = max(stretch, abs(math.sqrt(acc) - dist0[i, k]))
+    return stretch
 
 
 class Episode:
@@ -123,8 +155,6 @@ class Episode:
         self.ee_pos0 = self.loop.sensing.ee_pos.copy()  # true, at the start
         self.dist0 = _pair_distances(self.ee_pos0)
         self.joint_vel = np.zeros((self.n_arms, ARM_DOF))  # the last target
-        self._weld_force = np.zeros(self.n_arms)
-        self._qvel, self._weld_gap = np.zeros((self.n_arms, ARM_DOF)), np.zeros(self.n_arms)
         body = scene.payload_body_id
         self._payload_pos = self.loop.data.xpos[body]  # views: MuJoCo's pose now
         self._payload_quat = self.loop.data.xquat[body]
@@ -179,18 +209,14 @@ class Episode:
 
     def terms(self) -> RewardTerms:
         """The reward's terms at the state now (true, not as measured)."""
-        ee = self.loop.sensing.ee_pos
+        sensing = self.loop.sensing
         d_0, _ = self.loop.trajectory.at_step(self.step)
-        lo, hi = self.s.arms.joint_limits
-        q = self.loop.sensing.q
-        if self.loop.physics:
-            self.loop.sensor.physics_signals(self._qvel, self._weld_gap, self._weld_force)
-        return RewardTerms(
-            tracking_error_m=np.linalg.norm(ee - self.ee_pos0 - d_0, axis=1),
-            stretch_m=float(np.abs(_pair_distances(ee) - self.dist0).max()),
-            joint_excess_rad=np.maximum(np.maximum(q - hi, lo - q), 0.0).sum(axis=1),
-            weld_force_n=self._weld_force.copy(),
+        tracking, excess = np.empty(self.n_arms), np.empty(self.n_arms)
+        q_min, q_max = self.s.arms.joint_limits
+        stretch = _terms_into(
+            sensing.ee_pos, self.ee_pos0, d_0, self.dist0, sensing.q, q_min, q_max, tracking, excess
         )
+        return RewardTerms(tracking, stretch, excess)
 
     def rollout(self) -> Rollout:
         """What the episode recorded, as a run's :class:`~iiwa_coop.rollout.Rollout`."""

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import asdict
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -69,7 +68,8 @@ Observation = dict[str, np.ndarray]
 
 def default_reward(terms: RewardTerms) -> float:
     """``-(mean tracking error + stretch + joint-angle excess)``, metres and radians."""
-    return -float(terms.tracking_error_m.mean() + terms.stretch_m + terms.joint_excess_rad.sum())
+    tracking, excess = terms.tracking_error_m.tolist(), terms.joint_excess_rad.tolist()
+    return -(sum(tracking) / len(tracking) + terms.stretch_m + sum(excess))
 
 
 def _box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
@@ -158,7 +158,7 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         diverged = episode.advance(joint_vel)
         terms = episode.terms()
         reward = float(self.reward_of(terms))
-        info = info_of(episode) | {"terms": asdict(terms)}
+        info = info_of(episode) | {"terms": terms.as_info()}
         return self._observe(), reward, diverged, episode.truncated, info
 
     def _live(self) -> Episode:

@@ -1,0 +1,358 @@
+"""The PettingZoo environment (Parallel API): one agent per arm, ``arm_1 ... arm_N``,
+talking only through the scenario's network.
+
+A step is one control period, run by the same code as ``iiwa-coop run``
+(:mod:`iiwa_coop.envs.episode`). Each agent acts with a ``Dict``: its own
+``joint_velocity`` (7,) rad/s, in the Box of ``arms.velocity_limits``, and a ``message``
+(``message_size``,) that its neighbours receive in the next period, through the network
+model of :mod:`iiwa_coop.network` (the topology in force, its switches, and the scenario's
+communication faults: links down, packet loss, delays; a lost message leaves the last one
+received in place). Every message also carries the sender's own flange displacement
+``d_j = r_j(t) - r_j(0)`` measured in the period it arrives for (as in the paper, where an
+arm broadcasts ``d_j`` each period with its estimate): a policy chooses its vector one
+period ahead, the displacement is the sensor's.
+
+Agent i observes (a ``Dict``, float64 unless said) only its own arm and what reaches it:
+
+- ``q``, ``qvel`` (7,), ``ee_pos`` (3,), ``jac`` (3, 7): its joints, flange and Jacobian,
+  as measured (sensor faults included; ``qvel`` the last target in kinematic mode), and
+  ``disp`` (3,) its own ``d_i``;
+- ``heard_mask`` (K,) int8, ``heard_message`` (K, M), ``heard_disp`` (K, 3), ``heard_age``
+  (K,) int64: one slot per arm that may ever send to it (the union of the schedule's
+  graphs, in the order of ``neighbours(agent)``; K the largest such count), 1 in
+  ``heard_mask`` where a message was delivered this period, with its vector, its sender's
+  displacement and its age in periods (0: sent for this period; more under a delay or
+  after losses). Empty slots are zeros: graphs and faults change what arrives, never the
+  shapes;
+- ``restart`` (1,) int8: a message on a link also heard last period changed age (held
+  after a loss, or a delay starting or ending), the network's signal to the receiver;
+- ``leader`` (1,) int8 and ``command`` (9,): while the agent hears the command node now
+  (the leaders of the topology in force, less those lost to ``leader_loss``),
+  ``(d_0, v_d, a_d)``: the desired displacement, its velocity and the command node's rate
+  ``(v_d - v_d_prev) / dt``; zeros otherwise.
+
+Rewards (:func:`default_rewards`, from the state the step reached, metres and radians):
+every agent gets the shared team term ``-(mean_i |d_i - d_0| + stretch)`` plus its own
+``-(|d_i - d_0| + joint-angle excess_i)``. ``reward=`` takes any callable of
+:class:`~iiwa_coop.envs.episode.RewardTerms` to an (N,) array instead.
+
+A divergence (MuJoCo warning, NaN, exploding speed, non-finite action) terminates every
+agent, ``duration`` truncates every agent; the agents then leave ``agents``. The last
+observation's own state is the final one; what it heard (``heard_*``, ``restart``,
+``leader``, ``command``) is the last period's, as no period follows to be heard in. Seeds work as
+in :class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numba import njit
+from pettingzoo import ParallelEnv
+
+from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.build import build_fault_plan, build_schedule
+from iiwa_coop.config import Scenario
+from iiwa_coop.controller import command_rate
+from iiwa_coop.envs.episode import (
+    Episode,
+    RewardTerms,
+    ScenarioSource,
+    View,
+    info_of,
+    next_seed,
+)
+from iiwa_coop.envs.gym_env import WORLD_BOUND_M
+from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop.network import Network
+from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
+
+DEFAULT_MESSAGE_SIZE = 6  # the paper's vhat_j and rate_j; d_j travels with every message
+Obs = dict[str, np.ndarray]
+Action = dict[str, np.ndarray]
+
+
+def default_rewards(terms: RewardTerms) -> np.ndarray:
+    """(N,): the team's ``-(mean tracking error + stretch)`` plus each arm's
+    ``-(tracking error + joint-angle excess)``."""
+    tracking = terms.tracking_error_m
+    team = sum(tracking.tolist()) / len(tracking) + terms.stretch_m
+    return -(team + terms.tracking_error_m + terms.joint_excess_rad)
+
+
+class Slots:
+    """Who can reach whom: for each arm, the arms that send to it in any graph of the
+    schedule (ascending), each in a fixed slot."""
+
+    def __init__(self, pairs: np.ndarray, n_arms: int) -> None:
+        self.senders = [sorted(int(j) for j in pairs[pairs[:, 1] == i, 0]) for i in range(n_arms)]
+        self.size = max(1, max(len(s) for s in self.senders))
+        self.index = np.full((n_arms, n_arms), -1, np.int64)  # [sender, receiver] -> slot
+        for i, senders in enumerate(self.senders):
+            for k, j in enumerate(senders):
+                self.index[j, i] = k
+
+
+class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
+    """N arms carrying one payload, one agent each (module docstring). ``scenario`` and
+    ``overrides`` as for :class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`."""
+
+    metadata: dict[str, Any] = {  # noqa: RUF012 (PettingZoo's class attribute)
+        "name": "iiwa_coop_coop_transport_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 30,
+    }
+
+    def __init__(
+        self,
+        scenario: str | os.PathLike[str] | Scenario,
+        *,
+        message_size: int = DEFAULT_MESSAGE_SIZE,
+        reward: Callable[[RewardTerms], np.ndarray] = default_rewards,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if not (isinstance(message_size, int) and message_size >= 0):
+            raise ConfigError("message_size", message_size, "an integer >= 0")
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError("render_mode", render_mode, "None or rgb_array")
+        self.source = ScenarioSource(scenario, overrides)
+        s = self.source.base
+        self.message_size, self.reward_of, self.render_mode = message_size, reward, render_mode
+        self.metadata = {**self.metadata, "render_fps": s.output.fps}
+        self.n_arms = s.arms.count
+        self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
+        self.agents: list[str] = []
+        self.slots = Slots(build_schedule(s).message_pairs, self.n_arms)
+        self._scenario_seed, self._seeded = s.seed, False
+        self.episode: Episode | None = None
+        self._view: View | None = None
+
+    # ---------------------------------------------------------------------- spaces
+
+    @functools.cache  # noqa: B019 (one space object per agent, as required)
+    def observation_space(self, agent: str) -> spaces.Dict:
+        k, m = self.slots.size, self.message_size
+        flag = spaces.Box(0, 1, (1,), np.int8)
+        return spaces.Dict(
+            {
+                "q": _box((ARM_DOF,), np.pi),
+                "qvel": _box((ARM_DOF,), MAX_JOINT_SPEED_RAD_S),
+                "ee_pos": _box((3,), WORLD_BOUND_M),
+                "jac": _box((3, ARM_DOF), WORLD_BOUND_M),
+                "disp": _box((3,), WORLD_BOUND_M),
+                "heard_mask": spaces.Box(0, 1, (k,), np.int8),
+                "heard_message": _box((k, m), np.inf),
+                "heard_disp": _box((k, 3), WORLD_BOUND_M),
+                "heard_age": spaces.Box(0, np.iinfo(np.int64).max, (k,), np.int64),
+                "restart": flag,
+                "leader": flag,
+                "command": _box((9,), WORLD_BOUND_M),
+            }
+        )
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Dict:
+        v_min, v_max = self.source.base.arms.velocity_limits
+        return spaces.Dict(
+            {
+                "joint_velocity": spaces.Box(v_min, v_max, (ARM_DOF,), np.float64),
+                "message": _box((self.message_size,), np.inf),
+            }
+        )
+
+    def neighbours(self, agent: str) -> list[str]:
+        """The agents whose messages can reach ``agent``, in its slots' order."""
+        return [self.possible_agents[j] for j in self.slots.senders[self._arm(agent)]]
+
+    def _arm(self, agent: str) -> int:
+        try:
+            return self.possible_agents.index(agent)
+        except ValueError:
+            raise UsageError("agent", agent, f"one of {self.possible_agents}") from None
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.episode.s if self.episode is not None else self.source.base
+
+    # ---------------------------------------------------------------------- episode
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Obs], dict[str, dict[str, Any]]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._scenario_seed, self._seeded = int(seed), True
+        elif self._seeded:
+            self._scenario_seed = next_seed(self._rng)
+        s, scene = self.source.at_seed(self._scenario_seed)
+        schedule = build_schedule(s)
+        self.network = Network(schedule, faults=build_fault_plan(s, schedule))
+        self.episode = Episode(s, scene, self.network)
+        if self._view is not None and self._view.scene is not scene:
+            self._view.close()
+            self._view = None
+        self.agents = list(self.possible_agents)
+        self._new_mail()
+        self._exchange()
+        info = info_of(self.episode)
+        return self._observations(), {a: dict(info) for a in self.agents}
+
+    def _new_mail(self) -> None:
+        """The messages sent, by the period they are for, deep enough for any delay; what
+        each slot holds; the tags that name a message to the network."""
+        n, k, m = self.n_arms, self.slots.size, self.message_size
+        faults = self._live().loop.faults
+        self._depth = (0 if faults is None else faults.max_delay_steps) + 2
+        self._sent = np.zeros((self._depth, n, m))  # [period % depth, sender]: zeros at 0
+        self._held_msg = np.zeros((n, k, m))
+        self._held_step = np.full((n, k), -1, np.int64)
+        self._heard_disp = np.zeros((n, k, 3))
+        self._mask = np.zeros((n, k), np.int8)
+        self._age = np.zeros((n, k), np.int64)
+        self._restart = np.zeros((n, 1), np.int8)
+        self._leaders = np.zeros((n, 1), np.int8)
+        self._command = np.zeros(9)
+        self._tags = np.zeros((n, 3))
+        self._tags[:, 0] = np.arange(n)
+        self._v_d_prev: np.ndarray | None = None
+
+    def _exchange(self) -> None:
+        """The network's delivery for the period now: each message is named by its tag
+        (sender, period it is for), its vector looked up in what was sent, its ``d_j`` the
+        network's own (so held and delayed messages carry the displacement they left
+        with)."""
+        episode = self._live()
+        self._tags[:, 1] = episode.step
+        self._disp = episode.seen.ee_pos - episode.ee_pos0
+        heard = self.network.exchange(episode.t_s, self._tags, self._disp)
+        _fill_slots(
+            heard.dst, heard.vhat, heard.disp, self.slots.index, episode.step, self._sent,
+            self._held_msg, self._held_step, self._heard_disp, self._mask, self._age,
+        )  # fmt: skip
+        self._restart[:, 0] = 0 if heard.irregular is None else heard.irregular
+        self._leaders[:, 0] = heard.leaders
+        d_0, v_d = episode.desired()
+        a_d = command_rate(v_d, self._v_d_prev, episode.s.control_dt)
+        self._command = np.concatenate([d_0, v_d, a_d])
+        self._v_d_prev = v_d
+
+    def step(
+        self, actions: dict[str, Action]
+    ) -> tuple[
+        dict[str, Obs],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        episode = self._live()
+        if not self.agents:
+            raise UsageError("step", "after the episode ended", "reset() first")
+        joint_vel = np.zeros((self.n_arms, ARM_DOF))
+        self._sent[(episode.step + 1) % self._depth] = 0.0  # an agent that does not act: zeros
+        for agent, action in actions.items():
+            i = self._arm(agent)
+            joint_vel[i] = action["joint_velocity"]
+            if self.message_size:
+                self._sent[(episode.step + 1) % self._depth, i] = action["message"]
+        diverged = episode.advance(joint_vel)
+        if not episode.done:  # the period after the last one is never run, nor heard in
+            self._exchange()
+        else:
+            self._disp = episode.seen.ee_pos - episode.ee_pos0
+        rewards = np.asarray(self.reward_of(episode.terms()), dtype=np.float64)
+        obs = self._observations()
+        info = info_of(episode)
+        agents = self.agents
+        out = (
+            obs,
+            {a: float(rewards[i]) for i, a in enumerate(agents)},
+            dict.fromkeys(agents, diverged),
+            dict.fromkeys(agents, episode.truncated),
+            {a: dict(info) for a in agents},
+        )
+        if episode.done:
+            self.agents = []
+        return out
+
+    def _live(self) -> Episode:
+        if self.episode is None:
+            raise UsageError("step", "before reset()", "reset() first")
+        return self.episode
+
+    def _observations(self) -> dict[str, Obs]:
+        """Each agent's observation: rows of arrays copied once per step (so an observation
+        kept stays as it was)."""
+        episode = self._live()
+        seen = episode.seen
+        rows = {
+            "q": seen.q.copy(),
+            "qvel": episode.joint_speeds(),
+            "ee_pos": seen.ee_pos.copy(),
+            "jac": seen.jac.copy(),
+            "disp": self._disp.copy(),
+            "heard_mask": self._mask.copy(),
+            "heard_message": self._held_msg.copy(),
+            "heard_disp": self._heard_disp.copy(),
+            "heard_age": self._age.copy(),
+            "restart": self._restart.copy(),
+            "leader": self._leaders.copy(),
+            "command": np.where(self._leaders, self._command, 0.0),
+        }
+        return {
+            agent: {key: value[i] for key, value in rows.items()}
+            for i, agent in enumerate(self.agents)
+        }
+
+    def render(self) -> np.ndarray | None:
+        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        episode = self._live()
+        if self._view is None:
+            self._view = View(episode)
+        return self._view.frame(episode)
+
+    def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
+
+
+@njit(cache=True)
+def _fill_slots(
+    dst, tags, sent_disp, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
+):  # fmt: skip
+    """The delivered messages into the receivers' slots: message p (tag: sender, period
+    it is for) fills slot ``slot_index[sender, dst[p]]``; its vector is looked up in
+    ``sent`` (by period, modulo the ring's depth) when it is new to the slot, else the one
+    held is kept. Slots with no message this period are emptied (zeros, held_step -1)."""
+    depth = sent.shape[0]
+    mask[:] = 0
+    for p in range(dst.size):
+        sender, sent_for = int(tags[p, 0]), int(tags[p, 1])
+        i = dst[p]
+        k = slot_index[sender, i]
+        if held_step[i, k] != sent_for:
+            held_msg[i, k] = sent[sent_for % depth, sender]
+            held_step[i, k] = sent_for
+        heard_disp[i, k] = sent_disp[p]
+        age[i, k] = step - sent_for
+        mask[i, k] = 1
+    for i in range(mask.shape[0]):
+        for k in range(mask.shape[1]):
+            if not mask[i, k]:
+                held_step[i, k] = -1
+                held_msg[i, k] = 0.0
+                heard_disp[i, k] = 0.0
+                age[i, k] = 0
+
+
+def _box(shape: tuple[int, ...], bound: float) -> spaces.Box:
+    return spaces.Box(-bound, bound, shape, np.float64)
