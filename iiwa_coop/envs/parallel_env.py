@@ -29,7 +29,9 @@ Agent i observes (a ``Dict``, float64 unless said) only its own arm and what rea
 - ``leader`` (1,) int8 and ``command`` (9,): while the agent hears the command node now
   (the leaders of the topology in force, less those lost to ``leader_loss``),
   ``(d_0, v_d, a_d)``: the desired displacement, its velocity and the command node's rate
-  ``(v_d - v_d_prev) / dt``; zeros otherwise.
+  ``(v_d - v_d_prev) / dt``; zeros otherwise;
+- ``topology`` (1,) int64: which graph of the scenario's schedule is in force (the
+  timetable of switches is known to every arm).
 
 Rewards (:func:`default_rewards`, from the state the step reached, metres and radians):
 every agent gets the shared team term ``-(mean_i |d_i - d_0| + stretch)`` plus its own
@@ -128,7 +130,9 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self.n_arms = s.arms.count
         self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
         self.agents: list[str] = []
-        self.slots = Slots(build_schedule(s).message_pairs, self.n_arms)
+        schedule = build_schedule(s)
+        self.slots = Slots(schedule.message_pairs, self.n_arms)
+        self.n_topologies = len(schedule.topologies)
         self._scenario_seed, self._seeded = s.seed, False
         self.episode: Episode | None = None
         self._view: View | None = None
@@ -153,6 +157,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
                 "restart": flag,
                 "leader": flag,
                 "command": _box((9,), WORLD_BOUND_M),
+                "topology": spaces.Box(0, self.n_topologies - 1, (1,), np.int64),
             }
         )
 
@@ -217,6 +222,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._age = np.zeros((n, k), np.int64)
         self._restart = np.zeros((n, 1), np.int8)
         self._leaders = np.zeros((n, 1), np.int8)
+        self._topology = np.zeros((n, 1), np.int64)
         self._command = np.zeros(9)
         self._tags = np.zeros((n, 3))
         self._tags[:, 0] = np.arange(n)
@@ -237,6 +243,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         )  # fmt: skip
         self._restart[:, 0] = 0 if heard.irregular is None else heard.irregular
         self._leaders[:, 0] = heard.leaders
+        self._topology[:, 0] = heard.topology_index
         d_0, v_d = episode.desired()
         a_d = command_rate(v_d, self._v_d_prev, episode.s.control_dt)
         self._command = np.concatenate([d_0, v_d, a_d])
@@ -304,6 +311,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             "restart": self._restart.copy(),
             "leader": self._leaders.copy(),
             "command": np.where(self._leaders, self._command, 0.0),
+            "topology": self._topology.copy(),
         }
         return {
             agent: {key: value[i] for key, value in rows.items()}
