@@ -7,6 +7,7 @@ module builds.
 
 from __future__ import annotations
 
+from iiwa_coop.arm_interface import ArmController, ArmLimits
 from iiwa_coop.config import Scenario
 from iiwa_coop.controller import (
     Controller,
@@ -22,9 +23,11 @@ from iiwa_coop.controller import (
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
+from iiwa_coop.plugins import arm_controllers, is_plugin
 from iiwa_coop.reach import start_joints_rad
 from iiwa_coop.rnn import Resolution
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
+from iiwa_coop.team import ArmTeam
 from iiwa_coop.topology import Schedule
 from iiwa_coop.trajectory import Trajectory
 
@@ -72,6 +75,8 @@ def build_controller(
 ) -> Controller:
     """The controller of ``controller.method``; ``faults`` feeds its network."""
     method, n_arms = s.controller.method, s.arms.count
+    if is_plugin(method):
+        return build_team(s, schedule, trajectory, faults)
     if method == "hold":
         return HoldController(n_arms)
     c, o = s.controller, s.observer
@@ -88,3 +93,20 @@ def build_controller(
     network = Network(schedule, centralized=method == "centralized", faults=faults)
     feedback = method != "no_feedback"
     return CooperativeController(gains, bounds, network, trajectory, solver, feedback)
+
+
+def build_team(
+    s: Scenario,
+    schedule: Schedule,
+    trajectory: Trajectory,
+    faults: FaultPlan | None = None,
+    arms: list[ArmController] | None = None,
+) -> ArmTeam:
+    """Per-arm controllers as the team the loop runs: ``arms``, or one instance per arm of the
+    plug-in ``controller.method`` made with ``controller.params``; the scenario's network
+    (graphs, switches, faults) carries their messages."""
+    if arms is None:
+        arms = arm_controllers(s.controller.method, s.controller.params, s.arms.count)
+    limits = ArmLimits(*s.arms.joint_limits, *s.arms.velocity_limits)
+    network = Network(schedule, faults=faults)
+    return ArmTeam(arms, network, trajectory, limits, s.control_dt, s.controller.method)

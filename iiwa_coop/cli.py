@@ -106,7 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument(
         "--methods",
         default="rnn,no_feedback,pinv,qp",
-        help="comma-separated: hold, rnn, no_feedback, pinv, qp, centralized",
+        help="comma-separated: hold, rnn, no_feedback, pinv, qp, centralized, or plug-ins "
+        "package.module:ClassName (given controller.params)",
     )
     compare.add_argument("--out", type=Path, default=None, help="base folder (default compare/)")
     compare.add_argument("--quiet", action="store_true", help="no progress line")
@@ -319,13 +320,15 @@ def _check_xml_target(xml: Path, scenario: Path, force: bool) -> None:
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Writes ``<out>/<name>-<timestamp>/`` (default ``compare/``) and prints the table."""
     from iiwa_coop import outputs
-    from iiwa_coop.compare import DEFAULT_OUT_DIR, compare_methods, parse_methods
+    from iiwa_coop.compare import DEFAULT_OUT_DIR, compare_methods, parse_methods, with_method
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
     from iiwa_coop.runner import prepare_scene
 
     methods = parse_methods(args.methods)
     scenario, warnings = load_scenario(args.scenario, args.overrides)
+    for method in methods:  # a plug-in that cannot be loaded is refused before any folder
+        with_method(scenario, method)
     if not args.force:
         check_cost(scenario)
     scene = prepare_scene(scenario)

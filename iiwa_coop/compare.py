@@ -33,6 +33,7 @@ from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
 from iiwa_coop.plots import figure_style, save_figure, set_log_scale
+from iiwa_coop.plugins import PLUGIN_PATTERN, is_plugin
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
 from iiwa_coop.sim import simulate
@@ -59,20 +60,27 @@ class CompareResult:
 
 
 def parse_methods(text: str) -> list[str]:
-    """``"rnn,no_feedback"`` -> ``["rnn", "no_feedback"]``; each name once, in order."""
+    """``"rnn,no_feedback"`` -> ``["rnn", "no_feedback"]``; each name once, in order. A name
+    is a built-in method or a plug-in ``package.module:ClassName``."""
     names = [name.strip() for name in text.split(",") if name.strip()]
     if not names:
-        raise ConfigError("--methods", text, f"expected one or more of {', '.join(METHODS)}")
+        raise ConfigError("--methods", text, f"expected one or more of {_VALID}")
     for name in names:
-        if name not in METHODS:
-            raise ConfigError("--methods", name, f"expected one of {', '.join(METHODS)}")
+        if name not in METHODS and not PLUGIN_PATTERN.match(name):
+            raise ConfigError("--methods", name, f"expected one of {_VALID}")
     return list(dict.fromkeys(names))
 
 
+_VALID = f"{', '.join(METHODS)} or a plug-in 'package.module:ClassName'"
+
+
 def with_method(scenario: Scenario, method: str) -> Scenario:
-    """The same scenario with ``controller.method`` replaced (re-validated)."""
+    """The same scenario with ``controller.method`` replaced (re-validated: a plug-in is
+    loaded and made with ``controller.params``, which a built-in method is given none of)."""
     raw = scenario.model_dump(mode="json")
     raw["controller"]["method"] = method
+    if not is_plugin(method):
+        raw["controller"]["params"] = {}
     return parse_scenario(raw)[0]
 
 
@@ -85,10 +93,9 @@ def compare_methods(
 ) -> CompareResult:
     """Run ``methods`` on ``scenario`` one after the other and write the comparison into
     ``out_dir`` (created if missing). ``progress(method, t_s, wall_s)`` is called during
-    each run. A diverged run is kept and compared; an interrupted one stops the series."""
-    for name in methods:
-        if name not in METHODS:
-            raise ConfigError("--methods", name, f"expected one of {', '.join(METHODS)}")
+    each run. A diverged run is kept and compared; an interrupted one stops the series. Every
+    method is checked (a plug-in loaded) before the folder is made (ConfigError)."""
+    scenarios = {name: with_method(scenario, parse_methods(name)[0]) for name in methods}
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
@@ -97,7 +104,7 @@ def compare_methods(
     stopped = False
     for name in methods:
         report = None if progress is None else _bind(progress, name)
-        rollout = simulate(with_method(scenario, name), scene=scene, progress=report)
+        rollout = simulate(scenarios[name], scene=scene, progress=report)
         rollouts[name] = rollout
         if rollout.status == "interrupted":
             stopped = True

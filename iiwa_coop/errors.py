@@ -58,6 +58,12 @@ class UsageError(IiwaCoopError):
         super().__init__(f"{name}: got {value!r}; expected {expected}")
 
 
+class ControllerError(IiwaCoopError):
+    """A per-arm controller (:mod:`iiwa_coop.arm_interface`) raised, or returned what the
+    interface does not allow, during a run: the run stops as diverged and keeps what it
+    recorded. The message names the arm and the controller."""
+
+
 class EnvironmentProblem(IiwaCoopError):
     """This machine lacks what a command needs (a display for the viewer); the input may be
     fine. The CLI exits with its own code (3) for it."""

@@ -126,17 +126,19 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
             series["joint_vel_cmd"], *s.arms.velocity_limits
         ),
     }
-    if "vhat" in series:
+    if "vhat" in series:  # a controller's own signals, where it records them
         obs = np.linalg.norm(series["vhat"] - series["v_d"][:, None, :], axis=-1)
         out["observer_error_max"] = float(obs[settled].max())
+    if "equality_residual" in series:
         out["equality_residual_max"] = float(series["equality_residual"][settled].max())
+    if "infeasible" in series:
         recorded = int(series["infeasible"].any(axis=1).sum())
         out["infeasible_steps"] = recorded + rollout.unrecorded_infeasible_periods
         period_s = s.control_dt * s.output.record_every  # recorded periods only
         per_arm = series["infeasible"].sum(axis=0) * period_s
         out["infeasible_s_per_arm"] = [round(float(v), 9) for v in per_arm]
-        if "lam" in series:
-            out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
+    if "lam" in series:
+        out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
     return out
 
 

@@ -19,6 +19,10 @@ schedule has a mailbox holding the last value received and the step it was sent 
 - an up pair whose mailbox holds a value is delivered, so after a loss the receiver keeps
   using the last value it received;
 - ``leader_loss`` clears b_i from its time on.
+
+The paper's controller exchanges ``(vhat_j, d_j, rate_j)`` (:meth:`Network.exchange`); a
+per-arm controller (:mod:`iiwa_coop.arm_interface`) sends a vector of any size, delivered by
+the same rules (:meth:`Network.post`, which also says how old each message is).
 """
 
 from __future__ import annotations
@@ -71,6 +75,20 @@ class Delivery:
         return self.sent_rate[self.src]
 
 
+@dataclass(frozen=True)
+class Post:
+    """The vectors delivered in one control period (:meth:`Network.post`): message p carries
+    ``values[p]``, sent by arm ``sender[p]`` ``age_steps[p]`` periods ago, to arm ``dst[p]``;
+    messages are in the order of the schedule's sorted (sender, receiver) pairs."""
+
+    sender: np.ndarray  # (E,) sending arm of each message
+    dst: np.ndarray  # (E,) receiving arm of each message
+    values: np.ndarray  # (E, M) what each message carries
+    age_steps: np.ndarray  # (E,) control periods since it was sent (0: this period)
+    leaders: np.ndarray  # (N,) bool: who hears the command node now
+    topology_index: int  # which entry of the schedule is in force
+
+
 class Network:
     """Delivers neighbour messages through the switching topology of a :class:`Schedule`.
 
@@ -91,9 +109,9 @@ class Network:
             np.ones(t.n_arms, bool) if centralized else np.array(t.leaders, bool)
             for t in schedule.topologies
         ]
-        self._mail = None
-        if faults is not None and faults.has_network:
-            self._mail = _Mailboxes(schedule, faults)
+        self._faults = faults if faults is not None and faults.has_network else None
+        self._mail = None if self._faults is None else _Mailboxes(schedule, self._faults)
+        self._posts: _Mailboxes | None = None  # those of post(), made at its first call
 
     def exchange(
         self, t_s: float, vhat: np.ndarray, disp: np.ndarray, rate: np.ndarray | None = None
@@ -108,29 +126,62 @@ class Network:
         src, dst = self._links[k]
         return Delivery(src, dst, vhat, disp, self._leaders[k], k, rate)
 
+    def post(self, t_s: float, sent: np.ndarray) -> Post:
+        """Deliver ``sent`` (N, M), row j what arm j sends in the period at ``t_s``, by the
+        rules of :meth:`exchange` (the same faults, drawn the same way). Use one of
+        :meth:`post` and :meth:`exchange` per network: they share its mailboxes' state."""
+        k = self.schedule.index_at(t_s)
+        sent = np.ascontiguousarray(sent, dtype=np.float64)
+        if self._faults is None:
+            src, dst = self._links[k]
+            return Post(src, dst, sent[src], np.zeros(src.size, np.int64), self._leaders[k], k)
+        widths = (sent.shape[1], 0, 0)
+        if self._posts is None or self._posts.widths != widths:
+            self._posts = _Mailboxes(self.schedule, self._faults, widths)
+        mail = self._posts
+        none = np.zeros((len(sent), 0))
+        heard = mail.exchange(t_s, k, sent, none, none, self._leaders[k])
+        pairs = np.flatnonzero(mail.sent_step >= 0)  # the pairs delivered, in order
+        age = self._faults.step_of(t_s) - mail.sent_step[pairs]
+        return Post(mail.src[pairs], heard.dst, heard.sent_vhat, age, heard.leaders, k)
+
+    def leaders_at(self, t_s: float) -> np.ndarray:
+        """(N,) bool: who hears the command node in the period at ``t_s`` (leader loss
+        applied), as the period's delivery will say."""
+        k = self.schedule.index_at(t_s)
+        if self._faults is None:
+            return self._leaders[k]
+        return self._leaders[k] & ~self._faults.network_state(self._faults.step_of(t_s))[2]
+
     def telemetry(self) -> dict[str, np.ndarray]:
         """Counts of the last exchange, with communication faults only: ``links_up``
         (directed pairs up) and ``messages_lost`` (dropped by packet loss)."""
-        return {} if self._mail is None else self._mail.counts
+        mail = self._posts if self._posts is not None else self._mail
+        return {} if mail is None else mail.counts
 
 
 class _Mailboxes:
     """One mailbox per directed pair of ``schedule.message_pairs``, and a ring buffer of
-    what every arm sent over the last ``max_delay_steps + 1`` periods."""
+    what every arm sent over the last ``max_delay_steps + 1`` periods. ``widths``: the sizes of
+    the three vectors each message carries (``vhat``, ``d``, ``rate``; or a
+    :meth:`Network.post` vector and two empty ones)."""
 
-    def __init__(self, schedule: Schedule, faults: FaultPlan) -> None:
+    def __init__(
+        self, schedule: Schedule, faults: FaultPlan, widths: tuple[int, int, int] = (3, 3, 3)
+    ) -> None:
         self.faults = faults
         pairs = schedule.message_pairs
         self.src, self.dst = pairs[:, 0], pairs[:, 1]
         self.in_topology = [schedule.active_mask(k) for k in range(len(schedule.topologies))]
         n_pairs, n_arms = len(pairs), schedule.n_arms
         self.depth = faults.max_delay_steps + 1
-        self.sent_vhat = np.zeros((self.depth, n_arms, 3))
-        self.sent_disp = np.zeros((self.depth, n_arms, 3))
-        self.sent_rate = np.zeros((self.depth, n_arms, 3))
-        self.box_vhat = np.zeros((n_pairs, 3))
-        self.box_disp = np.zeros((n_pairs, 3))
-        self.box_rate = np.zeros((n_pairs, 3))
+        self.widths = widths
+        self.sent_vhat = np.zeros((self.depth, n_arms, widths[0]))
+        self.sent_disp = np.zeros((self.depth, n_arms, widths[1]))
+        self.sent_rate = np.zeros((self.depth, n_arms, widths[2]))
+        self.box_vhat = np.zeros((n_pairs, widths[0]))
+        self.box_disp = np.zeros((n_pairs, widths[1]))
+        self.box_rate = np.zeros((n_pairs, widths[2]))
         self.sent_step = np.full(n_pairs, -1, np.int64)  # -1: empty
         self.age_prev = np.full(n_pairs, -1, np.int64)
         self.n_arms = n_arms
@@ -155,8 +206,8 @@ class _Mailboxes:
         lost = f.lost(step)
         n_pairs = self.src.size
         out_dst = np.empty(n_pairs, np.int64)
-        out_vhat, out_disp = np.empty((n_pairs, 3)), np.empty((n_pairs, 3))
-        out_rate = np.empty((n_pairs, 3))
+        out_vhat = np.empty((n_pairs, self.box_vhat.shape[1]))
+        out_disp, out_rate = np.empty_like(self.box_disp), np.empty_like(self.box_rate)
         irregular = np.zeros(self.n_arms, np.bool_)
         counts = np.zeros(3, np.int64)
         _deliver(

@@ -31,7 +31,7 @@ from iiwa_coop.build import (
 )
 from iiwa_coop.config import Scenario
 from iiwa_coop.controller import Controller, Sensing
-from iiwa_coop.errors import IiwaCoopError, SimulationError, Terminated
+from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.rollout import Rollout, completion_warnings
 from iiwa_coop.scene import Scene, Sensor
@@ -370,13 +370,14 @@ class Loop:
 
     def controller_failure(self, err: Exception) -> str:
         """Why the controller could not go on: a joint so far past its bound that the
-        speed bounds (12c) are empty, or else the error itself."""
+        speed bounds (12c) are empty, or else (and always for a per-arm controller's own
+        failure, :class:`~iiwa_coop.errors.ControllerError`) the error itself."""
         q = self.data.qpos[self.scene.qpos_adr] if self.physics else self.q_kin
         lo, hi = self.s.arms.joint_limits
         excess = np.maximum(q - hi, lo - q)
         arm, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
         t_s = self.step * self.s.control_dt
-        if excess[arm, joint] <= 0:
+        if excess[arm, joint] <= 0 or isinstance(err, ControllerError):  # a plug-in's own
             return f"t = {t_s:.4f} s: the controller cannot go on: {err}"
         return (
             f"t = {t_s:.4f} s: arm {arm + 1} joint {joint + 1} is at {q[arm, joint]:.4f} rad, "

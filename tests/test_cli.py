@@ -54,8 +54,9 @@ def test_a_bad_key_exits_2_without_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr + proc.stdout
     assert proc.stderr.strip().splitlines() == [
-        "error: controller.kk: got 3; unknown key; did you mean 'k'? valid keys: method, k, "
-        "alpha, eps, rnn_step, redundancy, centring_gain, infeasible, least_squares_leak"
+        "error: controller.kk: got 3; unknown key; did you mean 'k'? valid keys: method, "
+        "params, k, alpha, eps, rnn_step, redundancy, centring_gain, infeasible, "
+        "least_squares_leak"
     ]
     assert not any(tmp_path.iterdir())
 

@@ -122,8 +122,9 @@ def test_values_read_back_the_same_through_set(value):
 
 BAD = [
     ({"grid": {"controller.kk": [1, 2]}},
-     "error: grid.controller.kk: got 1; unknown key; did you mean 'k'? valid keys: method, k, "
-     "alpha, eps, rnn_step, redundancy, centring_gain, infeasible, least_squares_leak"),
+     "error: grid.controller.kk: got 1; unknown key; did you mean 'k'? valid keys: method, "
+     "params, k, alpha, eps, rnn_step, redundancy, centring_gain, infeasible, "
+     "least_squares_leak"),
     ({"grid": {"controller.k": []}},
      "error: grid.controller.k: got []; expected a non-empty list of values"),
     ({"seeds": -1}, "error: seeds: got -1; expected a count >= 1 or a list of seeds >= 0"),

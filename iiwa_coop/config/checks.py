@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import get_args
 
 import networkx as nx
 import numpy as np
@@ -24,8 +25,9 @@ from iiwa_coop.arm import (
     flange_jacobians,
 )
 from iiwa_coop.bounds import velocity_bounds
-from iiwa_coop.config.schema import AnyFault, Scenario
+from iiwa_coop.config.schema import AnyFault, Method, Scenario
 from iiwa_coop.errors import ConfigError, CostError
+from iiwa_coop.plugins import arm_controllers, is_plugin
 from iiwa_coop.topology import check_graph
 from iiwa_coop.trajectory import max_speed_m_s
 
@@ -35,6 +37,7 @@ def check_scenario(s: Scenario) -> list[str]:
     warnings: list[str] = []
     _check_timing(s)
     warnings += _check_bounds(s)
+    warnings += _check_controller(s)
     q0 = initial_joints_rad(s)
     warnings += _check_topology(s)
     warnings += check_faults(s)
@@ -74,6 +77,25 @@ def _check_bounds(s: Scenario) -> list[str]:
                 f"{(beyond + 1).tolist()} (+-{limits})"
             )
     return warnings
+
+
+def _check_controller(s: Scenario) -> list[str]:
+    """A plug-in ``controller.method`` imports, and its class, made with ``controller.params``,
+    has the per-arm interface (:mod:`iiwa_coop.plugins`); a built-in ignores ``params``."""
+    c = s.controller
+    if is_plugin(c.method):
+        arm_controllers(c.method, c.params, 1)
+        return []
+    if c.method not in get_args(Method):
+        names = ", ".join(repr(m) for m in get_args(Method))
+        valid = f"expected one of {names} or a plug-in 'package.module:ClassName'"
+        raise ConfigError("controller.method", c.method, valid)
+    if c.params:
+        return [
+            f"controller.params: ignored by the built-in method {c.method} (only a plug-in "
+            "'package.module:ClassName' takes params)"
+        ]
+    return []
 
 
 def initial_joints_rad(s: Scenario) -> np.ndarray:

@@ -64,6 +64,7 @@ Interval = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 Edge = Annotated[list[int], Field(min_length=2, max_length=2)]
 GraphName = Literal["ring", "path", "star", "complete", "random"]
 Method = Literal["hold", "rnn", "no_feedback", "pinv", "qp", "centralized"]
+"""The built-in methods; ``controller.method`` may also name a plug-in (``module:Class``)."""
 Plane = Literal["xy", "xz", "yz"]
 
 
@@ -293,9 +294,12 @@ class ControllerSpec(_Section):
     ``redundancy``: the QP's objective, ``min_norm`` (12) or ``centring`` (``|x|^2/2 + c^T x``,
     ``c = centring_gain (q - q_mid) / (range/2)^2``, rad^2/s); ``infeasible``: ``paper`` (16)
     always, or ``least_squares`` while an arm's QP is infeasible (``least_squares_leak``, 1/s);
-    docs/redundancy.md. The defaults are the paper's."""
+    docs/redundancy.md. The defaults are the paper's. ``method``: a built-in (:data:`Method`) or
+    a plug-in ``package.module:ClassName`` constructed with ``params`` as keyword arguments
+    (docs/controllers.md; the built-ins take no params)."""
 
-    method: Method = "rnn"
+    method: str = "rnn"  # checked, and a plug-in loaded, by config.checks
+    params: dict[str, Any] = {}
     k: NonNegative = 10.0
     alpha: Positive = 7.0
     eps: Positive = 5.0e-5
