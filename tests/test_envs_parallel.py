@@ -190,3 +190,18 @@ def test_default_rewards_are_the_team_term_plus_each_arms_own():
         own = terms.tracking_error_m[i] + terms.joint_excess_rad[i]
         assert rewards[agent] == pytest.approx(-(team + own), rel=1e-12, abs=0)
     assert len(set(rewards.values())) == 3  # the per-arm terms differ
+
+
+def test_an_agent_that_does_not_act_commands_and_sends_zeros():
+    env = CoopTransportParallelEnv(CIRCLE10, **RING4)
+    obs, _ = env.reset()
+    q0 = obs["arm_2"]["q"]
+    actions = {
+        a: {"joint_velocity": np.full(7, 0.2), "message": np.ones(6)}
+        for a in env.possible_agents
+        if a != "arm_2"
+    }
+    obs, *_ = env.step(actions)
+    np.testing.assert_array_equal(obs["arm_2"]["q"], q0)  # kinematic: zero velocity
+    np.testing.assert_array_equal(obs["arm_1"]["heard_message"][0], np.zeros(6))  # from arm 2
+    np.testing.assert_array_equal(obs["arm_1"]["heard_message"][1], np.ones(6))  # from arm 4

@@ -129,6 +129,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self.metadata = {**self.metadata, "render_fps": s.output.fps}
         self.n_arms = s.arms.count
         self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         schedule = build_schedule(s)
         self.slots = Slots(schedule.message_pairs, self.n_arms)
@@ -176,10 +177,10 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         return [self.possible_agents[j] for j in self.slots.senders[self._arm(agent)]]
 
     def _arm(self, agent: str) -> int:
-        try:
-            return self.possible_agents.index(agent)
-        except ValueError:
-            raise UsageError("agent", agent, f"one of {self.possible_agents}") from None
+        i = self._index.get(agent)
+        if i is None:
+            raise UsageError("agent", agent, f"one of {self.possible_agents}")
+        return i
 
     @property
     def scenario(self) -> Scenario:
@@ -238,8 +239,9 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._disp = episode.seen.ee_pos - episode.ee_pos0
         heard = self.network.exchange(episode.t_s, self._tags, self._disp)
         _fill_slots(
-            heard.dst, heard.vhat, heard.disp, self.slots.index, episode.step, self._sent,
-            self._held_msg, self._held_step, self._heard_disp, self._mask, self._age,
+            heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, self.slots.index,
+            episode.step, self._sent, self._held_msg, self._held_step, self._heard_disp,
+            self._mask, self._age,
         )  # fmt: skip
         self._restart[:, 0] = 0 if heard.irregular is None else heard.irregular
         self._leaders[:, 0] = heard.leaders
@@ -261,14 +263,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         episode = self._live()
         if not self.agents:
             raise UsageError("step", "after the episode ended", "reset() first")
-        joint_vel = np.zeros((self.n_arms, ARM_DOF))
-        self._sent[(episode.step + 1) % self._depth] = 0.0  # an agent that does not act: zeros
-        for agent, action in actions.items():
-            i = self._arm(agent)
-            joint_vel[i] = action["joint_velocity"]
-            if self.message_size:
-                self._sent[(episode.step + 1) % self._depth, i] = action["message"]
-        diverged = episode.advance(joint_vel)
+        diverged = episode.advance(self._joint_velocities(actions, episode.step))
         if not episode.done:  # the period after the last one is never run, nor heard in
             self._exchange()
         else:
@@ -279,14 +274,32 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         agents = self.agents
         out = (
             obs,
-            {a: float(rewards[i]) for i, a in enumerate(agents)},
+            dict(zip(agents, rewards.tolist(), strict=True)),
             dict.fromkeys(agents, diverged),
             dict.fromkeys(agents, episode.truncated),
-            {a: dict(info) for a in agents},
+            dict.fromkeys(agents, info),  # one dict, the same for every agent
         )
         if episode.done:
             self.agents = []
         return out
+
+    def _joint_velocities(self, actions: dict[str, Action], step: int) -> np.ndarray:
+        """The agents' (N, 7) joint velocities; their messages into what was sent for the
+        next period. An agent that does not act sends zeros and commands zeros."""
+        sent = self._sent[(step + 1) % self._depth]
+        if list(actions) == self.possible_agents:  # all act, in order: one copy each
+            moves = [action["joint_velocity"] for action in actions.values()]
+            if self.message_size:
+                sent[:] = [action["message"] for action in actions.values()]
+            return np.array(moves, dtype=np.float64)
+        joint_vel = np.zeros((self.n_arms, ARM_DOF))
+        sent[:] = 0.0
+        for agent, action in actions.items():
+            i = self._arm(agent)
+            joint_vel[i] = action["joint_velocity"]
+            if self.message_size:
+                sent[i] = action["message"]
+        return joint_vel
 
     def _live(self) -> Episode:
         if self.episode is None:
@@ -335,22 +348,25 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
 
 @njit(cache=True)
 def _fill_slots(
-    dst, tags, sent_disp, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
+    src, dst, tags, disps, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
 ):  # fmt: skip
-    """The delivered messages into the receivers' slots: message p (tag: sender, period
-    it is for) fills slot ``slot_index[sender, dst[p]]``; its vector is looked up in
-    ``sent`` (by period, modulo the ring's depth) when it is new to the slot, else the one
-    held is kept. Slots with no message this period are emptied (zeros, held_step -1)."""
+    """The delivered messages (a :class:`~iiwa_coop.network.Delivery`: message p carries
+    row ``src[p]`` of ``tags`` and ``disps``) into the receivers' slots: message p (tag:
+    sender, period it is for) fills slot ``slot_index[sender, dst[p]]``; its vector is
+    looked up in ``sent`` (by period, modulo the ring's depth) when it is new to the slot,
+    else the one held is kept. Slots with no message this period are emptied (zeros,
+    held_step -1)."""
     depth = sent.shape[0]
     mask[:] = 0
     for p in range(dst.size):
-        sender, sent_for = int(tags[p, 0]), int(tags[p, 1])
+        row = src[p]
+        sender, sent_for = int(tags[row, 0]), int(tags[row, 1])
         i = dst[p]
         k = slot_index[sender, i]
         if held_step[i, k] != sent_for:
             held_msg[i, k] = sent[sent_for % depth, sender]
             held_step[i, k] = sent_for
-        heard_disp[i, k] = sent_disp[p]
+        heard_disp[i, k] = disps[row]
         age[i, k] = step - sent_for
         mask[i, k] = 1
     for i in range(mask.shape[0]):
