@@ -13,9 +13,9 @@ from gymnasium.utils.env_checker import check_env
 from iiwa_coop.build import build_controller
 from iiwa_coop.controller import Sensing
 from iiwa_coop.envs import ENV_ID, CoopTransportEnv
-from iiwa_coop.metrics import summarize
 from iiwa_coop.qp import solve_exact, velocity_bounds
-from iiwa_coop.runner import run_scenario
+from iiwa_coop.rollout import Rollout
+from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
 
 CIRCLE10 = "scenarios/circle10.yaml"
 SMALL = {
@@ -86,7 +86,9 @@ def test_the_scenario_seed_by_default_then_drawn_ones():
     assert env2.scenario.seed == drawn != 9
 
 
-def _drive_with_the_paper_controller(env: CoopTransportEnv) -> dict:
+def _drive_with_the_paper_controller(env: CoopTransportEnv) -> Rollout:
+    """The compiled CooperativeController (all arms), fed each step the observation's
+    joints, flanges and Jacobians, its command the action."""
     obs, info = env.reset()
     episode = env.episode
     assert episode is not None
@@ -100,18 +102,14 @@ def _drive_with_the_paper_controller(env: CoopTransportEnv) -> dict:
         obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
     assert truncated and not terminated
-    return summarize(episode.rollout())
+    return episode.rollout()
 
 
-@pytest.mark.parametrize("mode", ["physics", "kinematic"])
-def test_the_paper_controller_through_the_door_equals_the_run(mode):
-    overrides = {"duration": 0.4, "mode": mode}
-    run = run_scenario(CIRCLE10, [f"{k}={v}" for k, v in overrides.items()], write=False)
+@pytest.mark.parametrize(("mode", "extra"), CASES, ids=CASE_IDS)
+def test_the_paper_controller_through_the_door_equals_the_run(mode, extra):
+    overrides = {"duration": 0.3, "mode": mode} | extra
     env = _drive_with_the_paper_controller(CoopTransportEnv(CIRCLE10, **overrides))
-    keys = ["tracking_error_max_m"] + (["stretch_max_m"] if mode == "physics" else [])
-    for key in keys:
-        assert abs(env[key] - run.metrics[key]) <= 1e-12, key
-    assert env["tracking_error_max_m"] > 1e-4  # a run that moved: not two zeros
+    assert_same_run(env, run_rollout(overrides), mode)
 
 
 def test_the_task_door_solves_the_qp_of_eq_12():
