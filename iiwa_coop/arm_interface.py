@@ -120,11 +120,3 @@ class ArmController(Protocol):
     def act(self, view: ArmView, inbox: Inbox) -> np.ndarray:
         """The (7,) joint-velocity target of this period, rad/s (after ``send``)."""
         ...
-
-
-def read_only(a: np.ndarray) -> np.ndarray:
-    """A read-only copy of ``a`` (float64 unless it is bool or integer)."""
-    kind = np.asarray(a).dtype.kind
-    out = np.array(a, dtype=None if kind in "biu" else np.float64, copy=True)
-    out.flags.writeable = False
-    return out

@@ -71,6 +71,7 @@ class PaperArmController:
         self.topology_index = 0
         self.age_prev: np.ndarray | None = None
         self.least_squares = np.zeros(1, dtype=np.bool_)
+        self.no_restart = np.zeros(1, dtype=np.bool_)
         self.signals: dict[str, np.ndarray] = {}
 
     def reset(self, view: ArmView) -> None:
@@ -148,7 +149,10 @@ class PaperArmController:
 
     def _restart(self, inbox: Inbox) -> np.ndarray:
         """(1,) bool: a slot heard this and last period changed age (a loss or a delay
-        began or ended): the first-order hold restarts (the network's ``irregular``)."""
+        began or ended): the first-order hold restarts (the network's ``irregular``; the
+        other holds never read it)."""
+        if self.observer.hold != "first_order":
+            return self.no_restart
         age = np.where(inbox.delivered, inbox.age_steps, -1)
         prev = age if self.age_prev is None else self.age_prev
         self.age_prev = age

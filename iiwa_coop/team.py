@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.arm_interface import ArmController, ArmLimits, ArmView, Command, Inbox, read_only
+from iiwa_coop.arm_interface import ArmController, ArmLimits, ArmView, Command, Inbox
 from iiwa_coop.controller import Sensing, command_rate
 from iiwa_coop.errors import ControllerError, IiwaCoopError, short_repr
 from iiwa_coop.network import Network, Post
@@ -50,6 +50,7 @@ class ArmTeam:
             raise ControllerError(f"{name}: the arms declare message sizes {sorted(sizes)}")
         self.message_size = sizes.pop()
         self._senders, self._slot = _slots(network.schedule.message_pairs, n_arms)
+        self._telemetry = [getattr(arm, "telemetry", None) for arm in self.arms]
         self._v_d_prev: np.ndarray | None = None
         self._post: Post | None = None
         self._signals: dict[str, np.ndarray] = {}
@@ -94,27 +95,25 @@ class ArmTeam:
         return self._signals
 
     def _views(self, t_s: float, dt_s: float, sensing: Sensing, a_d: np.ndarray) -> list[ArmView]:
+        """Each arm's view; its arrays are read-only views of one copy of that arm's own
+        values (joints, flange, Jacobian: 31 numbers), so none holds another arm's."""
         leaders = self.network.leaders_at(t_s)
         k = self.network.schedule.index_at(t_s)
+        traj = self.trajectory
         command = Command(
-            read_only(self.trajectory.displacement(t_s)),
-            read_only(self.trajectory.velocity(t_s)),
-            read_only(a_d),
+            _frozen(traj.displacement(t_s)), _frozen(traj.velocity(t_s)), _frozen(a_d)
         )
-        return [
-            ArmView(
-                i,
-                t_s,
-                dt_s,
-                read_only(sensing.q[i]),
-                read_only(sensing.ee_pos[i]),
-                read_only(sensing.jac[i]),
-                self.limits,
-                command if leaders[i] else None,
-                k,
+        n_arms = len(self.arms)
+        own = np.concatenate((sensing.q, sensing.ee_pos, sensing.jac.reshape(n_arms, -1)), axis=1)
+        views = []
+        for i in range(n_arms):
+            row = _frozen(own[i])
+            q, flange, jac = row[:ARM_DOF], row[ARM_DOF : ARM_DOF + 3], row[ARM_DOF + 3 :]
+            cmd = command if leaders[i] else None
+            views.append(
+                ArmView(i, t_s, dt_s, q, flange, jac.reshape(3, ARM_DOF), self.limits, cmd, k)
             )
-            for i in range(len(self.arms))
-        ]
+        return views
 
     def _inboxes(self, post: Post) -> list[Inbox]:
         n_arms, n_slots = len(self.arms), len(self._senders[0])
@@ -126,7 +125,7 @@ class ArmTeam:
         delivered[post.dst, slot] = True
         age[post.dst, slot] = post.age_steps
         return [
-            Inbox(senders, read_only(messages[i]), read_only(delivered[i]), read_only(age[i]))
+            Inbox(senders, _frozen(messages[i]), _frozen(delivered[i]), _frozen(age[i]))
             for i, senders in enumerate(self._senders)
         ]
 
@@ -156,9 +155,13 @@ class ArmTeam:
     def _record(self, post: Post | None) -> None:
         """Stack the arms' telemetry (the same names and shapes for every arm and period:
         the recorder's rows are fixed by the first)."""
+        assert post is not None  # deliver() ran this period
+        team = {"leaders": post.leaders, "topology_index": np.array(post.topology_index)}
+        if not any(self._telemetry):
+            self._signals = team
+            return
         tables = []
-        for i, arm in enumerate(self.arms):
-            method = getattr(arm, "telemetry", None)
+        for i, method in enumerate(self._telemetry):
             table = {} if method is None else self._call(i, "telemetry", method)
             tables.append({str(k): np.asarray(v) for k, v in dict(table).items()})
         layout = tuple((k, v.shape, v.dtype.kind) for k, v in tables[0].items())
@@ -173,11 +176,7 @@ class ArmTeam:
         if reserved:
             raise ControllerError(f"{self.name}.telemetry(): {reserved} are the team's names")
         self._names = layout
-        signals = {k: np.stack([t[k] for t in tables]) for k, _, _ in layout}
-        assert post is not None  # deliver() ran this period
-        signals["leaders"] = post.leaders
-        signals["topology_index"] = np.array(post.topology_index)
-        self._signals = signals
+        self._signals = {k: np.stack([t[k] for t in tables]) for k, _, _ in layout} | team
 
 
 def _slots(pairs: np.ndarray, n_arms: int) -> tuple[list[np.ndarray], np.ndarray]:
@@ -189,7 +188,12 @@ def _slots(pairs: np.ndarray, n_arms: int) -> tuple[list[np.ndarray], np.ndarray
     padded = []
     for i, row in enumerate(senders):
         slot[i, row] = np.arange(len(row))
-        padded.append(
-            read_only(np.concatenate([row, np.full(width - len(row), -1)]).astype(np.int64))
-        )
+        padded.append(_frozen(np.concatenate([row, np.full(width - len(row), -1)])))
     return padded, slot
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only copy of ``a`` (its own memory)."""
+    out = np.array(a)
+    out.flags.writeable = False
+    return out

@@ -139,15 +139,21 @@ def test_a_non_neighbour_cannot_reach_an_arm(probed):
 
 
 def test_what_an_arm_is_handed_holds_only_its_own_data(probed):
-    """No array it is handed shares memory with the team's sensing (so none holds another
-    arm's rows), and none can be written (it cannot change what the others see)."""
+    """No array it is handed shares memory with the team's sensing, the memory behind each
+    holds no more than this arm's own values (31 for its joints, flange and Jacobian; its
+    inbox's own), and none can be written (it cannot change what the others see)."""
     team, arms, sensing = probed
     team.reset(sensing)
     view, inbox = _handed(team, arms, sensing, 0.0)
-    for a in (view.q_rad, view.flange_pos_m, view.jacobian, inbox.messages, inbox.delivered):
+    own = (view.q_rad, view.flange_pos_m, view.jacobian)
+    mail = (inbox.messages, inbox.delivered, inbox.age_steps)
+    for a, size in [*((a, 7 + 3 + 21) for a in own), *((a, a.size) for a in mail)]:
         assert not np.shares_memory(a, sensing.q) and not np.shares_memory(a, sensing.jac)
         assert not np.shares_memory(a, sensing.ee_pos)
-        assert a.base is None or a.base.size == a.size
+        root = a
+        while root.base is not None:
+            root = root.base
+        assert root.size <= size
         with pytest.raises(ValueError, match="read-only"):
             a.flat[0] = 0
     np.testing.assert_array_equal(view.q_rad, sensing.q[ARM])
