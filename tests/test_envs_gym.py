@@ -13,6 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from iiwa_coop.build import build_controller
 from iiwa_coop.controller import Sensing
 from iiwa_coop.envs import ENV_ID, CoopTransportEnv
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.qp import solve_exact, velocity_bounds
 from iiwa_coop.rollout import Rollout
 from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
@@ -177,3 +178,20 @@ def test_renders_the_state_now():
     assert first.shape == (480, 640, 3) and first.dtype == np.uint8
     assert first.std() > 10  # a scene, not a blank frame
     assert np.abs(first.astype(int) - later.astype(int)).sum() > 0  # the arms moved
+
+
+def test_a_diverging_state_terminates_with_where():
+    """10^30 kg on the welds: the joints pass 50 rad/s in the first period (as the run)."""
+    env = CoopTransportEnv(CIRCLE10, payload__mass=1e30, **SMALL)
+    env.reset()
+    _, _, terminated, truncated, info = env.step(np.zeros((3, 7)))
+    assert terminated and not truncated
+    assert "state exploded: arm" in info["message"], info["message"]
+    assert env.episode.rollout().status == "diverged"
+
+
+def test_a_bad_override_names_its_key():
+    with pytest.raises(ConfigError, match=r"controller\.k"):
+        CoopTransportEnv(CIRCLE10, controller__k=-1.0)
+    with pytest.raises(ConfigError, match="action_space"):
+        CoopTransportEnv(CIRCLE10, action_space="torque")

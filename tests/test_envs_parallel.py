@@ -205,3 +205,12 @@ def test_an_agent_that_does_not_act_commands_and_sends_zeros():
     np.testing.assert_array_equal(obs["arm_2"]["q"], q0)  # kinematic: zero velocity
     np.testing.assert_array_equal(obs["arm_1"]["heard_message"][0], np.zeros(6))  # from arm 2
     np.testing.assert_array_equal(obs["arm_1"]["heard_message"][1], np.ones(6))  # from arm 4
+
+
+def test_a_diverging_state_terminates_every_agent():
+    env = CoopTransportParallelEnv(CIRCLE10, payload__mass=1e30, **SMALL)
+    env.reset()
+    actions = {a: env.action_space(a).sample() for a in env.possible_agents}
+    _, _, terminations, truncations, infos = env.step(actions)
+    assert all(terminations.values()) and not any(truncations.values())
+    assert "state exploded" in infos["arm_1"]["message"] and env.agents == []
