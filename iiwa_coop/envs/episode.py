@@ -33,9 +33,15 @@ from iiwa_coop.render import (
     AUTO_AZIMUTH_DEG,
     AUTO_CAMERA,
     AUTO_ELEVATION_DEG,
+    DESIRED_RGBA,
+    DESIRED_WIDTH_PX,
     FRAME_BALL_M,
+    PAYLOAD_ALPHA,
+    PAYLOAD_OWNER,
     OffscreenRenderer,
+    add_polyline,
     frame_points,
+    geom_owners,
     named_camera,
     render_model,
     set_replay_state,
@@ -44,6 +50,7 @@ from iiwa_coop.rollout import Rollout, completion_warnings
 from iiwa_coop.scene import Scene
 from iiwa_coop.sim import Loop
 
+PATH_POINTS = 200  # samples of the desired path drawn in a frame
 SEED_LIMIT = 2**31  # scenario seeds drawn by reset(seed=None) after a seeded reset
 
 
@@ -239,15 +246,21 @@ class View:
     """Offscreen frames of an episode's state now, through the run's renderer
     (:class:`~iiwa_coop.render.OffscreenRenderer`; ``MUJOCO_GL=egl`` without a display):
     the scenario's ``output.width`` x ``output.height`` and ``output.camera`` (``auto``:
-    framed on the team and the whole desired path)."""
+    framed on the team and the whole desired path), the desired path drawn in white as in
+    the run's video."""
 
     def __init__(self, episode: Episode) -> None:
         s, scene = episode.s, episode.scene
         self.width, self.height = s.output.width, s.output.height
         self.model = render_model(scene, self.width, self.height)
+        payload = geom_owners(scene) == PAYLOAD_OWNER
+        self.model.geom_rgba[payload, 3] = PAYLOAD_ALPHA  # see-through, as in the video
         self.data = mujoco.MjData(self.model)
         self.scene = scene
         self._renderer: OffscreenRenderer | None = None
+        times_s = np.linspace(0.0, s.duration, PATH_POINTS)
+        home = episode.payload_pose()[0] - (episode.seen.ee_pos - episode.ee_pos0).mean(axis=0)
+        self.path = home + episode.loop.trajectory.trajectory.displacement(times_s)
         self.camera = self._camera(episode)
 
     def _camera(self, episode: Episode) -> mujoco.MjvCamera:
@@ -256,9 +269,7 @@ class View:
             return named_camera(self.model, s.output.camera)
         self.show(episode)
         arms = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith("arm")]
-        times_s = np.linspace(0.0, s.duration, 200)
-        path = episode.payload_pose()[0] + episode.loop.trajectory.trajectory.displacement(times_s)
-        points = np.concatenate([self.data.xpos[arms], path])
+        points = np.concatenate([self.data.xpos[arms], self.path])
         lookat, distance = frame_points(
             points,
             AUTO_AZIMUTH_DEG,
@@ -284,6 +295,7 @@ class View:
         if self._renderer is None:
             self._renderer = OffscreenRenderer(self.model, self.width, self.height)
         self._renderer.update_scene(self.data, self.camera)
+        add_polyline(self._renderer.scene, self.path, DESIRED_RGBA, DESIRED_WIDTH_PX)
         return self._renderer.render((f"t = {episode.t_s:.3f} s", ""))
 
     def close(self) -> None:
