@@ -2,7 +2,9 @@
 
 In one process, blocks of ``--block`` periods of each take turns, ``--reps`` times: the
 run's loop (``Loop.advance``: sensing, the paper's controller, recording, physics), a step
-of the Gymnasium environment and a step of the PettingZoo environment (the same two halves
+of the Gymnasium environment and a step of the PettingZoo environment, each timed in
+this thread's CPU seconds (``time.thread_time``: on a shared machine the time other
+processes take does not count) (the same two halves
 of the loop, plus building the observations, the network's delivery of the agents'
 messages, and the reward). The agents' actions come from the paper's controller, computed
 outside the timed step: the ratio is what the door costs on top of a policy. Reported:
@@ -28,6 +30,8 @@ from iiwa_coop.envs import CoopTransportEnv, CoopTransportParallelEnv
 from iiwa_coop.sim import Loop
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
+# This thread's CPU seconds: time other processes take on a shared machine does not count.
+CLOCK = time.thread_time
 
 
 class Run:
@@ -41,7 +45,7 @@ class Run:
         self.step = 0
 
     def block(self, n: int) -> tuple[float, float]:
-        clock, total = time.perf_counter, 0.0
+        clock, total = CLOCK, 0.0
         for _ in range(n):
             t0 = clock()
             self.loop.advance(self.step, True)
@@ -60,7 +64,7 @@ class Gym:
         self.controller.reset(Sensing(self.obs["q"], self.obs["ee_pos"], self.obs["jac"]))
 
     def block(self, n: int) -> tuple[float, float]:
-        clock, env_s, command_s = time.perf_counter, 0.0, 0.0
+        clock, env_s, command_s = CLOCK, 0.0, 0.0
         dt = self.env.scenario.control_dt
         for _ in range(n):
             t0 = clock()
@@ -93,7 +97,7 @@ class Parallel:
         )
 
     def block(self, n: int) -> tuple[float, float]:
-        clock, env_s, command_s = time.perf_counter, 0.0, 0.0
+        clock, env_s, command_s = CLOCK, 0.0, 0.0
         dt = self.env.scenario.control_dt
         agents = self.env.possible_agents
         for _ in range(n):

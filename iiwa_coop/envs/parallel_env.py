@@ -60,7 +60,6 @@ from pettingzoo import ParallelEnv
 from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.build import build_fault_plan, build_schedule
 from iiwa_coop.config import Scenario
-from iiwa_coop.controller import command_rate
 from iiwa_coop.envs.episode import (
     Episode,
     RewardTerms,
@@ -224,10 +223,11 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._restart = np.zeros((n, 1), np.int8)
         self._leaders = np.zeros((n, 1), np.int8)
         self._topology = np.zeros((n, 1), np.int64)
-        self._command = np.zeros(9)
+        self._command = np.zeros((n, 9))  # (d_0, v_d, a_d) for leaders, zeros otherwise
+        self._regular = np.zeros(n, np.bool_)  # no message changed age (no network faults)
         self._tags = np.zeros((n, 3))
         self._tags[:, 0] = np.arange(n)
-        self._v_d_prev: np.ndarray | None = None
+        self._v_d_prev = np.zeros(3)  # the command node's v_d of the last period
 
     def _exchange(self) -> None:
         """The network's delivery for the period now: each message is named by its tag
@@ -243,13 +243,13 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             episode.step, self._sent, self._held_msg, self._held_step, self._heard_disp,
             self._mask, self._age,
         )  # fmt: skip
-        self._restart[:, 0] = 0 if heard.irregular is None else heard.irregular
-        self._leaders[:, 0] = heard.leaders
-        self._topology[:, 0] = heard.topology_index
-        d_0, v_d = episode.desired()
-        a_d = command_rate(v_d, self._v_d_prev, episode.s.control_dt)
-        self._command = np.concatenate([d_0, v_d, a_d])
-        self._v_d_prev = v_d
+        d_0, v_d = episode.loop.trajectory.at_step(episode.step)
+        irregular = self._regular if heard.irregular is None else heard.irregular
+        _period_signals(
+            irregular, heard.leaders, heard.topology_index, d_0, v_d, self._v_d_prev,
+            episode.step == 0, episode.s.control_dt, self._restart, self._leaders,
+            self._topology, self._command,
+        )  # fmt: skip
 
     def step(
         self, actions: dict[str, Action]
@@ -323,7 +323,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             "heard_age": self._age.copy(),
             "restart": self._restart.copy(),
             "leader": self._leaders.copy(),
-            "command": np.where(self._leaders, self._command, 0.0),
+            "command": self._command.copy(),
             "topology": self._topology.copy(),
         }
         return {
@@ -376,6 +376,29 @@ def _fill_slots(
                 held_msg[i, k] = 0.0
                 heard_disp[i, k] = 0.0
                 age[i, k] = 0
+
+
+@njit(cache=True)
+def _period_signals(
+    irregular, leaders, topology_index, d_0, v_d, v_d_prev, first, dt_s,
+    restart, leader, topology, command,
+):  # fmt: skip
+    """Per arm: the network's restart flag, whether it is a leader, the graph in force,
+    and, for leaders, the command node's ``(d_0, v_d, a_d)`` with ``a_d = (v_d - v_d_prev)
+    / dt`` (zeros in the first period; :func:`iiwa_coop.controller.command_rate`), zeros
+    for the others. Keeps ``v_d`` in ``v_d_prev`` for the next period."""
+    for i in range(leader.shape[0]):
+        restart[i, 0] = irregular[i] if irregular.size else 0
+        leader[i, 0] = leaders[i]
+        topology[i, 0] = topology_index
+        for r in range(3):
+            if leaders[i]:
+                command[i, r] = d_0[r]
+                command[i, 3 + r] = v_d[r]
+                command[i, 6 + r] = 0.0 if first else (v_d[r] - v_d_prev[r]) / dt_s
+            else:
+                command[i, r] = command[i, 3 + r] = command[i, 6 + r] = 0.0
+    v_d_prev[:] = v_d
 
 
 def _box(shape: tuple[int, ...], bound: float) -> spaces.Box:
