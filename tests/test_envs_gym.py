@@ -3,6 +3,8 @@ joint-velocity door equal to ``iiwa-coop run``, the task door equal to the exact
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -41,6 +43,15 @@ def test_registered_and_made_by_id():
     obs, _ = env.reset(seed=3)
     assert obs["q"].shape == (3, 7)
     assert env.unwrapped.scenario.seed == 3
+    script = (
+        "import gymnasium, sys; "
+        f"env = gymnasium.make('iiwa_coop.envs:{ENV_ID}', scenario={CIRCLE10!r}, duration=0.01); "
+        "print(type(env.unwrapped).__name__)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert out.stdout.strip() == "CoopTransportEnv", out.stderr[-1000:]
 
 
 def _trajectory(env: CoopTransportEnv, seed: int | None, actions: np.ndarray) -> list:
