@@ -11,12 +11,15 @@ import textwrap
 
 import numpy as np
 import pytest
+import yaml
 
 from iiwa_coop.build import build_schedule
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import summarize
 from iiwa_coop.sim import simulate
+from iiwa_coop.sweep.spec import load_sweep
 from tests.conftest import ROOT, SCENARIOS, load_raw
 
 EXAMPLE = "examples.my_controller:ConsensusArm"
@@ -187,3 +190,22 @@ def test_a_builtin_method_ignores_params_with_a_warning():
     assert any(
         w.startswith("controller.params: ignored by the built-in method rnn") for w in warnings
     )
+
+
+def test_a_sweep_grids_a_plugins_params(tmp_path):
+    """``controller.params.<name>`` is a sweep key (the plug-in's constructor checks it): the
+    points expand, and a name it refuses stops the sweep file before anything runs."""
+    body = {
+        "name": "p",
+        "base": str(SCENARIOS / "circle10.yaml"),
+        "set": {"mode": "kinematic", "controller.method": EXAMPLE},
+        "grid": {"controller.params.gain": [20.0, 50.0]},
+    }
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(body))
+    runs = load_sweep(path).runs
+    assert [r.point for r in runs] == [{"controller.params.gain": g} for g in (20.0, 50.0)]
+    body["grid"] = {"controller.params.gian": [20.0]}
+    path.write_text(yaml.safe_dump(body))
+    with pytest.raises(ConfigError, match="gian"):
+        load_sweep(path)

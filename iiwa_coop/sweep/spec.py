@@ -33,7 +33,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_origin
 
 import numpy as np
 import yaml
@@ -301,6 +301,8 @@ def check_key_path(section: str, path: str, value: Any) -> None:
             keys = ", ".join(names)
             raise ConfigError(where, value, f"unknown key; {hint}valid keys: {keys}")
         if depth < len(parts) - 1:
+            if get_origin(names[part].annotation) is dict:  # controller.params: free keys
+                return  # that the plug-in's constructor checks
             models = _models_in(names[part].annotation)
             if not models:
                 section_path = ".".join(parts[: depth + 1])
