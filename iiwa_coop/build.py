@@ -42,6 +42,8 @@ def scene_config(s: Scenario) -> SceneConfig:
         seed=s.seed,
         placement_jitter_m=s.arms.placement_jitter,
         actuator_kv=s.arms.actuator_kv,
+        payload_shape=s.payload.shape,
+        payload_size_m=s.payload.size_m(),
     )
 
 

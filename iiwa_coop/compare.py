@@ -9,7 +9,10 @@ Every method runs on the same scenario, seed, scene and initial state; only
 - ``fig3_tracking_error.png``: the paper's Fig. 3, the tracking error per axis x, y and z
   for every method on one time axis, normalised by the path's extent along each axis that
   moves and in metres along an axis that does not (see :func:`normalised_axis_error`);
-- ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method.
+- ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method;
+- ``internal_wrench.png`` (physics mode): the largest internal force (and, rigid grasps,
+  torque) over the arms, over time, log scale, every method: how hard each controller makes
+  the arms squeeze and twist the payload (:mod:`iiwa_coop.wrench`).
 
 Both figures are drawn under the package's style and written as 150 dpi PNGs, plus a copy
 in ``output.figure_format`` when set.
@@ -142,6 +145,10 @@ def _write_outputs(
         extra = scenario.output.figure_format
         save_figure(fig3_tracking_error(rollouts), files["fig3"], extra)
         save_figure(tracking_error_figure(rollouts), files["tracking"], extra)
+        if any("internal_wrench" in r.series for r in rollouts.values()):
+            files["internal"] = save_figure(
+                internal_wrench_figure(rollouts), folder / "internal_wrench.png", extra
+            )
     return files
 
 
@@ -260,4 +267,30 @@ def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
     ax.set_ylabel(r"$\max_i |d_i(t) - d_0(t)|$ (m)")
     ax.set_title("tracking error, worst arm, every method")
     fig.legend(loc="outside lower center", ncols=4)
+    return fig
+
+
+def internal_wrench_figure(rollouts: dict[str, Rollout]) -> Figure:
+    """The largest internal force over the arms, and with rigid grasps the largest
+    internal torque, over time, one line per method, log scale."""
+    drawn = {name: r for name, r in rollouts.items() if "internal_wrench" in r.series}
+    rigid = any(r.scenario.payload.grasp == "rigid" for r in drawn.values())
+    parts = [("force", "internal force, worst arm (N)", slice(0, 3))]
+    if rigid:
+        parts.append(("torque", "internal torque, worst arm (N m)", slice(3, 6)))
+    fig = Figure(figsize=(8, 1.2 + 2.6 * len(parts)), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(parts), 1, sharex=True))
+    for ax, (_, ylabel, cols) in zip(axes, parts, strict=True):
+        worst = {
+            name: np.linalg.norm(r.series["internal_wrench"][..., cols], axis=-1).max(axis=1)
+            for name, r in drawn.items()
+        }
+        for name, rollout in drawn.items():
+            ax.plot(rollout.series["t"], worst[name], label=name, linewidth=1.1)
+        set_log_scale(ax, np.concatenate(list(worst.values())))
+        ax.set_ylabel(ylabel)
+    axes[-1].set_xlim(0.0, max(float(r.series["t"][-1]) for r in drawn.values()))
+    axes[-1].set_xlabel("time t (s)")
+    fig.suptitle("internal wrench: what the welds squeeze and twist the payload with")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=4)
     return fig

@@ -6,7 +6,10 @@ figures show the converged regime (the whole run where no recorded period is tha
 ``metrics_window_s`` says which recorded times were used); limit excesses, stretch and the
 other weld figures cover the whole run. ``weld_force_static_n`` is per arm, the median
 translational weld force over
-the settled window; ``payload_weight_n`` is ``m g``. All are taken over the recorded control
+the settled window; ``payload_weight_n`` is ``m g``. The weld torques (about each grasp
+point) follow the forces; the internal force and torque (:mod:`iiwa_coop.wrench`: the part of
+the welds' wrenches that cancels on the payload) are the largest per arm over the settled
+window. All are taken over the recorded control
 periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps``, which
 counts every period. The last recorded period starts at
 ``duration - control_dt``: ``tracking_error_final_m`` is taken there.
@@ -29,6 +32,19 @@ def displacement(series: dict[str, np.ndarray]) -> np.ndarray:
     """``d_i(t) = r_i(t) - r_i(0)``, (T, N, 3)."""
     ee = series["ee_pos"]
     return ee - ee[:1]
+
+
+def rotation_matrices(quat: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices of unit quaternions (..., 4) (w, x, y, z)."""
+    w, x, y, z = np.moveaxis(np.asarray(quat, float), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def tracking_error(series: dict[str, np.ndarray]) -> np.ndarray:
@@ -146,11 +162,17 @@ def _physics_metrics(s: Scenario, series: dict[str, np.ndarray]) -> dict[str, An
     settled = _settled(series, s.settle_time_s)
     payload_disp = series["payload_pos"] - series["payload_pos"][:1]
     payload_err = np.linalg.norm(payload_disp - series["r_d"], axis=-1)
+    internal = series["internal_wrench"][settled]
+    weld_torque = np.linalg.norm(series["weld_wrench"][..., 3:], axis=-1)
     return {
         "stretch_max_m": float(stretch(series).max()),
         "weld_violation_max_m": float(series["weld_violation"].max()),
         "weld_force_max_n": float(series["weld_force"].max()),
         "weld_force_static_n": np.median(series["weld_force"][settled], axis=0).tolist(),
+        "weld_torque_max_nm": float(weld_torque.max()),
+        "weld_torque_static_nm": np.median(weld_torque[settled], axis=0).tolist(),
+        "internal_force_max_n": float(np.linalg.norm(internal[..., :3], axis=-1).max()),
+        "internal_torque_max_nm": float(np.linalg.norm(internal[..., 3:], axis=-1).max()),
         "payload_weight_n": s.payload.mass * GRAVITY_M_S2,
         "payload_tracking_error_max_m": float(payload_err[settled].max()),
         "joint_velocity_measured_excess_max_rad_s": limit_excess(

@@ -601,6 +601,31 @@ def _weld_force(rollout: Rollout) -> Figure:
     )
 
 
+def _internal_wrench(rollout: Rollout) -> Figure:
+    """Per arm, the internal force and (rigid grasps) torque: the part of its weld's wrench
+    that cancels on the payload (:mod:`iiwa_coop.wrench`), and the weld torque itself."""
+    series = rollout.series
+    t, internal = series["t"], series["internal_wrench"]
+    panels: list[Panel] = [
+        (
+            "internal force (N)",
+            lambda ax: _arm_lines(ax, t, np.linalg.norm(internal[..., :3], axis=-1)),
+        )
+    ]
+    if rollout.scenario.payload.grasp == "rigid":
+        torque = np.linalg.norm(series["weld_wrench"][..., 3:], axis=-1)
+        panels += [
+            (
+                "internal torque (N m)",
+                lambda ax: _arm_lines(ax, t, np.linalg.norm(internal[..., 3:], axis=-1)),
+            ),
+            ("weld torque (N m)", lambda ax: _arm_lines(ax, t, torque)),
+        ]
+    return _time_figure(
+        rollout, "internal wrench: what the welds squeeze and twist the payload with", panels
+    )
+
+
 def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
     """Name -> builder for every figure this rollout has the series for."""
     series = rollout.series
@@ -617,6 +642,7 @@ def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
         "equality_residual": ("equality_residual", _equality_residual),
         "payload_stretch": ("weld_force", _payload_stretch),
         "weld_force": ("weld_force", _weld_force),
+        "internal_wrench": ("internal_wrench", _internal_wrench),
     }
     for name, (needs, build) in optional.items():
         if needs in series:
@@ -637,7 +663,8 @@ def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]
     """Write every figure the rollout has data for as ``folder/<name>.png`` (and a copy in
     ``output.figure_format``); returns name -> PNG path. Names: arm1_path, joint_angles,
     joint_speeds, tracking_error, displacement, and where recorded lambda, observer,
-    equality_residual, payload_stretch, weld_force. Nothing is drawn for a rollout with
+    equality_residual, payload_stretch, weld_force, internal_wrench. Nothing is drawn for a
+    rollout with
     no rows."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

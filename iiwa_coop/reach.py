@@ -339,15 +339,18 @@ _BASES: dict[str, np.ndarray] = {}
 
 def base_rotations(s: Scenario, q0: np.ndarray) -> np.ndarray:
     """(N, 3, 3) world orientation of each arm's base in the scene built from the start q0:
-    the scene yaws each base so that its flange reaches towards the ring's centre, which
-    depends on the arm count, the flange positions, the seed and the placement jitter."""
-    key = s.model_dump_json(include={"seed", "arms"}) + repr(q0.tolist())
+    the scene yaws each base so that its flange reaches towards the ring's centre (or a box's
+    rim), which depends on the arm count, the flange positions, the seed, the placement
+    jitter and the payload's shape."""
+    key = s.model_dump_json(include={"seed", "arms", "payload"}) + repr(q0.tolist())
     if key not in _BASES:
         placement = SceneConfig(
             arm_count=s.arms.count,
             initial_joints_rad=q0,
             seed=s.seed,
             placement_jitter_m=s.arms.placement_jitter,
+            payload_shape=s.payload.shape,
+            payload_size_m=s.payload.size_m(),
         )
         scene = build_scene(placement)
         data = scene.make_data()

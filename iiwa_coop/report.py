@@ -26,6 +26,7 @@ FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figure
     "displacement": "r_i(t) - r_i(0) per axis (Fig. 2h-j)",
     "payload_stretch": "Payload stretch (physics mode)",
     "weld_force": "Grasp weld forces (physics mode)",
+    "internal_wrench": "Internal wrench: the welds' squeeze and twist (physics mode)",
 }
 
 
@@ -58,7 +59,7 @@ def parameter_lines(s: Scenario) -> list[str]:
         f"{s.control_dt:g} s",
         f"- arms: {s.arms.count}; joint bounds {s.arms.joint_limits} rad; joint speed bounds "
         f"{s.arms.velocity_limits} rad/s",
-        f"- payload: {s.payload.mass:g} kg, {s.payload.grasp} grasps",
+        f"- payload: {s.payload.mass:g} kg, {_payload_shape(s)}, {s.payload.grasp} grasps",
         f"- topology: {graph}, leaders {topo.leaders}"
         + (f"; switches {switches}" if switches else ""),
         "- trajectory: " + ", ".join(f"{k} {v}" for k, v in traj.items()),
@@ -66,6 +67,12 @@ def parameter_lines(s: Scenario) -> list[str]:
         f"- controller: k = {c.k:g}, alpha = {c.alpha:g}, eps = {c.eps:g}"
         + (f", RNN step {c.rnn_step:g} s" if c.rnn_step is not None else ""),
     ]
+
+
+def _payload_shape(s: Scenario) -> str:
+    if s.payload.size is None:
+        return s.payload.shape
+    return f"{s.payload.shape} {' x '.join(f'{v:g}' for v in s.payload.size)} m"
 
 
 def metrics_table(metrics: dict[str, Any]) -> list[str]:

@@ -34,8 +34,10 @@ from numba import njit
 
 from iiwa_coop.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.errors import ConfigError, IiwaCoopError
+from iiwa_coop.wrench import weld_first_rows, weld_wrenches_into
 
 GRASPS = ("point", "rigid")
+PAYLOAD_SHAPES = ("hub", "box")
 
 PEDESTAL_HEIGHT_M = 0.3
 PEDESTAL_RADIUS_M = 0.14
@@ -43,6 +45,12 @@ BASE_SPACING_M = 0.6  # least distance between neighbouring bases on the ring
 GRASP_RING_MARGIN_M = 0.3  # default ring radius >= farthest flange reach + this
 WELD_SOLREF = (0.004, 1.0)
 WELD_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+# Rigid welds: stiffer (time constant 2 timesteps of 1 ms, MuJoCo's least stable one, and a
+# 10x smaller impedance gap 1 - d): measured on six arms holding a 2 kg tray, the gap is 9.6e-9 m
+# (3.1e-7 m with the point welds' values) and 1.4e-6 m (1.6e-5 m) while position-only control
+# fights through the welds with 179 N.
+RIGID_WELD_SOLREF = (0.002, 1.0)
+RIGID_WELD_SOLIMP = (0.999, 0.9999, 0.001, 0.5, 2.0)
 WELD_TORQUESCALE_INDEX = 10  # eq_data[10] of a weld
 # Contact bits: arms have contype 2 (set in iiwa7.xml), the payload contype 4, conaffinity 0,
 # so they touch the floor only (arm-arm, arm-payload and self contacts are off).
@@ -50,6 +58,7 @@ PAYLOAD_CONTYPE = 4
 FLOOR_CONAFFINITY = 2 | PAYLOAD_CONTYPE
 PAYLOAD_SPOKE_RADIUS_M = 0.012
 PAYLOAD_RIM_RADIUS_M = 0.018
+MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at least this)
 CAMERA_NAMES = ("overview", "top")
 
 
@@ -66,6 +75,8 @@ class SceneConfig:
     placement_jitter_m: float = 0.02
     actuator_kv: float = 100.0
     ring_radius_m: float | None = None
+    payload_shape: str = "hub"
+    payload_size_m: tuple[float, float, float] | None = None  # a box's full x, y, z sizes
 
     def __post_init__(self) -> None:
         if isinstance(self.arm_count, bool) or not isinstance(self.arm_count, int | np.integer):
@@ -96,6 +107,17 @@ class SceneConfig:
             raise ConfigError("seed", self.seed, "an integer >= 0")
         if self.grasp not in GRASPS:
             raise ConfigError("grasp", self.grasp, f"one of {', '.join(GRASPS)}")
+        if self.payload_shape not in PAYLOAD_SHAPES:
+            valid = f"one of {', '.join(PAYLOAD_SHAPES)}"
+            raise ConfigError("payload_shape", self.payload_shape, valid)
+        if (self.payload_shape == "box") != (self.payload_size_m is not None):
+            valid = "[x, y, z] sizes (m) for a box, none for a hub"
+            raise ConfigError("payload_size_m", self.payload_size_m, valid)
+        if self.payload_size_m is not None:
+            size = tuple(float(v) for v in self.payload_size_m)
+            if len(size) != 3 or not all(np.isfinite(v) and v > 0 for v in size):
+                raise ConfigError("payload_size_m", self.payload_size_m, "3 finite sizes > 0 (m)")
+            object.__setattr__(self, "payload_size_m", size)
 
 
 def _require_positive(key: str, value: float) -> None:
@@ -189,6 +211,11 @@ class Scene:
         is cut to its joint's torque limit, as a drive cuts its torque command."""
         np.multiply(jac[:, 2, :], self.load_share_n, out=out)
         return np.clip(out, -self.load_torque_limit_nm, self.load_torque_limit_nm, out=out)
+
+    @property
+    def grasp_local_m(self) -> np.ndarray:
+        """(N, 3) the grasp sites' positions in the payload's frame (fixed)."""
+        return self.model.site_pos[self.grasp_site_ids].copy()
 
     def weld_violation_m(self, data: mujoco.MjData) -> np.ndarray:
         """(N,) distance between each flange site and its payload grasp site."""
@@ -328,6 +355,7 @@ class Sensor:
         self._arms = (scene.joint_ids, scene.flange_site_ids, scene.qpos_adr)
         self._welds = (scene.dof_adr, scene.flange_site_ids, scene.grasp_site_ids)
         self._in_order = scene.welds_in_arm_order
+        self._first_rows = 6 * np.arange(scene.n_arms, dtype=np.int64)
 
     def sense(self, q: np.ndarray, ee_pos: np.ndarray, jac: np.ndarray, physics: bool) -> int:
         """:func:`sense_into` (returns its verdict, :data:`SENSED_FINE` if all is well)."""
@@ -343,6 +371,48 @@ class Sensor:
             qvel, violation, force,
         ):  # fmt: skip
             force[:] = self.scene.weld_force_n(data)
+
+    def flange_quats(self, out: np.ndarray) -> np.ndarray:
+        """(N, 4) the flanges' world orientations (w, x, y, z) into ``out``."""
+        rotations_to_quats_into(self.data.site_xmat, self.scene.flange_site_ids, out)
+        return out
+
+    def weld_wrenches(self, out: np.ndarray) -> np.ndarray:
+        """(N, 6) into ``out``: each weld's wrench on the payload, world frame, the torque
+        about its grasp point (:func:`~iiwa_coop.wrench.weld_wrenches_into`)."""
+        scene, data = self.scene, self.data
+        if self._in_order and data.ne == 6 * scene.n_arms:
+            first = self._first_rows  # every weld active: six rows each, in equality order
+        else:
+            first = weld_first_rows(data, scene.weld_ids)
+        return weld_wrenches_into(
+            scene.model, data, first, scene.payload_body_id, scene.grasp_site_ids, out
+        )
+
+
+@njit(cache=True)
+def rotations_to_quats_into(xmat, ids, out):
+    """out[i] (w, x, y, z), w >= 0: the unit quaternion of the rotation ``xmat[ids[i]]``
+    (9 entries, row-major), by Shepperd's method (the largest of the four squares first)."""
+    for i in range(ids.shape[0]):
+        m = xmat[ids[i]]
+        trace = m[0] + m[4] + m[8]
+        big = max(trace, m[0], m[4], m[8])
+        if big == trace:
+            s = 2.0 * math.sqrt(1.0 + trace)
+            w, x, y, z = s / 4.0, (m[7] - m[5]) / s, (m[2] - m[6]) / s, (m[3] - m[1]) / s
+        elif big == m[0]:
+            s = 2.0 * math.sqrt(1.0 + m[0] - m[4] - m[8])
+            w, x, y, z = (m[7] - m[5]) / s, s / 4.0, (m[1] + m[3]) / s, (m[2] + m[6]) / s
+        elif big == m[4]:
+            s = 2.0 * math.sqrt(1.0 + m[4] - m[0] - m[8])
+            w, x, y, z = (m[2] - m[6]) / s, (m[1] + m[3]) / s, s / 4.0, (m[5] + m[7]) / s
+        else:
+            s = 2.0 * math.sqrt(1.0 + m[8] - m[0] - m[4])
+            w, x, y, z = (m[3] - m[1]) / s, (m[2] + m[6]) / s, (m[5] + m[7]) / s, s / 4.0
+        sign = -1.0 if w < 0.0 else 1.0
+        norm = sign / math.sqrt(w * w + x * x + y * y + z * z)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = w * norm, x * norm, y * norm, z * norm
 
 
 def _full_precision_xml(spec: mujoco.MjSpec) -> str:
@@ -378,16 +448,28 @@ def build_scene(config: SceneConfig) -> Scene:
     """Compile the N-arm scene described by ``config``."""
     _check_joint_ranges(config.initial_joints_rad)
     flange_pos_base, flange_rot_base = flange_poses(config.initial_joints_rad)
-    ring_radius_m = config.ring_radius_m or _default_ring_radius(config.arm_count, flange_pos_base)
-    base_pos, base_yaw = _ring_placement(config, ring_radius_m, flange_pos_base)
+    if config.payload_shape == "box":
+        base_pos, base_yaw, payload_pos = _rim_placement(config, flange_pos_base)
+        ring_radius_m = float(np.linalg.norm(base_pos[:, :2], axis=1).max())
+    else:
+        ring_radius_m = config.ring_radius_m or _default_ring_radius(
+            config.arm_count, flange_pos_base
+        )
+        base_pos, base_yaw = _ring_placement(config, ring_radius_m, flange_pos_base)
     yaw_rot = _yaw_matrices(base_yaw)
     grasp_pos = np.einsum("nij,nj->ni", yaw_rot, flange_pos_base) + base_pos
     grasp_rot = yaw_rot @ flange_rot_base
 
     spec = _environment(config.timestep_s)
     spec.modelname = f"iiwa_coop_{config.arm_count}arms"
-    payload_pos = grasp_pos.mean(axis=0)
-    _add_payload(spec, payload_pos, grasp_pos, grasp_rot, config.payload_mass_kg)
+    if config.payload_shape == "box":
+        assert config.payload_size_m is not None
+        _add_box_payload(
+            spec, payload_pos, grasp_pos, grasp_rot, config.payload_mass_kg, config.payload_size_m
+        )
+    else:
+        payload_pos = grasp_pos.mean(axis=0)
+        _add_payload(spec, payload_pos, grasp_pos, grasp_rot, config.payload_mass_kg)
     _place_environment(spec, base_pos, ring_radius_m, float(grasp_pos[:, 2].mean()))
     for i in range(config.arm_count):
         _attach_arm(spec, i + 1, base_pos[i], base_yaw[i], config.actuator_kv)
@@ -454,6 +536,64 @@ def _ring_placement(
     towards_centre = np.arctan2(-base_pos[:, 1], -base_pos[:, 0])
     reach_angle = np.arctan2(flange_pos_base[:, 1], flange_pos_base[:, 0])
     return base_pos, towards_centre - reach_angle
+
+
+def rim_points(size_m: tuple[float, float, float], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points (n, 2) at equal arc length around a box's rim (its x-y rectangle, full
+    sizes ``size_m[:2]``) from the middle of the +x side, counter-clockwise, and the rim's
+    outward unit normals there (n, 2); a point on a corner gets the corner's diagonal."""
+    a, b = size_m[0] / 2.0, size_m[1] / 2.0
+    corners = np.array([[a, -b], [a, b], [-a, b], [-a, -b], [a, -b]])
+    normals = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    edge_len = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    edge_start = np.concatenate([[0.0], np.cumsum(edge_len)])
+    perimeter = edge_start[-1]
+    arc = (b + perimeter * np.arange(n) / n) % perimeter
+    points, outward = np.empty((n, 2)), np.empty((n, 2))
+    for k, s in enumerate(arc):
+        edge = min(int(np.searchsorted(edge_start, s, side="right")) - 1, 3)
+        along = s - edge_start[edge]
+        points[k] = corners[edge] + along / edge_len[edge] * (corners[edge + 1] - corners[edge])
+        normal = normals[edge].copy()
+        if np.isclose(along, 0.0, atol=1e-12):
+            normal = normal + normals[edge - 1]
+        outward[k] = normal / np.linalg.norm(normal)
+    return points, outward
+
+
+def _rim_placement(
+    config: SceneConfig, flange_pos_base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A box payload at the origin, its mid-plane at the flanges' mean height over a
+    standard pedestal; each arm's flange on a rim point (:func:`rim_points`, moved along
+    the rim by the seeded placement jitter), reaching in along the rim's inward normal.
+    Returns the bases' positions (N, 3) (each on a pedestal of its own height, so that
+    every flange meets the mid-plane), their yaws (N,) and the box's centre (3,)."""
+    assert config.payload_size_m is not None
+    n = config.arm_count
+    points, outward = rim_points(config.payload_size_m, n)
+    jitter = np.random.default_rng(config.seed).uniform(
+        -config.placement_jitter_m, config.placement_jitter_m, size=n
+    )
+    tangent = np.column_stack([-outward[:, 1], outward[:, 0]])
+    a, b = config.payload_size_m[0] / 2.0, config.payload_size_m[1] / 2.0
+    points = np.clip(points + jitter[:, None] * tangent, [-a, -b], [a, b])
+    centre_z = PEDESTAL_HEIGHT_M + float(flange_pos_base[:, 2].mean())
+    reach_xy = np.linalg.norm(flange_pos_base[:, :2], axis=1)
+    base_pos = np.column_stack(
+        [points + reach_xy[:, None] * outward, centre_z - flange_pos_base[:, 2]]
+    )
+    low = int(np.argmin(base_pos[:, 2]))
+    if base_pos[low, 2] < MIN_PEDESTAL_HEIGHT_M:
+        raise ConfigError(
+            f"initial_joints_rad[{low}]",
+            f"a flange {base_pos[low, 2] - MIN_PEDESTAL_HEIGHT_M:.3f} m too high",
+            "flange heights that a box's rim can meet on pedestals of at least "
+            f"{MIN_PEDESTAL_HEIGHT_M} m",
+        )
+    inward_angle = np.arctan2(-outward[:, 1], -outward[:, 0])
+    reach_angle = np.arctan2(flange_pos_base[:, 1], flange_pos_base[:, 0])
+    return base_pos, inward_angle - reach_angle, np.array([0.0, 0.0, centre_z])
 
 
 def _yaw_matrices(yaw: np.ndarray) -> np.ndarray:
@@ -537,6 +677,34 @@ def _add_payload(
             mass=density * vol,
             **common,
         )
+    _add_grasp_sites(body, local, grasp_rot)
+
+
+def _add_box_payload(
+    spec: mujoco.MjSpec,
+    payload_pos: np.ndarray,
+    grasp_pos: np.ndarray,
+    grasp_rot: np.ndarray,
+    mass_kg: float,
+    size_m: tuple[float, float, float],
+) -> None:
+    """A free box (full sizes ``size_m``) of uniform density: MuJoCo takes its inertia from
+    the geom and ``mass_kg``. Its grasp sites are the flanges' initial poses on its rim."""
+    body = spec.worldbody.add_body(name="payload", pos=payload_pos)
+    body.add_freejoint(name="payload/free")
+    body.add_geom(
+        name="payload/box",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=np.asarray(size_m) / 2.0,
+        mass=mass_kg,
+        contype=PAYLOAD_CONTYPE,
+        conaffinity=0,
+        material="payload",
+    )
+    _add_grasp_sites(body, grasp_pos - payload_pos, grasp_rot)
+
+
+def _add_grasp_sites(body: mujoco.MjsBody, local: np.ndarray, grasp_rot: np.ndarray) -> None:
     for i, (p, rot) in enumerate(zip(local, grasp_rot, strict=True), start=1):
         body.add_site(
             name=f"payload/grasp{i}",
@@ -549,14 +717,15 @@ def _add_payload(
 
 
 def _add_weld(spec: mujoco.MjSpec, i: int, torquescale: float) -> None:
+    rigid = torquescale > 0.0
     weld = spec.add_equality(
         name=f"weld{i}",
         type=mujoco.mjtEq.mjEQ_WELD,
         objtype=mujoco.mjtObj.mjOBJ_SITE,
         name1=f"arm{i}/attachment_site",
         name2=f"payload/grasp{i}",
-        solref=WELD_SOLREF,
-        solimp=WELD_SOLIMP,
+        solref=RIGID_WELD_SOLREF if rigid else WELD_SOLREF,
+        solimp=RIGID_WELD_SOLIMP if rigid else WELD_SOLIMP,
     )
     weld.data[WELD_TORQUESCALE_INDEX] = torquescale
 
@@ -590,13 +759,14 @@ def _environment(timestep_s: float) -> mujoco.MjSpec:
 def _place_environment(
     spec: mujoco.MjSpec, base_pos: np.ndarray, ring_radius_m: float, focus_z_m: float
 ) -> None:
-    """A pedestal under every arm, and the light and cameras placed for the ring's size."""
+    """A pedestal under every arm (up to its base), and the light and cameras placed for
+    the ring's size."""
     for i, p in enumerate(base_pos, start=1):
         spec.worldbody.add_geom(
             name=f"pedestal{i}",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[PEDESTAL_RADIUS_M, PEDESTAL_HEIGHT_M / 2.0, 0],
-            pos=[p[0], p[1], PEDESTAL_HEIGHT_M / 2.0],
+            size=[PEDESTAL_RADIUS_M, p[2] / 2.0, 0],
+            pos=[p[0], p[1], p[2] / 2.0],
             material="pedestal",
             contype=0,
             conaffinity=0,

@@ -36,13 +36,16 @@ from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.rollout import Rollout, completion_warnings
 from iiwa_coop.scene import Scene, Sensor
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.wrench import grasp_offsets, internal_wrench
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
 SAMPLE_BLOCK = 1024  # control periods of the path sampled at once
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
-PHYSICS_SERIES = ("qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force")
+PHYSICS_SERIES = (
+    "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
+)  # fmt: skip
 
 
 class _Recorder:
@@ -203,6 +206,7 @@ class Loop:
             np.zeros(n_arms),
             np.zeros(n_arms),
         )
+        self._weld_wrench, self._ee_quat = np.zeros((n_arms, 6)), np.zeros((n_arms, 4))
         body = self.scene.payload_body_id
         self._payload_pos, self._payload_quat = self.data.xpos[body], self.data.xquat[body]
         self._ctrl = _actuator_rows(self.scene, self.data, self.scene.actuator_ids, 0)
@@ -340,6 +344,7 @@ class Loop:
         d_0, v_d = self.trajectory.at_step(step)
         telemetry = self.controller.telemetry()
         values = [t_s, self.sensing.q, cmd, self.sensing.ee_pos, d_0, v_d, *telemetry.values()]
+        values.append(self.sensor.flange_quats(self._ee_quat))
         if self.physics:
             self.sensor.physics_signals(self._qvel, self._weld_gap, self._weld_force)
             values += [
@@ -348,11 +353,13 @@ class Loop:
                 self._payload_quat,
                 self._weld_gap,
                 self._weld_force,
+                self.sensor.weld_wrenches(self._weld_wrench),
             ]
         extra = {} if self.faults is None else self._fault_signals(step, seen, target)
         values += extra.values()
         if not self._names:
-            self._names = [*ROW_HEAD, *telemetry, *(PHYSICS_SERIES if self.physics else ())]
+            self._names = [*ROW_HEAD, *telemetry, "ee_quat"]
+            self._names += PHYSICS_SERIES if self.physics else ()
             self._names += extra
         self.rec.record(self._names, values)
 
@@ -428,11 +435,21 @@ def simulate(
         rollout.startup_s = loop.first_period_done - wall0
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
+    if "weld_wrench" in rollout.series:
+        rollout.series |= weld_series(loop.scene, rollout.series)
     rollout.scene = loop.scene
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     rollout.warnings = completion_warnings(rollout)
     return rollout
+
+
+def weld_series(scene: Scene, series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The recorded weld wrenches' internal part, ``internal_wrench`` (T, N, 6)
+    (:func:`~iiwa_coop.wrench.internal_wrench`)."""
+    wrench = series["weld_wrench"]
+    offset = grasp_offsets(series["payload_quat"], scene.grasp_local_m)
+    return {"internal_wrench": internal_wrench(wrench, offset, scene.config.grasp == "rigid")}
 
 
 def _stopped(

@@ -11,6 +11,7 @@ from iiwa_coop.cli import main
 from iiwa_coop.compare import (
     axis_scales_m,
     compare_methods,
+    internal_wrench_figure,
     markdown_table,
     normalised_axis_error,
     parse_methods,
@@ -112,3 +113,24 @@ def test_compare_command(tmp_path, write_scenario, capsys):
     assert main(bad) == 2
     assert "--methods: got 'bogus'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_compare_draws_the_internal_wrench_in_physics_mode(tmp_path):
+    raw = load_raw("circle10")
+    raw |= {"duration": 0.3, "payload": {"mass": 2.0, "grasp": "rigid"}}
+    result = compare_methods(parse_scenario(raw)[0], ["rnn", "hold"], tmp_path / "out")
+    path = result.files["internal"]
+    assert path == tmp_path / "out" / "internal_wrench.png"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    fig = internal_wrench_figure(result.rollouts)
+    force_ax, torque_ax = fig.axes[:2]
+    for line, rollout in zip(force_ax.lines, result.rollouts.values(), strict=True):
+        internal = rollout.series["internal_wrench"]
+        np.testing.assert_array_equal(
+            line.get_ydata(), np.linalg.norm(internal[..., :3], axis=-1).max(1)
+        )
+    assert torque_ax.get_ylabel() == "internal torque, worst arm (N m)"
+    assert (
+        result.metrics["rnn"]["internal_force_max_n"]
+        > result.metrics["hold"]["internal_force_max_n"]
+    )

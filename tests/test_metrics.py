@@ -41,6 +41,8 @@ def _series(n=3, steps=101, physics=False):
             "payload_pos": r_d + 1.0,
             "weld_violation": np.full((steps, n), 2e-6),
             "weld_force": np.full((steps, n), 3.0),
+            "weld_wrench": np.tile([3.0, 0.0, 0.0, 0.0, 0.15, 0.2], (steps, n, 1)),
+            "internal_wrench": np.zeros((steps, n, 6)),
             "qvel": np.full((steps, n, 7), 0.1),
         }
     return series
@@ -97,6 +99,8 @@ def test_summary_physics():
     assert m["payload_tracking_error_max_m"] == pytest.approx(0.0, abs=1e-15)
     assert (m["weld_violation_max_m"], m["weld_force_max_n"]) == (2e-6, 3.0)
     assert m["weld_force_static_n"] == [3.0, 3.0, 3.0]
+    assert (m["weld_torque_max_nm"], m["weld_torque_static_nm"]) == (0.25, [0.25] * 3)
+    assert (m["internal_force_max_n"], m["internal_torque_max_nm"]) == (0.0, 0.0)
     assert m["payload_weight_n"] == pytest.approx(2.0 * 9.81, rel=1e-15)  # circle10's 2 kg
 
 
@@ -108,6 +112,16 @@ def test_weld_force_static_is_the_settled_median_per_arm():
     m = summarize(Rollout(_scenario("physics"), series, control_steps=101))
     assert m["weld_force_static_n"] == pytest.approx([0.5, 1.5, 2.5], abs=1e-15)
     assert m["weld_force_max_n"] == 50.0
+
+
+def test_internal_wrench_maxima_are_the_settled_largest_norms():
+    series = _series(physics=True)
+    settled = series["t"] >= 0.5
+    series["internal_wrench"][~settled] = 100.0  # a start-up transient is left out
+    series["internal_wrench"][settled, 1] = [3.0, 4.0, 0.0, 0.0, 1.0, 0.0]
+    series["internal_wrench"][-1, 2] = [0.0, 0.0, 1.0, 0.0, 0.0, -2.0]
+    m = summarize(Rollout(_scenario("physics"), series, control_steps=101))
+    assert (m["internal_force_max_n"], m["internal_torque_max_nm"]) == (5.0, 2.0)
 
 
 def test_pairwise_spread_and_stretch_match_brute_force():

@@ -32,7 +32,7 @@ from tests.conftest import load_raw
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ALWAYS = {"arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement"}
 CONTROLLER = {"lambda", "observer", "equality_residual"}
-PHYSICS = {"payload_stretch", "weld_force"}
+PHYSICS = {"payload_stretch", "weld_force", "internal_wrench"}
 
 
 def short_run(name: str, mode: str, duration_s: float, tmp_path, switch_at_s=None):

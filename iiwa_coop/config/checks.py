@@ -36,6 +36,7 @@ def check_scenario(s: Scenario) -> list[str]:
     """Checks across keys. Raises ConfigError on the first error; returns warnings."""
     warnings: list[str] = []
     _check_timing(s)
+    _check_payload(s)
     warnings += _check_bounds(s)
     warnings += _check_controller(s)
     q0 = initial_joints_rad(s)
@@ -58,6 +59,16 @@ def _check_timing(s: Scenario) -> None:
         raise ConfigError("control_dt", s.control_dt, f"expected <= duration ({s.duration})")
     if s.settle_time is not None and s.settle_time >= s.duration:
         raise ConfigError("settle_time", s.settle_time, f"expected < duration ({s.duration})")
+
+
+def _check_payload(s: Scenario) -> None:
+    """A box has a size, a hub none."""
+    if s.payload.shape == "box" and s.payload.size is None:
+        raise ConfigError("payload.size", None, "expected [x, y, z] (m) for payload.shape box")
+    if s.payload.shape == "hub" and s.payload.size is not None:
+        raise ConfigError(
+            "payload.size", s.payload.size, "expected no size for payload.shape hub (box only)"
+        )
 
 
 def _check_bounds(s: Scenario) -> list[str]:
@@ -322,7 +333,7 @@ MAX_PHYSICS_STEPS = 10**8
 MAX_CONTROL_PERIODS = 10**8
 MAX_RNN_STEPS = 10**9  # arms x periods x RNN sub-steps (with controller.rnn_step)
 RNN_STEPS_CAP_PER_ARM = 20_000  # rnn.MAX_STEPS_PER_ARM: the sub-steps of one arm and period
-ROW_BYTES_PER_ARM = 420  # measured: 248 (kinematic) to 408 (physics with faults)
+ROW_BYTES_PER_ARM = 540  # measured: 280 (kinematic) to 536 (physics with faults)
 ROW_BYTES_FIXED = 200
 
 

@@ -119,8 +119,19 @@ class Arms(_Section):
 
 
 class Payload(_Section):
+    """``shape``: ``hub`` (a hub with spokes and a rim through the grasp points, the arms on a
+    ring) or ``box`` (a tray of full ``size`` [x, y, z] m, its inertia MuJoCo's from the box
+    and the mass, the arms around it with their flanges on its rim); ``grasp``: ``point``
+    welds pass force only, ``rigid`` ones force and torque."""
+
     mass: Annotated[float, Field(ge=MIN_PAYLOAD_MASS_KG, allow_inf_nan=False)] = 2.0
     grasp: Literal["point", "rigid"] = "point"
+    shape: Literal["hub", "box"] = "hub"
+    size: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = None
+
+    def size_m(self) -> tuple[float, float, float] | None:
+        """The box's full sizes (m); None for a hub."""
+        return None if self.size is None else (self.size[0], self.size[1], self.size[2])
 
 
 class _GraphSpec(_Section):

@@ -51,6 +51,8 @@ SUMMARY_METRICS = (
     "observer_error_max", "equality_residual_max", "infeasible_steps", "infeasible_s_per_arm",
     "lambda_abs_max", "stretch_max_m",
     "weld_violation_max_m", "weld_force_max_n", "weld_force_static_n", "payload_weight_n",
+    "weld_torque_max_nm", "weld_torque_static_nm", "internal_force_max_n",
+    "internal_torque_max_nm",
     "payload_tracking_error_max_m", "joint_velocity_measured_excess_max_rad_s",
     "mujoco_warnings", "wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s",
     "total_s", "message",

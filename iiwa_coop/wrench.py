@@ -1,0 +1,154 @@
+"""The wrenches the arms' welds exert on the payload, and their internal part.
+
+Each weld ``i`` is an ``mjEQ_WELD`` equality with six constraint rows (three translational,
+three rotational, the latter scaled by the weld's torquescale: 0 for a point grasp).
+The generalized force of those rows on the payload's free joint is
+``g_i = J_i[:, payload]^T f_i`` (``efc_J``, ``efc_force``), exactly the part of
+``qfrc_constraint`` that weld puts on the payload. A free joint's first three dofs are
+world translations of the body's origin, its last three rotations about the body's own axes,
+so ``g_i`` is the force (world) and the torque about the payload's origin (payload frame).
+
+:func:`weld_wrenches_into` turns them into ``w_i = (f_i, tau_i)``: world frame, the torque
+taken about the grasp point ``p_i``. With ``r_i = p_i - x`` (``x`` the payload's origin, the
+point the trajectory moves), the resultant on the payload is ``W = G w``, with the grasp
+matrix ``G = [G_1 ... G_N]``,
+
+    G_i = [[I, 0], [[r_i]x, I]]   (rigid grasp: force and torque)
+    G_i = [[I], [[r_i]x]]          (point grasp: force only),
+
+and Newton-Euler ``W + m g = m a_com`` (about the centre of mass, for the torque). The
+INTERNAL wrench is the part of the stacked ``w`` that ``G`` maps to zero: the squeeze and
+twist that cancel on the payload rather than moving it,
+
+    w_int = (I - G^+ G) w,   G^+ = G^T (G G^T)^+,
+
+the projection onto ``G``'s null space (with the Euclidean metric on (N, N m), metres as the
+length unit). ``w - w_int = G^+ W`` is the least-norm distribution of the resultant.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numba import njit
+
+from iiwa_coop.metrics import rotation_matrices
+
+
+@njit(cache=True)
+def _payload_rows_force(
+    efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, out
+):  # fmt: skip
+    """out[i] (6,) = sum over weld i's six rows r of J[r, dof0:dof0+6] efc_force[r];
+    zero where ``first_rows[i] < 0`` (the weld inactive). ``efc_j`` dense (nefc * nv) or
+    sparse (rows ``rowadr``/``rownnz``, columns ``colind``)."""
+    for i in range(first_rows.shape[0]):
+        for c in range(6):
+            out[i, c] = 0.0
+        r0 = first_rows[i]
+        if r0 < 0:
+            continue
+        for r in range(r0, r0 + 6):
+            f = efc_force[r]
+            if sparse:
+                a = rowadr[r]
+                for k in range(rownnz[r]):
+                    col = colind[a + k]
+                    if dof0 <= col < dof0 + 6:
+                        out[i, col - dof0] += efc_j[a + k] * f
+            else:
+                for c in range(6):
+                    out[i, c] += efc_j[r * nv + dof0 + c] * f
+
+
+def weld_first_rows(data: mujoco.MjData, weld_ids: np.ndarray) -> np.ndarray:
+    """(N,) the first ``efc`` row of each weld equality (-1 where it has none this step),
+    found through ``efc_type`` and ``efc_id``."""
+    nefc = data.nefc
+    rows = np.flatnonzero(data.efc_type[:nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+    first = np.full(len(weld_ids), -1, dtype=np.int64)
+    if rows.size == 0:
+        return first
+    eq_ids = data.efc_id[rows]
+    is_first = np.ones(rows.size, dtype=bool)
+    is_first[1:] = eq_ids[1:] != eq_ids[:-1]
+    where = {int(e): int(r) for e, r in zip(eq_ids[is_first], rows[is_first], strict=True)}
+    for i, weld in enumerate(weld_ids):
+        first[i] = where.get(int(weld), -1)
+    return first
+
+
+def weld_wrenches_into(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    first_rows: np.ndarray,
+    payload_body_id: int,
+    grasp_site_ids: np.ndarray,
+    out: np.ndarray,
+) -> np.ndarray:
+    """(N, 6) into ``out``: the wrench ``(f_i, tau_i)`` weld ``i`` exerts on the payload,
+    world frame, the torque about its grasp point, from the rows ``first_rows``
+    (:func:`weld_first_rows`) of MuJoCo's last constraint solve."""
+    dof0 = int(model.jnt_dofadr[model.body_jntadr[payload_body_id]])
+    _payload_rows_force(
+        data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind,
+        bool(mujoco.mj_isSparse(model)), model.nv, data.efc_force, first_rows, dof0, out,
+    )  # fmt: skip
+    rot = data.xmat[payload_body_id].reshape(3, 3)
+    torque_origin = out[:, 3:] @ rot.T
+    offset = data.site_xpos[grasp_site_ids] - data.xpos[payload_body_id]
+    out[:, 3:] = torque_origin - np.cross(offset, out[:, :3])
+    return out
+
+
+def grasp_offsets(payload_quat: np.ndarray, grasp_local: np.ndarray) -> np.ndarray:
+    """(T, N, 3) ``r_i = R(t) r_i_local``: the grasp points from the payload's origin,
+    world frame, from its recorded orientation (T, 4) (w, x, y, z) and the sites' fixed
+    positions in the payload's frame (N, 3)."""
+    return np.einsum("tij,nj->tni", rotation_matrices(payload_quat), grasp_local)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v]x for v (..., 3): (..., 3, 3)."""
+    zero = np.zeros(v.shape[:-1])
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
+        -2,
+    )
+
+
+def resultant(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """(..., 6) ``W = G w``: the welds' total force and torque about the payload's origin,
+    from the wrenches (..., N, 6) about the grasp points and the offsets (..., N, 3)."""
+    force = wrench[..., :3]
+    torque = wrench[..., 3:] + np.cross(offset, force)
+    return np.concatenate([force.sum(-2), torque.sum(-2)], -1)
+
+
+def internal_wrench(wrench: np.ndarray, offset: np.ndarray, rigid: bool) -> np.ndarray:
+    """(..., N, 6) ``w_int = w - G^+ G w``: the internal part of the weld wrenches
+    (..., N, 6) about the grasp points, offsets (..., N, 3). For point grasps only the
+    forces enter (G is 6 x 3N) and the internal torque is zero.
+
+    With ``S_i = [r_i]x``: ``G G^T = sum_i [[I, -S_i], [S_i, c I - S_i S_i]]`` (``c`` = 1
+    rigid, 0 point) and ``G_i^T y = (y_f - r_i x y_t, y_t)`` (rigid; the force alone for
+    a point grasp), so no (6, 6N) matrix is formed."""
+    skew = _skew(offset)
+    c = 1.0 if rigid else 0.0
+    gram = np.empty((*offset.shape[:-2], 6, 6))
+    n = offset.shape[-2]
+    gram[..., :3, :3] = n * np.eye(3)
+    gram[..., :3, 3:] = -skew.sum(-3)
+    gram[..., 3:, :3] = skew.sum(-3)
+    gram[..., 3:, 3:] = c * n * np.eye(3) - np.einsum("...nij,...njk->...ik", skew, skew)
+    force = wrench[..., :3]
+    torque = np.cross(offset, force) + (wrench[..., 3:] if rigid else 0.0)
+    total = np.concatenate([force.sum(-2), torque.sum(-2)], -1)
+    y = np.einsum("...ij,...j->...i", np.linalg.pinv(gram, hermitian=True), total)
+    y_f, y_t = y[..., None, :3], y[..., None, 3:]
+    out = np.zeros(wrench.shape)
+    out[..., :3] = force - (y_f - np.cross(offset, y_t))
+    if rigid:
+        out[..., 3:] = wrench[..., 3:] - y_t
+    return out
