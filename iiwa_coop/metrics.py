@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from iiwa_coop import so3
 from iiwa_coop.config import Scenario
 from iiwa_coop.rollout import Rollout
 
@@ -45,6 +46,63 @@ def rotation_matrices(quat: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product ``a b`` of quaternions (..., 4) (w, x, y, z)."""
+    aw, av = a[..., :1], a[..., 1:]
+    bw, bv = b[..., :1], b[..., 1:]
+    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
+    return np.concatenate([w, aw * bv + bw * av + np.cross(av, bv)], axis=-1)
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def rotation_quats(rot: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions of rotation matrices (..., 3, 3), through the SO(3) log
+    (:func:`iiwa_coop.so3.log`, accurate near 0 and pi)."""
+    phi = so3.log(rot)
+    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
+    scale = 0.5 * np.sinc(angle / (2.0 * np.pi))  # sin(angle / 2) / angle
+    return np.concatenate([np.cos(angle / 2.0), scale * phi], axis=-1)
+
+
+def quat_angle_rad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The angle (rad, in [0, pi]) of the rotation between unit quaternions a and b (..., 4):
+    ``4 atan2(|a - s b|, |a + s b|)``, s = +-1 the sign of ``a . b`` (q and -q are one
+    rotation); accurate for small and large angles alike."""
+    sign = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
+    return 4.0 * np.arctan2(
+        np.linalg.norm(a - sign * b, axis=-1), np.linalg.norm(a + sign * b, axis=-1)
+    )
+
+
+def rotation_displacement(quat: np.ndarray) -> np.ndarray:
+    """``q_i(t) q_i(0)^*`` (T, N, 4) or (T, 4): each frame's rotation since t = 0, world
+    frame (the rotational ``d_i``)."""
+    return quat_multiply(quat, quat_conjugate(quat[:1]))
+
+
+def orientation_error(quat: np.ndarray, rot_d: np.ndarray) -> np.ndarray:
+    """The angle (rad) between each frame's rotation since t = 0 and the desired one,
+    ``angle(R(t), R_d(t) R(0))``: (T, N) for quaternions (T, N, 4), (T,) for (T, 4);
+    ``rot_d`` (T, 3, 3) is ``R_d(t)``."""
+    desired = rotation_quats(rot_d)
+    if quat.ndim == 3:
+        desired = desired[:, None, :]
+    return quat_angle_rad(rotation_displacement(quat), desired)
+
+
+def max_pairwise_angle_rad(quat: np.ndarray) -> np.ndarray:
+    """``max_ij angle(q_i, q_j)`` per time for quaternions (T, N, 4), chunked over time."""
+    out = np.empty(len(quat))
+    for start in range(0, len(quat), _PAIR_CHUNK):
+        block = quat[start : start + _PAIR_CHUNK]
+        angle = quat_angle_rad(block[:, :, None, :], block[:, None, :, :])
+        out[start : start + len(block)] = angle.max(axis=(1, 2))
+    return out
 
 
 def tracking_error(series: dict[str, np.ndarray]) -> np.ndarray:
@@ -142,6 +200,12 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
             series["joint_vel_cmd"], *s.arms.velocity_limits
         ),
     }
+    rot_d = s.trajectory.build().rotation(series["t"])
+    turn = rotation_displacement(series["ee_quat"])[settled]
+    out["orientation_error_max_rad"] = float(
+        orientation_error(series["ee_quat"], rot_d)[settled].max()
+    )
+    out["orientation_formation_error_max_rad"] = float(max_pairwise_angle_rad(turn).max())
     if "vhat" in series:  # a controller's own signals, where it records them
         obs = np.linalg.norm(series["vhat"] - series["v_d"][:, None, :], axis=-1)
         out["observer_error_max"] = float(obs[settled].max())
@@ -162,6 +226,8 @@ def _physics_metrics(s: Scenario, series: dict[str, np.ndarray]) -> dict[str, An
     settled = _settled(series, s.settle_time_s)
     payload_disp = series["payload_pos"] - series["payload_pos"][:1]
     payload_err = np.linalg.norm(payload_disp - series["r_d"], axis=-1)
+    rot_d = s.trajectory.build().rotation(series["t"])
+    payload_turn_err = orientation_error(series["payload_quat"], rot_d)
     internal = series["internal_wrench"][settled]
     weld_torque = np.linalg.norm(series["weld_wrench"][..., 3:], axis=-1)
     return {
@@ -175,6 +241,7 @@ def _physics_metrics(s: Scenario, series: dict[str, np.ndarray]) -> dict[str, An
         "internal_torque_max_nm": float(np.linalg.norm(internal[..., 3:], axis=-1).max()),
         "payload_weight_n": s.payload.mass * GRAVITY_M_S2,
         "payload_tracking_error_max_m": float(payload_err[settled].max()),
+        "payload_orientation_error_max_rad": float(payload_turn_err[settled].max()),
         "joint_velocity_measured_excess_max_rad_s": limit_excess(
             series["qvel"], *s.arms.velocity_limits
         ),

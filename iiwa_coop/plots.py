@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from iiwa_coop.faults import FaultWindow, fault_windows
-from iiwa_coop.metrics import displacement, tracking_error
+from iiwa_coop.metrics import displacement, orientation_error, tracking_error
 from iiwa_coop.render import LEADER_RGBA
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.topology import Schedule
@@ -456,6 +456,51 @@ def _tracking_error(rollout: Rollout) -> Figure:
     )
 
 
+def _orientation_error(rollout: Rollout) -> Figure:
+    """Each flange's orientation error ``angle(R_i(t), R_d(t) R_i(0))`` and, in physics
+    mode, the payload's (rad, log scale)."""
+    series = rollout.series
+    t = series["t"]
+    rot_d = rollout.scenario.trajectory.build().rotation(t)
+    panels: list[Panel] = [
+        (
+            "flange orientation error (rad)",
+            _log_arm_panel(t, orientation_error(series["ee_quat"], rot_d)),
+        )
+    ]
+    if "payload_quat" in series:
+        payload = orientation_error(series["payload_quat"], rot_d)
+
+        def draw(ax: Axes) -> None:
+            x, v = envelope(t, payload)
+            ax.plot(x[:, 0], v[:, 0], color="black", linewidth=1.2, label="payload")
+            set_log_scale(ax, payload)
+
+        panels.append(("payload orientation error (rad)", draw))
+    return _time_figure(rollout, r"orientation error: angle of $R(t)$ from $R_d(t) R(0)$", panels)
+
+
+def _angular_velocity(rollout: Rollout) -> Figure:
+    """Each arm's estimate of the payload's angular velocity per axis against ``w_d``."""
+    series = rollout.series
+    t, omega = series["t"], series["omega_hat"]
+    w_d = rollout.scenario.trajectory.build().angular_velocity(t)
+
+    def panel(k: int) -> Panel:
+        def draw(ax: Axes) -> None:
+            _arm_lines(ax, t, omega[:, :, k])
+            x, v = envelope(t, w_d[:, k])
+            ax.plot(x[:, 0], v[:, 0], **DESIRED_STYLE, label=r"desired $\omega_d(t)$")
+
+        return rf"$\hat\omega_{{i,{'xyz'[k]}}}$ (rad/s)", draw
+
+    return _time_figure(
+        rollout,
+        r"observer (7) on the twist: angular velocity estimates against $\omega_d$",
+        [panel(k) for k in range(3)],
+    )
+
+
 def _observer(rollout: Rollout) -> Figure:
     """Fig. 2(e): each arm's estimate vhat_i against v_d per axis (left), and the observer
     error |vhat_i - v_d| on a log scale (right: worst and median arm, all arms shaded)."""
@@ -643,6 +688,8 @@ def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
         "payload_stretch": ("weld_force", _payload_stretch),
         "weld_force": ("weld_force", _weld_force),
         "internal_wrench": ("internal_wrench", _internal_wrench),
+        "orientation_error": ("ee_quat", _orientation_error),
+        "angular_velocity": ("omega_hat", _angular_velocity),
     }
     for name, (needs, build) in optional.items():
         if needs in series:
@@ -663,8 +710,8 @@ def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]
     """Write every figure the rollout has data for as ``folder/<name>.png`` (and a copy in
     ``output.figure_format``); returns name -> PNG path. Names: arm1_path, joint_angles,
     joint_speeds, tracking_error, displacement, and where recorded lambda, observer,
-    equality_residual, payload_stretch, weld_force, internal_wrench. Nothing is drawn for a
-    rollout with
+    equality_residual, payload_stretch, weld_force, internal_wrench, orientation_error,
+    angular_velocity (pose control). Nothing is drawn for a rollout with
     no rows."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

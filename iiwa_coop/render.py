@@ -10,8 +10,9 @@ and the whole desired path from above and to the side, at a distance that just f
 on top: the desired path of the payload (``payload(0) + r_d(t)``, white), the payload's
 trace so far (yellow), the desired point now (white sphere), each arm's number at its base,
 and the leaders of the topology in force, tinted magenta, so a topology switch shows as a
-change of tinted arms. The payload is drawn see-through so that the paths inside its hub
-show.
+change of tinted arms; the payload's frame (x, y, z as red, green, blue arrows) at its pose
+now, and the desired frame (the same colours, thin, pale) at the desired point, turned by
+``R_d(t) R(0)``. The payload is drawn see-through so that the paths inside its hub show.
 
 With ``output.video_layout: scene+path`` (the default) a second panel (right) shows the
 payload's path in the plane it moves in, zoomed to the path: the desired path, the trace,
@@ -37,8 +38,9 @@ from PIL import Image, ImageDraw, ImageFont
 
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import fault_windows
+from iiwa_coop.metrics import rotation_matrices
 from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import Scene
+from iiwa_coop.scene import Scene, rotations_to_quats_into
 
 DESIRED_RGBA = np.array([1.0, 1.0, 1.0, 0.9], np.float32)
 TRACE_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
@@ -49,6 +51,10 @@ PAYLOAD_OWNER = -2
 DESIRED_WIDTH_PX = 3.0
 TRACE_WIDTH_PX = 7.0  # wider than the desired path, which is drawn over it
 DESIRED_POINT_RADIUS_M = 0.012
+FRAME_AXIS_M = 0.25  # length of the drawn frame axes
+FRAME_AXIS_WIDTH_M = (0.012, 0.006)  # the payload's frame, the desired one
+AXIS_RGB = np.array([[0.9, 0.15, 0.1], [0.1, 0.75, 0.2], [0.15, 0.35, 0.95]], np.float32)
+DESIRED_AXIS_TINT = 0.55  # share of white in the desired frame's colours
 MAX_PATH_SEGMENTS = 400  # per drawn polyline
 NO_GL_HELP = (
     "install EGL (apt-get install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, "
@@ -92,6 +98,7 @@ class Replay:
     payload_pos: np.ndarray  # (F, 3) payload body position, m
     payload_quat: np.ndarray  # (F, 4) payload orientation (w, x, y, z)
     desired_pos: np.ndarray  # (F, 3) payload(0) + r_d(t), m
+    desired_rot: np.ndarray  # (F, 3, 3) the desired orientation R_d(t) R(0)
     leaders: np.ndarray  # (F, N) bool, leaders of the topology in force
     topology: np.ndarray  # (F,) index of the topology in force
     desired_path: np.ndarray  # (P, 3) the whole desired path, decimated, m
@@ -119,15 +126,26 @@ def frame_rows(t_s: np.ndarray, fps: float, n_frames: int) -> np.ndarray:
 def payload_world_pose(rollout: Rollout, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """(T, 3) position and (T, 4) quaternion of the payload per recorded row.
 
-    Physics mode: as recorded. Kinematic mode: the home pose moved by the mean flange
-    displacement (the grasp points move rigidly only if the arms keep formation)."""
+    Physics mode: as recorded. Kinematic mode: the home pose moved by the rigid motion that
+    puts the grasp points (the flanges at t = 0) best where the flanges are (Kabsch: the
+    rotation from the SVD of the points' cross-covariance; without rotation, the mean flange
+    displacement). The grasp points move rigidly only if the arms keep formation; two arms
+    leave the turn about their line undetermined."""
     series = rollout.series
     if "payload_pos" in series:
         return series["payload_pos"], series["payload_quat"]
     home = scene.model.key("home").qpos[scene.payload_qpos_adr : scene.payload_qpos_adr + 7]
     ee = series["ee_pos"]
-    pos = home[:3] + (ee - ee[:1]).mean(axis=1)
-    return pos, np.broadcast_to(home[3:], (len(pos), 4))
+    start, now = ee[0] - ee[0].mean(axis=0), ee - ee.mean(axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(np.einsum("ni,tnj->tij", start, now))
+    flip = np.ones((len(ee), 3))
+    flip[:, 2] = np.sign(np.linalg.det(u @ vt))
+    turn = np.einsum("tji,tj,tkj->tik", vt, flip, u)  # V diag(1, 1, det) U^T
+    pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee[0].mean(axis=0))
+    quat = np.empty((len(pos), 4))
+    rows = (turn @ rotation_matrices(home[3:])).reshape(len(pos), 9)
+    rotations_to_quats_into(rows, np.arange(len(pos)), quat)
+    return pos, quat
 
 
 def topology_per_row(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +167,7 @@ def build_replay(rollout: Rollout, scene: Scene, fps: float) -> Replay:
     rows = frame_rows(series["t"], fps, n_frames)
     pos, quat = payload_world_pose(rollout, scene)
     desired = pos[0] + series["r_d"]
+    desired_rot = desired_rotations(rollout, quat[0], rows)
     stride = max(1, -(-len(desired) // MAX_PATH_SEGMENTS))
     path = np.concatenate([desired[::stride], desired[-1:]])
     topology, leaders = topology_per_row(rollout)
@@ -159,12 +178,20 @@ def build_replay(rollout: Rollout, scene: Scene, fps: float) -> Replay:
         payload_pos=pos[rows],
         payload_quat=quat[rows],
         desired_pos=desired[rows],
+        desired_rot=desired_rot,
         leaders=leaders[rows],
         topology=topology[rows],
         desired_path=path,
         base_pos=base_positions(scene),
         faults=faults_per_frame(rollout, rows),
     )
+
+
+def desired_rotations(rollout: Rollout, start_quat: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) the payload's desired orientation ``R_d(t) R(0)`` at the frames' rows."""
+    s = rollout.scenario
+    r_d = s.trajectory.build().rotation(rollout.series["t"][rows])
+    return r_d @ rotation_matrices(start_quat)
 
 
 def faults_per_frame(rollout: Rollout, rows: np.ndarray) -> list[list[str]]:
@@ -257,6 +284,26 @@ def decorate(scn: mujoco.MjvScene, replay: Replay, k: int, owners: np.ndarray) -
     add_polyline(scn, trace, TRACE_RGBA, TRACE_WIDTH_PX)
     add_polyline(scn, replay.desired_path, DESIRED_RGBA, DESIRED_WIDTH_PX)
     _sphere(scn, replay.desired_pos[k], DESIRED_POINT_RADIUS_M, DESIRED_RGBA)
+    pale = (1.0 - DESIRED_AXIS_TINT) * AXIS_RGB + DESIRED_AXIS_TINT
+    add_frame_axes(scn, replay.desired_pos[k], replay.desired_rot[k], pale, FRAME_AXIS_WIDTH_M[1])
+    rot = rotation_matrices(replay.payload_quat[k])
+    add_frame_axes(scn, replay.payload_pos[k], rot, AXIS_RGB, FRAME_AXIS_WIDTH_M[0])
+
+
+def add_frame_axes(
+    scn: mujoco.MjvScene, origin: np.ndarray, rot: np.ndarray, rgb: np.ndarray, width_m: float
+) -> None:
+    """Three arrows from ``origin`` along the columns of ``rot``, FRAME_AXIS_M long, in the
+    colours ``rgb`` (3, 3): a frame's x, y and z axes."""
+    for axis in range(3):
+        if scn.ngeom >= scn.maxgeom:
+            return
+        geom = scn.geoms[scn.ngeom]
+        rgba = np.append(rgb[axis], 1.0).astype(np.float32)
+        tip = origin + FRAME_AXIS_M * rot[:, axis]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), origin, _EYE, rgba)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width_m, origin, tip)
+        scn.ngeom += 1
 
 
 def frame_label(replay: Replay, k: int) -> tuple[str, str]:

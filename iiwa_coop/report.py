@@ -27,6 +27,8 @@ FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figure
     "payload_stretch": "Payload stretch (physics mode)",
     "weld_force": "Grasp weld forces (physics mode)",
     "internal_wrench": "Internal wrench: the welds' squeeze and twist (physics mode)",
+    "orientation_error": "Orientation error of the flanges (and the payload) against R_d(t)",
+    "angular_velocity": "Angular velocity estimates against w_d (pose control)",
 }
 
 

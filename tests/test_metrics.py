@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.metrics import max_pairwise_spread, stretch, summarize, tracking_error
+from iiwa_coop.metrics import (
+    max_pairwise_angle_rad,
+    max_pairwise_spread,
+    orientation_error,
+    quat_multiply,
+    stretch,
+    summarize,
+    tracking_error,
+)
 from iiwa_coop.rollout import Rollout
 from tests.conftest import load_raw
 
@@ -23,11 +31,16 @@ def _series(n=3, steps=101, physics=False):
     r_d = np.stack([0.1 * t, np.zeros_like(t), np.zeros_like(t)], axis=1)
     base = np.arange(n)[:, None] * np.array([1.0, 0.0, 0.0])
     ee = base[None] + r_d[:, None, :]
-    # arm 2 lags by 0.002 * t in y from the start
+    # arm 2 lags by 0.002 * t in y from the start, and turns by 0.001 * t rad about z
     ee[:, 1, 1] += 0.002 * t
+    ee_quat = np.tile([np.cos(0.1), np.sin(0.1), 0.0, 0.0], (steps, n, 1))  # 0.2 rad about x
+    half = 0.0005 * t
+    turn = np.stack([np.cos(half), 0 * t, 0 * t, np.sin(half)], axis=1)
+    ee_quat[:, 1] = quat_multiply(turn, ee_quat[:, 1])
     series = {
         "t": t,
         "ee_pos": ee,
+        "ee_quat": ee_quat,
         "r_d": r_d,
         "v_d": np.tile([0.1, 0.0, 0.0], (steps, 1)),
         "q": np.full((steps, n, 7), 0.5),
@@ -39,6 +52,7 @@ def _series(n=3, steps=101, physics=False):
     if physics:
         series |= {
             "payload_pos": r_d + 1.0,
+            "payload_quat": np.tile([0.0, 0.0, 1.0, 0.0], (steps, 1)),
             "weld_violation": np.full((steps, n), 2e-6),
             "weld_force": np.full((steps, n), 3.0),
             "weld_wrench": np.tile([3.0, 0.0, 0.0, 0.0, 0.15, 0.2], (steps, n, 1)),
@@ -82,6 +96,8 @@ def test_summary_kinematic():
     assert m["joint_angle_excess_max_rad"] == pytest.approx(0.5 - 1.5)
     assert m["joint_velocity_excess_max_rad_s"] == pytest.approx(0.2 - 0.7)
     assert m["infeasible_steps"] == 0
+    assert m["orientation_error_max_rad"] == pytest.approx(0.001, rel=1e-9)
+    assert m["orientation_formation_error_max_rad"] == pytest.approx(0.001, rel=1e-9)
     assert "stretch_max_m" not in m
 
 
@@ -97,6 +113,7 @@ def test_summary_physics():
     # arm 2 drifts 2 mm sideways from neighbours 1 m away: the distance grows by sqrt(1 + d^2) - 1
     assert m["stretch_max_m"] == pytest.approx(np.sqrt(1 + 0.002**2) - 1, rel=1e-9)
     assert m["payload_tracking_error_max_m"] == pytest.approx(0.0, abs=1e-15)
+    assert m["payload_orientation_error_max_rad"] == 0.0
     assert (m["weld_violation_max_m"], m["weld_force_max_n"]) == (2e-6, 3.0)
     assert m["weld_force_static_n"] == [3.0, 3.0, 3.0]
     assert (m["weld_torque_max_nm"], m["weld_torque_static_nm"]) == (0.25, [0.25] * 3)
@@ -134,3 +151,51 @@ def test_pairwise_spread_and_stretch_match_brute_force():
     d0 = np.linalg.norm(pts[0][:, None] - pts[0][None], axis=-1)
     brute_stretch = [np.abs(np.linalg.norm(p[:, None] - p[None], axis=-1) - d0).max() for p in pts]
     np.testing.assert_allclose(stretch({"ee_pos": pts}), brute_stretch)
+
+
+def _oscillating_scenario(amplitude_rad: float):
+    raw = load_raw("circle10")
+    raw["mode"], raw["arms"]["count"], raw["duration"] = "physics", 3, 1.0
+    raw["topology"] = {"graph": "ring", "leaders": [1]}
+    raw["trajectory"]["orientation"] = {
+        "type": "oscillate", "axis": [1.0, 1.0, 0.0], "amplitude": amplitude_rad, "period": 1.0,
+    }  # fmt: skip
+    return parse_scenario(raw)[0]
+
+
+def test_orientation_errors_against_an_oscillating_command():
+    """Frames that turn exactly as R_d(t) R(0) have no error; frames that do not turn have
+    the command's angle, |0.3 sin(2 pi t)| (rad), over t >= 0.5 s: 0.3 at t = 0.75 s."""
+    from scipy.spatial.transform import Rotation
+
+    s = _oscillating_scenario(0.3)
+    t = np.linspace(0.0, 1.0, 101)
+    rot_d = s.trajectory.build().rotation(t)
+    start = Rotation.random(3, random_state=4)
+    turned = Rotation.from_matrix(rot_d[:, None]) * start[None]  # (T, 3): R_d(t) R_i(0)
+    as_wxyz = np.roll(np.stack([r.as_quat() for r in turned]), 1, axis=-1)
+    np.testing.assert_allclose(orientation_error(as_wxyz, rot_d), 0.0, atol=1e-12)
+    still = np.broadcast_to(as_wxyz[:1], as_wxyz.shape)
+    expected = np.abs(0.3 * np.sin(2 * np.pi * t))[:, None]
+    np.testing.assert_allclose(orientation_error(still, rot_d), expected.repeat(3, 1), atol=1e-12)
+    series = _series(physics=True)
+    series |= {"ee_quat": still.copy(), "payload_quat": still[:, 0].copy()}
+    m = summarize(Rollout(s, series, control_steps=101))
+    assert m["orientation_error_max_rad"] == pytest.approx(0.3, rel=1e-9)
+    assert m["payload_orientation_error_max_rad"] == pytest.approx(0.3, rel=1e-9)
+    assert m["orientation_formation_error_max_rad"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pairwise_angle_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.random(600 * 5, random_state=8)
+    quat = np.roll(rot.as_quat(), 1, axis=1).reshape(600, 5, 4)
+    quat[::3] *= -1.0  # q and -q are one rotation
+    mats = rot.as_matrix().reshape(600, 5, 3, 3)
+    brute = [
+        max((Rotation.from_matrix(a[i]).inv() * Rotation.from_matrix(a[j])).magnitude()
+            for i in range(5) for j in range(5))
+        for a in mats
+    ]  # fmt: skip
+    np.testing.assert_allclose(max_pairwise_angle_rad(quat), brute, atol=1e-12)

@@ -30,7 +30,10 @@ from iiwa_coop.sim import simulate
 from tests.conftest import load_raw
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-ALWAYS = {"arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement"}
+ALWAYS = {
+    "arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement",
+    "orientation_error",
+}  # fmt: skip
 CONTROLLER = {"lambda", "observer", "equality_residual"}
 PHYSICS = {"payload_stretch", "weld_force", "internal_wrench"}
 

@@ -1,14 +1,26 @@
-"""Recorded orientations: the flanges' quaternions against scipy's rotations."""
+"""Recorded orientations (the flanges' quaternions against scipy's rotations) and how the
+video shows them (the payload's frame and the desired one)."""
 
 from __future__ import annotations
 
+import copy
+
+import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from iiwa_coop.config import load_scenario
+from iiwa_coop.config import load_scenario, parse_scenario
+from iiwa_coop.metrics import stretch
+from iiwa_coop.render import (
+    build_replay,
+    decorate,
+    geom_owners,
+    payload_world_pose,
+    set_replay_state,
+)
 from iiwa_coop.scene import rotations_to_quats_into
 from iiwa_coop.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, load_raw
 
 
 def _random_rotations() -> Rotation:
@@ -47,3 +59,51 @@ def test_the_recorded_flange_quaternions_are_the_flange_sites_orientations():
     expected = Rotation.from_matrix(data.site_xmat[scene.flange_site_ids].reshape(-1, 3, 3))
     got = Rotation.from_quat(np.roll(quat[0], -1, axis=1))
     np.testing.assert_allclose((got.inv() * expected).magnitude(), 0.0, atol=1e-12)
+
+
+def _tilting_tray(mode: str, duration_s: float = 1.0):
+    raw = copy.deepcopy(load_raw("circle10"))
+    raw |= {"duration": duration_s, "mode": mode}
+    raw["arms"] = {**raw["arms"], "count": 6}
+    raw["payload"] = {"mass": 2.0, "grasp": "rigid", "shape": "box", "size": [0.6, 0.4, 0.02]}
+    raw["topology"] = {"edges": [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1]], "leaders": [1]}
+    raw["trajectory"]["orientation"] = {"type": "oscillate", "axis": [1, 0, 0], "amplitude": 0.2}
+    raw["output"] = {"video": False, "plots": False}
+    s, _ = parse_scenario(raw)
+    return simulate(s)
+
+
+def test_kinematic_replay_moves_the_payload_with_the_flanges_rigid_motion():
+    """Kinematic mode: the replayed payload puts its grasp sites on the flanges, to the
+    formation's own non-rigidity (the arms turn their flanges as they like under position
+    control, but keep the grasp points' distances within the stretch)."""
+    rollout = _tilting_tray("kinematic")
+    scene, series = rollout.scene, rollout.series
+    pos, quat = payload_world_pose(rollout, scene)
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
+    data = mujoco.MjData(scene.model)
+    spread = stretch(series).max()
+    for row in (0, len(pos) // 2, len(pos) - 1):
+        set_replay_state(scene, scene.model, data, series["q"][row], pos[row], quat[row])
+        gap = data.site_xpos[scene.grasp_site_ids] - series["ee_pos"][row]
+        assert np.abs(gap).max() < (1e-12 if row == 0 else 2.0 * spread + 1e-9)
+
+
+def test_the_video_draws_the_payload_frame_and_the_desired_one():
+    rollout = _tilting_tray("physics", 0.5)
+    replay = build_replay(rollout, rollout.scene, 10.0)
+    start = Rotation.from_quat(np.roll(rollout.series["payload_quat"][0], -1))
+    t = replay.t_s
+    tilt = Rotation.from_rotvec(0.2 * np.sin(2 * np.pi * t / 10.0)[:, None] * [1.0, 0, 0])
+    np.testing.assert_allclose(replay.desired_rot, (tilt * start).as_matrix(), atol=1e-12)
+    scn = mujoco.MjvScene(rollout.scene.model, maxgeom=2000)
+    decorate(scn, replay, len(t) - 1, geom_owners(rollout.scene))
+    arrows = [
+        scn.geoms[k] for k in range(scn.ngeom) if scn.geoms[k].type == mujoco.mjtGeom.mjGEOM_ARROW
+    ]
+    assert len(arrows) == 6  # x, y, z of the desired frame, then of the payload's
+    payload_rot = Rotation.from_quat(np.roll(replay.payload_quat[-1], -1)).as_matrix()
+    for axis, arrow in enumerate(arrows[3:]):
+        np.testing.assert_allclose(arrow.pos, replay.payload_pos[-1], atol=1e-6)
+        along = arrow.mat.reshape(3, 3)[:, 2]  # an arrow points along its z axis
+        np.testing.assert_allclose(along, payload_rot[:, axis], atol=1e-6)
