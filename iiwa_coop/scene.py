@@ -34,7 +34,7 @@ from numba import njit
 
 from iiwa_coop.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.errors import ConfigError, IiwaCoopError
-from iiwa_coop.wrench import weld_first_rows, weld_wrenches_into
+from iiwa_coop.wrench import internal_wrench_into, weld_first_rows, weld_wrenches_into
 
 GRASPS = ("point", "rigid")
 PAYLOAD_SHAPES = ("hub", "box")
@@ -377,17 +377,19 @@ class Sensor:
         rotations_to_quats_into(self.data.site_xmat, self.scene.flange_site_ids, out)
         return out
 
-    def weld_wrenches(self, out: np.ndarray) -> np.ndarray:
-        """(N, 6) into ``out``: each weld's wrench on the payload, world frame, the torque
-        about its grasp point (:func:`~iiwa_coop.wrench.weld_wrenches_into`)."""
+    def weld_wrenches(self, wrench: np.ndarray, internal: np.ndarray) -> None:
+        """(N, 6) each weld's wrench on the payload, world frame, the torque about its grasp
+        point, into ``wrench`` (:func:`~iiwa_coop.wrench.weld_wrenches_into`), and their
+        internal part into ``internal`` (:func:`~iiwa_coop.wrench.internal_wrench_into`)."""
         scene, data = self.scene, self.data
         if self._in_order and data.ne == 6 * scene.n_arms:
             first = self._first_rows  # every weld active: six rows each, in equality order
         else:
             first = weld_first_rows(data, scene.weld_ids)
-        return weld_wrenches_into(
-            scene.model, data, first, scene.payload_body_id, scene.grasp_site_ids, out
-        )
+        body, grasps = scene.payload_body_id, scene.grasp_site_ids
+        weld_wrenches_into(scene.model, data, first, body, grasps, wrench)
+        offset = data.site_xpos[grasps] - data.xpos[body]
+        internal_wrench_into(wrench, offset, scene.config.grasp == "rigid", internal)
 
 
 @njit(cache=True)

@@ -36,7 +36,6 @@ from iiwa_coop.outputs import DeferredSignals
 from iiwa_coop.rollout import Rollout, completion_warnings
 from iiwa_coop.scene import Scene, Sensor
 from iiwa_coop.trajectory import Trajectory
-from iiwa_coop.wrench import grasp_offsets, internal_wrench
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
@@ -45,6 +44,7 @@ LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
 PHYSICS_SERIES = (
     "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
+    "internal_wrench",
 )  # fmt: skip
 
 
@@ -206,7 +206,8 @@ class Loop:
             np.zeros(n_arms),
             np.zeros(n_arms),
         )
-        self._weld_wrench, self._ee_quat = np.zeros((n_arms, 6)), np.zeros((n_arms, 4))
+        self._weld_wrench, self._internal = np.zeros((n_arms, 6)), np.zeros((n_arms, 6))
+        self._ee_quat = np.zeros((n_arms, 4))
         body = self.scene.payload_body_id
         self._payload_pos, self._payload_quat = self.data.xpos[body], self.data.xquat[body]
         self._ctrl = _actuator_rows(self.scene, self.data, self.scene.actuator_ids, 0)
@@ -347,13 +348,15 @@ class Loop:
         values.append(self.sensor.flange_quats(self._ee_quat))
         if self.physics:
             self.sensor.physics_signals(self._qvel, self._weld_gap, self._weld_force)
+            self.sensor.weld_wrenches(self._weld_wrench, self._internal)
             values += [
                 self._qvel,
                 self._payload_pos,
                 self._payload_quat,
                 self._weld_gap,
                 self._weld_force,
-                self.sensor.weld_wrenches(self._weld_wrench),
+                self._weld_wrench,
+                self._internal,
             ]
         extra = {} if self.faults is None else self._fault_signals(step, seen, target)
         values += extra.values()
@@ -435,21 +438,11 @@ def simulate(
         rollout.startup_s = loop.first_period_done - wall0
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
-    if "weld_wrench" in rollout.series:
-        rollout.series |= weld_series(loop.scene, rollout.series)
     rollout.scene = loop.scene
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     rollout.warnings = completion_warnings(rollout)
     return rollout
-
-
-def weld_series(scene: Scene, series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The recorded weld wrenches' internal part, ``internal_wrench`` (T, N, 6)
-    (:func:`~iiwa_coop.wrench.internal_wrench`)."""
-    wrench = series["weld_wrench"]
-    offset = grasp_offsets(series["payload_quat"], scene.grasp_local_m)
-    return {"internal_wrench": internal_wrench(wrench, offset, scene.config.grasp == "rigid")}
 
 
 def _stopped(

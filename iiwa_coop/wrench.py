@@ -32,8 +32,6 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from iiwa_coop.metrics import rotation_matrices
-
 
 @njit(cache=True)
 def _payload_rows_force(
@@ -101,21 +99,40 @@ def weld_wrenches_into(
     return out
 
 
-def grasp_offsets(payload_quat: np.ndarray, grasp_local: np.ndarray) -> np.ndarray:
-    """(T, N, 3) ``r_i = R(t) r_i_local``: the grasp points from the payload's origin,
-    world frame, from its recorded orientation (T, 4) (w, x, y, z) and the sites' fixed
-    positions in the payload's frame (N, 3)."""
-    return np.einsum("tij,nj->tni", rotation_matrices(payload_quat), grasp_local)
+@njit(cache=True)
+def internal_wrench_into(wrench, offset, rigid, out):
+    """out (N, 6) <- ``w - G^+ G w`` for one instant: weld wrenches (N, 6) about the grasp
+    points, offsets (N, 3) from the payload's origin (compiled: every recorded period).
 
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[v]x for v (..., 3): (..., 3, 3)."""
-    zero = np.zeros(v.shape[:-1])
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack(
-        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
-        -2,
-    )
+    With ``S_i = [r_i]x``: ``G G^T = sum_i [[I, -S_i], [S_i, c I - S_i S_i]]`` (``c`` = 1
+    rigid, 0 point; ``S S = r r^T - |r|^2 I``) and ``G_i^T y = (y_f - r_i x y_t, y_t)``
+    (rigid; the force alone for a point grasp), so no (6, 6N) matrix is formed. For point
+    grasps only the forces enter (G is 6 x 3N) and the internal torque is zero."""
+    n = wrench.shape[0]
+    c = 1.0 if rigid else 0.0
+    gram = np.zeros((6, 6))
+    total = np.zeros(6)
+    for i in range(n):
+        r, f = offset[i], wrench[i, :3]
+        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+        for a in range(3):
+            gram[a, a] += 1.0
+            gram[3 + a, 3 + a] += c + r2
+            for b in range(3):
+                gram[a, 3 + b] -= skew[a, b]
+                gram[3 + a, b] += skew[a, b]
+                gram[3 + a, 3 + b] -= r[a] * r[b]
+        moment = np.cross(r, f)
+        for a in range(3):
+            total[a] += f[a]
+            total[3 + a] += moment[a] + (wrench[i, 3 + a] if rigid else 0.0)
+    y = np.linalg.pinv(gram) @ total
+    for i in range(n):
+        lever = np.cross(offset[i], y[3:])
+        for a in range(3):
+            out[i, a] = wrench[i, a] - (y[a] - lever[a])
+            out[i, 3 + a] = wrench[i, 3 + a] - y[3 + a] if rigid else 0.0
 
 
 def resultant(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -127,28 +144,11 @@ def resultant(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
 
 
 def internal_wrench(wrench: np.ndarray, offset: np.ndarray, rigid: bool) -> np.ndarray:
-    """(..., N, 6) ``w_int = w - G^+ G w``: the internal part of the weld wrenches
-    (..., N, 6) about the grasp points, offsets (..., N, 3). For point grasps only the
-    forces enter (G is 6 x 3N) and the internal torque is zero.
-
-    With ``S_i = [r_i]x``: ``G G^T = sum_i [[I, -S_i], [S_i, c I - S_i S_i]]`` (``c`` = 1
-    rigid, 0 point) and ``G_i^T y = (y_f - r_i x y_t, y_t)`` (rigid; the force alone for
-    a point grasp), so no (6, 6N) matrix is formed."""
-    skew = _skew(offset)
-    c = 1.0 if rigid else 0.0
-    gram = np.empty((*offset.shape[:-2], 6, 6))
-    n = offset.shape[-2]
-    gram[..., :3, :3] = n * np.eye(3)
-    gram[..., :3, 3:] = -skew.sum(-3)
-    gram[..., 3:, :3] = skew.sum(-3)
-    gram[..., 3:, 3:] = c * n * np.eye(3) - np.einsum("...nij,...njk->...ik", skew, skew)
-    force = wrench[..., :3]
-    torque = np.cross(offset, force) + (wrench[..., 3:] if rigid else 0.0)
-    total = np.concatenate([force.sum(-2), torque.sum(-2)], -1)
-    y = np.einsum("...ij,...j->...i", np.linalg.pinv(gram, hermitian=True), total)
-    y_f, y_t = y[..., None, :3], y[..., None, 3:]
-    out = np.zeros(wrench.shape)
-    out[..., :3] = force - (y_f - np.cross(offset, y_t))
-    if rigid:
-        out[..., 3:] = wrench[..., 3:] - y_t
-    return out
+    """(..., N, 6) :func:`internal_wrench_into` of weld wrenches (..., N, 6) and grasp
+    offsets (..., N, 3), instant by instant."""
+    rows = wrench.reshape(-1, *wrench.shape[-2:])
+    levers = offset.reshape(-1, *offset.shape[-2:])
+    out = np.empty(rows.shape)
+    for k in range(len(rows)):
+        internal_wrench_into(rows[k], levers[k], rigid, out[k])
+    return out.reshape(wrench.shape)

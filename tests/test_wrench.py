@@ -20,7 +20,6 @@ from iiwa_coop.config import parse_scenario
 from iiwa_coop.metrics import GRAVITY_M_S2
 from iiwa_coop.sim import simulate
 from iiwa_coop.wrench import (
-    grasp_offsets,
     internal_wrench,
     resultant,
     weld_first_rows,
@@ -86,16 +85,6 @@ def test_two_point_grasps_squeezing_along_their_line():
     wrench[0, :3], wrench[1, :3] = share + 7.0 * e, share - 7.0 * e
     got = internal_wrench(wrench, offset, rigid=False)
     np.testing.assert_allclose(got[:, :3], [7.0 * e, -7.0 * e], atol=1e-12)
-
-
-def test_grasp_offsets_follow_the_payload_rotation():
-    from scipy.spatial.transform import Rotation
-
-    rot = Rotation.random(5, random_state=1)
-    local = np.random.default_rng(1).normal(size=(3, 3))
-    quat_wxyz = np.roll(rot.as_quat(), 1, axis=1)
-    expected = np.einsum("tij,nj->tni", rot.as_matrix(), local)
-    np.testing.assert_allclose(grasp_offsets(quat_wxyz, local), expected, atol=1e-14)
 
 
 BARE_XML = """
