@@ -89,7 +89,7 @@ def test_rhodonea6_kinematic_has_every_figure_and_the_switch(rhodonea_kinematic,
 def test_hold_rollout_skips_the_controller_figures(circle_physics, tmp_path):
     """The hold controller records no observer or RNN signals: those figures are skipped,
     the switch times come from the schedule."""
-    keep = {"t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d"}
+    keep = {"t", "q", "joint_vel_cmd", "ee_pos", "ee_quat", "r_d", "v_d"}
     series = {k: v for k, v in circle_physics.series.items() if k in keep}
     figures = make_figures(replace(circle_physics, series=series), tmp_path)
     assert set(figures) == ALWAYS
