@@ -258,6 +258,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost, describe_cost, estimate_cost
     from iiwa_coop.faults import fault_windows
+    from iiwa_coop.plugins import describe, is_plugin
     from iiwa_coop.reach import check_reach
     from iiwa_coop.runner import prepare_scene
 
@@ -282,6 +283,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"{window.label}: in force for {window.start_s:g} s <= t < {window.end_s:g} s")
     for arm in reach.arms:
         print(f"reachability: {arm.line()}")
+    if is_plugin(scenario.controller.method):
+        print(f"controller: {describe(scenario.controller.method, scenario.controller.params)}")
     print(f"cost: {describe_cost(cost)}")
     print(f"{args.scenario}: valid ({scenario.arms.count} arms, {scenario.mode} mode)")
     return 0

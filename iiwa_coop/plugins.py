@@ -133,3 +133,10 @@ def arm_controllers(spec: str, params: Mapping[str, Any], n_arms: int) -> list[A
     """One checked instance of the class ``spec`` per arm, each made with ``params``."""
     cls = load_class(spec)
     return [construct(spec, cls, params) for _ in range(n_arms)]
+
+
+def describe(spec: str, params: Mapping[str, Any]) -> str:
+    """One line for ``validate``: the class, its parameters and what each arm sends."""
+    (arm,) = arm_controllers(spec, params, 1)
+    given = ", ".join(f"{k}={v!r}" for k, v in params.items())
+    return f"{spec}({given}), one per arm, each sending {arm.message_size} numbers a period"

@@ -209,3 +209,11 @@ def test_a_sweep_grids_a_plugins_params(tmp_path):
     path.write_text(yaml.safe_dump(body))
     with pytest.raises(ConfigError, match="gian"):
         load_sweep(path)
+
+
+def test_validate_names_the_plugin(plugins, capsys):
+    path, _ = plugins
+    sets = ["--set", f"controller.method={EXAMPLE}", "--set", "controller.params.gain=30"]
+    assert main(["validate", str(path), *QUICK, *sets]) == 0
+    line = f"controller: {EXAMPLE}(gain=30), one per arm, each sending 6 numbers a period"
+    assert line in capsys.readouterr().out.splitlines()
