@@ -34,7 +34,7 @@ from numba import njit
 
 from iiwa_coop.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.errors import ConfigError, IiwaCoopError
-from iiwa_coop.wrench import internal_wrench_into, weld_first_rows, weld_wrenches_into
+from iiwa_coop.wrench import weld_first_rows, weld_signals_into
 
 GRASPS = ("point", "rigid")
 PAYLOAD_SHAPES = ("hub", "box")
@@ -356,6 +356,18 @@ class Sensor:
         self._welds = (scene.dof_adr, scene.flange_site_ids, scene.grasp_site_ids)
         self._in_order = scene.welds_in_arm_order
         self._first_rows = 6 * np.arange(scene.n_arms, dtype=np.int64)
+        body, model = scene.payload_body_id, scene.model
+        self._payload = (
+            int(model.jnt_dofadr[model.body_jntadr[body]]),
+            data.xmat[body].reshape(3, 3),
+            data.xpos[body],
+            data.site_xpos,
+            scene.grasp_site_ids,
+            scene.config.grasp == "rigid",
+            np.zeros((scene.n_arms, 3)),
+        )
+        self._sparse = bool(mujoco.mj_isSparse(model))
+        self._site_xmat = data.site_xmat
 
     def sense(self, q: np.ndarray, ee_pos: np.ndarray, jac: np.ndarray, physics: bool) -> int:
         """:func:`sense_into` (returns its verdict, :data:`SENSED_FINE` if all is well)."""
@@ -374,7 +386,7 @@ class Sensor:
 
     def flange_quats(self, out: np.ndarray) -> np.ndarray:
         """(N, 4) the flanges' world orientations (w, x, y, z) into ``out``."""
-        rotations_to_quats_into(self.data.site_xmat, self.scene.flange_site_ids, out)
+        rotations_to_quats_into(self._site_xmat, self.scene.flange_site_ids, out)
         return out
 
     def weld_wrenches(self, wrench: np.ndarray, internal: np.ndarray) -> None:
@@ -386,10 +398,12 @@ class Sensor:
             first = self._first_rows  # every weld active: six rows each, in equality order
         else:
             first = weld_first_rows(data, scene.weld_ids)
-        body, grasps = scene.payload_body_id, scene.grasp_site_ids
-        weld_wrenches_into(scene.model, data, first, body, grasps, wrench)
-        offset = data.site_xpos[grasps] - data.xpos[body]
-        internal_wrench_into(wrench, offset, scene.config.grasp == "rigid", internal)
+        dof0, rot, origin, site_xpos, grasps, rigid, offset = self._payload
+        weld_signals_into(
+            data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, self._sparse,
+            scene.model.nv, data.efc_force, first, dof0, rot, origin, site_xpos, grasps, rigid,
+            offset, wrench, internal,
+        )  # fmt: skip
 
 
 @njit(cache=True)

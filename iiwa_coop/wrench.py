@@ -34,29 +34,58 @@ from numba import njit
 
 
 @njit(cache=True)
-def _payload_rows_force(
-    efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, out
+def _wrenches_kernel(
+    efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, rot, origin,
+    site_xpos, grasp_ids, out,
 ):  # fmt: skip
-    """out[i] (6,) = sum over weld i's six rows r of J[r, dof0:dof0+6] efc_force[r];
-    zero where ``first_rows[i] < 0`` (the weld inactive). ``efc_j`` dense (nefc * nv) or
-    sparse (rows ``rowadr``/``rownnz``, columns ``colind``)."""
+    """out[i] = (f_i, tau_i): the generalized force ``J[r, dof0:dof0+6]^T efc_force[r]``
+    of weld i's six rows r on the payload's free joint (zero where ``first_rows[i] < 0``:
+    the weld is inactive), its torque turned from the payload's frame (``rot``, 3 x 3) to
+    the world and taken about the grasp point. ``efc_j`` dense (nefc * nv) or sparse (rows
+    ``rowadr``/``rownnz``, columns ``colind``)."""
+    g = np.zeros(6)
     for i in range(first_rows.shape[0]):
-        for c in range(6):
-            out[i, c] = 0.0
+        g[:] = 0.0
         r0 = first_rows[i]
-        if r0 < 0:
-            continue
-        for r in range(r0, r0 + 6):
-            f = efc_force[r]
-            if sparse:
-                a = rowadr[r]
-                for k in range(rownnz[r]):
-                    col = colind[a + k]
-                    if dof0 <= col < dof0 + 6:
-                        out[i, col - dof0] += efc_j[a + k] * f
-            else:
-                for c in range(6):
-                    out[i, c] += efc_j[r * nv + dof0 + c] * f
+        if r0 >= 0:
+            for r in range(r0, r0 + 6):
+                f = efc_force[r]
+                if sparse:
+                    a = rowadr[r]
+                    for k in range(rownnz[r]):
+                        col = colind[a + k]
+                        if dof0 <= col < dof0 + 6:
+                            g[col - dof0] += efc_j[a + k] * f
+                else:
+                    for c in range(6):
+                        g[c] += efc_j[r * nv + dof0 + c] * f
+        p = site_xpos[grasp_ids[i]]
+        ox, oy, oz = p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]
+        fx, fy, fz = g[0], g[1], g[2]
+        for a in range(3):
+            out[i, a] = g[a]
+            out[i, 3 + a] = rot[a, 0] * g[3] + rot[a, 1] * g[4] + rot[a, 2] * g[5]
+        out[i, 3] -= oy * fz - oz * fy  # minus offset x force: about the grasp point
+        out[i, 4] -= oz * fx - ox * fz
+        out[i, 5] -= ox * fy - oy * fx
+
+
+@njit(cache=True)
+def weld_signals_into(
+    efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, rot, origin,
+    site_xpos, grasp_ids, rigid, offset, wrench, internal,
+):  # fmt: skip
+    """The weld wrenches (:func:`_wrenches_kernel`) into ``wrench`` (N, 6), the grasp
+    offsets into ``offset`` (N, 3) and the internal wrench (:func:`internal_wrench_into`)
+    into ``internal`` (N, 6), in one compiled call (every recorded period)."""
+    _wrenches_kernel(
+        efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, rot, origin,
+        site_xpos, grasp_ids, wrench,
+    )  # fmt: skip
+    for i in range(grasp_ids.shape[0]):
+        for a in range(3):
+            offset[i, a] = site_xpos[grasp_ids[i], a] - origin[a]
+    internal_wrench_into(wrench, offset, rigid, internal)
 
 
 def weld_first_rows(data: mujoco.MjData, weld_ids: np.ndarray) -> np.ndarray:
@@ -88,14 +117,12 @@ def weld_wrenches_into(
     world frame, the torque about its grasp point, from the rows ``first_rows``
     (:func:`weld_first_rows`) of MuJoCo's last constraint solve."""
     dof0 = int(model.jnt_dofadr[model.body_jntadr[payload_body_id]])
-    _payload_rows_force(
+    _wrenches_kernel(
         data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind,
-        bool(mujoco.mj_isSparse(model)), model.nv, data.efc_force, first_rows, dof0, out,
+        bool(mujoco.mj_isSparse(model)), model.nv, data.efc_force, first_rows, dof0,
+        data.xmat[payload_body_id].reshape(3, 3), data.xpos[payload_body_id], data.site_xpos,
+        grasp_site_ids, out,
     )  # fmt: skip
-    rot = data.xmat[payload_body_id].reshape(3, 3)
-    torque_origin = out[:, 3:] @ rot.T
-    offset = data.site_xpos[grasp_site_ids] - data.xpos[payload_body_id]
-    out[:, 3:] = torque_origin - np.cross(offset, out[:, :3])
     return out
 
 
@@ -113,23 +140,39 @@ def internal_wrench_into(wrench, offset, rigid, out):
     gram = np.zeros((6, 6))
     total = np.zeros(6)
     for i in range(n):
-        r, f = offset[i], wrench[i, :3]
-        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-        r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+        rx, ry, rz = offset[i, 0], offset[i, 1], offset[i, 2]
+        fx, fy, fz = wrench[i, 0], wrench[i, 1], wrench[i, 2]
+        r = (rx, ry, rz)
+        r2 = rx * rx + ry * ry + rz * rz
         for a in range(3):
             gram[a, a] += 1.0
             gram[3 + a, 3 + a] += c + r2
             for b in range(3):
-                gram[a, 3 + b] -= skew[a, b]
-                gram[3 + a, b] += skew[a, b]
                 gram[3 + a, 3 + b] -= r[a] * r[b]
-        moment = np.cross(r, f)
-        for a in range(3):
-            total[a] += f[a]
-            total[3 + a] += moment[a] + (wrench[i, 3 + a] if rigid else 0.0)
-    y = np.linalg.pinv(gram) @ total
+        # [r]x in the lower left, -[r]x in the upper right
+        gram[3, 1] -= rz
+        gram[3, 2] += ry
+        gram[4, 0] += rz
+        gram[4, 2] -= rx
+        gram[5, 0] -= ry
+        gram[5, 1] += rx
+        gram[1, 3] -= rz
+        gram[2, 3] += ry
+        gram[0, 4] += rz
+        gram[2, 4] -= rx
+        gram[0, 5] -= ry
+        gram[1, 5] += rx
+        total[0] += fx
+        total[1] += fy
+        total[2] += fz
+        total[3] += ry * fz - rz * fy + (wrench[i, 3] if rigid else 0.0)
+        total[4] += rz * fx - rx * fz + (wrench[i, 4] if rigid else 0.0)
+        total[5] += rx * fy - ry * fx + (wrench[i, 5] if rigid else 0.0)
+    # rigid: G G^T is positive definite (its force block is N I); point: it may be singular
+    y = np.linalg.solve(gram, total) if rigid else np.linalg.pinv(gram) @ total
     for i in range(n):
-        lever = np.cross(offset[i], y[3:])
+        rx, ry, rz = offset[i, 0], offset[i, 1], offset[i, 2]
+        lever = (ry * y[5] - rz * y[4], rz * y[3] - rx * y[5], rx * y[4] - ry * y[3])
         for a in range(3):
             out[i, a] = wrench[i, a] - (y[a] - lever[a])
             out[i, 3 + a] = wrench[i, 3 + a] - y[3 + a] if rigid else 0.0
