@@ -22,7 +22,9 @@ target moves by at most ``SAMPLE_STEP_M`` the miss exceeds the sampled one by at
 ``SAMPLE_STEP_M / 2``; any window that misses by more than ``MISS_TOL_M + SAMPLE_STEP_M / 2``
 is found, and window edges are known to half a sample. Samples this close also keep the
 warm-started solve on the branch the controller follows: a Gauss-Newton step from the previous
-sample is the minimum-norm joint step, which is what the QP's objective picks.
+sample is the minimum-norm joint step, which is what the QP's objective picks. With
+``controller.redundancy: centring`` the joints also make that objective's self-motion between
+two samples (:func:`track_path`), the branch the centring QP takes.
 """
 
 from __future__ import annotations
@@ -176,9 +178,31 @@ def _ik_batch(q, target, lo, hi, max_iter, miss):
 
 
 @njit(cache=True)
-def _track_batch(q, targets, lo, hi, give_up_m, path, miss):
+def _centring_drift(q, lo, hi, gain, dt_s):
+    """In place, the self-motion of the centring objective over dt_s:
+    q -= dt_s (I - J^+ J) c, c = gain (q - q_mid) / (range / 2)^2, clipped into the box: the
+    null-space part of the controller's command x = J^+ u - (I - J^+ J) c
+    (``controller.redundancy: centring``)."""
+    frames = np.empty((ARM_DOF, 2, 3))
+    pos, jac, jc = np.empty(3), np.empty((3, ARM_DOF)), np.zeros(3)
+    c, step = np.empty(ARM_DOF), np.empty(ARM_DOF)
+    _flange_row(q, pos, jac, frames)
+    for k in range(ARM_DOF):
+        half = 0.5 * (hi[k] - lo[k])
+        c[k] = gain * (q[k] - 0.5 * (hi[k] + lo[k])) / (half * half)
+        for i in range(3):
+            jc[i] += jac[i, k] * c[k]
+    _damped_step(jac, jc, np.zeros(ARM_DOF, dtype=np.bool_), 1e-12, step)  # J^+ J c
+    for k in range(ARM_DOF):
+        q[k] = min(max(q[k] - dt_s * (c[k] - step[k]), lo[k]), hi[k])
+
+
+@njit(cache=True)
+def _track_batch(q, targets, lo, hi, give_up_m, centring_gain, dt_s, path, miss):
     for b in range(q.shape[0]):
         for k in range(targets.shape[1]):
+            if k > 0 and centring_gain > 0.0:
+                _centring_drift(q[b], lo, hi, centring_gain, dt_s)
             miss[b, k] = _ik_row(q[b], targets[b, k], lo, hi, _MAX_ITER)
             path[b, k] = q[b]
             if miss[b, k] > give_up_m:
@@ -210,16 +234,28 @@ def track_path(
     lo: np.ndarray,
     hi: np.ndarray,
     give_up_m: float = np.inf,
+    centring: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Follow targets (B, T, 3) from q_start (B, 7), each sample warm-started from the last:
     the joint path (B, T, 7) and the miss (B, T) along one continuous branch. A row that
-    misses by more than ``give_up_m`` is no longer followed (its later misses are inf)."""
+    misses by more than ``give_up_m`` is no longer followed (its later misses are inf).
+    ``centring``: (gain rad^2/s, sample step s); with a gain, the joints between two samples
+    also make the self-motion of the controller's centring objective (its null-space part),
+    so that the branch followed is the one ``controller.redundancy: centring`` takes."""
     q = np.array(q_start, dtype=float)
     targets = np.ascontiguousarray(targets, dtype=float)
     path = np.empty((*targets.shape[:2], ARM_DOF))
     miss = np.full(targets.shape[:2], np.inf)
-    _track_batch(q, targets, np.asarray(lo, float), np.asarray(hi, float), give_up_m, path, miss)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    _track_batch(q, targets, lo, hi, give_up_m, *map(float, centring), path, miss)
     return path, miss
+
+
+def controller_centring(s: Scenario, times_s: np.ndarray) -> tuple[float, float]:
+    """:func:`track_path`'s ``centring`` for the scenario's controller and samples."""
+    c = s.controller
+    gain = c.centring_gain if c.redundancy == "centring" else 0.0
+    return gain, float(times_s[1] - times_s[0]) if len(times_s) > 1 else 0.0
 
 
 @dataclass(frozen=True)
@@ -384,7 +420,7 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
     times = sample_times_s(s)
     targets = flange_targets(s, q0, times)
     lo, hi = joint_box(s)
-    path, start_miss = track_path(q0, targets, lo, hi)
+    path, start_miss = track_path(q0, targets, lo, hi, centring=controller_centring(s, times))
     miss = _restarted_miss(targets, path, start_miss, lo, hi, np.random.default_rng(s.seed))
     margin = np.minimum(path - lo, hi - path).min(axis=(1, 2))
     shortfall = velocity_shortfall_m_s(s, path, _task_velocities(s, q0, times))
@@ -584,7 +620,9 @@ def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     seeds[:, 0] = q_grasp
     grasp = np.repeat(targets[:, 0], n_cand, axis=0)
     cand, miss0 = solve_bounded_ik(seeds.reshape(-1, ARM_DOF), grasp, lo, hi, max_iter=300)
-    path, miss = track_path(cand, np.repeat(targets, n_cand, axis=0), lo, hi, give_up_m=MISS_TOL_M)
+    path, miss = track_path(
+        cand, np.repeat(targets, n_cand, axis=0), lo, hi, MISS_TOL_M, controller_centring(s, times)
+    )
     follows = (miss0 <= 1e-10) & (miss.max(axis=1) <= MISS_TOL_M) & _fast_enough(s, cand)
     velocity = np.repeat(_task_velocities(s, q_grasp, times), n_cand, axis=0)
     clearance = -velocity_shortfall_m_s(s, path, velocity).max(axis=1)
