@@ -136,6 +136,27 @@ def test_check_agrees_with_the_issue_figures(seed):
     assert 1e3 * report.arms[arm - 1].worst_miss_m == pytest.approx(miss_mm, abs=0.5, rel=0.05)
 
 
+def test_track_path_with_centring_makes_the_objectives_self_motion():
+    """A fixed target: with the centring gain, the path stays on the target (to the IK's
+    1e-12 m) while the joints move by the null-space part of -dt c, as numpy's pseudo-inverse
+    gives it, and the centring cost falls; without the gain the joints stay put."""
+    q0 = np.array([[0.3, 0.9, -0.4, 1.1, 0.2, 0.8, -0.3]])
+    target = flange_kinematics(q0)[0]
+    targets = np.repeat(target[:, None, :], 40, axis=1)
+    gain, dt_s = 2.0, 0.02
+    path, miss = track_path(q0, targets, *BOX, centring=(gain, dt_s))
+    still, _ = track_path(q0, targets, *BOX)
+    assert miss.max() < 1e-10 and np.abs(still - q0).max() == 0.0
+    c = gain * q0[0] / 1.5**2  # BOX is +-1.5 rad: mid 0, half range 1.5
+    jac = flange_jacobians(q0)[0]
+    drift = -dt_s * (np.eye(7) - np.linalg.pinv(jac) @ jac) @ c
+    # the IK's pull back onto the target is second order in the drift (|drift| 5.3e-3 rad,
+    # measured gap 1.0e-5); the range-space part of -dt c, which it leaves out, is 2.0e-2 rad
+    assert np.abs(path[0, 1] - q0[0] - drift).max() < 0.01 * np.abs(drift).max()
+    cost = 0.5 * gain * ((path[0] / 1.5) ** 2).sum(axis=1)
+    assert np.all(np.diff(cost) < 0)
+
+
 def test_reachable_seed_is_cleared_and_targets_start_at_the_flanges():
     s = circle10(1)
     report = check_reach(s)
