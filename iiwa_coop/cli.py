@@ -14,6 +14,7 @@ MuJoCo nor numba (``validate`` compiles the scene, to check its cameras; numba s
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import contextlib
 import errno
@@ -63,8 +64,37 @@ HEADLINE = (
 )
 
 
+RESEND_AFTER_S = 0.01  # a stop a C callback swallowed is sent again this much later
+
+
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise Terminated()
+
+
+def _stops_handed_back(previous: Callable[[Any], object]) -> Callable[[Any], None]:
+    """A ``sys.unraisablehook`` for the CLI: a stop (KeyboardInterrupt / Terminated) raised
+    where Python can only report and drop it (in a C callback, such as numba's compile cache
+    notifier or a weakref callback) is not printed but handed back to the main thread as its
+    signal again, where it stops the command as any other; anything else goes to
+    ``previous``. The signal is re-sent a moment later (RESEND_AFTER_S) from a timer thread:
+    sent from the hook, it would land in the hook, which Python drops too; one that lands
+    there all the same is sent again."""
+
+    def hook(unraisable: Any) -> None:
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            previous(unraisable)
+            return
+        signum = signal.SIGTERM if isinstance(unraisable.exc_value, Terminated) else signal.SIGINT
+        while True:
+            try:
+                resend = threading.Timer(RESEND_AFTER_S, _thread.interrupt_main, (signum,))
+                resend.daemon = True
+                resend.start()
+                return
+            except KeyboardInterrupt:
+                continue
+
+    return hook
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -131,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
             reconfigure(errors="backslashreplace")
     args = _parser().parse_args(argv)
     shown, warnings.showwarning = warnings.showwarning, _show_warning
+    unraisable = sys.unraisablehook
+    sys.unraisablehook = _stops_handed_back(unraisable)
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started ignoring it
     handlers: dict[str, Callable[[argparse.Namespace], int]] = {
@@ -155,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         code, line = error_line(err)
         _say(line)
     finally:
-        sys.stdout, warnings.showwarning = stdout, shown
+        sys.stdout, warnings.showwarning, sys.unraisablehook = stdout, shown, unraisable
     if guarded.error is not None:  # what was done is done (and on disk): say so, keep its code
         _say(f"warning: standard output: {_os_reason(guarded.error)}; its text was lost")
     return code

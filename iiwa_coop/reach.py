@@ -247,7 +247,8 @@ def track_path(
     path = np.empty((*targets.shape[:2], ARM_DOF))
     miss = np.full(targets.shape[:2], np.inf)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    _track_batch(q, targets, lo, hi, give_up_m, *map(float, centring), path, miss)
+    gain, dt_s = float(centring[0]), float(centring[1])
+    _track_batch(q, targets, lo, hi, give_up_m, gain, dt_s, path, miss)
     return path, miss
 
 

@@ -325,6 +325,35 @@ def test_case10_a_sigint_inside_a_weakref_callback_is_recorded_not_printed(
     assert not reported and "Traceback" not in err, (reported, err)
 
 
+def test_case10_a_stop_a_c_callback_swallowed_still_stops_the_command(monkeypatch, capsys):
+    """A SIGINT that lands in a C callback (numba's compile-cache notifier, measured: a run
+    interrupted 5.5 s in printed llvmlite's traceback and then completed with exit 0) is
+    dropped by Python with an "Exception ignored" report. The CLI hands it back to the main
+    thread: the command stops with 130 and one line, and nothing is reported."""
+
+    class Node:
+        pass
+
+    def swallowed_then_busy(args):
+        node = Node()
+        ref = weakref.ref(node, lambda _: signal.default_int_handler(signal.SIGINT, None))
+        del node  # KeyboardInterrupt inside the callback: Python can only report it
+        assert ref() is None
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:  # the handed-back stop lands here
+            time.sleep(0.01)
+        return 0
+
+    reported: list = []
+    monkeypatch.setattr(sys, "unraisablehook", reported.append)
+    monkeypatch.setattr(cli, "_cmd_validate", swallowed_then_busy)
+    started = time.monotonic()
+    assert main(["validate", str(CIRCLE10)]) == 130
+    assert time.monotonic() - started < 2.0 and not reported
+    assert capsys.readouterr().err.count("\n") == 1
+    assert sys.unraisablehook == reported.append  # put back
+
+
 @pytest.mark.slow
 def test_case10_sigint_at_any_moment_leaves_a_status_that_matches_the_exit_code(tmp_path):
     """SIGINT at several moments of a real run with figures and video: always one of 0 or
