@@ -67,6 +67,16 @@ def flange_poses(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flange[:, :3, 3].copy(), flange[:, :3, :3].copy()
 
 
+def flange_pose_jacobians(q: np.ndarray) -> np.ndarray:
+    """(N, 6, 7) Jacobians of the flange's twist in the arm's base frame: rows 0..2 the
+    translational ones (:func:`flange_jacobians`), m/rad, rows 3..5 the angular velocity
+    per joint speed, ``z_{k-1}`` (``controller.task: pose``)."""
+    frames = _dh_frames(q)
+    axes = frames[:, :ARM_DOF, :3, 2]
+    lever = frames[:, ARM_DOF, None, :3, 3] - frames[:, :ARM_DOF, :3, 3]
+    return np.concatenate([np.cross(axes, lever), axes], axis=2).transpose(0, 2, 1)
+
+
 def flange_jacobians(q: np.ndarray) -> np.ndarray:
     """(N, 3, 7) translational Jacobians of the flange in the arm's base frame, m/rad:
     column k is ``z_{k-1} x (p_7 - p_{k-1})`` (joint k turns about DH frame k-1's z axis)."""

@@ -24,6 +24,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.faults import FaultPlan
 from iiwa_coop.network import Network
 from iiwa_coop.plugins import arm_controllers, is_plugin
+from iiwa_coop.pose import POSE_DIM, PoseTask
 from iiwa_coop.reach import start_joints_rad
 from iiwa_coop.rnn import Resolution
 from iiwa_coop.scene import Scene, SceneConfig, build_scene
@@ -86,15 +87,17 @@ def build_controller(
     bounds = JointBounds(*s.arms.joint_limits, *s.arms.velocity_limits)
     solver: JointSolver
     resolution = Resolution(c.redundancy, c.centring_gain, c.infeasible, c.least_squares_leak)
+    n_task = POSE_DIM if c.task == "pose" else 3
     if method == "qp":
-        solver = ExactQPSolver(n_arms, resolution)
+        solver = ExactQPSolver(n_arms, resolution, n_task)
     elif method == "pinv":
-        solver = PinvSolver(n_arms)
+        solver = PinvSolver(n_arms, n_task)
     else:
-        solver = RNNSolver(n_arms, c.eps, c.rnn_step, resolution)
-    network = Network(schedule, centralized=method == "centralized", faults=faults)
+        solver = RNNSolver(n_arms, c.eps, c.rnn_step, resolution, n_task)
+    network = Network(schedule, centralized=method == "centralized", faults=faults, dim=n_task)
     feedback = method != "no_feedback"
-    return CooperativeController(gains, bounds, network, trajectory, solver, feedback)
+    pose = PoseTask(trajectory, c.k_r) if c.task == "pose" else None
+    return CooperativeController(gains, bounds, network, trajectory, solver, feedback, pose)
 
 
 def build_team(

@@ -34,7 +34,7 @@ inside, nothing measurable).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -45,6 +45,7 @@ from iiwa_coop.disagreement import disagreement_pair_into
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.network import Delivery, Network
 from iiwa_coop.observer import VelocityObserver, observer_step
+from iiwa_coop.pose import POSE_DIM, PoseTask, pose_errors_into, pose_qps_into
 from iiwa_coop.qp import (
     ArmQPs,
     centring_into,
@@ -89,11 +90,19 @@ PERIOD_STATUS = np.dtype(
 
 @dataclass(frozen=True)
 class Sensing:
-    """What the arms measure at the start of a control period (world frame)."""
+    """What the arms measure at the start of a control period (world frame). With
+    ``controller.task: pose`` also the flange rotations, the 6 x 7 Jacobians (translational
+    rows over rotational rows) and, read at reset only, the payload's initial position."""
 
     q: np.ndarray  # (N, 7) joint angles, rad
     ee_pos: np.ndarray  # (N, 3) flange positions, m
-    jac: np.ndarray  # (N, 3, 7) flange translational Jacobians, m/rad
+    jac: np.ndarray  # (N, 3, 7) flange translational Jacobians, m/rad; (N, 6, 7) for pose
+    ee_rot: np.ndarray | None = None  # (N, 3, 3) flange rotations (task: pose)
+    payload_pos: np.ndarray | None = None  # (3,) the payload's position, m (task: pose)
+
+    def moved(self, ee_pos: np.ndarray) -> Sensing:
+        """The same sensing with the flange positions ``ee_pos`` (a measurement's noise)."""
+        return replace(self, ee_pos=ee_pos)
 
 
 @dataclass(frozen=True)
@@ -204,34 +213,39 @@ class Work(NamedTuple):
     heard_disp: np.ndarray
 
     @classmethod
-    def empty(cls, n_arms: int, n_messages: int) -> Work:
+    def empty(cls, n_arms: int, n_messages: int, dim: int = 3) -> Work:
+        """Zeros for ``n_arms`` arms, ``n_messages`` messages, task dimension ``dim``."""
+
         def rows(*shape: int) -> np.ndarray:
             return np.zeros((n_arms, *shape))
 
         return cls(
-            c=rows(3),
-            e=rows(3),
-            u=rows(3),
+            c=rows(dim),
+            e=rows(dim),
+            u=rows(dim),
             lo=rows(ARM_DOF),
             hi=rows(ARM_DOF),
-            heard_rate=rows(3),
-            heard=rows(3),
+            heard_rate=rows(dim),
+            heard=rows(dim),
             weight=np.zeros(n_arms),
-            vhat=rows(3),
-            z=rows(3),
-            rate=rows(3),
+            vhat=rows(dim),
+            z=rows(dim),
+            rate=rows(dim),
             residual=np.zeros(n_arms),
             infeasible=np.zeros(n_arms, dtype=np.bool_),
             kkt_primal=np.zeros(n_arms),
             kkt_dual=np.zeros(n_arms),
             kkt_complementarity=np.zeros(n_arms),
-            heard_vhat=np.zeros((n_messages, 3)),
-            heard_disp=np.zeros((n_messages, 3)),
+            heard_vhat=np.zeros((n_messages, dim)),
+            heard_disp=np.zeros((n_messages, dim)),
         )
 
 
 class PeriodInputs(NamedTuple):
-    """Everything one period of the scheme reads (Python side)."""
+    """Everything one period of the scheme reads (Python side). With ``task: pose`` the
+    vectors are 6-D (:mod:`iiwa_coop.pose`): ``v_d`` the twist (v_d, w_d), ``d_0`` and
+    ``disp`` the poses (dp, log dR), ``jac`` (N, 6, 7); ``lever`` the lever arms (N, 3), m,
+    and ``k_r`` the orientation gain. ``lever`` with no rows: the paper's position task."""
 
     messages: Messages
     observer: ObserverState
@@ -242,6 +256,8 @@ class PeriodInputs(NamedTuple):
     jac: np.ndarray  # (N, 3, 7) m/rad
     qp_params: np.ndarray  # (1,) QP_PARAMS
     work: Work
+    lever: np.ndarray = np.zeros((0, 3))  # (N, 3) m, task: pose
+    k_r: float = 0.0  # 1/s, task: pose
 
 
 class PeriodStatus(NamedTuple):
@@ -285,7 +301,10 @@ class SplitPeriod:
 
     def period(self, inputs: PeriodInputs, dt_s: float) -> tuple[np.ndarray, PeriodStatus]:
         m, o, w = inputs.messages, inputs.observer, inputs.work
-        refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
+        refs = (
+            inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params,
+            inputs.lever, inputs.k_r,
+        )  # fmt: skip
         if not _task_kernel(*m, *o, *refs, *w):
             return inputs.work.u, PeriodStatus(False, 0, 0, 0)
         linear = None
@@ -309,9 +328,14 @@ class RNNSolver:
     (16) in the period after a feasible one."""
 
     def __init__(
-        self, n_arms: int, eps: float, step_s: float | None, resolution: Resolution = PAPER
+        self,
+        n_arms: int,
+        eps: float,
+        step_s: float | None,
+        resolution: Resolution = PAPER,
+        n_task: int = 3,
     ) -> None:
-        self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s, resolution=resolution)
+        self.rnn = ProjectionRNN(n_arms, eps, step_s=step_s, n_task=n_task, resolution=resolution)
         self.resolution = resolution
         self._params = np.zeros(1, dtype=RNN_PARAMS)
         self._params["centring"] = resolution.redundancy == "centring"
@@ -341,7 +365,10 @@ class RNNSolver:
             np.copyto(self._least_squares, self._last_infeasible)  # decided in full by now
         m, o, w = inputs.messages, inputs.observer, inputs.work
         self._last_infeasible = w.infeasible
-        refs = (inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params)
+        refs = (
+            inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params,
+            inputs.lever, inputs.k_r,
+        )  # fmt: skip
         state = (
             rnn.x, rnn.lam, rnn.steps, self._linear, rnn.slack, self._least_squares,
             self._params, self._status,
@@ -364,8 +391,8 @@ class ExactQPSolver(SplitPeriod):
     point of the box to the minimum-norm solution (the RNN's limit is not defined there),
     with ``least_squares`` the least-squares form's optimum (the RNN's limit there)."""
 
-    def __init__(self, n_arms: int, resolution: Resolution = PAPER) -> None:
-        self.lam = np.zeros((n_arms, 3))
+    def __init__(self, n_arms: int, resolution: Resolution = PAPER, n_task: int = 3) -> None:
+        self.lam = np.zeros((n_arms, n_task))
         self._x = np.zeros((n_arms, ARM_DOF))
         self.resolution = resolution
 
@@ -378,7 +405,7 @@ class ExactQPSolver(SplitPeriod):
                 x, lam = solve_least_squares(*arm, leak, qps.arm_linear(i))
             elif x is None:
                 x = np.clip(np.linalg.pinv(qps.jac[i]) @ qps.task_vel[i], qps.lo[i], qps.hi[i])
-                lam = np.zeros(3)
+                lam = np.zeros(len(qps.task_vel[i]))
             self._x[i], self.lam[i] = x, lam
         return self._x
 
@@ -390,8 +417,8 @@ class ExactQPSolver(SplitPeriod):
 class PinvSolver(SplitPeriod):
     """Resolved rate: ``x = J^+ u``, then clipped to [lo, hi] (Sec. III-B's foil)."""
 
-    def __init__(self, n_arms: int) -> None:
-        self.lam = np.zeros((n_arms, 3))
+    def __init__(self, n_arms: int, n_task: int = 3) -> None:
+        self.lam = np.zeros((n_arms, n_task))
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         x = np.einsum("nij,nj->ni", np.linalg.pinv(qps.jac), qps.task_vel)
@@ -402,7 +429,8 @@ class PinvSolver(SplitPeriod):
 
 
 class CooperativeController:
-    """The paper's scheme: observer (7), formation feedback (9)-(10), QP (12) solver."""
+    """The paper's scheme: observer (7), formation feedback (9)-(10), QP (12) solver; on
+    the full pose (6-D, :mod:`iiwa_coop.pose`) with ``pose`` given (``task: pose``)."""
 
     def __init__(
         self,
@@ -412,11 +440,15 @@ class CooperativeController:
         trajectory: Trajectory,
         solver: JointSolver,
         feedback: bool = True,
+        pose: PoseTask | None = None,
     ) -> None:
         n_arms = network.schedule.topologies[0].n_arms
         self.gains, self.bounds, self.network = gains, bounds, network
         self.trajectory, self.solver = trajectory, solver
         self.k_feedback = gains.k if feedback else 0.0
+        self.pose = pose
+        self.dim = 3 if pose is None else POSE_DIM
+        self._k_r = 0.0 if pose is None or not feedback else pose.k_r
         self.observer = self._new_observer(n_arms)
         self.ee_pos0 = np.zeros((n_arms, 3))
         self._topology_index = 0
@@ -433,6 +465,8 @@ class CooperativeController:
     def reset(self, sensing: Sensing) -> None:
         n_arms = len(sensing.q)
         self.ee_pos0 = sensing.ee_pos.copy()
+        if self.pose is not None:
+            self.pose.reset(sensing.ee_pos, sensing.ee_rot, sensing.payload_pos)
         self.observer = self._new_observer(n_arms)
         self._topology_index = 0
         self._index_signal = np.array(0)
@@ -442,13 +476,13 @@ class CooperativeController:
 
     def _new_observer(self, n_arms: int) -> VelocityObserver:
         g = self.gains
-        return VelocityObserver(n_arms, g.k1, g.k2, g.k3, hold=g.observer_hold)
+        return VelocityObserver(n_arms, g.k1, g.k2, g.k3, n_task=self.dim, hold=g.observer_hold)
 
     def _new_works(self, n_arms: int) -> tuple[Work, Work]:
         """Two sets of outputs, used in turn: a period reads the observer's state from the
         set that the previous period wrote."""
         n_messages = max(1, int(self.network.schedule.message_pairs.shape[0]))
-        return Work.empty(n_arms, n_messages), Work.empty(n_arms, n_messages)
+        return Work.empty(n_arms, n_messages, self.dim), Work.empty(n_arms, n_messages, self.dim)
 
     @property
     def work(self) -> Work:
@@ -459,10 +493,15 @@ class CooperativeController:
         """One period of the scheme: the network's messages, then the solver's period
         (:meth:`JointSolver.period`); arms that the certificate left unsure are decided
         exactly (daqp)."""
-        v_d = self.trajectory.velocity(t_s)
-        d_0 = self.trajectory.displacement(t_s)
+        pose = self.pose
+        if pose is None:
+            v_d = self.trajectory.velocity(t_s)
+            d_0 = self.trajectory.displacement(t_s)
+            disp = sensing.ee_pos - self.ee_pos0
+        else:
+            v_d, d_0 = pose.reference(t_s, dt_s)
+            disp = pose.displacement(sensing.ee_pos, sensing.ee_rot)
         vhat = self.observer.vhat  # the observer replaces, never mutates, its vhat
-        disp = sensing.ee_pos - self.ee_pos0
         heard = self.network.exchange(t_s, vhat, disp, self.observer.rate)
         if heard.topology_index != self._topology_index:
             self._topology_index = heard.topology_index
@@ -482,6 +521,7 @@ class CooperativeController:
             np.ascontiguousarray(sensing.jac, dtype=np.float64),
             self.qp_params,
             work,
+            *(() if pose is None else (pose.lever, self._k_r)),
         )
         x, result = self.solver.period(inputs, dt_s)
         if not result.delivered:
@@ -492,9 +532,9 @@ class CooperativeController:
         if result.n_unsure:  # arms the certificate left unsure: decide them exactly
             check_unsure(ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi), work.infeasible)
         self._signals = {
-            "vhat": vhat,
+            "vhat": vhat[:, :3],
             "lam": self.solver.lam,
-            "formation_error": work.e,
+            "formation_error": work.e[:, :3],
             "equality_residual": work.residual,
             "kkt_primal": work.kkt_primal,
             "kkt_dual": work.kkt_dual,
@@ -503,6 +543,9 @@ class CooperativeController:
             "leaders": heard.leaders,
             "topology_index": self._index_signal,
         }
+        if pose is not None:
+            self._signals["omega_hat"] = vhat[:, 3:]
+            self._signals["formation_error_rot"] = work.e[:, 3:]
         return x
 
     def _observer_state(self, dt_s: float, heard: Delivery, v_d: np.ndarray) -> ObserverState:
@@ -539,15 +582,18 @@ def _messages(heard: Delivery) -> Messages:
 
 
 @njit(cache=True)
-def _task_stage(m, o, v_d, d_0, disp, q, p, w):
+def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
-    (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm."""
+    (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm. With
+    ``lever`` rows (``task: pose``), their 6-D forms (:mod:`iiwa_coop.pose`)."""
+    dim = o.vhat.shape[1]
     for k in range(m.src.size):
-        for r in range(3):
+        for r in range(dim):
             w.heard_vhat[k, r] = m.sent_vhat[m.src[k], r]
             w.heard_disp[k, r] = m.sent_disp[m.src[k], r]
     n_msg = m.src.size
-    dim = o.vhat.shape[1]
+    if lever.shape[0] > 0:
+        return _pose_task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r)
     if not disagreement_pair_into(
         o.vhat,
         w.heard_vhat[:n_msg],
@@ -564,6 +610,32 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w):
         return False
     _heard_rates(m, o.command_rate, w.heard_rate)
     period_qps_into(o.vhat, w.e, q, p[0], w.u, w.lo, w.hi)
+    return True
+
+
+@njit(cache=True)
+def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
+    """:func:`_task_stage` on the full pose, the messages gathered: c_i (7) on the twist,
+    e_i (9) on the pose (:func:`iiwa_coop.pose.pose_errors_into`), the rigid-body map of
+    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.pose.pose_qps_into`)."""
+    n_msg = m.src.size
+    dim = o.vhat.shape[1]
+    if not pose_errors_into(
+        o.vhat,
+        w.heard_vhat[:n_msg],
+        xi_d.reshape((1, dim)),
+        disp,
+        w.heard_disp[:n_msg],
+        s_d.reshape((1, dim)),
+        m.dst,
+        m.leaders,
+        w.c,
+        w.e,
+        w.weight,
+    ):
+        return False
+    _heard_rates(m, o.command_rate, w.heard_rate)
+    pose_qps_into(o.vhat, w.e, disp, lever, k_r, q, p[0], w.u, w.lo, w.hi)
     return True
 
 
@@ -612,7 +684,7 @@ def _finish_stage(o, jac, p, x, lam, linear, w):
 def _task_kernel(
     src, dst, sent_vhat, sent_disp, sent_rate, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
-    v_d, d_0, disp, q, jac, qp_params,
+    v_d, d_0, disp, q, jac, qp_params, lever, k_r,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
@@ -625,7 +697,7 @@ def _task_kernel(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    return _task_stage(m, o, v_d, d_0, disp, q, qp_params, w)
+    return _task_stage(m, o, v_d, d_0, disp, q, qp_params, w, lever, k_r)
 
 
 @njit(cache=True)
@@ -650,7 +722,7 @@ def _finish_kernel(
 def _rnn_period(
     src, dst, sent_vhat, sent_disp, sent_rate, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
-    v_d, d_0, disp, q, jac, qp_params,
+    v_d, d_0, disp, q, jac, qp_params, lever, k_r,
     x, lam, steps, linear, slack, least_squares, rnn_params, status_out,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
@@ -670,7 +742,7 @@ def _rnn_period(
     )  # fmt: skip
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
-    if not _task_stage(m, o, v_d, d_0, disp, q, qp_params, w):
+    if not _task_stage(m, o, v_d, d_0, disp, q, qp_params, w, lever, k_r):
         return
     out.delivered = True
     out.status = check_inputs(jac, w.u, w.lo, w.hi, x, lam)

@@ -94,11 +94,16 @@ class Network:
 
     ``centralized=True`` makes every arm a leader (B = I): the information upper bound.
     ``faults`` with communication faults routes every exchange through the mailboxes;
-    without, the exchange is a plain gather.
+    without, the exchange is a plain gather. ``dim``: the length of each message's vectors
+    (3, or 6 for ``controller.task: pose``).
     """
 
     def __init__(
-        self, schedule: Schedule, centralized: bool = False, faults: FaultPlan | None = None
+        self,
+        schedule: Schedule,
+        centralized: bool = False,
+        faults: FaultPlan | None = None,
+        dim: int = 3,
     ) -> None:
         self.schedule = schedule
         self._links = [
@@ -110,7 +115,9 @@ class Network:
             for t in schedule.topologies
         ]
         self._faults = faults if faults is not None and faults.has_network else None
-        self._mail = None if self._faults is None else _Mailboxes(schedule, self._faults)
+        self._mail = (
+            None if self._faults is None else _Mailboxes(schedule, self._faults, (dim, dim, dim))
+        )
         self._posts: _Mailboxes | None = None  # those of post(), made at its first call
 
     def exchange(

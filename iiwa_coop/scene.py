@@ -279,6 +279,20 @@ def _hinge_jacobians(xaxis, xanchor, site_xpos, joint_ids, site_ids, out):
             out[i, 2, k] = a[0] * l1 - a[1] * l0
 
 
+@njit(cache=True)
+def rotation_rows_into(xaxis, site_xmat, joint_ids, site_ids, jac, ee_rot):
+    """``controller.task: pose``: rows 3..5 of the (N, 6, 7) flange Jacobians, each hinge's
+    world axis (the flange's angular velocity per joint speed), and the flange rotations
+    ``ee_rot`` (N, 3, 3) from ``site_xmat`` (compiled: once per control period)."""
+    for i in range(joint_ids.shape[0]):
+        for k in range(joint_ids.shape[1]):
+            for r in range(3):
+                jac[i, 3 + r, k] = xaxis[joint_ids[i, k], r]
+        for r in range(3):
+            for c in range(3):
+                ee_rot[i, r, c] = site_xmat[site_ids[i], 3 * r + c]
+
+
 SENSED_FINE, SENSED_NAN, SENSED_WARNING, SENSED_FAST = 0, 1, 2, 3
 """What :func:`sense_into` found: a fine state, a non-finite measured state, a MuJoCo
 warning, a speed beyond the limit."""
@@ -369,8 +383,20 @@ class Sensor:
         self._sparse = bool(mujoco.mj_isSparse(model))
         self._site_xmat = data.site_xmat
 
-    def sense(self, q: np.ndarray, ee_pos: np.ndarray, jac: np.ndarray, physics: bool) -> int:
-        """:func:`sense_into` (returns its verdict, :data:`SENSED_FINE` if all is well)."""
+    def sense(
+        self,
+        q: np.ndarray,
+        ee_pos: np.ndarray,
+        jac: np.ndarray,
+        physics: bool,
+        ee_rot: np.ndarray | None = None,
+    ) -> int:
+        """:func:`sense_into` (returns its verdict, :data:`SENSED_FINE` if all is well);
+        with ``ee_rot`` (``task: pose``) also the flange rotations and the Jacobians'
+        rotational rows (:func:`rotation_rows_into`)."""
+        if ee_rot is not None:
+            data, (joint_ids, site_ids, _) = self.data, self._arms
+            rotation_rows_into(data.xaxis, data.site_xmat, joint_ids, site_ids, jac, ee_rot)
         return sense_into(
             *self._state, self._warnings, *self._arms, physics, self.max_speed, q, ee_pos, jac
         )

@@ -198,8 +198,13 @@ class Loop:
         self.rec = _Recorder((self.n_control + every - 1) // every)
         n_arms = self.scene.n_arms
         self.sensor = Sensor(self.scene, self.data, MAX_JOINT_SPEED_RAD_S)
+        pose = s.controller.task == "pose"  # the flanges' rotations and 6 x 7 Jacobians too
         self.sensing = Sensing(
-            np.zeros((n_arms, ARM_DOF)), np.zeros((n_arms, 3)), np.zeros((n_arms, 3, ARM_DOF))
+            np.zeros((n_arms, ARM_DOF)),
+            np.zeros((n_arms, 3)),
+            np.zeros((n_arms, 6 if pose else 3, ARM_DOF)),
+            np.zeros((n_arms, 3, 3)) if pose else None,
+            self.data.xpos[self.scene.payload_body_id].copy(),
         )
         self._qvel, self._weld_gap, self._weld_force = (
             np.zeros((n_arms, ARM_DOF)),
@@ -222,7 +227,7 @@ class Loop:
         self.q_kin = self.scene.config.initial_joints_rad.copy()
         self.scene.set_arm_joints(self.data, self.q_kin)
         sensing = self.sensing
-        self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False)  # checked from step 0
+        self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False, sensing.ee_rot)  # step 0
         self.controller.reset(sensing)
         self._seen = sensing
         self.step = 0
@@ -314,7 +319,7 @@ class Loop:
     def _sense(self, t_s: float) -> Sensing:
         """Measure the arms into ``self.sensing``; SimulationError if the state is bad."""
         sensing = self.sensing
-        if self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, self.physics):
+        if self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, self.physics, sensing.ee_rot):
             _check_state(sensing, self.scene, self.data, t_s, self.physics)
             raise SimulationError("the measured state failed a check", t_s)
         return sensing
@@ -330,7 +335,7 @@ class Loop:
         noise = self.faults.sensor_noise(step)
         if noise is None:
             return sensing
-        return Sensing(sensing.q, sensing.ee_pos + noise, sensing.jac)
+        return sensing.moved(sensing.ee_pos + noise)
 
     def _actuated(self, step: int, cmd: np.ndarray) -> np.ndarray:
         assert self.faults is not None

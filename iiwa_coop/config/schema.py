@@ -307,7 +307,10 @@ class ControllerSpec(_Section):
     always, or ``least_squares`` while an arm's QP is infeasible (``least_squares_leak``, 1/s);
     docs/redundancy.md. The defaults are the paper's. ``method``: a built-in (:data:`Method`) or
     a plug-in ``package.module:ClassName`` constructed with ``params`` as keyword arguments
-    (docs/controllers.md; the built-ins take no params)."""
+    (docs/controllers.md; the built-ins take no params). ``task``: ``position``, the paper's
+    (J is 3 x 7), or ``pose``, the flange's full pose with rigid-body twists (J is 6 x 7,
+    docs/pose.md), whose orientation feedback gain is ``k_r`` (1/s; ``k`` stays the
+    position gain)."""
 
     method: str = "rnn"  # checked, and a plug-in loaded, by config.checks
     params: dict[str, Any] = {}
@@ -319,6 +322,8 @@ class ControllerSpec(_Section):
     centring_gain: NonNegative = 2.0
     infeasible: Literal["paper", "least_squares"] = "paper"
     least_squares_leak: Positive = 1.0e-3
+    task: Literal["position", "pose"] = "position"
+    k_r: NonNegative = 10.0
 
 
 class Output(_Section):

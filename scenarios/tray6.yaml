@@ -1,0 +1,34 @@
+# Issue 14's full-pose transport: six iiwa arms carry a tray (rigid grasps) around a circle
+# of radius 0.1 m while it tilts +-0.2 rad about its long axis (x at t = 0, carried by the
+# turn) and turns 0.5 rad about the vertical, in 10 s; two leaders hear the command.
+# task: pose (docs/pose.md): every arm tracks its flange's full pose, the 6 x 7 QP (12).
+# The payload is the hub through the grasp points until the box tray (payload.shape) lands.
+# Chosen here: the start pose (joints 1, 3, 5, 7 mid-range; the paper's 0.1 randn + 1 start needs
+# joint 2 of arm 4 at 2.4 rad for this motion, beyond the +-2 rad bounds), the graph (a ring
+# with one chord) and the leaders 1 and 4; the rhodonea6 case's bounds and alpha.
+name: tray6
+seed: 1
+mode: physics
+duration: 10.0
+timestep: 0.001
+control_dt: 0.001
+arms:
+  count: 6
+  initial_joints: {values: [[0.0, 0.8, 0.0, 1.2, 0.0, -0.9, 0.0]]}
+  joint_limits: [-2.0, 2.0]
+  velocity_limits: [-0.7, 0.7]
+payload: {mass: 2.0, grasp: rigid}
+topology:
+  edges: [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1], [1, 4]]
+  leaders: [1, 4]
+trajectory:
+  type: circle
+  radius: 0.1
+  period: 10.0
+  plane: xy
+  orientation:
+    - {type: waypoints, points: [{t: 10.0, axis_angle: [0.0, 0.0, 0.5]}]}
+    - {type: oscillate, axis: [1.0, 0.0, 0.0], amplitude: 0.2, period: 5.0}
+observer: {k1: 5, k2: 20, k3: 20}
+controller: {method: rnn, task: pose, k: 10, k_r: 10, alpha: 10, eps: 5.0e-5}
+output: {dir: runs, video: true, plots: true}

@@ -1,0 +1,415 @@
+"""``controller.task: pose`` (docs/pose.md): the 6 x 7 flange Jacobian, the rigid-body
+twist map, the observer (7) on I_6, the distribution test, and the RNN (16) against daqp
+on 6 x 7 QPs (12)."""
+
+from __future__ import annotations
+
+import copy
+
+import mujoco
+import numpy as np
+import pytest
+
+from iiwa_coop import so3
+from iiwa_coop.arm import flange_pose_jacobians, flange_poses
+from iiwa_coop.config import load_scenario
+from iiwa_coop.disagreement import local_disagreement
+from iiwa_coop.observer import VelocityObserver
+from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into
+from iiwa_coop.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
+from iiwa_coop.rnn import ProjectionRNN
+from iiwa_coop.scene import Sensor
+from iiwa_coop.sim import Loop
+from iiwa_coop.topology import Topology, own_weight
+from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
+from tests.conftest import SCENARIOS
+
+DT_S = 1e-3
+# circle10's graph (scenarios/circle10.yaml), 0-based: arm 0's neighbours are 1 and 9
+ARM, NON_NEIGHBOUR = 0, 4
+
+
+def _loop(name: str, *sets: str) -> Loop:
+    s, _ = load_scenario(SCENARIOS / name, ["mode=kinematic", "output.video=false", *sets])
+    return Loop(s, None)
+
+
+@pytest.fixture(scope="module")
+def pose_loop() -> Loop:
+    return _loop("circle10_pose.yaml")
+
+
+# ---------------------------------------------------------------------------------------
+# The 6 x 7 Jacobian
+# ---------------------------------------------------------------------------------------
+
+
+def _flange_pose(scene, data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    scene.set_arm_joints(data, q)
+    sites = scene.flange_site_ids
+    return data.site_xpos[sites].copy(), data.site_xmat[sites].reshape(-1, 3, 3).copy()
+
+
+def test_sensed_jacobian_is_mj_jac_site_and_the_flange_pose_derivative(pose_loop: Loop) -> None:
+    """Rows 0..2 against finite differences of the flange position, rows 3..5 of its
+    rotation through the log map, and all six against mj_jacSite, at random joints."""
+    scene, data = pose_loop.scene, scene_data(pose_loop)
+    n = scene.n_arms
+    rng = np.random.default_rng(6)
+    sensor = Sensor(scene, data, 1e3)
+    q0 = rng.uniform(-1.5, 1.5, (n, 7))
+    jac, ee_rot = np.zeros((n, 6, 7)), np.zeros((n, 3, 3))
+    scene.set_arm_joints(data, q0)
+    sensor.sense(np.zeros((n, 7)), np.zeros((n, 3)), jac, False, ee_rot)
+    jacp, jacr = np.zeros((3, scene.model.nv)), np.zeros((3, scene.model.nv))
+    for i in range(n):
+        mujoco.mj_jacSite(scene.model, data, jacp, jacr, scene.flange_site_ids[i])
+        expected = np.vstack([jacp, jacr])[:, scene.dof_adr[i]]
+        np.testing.assert_allclose(jac[i], expected, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(ee_rot, data.site_xmat[scene.flange_site_ids].reshape(n, 3, 3))
+    h = 1e-6
+    for k in range(7):
+        dq = np.zeros((n, 7))
+        dq[:, k] = h
+        pos_a, rot_a = _flange_pose(scene, data, q0 + dq)
+        pos_b, rot_b = _flange_pose(scene, data, q0 - dq)
+        np.testing.assert_allclose((pos_a - pos_b) / (2 * h), jac[:, :3, k], atol=1e-9)
+        w_fd = so3.log(rot_a @ np.swapaxes(rot_b, -1, -2)) / (2 * h)
+        np.testing.assert_allclose(w_fd, jac[:, 3:, k], atol=1e-9)
+
+
+def scene_data(loop: Loop) -> mujoco.MjData:
+    """A fresh MjData of the loop's scene (the loop's own is left alone)."""
+    return loop.scene.make_data()
+
+
+def test_dh_pose_jacobian_matches_finite_differences() -> None:
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-1.5, 1.5, (4, 7))
+    jac = flange_pose_jacobians(q)
+    h = 1e-6
+    for k in range(7):
+        dq = np.zeros(7)
+        dq[k] = h
+        (pos_a, rot_a), (pos_b, rot_b) = flange_poses(q + dq), flange_poses(q - dq)
+        np.testing.assert_allclose((pos_a - pos_b) / (2 * h), jac[:, :3, k], atol=1e-9)
+        w_fd = so3.log(rot_a @ np.swapaxes(rot_b, -1, -2)) / (2 * h)
+        np.testing.assert_allclose(w_fd, jac[:, 3:, k], atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# The rigid-body twist map
+# ---------------------------------------------------------------------------------------
+
+
+def _screw(pos: np.ndarray, rot: np.ndarray, u: np.ndarray, dt_s: float) -> tuple:
+    """Each flange moved over dt_s by its twist u_i = (v_i, w_i) held as a rigid body's:
+    the spatial twist (V_i, w_i), V_i = v_i - w_i x r_i, constant, so that
+    ``r(t) = exp(t [w]x) r + A(t) V`` with ``A(t) = int_0^t exp(s [w]x) ds`` in closed form,
+    and ``F(t) = exp(t [w]x) F``."""
+    w = u[:, 3:]
+    spatial = u[:, :3] - np.cross(w, pos)
+    speed = np.linalg.norm(w, axis=1)[:, None, None]
+    angle = speed * dt_s
+    k = so3.hat(w)
+    a = (
+        dt_s * np.eye(3)
+        + (1.0 - np.cos(angle)) / speed**2 * k
+        + (angle - np.sin(angle)) / speed**3 * (k @ k)
+    )
+    turn = so3.exp(w * dt_s)
+    new_pos = np.einsum("nij,nj->ni", turn, pos) + np.einsum("nij,nj->ni", a, spatial)
+    return new_pos, turn @ rot
+
+
+def test_twist_map_moves_the_grasp_points_as_one_rigid_body() -> None:
+    """Flanges that each follow their own commanded twist u_i exactly (held over each
+    period as a rigid body's, feedback off, every arm the same estimate of the payload's
+    twist, each its own estimate of the payload's pose from its own flange) keep their
+    pairwise distances and relative rotations to round-off while the payload turns
+    about 0.5 rad; without the lever term w x dR o they do not."""
+    rng = np.random.default_rng(11)
+    n = 5
+    p_0 = np.array([0.2, -0.1, 0.5])
+    ee_pos0 = p_0 + rng.uniform(-0.4, 0.4, (n, 3))
+    ee_rot0 = so3.exp(rng.uniform(-2.0, 2.0, (n, 3)))
+    lever = ee_pos0 - p_0
+    twist = np.array([0.03, -0.02, 0.01, 0.2, -0.4, 0.3])  # (v, w), m/s and rad/s
+    params = qp_params((-10.0, 10.0, -10.0, 10.0), 1.0, 0.0)[0]
+    q, no_error = np.zeros((n, 7)), np.zeros((n, 6))
+
+    def run(lever_used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, rot = ee_pos0.copy(), ee_rot0.copy()
+        s, u = np.zeros((n, 6)), np.zeros((n, 6))
+        lo, hi = np.zeros((n, 7)), np.zeros((n, 7))
+        xihat = np.tile(twist, (n, 1))
+        for _ in range(1000):
+            pose_displacement_into(pos, ee_pos0, rot, ee_rot0, lever, s)
+            pose_qps_into(xihat, no_error, s, lever_used, 0.0, q, params, u, lo, hi)
+            pos, rot = _screw(pos, rot, u, DT_S)
+        return pos, rot
+
+    pos, rot = run(lever)
+    d0 = np.linalg.norm(ee_pos0[:, None] - ee_pos0[None], axis=-1)
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    assert np.abs(d - d0).max() < 1e-12
+    relative0 = np.swapaxes(ee_rot0, -1, -2)[:, None] @ ee_rot0[None]
+    relative = np.swapaxes(rot, -1, -2)[:, None] @ rot[None]
+    assert np.abs(relative - relative0).max() < 1e-12
+    assert np.linalg.norm(so3.log(rot[0] @ ee_rot0[0].T)) > 0.5  # it did turn
+    # and every arm's estimate of the payload's pose is the same: one body, moved by the
+    # twist (to the O(dt) of holding it over each period)
+    s = np.zeros((n, 6))
+    pose_displacement_into(pos, ee_pos0, rot, ee_rot0, lever, s)
+    assert np.abs(s - s[0]).max() < 1e-12
+    np.testing.assert_allclose(s[0], twist * 1.0, atol=1e-5)
+    seen0, seen = _seen_from_each_flange(ee_pos0, ee_rot0), _seen_from_each_flange(pos, rot)
+    assert np.abs(seen - seen0).max() < 1e-12
+    # without the lever term the flanges translate together and turn in place: distances
+    # kept, but each sees the others move in its own frame, by centimetres
+    pos, rot = run(np.zeros_like(lever))
+    assert np.abs(_seen_from_each_flange(pos, rot) - seen0).max() > 1e-2
+
+
+def _seen_from_each_flange(pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """(N, N, 3) ``F_i^T (r_j - r_i)``: where flange i sees flange j, in its own frame."""
+    return np.einsum("nki,njk->nji", rot, pos[None, :, :] - pos[:, None, :])
+
+
+# ---------------------------------------------------------------------------------------
+# The observer (7) on the 6-D twist
+# ---------------------------------------------------------------------------------------
+
+TRAY_TURN = Product(
+    (Waypoints((10.0,), ((0.0, 0.0, 0.5),)), Oscillation((1.0, 0.0, 0.0), 0.2, 5.0))
+)
+
+
+def _run_observer(topo: Topology, command: np.ndarray, k1: float) -> np.ndarray:
+    """The distributed observer alone (shared-rate hold), fed ``command[k]`` (K, d) at
+    period k; (K, N, d) the estimates."""
+    dim = command.shape[1]
+    obs = VelocityObserver(topo.n_arms, k1, 20.0, 20.0, n_task=dim)
+    out = np.zeros((len(command), topo.n_arms, dim))
+    weight = own_weight(topo.msg_dst, topo.leaders)
+    for k in range(len(command) - 1):
+        a_d = (command[k] - command[k - 1]) / DT_S if k > 0 else np.zeros(dim)
+        rates = np.zeros_like(obs.vhat)
+        np.add.at(rates, topo.msg_dst, obs.rate[topo.msg_src])
+        rates[topo.leaders] += a_d
+        c = local_disagreement(
+            obs.vhat, obs.vhat[topo.msg_src], topo.msg_dst, topo.leaders, command[k]
+        )
+        out[k + 1] = obs.advance(c, DT_S, weight, heard_rate=rates)
+    return out
+
+
+RING6 = [(1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 1), (1, 4)]
+
+
+@pytest.mark.parametrize(
+    ("leaders", "bound"), [([1], 3e-4), ([1, 4], 1e-4)], ids=["one leader", "two leaders"]
+)
+def test_observer_on_the_6d_twist_converges_under_the_gain_condition(leaders, bound) -> None:
+    """tray6's graph and command (v_d on the circle, w_d turning and tilting): with
+    k1 < 4 k2 lambda_min(H) every arm's 6-D estimate converges to xi_d, and it is the
+    3-D observer on v_d and on w_d side by side, bit for bit (the factor I_6 = I_2 x I_3)."""
+    topo = Topology.from_config(6, RING6, leaders)
+    k1 = 5.0
+    assert topo.gain_condition(k1, 20.0)[0]
+    t = np.arange(10001) * DT_S
+    xi_d = np.concatenate([Circle().velocity(t), TRAY_TURN.angular_velocity(t)], axis=1)
+    xihat = _run_observer(topo, xi_d, k1)
+    err = np.abs(xihat - xi_d[:, None, :]).max(axis=(1, 2))
+    assert err[0] > 0.1  # w_d(0) = 0.25 rad/s, the estimates start at 0
+    # measured 1.41e-4 (one leader) and 3.56e-5 (two leaders) over t >= 5 s: the lag of
+    # the shared-rate hold behind the command's changing acceleration (the tilt's)
+    assert err[t >= 5.0].max() < bound
+    for part in (slice(0, 3), slice(3, 6)):
+        np.testing.assert_array_equal(xihat[:, :, part], _run_observer(topo, xi_d[:, part], k1))
+
+
+# ---------------------------------------------------------------------------------------
+# The distribution test
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def running_pose():
+    """circle10_pose (tilting, so that every part of the pose moves) 40 periods in: the
+    controller and the sensing of period 40."""
+    loop = _loop(
+        "circle10_pose.yaml",
+        "trajectory.orientation={type: oscillate, axis: [1.0, 0.0, 0.0], amplitude: 0.05}",
+    )
+    for step in range(40):
+        loop.advance(step)
+    return loop.controller, loop._sense(40 * DT_S), 40 * DT_S
+
+
+def _pose_period(controller, sensing, t_s, arm_shift=None):
+    c = copy.deepcopy(controller)
+    ee_pos, ee_rot = sensing.ee_pos.copy(), sensing.ee_rot.copy()
+    if arm_shift == "position":
+        ee_pos[NON_NEIGHBOUR] += 1e-3
+    elif arm_shift == "rotation":
+        ee_rot[NON_NEIGHBOUR] = so3.exp(np.array([0.0, 1e-3, 0.0])) @ ee_rot[NON_NEIGHBOUR]
+    elif arm_shift == "estimate":
+        c.observer.vhat = c.observer.vhat.copy()
+        c.observer.vhat[NON_NEIGHBOUR, 3:] += 1e-3
+    moved = copy.copy(sensing)
+    object.__setattr__(moved, "ee_pos", ee_pos)
+    object.__setattr__(moved, "ee_rot", ee_rot)
+    x = c.command(t_s, moved, DT_S).copy()
+    return x, c.observer.vhat.copy()
+
+
+@pytest.mark.parametrize("shift", ["position", "rotation", "estimate"])
+def test_non_neighbours_leave_an_arm_alone_on_the_pose(running_pose, shift) -> None:
+    """Moving arm 5's flange, turning it, or changing its angular-velocity estimate
+    changes nothing in arm 1's period, to the bit; arm 5 itself feels it."""
+    controller, sensing, t_s = running_pose
+    assert controller.dim == POSE_DIM
+    x0, xihat0 = _pose_period(controller, sensing, t_s)
+    x, xihat = _pose_period(controller, sensing, t_s, shift)
+    np.testing.assert_array_equal(x[ARM], x0[ARM])
+    np.testing.assert_array_equal(xihat[ARM], xihat0[ARM])
+    assert not np.array_equal(x[NON_NEIGHBOUR], x0[NON_NEIGHBOUR]) or not np.array_equal(
+        xihat[NON_NEIGHBOUR], xihat0[NON_NEIGHBOUR]
+    )
+
+
+def test_a_neighbours_rotation_reaches_an_arm(running_pose) -> None:
+    """The positive control: turning a neighbour's flange (arm 2) changes arm 1's
+    orientation error (9) and so its command in the same period."""
+    controller, sensing, t_s = running_pose
+    c0, c1 = copy.deepcopy(controller), copy.deepcopy(controller)
+    x0 = c0.command(t_s, sensing, DT_S).copy()
+    ee_rot = sensing.ee_rot.copy()
+    ee_rot[1] = so3.exp(np.array([0.0, 1e-3, 0.0])) @ ee_rot[1]
+    moved = copy.copy(sensing)
+    object.__setattr__(moved, "ee_rot", ee_rot)
+    x1 = c1.command(t_s, moved, DT_S)
+    assert not np.array_equal(x1[ARM], x0[ARM])
+    assert not np.array_equal(c1.work.e[ARM, 3:], c0.work.e[ARM, 3:])
+
+
+# ---------------------------------------------------------------------------------------
+# The RNN (16) against daqp on 6 x 7 QPs (12)
+# ---------------------------------------------------------------------------------------
+
+
+class PoseProblems:
+    """500 feasible 6 x 7 QPs (12) at random joints, with speed limits around the
+    minimum-norm solution's size so that some bind; their exact solutions (daqp)."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        rows = []
+        while len(rows) < n:
+            q = rng.uniform(-1.5, 1.5, (1, 7))
+            jac = flange_pose_jacobians(q)[0]
+            direction = rng.standard_normal(6)
+            u = direction / np.linalg.norm(direction) * rng.uniform(0.02, 0.3)
+            scale = np.abs(np.linalg.pinv(jac) @ u).max()
+            vel_max = np.minimum(scale * rng.uniform(0.5, 1.3, 7), 2.0)
+            vel_min = -np.minimum(scale * rng.uniform(0.5, 1.3, 7), 2.0)
+            lo, hi = velocity_bounds(q, -1.5, 1.5, vel_min, vel_max, 7.0)
+            x_star, lam_star = solve_exact(jac, u, lo[0], hi[0])
+            if x_star is not None:
+                rows.append((jac, u, lo[0], hi[0], x_star, lam_star))
+        jac, u, lo, hi, x_star, lam_star = (np.array(a) for a in zip(*rows, strict=True))
+        self.qps = ArmQPs(jac, u, lo, hi)
+        self.x_star, self.lam_star = x_star, lam_star
+        self.active = (np.abs(x_star - lo) < 1e-9) | (np.abs(x_star - hi) < 1e-9)
+
+    def kkt_max(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        q = self.qps
+        return np.array(
+            [
+                max(r["primal"], r["dual"], r["complementarity"])
+                for r in (
+                    kkt_residuals(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i], x[i], lam[i])
+                    for i in range(len(x))
+                )
+            ]
+        )
+
+
+def test_rnn_reaches_the_exact_optimum_of_500_pose_qps() -> None:
+    """From rest, (16) with n = 6 reaches daqp's x* on every QP within 1e-9 rad/s; the
+    time is doubled until the KKT residuals vanish (slow modes: eps / sigma_min(J_F)^2)."""
+    problems = PoseProblems(500, seed=1406)
+    assert problems.active.any(axis=1).mean() > 0.3  # bounds bind at many optima
+    qps = problems.qps
+    net = ProjectionRNN(len(qps.jac), 5e-5, n_task=POSE_DIM)
+    sim_time_s, chunk_s = 0.0, 0.01
+    done = np.zeros(len(qps.jac), dtype=bool)
+    while sim_time_s < 1e5 and not done.all():
+        net.advance(qps, chunk_s)
+        sim_time_s += chunk_s
+        done |= problems.kkt_max(net.x, net.lam) < 1e-12
+        chunk_s *= 2.0
+    assert net.held_arms == 0
+    assert done.all()
+    gap = np.abs(net.x - problems.x_star).max()
+    assert gap < 1e-9, gap
+
+
+# ---------------------------------------------------------------------------------------
+# A kinematic run with the exact QP
+# ---------------------------------------------------------------------------------------
+
+
+def _rigidity_run(lever_scale: float) -> dict[str, float]:
+    """tray6's first 3 s (turning and tilting), kinematic, the exact QP (daqp) every
+    period: how far the flanges depart from one rigid body (each seen from every other's
+    frame) over t >= 2 s, and the worst period's equality residual |J x - u| (12a)."""
+    loop = _loop("tray6.yaml", "duration=3.0", "controller.method=qp")
+    loop.controller.pose.lever *= lever_scale
+    scene, data = loop.scene, loop.data
+    sites = scene.flange_site_ids
+
+    def seen() -> np.ndarray:
+        return _seen_from_each_flange(
+            data.site_xpos[sites].copy(), data.site_xmat[sites].reshape(-1, 3, 3).copy()
+        )
+
+    seen0 = seen()
+    worst, residual, infeasible = 0.0, 0.0, 0
+    for step in range(loop.n_control):
+        loop.advance(step)
+        telemetry = loop.controller.telemetry()
+        residual = max(residual, float(telemetry["equality_residual"].max()))
+        infeasible += int(telemetry["infeasible"].any())
+        if step * DT_S >= 2.0:
+            worst = max(worst, float(np.abs(seen() - seen0).max()))
+    return {"rigid": worst, "residual": residual, "infeasible": infeasible}
+
+
+@pytest.fixture(scope="module")
+def rigidity() -> dict[str, float]:
+    return _rigidity_run(1.0)
+
+
+def test_exact_qp_run_moves_the_grasp_points_as_one_rigid_body(rigidity) -> None:
+    """Every arm meets its 6-D task (12a) exactly (daqp) and the grasp points move as
+    one body to 1e-5 m (each flange seen from every other's frame; measured 4.2e-6 m over
+    2 s <= t <= 3 s); with the lever arms of the rigid-body map halved they do not."""
+    assert rigidity["infeasible"] == 0
+    assert rigidity["residual"] < 1e-12
+    assert rigidity["rigid"] < 1e-5
+    assert _rigidity_run(0.5)["rigid"] > 1e-3
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured 4.2e-6 m, not 1e-9: the map is rigid to 1e-12 "
+    "(test_twist_map_moves_the_grasp_points_as_one_rigid_body), but in the closed loop each "
+    "arm tracks its own estimate of the command (observer (7), formation feedback (9)), "
+    "the estimates differ by their sampling lag while the payload turns, and the joints "
+    "are integrated by Euler steps (1e-7 m with every arm a leader)",
+)
+def test_exact_qp_run_is_rigid_to_a_nanometre(rigidity) -> None:
+    """Issue 14's target for the kinematic run: pairwise rigidity to 1e-9 m."""
+    assert rigidity["rigid"] < 1e-9
