@@ -63,7 +63,7 @@ from iiwa_coop.rnn import (
     PAPER,
     ProjectionRNN,
     Resolution,
-    advance_all,
+    advance_all_warm,
     advance_resolved,
     check_inputs,
 )
@@ -370,8 +370,8 @@ class RNNSolver:
             inputs.lever, inputs.k_r,
         )  # fmt: skip
         state = (
-            rnn.x, rnn.lam, rnn.steps, self._linear, rnn.slack, self._least_squares,
-            self._params, self._status,
+            rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, rnn.slack,
+            self._least_squares, self._params, self._status,
         )  # fmt: skip
         _rnn_period(*m, *o, *refs, *state, *w)
         result = PeriodStatus(*self._status[0].item())
@@ -723,12 +723,12 @@ def _rnn_period(
     src, dst, sent_vhat, sent_disp, sent_rate, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
     v_d, d_0, disp, q, jac, qp_params, lever, k_r,
-    x, lam, steps, linear, slack, least_squares, rnn_params, status_out,
+    x, lam, steps, basis, linear, slack, least_squares, rnn_params, status_out,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
-    (:func:`iiwa_coop.rnn.advance_all`, or :func:`iiwa_coop.rnn.advance_resolved` with
+    (:func:`iiwa_coop.rnn.advance_all_warm`, or :func:`iiwa_coop.rnn.advance_resolved` with
     centring or arms in ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
     :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
     ``status_out``. Past a failed stage the outputs are unset."""
@@ -761,5 +761,7 @@ def _rnn_period(
             r.tau_period, r.tau_cap, steps,
         )  # fmt: skip
     else:
-        out.held_arms = advance_all(jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps)
+        out.held_arms = advance_all_warm(
+            jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps, basis
+        )
     out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, linear, w)

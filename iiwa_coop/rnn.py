@@ -153,6 +153,76 @@ def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
 
 
 @njit(cache=True)
+def _sym_eig_warm(a: np.ndarray, v: np.ndarray, basis: np.ndarray) -> None:
+    """:func:`_sym_eig` started from the orthonormal ``basis`` (the previous piece's
+    eigenvectors, updated to this piece's on return): cyclic Jacobi on ``basis^T a basis``,
+    which is nearly diagonal when ``a`` moved little, until the off-diagonal part is at
+    round-off relative to the diagonal (1e-34 of its squared norm: entries below 1e-17 of
+    it). ``a`` ends with the eigenvalues on its diagonal, ``v = basis`` the eigenvectors.
+    Used for task dimensions above 3 (``controller.task: pose``), where a cold start costs
+    about twice the sweeps."""
+    n = a.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a[r, k] * basis[k, c]
+            v[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += basis[k, r] * v[k, c]
+            a[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            v[r, c] = basis[r, c]
+    for _ in range(64):
+        off, diag = 0.0, 0.0
+        for p in range(n):
+            diag += a[p, p] * a[p, p]
+            for q in range(p + 1, n):
+                off += a[p, q] * a[p, q]
+        if off <= 1e-34 * diag:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                app, aqq = a[p, p], a[q, q]
+                theta = (aqq - app) / (2.0 * apq)
+                t: float
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                cos_t = 1.0 / math.sqrt(t * t + 1.0)
+                sin_t = t * cos_t
+                tau = sin_t / (1.0 + cos_t)
+                a[p, p] = app - t * apq
+                a[q, q] = aqq + t * apq
+                a[p, q] = 0.0
+                a[q, p] = 0.0
+                for r in range(n):
+                    if r != p and r != q:
+                        g, h = a[r, p], a[r, q]
+                        a[r, p] = g - sin_t * (h + g * tau)
+                        a[p, r] = a[r, p]
+                        a[r, q] = h + sin_t * (g - h * tau)
+                        a[q, r] = a[r, q]
+                for r in range(n):
+                    g, h = v[r, p], v[r, q]
+                    v[r, p] = g - sin_t * (h + g * tau)
+                    v[r, q] = h + sin_t * (g - h * tau)
+    for r in range(n):
+        for c in range(n):
+            basis[r, c] = v[r, c]
+
+
+@njit(cache=True)
 def _int_exp(mu: float, tau: float) -> float:
     """``int_0^tau e^(mu s) ds`` for real mu (tau at mu = 0)."""
     if mu == 0.0:
@@ -280,9 +350,11 @@ def check_inputs(jac, u, lo, hi, x, lam):
 
 
 @njit(cache=True)
-def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc):
+def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
     """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece,
-    in the scratch ``sc`` (:class:`Scratch`).
+    in the scratch ``sc`` (:class:`Scratch`). ``basis`` (n, n): the arm's eigenvectors of
+    its last piece, for the warm-started eigenproblem (:func:`_sym_eig_warm`); (0, 0) for
+    the cold start (:func:`_sym_eig`).
 
     Returns ``(steps, held)``; ``held`` is 1 if ``MAX_STEPS_PER_ARM`` was reached and the
     rest of the interval was integrated without looking for switches.
@@ -320,7 +392,10 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc):
                 cj = lo[j] if mode[j] < 0 else hi[j]
                 for r in range(n_task):
                     jcc[r] += jac[r, j] * cj
-        _sym_eig(kmat, umat)
+        if basis.shape[0] == n_task:
+            _sym_eig_warm(kmat, umat, basis)
+        else:
+            _sym_eig(kmat, umat)
         kap_max = 0.0
         for k in range(n_task):
             kap[k] = max(kmat[k, k], 0.0)
@@ -426,6 +501,14 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     """Integrate (16) for every arm (inputs checked by :func:`check_inputs`); returns the
     number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
     (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
+    no_basis = np.zeros((jac.shape[0], 0, 0))
+    return advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, no_basis)
+
+
+@njit(cache=True)
+def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
+    """:func:`advance_all` with each arm's eigenproblems warm-started from ``basis[i]``
+    (N, n, n), updated in place; a (N, 0, 0) ``basis`` is the cold start."""
     scratch = _new_scratch(jac.shape[1], jac.shape[2])
     held_arms = 0
     for i in range(jac.shape[0]):
@@ -440,6 +523,7 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
             tau_cap,
             SWITCH_BAND_W,
             scratch,
+            basis[i],
         )
         steps[i] = n_steps
         held_arms += held
@@ -492,6 +576,7 @@ def advance_resolved(
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
     plain, augmented = _new_scratch(n_task, n_joints), _new_scratch(n_task, n_aug)
+    cold = np.zeros((0, 0))
     jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
     lo_s, hi_s, x_s = np.empty(n_joints), np.empty(n_joints), np.empty(n_joints)
     jac_a, lo_a, hi_a, x_a = (
@@ -517,7 +602,7 @@ def advance_resolved(
             lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
             n_steps, held = _advance_arm(
                 jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
-                augmented,
+                augmented, cold,
             )  # fmt: skip
             x_s[:] = x_a[:n_joints]
             slack[i, :] = x_a[n_joints:]
@@ -527,8 +612,9 @@ def advance_resolved(
                 for j in range(n_joints):
                     jac_s[r, j] = jac[i, r, j]
             n_steps, held = _advance_arm(
-                jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W, plain
-            )
+                jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W, plain,
+                cold,
+            )  # fmt: skip
         for j in range(n_joints):
             x[i, j] = x_s[j] - linear[i, j]
         steps[i] = n_steps
@@ -632,6 +718,10 @@ class ProjectionRNN:
         self.resolution = resolution
         self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
+        # the warm start of each arm's eigenproblems, for task dimensions above 3
+        warm = self.n_task if self.n_task > 3 else 0
+        self.basis = np.zeros((self.n_arms, warm, warm))
+        self.basis[:] = np.eye(warm)
         self.held_arms = 0
         self.tau_cap = math.inf if step_s is None else step_s / eps  # step cap, units of eps
 
@@ -647,7 +737,7 @@ class ProjectionRNN:
         if status:
             held_arms = 0
         elif qps.linear is None and (least_squares is None or not least_squares.any()):
-            held_arms = advance_all(*args, tau_total, self.tau_cap, self.steps)
+            held_arms = advance_all_warm(*args, tau_total, self.tau_cap, self.steps, self.basis)
         else:
             linear = np.zeros_like(self.x) if qps.linear is None else qps.linear
             if not np.isfinite(linear).all():
@@ -686,3 +776,4 @@ class ProjectionRNN:
         self.x[:] = 0.0 if x is None else x
         self.lam[:] = 0.0 if lam is None else lam
         self.slack[:] = 0.0
+        self.basis[:] = np.eye(self.basis.shape[1])

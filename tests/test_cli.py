@@ -56,7 +56,7 @@ def test_a_bad_key_exits_2_without_traceback(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "error: controller.kk: got 3; unknown key; did you mean 'k'? valid keys: method, "
         "params, k, alpha, eps, rnn_step, redundancy, centring_gain, infeasible, "
-        "least_squares_leak"
+        "least_squares_leak, task, k_r"
     ]
     assert not any(tmp_path.iterdir())
 

@@ -17,7 +17,7 @@ from iiwa_coop.disagreement import local_disagreement
 from iiwa_coop.observer import VelocityObserver
 from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into
 from iiwa_coop.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
-from iiwa_coop.rnn import ProjectionRNN
+from iiwa_coop.rnn import ProjectionRNN, _sym_eig_warm
 from iiwa_coop.scene import Sensor
 from iiwa_coop.sim import Loop
 from iiwa_coop.topology import Topology, own_weight
@@ -413,3 +413,25 @@ def test_exact_qp_run_moves_the_grasp_points_as_one_rigid_body(rigidity) -> None
 def test_exact_qp_run_is_rigid_to_a_nanometre(rigidity) -> None:
     """Issue 14's target for the kinematic run: pairwise rigidity to 1e-9 m."""
     assert rigidity["rigid"] < 1e-9
+
+
+def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
+    """The 6 x 6 eigenproblem of each piece, started from the last one's eigenvectors (a
+    random orthonormal basis here, and a nearby one): K = V diag V^T to round-off."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        jac = flange_pose_jacobians(rng.uniform(-1.5, 1.5, (1, 7)))[0]
+        k = jac @ jac.T
+        for basis in (random_basis(rng), np.linalg.eigh(k + 1e-3 * np.eye(6) * rng.uniform())[1]):
+            a, v, b = k.copy(), np.zeros((6, 6)), np.ascontiguousarray(basis)
+            _sym_eig_warm(a, v, b)
+            np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(v.T @ v, np.eye(6), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(np.sort(np.diag(a)), np.linalg.eigvalsh(k), atol=1e-14)
+            np.testing.assert_array_equal(b, v)  # the basis of the next piece
+
+
+def random_basis(rng: np.random.Generator) -> np.ndarray:
+    """A random 6 x 6 orthonormal basis."""
+    q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    return q

@@ -124,7 +124,7 @@ BAD = [
     ({"grid": {"controller.kk": [1, 2]}},
      "error: grid.controller.kk: got 1; unknown key; did you mean 'k'? valid keys: method, "
      "params, k, alpha, eps, rnn_step, redundancy, centring_gain, infeasible, "
-     "least_squares_leak"),
+     "least_squares_leak, task, k_r"),
     ({"grid": {"controller.k": []}},
      "error: grid.controller.k: got []; expected a non-empty list of values"),
     ({"seeds": -1}, "error: seeds: got -1; expected a count >= 1 or a list of seeds >= 0"),
