@@ -14,8 +14,10 @@ that tray6's command asks of a grasp 0.3 m from the payload's centre: the circle
   bounds, ``solve_ik`` with daqp.
 
 Printed per solver: the median time of one solve (the arm's Jacobian and pose included),
-and the worst position and orientation error over t >= 1 s. mink is a benchmark-only
-dependency.
+and the worst position and orientation error over t >= 1 s. mink's task with gain 1 is a
+deadbeat step (it asks for the next period's pose in one step); the row with k = 1/dt is
+this project's QP with the same deadbeat feedback, so that the accuracies compare like
+with like. mink is a benchmark-only dependency.
 
 Run: ``python benchmarks/bench_mink.py [--duration 10]``.
 """
@@ -81,7 +83,7 @@ def desired(t_s: float, r0: np.ndarray, f0: np.ndarray, lever: np.ndarray) -> tu
     return pos, rot @ f0, np.concatenate([PATH.velocity(t_s) + np.cross(w, arm), w])
 
 
-def run(solver: str, duration_s: float) -> dict[str, float]:
+def run(solver: str, duration_s: float, gain: float = GAIN) -> dict[str, float]:
     arm = Arm()
     arm.set(Q0)
     r0, f0 = arm.pose()
@@ -106,7 +108,7 @@ def run(solver: str, duration_s: float) -> dict[str, float]:
             arm.set(q)
             pos, rot = arm.pose()
             pos_d, rot_d, twist = desired(t_s, r0, f0, lever)
-            u = twist + GAIN * np.concatenate([pos_d - pos, so3.log(rot_d @ rot.T)])
+            u = twist + gain * np.concatenate([pos_d - pos, so3.log(rot_d @ rot.T)])
             jac = arm.jacobian()
             lo, hi = velocity_bounds(
                 q[None], -ANGLE_RAD, ANGLE_RAD, -SPEED_RAD_S, SPEED_RAD_S, ALPHA
@@ -140,9 +142,14 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0)
     args = parser.parse_args()
     print(f"{'solver':<28} {'solve (us)':>10} {'position (m)':>13} {'orientation (rad)':>18}")
-    for solver, label in (("rnn", "this project, RNN (16)"), ("daqp", "this project, daqp"),
-                          ("mink", "mink FrameTask, daqp")):  # fmt: skip
-        r = run(solver, args.duration)
+    rows = (
+        ("rnn", "this project, RNN (16)", GAIN),
+        ("daqp", "this project, daqp", GAIN),
+        ("daqp", "this project, daqp, k = 1/dt", 1.0 / DT_S),
+        ("mink", "mink FrameTask, daqp", GAIN),
+    )
+    for solver, label, gain in rows:
+        r = run(solver, args.duration, gain)
         print(f"{label:<28} {r['solve_us']:>10.1f} {r['position_m']:>13.2e} "
               f"{r['orientation_rad']:>18.2e}")  # fmt: skip
 
