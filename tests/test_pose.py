@@ -14,6 +14,7 @@ from iiwa_coop import so3
 from iiwa_coop.arm import flange_pose_jacobians, flange_poses
 from iiwa_coop.config import load_scenario
 from iiwa_coop.disagreement import local_disagreement
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.observer import VelocityObserver
 from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into
 from iiwa_coop.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
@@ -435,3 +436,12 @@ def random_basis(rng: np.random.Generator) -> np.ndarray:
     """A random 6 x 6 orthonormal basis."""
     q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
     return q
+
+
+def test_task_pose_with_a_plug_in_is_bad_input() -> None:
+    """A plug-in (the per-arm interface) sees no ``task``: asking for both is refused."""
+    with pytest.raises(ConfigError) as err:
+        load_scenario(
+            SCENARIOS / "tray6.yaml", ["controller.method=examples.my_controller:ConsensusArm"]
+        )
+    assert str(err.value) == "controller.task: got 'pose'; position with a plug-in method"

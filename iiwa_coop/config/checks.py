@@ -92,9 +92,12 @@ def _check_bounds(s: Scenario) -> list[str]:
 
 def _check_controller(s: Scenario) -> list[str]:
     """A plug-in ``controller.method`` imports, and its class, made with ``controller.params``,
-    has the per-arm interface (:mod:`iiwa_coop.plugins`); a built-in ignores ``params``."""
+    has the per-arm interface (:mod:`iiwa_coop.plugins`); a built-in ignores ``params``.
+    ``controller.task: pose`` is the built-in methods' (docs/pose.md)."""
     c = s.controller
     if is_plugin(c.method):
+        if c.task != "position":  # a plug-in controls what it likes, from its own views
+            raise ConfigError("controller.task", c.task, "position with a plug-in method")
         arm_controllers(c.method, c.params, 1)
         return []
     if c.method not in get_args(Method):
