@@ -2,7 +2,7 @@
 # of radius 0.1 m while it tilts +-0.2 rad about its long axis (x at t = 0, carried by the
 # turn) and turns 0.5 rad about the vertical, in 10 s; two leaders hear the command.
 # task: pose (docs/pose.md): every arm tracks its flange's full pose, the 6 x 7 QP (12).
-# The payload is the hub through the grasp points until the box tray (payload.shape) lands.
+# The payload is a 0.6 x 0.4 x 0.02 m box tray, 2 kg, the grasps on its rim.
 # Chosen here: the start pose (joints 1, 3, 5, 7 mid-range; the paper's 0.1 randn + 1 start needs
 # joint 2 of arm 4 at 2.4 rad for this motion, beyond the +-2 rad bounds), the graph (a ring
 # with one chord) and the leaders 1 and 4; the rhodonea6 case's bounds and alpha.
@@ -17,7 +17,7 @@ arms:
   initial_joints: {values: [[0.0, 0.8, 0.0, 1.2, 0.0, -0.9, 0.0]]}
   joint_limits: [-2.0, 2.0]
   velocity_limits: [-0.7, 0.7]
-payload: {mass: 2.0, grasp: rigid}
+payload: {mass: 2.0, grasp: rigid, shape: box, size: [0.6, 0.4, 0.02]}
 topology:
   edges: [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1], [1, 4]]
   leaders: [1, 4]
