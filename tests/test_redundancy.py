@@ -347,13 +347,13 @@ WINDOW_END_S = {0: 4.6, 4: 5.75, 11: 6.75}
 RECOVERY_S = 1.0  # issue 13: below 1e-4 m within 1 s after the window ends
 
 
-def _recovered_from_s(seed: int) -> float:
+def _recovered_from_s(seed: int, *extra: str) -> float:
     """The time from which circle10's tracking error stays below 1e-4 m, with centring and
     least squares from the paper's random start (the run spans the window and 1.3 s)."""
     end_s = WINDOW_END_S.get(seed, 6.0)
     rollout = _circle10(
         f"seed={seed}", f"duration={end_s + RECOVERY_S + 0.3}", "controller.redundancy=centring",
-        "controller.infeasible=least_squares",
+        "controller.infeasible=least_squares", *extra,
     )  # fmt: skip
     above = np.flatnonzero(tracking_error(rollout.series).max(axis=1) > 1e-4)
     return float(rollout.series["t"][above[-1]])
@@ -370,13 +370,25 @@ def _recovered_from_s(seed: int) -> float:
                 strict=True,
                 reason="measured 1.014 s after the window (arm 1 out of reach 4.0 to 6.0 s, "
                 "by up to 19 mm, the largest miss of the four): the team is 19 mm off when "
-                "the window ends and the error is below 1e-4 m for good 14 ms late",
+                "the window ends and the error is below 1e-4 m for good 14 ms late; a "
+                "smaller leak (3e-4, the next test) recovers in 0.80 s",
             ),
         ),
     ],
 )
 def test_error_recovers_within_a_second_of_the_unreachable_window(seed: int) -> None:
-    """Measured (benchmarks/bench_redundancy.py): 0.82, 0.94, 0.95 s for seeds 0, 4, 11;
-    the paper's form takes 1.84 to 2.45 s there."""
+    """The default leak (1e-3): measured 0.82, 0.94, 0.95 s for seeds 0, 4, 11
+    (benchmarks/bench_redundancy.py); the paper's form takes 1.84 to 2.45 s there."""
     end_s = WINDOW_END_S.get(seed, 6.0)
     assert _recovered_from_s(seed) - end_s <= RECOVERY_S
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [*WINDOW_END_S, 21])
+def test_a_smaller_leak_recovers_every_flagged_seed_within_a_second(seed: int) -> None:
+    """least_squares_leak 3e-4: measured 0.60, 0.72, 0.73, 0.80 s for seeds 0, 4, 11, 21, at
+    the price of a larger |lam| while infeasible (269 to 675, against 85 to 207 at 1e-3 and
+    1.5e3 to 6.2e3 for the paper's form)."""
+    end_s = WINDOW_END_S.get(seed, 6.0)
+    recovered_s = _recovered_from_s(seed, "controller.least_squares_leak=3e-4")
+    assert recovered_s - end_s <= RECOVERY_S
