@@ -245,9 +245,12 @@ def _show_warning(
 
 
 def error_line(err: BaseException) -> tuple[int, str]:
-    """The exit code and the one stderr line of an error that reached the top."""
-    if isinstance(err, KeyboardInterrupt):
-        return (EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT), "interrupted"
+    """The exit code and the one stderr line of an error that reached the top. An error
+    raised while a stop was handled (a library that turns the KeyboardInterrupt of a SIGINT
+    during an import into an error of its own) is that stop."""
+    stop = _stop_in_chain(err)
+    if stop is not None:
+        return (EXIT_SIGTERM if isinstance(stop, Terminated) else EXIT_SIGINT), "interrupted"
     if isinstance(err, UsageError):  # a bug, not the user's input
         return EXIT_INTERNAL, _cut(f"internal error (a bug in iiwa-coop; please report it): {err}")
     if isinstance(err, EnvironmentProblem):
@@ -269,6 +272,18 @@ def error_line(err: BaseException) -> tuple[int, str]:
     return EXIT_INTERNAL, _cut(
         f"internal error (a bug in iiwa-coop; please report it): {type(err).__name__}: {err}"
     )
+
+
+def _stop_in_chain(err: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (or Terminated) among ``err``, its cause and its context."""
+    seen: set[int] = set()
+    link: BaseException | None = err
+    while link is not None and id(link) not in seen:
+        if isinstance(link, KeyboardInterrupt):
+            return link
+        seen.add(id(link))
+        link = link.__cause__ or link.__context__
+    return None
 
 
 def _cut(line: str) -> str:

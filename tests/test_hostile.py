@@ -26,7 +26,7 @@ from iiwa_coop import cli, runner
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
 from iiwa_coop.config.checks import check_cost, estimate_cost
-from iiwa_coop.errors import ConfigError, short_repr
+from iiwa_coop.errors import ConfigError, Terminated, short_repr
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -237,6 +237,12 @@ def test_case09_stdout_on_a_full_device(tmp_path):
     assert _summary(_only_folder(tmp_path))["status"] == "completed"
 
 
+def _raised_while_stopping(err: Exception, stop: KeyboardInterrupt) -> Exception:
+    """``err`` as a library raises it while a stop unwinds: its __context__ is the stop."""
+    err.__context__ = stop
+    return err
+
+
 @pytest.mark.parametrize(
     ("err", "code", "words"),
     [
@@ -250,6 +256,12 @@ def test_case09_stdout_on_a_full_device(tmp_path):
         (UnicodeEncodeError("ascii", "é", 0, 1, "ordinal not in range"), 2, "encoded"),
         (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), 2, "decoded"),
         (KeyboardInterrupt(), 130, "interrupted"),
+        (
+            _raised_while_stopping(ImportError("cannot import name 'x'"), KeyboardInterrupt()),
+            130,
+            "interrupted",
+        ),
+        (_raised_while_stopping(RuntimeError("cleanup failed"), Terminated()), 143, "interrupted"),
         (ValueError("a bug\nover lines " + "z" * 500), 70, "internal error"),
     ],
 )
