@@ -139,6 +139,12 @@ def _parser() -> argparse.ArgumentParser:
         help="comma-separated: hold, rnn, no_feedback, pinv, qp, centralized, or plug-ins "
         "package.module:ClassName (given controller.params)",
     )
+    compare.add_argument(
+        "--tasks",
+        default=None,
+        help="comma-separated controller.task values (position, pose): every method runs with "
+        "each, named method/task (default: the scenario's task)",
+    )
     compare.add_argument("--out", type=Path, default=None, help="base folder (default compare/)")
     compare.add_argument("--quiet", action="store_true", help="no progress line")
     compare.add_argument("--force", action="store_true", help=force_help)
@@ -370,15 +376,24 @@ def _check_xml_target(xml: Path, scenario: Path, force: bool) -> None:
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Writes ``<out>/<name>-<timestamp>/`` (default ``compare/``) and prints the table."""
     from iiwa_coop import outputs
-    from iiwa_coop.compare import DEFAULT_OUT_DIR, compare_methods, parse_methods, with_method
+    from iiwa_coop.compare import (
+        DEFAULT_OUT_DIR,
+        compare_methods,
+        parse_methods,
+        parse_tasks,
+        task_variants,
+        with_method,
+    )
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
     from iiwa_coop.runner import prepare_scene
 
     methods = parse_methods(args.methods)
+    tasks = None if args.tasks is None else parse_tasks(args.tasks)
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     for method in methods:  # a plug-in that cannot be loaded is refused before any folder
-        with_method(scenario, method)
+        for task in task_variants(tasks):
+            with_method(scenario, method, task)
     if not args.force:
         check_cost(scenario)
     scene = prepare_scene(scenario)
@@ -387,7 +402,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     folder = outputs.new_run_folder(args.out or DEFAULT_OUT_DIR, scenario.name, key)
     started = time.perf_counter()
     progress = None if args.quiet or not sys.stderr.isatty() else _compare_progress
-    result = compare_methods(scenario, methods, folder, progress=progress, scene=scene)
+    result = compare_methods(scenario, methods, folder, progress, scene, tasks)
     if progress is not None:
         sys.stderr.write("\n")
     print(result.table)

@@ -1,7 +1,9 @@
 """Run several controllers on one scenario and compare them (the paper's Sec. V-B, Fig. 3).
 
 Every method runs on the same scenario, seed, scene and initial state; only
-``controller.method`` changes. The comparison folder holds:
+``controller.method`` changes (and with ``--tasks``, ``controller.task``: every method with
+each task, e.g. position-only against pose control on the same rigid grasps). The comparison
+folder holds:
 
 - ``compare.csv``: one row per method, one column per ``summary.json`` key;
 - ``compare.md``: the same numbers as a markdown table (metrics down, methods across);
@@ -33,6 +35,7 @@ from matplotlib.figure import Figure
 from iiwa_coop import outputs
 from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
+from iiwa_coop.config.schema import ControllerSpec
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.metrics import displacement, summarize, tracking_error
 from iiwa_coop.plots import figure_style, save_figure, set_log_scale
@@ -42,6 +45,7 @@ from iiwa_coop.scene import Scene
 from iiwa_coop.sim import simulate
 
 METHODS: tuple[str, ...] = get_args(Method)
+TASKS: tuple[str, ...] = get_args(ControllerSpec.model_fields["task"].annotation)
 DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
 DEFAULT_OUT_DIR = Path("compare")
 AXES = ("x", "y", "z")
@@ -77,14 +81,36 @@ def parse_methods(text: str) -> list[str]:
 _VALID = f"{', '.join(METHODS)} or a plug-in 'package.module:ClassName'"
 
 
-def with_method(scenario: Scenario, method: str) -> Scenario:
-    """The same scenario with ``controller.method`` replaced (re-validated: a plug-in is
-    loaded and made with ``controller.params``, which a built-in method is given none of)."""
+def with_method(scenario: Scenario, method: str, task: str | None = None) -> Scenario:
+    """The same scenario with ``controller.method`` (and, if given, ``controller.task``)
+    replaced (re-validated: a plug-in is loaded and made with ``controller.params``, which a
+    built-in method is given none of)."""
     raw = scenario.model_dump(mode="json")
     raw["controller"]["method"] = method
+    if task is not None:
+        raw["controller"]["task"] = task
     if not is_plugin(method):
         raw["controller"]["params"] = {}
     return parse_scenario(raw)[0]
+
+
+def parse_tasks(text: str) -> list[str]:
+    """``"position,pose"`` -> ``["position", "pose"]``; each task once, in order."""
+    names = list(dict.fromkeys(name.strip() for name in text.split(",") if name.strip()))
+    if not names or any(name not in TASKS for name in names):
+        bad = next((n for n in names if n not in TASKS), text)
+        raise ConfigError("--tasks", bad, f"expected one or more of {', '.join(TASKS)}")
+    return names
+
+
+def task_variants(tasks: list[str] | None) -> list[str | None]:
+    """The tasks to run each method with: ``tasks``, or [None] (the scenario's own)."""
+    return list(tasks) if tasks else [None]
+
+
+def variant_name(method: str, task: str | None) -> str:
+    """A compared run's name: the method, and with several tasks ``method/task``."""
+    return method if task is None else f"{method}/{task}"
 
 
 def compare_methods(
@@ -93,19 +119,26 @@ def compare_methods(
     out_dir: str | Path,
     progress: Callable[[str, float, float], None] | None = None,
     scene: Scene | None = None,
+    tasks: list[str] | None = None,
 ) -> CompareResult:
     """Run ``methods`` on ``scenario`` one after the other and write the comparison into
-    ``out_dir`` (created if missing). ``progress(method, t_s, wall_s)`` is called during
-    each run. A diverged run is kept and compared; an interrupted one stops the series. Every
-    method is checked (a plug-in loaded) before the folder is made (ConfigError)."""
-    scenarios = {name: with_method(scenario, parse_methods(name)[0]) for name in methods}
+    ``out_dir`` (created if missing). With ``tasks`` (``controller.task`` values), every
+    method runs with each, named ``method/task`` (:func:`variant_name`). ``progress(name,
+    t_s, wall_s)`` is called during each run. A diverged run is kept and compared; an
+    interrupted one stops the series. Every method is checked (a plug-in loaded) before the
+    folder is made (ConfigError)."""
+    scenarios = {
+        variant_name(name, task): with_method(scenario, parse_methods(name)[0], task)
+        for task in task_variants(tasks)
+        for name in methods
+    }
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(scenario))
     scene = scene or build_scene_checked(scenario)
     rollouts: dict[str, Rollout] = {}
     stopped = False
-    for name in methods:
+    for name in scenarios:
         report = None if progress is None else _bind(progress, name)
         rollout = simulate(scenarios[name], scene=scene, progress=report)
         rollouts[name] = rollout

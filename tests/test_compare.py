@@ -15,11 +15,12 @@ from iiwa_coop.compare import (
     markdown_table,
     normalised_axis_error,
     parse_methods,
+    parse_tasks,
     with_method,
 )
 from iiwa_coop.config import parse_scenario
 from iiwa_coop.errors import ConfigError
-from tests.conftest import load_raw
+from tests.conftest import SCENARIOS, load_raw
 
 METHODS = ["rnn", "no_feedback", "hold"]
 
@@ -134,3 +135,24 @@ def test_compare_draws_the_internal_wrench_in_physics_mode(tmp_path):
         result.metrics["rnn"]["internal_force_max_n"]
         > result.metrics["hold"]["internal_force_max_n"]
     )
+
+
+def test_compare_position_against_pose_control_on_rigid_grasps(tmp_path, capsys):
+    """circle10_pose with --tasks position,pose: the same method under both tasks; pose
+    control squeezes the payload far less (measured over 0.3-0.6 s: about 4 N against 70 N;
+    over the shipped 10 s, 8.8 N against 483 N)."""
+    raw = load_raw("circle10_pose")
+    raw["duration"] = 0.6
+    s = parse_scenario(raw)[0]
+    result = compare_methods(s, ["rnn"], tmp_path / "out", tasks=["position", "pose"])
+    assert list(result.metrics) == ["rnn/position", "rnn/pose"]
+    pose, position = result.metrics["rnn/pose"], result.metrics["rnn/position"]
+    assert 10.0 * pose["internal_force_max_n"] < position["internal_force_max_n"]
+    assert result.files["internal"].is_file()
+    assert parse_tasks(" pose, position ,pose") == ["pose", "position"]
+    with pytest.raises(ConfigError, match="--tasks: got 'orientation'"):
+        parse_tasks("position,orientation")
+    bad = ["compare", str(SCENARIOS / "circle10_pose.yaml"), "--tasks", "full", "--out"]
+    assert main([*bad, str(tmp_path / "bad")]) == 2
+    assert "--tasks: got 'full'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
