@@ -37,7 +37,7 @@ from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.config.schema import ControllerSpec
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.metrics import displacement, summarize, tracking_error
+from iiwa_coop.metrics import displacement, flange_targets, summarize, tracking_error
 from iiwa_coop.plots import figure_style, save_figure, set_log_scale
 from iiwa_coop.plugins import PLUGIN_PATTERN, is_plugin
 from iiwa_coop.rollout import Rollout
@@ -291,7 +291,9 @@ def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
     fig = Figure(figsize=(8, 4.2), layout="constrained")
     ax = fig.subplots()
     drawn = {name: r for name, r in rollouts.items() if r.series}
-    worst = {name: tracking_error(r.series).max(axis=1) for name, r in drawn.items()}
+    worst = {
+        name: tracking_error(r.series, flange_targets(r)).max(axis=1) for name, r in drawn.items()
+    }
     for name, rollout in drawn.items():
         ax.plot(rollout.series["t"], worst[name], label=name)
     if drawn:

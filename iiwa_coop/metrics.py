@@ -105,9 +105,25 @@ def max_pairwise_angle_rad(quat: np.ndarray) -> np.ndarray:
     return out
 
 
-def tracking_error(series: dict[str, np.ndarray]) -> np.ndarray:
-    """``|d_i(t) - d_0(t)|`` per time and arm, (T, N), metres."""
-    return np.linalg.norm(displacement(series) - series["r_d"][:, None, :], axis=-1)
+def tracking_error(series: dict[str, np.ndarray], target: np.ndarray | None = None) -> np.ndarray:
+    """``|d_i(t) - d_0(t)|`` per time and arm, (T, N), metres; against ``target`` (T, N, 3),
+    each flange's commanded displacement (:func:`flange_targets`), where it is given."""
+    goal = series["r_d"][:, None, :] if target is None else target
+    return np.linalg.norm(displacement(series) - goal, axis=-1)
+
+
+def flange_targets(rollout: Rollout) -> np.ndarray | None:
+    """(T, N, 3) what the command asks of each flange under ``controller.task: pose``: the
+    payload's displacement plus its turn's lever motion, ``d_0(t) + (R_d(t) - I) o_i``
+    (``o_i = r_i(0) - p_0``, docs/pose.md); None for the position task, whose target is
+    ``d_0(t)`` for every flange."""
+    lever = rollout.grasp_lever_m
+    if lever is None or not rollout.series:
+        return None
+    series = rollout.series
+    rot_d = rollout.scenario.trajectory.build().rotation(series["t"])
+    turn = np.einsum("tij,nj->tni", rot_d, lever) - lever
+    return series["r_d"][:, None, :] + turn
 
 
 def max_pairwise_spread(points: np.ndarray) -> np.ndarray:
@@ -176,6 +192,8 @@ def _summarize(rollout: Rollout) -> dict[str, Any]:
         window_t = series["t"][_settled(series, s.settle_time_s)]
         out["metrics_window_s"] = [float(window_t[0]), float(window_t[-1])]
         out |= _motion_metrics(rollout)
+    if rollout.grasp_lever_m is not None:  # with timeseries.npz, enough to recompute them
+        out["grasp_lever_m"] = rollout.grasp_lever_m.tolist()
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)
     out["mujoco_warnings"] = rollout.mujoco_warnings
@@ -190,11 +208,15 @@ def _summarize(rollout: Rollout) -> dict[str, Any]:
 def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
     s, series = rollout.scenario, rollout.series
     settled = _settled(series, s.settle_time_s)
-    err = tracking_error(series)
+    target = flange_targets(rollout)
+    err = tracking_error(series, target)
+    # the formation: how far apart the flanges' errors are (with d_0 common to all in the
+    # position task, the spread of their displacements)
+    spread = displacement(series) if target is None else displacement(series) - target
     out: dict[str, Any] = {
         "tracking_error_max_m": float(err[settled].max()),
         "tracking_error_final_m": float(err[-1].max()),
-        "formation_error_max_m": float(max_pairwise_spread(displacement(series)[settled]).max()),
+        "formation_error_max_m": float(max_pairwise_spread(spread[settled]).max()),
         "joint_angle_excess_max_rad": limit_excess(series["q"], *s.arms.joint_limits),
         "joint_velocity_excess_max_rad_s": limit_excess(
             series["joint_vel_cmd"], *s.arms.velocity_limits

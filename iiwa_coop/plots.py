@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from iiwa_coop.faults import FaultWindow, fault_windows
-from iiwa_coop.metrics import displacement, orientation_error, tracking_error
+from iiwa_coop.metrics import displacement, flange_targets, orientation_error, tracking_error
 from iiwa_coop.render import LEADER_RGBA
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.topology import Schedule
@@ -448,12 +448,14 @@ def _log_arm_panel(t: np.ndarray, y: np.ndarray) -> Callable[[Axes], None]:
 
 
 def _tracking_error(rollout: Rollout) -> Figure:
-    series = rollout.series
-    return _time_figure(
-        rollout,
-        r"tracking error $|d_i(t) - d_0(t)|$, every arm (Fig. 2f)",
-        [("tracking error (m)", _log_arm_panel(series["t"], tracking_error(series)))],
+    series, target = rollout.series, flange_targets(rollout)
+    title = (
+        r"tracking error $|d_i(t) - d_0(t)|$, every arm (Fig. 2f)"
+        if target is None
+        else r"tracking error $|d_i(t) - d_0(t) - (R_d(t) - I)\,o_i|$, every arm"
     )
+    err = tracking_error(series, target)
+    return _time_figure(rollout, title, [("tracking error (m)", _log_arm_panel(series["t"], err))])
 
 
 def _orientation_error(rollout: Rollout) -> Figure:

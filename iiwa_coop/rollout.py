@@ -42,6 +42,9 @@ class Rollout:
     scene: Scene | None = None
     schedule: Schedule | None = None
     unrecorded_infeasible_periods: int = 0  # with output.record_every > 1
+    # controller.task: pose: each flange's lever arm r_i(0) - p_0 from the payload's initial
+    # position (N, 3), m; None for the position task
+    grasp_lever_m: np.ndarray | None = None
 
 
 def completion_warnings(rollout: Rollout) -> list[str]:

@@ -444,6 +444,8 @@ def simulate(
     rollout.mujoco_warnings = _warning_count(loop.data)
     rollout.series = loop.rec.series()
     rollout.scene = loop.scene
+    pose = getattr(loop.controller, "pose", None)  # controller.task: pose
+    rollout.grasp_lever_m = None if pose is None else pose.lever.copy()
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     rollout.warnings = completion_warnings(rollout)

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from iiwa_coop import so3
 from iiwa_coop.config import load_scenario
-from iiwa_coop.sim import Loop
+from iiwa_coop.metrics import displacement, summarize
+from iiwa_coop.sim import Loop, simulate
 from tests.conftest import SCENARIOS
 
 
@@ -57,3 +59,26 @@ def test_pose_scenarios_meet_the_kinematic_targets(name: str) -> None:
     assert errors["joint_excess_rad"] <= 0.0
     assert errors["position_m"] <= 1e-4
     assert errors["orientation_rad"] <= 1e-3
+
+
+def test_the_summary_tracks_a_turning_payload_by_its_flanges_targets() -> None:
+    """tray6 turns the tray, so a flange's commanded displacement is d_0 + (R_d - I) o_i,
+    not d_0. The summary's tracking error uses it (targets built here with scipy's
+    rotations from the recorded lever arms), and stays at the kinematic target, where the
+    position task's |d_i - d_0| is the tray's turn."""
+    s = load_scenario(SCENARIOS / "tray6.yaml", ["mode=kinematic", "duration=3.0"])[0]
+    rollout = simulate(s)
+    series, lever = rollout.series, rollout.grasp_lever_m
+    assert lever is not None and lever.shape == (6, 3)
+    p_0 = series["ee_pos"][0] - lever  # one payload position behind every flange
+    np.testing.assert_allclose(p_0, p_0[:1].repeat(6, axis=0), atol=1e-12)
+    turn = Rotation.from_matrix(s.trajectory.build().rotation(series["t"]))
+    target = series["r_d"][:, None, :] + np.stack([turn.apply(o) - o for o in lever], axis=1)
+    error = np.linalg.norm(displacement(series) - target, axis=-1)
+    settled = series["t"] >= s.settle_time_s
+    summary = summarize(rollout)
+    assert summary["tracking_error_max_m"] == pytest.approx(error[settled].max(), rel=1e-9)
+    assert summary["tracking_error_max_m"] < 1e-4
+    naive = np.linalg.norm(displacement(series) - series["r_d"][:, None, :], axis=-1)
+    assert naive[settled].max() > 100 * summary["tracking_error_max_m"]
+    assert summary["grasp_lever_m"] == lever.tolist()
