@@ -98,6 +98,40 @@ class Scratch(NamedTuple):
 # ---------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int) -> None:
+    """One Jacobi rotation of the symmetric ``a`` (n, n) that zeroes ``a[p, q]`` (nonzero),
+    accumulated into the eigenvector columns ``v``."""
+    n = a.shape[0]
+    app, aqq, apq = a[p, p], a[q, q], a[p, q]
+    theta = (aqq - app) / (2.0 * apq)
+    t: float
+    if abs(theta) > 1e150:
+        t = 0.5 / theta
+    else:
+        t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+        if theta < 0.0:
+            t = -t
+    cos_t = 1.0 / math.sqrt(t * t + 1.0)
+    sin_t = t * cos_t
+    tau = sin_t / (1.0 + cos_t)
+    a[p, p] = app - t * apq
+    a[q, q] = aqq + t * apq
+    a[p, q] = 0.0
+    a[q, p] = 0.0
+    for r in range(n):
+        if r != p and r != q:
+            g, h = a[r, p], a[r, q]
+            a[r, p] = g - sin_t * (h + g * tau)
+            a[p, r] = a[r, p]
+            a[r, q] = h + sin_t * (g - h * tau)
+            a[q, r] = a[r, q]
+    for r in range(n):
+        g, h = v[r, p], v[r, q]
+        v[r, p] = g - sin_t * (h + g * tau)
+        v[r, q] = h + sin_t * (g - h * tau)
+
+
 @njit(cache=True)
 def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
     """Cyclic Jacobi on the symmetric ``a`` (overwritten: its diagonal ends as the
@@ -124,32 +158,7 @@ def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
                     a[p, q] = 0.0
                     a[q, p] = 0.0
                     continue
-                theta = (aqq - app) / (2.0 * apq)
-                t: float
-                if abs(theta) > 1e150:
-                    t = 0.5 / theta
-                else:
-                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                    if theta < 0.0:
-                        t = -t
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
-                tau = s / (1.0 + c)
-                a[p, p] = app - t * apq
-                a[q, q] = aqq + t * apq
-                a[p, q] = 0.0
-                a[q, p] = 0.0
-                for r in range(n):
-                    if r != p and r != q:
-                        g, h = a[r, p], a[r, q]
-                        a[r, p] = g - s * (h + g * tau)
-                        a[p, r] = a[r, p]
-                        a[r, q] = h + s * (g - h * tau)
-                        a[q, r] = a[r, q]
-                for r in range(n):
-                    g, h = v[r, p], v[r, q]
-                    v[r, p] = g - s * (h + g * tau)
-                    v[r, q] = h + s * (g - h * tau)
+                _jacobi_rotate(a, v, p, q)
 
 
 @njit(cache=True)
@@ -190,33 +199,7 @@ def _sym_eig_warm(a: np.ndarray, v: np.ndarray, basis: np.ndarray) -> None:
                 apq = a[p, q]
                 if apq == 0.0:
                     continue
-                app, aqq = a[p, p], a[q, q]
-                theta = (aqq - app) / (2.0 * apq)
-                t: float
-                if abs(theta) > 1e150:
-                    t = 0.5 / theta
-                else:
-                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                    if theta < 0.0:
-                        t = -t
-                cos_t = 1.0 / math.sqrt(t * t + 1.0)
-                sin_t = t * cos_t
-                tau = sin_t / (1.0 + cos_t)
-                a[p, p] = app - t * apq
-                a[q, q] = aqq + t * apq
-                a[p, q] = 0.0
-                a[q, p] = 0.0
-                for r in range(n):
-                    if r != p and r != q:
-                        g, h = a[r, p], a[r, q]
-                        a[r, p] = g - sin_t * (h + g * tau)
-                        a[p, r] = a[r, p]
-                        a[r, q] = h + sin_t * (g - h * tau)
-                        a[q, r] = a[r, q]
-                for r in range(n):
-                    g, h = v[r, p], v[r, q]
-                    v[r, p] = g - sin_t * (h + g * tau)
-                    v[r, q] = h + sin_t * (g - h * tau)
+                _jacobi_rotate(a, v, p, q)
     for r in range(n):
         for c in range(n):
             basis[r, c] = v[r, c]
