@@ -304,6 +304,26 @@ class View:
             self._renderer = None
 
 
+class LiveView:
+    """Both environments' ``render()``/``close()``: a :class:`View` made on the first frame
+    and made anew when a reset has built another scene."""
+
+    def __init__(self) -> None:
+        self._view: View | None = None
+
+    def frame(self, episode: Episode) -> np.ndarray:
+        if self._view is not None and self._view.scene is not episode.scene:
+            self.close()
+        if self._view is None:
+            self._view = View(episode)
+        return self._view.frame(episode)
+
+    def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
+
+
 def info_of(episode: Episode) -> dict[str, Any]:
     """The ``info`` both environments return: the time, the period, and how it ended."""
     info: dict[str, Any] = {"t_s": episode.t_s, "step": episode.step}

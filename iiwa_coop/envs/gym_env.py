@@ -46,9 +46,9 @@ from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.config import Scenario
 from iiwa_coop.envs.episode import (
     Episode,
+    LiveView,
     RewardTerms,
     ScenarioSource,
-    View,
     info_of,
     next_seed,
 )
@@ -123,7 +123,7 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         self._scenario_seed = s.seed
         self._seeded = False
         self.episode: Episode | None = None
-        self._view: View | None = None
+        self._view = LiveView()
         self._rnn: ProjectionRNN | None = None
 
     @property
@@ -141,9 +141,6 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
             self._scenario_seed = next_seed(self.np_random)
         s, scene = self.source.at_seed(self._scenario_seed)
         self.episode = Episode(s, scene)
-        if self._view is not None and self._view.scene is not scene:
-            self._view.close()
-            self._view = None
         if self.action_kind == "task":
             c = s.controller
             resolution = Resolution(
@@ -197,12 +194,7 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
         if self.render_mode != "rgb_array":
             return None
-        episode = self._live()
-        if self._view is None:
-            self._view = View(episode)
-        return self._view.frame(episode)
+        return self._view.frame(self._live())
 
     def close(self) -> None:
-        if self._view is not None:
-            self._view.close()
-            self._view = None
+        self._view.close()

@@ -62,9 +62,9 @@ from iiwa_coop.build import build_fault_plan, build_schedule
 from iiwa_coop.config import Scenario
 from iiwa_coop.envs.episode import (
     Episode,
+    LiveView,
     RewardTerms,
     ScenarioSource,
-    View,
     info_of,
     next_seed,
 )
@@ -135,7 +135,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self.n_topologies = len(schedule.topologies)
         self._scenario_seed, self._seeded = s.seed, False
         self.episode: Episode | None = None
-        self._view: View | None = None
+        self._view = LiveView()
 
     # ---------------------------------------------------------------------- spaces
 
@@ -199,9 +199,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         schedule = build_schedule(s)
         self.network = Network(schedule, faults=build_fault_plan(s, schedule))
         self.episode = Episode(s, scene, self.network)
-        if self._view is not None and self._view.scene is not scene:
-            self._view.close()
-            self._view = None
         self.agents = list(self.possible_agents)
         self._new_mail()
         self._exchange()
@@ -335,15 +332,10 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
         if self.render_mode != "rgb_array":
             return None
-        episode = self._live()
-        if self._view is None:
-            self._view = View(episode)
-        return self._view.frame(episode)
+        return self._view.frame(self._live())
 
     def close(self) -> None:
-        if self._view is not None:
-            self._view.close()
-            self._view = None
+        self._view.close()
 
 
 @njit(cache=True)
