@@ -170,6 +170,22 @@ def test_faults_delay_cut_and_lose_messages_and_leaders():
     assert any(int(obs["arm_1"]["restart"][0]) for obs in episode[10:])
 
 
+def test_the_network_flags_are_read_only_and_made_anew_only_when_they_change():
+    """The flags (heard_mask, heard_age, restart, leader, topology) are shared from step to
+    step while they hold and replaced when they change (a link down from 5 ms to 15 ms),
+    read-only so that no observation kept can be changed through another."""
+    faults = [{"type": "link_down", "edge": [1, 4], "from": 0.005, "to": 0.015}]
+    episode = _tagged(CoopTransportParallelEnv(CIRCLE10, **(RING4 | {"faults": faults})), 20)
+    mask = [obs["arm_1"]["heard_mask"] for obs in episode]
+    assert all(mask[n] is mask[1] for n in range(1, 5))
+    assert mask[5] is not mask[4] and mask[5].tolist() == [1, 0] and mask[4].tolist() == [1, 1]
+    assert all(mask[n] is mask[5] for n in range(5, 15)) and mask[15].tolist() == [1, 1]
+    assert episode[1]["arm_1"]["q"] is not episode[2]["arm_1"]["q"]  # the state: every step
+    for key in ("heard_mask", "heard_age", "restart", "leader", "topology"):
+        with pytest.raises(ValueError, match="read-only"):
+            episode[3]["arm_2"][key][0] = 1
+
+
 @pytest.mark.parametrize("size", [0, 11])
 def test_the_declared_message_size_is_the_shape(size):
     env = CoopTransportParallelEnv(CIRCLE10, message_size=size, **SMALL)

@@ -33,6 +33,10 @@ Agent i observes (a ``Dict``, float64 unless said) only its own arm and what rea
 - ``topology`` (1,) int64: which graph of the scenario's schedule is in force (the
   timetable of switches is known to every arm).
 
+The arrays are new every step, except the network's flags (``heard_mask``, ``heard_age``,
+``restart``, ``leader``, ``topology``): those are read-only and made anew only when they
+change, so that an observation kept stays as it was either way.
+
 Rewards (:func:`default_rewards`, from the state the step reached, metres and radians):
 every agent gets the shared team term ``-(mean_i |d_i - d_0| + stretch)`` plus its own
 ``-(|d_i - d_0| + joint-angle excess_i)``. ``reward=`` takes any callable of
@@ -224,7 +228,9 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._regular = np.zeros(n, np.bool_)  # no message changed age (no network faults)
         self._tags = np.zeros((n, 3))
         self._tags[:, 0] = np.arange(n)
+        self._no_rate = np.zeros((n, 3))  # the network's rate slot, unused here
         self._v_d_prev = np.zeros(3)  # the command node's v_d of the last period
+        self._steady: list[Obs] = []  # per agent, the network's flags (_renew_steady)
 
     def _exchange(self) -> None:
         """The network's delivery for the period now: each message is named by its tag
@@ -232,21 +238,21 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         network's own (so held and delayed messages carry the displacement they left
         with)."""
         episode = self._live()
-        self._tags[:, 1] = episode.step
+        step = episode.step
+        self._tags[:, 1] = step
         self._disp = episode.seen.ee_pos - episode.ee_pos0
-        heard = self.network.exchange(episode.t_s, self._tags, self._disp)
-        _fill_slots(
-            heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, self.slots.index,
-            episode.step, self._sent, self._held_msg, self._held_step, self._heard_disp,
-            self._mask, self._age,
-        )  # fmt: skip
-        d_0, v_d = episode.loop.trajectory.at_step(episode.step)
+        heard = self.network.exchange(episode.t_s, self._tags, self._disp, self._no_rate)
+        d_0, v_d = episode.loop.trajectory.at_step(step)
         irregular = self._regular if heard.irregular is None else heard.irregular
-        _period_signals(
-            irregular, heard.leaders, heard.topology_index, d_0, v_d, self._v_d_prev,
-            episode.step == 0, episode.s.control_dt, self._restart, self._leaders,
+        changed = _heard_into(
+            heard.src, heard.dst, heard.sent_vhat, heard.sent_disp, self.slots.index, step,
+            self._sent, irregular, heard.leaders, heard.topology_index, d_0, v_d,
+            self._v_d_prev, episode.s.control_dt, self._held_msg, self._held_step,
+            self._heard_disp, self._mask, self._age, self._restart, self._leaders,
             self._topology, self._command,
         )  # fmt: skip
+        if changed or step == 0:
+            self._renew_steady()
 
     def step(
         self, actions: dict[str, Action]
@@ -304,29 +310,52 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         return self.episode
 
     def _observations(self) -> dict[str, Obs]:
-        """Each agent's observation: rows of arrays copied once per step (so an observation
-        kept stays as it was)."""
+        """Each agent's observation: its rows of arrays made anew each step, and of the
+        network's flags made anew only when they change, read-only (:meth:`_renew_steady`):
+        an observation kept stays as it was."""
         episode = self._live()
         seen = episode.seen
-        rows = {
-            "q": seen.q.copy(),
-            "qvel": episode.joint_speeds(),
-            "ee_pos": seen.ee_pos.copy(),
-            "jac": seen.jac.copy(),
-            "disp": self._disp.copy(),
-            "heard_mask": self._mask.copy(),
-            "heard_message": self._held_msg.copy(),
-            "heard_disp": self._heard_disp.copy(),
-            "heard_age": self._age.copy(),
-            "restart": self._restart.copy(),
-            "leader": self._leaders.copy(),
-            "command": self._command.copy(),
-            "topology": self._topology.copy(),
-        }
+        q, qvel, ee_pos, jac, disp, message, heard_disp, command = (
+            list(rows)
+            for rows in (
+                seen.q.copy(),
+                episode.joint_speeds(),
+                seen.ee_pos.copy(),
+                seen.jac.copy(),
+                self._disp.copy(),
+                self._held_msg.copy(),
+                self._heard_disp.copy(),
+                self._command.copy(),
+            )
+        )
+        steady = self._steady
         return {
-            agent: {key: value[i] for key, value in rows.items()}
+            agent: {
+                "q": q[i],
+                "qvel": qvel[i],
+                "ee_pos": ee_pos[i],
+                "jac": jac[i],
+                "disp": disp[i],
+                "heard_message": message[i],
+                "heard_disp": heard_disp[i],
+                "command": command[i],
+                **steady[i],
+            }
             for i, agent in enumerate(self.agents)
         }
+
+    def _renew_steady(self) -> None:
+        """Each agent's ``heard_mask``, ``heard_age``, ``restart``, ``leader`` and
+        ``topology``: rows of read-only copies, made anew after a change."""
+        flags: dict[str, np.ndarray] = {
+            "heard_mask": self._mask,
+            "heard_age": self._age,
+            "restart": self._restart,
+            "leader": self._leaders,
+            "topology": self._topology,
+        }
+        rows = {key: _read_only(value.copy()) for key, value in flags.items()}
+        self._steady = [{key: value[i] for key, value in rows.items()} for i in range(self.n_arms)]
 
     def render(self) -> np.ndarray | None:
         """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
@@ -339,6 +368,25 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
 
 
 @njit(cache=True)
+def _heard_into(
+    src, dst, tags, disps, slot_index, step, sent, irregular, leaders, topology_index, d_0,
+    v_d, v_d_prev, dt_s, held_msg, held_step, heard_disp, mask, age, restart, leader,
+    topology, command,
+):  # fmt: skip
+    """What each agent hears in period ``step``: the delivered messages into its slots
+    (:func:`_fill_slots`), then its flags and the command (:func:`_period_signals`).
+    Returns whether a flag of :meth:`CoopTransportParallelEnv._renew_steady` changed."""
+    slots = _fill_slots(
+        src, dst, tags, disps, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
+    )
+    flags = _period_signals(
+        irregular, leaders, topology_index, d_0, v_d, v_d_prev, step == 0, dt_s,
+        restart, leader, topology, command,
+    )  # fmt: skip
+    return slots or flags
+
+
+@njit(cache=True)
 def _fill_slots(
     src, dst, tags, disps, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
 ):  # fmt: skip
@@ -347,9 +395,9 @@ def _fill_slots(
     sender, period it is for) fills slot ``slot_index[sender, dst[p]]``; its vector is
     looked up in ``sent`` (by period, modulo the ring's depth) when it is new to the slot,
     else the one held is kept. Slots with no message this period are emptied (zeros,
-    held_step -1)."""
+    held_step -1). Returns whether ``mask`` or ``age`` changed."""
     depth = sent.shape[0]
-    mask[:] = 0
+    changed = False
     for p in range(dst.size):
         row = src[p]
         sender, sent_for = int(tags[row, 0]), int(tags[row, 1])
@@ -359,15 +407,21 @@ def _fill_slots(
             held_msg[i, k] = sent[sent_for % depth, sender]
             held_step[i, k] = sent_for
         heard_disp[i, k] = disps[row]
+        changed |= mask[i, k] == 0 or age[i, k] != step - sent_for
         age[i, k] = step - sent_for
-        mask[i, k] = 1
+        mask[i, k] = 2  # delivered now; 1 again below
     for i in range(mask.shape[0]):
         for k in range(mask.shape[1]):
-            if not mask[i, k]:
+            if mask[i, k] == 2:
+                mask[i, k] = 1
+            else:
+                changed |= mask[i, k] == 1
+                mask[i, k] = 0
                 held_step[i, k] = -1
                 held_msg[i, k] = 0.0
                 heard_disp[i, k] = 0.0
                 age[i, k] = 0
+    return changed
 
 
 @njit(cache=True)
@@ -378,11 +432,15 @@ def _period_signals(
     """Per arm: the network's restart flag, whether it is a leader, the graph in force,
     and, for leaders, the command node's ``(d_0, v_d, a_d)`` with ``a_d = (v_d - v_d_prev)
     / dt`` (zeros in the first period; :func:`iiwa_coop.controller.command_rate`), zeros
-    for the others. Keeps ``v_d`` in ``v_d_prev`` for the next period."""
+    for the others. Keeps ``v_d`` in ``v_d_prev`` for the next period. Returns whether
+    ``restart``, ``leader`` or ``topology`` changed."""
+    changed = False
     for i in range(leader.shape[0]):
-        restart[i, 0] = irregular[i] if irregular.size else 0
-        leader[i, 0] = leaders[i]
-        topology[i, 0] = topology_index
+        restart_i = 1 if irregular.size and irregular[i] else 0
+        leader_i = 1 if leaders[i] else 0
+        changed |= restart[i, 0] != restart_i or leader[i, 0] != leader_i
+        changed |= topology[i, 0] != topology_index
+        restart[i, 0], leader[i, 0], topology[i, 0] = restart_i, leader_i, topology_index
         for r in range(3):
             if leaders[i]:
                 command[i, r] = d_0[r]
@@ -391,6 +449,12 @@ def _period_signals(
             else:
                 command[i, r] = command[i, 3 + r] = command[i, 6 + r] = 0.0
     v_d_prev[:] = v_d
+    return changed
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _box(shape: tuple[int, ...], bound: float) -> spaces.Box:
