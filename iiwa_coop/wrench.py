@@ -28,6 +28,8 @@ length unit). ``w - w_int = G^+ W`` is the least-norm distribution of the result
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 from numba import njit
@@ -169,13 +171,68 @@ def internal_wrench_into(wrench, offset, rigid, out):
         total[4] += rz * fx - rx * fz + (wrench[i, 4] if rigid else 0.0)
         total[5] += rx * fy - ry * fx + (wrench[i, 5] if rigid else 0.0)
     # rigid: G G^T is positive definite (its force block is N I); point: it may be singular
-    y = np.linalg.solve(gram, total) if rigid else np.linalg.pinv(gram) @ total
+    y = np.zeros(6)
+    solve_psd_into(gram, total, y)
     for i in range(n):
         rx, ry, rz = offset[i, 0], offset[i, 1], offset[i, 2]
         lever = (ry * y[5] - rz * y[4], rz * y[3] - rx * y[5], rx * y[4] - ry * y[3])
         for a in range(3):
             out[i, a] = wrench[i, a] - (y[a] - lever[a])
             out[i, 3 + a] = wrench[i, 3 + a] - y[3 + a] if rigid else 0.0
+
+
+# Pivots of G G^T below this share of its largest diagonal are its null directions.
+PIVOT_TOL = 1e-10
+
+
+@njit(cache=True)
+def solve_psd_into(a, b, y):
+    """y <- a solution of ``a y = b`` for a symmetric positive semi-definite ``a`` and a
+    ``b`` in its range (``G G^T y = G w``: any solution gives the same ``G^T y``), by
+    Cholesky with diagonal pivoting (LAPACK's ``pstrf``, written out: no LAPACK call to
+    compile). The pivots below :data:`PIVOT_TOL` of the largest diagonal are the null
+    directions, whose components of ``y`` are zero. ``a`` and ``b`` are overwritten."""
+    n = a.shape[0]
+    perm = np.arange(n)
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, a[i, i])
+    rank = n
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if a[i, i] > a[p, p]:
+                p = i
+        if a[p, p] <= PIVOT_TOL * scale:
+            rank = k
+            break
+        if p != k:  # swap rows and columns k and p (a stays symmetric)
+            for j in range(n):
+                a[k, j], a[p, j] = a[p, j], a[k, j]
+            for i in range(n):
+                a[i, k], a[i, p] = a[i, p], a[i, k]
+            b[k], b[p] = b[p], b[k]
+            perm[k], perm[p] = perm[p], perm[k]
+        d = math.sqrt(a[k, k])
+        a[k, k] = d
+        for i in range(k + 1, n):
+            a[i, k] /= d
+            a[k, i] = a[i, k]
+        for j in range(k + 1, n):
+            for i in range(j, n):
+                a[i, j] -= a[i, k] * a[j, k]
+                a[j, i] = a[i, j]
+    for i in range(rank):  # L z = b, then L^T x = z, on the first ``rank`` pivots
+        for j in range(i):
+            b[i] -= a[i, j] * b[j]
+        b[i] /= a[i, i]
+    for i in range(rank - 1, -1, -1):
+        for j in range(i + 1, rank):
+            b[i] -= a[j, i] * b[j]
+        b[i] /= a[i, i]
+    y[:] = 0.0
+    for i in range(rank):
+        y[perm[i]] = b[i]
 
 
 def resultant(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:

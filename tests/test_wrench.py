@@ -22,6 +22,7 @@ from iiwa_coop.sim import simulate
 from iiwa_coop.wrench import (
     internal_wrench,
     resultant,
+    solve_psd_into,
     weld_first_rows,
     weld_wrenches_into,
 )
@@ -65,6 +66,21 @@ def test_internal_wrench_is_the_null_space_projection(rigid, n_arms):
         np.testing.assert_allclose(resultant(wrench, offset), g @ w, atol=1e-12)
         # what the internal part moves is nothing
         np.testing.assert_allclose(resultant(got, offset), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rank", [1, 2, 3, 4, 5, 6])
+def test_the_pivoted_cholesky_solves_every_consistent_psd_system(rank):
+    """a = B B^T (6 x 6, rank 1..6), b = a z: the solution y meets a y = b (the same G^T y
+    as numpy's least-norm one) to round-off."""
+    rng = np.random.default_rng(rank)
+    for _ in range(50):
+        basis = rng.normal(size=(6, rank))
+        a = basis @ basis.T
+        b = a @ rng.normal(size=6)
+        y = np.zeros(6)
+        solve_psd_into(a.copy(), b.copy(), y)
+        np.testing.assert_allclose(a @ y, b, atol=1e-10 * np.abs(b).max())
+        np.testing.assert_allclose(basis.T @ y, basis.T @ np.linalg.pinv(a) @ b, atol=1e-9)
 
 
 def test_internal_wrench_vectorises_over_time():
