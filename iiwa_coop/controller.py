@@ -45,7 +45,13 @@ from iiwa_coop.disagreement import disagreement_pair_into
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.network import Delivery, Network
 from iiwa_coop.observer import VelocityObserver, observer_step
-from iiwa_coop.pose import POSE_DIM, PoseTask, pose_errors_into, pose_qps_into
+from iiwa_coop.pose import (
+    POSE_DIM,
+    PoseTask,
+    pose_errors_into,
+    pose_qps_into,
+    rotations_into,
+)
 from iiwa_coop.qp import (
     ArmQPs,
     centring_into,
@@ -617,14 +623,18 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
 def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
     """:func:`_task_stage` on the full pose, the messages gathered: c_i (7) on the twist,
     e_i (9) on the pose (:func:`iiwa_coop.pose.pose_errors_into`), the rigid-body map of
-    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.pose.pose_qps_into`)."""
+    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.pose.pose_qps_into`),
+    each arm's rotation estimate turned into a matrix once for both."""
     n_msg = m.src.size
     dim = o.vhat.shape[1]
+    turns = np.empty((disp.shape[0], 3, 3))
+    rotations_into(disp, turns)
     if not pose_errors_into(
         o.vhat,
         w.heard_vhat[:n_msg],
         xi_d.reshape((1, dim)),
         disp,
+        turns,
         w.heard_disp[:n_msg],
         s_d.reshape((1, dim)),
         m.dst,
@@ -635,7 +645,7 @@ def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
     ):
         return False
     _heard_rates(m, o.command_rate, w.heard_rate)
-    pose_qps_into(o.vhat, w.e, disp, lever, k_r, q, p[0], w.u, w.lo, w.hi)
+    pose_qps_into(o.vhat, w.e, turns, lever, k_r, q, p[0], w.u, w.lo, w.hi)
     return True
 
 

@@ -73,61 +73,71 @@ def pose_displacement_into(ee_pos, ee_pos0, ee_rot, ee_rot0, lever, out):
 
 
 @njit(cache=True)
-def _relative_log(a, b, scratch, out):
-    """``out (3,) += log(A B^T)`` with ``A = exp(a)``, ``B = exp(b)``; ``scratch`` (3, 3, 3)."""
-    exp_into(a, scratch[0])
-    exp_into(b, scratch[1])
-    rel = scratch[2]
+def rotations_into(own_s, turns):
+    """Each arm's estimate of the payload's rotation as a matrix, ``turns[i] = exp(own_s[i,
+    3:])`` (N, 3, 3), from the poses ``own_s`` (N, 6) it sends: computed once per period and
+    shared by the formation error (9) and the rigid-body map (10) (compiled)."""
+    for i in range(own_s.shape[0]):
+        exp_into(own_s[i, 3:], turns[i])
+
+
+@njit(cache=True)
+def _add_relative_log(turn, other, scratch, out):
+    """``out (3,) += log(turn other^T)`` for rotations ``turn``, ``other`` (3, 3);
+    ``scratch`` (3, 3) and (3,)."""
+    rel, err = scratch
     for r in range(3):
         for c in range(3):
             acc = 0.0
             for k in range(3):
-                acc += scratch[0][r, k] * scratch[1][c, k]
+                acc += turn[r, k] * other[c, k]
             rel[r, c] = acc
-    err = np.empty(3)
     log_into(rel, err)
     for r in range(3):
         out[r] += err[r]
 
 
 @njit(cache=True)
-def pose_errors_into(own_xi, rec_xi, xi_d, own_s, rec_s, s_d, dst, b, c_out, e_out, weight):
+def pose_errors_into(own_xi, rec_xi, xi_d, own_s, turns, rec_s, s_d, dst, b, c_out, e_out, weight):
     """The 6-D disagreement c_i of (7) and the pose formation error e_i of (9) (module
     docstring), over the messages addressed to each arm, into ``c_out``, ``e_out`` (N, 6)
     and ``weight`` (N,) ``sum_j a_ij + b_i``. ``own_*`` (N, 6), ``rec_*`` (E, 6) what each
-    message carried, ``xi_d``, ``s_d`` (1, 6) the command; False if a message is
-    addressed to no arm (compiled)."""
+    message carried, ``xi_d``, ``s_d`` (1, 6) the command; ``turns`` (N, 3, 3) each arm's
+    rotation estimate (:func:`rotations_into`), each received rotation vector and the
+    command's turned into a matrix once. False if a message is addressed to no arm
+    (compiled)."""
     if not _degrees(dst, weight):
         return False
     _disagreement(own_xi, rec_xi, dst, weight, b, xi_d, c_out)
     _disagreement(own_s[:, :3], rec_s[:, :3], dst, weight, b, s_d[:, :3], e_out[:, :3])
-    scratch = np.empty((3, 3, 3))
+    heard, command = np.empty((3, 3)), np.empty((3, 3))
+    scratch = (np.empty((3, 3)), np.empty(3))
     for i in range(e_out.shape[0]):
         for r in range(3, 6):
             e_out[i, r] = 0.0
     for k in range(dst.size):
-        _relative_log(own_s[dst[k], 3:], rec_s[k, 3:], scratch, e_out[dst[k], 3:])
+        exp_into(rec_s[k, 3:], heard)
+        _add_relative_log(turns[dst[k]], heard, scratch, e_out[dst[k], 3:])
+    exp_into(s_d[0, 3:], command)
     for i in range(e_out.shape[0]):
         if b[i]:
-            _relative_log(own_s[i, 3:], s_d[0, 3:], scratch, e_out[i, 3:])
+            _add_relative_log(turns[i], command, scratch, e_out[i, 3:])
         weight[i] += 1.0 * b[i]
     return True
 
 
 @njit(cache=True)
-def pose_qps_into(xihat, e, own_s, lever, k_r, q, p, u, lo, hi):
+def pose_qps_into(xihat, e, turns, lever, k_r, q, p, u, lo, hi):
     """The period's 6-D QPs: the feedback twist ``v* = vhat - k e_p``, ``w* = what - k_r
-    e_r`` (10) carried to the flange, ``u = (v* + w* x dR o, w*)`` with ``dR = exp(own_s
-    rotation part)``, and the bounds (12c) from the record ``p`` (:data:`QP_PARAMS`)
-    (compiled)."""
-    turn = np.empty((3, 3))
+    e_r`` (10) carried to the flange, ``u = (v* + w* x dR o, w*)`` with each arm's rotation
+    estimate ``dR`` in ``turns`` (N, 3, 3) (:func:`rotations_into`), and the bounds (12c)
+    from the record ``p`` (:data:`QP_PARAMS`) (compiled)."""
     arm = np.empty(3)
     for i in range(u.shape[0]):
-        exp_into(own_s[i, 3:], turn)
         for r in range(3):
             acc = 0.0
             for k in range(3):
-                acc += turn[r, k] * lever[i, k]
+                acc += turns[i, r, k] * lever[i, k]
             arm[r] = acc
         wx = xihat[i, 3] - k_r * e[i, 3]
         wy = xihat[i, 4] - k_r * e[i, 4]

@@ -98,23 +98,32 @@ class Scratch(NamedTuple):
 # ---------------------------------------------------------------------------------------
 
 
+_TINY_ANGLE_THETA = 134217728.0  # 2^27
+
+
 @njit(cache=True, inline="always")
 def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int) -> None:
     """One Jacobi rotation of the symmetric ``a`` (n, n) that zeroes ``a[p, q]`` (nonzero),
-    accumulated into the eigenvector columns ``v``."""
+    accumulated into the eigenvector columns ``v``. For ``|theta| > 2^27`` (the last
+    sweeps' tiny angles) ``theta^2 + 1`` rounds to ``theta^2`` and ``t^2 + 1`` to 1, so
+    ``t = 1 / (2 theta)``, ``cos = 1`` give the closed form's bits without its two square
+    roots."""
     n = a.shape[0]
     app, aqq, apq = a[p, p], a[q, q], a[p, q]
     theta = (aqq - app) / (2.0 * apq)
     t: float
-    if abs(theta) > 1e150:
+    sin_t: float
+    tau: float
+    if abs(theta) > _TINY_ANGLE_THETA:
         t = 0.5 / theta
+        sin_t, tau = t, 0.5 * t
     else:
         t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
         if theta < 0.0:
             t = -t
-    cos_t = 1.0 / math.sqrt(t * t + 1.0)
-    sin_t = t * cos_t
-    tau = sin_t / (1.0 + cos_t)
+        cos_t = 1.0 / math.sqrt(t * t + 1.0)
+        sin_t = t * cos_t
+        tau = sin_t / (1.0 + cos_t)
     a[p, p] = app - t * apq
     a[q, q] = aqq + t * apq
     a[p, q] = 0.0

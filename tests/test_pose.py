@@ -16,7 +16,7 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.disagreement import local_disagreement
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into
+from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into, rotations_into
 from iiwa_coop.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
 from iiwa_coop.rnn import ProjectionRNN, _sym_eig_warm
 from iiwa_coop.scene import Sensor
@@ -144,9 +144,11 @@ def test_twist_map_moves_the_grasp_points_as_one_rigid_body() -> None:
         s, u = np.zeros((n, 6)), np.zeros((n, 6))
         lo, hi = np.zeros((n, 7)), np.zeros((n, 7))
         xihat = np.tile(twist, (n, 1))
+        turns = np.zeros((n, 3, 3))
         for _ in range(1000):
             pose_displacement_into(pos, ee_pos0, rot, ee_rot0, lever, s)
-            pose_qps_into(xihat, no_error, s, lever_used, 0.0, q, params, u, lo, hi)
+            rotations_into(s, turns)
+            pose_qps_into(xihat, no_error, turns, lever_used, 0.0, q, params, u, lo, hi)
             pos, rot = _screw(pos, rot, u, DT_S)
         return pos, rot
 
