@@ -5,9 +5,9 @@
    of bare ``mj_step`` on the same compiled scene; the ratios per repetition, median and
    spread: (a) loop / bare, (b) rnn / hold; (c) ring100's rnn / hold and realtime factor;
    (d) the cold start (imports, scene build, first run compiling every kernel, from an
-   empty numba cache, in fresh processes); where the time goes (the loop's timing hook,
-   ``simulate(part_times=...)``, and timers around the public ``Network.exchange`` and
-   ``JointSolver.period``).
+   empty numba cache, in fresh processes; not with ``--quick``); where the time goes (the
+   loop's timing hook, ``simulate(part_times=...)``, and timers around the public
+   ``Network.exchange`` and ``JointSolver.period``).
 2. Scaling: N arms on a ring, 30% leaders, physics, ``rnn`` and ``hold``; the controller's
    own cost per arm (the hook's ``command`` part) and the difference to ``hold``.
 3. Per-arm solve: QPs (12) recorded from circle10's closed loop, solved by the RNN (16)
@@ -80,7 +80,7 @@ class Settings:
     @classmethod
     def make(cls, quick: bool, reps: int | None) -> Settings:
         if quick:
-            return cls(reps or 1, 0.2, (2, 5), 0.2, 50, 0.05, 0.2, 0.05, 1)
+            return cls(reps or 1, 0.2, (2, 5), 0.2, 50, 0.05, 0.2, 0.05, 0)
         return cls(reps or 3, None, (2, 5, 10, 20, 50, 100), 2.0, 1000, None, None, 2.0, 3)
 
 
@@ -769,7 +769,8 @@ def main(argv: list[str] | None = None) -> int:
     results["settings"] = settings.__dict__
     results["closed_loop"] = bench_closed_loop(settings)
     results["ring100"] = bench_ring100(settings)
-    results["cold_start"] = bench_cold_start(settings.cold_reps)
+    if settings.cold_reps:  # not with --quick: it compiles every kernel anew (half a minute)
+        results["cold_start"] = bench_cold_start(settings.cold_reps)
     if not args.targets:
         results["scaling"] = bench_scaling(settings)
         results["targets"] = targets(results)

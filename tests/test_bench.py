@@ -23,6 +23,7 @@ def test_benchmarks_quick(tmp_path):
         assert heading in done.stdout
     results = json.loads(out.read_text())
     assert results["quick"] is True
+    assert "cold_start" not in results  # compiling everything anew: not in a quick run
     for key in ("cpu_model", "cpu_count", "python", "mujoco", "numpy"):
         assert results["machine"][key]
     assert [r["arms"] for r in results["scaling"]] == [2, 5]
