@@ -251,7 +251,7 @@ class PeriodInputs(NamedTuple):
     """Everything one period of the scheme reads (Python side). With ``task: pose`` the
     vectors are 6-D (:mod:`iiwa_coop.pose`): ``v_d`` the twist (v_d, w_d), ``d_0`` and
     ``disp`` the poses (dp, log dR), ``jac`` (N, 6, 7); ``lever`` the lever arms (N, 3), m,
-    and ``k_r`` the orientation gain. ``lever`` with no rows: the paper's position task."""
+    and ``k_r`` the orientation gain. ``lever`` None: the paper's position task."""
 
     messages: Messages
     observer: ObserverState
@@ -262,7 +262,7 @@ class PeriodInputs(NamedTuple):
     jac: np.ndarray  # (N, 3, 7) m/rad
     qp_params: np.ndarray  # (1,) QP_PARAMS
     work: Work
-    lever: np.ndarray = np.zeros((0, 3))  # (N, 3) m, task: pose
+    lever: np.ndarray | None = None  # (N, 3) m, task: pose
     k_r: float = 0.0  # 1/s, task: pose
 
 
@@ -375,8 +375,9 @@ class RNNSolver:
             inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params,
             inputs.lever, inputs.k_r,
         )  # fmt: skip
+        slack = None if self.resolution.paper else rnn.slack  # None: (16) as printed
         state = (
-            rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, rnn.slack,
+            rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, slack,
             self._least_squares, self._params, self._status,
         )  # fmt: skip
         _rnn_period(*m, *o, *refs, *state, *w)
@@ -598,7 +599,7 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
             w.heard_vhat[k, r] = m.sent_vhat[m.src[k], r]
             w.heard_disp[k, r] = m.sent_disp[m.src[k], r]
     n_msg = m.src.size
-    if lever.shape[0] > 0:
+    if lever is not None:  # None: compiled without the pose stage (numba prunes it)
         return _pose_task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r)
     if not disagreement_pair_into(
         o.vhat,
@@ -762,10 +763,11 @@ def _rnn_period(
     n_least_squares = 0
     for i in range(least_squares.size):
         n_least_squares += least_squares[i]
-    if r.centring:
-        p = qp_params[0]
-        centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
-    if r.centring or n_least_squares > 0:
+    # slack None (the paper's resolution): compiled without the resolved form (pruned)
+    if slack is not None and (r.centring or n_least_squares > 0):
+        if r.centring:
+            p = qp_params[0]
+            centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
         out.held_arms = advance_resolved(
             jac, w.u, w.lo, w.hi, x, lam, linear, slack, least_squares, r.sigma,
             r.tau_period, r.tau_cap, steps,
