@@ -26,6 +26,8 @@ FAULTS = (
     "{type: leader_loss, arm: 3, at: 0.2}, {type: sensor_noise, std: 1.0e-5, from: 0.2}]"
 )
 
+NOISE_FROM_THE_START = "faults=[{type: sensor_noise, std: 1.0e-5, from: 0.0}]"
+
 
 def _pair(name: str, *overrides: str, params: tuple[str, ...] = ()):
     ref = load_scenario(SCENARIOS / name, list(overrides))[0]
@@ -43,8 +45,9 @@ def _pair(name: str, *overrides: str, params: tuple[str, ...] = ()):
             (FAULTS, "observer.hold=first_order"),
             ("controller.params.hold=first_order",),
         ),
+        ("physics", (NOISE_FROM_THE_START,), ()),
     ],
-    ids=["kinematic", "physics", "faults-first-order"],
+    ids=["kinematic", "physics", "faults-first-order", "sensor-noise-from-the-start"],
 )
 def test_the_paper_per_arm_is_the_compiled_run_to_the_bit(mode, extra, params):
     """circle10 for 0.3 s: every recorded series, so tracking_error_max_m and stretch_max_m,
@@ -59,7 +62,9 @@ def test_the_paper_per_arm_is_the_compiled_run_to_the_bit(mode, extra, params):
         if key in a:
             assert b[key] == a[key], key
     assert a["tracking_error_max_m"] > 1e-4  # it did track (not a run that stood still)
-    if extra:
+    if extra == (NOISE_FROM_THE_START,):  # noisy from the very first period, for both
+        assert (ref.series["ee_pos_measured"][0] != ref.series["ee_pos"][0]).all()
+    if extra and "messages_lost" in ref.series:
         assert per_arm.series["messages_lost"].sum() > 0
         assert not per_arm.series["leaders"][-1, 2]  # arm 3 lost the command
 
