@@ -99,15 +99,22 @@ class Scratch(NamedTuple):
 
 
 _TINY_ANGLE_THETA = 134217728.0  # 2^27
+_SMALL_ANGLE_THETA = 1e4  # series for the rotation of nearly diagonal 2 x 2 blocks
 
 
 @njit(cache=True, inline="always")
-def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int) -> None:
+def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int, series: bool = False) -> None:
     """One Jacobi rotation of the symmetric ``a`` (n, n) that zeroes ``a[p, q]`` (nonzero),
-    accumulated into the eigenvector columns ``v``. For ``|theta| > 2^27`` (the last
-    sweeps' tiny angles) ``theta^2 + 1`` rounds to ``theta^2`` and ``t^2 + 1`` to 1, so
-    ``t = 1 / (2 theta)``, ``cos = 1`` give the closed form's bits without its two square
-    roots."""
+    accumulated into the eigenvector columns ``v`` (Rutishauser's form, ``theta = (a_qq -
+    a_pp) / (2 a_pq)``, ``t = tan``).
+
+    For ``|theta| > 2^27`` (the last sweeps' tiny angles) ``theta^2 + 1`` rounds to
+    ``theta^2`` and ``t^2 + 1`` to 1, so ``t = 1 / (2 theta)``, ``cos = 1`` give the closed
+    form's bits without its two square roots. With ``series`` (the warm-started sweeps,
+    whose blocks are nearly diagonal), for ``|theta| > 1e4`` the closed forms are replaced
+    by their series in ``x = 1 / (2 theta)`` (``|x| < 5e-5``): ``t = x - x^3``, ``sin = t
+    (1 - t^2 / 2)``, ``sin / (1 + cos) = t (1/2 - t^2 / 8)``, whose next terms are below
+    1e-17 relative: the same rotation to round-off, without square roots or divisions."""
     n = a.shape[0]
     app, aqq, apq = a[p, p], a[q, q], a[p, q]
     theta = (aqq - app) / (2.0 * apq)
@@ -117,6 +124,12 @@ def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int) -> None:
     if abs(theta) > _TINY_ANGLE_THETA:
         t = 0.5 / theta
         sin_t, tau = t, 0.5 * t
+    elif series and abs(theta) > _SMALL_ANGLE_THETA:
+        x = 0.5 / theta
+        t = x * (1.0 - x * x)
+        t2 = t * t
+        sin_t = t * (1.0 - 0.5 * t2)
+        tau = t * (0.5 - 0.125 * t2)
     else:
         t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
         if theta < 0.0:
@@ -208,7 +221,7 @@ def _sym_eig_warm(a: np.ndarray, v: np.ndarray, basis: np.ndarray) -> None:
                 apq = a[p, q]
                 if apq == 0.0:
                     continue
-                _jacobi_rotate(a, v, p, q)
+                _jacobi_rotate(a, v, p, q, True)
     for r in range(n):
         for c in range(n):
             basis[r, c] = v[r, c]
