@@ -364,35 +364,47 @@ def test_rnn_reaches_the_exact_optimum_of_500_pose_qps() -> None:
 # ---------------------------------------------------------------------------------------
 
 
-def _rigidity_run(lever_scale: float) -> dict[str, float]:
-    """tray6's first 3 s (turning and tilting), kinematic, the exact QP (daqp) every
-    period: how far the flanges depart from one rigid body (each seen from every other's
-    frame) over t >= 2 s, and the worst period's equality residual |J x - u| (12a)."""
-    loop = _loop("tray6.yaml", "duration=3.0", "controller.method=qp")
+def _rigidity_run(
+    lever_scale: float = 1.0, *sets: str, duration_s: float = 3.0, from_s: float = 2.0
+) -> dict[str, float]:
+    """tray6 (turning and tilting), kinematic, the exact QP (daqp) every period, the first
+    ``duration_s`` with the overrides ``sets``: how far the flanges depart from one rigid
+    body over ``t >= from_s``, each seen from every other's frame (``rigid``) and as
+    pairwise distances (``distance``), m; the worst period's equality residual |J x - u|
+    (12a) and the number of infeasible periods."""
+    loop = _loop("tray6.yaml", f"duration={duration_s}", "controller.method=qp", *sets)
     loop.controller.pose.lever *= lever_scale
     scene, data = loop.scene, loop.data
     sites = scene.flange_site_ids
+    dt_s = loop.s.control_dt
 
     def seen() -> np.ndarray:
         return _seen_from_each_flange(
             data.site_xpos[sites].copy(), data.site_xmat[sites].reshape(-1, 3, 3).copy()
         )
 
-    seen0 = seen()
-    worst, residual, infeasible = 0.0, 0.0, 0
+    def distances() -> np.ndarray:
+        pos = data.site_xpos[sites]
+        return np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+
+    seen0, distances0 = seen(), distances()
+    worst, worst_distance, residual, infeasible = 0.0, 0.0, 0.0, 0
     for step in range(loop.n_control):
         loop.advance(step)
         telemetry = loop.controller.telemetry()
         residual = max(residual, float(telemetry["equality_residual"].max()))
         infeasible += int(telemetry["infeasible"].any())
-        if step * DT_S >= 2.0:
+        if step * dt_s >= from_s:
             worst = max(worst, float(np.abs(seen() - seen0).max()))
-    return {"rigid": worst, "residual": residual, "infeasible": infeasible}
+            worst_distance = max(worst_distance, float(np.abs(distances() - distances0).max()))
+    return {
+        "rigid": worst, "distance": worst_distance, "residual": residual, "infeasible": infeasible
+    }  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def rigidity() -> dict[str, float]:
-    return _rigidity_run(1.0)
+    return _rigidity_run()
 
 
 def test_exact_qp_run_moves_the_grasp_points_as_one_rigid_body(rigidity) -> None:
@@ -407,15 +419,43 @@ def test_exact_qp_run_moves_the_grasp_points_as_one_rigid_body(rigidity) -> None
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 4.2e-6 m, not 1e-9: the map is rigid to 1e-12 "
-    "(test_twist_map_moves_the_grasp_points_as_one_rigid_body), but in the closed loop each "
-    "arm tracks its own estimate of the command (observer (7), formation feedback (9)), "
-    "the estimates differ by their sampling lag while the payload turns, and the joints "
-    "are integrated by Euler steps (1e-7 m with every arm a leader)",
+    reason="measured 4.2e-6 m at tray6's 1 ms (2.6e-6 at 0.3 ms, 1.8e-6 at 0.1 ms), not "
+    "1e-9: with two leaders the followers' estimates of the command lag the leaders' while "
+    "the payload turns, which does not vanish with the period; with every arm a leader "
+    "what is left is the Euler step of the joints, first order in the period (1.1e-6 m at "
+    "1 ms, 5.5e-7 at 0.5 ms, extrapolated to 2e-10 m at dt -> 0: "
+    "test_exact_qp_run_is_rigid_in_the_limit_of_the_control_period); a run would reach "
+    "1e-9 m near dt = 1 us",
 )
 def test_exact_qp_run_is_rigid_to_a_nanometre(rigidity) -> None:
     """Issue 14's target for the kinematic run: pairwise rigidity to 1e-9 m."""
     assert rigidity["rigid"] < 1e-9
+
+
+def test_exact_qp_run_is_rigid_in_the_limit_of_the_control_period() -> None:
+    """Issue 14's rigidity with every arm hearing the command (so that each tracks the
+    same payload twist, the premise of the rigid-body map; gains as in tray6): the run
+    departs from one rigid body only by the kinematic mode's Euler step of the joints
+    (a flange moved by constant joint speeds over a period is off its commanded twist by
+    O(dt^2), a bias O(dt) that the feedback holds at O(dt / k)). Halving the period halves
+    the departure (measured ratio 0.4999, seen from each frame and as distances), and the
+    first-order extrapolation to dt -> 0, ``2 r(dt / 2) - r(dt)``, is below issue 14's 1e-9
+    m (measured 1.7e-10 m; 8.8e-11 m for the pairwise distances). 1 ms and 0.5 ms over
+    1.5 s <= t <= 2.5 s (after the observers' start-up transient)."""
+    every_arm = "topology.leaders=[1,2,3,4,5,6]"
+    runs = [
+        _rigidity_run(1.0, every_arm, f"timestep={dt_s}", f"control_dt={dt_s}",
+                      duration_s=2.5, from_s=1.5)
+        for dt_s in (1e-3, 5e-4)
+    ]  # fmt: skip
+    for run in runs:
+        assert run["infeasible"] == 0
+        assert run["residual"] < 1e-12
+    coarse, fine = runs
+    assert 5e-7 < coarse["rigid"] < 2e-6  # measured 1.10e-6 m
+    for key in ("rigid", "distance"):
+        assert abs(fine[key] / coarse[key] - 0.5) < 0.01, (key, fine[key] / coarse[key])
+        assert abs(2.0 * fine[key] - coarse[key]) < 1e-9, (key, 2.0 * fine[key] - coarse[key])
 
 
 def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
