@@ -25,6 +25,7 @@ from tests.conftest import ROOT, SCENARIOS
 CIRCLE10 = SCENARIOS / "circle10.yaml"
 LOOPBACK = ("127.0.0.1", "::1", "::ffff:127.0.0.1")
 QUIET = {"output.video": False, "output.plots": False}
+PLUG_IN = {"controller.method": "examples.my_controller:ConsensusArm"}
 
 
 def _sweep_file(tmp_path: Path, **body) -> Path:
@@ -167,6 +168,14 @@ def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
         assert sorted(line["id"] for line in lines) == [f"{i:04d}" for i in range(6)]
         for line in lines[:2]:
             _assert_same_as_iiwa_coop_run(line, tmp_path)
+        (tmp_path / "plug-in").mkdir()
+        plugin = _sweep_file(
+            tmp_path / "plug-in", set={"mode": "kinematic", "duration": 0.2} | QUIET | PLUG_IN,
+            seeds=2, success={"status": "completed"},
+        )  # fmt: skip
+        proc = _sweep(str(plugin), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "p"))
+        assert proc.returncode == 0, proc.stderr  # the cluster's workers import the plug-in
+        assert [line["status"] for line in _lines(_folder(tmp_path / "p"))] == ["completed"] * 2
         cluster = [psutil.Process(head.pid), *psutil.Process(head.pid).children(recursive=True)]
         listening = _listening(cluster)
         assert any(name == "gcs_server" for name, _ in listening)
