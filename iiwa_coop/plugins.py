@@ -44,7 +44,7 @@ def load_class(spec: str) -> type:
         raise ConfigError("controller.method", spec, "expected 'package.module:ClassName'")
     module_name, class_name = spec.split(":")
     if os.getcwd() not in sys.path:  # a console script's sys.path lacks the working directory
-        sys.path.insert(0, os.getcwd())
+        sys.path.append(os.getcwd())  # last: it never shadows an installed module
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as err:
@@ -80,9 +80,8 @@ def construct(spec: str, cls: type, params: Mapping[str, Any]) -> ArmController:
         arm = cls(**params)
     except Exception as err:  # TypeError: parameters it does not take; others: it refused
         reason = str(err) if isinstance(err, IiwaCoopError) else f"{type(err).__name__}: {err}"
-        raise ConfigError(
-            "controller.params", dict(params), f"{spec}{_signature(cls)} refused them: {reason}"
-        ) from None
+        valid = f"{spec} refused them: {reason} (it takes {_signature(cls)})"
+        raise ConfigError("controller.params", dict(params), valid) from None
     check_interface(spec, arm)
     return arm
 

@@ -625,6 +625,12 @@ def render_model(scene: Scene, width: int, height: int) -> mujoco.MjModel:
     return model
 
 
+def check_camera(model: mujoco.MjModel, name: str) -> None:
+    """``auto`` (framed on the team and the path) or a camera of ``model`` (ConfigError)."""
+    if name != AUTO_CAMERA:
+        _camera_id(model, name)
+
+
 def _camera_id(model: mujoco.MjModel, name: str) -> int:
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
     if camera < 0:
@@ -657,8 +663,13 @@ class OffscreenRenderer:
         with warnings.catch_warnings():  # GLFW warns before it fails without a display
             warnings.simplefilter("ignore")
             self._context = gl_context_class()(width, height)
-            self._context.make_current()
-            self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+            try:
+                self._context.make_current()
+                self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+            except BaseException:
+                self._context.free()  # made but unusable: not left behind
+                self._context = None
+                raise
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         self.scene = mujoco.MjvScene(model, maxgeom=MAX_SCENE_GEOMS)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
     from iiwa_coop.scene import Scene
     from iiwa_coop.topology import Schedule
 
-Status = Literal["completed", "diverged", "failed", "interrupted"]  # failed: not written
+# failed: not written; running: an environment's episode not yet at its end
+Status = Literal["completed", "diverged", "failed", "interrupted", "running"]
 StopSignal = Literal["SIGINT", "SIGTERM"]
 
 

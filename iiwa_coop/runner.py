@@ -23,17 +23,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from iiwa_coop import outputs
 from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.config.checks import check_cost
-from iiwa_coop.errors import ConfigError, Terminated
+from iiwa_coop.errors import Terminated
 from iiwa_coop.metrics import summarize
 from iiwa_coop.plots import graph_figures, make_figures
-from iiwa_coop.render import AUTO_CAMERA, render_video
+from iiwa_coop.render import check_camera, render_video
 from iiwa_coop.report import write_report
 from iiwa_coop.rollout import Rollout
 from iiwa_coop.scene import Scene
@@ -55,17 +54,8 @@ def prepare_scene(s: Scenario) -> Scene:
     """The compiled scene, with ``output.camera`` checked in it (ConfigError)."""
     scene = build_scene_checked(s)
     if s.output.video:
-        check_camera(scene, s.output.camera)
+        check_camera(scene.model, s.output.camera)
     return scene
-
-
-def check_camera(scene: Scene, name: str) -> None:
-    """``auto`` (framed on the team and the path) or a camera of the compiled scene."""
-    if name == AUTO_CAMERA:
-        return
-    if mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
-        names = [AUTO_CAMERA, *(scene.model.camera(i).name for i in range(scene.model.ncam))]
-        raise ConfigError("output.camera", name, f"expected one of {', '.join(names)}")
 
 
 def run_scenario(

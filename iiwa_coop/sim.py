@@ -299,6 +299,8 @@ class Loop:
         t4 = clock()
         if not all_finite(cmd):
             _check_command(cmd, t_s)
+        if not (self.physics or all_within(target, MAX_JOINT_SPEED_RAD_S)):
+            _check_kinematic_speed(target, t_s)  # the targets are the joints' speeds here
         if self.physics:
             self._ctrl[:] = target
             self.scene.load_torques_into(self.sensing.jac, self._load_ctrl)
@@ -474,6 +476,15 @@ def all_finite(a: np.ndarray) -> bool:
     return True
 
 
+@njit(cache=True)
+def all_within(a: np.ndarray, bound: float) -> bool:
+    """Every entry of ``a`` within ``[-bound, bound]`` (compiled, as :func:`all_finite`)."""
+    for v in a.flat:  # noqa: SIM110 (numba: a plain loop, no generator)
+        if not abs(v) <= bound:
+            return False
+    return True
+
+
 def _actuator_rows(scene: Scene, data: mujoco.MjData, ids: np.ndarray, first: int) -> np.ndarray:
     """``data.ctrl`` of the actuators ``ids`` as (N, 7) rows, a view: the scenes built here
     have the velocity servos first, then the load motors, each in arm order."""
@@ -489,6 +500,16 @@ def _check_command(cmd: np.ndarray, t_s: float) -> None:
     if not np.isfinite(cmd).all():
         arm, joint = np.argwhere(~np.isfinite(cmd))[0]
         raise SimulationError(f"NaN in the command of arm {arm + 1} joint {joint + 1}", t_s)
+
+
+def _check_kinematic_speed(target: np.ndarray, t_s: float) -> None:
+    speed = np.abs(target)
+    arm, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
+    raise SimulationError(
+        f"state exploded: arm {arm + 1} joint {joint + 1} commanded {speed.max():.1f} rad/s "
+        f"(the kinematic joints move at their targets; beyond {MAX_JOINT_SPEED_RAD_S:g})",
+        t_s,
+    )
 
 
 def _check_state(

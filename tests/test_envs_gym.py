@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import check_env
 from iiwa_coop.build import build_controller
 from iiwa_coop.controller import Sensing
 from iiwa_coop.envs import ENV_ID, CoopTransportEnv
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.qp import solve_exact, velocity_bounds
 from iiwa_coop.rollout import Rollout
 from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
@@ -206,3 +206,70 @@ def test_a_bad_override_names_its_key():
         CoopTransportEnv(CIRCLE10, controller__k=-1.0)
     with pytest.raises(ConfigError, match="action_space"):
         CoopTransportEnv(CIRCLE10, action_space="torque")
+
+
+def test_a_wrong_action_is_one_usage_error_and_the_episode_goes_on():
+    """A policy's output with its batch axis, or a scalar: one UsageError naming the shape
+    expected, before anything is written, so the next right step still runs."""
+    env = CoopTransportEnv(CIRCLE10, mode="kinematic", **SMALL)
+    with pytest.raises(UsageError, match=r"step: got 'before reset\(\)'"):
+        env.step(np.zeros((3, 7)))
+    env.reset()
+    for bad in (np.zeros((1, 3, 7)), 0.0, "fast"):
+        with pytest.raises(UsageError, match=r"^action: got .*; expected .*shape \(3, 7\)"):
+            env.step(bad)
+    _, _, terminated, _, info = env.step(np.zeros((3, 7)))
+    assert not terminated and info["step"] == 1
+    assert env.episode.rollout().status == "running"  # 1 of 50 periods
+
+
+def test_a_numpy_override_and_a_pose_scenario():
+    env = CoopTransportEnv(CIRCLE10, **{**SMALL, "arms__count": np.int64(3)})
+    assert env.scenario.arms.count == 3
+    env = CoopTransportEnv(CIRCLE10, duration=np.float64(0.05), controller__k=np.int32(5))
+    assert env.scenario.controller.k == 5.0 and env.scenario.duration == 0.05
+    with pytest.raises(ConfigError, match=r"^controller\.task: got 'pose'; position"):
+        CoopTransportEnv("scenarios/tray6.yaml")
+
+
+def test_the_task_door_takes_the_scenarios_redundancy_and_a_nan_ends_it():
+    """``controller.redundancy: centring`` moves the joints differently from the paper's
+    minimum norm, the same task met (12a) up to the network's lag (measured 1.5e-7 m/s
+    min_norm, 1.9e-5 centring after 20 periods); a non-finite task velocity terminates."""
+    runs = {}
+    for redundancy in ("min_norm", "centring"):
+        env = CoopTransportEnv(
+            CIRCLE10, action_space="task", mode="kinematic", controller__redundancy=redundancy,
+            controller__centring_gain=2.0, **SMALL,
+        )  # fmt: skip
+        obs, _ = env.reset()
+        u = np.tile([0.02, -0.01, 0.005], (3, 1))
+        for _ in range(20):
+            jac = obs["jac"]
+            obs, *_ = env.step(u)
+        np.testing.assert_allclose(np.einsum("nij,nj->ni", jac, obs["qvel"]), u, atol=5e-5)
+        runs[redundancy] = obs["q"]
+    assert np.abs(runs["centring"] - runs["min_norm"]).max() > 1e-6
+    u[2, 1] = np.inf
+    _, _, terminated, _, info = env.step(u)
+    assert terminated and info["message"] == "a non-finite task velocity for arm 3"
+
+
+def test_in_kinematic_mode_an_exploding_target_terminates_and_fps_is_a_step():
+    env = CoopTransportEnv(CIRCLE10, mode="kinematic", **SMALL)
+    assert env.metadata["render_fps"] == 1000  # one frame a step plays in real time
+    assert env.observation_space["q"].high.max() == np.inf  # no hard stops
+    env.reset()
+    action = np.zeros((3, 7))
+    action[0, 3] = 100.0
+    _, _, terminated, _, info = env.step(action)
+    assert terminated and info["message"].startswith(
+        "t = 0.0000 s: state exploded: arm 1 joint 4 commanded 100.0 rad/s"
+    ), info["message"]
+
+
+def test_an_unknown_camera_is_refused_at_reset_when_rendering():
+    env = CoopTransportEnv(CIRCLE10, render_mode="rgb_array", output__camera="nope", **SMALL)
+    with pytest.raises(ConfigError, match=r"^output\.camera: got 'nope'; expected one of auto"):
+        env.reset()
+    CoopTransportEnv(CIRCLE10, output__camera="nope", **SMALL).reset()  # not rendering: fine

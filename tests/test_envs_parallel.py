@@ -3,13 +3,16 @@ arm and what the network delivers to it, nothing else), and the messages through
 
 from __future__ import annotations
 
+import gc
 import warnings
+import weakref
 
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from iiwa_coop.envs import CoopTransportParallelEnv
+from iiwa_coop.errors import UsageError
 
 CIRCLE10 = "scenarios/circle10.yaml"
 SMALL = {
@@ -230,3 +233,36 @@ def test_a_diverging_state_terminates_every_agent():
     _, _, terminations, truncations, infos = env.step(actions)
     assert all(terminations.values()) and not any(truncations.values())
     assert "state exploded" in infos["arm_1"]["message"] and env.agents == []
+
+
+def test_a_wrong_action_names_its_agent_and_the_episode_goes_on():
+    """A joint velocity with a batch axis, a message of the wrong size, a missing key, an
+    array for a dict: one UsageError naming the agent, before anything is written."""
+    env = CoopTransportParallelEnv(CIRCLE10, **RING4)
+    env.reset(seed=0)
+    right = {a: {"joint_velocity": np.zeros(7), "message": np.zeros(6)} for a in env.agents}
+    bad_actions = [
+        ({"joint_velocity": np.zeros((1, 7)), "message": np.zeros(6)}, r"\['joint_velocity'\]"),
+        ({"joint_velocity": np.zeros(7), "message": np.zeros(5)}, r"\['message'\]: got 'shape"),
+        ({"joint_velocity": np.zeros(7)}, r"got \['joint_velocity'\]; expected a dict of"),
+        (np.zeros(7), r"got 'ndarray'"),
+    ]
+    for bad, match in bad_actions:
+        with pytest.raises(UsageError, match=r"^actions\['arm_3'\]" + ".*" + match):
+            env.step(right | {"arm_3": bad})
+    with pytest.raises(UsageError, match=r"^agent: got 'arm_9'"):
+        env.observation_space("arm_9")
+    _, _, terminations, _, infos = env.step(right)
+    assert not any(terminations.values()) and infos["arm_1"]["step"] == 1
+
+
+def test_an_environment_let_go_is_freed():
+    """Its per-agent spaces live on the environment, not in a cache that would keep it
+    (with its MuJoCo data and recorder) alive."""
+    env = CoopTransportParallelEnv(CIRCLE10, **RING4)
+    env.reset(seed=0)
+    assert env.observation_space("arm_2") is env.observation_space("arm_2")
+    gone = weakref.ref(env)
+    del env
+    gc.collect()
+    assert gone() is None

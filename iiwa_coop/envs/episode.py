@@ -27,7 +27,13 @@ from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Scenario
 from iiwa_coop.config.load import apply_override, parse_scenario, read_yaml
 from iiwa_coop.controller import Sensing
-from iiwa_coop.errors import IiwaCoopError, SimulationError, UsageError
+from iiwa_coop.errors import (
+    ConfigError,
+    EnvironmentProblem,
+    IiwaCoopError,
+    SimulationError,
+    UsageError,
+)
 from iiwa_coop.network import Network
 from iiwa_coop.render import (
     AUTO_AZIMUTH_DEG,
@@ -40,13 +46,15 @@ from iiwa_coop.render import (
     PAYLOAD_OWNER,
     OffscreenRenderer,
     add_polyline,
+    check_camera,
     frame_points,
     geom_owners,
     named_camera,
+    no_gl_reason,
     render_model,
     set_replay_state,
 )
-from iiwa_coop.rollout import Rollout, completion_warnings
+from iiwa_coop.rollout import Rollout, Status, completion_warnings
 from iiwa_coop.scene import Scene
 from iiwa_coop.sim import Loop
 
@@ -66,19 +74,34 @@ class ScenarioSource:
         else:
             self.raw = read_yaml(scenario)
         for key, value in overrides.items():
-            apply_override(self.raw, f"{key.replace('__', '.')}={json.dumps(value)}")
+            text = json.dumps(value, default=_plain)
+            apply_override(self.raw, f"{key.replace('__', '.')}={text}")
         self.base, self.warnings = parse_scenario(self.raw)
+        if self.base.controller.task != "position":
+            valid = "position (the environments cover the position task only)"
+            raise ConfigError("controller.task", self.base.controller.task, valid)
         self._scenes: dict[int, tuple[Scenario, Scene]] = {}
 
-    def at_seed(self, seed: int) -> tuple[Scenario, Scene]:
+    def at_seed(self, seed: int, rendered: bool = False) -> tuple[Scenario, Scene]:
         """The scenario with ``seed`` (placement jitter, initial joints, reachable start,
-        random faults) and its compiled scene; the last one is kept."""
+        random faults) and its compiled scene; the last one is kept. ``rendered``: the
+        scene's ``output.camera`` checked too (ConfigError)."""
         if seed not in self._scenes:
             s = self.base
             if seed != s.seed:
                 s = parse_scenario(self.raw | {"seed": seed})[0]
             self._scenes = {seed: (s, build_scene_checked(s))}
-        return self._scenes[seed]
+        s, scene = self._scenes[seed]
+        if rendered:
+            check_camera(scene.model, s.output.camera)
+        return s, scene
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar or array as the Python value an override's JSON can hold."""
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not a YAML value")
 
 
 def next_seed(rng: np.random.Generator) -> int:
@@ -189,6 +212,14 @@ class Episode:
         self.done = bool(self.message) or self.step >= self.n_steps
         return bool(self.message)
 
+    def stop(self, message: str) -> bool:
+        """End the episode as diverged without running a period (an action that cannot
+        be turned into a command); returns True, as :meth:`advance` does for a divergence."""
+        if self.done:
+            raise UsageError("step", "after the episode ended", "reset() first")
+        self.message, self.done = message, True
+        return True
+
     @property
     def truncated(self) -> bool:
         return self.step >= self.n_steps and not self.message
@@ -229,7 +260,8 @@ class Episode:
         """What the episode recorded, as a run's :class:`~iiwa_coop.rollout.Rollout`."""
         loop = self.loop
         rollout = Rollout(self.s, loop.rec.series(), message=self.message)
-        rollout.status = "diverged" if self.message else "completed"
+        finished: Status = "completed" if self.step >= self.n_steps else "running"
+        rollout.status = "diverged" if self.message else finished
         rollout.control_steps = self.step
         rollout.mujoco_warnings = int(loop.data.warning.number.sum())
         rollout.scene, rollout.schedule = self.scene, loop.schedule
@@ -290,10 +322,14 @@ class View:
         set_replay_state(self.scene, self.model, self.data, episode.loop.sensing.q, pos, quat)
 
     def frame(self, episode: Episode) -> np.ndarray:
-        """(height, width, 3) uint8 of the state now."""
+        """(height, width, 3) uint8 of the state now; EnvironmentProblem (one line) if no GL
+        context can be made."""
         self.show(episode)
         if self._renderer is None:
-            self._renderer = OffscreenRenderer(self.model, self.width, self.height)
+            try:
+                self._renderer = OffscreenRenderer(self.model, self.width, self.height)
+            except Exception as err:  # the GL backend's own error
+                raise EnvironmentProblem(no_gl_reason(err)) from None
         self._renderer.update_scene(self.data, self.camera)
         add_polyline(self._renderer.scene, self.path, DESIRED_RGBA, DESIRED_WIDTH_PX)
         return self._renderer.render((f"t = {episode.t_s:.3f} s", ""))

@@ -52,14 +52,14 @@ from iiwa_coop.envs.episode import (
     info_of,
     next_seed,
 )
-from iiwa_coop.errors import ConfigError
-from iiwa_coop.qp import ArmQPs, velocity_bounds
-from iiwa_coop.rnn import ProjectionRNN, Resolution
+from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
+from iiwa_coop.rnn import PAPER, ProjectionRNN, Resolution
 from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
 
 TASK_SPEED_LIMIT_M_S = 1.0  # the task action's Box
-# The observation's Boxes: the iiwa's joints stay within +-pi (its ranges are at most
-# +-175 deg), speeds within the loop's divergence check; positions (m), Jacobians (m/rad)
+# The observation's Boxes: joint angles as joint_bound_rad says, speeds within the loop's
+# divergence check (MAX_JOINT_SPEED_RAD_S); positions (m), Jacobians (m/rad)
 # and path velocities (m/s) within this loose bound.
 WORLD_BOUND_M = 10.0
 ActionKind = Literal["joint_velocity", "task"]
@@ -70,6 +70,29 @@ def default_reward(terms: RewardTerms) -> float:
     """``-(mean tracking error + stretch + joint-angle excess)``, metres and radians."""
     tracking, excess = terms.tracking_error_m.tolist(), terms.joint_excess_rad.tolist()
     return -(sum(tracking) / len(tracking) + terms.stretch_m + sum(excess))
+
+
+def steps_per_second(s: Scenario) -> int:
+    """Environment steps per simulated second: the ``render_fps`` at which a frame per
+    step plays in real time."""
+    return round(1.0 / s.control_dt)
+
+
+def joint_bound_rad(s: Scenario) -> float:
+    """The joint angles' Box: within +-pi in physics (MuJoCo's joint ranges, at most
+    +-175 deg), unbounded in kinematic mode (the integrated angles have no hard stop)."""
+    return np.pi if s.mode == "physics" else np.inf
+
+
+def checked_action(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float64 array of ``shape``; UsageError naming ``name`` otherwise."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise UsageError(name, f"a {type(value).__name__}", f"numbers in shape {shape}") from None
+    if array.shape != shape:
+        raise UsageError(name, f"shape {array.shape}", f"shape {shape}")
+    return array
 
 
 def _box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
@@ -102,15 +125,17 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         self.source = ScenarioSource(scenario, overrides)
         s = self.source.base
         self.action_kind, self.reward_of, self.render_mode = action_space, reward, render_mode
-        self.metadata = {**self.metadata, "render_fps": s.output.fps}
+        self.metadata = {**self.metadata, "render_fps": steps_per_second(s)}
         n = s.arms.count
         if action_space == "task":
-            self.action_space = _box((n, 3), TASK_SPEED_LIMIT_M_S)
+            self._action_shape: tuple[int, ...] = (n, 3)
+            self.action_space = _box(self._action_shape, TASK_SPEED_LIMIT_M_S)
         else:
-            self.action_space = _box((n, ARM_DOF), *s.arms.velocity_limits)
+            self._action_shape = (n, ARM_DOF)
+            self.action_space = _box(self._action_shape, *s.arms.velocity_limits)
         self.observation_space: spaces.Dict = spaces.Dict(  # type: ignore[assignment]
             {
-                "q": _box((n, ARM_DOF), np.pi),
+                "q": _box((n, ARM_DOF), joint_bound_rad(s)),
                 "qvel": _box((n, ARM_DOF), MAX_JOINT_SPEED_RAD_S),
                 "ee_pos": _box((n, 3), WORLD_BOUND_M),
                 "jac": _box((n, 3, ARM_DOF), WORLD_BOUND_M),
@@ -125,6 +150,8 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         self.episode: Episode | None = None
         self._view = LiveView()
         self._rnn: ProjectionRNN | None = None
+        self._resolution = PAPER
+        self._least_squares = np.zeros(n, np.bool_)
 
     @property
     def scenario(self) -> Scenario:
@@ -139,20 +166,25 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
             self._scenario_seed, self._seeded = int(seed), True
         elif self._seeded:
             self._scenario_seed = next_seed(self.np_random)
-        s, scene = self.source.at_seed(self._scenario_seed)
+        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
         self.episode = Episode(s, scene)
         if self.action_kind == "task":
             c = s.controller
-            resolution = Resolution(
+            self._resolution = Resolution(
                 c.redundancy, c.centring_gain, c.infeasible, c.least_squares_leak
             )
-            self._rnn = ProjectionRNN(s.arms.count, c.eps, c.rnn_step, resolution=resolution)
+            self._rnn = ProjectionRNN(s.arms.count, c.eps, c.rnn_step, resolution=self._resolution)
+            self._least_squares = np.zeros(s.arms.count, np.bool_)
         return self._observe(), info_of(self.episode)
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         episode = self._live()
-        joint_vel = self._joint_velocities(np.asarray(action, dtype=np.float64))
-        diverged = episode.advance(joint_vel)
+        action = checked_action("action", action, self._action_shape)
+        if self._rnn is not None and not np.isfinite(action).all():
+            arm = int(np.argmin(np.isfinite(action).all(axis=1)))
+            diverged = episode.stop(f"a non-finite task velocity for arm {arm + 1}")
+        else:
+            diverged = episode.advance(self._joint_velocities(action))
         terms = episode.terms()
         reward = float(self.reward_of(terms))
         info = info_of(episode) | {"terms": terms.as_info()}
@@ -160,19 +192,28 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
 
     def _live(self) -> Episode:
         if self.episode is None:
-            raise ConfigError("step", "before reset()", "reset() first")
+            raise UsageError("step", "before reset()", "reset() first")
         return self.episode
 
     def _joint_velocities(self, action: np.ndarray) -> np.ndarray:
-        """The action as (N, 7) targets: as given, or through the QP (12) for ``task``."""
-        episode = self._live()
+        """The action as (N, 7) targets: as given, or for ``task`` through the QP (12) with
+        the scenario's ``controller.redundancy`` and ``controller.infeasible`` (an arm whose
+        QP was certified infeasible runs the least-squares form the next period, as in the
+        paper's controller)."""
         if self._rnn is None:
-            return action.reshape(episode.n_arms, ARM_DOF)
-        s, seen = episode.s, episode.seen
+            return action
+        s, seen = self._live().s, self._live().seen
         (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
         lo, hi = velocity_bounds(seen.q, q_min, q_max, v_min, v_max, s.controller.alpha)
-        qps = ArmQPs(seen.jac, action.reshape(episode.n_arms, 3), lo, hi)
-        return self._rnn.advance(qps, s.control_dt).copy()
+        resolution = self._resolution
+        linear = None
+        if resolution.redundancy == "centring":
+            linear = centring_term(seen.q, q_min, q_max, resolution.centring_gain)
+        qps = ArmQPs(seen.jac, action, lo, hi, linear)
+        x = self._rnn.advance(qps, s.control_dt, self._least_squares).copy()
+        if resolution.infeasible == "least_squares":
+            self._least_squares[:] = qp_checks(qps, x, FEASIBILITY_TOL)[1]
+        return x
 
     def _observe(self) -> Observation:
         episode = self._live()

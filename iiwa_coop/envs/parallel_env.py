@@ -51,9 +51,8 @@ in :class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`.
 
 from __future__ import annotations
 
-import functools
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -72,12 +71,18 @@ from iiwa_coop.envs.episode import (
     info_of,
     next_seed,
 )
-from iiwa_coop.envs.gym_env import WORLD_BOUND_M
+from iiwa_coop.envs.gym_env import (
+    WORLD_BOUND_M,
+    checked_action,
+    joint_bound_rad,
+    steps_per_second,
+)
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.network import Network
 from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
 
 DEFAULT_MESSAGE_SIZE = 6  # the paper's vhat_j and rate_j; d_j travels with every message
+ACTION_KEYS = {"joint_velocity", "message"}
 Obs = dict[str, np.ndarray]
 Action = dict[str, np.ndarray]
 
@@ -129,7 +134,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self.source = ScenarioSource(scenario, overrides)
         s = self.source.base
         self.message_size, self.reward_of, self.render_mode = message_size, reward, render_mode
-        self.metadata = {**self.metadata, "render_fps": s.output.fps}
+        self.metadata = {**self.metadata, "render_fps": steps_per_second(s)}
         self.n_arms = s.arms.count
         self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
@@ -140,16 +145,27 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._scenario_seed, self._seeded = s.seed, False
         self.episode: Episode | None = None
         self._view = LiveView()
+        # one space object per agent, as PettingZoo requires (kept here, not in a cache
+        # that would keep the environment alive)
+        spaces_of = [self._spaces(s) for _ in self.possible_agents]
+        self._observation_spaces = [observation for observation, _ in spaces_of]
+        self._action_spaces = [action for _, action in spaces_of]
 
     # ---------------------------------------------------------------------- spaces
 
-    @functools.cache  # noqa: B019 (one space object per agent, as required)
     def observation_space(self, agent: str) -> spaces.Dict:
+        return self._observation_spaces[self._arm(agent)]
+
+    def action_space(self, agent: str) -> spaces.Dict:
+        return self._action_spaces[self._arm(agent)]
+
+    def _spaces(self, s: Scenario) -> tuple[spaces.Dict, spaces.Dict]:
+        """An agent's observation and action spaces (module docstring)."""
         k, m = self.slots.size, self.message_size
         flag = spaces.Box(0, 1, (1,), np.int8)
-        return spaces.Dict(
+        observation = spaces.Dict(
             {
-                "q": _box((ARM_DOF,), np.pi),
+                "q": _box((ARM_DOF,), joint_bound_rad(s)),
                 "qvel": _box((ARM_DOF,), MAX_JOINT_SPEED_RAD_S),
                 "ee_pos": _box((3,), WORLD_BOUND_M),
                 "jac": _box((3, ARM_DOF), WORLD_BOUND_M),
@@ -164,16 +180,14 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
                 "topology": spaces.Box(0, self.n_topologies - 1, (1,), np.int64),
             }
         )
-
-    @functools.cache  # noqa: B019
-    def action_space(self, agent: str) -> spaces.Dict:
-        v_min, v_max = self.source.base.arms.velocity_limits
-        return spaces.Dict(
+        v_min, v_max = s.arms.velocity_limits
+        action = spaces.Dict(
             {
                 "joint_velocity": spaces.Box(v_min, v_max, (ARM_DOF,), np.float64),
-                "message": _box((self.message_size,), np.inf),
+                "message": _box((m,), np.inf),
             }
         )
+        return observation, action
 
     def neighbours(self, agent: str) -> list[str]:
         """The agents whose messages can reach ``agent``, in its slots' order."""
@@ -199,7 +213,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             self._scenario_seed, self._seeded = int(seed), True
         elif self._seeded:
             self._scenario_seed = next_seed(self._rng)
-        s, scene = self.source.at_seed(self._scenario_seed)
+        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
         schedule = build_schedule(s)
         self.network = Network(schedule, faults=build_fault_plan(s, schedule))
         self.episode = Episode(s, scene, self.network)
@@ -291,17 +305,30 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         next period. An agent that does not act sends zeros and commands zeros."""
         sent = self._sent[(step + 1) % self._depth]
         if list(actions) == self.possible_agents:  # all act, in order: one copy each
-            moves = [action["joint_velocity"] for action in actions.values()]
-            if self.message_size:
-                sent[:] = [action["message"] for action in actions.values()]
-            return np.array(moves, dtype=np.float64)
+            try:
+                moves = np.array([a["joint_velocity"] for a in actions.values()], np.float64)
+                if self.message_size:
+                    sent[:] = [a["message"] for a in actions.values()]
+                if moves.shape == (self.n_arms, ARM_DOF):
+                    return moves
+            except (TypeError, ValueError, KeyError, IndexError):
+                pass  # found and named below, agent by agent
         joint_vel = np.zeros((self.n_arms, ARM_DOF))
         sent[:] = 0.0
         for agent, action in actions.items():
             i = self._arm(agent)
-            joint_vel[i] = action["joint_velocity"]
+            keys = {"joint_velocity", "message"} if self.message_size else {"joint_velocity"}
+            if not (isinstance(action, Mapping) and keys <= set(action) <= ACTION_KEYS):
+                got = sorted(action) if isinstance(action, Mapping) else type(action).__name__
+                raise UsageError(f"actions[{agent!r}]", got, f"a dict of {', '.join(sorted(keys))}")
+            name = f"actions[{agent!r}]"
+            joint_vel[i] = checked_action(
+                f"{name}['joint_velocity']", action["joint_velocity"], (ARM_DOF,)
+            )
             if self.message_size:
-                sent[i] = action["message"]
+                sent[i] = checked_action(
+                    f"{name}['message']", action["message"], (self.message_size,)
+                )
         return joint_vel
 
     def _live(self) -> Episode:
