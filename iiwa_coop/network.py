@@ -167,6 +167,20 @@ class Network:
         return {} if mail is None else mail.counts
 
 
+class Slots:
+    """Each receiver's fixed inbox slots: the arms that send to it in any graph of the
+    schedule (``pairs``, (P, 2) directed (src, dst)), ascending, one slot each; a message
+    src -> dst goes to slot ``index[src, dst]`` (-1: no such pair)."""
+
+    def __init__(self, pairs: np.ndarray, n_arms: int) -> None:
+        self.senders = [sorted(int(j) for j in pairs[pairs[:, 1] == i, 0]) for i in range(n_arms)]
+        self.width = max((len(s) for s in self.senders), default=0)  # the largest inbox
+        self.index = np.full((n_arms, n_arms), -1, np.int64)
+        for i, senders in enumerate(self.senders):
+            for k, j in enumerate(senders):
+                self.index[j, i] = k
+
+
 class _Mailboxes:
     """One mailbox per directed pair of ``schedule.message_pairs``, and a ring buffer of
     what every arm sent over the last ``max_delay_steps + 1`` periods. ``widths``: the sizes of

@@ -20,7 +20,7 @@ from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.arm_interface import ArmController, ArmLimits, ArmView, Command, Inbox
 from iiwa_coop.controller import Sensing, command_rate
 from iiwa_coop.errors import ControllerError, IiwaCoopError, short_repr
-from iiwa_coop.network import Network, Post
+from iiwa_coop.network import Network, Post, Slots
 from iiwa_coop.trajectory import Trajectory
 
 TEAM_SIGNALS = ("leaders", "topology_index")
@@ -181,15 +181,10 @@ class ArmTeam:
 
 def _slots(pairs: np.ndarray, n_arms: int) -> tuple[list[np.ndarray], np.ndarray]:
     """Each arm's inbox senders (read-only, ascending, -1 padding to the largest inbox) and
-    ``slot[dst, src]``, the slot of the message src -> dst (from the schedule's pairs)."""
-    senders = [pairs[pairs[:, 1] == i, 0] for i in range(n_arms)]
-    width = max((len(s) for s in senders), default=0)
-    slot = np.full((n_arms, n_arms), -1, dtype=np.int64)
-    padded = []
-    for i, row in enumerate(senders):
-        slot[i, row] = np.arange(len(row))
-        padded.append(_frozen(np.concatenate([row, np.full(width - len(row), -1)])))
-    return padded, slot
+    ``slot[dst, src]``, the slot of the message src -> dst (:class:`~iiwa_coop.network.Slots`)."""
+    slots = Slots(pairs, n_arms)
+    padded = [_frozen(np.array(s + [-1] * (slots.width - len(s)), np.int64)) for s in slots.senders]
+    return padded, slots.index.T.copy()
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:

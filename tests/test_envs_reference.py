@@ -52,7 +52,7 @@ class PaperAgents:
         self.senders = {}
         for agent in agents:
             ids = [agents.index(n) for n in env.neighbours(agent)]
-            self.senders[agent] = np.array(ids + [-1] * (env.slots.size - len(ids)))
+            self.senders[agent] = np.array(ids + [-1] * (env.n_slots - len(ids)))
 
     def view(self, agent: str, obs: dict, t_s: float) -> ArmView:
         cmd = obs["command"]

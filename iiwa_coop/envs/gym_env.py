@@ -95,7 +95,7 @@ def checked_action(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
-def _box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
+def float_box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
     """A float64 Box of ``[-bound, bound]``, or ``[bound, high]``."""
     low, high = (-bound, bound) if high is None else (bound, high)
     return spaces.Box(low, high, shape, np.float64)
@@ -129,20 +129,20 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         n = s.arms.count
         if action_space == "task":
             self._action_shape: tuple[int, ...] = (n, 3)
-            self.action_space = _box(self._action_shape, TASK_SPEED_LIMIT_M_S)
+            self.action_space = float_box(self._action_shape, TASK_SPEED_LIMIT_M_S)
         else:
             self._action_shape = (n, ARM_DOF)
-            self.action_space = _box(self._action_shape, *s.arms.velocity_limits)
+            self.action_space = float_box(self._action_shape, *s.arms.velocity_limits)
         self.observation_space: spaces.Dict = spaces.Dict(  # type: ignore[assignment]
             {
-                "q": _box((n, ARM_DOF), joint_bound_rad(s)),
-                "qvel": _box((n, ARM_DOF), MAX_JOINT_SPEED_RAD_S),
-                "ee_pos": _box((n, 3), WORLD_BOUND_M),
-                "jac": _box((n, 3, ARM_DOF), WORLD_BOUND_M),
-                "payload_pos": _box((3,), WORLD_BOUND_M),
-                "payload_quat": _box((4,), 1.0),
-                "r_d": _box((3,), WORLD_BOUND_M),
-                "v_d": _box((3,), WORLD_BOUND_M),
+                "q": float_box((n, ARM_DOF), joint_bound_rad(s)),
+                "qvel": float_box((n, ARM_DOF), MAX_JOINT_SPEED_RAD_S),
+                "ee_pos": float_box((n, 3), WORLD_BOUND_M),
+                "jac": float_box((n, 3, ARM_DOF), WORLD_BOUND_M),
+                "payload_pos": float_box((3,), WORLD_BOUND_M),
+                "payload_quat": float_box((4,), 1.0),
+                "r_d": float_box((3,), WORLD_BOUND_M),
+                "v_d": float_box((3,), WORLD_BOUND_M),
             }
         )
         self._scenario_seed = s.seed

@@ -74,11 +74,12 @@ from iiwa_coop.envs.episode import (
 from iiwa_coop.envs.gym_env import (
     WORLD_BOUND_M,
     checked_action,
+    float_box,
     joint_bound_rad,
     steps_per_second,
 )
 from iiwa_coop.errors import ConfigError, UsageError
-from iiwa_coop.network import Network
+from iiwa_coop.network import Network, Slots
 from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
 
 DEFAULT_MESSAGE_SIZE = 6  # the paper's vhat_j and rate_j; d_j travels with every message
@@ -93,19 +94,6 @@ def default_rewards(terms: RewardTerms) -> np.ndarray:
     tracking = terms.tracking_error_m
     team = sum(tracking.tolist()) / len(tracking) + terms.stretch_m
     return -(team + terms.tracking_error_m + terms.joint_excess_rad)
-
-
-class Slots:
-    """Who can reach whom: for each arm, the arms that send to it in any graph of the
-    schedule (ascending), each in a fixed slot."""
-
-    def __init__(self, pairs: np.ndarray, n_arms: int) -> None:
-        self.senders = [sorted(int(j) for j in pairs[pairs[:, 1] == i, 0]) for i in range(n_arms)]
-        self.size = max(1, max(len(s) for s in self.senders))
-        self.index = np.full((n_arms, n_arms), -1, np.int64)  # [sender, receiver] -> slot
-        for i, senders in enumerate(self.senders):
-            for k, j in enumerate(senders):
-                self.index[j, i] = k
 
 
 class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
@@ -141,6 +129,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self.agents: list[str] = []
         schedule = build_schedule(s)
         self.slots = Slots(schedule.message_pairs, self.n_arms)
+        self.n_slots = max(1, self.slots.width)  # K, at least one (every shape non-empty)
         self.n_topologies = len(schedule.topologies)
         self._scenario_seed, self._seeded = s.seed, False
         self.episode: Episode | None = None
@@ -161,22 +150,22 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
 
     def _spaces(self, s: Scenario) -> tuple[spaces.Dict, spaces.Dict]:
         """An agent's observation and action spaces (module docstring)."""
-        k, m = self.slots.size, self.message_size
+        k, m = self.n_slots, self.message_size
         flag = spaces.Box(0, 1, (1,), np.int8)
         observation = spaces.Dict(
             {
-                "q": _box((ARM_DOF,), joint_bound_rad(s)),
-                "qvel": _box((ARM_DOF,), MAX_JOINT_SPEED_RAD_S),
-                "ee_pos": _box((3,), WORLD_BOUND_M),
-                "jac": _box((3, ARM_DOF), WORLD_BOUND_M),
-                "disp": _box((3,), WORLD_BOUND_M),
+                "q": float_box((ARM_DOF,), joint_bound_rad(s)),
+                "qvel": float_box((ARM_DOF,), MAX_JOINT_SPEED_RAD_S),
+                "ee_pos": float_box((3,), WORLD_BOUND_M),
+                "jac": float_box((3, ARM_DOF), WORLD_BOUND_M),
+                "disp": float_box((3,), WORLD_BOUND_M),
                 "heard_mask": spaces.Box(0, 1, (k,), np.int8),
-                "heard_message": _box((k, m), np.inf),
-                "heard_disp": _box((k, 3), WORLD_BOUND_M),
+                "heard_message": float_box((k, m), np.inf),
+                "heard_disp": float_box((k, 3), WORLD_BOUND_M),
                 "heard_age": spaces.Box(0, np.iinfo(np.int64).max, (k,), np.int64),
                 "restart": flag,
                 "leader": flag,
-                "command": _box((9,), WORLD_BOUND_M),
+                "command": float_box((9,), WORLD_BOUND_M),
                 "topology": spaces.Box(0, self.n_topologies - 1, (1,), np.int64),
             }
         )
@@ -184,7 +173,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         action = spaces.Dict(
             {
                 "joint_velocity": spaces.Box(v_min, v_max, (ARM_DOF,), np.float64),
-                "message": _box((m,), np.inf),
+                "message": float_box((m,), np.inf),
             }
         )
         return observation, action
@@ -226,7 +215,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
     def _new_mail(self) -> None:
         """The messages sent, by the period they are for, deep enough for any delay; what
         each slot holds; the tags that name a message to the network."""
-        n, k, m = self.n_arms, self.slots.size, self.message_size
+        n, k, m = self.n_arms, self.n_slots, self.message_size
         faults = self._live().loop.faults
         self._depth = (0 if faults is None else faults.max_delay_steps) + 2
         self._sent = np.zeros((self._depth, n, m))  # [period % depth, sender]: zeros at 0
@@ -482,7 +471,3 @@ def _period_signals(
 def _read_only(a: np.ndarray) -> np.ndarray:
     a.flags.writeable = False
     return a
-
-
-def _box(shape: tuple[int, ...], bound: float) -> spaces.Box:
-    return spaces.Box(-bound, bound, shape, np.float64)
