@@ -186,15 +186,8 @@ class PoseTask:
         """(N, 6) ``s_i = (dp_i, log dR_i)``, each arm's from its own flange (a fresh array)."""
         if ee_rot is None:
             raise ConfigError("Sensing.ee_rot", None, "flange rotations (controller.task: pose)")
-        disp = np.empty_like(self._disp)
-        pose_displacement_into(
-            np.ascontiguousarray(ee_pos, dtype=np.float64),
-            self.ee_pos0,
-            np.ascontiguousarray(ee_rot, dtype=np.float64),
-            self.ee_rot0,
-            self.lever,
-            disp,
-        )
+        disp = np.empty(self._disp.shape)
+        pose_displacement_into(ee_pos, self.ee_pos0, ee_rot, self.ee_rot0, self.lever, disp)
         return disp
 
     def reference(self, t_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
