@@ -130,7 +130,7 @@ CASES = [
     ("faults=[{type: delay, steps: 2, from: 2.0, to: 1.0}]", "faults[0].to", "1.0", "from (2)"),
     ("faults=[{type: sensor_noise, std: 1e-4, from: 20.0}]", "faults[0].from", "20.0", "[0, 10"),
     ("faults=[{type: packet_loss, probability: 1.5}]", "faults[0].probability", "1.5", "<= 1"),
-    ("faults=[{type: delay}]", "faults[0].steps", "None", "required"),
+    ("faults=[{type: delay}]", "faults[0].steps", "nothing", "required"),
     (
         "arms.count=12",
         "topology.edges",
@@ -181,7 +181,7 @@ def test_missing_required_key(capsys, tmp_path):
     path.write_text(yaml.safe_dump(raw))
     code, _, err = _cli(capsys, "validate", str(path))
     assert code == 2
-    _assert_one_error_line(err, "error: arms.count: got None; this key is required")
+    _assert_one_error_line(err, "error: arms.count: got nothing; this key is required")
 
 
 def test_yaml_syntax_error_gives_its_line(capsys, tmp_path):

@@ -180,3 +180,20 @@ def test_the_resolved_scenario_fills_in_the_settle_time():
     assert resolved["settle_time"] == 2.0
     again, _ = parse_scenario(resolved)
     assert again.settle_time_s == s.settle_time_s
+
+
+def test_the_short_forms_the_readme_writes():
+    """One list of 7 angles for every arm; ``orientation: hold`` as a word; a link down or
+    a stuck joint without ``from``/``to`` (from 0 to the end, as for every fault)."""
+    flat = [0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml", [f"arms.initial_joints={{values: {flat}}}"])
+    np.testing.assert_array_equal(s.arms.initial_joints.draw(10, 0), np.tile(flat, (10, 1)))
+    s, _ = load_scenario(SCENARIOS / "circle10_pose.yaml", ["trajectory.orientation=hold"])
+    assert [p.type for p in s.trajectory.orientation] == ["hold"]
+    with pytest.raises(ConfigError, match=r"got 'spin'; expected hold, a section \{type: hold"):
+        load_scenario(SCENARIOS / "circle10_pose.yaml", ["trajectory.orientation=spin"])
+    faults = (
+        "[{type: link_down, edge: [1, 2]}, {type: actuator_fault, arm: 4, joint: 1, from: 0.5}]"
+    )
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml", [f"faults={faults}"])
+    assert [f.window_s(s.duration) for f in s.faults] == [(0.0, 10.0), (0.5, 10.0)]

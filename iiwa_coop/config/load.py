@@ -266,6 +266,16 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
+class _Nothing:
+    """What a missing key holds, as its error line shows it: ``got nothing``."""
+
+    def __repr__(self) -> str:
+        return "nothing"
+
+
+NOTHING = _Nothing()
+
+
 def _first_error(err: ValidationError) -> ConfigError:
     errors = err.errors()
     # A misspelt key also makes its correct spelling missing: report the misspelling.
@@ -283,7 +293,7 @@ def _first_error(err: ValidationError) -> ConfigError:
             key, first["input"], f"unknown key; {hint}valid keys: {', '.join(valid)}"
         )
     if kind == "missing":
-        return ConfigError(key, None, "this key is required")
+        return ConfigError(key, NOTHING, "this key is required")
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         tags = ", ".join(_tags_after(key.split(".")))
         value = first["input"].get("type") if isinstance(first["input"], dict) else None
@@ -305,6 +315,8 @@ def _describe(error: ErrorDetails) -> str:
         return "expected a section (a mapping of keys to values)"
     if kind == "list_type":
         return "expected a list"
+    if kind == "value_error":  # a section's own check (a BeforeValidator) says what is valid
+        return str(ctx.get("error", error["msg"]))
     if kind == "string_pattern_mismatch" and ctx.get("pattern") == NAME_PATTERN:
         return (
             "expected letters, digits, '_', '.' and '-' only (no spaces): it names the run folder"

@@ -72,6 +72,13 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
+def _as_rows(value: Any) -> Any:
+    """One list of angles (for every arm) as a list of one row."""
+    if isinstance(value, list) and value and not any(isinstance(v, list) for v in value):
+        return [value]
+    return value
+
+
 class InitialJoints(_Section):
     """Initial joint angles: ``mean + std * randn`` per joint (the paper's Sec. V-A), or
     explicit ``values``: one list of 7 angles for every arm, or one list per arm. With
@@ -81,7 +88,7 @@ class InitialJoints(_Section):
 
     mean: Finite = 1.0
     std: NonNegative = 0.1
-    values: list[list[Finite]] | None = None
+    values: Annotated[list[list[Finite]] | None, BeforeValidator(_as_rows)] = None
     reachable: bool = False
 
     def draw(self, n_arms: int, seed: int) -> np.ndarray:
@@ -229,7 +236,15 @@ ORIENTATION_MODELS: dict[str, type[BaseModel]] = {
 
 
 def _as_parts(value: Any) -> Any:
-    """One orientation section, or a list of them (their product, in order)."""
+    """One orientation section, or a list of them (their product, in order); ``hold``
+    alone, as a word, for ``{type: hold}``."""
+    if value == "hold":
+        return [{"type": "hold"}]
+    if isinstance(value, str):
+        raise ValueError(
+            f"expected hold, a section {{type: {' | '.join(ORIENTATION_MODELS)}, ...}} "
+            "or a list of them"
+        )
     return [value] if isinstance(value, dict) else value
 
 
@@ -358,8 +373,8 @@ class _Fault(BaseModel):
 class LinkDown(_Fault):
     type: Literal["link_down"]
     edge: Edge
-    start: Finite = Field(alias="from")
-    end: Finite = Field(alias="to")
+    start: Finite | None = Field(None, alias="from")
+    end: Finite | None = Field(None, alias="to")
 
 
 class PacketLoss(_Fault):
@@ -397,8 +412,8 @@ class ActuatorFault(_Fault):
     type: Literal["actuator_fault"]
     arm: int
     joint: int
-    start: Finite = Field(alias="from")
-    end: Finite = Field(alias="to")
+    start: Finite | None = Field(None, alias="from")
+    end: Finite | None = Field(None, alias="to")
 
 
 AnyFault = LinkDown | PacketLoss | Delay | LeaderLoss | SensorNoise | ActuatorFault
