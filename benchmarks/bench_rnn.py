@@ -1,7 +1,7 @@
 """Speed and step-halving accuracy of the RNN (16) on a realistic QP (12) sequence.
 
 The QP sequence comes from a kinematic closed loop in the spirit of the circle case
-(Sec. V-A): N arms (the lone arm model, which is the DH chain of NOTES.md Table 1) start at
+(Sec. V-A): N arms (the lone arm model, which is the DH chain of the paper's Table 1) start at
 ``q = 0.1 randn + 1``, and each tracks a 0.1 m circle (10 s period) with
 ``u = v_d - k (p - p_d)``, k = 10, bounds (12c) at +-1.5 rad, +-0.7 rad/s, alpha = 7,
 eps = 5e-5 s, a 1 ms control period and ``q += dt x``. (The observer is left out: it

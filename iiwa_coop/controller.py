@@ -1,6 +1,6 @@
 """Controllers: the paper's distributed scheme and its baselines, behind one interface.
 
-Every control period, each arm i (NOTES.md, "The scheme"):
+Every control period, each arm i (docs/paper.md, "The scheme, per arm i"):
 
 1. hears its neighbours' ``vhat_j`` and ``d_j`` (and, if a leader, ``v_d`` and ``d_0``);
 2. forms the estimate disagreement ``c_i`` and advances the observer (7);

@@ -1,4 +1,4 @@
-"""What each arm hears from its neighbours: the messages ``vhat_j`` and ``d_j`` (NOTES.md).
+"""What each arm hears from its neighbours: the messages ``vhat_j`` and ``d_j`` (docs/paper.md).
 
 Arm i receives, from every neighbour j of the topology in force, j's velocity estimate
 ``vhat_j`` and displacement ``d_j = r_j(t) - r_j(0)``, and j's estimate ``rate_j`` of the

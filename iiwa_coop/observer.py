@@ -1,7 +1,7 @@
 """The distributed velocity observer, eq. (7) of the paper, for all arms at once.
 
 Per arm i, with c_i = sum_j a_ij (vhat_i - vhat_j) + b_i (vhat_i - v_d) (sums from j = 0,
-NOTES.md 4):
+docs/paper.md, erratum 4):
 
     z_i'    = k2 c_i + k3 sgn(c_i),        z_i(0) = 0
     vhat_i' = -(k1 + 1) vhat_i - z_i,      vhat_i(0) = 0

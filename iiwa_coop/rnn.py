@@ -1,7 +1,7 @@
 """The projection recurrent neural network (16) that solves the per-arm QP (12)
 (:mod:`iiwa_coop.qp`: the QP as data, its bounds, the exact solver and the residuals).
 
-The network (16), with the sign corrected (NOTES.md, erratum 1), is::
+The network (16), with the sign corrected (docs/paper.md, erratum 1), is::
 
     eps x'   = -x + P_[lo,hi](J^T lam)      (16a)
     eps lam' = u - J x                       (16b)
@@ -676,7 +676,7 @@ PAPER = Resolution()
 
 
 class ProjectionRNN:
-    """The recurrent network (16) with the corrected sign (NOTES.md, erratum 1), for N arms.
+    """The recurrent network (16) with the corrected sign (docs/paper.md, erratum 1), for N arms.
 
     ``eps x' = -x + P_[lo,hi](J^T lam)``, ``eps lam' = u - J x``: the projection network of
     the variational inequality (29)-(30), whose equilibria are the KKT points of (12). The

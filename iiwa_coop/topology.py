@@ -2,7 +2,7 @@
 
 The arms talk over an undirected graph. Arm i hears arm j exactly when a_ij = 1, and
 hears the command (node 0 in the paper) exactly when b_i = 1. The paper's analysis
-(Sec. IV, NOTES.md erratum 5) rests on H = L + B being positive definite, which holds
+(Sec. IV; docs/paper.md) rests on H = L + B being positive definite, which holds
 exactly when every connected component of the graph holds at least one leader.
 
 Arm ids are 1-based wherever a user sees them (messages, YAML) and 0-based in arrays.
@@ -237,7 +237,7 @@ class Topology:
         return self._messages[:, 1]
 
     def gain_condition(self, k1: float, k2: float) -> tuple[bool, str]:
-        """Observer (7) convergence condition k1 < 4 k2 lambda_min(H) (NOTES.md 5)."""
+        """Observer (7) convergence condition k1 < 4 k2 lambda_min(H) (docs/paper.md)."""
         lam = self.lambda_min_h
         bound = 4.0 * k2 * lam
         numbers = f"k1 = {k1:g}, 4 k2 lambda_min(H) = 4 * {k2:g} * {lam:.6g} = {bound:.6g}"

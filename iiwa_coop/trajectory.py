@@ -6,7 +6,7 @@ Every function takes t as a scalar (returns (3,), or (3, 3) for a rotation) or a
 in the plane spanned by its two axes (e_a, e_b) = (x, y), (x, z) or (y, z), and turns
 counter-clockwise about the plane normal e_a x e_b (+z for xy, -y for xz, +x for yz). The
 paper gives neither the circle's plane and start point nor the rhodonea's size and petal
-count (NOTES.md 6); the defaults here are this project's choice.
+count (docs/paper.md, what the paper does not give); the defaults here are this project's choice.
 
 The orientation (``trajectory.orientation``, :class:`Orientation`) is a world-frame
 rotation relative to the payload's initial orientation: the payload's desired orientation

@@ -1,5 +1,5 @@
 # Sec. V-A of the paper: ten iiwa arms carry a payload around a circle of radius 0.1 m.
-# Parameters from the paper (NOTES.md): leaders 3, 5, 8, 10; eps = 5e-5; joint bounds
+# Parameters from the paper (docs/paper.md): leaders 3, 5, 8, 10; eps = 5e-5; joint bounds
 # +-1.5 rad; joint speed bounds +-0.7 rad/s; alpha = 7; k1, k2, k3 = 5, 20, 20; initial
 # joints 0.1 * randn + 1; 10 s.
 # Chosen here (the paper does not give them): the graph's edges (Fig. 1 shows the graph

@@ -1,6 +1,6 @@
 # Sec. V-C of the paper: six iiwa arms carry a payload along a rhodonea, and the
 # communication topology switches at t = 5 s (Fig. 4a -> 4b): leaders 1, 3 before, 2, 6 after.
-# Parameters from the paper (NOTES.md): joint bounds +-2 rad; alpha = 10; k1, k2, k3 =
+# Parameters from the paper (docs/paper.md): joint bounds +-2 rad; alpha = 10; k1, k2, k3 =
 # 7, 20, 10; eps = 5e-5; 10 s; initial joints different per arm.
 # Chosen here (not given in the paper): joint speed bounds +-0.7 rad/s; the rhodonea
 # r = A cos(k phi) with A = 0.08 m, k = 2 (four petals), one turn in 10 s, horizontal;

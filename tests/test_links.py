@@ -50,10 +50,23 @@ def test_every_relative_link_resolves_inside_the_repository(page):
             assert anchor in heading_anchors(resolved), f"{page.name}: no heading #{anchor}"
 
 
-def test_no_page_mentions_the_private_notes():
-    for page in PAGES:
-        text = page.read_text()
-        assert "shared/" not in text and "NOTES.md" not in text and "DESIGN.md" not in text, page
+SHIPPED = [
+    *PAGES,
+    *sorted(ROOT.glob("iiwa_coop/**/*.py")),
+    *sorted(ROOT.glob("scenarios/*.yaml")),
+    *sorted(ROOT.glob("sweeps/*.yaml")),
+    *sorted(ROOT.glob("assets/**/*.md")),
+    *sorted(ROOT.glob("benchmarks/*.py")),
+    *sorted(ROOT.glob("examples/*.py")),
+]
+
+
+def test_no_shipped_file_mentions_the_private_notes():
+    """What a clone has points to docs/, never to notes that only the authors had."""
+    assert len(SHIPPED) > 60
+    for path in SHIPPED:
+        text = path.read_text()
+        assert "shared/" not in text and "NOTES.md" not in text and "DESIGN.md" not in text, path
 
 
 def test_the_link_pattern_finds_links_and_images():
