@@ -551,6 +551,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_runs(args: argparse.Namespace) -> int:
     from iiwa_coop.outputs import list_runs
 
+    if not Path(args.dir).is_dir():
+        _say(_cut(f"error: runs: got {str(args.dir)!r}; expected a folder of run folders"))
+        return EXIT_BAD_INPUT
     rows = list_runs(args.dir)
     if not rows:
         print(f"no run folders in {args.dir}")

@@ -77,9 +77,14 @@ def _payload_shape(s: Scenario) -> str:
     return f"{s.payload.shape} {' x '.join(f'{v:g}' for v in s.payload.size)} m"
 
 
+# Known only once the report itself is written: summary.json has it.
+NOT_IN_REPORT = ("total_s",)
+
+
 def metrics_table(metrics: dict[str, Any]) -> list[str]:
     rows = ["| metric | value |", "| --- | --- |"]
-    rows += [f"| {key} | {_format(value)} |" for key, value in metrics.items()]
+    shown = {k: v for k, v in metrics.items() if k not in NOT_IN_REPORT}
+    rows += [f"| {key} | {_format(value)} |" for key, value in shown.items()]
     return rows
 
 

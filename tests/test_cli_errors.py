@@ -324,3 +324,9 @@ def test_the_lone_arm_jacobians_are_the_scenes_up_to_the_base_yaw():
     for world, base in zip(in_scene, lone, strict=True):
         rot, *_ = np.linalg.lstsq(base.T, world.T, rcond=None)
         assert np.allclose(rot.T @ rot, np.eye(3), atol=1e-9) and np.isclose(rot[2, 2], 1.0)
+
+
+def test_runs_of_a_folder_that_is_not_there_is_bad_input(tmp_path, capsys):
+    assert main(["runs", str(tmp_path / "nowhere")]) == 2
+    _assert_one_error_line(capsys.readouterr().err, "runs: got", "expected a folder")
+    assert main(["runs", str(tmp_path)]) == 0  # a folder with no runs: said, not an error

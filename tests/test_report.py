@@ -23,7 +23,10 @@ def test_report_links_only_existing_files(tmp_path):
     graph = folder / "figures" / "topology_1.png"
     graph.write_bytes(b"png")
     graphs = [graph, folder / "figures" / "topology_2.png"]  # the second is missing
-    metrics = {"scenario": "rhodonea6", "status": "completed", "tracking_error_max_m": 1.25e-4}
+    metrics = {
+        "scenario": "rhodonea6", "status": "completed", "tracking_error_max_m": 1.25e-4,
+        "total_s": 2.5,  # before the report was written: summary.json has the final one
+    }  # fmt: skip
     warnings = ["a warning", "a warning"]
 
     path = write_report(folder, scenario, metrics, figures, graphs, folder / "video.mp4", warnings)
@@ -39,6 +42,7 @@ def test_report_links_only_existing_files(tmp_path):
     assert all((folder / link).is_file() for link in links)
     assert text.startswith("# rhodonea6\n")
     assert "| tracking_error_max_m | 1.250e-04 |" in text
+    assert "total_s" not in text
     assert "leaders [1, 3]; switches at 5 s to leaders [2, 6]" in text
     assert text.count("a warning") == 1
     assert "video" not in text.lower().split("## metrics")[1]

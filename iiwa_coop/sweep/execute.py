@@ -258,9 +258,10 @@ def start_ray(workers: int | None, address: str | None) -> None:
         else:
             ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as err:
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0].split(". ")[0]
         raise ConfigError(
             "--address", address, f"expected a running Ray cluster, e.g. from `ray start "
-            f"--head` ({str(err).strip().splitlines()[0][:120]})",
+            f"--head` ({reason[:120]})",
         ) from None  # fmt: skip
 
 
