@@ -265,14 +265,25 @@ def fig3_axis_label(axis: int, r_d: np.ndarray) -> tuple[str, str]:
     )
 
 
+# One dash pattern per method, each drawn thinner than the ones before it, so that a method
+# whose line lies on another's (pinv and qp where no bound is active) still shows.
+DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)))
+
+
+def line_style(k: int) -> dict[str, Any]:
+    """The k-th method's line: a dash pattern of :data:`DASHES`, 2.6 points wide for the
+    first and 0.35 less for each after it (at least 0.8)."""
+    return {"linestyle": DASHES[k % len(DASHES)], "linewidth": max(0.8, 2.6 - 0.35 * k)}
+
+
 def fig3_tracking_error(rollouts: dict[str, Rollout]) -> Figure:
     fig = Figure(figsize=(8, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     drawn = {name: r for name, r in rollouts.items() if r.series}
     errors = {name: normalised_axis_error(r.series) for name, r in drawn.items()}
-    for name, rollout in drawn.items():
+    for k, (name, rollout) in enumerate(drawn.items()):
         for a, ax in enumerate(axes):
-            ax.plot(rollout.series["t"], errors[name][:, a], label=name, linewidth=1.1)
+            ax.plot(rollout.series["t"], errors[name][:, a], label=name, **line_style(k))
     if drawn:
         r_d = next(iter(drawn.values())).series["r_d"]
         for a, ax in enumerate(axes):
@@ -294,8 +305,8 @@ def tracking_error_figure(rollouts: dict[str, Rollout]) -> Figure:
     worst = {
         name: tracking_error(r.series, flange_targets(r)).max(axis=1) for name, r in drawn.items()
     }
-    for name, rollout in drawn.items():
-        ax.plot(rollout.series["t"], worst[name], label=name)
+    for k, (name, rollout) in enumerate(drawn.items()):
+        ax.plot(rollout.series["t"], worst[name], label=name, **line_style(k))
     if drawn:
         set_log_scale(ax, np.concatenate(list(worst.values())))
     ax.set_xlabel("time t (s)")
@@ -320,8 +331,8 @@ def internal_wrench_figure(rollouts: dict[str, Rollout]) -> Figure:
             name: np.linalg.norm(r.series["internal_wrench"][..., cols], axis=-1).max(axis=1)
             for name, r in drawn.items()
         }
-        for name, rollout in drawn.items():
-            ax.plot(rollout.series["t"], worst[name], label=name, linewidth=1.1)
+        for k, (name, rollout) in enumerate(drawn.items()):
+            ax.plot(rollout.series["t"], worst[name], label=name, **line_style(k))
         set_log_scale(ax, np.concatenate(list(worst.values())))
         ax.set_ylabel(ylabel)
     axes[-1].set_xlim(0.0, max(float(r.series["t"][-1]) for r in drawn.values()))
