@@ -459,6 +459,7 @@ class _Progress:
         self.started = time.perf_counter()
         self._lock = threading.Lock()
         self._done = threading.Event()
+        self.written_up = False  # the end of the simulation said (_simulated)
         if not quiet and not terminal:
             threading.Thread(target=self._heartbeat, daemon=True).start()
 
@@ -466,7 +467,9 @@ class _Progress:
         self.state = (t_s, wall_s)
         if self.quiet:
             return
-        if self.terminal and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
+        if t_s >= self.duration_s:  # the last period: the run folder is written next
+            self._simulated(t_s, wall_s)
+        elif self.terminal and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
             self.shown_s = wall_s
             self._draw(t_s, wall_s)
         elif not self.terminal and wall_s - self.shown_s >= PROGRESS_EVERY_S:
@@ -479,11 +482,33 @@ class _Progress:
                 self._line(self.state[0], wall_s)
 
     def _line(self, t_s: float, wall_s: float) -> None:
+        done = t_s >= self.duration_s
+        text = (
+            f"writing the run folder (figures, video), {wall_s:.0f} s wall"
+            if done
+            else f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"
+        )
+        with self._lock:
+            self.shown_s = wall_s
+            with contextlib.suppress(OSError, ValueError):
+                print(f"progress: {text}", file=sys.stderr, flush=True)
+
+    def _simulated(self, t_s: float, wall_s: float) -> None:
+        """The simulation's end, said once: the figures and the video come next."""
+        if self.written_up:
+            return
+        self.written_up = True
+        if self.terminal:
+            self._draw(t_s, wall_s)
+            sys.stderr.write("\nwriting the run folder (figures, video) ...\n")
+            sys.stderr.flush()
+            return
         with self._lock:
             self.shown_s = wall_s
             with contextlib.suppress(OSError, ValueError):
                 print(
-                    f"progress: {t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall",
+                    f"progress: {t_s:g}/{self.duration_s:g} s simulated in {wall_s:.1f} s wall; "
+                    "writing the run folder (figures, video)",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -504,7 +529,7 @@ class _Progress:
     def close(self, t_s: float, wall_s: float) -> None:
         """The final state (the loop reports only every 200 periods), then a new line."""
         self.stop()
-        if self.terminal and not self.quiet and self.shown_s:
+        if self.terminal and not self.quiet and self.shown_s and not self.written_up:
             self._draw(t_s, wall_s)
             sys.stderr.write("\n")
 
