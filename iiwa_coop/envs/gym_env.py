@@ -202,7 +202,8 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         paper's controller)."""
         if self._rnn is None:
             return action
-        s, seen = self._live().s, self._live().seen
+        episode = self._live()
+        s, seen = episode.s, episode.seen
         (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
         lo, hi = velocity_bounds(seen.q, q_min, q_max, v_min, v_max, s.controller.alpha)
         resolution = self._resolution
