@@ -62,6 +62,7 @@ LOG_FLOOR_PERCENTILE = 1.0
 FEW_LEGEND_ENTRIES = 3  # up to this many, the legend sits below the panels in one row
 MAX_LISTED_IDS = 12  # arm ids written out in a title
 FAULT_LABEL_PREFIX = "faults["  # fault windows' labels (faults.fault_label)
+FAULT_HATCHES = ("/", "\\", ".", "|", "-", "x", "+", "o")  # one per fault window (sparse)
 NOISE_BINS = 250  # noisy error signals are drawn as their maximum per bin of time
 LEADER_COLOUR = tuple(float(c) for c in LEADER_RGBA[:3])  # as in the video
 # (scale, name): the first whose scale is <= the largest magnitude is used
@@ -158,10 +159,17 @@ def _mark_switches(ax: Axes, switches: np.ndarray) -> None:
 
 
 def _mark_faults(ax: Axes, windows: list[FaultWindow]) -> None:
-    """Shade each fault's time window, one colour per fault, labelled in the legend."""
-    cmap = matplotlib.colormaps["Set2"]
+    """Shade each fault's time window, one colour and one hatch pattern per fault (so that
+    windows that overlap, or one that spans the whole run, still tell apart), labelled in
+    the legend."""
+    cmap = matplotlib.colormaps["Dark2"]
     for k, window in enumerate(windows):
-        ax.axvspan(window.start_s, window.end_s, color=cmap(k % 8), alpha=0.18, label=window.label)
+        colour = cmap(k % 8)
+        ax.axvspan(
+            window.start_s, window.end_s, facecolor=(*colour[:3], 0.07),
+            edgecolor=(*colour[:3], 0.3), hatch=FAULT_HATCHES[k % len(FAULT_HATCHES)],
+            linewidth=0.0, label=window.label,
+        )  # fmt: skip
 
 
 def _arm_label(arm: int, n_arms: int) -> str:
@@ -210,6 +218,10 @@ def _legend(fig: Figure, entries: dict[str, object], loc: str, ncols: int) -> No
     for handle in legend.legend_handles:  # a marker of many colours: drawn neutral
         if isinstance(handle, PathCollection):
             handle.set_edgecolor("black")
+    for patch in legend.get_patches():  # a fault's swatch: its hatch dense and dark enough
+        if patch.get_hatch():
+            patch.set_edgecolor((*patch.get_edgecolor()[:3], 0.9))
+            patch.set_hatch(3 * patch.get_hatch())
 
 
 def _suptitle(fig: Figure, rollout: Rollout, title: str) -> None:
