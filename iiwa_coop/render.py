@@ -392,8 +392,14 @@ def auto_camera(
     points = np.concatenate(
         [data.xpos[arm_bodies], arm_number_positions(replay), replay.desired_path]
     )
+    return framed_camera(points, FREE_FOVY_DEG, aspect)
+
+
+def framed_camera(points: np.ndarray, fovy_deg: float, aspect: float) -> mujoco.MjvCamera:
+    """A free camera at the ``auto`` angles (:data:`AUTO_AZIMUTH_DEG`,
+    :data:`AUTO_ELEVATION_DEG`) that frames ``points`` (:func:`frame_points`)."""
     lookat, distance = frame_points(
-        points, AUTO_AZIMUTH_DEG, AUTO_ELEVATION_DEG, FREE_FOVY_DEG, aspect, radius_m=FRAME_BALL_M
+        points, AUTO_AZIMUTH_DEG, AUTO_ELEVATION_DEG, fovy_deg, aspect, radius_m=FRAME_BALL_M
     )
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE

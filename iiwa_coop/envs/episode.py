@@ -36,18 +36,15 @@ from iiwa_coop.errors import (
 )
 from iiwa_coop.network import Network
 from iiwa_coop.render import (
-    AUTO_AZIMUTH_DEG,
     AUTO_CAMERA,
-    AUTO_ELEVATION_DEG,
     DESIRED_RGBA,
     DESIRED_WIDTH_PX,
-    FRAME_BALL_M,
     PAYLOAD_ALPHA,
     PAYLOAD_OWNER,
     OffscreenRenderer,
     add_polyline,
     check_camera,
-    frame_points,
+    framed_camera,
     geom_owners,
     named_camera,
     no_gl_reason,
@@ -302,20 +299,7 @@ class View:
         self.show(episode)
         arms = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith("arm")]
         points = np.concatenate([self.data.xpos[arms], self.path])
-        lookat, distance = frame_points(
-            points,
-            AUTO_AZIMUTH_DEG,
-            AUTO_ELEVATION_DEG,
-            float(self.model.vis.global_.fovy),
-            self.width / self.height,
-            radius_m=FRAME_BALL_M,
-        )
-        camera = mujoco.MjvCamera()
-        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        camera.lookat[:] = lookat
-        camera.distance = distance
-        camera.azimuth, camera.elevation = AUTO_AZIMUTH_DEG, AUTO_ELEVATION_DEG
-        return camera
+        return framed_camera(points, float(self.model.vis.global_.fovy), self.width / self.height)
 
     def show(self, episode: Episode) -> None:
         pos, quat = episode.payload_pose()
