@@ -604,12 +604,19 @@ def _print_table(metrics: dict) -> None:
 
 def entry() -> None:
     """The ``iiwa-coop`` process: :func:`main`, then exit with its code. Once main has
-    returned, the run's status is on disk: a signal while the interpreter shuts down (which
-    would otherwise end the process by SIGINT itself) no longer changes the exit code."""
+    returned, the run's status is on disk and the exit code must say the same: no signal
+    while the interpreter shuts down changes it, and neither does CPython's memory of a
+    KeyboardInterrupt that escaped an extension's own Python call during the imports (a
+    SIGINT there, which main reported as ``interrupted``, 130), which would make
+    ``python -m`` end by SIGINT itself. So the streams are flushed and the process ends
+    with ``os._exit`` (what is written is written; Ray is shut down by its command)."""
     code = main()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
