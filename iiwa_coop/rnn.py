@@ -82,7 +82,7 @@ class Scratch(NamedTuple):
     w: np.ndarray  # (m,) J^T lam
     wd: np.ndarray  # (m,) its derivative
     colnorm: np.ndarray  # (m,) |J_j|
-    jtu: np.ndarray  # (m, n) J^T U
+    jtb: np.ndarray  # (m, n) J_F^T B, the warm-started eigenproblem's (_sym_eig_warm)
     kappa: np.ndarray  # (n,) the modes' eigenvalues
     jcc: np.ndarray  # (n,) J_C c_C
     g: np.ndarray  # (n,) U^T (u - J_C c_C)
@@ -90,6 +90,7 @@ class Scratch(NamedTuple):
     lam_dot: np.ndarray  # (n,) lam'
     jcx_dot: np.ndarray  # (n,) J_C x_C'
     m: np.ndarray  # (n,) the modes m_k
+    um: np.ndarray  # (n,) U m, so that x_F moves by J_F^T U m
     ell: np.ndarray  # (n,) the modes l_k = m_k + m_k'
 
 
@@ -100,6 +101,7 @@ class Scratch(NamedTuple):
 
 _TINY_ANGLE_THETA = 134217728.0  # 2^27
 _SMALL_ANGLE_THETA = 1e4  # series for the rotation of nearly diagonal 2 x 2 blocks
+_ULP_SQUARED = 2.0**-104  # the warm Jacobi's stop: |offdiag|^2 <= this * |diag|^2
 
 
 @njit(cache=True, inline="always")
@@ -184,27 +186,32 @@ def _sym_eig(a: np.ndarray, v: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _sym_eig_warm(a: np.ndarray, v: np.ndarray, basis: np.ndarray) -> None:
-    """:func:`_sym_eig` started from the orthonormal ``basis`` (the previous piece's
-    eigenvectors, updated to this piece's on return): cyclic Jacobi on ``basis^T a basis``,
-    which is nearly diagonal when ``a`` moved little, until the off-diagonal part is at
-    round-off relative to the diagonal (1e-34 of its squared norm: entries below 1e-17 of
-    it). ``a`` ends with the eigenvalues on its diagonal, ``v = basis`` the eigenvectors.
-    Used for task dimensions above 3 (``controller.task: pose``), where a cold start costs
-    about twice the sweeps."""
-    n = a.shape[0]
+def _sym_eig_warm(jac, mode, basis, jtb, a, v):
+    """The eigenproblem of ``K = J_F J_F^T`` (the columns of ``jac`` (n, m) whose ``mode``
+    is 0, free) started from the orthonormal ``basis`` (n, n), the previous piece's
+    eigenvectors (updated to this piece's on return): cyclic Jacobi on ``B^T K B``, formed
+    as ``(J_F^T B)^T (J_F^T B)`` in the scratch ``jtb`` (m, n), which is nearly diagonal
+    when K moved little. It stops once the off-diagonal part is below one ulp of the
+    diagonal's norm (squared: ``2^-104`` of it), round-off for the eigenvalues and, for
+    the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues on
+    its diagonal, ``v = basis`` the eigenvectors. Used for task dimensions above 3
+    (``controller.task: pose``), where a cold start costs about twice the sweeps."""
+    n, n_joints = jac.shape
+    for j in range(n_joints):
+        if mode[j] == 0:
+            for c in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += jac[k, j] * basis[k, c]
+                jtb[j, c] = acc
     for r in range(n):
-        for c in range(n):
+        for c in range(r, n):
             acc = 0.0
-            for k in range(n):
-                acc += a[r, k] * basis[k, c]
-            v[r, c] = acc
-    for r in range(n):
-        for c in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += basis[k, r] * v[k, c]
+            for j in range(n_joints):
+                if mode[j] == 0:
+                    acc += jtb[j, r] * jtb[j, c]
             a[r, c] = acc
+            a[c, r] = acc
     for r in range(n):
         for c in range(n):
             v[r, c] = basis[r, c]
@@ -214,7 +221,7 @@ def _sym_eig_warm(a: np.ndarray, v: np.ndarray, basis: np.ndarray) -> None:
             diag += a[p, p] * a[p, p]
             for q in range(p + 1, n):
                 off += a[p, q] * a[p, q]
-        if off <= 1e-34 * diag:
+        if off <= _ULP_SQUARED * diag:
             break
         for p in range(n - 1):
             for q in range(p + 1, n):
@@ -366,11 +373,11 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
     """
     n_task, n_joints = jac.shape
     stop = 0.5 * band
-    mode, kmat, umat, w, wd, colnorm, jtu = (
-        sc.mode, sc.kmat, sc.umat, sc.w, sc.wd, sc.colnorm, sc.jtu
+    mode, kmat, umat, w, wd, colnorm, jtb = (
+        sc.mode, sc.kmat, sc.umat, sc.w, sc.wd, sc.colnorm, sc.jtb
     )  # fmt: skip
-    kap, jcc, gvec, jx, lamd, jcxd, mvec, lvec = (
-        sc.kappa, sc.jcc, sc.g, sc.jx, sc.lam_dot, sc.jcx_dot, sc.m, sc.ell
+    kap, jcc, gvec, jx, lamd, jcxd, mvec, um, lvec = (
+        sc.kappa, sc.jcc, sc.g, sc.jx, sc.lam_dot, sc.jcx_dot, sc.m, sc.um, sc.ell
     )  # fmt: skip
     for j in range(n_joints):
         wj, cn = 0.0, 0.0
@@ -384,21 +391,24 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
     held = 0
     while tau_left > 0.0:
         # --- a new piece: the active set is `mode` ---
+        warm = basis.shape[0] == n_task
         for r in range(n_task):
             jcc[r] = 0.0
-            for c in range(n_task):
-                kmat[r, c] = 0.0
+            if not warm:
+                for c in range(n_task):
+                    kmat[r, c] = 0.0
         for j in range(n_joints):
             if mode[j] == 0:
-                for r in range(n_task):
-                    for c in range(n_task):
-                        kmat[r, c] += jac[r, j] * jac[c, j]
+                if not warm:
+                    for r in range(n_task):
+                        for c in range(n_task):
+                            kmat[r, c] += jac[r, j] * jac[c, j]
             else:
                 cj = lo[j] if mode[j] < 0 else hi[j]
                 for r in range(n_task):
                     jcc[r] += jac[r, j] * cj
-        if basis.shape[0] == n_task:
-            _sym_eig_warm(kmat, umat, basis)
+        if warm:
+            _sym_eig_warm(jac, mode, basis, jtb, kmat, umat)
         else:
             _sym_eig(kmat, umat)
         kap_max = 0.0
@@ -411,11 +421,6 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
             for r in range(n_task):
                 gk += umat[r, k] * (u[r] - jcc[r])
             gvec[k] = gk
-            for j in range(n_joints):
-                acc = 0.0
-                for r in range(n_task):
-                    acc += jac[r, j] * umat[r, k]
-                jtu[j, k] = acc
         switched = False
         while tau_left > 0.0 and not switched:
             # --- derivatives at the current state, and bounds over the rest of the piece ---
@@ -482,16 +487,18 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
                 mvec[k] = l0 * g + gvec[k] * g1 + hk * h
                 lvec[k] = l0 * (g + gp) + gvec[k] * (g + g1) + hk * g
             for r in range(n_task):
-                acc = 0.0
+                acc, acc_m = 0.0, 0.0
                 for k in range(n_task):
                     acc += umat[r, k] * lvec[k]
+                    acc_m += umat[r, k] * mvec[k]
                 lam[r] = acc
+                um[r] = acc_m
             decay = math.exp(-s)
             for j in range(n_joints):
                 if mode[j] == 0:
                     acc = 0.0
-                    for k in range(n_task):
-                        acc += jtu[j, k] * mvec[k]
+                    for r in range(n_task):
+                        acc += jac[r, j] * um[r]
                     x[j] = decay * x[j] + acc
                 else:
                     cj = lo[j] if mode[j] < 0 else hi[j]
@@ -545,6 +552,7 @@ def _new_scratch(n_task, n_joints):
         np.zeros(n_joints),
         np.zeros(n_joints),
         np.zeros((n_joints, n_task)),
+        np.zeros(n_task),
         np.zeros(n_task),
         np.zeros(n_task),
         np.zeros(n_task),

@@ -459,19 +459,23 @@ def test_exact_qp_run_is_rigid_in_the_limit_of_the_control_period() -> None:
 
 
 def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
-    """The 6 x 6 eigenproblem of each piece, started from the last one's eigenvectors (a
-    random orthonormal basis here, and a nearby one): K = V diag V^T to round-off."""
+    """The 6 x 6 eigenproblem of each piece, K = J_F J_F^T over the free joints, started
+    from the last one's eigenvectors (a random orthonormal basis here, and a nearby one):
+    K = V diag V^T to round-off, with every joint free and with two clipped."""
     rng = np.random.default_rng(5)
     for _ in range(50):
         jac = flange_pose_jacobians(rng.uniform(-1.5, 1.5, (1, 7)))[0]
-        k = jac @ jac.T
-        for basis in (random_basis(rng), np.linalg.eigh(k + 1e-3 * np.eye(6) * rng.uniform())[1]):
-            a, v, b = k.copy(), np.zeros((6, 6)), np.ascontiguousarray(basis)
-            _sym_eig_warm(a, v, b)
-            np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=1e-14)
-            np.testing.assert_allclose(v.T @ v, np.eye(6), rtol=0, atol=1e-14)
-            np.testing.assert_allclose(np.sort(np.diag(a)), np.linalg.eigvalsh(k), atol=1e-14)
-            np.testing.assert_array_equal(b, v)  # the basis of the next piece
+        for mode in (np.zeros(7, np.int64), np.array([0, -1, 0, 0, 1, 0, 0])):
+            free = jac[:, mode == 0]
+            k = free @ free.T
+            near = np.linalg.eigh(k + 1e-3 * np.eye(6) * rng.uniform())[1]
+            for basis in (random_basis(rng), near):
+                a, v, b = np.zeros((6, 6)), np.zeros((6, 6)), np.ascontiguousarray(basis)
+                _sym_eig_warm(jac, mode, b, np.full((7, 6), np.nan), a, v)
+                np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=1e-14)
+                np.testing.assert_allclose(v.T @ v, np.eye(6), rtol=0, atol=1e-14)
+                np.testing.assert_allclose(np.sort(np.diag(a)), np.linalg.eigvalsh(k), atol=1e-14)
+                np.testing.assert_array_equal(b, v)  # the basis of the next piece
 
 
 def random_basis(rng: np.random.Generator) -> np.ndarray:
