@@ -7,7 +7,9 @@
    (d) the cold start (imports, scene build, first run compiling every kernel, from an
    empty numba cache, in fresh processes; not with ``--quick``); where the time goes (the
    loop's timing hook, ``simulate(part_times=...)``, and timers around the public
-   ``Network.exchange`` and ``JointSolver.period``).
+   ``Network.exchange`` and ``JointSolver.period``); the floor of (a) in motion (the
+   ``rnn`` run's controls replayed through bare ``mj_step``: the same trajectory to the
+   bit, without the loop; and that plus the solver's period, as if all else were free).
 2. Scaling: N arms on a ring, 30% leaders, physics, ``rnn`` and ``hold``; the controller's
    own cost per arm (the hook's ``command`` part) and the difference to ``hold``.
 3. Per-arm solve: QPs (12) recorded from circle10's closed loop, solved by the RNN (16)
@@ -138,6 +140,63 @@ def bare_per_sim_s(scene: Scene, steps: int) -> float:
     return (time.perf_counter() - start) / (steps * model.opt.timestep)
 
 
+@contextmanager
+def applied_controls() -> Iterator[dict[str, Any]]:
+    """Record the controls the loop hands MuJoCo: ``data.ctrl`` at every ``mujoco.mj_step2``
+    (the second half of each period's step, after actuation), and the last ``MjData``."""
+    applied: dict[str, Any] = {"ctrl": [], "data": None}
+    step2 = mujoco.mj_step2
+
+    def recording(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        applied["ctrl"].append(data.ctrl.copy())
+        applied["data"] = data
+        step2(model, data)
+
+    mujoco.mj_step2 = recording
+    try:
+        yield applied
+    finally:
+        mujoco.mj_step2 = step2
+
+
+def replay_per_sim_s(
+    scene: Scene, controls: list[np.ndarray], steps_per_control: int
+) -> tuple[float, np.ndarray]:
+    """Wall seconds per simulated second of ``mj_step`` alone on ``scene``'s compiled model,
+    from the home keyframe, with the recorded ``controls`` (each held for a control period):
+    the run's own trajectory without its loop. Returns it and the final ``qpos``."""
+    model, data = scene.model, scene.make_data()
+    start = time.perf_counter()
+    for ctrl in controls:
+        data.ctrl[:] = ctrl
+        for _ in range(steps_per_control):
+            mujoco.mj_step(model, data)
+    elapsed = time.perf_counter() - start
+    return elapsed / (len(controls) * steps_per_control * model.opt.timestep), data.qpos.copy()
+
+
+def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
+    """The physics floor of (a) in motion: one ``rnn`` run's controls replayed through bare
+    ``mj_step`` (the same trajectory to the bit: checked on the final ``qpos``), against
+    bare ``mj_step`` from rest (interleaved); what stays of a loop whose every other part
+    cost nothing."""
+    scene = build_scene(scene_config(s))
+    with applied_controls() as applied:
+        run_once(with_method(s, "rnn"), scene)
+    controls, final_qpos = applied["ctrl"], applied["data"].qpos.copy()
+    replay, bare = [], []
+    for _ in range(reps):
+        bare.append(bare_per_sim_s(scene, len(controls) * s.steps_per_control))
+        per_s, qpos = replay_per_sim_s(scene, controls, s.steps_per_control)
+        if not np.array_equal(qpos, final_qpos):
+            raise RuntimeError("the replayed controls left the run's trajectory")
+        replay.append(per_s)
+    return {
+        "replay_wall_per_sim_s": float(np.median(replay)),
+        "replay_over_bare": ratio_spread(replay, bare),
+    }
+
+
 def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, Any]]:
     """Median wall time per simulated second of each method's loop after start-up
     (interleaved), its median command time per control step (the loop's timing hook,
@@ -185,9 +244,10 @@ def timers(targets: list[tuple[object, str, str]]) -> Iterator[dict[str, list[fl
             setattr(owner, attr, original)
 
 
+SOLVER_PERIOD = "solver period: (7), (9), (10), (12c), (16), checks"
 COMMAND_PARTS = [
     (Network, "exchange", "network.exchange"),
-    (RNNSolver, "period", "solver period: (7), (9), (10), (12c), (16), checks"),
+    (RNNSolver, "period", SOLVER_PERIOD),
     (SplitPeriod, "period", "solver period: kernels around solve"),
 ]
 
@@ -244,6 +304,12 @@ def bench_closed_loop(settings: Settings) -> dict[str, Any]:
         s = scenario(raw, mode="physics", duration=settings.closed_loop_s)
     runs = timed_runs(s, ["rnn", "hold"], settings.reps)
     rnn, hold, bare = (runs[m]["reps"] for m in ("rnn", "hold", "bare"))
+    breakdowns = {m: breakdown(with_method(s, m)) for m in ("rnn", "hold")}
+    floor = bench_floor(s, settings.reps)
+    solver_s = 1e-6 * breakdowns["rnn"]["command_parts_us"][SOLVER_PERIOD] / s.control_dt
+    floor["with_solver_period_over_bare"] = (floor["replay_wall_per_sim_s"] + solver_s) / runs[
+        "bare"
+    ]["wall_per_sim_s"]
     return {
         "scenario": s.name,
         "duration_s": s.duration,
@@ -254,7 +320,8 @@ def bench_closed_loop(settings: Settings) -> dict[str, Any]:
         "loop_over_bare": ratio_spread(rnn, bare),
         "hold_over_bare": ratio_spread(hold, bare),
         "ratio_rnn_over_hold": ratio_spread(rnn, hold),
-        "breakdown": {m: breakdown(with_method(s, m)) for m in ("rnn", "hold")},
+        "breakdown": breakdowns,
+        "floor": floor,
     }
 
 
@@ -651,6 +718,9 @@ def report(results: dict[str, Any]) -> str:
         f"(target <= {TARGET_LOOP_OVER_BARE}); hold / bare = {_spread(cl['hold_over_bare'])}",
         f"   (b) rnn / hold = {_spread(cl['ratio_rnn_over_hold'])} "
         f"(target <= {TARGET_RNN_OVER_HOLD})",
+        f"   floor of (a): the run's controls replayed through bare mj_step (the same "
+        f"trajectory) / bare = {_spread(cl['floor']['replay_over_bare'])}; with the solver's "
+        f"period added, all else free: {cl['floor']['with_solver_period_over_bare']:.2f}",
     ]
     ring = results.get("ring100")
     if ring:

@@ -24,6 +24,8 @@ def test_benchmarks_quick(tmp_path):
     results = json.loads(out.read_text())
     assert results["quick"] is True
     assert "cold_start" not in results  # compiling everything anew: not in a quick run
+    floor = results["closed_loop"]["floor"]  # the replay is the run's trajectory (checked)
+    assert floor["with_solver_period_over_bare"] > floor["replay_over_bare"]["median"] > 0.0
     for key in ("cpu_model", "cpu_count", "python", "mujoco", "numpy"):
         assert results["machine"][key]
     assert [r["arms"] for r in results["scaling"]] == [2, 5]
