@@ -235,6 +235,20 @@ def _sym_eig_warm(jac, mode, basis, jtb, a, v):
 
 
 @njit(cache=True)
+def _free_gram_into(jac, mode, out):
+    """``out`` (n, n) = ``J_F J_F^T``, the columns of ``jac`` (n, m) whose ``mode`` is 0."""
+    n_task, n_joints = jac.shape
+    for r in range(n_task):
+        for c in range(n_task):
+            out[r, c] = 0.0
+    for j in range(n_joints):
+        if mode[j] == 0:
+            for r in range(n_task):
+                for c in range(n_task):
+                    out[r, c] += jac[r, j] * jac[c, j]
+
+
+@njit(cache=True)
 def _int_exp(mu: float, tau: float) -> float:
     """``int_0^tau e^(mu s) ds`` for real mu (tau at mu = 0)."""
     if mu == 0.0:
@@ -365,7 +379,7 @@ def check_inputs(jac, u, lo, hi, x, lam):
 def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
     """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece,
     in the scratch ``sc`` (:class:`Scratch`). ``basis`` (n, n): the arm's eigenvectors of
-    its last piece, for the warm-started eigenproblem (:func:`_sym_eig_warm`); (0, 0) for
+    its last piece, for the warm-started eigenproblem (:func:`_sym_eig_warm`); None for
     the cold start (:func:`_sym_eig`).
 
     Returns ``(steps, held)``; ``held`` is 1 if ``MAX_STEPS_PER_ARM`` was reached and the
@@ -391,26 +405,18 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
     held = 0
     while tau_left > 0.0:
         # --- a new piece: the active set is `mode` ---
-        warm = basis.shape[0] == n_task
         for r in range(n_task):
             jcc[r] = 0.0
-            if not warm:
-                for c in range(n_task):
-                    kmat[r, c] = 0.0
         for j in range(n_joints):
-            if mode[j] == 0:
-                if not warm:
-                    for r in range(n_task):
-                        for c in range(n_task):
-                            kmat[r, c] += jac[r, j] * jac[c, j]
-            else:
+            if mode[j] != 0:
                 cj = lo[j] if mode[j] < 0 else hi[j]
                 for r in range(n_task):
                     jcc[r] += jac[r, j] * cj
-        if warm:
-            _sym_eig_warm(jac, mode, basis, jtb, kmat, umat)
-        else:
+        if basis is None:  # None: compiled without the warm start (numba prunes it)
+            _free_gram_into(jac, mode, kmat)
             _sym_eig(kmat, umat)
+        else:
+            _sym_eig_warm(jac, mode, basis, jtb, kmat, umat)
         kap_max = 0.0
         for k in range(n_task):
             kap[k] = max(kmat[k, k], 0.0)
@@ -513,30 +519,21 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     """Integrate (16) for every arm (inputs checked by :func:`check_inputs`); returns the
     number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
     (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
-    no_basis = np.zeros((jac.shape[0], 0, 0))
-    return advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, no_basis)
+    return advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, None)
 
 
 @njit(cache=True)
 def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
     """:func:`advance_all` with each arm's eigenproblems warm-started from ``basis[i]``
-    (N, n, n), updated in place; a (N, 0, 0) ``basis`` is the cold start."""
+    (N, n, n), updated in place; a None ``basis`` is the cold start."""
     scratch = _new_scratch(jac.shape[1], jac.shape[2])
     held_arms = 0
     for i in range(jac.shape[0]):
-        n_steps, held = _advance_arm(
-            jac[i],
-            u[i],
-            lo[i],
-            hi[i],
-            x[i],
-            lam[i],
-            tau_total,
-            tau_cap,
-            SWITCH_BAND_W,
-            scratch,
-            basis[i],
-        )
+        args = (jac[i], u[i], lo[i], hi[i], x[i], lam[i], tau_total, tau_cap, SWITCH_BAND_W)
+        if basis is None:  # None: compiled without the warm start (numba prunes it)
+            n_steps, held = _advance_arm(*args, scratch, None)
+        else:
+            n_steps, held = _advance_arm(*args, scratch, basis[i])
         steps[i] = n_steps
         held_arms += held
     return held_arms
@@ -589,7 +586,6 @@ def advance_resolved(
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
     plain, augmented = _new_scratch(n_task, n_joints), _new_scratch(n_task, n_aug)
-    cold = np.zeros((0, 0))
     jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
     lo_s, hi_s, x_s = np.empty(n_joints), np.empty(n_joints), np.empty(n_joints)
     jac_a, lo_a, hi_a, x_a = (
@@ -615,7 +611,7 @@ def advance_resolved(
             lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
             n_steps, held = _advance_arm(
                 jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
-                augmented, cold,
+                augmented, None,
             )  # fmt: skip
             x_s[:] = x_a[:n_joints]
             slack[i, :] = x_a[n_joints:]
@@ -626,7 +622,7 @@ def advance_resolved(
                     jac_s[r, j] = jac[i, r, j]
             n_steps, held = _advance_arm(
                 jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W, plain,
-                cold,
+                None,
             )  # fmt: skip
         for j in range(n_joints):
             x[i, j] = x_s[j] - linear[i, j]
@@ -732,9 +728,10 @@ class ProjectionRNN:
         self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
         # the warm start of each arm's eigenproblems, for task dimensions above 3
-        warm = self.n_task if self.n_task > 3 else 0
-        self.basis = np.zeros((self.n_arms, warm, warm))
-        self.basis[:] = np.eye(warm)
+        self.basis: np.ndarray | None = None
+        if self.n_task > 3:
+            self.basis = np.zeros((self.n_arms, self.n_task, self.n_task))
+            self.basis[:] = np.eye(self.n_task)
         self.held_arms = 0
         self.tau_cap = math.inf if step_s is None else step_s / eps  # step cap, units of eps
 
@@ -789,4 +786,5 @@ class ProjectionRNN:
         self.x[:] = 0.0 if x is None else x
         self.lam[:] = 0.0 if lam is None else lam
         self.slack[:] = 0.0
-        self.basis[:] = np.eye(self.basis.shape[1])
+        if self.basis is not None:
+            self.basis[:] = np.eye(self.n_task)
