@@ -2,11 +2,12 @@
 
 The same scenario (``scenarios/circle10_pose.yaml``, kinematic, N = 10; and tray6, N = 6)
 runs with each task through its own :class:`iiwa_coop.sim.Loop`, whose timing hook adds up
-the seconds spent in ``controller.command`` every period. The two loops take turns in
-blocks of ``--block`` periods (after a warm-up of each: compiling and caches), so that a
-slow spell of the machine falls on both; each pair of blocks gives one ratio, pose over
-position, and the figures are the medians over ``--rounds`` pairs, in one process, with
-the ratio's spread. Issue 14 asks for at most 1.5.
+the seconds spent in ``controller.command`` every period, from period 0 (after a warm-up
+on loops of their own: compiling and caches). The two loops take turns in blocks of
+``--block`` periods, each going first in turn, so that a slow spell of the machine falls
+on both; each pair of blocks gives one ratio, pose over position. Reported: the medians
+over ``--rounds`` pairs, the ratio's quartiles, and the ratio of the two total times.
+Issue 14 asks for at most 1.5. On a shared machine, pin it: ``taskset -c 1 python ...``.
 
 Run: ``python benchmarks/bench_pose.py [--block 100] [--rounds 40]``.
 """
@@ -45,21 +46,23 @@ class TimedLoop:
 
 
 def compare(name: str, block: int, rounds: int) -> dict[str, float]:
+    for task in TASKS:  # warm-up on loops of their own: compiling and caches
+        TimedLoop(name, task).block_s(200)
     loops = {task: TimedLoop(name, task) for task in TASKS}
-    for loop in loops.values():
-        loop.block_s(200)
     costs: dict[str, list[float]] = {task: [] for task in TASKS}
     ratios = []
-    for _ in range(rounds):
-        for task, loop in loops.items():
-            costs[task].append(loop.block_s(block))
+    for k in range(rounds):
+        for task in TASKS if k % 2 == 0 else TASKS[::-1]:  # each goes first in turn
+            costs[task].append(loops[task].block_s(block))
         ratios.append(costs["pose"][-1] / costs["position"][-1])
+    quartiles = statistics.quantiles(ratios, n=4)
     return {
         "position_us": 1e6 * statistics.median(costs["position"]),
         "pose_us": 1e6 * statistics.median(costs["pose"]),
         "ratio": statistics.median(ratios),
-        "ratio_q1": statistics.quantiles(ratios, n=4)[0],
-        "ratio_q3": statistics.quantiles(ratios, n=4)[2],
+        "ratio_q1": quartiles[0],
+        "ratio_q3": quartiles[2],
+        "ratio_of_totals": sum(costs["pose"]) / sum(costs["position"]),
     }
 
 
@@ -68,12 +71,15 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=100, help="periods per block")
     parser.add_argument("--rounds", type=int, default=40, help="pairs of blocks")
     args = parser.parse_args()
-    print(f"{'scenario':<20} {'position (us)':>14} {'pose (us)':>10} {'ratio':>6}  quartiles")
+    print(
+        f"{'scenario':<20} {'position (us)':>14} {'pose (us)':>10} {'ratio':>6}  quartiles"
+        "     of totals"
+    )
     for name in ("circle10_pose.yaml", "tray6.yaml"):
         row = compare(name, args.block, args.rounds)
         print(
             f"{name:<20} {row['position_us']:>14.1f} {row['pose_us']:>10.1f} {row['ratio']:>6.2f}"
-            f"  [{row['ratio_q1']:.2f}, {row['ratio_q3']:.2f}]"
+            f"  [{row['ratio_q1']:.2f}, {row['ratio_q3']:.2f}]  {row['ratio_of_totals']:.2f}"
         )
 
 

@@ -193,6 +193,7 @@ def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
         replay.append(per_s)
     return {
         "replay_wall_per_sim_s": float(np.median(replay)),
+        "bare_wall_per_sim_s": float(np.median(bare)),
         "replay_over_bare": ratio_spread(replay, bare),
     }
 
@@ -307,9 +308,8 @@ def bench_closed_loop(settings: Settings) -> dict[str, Any]:
     breakdowns = {m: breakdown(with_method(s, m)) for m in ("rnn", "hold")}
     floor = bench_floor(s, settings.reps)
     solver_s = 1e-6 * breakdowns["rnn"]["command_parts_us"][SOLVER_PERIOD] / s.control_dt
-    floor["with_solver_period_over_bare"] = (floor["replay_wall_per_sim_s"] + solver_s) / runs[
-        "bare"
-    ]["wall_per_sim_s"]
+    replay_s, bare_s = floor["replay_wall_per_sim_s"], floor["bare_wall_per_sim_s"]
+    floor["with_solver_period_over_bare"] = (replay_s + solver_s) / bare_s
     return {
         "scenario": s.name,
         "duration_s": s.duration,

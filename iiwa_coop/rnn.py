@@ -77,7 +77,7 @@ class Scratch(NamedTuple):
     """One arm's working arrays in :func:`_advance_arm` (reused from arm to arm)."""
 
     mode: np.ndarray  # (m,) -1, 0, 1: joint clipped at lo, free, clipped at hi
-    kmat: np.ndarray  # (n, n) K = J_F J_F^T, overwritten by its eigenvalues
+    kmat: np.ndarray  # (n, n) K = J_F J_F^T (warm: B^T K B), overwritten by the eigenvalues
     umat: np.ndarray  # (n, n) K's eigenvectors U
     w: np.ndarray  # (m,) J^T lam
     wd: np.ndarray  # (m,) its derivative
@@ -101,7 +101,7 @@ class Scratch(NamedTuple):
 
 _TINY_ANGLE_THETA = 134217728.0  # 2^27
 _SMALL_ANGLE_THETA = 1e4  # series for the rotation of nearly diagonal 2 x 2 blocks
-_ULP_SQUARED = 2.0**-104  # the warm Jacobi's stop: |offdiag|^2 <= this * |diag|^2
+_ULP_SQUARED = 2.0**-104  # warm Jacobi's stop: sum_{p<q} a_pq^2 <= this * sum_p a_pp^2
 
 
 @njit(cache=True, inline="always")
@@ -191,10 +191,12 @@ def _sym_eig_warm(jac, mode, basis, jtb, a, v):
     is 0, free) started from the orthonormal ``basis`` (n, n), the previous piece's
     eigenvectors (updated to this piece's on return): cyclic Jacobi on ``B^T K B``, formed
     as ``(J_F^T B)^T (J_F^T B)`` in the scratch ``jtb`` (m, n), which is nearly diagonal
-    when K moved little. It stops once the off-diagonal part is below one ulp of the
-    diagonal's norm (squared: ``2^-104`` of it), round-off for the eigenvalues and, for
-    the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues on
-    its diagonal, ``v = basis`` the eigenvectors. Used for task dimensions above 3
+    when K moved little. It stops once the upper off-diagonal entries' norm is below one
+    ulp of the diagonal's (squared: ``2^-104`` of it), round-off for the eigenvalues and,
+    for the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues
+    on its diagonal, ``v = basis`` the eigenvectors. The basis stays orthonormal to
+    round-off per call, which adds up from piece to piece like a random walk
+    (docs/pose.md). Used for task dimensions above 3
     (``controller.task: pose``), where a cold start costs about twice the sweeps."""
     n, n_joints = jac.shape
     for j in range(n_joints):
