@@ -195,9 +195,9 @@ def _sym_eig_warm(jac, mode, basis, jtb, a, v):
     ulp of the diagonal's (squared: ``2^-104`` of it), round-off for the eigenvalues and,
     for the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues
     on its diagonal, ``v = basis`` the eigenvectors. The basis stays orthonormal to
-    round-off per call, which adds up from piece to piece like a random walk
-    (docs/pose.md). Used for task dimensions above 3
-    (``controller.task: pose``), where a cold start costs about twice the sweeps."""
+    round-off per call, which adds up from piece to piece like a random walk (docs/pose.md).
+    Used for task dimensions above 3 (``controller.task: pose``), where a cold start costs
+    about twice the sweeps."""
     n, n_joints = jac.shape
     for j in range(n_joints):
         if mode[j] == 0:
