@@ -2,7 +2,7 @@
 
 In one process, blocks of ``--block`` periods of ``iiwa-coop run``'s loop (``Loop.advance``)
 take turns, ``--reps`` times, under four controllers: the built-in ``rnn`` (the paper's
-scheme, compiled, all arms at once), ``iiwa_coop.paper_arm:PaperArmController`` (the same
+scheme, compiled, all arms at once), ``iiwa_coop.arms.paper_arm:PaperArmController`` (the same
 scheme per arm through the interface, equal to the bit), a per-arm controller that sends 9
 numbers and returns zeros (the interface's own cost: views, the network's delivery,
 inboxes, telemetry) and the built-in ``hold`` (the loop without a controller). Reported: the
@@ -20,14 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from iiwa_coop.arm_interface import ArmView, Inbox
+from iiwa_coop.arms.interface import ArmView, Inbox
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
-from iiwa_coop.sim import Loop
+from iiwa_coop.run.sim import Loop
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 METHODS = {
     "rnn": "rnn",
-    "paper_arm": "iiwa_coop.paper_arm:PaperArmController",
+    "paper_arm": "iiwa_coop.arms.paper_arm:PaperArmController",
     "interface_only": "bench_arm_interface:Idle",
     "hold": "hold",
 }

@@ -1,7 +1,7 @@
 """Cost of the controller's hot path per control period, against MuJoCo's step.
 
 For N = 10 and N = 100 arms (circle10's parameters; N = 100 on a ring with 30% leaders,
-arms 1, 4, 7, 11, 14, 17, ...) the physics loop of ``iiwa_coop.sim.simulate`` is run by
+arms 1, 4, 7, 11, 14, 17, ...) the physics loop of ``iiwa_coop.run.sim.simulate`` is run by
 hand and each phase is timed per period: sensing (``flange_jacobians`` and
 ``flange_positions``), ``CooperativeController.command`` and ``mj_step1 + mj_step2``. The
 same loop with ``controller.method: hold`` gives the floor. Every figure is the median over
@@ -23,12 +23,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-import iiwa_coop.controller as controller_module
-from iiwa_coop.build import build_controller, build_schedule, build_trajectory, scene_config
+import iiwa_coop.control.controller as controller_module
 from iiwa_coop.config import Scenario, initial_joints_rad, load_scenario
-from iiwa_coop.controller import Sensing
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.control.controller import Sensing
+from iiwa_coop.run.assemble import build_controller, build_schedule, build_trajectory, scene_config
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import build_scene
 
 CIRCLE10 = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 

@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from iiwa_coop.build import build_controller
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
-from iiwa_coop.controller import Controller, Sensing
+from iiwa_coop.control.controller import Controller, Sensing
 from iiwa_coop.envs import CoopTransportEnv, CoopTransportParallelEnv
-from iiwa_coop.sim import Loop
+from iiwa_coop.run.assemble import build_controller
+from iiwa_coop.run.sim import Loop
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 # This thread's CPU seconds: time other processes take on a shared machine does not count.

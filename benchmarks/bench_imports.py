@@ -1,9 +1,9 @@
 """Import cost of the data-only modules, in fresh interpreters (the median of repetitions,
 interleaved so that the machine's load hits every module alike).
 
-``iiwa_coop.config`` and ``iiwa_coop.metrics`` must load neither MuJoCo nor numba (the
+``iiwa_coop.config`` and ``iiwa_coop.results.metrics`` must load neither MuJoCo nor numba (the
 tests check that); this reports how long they take next to ``numpy`` alone (the floor) and
-to ``iiwa_coop.sim`` (everything a run needs).
+to ``iiwa_coop.run.sim`` (everything a run needs).
 
     python benchmarks/bench_imports.py [--reps 7]
 """
@@ -16,7 +16,13 @@ import statistics
 import subprocess
 import sys
 
-MODULES = ("numpy", "iiwa_coop.config", "iiwa_coop.metrics", "iiwa_coop.cli", "iiwa_coop.sim")
+MODULES = (
+    "numpy",
+    "iiwa_coop.config",
+    "iiwa_coop.results.metrics",
+    "iiwa_coop.cli",
+    "iiwa_coop.run.sim",
+)
 PROBE = (
     "import json, sys, time; t = time.perf_counter(); import {module}; "
     "dt = time.perf_counter() - t; "

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
-from iiwa_coop.metrics import displacement, max_pairwise_spread, stretch, tracking_error
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import displacement, max_pairwise_spread, stretch, tracking_error
+from iiwa_coop.run.sim import simulate
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 TURN_S = 10.0

@@ -7,8 +7,8 @@ that tray6's command asks of a grasp 0.3 m from the payload's centre: the circle
 
 - this project's QP (12) with the 6 x 7 Jacobian, task velocity ``u = (v* + k e_p, w* + k_r
   e_r)`` (the feedforward twist and the pose error through the SO(3) log, k = k_r = 10),
-  solved exactly (daqp, :func:`iiwa_coop.qp.solve_exact`) and by the RNN (16)
-  (:class:`iiwa_coop.rnn.ProjectionRNN`, n = 6);
+  solved exactly (daqp, :func:`iiwa_coop.control.qp.solve_exact`) and by the RNN (16)
+  (:class:`iiwa_coop.control.rnn.ProjectionRNN`, n = 6);
 - mink (``pip install mink``, the ``bench`` extra): a ``FrameTask`` on the flange site with
   the period's target pose, ``ConfigurationLimit`` and ``VelocityLimit`` at the same
   bounds, ``solve_ik`` with daqp.
@@ -33,10 +33,10 @@ import mujoco
 import numpy as np
 
 from iiwa_coop import so3
-from iiwa_coop.arm import ARM_XML_PATH, FLANGE_SITE
-from iiwa_coop.qp import ArmQPs, solve_exact, velocity_bounds
-from iiwa_coop.rnn import ProjectionRNN
+from iiwa_coop.control.qp import ArmQPs, solve_exact, velocity_bounds
+from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
+from iiwa_coop.world.arm import ARM_XML_PATH, FLANGE_SITE
 
 Q0 = np.array([0.0, 0.8, 0.0, 1.2, 0.0, -0.9, 0.0])  # tray6's start
 ANGLE_RAD, SPEED_RAD_S, ALPHA, GAIN, DT_S = 2.0, 0.7, 10.0, 10.0, 1e-3

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from iiwa_coop import reach
 from iiwa_coop.config import load_scenario
-from iiwa_coop.reach import check_reach
-from iiwa_coop.runner import run_scenario
+from iiwa_coop.run import reach
+from iiwa_coop.run.reach import check_reach
+from iiwa_coop.run.runner import run_scenario
 
 PAPER_LEVEL_M = 1e-4
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import summarize, tracking_error
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import summarize, tracking_error
+from iiwa_coop.run.sim import simulate
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 WINDOW_END_S = {0: 4.6, 4: 5.75, 11: 6.75, 21: 6.0}

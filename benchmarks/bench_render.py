@@ -16,11 +16,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from iiwa_coop.build import scene_config
 from iiwa_coop.config import load_scenario
-from iiwa_coop.render import frames, render_video
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.render import frames, render_video
+from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import build_scene
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 

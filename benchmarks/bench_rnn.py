@@ -19,9 +19,9 @@ import time
 import mujoco
 import numpy as np
 
-from iiwa_coop.arm import ARM_XML_PATH
-from iiwa_coop.qp import ArmQPs, velocity_bounds
-from iiwa_coop.rnn import ProjectionRNN
+from iiwa_coop.control.qp import ArmQPs, velocity_bounds
+from iiwa_coop.control.rnn import ProjectionRNN
+from iiwa_coop.world.arm import ARM_XML_PATH
 
 EPS_S, DT_S, ALPHA, GAIN_K = 5e-5, 1e-3, 7.0, 10.0
 ANGLE_MAX_RAD, SPEED_MAX_RAD_S = 1.5, 0.7

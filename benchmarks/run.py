@@ -43,16 +43,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from iiwa_coop import sim
-from iiwa_coop.arm import ARM_XML_PATH
-from iiwa_coop.build import scene_config
+from iiwa_coop.comms.network import Network
 from iiwa_coop.config import Scenario, parse_scenario, read_yaml
-from iiwa_coop.controller import RNNSolver, SplitPeriod
-from iiwa_coop.network import Network
-from iiwa_coop.qp import ArmQPs, solve_exact
-from iiwa_coop.rnn import ProjectionRNN
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import Scene, build_scene
+from iiwa_coop.control.controller import RNNSolver, SplitPeriod
+from iiwa_coop.control.qp import ArmQPs, solve_exact
+from iiwa_coop.control.rnn import ProjectionRNN
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run import sim
+from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.world.arm import ARM_XML_PATH
+from iiwa_coop.world.scene import Scene, build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -201,7 +201,7 @@ def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
 def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, Any]]:
     """Median wall time per simulated second of each method's loop after start-up
     (interleaved), its median command time per control step (the loop's timing hook,
-    :class:`iiwa_coop.sim.Loop`), and the median of bare ``mj_step`` on the same scene
+    :class:`iiwa_coop.run.sim.Loop`), and the median of bare ``mj_step`` on the same scene
     (``bare``, interleaved with them); ``reps`` the values of each repetition."""
     scene = build_scene(scene_config(s))
     variants = {m: with_method(s, m) for m in methods}
@@ -342,10 +342,10 @@ def bench_ring100(settings: Settings) -> dict[str, Any]:
 COLD_START = """
 import json, time
 t0 = time.perf_counter()
-from iiwa_coop.build import scene_config
+from iiwa_coop.run.assemble import scene_config
 from iiwa_coop.config import load_scenario
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.world.scene import build_scene
+from iiwa_coop.run.sim import simulate
 t1 = time.perf_counter()
 s = load_scenario({path!r}, ["duration=0.002", "mode=physics"])[0]
 scene = build_scene(scene_config(s))

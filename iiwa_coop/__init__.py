@@ -37,7 +37,7 @@ def _choose_gl_backend() -> None:
         problem = f"MUJOCO_GL={requested} but lib{_GL_LIBRARIES[requested]} is not installed"
     else:
         return
-    os.environ["IIWA_COOP_GL_PROBLEM"] = problem  # read by iiwa_coop.render
+    os.environ["IIWA_COOP_GL_PROBLEM"] = problem  # read by iiwa_coop.results.render
     os.environ["MUJOCO_GL"] = "disable"
 
 
@@ -47,7 +47,7 @@ _choose_gl_backend()
 def __getattr__(name: str) -> Any:
     """``from iiwa_coop import run_scenario`` without importing MuJoCo for every submodule."""
     if name == "run_scenario":
-        from iiwa_coop.runner import run_scenario
+        from iiwa_coop.run.runner import run_scenario
 
         return run_scenario
     raise AttributeError(f"module 'iiwa_coop' has no attribute {name!r}")

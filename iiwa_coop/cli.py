@@ -39,7 +39,7 @@ from iiwa_coop.errors import (
 )
 
 if TYPE_CHECKING:
-    from iiwa_coop.rollout import Rollout
+    from iiwa_coop.results.rollout import Rollout
 
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
@@ -232,7 +232,7 @@ class _GuardedStdout:
 
 
 def _os_reason(err: OSError) -> str:
-    from iiwa_coop.outputs import describe_os_error
+    from iiwa_coop.results.outputs import describe_os_error
 
     return describe_os_error(err)
 
@@ -308,12 +308,12 @@ def _print_warnings(warnings: list[str]) -> None:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    from iiwa_coop.arms.plugins import describe, is_plugin
+    from iiwa_coop.comms.faults import fault_windows
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost, describe_cost, estimate_cost
-    from iiwa_coop.faults import fault_windows
-    from iiwa_coop.plugins import describe, is_plugin
-    from iiwa_coop.reach import check_reach
-    from iiwa_coop.runner import prepare_scene
+    from iiwa_coop.run.reach import check_reach
+    from iiwa_coop.run.runner import prepare_scene
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     cost = estimate_cost(scenario) if args.force else check_cost(scenario)
@@ -344,8 +344,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_scene(args: argparse.Namespace) -> int:
-    from iiwa_coop.build import build_scene_checked
     from iiwa_coop.config import load_scenario
+    from iiwa_coop.run.assemble import build_scene_checked
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
@@ -375,8 +375,10 @@ def _check_xml_target(xml: Path, scenario: Path, force: bool) -> None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Writes ``<out>/<name>-<timestamp>/`` (default ``compare/``) and prints the table."""
-    from iiwa_coop import outputs
-    from iiwa_coop.compare import (
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.config.checks import check_cost
+    from iiwa_coop.results import outputs
+    from iiwa_coop.run.compare import (
         DEFAULT_OUT_DIR,
         compare_methods,
         parse_methods,
@@ -384,9 +386,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         task_variants,
         with_method,
     )
-    from iiwa_coop.config import load_scenario
-    from iiwa_coop.config.checks import check_cost
-    from iiwa_coop.runner import prepare_scene
+    from iiwa_coop.run.runner import prepare_scene
 
     methods = parse_methods(args.methods)
     tasks = None if args.tasks is None else parse_tasks(args.tasks)
@@ -440,7 +440,7 @@ def _cmd_sweep_report(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
-    from iiwa_coop.viewer import view_scenario
+    from iiwa_coop.run.viewer import view_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     _print_warnings(warnings)
@@ -537,8 +537,8 @@ class _Progress:
 def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
-    from iiwa_coop.reach import check_reach
-    from iiwa_coop.runner import run_scenario
+    from iiwa_coop.run.reach import check_reach
+    from iiwa_coop.run.runner import run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     if not args.force:
@@ -574,7 +574,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_runs(args: argparse.Namespace) -> int:
-    from iiwa_coop.outputs import list_runs
+    from iiwa_coop.results.outputs import list_runs
 
     if not Path(args.dir).is_dir():
         _say(_cut(f"error: runs: got {str(args.dir)!r}; expected a folder of run folders"))

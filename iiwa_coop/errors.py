@@ -59,7 +59,7 @@ class UsageError(IiwaCoopError):
 
 
 class ControllerError(IiwaCoopError):
-    """A per-arm controller (:mod:`iiwa_coop.arm_interface`) raised, or returned what the
+    """A per-arm controller (:mod:`iiwa_coop.arms.interface`) raised, or returned what the
     interface does not allow, during a run: the run stops as diverged and keeps what it
     recorded. The message names the arm and the controller."""
 

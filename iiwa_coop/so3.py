@@ -17,7 +17,7 @@ textbook formulas lose accuracy:
 
 :func:`exp`, :func:`log`, :func:`hat` and :func:`vee` take stacks (..., 3) or (..., 3, 3)
 (numpy). :func:`exp_into` and :func:`log_into` are the same formulas on one rotation in
-plain scalar code, which :mod:`iiwa_coop.pose` compiles for the controller's kernels; this
+plain scalar code, which :mod:`iiwa_coop.control.pose` compiles for the controller's kernels; this
 module itself loads no compiler (the scenario's checks use it). tests/test_so3.py checks
 both against scipy's rotations.
 """

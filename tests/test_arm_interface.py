@@ -7,17 +7,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iiwa_coop.arm_interface import ArmView, Inbox
-from iiwa_coop.build import build_schedule, build_team, build_trajectory
+from iiwa_coop.arms.interface import ArmView, Inbox
+from iiwa_coop.arms.team import ArmTeam
+from iiwa_coop.comms.faults import FaultPlan
 from iiwa_coop.config import load_scenario
-from iiwa_coop.controller import Sensing
-from iiwa_coop.faults import FaultPlan
-from iiwa_coop.metrics import summarize
-from iiwa_coop.sim import simulate
-from iiwa_coop.team import ArmTeam
+from iiwa_coop.control.controller import Sensing
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.run.assemble import build_schedule, build_team, build_trajectory
+from iiwa_coop.run.sim import simulate
 from tests.conftest import SCENARIOS
 
-PAPER_ARM = "controller.method=iiwa_coop.paper_arm:PaperArmController"
+PAPER_ARM = "controller.method=iiwa_coop.arms.paper_arm:PaperArmController"
 # circle10's graph (scenarios/circle10.yaml), 0-based: arm 0's neighbours are 1 and 9
 ARM, NEIGHBOUR, NON_NEIGHBOUR = 0, 1, 4
 FAULTS = (

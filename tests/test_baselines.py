@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iiwa_coop.compare import METHODS, with_method
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.metrics import summarize, tracking_error
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import summarize, tracking_error
+from iiwa_coop.run.compare import METHODS, with_method
+from iiwa_coop.run.sim import simulate
 from tests.conftest import load_raw
 
 SMOKE_S = 1.0

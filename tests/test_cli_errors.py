@@ -11,11 +11,11 @@ import pytest
 import yaml
 from scipy.optimize import linprog
 
-from iiwa_coop.arm import flange_jacobians
-from iiwa_coop.build import scene_config
 from iiwa_coop.cli import main
 from iiwa_coop.config import initial_joints_rad, parse_scenario, worst_direction_speed_m_s
-from iiwa_coop.scene import build_scene
+from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.world.arm import flange_jacobians
+from iiwa_coop.world.scene import build_scene
 from tests.conftest import load_raw
 
 

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from iiwa_coop.cli import main
-from iiwa_coop.compare import (
+from iiwa_coop.config import parse_scenario
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.run.compare import (
     axis_scales_m,
     compare_methods,
     internal_wrench_figure,
@@ -18,8 +20,6 @@ from iiwa_coop.compare import (
     parse_tasks,
     with_method,
 )
-from iiwa_coop.config import parse_scenario
-from iiwa_coop.errors import ConfigError
 from tests.conftest import SCENARIOS, load_raw
 
 METHODS = ["rnn", "no_feedback", "hold"]

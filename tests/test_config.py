@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import yaml
 
-from iiwa_coop.arm import HARDWARE_JOINT_LIMITS_RAD
 from iiwa_coop.config import (
     apply_override,
     initial_joints_rad,
@@ -17,6 +16,7 @@ from iiwa_coop.config import (
     scenario_to_yaml,
 )
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.world.arm import HARDWARE_JOINT_LIMITS_RAD
 from tests.conftest import SCENARIOS, load_raw
 
 
@@ -164,8 +164,8 @@ def test_missing_file(tmp_path):
 
 def test_the_pre_run_bounds_are_the_controllers_bit_for_bit():
     """config's numpy (12c) (no compiled code) against the controller's (qp.py)."""
-    from iiwa_coop.bounds import velocity_bounds as numpy_bounds
-    from iiwa_coop.qp import velocity_bounds as controller_bounds
+    from iiwa_coop.control.bounds import velocity_bounds as numpy_bounds
+    from iiwa_coop.control.qp import velocity_bounds as controller_bounds
 
     q = np.random.default_rng(0).uniform(-2.0, 2.0, (20, 7))
     for limits in ((-1.5, 1.5, -0.7, 0.7), (np.full(7, -1.2), 1.3, -0.5, np.full(7, 0.9))):

@@ -9,9 +9,11 @@ import copy
 import numpy as np
 import pytest
 
-from iiwa_coop.build import build_schedule, build_trajectory, scene_config
+from iiwa_coop.comms.faults import FaultPlan
+from iiwa_coop.comms.network import Network
+from iiwa_coop.comms.topology import Schedule, Topology, own_weight
 from iiwa_coop.config import initial_joints_rad, load_scenario
-from iiwa_coop.controller import (
+from iiwa_coop.control.controller import (
     CooperativeController,
     Gains,
     JointBounds,
@@ -20,22 +22,20 @@ from iiwa_coop.controller import (
     Sensing,
     SplitPeriod,
 )
-from iiwa_coop.disagreement import local_disagreement
-from iiwa_coop.errors import ConfigError
-from iiwa_coop.faults import FaultPlan
-from iiwa_coop.network import Network
-from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.qp import (
+from iiwa_coop.control.disagreement import local_disagreement
+from iiwa_coop.control.observer import VelocityObserver
+from iiwa_coop.control.qp import (
     ArmQPs,
     equality_residual,
     infeasible_arms,
     kkt_residuals,
     velocity_bounds,
 )
-from iiwa_coop.rnn import ProjectionRNN
-from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import simulate
-from iiwa_coop.topology import Schedule, Topology, own_weight
+from iiwa_coop.control.rnn import ProjectionRNN
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.run.assemble import build_schedule, build_trajectory, scene_config
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import Scene, build_scene
 from tests.conftest import SCENARIOS
 
 DT_S = 1e-3

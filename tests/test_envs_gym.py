@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from iiwa_coop.build import build_controller
-from iiwa_coop.controller import Sensing
+from iiwa_coop.control.controller import Sensing
+from iiwa_coop.control.qp import solve_exact, velocity_bounds
 from iiwa_coop.envs import ENV_ID, CoopTransportEnv
 from iiwa_coop.errors import ConfigError, UsageError
-from iiwa_coop.qp import solve_exact, velocity_bounds
-from iiwa_coop.rollout import Rollout
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import build_controller
 from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
 
 CIRCLE10 = "scenarios/circle10.yaml"

@@ -1,5 +1,5 @@
 """The paper's controller through the PettingZoo door: one per-arm controller per agent
-(:class:`iiwa_coop.paper_arm.PaperArmController`), each arm's command computed only from
+(:class:`iiwa_coop.arms.paper_arm.PaperArmController`), each arm's command computed only from
 what its agent observes, gives ``iiwa-coop run``'s tracking error and stretch to the bit,
 also through switches and every kind of fault."""
 
@@ -10,12 +10,12 @@ import json
 import numpy as np
 import pytest
 
-from iiwa_coop.arm_interface import ArmLimits, ArmView, Command, Inbox
+from iiwa_coop.arms.interface import ArmLimits, ArmView, Command, Inbox
+from iiwa_coop.arms.paper_arm import DISP, RATE, VHAT, PaperArmController
 from iiwa_coop.envs import CoopTransportParallelEnv
-from iiwa_coop.metrics import summarize
-from iiwa_coop.paper_arm import DISP, RATE, VHAT, PaperArmController
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.runner import run_scenario
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.runner import run_scenario
 
 CIRCLE10 = "scenarios/circle10.yaml"
 RING = [[i, i % 10 + 1] for i in range(1, 11)]

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import yaml
 
+from iiwa_coop.comms.faults import FaultPlan, fault_windows
+from iiwa_coop.comms.network import Network
+from iiwa_coop.comms.topology import Schedule, Topology
 from iiwa_coop.config import apply_override, parse_scenario, scenario_to_yaml
 from iiwa_coop.config.schema import Delay, LeaderLoss, LinkDown, PacketLoss, SensorNoise
-from iiwa_coop.faults import FaultPlan, fault_windows
-from iiwa_coop.metrics import stretch, summarize, tracking_error
-from iiwa_coop.network import Network
-from iiwa_coop.sim import simulate
-from iiwa_coop.topology import Schedule, Topology
+from iiwa_coop.results.metrics import stretch, summarize, tracking_error
+from iiwa_coop.run.sim import simulate
 from tests.conftest import load_raw
 
 DT = 0.001

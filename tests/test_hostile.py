@@ -22,11 +22,12 @@ import numpy as np
 import pytest
 import yaml
 
-from iiwa_coop import cli, runner
+from iiwa_coop import cli
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
 from iiwa_coop.config.checks import check_cost, estimate_cost
 from iiwa_coop.errors import ConfigError, Terminated, short_repr
+from iiwa_coop.run import runner
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -434,8 +435,8 @@ def test_case13_an_empty_settle_window_is_said_and_warned(tmp_path):
 
 def test_case13_an_interrupted_run_says_which_window_its_metrics_cover(tmp_path):
     s, _ = load_scenario(CIRCLE10, ["mode=kinematic", "duration=0.4", "output.video=false"])
-    from iiwa_coop.metrics import summarize
-    from iiwa_coop.sim import simulate
+    from iiwa_coop.results.metrics import summarize
+    from iiwa_coop.run.sim import simulate
 
     rollout = simulate(s)
     rollout.series = {k: v[:100] for k, v in rollout.series.items()}  # stopped at 0.1 s

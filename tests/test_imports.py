@@ -1,5 +1,8 @@
-"""The package's import graph: no cycles, and the data-only modules load neither MuJoCo nor
-numba (checked in a fresh interpreter)."""
+"""The package's import graph: layers that import only downwards, no cycles, and the
+data-only modules load neither MuJoCo nor numba (checked in a fresh interpreter).
+
+``LAYERS`` is the one place the layer order is written; ``docs/design.md`` shows it and a
+test keeps the two the same."""
 
 from __future__ import annotations
 
@@ -34,6 +37,38 @@ def _module_name(path: Path) -> str:
 
 
 MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+# The layers, bottom first: a module imports from its own layer or from layers below it,
+# never from one above. A name is a module or a subpackage (every module under it).
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("iiwa_coop.errors", "iiwa_coop.so3"),
+    ("iiwa_coop.trajectory",),
+    ("iiwa_coop.world",),
+    ("iiwa_coop.comms",),
+    ("iiwa_coop.control",),
+    ("iiwa_coop.arms",),
+    ("iiwa_coop.config",),
+    ("iiwa_coop.results",),
+    ("iiwa_coop.run",),
+    ("iiwa_coop.envs", "iiwa_coop.sweep"),
+    ("iiwa_coop", "iiwa_coop.arm_interface", "iiwa_coop.cli"),
+)
+
+
+def layer_of(module: str) -> int:
+    """The index in ``LAYERS`` of the longest name that is the module or a package above it."""
+    best, depth = -1, -1
+    for index, names in enumerate(LAYERS):
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and name.count(".") > depth:
+                best, depth = index, name.count(".")
+    assert best >= 0, f"{module} is in no layer: add it to LAYERS"
+    return best
+
+
+def upward_imports(graph: nx.DiGraph) -> list[tuple[str, str]]:
+    """``(importer, imported)`` for every import of a module in a higher layer."""
+    return sorted((a, b) for a, b in graph.edges if layer_of(b) > layer_of(a))
 
 
 def _is_type_checking(node: ast.If) -> bool:
@@ -80,9 +115,33 @@ def _graph() -> nx.DiGraph:
 
 def test_the_graph_is_read():
     graph = _graph()
-    assert graph.has_edge("iiwa_coop.sim", "iiwa_coop.build")
-    assert graph.has_edge("iiwa_coop.faults", "iiwa_coop.config")  # runs config/__init__
-    assert graph.has_edge("iiwa_coop.cli", "iiwa_coop.runner")  # inside a function
+    assert graph.has_edge("iiwa_coop.run.sim", "iiwa_coop.run.assemble")
+    assert graph.has_edge("iiwa_coop.results.rollout", "iiwa_coop.config")  # config/__init__
+    assert graph.has_edge("iiwa_coop.cli", "iiwa_coop.run.runner")  # inside a function
+
+
+def test_every_module_is_in_a_layer():
+    for name in MODULES:
+        layer_of(name)
+
+
+def test_no_import_goes_upward():
+    assert upward_imports(_graph()) == []
+
+
+def test_an_upward_import_is_caught():
+    """A deliberate upward import (the world layer reaching up into the loop) fails."""
+    graph = _graph()
+    graph.add_edge("iiwa_coop.world.scene", "iiwa_coop.run.sim")
+    assert upward_imports(graph) == [("iiwa_coop.world.scene", "iiwa_coop.run.sim")]
+
+
+def test_design_doc_shows_the_layers():
+    """docs/design.md's layer table names the same layers, in the same order."""
+    text = (PACKAGE.parent / "docs" / "design.md").read_text()
+    rows = re.findall(r"^\| (\d+) \| ([^|]+) \|", text, re.M)
+    shown = tuple(tuple(re.findall(r"`([\w.]+)`", names)) for _, names in rows)
+    assert shown == LAYERS
 
 
 def test_no_import_cycles():
@@ -93,8 +152,8 @@ def test_no_import_cycles():
 def test_the_cli_is_the_only_top():
     graph = _graph()
     assert list(graph.predecessors("iiwa_coop.cli")) == []
-    below_build = nx.descendants(graph, "iiwa_coop.build")
-    assert not below_build & {"iiwa_coop.cli", "iiwa_coop.runner", "iiwa_coop.sim"}
+    below_build = nx.descendants(graph, "iiwa_coop.run.assemble")
+    assert not below_build & {"iiwa_coop.cli", "iiwa_coop.run.runner", "iiwa_coop.run.sim"}
 
 
 def test_imports_inside_functions_only_where_allowed():
@@ -108,7 +167,8 @@ def test_imports_inside_functions_only_where_allowed():
 
 
 @pytest.mark.parametrize(
-    "module", ["iiwa_coop.config", "iiwa_coop.metrics", "iiwa_coop.rollout", "iiwa_coop.cli"]
+    "module",
+    ["iiwa_coop.config", "iiwa_coop.results.metrics", "iiwa_coop.results.rollout", "iiwa_coop.cli"],
 )
 def test_data_modules_load_neither_mujoco_nor_numba(module):
     script = (

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.metrics import (
+from iiwa_coop.results.metrics import (
     max_pairwise_angle_rad,
     max_pairwise_spread,
     orientation_error,
@@ -15,7 +15,7 @@ from iiwa_coop.metrics import (
     summarize,
     tracking_error,
 )
-from iiwa_coop.rollout import Rollout
+from iiwa_coop.results.rollout import Rollout
 from tests.conftest import load_raw
 
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from iiwa_coop.arm import (
+from iiwa_coop.world.arm import (
     ARM_DOF,
     ARM_XML_PATH,
     FLANGE_SITE,
@@ -146,7 +146,7 @@ def test_names_follow_menagerie(arm):
 
 
 def test_arm_module_kinematics_equal_mujoco(arm):
-    """iiwa_coop.arm's numpy DH chain (used where MuJoCo is not loaded) against MuJoCo's
+    """iiwa_coop.world.arm's numpy DH chain (used where MuJoCo is not loaded) against MuJoCo's
     forward kinematics and site Jacobian of the same model."""
     model, data = arm
     site = model.site(FLANGE_SITE).id

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from iiwa_coop.build import build_schedule
+from iiwa_coop.comms.topology import Schedule, Topology, named_graph_edges, own_weight
 from iiwa_coop.config import load_scenario
-from iiwa_coop.disagreement import local_disagreement
+from iiwa_coop.control.disagreement import local_disagreement
+from iiwa_coop.control.observer import HOLDS, VelocityObserver
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.observer import HOLDS, VelocityObserver
-from iiwa_coop.topology import Schedule, Topology, named_graph_edges, own_weight
+from iiwa_coop.run.assemble import build_schedule
 from iiwa_coop.trajectory import Circle
 from tests.conftest import SCENARIOS
 

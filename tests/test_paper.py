@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import summarize, tracking_error
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import summarize, tracking_error
+from iiwa_coop.run.sim import simulate
 from tests.conftest import SCENARIOS
 
 KINEMATIC_TRACKING_M = 1e-4  # the paper's Fig. 2(f) level

@@ -10,7 +10,7 @@ import pytest
 
 from iiwa_coop.config import parse_scenario
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.scene import SceneConfig, build_scene, rim_points
+from iiwa_coop.world.scene import SceneConfig, build_scene, rim_points
 from tests.conftest import load_raw
 
 TRAY_M = (0.6, 0.4, 0.02)
@@ -127,7 +127,7 @@ def test_a_box_size_is_three_positive_lengths():
 
 
 def test_the_tray_scenario_builds_its_box():
-    from iiwa_coop.build import build_scene_checked
+    from iiwa_coop.run.assemble import build_scene_checked
 
     s, warnings = parse_scenario(_raw_tray(shape="box", size=list(TRAY_M), grasp="rigid"))
     assert warnings == []

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import GRAVITY_M_S2, summarize
-from iiwa_coop.outputs import DeferredSignals
-from iiwa_coop.sim import Loop, simulate
+from iiwa_coop.results.metrics import GRAVITY_M_S2, summarize
+from iiwa_coop.results.outputs import DeferredSignals
+from iiwa_coop.run.sim import Loop, simulate
 from tests.conftest import SCENARIOS
 
 

@@ -12,9 +12,8 @@ import matplotlib.colors
 import numpy as np
 import pytest
 
-from iiwa_coop.build import build_schedule
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.plots import (
+from iiwa_coop.results.plots import (
     bound_hits,
     envelope,
     figure_builders,
@@ -26,7 +25,8 @@ from iiwa_coop.plots import (
     switch_times_s,
     unit_for,
 )
-from iiwa_coop.sim import simulate
+from iiwa_coop.run.assemble import build_schedule
+from iiwa_coop.run.sim import simulate
 from tests.conftest import load_raw
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -125,8 +125,8 @@ def test_envelope_keeps_every_spike_and_the_extremes():
 def test_fault_windows_are_shaded_on_time_plots(tmp_path):
     from matplotlib.figure import Figure
 
-    from iiwa_coop.faults import fault_windows
-    from iiwa_coop.plots import _mark_faults
+    from iiwa_coop.comms.faults import fault_windows
+    from iiwa_coop.results.plots import _mark_faults
 
     raw = load_raw("circle10")
     raw["faults"] = [
@@ -274,7 +274,7 @@ def test_units_follow_the_size_of_the_values():
 def test_compare_fig3_says_its_normalisation_and_keeps_a_flat_axis_in_metres(circle_physics):
     """Circle in x-y: x and y are divided by the path's extent, z is absolute;
     the log axes start at the data's floor, not at float dust near 1e-14."""
-    from iiwa_coop.compare import fig3_tracking_error
+    from iiwa_coop.run.compare import fig3_tracking_error
 
     series = dict(circle_physics.series)
     series["ee_pos"] = series["ee_pos"].copy()

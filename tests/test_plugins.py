@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import yaml
 
-from iiwa_coop.build import build_schedule
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.metrics import summarize
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.run.assemble import build_schedule
+from iiwa_coop.run.sim import simulate
 from iiwa_coop.sweep.spec import load_sweep
 from tests.conftest import ROOT, SCENARIOS, load_raw
 

@@ -11,18 +11,18 @@ import numpy as np
 import pytest
 
 from iiwa_coop import so3
-from iiwa_coop.arm import flange_pose_jacobians, flange_poses
+from iiwa_coop.comms.topology import Topology, own_weight
 from iiwa_coop.config import load_scenario
-from iiwa_coop.disagreement import local_disagreement
+from iiwa_coop.control.disagreement import local_disagreement
+from iiwa_coop.control.observer import VelocityObserver
+from iiwa_coop.control.pose import POSE_DIM, pose_displacement_into, pose_qps_into, rotations_into
+from iiwa_coop.control.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
+from iiwa_coop.control.rnn import ProjectionRNN, _sym_eig_warm
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.pose import POSE_DIM, pose_displacement_into, pose_qps_into, rotations_into
-from iiwa_coop.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
-from iiwa_coop.rnn import ProjectionRNN, _sym_eig_warm
-from iiwa_coop.scene import Sensor
-from iiwa_coop.sim import Loop
-from iiwa_coop.topology import Topology, own_weight
+from iiwa_coop.run.sim import Loop
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
+from iiwa_coop.world.arm import flange_pose_jacobians, flange_poses
+from iiwa_coop.world.scene import Sensor
 from tests.conftest import SCENARIOS
 
 DT_S = 1e-3

@@ -8,8 +8,8 @@ from __future__ import annotations
 import pytest
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import summarize
-from iiwa_coop.sim import simulate
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.run.sim import simulate
 from tests.conftest import SCENARIOS
 
 pytestmark = pytest.mark.slow

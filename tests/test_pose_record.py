@@ -10,16 +10,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from iiwa_coop.config import load_scenario, parse_scenario
-from iiwa_coop.metrics import stretch
-from iiwa_coop.render import (
+from iiwa_coop.results.metrics import stretch
+from iiwa_coop.results.render import (
     build_replay,
     decorate,
     geom_owners,
     payload_world_pose,
     set_replay_state,
 )
-from iiwa_coop.scene import rotations_to_quats_into
-from iiwa_coop.sim import simulate
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import rotations_to_quats_into
 from tests.conftest import SCENARIOS, load_raw
 
 

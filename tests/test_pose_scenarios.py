@@ -12,8 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from iiwa_coop import so3
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import displacement, summarize
-from iiwa_coop.sim import Loop, simulate
+from iiwa_coop.results.metrics import displacement, summarize
+from iiwa_coop.run.sim import Loop, simulate
 from tests.conftest import SCENARIOS
 
 

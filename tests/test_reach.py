@@ -1,4 +1,4 @@
-"""Reachability (iiwa_coop.reach) against independent truths: MuJoCo's kinematics, closed-form
+"""Reachability (iiwa_coop.run.reach) against independent truths: MuJoCo's kinematics, closed-form
 reach of a straight arm, the figures of issue 13 and real kinematic runs."""
 
 from __future__ import annotations
@@ -9,10 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from iiwa_coop.arm import ARM_XML_PATH, flange_jacobians, flange_poses
 from iiwa_coop.cli import main
 from iiwa_coop.config import initial_joints_rad, load_scenario
-from iiwa_coop.reach import (
+from iiwa_coop.run.reach import (
     MARGINAL_CLEARANCE,
     MISS_TOL_M,
     check_reach,
@@ -26,7 +25,8 @@ from iiwa_coop.reach import (
     start_joints_rad,
     track_path,
 )
-from iiwa_coop.runner import run_scenario
+from iiwa_coop.run.runner import run_scenario
+from iiwa_coop.world.arm import ARM_XML_PATH, flange_jacobians, flange_poses
 
 CIRCLE10 = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 BOX = (np.full(7, -1.5), np.full(7, 1.5))

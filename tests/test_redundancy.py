@@ -12,9 +12,7 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.errors import ConfigError
-from iiwa_coop.metrics import summarize, tracking_error
-from iiwa_coop.qp import (
+from iiwa_coop.control.qp import (
     ArmQPs,
     centring_term,
     kkt_residuals,
@@ -22,9 +20,11 @@ from iiwa_coop.qp import (
     solve_least_squares,
     velocity_bounds,
 )
-from iiwa_coop.rnn import ProjectionRNN, Resolution, advance_all, advance_resolved
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.sim import simulate
+from iiwa_coop.control.rnn import ProjectionRNN, Resolution, advance_all, advance_resolved
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.results.metrics import summarize, tracking_error
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.sim import simulate
 from tests.conftest import SCENARIOS
 from tests.test_rnn import ALPHA, ANGLE_MAX_RAD, DT_S, EPS_S, closed_loop_sequence, dh_flange
 

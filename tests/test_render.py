@@ -15,11 +15,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from iiwa_coop.build import build_schedule, scene_config
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario, parse_scenario
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.render import (
+from iiwa_coop.results.render import (
     FRAME_MARGIN,
     build_replay,
     camera_axes,
@@ -36,10 +35,11 @@ from iiwa_coop.render import (
     topology_per_row,
     video_duration_s,
 )
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import simulate
-from iiwa_coop.viewer import LiveLoop
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import build_schedule, scene_config
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.run.viewer import LiveLoop
+from iiwa_coop.world.scene import build_scene
 from tests.conftest import SCENARIOS
 
 CHANGED_LEVELS = 40  # a pixel "changed" between frames if a channel moved this much
@@ -202,10 +202,10 @@ def test_unknown_camera_gives_a_line_not_an_error(physics_run):
 NO_GL_SCRIPT = textwrap.dedent(
     """
     from iiwa_coop.config import load_scenario
-    from iiwa_coop.render import render_video
-    from iiwa_coop.scene import build_scene
-    from iiwa_coop.build import scene_config
-    from iiwa_coop.sim import simulate
+    from iiwa_coop.results.render import render_video
+    from iiwa_coop.world.scene import build_scene
+    from iiwa_coop.run.assemble import scene_config
+    from iiwa_coop.run.sim import simulate
 
     s, _ = load_scenario({scenario!r}, {overrides!r})
     scene = build_scene(scene_config(s))

@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.report import write_report
+from iiwa_coop.results.report import write_report
 from tests.conftest import SCENARIOS
 
 LINK = re.compile(r"\]\(([^)]+)\)")

@@ -13,9 +13,8 @@ import pytest
 import scipy.linalg
 from numba import njit
 
-import iiwa_coop.qp as qp_module
-from iiwa_coop.errors import ConfigError, UsageError
-from iiwa_coop.qp import (
+import iiwa_coop.control.qp as qp_module
+from iiwa_coop.control.qp import (
     ArmQPs,
     equality_residual,
     infeasible_arms,
@@ -24,7 +23,8 @@ from iiwa_coop.qp import (
     solve_exact,
     velocity_bounds,
 )
-from iiwa_coop.rnn import ProjectionRNN, _mode_functions
+from iiwa_coop.control.rnn import ProjectionRNN, _mode_functions
+from iiwa_coop.errors import ConfigError, UsageError
 
 EPS_S = 5e-5  # the paper's eps (Sec. V-A)
 DT_S = 1e-3

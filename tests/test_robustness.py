@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 import yaml
 
-from iiwa_coop import outputs
 from iiwa_coop.cli import main
 from iiwa_coop.config import apply_override, parse_scenario
-from iiwa_coop.metrics import summarize
-from iiwa_coop.rollout import Rollout, completion_warnings
-from iiwa_coop.runner import run_scenario
-from iiwa_coop.scene import Scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.results import outputs
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.results.rollout import Rollout, completion_warnings
+from iiwa_coop.run.runner import run_scenario
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import Scene
 from tests.conftest import ROOT, load_raw
 
 QUIET = ["output.video=false", "output.plots=false"]
@@ -95,7 +95,7 @@ def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
 def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, capsys):
     """A trajectory that turns NaN at t = 0.05 s (asked at one time or at many, as the
     loop samples it): the leaders' estimates follow."""
-    from iiwa_coop import sim
+    from iiwa_coop.run import sim
 
     real = sim.build_trajectory
 
@@ -148,7 +148,7 @@ def test_a_joint_thrown_past_its_bounds_ends_the_run_and_says_where():
 
 
 def test_interrupted_while_building_returns_an_empty_rollout(monkeypatch):
-    from iiwa_coop import build
+    from iiwa_coop.run import assemble as build
 
     def interrupted(_):
         raise KeyboardInterrupt
@@ -160,7 +160,7 @@ def test_interrupted_while_building_returns_an_empty_rollout(monkeypatch):
 
 
 def test_a_nan_command_ends_the_run_and_says_where(monkeypatch):
-    from iiwa_coop import sim
+    from iiwa_coop.run import sim
 
     real = sim.build_controller
 
@@ -184,7 +184,7 @@ def test_a_nan_command_ends_the_run_and_says_where(monkeypatch):
 
 
 def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
-    from iiwa_coop import sim
+    from iiwa_coop.run import sim
 
     real = sim.build_controller
 
@@ -219,7 +219,7 @@ def _raise_term(signum, frame):
 def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
     """SIGTERM sent from inside the controller at step 20: step 20 finishes, the run stops
     before step 21, and the handler in place (here raising _Term) is the one that ran."""
-    from iiwa_coop import sim
+    from iiwa_coop.run import sim
 
     signal.signal(signal.SIGTERM, _raise_term)
     real = sim.build_controller

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.scene import (
+from iiwa_coop.world.scene import (
     ENVIRONMENT_XML_PATH,
     PEDESTAL_RADIUS_M,
     Scene,

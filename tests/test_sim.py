@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iiwa_coop.build import build_trajectory, scene_config
 from iiwa_coop.config import load_scenario
-from iiwa_coop.metrics import summarize
-from iiwa_coop.scene import build_scene
-from iiwa_coop.sim import LOOP_PARTS, SAMPLE_BLOCK, simulate
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.run.assemble import build_trajectory, scene_config
+from iiwa_coop.run.sim import LOOP_PARTS, SAMPLE_BLOCK, simulate
+from iiwa_coop.world.scene import build_scene
 from tests.conftest import SCENARIOS
 
 

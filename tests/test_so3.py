@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from iiwa_coop import so3
 
-exp_into = njit(cache=True)(so3.exp_into)  # compiled as iiwa_coop.pose compiles them
+exp_into = njit(cache=True)(so3.exp_into)  # compiled as iiwa_coop.control.pose compiles them
 log_into = njit(cache=True)(so3.log_into)
 
 

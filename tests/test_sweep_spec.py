@@ -15,7 +15,7 @@ import yaml
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.runner import run_scenario
+from iiwa_coop.run.runner import run_scenario
 from iiwa_coop.sweep.report import ecdf, wilson_interval
 from iiwa_coop.sweep.spec import SUMMARY_METRICS, format_value, load_sweep
 from tests.conftest import ROOT, SCENARIOS

@@ -4,9 +4,9 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from iiwa_coop.disagreement import local_disagreement, local_disagreement_pair
+from iiwa_coop.comms.topology import Schedule, Topology, check_graph, named_graph_edges, own_weight
+from iiwa_coop.control.disagreement import local_disagreement, local_disagreement_pair
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.topology import Schedule, Topology, check_graph, named_graph_edges, own_weight
 
 
 def _random_topology(rng: np.random.Generator, n_arms: int, p: float) -> Topology:

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import parse_scenario
-from iiwa_coop.metrics import GRAVITY_M_S2
-from iiwa_coop.sim import simulate
-from iiwa_coop.wrench import (
+from iiwa_coop.results.metrics import GRAVITY_M_S2
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.wrench import (
     internal_wrench,
     resultant,
     solve_psd_into,

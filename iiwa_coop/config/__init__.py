@@ -3,7 +3,7 @@
 the checks across keys (:mod:`~iiwa_coop.config.checks`).
 
 Importing this package loads neither MuJoCo nor numba; turning a Scenario into a scene, a
-controller and the rest is :mod:`iiwa_coop.build`.
+controller and the rest is :mod:`iiwa_coop.run.assemble`.
 """
 
 from __future__ import annotations

@@ -18,18 +18,18 @@ from typing import get_args
 import networkx as nx
 import numpy as np
 
-from iiwa_coop.arm import (
+from iiwa_coop.arms.plugins import arm_controllers, is_plugin
+from iiwa_coop.comms.topology import check_graph
+from iiwa_coop.config.schema import AnyFault, Method, Scenario
+from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.errors import ConfigError, CostError
+from iiwa_coop.trajectory import max_speed_m_s
+from iiwa_coop.world.arm import (
     ARM_DOF,
     HARDWARE_JOINT_LIMITS_RAD,
     HARDWARE_JOINT_SPEEDS_RAD_S,
     flange_jacobians,
 )
-from iiwa_coop.bounds import velocity_bounds
-from iiwa_coop.config.schema import AnyFault, Method, Scenario
-from iiwa_coop.errors import ConfigError, CostError
-from iiwa_coop.plugins import arm_controllers, is_plugin
-from iiwa_coop.topology import check_graph
-from iiwa_coop.trajectory import max_speed_m_s
 
 
 def check_scenario(s: Scenario) -> list[str]:
@@ -92,7 +92,7 @@ def _check_bounds(s: Scenario) -> list[str]:
 
 def _check_controller(s: Scenario) -> list[str]:
     """A plug-in ``controller.method`` imports, and its class, made with ``controller.params``,
-    has the per-arm interface (:mod:`iiwa_coop.plugins`); a built-in ignores ``params``.
+    has the per-arm interface (:mod:`iiwa_coop.arms.plugins`); a built-in ignores ``params``.
     ``controller.task: pose`` is the built-in methods' (docs/pose.md)."""
     c = s.controller
     if is_plugin(c.method):

@@ -4,7 +4,7 @@ Strict means ``"10"`` is not a number and ``2.0`` is not an arm count. A model c
 own keys' types and ranges; what depends on several keys is :mod:`iiwa_coop.config.checks`.
 Models that describe a domain object build it (``TrajectorySpec.build()`` is a
 :class:`~iiwa_coop.trajectory.Trajectory`, ``TopologySpec.build()`` a
-:class:`~iiwa_coop.topology.Topology`), so each key is named once, here.
+:class:`~iiwa_coop.comms.topology.Topology`), so each key is named once, here.
 
 Faults (``faults:``) are each one fault over a time window, in force for
 ``from <= t < to`` (seconds of simulated time; where ``from`` / ``to`` are optional they
@@ -29,7 +29,7 @@ type               keys                              effect
 =================  ================================  ===========================================
 
 Arm and joint ids are 1-based, as everywhere a user sees them. How faults act during a run
-is :mod:`iiwa_coop.faults`.
+is :mod:`iiwa_coop.comms.faults`.
 """
 
 from __future__ import annotations
@@ -39,9 +39,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
-from iiwa_coop.arm import ARM_DOF
+from iiwa_coop.comms.topology import Topology, named_graph_edges
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.topology import Topology, named_graph_edges
 from iiwa_coop.trajectory import (
     HOLD,
     Circle,
@@ -52,6 +51,7 @@ from iiwa_coop.trajectory import (
     Rhodonea,
     Waypoints,
 )
+from iiwa_coop.world.arm import ARM_DOF
 
 MAX_ARMS = 200
 MIN_PAYLOAD_MASS_KG = 1e-6  # lighter payloads give MuJoCo a degenerate inertia
@@ -84,7 +84,8 @@ class InitialJoints(_Section):
     explicit ``values``: one list of 7 angles for every arm, or one list per arm. With
     ``reachable``, each arm keeps the flange where these put it and uses its redundancy to
     start where its whole path stays inside the joint bounds; an arm that no configuration
-    on that grasp point can serve gets a fresh draw (a new grasp point) (:mod:`iiwa_coop.reach`)."""
+    on that grasp point can serve gets a fresh draw (a new grasp point)
+    (:mod:`iiwa_coop.run.reach`)."""
 
     mean: Finite = 1.0
     std: NonNegative = 0.1
@@ -468,5 +469,5 @@ class Scenario(_Section):
         return entry.edge_list(self.arms.count, self.seed, self.topology.edge_probability)
 
     def graph(self, entry: _GraphSpec) -> Topology:
-        """One of :meth:`graph_entries` as a :class:`~iiwa_coop.topology.Topology`."""
+        """One of :meth:`graph_entries` as a :class:`~iiwa_coop.comms.topology.Topology`."""
         return entry.build(self.arms.count, self.seed, self.topology.edge_probability)

@@ -1,12 +1,12 @@
 """What both environments share: the scenario and its seeds, one episode stepped period by
 period through the run's own loop, the reward's terms and the offscreen view.
 
-An episode is a :class:`~iiwa_coop.sim.Loop` driven from outside: ``reset`` builds the loop
-and takes the first half of period 0 (:meth:`~iiwa_coop.sim.Loop.sense_period`); each
+An episode is a :class:`~iiwa_coop.run.sim.Loop` driven from outside: ``reset`` builds the loop
+and takes the first half of period 0 (:meth:`~iiwa_coop.run.sim.Loop.sense_period`); each
 ``step`` hands the agents' joint velocities to the second half
-(:meth:`~iiwa_coop.sim.Loop.finish_period`) and then senses the next period. The physics, the
+(:meth:`~iiwa_coop.run.sim.Loop.finish_period`) and then senses the next period. The physics, the
 kinematic mode, the faults and the recorded rows are the run's, so an episode's
-:meth:`Episode.rollout` has the run's metrics (:func:`iiwa_coop.metrics.summarize`).
+:meth:`Episode.rollout` has the run's metrics (:func:`iiwa_coop.results.metrics.summarize`).
 """
 
 from __future__ import annotations
@@ -22,11 +22,10 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.build import build_scene_checked
+from iiwa_coop.comms.network import Network
 from iiwa_coop.config import Scenario
 from iiwa_coop.config.load import apply_override, parse_scenario, read_yaml
-from iiwa_coop.controller import Sensing
+from iiwa_coop.control.controller import Sensing
 from iiwa_coop.errors import (
     ConfigError,
     EnvironmentProblem,
@@ -34,8 +33,7 @@ from iiwa_coop.errors import (
     SimulationError,
     UsageError,
 )
-from iiwa_coop.network import Network
-from iiwa_coop.render import (
+from iiwa_coop.results.render import (
     AUTO_CAMERA,
     DESIRED_RGBA,
     DESIRED_WIDTH_PX,
@@ -51,9 +49,11 @@ from iiwa_coop.render import (
     render_model,
     set_replay_state,
 )
-from iiwa_coop.rollout import Rollout, Status, completion_warnings
-from iiwa_coop.scene import Scene
-from iiwa_coop.sim import Loop
+from iiwa_coop.results.rollout import Rollout, Status, completion_warnings
+from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.sim import Loop
+from iiwa_coop.world.arm import ARM_DOF
+from iiwa_coop.world.scene import Scene
 
 PATH_POINTS = 200  # samples of the desired path drawn in a frame
 SEED_LIMIT = 2**31  # scenario seeds drawn by reset(seed=None) after a seeded reset
@@ -254,7 +254,7 @@ class Episode:
         return RewardTerms(tracking, stretch, excess)
 
     def rollout(self) -> Rollout:
-        """What the episode recorded, as a run's :class:`~iiwa_coop.rollout.Rollout`."""
+        """What the episode recorded, as a run's :class:`~iiwa_coop.results.rollout.Rollout`."""
         loop = self.loop
         rollout = Rollout(self.s, loop.rec.series(), message=self.message)
         finished: Status = "completed" if self.step >= self.n_steps else "running"
@@ -273,7 +273,7 @@ def _pair_distances(points: np.ndarray) -> np.ndarray:
 
 class View:
     """Offscreen frames of an episode's state now, through the run's renderer
-    (:class:`~iiwa_coop.render.OffscreenRenderer`; ``MUJOCO_GL=egl`` without a display):
+    (:class:`~iiwa_coop.results.render.OffscreenRenderer`; ``MUJOCO_GL=egl`` without a display):
     the scenario's ``output.width`` x ``output.height`` and ``output.camera`` (``auto``:
     framed on the team and the whole desired path), the desired path drawn in white as in
     the run's video."""

@@ -42,8 +42,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from iiwa_coop.arm import ARM_DOF
 from iiwa_coop.config import Scenario
+from iiwa_coop.control.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
+from iiwa_coop.control.rnn import PAPER, ProjectionRNN, Resolution
 from iiwa_coop.envs.episode import (
     Episode,
     LiveView,
@@ -53,9 +54,8 @@ from iiwa_coop.envs.episode import (
     next_seed,
 )
 from iiwa_coop.errors import ConfigError, UsageError
-from iiwa_coop.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
-from iiwa_coop.rnn import PAPER, ProjectionRNN, Resolution
-from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
+from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
+from iiwa_coop.world.arm import ARM_DOF
 
 TASK_SPEED_LIMIT_M_S = 1.0  # the task action's Box
 # The observation's Boxes: joint angles as joint_bound_rad says, speeds within the loop's

@@ -5,7 +5,7 @@ A step is one control period, run by the same code as ``iiwa-coop run``
 (:mod:`iiwa_coop.envs.episode`). Each agent acts with a ``Dict``: its own
 ``joint_velocity`` (7,) rad/s, in the Box of ``arms.velocity_limits``, and a ``message``
 (``message_size``,) that its neighbours receive in the next period, through the network
-model of :mod:`iiwa_coop.network` (the topology in force, its switches, and the scenario's
+model of :mod:`iiwa_coop.comms.network` (the topology in force, its switches, and the scenario's
 communication faults: links down, packet loss, delays; a lost message leaves the last one
 received in place). Every message also carries the sender's own flange displacement
 ``d_j = r_j(t) - r_j(0)`` measured in the period it arrives for (as in the paper, where an
@@ -60,8 +60,7 @@ from gymnasium import spaces
 from numba import njit
 from pettingzoo import ParallelEnv
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.build import build_fault_plan, build_schedule
+from iiwa_coop.comms.network import Network, Slots
 from iiwa_coop.config import Scenario
 from iiwa_coop.envs.episode import (
     Episode,
@@ -79,8 +78,9 @@ from iiwa_coop.envs.gym_env import (
     steps_per_second,
 )
 from iiwa_coop.errors import ConfigError, UsageError
-from iiwa_coop.network import Network, Slots
-from iiwa_coop.sim import MAX_JOINT_SPEED_RAD_S
+from iiwa_coop.run.assemble import build_fault_plan, build_schedule
+from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
+from iiwa_coop.world.arm import ARM_DOF
 
 DEFAULT_MESSAGE_SIZE = 6  # the paper's vhat_j and rate_j; d_j travels with every message
 ACTION_KEYS = {"joint_velocity", "message"}
@@ -406,7 +406,7 @@ def _heard_into(
 def _fill_slots(
     src, dst, tags, disps, slot_index, step, sent, held_msg, held_step, heard_disp, mask, age
 ):  # fmt: skip
-    """The delivered messages (a :class:`~iiwa_coop.network.Delivery`: message p carries
+    """The delivered messages (a :class:`~iiwa_coop.comms.network.Delivery`: message p carries
     row ``src[p]`` of ``tags`` and ``disps``) into the receivers' slots: message p (tag:
     sender, period it is for) fills slot ``slot_index[sender, dst[p]]``; its vector is
     looked up in ``sent`` (by period, modulo the ring's depth) when it is new to the slot,
@@ -447,7 +447,7 @@ def _period_signals(
 ):  # fmt: skip
     """Per arm: the network's restart flag, whether it is a leader, the graph in force,
     and, for leaders, the command node's ``(d_0, v_d, a_d)`` with ``a_d = (v_d - v_d_prev)
-    / dt`` (zeros in the first period; :func:`iiwa_coop.controller.command_rate`), zeros
+    / dt`` (zeros in the first period; :func:`iiwa_coop.control.controller.command_rate`), zeros
     for the others. Keeps ``v_d`` in ``v_d_prev`` for the next period. Returns whether
     ``restart``, ``leader`` or ``topology`` changed."""
     changed = False

@@ -33,12 +33,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from iiwa_coop import __version__, outputs
+from iiwa_coop import __version__
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.results import outputs
 from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
 
 if TYPE_CHECKING:  # the runner loads MuJoCo: only the Ray task imports it, at run time
-    from iiwa_coop.runner import RunResult
+    from iiwa_coop.run.runner import RunResult
 
 RESULTS = "results.jsonl"
 SWEEP_FILE = "sweep.yaml"
@@ -50,7 +51,7 @@ def run_task(base_raw: dict[str, Any], run: dict[str, Any], keep: str) -> dict[s
     """One run, on a Ray worker: the base mapping with the run's ``--set`` overrides, as
     ``iiwa-coop run BASE --set ...`` parses and runs it. Never raises for a run's own
     failure: bad input is ``invalid``, an exception ``raised``, with its message."""
-    from iiwa_coop.runner import run_scenario
+    from iiwa_coop.run.runner import run_scenario
 
     started = time.perf_counter()
     out: dict[str, Any] = {"id": run["id"], "host": socket.gethostname(), "pid": os.getpid()}

@@ -26,7 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from iiwa_coop import outputs
+from iiwa_coop.results import outputs
 from iiwa_coop.sweep.execute import RESULTS, load_folder
 from iiwa_coop.sweep.spec import SUMMARY_METRICS, Sweep, format_value
 

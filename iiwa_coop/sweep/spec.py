@@ -43,7 +43,7 @@ from iiwa_coop.config import Scenario, apply_override, parse_scenario, read_yaml
 from iiwa_coop.config.schema import FAULT_MODELS
 from iiwa_coop.errors import ConfigError
 
-# Every key of summary.json (iiwa_coop.metrics.summarize); a test holds this to real runs.
+# Every key of summary.json (iiwa_coop.results.metrics.summarize); a test holds this to real runs.
 SUMMARY_METRICS = (
     "scenario", "status", "mode", "method", "arms", "seed", "duration_s", "simulated_s",
     "steps", "settle_time_s", "metrics_window_s", "tracking_error_max_m", "tracking_error_final_m",

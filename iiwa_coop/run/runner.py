@@ -25,18 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from iiwa_coop import outputs
-from iiwa_coop.build import build_scene_checked
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.config.checks import check_cost
 from iiwa_coop.errors import Terminated
-from iiwa_coop.metrics import summarize
-from iiwa_coop.plots import graph_figures, make_figures
-from iiwa_coop.render import check_camera, render_video
-from iiwa_coop.report import write_report
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import Scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.results import outputs
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.results.plots import graph_figures, make_figures
+from iiwa_coop.results.render import check_camera, render_video
+from iiwa_coop.results.report import write_report
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import Scene
 
 MIN_MOTION_FRACTION = 0.01  # below this share of the commanded path, the payload "did not move"
 

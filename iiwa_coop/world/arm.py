@@ -21,7 +21,7 @@ import numpy as np
 def _arm_xml_path() -> Path:
     """The arm model: ``assets/`` beside the package (a checkout, an editable install),
     else the copy that the wheel carries as ``iiwa_coop.assets``."""
-    beside = Path(__file__).resolve().parents[1] / "assets" / "iiwa7" / "iiwa7.xml"
+    beside = Path(__file__).resolve().parents[2] / "assets" / "iiwa7" / "iiwa7.xml"
     if beside.is_file():
         return beside
     return Path(str(resources.files("iiwa_coop.assets") / "iiwa7" / "iiwa7.xml"))

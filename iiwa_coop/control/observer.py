@@ -7,7 +7,7 @@ docs/paper.md, erratum 4):
     vhat_i' = -(k1 + 1) vhat_i - z_i,      vhat_i(0) = 0
 
 (7) writes z_i as the integral inside it; sgn acts per component. The caller computes c
-with ``iiwa_coop.disagreement.local_disagreement`` from what the network delivered, so arm
+with ``iiwa_coop.control.disagreement.local_disagreement`` from what the network delivered, so arm
 i's row depends only on its own state and its neighbours' messages.
 """
 
@@ -54,7 +54,7 @@ class VelocityObserver:
     Sgn(c(h)), the set-valued sign of the disagreement predicted at the end of the
     period. Arm i predicts it from what it knows locally: its neighbours' values and v_d
     held, c_i(h) = c_i(0) + w_i (vhat_i(h) - vhat_i(0)), with w_i = sum_j a_ij + b_i the
-    weight of its own value in c_i (``iiwa_coop.topology.own_weight``). Then
+    weight of its own value in c_i (``iiwa_coop.comms.topology.own_weight``). Then
     c_i(h) = q_i - beta_i sigma_i with beta_i = w_i p2 k3, solved by
     sigma_i = clip(q_i / beta_i, -1, 1): once the sign term can zero the disagreement
     within a period it applies just that much. Without ``own_weight`` sigma = sgn(c(0))
@@ -169,7 +169,7 @@ class VelocityObserver:
         """Integrate (7) over one period ``dt_s`` from the disagreement ``c`` (N, n_task).
 
         ``own_weight`` (N,): sum_j a_ij + b_i for the messages and leaders that made c
-        (``iiwa_coop.topology.own_weight(dst, leaders)``); it selects the implicit sign
+        (``iiwa_coop.comms.topology.own_weight(dst, leaders)``); it selects the implicit sign
         and the holds that extrapolate (all need it). ``restart`` (N,) bool, optional: arms
         whose first-order hold restarts this period (what they heard changed age: a loss, a
         delay). ``heard_rate`` (N, n_task), required by the shared-rate hold with

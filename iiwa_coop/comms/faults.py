@@ -9,24 +9,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.config.schema import (
-    ActuatorFault,
-    AnyFault,
-    Delay,
-    LeaderLoss,
-    LinkDown,
-    PacketLoss,
-    Scenario,
-    SensorNoise,
-)
-from iiwa_coop.topology import Schedule
+from iiwa_coop.comms.topology import Schedule
+from iiwa_coop.world.arm import ARM_DOF
 
-F = TypeVar("F", bound=AnyFault)
+if TYPE_CHECKING:  # the fault specs are data from the layer above: read, never imported
+    from iiwa_coop.config.schema import (
+        ActuatorFault,
+        AnyFault,
+        Delay,
+        LeaderLoss,
+        LinkDown,
+        PacketLoss,
+        Scenario,
+        SensorNoise,
+    )
 
 
 @dataclass(frozen=True)
@@ -90,12 +90,12 @@ class FaultPlan:
         self._rngs = [np.random.default_rng([seed, k]) for k in range(len(self.faults))]
         self._pairs = [_pair_indices(f, message_pairs) for f in self.faults]
         self.n_pairs = len(message_pairs)
-        self._link_down = self._of(LinkDown)
-        self._packet_loss = self._of(PacketLoss)
-        self._delay = self._of(Delay)
-        self._leader_loss = self._of(LeaderLoss)
-        self._sensor_noise = self._of(SensorNoise)
-        self._actuator_fault = self._of(ActuatorFault)
+        self._link_down: list[tuple[int, LinkDown]] = self._of("link_down")
+        self._packet_loss: list[tuple[int, PacketLoss]] = self._of("packet_loss")
+        self._delay: list[tuple[int, Delay]] = self._of("delay")
+        self._leader_loss: list[tuple[int, LeaderLoss]] = self._of("leader_loss")
+        self._sensor_noise: list[tuple[int, SensorNoise]] = self._of("sensor_noise")
+        self._actuator_fault: list[tuple[int, ActuatorFault]] = self._of("actuator_fault")
         network = (self._link_down, self._packet_loss, self._delay, self._leader_loss)
         self.has_network = any(network)
         self.has_sensor = bool(self._sensor_noise)
@@ -103,9 +103,9 @@ class FaultPlan:
         self._network_cache: dict[bytes, tuple[np.ndarray, int, np.ndarray]] = {}
         self.max_delay_steps = max((f.steps for _, f in self._delay), default=0)
 
-    def _of(self, kind: type[F]) -> list[tuple[int, F]]:
-        """``(index, fault)`` of the faults of one type."""
-        return [(k, f) for k, f in enumerate(self.faults) if isinstance(f, kind)]
+    def _of(self, kind: str) -> list[tuple[int, Any]]:
+        """``(index, fault)`` of the faults whose ``type`` is ``kind``."""
+        return [(k, f) for k, f in enumerate(self.faults) if f.type == kind]
 
     @classmethod
     def from_scenario(cls, s: Scenario, schedule: Schedule) -> FaultPlan:

@@ -33,13 +33,18 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
-from iiwa_coop.faults import FaultWindow, fault_windows
-from iiwa_coop.metrics import displacement, flange_targets, orientation_error, tracking_error
-from iiwa_coop.render import LEADER_RGBA
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.topology import Schedule
+from iiwa_coop.comms.faults import FaultWindow, fault_windows
+from iiwa_coop.comms.topology import Schedule
+from iiwa_coop.results.metrics import (
+    displacement,
+    flange_targets,
+    orientation_error,
+    tracking_error,
+)
+from iiwa_coop.results.render import LEADER_RGBA
+from iiwa_coop.results.rollout import Rollout
 
-STYLE_PATH = Path(__file__).with_name("styles") / "iiwa_coop.mplstyle"
+STYLE_PATH = Path(__file__).parents[1] / "styles" / "iiwa_coop.mplstyle"
 PNG_DPI = 150
 MAX_POINTS = 2000  # drawn points per line
 LEGEND_MAX_ARMS = 12  # beyond this, a colour bar replaces the per-arm legend
@@ -662,7 +667,7 @@ def _weld_force(rollout: Rollout) -> Figure:
 
 def _internal_wrench(rollout: Rollout) -> Figure:
     """Per arm, the internal force and (rigid grasps) torque: the part of its weld's wrench
-    that cancels on the payload (:mod:`iiwa_coop.wrench`), and the weld torque itself."""
+    that cancels on the payload (:mod:`iiwa_coop.world.wrench`), and the weld torque itself."""
     series = rollout.series
     t, internal = series["t"], series["internal_wrench"]
     panels: list[Panel] = [

@@ -32,9 +32,9 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from iiwa_coop.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.errors import ConfigError, IiwaCoopError
-from iiwa_coop.wrench import weld_first_rows, weld_signals_into
+from iiwa_coop.world.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
+from iiwa_coop.world.wrench import weld_first_rows, weld_signals_into
 
 GRASPS = ("point", "rigid")
 PAYLOAD_SHAPES = ("hub", "box")
@@ -417,8 +417,8 @@ class Sensor:
 
     def weld_wrenches(self, wrench: np.ndarray, internal: np.ndarray) -> None:
         """(N, 6) each weld's wrench on the payload, world frame, the torque about its grasp
-        point, into ``wrench`` (:func:`~iiwa_coop.wrench.weld_wrenches_into`), and their
-        internal part into ``internal`` (:func:`~iiwa_coop.wrench.internal_wrench_into`)."""
+        point, into ``wrench`` (:func:`~iiwa_coop.world.wrench.weld_wrenches_into`), and their
+        internal part into ``internal`` (:func:`~iiwa_coop.world.wrench.internal_wrench_into`)."""
         scene, data = self.scene, self.data
         if self._in_order and data.ne == 6 * scene.n_arms:
             first = self._first_rows  # every weld active: six rows each, in equality order
@@ -775,7 +775,7 @@ def _add_weld(spec: mujoco.MjSpec, i: int, torquescale: float) -> None:
 def _environment_xml_path() -> Path:
     """The static environment: ``assets/`` beside the package (a checkout, an editable
     install), else the copy that the wheel carries as ``iiwa_coop.assets``."""
-    beside = Path(__file__).resolve().parents[1] / "assets" / "environment.xml"
+    beside = Path(__file__).resolve().parents[2] / "assets" / "environment.xml"
     if beside.is_file():
         return beside
     return Path(str(resources.files("iiwa_coop.assets") / "environment.xml"))

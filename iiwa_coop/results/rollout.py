@@ -14,8 +14,8 @@ import numpy as np
 from iiwa_coop.config import Scenario
 
 if TYPE_CHECKING:
-    from iiwa_coop.scene import Scene
-    from iiwa_coop.topology import Schedule
+    from iiwa_coop.comms.topology import Schedule
+    from iiwa_coop.world.scene import Scene
 
 # failed: not written; running: an environment's episode not yet at its end
 Status = Literal["completed", "diverged", "failed", "interrupted", "running"]

@@ -34,7 +34,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-from iiwa_coop.arm import (
+from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
+from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.trajectory import max_speed_m_s
+from iiwa_coop.world.arm import (
     ARM_DOF,
     DH_A_M,
     DH_ALPHA_RAD,
@@ -43,11 +47,7 @@ from iiwa_coop.arm import (
     flange_jacobians,
     flange_poses,
 )
-from iiwa_coop.bounds import velocity_bounds
-from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
-from iiwa_coop.errors import ConfigError
-from iiwa_coop.scene import SceneConfig, build_scene
-from iiwa_coop.trajectory import max_speed_m_s
+from iiwa_coop.world.scene import SceneConfig, build_scene
 
 SAMPLE_STEP_M = 1e-3  # the target moves at most this far between two samples
 MAX_SAMPLE_S = 0.05  # and samples are at most this far apart in time
@@ -67,7 +67,7 @@ _DH_COS_ALPHA, _DH_SIN_ALPHA = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
 @njit(cache=True)
 def _flange_row(q, pos, jac, frames):
     """pos (3,) = p_7 and jac (3, 7) columns z_k x (p_7 - p_k) of arm.py's DH chain at q (7,),
-    compiled: :func:`iiwa_coop.arm.flange_poses` and ``flange_jacobians`` in one pass.
+    compiled: :func:`iiwa_coop.world.arm.flange_poses` and ``flange_jacobians`` in one pass.
     ``frames`` (7, 2, 3): scratch for the joint axes z_k and origins p_k."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0

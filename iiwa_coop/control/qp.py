@@ -1,5 +1,5 @@
 """The per-arm QP (12) as data: its bounds (12c), the exact solver, KKT residuals and the
-feasibility certificate. The network (16) that solves it is :mod:`iiwa_coop.rnn`.
+feasibility certificate. The network (16) that solves it is :mod:`iiwa_coop.control.rnn`.
 
 Per arm i, with task dimension n = 3 and m = 7 joints, the QP (12) is::
 
@@ -31,7 +31,7 @@ import daqp
 import numpy as np
 from numba import njit
 
-from iiwa_coop import bounds
+from iiwa_coop.control import bounds
 from iiwa_coop.errors import UsageError
 
 FEASIBILITY_TOL = 1e-6

@@ -4,7 +4,7 @@ Two modes (``mode``):
 
 - ``physics``: MuJoCo steps the welded scene; the joint-velocity command goes to velocity
   actuators, each arm's load torque (its share of the payload's weight through its own
-  flange Jacobian, :meth:`~iiwa_coop.scene.Scene.load_torques_into`) to its load motors,
+  flange Jacobian, :meth:`~iiwa_coop.world.scene.Scene.load_torques_into`) to its load motors,
   and the arms are measured from MuJoCo every control period.
 - ``kinematic``: as in the paper, the joint angles are integrated from the command,
   ``q <- q + x dt``, and MuJoCo only evaluates forward kinematics and Jacobians.
@@ -21,21 +21,21 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.build import (
+from iiwa_coop.config import Scenario
+from iiwa_coop.control.controller import Controller, Sensing
+from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
+from iiwa_coop.results.outputs import DeferredSignals
+from iiwa_coop.results.rollout import Rollout, completion_warnings
+from iiwa_coop.run.assemble import (
     build_controller,
     build_fault_plan,
     build_scene_checked,
     build_schedule,
     build_trajectory,
 )
-from iiwa_coop.config import Scenario
-from iiwa_coop.controller import Controller, Sensing
-from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
-from iiwa_coop.outputs import DeferredSignals
-from iiwa_coop.rollout import Rollout, completion_warnings
-from iiwa_coop.scene import Scene, Sensor
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.world.arm import ARM_DOF
+from iiwa_coop.world.scene import Scene, Sensor
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
@@ -411,7 +411,7 @@ def simulate(
 ) -> Rollout:
     """Run scenario ``s``. Never raises for a divergence or an interruption: SIGINT and
     SIGTERM (also while the scene is built) stop the run between two control periods,
-    through the handlers in place (see :class:`~iiwa_coop.outputs.DeferredSignals`). The
+    through the handlers in place (see :class:`~iiwa_coop.results.outputs.DeferredSignals`). The
     Rollout then holds what was recorded up to that point, with its status and message:
     an interrupted run the rows of the ``control_steps`` periods it finished, a diverged
     one also the row of the period whose command was not finite. Bad input found while

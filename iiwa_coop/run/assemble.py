@@ -1,15 +1,20 @@
 """The assembly step: a validated :class:`~iiwa_coop.config.Scenario` in, the objects a run
 is made of out (scene, topology schedule, trajectory, fault plan, controller).
 
-Nothing below this module reads a Scenario's loaders; :mod:`iiwa_coop.sim` runs what this
+Nothing below this module reads a Scenario's loaders; :mod:`iiwa_coop.run.sim` runs what this
 module builds.
 """
 
 from __future__ import annotations
 
-from iiwa_coop.arm_interface import ArmController, ArmLimits
+from iiwa_coop.arms.interface import ArmController, ArmLimits
+from iiwa_coop.arms.plugins import arm_controllers, is_plugin
+from iiwa_coop.arms.team import ArmTeam
+from iiwa_coop.comms.faults import FaultPlan
+from iiwa_coop.comms.network import Network
+from iiwa_coop.comms.topology import Schedule
 from iiwa_coop.config import Scenario
-from iiwa_coop.controller import (
+from iiwa_coop.control.controller import (
     Controller,
     CooperativeController,
     ExactQPSolver,
@@ -20,17 +25,12 @@ from iiwa_coop.controller import (
     PinvSolver,
     RNNSolver,
 )
+from iiwa_coop.control.pose import POSE_DIM, PoseTask
+from iiwa_coop.control.rnn import Resolution
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.faults import FaultPlan
-from iiwa_coop.network import Network
-from iiwa_coop.plugins import arm_controllers, is_plugin
-from iiwa_coop.pose import POSE_DIM, PoseTask
-from iiwa_coop.reach import start_joints_rad
-from iiwa_coop.rnn import Resolution
-from iiwa_coop.scene import Scene, SceneConfig, build_scene
-from iiwa_coop.team import ArmTeam
-from iiwa_coop.topology import Schedule
+from iiwa_coop.run.reach import start_joints_rad
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.world.scene import Scene, SceneConfig, build_scene
 
 
 def scene_config(s: Scenario) -> SceneConfig:

@@ -1,5 +1,5 @@
 """The projection recurrent neural network (16) that solves the per-arm QP (12)
-(:mod:`iiwa_coop.qp`: the QP as data, its bounds, the exact solver and the residuals).
+(:mod:`iiwa_coop.control.qp`: the QP as data, its bounds, the exact solver and the residuals).
 
 The network (16), with the sign corrected (docs/paper.md, erratum 1), is::
 
@@ -58,8 +58,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from iiwa_coop.control.qp import ArmQPs
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.qp import ArmQPs
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""
@@ -648,10 +648,10 @@ class Resolution:
 
     - ``redundancy``: ``min_norm``, the paper's ``|x|^2 / 2`` (12); ``centring``,
       ``|x|^2 / 2 + c^T x`` with ``c = centring_gain (q - q_mid) / (range / 2)^2``
-      (:func:`iiwa_coop.qp.centring_into`), rad^2/s.
+      (:func:`iiwa_coop.control.qp.centring_into`), rad^2/s.
     - ``infeasible``: ``paper``, (16) always (lam winds up while (12) is infeasible);
       ``least_squares``, while an arm's (12) is certified infeasible, the least-squares form
-      (:func:`iiwa_coop.qp.solve_least_squares`) with ``least_squares_leak`` (1/s, the
+      (:func:`iiwa_coop.control.qp.solve_least_squares`) with ``least_squares_leak`` (1/s, the
       ``mu = sigma^2`` of ``|J x - u|^2 / (2 mu)``): its point is the bounded least-squares
       one and ``|lam| = |u - J x| / mu`` stays bounded.
     """

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from iiwa_coop.config import Scenario
-from iiwa_coop.outputs import write_text
+from iiwa_coop.results.outputs import write_text
 
 FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figures
     "arm1_path": "Arm 1's path against the desired path (Fig. 2a)",

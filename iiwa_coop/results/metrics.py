@@ -7,7 +7,7 @@ figures show the converged regime (the whole run where no recorded period is tha
 other weld figures cover the whole run. ``weld_force_static_n`` is per arm, the median
 translational weld force over
 the settled window; ``payload_weight_n`` is ``m g``. The weld torques (about each grasp
-point) follow the forces; the internal force and torque (:mod:`iiwa_coop.wrench`: the part of
+point) follow the forces; the internal force and torque (:mod:`iiwa_coop.world.wrench`: the part of
 the welds' wrenches that cancels on the payload) are the largest per arm over the settled
 window. All are taken over the recorded control
 periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps``, which
@@ -23,7 +23,7 @@ import numpy as np
 
 from iiwa_coop import so3
 from iiwa_coop.config import Scenario
-from iiwa_coop.rollout import Rollout
+from iiwa_coop.results.rollout import Rollout
 
 _PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
 GRAVITY_M_S2 = 9.81  # MuJoCo's default |gravity|, which the scenes keep

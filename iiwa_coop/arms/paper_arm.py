@@ -1,15 +1,16 @@
-"""The paper's scheme for one arm, through the public interface (:mod:`iiwa_coop.arm_interface`).
+"""The paper's scheme for one arm, through the public interface (:mod:`iiwa_coop.arms.interface`).
 
-:class:`PaperArmController` is arm i's share of :class:`iiwa_coop.controller.CooperativeController`
+:class:`PaperArmController` is arm i's share of
+:class:`iiwa_coop.control.controller.CooperativeController`
 (the compiled reference, all arms at once), written from what arm i is handed: it sends
 ``(vhat_i, d_i, rate_i)`` and, from its inbox and (if a leader) the command,
 
 1. forms the estimate disagreement ``c_i`` and the formation error ``e_i`` (9) over the
-   messages delivered (:func:`iiwa_coop.disagreement.local_disagreement_pair`);
+   messages delivered (:func:`iiwa_coop.control.disagreement.local_disagreement_pair`);
 2. sets the task velocity ``u_i = vhat_i - k e_i`` (10) and the bounds (12c);
 3. runs the recurrent network (16) over the period on its QP (12)
-   (:class:`iiwa_coop.rnn.ProjectionRNN`, one arm);
-4. advances its observer (7) (:class:`iiwa_coop.observer.VelocityObserver`, one arm).
+   (:class:`iiwa_coop.control.rnn.ProjectionRNN`, one arm);
+4. advances its observer (7) (:class:`iiwa_coop.control.observer.VelocityObserver`, one arm).
 
 Each step is the compiled period's row i, operation for operation, so a team of these
 reproduces the reference's run to the bit (tests/test_arm_interface.py).
@@ -19,10 +20,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from iiwa_coop.arm_interface import ArmView, Inbox
-from iiwa_coop.disagreement import local_disagreement_pair
-from iiwa_coop.observer import VelocityObserver
-from iiwa_coop.qp import (
+from iiwa_coop.arms.interface import ArmView, Inbox
+from iiwa_coop.control.disagreement import local_disagreement_pair
+from iiwa_coop.control.observer import VelocityObserver
+from iiwa_coop.control.qp import (
     FEASIBILITY_TOL,
     ArmQPs,
     centring_term,
@@ -30,7 +31,7 @@ from iiwa_coop.qp import (
     qp_checks,
     velocity_bounds,
 )
-from iiwa_coop.rnn import ProjectionRNN, Resolution
+from iiwa_coop.control.rnn import ProjectionRNN, Resolution
 
 VHAT, DISP, RATE = slice(0, 3), slice(3, 6), slice(6, 9)
 """Where a message carries the sender's ``vhat_j``, ``d_j`` and ``rate_j``."""

@@ -25,8 +25,8 @@ one compiled call from Python, the other solvers call two kernels around their `
 and it gives the step-by-step composition of the modules' public functions to the bit
 (tests/test_controller.py keeps that readable composition).
 
-The kernels take named data: the scalars as record arrays (:data:`iiwa_coop.qp.QP_PARAMS`,
-:data:`iiwa_coop.observer.OBSERVER_COEFFS`, :data:`RNN_PARAMS`) and the arrays flat, which
+The kernels take named data: the scalars as record arrays (:data:`iiwa_coop.control.qp.QP_PARAMS`,
+:data:`iiwa_coop.control.observer.OBSERVER_COEFFS`, :data:`RNN_PARAMS`) and the arrays flat, which
 the compiled entries bundle into the NamedTuples :class:`Messages`, :class:`ObserverState`
 and :class:`Work` (a NamedTuple passed from Python costs microseconds per call; built
 inside, nothing measurable).
@@ -40,19 +40,17 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numba import njit
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.disagreement import disagreement_pair_into
-from iiwa_coop.errors import ConfigError
-from iiwa_coop.network import Delivery, Network
-from iiwa_coop.observer import VelocityObserver, observer_step
-from iiwa_coop.pose import (
+from iiwa_coop.comms.network import Delivery, Network
+from iiwa_coop.control.disagreement import disagreement_pair_into
+from iiwa_coop.control.observer import VelocityObserver, observer_step
+from iiwa_coop.control.pose import (
     POSE_DIM,
     PoseTask,
     pose_errors_into,
     pose_qps_into,
     rotations_into,
 )
-from iiwa_coop.qp import (
+from iiwa_coop.control.qp import (
     ArmQPs,
     centring_into,
     centring_term,
@@ -65,7 +63,7 @@ from iiwa_coop.qp import (
     solve_least_squares,
     velocity_bounds,
 )
-from iiwa_coop.rnn import (
+from iiwa_coop.control.rnn import (
     PAPER,
     ProjectionRNN,
     Resolution,
@@ -73,7 +71,9 @@ from iiwa_coop.rnn import (
     advance_resolved,
     check_inputs,
 )
+from iiwa_coop.errors import ConfigError
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.world.arm import ARM_DOF
 
 RNN_PARAMS = np.dtype(
     [
@@ -86,7 +86,7 @@ RNN_PARAMS = np.dtype(
     ]
 )
 """The RNN's call: the period and the step cap in units of eps, and its
-:class:`iiwa_coop.rnn.Resolution` (centring and its gain, least squares and its sigma)."""
+:class:`iiwa_coop.control.rnn.Resolution` (centring and its gain, least squares and its sigma)."""
 
 PERIOD_STATUS = np.dtype(
     [("delivered", np.bool_), ("status", np.int64), ("held_arms", np.int64), ("n_unsure", np.int64)]
@@ -165,7 +165,7 @@ class HoldController:
 
 class Messages(NamedTuple):
     """What the arms heard: message p carries ``sent_vhat[src[p]]``, ``sent_disp[src[p]]``
-    and ``sent_rate[src[p]]`` to arm ``dst[p]`` (:class:`iiwa_coop.network.Delivery`);
+    and ``sent_rate[src[p]]`` to arm ``dst[p]`` (:class:`iiwa_coop.comms.network.Delivery`);
     ``leaders`` (N,) bool."""
 
     src: np.ndarray
@@ -249,7 +249,7 @@ class Work(NamedTuple):
 
 class PeriodInputs(NamedTuple):
     """Everything one period of the scheme reads (Python side). With ``task: pose`` the
-    vectors are 6-D (:mod:`iiwa_coop.pose`): ``v_d`` the twist (v_d, w_d), ``d_0`` and
+    vectors are 6-D (:mod:`iiwa_coop.control.pose`): ``v_d`` the twist (v_d, w_d), ``d_0`` and
     ``disp`` the poses (dp, log dR), ``jac`` (N, 6, 7); ``lever`` the lever arms (N, 3), m,
     and ``k_r`` the orientation gain. ``lever`` None: the paper's position task."""
 
@@ -268,7 +268,7 @@ class PeriodInputs(NamedTuple):
 
 class PeriodStatus(NamedTuple):
     """What a period's kernel reports: every message addressed to an arm; the RNN's
-    input check (0 fine, see :func:`iiwa_coop.rnn.check_inputs`); arms that hit the RNN's
+    input check (0 fine, see :func:`iiwa_coop.control.rnn.check_inputs`); arms that hit the RNN's
     step cap; arms that the certificate left unsure (to decide exactly)."""
 
     delivered: bool
@@ -437,7 +437,7 @@ class PinvSolver(SplitPeriod):
 
 class CooperativeController:
     """The paper's scheme: observer (7), formation feedback (9)-(10), QP (12) solver; on
-    the full pose (6-D, :mod:`iiwa_coop.pose`) with ``pose`` given (``task: pose``)."""
+    the full pose (6-D, :mod:`iiwa_coop.control.pose`) with ``pose`` given (``task: pose``)."""
 
     def __init__(
         self,
@@ -592,7 +592,7 @@ def _messages(heard: Delivery) -> Messages:
 def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
     (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm. With
-    ``lever`` rows (``task: pose``), their 6-D forms (:mod:`iiwa_coop.pose`)."""
+    ``lever`` rows (``task: pose``), their 6-D forms (:mod:`iiwa_coop.control.pose`)."""
     dim = o.vhat.shape[1]
     for k in range(m.src.size):
         for r in range(dim):
@@ -623,8 +623,8 @@ def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
 @njit(cache=True)
 def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
     """:func:`_task_stage` on the full pose, the messages gathered: c_i (7) on the twist,
-    e_i (9) on the pose (:func:`iiwa_coop.pose.pose_errors_into`), the rigid-body map of
-    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.pose.pose_qps_into`),
+    e_i (9) on the pose (:func:`iiwa_coop.control.pose.pose_errors_into`), the rigid-body map of
+    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.control.pose.pose_qps_into`),
     each arm's rotation estimate turned into a matrix once for both."""
     n_msg = m.src.size
     dim = o.vhat.shape[1]
@@ -653,7 +653,8 @@ def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
 @njit(cache=True)
 def _heard_rates(m, command_rate, out):
     """out[i] = sum_j a_ij rate_j + b_i a_d over the messages addressed to arm i, in
-    message order (the shared-rate hold's ramp, :func:`iiwa_coop.observer.observer_step`)."""
+    message order (the shared-rate hold's ramp,
+    :func:`iiwa_coop.control.observer.observer_step`)."""
     out[:] = 0.0
     for k in range(m.src.size):
         for r in range(out.shape[1]):
@@ -739,8 +740,9 @@ def _rnn_period(
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
-    (:func:`iiwa_coop.rnn.advance_all_warm`, or :func:`iiwa_coop.rnn.advance_resolved` with
-    centring or arms in ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
+    (:func:`iiwa_coop.control.rnn.advance_all_warm`, or
+    :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
+    ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
     :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
     ``status_out``. Past a failed stage the outputs are unset."""
     m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)

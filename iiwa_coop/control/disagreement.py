@@ -2,7 +2,7 @@
 
 Row i of ``sum_j a_ij (own_i - received_ij) + b_i (own_i - reference)`` uses only arm i's
 own value and the messages addressed to it (``dst``), so the sums are as distributed as
-the network that delivered them; the graph itself is :mod:`iiwa_coop.topology`.
+the network that delivered them; the graph itself is :mod:`iiwa_coop.comms.topology`.
 """
 
 from __future__ import annotations

@@ -2,12 +2,12 @@
 
 Arm i receives, from every neighbour j of the topology in force, j's velocity estimate
 ``vhat_j`` and displacement ``d_j = r_j(t) - r_j(0)``, and j's estimate ``rate_j`` of the
-command's rate of change (the observer's shared-rate hold, :mod:`iiwa_coop.observer`).
+command's rate of change (the observer's shared-rate hold, :mod:`iiwa_coop.control.observer`).
 Only leaders (``b_i = 1``) hear the command node (``v_d``, ``d_0``, and its rate). Messages
 are kept per directed pair (src -> dst), so the controller computes arm i's row only from
 arm i's own state and what was delivered to it.
 
-With communication faults (:class:`~iiwa_coop.faults.FaultPlan`) every directed pair of the
+With communication faults (:class:`~iiwa_coop.comms.faults.FaultPlan`) every directed pair of the
 schedule has a mailbox holding the last value received and the step it was sent at:
 
 - a pair is *up* when the topology in force sends it and no ``link_down`` cuts it; a pair
@@ -21,7 +21,7 @@ schedule has a mailbox holding the last value received and the step it was sent 
 - ``leader_loss`` clears b_i from its time on.
 
 The paper's controller exchanges ``(vhat_j, d_j, rate_j)`` (:meth:`Network.exchange`); a
-per-arm controller (:mod:`iiwa_coop.arm_interface`) sends a vector of any size, delivered by
+per-arm controller (:mod:`iiwa_coop.arms.interface`) sends a vector of any size, delivered by
 the same rules (:meth:`Network.post`, which also says how old each message is).
 """
 
@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from iiwa_coop.faults import FaultPlan
-from iiwa_coop.topology import Schedule
+from iiwa_coop.comms.faults import FaultPlan
+from iiwa_coop.comms.topology import Schedule
 
 
 @dataclass(frozen=True)

@@ -36,11 +36,11 @@ import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from iiwa_coop.comms.faults import fault_windows
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.faults import fault_windows
-from iiwa_coop.metrics import rotation_matrices
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import Scene, rotations_to_quats_into
+from iiwa_coop.results.metrics import rotation_matrices
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.world.scene import Scene, rotations_to_quats_into
 
 DESIRED_RGBA = np.array([1.0, 1.0, 1.0, 0.9], np.float32)
 TRACE_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)

@@ -14,7 +14,7 @@ folder holds:
 - ``tracking_error.png``: ``max_i |d_i(t) - d_0(t)|`` over time, log scale, every method;
 - ``internal_wrench.png`` (physics mode): the largest internal force (and, rigid grasps,
   torque) over the arms, over time, log scale, every method: how hard each controller makes
-  the arms squeeze and twist the payload (:mod:`iiwa_coop.wrench`).
+  the arms squeeze and twist the payload (:mod:`iiwa_coop.world.wrench`).
 
 Both figures are drawn under the package's style and written as 150 dpi PNGs, plus a copy
 in ``output.figure_format`` when set.
@@ -32,17 +32,17 @@ from typing import Any, get_args
 import numpy as np
 from matplotlib.figure import Figure
 
-from iiwa_coop import outputs
-from iiwa_coop.build import build_scene_checked
+from iiwa_coop.arms.plugins import PLUGIN_PATTERN, is_plugin
 from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.config.schema import ControllerSpec
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.metrics import displacement, flange_targets, summarize, tracking_error
-from iiwa_coop.plots import figure_style, save_figure, set_log_scale
-from iiwa_coop.plugins import PLUGIN_PATTERN, is_plugin
-from iiwa_coop.rollout import Rollout
-from iiwa_coop.scene import Scene
-from iiwa_coop.sim import simulate
+from iiwa_coop.results import outputs
+from iiwa_coop.results.metrics import displacement, flange_targets, summarize, tracking_error
+from iiwa_coop.results.plots import figure_style, save_figure, set_log_scale
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import Scene
 
 METHODS: tuple[str, ...] = get_args(Method)
 TASKS: tuple[str, ...] = get_args(ControllerSpec.model_fields["task"].annotation)

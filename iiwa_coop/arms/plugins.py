@@ -1,5 +1,5 @@
 """Plug-in controllers: ``controller.method: "package.module:ClassName"`` names a class that
-implements :class:`~iiwa_coop.arm_interface.ArmController`; ``controller.params`` are its
+implements :class:`~iiwa_coop.arms.interface.ArmController`; ``controller.params`` are its
 keyword arguments (docs/controllers.md).
 
 :func:`arm_controllers` imports the module (the working directory first on ``sys.path``, as
@@ -20,7 +20,7 @@ import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from iiwa_coop.arm_interface import ArmController
+from iiwa_coop.arms.interface import ArmController
 from iiwa_coop.errors import ConfigError, IiwaCoopError
 
 PLUGIN_PATTERN = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
@@ -30,7 +30,7 @@ MAX_MESSAGE_SIZE = 4096
 """The most floats one arm may send per period (``message_size``)."""
 
 _INTERFACE = (("reset", 1), ("send", 1), ("act", 2))  # method, positional arguments
-_WHAT = "a class implementing iiwa_coop.arm_interface.ArmController"
+_WHAT = "a class implementing iiwa_coop.arms.interface.ArmController"
 
 
 def is_plugin(method: str) -> bool:

@@ -1,9 +1,9 @@
-"""N per-arm controllers (:class:`~iiwa_coop.arm_interface.ArmController`) as the one
-:class:`~iiwa_coop.controller.Controller` that the simulation loop runs.
+"""N per-arm controllers (:class:`~iiwa_coop.arms.interface.ArmController`) as the one
+:class:`~iiwa_coop.control.controller.Controller` that the simulation loop runs.
 
 Each period :class:`ArmTeam` hands arm i only what is arm i's (module
-:mod:`iiwa_coop.arm_interface`): its own rows of the sensing, copied; the command while it is
-a leader; and the messages the network (:meth:`iiwa_coop.network.Network.post`, with the
+:mod:`iiwa_coop.arms.interface`): its own rows of the sensing, copied; the command while it is
+a leader; and the messages the network (:meth:`iiwa_coop.comms.network.Network.post`, with the
 scenario's faults and topology switches) delivered to it, in fixed slots. A failure inside a
 controller's code stops the run as diverged (:class:`~iiwa_coop.errors.ControllerError`),
 keeping what was recorded.
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from iiwa_coop.arm import ARM_DOF
-from iiwa_coop.arm_interface import ArmController, ArmLimits, ArmView, Command, Inbox
-from iiwa_coop.controller import Sensing, command_rate
+from iiwa_coop.arms.interface import ArmController, ArmLimits, ArmView, Command, Inbox
+from iiwa_coop.comms.network import Network, Post, Slots
+from iiwa_coop.control.controller import Sensing, command_rate
 from iiwa_coop.errors import ControllerError, IiwaCoopError, short_repr
-from iiwa_coop.network import Network, Post, Slots
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.world.arm import ARM_DOF
 
 TEAM_SIGNALS = ("leaders", "topology_index")
 """What the team itself records besides its arms' telemetry (names an arm may not use)."""
@@ -181,7 +181,8 @@ class ArmTeam:
 
 def _slots(pairs: np.ndarray, n_arms: int) -> tuple[list[np.ndarray], np.ndarray]:
     """Each arm's inbox senders (read-only, ascending, -1 padding to the largest inbox) and
-    ``slot[dst, src]``, the slot of the message src -> dst (:class:`~iiwa_coop.network.Slots`)."""
+    ``slot[dst, src]``, the slot of the message src -> dst
+    (:class:`~iiwa_coop.comms.network.Slots`)."""
     slots = Slots(pairs, n_arms)
     padded = [_frozen(np.array(s + [-1] * (slots.width - len(s)), np.int64)) for s in slots.senders]
     return padded, slots.index.T.copy()

@@ -1,6 +1,6 @@
 """Watch a scenario live: MuJoCo's passive viewer with the controller in the loop.
 
-The loop is :class:`iiwa_coop.sim.Loop` (sense, command, actuate, step), paced to real
+The loop is :class:`iiwa_coop.run.sim.Loop` (sense, command, actuate, step), paced to real
 time, with the desired path of the payload drawn in the viewer. Nothing is recorded: use
 ``iiwa-coop run`` for numbers. The viewer needs a display; without one, ``view_scenario``
 prints one line saying so and returns 1.
@@ -16,13 +16,13 @@ import warnings
 import mujoco
 import numpy as np
 
-from iiwa_coop.build import scene_config
 from iiwa_coop.config import Scenario
 from iiwa_coop.errors import EnvironmentProblem, SimulationError
-from iiwa_coop.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
-from iiwa_coop.scene import Scene, build_scene
-from iiwa_coop.sim import Loop
+from iiwa_coop.results.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
+from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.run.sim import Loop
 from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.world.scene import Scene, build_scene
 
 SYNC_PERIOD_S = 1.0 / 60.0  # simulated time between viewer refreshes
 
@@ -57,7 +57,7 @@ def _draw_desired_path(
 
 
 class LiveLoop(Loop):
-    """The simulation's loop (:class:`iiwa_coop.sim.Loop`, faults included), one control
+    """The simulation's loop (:class:`iiwa_coop.run.sim.Loop`, faults included), one control
     period at a time; in kinematic mode the payload is carried along rigidly by the mean
     flange displacement, so that it follows the arms on screen."""
 
