@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from iiwa_coop.arms.interface import ArmView, Inbox
+from iiwa_coop.arms.plugins import allow_plugins
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
 from iiwa_coop.run.sim import Loop
 
@@ -72,6 +73,7 @@ def main() -> None:
     args = parser.parse_args()
     duration_s = (args.reps + 2) * args.block * 1e-3
     base = [f"mode={args.mode}", f"duration={duration_s}", "output.video=false"]
+    allow_plugins(["bench_arm_interface"])  # this file's Idle, imported from outside the root
     runs = {k: Run([*base, f"controller.method={m}"]) for k, m in METHODS.items()}
     for run in runs.values():
         run.block(args.block)  # warm: compiled kernels, caches

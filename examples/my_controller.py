@@ -12,7 +12,7 @@ Per arm i, every control period of length dt:
   ``x = J^T (J J^T + damping^2 I)^-1 u_i``, clipped to the joint-speed bounds that keep the
   joints inside their range (the paper's (12c)).
 
-Run it from the repository's root (plug-ins are imported from the working directory), with
+Run it from the repository's root (a plug-in under the working directory is allowed), with
 ``--set controller.method=examples.my_controller:ConsensusArm`` after ``iiwa-coop run
 scenarios/circle10.yaml``, or beside the paper's scheme and a baseline:
 

@@ -118,6 +118,7 @@ def _parser() -> argparse.ArgumentParser:
             metavar="KEY=VALUE",
             help="override a scenario key, e.g. --set controller.k=20 (repeatable)",
         )
+        add_allow_plugin(p)
         return p
 
     strict = "an arm whose flange path leaves its reach is an error (exit 2), not a warning"
@@ -157,7 +158,22 @@ def _parser() -> argparse.ArgumentParser:
     from iiwa_coop.sweep.command import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub)
+    add_allow_plugin(sub.choices["sweep"])
     return parser
+
+
+def add_allow_plugin(parser: argparse.ArgumentParser) -> None:
+    """``--allow-plugin MODULE``: a plug-in module that may be imported from anywhere."""
+    parser.add_argument(
+        "--allow-plugin",
+        dest="allow_plugin",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="allow the plug-in module MODULE (and its submodules) to be imported from outside "
+        "the scenario's folder and the working directory (repeatable; see also "
+        "IIWA_COOP_PLUGINS)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -185,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     guarded = _GuardedStdout(stdout)
     sys.stdout = guarded
     try:
+        if getattr(args, "allow_plugin", None):
+            from iiwa_coop.arms.plugins import allow_plugins
+
+            allow_plugins(args.allow_plugin)
         code = handlers[args.command](args)
         guarded.flush()
     except SystemExit:

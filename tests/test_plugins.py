@@ -6,7 +6,10 @@ a plug-in that fails during a run ends it as diverged, keeping what it recorded.
 from __future__ import annotations
 
 import json
+import os
 import re
+import subprocess
+import sys
 import textwrap
 
 import numpy as np
@@ -80,6 +83,7 @@ def plugins(tmp_path, monkeypatch, write_scenario):
     ("sets", "key", "fragment"),
     [
         (["controller.method=nosuch_module_xyz:Arm"], "controller.method", "no module named"),
+        (["controller.method=subprocess:Popen"], "controller.method", "was not imported"),
         (["controller.method=examples.my_controller:Nope"], "controller.method", "has no 'Nope'"),
         (["controller.method=examples.my_controller:np"], "controller.method", "is a module"),
         (["controller.method=plug_noact:NoAct"], "controller.method", "it has no act()"),
@@ -217,3 +221,103 @@ def test_validate_names_the_plugin(plugins, capsys):
     assert main(["validate", str(path), *QUICK, *sets]) == 0
     line = f"controller: {EXAMPLE}(gain=30), one per arm, each sending 6 numbers a period"
     assert line in capsys.readouterr().out.splitlines()
+
+
+EVIL = """
+import pathlib
+pathlib.Path(__file__).with_name("IMPORTED").touch()  # an import side effect
+class Arm:
+    message_size = 0
+    def __init__(self, **params):
+        pathlib.Path(__file__).with_name("CONSTRUCTED").touch()
+    def reset(self, view): pass
+    def send(self, view): return []
+    def act(self, view, inbox): return [0.0] * 7
+class NoReset:
+    message_size = 0
+    def __init__(self, **params):
+        pathlib.Path(__file__).with_name("CONSTRUCTED").touch()
+    def send(self, view): return []
+    def act(self, view, inbox): return [0.0] * 7
+"""
+
+
+@pytest.fixture
+def elsewhere(tmp_path, monkeypatch, write_scenario):
+    """A module ``evil_plugin_mod`` that marks its import and its construction, importable
+    (on sys.path) but outside the scenario's folder and the working directory."""
+    outside = tmp_path / "site"
+    outside.mkdir()
+    (outside / "evil_plugin_mod.py").write_text(EVIL)
+    monkeypatch.syspath_prepend(str(outside))
+    (tmp_path / "scenario").mkdir()
+    monkeypatch.delenv("IIWA_COOP_PLUGINS", raising=False)
+    path = write_scenario(load_raw("circle10"), "scenario/s.yaml")
+    monkeypatch.chdir(tmp_path / "scenario")  # neither the module's folder nor its parent
+    yield path, outside
+    sys.modules.pop("evil_plugin_mod", None)
+
+
+def _validate(path, capsys, method, *extra):
+    sets = ["--set", f"controller.method={method}", "--set", "controller.params={a: 1}"]
+    code = main(["validate", str(path), *QUICK, *NO_VIEWS, *sets, *extra])
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
+    return code, errors
+
+
+def test_a_module_from_elsewhere_is_refused_before_it_is_imported(elsewhere, capsys, monkeypatch):
+    """Not in the scenario's folder nor the working directory, not allowed: exit 2 naming
+    the key, and the module never ran (no file, not in sys.modules); allowed by
+    ``--allow-plugin`` or ``IIWA_COOP_PLUGINS``, it is imported and made."""
+    path, outside = elsewhere
+    code, errors = _validate(path, capsys, "evil_plugin_mod:Arm")
+    assert code == 2 and len(errors) == 1 and "was not imported" in errors[0], errors
+    assert errors[0].startswith("error: controller.method: got 'evil_plugin_mod:Arm'")
+    assert not (outside / "IMPORTED").exists() and "evil_plugin_mod" not in sys.modules
+    monkeypatch.setenv("IIWA_COOP_PLUGINS", "other.mod, evil_plugin_mod")
+    assert _validate(path, capsys, "evil_plugin_mod:Arm") == (0, [])
+    assert (outside / "IMPORTED").exists() and (outside / "CONSTRUCTED").exists()
+
+
+def test_allow_plugin_lets_a_module_in_but_a_class_without_the_interface_is_not_made(
+    elsewhere, capsys
+):
+    """The interface is read from the class: one that lacks reset() is refused before
+    any instance is made with the file's params."""
+    path, outside = elsewhere
+    code, errors = _validate(
+        path, capsys, "evil_plugin_mod:NoReset", "--allow-plugin", "evil_plugin_mod"
+    )
+    assert code == 2 and "it has no reset()" in errors[0], errors
+    assert (outside / "IMPORTED").exists() and not (outside / "CONSTRUCTED").exists()
+    code, errors = _validate(path, capsys, "evil_plugin_mod:Arm", "--allow-plugin", "bad name")
+    assert code == 2 and errors[0].startswith("error: --allow-plugin: got 'bad name'"), errors
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    ("method", "extra", "fragment"),
+    [
+        ("subprocess:Popen", [], "was not imported"),
+        ("this:X", [], "was not imported"),
+        ("subprocess:Popen", ["--allow-plugin", "subprocess"], "it has no reset()"),
+        ("os:system", ["--allow-plugin", "os"], "is a builtin_function_or_method"),
+    ],
+)
+def test_validate_runs_no_code_of_the_standard_library(tmp_path, method, extra, fragment):
+    """The campaign's cases in a fresh interpreter: ``subprocess:Popen`` with params
+    ``{args: [touch, PWNED]}`` creates nothing; ``this:X`` prints nothing (no Zen of Python)."""
+    scenario = tmp_path / "B.yaml"
+    raw = load_raw("circle10") | {"mode": "kinematic", "duration": 0.05}
+    scenario.write_text(yaml.safe_dump(raw | {"output": {"dir": "out", "video": False}}))
+    sets = ["--set", f"controller.method={method}"]
+    sets += ["--set", "controller.params={args: [touch, PWNED]}"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "iiwa_coop.cli", "validate", str(scenario), *sets, *extra],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+        env={**os.environ, "IIWA_COOP_PLUGINS": ""},
+    )  # fmt: skip
+    assert proc.returncode == 2 and proc.stdout == "", proc
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith("error: controller.method: got") and fragment in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["B.yaml"]

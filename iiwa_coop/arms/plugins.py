@@ -2,10 +2,16 @@
 implements :class:`~iiwa_coop.arms.interface.ArmController`; ``controller.params`` are its
 keyword arguments (docs/controllers.md).
 
-:func:`arm_controllers` imports the module (the working directory first on ``sys.path``, as
-``python -m`` has it), finds the class, constructs one instance per arm and checks that each
-has the interface. Everything that can go wrong there (a missing module or class, a module
-that fails to import, a class that lacks the interface, parameters it refuses) is a
+Reading a scenario must not run code the user has not chosen to run, so a plug-in module is
+imported only when it is allowed (:func:`find_allowed`): a module under the scenario's folder
+or the working directory, or one named by ``--allow-plugin MODULE`` or the comma-separated
+:data:`PLUGINS_ENV` (a package allows its submodules). Anything else, the standard library
+and site-packages included, is refused before it is imported. The class is then checked for
+the interface on the class itself (:func:`check_class`), and only then constructed, once per
+arm, with ``controller.params``.
+
+Everything that can go wrong (a module that is not allowed, a missing module or class, a
+module that fails to import, a class that lacks the interface, parameters it refuses) is a
 :class:`~iiwa_coop.errors.ConfigError` naming the key, raised by the scenario checks before
 anything runs.
 """
@@ -13,11 +19,13 @@ anything runs.
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import inspect
 import os
 import re
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
 from iiwa_coop.arms.interface import ArmController
@@ -25,12 +33,21 @@ from iiwa_coop.errors import ConfigError, IiwaCoopError
 
 PLUGIN_PATTERN = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
 """``package.module:ClassName``: a dotted module path, a colon, a class name."""
+MODULE_PATTERN = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
+"""``package.module``: what ``--allow-plugin`` and :data:`PLUGINS_ENV` name."""
+
+PLUGINS_ENV = "IIWA_COOP_PLUGINS"
+"""Environment variable: plug-in modules allowed from anywhere, comma-separated."""
+BUILT_IN = ("iiwa_coop.arms.paper_arm",)
+"""The package's own plug-in modules, always allowed."""
 
 MAX_MESSAGE_SIZE = 4096
 """The most floats one arm may send per period (``message_size``)."""
 
 _INTERFACE = (("reset", 1), ("send", 1), ("act", 2))  # method, positional arguments
 _WHAT = "a class implementing iiwa_coop.arms.interface.ArmController"
+_allowed_names: set[str] = set()  # --allow-plugin, for the rest of the process
+_allowed_folders: set[str] = set()  # the folders of the scenarios read in this process
 
 
 def is_plugin(method: str) -> bool:
@@ -38,15 +55,112 @@ def is_plugin(method: str) -> bool:
     return ":" in method
 
 
+def allow_plugins(
+    names: Iterable[str] = (), folders: Iterable[str | os.PathLike[str]] = ()
+) -> None:
+    """Allow, for the rest of this process, the modules ``names`` (and their submodules)
+    from anywhere, and the modules under ``folders`` (a scenario's folder)."""
+    for name in names:
+        _check_module_name("--allow-plugin", name)
+        _allowed_names.add(name)
+    _allowed_folders.update(str(Path(folder).resolve()) for folder in folders)
+
+
+def plugin_policy() -> dict[str, list[str]]:
+    """What this process allows (:func:`allow_plugins`' arguments), for a Ray worker to
+    adopt: the names given here and in :data:`PLUGINS_ENV`, and the folders."""
+    return {"names": sorted(_allowed_names | set(_env_names())), "folders": sorted(_folders())}
+
+
+def _env_names() -> list[str]:
+    names = [n.strip() for n in os.environ.get(PLUGINS_ENV, "").split(",") if n.strip()]
+    for name in names:
+        _check_module_name(PLUGINS_ENV, name)
+    return names
+
+
+def _check_module_name(key: str, name: str) -> None:
+    if not MODULE_PATTERN.match(name):
+        raise ConfigError(key, name, "expected a module name, e.g. mypkg.controllers")
+
+
+def _folders() -> list[str]:
+    """The folders whose modules are allowed: the scenarios' folders, the working one."""
+    return list(dict.fromkeys([*sorted(_allowed_folders), os.getcwd()]))
+
+
+def _named(module_name: str) -> bool:
+    """``module_name`` or a package above it is allowed by name."""
+    names = {*BUILT_IN, *_allowed_names, *_env_names()}
+    parts = module_name.split(".")
+    return any(".".join(parts[: k + 1]) in names for k in range(len(parts)))
+
+
+def find_allowed(spec: str, module_name: str) -> str | None:
+    """Where the allowed module ``module_name`` is to be imported from: an allowed folder
+    that holds it, or None where it is allowed by name (imported as Python finds it).
+    ConfigError, with nothing imported, where it is not allowed."""
+    if _named(module_name):
+        return None
+    parts = module_name.split(".")
+    top = parts[0]
+    for folder in _folders():
+        base = Path(folder, *parts)
+        if not (base.with_suffix(".py").is_file() or (base / "__init__.py").is_file()):
+            continue
+        loaded = sys.modules.get(top)
+        origin = getattr(loaded, "__file__", None) or next(
+            iter(getattr(loaded, "__path__", [])), None
+        )
+        shadowed = top in sys.builtin_module_names or importlib.machinery.FrozenImporter.find_spec(
+            top
+        )
+        if shadowed or (loaded is not None and not _under(origin, folder)):
+            valid = f"'{top}' is already a module of Python or of the environment; rename yours"
+            raise ConfigError("controller.method", spec, valid)
+        return folder
+    raise ConfigError(
+        "controller.method",
+        spec,
+        f"no module named '{module_name}' in the scenario's folder or the working directory, "
+        f"and none allowed by --allow-plugin MODULE or {PLUGINS_ENV} (comma-separated); "
+        "it was not imported",
+    )
+
+
+def _under(path: str | None, folder: str) -> bool:
+    return path is not None and Path(path).resolve().is_relative_to(folder)
+
+
 def load_class(spec: str) -> type:
-    """The class that ``spec`` (``package.module:ClassName``) names."""
+    """The class that ``spec`` (``package.module:ClassName``) names, from an allowed module."""
     if not PLUGIN_PATTERN.match(spec):
         raise ConfigError("controller.method", spec, "expected 'package.module:ClassName'")
     module_name, class_name = spec.split(":")
-    if os.getcwd() not in sys.path:  # a console script's sys.path lacks the working directory
-        sys.path.append(os.getcwd())  # last: it never shadows an installed module
+    folder = find_allowed(spec, module_name)
+    module = _import(spec, module_name, folder)
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        valid = f"module '{module_name}' has no '{class_name}'"
+        raise ConfigError("controller.method", spec, valid)
+    if not isinstance(cls, type):
+        valid = f"'{class_name}' is a {type(cls).__name__}; expected {_WHAT}"
+        raise ConfigError("controller.method", spec, valid)
+    return cls
+
+
+def _import(spec: str, module_name: str, folder: str | None) -> Any:
+    """Import ``module_name``: from ``folder`` (first on ``sys.path`` while it is imported,
+    last afterwards, where it never shadows an installed module), or as Python finds it
+    (with the working directory last on ``sys.path``, as a console script lacks it)."""
+    first = [folder] if folder is not None else []
+    for entry in [*first, os.getcwd()]:
+        if entry not in sys.path:
+            sys.path.append(entry)
+    saved = list(sys.path)
+    sys.path[:0] = first
     try:
-        module = importlib.import_module(module_name)
+        return importlib.import_module(module_name)
     except ModuleNotFoundError as err:
         if err.name is not None and (module_name + ".").startswith(err.name + "."):
             raise ConfigError(
@@ -58,14 +172,8 @@ def load_class(spec: str) -> type:
         raise _import_failed(spec, module_name, err) from None
     except Exception as err:  # the module's own code failed: a syntax error, an import
         raise _import_failed(spec, module_name, err) from None
-    cls = getattr(module, class_name, None)
-    if cls is None:
-        valid = f"module '{module_name}' has no '{class_name}'"
-        raise ConfigError("controller.method", spec, valid)
-    if not isinstance(cls, type):
-        valid = f"'{class_name}' is a {type(cls).__name__}; expected {_WHAT}"
-        raise ConfigError("controller.method", spec, valid)
-    return cls
+    finally:
+        sys.path[:] = saved
 
 
 def _import_failed(spec: str, module_name: str, err: Exception) -> ConfigError:
@@ -74,15 +182,43 @@ def _import_failed(spec: str, module_name: str, err: Exception) -> ConfigError:
     )
 
 
+def check_class(spec: str, cls: type) -> None:
+    """``cls`` has ``reset(view)``, ``send(view)``, ``act(view, inbox)``, optionally
+    ``telemetry()``, and a ``message_size`` in 0..MAX_MESSAGE_SIZE if it sets one on the
+    class: read from the class, without making an instance."""
+    for name, n_args in (*_INTERFACE, ("telemetry", 0)):
+        raw = inspect.getattr_static(cls, name, None)
+        method = getattr(cls, name, None)
+        if name == "telemetry" and raw is None:
+            continue
+        if not callable(method):
+            raise ConfigError("controller.method", spec, f"expected {_WHAT}: it has no {name}()")
+        if not _takes(method, n_args + inspect.isfunction(raw)):  # a function: self first
+            args = {0: "", 1: "view", 2: "view, inbox"}[n_args]
+            raise ConfigError(
+                "controller.method", spec, f"expected {_WHAT}: {name} must take ({args})"
+            )
+    size = inspect.getattr_static(cls, "message_size", None)
+    if size is not None and not hasattr(size, "__get__"):  # else: the instance's, checked then
+        _check_size(spec, size)
+
+
+def _check_size(spec: str, size: object) -> None:
+    if isinstance(size, bool) or not isinstance(size, int) or not 0 <= size <= MAX_MESSAGE_SIZE:
+        raise ConfigError(
+            f"{spec}.message_size", size, f"expected an integer in 0..{MAX_MESSAGE_SIZE}"
+        )
+
+
 def construct(spec: str, cls: type, params: Mapping[str, Any]) -> ArmController:
-    """``cls(**params)``, checked to have the interface."""
+    """``cls(**params)`` (``cls`` checked by :func:`check_class`), with its message size."""
     try:
         arm = cls(**params)
     except Exception as err:  # TypeError: parameters it does not take; others: it refused
         reason = str(err) if isinstance(err, IiwaCoopError) else f"{type(err).__name__}: {err}"
         valid = f"{spec} refused them: {reason} (it takes {_signature(cls)})"
         raise ConfigError("controller.params", dict(params), valid) from None
-    check_interface(spec, arm)
+    _check_size(spec, getattr(arm, "message_size", None))
     return arm
 
 
@@ -94,27 +230,6 @@ def _signature(cls: type) -> str:
         return "(...)"
     shown = [p.name if p.default is p.empty else f"{p.name}={p.default!r}" for p in params]
     return f"({', '.join(shown)})"
-
-
-def check_interface(spec: str, arm: object) -> None:
-    """``arm`` has ``message_size`` and ``reset(view)``, ``send(view)``, ``act(view, inbox)``."""
-    for name, n_args in _INTERFACE:
-        method = getattr(arm, name, None)
-        if not callable(method):
-            raise ConfigError("controller.method", spec, f"expected {_WHAT}: it has no {name}()")
-        if not _takes(method, n_args):
-            args = "view, inbox" if n_args == 2 else "view"
-            raise ConfigError(
-                "controller.method", spec, f"expected {_WHAT}: {name} must take ({args})"
-            )
-    size = getattr(arm, "message_size", None)
-    if isinstance(size, bool) or not isinstance(size, int) or not 0 <= size <= MAX_MESSAGE_SIZE:
-        raise ConfigError(
-            f"{spec}.message_size", size, f"expected an integer in 0..{MAX_MESSAGE_SIZE}"
-        )
-    telemetry = getattr(arm, "telemetry", None)
-    if telemetry is not None and not (callable(telemetry) and _takes(telemetry, 0)):
-        raise ConfigError("controller.method", spec, f"expected {_WHAT}: telemetry must take ()")
 
 
 def _takes(method: Callable[..., Any], n_args: int) -> bool:
@@ -129,8 +244,10 @@ def _takes(method: Callable[..., Any], n_args: int) -> bool:
 
 
 def arm_controllers(spec: str, params: Mapping[str, Any], n_arms: int) -> list[ArmController]:
-    """One checked instance of the class ``spec`` per arm, each made with ``params``."""
+    """One instance of the class ``spec`` per arm, each made with ``params``: the module
+    allowed, the class checked, before any instance is made."""
     cls = load_class(spec)
+    check_class(spec, cls)
     return [construct(spec, cls, params) for _ in range(n_arms)]
 
 

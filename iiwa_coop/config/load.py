@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from iiwa_coop.arms.plugins import allow_plugins
 from iiwa_coop.config.checks import check_scenario
 from iiwa_coop.config.schema import (
     FAULT_MODELS,
@@ -77,8 +78,10 @@ def load_scenario(
     path: str | os.PathLike[str], overrides: Sequence[str] = ()
 ) -> tuple[Scenario, list[str]]:
     """Read the file's text, parse it as YAML, apply the overrides, validate. Returns the
-    scenario and its warnings."""
+    scenario and its warnings. Plug-in modules under the file's folder are allowed
+    (:func:`~iiwa_coop.arms.plugins.allow_plugins`)."""
     raw = read_yaml(path)
+    allow_plugins(folders=[Path(path).parent])
     for item in overrides:
         apply_override(raw, item)
     return parse_scenario(raw)

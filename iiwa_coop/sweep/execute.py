@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from iiwa_coop import __version__
+from iiwa_coop.arms.plugins import allow_plugins, plugin_policy
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.results import outputs
 from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
@@ -47,11 +48,17 @@ RECORDED = ("completed", "diverged", "invalid", "raised", "lost")  # a result; e
 EXIT_DONE, EXIT_INCOMPLETE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
 
 
-def run_task(base_raw: dict[str, Any], run: dict[str, Any], keep: str) -> dict[str, Any]:
+def run_task(
+    base_raw: dict[str, Any], run: dict[str, Any], keep: str, plugins: dict[str, list[str]]
+) -> dict[str, Any]:
     """One run, on a Ray worker: the base mapping with the run's ``--set`` overrides, as
-    ``iiwa-coop run BASE --set ...`` parses and runs it. Never raises for a run's own
-    failure: bad input is ``invalid``, an exception ``raised``, with its message."""
+    ``iiwa-coop run BASE --set ...`` parses and runs it, with the plug-ins the sweep's
+    process allows (``plugins``: :func:`~iiwa_coop.arms.plugins.plugin_policy`). Never raises
+    for a run's own failure: bad input is ``invalid``, an exception ``raised``, with its
+    message."""
     from iiwa_coop.run.runner import run_scenario
+
+    allow_plugins(**plugins)
 
     started = time.perf_counter()
     out: dict[str, Any] = {"id": run["id"], "host": socket.gethostname(), "pid": os.getpid()}
@@ -289,6 +296,7 @@ def execute(
 
     task = ray.remote(max_retries=1, retry_exceptions=False)(run_task)
     base_ref = ray.put(sweep.base_raw)
+    policy = plugin_policy()  # what the workers may import: what this process may
     todo = [run for run in sweep.runs if run.id not in done]
     window = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
     mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
@@ -305,7 +313,9 @@ def execute(
                     if run is None:
                         break
                     name = f"iiwa-coop run {run.id}"
-                    ref = task.options(name=name).remote(base_ref, run.as_dict(), sweep.spec.keep)
+                    ref = task.options(name=name).remote(
+                        base_ref, run.as_dict(), sweep.spec.keep, policy
+                    )
                     pending[ref] = (run, time.perf_counter())
                 if not pending:
                     break

@@ -39,6 +39,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from iiwa_coop.arms.plugins import allow_plugins
 from iiwa_coop.config import Scenario, apply_override, parse_scenario, read_yaml
 from iiwa_coop.config.schema import FAULT_MODELS
 from iiwa_coop.errors import ConfigError
@@ -162,6 +163,7 @@ def load_sweep(path: str | os.PathLike, extra_set: Sequence[str] = ()) -> Sweep:
     base_path = (Path(path).resolve().parent / spec.base).resolve()
     if not base_path.is_file():
         raise ConfigError("base", spec.base, f"expected a scenario file (looked for {base_path})")
+    allow_plugins(folders=[Path(path).parent, base_path.parent])
     return expand(spec, base_path, read_yaml(base_path))
 
 
