@@ -24,10 +24,10 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
 from iiwa_coop.errors import (
     ConfigError,
@@ -97,8 +97,18 @@ def _stops_handed_back(previous: Callable[[Any], object]) -> Callable[[Any], Non
     return hook
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+class _Parser(argparse.ArgumentParser):
+    """argparse, whose errors are one ``error:`` line naming ``--help`` (no usage block)."""
+
+    commands: Mapping[str, argparse.ArgumentParser]  # the subcommands' parsers, by name
+
+    def error(self, message: str) -> NoReturn:
+        _say(_cut(f"error: {self.prog}: {message}; see {self.prog} --help"))
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def _parser() -> _Parser:
+    parser = _Parser(
         prog="iiwa-coop",
         description="KUKA iiwa arms carrying one payload under distributed RNN control "
         "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
@@ -159,6 +169,7 @@ def _parser() -> argparse.ArgumentParser:
 
     add_sweep_arguments(sub)
     add_allow_plugin(sub.choices["sweep"])
+    parser.commands = sub.choices
     return parser
 
 
@@ -181,7 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         reconfigure = getattr(stream, "reconfigure", None)
         if reconfigure is not None:
             reconfigure(errors="backslashreplace")
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # named by the subcommand's parser, whose --help lists what it takes
+        parser.commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     shown, warnings.showwarning = warnings.showwarning, _show_warning
     unraisable = sys.unraisablehook
     sys.unraisablehook = _stops_handed_back(unraisable)
@@ -409,6 +423,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from iiwa_coop.run.runner import prepare_scene
 
     methods = parse_methods(args.methods)
+    given = [name.strip() for name in args.methods.split(",") if name.strip()]
+    twice = sorted({name for name in given if given.count(name) > 1})
+    if twice:
+        _say(_cut(f"warning: --methods: {', '.join(twice)} given more than once; run once"))
     tasks = None if args.tasks is None else parse_tasks(args.tasks)
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     for method in methods:  # a plug-in that cannot be loaded is refused before any folder

@@ -76,6 +76,9 @@ def _is_arm_id(value: object, n_arms: int) -> bool:
     return bool(1 <= value <= n_arms)
 
 
+MAX_LISTED_DUPLICATES = 3  # more duplicate edges than this are said in one line
+
+
 def check_graph(
     n_arms: int, edges: Sequence[Sequence[int]], leaders: Sequence[int], key: str
 ) -> list[str]:
@@ -89,6 +92,7 @@ def check_graph(
     valid_id = f"an arm id, an integer in 1..{n_arms}"
     warnings: list[str] = []
     seen_edges: set[tuple[int, int]] = set()
+    duplicates: list[str] = []
     for k, edge in enumerate(edges):
         edge_key = f"{key}.edges[{k}]"
         pair = tuple(edge) if np.ndim(edge) == 1 and not isinstance(edge, str) else ()
@@ -98,8 +102,15 @@ def check_graph(
             raise ConfigError(edge_key, list(pair), "two different arms (no self-loops)")
         undirected = (min(pair), max(pair))
         if undirected in seen_edges:
-            warnings.append(f"{edge_key}: duplicate edge {list(undirected)} ignored")
+            duplicates.append(f"{edge_key}: duplicate edge {list(undirected)} ignored")
         seen_edges.add(undirected)
+    if len(duplicates) > MAX_LISTED_DUPLICATES:  # one line for them all
+        listed = "; ".join(d.removeprefix(f"{key}.") for d in duplicates[:MAX_LISTED_DUPLICATES])
+        more = len(duplicates) - MAX_LISTED_DUPLICATES
+        duplicates = [
+            f"{key}.edges: {len(duplicates)} duplicate edges ignored ({listed}; {more} more)"
+        ]
+    warnings += duplicates
     if len(leaders) == 0:
         raise ConfigError(f"{key}.leaders", list(leaders), "at least one leader arm id")
     seen_leaders: set[int] = set()

@@ -10,10 +10,11 @@ unusual choices, never raised.
 
 from __future__ import annotations
 
+import heapq
 import math
 import os
 from pathlib import Path
-from typing import get_args
+from typing import TYPE_CHECKING, get_args
 
 import networkx as nx
 import numpy as np
@@ -30,6 +31,9 @@ from iiwa_coop.world.arm import (
     HARDWARE_JOINT_SPEEDS_RAD_S,
     flange_jacobians,
 )
+
+if TYPE_CHECKING:
+    from iiwa_coop.config.schema import _GraphSpec
 
 
 def check_scenario(s: Scenario) -> list[str]:
@@ -95,21 +99,27 @@ def _check_controller(s: Scenario) -> list[str]:
     has the per-arm interface (:mod:`iiwa_coop.arms.plugins`); a built-in ignores ``params``.
     ``controller.task: pose`` is the built-in methods' (docs/pose.md)."""
     c = s.controller
+    warnings = []
+    if c.task == "position" and any(part.type != "hold" for part in s.trajectory.orientation):
+        warnings.append(
+            "trajectory.orientation: not tracked under controller.task: position (the arms "
+            "follow the path's position only); set controller.task: pose to track it"
+        )
     if is_plugin(c.method):
         if c.task != "position":  # a plug-in controls what it likes, from its own views
             raise ConfigError("controller.task", c.task, "position with a plug-in method")
         arm_controllers(c.method, c.params, 1)
-        return []
+        return warnings
     if c.method not in get_args(Method):
         names = ", ".join(repr(m) for m in get_args(Method))
         valid = f"expected one of {names} or a plug-in 'package.module:ClassName'"
         raise ConfigError("controller.method", c.method, valid)
     if c.params:
-        return [
+        warnings.append(
             f"controller.params: ignored by the built-in method {c.method} (only a plug-in "
             "'package.module:ClassName' takes params)"
-        ]
-    return []
+        )
+    return warnings
 
 
 def initial_joints_rad(s: Scenario) -> np.ndarray:
@@ -218,7 +228,13 @@ def _check_output(s: Scenario) -> None:
     run folder names fit the file system's limits."""
     if not s.output.dir.strip():
         raise ConfigError("output.dir", s.output.dir, "expected a folder name (not empty)")
-    target = Path(s.output.dir).expanduser()
+    if "\0" in s.output.dir:
+        raise ConfigError("output.dir", s.output.dir, "expected a folder name without a null byte")
+    try:
+        target = Path(s.output.dir).expanduser()
+    except RuntimeError:  # ~name of no user here
+        valid = "expected a folder; '~user' must name a user of this machine (or write the path)"
+        raise ConfigError("output.dir", s.output.dir, valid) from None
     name_max = _name_max(target)
     for part in target.parts:
         if len(os.fsencode(part)) > name_max:
@@ -338,12 +354,30 @@ MAX_RNN_STEPS = 10**9  # arms x periods x RNN sub-steps (with controller.rnn_ste
 RNN_STEPS_CAP_PER_ARM = 20_000  # rnn.MAX_STEPS_PER_ARM: the sub-steps of one arm and period
 ROW_BYTES_PER_ARM = 540  # measured: 280 (kinematic) to 536 (physics with faults)
 ROW_BYTES_FIXED = 200
+REACH_SAMPLE_STEP_M = 1e-3  # the reachability check's target moves at most this far between
+REACH_MAX_SAMPLE_S = 0.05  # two samples, and its samples are at most this far apart in time
+MAX_REACH_SAMPLES = 10**6  # arms x samples: measured 50 us and 290 B each (circle10)
+
+
+def reach_samples(s: Scenario) -> float:
+    """How many samples of the path the reachability check takes per arm (run.reach): one
+    per REACH_MAX_SAMPLE_S, or closer, so that the target moves at most REACH_SAMPLE_STEP_M
+    between two; inf for a path whose peak speed is not finite."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        speed = max_speed_m_s(s.trajectory.build(), s.duration)
+    if not math.isfinite(speed):
+        return math.inf
+    step_s = (
+        min(REACH_MAX_SAMPLE_S, REACH_SAMPLE_STEP_M / speed) if speed > 0 else REACH_MAX_SAMPLE_S
+    )
+    return math.ceil(s.duration / step_s) + 1
 
 
 def estimate_cost(s: Scenario) -> dict[str, float]:
     """What a run of ``s`` will take: physics steps, control periods, recorded rows, the
     recorder's memory (bytes), RNN sub-steps (with ``controller.rnn_step``; else adaptive,
-    not counted) and video frames."""
+    not counted), video frames, and the samples of the reachability check that comes
+    before (arms x :func:`reach_samples`)."""
     periods = round(s.duration / s.control_dt)
     rows = -(-periods // s.output.record_every)
     rnn = 0
@@ -357,6 +391,7 @@ def estimate_cost(s: Scenario) -> dict[str, float]:
         "recorder_bytes": rows * (ROW_BYTES_FIXED + ROW_BYTES_PER_ARM * s.arms.count),
         "rnn_steps": rnn,
         "video_frames": math.ceil(s.duration * s.output.fps) if s.output.video else 0,
+        "reach_samples": s.arms.count * reach_samples(s),
     }
 
 
@@ -375,6 +410,7 @@ def cost_limits() -> dict[str, float]:
         "recorder_bytes": memory_bytes() // 2,
         "rnn_steps": MAX_RNN_STEPS,
         "video_frames": MAX_CONTROL_PERIODS,
+        "reach_samples": MAX_REACH_SAMPLES,
     }
 
 
@@ -383,7 +419,8 @@ def describe_cost(cost: dict[str, float]) -> str:
         f"{cost['physics_steps']:.3g} physics steps, {cost['control_periods']:.3g} control "
         f"periods, {cost['recorded_rows']:.3g} recorded rows ({_size(cost['recorder_bytes'])} "
         f"recorder), {cost['rnn_steps']:.3g} fixed RNN sub-steps, "
-        f"{cost['video_frames']:.3g} video frames"
+        f"{cost['video_frames']:.3g} video frames, {cost['reach_samples']:.3g} reachability "
+        "samples"
     )
 
 
@@ -400,6 +437,7 @@ _COST_KEYS = {
     "recorder_bytes": "duration / control_dt / output.record_every x arms.count",
     "rnn_steps": "controller.rnn_step",
     "video_frames": "duration x output.fps",
+    "reach_samples": "duration x arms.count (reachability check: a sample per 0.05 s or 1 mm)",
 }
 
 
@@ -409,6 +447,7 @@ _COST_NAMES = {
     "recorder_bytes": "of recorder memory",
     "rnn_steps": "RNN sub-steps",
     "video_frames": "video frames",
+    "reach_samples": "reachability samples",
 }
 
 
@@ -491,38 +530,64 @@ def _check_edge(key: str, edge: list[int], n_arms: int) -> None:
 
 def _leaderless_warnings(s: Scenario) -> list[str]:
     """Components that link_down and leader_loss faults leave without a leader, per interval
-    over which the graph, the links down and the leaders lost are all constant."""
-    entries = [entry for _, _, entry in s.graph_entries()]
+    over which the graph, the links down and the leaders lost are all constant. One sweep
+    over the intervals in time order, the faults in force kept as they start and end: the
+    work grows as (intervals) x (the graph's size), not with the faults' count squared."""
+    cuts = [
+        (*f.window_s(s.duration), i, f)
+        for i, f in enumerate(s.faults)
+        if f.type in ("link_down", "leader_loss")
+    ]
+    if not cuts:
+        return []
+    graphs = [_team_graph(s, entry) for _, _, entry in s.graph_entries()]
     starts = [t for _, t, _ in s.graph_entries()]
-    cuts = [f for f in s.faults if f.type in ("link_down", "leader_loss")]
-    times = sorted({*starts, *(t for f in cuts for t in f.window_s(s.duration))} - {s.duration})
+    times = sorted({*starts, *(t for start, end, _, _ in cuts for t in (start, end))})
+    times = [t for t in times if t < s.duration]
+    pending = sorted(cuts, key=lambda cut: cut[0])
+    started = 0
+    active: dict[int, AnyFault] = {}
+    ends: list[tuple[float, int]] = []
     warnings = []
     for a, b in zip(times, [*times[1:], s.duration], strict=True):
-        k = int(np.searchsorted(starts, a, side="right")) - 1
-        active = [
-            (i, f)
-            for i, f in enumerate(s.faults)
-            if f in cuts and f.window_s(s.duration)[0] <= a < f.window_s(s.duration)[1]
-        ]
+        while started < len(pending) and pending[started][0] <= a:
+            _, end, i, fault = pending[started]
+            active[i] = fault
+            heapq.heappush(ends, (end, i))
+            started += 1
+        while ends and ends[0][0] <= a:
+            active.pop(heapq.heappop(ends)[1], None)
         if not active:
             continue
-        down = {(min(f.edge), max(f.edge)) for _, f in active if f.type == "link_down"}
-        lost = {f.arm for _, f in active if f.type == "leader_loss"}
-        leaders = (
-            set(range(1, s.arms.count + 1))
-            if s.controller.method == "centralized"
-            else set(entries[k].leaders)
-        ) - lost
-        graph = nx.Graph()
-        graph.add_nodes_from(range(1, s.arms.count + 1))
-        graph.add_edges_from(
-            e for e in ((min(p), max(p)) for p in s.edge_list(entries[k])) if e not in down
+        k = int(np.searchsorted(starts, a, side="right")) - 1
+        graph = graphs[k].copy()
+        graph.remove_edges_from(
+            (min(f.edge), max(f.edge)) for f in active.values() if f.type == "link_down"
         )
-        causes = ", ".join(f"faults[{i}]" for i, _ in active)
+        lost = {f.arm for f in active.values() if f.type == "leader_loss"}
+        leaders = set(graph.graph["leaders"]) - lost
         for component in nx.connected_components(graph):
             if not component & leaders:
                 warnings.append(
                     f"faults: for {a:g} s <= t < {b:g} s arms {sorted(component)} have no leader "
-                    f"in their component ({causes}): they cannot learn the command and will drift"
+                    f"in their component ({_named_faults(sorted(active))}): they cannot learn "
+                    "the command and will drift"
                 )
     return warnings
+
+
+def _team_graph(s: Scenario, entry: _GraphSpec) -> nx.Graph:
+    """The undirected graph of one schedule entry, its leaders in ``graph["leaders"]`` (every
+    arm under the centralized method)."""
+    graph = nx.Graph(leaders=entry.leaders)
+    if s.controller.method == "centralized":
+        graph.graph["leaders"] = list(range(1, s.arms.count + 1))
+    graph.add_nodes_from(range(1, s.arms.count + 1))
+    graph.add_edges_from((min(p), max(p)) for p in s.edge_list(entry))
+    return graph
+
+
+def _named_faults(indices: list[int], shown: int = 4) -> str:
+    """``faults[1], faults[3]``, or the first ``shown`` of them and how many more."""
+    names = ", ".join(f"faults[{i}]" for i in indices[:shown])
+    return names if len(indices) <= shown else f"{names} and {len(indices) - shown} more"

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 
 MAX_SCENARIO_BYTES = 1 << 20  # a scenario file is at most 1 MiB
 MAX_NESTING = 32  # sections and lists inside each other, at most
+MAX_INT_DIGITS = 4000  # an integer's digits, at most (Python's own limit is 4300)
 _BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's C parser if built
 
 
@@ -47,15 +48,14 @@ class _Loader(_BaseLoader):
     source = "scenario"
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        self.flatten_mapping(node)
+        """Keys written out must differ; a merge (``<<: {k: 3}``) may give a key that the
+        mapping then sets itself, which wins, as YAML has it."""
         seen: dict[Any, int] = {}
         for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self._text_key(key_node)
             line = key_node.start_mark.line + 1
-            if not isinstance(key, str):
-                raise ConfigError(
-                    f"{self.source} line {line}", key, "expected a text key (a key name)"
-                )
             if key in seen:
                 raise ConfigError(
                     f"{self.source} line {line}",
@@ -64,9 +64,54 @@ class _Loader(_BaseLoader):
                     "write each key once",
                 )
             seen[key] = line
+        self.flatten_mapping(node)
+        for key_node, _ in node.value:
+            self._text_key(key_node)
         return super().construct_mapping(node, deep=deep)
 
+    def _text_key(self, key_node: yaml.Node) -> str:
+        key = self.construct_object(key_node, deep=True)
+        if not isinstance(key, str):
+            where = f"{self.source} line {key_node.start_mark.line + 1}"
+            raise ConfigError(where, key, "expected a text key (a key name)")
+        return key
 
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int:
+        """An integer as YAML 1.2 reads it: ``010`` (YAML 1.1's octal 8) and ``1:30`` (its
+        sexagesimal 90) are refused, and so are more than MAX_INT_DIGITS digits."""
+        text = str(node.value).replace("_", "")
+        self._plain_number(node, text)
+        if len(text.lstrip("+-")) > MAX_INT_DIGITS:
+            valid = f"expected an integer of at most {MAX_INT_DIGITS} digits"
+            raise ConfigError(self._where(node), f"{len(text)} digits", valid)
+        return int(super().construct_yaml_int(node))
+
+    def construct_yaml_float(self, node: yaml.ScalarNode) -> float:
+        self._plain_number(node, str(node.value))
+        return float(super().construct_yaml_float(node))
+
+    def _plain_number(self, node: yaml.ScalarNode, text: str) -> None:
+        if ":" in text:
+            valid = (
+                "expected a plain number: YAML 1.1 reads a:b as sexagesimal (1:30 is 90); "
+                "write the number, or quote the text"
+            )
+            raise ConfigError(self._where(node), node.value, valid)
+        if re.fullmatch(r"[-+]?0[0-9]+", text):
+            valid = (
+                "expected a number without a leading zero: YAML 1.1 reads 010 as octal 8; write 10"
+            )
+            raise ConfigError(self._where(node), node.value, valid)
+
+    def _where(self, node: yaml.Node) -> str:
+        """``scenario line 3``; ``--set seed`` for the one line of an override."""
+        if self.source.startswith("--set "):
+            return self.source
+        return f"{self.source} line {node.start_mark.line + 1}"
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+_Loader.add_constructor("tag:yaml.org,2002:float", _Loader.construct_yaml_float)
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),

@@ -177,6 +177,9 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
     _atomic(Path(path), lambda handle: np.savez_compressed(handle, allow_pickle=False, **arrays))
 
 
+MAX_SUMMARY_BYTES = 1 << 24  # a summary.json larger than this is no summary (16 MiB)
+
+
 def list_runs(base: str | os.PathLike) -> list[dict[str, str]]:
     """One row per run folder in ``base`` (those holding a summary.json), oldest first:
     name, status (``running`` only while its process lives, else ``unfinished``),
@@ -186,11 +189,13 @@ def list_runs(base: str | os.PathLike) -> list[dict[str, str]]:
     folders = sorted(root.glob("*/summary.json"), key=lambda p: p.stat().st_mtime)
     for path in folders:
         try:
+            if path.stat().st_size > MAX_SUMMARY_BYTES:
+                raise ValueError("too large for a summary")
             summary = json.loads(path.read_text())
-        except (OSError, ValueError):
-            rows.append({"name": path.parent.name, "status": "unreadable"})
-            continue
+        except (OSError, ValueError, RecursionError):  # RecursionError: nested too deeply
+            summary = None
         if not isinstance(summary, dict):
+            rows.append({"name": path.parent.name, "status": "unreadable"})
             continue
         rows.append(_run_row(path.parent.name, summary))
     for row in rows:

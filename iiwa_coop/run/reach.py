@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
+from iiwa_coop.config.checks import REACH_SAMPLE_STEP_M, reach_samples
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.trajectory import max_speed_m_s
@@ -49,8 +50,7 @@ from iiwa_coop.world.arm import (
 )
 from iiwa_coop.world.scene import SceneConfig, build_scene
 
-SAMPLE_STEP_M = 1e-3  # the target moves at most this far between two samples
-MAX_SAMPLE_S = 0.05  # and samples are at most this far apart in time
+SAMPLE_STEP_M = REACH_SAMPLE_STEP_M  # the target moves at most this far between two samples
 MISS_TOL_M = 1e-5  # a sample is out of reach where the best configuration misses by more
 RESTARTS = 24  # random configurations tried per arm at each sample the warm start misses
 START_CANDIDATES = 24  # random configurations on the grasp point tried by reachable_start
@@ -351,10 +351,9 @@ def peak_speed_m_s(s: Scenario) -> float:
 
 
 def sample_times_s(s: Scenario) -> np.ndarray:
-    """Sample times over [0, duration]: the target moves at most SAMPLE_STEP_M between two."""
-    speed = peak_speed_m_s(s)
-    step_s = min(MAX_SAMPLE_S, SAMPLE_STEP_M / speed) if speed > 0 else MAX_SAMPLE_S
-    return np.linspace(0.0, s.duration, int(np.ceil(s.duration / step_s)) + 1)
+    """Sample times over [0, duration]: the target moves at most SAMPLE_STEP_M between two
+    (:func:`~iiwa_coop.config.checks.reach_samples`, which the cost check counts)."""
+    return np.linspace(0.0, s.duration, int(reach_samples(s)))
 
 
 def joint_box(s: Scenario) -> tuple[np.ndarray, np.ndarray]:

@@ -6,6 +6,7 @@ The sweep modules (and Ray) are imported when a command runs, not when the parse
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -40,9 +41,8 @@ def main_sweep(args: argparse.Namespace) -> int:
     from iiwa_coop.sweep.execute import execute, new_sweep_folder, ray_environment, start_ray
     from iiwa_coop.sweep.spec import describe, estimate_cost_s
 
+    _check_arguments(args)
     sweep, folder, done = _what_to_run(args)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError("--workers", args.workers, "expected a count >= 1")
     workers = args.workers or os.cpu_count() or 1
     todo = len(sweep.runs) - len(done)
     cost_s = estimate_cost_s(sweep) * todo / max(1, len(sweep.runs))
@@ -69,6 +69,35 @@ def main_sweep(args: argparse.Namespace) -> int:
         ray.shutdown()
     _finish(folder)
     return code
+
+
+def _check_arguments(args: argparse.Namespace) -> None:
+    """The command line's values, checked before anything is read or Ray is started."""
+    from iiwa_coop.sweep.execute import split_address
+
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", args.workers, "expected a count >= 1")
+    if not (math.isfinite(args.grace) and args.grace >= 0):
+        raise ConfigError("--grace", args.grace, "expected a finite number of seconds >= 0")
+    if args.address is not None and args.address != "auto":
+        split_address(args.address)
+    if args.resume is None:
+        _check_out(args.out)
+
+
+def _check_out(out: Path) -> None:
+    """``--out`` is a folder, or can be made as one, that this user can write."""
+    try:
+        probe = out.expanduser().absolute()
+        if probe.exists() and not probe.is_dir():
+            raise ConfigError("--out", str(out), "expected a folder (this is a file)")
+        while not probe.exists():
+            probe = probe.parent
+        usable = probe.is_dir() and os.access(probe, os.W_OK | os.X_OK)
+    except (OSError, ValueError) as err:  # ValueError: a null byte
+        raise ConfigError("--out", str(out), f"expected a usable folder path ({err})") from None
+    if not usable:
+        raise ConfigError("--out", str(out), "expected a folder this user can write")
 
 
 def _what_to_run(args: argparse.Namespace) -> tuple[Sweep, Path | None, set[str]]:

@@ -203,7 +203,7 @@ def load_folder(folder: str | os.PathLike) -> tuple[Sweep, list[dict[str, Any]]]
         sweep = Sweep(
             spec, Path(stored["base_path"]), stored["base_scenario"], runs, stored["varied_keys"]
         )
-    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+    except (yaml.YAMLError, KeyError, TypeError, ValueError, RecursionError) as err:
         valid = "expected a sweep.yaml written by iiwa-coop sweep"
         raise ConfigError(str(file), type(err).__name__, valid) from None
     return sweep, read_results(path / RESULTS)
@@ -216,7 +216,28 @@ def read_results(path: Path) -> list[dict[str, Any]]:
         return []
     text = path.read_text()
     lines = text.split("\n")[:-1] if not text.endswith("\n") else text.splitlines()
-    return [json.loads(line) for line in lines if line.strip()]
+    return [_result(path, n, line) for n, line in enumerate(lines, 1) if line.strip()]
+
+
+def _result(path: Path, number: int, line: str) -> dict[str, Any]:
+    """One whole line of ``results.jsonl``: a JSON object with a text ``id`` and ``status``;
+    else a ConfigError naming the file and the line."""
+    try:
+        result = json.loads(line)
+    except (ValueError, RecursionError):
+        result = None
+    if not (
+        isinstance(result, dict)
+        and isinstance(result.get("id"), str)
+        and isinstance(result.get("status"), str)
+    ):
+        raise ConfigError(
+            f"{path} line {number}",
+            line,
+            "expected a JSON object with 'id' and 'status', as iiwa-coop sweep writes them; "
+            "delete the line and --resume runs its run again",
+        )
+    return result
 
 
 class ResultsFile:
@@ -248,8 +269,24 @@ def ray_environment(address: str | None) -> None:
     every server it starts binds to the loopback interface alone (Ray's own switch for
     single-machine use; otherwise it binds to all interfaces)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if address is None or address.split(":")[0] in ("127.0.0.1", "localhost"):
+    if address is None or (address != "auto" and split_address(address)[0] in LOOPBACK):
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def split_address(address: str) -> tuple[str, int]:
+    """``HOST:PORT`` or ``[IPV6]:PORT`` as (host, port); ConfigError naming ``--address``."""
+    host, sep, port = address.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    valid = "expected auto, HOST:PORT or [IPV6]:PORT, e.g. 127.0.0.1:6379 or [::1]:6379"
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError("--address", address, valid)
+    if ":" in host and not address.startswith("["):
+        raise ConfigError("--address", address, valid + " (brackets around an IPv6 address)")
+    return host, int(port)
 
 
 def start_ray(workers: int | None, address: str | None) -> None:
@@ -257,7 +294,7 @@ def start_ray(workers: int | None, address: str | None) -> None:
     import ray
 
     kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "warning"}
-    if address is not None and ":" in address:
+    if address is not None and address != "auto":
         _probe(address)  # Ray itself retries an unreachable address for minutes
     try:
         if address is None:  # "local": a new instance, even if a cluster runs here
@@ -275,9 +312,9 @@ def start_ray(workers: int | None, address: str | None) -> None:
 
 def _probe(address: str, timeout_s: float = 5.0) -> None:
     """Something accepts connections at HOST:PORT (a ConfigError at once if not)."""
-    host, _, port = address.rpartition(":")
+    host, port = split_address(address)
     try:
-        with socket.create_connection((host, int(port)), timeout=timeout_s):
+        with socket.create_connection((host, port), timeout=timeout_s):
             return
     except (OSError, ValueError) as err:
         reason = err.strerror if isinstance(err, OSError) and err.strerror else "bad port"

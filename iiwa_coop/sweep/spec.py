@@ -30,6 +30,7 @@ import itertools
 import json
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,6 +77,8 @@ _FAULT_OFF_KEYS = ("probability", "steps", "std")  # a swept 0 here means: no su
 # warm worker (scene build), measured on the 2-core development machine (circle10, 2 s).
 COST_S_PER_ARM_S = {"kinematic": 0.012, "physics": 0.030}
 COST_S_PER_RUN = 0.15
+MAX_RUNS = 100_000  # runs in one sweep (grid x samples x random.n x seeds)
+MAX_DRAW = 2.0**62  # a random draw's bounds are smaller than this (numpy's int64 range)
 
 
 class _Strict(BaseModel):
@@ -160,6 +163,8 @@ def load_sweep(path: str | os.PathLike, extra_set: Sequence[str] = ()) -> Sweep:
         apply_override(scratch, f"value={text}")  # parsed as --set parses it for `run`
         raw.setdefault("set", {})[key] = scratch["value"]
     spec = _parse(raw)
+    if "\0" in spec.base:
+        raise ConfigError("base", spec.base, "expected a scenario file path without a null byte")
     base_path = (Path(path).resolve().parent / spec.base).resolve()
     if not base_path.is_file():
         raise ConfigError("base", spec.base, f"expected a scenario file (looked for {base_path})")
@@ -206,6 +211,7 @@ def expand(spec: SweepFile, base_path: Path, base_raw: dict[str, Any]) -> Sweep:
     """Check every key path and value, then list the runs (grid x samples x random x seeds)."""
     for key, value in spec.set.items():
         check_key_path("set", key, value)
+    _check_run_count(spec)
     points = _grid_points(spec) if spec.grid else [{}]
     samples = _samples(spec) if spec.samples is not None else [{}]
     draws = _random_draws(spec.random) if spec.random is not None else [{}]
@@ -234,6 +240,32 @@ def expand(spec: SweepFile, base_path: Path, base_raw: dict[str, Any]) -> Sweep:
     sweep = Sweep(spec, base_path, base_raw, runs, varied)
     sweep.warnings = _check_values(sweep, runs[:: len(seeds)])
     return sweep
+
+
+def _check_run_count(spec: SweepFile) -> None:
+    """The number of runs, counted before any is listed: at most MAX_RUNS, else a
+    ConfigError naming the largest factor (``grid``, ``samples``, ``random.n``, ``seeds``)."""
+    for key, values in spec.grid.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"grid.{key}", values, "expected a non-empty list of values")
+    seeds = spec.seeds if isinstance(spec.seeds, int) else len(set(spec.seeds or [0]))
+    factors = {
+        "grid": math.prod(len(values) for values in spec.grid.values()),
+        "samples": len(spec.samples or [None]),
+        "random.n": spec.random.n if spec.random is not None else 1,
+        "seeds": seeds,
+    }
+    total = math.prod(factors.values())
+    if total > MAX_RUNS:
+        key = max(factors, key=lambda name: factors[name])
+        value = (
+            " x ".join(str(len(v)) for v in spec.grid.values()) if key == "grid" else factors[key]
+        )
+        product = " x ".join(f"{factors[name]} ({name})" for name in factors if factors[name] > 1)
+        raise ConfigError(
+            key, value, f"expected a sweep of at most {MAX_RUNS} runs; this one has {product} "
+            f"= {total:.3g}",
+        )  # fmt: skip
 
 
 def _grid_points(spec: SweepFile) -> list[Overrides]:
@@ -266,6 +298,9 @@ def _random_draws(search: RandomSearch) -> list[Overrides]:
                 "expected exactly one of uniform, log_uniform, integers, choice",
             )  # fmt: skip
         lo_hi = draw.uniform or draw.log_uniform or draw.integers
+        if lo_hi is not None and not all(abs(x) < MAX_DRAW for x in lo_hi):  # no inf or nan
+            valid = f"expected finite bounds, of magnitude below {MAX_DRAW:g}"
+            raise ConfigError(f"random.keys.{key}", lo_hi, valid)
         if lo_hi is not None and not lo_hi[0] <= lo_hi[1]:
             raise ConfigError(f"random.keys.{key}", lo_hi, "expected [low, high] with low <= high")
         if draw.log_uniform is not None and draw.log_uniform[0] <= 0:
@@ -436,7 +471,7 @@ def _check_values(sweep: Sweep, firsts: list[Run]) -> list[str]:
     so that a bad value stops the sweep before anything runs. Seed-dependent checks (the
     initial joints inside their bounds, the path's speed reachable from them) are left to
     the runs when there are several seeds: each run records its own as ``invalid``."""
-    warnings: list[str] = []
+    warnings: list[list[str]] = []
     for run in firsts:
         try:
             _, found = scenario_of(sweep.base_raw, run.overrides)
@@ -446,8 +481,39 @@ def _check_values(sweep: Sweep, firsts: list[Run]) -> list[str]:
             where = ", ".join(f"{k}={format_value(v)}" for k, v in run.point.items())
             key = f"{err.key} (run {run.id}: {where or 'base'})"
             raise ConfigError(key, err.value, err.valid) from None
-        warnings += found
-    return list(dict.fromkeys(warnings))
+        warnings.append(found)
+    return aggregate_warnings(warnings)
+
+
+_NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?(?![\w])")
+
+
+def aggregate_warnings(per_point: list[list[str]]) -> list[str]:
+    """The warnings of many sweep points, one line per kind: lines that differ only in their
+    numbers are one line, ``76 of 5000 points: ...``, each number that varies shown as its
+    range ``lo..hi``; a line every point gives, once, as it is."""
+    groups: dict[str, list[list[float]]] = {}
+    lines: dict[str, set[str]] = {}
+    for found in per_point:
+        for line in dict.fromkeys(found):
+            template = _NUMBER.sub("#", line)
+            groups.setdefault(template, []).append([float(x) for x in _NUMBER.findall(line)])
+            lines.setdefault(template, set()).add(line)
+    out = []
+    for template, numbers in groups.items():
+        if len(lines[template]) == 1:
+            out.append(next(iter(lines[template])))
+            continue
+        pieces = template.split("#")
+        shown = [_span([row[k] for row in numbers]) for k in range(len(pieces) - 1)]
+        text = "".join(p + v for p, v in zip(pieces, [*shown, ""], strict=True))
+        out.append(f"{len(numbers)} of {len(per_point)} points: {text}")
+    return out
+
+
+def _span(values: list[float]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:g}" if lo == hi else f"{lo:g}..{hi:g}"
 
 
 def scenario_of(
