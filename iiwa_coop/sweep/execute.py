@@ -231,12 +231,12 @@ def _result(path: Path, number: int, line: str) -> dict[str, Any]:
         and isinstance(result.get("id"), str)
         and isinstance(result.get("status"), str)
     ):
-        raise ConfigError(
-            f"{path} line {number}",
-            line,
-            "expected a JSON object with 'id' and 'status', as iiwa-coop sweep writes them; "
-            "delete the line and --resume runs its run again",
+        shown = line if len(line) <= 40 else line[:37] + "..."
+        valid = (
+            "expected a JSON result with 'id' and 'status'; delete the line and --resume runs "
+            "its run again"
         )
+        raise ConfigError(f"{path} line {number}", shown, valid)
     return result
 
 
