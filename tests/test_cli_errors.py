@@ -256,6 +256,10 @@ def _warnings(err: str) -> list[str]:
             "faults[0].edge: [1, 5] is never an edge of the graph; no effect",
         ),
         (["faults=[{type: leader_loss, arm: 1, at: 1.0}]"], "arm 1 is never a leader"),
+        (
+            ["trajectory.orientation={type: oscillate}"],
+            "trajectory.orientation: not tracked under controller.task: position",
+        ),
     ],
 )
 def test_unusual_choices_warn_once_and_pass(capsys, circle10_file, overrides, fragment):
@@ -330,3 +334,30 @@ def test_runs_of_a_folder_that_is_not_there_is_bad_input(tmp_path, capsys):
     assert main(["runs", str(tmp_path / "nowhere")]) == 2
     _assert_one_error_line(capsys.readouterr().err, "runs: got", "expected a folder")
     assert main(["runs", str(tmp_path)]) == 0  # a folder with no runs: said, not an error
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["run"], "error: iiwa-coop run: the following arguments are required: scenario"),
+        (["run", "s.yaml", "--bogus"], "error: iiwa-coop run: unrecognized arguments: --bogus"),
+        (["sweep", "s.yaml", "--workers", "two"], "error: iiwa-coop sweep: argument --workers"),
+        (["nosuch"], "error: iiwa-coop: argument command: invalid choice: 'nosuch'"),
+        ([], "error: iiwa-coop: the following arguments are required: command"),
+    ],
+)
+def test_a_command_line_error_is_one_line_naming_help(capsys, argv, fragment):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    captured = capsys.readouterr()
+    (line,) = captured.err.splitlines()
+    assert line.startswith(fragment) and line.endswith(" --help"), line
+    assert "usage:" not in captured.err + captured.out
+
+
+def test_compare_says_a_method_given_twice(capsys, circle10_file):
+    args = ["compare", str(circle10_file), "--methods", "rnn,pinv,rnn", "--set", "duration=-1"]
+    code, _, err = _cli(capsys, *args)
+    assert code == 2
+    assert _warnings(err) == ["warning: --methods: rnn given more than once; run once"], err

@@ -197,3 +197,42 @@ def test_the_short_forms_the_readme_writes():
     )
     s, _ = load_scenario(SCENARIOS / "circle10.yaml", [f"faults={faults}"])
     assert [f.window_s(s.duration) for f in s.faults] == [(0.0, 10.0), (0.5, 10.0)]
+
+
+def test_a_merge_key_gives_defaults_the_mapping_overrides(tmp_path):
+    """YAML's merge (``<<``): the merged keys, unless the mapping sets them itself."""
+    raw = yaml.safe_dump(load_raw("circle10")).replace(
+        "controller:\n", "controller:\n  <<: {k: 3, centring_gain: 0.5}\n", 1
+    )
+    path = tmp_path / "merge.yaml"
+    path.write_text(raw)
+    s, _ = load_scenario(path)  # circle10 sets k: 10 itself; the merge gives k: 3
+    assert (s.controller.k, s.controller.centring_gain) == (10, 0.5)
+    path.write_text(
+        raw.replace("  <<: {k: 3, centring_gain: 0.5}\n", "  <<: {k: 3}\n  k: 4\n  k: 5\n")
+    )
+    with pytest.raises(ConfigError, match="duplicate key: 'k'"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("duration: 1:30", "sexagesimal"),
+        ("seed: 010", "leading zero"),
+        ("duration: 1:30.5", "sexagesimal"),
+        ("seed: " + "9" * 4001, "at most 4000 digits"),
+    ],
+)
+def test_yaml_1_1_numbers_are_refused_naming_the_line(tmp_path, text, fragment):
+    key = text.split(":")[0]
+    lines = [
+        f"{k}: {v}" for k, v in load_raw("circle10").items() if k in ("name", "seed", "duration")
+    ]
+    lines = [text if line.startswith(f"{key}:") else line for line in lines]
+    path = tmp_path / "s.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert err.value.key == f"{path} line {lines.index(text) + 1}" and fragment in str(err.value)
+    assert load_scenario(SCENARIOS / "circle10.yaml", ["seed=0x10"])[0].seed == 16  # hex stays

@@ -321,3 +321,49 @@ def test_validate_runs_no_code_of_the_standard_library(tmp_path, method, extra, 
     (line,) = proc.stderr.splitlines()
     assert line.startswith("error: controller.method: got") and fragment in line, line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["B.yaml"]
+
+
+ARM = """
+import numpy as np
+class Arm:
+    message_size = 0
+    def reset(self, view): pass
+    def send(self, view): return np.zeros(0)
+    def act(self, view, inbox): return np.zeros(7)
+"""
+
+
+@pytest.mark.e2e
+def test_the_allow_list_travels_to_the_ray_workers(tmp_path):
+    """A sweep on local Ray whose grid runs a plug-in from the base scenario's folder and one
+    from elsewhere allowed by ``--allow-plugin``: the workers, started in another folder,
+    import both (each run completes); without the flag the second is refused before Ray."""
+    base_dir, far = tmp_path / "study", tmp_path / "far"
+    base_dir.mkdir(), far.mkdir()
+    (base_dir / "localplug.py").write_text(ARM)
+    (far / "farplug.py").write_text(ARM)
+    raw = load_raw("circle10") | {"mode": "kinematic", "duration": 0.05}
+    (base_dir / "base.yaml").write_text(yaml.safe_dump(raw | {"output": {"video": False}}))
+    sweep = base_dir / "sweep.yaml"
+    grid = {"controller.method": ["localplug:Arm", "farplug:Arm"]}
+    sweep.write_text(yaml.safe_dump({"name": "allow", "base": "base.yaml", "grid": grid}))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(far)])}
+    env.pop("IIWA_COOP_PLUGINS", None)
+    command = [sys.executable, "-m", "iiwa_coop.cli", "sweep", str(sweep), "--workers", "1"]
+    command += ["--out", str(tmp_path / "out")]
+    refused = subprocess.run(
+        command, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120
+    )
+    assert refused.returncode == 2 and "farplug" in refused.stderr, refused.stderr
+    assert not (tmp_path / "out").exists()
+    ran = subprocess.run(
+        [*command, "--allow-plugin", "farplug"],
+        capture_output=True, text=True, cwd=ROOT, env=env, timeout=300,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    (folder,) = (tmp_path / "out").iterdir()
+    lines = [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines()]
+    assert sorted((line["overrides"]["controller.method"], line["status"]) for line in lines) == [
+        ("farplug:Arm", "completed"),
+        ("localplug:Arm", "completed"),
+    ]

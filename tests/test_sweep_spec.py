@@ -235,3 +235,31 @@ def test_an_address_where_nothing_listens_exits_2_at_once(tmp_path, capsys):
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.startswith(f"error: --address: got '127.0.0.1:{port}'; expected a running Ray")
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("address", "parsed"),
+    [("[::1]:9", ("::1", 9)), ("127.0.0.1:6379", ("127.0.0.1", 6379)), ("head:1", ("head", 1)),
+     ("::1:9", None), ("head", None), ("head:0", None), ("head:65536", None), (":9", None),
+     ("[::1]", None)],
+)  # fmt: skip
+def test_an_address_is_host_port_or_bracketed_ipv6(address, parsed):
+    from iiwa_coop.sweep.execute import split_address
+
+    if parsed is None:
+        with pytest.raises(ConfigError, match=r"^--address: got .*expected auto, HOST:PORT"):
+            split_address(address)
+    else:
+        assert split_address(address) == parsed
+
+
+def test_an_ipv6_address_where_nothing_listens_exits_2_at_once(tmp_path, capsys):
+    path = _sweep_file(tmp_path, {"seeds": 1})
+    with socket.socket(socket.AF_INET6) as probe:
+        probe.bind(("::1", 0))
+        port = probe.getsockname()[1]
+    args = ["sweep", str(path), "--address", f"[::1]:{port}", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"error: --address: got '[::1]:{port}'; expected a running Ray")
+    assert "refused" in line.lower(), line
