@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import signal
 import stat
@@ -612,3 +613,53 @@ def test_case23_files_respect_the_umask(tmp_path):
         modes = _modes(_only_folder(out))
         assert "summary.json" in modes and len(modes) >= 4
         assert set(modes.values()) == {0o644}, modes
+
+
+# ------------------------------------------- the second campaign: exit 70 on bad input
+
+
+def _b_yaml(tmp_path: Path) -> Path:
+    """The campaign's base file: circle10, kinematic, 0.05 s, no video or figures."""
+    text = _circle10_with(mode="kinematic", duration=0.05)
+    raw = yaml.safe_load(text) | {"output": {"dir": "out", "video": False, "plots": False}}
+    return _scenario(tmp_path, yaml.safe_dump(raw), "B.yaml")
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    ("args", "sweep", "start"),
+    [
+        (["--set", "seed=" + "9" * 5000], None, "error: --set seed: got '5000 digits'"),
+        (["--set", 'output.dir="out/a\\0b"'], None, "error: output.dir: got 'out/a\\x00b'"),
+        (["--set", "output.dir=~nosuchuser/x"], None, "error: output.dir: got '~nosuchuser/x'"),
+        ([], {"base": "s\0.yaml"}, "error: base: got 's\\x00.yaml'"),
+        ([], {"random": {"n": 2, "keys": {"controller.k": {"log_uniform": [1, math.inf]}}}},
+         "error: random.keys.controller.k: got [1.0, inf]; expected finite bounds"),
+        ([], {"random": {"n": 2, "keys": {"controller.k": {"uniform": [-math.inf, 0]}}}},
+         "error: random.keys.controller.k: got [-inf, 0.0]; expected finite bounds"),
+    ],
+)  # fmt: skip
+def test_campaign2_exit_70_cases_are_one_line_and_exit_2(tmp_path, args, sweep, start):
+    base = _b_yaml(tmp_path)
+    if sweep is None:
+        for command in ("validate", "run"):
+            assert _refused(command, str(base), *args, cwd=tmp_path).startswith(start)
+    else:
+        body = {"name": "s", "base": "B.yaml"} | sweep
+        path = _scenario(tmp_path, yaml.safe_dump(body), "sweep.yaml")
+        assert _refused("sweep", str(path), "--out", "o", cwd=tmp_path).startswith(start)
+    assert sorted(p.name for p in tmp_path.iterdir()) in (["B.yaml"], ["B.yaml", "sweep.yaml"])
+
+
+@pytest.mark.e2e
+def test_campaign2_runs_lists_a_summary_nested_100000_deep_as_unreadable(tmp_path):
+    for name, text in (
+        ("deep", "[" * 100_000 + "]" * 100_000),
+        ("fine", '{"status": "completed"}'),
+    ):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(text)
+    rc, out, err = _cli("runs", str(tmp_path))
+    assert rc == 0 and err == "", err
+    rows = [line.split()[:2] for line in out.splitlines()[1:]]
+    assert sorted(rows) == [["deep", "unreadable"], ["fine", "completed"]]
