@@ -18,6 +18,7 @@ from iiwa_coop.sweep import execute
 from iiwa_coop.sweep.execute import new_sweep_folder
 from iiwa_coop.sweep.spec import load_sweep
 from tests.conftest import load_raw
+from tests.test_hostile import _one_error
 
 SEED = 20261223
 KEYS = ["output.dir", "name", "seed", "duration", "arms.count", "controller.k",
@@ -38,10 +39,9 @@ def hostile_values(rng: random.Random) -> list[str]:
     ]
 
 
-def _errors(capsys) -> list[str]:
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and "internal error" not in err, err
-    return [line for line in err.splitlines() if line.startswith("error:")]
+def _error(capsys) -> str:
+    """The one ``error:`` line of what ``main`` wrote to stderr (no traceback)."""
+    return _one_error(capsys.readouterr().err)
 
 
 @pytest.fixture
@@ -64,7 +64,7 @@ def test_hostile_values_at_random_keys_are_one_line_naming_the_key(base, capsys)
     cases = [*CAMPAIGN, *((rng.choice(KEYS), v) for _ in range(8) for v in hostile_values(rng))]
     for key, text in cases:
         assert main(["validate", str(path), "--set", f"{key}={text}"]) == 2, (key, text[:40])
-        (line,) = _errors(capsys)
+        line = _error(capsys)
         assert key in line and len(line) < 300, (key, line)
         assert not (path.parent / "out").exists()
     print(f"{len(cases)} hostile --set values refused")
@@ -85,7 +85,7 @@ def test_hostile_values_in_the_file_name_the_file_and_line(base, capsys):
             lines.insert(at, f"{key}: {text}")
             path.write_text("\n".join(lines) + "\n")
             assert main(["validate", str(path)]) == 2, text[:40]
-            (line,) = _errors(capsys)
+            line = _error(capsys)
             assert f"{path} line {at + 1}:" in line or f"error: {key}:" in line, line
             count += 1
     print(f"{count} hostile values in the file refused")
@@ -120,7 +120,7 @@ def test_hostile_sweep_files_and_arguments_stop_before_ray(base, capsys):
     for body, args, key in cases:
         sweep = _sweep(tmp, body)
         assert main(["sweep", str(sweep), "--out", str(tmp / "o"), *args]) == 2, body
-        (line,) = _errors(capsys)
+        line = _error(capsys)
         assert line.startswith(f"error: {key}: got"), line
         assert not (tmp / "o").exists()
     print(f"{len(cases)} hostile sweeps refused before Ray")
@@ -139,7 +139,7 @@ def test_results_lines_that_are_no_result_name_the_file_and_line(base, capsys):
         (folder / "results.jsonl").write_text(f"{good}\n{bad}\n")
         for command in (["sweep-report", str(folder)], ["sweep", "--resume", str(folder)]):
             assert main(command) == 2, (command, bad[:40])
-            (line,) = _errors(capsys)
+            line = _error(capsys)
             assert line.startswith(f"error: {folder / 'results.jsonl'} line 2: got"), line
             assert "--resume runs its run again" in line, line
 
