@@ -40,10 +40,8 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.trajectory import max_speed_m_s
 from iiwa_coop.world.arm import (
     ARM_DOF,
-    DH_A_M,
-    DH_ALPHA_RAD,
-    DH_D_M,
     HARDWARE_JOINT_LIMITS_RAD,
+    dh_chain,
     flange_jacobians,
     flange_poses,
 )
@@ -59,38 +57,9 @@ MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start 
 _MAX_ITER = 60
 _CONVERGED_M = 1e-12
 
-# The DH chain of arm.py (Table 1), as constants of the compiled kernel below.
-_DH_D_M, _DH_A_M = DH_D_M.copy(), DH_A_M.copy()
-_DH_COS_ALPHA, _DH_SIN_ALPHA = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
-
-
-@njit(cache=True)
-def _flange_row(q, pos, jac, frames):
-    """pos (3,) = p_7 and jac (3, 7) columns z_k x (p_7 - p_k) of arm.py's DH chain at q (7,),
-    compiled: :func:`iiwa_coop.world.arm.flange_poses` and ``flange_jacobians`` in one pass.
-    ``frames`` (7, 2, 3): scratch for the joint axes z_k and origins p_k."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    px = py = pz = 0.0
-    for k in range(ARM_DOF):
-        frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2] = r02, r12, r22
-        frames[k, 1, 0], frames[k, 1, 1], frames[k, 1, 2] = px, py, pz
-        c, s = np.cos(q[k]), np.sin(q[k])
-        ca, sa, d, a = _DH_COS_ALPHA[k], _DH_SIN_ALPHA[k], _DH_D_M[k], _DH_A_M[k]
-        # R Rz(theta) Rx(alpha), row by row; p + R Rz(theta) (a, 0, d)
-        x0, y0 = r00 * c + r01 * s, -r00 * s + r01 * c
-        x1, y1 = r10 * c + r11 * s, -r10 * s + r11 * c
-        x2, y2 = r20 * c + r21 * s, -r20 * s + r21 * c
-        px, py, pz = px + d * r02 + a * x0, py + d * r12 + a * x1, pz + d * r22 + a * x2
-        r00, r01, r02 = x0, y0 * ca + r02 * sa, -y0 * sa + r02 * ca
-        r10, r11, r12 = x1, y1 * ca + r12 * sa, -y1 * sa + r12 * ca
-        r20, r21, r22 = x2, y2 * ca + r22 * sa, -y2 * sa + r22 * ca
-    pos[0], pos[1], pos[2] = px, py, pz
-    for k in range(ARM_DOF):
-        ax, ay, az = frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2]
-        dx, dy, dz = px - frames[k, 1, 0], py - frames[k, 1, 1], pz - frames[k, 1, 2]
-        jac[0, k] = ay * dz - az * dy
-        jac[1, k] = az * dx - ax * dz
-        jac[2, k] = ax * dy - ay * dx
+# arm.py's DH chain, compiled: one chain serves the numpy checks and the IK
+# (pos, rot, jac, frames as :func:`iiwa_coop.world.arm.dh_chain` fills them).
+_dh_chain = njit(cache=True)(dh_chain)
 
 
 def flange_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -98,9 +67,9 @@ def flange_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q (B, 7), in its base frame (m, m/rad), by the compiled kernel the IK runs on."""
     q = np.ascontiguousarray(q, dtype=float)
     pos, jac = np.empty((len(q), 3)), np.empty((len(q), 3, ARM_DOF))
-    frames = np.empty((ARM_DOF, 2, 3))
+    frames, rot = np.empty((ARM_DOF, 2, 3)), np.empty((3, 3))
     for b in range(len(q)):
-        _flange_row(q[b], pos[b], jac[b], frames)
+        _dh_chain(q[b], pos[b], rot, jac[b], frames)
     return pos, jac
 
 
@@ -134,14 +103,14 @@ def _damped_step(jac, err, held, mu, step):
 @njit(cache=True)
 def _ik_row(q, target, lo, hi, max_iter):
     """Bounded IK of one arm in place (see :func:`solve_bounded_ik`); returns the miss."""
-    frames = np.empty((ARM_DOF, 2, 3))
+    frames, rot = np.empty((ARM_DOF, 2, 3)), np.empty((3, 3))
     pos, jac, err = np.empty(3), np.empty((3, ARM_DOF)), np.empty(3)
     pos_new, jac_new, err_new = np.empty(3), np.empty((3, ARM_DOF)), np.empty(3)
     q_new, step = np.empty(ARM_DOF), np.empty(ARM_DOF)
     held = np.zeros(ARM_DOF, dtype=np.bool_)
     for k in range(ARM_DOF):
         q[k] = min(max(q[k], lo[k]), hi[k])
-    _flange_row(q, pos, jac, frames)
+    _dh_chain(q, pos, rot, jac, frames)
     err[:] = target - pos
     miss = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
     mu = 1e-6
@@ -155,7 +124,7 @@ def _ik_row(q, target, lo, hi, max_iter):
         _damped_step(jac, err, held, mu, step)
         for k in range(ARM_DOF):
             q_new[k] = min(max(q[k] + step[k], lo[k]), hi[k])
-        _flange_row(q_new, pos_new, jac_new, frames)
+        _dh_chain(q_new, pos_new, rot, jac_new, frames)
         err_new[:] = target - pos_new
         miss_new = np.sqrt(err_new[0] ** 2 + err_new[1] ** 2 + err_new[2] ** 2)
         if miss_new < miss:
@@ -183,10 +152,10 @@ def _centring_drift(q, lo, hi, gain, dt_s):
     q -= dt_s (I - J^+ J) c, c = gain (q - q_mid) / (range / 2)^2, clipped into the box: the
     null-space part of the controller's command x = J^+ u - (I - J^+ J) c
     (``controller.redundancy: centring``)."""
-    frames = np.empty((ARM_DOF, 2, 3))
+    frames, rot = np.empty((ARM_DOF, 2, 3)), np.empty((3, 3))
     pos, jac, jc = np.empty(3), np.empty((3, ARM_DOF)), np.zeros(3)
     c, step = np.empty(ARM_DOF), np.empty(ARM_DOF)
-    _flange_row(q, pos, jac, frames)
+    _dh_chain(q, pos, rot, jac, frames)
     for k in range(ARM_DOF):
         half = 0.5 * (hi[k] - lo[k])
         c[k] = gain * (q[k] - 0.5 * (hi[k] + lo[k])) / (half * half)
@@ -496,10 +465,11 @@ def velocity_shortfall_m_s(s: Scenario, path: np.ndarray, velocity: np.ndarray) 
 
 @njit(cache=True)
 def _shortfall_batch(q, velocity, v_lo, v_hi, out):
-    frames, pos, jac = np.empty((ARM_DOF, 2, 3)), np.empty(3), np.empty((3, ARM_DOF))
+    frames, rot = np.empty((ARM_DOF, 2, 3)), np.empty((3, 3))
+    pos, jac = np.empty(3), np.empty((3, ARM_DOF))
     normal = np.empty(3)
     for b in range(q.shape[0]):
-        _flange_row(q[b], pos, jac, frames)
+        _dh_chain(q[b], pos, rot, jac, frames)
         scale = 0.0
         for i in range(ARM_DOF):
             scale = max(scale, jac[0, i] ** 2 + jac[1, i] ** 2 + jac[2, i] ** 2)

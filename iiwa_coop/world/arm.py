@@ -12,6 +12,7 @@ checks need neither MuJoCo nor a compiled model::
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
 
@@ -41,46 +42,73 @@ HARDWARE_JOINT_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0
 HARDWARE_JOINT_SPEEDS_RAD_S = np.deg2rad([98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0])
 
 
-def _dh_frames(q: np.ndarray) -> np.ndarray:
-    """(N, 8, 4, 4) poses of DH frames 0..7 in the base frame at joints q (N, 7)."""
-    q = np.asarray(q, dtype=np.float64)
+_DH_COS_ALPHA, _DH_SIN_ALPHA = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
+
+
+def dh_chain(q, pos, rot, jac, frames):
+    """Table 1's DH chain at joints q (7,), rad, written once for numpy and numba alike
+    (:mod:`iiwa_coop.run.reach` compiles this same function for its IK).
+
+    Out, in the arm's base frame: pos (3,) the flange position p_7, m; rot (3, 3) its
+    rotation R_7; jac (3, 7) the translational Jacobian, column k ``z_k x (p_7 - p_k)``
+    (joint k + 1 turns about DH frame k's z axis), m/rad; frames (7, 2, 3) the joint axes
+    z_k and origins p_k, k = 0..6 (``frames[:, 0]`` is the angular Jacobian's columns).
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    for k in range(ARM_DOF):
+        frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2] = r02, r12, r22
+        frames[k, 1, 0], frames[k, 1, 1], frames[k, 1, 2] = px, py, pz
+        c, s = math.cos(q[k]), math.sin(q[k])
+        ca, sa, d, a = _DH_COS_ALPHA[k], _DH_SIN_ALPHA[k], DH_D_M[k], DH_A_M[k]
+        # R Rz(theta) Rx(alpha), row by row; p + R Rz(theta) (a, 0, d)
+        x0, y0 = r00 * c + r01 * s, -r00 * s + r01 * c
+        x1, y1 = r10 * c + r11 * s, -r10 * s + r11 * c
+        x2, y2 = r20 * c + r21 * s, -r20 * s + r21 * c
+        px, py, pz = px + d * r02 + a * x0, py + d * r12 + a * x1, pz + d * r22 + a * x2
+        r00, r01, r02 = x0, y0 * ca + r02 * sa, -y0 * sa + r02 * ca
+        r10, r11, r12 = x1, y1 * ca + r12 * sa, -y1 * sa + r12 * ca
+        r20, r21, r22 = x2, y2 * ca + r22 * sa, -y2 * sa + r22 * ca
+    pos[0], pos[1], pos[2] = px, py, pz
+    rot[0, 0], rot[0, 1], rot[0, 2] = r00, r01, r02
+    rot[1, 0], rot[1, 1], rot[1, 2] = r10, r11, r12
+    rot[2, 0], rot[2, 1], rot[2, 2] = r20, r21, r22
+    for k in range(ARM_DOF):
+        ax, ay, az = frames[k, 0, 0], frames[k, 0, 1], frames[k, 0, 2]
+        dx, dy, dz = px - frames[k, 1, 0], py - frames[k, 1, 1], pz - frames[k, 1, 2]
+        jac[0, k] = ay * dz - az * dy
+        jac[1, k] = az * dx - ax * dz
+        jac[2, k] = ax * dy - ay * dx
+
+
+def _chains(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`dh_chain` of each row of q (N, 7): pos (N, 3), rot (N, 3, 3), jac (N, 3, 7)
+    and frames (N, 7, 2, 3)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, ARM_DOF)
     n = len(q)
-    ct, st = np.cos(q), np.sin(q)
-    ca, sa = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
-    link = np.zeros((n, ARM_DOF, 4, 4))
-    link[..., 0, 0], link[..., 0, 1], link[..., 0, 2] = ct, -st * ca, st * sa
-    link[..., 1, 0], link[..., 1, 1], link[..., 1, 2] = st, ct * ca, -ct * sa
-    link[..., 2, 1], link[..., 2, 2] = sa, ca
-    link[..., 0, 3], link[..., 1, 3], link[..., 2, 3] = DH_A_M * ct, DH_A_M * st, DH_D_M
-    link[..., 3, 3] = 1.0
-    frames = np.empty((n, ARM_DOF + 1, 4, 4))
-    frames[:, 0] = np.eye(4)
-    for i in range(ARM_DOF):
-        frames[:, i + 1] = frames[:, i] @ link[:, i]
-    return frames
+    pos, rot = np.empty((n, 3)), np.empty((n, 3, 3))
+    jac, frames = np.empty((n, 3, ARM_DOF)), np.empty((n, ARM_DOF, 2, 3))
+    for b in range(n):
+        dh_chain(q[b].tolist(), pos[b], rot[b], jac[b], frames[b])
+    return pos, rot, jac, frames
 
 
 def flange_poses(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Flange position (N, 3), m, and rotation (N, 3, 3) in the arm's base frame at joints
     q (N, 7), rad."""
-    flange = _dh_frames(q)[:, ARM_DOF]
-    return flange[:, :3, 3].copy(), flange[:, :3, :3].copy()
+    pos, rot, _, _ = _chains(q)
+    return pos, rot
 
 
 def flange_pose_jacobians(q: np.ndarray) -> np.ndarray:
     """(N, 6, 7) Jacobians of the flange's twist in the arm's base frame: rows 0..2 the
     translational ones (:func:`flange_jacobians`), m/rad, rows 3..5 the angular velocity
     per joint speed, ``z_{k-1}`` (``controller.task: pose``)."""
-    frames = _dh_frames(q)
-    axes = frames[:, :ARM_DOF, :3, 2]
-    lever = frames[:, ARM_DOF, None, :3, 3] - frames[:, :ARM_DOF, :3, 3]
-    return np.concatenate([np.cross(axes, lever), axes], axis=2).transpose(0, 2, 1)
+    _, _, jac, frames = _chains(q)
+    return np.concatenate([jac, frames[:, :, 0].transpose(0, 2, 1)], axis=1)
 
 
 def flange_jacobians(q: np.ndarray) -> np.ndarray:
     """(N, 3, 7) translational Jacobians of the flange in the arm's base frame, m/rad:
     column k is ``z_{k-1} x (p_7 - p_{k-1})`` (joint k turns about DH frame k-1's z axis)."""
-    frames = _dh_frames(q)
-    axes = frames[:, :ARM_DOF, :3, 2]
-    lever = frames[:, ARM_DOF, None, :3, 3] - frames[:, :ARM_DOF, :3, 3]
-    return np.cross(axes, lever).transpose(0, 2, 1)
+    return _chains(q)[2]
