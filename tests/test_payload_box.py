@@ -19,8 +19,8 @@ TRAY_M = (0.6, 0.4, 0.02)
 def _tray_scene(n_arms: int = 6, jitter_m: float = 0.0, **kwargs):
     q0 = 1.0 + 0.1 * np.random.default_rng(n_arms).standard_normal((n_arms, 7))
     config = SceneConfig(
-        n_arms, q0, payload_shape="box", payload_size_m=TRAY_M, placement_jitter_m=jitter_m,
-        **kwargs,
+        arm_count=n_arms, initial_joints_rad=q0, payload_shape="box", payload_size_m=TRAY_M,
+        placement_jitter_m=jitter_m, **kwargs,
     )  # fmt: skip
     return build_scene(config)
 

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from typing import get_args
+
 import mujoco
 import numpy as np
 import pytest
 
+from iiwa_coop.config.schema import Payload
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.world.scene import (
     ENVIRONMENT_XML_PATH,
     PEDESTAL_RADIUS_M,
+    Grasp,
+    PayloadShape,
     Scene,
     SceneConfig,
     build_scene,
@@ -347,20 +352,15 @@ def test_cameras_frame_every_arm(scene, camera):
 @pytest.mark.parametrize(
     ("kwargs", "key"),
     [
-        ({"arm_count": 1}, "arm_count"),
         ({"initial_joints_rad": np.ones((3, 6))}, "initial_joints_rad"),
-        ({"grasp": "glue"}, "grasp"),
-        ({"payload_mass_kg": 0.0}, "payload_mass_kg"),
-        ({"timestep_s": -1e-3}, "timestep_s"),
-        ({"placement_jitter_m": -0.1}, "placement_jitter_m"),
+        ({"initial_joints_rad": np.full((3, 7), np.nan)}, "initial_joints_rad"),
         ({"ring_radius_m": 0.0}, "ring_radius_m"),
-        ({"seed": -1}, "seed"),
+        ({"ring_radius_m": np.inf}, "ring_radius_m"),
     ],
 )
 def test_bad_config_names_the_key(kwargs, key):
+    """What the scenario's schema does not check (the rest it refuses: tests/test_config.py)."""
     args = {"arm_count": 3, "initial_joints_rad": np.ones((3, 7)), **kwargs}
-    if "arm_count" in kwargs:
-        args["initial_joints_rad"] = np.ones((kwargs["arm_count"], 7))
     with pytest.raises(ConfigError) as info:
         SceneConfig(**args)
     assert info.value.key == key
@@ -405,3 +405,10 @@ def test_the_static_environment_is_the_mjcf_file(scene):
     assert model.geom("floor").conaffinity[0] == env.geom("floor").conaffinity[0]
     assert model.body(1).name == "payload" and model.body(2).name == "arm1/link0"
     assert model.body_parentid[model.body("arm1/link0").id] == 0
+
+
+def test_scene_config_literals_are_the_schema_s():
+    """SceneConfig's grasp and shape types name the values the scenario's schema accepts."""
+    fields = Payload.model_fields
+    assert get_args(Grasp) == get_args(fields["grasp"].annotation)
+    assert get_args(PayloadShape) == get_args(fields["shape"].annotation)

@@ -30,6 +30,10 @@ type               keys                              effect
 
 Arm and joint ids are 1-based, as everywhere a user sees them. How faults act during a run
 is :mod:`iiwa_coop.comms.faults`.
+
+Every key carries one attribute docstring, which pydantic keeps as the field's description
+(``use_attribute_docstrings``); :mod:`iiwa_coop.config.reference` writes them out as the
+scenario-key reference, ``docs/reference/scenario.md``.
 """
 
 from __future__ import annotations
@@ -69,7 +73,9 @@ Plane = Literal["xy", "xz", "yz"]
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(
+        extra="forbid", strict=True, frozen=True, use_attribute_docstrings=True
+    )
 
 
 def _as_rows(value: Any) -> Any:
@@ -81,16 +87,19 @@ def _as_rows(value: Any) -> Any:
 
 class InitialJoints(_Section):
     """Initial joint angles: ``mean + std * randn`` per joint (the paper's Sec. V-A), or
-    explicit ``values``: one list of 7 angles for every arm, or one list per arm. With
-    ``reachable``, each arm keeps the flange where these put it and uses its redundancy to
-    start where its whole path stays inside the joint bounds; an arm that no configuration
-    on that grasp point can serve gets a fresh draw (a new grasp point)
-    (:mod:`iiwa_coop.run.reach`)."""
+    explicit ``values``."""
 
     mean: Finite = 1.0
+    """Mean of the drawn initial joint angles (rad)."""
     std: NonNegative = 0.1
+    """Standard deviation of the drawn initial joint angles (rad)."""
     values: Annotated[list[list[Finite]] | None, BeforeValidator(_as_rows)] = None
+    """Explicit angles (rad) instead of a draw: one list of 7 for every arm, or one list per
+    arm."""
     reachable: bool = False
+    """Each arm keeps the flange where the angles put it and uses its redundancy to start
+    where its whole path stays inside the joint bounds; an arm that no configuration on that
+    grasp point can serve gets a fresh draw, a new grasp point (:mod:`iiwa_coop.run.reach`)."""
 
     def draw(self, n_arms: int, seed: int) -> np.ndarray:
         """The (n_arms, 7) angles, rad: ``values``, or drawn from ``seed`` (the paper's
@@ -118,24 +127,38 @@ class InitialJoints(_Section):
 
 
 class Arms(_Section):
+    """The arms: how many, where they start, and the bounds the controller keeps to."""
+
     count: Annotated[int, Field(ge=2, le=MAX_ARMS)]
+    """N, the number of arms, on a ring around the payload (or around a box's rim)."""
     initial_joints: InitialJoints = InitialJoints()
+    """Where the arms start."""
     joint_limits: Interval = [-1.5, 1.5]
+    """The controller's joint-angle bounds ``[min, max]`` (rad), the same for every joint
+    (12c)."""
     velocity_limits: Interval = [-0.7, 0.7]
+    """The controller's joint-velocity bounds ``[min, max]`` (rad/s) (12c)."""
     actuator_kv: Positive = 100.0
+    """Gain of each joint's velocity servo (N m s/rad); physics mode."""
     placement_jitter: NonNegative = 0.02
+    """Bound of each base's seeded random offset (m): on the ring in x and y, or along a
+    box's rim."""
 
 
 class Payload(_Section):
-    """``shape``: ``hub`` (a hub with spokes and a rim through the grasp points, the arms on a
-    ring) or ``box`` (a tray of full ``size`` [x, y, z] m, its inertia MuJoCo's from the box
-    and the mass, the arms around it with their flanges on its rim); ``grasp``: ``point``
-    welds pass force only, ``rigid`` ones force and torque."""
+    """The free body the arms' flanges are welded to."""
 
     mass: Annotated[float, Field(ge=MIN_PAYLOAD_MASS_KG, allow_inf_nan=False)] = 2.0
+    """The payload's mass (kg); the welds carry its weight ``m g``."""
     grasp: Literal["point", "rigid"] = "point"
+    """``point``: the welds pass force only (torquescale 0), as the paper controls position;
+    ``rigid``: force and torque (torquescale 1, and stiffer)."""
     shape: Literal["hub", "box"] = "hub"
+    """``hub``: a hub with spokes and a rim through the grasp points, the arms on a ring;
+    ``box``: a uniform tray of ``size``, the arms around it with their flanges on its rim."""
     size: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = None
+    """A box's full sizes ``[x, y, z]`` (m); required for ``shape: box``, refused for a
+    hub."""
 
     def size_m(self) -> tuple[float, float, float] | None:
         """The box's full sizes (m); None for a hub."""
@@ -146,8 +169,11 @@ class _GraphSpec(_Section):
     """A graph in force: explicit 1-based ``edges`` or a named ``graph``, and its leaders."""
 
     edges: list[Edge] | None = None
+    """Explicit undirected edges ``[i, j]`` between 1-based arms (this or ``graph``)."""
     graph: GraphName | None = None
+    """A generated graph instead of ``edges``; ``random`` is resampled until connected."""
     leaders: list[int]
+    """The 1-based arms that hear the command velocity."""
 
     def edge_list(self, n_arms: int, seed: int, edge_probability: float) -> list[tuple[int, int]]:
         """The 1-based edge list: explicit, or the named graph's."""
@@ -166,6 +192,8 @@ class SwitchSpec(_GraphSpec):
     """The graph in force from ``at`` (s) on."""
 
     at: Finite
+    """When this graph comes into force (s); the graph in force at ``t`` is the last with
+    ``at <= t``."""
 
 
 class TopologySpec(_GraphSpec):
@@ -173,7 +201,9 @@ class TopologySpec(_GraphSpec):
     graph's (also for switches to ``graph: random``)."""
 
     edge_probability: Annotated[float, Field(gt=0, le=1)] = 0.3
+    """Each edge's probability in a ``graph: random`` (also for switches to one)."""
     switches: list[SwitchSpec] = []
+    """Later graphs, in time order."""
 
 
 Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
@@ -188,6 +218,7 @@ class HoldSpec(_Section):
     """Hold the payload's initial orientation (the default)."""
 
     type: Literal["hold"]
+    """Hold the initial orientation."""
 
     def build(self) -> Orientation:
         return HOLD
@@ -198,9 +229,13 @@ class OscillateSpec(_Section):
     ``axis``."""
 
     type: Literal["oscillate"]
+    """A sinusoidal turn about a fixed axis."""
     axis: Vector3 = [1.0, 0.0, 0.0]
+    """The fixed world axis it turns about (normalised)."""
     amplitude: Annotated[float, Field(ge=-np.pi, le=np.pi, allow_inf_nan=False)] = 0.1
+    """The largest angle (rad)."""
     period: Positive = 10.0
+    """One oscillation (s)."""
 
     def build(self) -> Orientation:
         return Oscillation(_vector3(self.axis), self.amplitude, self.period)
@@ -211,7 +246,10 @@ class WaypointSpec(_Section):
     reached at rest at time ``t`` (s)."""
 
     t: Positive
+    """When the orientation is reached, at rest (s)."""
     axis_angle: Vector3
+    """The orientation as an axis times its angle (rad), world frame, relative to the initial
+    one."""
 
 
 class WaypointsSpec(_Section):
@@ -219,7 +257,9 @@ class WaypointsSpec(_Section):
     orientation at t = 0; held after the last."""
 
     type: Literal["waypoints"]
+    """Rest-to-rest turns through given orientations."""
     points: Annotated[list[WaypointSpec], Field(min_length=1)]
+    """The waypoints, in time order."""
 
     def build(self) -> Orientation:
         return Waypoints(
@@ -255,6 +295,8 @@ class _PathSpec(_Section):
     about axes carried by the parts before it); ``[]`` holds the initial orientation."""
 
     orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = []
+    """The payload's desired orientation under ``controller.task: pose``: ``hold``, one
+    section, or a list of them (their product); ``[]`` holds the initial orientation."""
 
     def build_orientation(self) -> Orientation:
         parts = tuple(part.build() for part in self.orientation if part.type != "hold")
@@ -264,10 +306,16 @@ class _PathSpec(_Section):
 
 
 class CircleSpec(_PathSpec):
+    """A circle through the payload's start, once per ``period``."""
+
     type: Literal["circle"]
+    """A circle."""
     radius: Positive = 0.1
+    """The circle's radius (m)."""
     period: Positive = 10.0
+    """One lap (s)."""
     plane: Plane = "xy"
+    """The world plane it lies in."""
 
     def build(self) -> Circle:
         return Circle(self.radius, self.period, self.plane, self.build_orientation())
@@ -277,19 +325,29 @@ class RhodoneaSpec(_PathSpec):
     """``r = amplitude cos(k phi)``: an integer k draws 2k petals when even, k when odd."""
 
     type: Literal["rhodonea"]
+    """A rhodonea (rose) curve."""
     amplitude: Positive = 0.1
+    """The petals' length A (m)."""
     k: Positive = 4.0
+    """The angular frequency k of ``r = A cos(k phi)``."""
     period: Positive = 10.0
+    """One sweep of ``phi`` through 2 pi (s)."""
     plane: Plane = "xy"
+    """The world plane it lies in."""
 
     def build(self) -> Rhodonea:
         return Rhodonea(self.amplitude, self.k, self.period, self.plane, self.build_orientation())
 
 
 class LineSpec(_PathSpec):
+    """A straight line at constant speed."""
+
     type: Literal["line"]
+    """A straight line."""
     direction: Vector3 = [1.0, 0.0, 0.0]
+    """The world direction of travel (normalised)."""
     speed: Positive = 0.01
+    """The payload's speed along it (m/s)."""
 
     def build(self) -> Line:
         return Line(_vector3(self.direction), self.speed, self.build_orientation())
@@ -304,55 +362,83 @@ TRAJECTORY_MODELS: dict[str, type[BaseModel]] = {
 
 
 class Observer(_Section):
-    """Gains of the velocity observer (7), and how each arm holds what it hears between
-    samples (``shared_rate``: extrapolated with the command's rate, estimated by consensus
-    and sent with the estimates; ``first_order``: extrapolated from the last two samples,
-    unstable on star and path graphs; ``zero_order``: held)."""
+    """The distributed velocity observer (7)."""
 
     k1: Positive = 5.0
+    """Gain k1 of (7); the observer converges when ``k1 < 4 k2 lambda_min(H)``."""
     k2: Positive = 20.0
+    """Gain k2 of (7)."""
     k3: Positive = 20.0
+    """Gain k3 of (7)."""
     hold: Literal["shared_rate", "first_order", "zero_order"] = "shared_rate"
+    """How each arm holds what it hears between samples: ``shared_rate``, extrapolated with
+    the command's rate, estimated by consensus and sent with the estimates; ``first_order``,
+    extrapolated from the last two samples (unstable on star and path graphs);
+    ``zero_order``, held."""
 
 
 class ControllerSpec(_Section):
-    """``k``: formation feedback gain (10); ``alpha``: escape-velocity gain (12c);
-    ``eps``: the RNN's time constant (16); ``rnn_step``: a cap on its exact integration step (s).
-    ``redundancy``: the QP's objective, ``min_norm`` (12) or ``centring`` (``|x|^2/2 + c^T x``,
-    ``c = centring_gain (q - q_mid) / (range/2)^2``, rad^2/s); ``infeasible``: ``paper`` (16)
-    always, or ``least_squares`` while an arm's QP is infeasible (``least_squares_leak``, 1/s);
-    docs/redundancy.md. The defaults are the paper's. ``method``: a built-in (:data:`Method`) or
-    a plug-in ``package.module:ClassName`` constructed with ``params`` as keyword arguments
-    (docs/controllers.md; the built-ins take no params). ``task``: ``position``, the paper's
-    (J is 3 x 7), or ``pose``, the flange's full pose with rigid-body twists (J is 6 x 7,
-    docs/pose.md), whose orientation feedback gain is ``k_r`` (1/s; ``k`` stays the
-    position gain)."""
+    """Each arm's controller: formation feedback (9)-(10) and the QP (12) solved by the
+    RNN (16). The defaults are the paper's."""
 
     method: str = "rnn"  # checked, and a plug-in loaded, by config.checks
+    """A built-in method (:data:`Method`: ``rnn`` the paper's, ``no_feedback`` eq. (8),
+    ``qp`` the exact QP each period, ``pinv`` the clipped pseudo-inverse, ``centralized``
+    every arm a leader, ``hold`` zero velocity) or a plug-in ``package.module:ClassName``
+    (docs/controllers.md)."""
     params: dict[str, Any] = {}
+    """A plug-in's constructor keyword arguments; the built-ins take none."""
     k: NonNegative = 10.0
+    """Formation feedback gain k of (10) (1/s); under ``task: pose`` the position gain."""
     alpha: Positive = 7.0
+    """Escape-velocity gain alpha of the joint-angle bounds (12c) (1/s)."""
     eps: Positive = 5.0e-5
+    """The RNN's time constant epsilon (16) (s)."""
     rnn_step: Positive | None = None
+    """A cap on the length of one of the RNN's exact integration steps (s); None: no cap."""
     redundancy: Literal["min_norm", "centring"] = "min_norm"
+    """The QP's objective: ``min_norm``, the paper's ``|x|^2/2`` (12); ``centring`` adds
+    ``c^T x``, which keeps the joints off their bounds (docs/redundancy.md)."""
     centring_gain: NonNegative = 2.0
+    """The gain of ``c = centring_gain (q - q_mid) / (range/2)^2`` (rad^2/s)."""
     infeasible: Literal["paper", "least_squares"] = "paper"
+    """``paper``: (16) as it is, whose ``lambda`` winds up while the QP has no solution;
+    ``least_squares``: while an arm's QP is certified infeasible, the RNN tends to the
+    bounded least-squares point and ``lambda`` stays bounded."""
     least_squares_leak: Positive = 1.0e-3
+    """The leak on ``lambda`` under ``infeasible: least_squares`` (1/s)."""
     task: Literal["position", "pose"] = "position"
+    """``position``: the paper's 3-D task (J is 3 x 7); ``pose``: the flange's full pose with
+    rigid-body twists (J is 6 x 7, docs/pose.md)."""
     k_r: NonNegative = 10.0
+    """The orientation feedback gain under ``task: pose`` (1/s)."""
 
 
 class Output(_Section):
+    """What a run writes, and where."""
+
     dir: str = "runs"
+    """The folder the run folders ``<name>-<timestamp>/`` go in."""
     video: bool = True
+    """Write ``video.mp4``."""
     plots: bool = True
+    """Write the figures in ``figures/``."""
     fps: Annotated[int, Field(ge=1, le=240)] = 30
+    """The video's frames per second of simulated time."""
     width: Annotated[int, Field(ge=16, le=3840)] = 640
+    """The video's width (pixels)."""
     height: Annotated[int, Field(ge=16, le=2160)] = 480
-    camera: str = "auto"  # framed on the team and the path; or a camera of the scene
+    """The video's height (pixels)."""
+    camera: str = "auto"
+    """``auto``: framed on the arms' bases and the whole desired path; or a camera of the
+    scene, ``overview`` or ``top``."""
     record_every: Annotated[int, Field(ge=1)] = 1
-    figure_format: Literal["pdf", "svg"] | None = None  # a copy of each PNG figure
+    """Record every n-th control period (for long runs)."""
+    figure_format: Literal["pdf", "svg"] | None = None
+    """A copy of every PNG figure in this format, for papers; None: PNG only."""
     video_layout: Literal["scene", "scene+path"] = "scene+path"
+    """``scene+path``: the scene beside a top view of the payload's path; ``scene``: the
+    scene alone, the time, topology and leaders in its corner."""
 
 
 # ------------------------------------------------------------------------------------ faults
@@ -360,9 +446,15 @@ class Output(_Section):
 
 class _Fault(BaseModel):
     model_config = ConfigDict(
-        extra="forbid", strict=True, frozen=True, validate_by_name=True, validate_by_alias=True
+        extra="forbid",
+        strict=True,
+        frozen=True,
+        validate_by_name=True,
+        validate_by_alias=True,
+        use_attribute_docstrings=True,
     )
     type: str
+    """The kind of fault."""
 
     def window_s(self, duration_s: float) -> tuple[float, float]:
         """``(from, to)`` in seconds, the defaults resolved."""
@@ -372,49 +464,86 @@ class _Fault(BaseModel):
 
 
 class LinkDown(_Fault):
+    """No message crosses the edge, either way; each end drops the other from its sums."""
+
     type: Literal["link_down"]
+    """A link down."""
     edge: Edge
+    """The edge ``[i, j]`` (1-based arms)."""
     start: Finite | None = Field(None, alias="from")
+    """When the fault starts (s); None: at the run's start."""
     end: Finite | None = Field(None, alias="to")
+    """When the fault ends (s), itself excluded; None: at the run's end."""
 
 
 class PacketLoss(_Fault):
+    """Each message is lost on its own; the receiver keeps the last value it got."""
+
     type: Literal["packet_loss"]
+    """Random packet loss."""
     probability: Annotated[float, Field(gt=0, le=1)]
+    """Each message's probability of being lost."""
     edges: list[Edge] | None = None
+    """The edges it acts on, both directions; None: all."""
     start: Finite | None = Field(None, alias="from")
+    """When the fault starts (s); None: at the run's start."""
     end: Finite | None = Field(None, alias="to")
+    """When the fault ends (s), itself excluded; None: at the run's end."""
 
 
 class Delay(_Fault):
+    """Every message arrives late."""
+
     type: Literal["delay"]
+    """A delay."""
     steps: Annotated[int, Field(ge=1)]
+    """How many control periods late."""
     start: Finite | None = Field(None, alias="from")
+    """When the fault starts (s); None: at the run's start."""
     end: Finite | None = Field(None, alias="to")
+    """When the fault ends (s), itself excluded; None: at the run's end."""
 
 
 class LeaderLoss(_Fault):
+    """An arm no longer hears the command (b_i = 0)."""
+
     type: Literal["leader_loss"]
+    """A lost leader."""
     arm: int
+    """The leader (1-based)."""
     at: Finite
+    """From when on (s)."""
 
     def window_s(self, duration_s: float) -> tuple[float, float]:
         return (self.at, duration_s)
 
 
 class SensorNoise(_Fault):
+    """Gaussian noise on each coordinate of every arm's measured flange position."""
+
     type: Literal["sensor_noise"]
+    """Sensor noise."""
     std: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    """The noise's standard deviation (m)."""
     start: Finite | None = Field(None, alias="from")
+    """When the fault starts (s); None: at the run's start."""
     end: Finite | None = Field(None, alias="to")
+    """When the fault ends (s), itself excluded; None: at the run's end."""
 
 
 class ActuatorFault(_Fault):
+    """A stuck joint: its velocity target is held at 0, after the controller."""
+
     type: Literal["actuator_fault"]
+    """A stuck joint."""
     arm: int
+    """The arm (1-based)."""
     joint: int
+    """The joint (1 to 7)."""
     start: Finite | None = Field(None, alias="from")
+    """When the fault starts (s); None: at the run's start."""
     end: Finite | None = Field(None, alias="to")
+    """When the fault ends (s), itself excluded; None: at the run's end."""
 
 
 AnyFault = LinkDown | PacketLoss | Delay | LeaderLoss | SensorNoise | ActuatorFault
@@ -433,21 +562,39 @@ FAULT_MODELS: dict[str, type[BaseModel]] = {
 
 
 class Scenario(_Section):
+    """A scenario file: everything one run is made of."""
+
     name: Annotated[str, Field(min_length=1, pattern=NAME_PATTERN)]
+    """Starts the run folder's name (letters, digits, ``_.-``)."""
     seed: Annotated[int, Field(ge=0)] = 0
+    """Seeds the initial joints, the placement jitter, random graphs and faults."""
     mode: Literal["physics", "kinematic"] = "physics"
+    """``physics``: MuJoCo steps the welded scene, the commands go to velocity actuators;
+    ``kinematic``: ``q <- q + x dt``, as in the paper."""
     duration: Positive = 10.0
+    """Simulated time (s)."""
     timestep: Positive = 0.001
+    """MuJoCo's physics step (s)."""
     control_dt: Positive = 0.001
+    """The control period (s), a whole multiple of ``timestep``."""
     settle_time: NonNegative | None = None
+    """Start of the window of the steady-state metrics (s); None: half the duration."""
     arms: Arms
+    """The arms."""
     payload: Payload = Payload()
+    """The payload."""
     topology: TopologySpec
+    """The communication graph and its leaders, and how it switches."""
     trajectory: TrajectorySpec
+    """The payload's desired path, by ``type``."""
     observer: Observer = Observer()
+    """The velocity observer."""
     controller: ControllerSpec = ControllerSpec()
+    """The controller."""
     output: Output = Output()
+    """What the run writes."""
     faults: list[Fault] = []
+    """Faults, each in force over its own window, by ``type``."""
 
     @property
     def settle_time_s(self) -> float:

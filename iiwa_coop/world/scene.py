@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 from xml.etree import ElementTree
 
 import mujoco
@@ -36,8 +37,8 @@ from iiwa_coop.errors import ConfigError, IiwaCoopError
 from iiwa_coop.world.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.world.wrench import weld_first_rows, weld_signals_into
 
-GRASPS = ("point", "rigid")
-PAYLOAD_SHAPES = ("hub", "box")
+Grasp = Literal["point", "rigid"]
+PayloadShape = Literal["hub", "box"]
 
 PEDESTAL_HEIGHT_M = 0.3
 PEDESTAL_RADIUS_M = 0.14
@@ -62,27 +63,37 @@ MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at 
 CAMERA_NAMES = ("overview", "top")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class SceneConfig:
-    """What the scene is built from. ``initial_joints_rad`` is (arm_count, 7), stored read-only."""
+    """What the scene is built from, in the units its names carry. The scenario's schema
+    (:mod:`iiwa_coop.config.schema`) has checked every value taken from a scenario; this
+    checks only what it does not see: the start's array and ``ring_radius_m``."""
 
     arm_count: int
+    """How many arms (at least 2)."""
     initial_joints_rad: np.ndarray
+    """Each arm's initial joints, (arm_count, 7) rad; stored read-only."""
     payload_mass_kg: float = 2.0
-    grasp: str = "point"
+    """The payload's mass (kg)."""
+    grasp: Grasp = "point"
+    """``point`` welds pass force only, ``rigid`` ones force and torque."""
     timestep_s: float = 0.001
+    """MuJoCo's timestep (s)."""
     seed: int = 0
+    """Seeds the bases' placement jitter."""
     placement_jitter_m: float = 0.02
+    """Bound of each base's seeded uniform offset (m): in x and y on the ring, along the rim
+    around a box."""
     actuator_kv: float = 100.0
+    """The joints' velocity servo gain (N m s/rad)."""
     ring_radius_m: float | None = None
-    payload_shape: str = "hub"
-    payload_size_m: tuple[float, float, float] | None = None  # a box's full x, y, z sizes
+    """The bases' ring radius (m); None: just wide enough for the arms' reach."""
+    payload_shape: PayloadShape = "hub"
+    """``hub`` (the arms on a ring) or ``box`` (the arms around its rim)."""
+    payload_size_m: tuple[float, float, float] | None = None
+    """A box's full x, y, z sizes (m); None for a hub."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.arm_count, bool) or not isinstance(self.arm_count, int | np.integer):
-            raise ConfigError("arm_count", self.arm_count, "an integer >= 2")
-        if self.arm_count < 2:
-            raise ConfigError("arm_count", self.arm_count, "an integer >= 2")
         q = np.array(self.initial_joints_rad, dtype=float)
         if q.shape != (self.arm_count, ARM_DOF) or not np.all(np.isfinite(q)):
             raise ConfigError(
@@ -92,37 +103,10 @@ class SceneConfig:
             )
         q.flags.writeable = False
         object.__setattr__(self, "initial_joints_rad", q)
-        _require_positive("payload_mass_kg", self.payload_mass_kg)
-        _require_positive("timestep_s", self.timestep_s)
-        _require_positive("actuator_kv", self.actuator_kv)
-        if self.ring_radius_m is not None:
-            _require_positive("ring_radius_m", self.ring_radius_m)
-        if not np.isfinite(self.placement_jitter_m) or self.placement_jitter_m < 0:
-            raise ConfigError("placement_jitter_m", self.placement_jitter_m, "a number >= 0")
-        if (
-            isinstance(self.seed, bool)
-            or not isinstance(self.seed, int | np.integer)
-            or self.seed < 0
+        if self.ring_radius_m is not None and not (
+            np.isfinite(self.ring_radius_m) and self.ring_radius_m > 0
         ):
-            raise ConfigError("seed", self.seed, "an integer >= 0")
-        if self.grasp not in GRASPS:
-            raise ConfigError("grasp", self.grasp, f"one of {', '.join(GRASPS)}")
-        if self.payload_shape not in PAYLOAD_SHAPES:
-            valid = f"one of {', '.join(PAYLOAD_SHAPES)}"
-            raise ConfigError("payload_shape", self.payload_shape, valid)
-        if (self.payload_shape == "box") != (self.payload_size_m is not None):
-            valid = "[x, y, z] sizes (m) for a box, none for a hub"
-            raise ConfigError("payload_size_m", self.payload_size_m, valid)
-        if self.payload_size_m is not None:
-            size = tuple(float(v) for v in self.payload_size_m)
-            if len(size) != 3 or not all(np.isfinite(v) and v > 0 for v in size):
-                raise ConfigError("payload_size_m", self.payload_size_m, "3 finite sizes > 0 (m)")
-            object.__setattr__(self, "payload_size_m", size)
-
-
-def _require_positive(key: str, value: float) -> None:
-    if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
-        raise ConfigError(key, value, "a finite number > 0")
+            raise ConfigError("ring_radius_m", self.ring_radius_m, "a finite number > 0")
 
 
 @dataclass(frozen=True, eq=False)
