@@ -395,7 +395,7 @@ class ControllerSpec(_Section):
     eps: Positive = 5.0e-5
     """The RNN's time constant epsilon (16) (s)."""
     rnn_step: Positive | None = None
-    """A cap on the length of one of the RNN's exact integration steps (s); None: no cap."""
+    """A cap on the length of one of the RNN's exact integration steps (s); unset: no cap."""
     redundancy: Literal["min_norm", "centring"] = "min_norm"
     """The QP's objective: ``min_norm``, the paper's ``|x|^2/2`` (12); ``centring`` adds
     ``c^T x``, which keeps the joints off their bounds (docs/redundancy.md)."""
@@ -435,7 +435,7 @@ class Output(_Section):
     record_every: Annotated[int, Field(ge=1)] = 1
     """Record every n-th control period (for long runs)."""
     figure_format: Literal["pdf", "svg"] | None = None
-    """A copy of every PNG figure in this format, for papers; None: PNG only."""
+    """A copy of every PNG figure in this format, for papers; unset: PNG only."""
     video_layout: Literal["scene", "scene+path"] = "scene+path"
     """``scene+path``: the scene beside a top view of the payload's path; ``scene``: the
     scene alone, the time, topology and leaders in its corner."""
@@ -471,9 +471,9 @@ class LinkDown(_Fault):
     edge: Edge
     """The edge ``[i, j]`` (1-based arms)."""
     start: Finite | None = Field(None, alias="from")
-    """When the fault starts (s); None: at the run's start."""
+    """When the fault starts (s); unset: at the run's start."""
     end: Finite | None = Field(None, alias="to")
-    """When the fault ends (s), itself excluded; None: at the run's end."""
+    """When the fault ends (s), itself excluded; unset: at the run's end."""
 
 
 class PacketLoss(_Fault):
@@ -484,11 +484,11 @@ class PacketLoss(_Fault):
     probability: Annotated[float, Field(gt=0, le=1)]
     """Each message's probability of being lost."""
     edges: list[Edge] | None = None
-    """The edges it acts on, both directions; None: all."""
+    """The edges it acts on, both directions; unset: all."""
     start: Finite | None = Field(None, alias="from")
-    """When the fault starts (s); None: at the run's start."""
+    """When the fault starts (s); unset: at the run's start."""
     end: Finite | None = Field(None, alias="to")
-    """When the fault ends (s), itself excluded; None: at the run's end."""
+    """When the fault ends (s), itself excluded; unset: at the run's end."""
 
 
 class Delay(_Fault):
@@ -499,9 +499,9 @@ class Delay(_Fault):
     steps: Annotated[int, Field(ge=1)]
     """How many control periods late."""
     start: Finite | None = Field(None, alias="from")
-    """When the fault starts (s); None: at the run's start."""
+    """When the fault starts (s); unset: at the run's start."""
     end: Finite | None = Field(None, alias="to")
-    """When the fault ends (s), itself excluded; None: at the run's end."""
+    """When the fault ends (s), itself excluded; unset: at the run's end."""
 
 
 class LeaderLoss(_Fault):
@@ -526,9 +526,9 @@ class SensorNoise(_Fault):
     std: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     """The noise's standard deviation (m)."""
     start: Finite | None = Field(None, alias="from")
-    """When the fault starts (s); None: at the run's start."""
+    """When the fault starts (s); unset: at the run's start."""
     end: Finite | None = Field(None, alias="to")
-    """When the fault ends (s), itself excluded; None: at the run's end."""
+    """When the fault ends (s), itself excluded; unset: at the run's end."""
 
 
 class ActuatorFault(_Fault):
@@ -541,9 +541,9 @@ class ActuatorFault(_Fault):
     joint: int
     """The joint (1 to 7)."""
     start: Finite | None = Field(None, alias="from")
-    """When the fault starts (s); None: at the run's start."""
+    """When the fault starts (s); unset: at the run's start."""
     end: Finite | None = Field(None, alias="to")
-    """When the fault ends (s), itself excluded; None: at the run's end."""
+    """When the fault ends (s), itself excluded; unset: at the run's end."""
 
 
 AnyFault = LinkDown | PacketLoss | Delay | LeaderLoss | SensorNoise | ActuatorFault
@@ -578,7 +578,7 @@ class Scenario(_Section):
     control_dt: Positive = 0.001
     """The control period (s), a whole multiple of ``timestep``."""
     settle_time: NonNegative | None = None
-    """Start of the window of the steady-state metrics (s); None: half the duration."""
+    """Start of the window of the steady-state metrics (s); unset: half the duration."""
     arms: Arms
     """The arms."""
     payload: Payload = Payload()
