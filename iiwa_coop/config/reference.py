@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-import annotated_types as at
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
@@ -100,40 +99,27 @@ def _models(annotation: Any) -> list[type[BaseModel]]:
     return found
 
 
+# pydantic's constraint objects (annotated_types' Gt, Ge, ...), by the attribute each holds
+BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
 def _constraints(constraints: list[Any]) -> list[str]:
     """Range, length, finiteness and pattern, as words."""
-    words = []
-    for c in constraints:
-        if isinstance(c, at.Gt):
-            words.append(f"> {c.gt:g}")
-        elif isinstance(c, at.Ge):
-            words.append(f">= {c.ge:g}")
-        elif isinstance(c, at.Lt):
-            words.append(f"< {c.lt:g}")
-        elif isinstance(c, at.Le):
-            words.append(f"<= {c.le:g}")
-        elif isinstance(c, at.MinLen) and c.min_length > 1:
-            words.append(f"at least {c.min_length} items")
-        elif isinstance(c, at.MinLen):
-            words.append("not empty")
-        elif isinstance(c, at.MaxLen):
-            words.append(f"at most {c.max_length} items")
-        elif getattr(c, "allow_inf_nan", True) is False:
-            words.append("finite")
-        elif getattr(c, "pattern", None):
-            words.append(f"matches `{c.pattern}`")
-    if f"at least {_length(constraints)} items" in words:  # a fixed length, said once
-        n = _length(constraints)
-        words = [w for w in words if w not in (f"at least {n} items", f"at most {n} items")]
-        words.insert(0, f"{n} items")
+    names = (*BOUNDS, "min_length", "max_length", "allow_inf_nan", "pattern")
+    given = {name: getattr(c, name) for c in constraints for name in names if hasattr(c, name)}
+    words = [f"{sign} {given[name]:g}" for name, sign in BOUNDS.items() if name in given]
+    low, high = given.get("min_length"), given.get("max_length")
+    if low is not None and low == high:
+        words.append(f"{low} items")
+    elif low is not None:
+        words.append("not empty" if low == 1 else f"at least {low} items")
+    if high is not None and low != high:
+        words.append(f"at most {high} items")
+    if given.get("allow_inf_nan") is False:
+        words.append("finite")
+    if given.get("pattern"):
+        words.append(f"matches `{given['pattern']}`")
     return words
-
-
-def _length(constraints: list[Any]) -> int | None:
-    """The fixed length that equal MinLen and MaxLen set, if they do."""
-    lo = [c.min_length for c in constraints if isinstance(c, at.MinLen)]
-    hi = [c.max_length for c in constraints if isinstance(c, at.MaxLen)]
-    return lo[0] if lo and hi and lo[0] == hi[0] else None
 
 
 def _describe(annotation: Any, constraints: list[Any]) -> tuple[str, list[str]]:
