@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import reprlib
 
-MAX_VALUE_CHARS = 80  # an echoed value is cut to this many characters, with an ellipsis
+MAX_VALUE_CHARS = 80  #: an echoed value is cut to this many characters, with an ellipsis
 
 _REPR = reprlib.Repr()
 _REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, MAX_VALUE_CHARS, MAX_VALUE_CHARS

@@ -31,6 +31,8 @@ PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
 
 class Orientation(Protocol):
+    """The payload's desired orientation over time, relative to its initial one."""
+
     def rotation(self, t_s: float | np.ndarray) -> np.ndarray:
         """R_d(t), world frame, relative to the initial orientation (R_d(0) = I)."""
         ...
@@ -41,6 +43,9 @@ class Orientation(Protocol):
 
 
 class Trajectory(Orientation, Protocol):
+    """The payload's desired path: its displacement and velocity in closed form, and its
+    desired orientation."""
+
     def displacement(self, t_s: float | np.ndarray) -> np.ndarray:
         """d_0 = r_d(t) - r_d(0), metres, world frame."""
         ...
@@ -128,7 +133,7 @@ class Waypoints:
     world axis of ``delta_k = log(R_{k+1} R_k^T)``: ``R_d = exp(s(tau) delta_k) R_k`` and
     ``w_d = s'(tau) delta_k / (t_{k+1} - t_k)`` with the quintic :func:`smoothstep5` of
     ``tau = (t - t_k) / (t_{k+1} - t_k)``: zero angular velocity (and acceleration) at every
-    waypoint. Each turn takes the short way (|delta_k| <= pi)."""
+    waypoint. Each turn takes the short way (``|delta_k| <= pi``)."""
 
     times_s: tuple[float, ...] = (10.0,)
     axis_angles_rad: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.5),)
@@ -320,7 +325,7 @@ class Line(_Oriented):
 
 
 def max_speed_m_s(traj: Trajectory, duration_s: float) -> float:
-    """max |v_d(t)| over 0 <= t <= duration_s.
+    """``max |v_d(t)|`` over 0 <= t <= duration_s.
 
     Dense sampling (20001 points), then a golden-section refinement between the best
     sample's neighbours, so the peak between samples is found too (to about 1e-9 relative

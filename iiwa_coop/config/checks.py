@@ -190,7 +190,7 @@ def _check_trajectory(s: Scenario, q0: np.ndarray) -> None:
 
 
 def worst_direction_speed_m_s(jac: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """The largest speed s such that every task velocity v with |v| <= s is J x for some
+    """The largest speed s such that every task velocity v with ``|v| <= s`` is J x for some
     lo <= x <= hi: the distance from 0 to the boundary of the zonotope {J x}.
 
     That distance is the least support h(n) = sum_k max(n.J_k lo_k, n.J_k hi_k) over the

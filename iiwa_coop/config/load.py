@@ -33,8 +33,8 @@ from iiwa_coop.errors import ConfigError
 if TYPE_CHECKING:
     from pydantic_core import ErrorDetails
 
-MAX_SCENARIO_BYTES = 1 << 20  # a scenario file is at most 1 MiB
-MAX_NESTING = 32  # sections and lists inside each other, at most
+MAX_SCENARIO_BYTES = 1 << 20  #: a scenario file is at most 1 MiB
+MAX_NESTING = 32  #: sections and lists inside each other, at most
 _BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's C parser if built
 
 

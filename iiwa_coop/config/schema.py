@@ -10,23 +10,23 @@ Faults (``faults:``) are each one fault over a time window, in force for
 ``from <= t < to`` (seconds of simulated time; where ``from`` / ``to`` are optional they
 default to the run's start / end):
 
-=================  ================================  ===========================================
-type               keys                              effect
-=================  ================================  ===========================================
-``link_down``      ``edge: [i, j]``, from, to        no message crosses the edge (either way);
-                                                     each end drops the other from its sums
-``packet_loss``    ``probability``, edges?, from?,   each message (both directions of the listed
-                   to?                               edges; all by default) is lost on its own;
-                                                     the receiver keeps the last value it got
-``delay``          ``steps``, from?, to?             every message arrives ``steps`` control
-                                                     periods late
-``leader_loss``    ``arm``, ``at``                   the arm no longer hears the command from
-                                                     ``at`` on (b_i = 0)
-``sensor_noise``   ``std`` (m), from?, to?           N(0, std^2) on each coordinate of every
-                                                     arm's measured flange position
-``actuator_fault`` ``arm``, ``joint``, from, to      that joint's velocity target is held at 0
-                                                     (a stuck joint), after the controller
-=================  ================================  ===========================================
+==================  ================================  ===========================================
+type                keys                              effect
+==================  ================================  ===========================================
+``link_down``       ``edge: [i, j]``, from, to        no message crosses the edge (either way);
+                                                      each end drops the other from its sums
+``packet_loss``     ``probability``, edges?, from?,   each message (both directions of the listed
+                    to?                               edges; all by default) is lost on its own;
+                                                      the receiver keeps the last value it got
+``delay``           ``steps``, from?, to?             every message arrives ``steps`` control
+                                                      periods late
+``leader_loss``     ``arm``, ``at``                   the arm no longer hears the command from
+                                                      ``at`` on (b_i = 0)
+``sensor_noise``    ``std`` (m), from?, to?           N(0, std^2) on each coordinate of every
+                                                      arm's measured flange position
+``actuator_fault``  ``arm``, ``joint``, from, to      that joint's velocity target is held at 0
+                                                      (a stuck joint), after the controller
+==================  ================================  ===========================================
 
 Arm and joint ids are 1-based, as everywhere a user sees them. How faults act during a run
 is :mod:`iiwa_coop.comms.faults`.

@@ -136,6 +136,9 @@ class JointBounds:
 
 
 class Controller(Protocol):
+    """What the loop runs each control period: the whole team's joint-velocity targets from
+    the sensing of one period."""
+
     def reset(self, sensing: Sensing) -> None: ...
 
     def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:

@@ -60,7 +60,7 @@ class VelocityObserver:
     within a period it applies just that much. Without ``own_weight`` sigma = sgn(c(0))
     is held (explicit), and z chatters by about k3 h every period. On the paper's circle
     case (10 arms, k = 5, 20, 20, h = 1 ms) the explicit scheme leaves
-    max |vhat_i - v_d| about 5.8e-3 m/s and the implicit one 4.3e-4 m/s, which is the
+    ``max |vhat_i - v_d|`` about 5.8e-3 m/s and the implicit one 4.3e-4 m/s, which is the
     sampling lag alone (tests/test_observer.py). Both converge to (7) as h -> 0.
 
     Hold of what arm i hears (``hold``). The lag above comes from holding the messages
@@ -81,7 +81,7 @@ class VelocityObserver:
       part (W = diag(w)). Per eigenvalue mu of M that is z^2 - 2 mu z + mu = 0, with a root
       outside the unit circle whenever mu < -1/3 (star: -0.96, paths and even rings: near
       -1): the finite difference doubles each switch of the sign term, the saturation
-      |sigma| <= 1 bounds the growth, and round-off becomes a bounded chaotic error
+      ``|sigma| <= 1`` bounds the growth, and round-off becomes a bounded chaotic error
       (3e-3 m/s on an 8-arm star under a constant command).
     - ``hold="shared_rate"`` (the default): every arm keeps an estimate ``rate`` of the
       command's rate of change v_d' and sends it with vhat_j; m1_i = sum_j a_ij rate_j
@@ -89,7 +89,7 @@ class VelocityObserver:
       leaders), and the new estimate is rate_i = m1_i / w_i. The rates are a zero-order
       consensus of their own, fed by nothing the sign term does, so the ramp cannot
       amplify a switch: the deviation map is x+ = M x (+ a rate error that itself decays
-      as M^n), stable as the zero-order hold's (|mu| < 1 whenever every component has a
+      as M^n), stable as the zero-order hold's (``|mu| < 1`` whenever every component has a
       leader). Under a constant command rate_i = 0 exactly and the hold is the zero-order
       one; on the circle case the observer error falls to 2.5e-6 m/s (first-order
       2.1e-4, zero-order 4.3e-4, tests/test_observer.py).
@@ -121,7 +121,7 @@ class VelocityObserver:
         self.k3 = float(k3)
         self.vhat = np.zeros((n_arms, n_task))
         self.z = np.zeros((n_arms, n_task))
-        self.rate = np.zeros((n_arms, n_task))  # estimate of v_d', m/s^2 (shared_rate)
+        self.rate = np.zeros((n_arms, n_task))  #: estimate of v_d', m/s^2 (shared_rate)
         self.hold = hold
         self._heard_prev: np.ndarray | None = None  # m_i of the previous period
         self._weight_prev: np.ndarray | None = None

@@ -131,7 +131,7 @@ def pose_qps_into(xihat, e, turns, lever, k_r, q, p, u, lo, hi):
     """The period's 6-D QPs: the feedback twist ``v* = vhat - k e_p``, ``w* = what - k_r
     e_r`` (10) carried to the flange, ``u = (v* + w* x dR o, w*)`` with each arm's rotation
     estimate ``dR`` in ``turns`` (N, 3, 3) (:func:`rotations_into`), and the bounds (12c)
-    from the record ``p`` (:data:`QP_PARAMS`) (compiled)."""
+    from the record ``p`` (:data:`~iiwa_coop.control.qp.QP_PARAMS`) (compiled)."""
     arm = np.empty(3)
     for i in range(u.shape[0]):
         for r in range(3):

@@ -195,8 +195,9 @@ class ArmQPs:
         linear: np.ndarray | None = None,
     ) -> ArmQPs:
         """The per-period constructor: takes C-contiguous float64 arrays of the shapes above
-        as they are (no copies, no checks; :meth:`ProjectionRNN.advance` still checks the
-        shapes, the finiteness and lo <= hi)."""
+        as they are (no copies, no checks;
+        :meth:`~iiwa_coop.control.rnn.ProjectionRNN.advance` still checks the shapes, the
+        finiteness and lo <= hi)."""
         qps = object.__new__(cls)
         fields = (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi))
         for name, arr in (*fields, ("linear", linear)):

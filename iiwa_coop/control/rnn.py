@@ -564,8 +564,8 @@ def _new_scratch(n_task, n_joints):
 
 
 SLACK_BOUND = 1e12
-"""The slack joints' bounds in the least-squares form: never reached (|s| = |u - J x| /
-sigma at the equilibrium), finite so that every input stays finite."""
+"""The slack joints' bounds in the least-squares form: never reached (``|s| = |u - J x| /
+sigma`` at the equilibrium), finite so that every input stays finite."""
 
 
 @njit(cache=True)
@@ -692,9 +692,10 @@ class ProjectionRNN:
     docstring). ``step_s``, if given, caps the length of one exact step; it changes the
     result only at round-off level, and exists to check that claim.
 
-    Where the bounds make ``u`` unreachable (see :func:`infeasible_arms`), (16) has no
-    equilibrium: x is pushed onto the box's boundary and lam winds up (grows without bound)
-    until u is reachable again.
+    Where the bounds make ``u`` unreachable (see
+    :func:`~iiwa_coop.control.qp.infeasible_arms`), (16) has no equilibrium: x is pushed
+    onto the box's boundary and lam winds up (grows without bound) until u is reachable
+    again.
 
     With ``qps.linear`` (a linear term c) the network is ``eps x' = -x + P(J^T lam - c)``;
     the arms flagged in ``least_squares`` run the least-squares form with the slack state

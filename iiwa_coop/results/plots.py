@@ -522,7 +522,7 @@ def _angular_velocity(rollout: Rollout) -> Figure:
 
 def _observer(rollout: Rollout) -> Figure:
     """Fig. 2(e): each arm's estimate vhat_i against v_d per axis (left), and the observer
-    error |vhat_i - v_d| on a log scale (right: worst and median arm, all arms shaded)."""
+    error ``|vhat_i - v_d|`` on a log scale (right: worst and median arm, all arms shaded)."""
     series = rollout.series
     t, vhat, v_d = series["t"], series["vhat"], series["v_d"]
     fig = Figure(figsize=(FIG_WIDTH_IN + 1.5, 6.6), layout="constrained")

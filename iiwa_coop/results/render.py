@@ -72,8 +72,8 @@ RENDER_SLICES_STACKS = (16, 8)
 FFMPEG_ARGS = ("-preset", "veryfast", "-movflags", "+faststart")
 _EYE = np.eye(3).ravel()
 AUTO_CAMERA = "auto"
-AUTO_AZIMUTH_DEG = 60.0  # seen from the front right of the ring (x right, y away)
-AUTO_ELEVATION_DEG = -50.0  # high enough to see the back arms over the front ones
+AUTO_AZIMUTH_DEG = 60.0  #: seen from the front right of the ring (x right, y away)
+AUTO_ELEVATION_DEG = -50.0  #: high enough to see the back arms over the front ones
 FRAME_MARGIN = 0.95  # share of the half-frame the framed points may fill
 FRAME_BALL_M = 0.1  # each framed point stands for a ball this big (the links' thickness)
 FREE_FOVY_DEG = 45.0
@@ -361,8 +361,8 @@ def frame_points(
 ) -> tuple[np.ndarray, float]:
     """(lookat, distance) of the free camera at this azimuth and elevation that sees every
     point (a ball of ``radius_m`` about it), the nearest such distance: a point q (from
-    lookat) at depth D + q.f must have |q.r| + rho <= m tan(fovx/2) (D + q.f) and
-    |q.u| + rho <= m tan(fovy/2) (D + q.f). The lookat is then moved so that the points'
+    lookat) at depth D + q.f must have ``|q.r| + rho <= m tan(fovx/2) (D + q.f)`` and
+    ``|q.u| + rho <= m tan(fovy/2) (D + q.f)``. The lookat is then moved so that the points'
     image is centred in the frame."""
     forward, right, up = camera_axes(azimuth_deg, elevation_deg)
     tan_y = margin * np.tan(np.deg2rad(fovy_deg) / 2.0)

@@ -265,8 +265,8 @@ def fig3_axis_label(axis: int, r_d: np.ndarray) -> tuple[str, str]:
     )
 
 
-# One dash pattern per method, each drawn thinner than the ones before it, so that a method
-# whose line lies on another's (pinv and qp where no bound is active) still shows.
+#: One dash pattern per method, each drawn thinner than the ones before it, so that a method
+#: whose line lies on another's (pinv and qp where no bound is active) still shows.
 DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)))
 
 

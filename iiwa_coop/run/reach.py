@@ -182,7 +182,7 @@ def _track_batch(q, targets, lo, hi, give_up_m, centring_gain, dt_s, path, miss)
 def solve_bounded_ik(
     q: np.ndarray, target: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int = _MAX_ITER
 ) -> tuple[np.ndarray, np.ndarray]:
-    """min |FK(q) - target| subject to lo <= q <= hi, for a batch (B, 7) of starts.
+    """``min |FK(q) - target|`` subject to lo <= q <= hi, for a batch (B, 7) of starts.
 
     Projected Levenberg-Marquardt: joints on a bound whose descent direction points out are
     held; the damped minimum-norm step ``J^T (J J^T + mu I)^-1 e`` of the others is clipped

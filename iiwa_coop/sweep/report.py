@@ -38,7 +38,7 @@ MAX_COLOURS = 6  # a second varied key with at most this many values colours the
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """The Wilson score interval of a binomial proportion (Wilson 1927): the p for which
-    |k/n - p| <= z sqrt(p (1 - p) / n). (nan, nan) for n = 0."""
+    ``|k/n - p| <= z sqrt(p (1 - p) / n)``. (nan, nan) for n = 0."""
     if n == 0:
         return (math.nan, math.nan)
     p = successes / n

@@ -100,6 +100,8 @@ class RandomSearch(_Strict):
 
 
 class SweepFile(_Strict):
+    """A sweep file's keys, checked (docs/sweeps.md)."""
+
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
     base: str
     set: Overrides = {}

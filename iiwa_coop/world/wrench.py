@@ -181,7 +181,7 @@ def internal_wrench_into(wrench, offset, rigid, out):
             out[i, 3 + a] = wrench[i, 3 + a] - y[3 + a] if rigid else 0.0
 
 
-# Pivots of G G^T below this share of its largest diagonal are its null directions.
+#: Pivots of G G^T below this share of its largest diagonal are its null directions.
 PIVOT_TOL = 1e-10
 
 
