@@ -1,6 +1,6 @@
-"""README.md and docs/ stand alone: every relative link (and image) resolves to a file
-inside the repository, every #anchor to a heading of its target, and nothing points at
-the project's private notes."""
+"""README.md, CONTRIBUTING.md, CHANGELOG.md and docs/ stand alone: every relative link (and
+image) resolves to a file inside the repository, every #anchor to a heading of its target,
+nothing points at the project's private notes, and no page cites an issue number."""
 
 from __future__ import annotations
 
@@ -10,7 +10,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [
+    *(ROOT / name for name in ("README.md", "CONTRIBUTING.md", "CHANGELOG.md")),
+    *sorted((ROOT / "docs").rglob("*.md")),
+]
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 FENCE = re.compile(r"^```.*?^```", re.S | re.M)
 EXTERNAL = ("http://", "https://", "mailto:")
@@ -67,6 +70,20 @@ def test_no_shipped_file_mentions_the_private_notes():
     for path in SHIPPED:
         text = path.read_text()
         assert "shared/" not in text and "NOTES.md" not in text and "DESIGN.md" not in text, path
+
+
+ISSUE_NUMBER = re.compile(r"\b[Ii]ssues? #?\d+|\(#\d+\)|(?<![\w&/])#\d+\b")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_no_page_cites_an_issue_number(page):
+    """Readers outside the project cannot look up "issue 13": a page says what it means."""
+    assert ISSUE_NUMBER.findall(page.read_text()) == []
+
+
+def test_the_issue_pattern_finds_issue_numbers():
+    sample = "as issue 13 asked, Issue 9's target, issues 14, (#9), see #12; not #citing, x#1"
+    assert ISSUE_NUMBER.findall(sample) == ["issue 13", "Issue 9", "issues 14", "(#9)", "#12"]
 
 
 def test_the_link_pattern_finds_links_and_images():
