@@ -424,7 +424,7 @@ class Output(_Section):
     plots: bool = True
     """Write the figures in ``figures/``."""
     fps: Annotated[int, Field(ge=1, le=240)] = 30
-    """The video's frames per second of simulated time."""
+    """The video's frame rate, frames per second of simulated time: it plays in real time."""
     width: Annotated[int, Field(ge=16, le=3840)] = 640
     """The video's width (pixels)."""
     height: Annotated[int, Field(ge=16, le=2160)] = 480
