@@ -49,6 +49,22 @@ def test_every_key_of_the_shipped_scenarios_has_a_documented_row():
     assert [p for p, key in rows.items() if not key.doc] == []
 
 
+def test_every_module_has_a_place_in_the_api_reference():
+    """Each module of the package is documented on one page of docs/api/, once."""
+    files = sorted((ROOT / "iiwa_coop").rglob("*.py"))
+    modules = {
+        ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__") for f in files
+    }
+    documented = [
+        line.split("::", 1)[1].strip()
+        for page in sorted((ROOT / "docs" / "api").glob("*.rst"))
+        for line in page.read_text().splitlines()
+        if line.startswith(".. automodule::")
+    ]
+    assert len(modules) > 50
+    assert sorted(documented) == sorted(modules)
+
+
 @pytest.mark.e2e
 def test_the_api_reference_builds_without_warnings(tmp_path):
     """Sphinx with autodoc renders every docstring's cross-references, warnings as errors
