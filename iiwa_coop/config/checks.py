@@ -14,14 +14,14 @@ import heapq
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, get_args
+from typing import get_args
 
 import networkx as nx
 import numpy as np
 
 from iiwa_coop.arms.plugins import arm_controllers, is_plugin
 from iiwa_coop.comms.topology import check_graph
-from iiwa_coop.config.schema import AnyFault, Method, Scenario
+from iiwa_coop.config.schema import AnyFault, Method, Scenario, _GraphSpec
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.errors import ConfigError, CostError
 from iiwa_coop.trajectory import max_speed_m_s
@@ -31,9 +31,6 @@ from iiwa_coop.world.arm import (
     HARDWARE_JOINT_SPEEDS_RAD_S,
     flange_jacobians,
 )
-
-if TYPE_CHECKING:
-    from iiwa_coop.config.schema import _GraphSpec
 
 
 def check_scenario(s: Scenario) -> list[str]:
