@@ -15,7 +15,8 @@
     <default class="iiwa">
       <joint axis="0 0 1" armature="0.1" damping="0.2"/>
       <!-- Collide only with geoms whose conaffinity has bit 2 (the scene's floor): no
-           self-collision, no arm-arm contact. -->
+           self-collision. The scene (iiwa_coop/world/scene.py) sets every arm's
+           conaffinity to 2 for arm-arm contacts, with <exclude> pairs within an arm. -->
       <geom type="capsule" contype="2" conaffinity="0" material="grey"/>
       <site size="0.01" rgba="1 0 0 1" group="4"/>
       <velocity kv="100"/>

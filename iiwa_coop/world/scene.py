@@ -52,10 +52,15 @@ WELD_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 RIGID_WELD_SOLREF = (0.002, 1.0)
 RIGID_WELD_SOLIMP = (0.999, 0.9999, 0.001, 0.5, 2.0)
 WELD_TORQUESCALE_INDEX = 10  # eq_data[10] of a weld
-# Contact bits: arms have contype 2 (set in iiwa7.xml), the payload contype 4, conaffinity 0,
-# so they touch the floor only (arm-arm, arm-payload and self contacts are off).
+# Contact bits (contype, conaffinity): arms (2, 2), the payload (4, 2), pedestals (0, 2), the
+# floor (0, 6). Arm-arm, arm-payload, arm-pedestal and arm/payload-floor pairs collide; the
+# links of one arm are kept apart by <exclude> pairs (MuJoCo leaves out parent and child
+# itself), as are the payload and the links welded to it. With contacts off (SceneConfig's
+# ``contacts``) every conaffinity but the floor's is 0: arms and payload touch the floor only.
+ARM_CONTYPE = 2
 PAYLOAD_CONTYPE = 4
-FLOOR_CONAFFINITY = 2 | PAYLOAD_CONTYPE
+FLOOR_CONAFFINITY = ARM_CONTYPE | PAYLOAD_CONTYPE
+WELDED_LINKS = ("link6", "link7")  # each arm's links whose contact with the payload is the grasp
 PAYLOAD_SPOKE_RADIUS_M = 0.012
 PAYLOAD_RIM_RADIUS_M = 0.018
 MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at least this)
@@ -77,6 +82,7 @@ class SceneConfig:
     ring_radius_m: float | None = None
     payload_shape: str = "hub"
     payload_size_m: tuple[float, float, float] | None = None  # a box's full x, y, z sizes
+    contacts: bool = False  # arm-arm, arm-payload and arm-pedestal contacts
 
     def __post_init__(self) -> None:
         if isinstance(self.arm_count, bool) or not isinstance(self.arm_count, int | np.integer):
@@ -123,6 +129,21 @@ class SceneConfig:
 def _require_positive(key: str, value: float) -> None:
     if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
         raise ConfigError(key, value, "a finite number > 0")
+
+
+def contact_bits(geom_name: str, contacts: bool) -> tuple[int, int] | None:
+    """(contype, conaffinity) of a scene geom by its name (``arm{i}/...``, ``payload/...``,
+    ``pedestal{i}``), None for the floor (its bits are the environment's): see the contact
+    bits above."""
+    if geom_name.startswith("arm"):
+        contype = ARM_CONTYPE
+    elif geom_name.startswith("payload/"):
+        contype = PAYLOAD_CONTYPE
+    elif geom_name.startswith("pedestal"):
+        contype = 0
+    else:
+        return None
+    return contype, ARM_CONTYPE if contacts else 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -520,12 +541,31 @@ def build_scene(config: SceneConfig) -> Scene:
     torquescale = 0.0 if config.grasp == "point" else 1.0
     for i in range(1, config.arm_count + 1):
         _add_weld(spec, i, torquescale)
+    _set_contacts(spec, config.arm_count, config.contacts)
     home_qpos = np.concatenate([payload_pos, [1.0, 0, 0, 0], config.initial_joints_rad.ravel()])
     spec.add_key(name="home", qpos=home_qpos, ctrl=np.zeros(2 * config.arm_count * ARM_DOF))
     model = spec.compile()
     scene = _index_scene(config, spec, model, home_qpos)
     _set_home_load_torques(scene)
     return scene
+
+
+def _set_contacts(spec: mujoco.MjSpec, n_arms: int, contacts: bool) -> None:
+    """Every geom's contact bits (:func:`contact_bits`), and the <exclude> pairs: the links
+    of one arm that are not parent and child, and the payload with each arm's
+    :data:`WELDED_LINKS` (kept whether contacts are on or off, so both models have the
+    same pairs to leave out)."""
+    for geom in spec.geoms:
+        bits = contact_bits(geom.name, contacts)
+        if bits is not None:
+            geom.contype, geom.conaffinity = bits
+    links = [f"link{k}" for k in range(ARM_DOF + 1)]
+    for i in range(1, n_arms + 1):
+        for a in range(len(links)):
+            for b in range(a + 2, len(links)):
+                spec.add_exclude(bodyname1=f"arm{i}/{links[a]}", bodyname2=f"arm{i}/{links[b]}")
+        for link in WELDED_LINKS:
+            spec.add_exclude(bodyname1="payload", bodyname2=f"arm{i}/{link}")
 
 
 def _set_home_load_torques(scene: Scene) -> None:
@@ -702,7 +742,7 @@ def _add_payload(
     hub_radius_m, hub_half_m = 0.06, 0.015
     hub_volume = np.pi * hub_radius_m**2 * 2.0 * hub_half_m
     density = mass_kg / (sum(volumes) + hub_volume)
-    common = {"contype": PAYLOAD_CONTYPE, "conaffinity": 0, "material": "payload"}
+    common = {"material": "payload"}
     body.add_geom(
         name="payload/hub",
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -739,8 +779,6 @@ def _add_box_payload(
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=np.asarray(size_m) / 2.0,
         mass=mass_kg,
-        contype=PAYLOAD_CONTYPE,
-        conaffinity=0,
         material="payload",
     )
     _add_grasp_sites(body, grasp_pos - payload_pos, grasp_rot)
@@ -810,8 +848,6 @@ def _place_environment(
             size=[PEDESTAL_RADIUS_M, p[2] / 2.0, 0],
             pos=[p[0], p[1], p[2] / 2.0],
             material="pedestal",
-            contype=0,
-            conaffinity=0,
         )
     view_radius_m = ring_radius_m + 0.35
     spec.light("sun").pos = [0, 0, 3.0 + view_radius_m]

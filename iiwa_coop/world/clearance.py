@@ -1,0 +1,196 @@
+"""Clearance: how close the arms come to one another, to the payload and to the pedestals,
+measured by MuJoCo's own collision pipeline.
+
+:class:`Clearance` keeps a copy of the scene's model in which every pair that counts can
+collide (:func:`~iiwa_coop.world.scene.contact_bits` with contacts on, whatever the run's
+own model has) within a margin a little beyond ``horizon_m`` (MuJoCo adds the two geoms'
+margins, so each gets :data:`PROBE_MARGIN_SHARE` of it), and the floor none.
+:meth:`Clearance.measure` poses that copy (``mj_kinematics``) and runs ``mj_collision`` as
+the broad phase: MuJoCo's bounding boxes, bounding spheres and collision functions keep the
+geom pairs that may lie within the horizon. Each such pair then gets ``mj_geomDistance``
+with ``distmax = horizon_m`` and its ``fromto`` segment: the signed distance (negative:
+interpenetrating) and the two closest points. (For convex pairs, MuJoCo's contacts inside a
+margin and ``mj_geomDistance`` run different solvers, which differ by up to 1e-4 m when
+geoms interpenetrate: the distance is always ``mj_geomDistance``'s.) No force is ever
+computed: the copy is never stepped.
+
+The pairs that count: geoms of two different arms; an arm and the payload, leaving out the
+arm's links welded to the payload (:data:`~iiwa_coop.world.scene.WELDED_LINKS`, whose
+contact is the grasp); an arm and a pedestal. The links of one arm never count (MuJoCo's
+parent-child filter and the scene's <exclude> pairs), nor two bodies fixed to the world.
+A distance is reported up to ``horizon_m``: a pair farther apart reads ``horizon_m``, as
+``mj_geomDistance`` reads ``distmax``.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from iiwa_coop.world.scene import Scene, contact_bits
+
+CLEARANCE_HORIZON_M = 0.05
+"""Distances are measured up to this (m); beyond it a pair reads this."""
+SAFETY_DISTANCE_M = 0.01
+"""The clearance a run should keep between any two arms and between arm and payload (m)."""
+ARM_REACH_M = 1.36
+"""Bound on the distance from an arm's base to any point of its collision geoms, at any
+joint angles (m): the DH offsets 0.34 + 0.4 + 0.4 + 0.126 m plus the largest geom radius,
+0.078 m. Two arms whose bases are farther apart than twice this plus the horizon never
+come within the horizon, so their pair is not recorded."""
+PROBE_MARGIN_SHARE = 0.6
+"""Each probe geom's margin, as a share of the horizon: a pair's margin is 1.2 horizons, so
+no pair within the horizon is missed by the broad phase's own distance tolerance."""
+ARM_ARM, ARM_PAYLOAD, ARM_PEDESTAL = 1, 2, 3
+"""The kinds of a counted geom pair (:attr:`Proximity.kind`)."""
+
+
+@dataclass(frozen=True)
+class Proximity:
+    """The counted geom pairs within the horizon at one state, each once: ``geom`` (k, 2)
+    the two geom ids, an arm's first (of two arms, the lower-numbered), ``arm`` (k, 2)
+    their arms (0-based; -1 for the payload or a pedestal), ``kind`` (k,) :data:`ARM_ARM`,
+    :data:`ARM_PAYLOAD` or :data:`ARM_PEDESTAL`, ``dist_m`` (k,) the signed distance,
+    ``point_m`` (k, 2, 3) the closest point on each geom (world frame, ``fromto``) and
+    ``normal`` (k, 3) the unit normal from the first geom towards the second,
+    ``(point_2 - point_1) / dist`` (zero where the geoms just touch)."""
+
+    geom: np.ndarray
+    arm: np.ndarray
+    kind: np.ndarray
+    dist_m: np.ndarray
+    point_m: np.ndarray
+    normal: np.ndarray
+
+
+class Clearance:
+    """The clearance of a scene's arms, state by state (see the module's docstring).
+
+    After :meth:`measure`: ``arm_arm_m`` (P,) the smallest distance of each recorded pair
+    of arms ``arm_pairs`` (P, 2) (0-based, ``i < j``); ``arm_payload_m`` (N,) each arm's
+    to the payload; ``arm_pedestal_m`` (N,) each arm's to any pedestal; and for each, the
+    geom ids of the closest pair (``*_geoms``, (., 2), -1 where beyond the horizon), the
+    arm's geom first."""
+
+    def __init__(self, scene: Scene, horizon_m: float = CLEARANCE_HORIZON_M) -> None:
+        self.scene, self.horizon_m = scene, float(horizon_m)
+        self.model = _probe_model(scene.model, self.horizon_m)
+        self.data = mujoco.MjData(self.model)
+        model, n = self.model, scene.n_arms
+        names = [model.geom(g).name for g in range(model.ngeom)]
+        self.geom_arm = np.array([_arm_of(name) for name in names])
+        self._payload_geom = model.geom_bodyid == scene.payload_body_id
+        base = np.array([model.body(f"arm{i}/link0").id for i in range(1, n + 1)])
+        mujoco.mj_kinematics(model, self.data)
+        base_pos = self.data.xpos[base]
+        i, j = np.triu_indices(n, 1)
+        near = np.linalg.norm(base_pos[i] - base_pos[j], axis=1) <= 2 * ARM_REACH_M + horizon_m
+        self.arm_pairs = np.column_stack([i[near], j[near]])
+        self._pair_index = np.full((n, n), -1)
+        self._pair_index[self.arm_pairs[:, 0], self.arm_pairs[:, 1]] = np.arange(near.sum())
+        self.arm_arm_m = np.full(len(self.arm_pairs), self.horizon_m)
+        self.arm_payload_m, self.arm_pedestal_m = (
+            np.full(n, self.horizon_m),
+            np.full(n, self.horizon_m),
+        )
+        self.arm_arm_geoms = np.full((len(self.arm_pairs), 2), -1)
+        self.arm_payload_geoms, self.arm_pedestal_geoms = np.full((n, 2), -1), np.full((n, 2), -1)
+
+    def measure(self, qpos: np.ndarray) -> Proximity:
+        """Pose the scene at ``qpos`` (the scene's whole qpos: payload, then arms), find the
+        counted geom pairs within the horizon and their distances, and fill the per-pair
+        minima. Returns those geom pairs."""
+        model, data = self.model, self.data
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_collision(model, data)
+        found = self._distances(self._candidates())
+        self._reduce(found)
+        return found
+
+    def _candidates(self) -> np.ndarray:
+        """(k, 2) the counted geom pairs that ``mj_collision`` found within the probe's
+        margin, each once, the arm's geom first (for two arms, the lower arm's)."""
+        geom = self.data.contact.geom
+        arm = self.geom_arm[geom]
+        swap = (arm[:, 0] < 0) | ((arm[:, 1] >= 0) & (arm[:, 1] < arm[:, 0]))
+        geom = np.where(swap[:, None], geom[:, ::-1], geom)
+        arm = self.geom_arm[geom]
+        counted = (arm[:, 0] >= 0) & (arm[:, 0] != arm[:, 1])
+        return np.unique(geom[counted], axis=0)
+
+    def _distances(self, pairs: np.ndarray) -> Proximity:
+        """``mj_geomDistance`` (``distmax`` the horizon) of each candidate pair; those
+        within the horizon."""
+        model, data, h = self.model, self.data, self.horizon_m
+        dist, fromto = np.empty(len(pairs)), np.zeros((len(pairs), 6))
+        for k, (g1, g2) in enumerate(pairs.tolist()):
+            dist[k] = mujoco.mj_geomDistance(model, data, g1, g2, h, fromto[k])
+        near = dist < h
+        pairs, dist, point = pairs[near], dist[near], fromto[near].reshape(-1, 2, 3)
+        gap = point[:, 1] - point[:, 0]
+        length = np.linalg.norm(gap, axis=1)
+        normal = gap / np.where(length > 0.0, length, 1.0)[:, None]
+        normal *= np.where(dist < 0.0, -1.0, 1.0)[:, None]
+        arm = self.geom_arm[pairs]
+        payload = self._payload_geom[pairs[:, 1]]
+        kind = np.select([arm[:, 1] >= 0, payload], [ARM_ARM, ARM_PAYLOAD], ARM_PEDESTAL)
+        return Proximity(pairs, arm, kind, dist, point, normal)
+
+    def _reduce(self, found: Proximity) -> None:
+        """Each pair's smallest distance and its geoms; the horizon and -1 where none."""
+        for kind, dist, geoms in (
+            (ARM_ARM, self.arm_arm_m, self.arm_arm_geoms),
+            (ARM_PAYLOAD, self.arm_payload_m, self.arm_payload_geoms),
+            (ARM_PEDESTAL, self.arm_pedestal_m, self.arm_pedestal_geoms),
+        ):
+            dist[:], geoms[:] = self.horizon_m, -1
+            rows = np.flatnonzero(found.kind == kind)
+            pair_geoms = found.geom[rows]
+            if kind == ARM_ARM:
+                slot = self._pair_index[found.arm[rows, 0], found.arm[rows, 1]]
+                if np.any(slot < 0):
+                    raise AssertionError("two arms closer than ARM_REACH_M allows")
+            else:
+                slot = found.arm[rows, 0]
+            order = np.argsort(found.dist_m[rows], kind="stable")
+            slots, first = np.unique(slot[order], return_index=True)
+            dist[slots] = found.dist_m[rows[order[first]]]
+            geoms[slots] = pair_geoms[order[first]]
+
+    def link_name(self, geom: int) -> str:
+        """The body that a geom belongs to, e.g. ``arm3/link5`` or ``payload``; a
+        pedestal's own name."""
+        body = self.model.geom_bodyid[geom]
+        return self.model.body(body).name if body else self.model.geom(geom).name
+
+
+def _arm_of(geom_name: str) -> int:
+    """The 0-based arm of a geom named ``arm{i}/...``, else -1."""
+    head, _, _ = geom_name.partition("/")
+    return int(head[3:]) - 1 if head.startswith("arm") and head[3:].isdigit() else -1
+
+
+def _probe_model(model: mujoco.MjModel, horizon_m: float) -> mujoco.MjModel:
+    """A copy of ``model`` in which the counted pairs collide within the margin
+    ``horizon_m`` and nothing touches the floor. The bodies' contact bits and margins, which
+    MuJoCo's broad phase reads, are the union and the largest of their geoms' ones, as the
+    compiler makes them."""
+    probe = copy.deepcopy(model)
+    for g in range(probe.ngeom):
+        bits = contact_bits(probe.geom(g).name, True)
+        if bits is None:
+            probe.geom_contype[g] = probe.geom_conaffinity[g] = 0
+        else:
+            probe.geom_contype[g], probe.geom_conaffinity[g] = bits
+            probe.geom_margin[g] = PROBE_MARGIN_SHARE * horizon_m
+            probe.geom_gap[g] = 0.0
+    probe.body_contype[:] = probe.body_conaffinity[:] = probe.body_margin[:] = 0
+    for g, body in enumerate(probe.geom_bodyid):
+        probe.body_contype[body] |= probe.geom_contype[g]
+        probe.body_conaffinity[body] |= probe.geom_conaffinity[g]
+        probe.body_margin[body] = max(probe.body_margin[body], probe.geom_margin[g])
+    return probe

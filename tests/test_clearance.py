@@ -1,0 +1,152 @@
+"""Clearance (iiwa_coop.world.clearance) against MuJoCo's own distance query, geom pair by
+geom pair: the pairs that count are enumerated here from the geoms' owners, independently of
+the module's collision filters."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from iiwa_coop.world.arm import ARM_DOF, HARDWARE_JOINT_LIMITS_RAD
+from iiwa_coop.world.clearance import Clearance
+from iiwa_coop.world.scene import WELDED_LINKS, SceneConfig, build_scene
+
+N_ARMS = 6
+
+
+@pytest.fixture(scope="module")
+def crowded():
+    """Six arms on a ring of 0.6 m (bases 0.6 m apart), a hub payload: random joint
+    angles put links of neighbouring arms into one another and into the payload."""
+    q0 = np.random.default_rng(3).normal(1.0, 0.1, size=(N_ARMS, ARM_DOF))
+    scene = build_scene(SceneConfig(arm_count=N_ARMS, initial_joints_rad=q0, ring_radius_m=0.6))
+    return scene, Clearance(scene)
+
+
+def _owner(model: mujoco.MjModel, g: int) -> tuple[str, int, str]:
+    """('arm', arm, link) / ('payload', -1, '') / ('pedestal', -1, '') / ('other', -1, '')."""
+    body = model.body(model.geom_bodyid[g]).name
+    if body.startswith("arm"):
+        head, link = body.split("/")
+        return "arm", int(head[3:]) - 1, link
+    if body == "payload":
+        return "payload", -1, ""
+    if model.geom(g).name.startswith("pedestal"):
+        return "pedestal", -1, ""
+    return "other", -1, ""
+
+
+def _truth(model, data, horizon_m):
+    """Per pair of arms, per arm with the payload and with the pedestals: the smallest
+    ``mj_geomDistance`` (distmax = horizon) over the geom pairs that count, and its pair."""
+    owners = [_owner(model, g) for g in range(model.ngeom)]
+    static = model.body_weldid[model.geom_bodyid] == 0
+    arm_arm, arm_payload, arm_pedestal = {}, {}, {}
+    fromto = np.zeros(6)
+    for g1, (k1, a1, link1) in enumerate(owners):
+        if k1 != "arm":
+            continue
+        for g2, (k2, a2, _) in enumerate(owners):
+            if static[g1] and static[g2]:
+                continue  # two bodies fixed to the world
+            if k2 == "arm" and a2 > a1:
+                table, key = arm_arm, (a1, a2)
+            elif k2 == "payload" and link1 not in WELDED_LINKS:
+                table, key = arm_payload, a1
+            elif k2 == "pedestal":
+                table, key = arm_pedestal, a1
+            else:
+                continue
+            d = mujoco.mj_geomDistance(model, data, g1, g2, horizon_m, fromto)
+            if d < table.get(key, (horizon_m,))[0]:
+                table[key] = (d, (g1, g2), fromto.copy())
+    return arm_arm, arm_payload, arm_pedestal
+
+
+def _random_state(scene, rng, data, k):
+    """Even ``k``: random joints within the hardware ranges; odd: the home joints moved by
+    0.2 rad (std). The payload moved by 0.05 m (std) from home."""
+    home = scene.model.key("home").qpos
+    data.qpos[:] = home
+    if k % 2 == 0:
+        limit = HARDWARE_JOINT_LIMITS_RAD * rng.uniform(0.2, 1.0)
+        data.qpos[scene.qpos_adr] = rng.uniform(-limit, limit, size=(N_ARMS, ARM_DOF))
+    else:
+        data.qpos[scene.qpos_adr] = home[scene.qpos_adr] + rng.normal(0.0, 0.2, (N_ARMS, ARM_DOF))
+    data.qpos[:3] += rng.normal(0.0, 0.05, 3)
+    mujoco.mj_kinematics(scene.model, data)
+
+
+def test_clearance_equals_mj_geomDistance(crowded):
+    """20 random states: every pair's clearance equals the smallest mj_geomDistance over
+    its geom pairs to 1e-9 m, and the module's closest pair of geoms is at that distance,
+    with the closest points of mj_geomDistance's segment. Several states interpenetrate."""
+    scene, clearance = crowded
+    data = mujoco.MjData(scene.model)
+    rng = np.random.default_rng(0)
+    penetrating = np.zeros(3, int)
+    h = clearance.horizon_m
+    pairs = [tuple(p) for p in clearance.arm_pairs]
+    for k in range(20):
+        _random_state(scene, rng, data, k)
+        clearance.measure(data.qpos)
+        arm_arm, arm_payload, arm_pedestal = _truth(scene.model, data, h)
+        cases = [
+            (arm_arm, clearance.arm_arm_m, clearance.arm_arm_geoms, pairs),
+            (arm_payload, clearance.arm_payload_m, clearance.arm_payload_geoms, range(N_ARMS)),
+            (arm_pedestal, clearance.arm_pedestal_m, clearance.arm_pedestal_geoms, range(N_ARMS)),
+        ]
+        for truth, measured, geoms, keys in cases:
+            assert set(truth) <= set(keys)
+            for slot, key in enumerate(keys):
+                d_true = truth.get(key, (h,))[0]
+                assert measured[slot] == pytest.approx(d_true, abs=1e-9), key
+                if d_true < h:
+                    g1, g2 = geoms[slot]
+                    fromto = np.zeros(6)
+                    d = mujoco.mj_geomDistance(scene.model, data, g1, g2, h, fromto)
+                    assert d == pytest.approx(d_true, abs=1e-9)
+                else:
+                    assert np.all(geoms[slot] == -1)
+        penetrating += [
+            clearance.arm_arm_m.min() < 0,
+            clearance.arm_payload_m.min() < 0,
+            clearance.arm_pedestal_m.min() < 0,
+        ]
+    assert np.all(penetrating >= 3), penetrating
+
+
+def test_closest_points_and_normal(crowded):
+    """Each contact's two points are mj_geomDistance's segment for its geom pair, 1e-9 m
+    apart from it; the normal is the unit vector from the first point to the second
+    (outward of the first geom: for interpenetrating geoms it points back)."""
+    scene, clearance = crowded
+    data = mujoco.MjData(scene.model)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for k in range(10):
+        _random_state(scene, rng, data, k)
+        found = clearance.measure(data.qpos)
+        for (g1, g2), d, points, normal in zip(
+            found.geom, found.dist_m, found.point_m, found.normal, strict=True
+        ):
+            fromto = np.zeros(6)
+            d_true = mujoco.mj_geomDistance(scene.model, data, g1, g2, clearance.horizon_m, fromto)
+            if abs(d - d_true) > 1e-9:
+                continue  # a second contact of a pair with several (not its closest)
+            np.testing.assert_allclose(points.ravel(), fromto, atol=1e-9)
+            assert np.linalg.norm(normal) == pytest.approx(1.0, abs=1e-12)
+            np.testing.assert_allclose(points[1] - points[0], d * normal, atol=1e-9)
+            checked += 1
+    assert checked >= 50
+
+
+def test_far_pairs_not_recorded():
+    """Ten arms on the default ring: a pair is recorded only if its bases are within twice
+    the arm's reach plus the horizon (2.77 m): on a ring of 3 m, only neighbours."""
+    q0 = np.full((10, ARM_DOF), 1.0)
+    scene = build_scene(SceneConfig(arm_count=10, initial_joints_rad=q0, ring_radius_m=3.0))
+    pairs = Clearance(scene).arm_pairs
+    gap = np.abs(pairs[:, 1] - pairs[:, 0])
+    assert len(pairs) == 10 and set(np.minimum(gap, 10 - gap)) == {1}  # chords 1.85, 3.53 m
