@@ -4,6 +4,8 @@ the module's collision filters."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import mujoco
 import numpy as np
 import pytest
@@ -150,3 +152,19 @@ def test_far_pairs_not_recorded():
     pairs = Clearance(scene).arm_pairs
     gap = np.abs(pairs[:, 1] - pairs[:, 0])
     assert len(pairs) == 10 and set(np.minimum(gap, 10 - gap)) == {1}  # chords 1.85, 3.53 m
+
+
+def test_same_whatever_the_run_s_contacts(crowded):
+    """The clearance does not depend on whether the run's own model has contacts on: the
+    probe of a contacts-on scene measures what the probe of a contacts-off scene does."""
+    scene_off, clearance_off = crowded
+    config = replace(scene_off.config, contacts=True)
+    clearance_on = Clearance(build_scene(config))
+    data = mujoco.MjData(scene_off.model)
+    rng = np.random.default_rng(2)
+    for k in range(6):
+        _random_state(scene_off, rng, data, k)
+        clearance_on.measure(data.qpos)
+        clearance_off.measure(data.qpos)
+        for attr in ("arm_arm_m", "arm_payload_m", "arm_pedestal_m"):
+            np.testing.assert_array_equal(getattr(clearance_on, attr), getattr(clearance_off, attr))

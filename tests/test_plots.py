@@ -34,6 +34,7 @@ ALWAYS = {
     "arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement",
     "orientation_error",
 }  # fmt: skip
+RECORDED = {"clearance"}  # every run's, not a hand-made rollout's
 CONTROLLER = {"lambda", "observer", "equality_residual"}
 PHYSICS = {"payload_stretch", "weld_force", "internal_wrench"}
 
@@ -71,7 +72,7 @@ def rhodonea_kinematic(tmp_path_factory):
 
 def test_circle10_physics_has_every_figure(circle_physics, tmp_path):
     figures = make_figures(circle_physics, tmp_path)
-    assert set(figures) == ALWAYS | CONTROLLER | PHYSICS
+    assert set(figures) == ALWAYS | RECORDED | CONTROLLER | PHYSICS
     for name, path in figures.items():
         assert path == tmp_path / f"{name}.png"
         assert_png(path)
@@ -79,7 +80,7 @@ def test_circle10_physics_has_every_figure(circle_physics, tmp_path):
 
 def test_rhodonea6_kinematic_has_every_figure_and_the_switch(rhodonea_kinematic, tmp_path):
     figures = make_figures(rhodonea_kinematic, tmp_path)
-    assert set(figures) == ALWAYS | CONTROLLER
+    assert set(figures) == ALWAYS | RECORDED | CONTROLLER
     for path in figures.values():
         assert_png(path)
     switches = switch_times_s(rhodonea_kinematic)

@@ -124,6 +124,9 @@ class Arms(_Section):
     velocity_limits: Interval = [-0.7, 0.7]
     actuator_kv: Positive = 100.0
     placement_jitter: NonNegative = 0.02
+    ring_radius: Positive | None = None
+    """The radius of the ring of bases (m); by default the least that keeps bases 0.6 m apart
+    and every initial flange 0.3 m short of the centre (a box payload sets its own)."""
 
 
 class Payload(_Section):
@@ -342,6 +345,17 @@ class ControllerSpec(_Section):
     k_r: NonNegative = 10.0
 
 
+class Physics(_Section):
+    """Contacts and clearance (docs/physics.md)."""
+
+    contacts: Literal["all", "none"] = "none"
+    """``all``: arm-arm, arm-payload (but the links welded to it) and arm-pedestal contacts
+    act in physics mode; ``none``: the arms and the payload touch only the floor."""
+    safety_distance: NonNegative = 0.01
+    """The clearance that two arms, and an arm and the payload, should keep (m): drawn in
+    the clearance figure, marked in the video."""
+
+
 class Output(_Section):
     dir: str = "runs"
     video: bool = True
@@ -446,6 +460,7 @@ class Scenario(_Section):
     trajectory: TrajectorySpec
     observer: Observer = Observer()
     controller: ControllerSpec = ControllerSpec()
+    physics: Physics = Physics()
     output: Output = Output()
     faults: list[Fault] = []
 

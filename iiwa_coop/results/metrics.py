@@ -17,13 +17,16 @@ counts every period. The last recorded period starts at
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from iiwa_coop import so3
 from iiwa_coop.config import Scenario
-from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.results.rollout import CLOSEST_KINDS, Rollout, penetration_s
+
+if TYPE_CHECKING:
+    from iiwa_coop.world.scene import Scene
 
 _PAIR_CHUNK = 512  # time rows per block in pairwise computations, to bound memory
 GRAVITY_M_S2 = 9.81  # MuJoCo's default |gravity|, which the scenes keep
@@ -103,6 +106,28 @@ def max_pairwise_angle_rad(quat: np.ndarray) -> np.ndarray:
         angle = quat_angle_rad(block[:, :, None, :], block[:, None, :, :])
         out[start : start + len(block)] = angle.max(axis=(1, 2))
     return out
+
+
+def payload_world_pose(rollout: Rollout, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3) position and (T, 4) quaternion of the payload per recorded row.
+
+    Physics mode: as recorded. Kinematic mode: the home pose moved by the rigid motion that
+    puts the grasp points (the flanges at t = 0) best where the flanges are (Kabsch: the
+    rotation from the SVD of the points' cross-covariance; without rotation, the mean flange
+    displacement). The grasp points move rigidly only if the arms keep formation; two arms
+    leave the turn about their line undetermined."""
+    series = rollout.series
+    if "payload_pos" in series:
+        return series["payload_pos"], series["payload_quat"]
+    home = scene.model.key("home").qpos[scene.payload_qpos_adr : scene.payload_qpos_adr + 7]
+    ee = series["ee_pos"]
+    start, now = ee[0] - ee[0].mean(axis=0), ee - ee.mean(axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(np.einsum("ni,tnj->tij", start, now))
+    flip = np.ones((len(ee), 3))
+    flip[:, 2] = np.sign(np.linalg.det(u @ vt))
+    turn = np.einsum("tji,tj,tkj->tik", vt, flip, u)  # V diag(1, 1, det) U^T
+    pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee[0].mean(axis=0))
+    return pos, rotation_quats(turn @ rotation_matrices(home[3:]))
 
 
 def tracking_error(series: dict[str, np.ndarray], target: np.ndarray | None = None) -> np.ndarray:
@@ -194,6 +219,8 @@ def _summarize(rollout: Rollout) -> dict[str, Any]:
         out |= _motion_metrics(rollout)
     if rollout.grasp_lever_m is not None:  # with timeseries.npz, enough to recompute them
         out["grasp_lever_m"] = rollout.grasp_lever_m.tolist()
+    if "arm_clearance_m" in series:
+        out |= _clearance_metrics(rollout)
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)
     out["mujoco_warnings"] = rollout.mujoco_warnings
@@ -241,6 +268,29 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
         out["infeasible_s_per_arm"] = [round(float(v), 9) for v in per_arm]
     if "lam" in series:
         out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
+    return out
+
+
+def _clearance_metrics(rollout: Rollout) -> dict[str, Any]:
+    """The smallest clearance per kind of pair over the recorded periods (at most the
+    clearance horizon: pairs never measured farther), where and when; the time with any
+    two bodies interpenetrating."""
+    series = rollout.series
+    out: dict[str, Any] = {}
+    for kind in CLOSEST_KINDS:
+        values = series[f"{kind}_clearance_m"]
+        finite = values[np.isfinite(values)]
+        out[f"{kind}_clearance_min_m"] = float(finite.min()) if finite.size else None
+        closest = rollout.closest.get(kind)
+        if closest is not None:
+            out[f"{kind}_clearance_min_at"] = {
+                "arms": list(closest.arms),
+                "links": list(closest.links),
+                "t_s": closest.t_s,
+            }
+    out["penetration_s"] = penetration_s(rollout)
+    if "contact_force_n" in series:
+        out["contact_force_max_n"] = float(series["contact_force_n"].max())
     return out
 
 

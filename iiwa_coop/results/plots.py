@@ -690,6 +690,57 @@ def _internal_wrench(rollout: Rollout) -> Figure:
     )
 
 
+CLOSEST_DRAWN = 4  # pairs drawn per clearance panel: those that came closest
+SAFETY_STYLE: dict[str, Any] = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
+PAIR_COLOURS = (0, 1, 2, 4, 5, 6, 8, 9)  # tab10 but red (the safety line) and grey
+
+
+def _closest_columns(values: np.ndarray, count: int) -> np.ndarray:
+    """The columns of ``values`` (T, P) whose smallest (finite) entry is smallest, in order."""
+    lowest = np.where(np.isfinite(values), values, np.inf).min(axis=0)
+    return np.argsort(lowest, kind="stable")[:count]
+
+
+def _clearance(rollout: Rollout) -> Figure:
+    """The clearance of the pairs of arms, and of arms and payload (the links welded to it
+    left out), that came closest, in mm, with zero (touching) and the safety distance
+    drawn; measured up to the clearance horizon, where a farther pair's line stays."""
+    series, s = rollout.series, rollout.scenario
+    t = series["t"]
+    safety_mm = 1e3 * s.physics.safety_distance
+    pairs = series["arm_pairs"]
+
+    def panel(
+        values: np.ndarray, label: Callable[[int], str], first_colour: int
+    ) -> Callable[[Axes], None]:
+        def draw(ax: Axes) -> None:
+            columns = _closest_columns(values, CLOSEST_DRAWN)
+            picks = PAIR_COLOURS[first_colour : first_colour + len(columns)]
+            colours = matplotlib.colormaps["tab10"](np.array(picks))
+            for colour, col in zip(colours, columns, strict=True):
+                x, v = envelope(t, values[:, col])
+                ax.plot(x[:, 0], 1e3 * v[:, 0], color=colour, linewidth=1.0, label=label(col))
+            ax.axhline(0.0, color="black", linewidth=1.0)
+            ax.axhline(safety_mm, label=f"safety distance {safety_mm:g} mm", **SAFETY_STYLE)
+
+        return draw
+
+    panels: list[Panel] = [
+        (
+            "arm to arm clearance (mm)",
+            panel(series["arm_clearance_m"], lambda c: f"arms {pairs[c, 0]}-{pairs[c, 1]}", 0),
+        ),
+        (
+            "arm to payload clearance (mm)",
+            panel(
+                series["arm_payload_clearance_m"], lambda c: f"arm {c + 1} - payload", CLOSEST_DRAWN
+            ),
+        ),
+    ]
+    title = "clearance of the closest pairs (< 0: interpenetrating)"
+    return _time_figure(rollout, title, panels, arm_key=False)
+
+
 def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
     """Name -> builder for every figure this rollout has the series for."""
     series = rollout.series
@@ -709,6 +760,7 @@ def figure_builders(rollout: Rollout) -> dict[str, Callable[[], Figure]]:
         "internal_wrench": ("internal_wrench", _internal_wrench),
         "orientation_error": ("ee_quat", _orientation_error),
         "angular_velocity": ("omega_hat", _angular_velocity),
+        "clearance": ("arm_clearance_m", _clearance),
     }
     for name, (needs, build) in optional.items():
         if needs in series:
@@ -730,7 +782,7 @@ def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]
     ``output.figure_format``); returns name -> PNG path. Names: arm1_path, joint_angles,
     joint_speeds, tracking_error, displacement, and where recorded lambda, observer,
     equality_residual, payload_stretch, weld_force, internal_wrench, orientation_error,
-    angular_velocity (pose control). Nothing is drawn for a rollout with
+    angular_velocity (pose control), clearance. Nothing is drawn for a rollout with
     no rows."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

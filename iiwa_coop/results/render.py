@@ -10,9 +10,11 @@ and the whole desired path from above and to the side, at a distance that just f
 on top: the desired path of the payload (``payload(0) + r_d(t)``, white), the payload's
 trace so far (yellow), the desired point now (white sphere), each arm's number at its base,
 and the leaders of the topology in force, tinted magenta, so a topology switch shows as a
-change of tinted arms; the payload's frame (x, y, z as red, green, blue arrows) at its pose
-now, and the desired frame (the same colours, thin, pale) at the desired point, turned by
-``R_d(t) R(0)``. The payload is drawn see-through so that the paths inside its hub show.
+change of tinted arms; two arms, or an arm and the payload, within the safety distance
+(``physics.safety_distance``), red, with a red bar between their closest points; the
+payload's frame (x, y, z as red, green, blue arrows) at its pose now, and the desired frame
+(the same colours, thin, pale) at the desired point, turned by ``R_d(t) R(0)``.
+The payload is drawn see-through so that the paths inside its hub show.
 
 With ``output.video_layout: scene+path`` (the default) a second panel (right) shows the
 payload's path in the plane it moves in, zoomed to the path: the desired path, the trace,
@@ -38,15 +40,18 @@ from PIL import Image, ImageDraw, ImageFont
 
 from iiwa_coop.comms.faults import fault_windows
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.results.metrics import rotation_matrices
+from iiwa_coop.results.metrics import payload_world_pose, rotation_matrices
 from iiwa_coop.results.rollout import Rollout
-from iiwa_coop.world.scene import Scene, rotations_to_quats_into
+from iiwa_coop.world.clearance import ARM_PEDESTAL, Clearance, Proximity
+from iiwa_coop.world.scene import Scene
 
 DESIRED_RGBA = np.array([1.0, 1.0, 1.0, 0.9], np.float32)
 TRACE_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
 LEADER_RGBA = np.array([0.9, 0.1, 0.9, 1.0], np.float32)
 LEADER_TINT = 0.7  # share of LEADER_RGBA in a leader arm's geom colour
 PAYLOAD_ALPHA = 0.45
+CLOSE_RGBA = np.array([1.0, 0.05, 0.05, 1.0], np.float32)  # a pair within the safety distance
+CLOSE_BAR_WIDTH_M = 0.012
 PAYLOAD_OWNER = -2
 DESIRED_WIDTH_PX = 3.0
 TRACE_WIDTH_PX = 7.0  # wider than the desired path, which is drawn over it
@@ -121,31 +126,6 @@ def frame_rows(t_s: np.ndarray, fps: float, n_frames: int) -> np.ndarray:
     nearer_left = np.abs(t_s[left] - target) <= np.abs(t_s[right] - target)
     rows = np.where(nearer_left, left, right)
     return rows if len(t_s) > 1 else np.zeros(n_frames, int)
-
-
-def payload_world_pose(rollout: Rollout, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 3) position and (T, 4) quaternion of the payload per recorded row.
-
-    Physics mode: as recorded. Kinematic mode: the home pose moved by the rigid motion that
-    puts the grasp points (the flanges at t = 0) best where the flanges are (Kabsch: the
-    rotation from the SVD of the points' cross-covariance; without rotation, the mean flange
-    displacement). The grasp points move rigidly only if the arms keep formation; two arms
-    leave the turn about their line undetermined."""
-    series = rollout.series
-    if "payload_pos" in series:
-        return series["payload_pos"], series["payload_quat"]
-    home = scene.model.key("home").qpos[scene.payload_qpos_adr : scene.payload_qpos_adr + 7]
-    ee = series["ee_pos"]
-    start, now = ee[0] - ee[0].mean(axis=0), ee - ee.mean(axis=1, keepdims=True)
-    u, _, vt = np.linalg.svd(np.einsum("ni,tnj->tij", start, now))
-    flip = np.ones((len(ee), 3))
-    flip[:, 2] = np.sign(np.linalg.det(u @ vt))
-    turn = np.einsum("tji,tj,tkj->tik", vt, flip, u)  # V diag(1, 1, det) U^T
-    pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee[0].mean(axis=0))
-    quat = np.empty((len(pos), 4))
-    rows = (turn @ rotation_matrices(home[3:])).reshape(len(pos), 9)
-    rotations_to_quats_into(rows, np.arange(len(pos)), quat)
-    return pos, quat
 
 
 def topology_per_row(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
@@ -288,6 +268,27 @@ def decorate(scn: mujoco.MjvScene, replay: Replay, k: int, owners: np.ndarray) -
     add_frame_axes(scn, replay.desired_pos[k], replay.desired_rot[k], pale, FRAME_AXIS_WIDTH_M[1])
     rot = rotation_matrices(replay.payload_quat[k])
     add_frame_axes(scn, replay.payload_pos[k], rot, AXIS_RGB, FRAME_AXIS_WIDTH_M[0])
+
+
+def mark_close_pairs(scn: mujoco.MjvScene, found: Proximity, safety_m: float) -> None:
+    """Mark the pairs of arms, and of arm and payload, that are within ``safety_m``: both
+    geoms red, and a red bar between their closest points (with a dot at each)."""
+    close = (found.dist_m < safety_m) & (found.kind != ARM_PEDESTAL)
+    marked = set(found.geom[close].ravel().tolist())
+    for k in range(scn.ngeom):
+        geom = scn.geoms[k]
+        if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM and geom.objid in marked:
+            geom.rgba = CLOSE_RGBA
+    for a, b in found.point_m[close]:
+        _sphere(scn, a, CLOSE_BAR_WIDTH_M, CLOSE_RGBA)
+        _sphere(scn, b, CLOSE_BAR_WIDTH_M, CLOSE_RGBA)
+        if scn.ngeom < scn.maxgeom and np.linalg.norm(b - a) > 1e-6:
+            bar = scn.geoms[scn.ngeom]
+            mujoco.mjv_initGeom(
+                bar, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), a, _EYE, CLOSE_RGBA
+            )
+            mujoco.mjv_connector(bar, mujoco.mjtGeom.mjGEOM_CAPSULE, CLOSE_BAR_WIDTH_M / 2, a, b)
+            scn.ngeom += 1
 
 
 def add_frame_axes(
@@ -763,6 +764,7 @@ def frames(
     width_scene = scene_width(width, layout)
     panel = PathPanel(replay, width - width_scene, height) if width_scene < width else None
     numbers = ArmNumbers(replay, height)
+    clearance, safety_m = Clearance(scene), rollout.scenario.physics.safety_distance
     set_replay_state(scene, model, data, replay.q[0], replay.payload_pos[0], replay.payload_quat[0])
     if camera == AUTO_CAMERA:
         view = auto_camera(model, data, replay, width_scene / height)
@@ -779,6 +781,7 @@ def frames(
             if k == 0:
                 numbers.place(renderer.scene.camera[0], fovy_deg, width_scene, height)
             decorate(renderer.scene, replay, k, owners)
+            mark_close_pairs(renderer.scene, clearance.measure(data.qpos), safety_m)
             pixels = renderer.render(frame_label(replay, k) if panel is None else None)
             image = Image.fromarray(pixels)
             numbers.draw(image, replay.leaders[k])

@@ -22,9 +22,28 @@ Status = Literal["completed", "diverged", "failed", "interrupted", "running"]
 StopSignal = Literal["SIGINT", "SIGTERM"]
 
 
+@dataclass(frozen=True)
+class Closest:
+    """A run's closest approach of one kind of pair (two arms, an arm and the payload, an
+    arm and a pedestal): ``clearance_m`` (negative: interpenetrating, by that depth) at
+    ``t_s``, of the arms ``arms`` (1-based: two, or the one arm), between the bodies
+    ``links`` (e.g. ``arm3/link5``, ``payload``, ``pedestal4``)."""
+
+    clearance_m: float
+    t_s: float
+    arms: tuple[int, ...]
+    links: tuple[str, str]
+
+
+CLOSEST_KINDS = ("arm", "arm_payload", "arm_pedestal")
+"""The kinds of :attr:`Rollout.closest`; their series are ``{kind}_clearance_m``."""
+
+
 @dataclass
 class Rollout:
-    """What one run recorded. ``series`` maps names to arrays over recorded periods;
+    """What one run recorded. ``series`` maps names to arrays over recorded periods (but
+    ``arm_pairs`` (P, 2), the 1-based pairs of arms whose clearance ``arm_clearance_m`` (T,
+    P) holds; ``arm_payload_clearance_m`` and ``arm_pedestal_clearance_m`` are (T, N));
     ``warnings`` holds what the run found that the scenario could not rule out (see
     :func:`completion_warnings`); ``scene`` is the scene it ran in and ``schedule`` its
     topology schedule (None if interrupted before they were built). ``stop_signal`` says
@@ -46,11 +65,52 @@ class Rollout:
     # controller.task: pose: each flange's lever arm r_i(0) - p_0 from the payload's initial
     # position (N, 3), m; None for the position task
     grasp_lever_m: np.ndarray | None = None
+    # the closest approach per kind of pair (CLOSEST_KINDS), where a pair came within the
+    # clearance horizon
+    closest: dict[str, Closest] = field(default_factory=dict)
+
+
+def penetration_s(rollout: Rollout) -> float:
+    """Recorded time (s) with any two bodies interpenetrating: two arms, an arm and the
+    payload or a pedestal (each recorded period counts ``record_every`` control periods)."""
+    series = rollout.series
+    if "arm_clearance_m" not in series:
+        return 0.0
+    inside = np.zeros(len(series["t"]), bool)
+    for kind in CLOSEST_KINDS:
+        values = series[f"{kind}_clearance_m"]
+        if values.size:
+            inside |= np.nanmin(values, axis=1) < 0.0
+    s = rollout.scenario
+    return float(inside.sum() * s.control_dt * s.output.record_every)
 
 
 def completion_warnings(rollout: Rollout) -> list[str]:
-    """Warnings about a finished run that the scenario could not rule out beforehand: QP
-    (12) infeasible (the bounds cannot give the task velocity) in some recorded periods."""
+    """Warnings about a finished run that the scenario could not rule out beforehand: two
+    bodies interpenetrated (:func:`penetration_warnings`); QP (12) infeasible (the bounds
+    cannot give the task velocity) in some recorded periods."""
+    return penetration_warnings(rollout) + _infeasible_warnings(rollout)
+
+
+def penetration_warnings(rollout: Rollout) -> list[str]:
+    """One line per kind of pair that interpenetrated: the deepest pair, depth and time,
+    and the recorded time with any two bodies inside each other."""
+    lines = []
+    for kind in CLOSEST_KINDS:
+        closest = rollout.closest.get(kind)
+        if closest is None or closest.clearance_m >= 0.0:
+            continue
+        a, b = closest.links
+        lines.append(
+            f"{a} and {b} interpenetrated by {-1e3 * closest.clearance_m:.1f} mm at "
+            f"t = {closest.t_s:.3f} s (the deepest of {kind.replace('_', '-')} pairs; "
+            f"{penetration_s(rollout):.3f} s with any two bodies inside each other): no real "
+            "team could make this motion; see clearance.png"
+        )
+    return lines
+
+
+def _infeasible_warnings(rollout: Rollout) -> list[str]:
     series = rollout.series
     if "infeasible" not in series or not series["infeasible"].any():
         return []

@@ -45,6 +45,8 @@ def scene_config(s: Scenario) -> SceneConfig:
         actuator_kv=s.arms.actuator_kv,
         payload_shape=s.payload.shape,
         payload_size_m=s.payload.size_m(),
+        ring_radius_m=s.arms.ring_radius,
+        contacts=s.physics.contacts == "all",
     )
 
 

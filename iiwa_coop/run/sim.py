@@ -24,8 +24,9 @@ from numba import njit
 from iiwa_coop.config import Scenario
 from iiwa_coop.control.controller import Controller, Sensing
 from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
+from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.results.outputs import DeferredSignals
-from iiwa_coop.results.rollout import Rollout, completion_warnings
+from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
 from iiwa_coop.run.assemble import (
     build_controller,
     build_fault_plan,
@@ -35,6 +36,7 @@ from iiwa_coop.run.assemble import (
 )
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
+from iiwa_coop.world.clearance import Clearance
 from iiwa_coop.world.scene import Scene, Sensor
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
@@ -44,7 +46,7 @@ LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
 PHYSICS_SERIES = (
     "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
-    "internal_wrench",
+    "internal_wrench", "contact_force_n",
 )  # fmt: skip
 
 
@@ -364,6 +366,7 @@ class Loop:
                 self._weld_force,
                 self._weld_wrench,
                 self._internal,
+                self.scene.contact_force_max_n(self.data),
             ]
         extra = {} if self.faults is None else self._fault_signals(step, seen, target)
         values += extra.values()
@@ -450,8 +453,60 @@ def simulate(
     rollout.grasp_lever_m = None if pose is None else pose.lever.copy()
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
+    record_clearance(rollout, loop.scene)
     rollout.warnings = completion_warnings(rollout)
     return rollout
+
+
+def record_clearance(rollout: Rollout, scene: Scene) -> None:
+    """The clearance series of every recorded period (:class:`~iiwa_coop.world.clearance.
+    Clearance` on the recorded joints and payload pose: in kinematic mode the payload
+    moved with the flanges, as the video shows it), into ``rollout.series``, and the
+    closest approach per kind of pair into ``rollout.closest``."""
+    series = rollout.series
+    if not series:
+        return
+    clearance = Clearance(scene)
+    qpos = recorded_qpos(rollout, scene)
+    rows, n = len(qpos), scene.n_arms
+    out = {
+        "arm_clearance_m": np.full((rows, len(clearance.arm_pairs)), np.nan),
+        "arm_payload_clearance_m": np.full((rows, n), np.nan),
+        "arm_pedestal_clearance_m": np.full((rows, n), np.nan),
+    }
+    measured = (clearance.arm_arm_m, clearance.arm_payload_m, clearance.arm_pedestal_m)
+    geoms = (clearance.arm_arm_geoms, clearance.arm_payload_geoms, clearance.arm_pedestal_geoms)
+    for k in np.flatnonzero(np.isfinite(qpos).all(axis=1)):
+        clearance.measure(qpos[k])
+        for dest, now in zip(out.values(), measured, strict=True):
+            dest[k] = now
+    series |= out
+    series["arm_pairs"] = clearance.arm_pairs + 1
+    for kind, values, closest_geoms in zip(CLOSEST_KINDS, out.values(), geoms, strict=True):
+        if not np.isfinite(values).any() or np.nanmin(values) >= clearance.horizon_m:
+            continue
+        row, col = np.unravel_index(int(np.nanargmin(values)), values.shape)
+        clearance.measure(qpos[row])
+        g1, g2 = closest_geoms[col]
+        arms = series["arm_pairs"][col] if kind == "arm" else [col + 1]
+        rollout.closest[kind] = Closest(
+            float(values[row, col]),
+            float(series["t"][row]),
+            tuple(int(a) for a in arms),
+            (clearance.link_name(g1), clearance.link_name(g2)),
+        )
+
+
+def recorded_qpos(rollout: Rollout, scene: Scene) -> np.ndarray:
+    """(T, nq) the scene's qpos of each recorded row: the payload's pose, the arms' joints."""
+    series = rollout.series
+    rows = len(series["t"])
+    qpos = np.tile(scene.model.key("home").qpos, (rows, 1))
+    pos, quat = payload_world_pose(rollout, scene)
+    adr = scene.payload_qpos_adr
+    qpos[:, adr : adr + 3], qpos[:, adr + 3 : adr + 7] = pos, quat
+    qpos[:, scene.qpos_adr.ravel()] = series["q"].reshape(rows, -1)
+    return qpos
 
 
 def _stopped(

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from iiwa_coop.world.scene import Scene, contact_bits
 
@@ -107,22 +108,17 @@ class Clearance:
         data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
-        found = self._distances(self._candidates())
+        found = self._distances(*self._candidates())
         self._reduce(found)
         return found
 
-    def _candidates(self) -> np.ndarray:
-        """(k, 2) the counted geom pairs that ``mj_collision`` found within the probe's
-        margin, each once, the arm's geom first (for two arms, the lower arm's)."""
-        geom = self.data.contact.geom
-        arm = self.geom_arm[geom]
-        swap = (arm[:, 0] < 0) | ((arm[:, 1] >= 0) & (arm[:, 1] < arm[:, 0]))
-        geom = np.where(swap[:, None], geom[:, ::-1], geom)
-        arm = self.geom_arm[geom]
-        counted = (arm[:, 0] >= 0) & (arm[:, 0] != arm[:, 1])
-        return np.unique(geom[counted], axis=0)
+    def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        """The counted geom pairs that ``mj_collision`` found within the probe's margin,
+        each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and their
+        kinds (k,)."""
+        return _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
 
-    def _distances(self, pairs: np.ndarray) -> Proximity:
+    def _distances(self, pairs: np.ndarray, kind: np.ndarray) -> Proximity:
         """``mj_geomDistance`` (``distmax`` the horizon) of each candidate pair; those
         within the horizon."""
         model, data, h = self.model, self.data, self.horizon_m
@@ -133,39 +129,71 @@ class Clearance:
         pairs, dist, point = pairs[near], dist[near], fromto[near].reshape(-1, 2, 3)
         gap = point[:, 1] - point[:, 0]
         length = np.linalg.norm(gap, axis=1)
-        normal = gap / np.where(length > 0.0, length, 1.0)[:, None]
-        normal *= np.where(dist < 0.0, -1.0, 1.0)[:, None]
-        arm = self.geom_arm[pairs]
-        payload = self._payload_geom[pairs[:, 1]]
-        kind = np.select([arm[:, 1] >= 0, payload], [ARM_ARM, ARM_PAYLOAD], ARM_PEDESTAL)
-        return Proximity(pairs, arm, kind, dist, point, normal)
+        normal = gap * (np.sign(dist) / np.where(length > 0.0, length, 1.0))[:, None]
+        return Proximity(pairs, self.geom_arm[pairs], kind[near], dist, point, normal)
 
     def _reduce(self, found: Proximity) -> None:
         """Each pair's smallest distance and its geoms; the horizon and -1 where none."""
-        for kind, dist, geoms in (
-            (ARM_ARM, self.arm_arm_m, self.arm_arm_geoms),
-            (ARM_PAYLOAD, self.arm_payload_m, self.arm_payload_geoms),
-            (ARM_PEDESTAL, self.arm_pedestal_m, self.arm_pedestal_geoms),
-        ):
-            dist[:], geoms[:] = self.horizon_m, -1
-            rows = np.flatnonzero(found.kind == kind)
-            pair_geoms = found.geom[rows]
-            if kind == ARM_ARM:
-                slot = self._pair_index[found.arm[rows, 0], found.arm[rows, 1]]
-                if np.any(slot < 0):
-                    raise AssertionError("two arms closer than ARM_REACH_M allows")
-            else:
-                slot = found.arm[rows, 0]
-            order = np.argsort(found.dist_m[rows], kind="stable")
-            slots, first = np.unique(slot[order], return_index=True)
-            dist[slots] = found.dist_m[rows[order[first]]]
-            geoms[slots] = pair_geoms[order[first]]
+        if np.any(self._pair_index[found.arm[:, 0], found.arm[:, 1]][found.kind == ARM_ARM] < 0):
+            raise AssertionError("two arms closer than ARM_REACH_M allows")
+        _reduce_into(
+            found.kind, found.arm, found.geom, found.dist_m, self._pair_index, self.horizon_m,
+            self.arm_arm_m, self.arm_arm_geoms, self.arm_payload_m, self.arm_payload_geoms,
+            self.arm_pedestal_m, self.arm_pedestal_geoms,
+        )  # fmt: skip
 
     def link_name(self, geom: int) -> str:
         """The body that a geom belongs to, e.g. ``arm3/link5`` or ``payload``; a
         pedestal's own name."""
         body = self.model.geom_bodyid[geom]
         return self.model.body(body).name if body else self.model.geom(geom).name
+
+
+@njit(cache=True)
+def _counted_pairs(contact_geom, geom_arm, payload_geom):
+    """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
+    arm's geom first; of two arms, the lower arm's), and their kinds."""
+    pairs = np.empty((len(contact_geom), 2), np.int64)
+    kind = np.empty(len(contact_geom), np.int64)
+    seen = set()
+    count = 0
+    for k in range(len(contact_geom)):
+        g1, g2 = contact_geom[k, 0], contact_geom[k, 1]
+        a1, a2 = geom_arm[g1], geom_arm[g2]
+        if a1 < 0 or (a2 >= 0 and a2 < a1):
+            g1, g2, a1, a2 = g2, g1, a2, a1
+        if a1 < 0 or a1 == a2:
+            continue
+        code = g1 * len(geom_arm) + g2
+        if code in seen:
+            continue
+        seen.add(code)
+        pairs[count, 0], pairs[count, 1] = g1, g2
+        kind[count] = ARM_ARM if a2 >= 0 else (ARM_PAYLOAD if payload_geom[g2] else ARM_PEDESTAL)
+        count += 1
+    return pairs[:count], kind[:count]
+
+
+@njit(cache=True)
+def _reduce_into(
+    kind, arm, geom, dist, pair_index, horizon_m,
+    arm_arm_m, arm_arm_geoms, arm_payload_m, arm_payload_geoms, arm_pedestal_m,
+    arm_pedestal_geoms,
+):  # fmt: skip
+    """The smallest distance per pair of arms (``pair_index`` its slot), per arm with the
+    payload and with the pedestals, and its geom pair; the horizon and -1 where none."""
+    arm_arm_m[:], arm_payload_m[:], arm_pedestal_m[:] = horizon_m, horizon_m, horizon_m
+    arm_arm_geoms[:], arm_payload_geoms[:], arm_pedestal_geoms[:] = -1, -1, -1
+    for k in range(len(kind)):
+        if kind[k] == ARM_ARM:
+            slot, best, geoms = pair_index[arm[k, 0], arm[k, 1]], arm_arm_m, arm_arm_geoms
+        elif kind[k] == ARM_PAYLOAD:
+            slot, best, geoms = arm[k, 0], arm_payload_m, arm_payload_geoms
+        else:
+            slot, best, geoms = arm[k, 0], arm_pedestal_m, arm_pedestal_geoms
+        if dist[k] < best[slot]:
+            best[slot] = dist[k]
+            geoms[slot, 0], geoms[slot, 1] = geom[k, 0], geom[k, 1]
 
 
 def _arm_of(geom_name: str) -> int:

@@ -52,17 +52,24 @@ WELD_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 RIGID_WELD_SOLREF = (0.002, 1.0)
 RIGID_WELD_SOLIMP = (0.999, 0.9999, 0.001, 0.5, 2.0)
 WELD_TORQUESCALE_INDEX = 10  # eq_data[10] of a weld
-# Contact bits (contype, conaffinity): arms (2, 2), the payload (4, 2), pedestals (0, 2), the
+# Contact bits (contype, conaffinity): arms (2, 2), the payload (4, 2), pedestals (8, 2), the
 # floor (0, 6). Arm-arm, arm-payload, arm-pedestal and arm/payload-floor pairs collide; the
 # links of one arm are kept apart by <exclude> pairs (MuJoCo leaves out parent and child
 # itself), as are the payload and the links welded to it. With contacts off (SceneConfig's
 # ``contacts``) every conaffinity but the floor's is 0: arms and payload touch the floor only.
+# The pedestals' own contype bit, which nothing else's conaffinity has, keeps them in the
+# world body's bounding-volume tree either way (MuJoCo leaves out a geom whose bits are 0).
 ARM_CONTYPE = 2
 PAYLOAD_CONTYPE = 4
+PEDESTAL_CONTYPE = 8
 FLOOR_CONAFFINITY = ARM_CONTYPE | PAYLOAD_CONTYPE
 WELDED_LINKS = ("link6", "link7")  # each arm's links whose contact with the payload is the grasp
 PAYLOAD_SPOKE_RADIUS_M = 0.012
 PAYLOAD_RIM_RADIUS_M = 0.018
+# The hub's rim joins the spokes halfway out, not at the grasp points: a rim through the
+# grasp points runs through the arms' wrists (link 5, 0.126 m behind the flange), by up to
+# 27 mm on circle10.
+PAYLOAD_RIM_AT = 1.0
 MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at least this)
 CAMERA_NAMES = ("overview", "top")
 
@@ -140,7 +147,7 @@ def contact_bits(geom_name: str, contacts: bool) -> tuple[int, int] | None:
     elif geom_name.startswith("payload/"):
         contype = PAYLOAD_CONTYPE
     elif geom_name.startswith("pedestal"):
-        contype = 0
+        contype = PEDESTAL_CONTYPE
     else:
         return None
     return contype, ARM_CONTYPE if contacts else 0
@@ -267,6 +274,15 @@ class Scene:
         f = data.efc_force[first[mine, None] + np.arange(3)]
         force[arms[mine]] = np.sqrt(np.einsum("ij,ij->i", f, f))
         return force
+
+    def contact_force_max_n(self, data: mujoco.MjData) -> float:
+        """The largest normal force (N) of the contacts that the solver holds, 0 if none
+        (``mj_contactForce``: the first entry of the contact frame's force)."""
+        largest, force = 0.0, np.zeros(6)
+        for k in np.flatnonzero(data.contact.efc_address >= 0):
+            mujoco.mj_contactForce(self.model, data, int(k), force)
+            largest = max(largest, float(force[0]))
+        return largest
 
     def set_arm_joints(self, data: mujoco.MjData, q: np.ndarray) -> None:
         """Kinematic mode: write (N, 7) joint angles, then mj_kinematics and mj_comPos."""
@@ -726,7 +742,8 @@ def _add_payload(
     grasp_rot: np.ndarray,
     mass_kg: float,
 ) -> None:
-    """A free hub-spokes-rim body through the grasp points, its mass spread by volume."""
+    """A free hub-spokes-rim body, the spokes out to the grasp points, the rim joining them
+    at :data:`PAYLOAD_RIM_AT` of their length; its mass spread by volume."""
     body = spec.worldbody.add_body(name="payload", pos=payload_pos)
     body.add_freejoint(name="payload/free")
     local = grasp_pos - payload_pos
@@ -735,7 +752,8 @@ def _add_payload(
     rim_pairs = (
         [(order[0], order[1])] if len(order) == 2 else zip(order, np.roll(order, -1), strict=True)
     )
-    segments += [(local[a], local[b], PAYLOAD_RIM_RADIUS_M) for a, b in rim_pairs]
+    rim = PAYLOAD_RIM_AT * local
+    segments += [(rim[a], rim[b], PAYLOAD_RIM_RADIUS_M) for a, b in rim_pairs]
     volumes = [
         np.pi * r**2 * np.linalg.norm(b - a) + 4.0 / 3.0 * np.pi * r**3 for a, b, r in segments
     ]
