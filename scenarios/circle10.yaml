@@ -11,6 +11,10 @@
 # pose where joints 4 and 6 sit on their bounds and no joint velocity inside the bounds
 # gives the commanded task velocity: the QP is infeasible for about 2 s, the RNN's lambda
 # winds up, and the tracking error reaches 1e-2 m. Try `--set seed=0` to see it.
+# Clearance: the bases stand on a ring of 1.2 m, not the least ring that keeps them 0.6 m apart
+# (0.97 m): there, arm 3's link 5 passes 21.6 mm into arm 4's link 3 at t = 5.25 s. On 1.2 m
+# every two arms keep 33 mm and every arm 12 mm from the hub (kinematic and physics, contacts
+# on), and the tracking error is as before (physics: 1.22e-4 m, was 1.25e-4 m).
 name: circle10
 seed: 1
 mode: physics
@@ -20,6 +24,7 @@ control_dt: 0.001
 arms:
   count: 10
   initial_joints: {mean: 1.0, std: 0.1}
+  ring_radius: 1.2
   joint_limits: [-1.5, 1.5]
   velocity_limits: [-0.7, 0.7]
 payload: {mass: 2.0, grasp: point}

@@ -2,6 +2,9 @@
 # messages are lost or late, a link and a leader fail, the sensors are noisy and a joint
 # sticks. Everything else as scenarios/circle10.yaml. Compare with it:
 #   iiwa-coop run scenarios/circle10.yaml && iiwa-coop run scenarios/circle10_faults.yaml
+# Clearance: as circle10, the bases stand on a ring of 1.2 m (on the least ring, 0.97 m, arm
+# 3's link 5 passes 21.7 mm into arm 4's link 3): every two arms keep 33 mm, every arm 12 mm
+# from the hub, contacts on.
 name: circle10_faults
 seed: 1
 mode: physics
@@ -11,6 +14,7 @@ control_dt: 0.001
 arms:
   count: 10
   initial_joints: {mean: 1.0, std: 0.1}
+  ring_radius: 1.2
   joint_limits: [-1.5, 1.5]
   velocity_limits: [-0.7, 0.7]
 payload: {mass: 2.0, grasp: point}

@@ -5,11 +5,14 @@ the module's collision filters."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
+from iiwa_coop.config import load_scenario
+from iiwa_coop.run.sim import recorded_qpos, simulate
 from iiwa_coop.world.arm import ARM_DOF, HARDWARE_JOINT_LIMITS_RAD
 from iiwa_coop.world.clearance import Clearance
 from iiwa_coop.world.scene import WELDED_LINKS, SceneConfig, build_scene
@@ -168,3 +171,58 @@ def test_same_whatever_the_run_s_contacts(crowded):
         clearance_off.measure(data.qpos)
         for attr in ("arm_arm_m", "arm_payload_m", "arm_pedestal_m"):
             np.testing.assert_array_equal(getattr(clearance_on, attr), getattr(clearance_off, attr))
+
+
+SCENARIOS = Path(__file__).parents[1] / "scenarios"
+SHIPPED = sorted(p.stem for p in SCENARIOS.glob("*.yaml"))
+
+
+def _pairs_within(model, data, g1, g2, limit_m):
+    """The geom pairs of ``g1`` x ``g2`` whose bounding spheres are within ``limit_m``."""
+    centre_gap = np.linalg.norm(data.geom_xpos[g1][:, None] - data.geom_xpos[g2][None], axis=-1)
+    near = centre_gap - model.geom_rbound[g1][:, None] - model.geom_rbound[g2][None] < limit_m
+    return [(int(g1[a]), int(g2[b])) for a, b in np.argwhere(near)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenario_keeps_the_safety_distance(name):
+    """Each shipped scenario, run kinematically for its whole duration, replayed at 100
+    recorded instants through mj_geomDistance (every pair of geoms of two arms, and of an
+    arm and the payload but links 6, 7, whose bounding spheres come within 0.1 m): no pair
+    is ever closer than physics.safety_distance (0.01 m)."""
+    s, _ = load_scenario(SCENARIOS / f"{name}.yaml", ["mode=kinematic"])
+    every = round(s.duration / s.control_dt / 100)
+    s, _ = load_scenario(
+        SCENARIOS / f"{name}.yaml", ["mode=kinematic", f"output.record_every={every}"]
+    )
+    rollout = simulate(s)
+    assert rollout.status == "completed"
+    scene = rollout.scene
+    model, data = scene.model, mujoco.MjData(scene.model)
+    owners = [_owner(model, g) for g in range(model.ngeom)]
+    arm_geoms = [
+        np.array([g for g, (k, a, _) in enumerate(owners) if k == "arm" and a == i])
+        for i in range(scene.n_arms)
+    ]
+    grasp_free = [
+        np.array([g for g in geoms if owners[g][2] not in WELDED_LINKS]) for geoms in arm_geoms
+    ]
+    payload = np.array([g for g, (k, _, _) in enumerate(owners) if k == "payload"])
+    smallest = {"arm": np.inf, "payload": np.inf}
+    for qpos in recorded_qpos(rollout, scene):
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        base = data.xpos[[model.body(f"arm{i + 1}/link0").id for i in range(scene.n_arms)]]
+        for i in range(scene.n_arms):
+            for j in range(i + 1, scene.n_arms):
+                if np.linalg.norm(base[i] - base[j]) > 3.0:  # beyond two arms' reach
+                    continue
+                for g1, g2 in _pairs_within(model, data, arm_geoms[i], arm_geoms[j], 0.1):
+                    d = mujoco.mj_geomDistance(model, data, g1, g2, 0.1, None)
+                    smallest["arm"] = min(smallest["arm"], d)
+            for g1, g2 in _pairs_within(model, data, grasp_free[i], payload, 0.1):
+                d = mujoco.mj_geomDistance(model, data, g1, g2, 0.1, None)
+                smallest["payload"] = min(smallest["payload"], d)
+    safety = s.physics.safety_distance
+    assert smallest["arm"] >= safety and smallest["payload"] >= safety, smallest

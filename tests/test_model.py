@@ -14,6 +14,7 @@ from iiwa_coop.world.arm import (
     flange_jacobians,
     flange_poses,
 )
+from iiwa_coop.world.scene import SceneConfig, build_scene
 
 # Table 1 of the paper, standard DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
 DH_D_M = (0.34, 0.0, 0.4, 0.0, 0.4, 0.0, 0.126)
@@ -169,3 +170,27 @@ def test_arm_module_limits_are_the_models(arm):
     assert model.nq == model.nu == ARM_DOF
     np.testing.assert_array_equal(model.jnt_range[:, 1], HARDWARE_JOINT_LIMITS_RAD)
     np.testing.assert_allclose(HARDWARE_JOINT_LIMITS_RAD, np.deg2rad(KUKA_RANGE_DEG), atol=1e-15)
+
+
+def test_contact_on_scene_under_random_controls():
+    """Menagerie's model test on the contact-on team scene (six arms on a ring of 0.65 m, so
+    that links meet): 2 s of random velocity targets, re-drawn every 0.1 s, then the state
+    is finite and MuJoCo raised no warning; arm-arm contacts did occur."""
+    rng = np.random.default_rng(0)
+    q0 = rng.normal(1.0, 0.1, size=(6, ARM_DOF))
+    scene = build_scene(SceneConfig(arm_count=6, initial_joints_rad=q0, ring_radius_m=0.65,
+                                    contacts=True))  # fmt: skip
+    model, data = scene.model, scene.make_data()
+    owner = np.array([model.body(b).name.partition("/")[0] for b in model.geom_bodyid])
+    arm_arm = 0
+    for step in range(2000):
+        if step % 100 == 0:
+            data.ctrl[scene.actuator_ids.ravel()] = rng.uniform(-0.7, 0.7, scene.actuator_ids.size)
+        mujoco.mj_step(model, data)
+        pairs = owner[data.contact.geom]
+        arm_arm += int(
+            np.sum(np.char.startswith(pairs, "arm").all(axis=1) & (pairs[:, 0] != pairs[:, 1]))
+        )
+    assert data.warning.number.sum() == 0
+    assert np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()
+    assert arm_arm > 0

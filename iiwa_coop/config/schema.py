@@ -348,7 +348,7 @@ class ControllerSpec(_Section):
 class Physics(_Section):
     """Contacts and clearance (docs/physics.md)."""
 
-    contacts: Literal["all", "none"] = "none"
+    contacts: Literal["all", "none"] = "all"
     """``all``: arm-arm, arm-payload (but the links welded to it) and arm-pedestal contacts
     act in physics mode; ``none``: the arms and the payload touch only the floor."""
     safety_distance: NonNegative = 0.01

@@ -69,7 +69,7 @@ PAYLOAD_RIM_RADIUS_M = 0.018
 # The hub's rim joins the spokes halfway out, not at the grasp points: a rim through the
 # grasp points runs through the arms' wrists (link 5, 0.126 m behind the flange), by up to
 # 27 mm on circle10.
-PAYLOAD_RIM_AT = 1.0
+PAYLOAD_RIM_AT = 0.5
 MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at least this)
 CAMERA_NAMES = ("overview", "top")
 
