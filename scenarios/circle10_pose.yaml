@@ -6,6 +6,9 @@
 # grasps, task: pose with k_r = 10, and joint bounds of +-2 rad instead of the paper's
 # +-1.5: with one redundant joint left, the paper's bounds make the QP (12) infeasible for
 # 6485 of the 10000 periods from this start (measured, kinematic mode), and +-2 rad for none.
+# Clearance (not yet met): on the default ring arms 3 and 4 meet by 71 mm at t = 3.9 s; on a
+# ring of 1.4 m they keep 50 mm, but the pose task turns arm 4's wrist back along its own
+# spoke, 48 mm into it at t = 3.4 s.
 name: circle10_pose
 seed: 1
 mode: physics

@@ -4,6 +4,8 @@
 # random initial poses (arms 8 and 87) pin joints on their bounds and the QP (12) goes
 # infeasible for 2.5 s (try --set "arms.joint_limits=[-1.5, 1.5]").
 # About 0.85 x realtime on one core (README, Performance).
+# Clearance: two arms keep 21.7 mm; arm 40's link 5 comes within 5.6 mm of the hub's spokes at
+# t = 3.38 s (kinematic), short of the 10 mm safety distance.
 name: ring100
 seed: 1
 mode: physics

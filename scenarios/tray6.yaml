@@ -6,6 +6,9 @@
 # Chosen here: the start pose (joints 1, 3, 5, 7 mid-range; the paper's 0.1 randn + 1 start needs
 # joint 2 of arm 4 at 2.4 rad for this motion, beyond the +-2 rad bounds), the graph (a ring
 # with one chord) and the leaders 1 and 4; the rhodonea6 case's bounds and alpha.
+# Clearance (not yet met): with this start each flange faces away from the tray, which lies
+# behind it, through links 5 by 48-68 mm; arms 4 and 5 meet by 89 mm at t = 9 s. A larger tray and a
+# start with the tool forward or down were tried and are not enough.
 name: tray6
 seed: 1
 mode: physics
