@@ -9,6 +9,8 @@
 # Clearance (not yet met): on the default ring arms 3 and 4 meet by 71 mm at t = 3.9 s; on a
 # ring of 1.4 m they keep 50 mm, but the pose task turns arm 4's wrist back along its own
 # spoke, 48 mm into it at t = 3.4 s.
+# Contacts are off here (physics.contacts: none) until it is: the arms would push through
+# each other and the hub in the middle of the run.
 name: circle10_pose
 seed: 1
 mode: physics
@@ -28,4 +30,5 @@ topology:
 trajectory: {type: circle, radius: 0.1, period: 10.0, plane: xy}
 observer: {k1: 5, k2: 20, k3: 20}
 controller: {method: rnn, task: pose, k: 10, k_r: 10, alpha: 7, eps: 5.0e-5}
+physics: {contacts: none}
 output: {dir: runs, video: true, plots: true}

@@ -9,6 +9,9 @@
 # Clearance (not yet met): with this start each flange faces away from the tray, which lies
 # behind it, through links 5 by 48-68 mm; arms 4 and 5 meet by 89 mm at t = 9 s. A larger tray and a
 # start with the tool forward or down were tried and are not enough.
+# Contacts are off here (physics.contacts: none) until it is: with them on, the tray and the
+# links 5 inside it push apart with up to 41.5 kN in the first second and the tracking error
+# reaches 0.12 m.
 name: tray6
 seed: 1
 mode: physics
@@ -34,4 +37,5 @@ trajectory:
     - {type: oscillate, axis: [1.0, 0.0, 0.0], amplitude: 0.2, period: 5.0}
 observer: {k1: 5, k2: 20, k3: 20}
 controller: {method: rnn, task: pose, k: 10, k_r: 10, alpha: 10, eps: 5.0e-5}
+physics: {contacts: none}
 output: {dir: runs, video: true, plots: true}
