@@ -281,13 +281,12 @@ def _clearance_metrics(rollout: Rollout) -> dict[str, Any]:
         values = series[f"{kind}_clearance_m"]
         finite = values[np.isfinite(values)]
         out[f"{kind}_clearance_min_m"] = float(finite.min()) if finite.size else None
-        closest = rollout.closest.get(kind)
-        if closest is not None:
-            out[f"{kind}_clearance_min_at"] = {
-                "arms": list(closest.arms),
-                "links": list(closest.links),
-                "t_s": closest.t_s,
-            }
+        closest = rollout.closest.get(kind)  # None: no pair came within the horizon
+        out[f"{kind}_clearance_min_at"] = closest and {
+            "arms": list(closest.arms),
+            "links": list(closest.links),
+            "t_s": closest.t_s,
+        }
     out["penetration_s"] = penetration_s(rollout)
     if "contact_force_n" in series:
         out["contact_force_max_n"] = float(series["contact_force_n"].max())

@@ -55,6 +55,9 @@ SUMMARY_METRICS = (
     "weld_torque_max_nm", "weld_torque_static_nm", "internal_force_max_n",
     "internal_torque_max_nm",
     "payload_tracking_error_max_m", "joint_velocity_measured_excess_max_rad_s",
+    "arm_clearance_min_m", "arm_clearance_min_at", "arm_payload_clearance_min_m",
+    "arm_payload_clearance_min_at", "arm_pedestal_clearance_min_m",
+    "arm_pedestal_clearance_min_at", "penetration_s", "contact_force_max_n",
     "mujoco_warnings", "wall_time_s", "startup_s", "realtime_factor", "plots_s", "video_s",
     "total_s", "message",
 )  # fmt: skip
