@@ -143,6 +143,9 @@ class Arms(_Section):
     placement_jitter: NonNegative = 0.02
     """Bound of each base's seeded random offset (m): on the ring in x and y, or along a
     box's rim."""
+    ring_radius: Positive | None = None
+    """The radius of the ring of bases (m); by default the least that keeps bases 0.6 m apart
+    and every initial flange 0.3 m short of the centre (a box payload sets its own)."""
 
 
 class Payload(_Section):
@@ -414,6 +417,17 @@ class ControllerSpec(_Section):
     """The orientation feedback gain under ``task: pose`` (1/s)."""
 
 
+class Physics(_Section):
+    """Contacts and clearance (docs/physics.md)."""
+
+    contacts: Literal["all", "none"] = "all"
+    """``all``: arm-arm, arm-payload (but the links welded to it) and arm-pedestal contacts
+    act in physics mode; ``none``: the arms and the payload touch only the floor."""
+    safety_distance: NonNegative = 0.01
+    """The clearance that two arms, and an arm and the payload, should keep (m): drawn in
+    the clearance figure, marked in the video."""
+
+
 class Output(_Section):
     """What a run writes, and where."""
 
@@ -591,6 +605,8 @@ class Scenario(_Section):
     """The velocity observer."""
     controller: ControllerSpec = ControllerSpec()
     """The controller."""
+    physics: Physics = Physics()
+    """Contacts and the safety distance."""
     output: Output = Output()
     """What the run writes."""
     faults: list[Fault] = []
