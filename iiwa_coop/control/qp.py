@@ -38,6 +38,7 @@ FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""
 
 _DAQP_OPTIMAL = (1, 2)
+_DAQP_INF = 1e30  # daqp's "no bound"
 
 QP_PARAMS = np.dtype(
     [
@@ -153,13 +154,30 @@ def centring_term(q: np.ndarray, angle_min: float, angle_max: float, gain: float
 
 
 @dataclass(frozen=True)
+class Inequalities:
+    """Inequality rows ``A_i x_i <= b_i`` added to the QPs (12) of N arms, stacked in P
+    slots per arm: ``a`` (N, P, m), rad^-1 times the row's unit; ``b`` (N, P); ``count``
+    (N,) int64, arm i's rows being its first ``count[i]`` slots (collision avoidance's
+    velocity dampers, :mod:`iiwa_coop.control.avoidance`)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    count: np.ndarray
+
+    def arm(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Arm i's rows in use: ``(a (count, m), b (count,))``."""
+        n = int(self.count[i])
+        return self.a[i, :n], self.b[i, :n]
+
+
+@dataclass(frozen=True)
 class ArmQPs:
     """The QPs (12) of all N arms for one control period, stacked.
 
     ``jac`` (N, n, m) translational Jacobians, m/rad; ``task_vel`` (N, n) the task velocities
     ``u_i = vhat_i - k e_i`` (10), m/s; ``lo``, ``hi`` (N, m) the bounds (12c), rad/s;
     ``linear`` (N, m) the objective's linear term ``c`` (``|x|^2 / 2 + c^T x``), rad/s, or
-    None for the paper's ``|x|^2 / 2``.
+    None for the paper's ``|x|^2 / 2``; ``rows`` inequality rows ``A_i x_i <= b_i``, or None.
     """
 
     jac: np.ndarray
@@ -167,6 +185,7 @@ class ArmQPs:
     lo: np.ndarray
     hi: np.ndarray
     linear: np.ndarray | None = None
+    rows: Inequalities | None = None
 
     def __post_init__(self) -> None:
         names = ("jac", "task_vel", "lo", "hi") + (() if self.linear is None else ("linear",))
@@ -193,19 +212,24 @@ class ArmQPs:
         lo: np.ndarray,
         hi: np.ndarray,
         linear: np.ndarray | None = None,
+        rows: Inequalities | None = None,
     ) -> ArmQPs:
         """The per-period constructor: takes C-contiguous float64 arrays of the shapes above
         as they are (no copies, no checks; :meth:`ProjectionRNN.advance` still checks the
         shapes, the finiteness and lo <= hi)."""
         qps = object.__new__(cls)
         fields = (("jac", jac), ("task_vel", task_vel), ("lo", lo), ("hi", hi))
-        for name, arr in (*fields, ("linear", linear)):
+        for name, arr in (*fields, ("linear", linear), ("rows", rows)):
             object.__setattr__(qps, name, arr)
         return qps
 
     def arm_linear(self, i: int) -> np.ndarray | None:
         """Arm i's linear term, or None."""
         return None if self.linear is None else self.linear[i]
+
+    def arm_rows(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Arm i's inequality rows ``(a, b)`` in use, or ``(None, None)``."""
+        return (None, None) if self.rows is None else self.rows.arm(i)
 
 
 # ---------------------------------------------------------------------------------------
@@ -252,21 +276,40 @@ def solve_exact(
     (``x* = P_[lo,hi](J^T lam* - c)``, the equilibrium of (16)); ``(None, None)`` if the
     bounds make ``J x = u`` unreachable.
     """
+    x, lam, _ = solve_exact_rows(jac, task_vel, lo, hi, None, None, linear)
+    return x, lam
+
+
+def solve_exact_rows(
+    jac: np.ndarray,
+    task_vel: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    a: np.ndarray | None,
+    b: np.ndarray | None,
+    linear: np.ndarray | None = None,
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """:func:`solve_exact` with the inequality rows ``a x <= b`` (``a`` (p, m), ``b`` (p,);
+    None for none). Returns ``x*``, ``lam*`` and the rows' multipliers ``mu* >= 0`` (the
+    network's convention, ``x* = P_[lo,hi](J^T lam* - a^T mu* - c)``); ``(None, None,
+    None)`` if the rows and the bounds make ``J x = u`` unreachable."""
     jac = np.asarray(jac, dtype=np.float64)
     n_task, n_joints = jac.shape
-    upper = np.concatenate([hi, task_vel]).astype(np.float64)
-    lower = np.concatenate([lo, task_vel]).astype(np.float64)
-    sense = np.zeros(n_joints + n_task, dtype=c_int)
-    sense[n_joints:] = 5  # equality rows
+    if a is None or b is None:
+        a, b = np.zeros((0, n_joints)), np.zeros(0)
+    n_rows = len(b)
+    upper = np.concatenate([hi, task_vel, b]).astype(np.float64)
+    lower = np.concatenate([lo, task_vel, np.full(n_rows, -_DAQP_INF)]).astype(np.float64)
+    sense = np.zeros(n_joints + n_task + n_rows, dtype=c_int)
+    sense[n_joints : n_joints + n_task] = 5  # equality rows
     f = np.zeros(n_joints) if linear is None else np.asarray(linear, dtype=np.float64)
-    x, _, exitflag, info = daqp.solve(np.eye(n_joints), f, jac, upper, lower, sense)
+    constraints = np.vstack([jac, np.asarray(a, dtype=np.float64)])
+    x, _, exitflag, info = daqp.solve(np.eye(n_joints), f, constraints, upper, lower, sense)
     if exitflag not in _DAQP_OPTIMAL:
-        return None, None
-    # daqp's Lagrangian adds +y^T (J x - u): the RNN's lam is -y.
-    return np.array(x), -np.array(info["lam"][n_joints:])
-
-
-_DAQP_INF = 1e30  # daqp's "no bound"
+        return None, None, None
+    # daqp's Lagrangian adds +y^T (J x - u): the RNN's lam is -y; the rows' mu is +y.
+    y = np.array(info["lam"])
+    return np.array(x), -y[n_joints : n_joints + n_task], y[n_joints + n_task :]
 
 
 def solve_least_squares(
@@ -276,6 +319,8 @@ def solve_least_squares(
     hi: np.ndarray,
     leak: float,
     linear: np.ndarray | None = None,
+    a: np.ndarray | None = None,
+    b: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The least-squares form of (12) that ``controller.infeasible: least_squares`` solves
     while an arm's (12) is infeasible, exactly (daqp)::
@@ -285,25 +330,35 @@ def solve_least_squares(
 
     which is always feasible and equals ``min |J x - u|^2 / (2 leak) + |x|^2 / 2 + c^T x``
     over the box: the bounded least-squares point, regularised by ``leak``. Returns ``x*``
-    and ``lam* = s* / sigma = (u - J x*) / leak`` (the RNN's convention).
+    and ``lam* = s* / sigma = (u - J x*) / leak`` (the RNN's convention). Inequality rows
+    ``a x <= b`` (None for none) are kept hard; with them the form is feasible where the
+    rows and the box meet (``x = 0`` does while every damper's distance exceeds its
+    safety distance); where they do not, x is None.
     """
     jac = np.asarray(jac, dtype=np.float64)
     n_task, n_joints = jac.shape
+    if a is None or b is None:
+        a, b = np.zeros((0, n_joints)), np.zeros(0)
+    n_rows = len(b)
     sigma = math.sqrt(leak)
-    a = np.hstack([jac, sigma * np.eye(n_task)])
-    inf = np.full(n_task, _DAQP_INF)
-    upper = np.concatenate([hi, inf, task_vel]).astype(np.float64)
-    lower = np.concatenate([lo, -inf, task_vel]).astype(np.float64)
     n_vars = n_joints + n_task
-    sense = np.zeros(n_vars + n_task, dtype=c_int)
-    sense[n_vars:] = 5  # equality rows
+    constraints = np.zeros((n_task + n_rows, n_vars))
+    constraints[:n_task] = np.hstack([jac, sigma * np.eye(n_task)])
+    constraints[n_task:, :n_joints] = a
+    inf = np.full(n_task, _DAQP_INF)
+    upper = np.concatenate([hi, inf, task_vel, b]).astype(np.float64)
+    lower = np.concatenate([lo, -inf, task_vel, np.full(n_rows, -_DAQP_INF)]).astype(np.float64)
+    sense = np.zeros(n_vars + n_task + n_rows, dtype=c_int)
+    sense[n_vars : n_vars + n_task] = 5  # equality rows
     f = np.zeros(n_vars)
     if linear is not None:
         f[:n_joints] = linear
-    y, _, exitflag, info = daqp.solve(np.eye(n_vars), f, a, upper, lower, sense)
-    if exitflag not in _DAQP_OPTIMAL:  # not expected: the problem is always feasible
+    y, _, exitflag, info = daqp.solve(np.eye(n_vars), f, constraints, upper, lower, sense)
+    if exitflag not in _DAQP_OPTIMAL:
+        if n_rows:  # the rows and the box do not meet
+            return None, None  # type: ignore[return-value]
         raise RuntimeError(f"daqp exit flag {exitflag} on the least-squares form of (12)")
-    return np.array(y[:n_joints]), -np.array(info["lam"][n_vars:])
+    return np.array(y[:n_joints]), -np.array(info["lam"][n_vars : n_vars + n_task])
 
 
 def kkt_residuals(
@@ -314,14 +369,20 @@ def kkt_residuals(
     x: np.ndarray,
     lam: np.ndarray,
     linear: np.ndarray | None = None,
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, float]:
     """KKT residuals of (12) at ``(x, lam)`` for one arm (infinity norms), with the
-    objective's linear term c if given (zero otherwise).
+    objective's linear term c if given (zero otherwise) and the inequality rows
+    ``rows = (a, b, mu)`` (``a x <= b``, multipliers ``mu``) if given.
 
-    - ``equality``: ``|J x - u|``; ``bound``: how far x leaves [lo, hi]; ``primal``: the larger.
-    - ``dual``: ``|x - P_[lo,hi](J^T lam - c)|``, the fixed-point form of stationarity.
-    - ``complementarity``: with the bound multipliers ``z = J^T lam - c - x`` split into its
-      upper (z > 0) and lower (z < 0) parts, ``max_j |z_j| * (distance of x_j to that bound)``.
+    - ``equality``: ``|J x - u|``; ``bound``: how far x leaves [lo, hi]; ``row`` (with
+      ``rows`` only): the largest ``a_k x - b_k`` (0 if none is violated); ``primal``: the
+      largest of these.
+    - ``dual``: ``|x - P_[lo,hi](J^T lam - a^T mu - c)|``, the fixed-point form of
+      stationarity, and how far a ``mu_k`` is below 0.
+    - ``complementarity``: with the bound multipliers ``z = J^T lam - a^T mu - c - x`` split
+      into its upper (z > 0) and lower (z < 0) parts, ``max_j |z_j| * (distance of x_j to
+      that bound)``, and ``max_k |mu_k| |b_k - a_k x|``.
     """
     jac, x, lam = np.asarray(jac), np.asarray(x), np.asarray(lam)
     lo, hi = np.asarray(lo), np.asarray(hi)
@@ -330,15 +391,25 @@ def kkt_residuals(
     w = jac.T @ lam
     if linear is not None:
         w = w - linear
+    row, sign, slackness = 0.0, 0.0, 0.0
+    if rows is not None and len(rows[1]):
+        a, b, mu = (np.asarray(v) for v in rows)
+        w = w - a.T @ mu
+        row = float(max(np.max(a @ x - b), 0.0))
+        sign = float(max(-np.min(mu), 0.0))
+        slackness = float(np.max(np.abs(mu) * np.abs(b - a @ x)))
     z = w - x
     slack = np.where(z > 0.0, np.abs(hi - x), np.abs(x - lo))
-    return {
-        "primal": max(equality, bound),
+    residuals = {
+        "primal": max(equality, bound, row),
         "equality": equality,
         "bound": bound,
-        "dual": float(np.max(np.abs(x - np.clip(w, lo, hi)))),
-        "complementarity": float(np.max(np.abs(z) * slack)),
+        "dual": max(float(np.max(np.abs(x - np.clip(w, lo, hi)))), sign),
+        "complementarity": max(float(np.max(np.abs(z) * slack)), slackness),
     }
+    if rows is not None:
+        residuals["row"] = row
+    return residuals
 
 
 def infeasible_arms(qps: ArmQPs, x: np.ndarray, residual_tol: float = 1e-6) -> np.ndarray:

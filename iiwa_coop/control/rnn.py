@@ -58,7 +58,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from iiwa_coop.control.qp import ArmQPs
+from iiwa_coop.control.qp import ArmQPs, Inequalities
 from iiwa_coop.errors import ConfigError
 
 SWITCH_BAND_W = 1e-10
@@ -81,6 +81,7 @@ class Scratch(NamedTuple):
     umat: np.ndarray  # (n, n) K's eigenvectors U
     w: np.ndarray  # (m,) J^T lam
     wd: np.ndarray  # (m,) its derivative
+    xd: np.ndarray  # (m,) x' (read by the inequality rows' switch test)
     colnorm: np.ndarray  # (m,) |J_j|
     jtb: np.ndarray  # (m, n) J_F^T B, the warm-started eigenproblem's (_sym_eig_warm)
     kappa: np.ndarray  # (n,) the modes' eigenvalues
@@ -358,6 +359,123 @@ def _classify(w: float, lo: float, hi: float) -> int:
     return 0
 
 
+class RowState(NamedTuple):
+    """One arm's inequality rows ``a x <= b`` inside :func:`_advance_arm`: ``a`` (p, m) and
+    ``b`` (p,) the rows, ``mode`` (p,) 1 active, 0 inactive, ``n_eq`` the index of the
+    first row in ``jac`` and ``lam`` (the equality rows come first)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    mode: np.ndarray
+    n_eq: int
+
+
+@njit(cache=True)
+def _column_norms(jac, colnorm):
+    """``colnorm[j] = |J_j|``, the column norms of ``jac`` (n, m)."""
+    for j in range(jac.shape[1]):
+        cn = 0.0
+        for r in range(jac.shape[0]):
+            cn += jac[r, j] * jac[r, j]
+        colnorm[j] = math.sqrt(cn)
+
+
+@njit(cache=True)
+def _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s):
+    """The inequality rows' part of conservative advancement: the step ``s`` shortened so
+    that no row reaches its switching level, or -1 after switching the rows that did.
+
+    An active row k (``mu_k = -lam[n_eq + k]``) turns inactive once ``mu_k <= -band / 2``
+    (``mu_k`` is then set to 0); an inactive row turns active once ``g_k = a_k x - b_k >=
+    band / 2``. The bounds: ``|mu'| <= |lam'| <= b1``, ``|mu''| <= b2``; ``|x_F'| <= b1``
+    (the same energy argument as for lam), ``|x_C'|`` decays, so ``|g'| <= |a_k| (b1 +
+    |x_C'(0)|)`` and ``|g''| <= |a_k| (b1 (1 + sigma_max(J_F)) + |x_C'(0)|)``."""
+    a, b, mode, n_eq = rows
+    stop = 0.5 * band
+    xc = 0.0
+    for j in range(x.size):
+        if sc.mode[j] != 0:
+            xc += sc.xd[j] * sc.xd[j]
+    xc = math.sqrt(xc)
+    switched = False
+    for k in range(b.size):
+        r = n_eq + k
+        if mode[k] == 1:
+            d = band - lam[r]  # mu + band
+            if d <= stop:
+                mode[k] = 0
+                lam[r] = 0.0
+                u[r] = 0.0
+                for j in range(x.size):
+                    jac[r, j] = 0.0
+                switched = True
+            else:
+                s = min(s, _safe_step(d - 0.5 * stop, -sc.lam_dot[r], b1, b2))
+        else:
+            g, gd, an = -b[k], 0.0, 0.0
+            for j in range(x.size):
+                g += a[k, j] * x[j]
+                gd += a[k, j] * sc.xd[j]
+                an += a[k, j] * a[k, j]
+            an = math.sqrt(an)
+            d = band - g
+            if d <= stop:
+                mode[k] = 1
+                u[r] = b[k]
+                for j in range(x.size):
+                    jac[r, j] = a[k, j]
+                switched = True
+            else:
+                c1 = an * (b1 + xc)
+                c2 = an * (b1 * (1.0 + sq_kap_max) + xc)
+                s = min(s, _safe_step(d - 0.5 * stop, -gd, c1, c2))
+    return -1.0 if switched else s
+
+
+@njit(cache=True)
+def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
+    """Integrate the primal-dual network of the QP ``min |x|^2 / 2`` s.t. ``J x = u``,
+    ``lo <= x <= hi``, ``a x <= b`` for one arm over ``tau_total`` (units of eps)::
+
+        eps x'   = -x + P_[lo,hi](J^T lam - a^T mu)
+        eps lam' = u - J x
+        eps mu'  = [a x - b]^+_mu      (mu' = a x - b, held at 0 while mu = 0 and a x < b)
+
+    Each piece is (16) with the active rows appended to J (``lam = -mu`` there), so
+    :func:`_advance_arm` integrates it exactly; ``x``, ``lam`` (n,) and ``mu`` (p,) are
+    updated in place (``mu >= 0`` on return). Returns ``(steps, held)``."""
+    n_task, n_cols = jac.shape
+    n_rows = b.size
+    n_all = n_task + n_rows
+    jac_r, u_r, lam_r = np.zeros((n_all, n_cols)), np.zeros(n_all), np.zeros(n_all)
+    mode = np.zeros(n_rows, dtype=np.int64)
+    for r in range(n_task):
+        u_r[r], lam_r[r] = u[r], lam[r]
+        for j in range(n_cols):
+            jac_r[r, j] = jac[r, j]
+    for k in range(n_rows):
+        m_k = max(mu[k], 0.0)
+        g = -b[k]
+        for j in range(n_cols):
+            g += a[k, j] * x[j]
+        if m_k > 0.0 or g > 0.0:
+            mode[k] = 1
+            u_r[n_task + k] = b[k]
+            for j in range(n_cols):
+                jac_r[n_task + k, j] = a[k, j]
+        lam_r[n_task + k] = -m_k
+    scratch = _new_scratch(n_all, n_cols)
+    rows = RowState(a, b, mode, n_task)
+    steps, held = _advance_arm(
+        jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, scratch, None, rows
+    )
+    for r in range(n_task):
+        lam[r] = lam_r[r]
+    for k in range(n_rows):
+        mu[k] = max(-lam_r[n_task + k], 0.0)
+    return steps, held
+
+
 @njit(cache=True)
 def check_inputs(jac, u, lo, hi, x, lam):
     """0 if fine; i + 1 if arm i has lo > hi; -(i + 1) if arm i has a non-finite entry."""
@@ -378,11 +496,17 @@ def check_inputs(jac, u, lo, hi, x, lam):
 
 
 @njit(cache=True)
-def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
+def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, rows):
     """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece,
     in the scratch ``sc`` (:class:`Scratch`). ``basis`` (n, n): the arm's eigenvectors of
     its last piece, for the warm-started eigenproblem (:func:`_sym_eig_warm`); None for
     the cold start (:func:`_sym_eig`).
+
+    ``rows`` (:class:`RowState`, or None for (16) alone): the rows ``n_eq..`` of ``jac``,
+    ``u`` and ``lam`` are inequality rows ``a_k x <= b_k`` with ``lam = -mu``, each either
+    active (its row of ``jac`` and ``u`` is ``a_k``, ``b_k``: the piece is (16) with the row
+    appended) or inactive (zeros: ``mu_k`` rests at 0); a row switches with the same band
+    as the joints (:func:`advance_rows_arm`).
 
     Returns ``(steps, held)``; ``held`` is 1 if ``MAX_STEPS_PER_ARM`` was reached and the
     rest of the interval was integrated without looking for switches.
@@ -455,6 +579,8 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
                     xdj = (lo[j] if mode[j] < 0 else hi[j]) - x[j]
                     for r in range(n_task):
                         jcxd[r] += jac[r, j] * xdj
+                if rows is not None:  # None: compiled without the rows (numba prunes it)
+                    sc.xd[j] = xdj
             forcing = 0.0
             for r in range(n_task):
                 forcing += jcxd[r] * jcxd[r]
@@ -483,6 +609,11 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis):
                             switched = True
                         else:
                             s = min(s, _safe_step(d - 0.5 * stop, sign * wd[j], c1, c2))
+                if rows is not None:  # None: compiled without the rows (numba prunes it)
+                    s = _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s)
+                    if s < 0.0:
+                        switched = True
+                        _column_norms(jac, colnorm)
                 if switched:
                     break
             # --- exact step of length s within the piece ---
@@ -533,9 +664,9 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
     for i in range(jac.shape[0]):
         args = (jac[i], u[i], lo[i], hi[i], x[i], lam[i], tau_total, tau_cap, SWITCH_BAND_W)
         if basis is None:  # None: compiled without the warm start (numba prunes it)
-            n_steps, held = _advance_arm(*args, scratch, None)
+            n_steps, held = _advance_arm(*args, scratch, None, None)
         else:
-            n_steps, held = _advance_arm(*args, scratch, basis[i])
+            n_steps, held = _advance_arm(*args, scratch, basis[i], None)
         steps[i] = n_steps
         held_arms += held
     return held_arms
@@ -547,6 +678,7 @@ def _new_scratch(n_task, n_joints):
         np.zeros(n_joints, dtype=np.int64),
         np.zeros((n_task, n_task)),
         np.zeros((n_task, n_task)),
+        np.zeros(n_joints),
         np.zeros(n_joints),
         np.zeros(n_joints),
         np.zeros(n_joints),
@@ -570,8 +702,9 @@ sigma at the equilibrium), finite so that every input stays finite."""
 
 @njit(cache=True)
 def advance_resolved(
-    jac, u, lo, hi, x, lam, linear, slack, least_squares, sigma, tau_total, tau_cap, steps
-):
+    jac, u, lo, hi, x, lam, linear, slack, least_squares, sigma, tau_total, tau_cap, steps,
+    rows=None,
+):  # fmt: skip
     """Integrate the network for every arm with the objective ``|x|^2 / 2 + c^T x``
     (``linear`` (N, m) holds c) and, for the arms flagged in ``least_squares`` (N,), the
     least-squares form with the slack ``s`` (``slack`` (N, n), zeroed for the others).
@@ -583,6 +716,10 @@ def advance_resolved(
       ``eps x' = -x + P_[lo,hi](J^T lam - c)``;
     - the least-squares form is (16) on the augmented QP with ``J~ = [J, sigma I]`` and the
       slack unbounded: ``eps s' = -s + sigma lam``, ``eps lam' = u - J x - sigma s``.
+
+    ``rows`` (:class:`Rows`, or None): arm i's inequality rows ``a x <= b`` (the first
+    ``count[i]``), with their multipliers ``mu`` (updated), integrated by
+    :func:`advance_rows_arm` (shifted to ``a x~ <= b + a c``; zero in the slack columns).
 
     Returns the number of arms that hit the step cap (as :func:`advance_all`)."""
     n_arms, n_task, n_joints = jac.shape
@@ -603,6 +740,9 @@ def advance_resolved(
         for j in range(n_joints):
             c = linear[i, j]
             lo_s[j], hi_s[j], x_s[j] = lo[i, j] + c, hi[i, j] + c, x[i, j] + c
+        n_rows = 0
+        if rows is not None:  # None: compiled without the rows (numba prunes it)
+            n_rows = rows.count[i]
         if least_squares[i]:
             for r in range(n_task):
                 for j in range(n_joints):
@@ -611,10 +751,15 @@ def advance_resolved(
                 lo_a[n_joints + r], hi_a[n_joints + r] = -SLACK_BOUND, SLACK_BOUND
                 x_a[n_joints + r] = slack[i, r]
             lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
-            n_steps, held = _advance_arm(
-                jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
-                augmented, None,
-            )  # fmt: skip
+            if n_rows > 0:
+                n_steps, held = _shifted_rows(
+                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap
+                )
+            else:
+                n_steps, held = _advance_arm(
+                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
+                    augmented, None, None,
+                )  # fmt: skip
             x_s[:] = x_a[:n_joints]
             slack[i, :] = x_a[n_joints:]
         else:
@@ -622,15 +767,52 @@ def advance_resolved(
                 slack[i, r] = 0.0
                 for j in range(n_joints):
                     jac_s[r, j] = jac[i, r, j]
-            n_steps, held = _advance_arm(
-                jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W, plain,
-                None,
-            )  # fmt: skip
+            if n_rows > 0:
+                n_steps, held = _shifted_rows(
+                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], rows, i, linear[i], tau_total, tau_cap
+                )
+            else:
+                n_steps, held = _advance_arm(
+                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
+                    plain, None, None,
+                )  # fmt: skip
         for j in range(n_joints):
             x[i, j] = x_s[j] - linear[i, j]
         steps[i] = n_steps
         held_arms += held
     return held_arms
+
+
+@njit(cache=True)
+def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
+    """Arm i's rows in the shifted (and perhaps augmented) variables of
+    :func:`advance_resolved`, integrated by :func:`advance_rows_arm`."""
+    n_rows, n_joints = rows.count[i], linear.size
+    a = np.zeros((n_rows, jac.shape[1]))
+    b = np.empty(n_rows)
+    mu = np.empty(n_rows)
+    for k in range(n_rows):
+        acc = rows.b[i, k]
+        for j in range(n_joints):
+            a[k, j] = rows.a[i, k, j]
+            acc += rows.a[i, k, j] * linear[j]
+        b[k] = acc
+        mu[k] = rows.mu[i, k]
+    result = advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap)
+    for k in range(n_rows):
+        rows.mu[i, k] = mu[k]
+    return result
+
+
+class Rows(NamedTuple):
+    """Inequality rows ``A_i x_i <= b_i`` of every arm and their multipliers, stacked:
+    ``a`` (N, P, m), ``b`` (N, P), ``mu`` (N, P) (>= 0), ``count`` (N,) int64, arm i's
+    rows being its first ``count[i]`` of the P slots."""
+
+    a: np.ndarray
+    b: np.ndarray
+    mu: np.ndarray
+    count: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -726,6 +908,7 @@ class ProjectionRNN:
         self.x = np.zeros((self.n_arms, self.n_joints))
         self.lam = np.zeros((self.n_arms, self.n_task))
         self.slack = np.zeros((self.n_arms, self.n_task))
+        self.mu = np.zeros((self.n_arms, 0))  # the inequality rows' multipliers (N, P)
         self.resolution = resolution
         self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
@@ -746,9 +929,10 @@ class ProjectionRNN:
         tau_total = self.check_call(qps.jac.shape, duration_s)
         args = (qps.jac, qps.task_vel, qps.lo, qps.hi, self.x, self.lam)
         status = check_inputs(*args)
+        resolved = qps.linear is not None or qps.rows is not None
         if status:
             held_arms = 0
-        elif qps.linear is None and (least_squares is None or not least_squares.any()):
+        elif not resolved and (least_squares is None or not least_squares.any()):
             held_arms = advance_all_warm(*args, tau_total, self.tau_cap, self.steps, self.basis)
         else:
             linear = np.zeros_like(self.x) if qps.linear is None else qps.linear
@@ -756,10 +940,29 @@ class ProjectionRNN:
                 raise ConfigError("ArmQPs.linear", "non-finite", "finite entries")
             flags = np.zeros(self.n_arms, np.bool_) if least_squares is None else least_squares
             held_arms = advance_resolved(
-                *args, linear, self.slack, flags, self.sigma, tau_total, self.tau_cap, self.steps
-            )
+                *args, linear, self.slack, flags, self.sigma, tau_total, self.tau_cap,
+                self.steps, self.row_state(qps.rows),
+            )  # fmt: skip
         self.finish(status, held_arms, qps.lo, qps.hi)
         return self.x
+
+    def row_state(self, rows: Inequalities | None) -> Rows | None:
+        """The inequality rows with the network's multipliers ``mu`` (N, P), kept slot by
+        slot from call to call (zeros when the number of slots changes); None for none."""
+        if rows is None:
+            return None
+        a = np.ascontiguousarray(rows.a, dtype=np.float64)
+        b = np.ascontiguousarray(rows.b, dtype=np.float64)
+        count = np.ascontiguousarray(rows.count, dtype=np.int64)
+        if a.shape[:2] != b.shape or a.shape[0] != self.n_arms or a.shape[2] != self.n_joints:
+            raise ConfigError("ArmQPs.rows", a.shape, f"shape ({self.n_arms}, P, {self.n_joints})")
+        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+            raise ConfigError("ArmQPs.rows", "non-finite", "finite entries")
+        if not ((count >= 0) & (count <= b.shape[1])).all():
+            raise ConfigError("ArmQPs.rows.count", count.tolist(), f"in 0..{b.shape[1]}")
+        if self.mu.shape != b.shape:
+            self.mu = np.zeros(b.shape)
+        return Rows(a, b, self.mu, count)
 
     def check_call(self, jac_shape: tuple[int, ...], duration_s: float) -> float:
         """Check a call's shapes and duration; returns the duration in units of eps."""
@@ -788,5 +991,6 @@ class ProjectionRNN:
         self.x[:] = 0.0 if x is None else x
         self.lam[:] = 0.0 if lam is None else lam
         self.slack[:] = 0.0
+        self.mu[:] = 0.0
         if self.basis is not None:
             self.basis[:] = np.eye(self.n_task)
