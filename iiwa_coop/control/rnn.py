@@ -718,7 +718,7 @@ def advance_resolved(
       slack unbounded: ``eps s' = -s + sigma lam``, ``eps lam' = u - J x - sigma s``.
 
     ``rows`` (:class:`Rows`, or None): arm i's inequality rows ``a x <= b`` (the first
-    ``count[i]``), with their multipliers ``mu`` (updated), integrated by
+    ``n_rows[i]``), with their multipliers ``mu`` (updated), integrated by
     :func:`advance_rows_arm` (shifted to ``a x~ <= b + a c``; zero in the slack columns).
 
     Returns the number of arms that hit the step cap (as :func:`advance_all`)."""
@@ -742,7 +742,7 @@ def advance_resolved(
             lo_s[j], hi_s[j], x_s[j] = lo[i, j] + c, hi[i, j] + c, x[i, j] + c
         n_rows = 0
         if rows is not None:  # None: compiled without the rows (numba prunes it)
-            n_rows = rows.count[i]
+            n_rows = rows.n_rows[i]
         if least_squares[i]:
             for r in range(n_task):
                 for j in range(n_joints):
@@ -787,7 +787,7 @@ def advance_resolved(
 def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
     """Arm i's rows in the shifted (and perhaps augmented) variables of
     :func:`advance_resolved`, integrated by :func:`advance_rows_arm`."""
-    n_rows, n_joints = rows.count[i], linear.size
+    n_rows, n_joints = rows.n_rows[i], linear.size
     a = np.zeros((n_rows, jac.shape[1]))
     b = np.empty(n_rows)
     mu = np.empty(n_rows)
@@ -806,13 +806,13 @@ def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
 
 class Rows(NamedTuple):
     """Inequality rows ``A_i x_i <= b_i`` of every arm and their multipliers, stacked:
-    ``a`` (N, P, m), ``b`` (N, P), ``mu`` (N, P) (>= 0), ``count`` (N,) int64, arm i's
-    rows being its first ``count[i]`` of the P slots."""
+    ``a`` (N, P, m), ``b`` (N, P), ``mu`` (N, P) (>= 0), ``n_rows`` (N,) int64, arm i's
+    rows being its first ``n_rows[i]`` of the P slots."""
 
     a: np.ndarray
     b: np.ndarray
     mu: np.ndarray
-    count: np.ndarray
+    n_rows: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -908,7 +908,7 @@ class ProjectionRNN:
         self.x = np.zeros((self.n_arms, self.n_joints))
         self.lam = np.zeros((self.n_arms, self.n_task))
         self.slack = np.zeros((self.n_arms, self.n_task))
-        self.mu = np.zeros((self.n_arms, 0))  # the inequality rows' multipliers (N, P)
+        self.mu: np.ndarray = np.zeros((self.n_arms, 0))  # the inequality rows' multipliers (N, P)
         self.resolution = resolution
         self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
