@@ -315,6 +315,22 @@ class Observer(_Section):
     hold: Literal["shared_rate", "first_order", "zero_order"] = "shared_rate"
 
 
+class AvoidanceSpec(_Section):
+    """Collision avoidance between arms (docs/avoidance.md): velocity-damper rows in each
+    arm's QP (12) for its links within ``influence_m`` of a neighbour's."""
+
+    type: Literal["damper"] = "damper"
+    """The row: the velocity damper of Faverjon and Tournassoud."""
+    safety_m: NonNegative = 0.01
+    """The distance the damper keeps between two arms' links (m)."""
+    influence_m: Positive = 0.10
+    """Pairs of links closer than this add a row (m); above ``safety_m``."""
+    xi: Positive = 1.0
+    """The damper's speed: the approach speed allowed at ``influence_m`` (m/s)."""
+    max_rows: Annotated[int, Field(ge=1, le=32)] = 8
+    """The most rows one arm takes per period (its nearest pairs of links)."""
+
+
 class ControllerSpec(_Section):
     """``k``: formation feedback gain (10); ``alpha``: escape-velocity gain (12c);
     ``eps``: the RNN's time constant (16); ``rnn_step``: a cap on its exact integration step (s).
@@ -340,6 +356,8 @@ class ControllerSpec(_Section):
     least_squares_leak: Positive = 1.0e-3
     task: Literal["position", "pose"] = "position"
     k_r: NonNegative = 10.0
+    avoidance: AvoidanceSpec | None = None
+    """Collision avoidance between arms; None (the default) for the paper's scheme."""
 
 
 class Output(_Section):

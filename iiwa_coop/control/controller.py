@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from iiwa_coop.comms.network import Delivery, Network
+from iiwa_coop.control.avoidance import Avoidance
 from iiwa_coop.control.disagreement import disagreement_pair_into
 from iiwa_coop.control.observer import VelocityObserver, observer_step
 from iiwa_coop.control.pose import (
@@ -52,14 +53,16 @@ from iiwa_coop.control.pose import (
 )
 from iiwa_coop.control.qp import (
     ArmQPs,
+    Inequalities,
     centring_into,
     centring_term,
     certify,
+    certify_rows,
     check_unsure,
     kkt_into,
     period_qps_into,
     qp_params,
-    solve_exact,
+    solve_exact_rows,
     solve_least_squares,
     velocity_bounds,
 )
@@ -67,6 +70,7 @@ from iiwa_coop.control.rnn import (
     PAPER,
     ProjectionRNN,
     Resolution,
+    Rows,
     advance_all_warm,
     advance_resolved,
     check_inputs,
@@ -264,6 +268,7 @@ class PeriodInputs(NamedTuple):
     work: Work
     lever: np.ndarray | None = None  # (N, 3) m, task: pose
     k_r: float = 0.0  # 1/s, task: pose
+    rows: Inequalities | None = None  # collision avoidance's rows A_i x_i <= b_i
 
 
 class PeriodStatus(NamedTuple):
@@ -292,7 +297,16 @@ class JointSolver(Protocol):
         observer's step and the checks; returns the command and the status."""
         ...
 
+    def row_multipliers(self, shape: tuple[int, int]) -> np.ndarray | None:
+        """The inequality rows' multipliers that persist between periods, (N, P) (zeros
+        when P changes), for the rows' owner to move slot by slot; None if none persist."""
+        ...
+
     def reset(self) -> None: ...
+
+
+_RowArrays = tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]
+"""The rows' arrays a kernel takes flat (:class:`iiwa_coop.control.rnn.Rows`), None for none."""
 
 
 class SplitPeriod:
@@ -318,10 +332,26 @@ class SplitPeriod:
             p = inputs.qp_params[0]
             gain = self.resolution.centring_gain
             linear = centring_term(inputs.q, p["angle_min"], p["angle_max"], gain)
-        x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi, linear), dt_s)
+        rows = inputs.rows
+        x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi, linear, rows), dt_s)
         lin = np.zeros_like(x) if linear is None else linear
-        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, lin, *w)
+        flat: _RowArrays = (None, None, None, None)
+        if rows is not None:
+            flat = (rows.a, rows.b, self.mu, rows.count)
+        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, lin, *flat, *w)
         return x, PeriodStatus(True, 0, 0, n_unsure)
+
+    _mu: np.ndarray  # (N, P) the rows' multipliers of the last solve
+
+    @property
+    def mu(self) -> np.ndarray:
+        """(N, P) the rows' multipliers of the last solve (zeros where the solver has none)."""
+        return self._mu
+
+    def row_multipliers(self, shape: tuple[int, int]) -> np.ndarray | None:
+        if self._mu.shape != shape:
+            self._mu = np.zeros(shape)
+        return None
 
 
 class RNNSolver:
@@ -375,16 +405,31 @@ class RNNSolver:
             inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params,
             inputs.lever, inputs.k_r,
         )  # fmt: skip
-        slack = None if self.resolution.paper else rnn.slack  # None: (16) as printed
+        rows = rnn.row_state(inputs.rows)
+        # slack None: (16) as printed; rows None: no inequality rows (both pruned)
+        slack = None if self.resolution.paper and rows is None else rnn.slack
+        flat: _RowArrays = (None, None, None, None)
+        if rows is not None:
+            flat = (rows.a, rows.b, rows.mu, rows.n_rows)
         state = (
             rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, slack,
-            self._least_squares, self._params, self._status,
+            self._least_squares, self._params, self._status, *flat,
         )  # fmt: skip
         _rnn_period(*m, *o, *refs, *state, *w)
         result = PeriodStatus(*self._status[0].item())
         if result.delivered:
             rnn.finish(result.status, result.held_arms, w.lo, w.hi)
         return rnn.x, result
+
+    @property
+    def mu(self) -> np.ndarray:
+        """(N, P) the network's row multipliers."""
+        return self.rnn.mu
+
+    def row_multipliers(self, shape: tuple[int, int]) -> np.ndarray | None:
+        if self.rnn.mu.shape != shape:
+            self.rnn.mu = np.zeros(shape)
+        return self.rnn.mu
 
     def reset(self) -> None:
         self.rnn.reset()
@@ -396,24 +441,34 @@ class ExactQPSolver(SplitPeriod):
     """The QP (12) solved to optimality each period, with the objective of
     ``resolution.redundancy``. Infeasible arms get, with ``infeasible: paper``, the nearest
     point of the box to the minimum-norm solution (the RNN's limit is not defined there),
-    with ``least_squares`` the least-squares form's optimum (the RNN's limit there)."""
+    with ``least_squares`` the least-squares form's optimum (the RNN's limit there). With
+    inequality rows, an infeasible arm gets the least-squares form's optimum with the rows
+    kept hard, whatever the policy, and the box's point where rows and box do not meet."""
 
     def __init__(self, n_arms: int, resolution: Resolution = PAPER, n_task: int = 3) -> None:
         self.lam = np.zeros((n_arms, n_task))
         self._x = np.zeros((n_arms, ARM_DOF))
+        self._mu = np.zeros((n_arms, 0))
         self.resolution = resolution
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
+        if qps.rows is not None and self._mu.shape != qps.rows.b.shape:
+            self._mu = np.zeros(qps.rows.b.shape)
         for i in range(len(qps.jac)):
             arm = (qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
-            x, lam = solve_exact(*arm, qps.arm_linear(i))
-            if x is None and self.resolution.infeasible == "least_squares":
+            a, b = qps.arm_rows(i)
+            x, lam, mu = solve_exact_rows(*arm, a, b, qps.arm_linear(i))
+            if x is None and (self.resolution.infeasible == "least_squares" or b is not None):
                 leak = self.resolution.least_squares_leak
-                x, lam = solve_least_squares(*arm, leak, qps.arm_linear(i))
-            elif x is None:
+                x, lam = solve_least_squares(*arm, leak, qps.arm_linear(i), a, b)
+            if x is None:
                 x = np.clip(np.linalg.pinv(qps.jac[i]) @ qps.task_vel[i], qps.lo[i], qps.hi[i])
                 lam = np.zeros(len(qps.task_vel[i]))
             self._x[i], self.lam[i] = x, lam
+            if b is not None:
+                self._mu[i] = 0.0
+                if mu is not None:
+                    self._mu[i, : len(b)] = mu
         return self._x
 
     def reset(self) -> None:
@@ -426,6 +481,7 @@ class PinvSolver(SplitPeriod):
 
     def __init__(self, n_arms: int, n_task: int = 3) -> None:
         self.lam = np.zeros((n_arms, n_task))
+        self._mu = np.zeros((n_arms, 0))
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         x = np.einsum("nij,nj->ni", np.linalg.pinv(qps.jac), qps.task_vel)
@@ -437,7 +493,9 @@ class PinvSolver(SplitPeriod):
 
 class CooperativeController:
     """The paper's scheme: observer (7), formation feedback (9)-(10), QP (12) solver; on
-    the full pose (6-D, :mod:`iiwa_coop.control.pose`) with ``pose`` given (``task: pose``)."""
+    the full pose (6-D, :mod:`iiwa_coop.control.pose`) with ``pose`` given (``task: pose``);
+    with ``avoidance`` given, each arm's QP carries its velocity-damper rows
+    (:mod:`iiwa_coop.control.avoidance`)."""
 
     def __init__(
         self,
@@ -448,8 +506,10 @@ class CooperativeController:
         solver: JointSolver,
         feedback: bool = True,
         pose: PoseTask | None = None,
+        avoidance: Avoidance | None = None,
     ) -> None:
         n_arms = network.schedule.topologies[0].n_arms
+        self.avoidance = avoidance
         self.gains, self.bounds, self.network = gains, bounds, network
         self.trajectory, self.solver = trajectory, solver
         self.k_feedback = gains.k if feedback else 0.0
@@ -518,6 +578,7 @@ class CooperativeController:
         if sensing.q.shape != (n_arms, ARM_DOF):
             raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {ARM_DOF})")
         work = self._works[self._flip]
+        rows = self._rows(sensing.q)
         inputs = PeriodInputs(
             _messages(heard),
             self._observer_state(dt_s, heard, v_d),
@@ -528,7 +589,9 @@ class CooperativeController:
             np.ascontiguousarray(sensing.jac, dtype=np.float64),
             self.qp_params,
             work,
-            *(() if pose is None else (pose.lever, self._k_r)),
+            lever=None if pose is None else pose.lever,
+            k_r=0.0 if pose is None else self._k_r,
+            rows=rows,
         )
         x, result = self.solver.period(inputs, dt_s)
         if not result.delivered:
@@ -537,7 +600,8 @@ class CooperativeController:
         self._v_d_prev = v_d
         self._flip = 1 - self._flip
         if result.n_unsure:  # arms the certificate left unsure: decide them exactly
-            check_unsure(ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi), work.infeasible)
+            qps = ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi, None, rows)
+            check_unsure(qps, work.infeasible)
         self._signals = {
             "vhat": vhat[:, :3],
             "lam": self.solver.lam,
@@ -553,7 +617,20 @@ class CooperativeController:
         if pose is not None:
             self._signals["omega_hat"] = vhat[:, 3:]
             self._signals["formation_error_rot"] = work.e[:, 3:]
+        if rows is not None and self.avoidance is not None:
+            self._signals["avoidance_rows"] = rows.count.copy()
+            self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
         return x
+
+    def _rows(self, q: np.ndarray) -> Inequalities | None:
+        """The damper rows at ``q``, the solver's multipliers moved to their slots."""
+        if self.avoidance is None:
+            return None
+        rows = self.avoidance.rows(q)
+        mu = self.solver.row_multipliers(rows.b.shape)
+        if mu is not None:
+            self.avoidance.carry(mu)
+        return rows
 
     def _observer_state(self, dt_s: float, heard: Delivery, v_d: np.ndarray) -> ObserverState:
         vhat, z, heard_prev, weight_prev, ramp_on, shared, coeffs = self.observer.step_state(dt_s)
@@ -666,10 +743,11 @@ def _heard_rates(m, command_rate, out):
 
 
 @njit(cache=True)
-def _finish_stage(o, jac, p, x, lam, linear, w):
+def _finish_stage(o, jac, p, x, lam, linear, w, rows=None):
     """The observer's step (7) from c, then the residual (12a), the feasibility
     certificate and the KKT residuals of the solver's ``(x, lam)`` (objective's linear term
-    ``linear``); returns the number of arms the certificate left unsure."""
+    ``linear``, inequality rows ``rows`` (:class:`iiwa_coop.control.rnn.Rows`) or None);
+    returns the number of arms the certificate left unsure."""
     observer_step(
         o.vhat,
         o.z,
@@ -688,8 +766,13 @@ def _finish_stage(o, jac, p, x, lam, linear, w):
         w.z,
         w.rate,
     )
-    kkt_into(jac, w.u, w.lo, w.hi, x, lam, linear, w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
-    return certify(jac, w.u, w.lo, w.hi, x, p[0].feasibility_tol, w.residual, w.infeasible)
+    kkt = (w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
+    kkt_into(jac, w.u, w.lo, w.hi, x, lam, linear, *kkt, rows)
+    tol = p[0].feasibility_tol
+    n_unsure = certify(jac, w.u, w.lo, w.hi, x, tol, w.residual, w.infeasible)
+    if rows is not None:  # None: compiled without the rows (numba prunes it)
+        n_unsure = certify_rows(jac, w.u, w.lo, w.hi, x, tol, rows, w.infeasible)
+    return n_unsure
 
 
 @njit(cache=True)
@@ -715,11 +798,12 @@ def _task_kernel(
 @njit(cache=True)
 def _finish_kernel(
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
-    jac, qp_params, x, lam, linear,
+    jac, qp_params, x, lam, linear, row_a, row_b, row_mu, row_n,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
-    """:func:`_finish_stage` from flat arguments (the entry after a Python solve)."""
+    """:func:`_finish_stage` from flat arguments (the entry after a Python solve); the
+    rows' arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none."""
     o = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
@@ -727,7 +811,10 @@ def _finish_kernel(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    return _finish_stage(o, jac, qp_params, x, lam, linear, w)
+    if row_n is None:  # None: compiled without the rows (numba prunes it)
+        return _finish_stage(o, jac, qp_params, x, lam, linear, w)
+    rows = Rows(row_a, row_b, row_mu, row_n)
+    return _finish_stage(o, jac, qp_params, x, lam, linear, w, rows)
 
 
 @njit(cache=True)
@@ -736,15 +823,17 @@ def _rnn_period(
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
     v_d, d_0, disp, q, jac, qp_params, lever, k_r,
     x, lam, steps, basis, linear, slack, least_squares, rnn_params, status_out,
+    row_a, row_b, row_mu, row_n,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
     (:func:`iiwa_coop.control.rnn.advance_all_warm`, or
     :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
-    ``least_squares``) over ``rnn_params`` (:data:`RNN_PARAMS`), then
-    :func:`_finish_stage`; the outcome into the :data:`PERIOD_STATUS` record
-    ``status_out``. Past a failed stage the outputs are unset."""
+    ``least_squares``, or inequality rows ``row_*`` (:class:`iiwa_coop.control.rnn.Rows`,
+    None for none)) over ``rnn_params`` (:data:`RNN_PARAMS`), then :func:`_finish_stage`;
+    the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
+    the outputs are unset."""
     m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
     o = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
@@ -765,6 +854,17 @@ def _rnn_period(
     n_least_squares = 0
     for i in range(least_squares.size):
         n_least_squares += least_squares[i]
+    if row_n is not None:  # None: compiled without the rows (numba prunes it)
+        rows = Rows(row_a, row_b, row_mu, row_n)
+        if r.centring:
+            p = qp_params[0]
+            centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
+        out.held_arms = advance_resolved(
+            jac, w.u, w.lo, w.hi, x, lam, linear, slack, least_squares, r.sigma,
+            r.tau_period, r.tau_cap, steps, rows,
+        )  # fmt: skip
+        out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, linear, w, rows)
+        return
     # slack None (the paper's resolution): compiled without the resolved form (pruned)
     if slack is not None and (r.centring or n_least_squares > 0):
         if r.centring:

@@ -437,10 +437,14 @@ def qp_checks(
 
 
 def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
-    """Decide the arms that :func:`certify` left unsure exactly (daqp), in place:
-    ``flags`` (N,) bool becomes :func:`infeasible_arms`."""
+    """Decide the arms that :func:`certify` left unsure exactly (daqp, with the QPs'
+    inequality rows if any), in place: ``flags`` (N,) bool becomes :func:`infeasible_arms`."""
     for i in np.flatnonzero(flags):
-        x_i, _ = solve_exact(qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
+        arm = (qps.jac[i], qps.task_vel[i], qps.lo[i], qps.hi[i])
+        if qps.rows is None:
+            x_i, _ = solve_exact(*arm)
+        else:
+            x_i, _, _ = solve_exact_rows(*arm, *qps.arm_rows(int(i)))
         flags[i] = x_i is None
 
 
@@ -483,6 +487,90 @@ def certify(jac, u, lo, hi, x, tol, residual, unsure):
 
 
 @njit(cache=True)
+def certify_rows(jac, u, lo, hi, x, tol, rows, unsure):
+    """:func:`certify`'s verdict for the arms with inequality rows (``rows``: ``a``, ``b``,
+    ``n_rows`` as :class:`iiwa_coop.control.rnn.Rows`). Such an arm is certain if ``x``
+    meets (12a), the box and its rows to ``tol``, or else if its least-norm correction onto
+    ``J x = u`` and the rows that ``x`` meets with equality or violates (``a_k x >= b_k -
+    tol``), ``x + M^T (M M^T)^-1 (r)``, does. Returns the number of unsure arms
+    (compiled)."""
+    n_arms = jac.shape[0]
+    n_unsure = 0
+    for i in range(n_arms):
+        n_rows = rows.n_rows[i]
+        if n_rows > 0:
+            unsure[i] = not _meets_rows(
+                jac[i], u[i], lo[i], hi[i], x[i], rows.a[i], rows.b[i], n_rows, tol
+            )
+            if unsure[i]:
+                unsure[i] = not _corrected_meets_rows(
+                    jac[i], u[i], lo[i], hi[i], x[i], rows.a[i], rows.b[i], n_rows, tol
+                )
+        n_unsure += unsure[i]
+    return n_unsure
+
+
+@njit(cache=True)
+def _meets_rows(jac, u, lo, hi, x, a, b, n_rows, tol):
+    """``x`` (m,) meets ``J x = u``, the box and the first ``n_rows`` rows to ``tol``."""
+    worst = 0.0
+    for r in range(jac.shape[0]):
+        acc = -u[r]
+        for j in range(x.size):
+            acc += jac[r, j] * x[j]
+        worst = max(worst, abs(acc))
+    for j in range(x.size):
+        worst = max(worst, lo[j] - x[j], x[j] - hi[j])
+    for k in range(n_rows):
+        acc = -b[k]
+        for j in range(x.size):
+            acc += a[k, j] * x[j]
+        worst = max(worst, acc)
+    return worst <= tol
+
+
+@njit(cache=True)
+def _corrected_meets_rows(jac, u, lo, hi, x, a, b, n_rows, tol):
+    """The least-norm correction of ``x`` onto ``J x = u`` and its binding rows meets
+    everything to ``tol`` (False where those rows are dependent)."""
+    n_task, n_joints = jac.shape
+    m = np.empty((n_task + n_rows, n_joints))
+    rhs = np.empty(n_task + n_rows)
+    n = 0
+    for r in range(n_task):
+        acc = u[r]
+        for j in range(n_joints):
+            m[n, j] = jac[r, j]
+            acc -= jac[r, j] * x[j]
+        rhs[n] = acc
+        n += 1
+    for k in range(n_rows):
+        acc = b[k]
+        for j in range(n_joints):
+            acc -= a[k, j] * x[j]
+        if acc <= tol:
+            for j in range(n_joints):
+                m[n, j] = a[k, j]
+            rhs[n] = acc
+            n += 1
+    gram = np.empty((n, n))
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for j in range(n_joints):
+                acc += m[r, j] * m[c, j]
+            gram[r, c] = acc
+    step = rhs[:n].copy()
+    if not _solve_in_place(gram, step):
+        return False
+    corrected = x.copy()
+    for j in range(n_joints):
+        for r in range(n):
+            corrected[j] += m[r, j] * step[r]
+    return _meets_rows(jac, u, lo, hi, corrected, a, b, n_rows, tol)
+
+
+@njit(cache=True)
 def _solve_in_place(a, b):
     """Gaussian elimination with partial pivoting: b <- a^-1 b (a is overwritten); False
     if a is singular (a zero pivot)."""
@@ -512,13 +600,25 @@ def _solve_in_place(a, b):
 
 
 @njit(cache=True)
-def kkt_into(jac, u, lo, hi, x, lam, linear, primal, dual, complementarity):
+def kkt_into(jac, u, lo, hi, x, lam, linear, primal, dual, complementarity, rows=None):
     """Per arm, the KKT residuals of (12) at ``(x, lam)`` with the linear term ``linear``
-    (N, m) as :func:`kkt_residuals` defines them (infinity norms), into (N,) ``primal``,
-    ``dual``, ``complementarity`` (compiled: the controller's telemetry)."""
+    (N, m) and the inequality rows ``rows`` (``a``, ``b``, ``mu``, ``n_rows`` as
+    :class:`iiwa_coop.control.rnn.Rows`; None for none) as :func:`kkt_residuals` defines
+    them (infinity norms), into (N,) ``primal``, ``dual``, ``complementarity`` (compiled:
+    the controller's telemetry)."""
     n_arms, n_task, n_joints = jac.shape
     for i in range(n_arms):
-        worst = 0.0
+        worst, sign, row_slack = 0.0, 0.0, 0.0
+        n_rows = 0
+        if rows is not None:  # None: compiled without the rows (numba prunes it)
+            n_rows = rows.n_rows[i]
+            for k in range(n_rows):
+                g = -rows.b[i, k]
+                for j in range(n_joints):
+                    g += rows.a[i, k, j] * x[i, j]
+                worst = max(worst, g)
+                sign = max(sign, -rows.mu[i, k])
+                row_slack = max(row_slack, abs(rows.mu[i, k] * g))
         for r in range(n_task):
             acc = -u[i, r]
             for j in range(n_joints):
@@ -531,8 +631,12 @@ def kkt_into(jac, u, lo, hi, x, lam, linear, primal, dual, complementarity):
             w = -linear[i, j]
             for r in range(n_task):
                 w += jac[i, r, j] * lam[i, r]
+            if rows is not None:
+                for k in range(n_rows):
+                    w -= rows.a[i, k, j] * rows.mu[i, k]
             stationarity = max(stationarity, abs(xj - min(max(w, lo[i, j]), hi[i, j])))
             z = w - xj
             slack = abs(hi[i, j] - xj) if z > 0.0 else abs(xj - lo[i, j])
             slackness = max(slackness, abs(z) * slack)
-        primal[i], dual[i], complementarity[i] = worst, stationarity, slackness
+        primal[i], dual[i] = worst, max(stationarity, sign)
+        complementarity[i] = max(slackness, row_slack)

@@ -14,6 +14,7 @@ from iiwa_coop.comms.faults import FaultPlan
 from iiwa_coop.comms.network import Network
 from iiwa_coop.comms.topology import Schedule
 from iiwa_coop.config import Scenario
+from iiwa_coop.control.avoidance import Avoidance, Damper
 from iiwa_coop.control.controller import (
     Controller,
     CooperativeController,
@@ -74,9 +75,15 @@ def build_fault_plan(s: Scenario, schedule: Schedule) -> FaultPlan | None:
 
 
 def build_controller(
-    s: Scenario, schedule: Schedule, trajectory: Trajectory, faults: FaultPlan | None = None
+    s: Scenario,
+    schedule: Schedule,
+    trajectory: Trajectory,
+    faults: FaultPlan | None = None,
+    scene: Scene | None = None,
 ) -> Controller:
-    """The controller of ``controller.method``; ``faults`` feeds its network."""
+    """The controller of ``controller.method``; ``faults`` feeds its network. With
+    ``controller.avoidance``, its damper rows sense the geometry of ``scene`` (the
+    scenario's own, built here if not given)."""
     method, n_arms = s.controller.method, s.arms.count
     if is_plugin(method):
         return build_team(s, schedule, trajectory, faults)
@@ -97,7 +104,21 @@ def build_controller(
     network = Network(schedule, centralized=method == "centralized", faults=faults, dim=n_task)
     feedback = method != "no_feedback"
     pose = PoseTask(trajectory, c.k_r) if c.task == "pose" else None
-    return CooperativeController(gains, bounds, network, trajectory, solver, feedback, pose)
+    avoidance = build_avoidance(s, scene)
+    return CooperativeController(
+        gains, bounds, network, trajectory, solver, feedback, pose, avoidance
+    )
+
+
+def build_avoidance(s: Scenario, scene: Scene | None = None) -> Avoidance | None:
+    """``controller.avoidance``'s damper rows on ``scene`` (built if None); None if off."""
+    spec = s.controller.avoidance
+    if spec is None:
+        return None
+    if s.controller.method == "pinv":
+        raise ConfigError("controller.avoidance", "with method pinv", "a method with a QP")
+    damper = Damper(spec.safety_m, spec.influence_m, spec.xi, spec.max_rows)
+    return Avoidance(scene or build_scene_checked(s), damper)
 
 
 def build_team(

@@ -1,0 +1,188 @@
+"""Collision avoidance between arms (``controller.avoidance``): the velocity-damper rows and
+the crowded scenario that needs them.
+
+Truths used: MuJoCo's own point Jacobians (``mj_jac``) and distances (``mj_geomDistance``,
+by finite differences of the joint angles), daqp's optimum with the rows, the clearance of
+the recorded joint angles replayed through MuJoCo's distance query
+(:class:`iiwa_coop.world.clearance.Clearance`), hand computations.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from iiwa_coop.config import load_scenario
+from iiwa_coop.config.schema import Scenario
+from iiwa_coop.control.avoidance import Avoidance, Damper
+from iiwa_coop.control.controller import ExactQPSolver
+from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact_rows, velocity_bounds
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.results.metrics import summarize
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.clearance import ARM_ARM, Clearance
+from iiwa_coop.world.scene import Scene
+from tests.conftest import SCENARIOS
+
+QUIET = ["output.video=false", "output.plots=false"]
+
+
+def crowded(*overrides: str) -> Scenario:
+    return load_scenario(SCENARIOS / "crowded8.yaml", [*QUIET, *overrides])[0]
+
+
+def test_damper_bound_by_hand() -> None:
+    damper = Damper(safety_m=0.01, influence_m=0.10, xi_m_s=1.0)
+    bound = damper.bound_m_s(np.array([0.01, 0.10, 0.055, 0.0]))
+    np.testing.assert_allclose(bound, [0.0, 1.0, 0.5, -1.0 / 9.0], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({"influence_m": 0.005}, "controller.avoidance.influence_m"),
+        ({"safety_m": -0.01}, "controller.avoidance.safety_m"),
+        ({"xi_m_s": 0.0}, "controller.avoidance.xi"),
+        ({"max_rows": 0}, "controller.avoidance.max_rows"),
+    ],
+)
+def test_bad_damper_is_rejected(kwargs: dict, key: str) -> None:
+    with pytest.raises(ConfigError, match=key):
+        Damper(**kwargs)
+
+
+def min_arm_clearance(scene: Scene, q: np.ndarray, every: int = 10) -> tuple[float, float]:
+    """The smallest arm-arm distance over the recorded joint angles ``q`` (T, N, 7), every
+    ``every``-th row, by MuJoCo's query; and the row's index."""
+    probe = Clearance(scene, horizon_m=0.1)
+    qpos = scene.model.key_qpos[0].copy()
+    worst, where = np.inf, -1
+    for k in range(0, len(q), every):
+        qpos[np.asarray(scene.qpos_adr)] = q[k]
+        found = probe.measure(qpos)
+        dist = found.dist_m[found.kind == ARM_ARM]
+        if dist.size and dist.min() < worst:
+            worst, where = float(dist.min()), k
+    return worst, where
+
+
+@pytest.fixture(scope="module")
+def without() -> tuple[Scenario, Rollout]:
+    s = crowded("controller.avoidance=null", "duration=6.0")
+    return s, simulate(s)
+
+
+@pytest.fixture(scope="module")
+def posed(without: tuple[Scenario, Rollout]) -> tuple[Avoidance, np.ndarray]:
+    """The crowded scene's avoidance at t = 2.5 s of the run without it (arms 3 and 4
+    within a few cm), its rows formed."""
+    s, rollout = without
+    k = int(np.searchsorted(rollout.series["t"], 2.5))
+    q = rollout.series["q"][k]
+    avoidance = Avoidance(build_scene_checked(s), Damper())
+    avoidance.rows(q)
+    return avoidance, q
+
+
+def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Rollout]) -> None:
+    s, rollout = without
+    assert rollout.status == "completed"
+    start, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"][:1])
+    worst, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"])
+    # measured: 28 mm apart at t = 0, then 38 mm deep (arm 3 link 5 into arm 4 link 3)
+    assert start > 0.01
+    assert worst < -0.01
+
+
+def test_rows_are_mujocos_point_jacobians(posed: tuple[Avoidance, np.ndarray]) -> None:
+    """Each row is ``+-n^T J_p`` with ``J_p`` MuJoCo's ``mj_jac`` at the closest point."""
+    avoidance, q = posed
+    rows = avoidance.rows(q)
+    found = avoidance.clearance.measure(avoidance.qpos)
+    model, data = avoidance.clearance.model, avoidance.clearance.data
+    mujoco.mj_comPos(model, data)
+    jacp = np.zeros((3, model.nv))
+    assert rows.count.sum() >= 4  # measured: 14 rows over 4 arms
+    checked = 0
+    for k in np.flatnonzero((found.kind == ARM_ARM) & (found.dist_m < 0.1)):
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            arm, geom = found.arm[k, side], found.geom[k, side]
+            slots = np.flatnonzero((avoidance.keys[arm] == found.geom[k]).all(axis=1))
+            if slots.size == 0:
+                continue  # beyond the arm's max_rows nearest
+            body = int(model.geom_bodyid[geom])
+            mujoco.mj_jac(model, data, jacp, None, found.point_m[k, side], body)
+            expected = sign * found.normal[k] @ jacp[:, avoidance.dof_adr[arm]]
+            np.testing.assert_allclose(rows.a[arm, slots[0]], expected, rtol=0, atol=1e-12)
+            half = 0.5 * Damper().bound_m_s(found.dist_m[k])
+            assert rows.b[arm, slots[0]] == pytest.approx(half, abs=1e-15)
+            checked += 1
+    assert checked == rows.count.sum()
+
+
+def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray]) -> None:
+    """Moving arm i by ``h x`` changes the pair's MuJoCo distance at the rate ``-a x``."""
+    avoidance, q = posed
+    rows = avoidance.rows(q)
+    model, data = avoidance.clearance.model, avoidance.clearance.data
+    qpos_adr = avoidance.qpos_adr
+    rng = np.random.default_rng(0)
+    h = 1e-5
+    worst, scale = 0.0, 0.0
+    for arm in np.flatnonzero(rows.count):
+        for slot in range(rows.count[arm]):
+            g1, g2 = avoidance.keys[arm, slot]
+            x = rng.standard_normal(7)
+            dist = []
+            for step in (h, -h):
+                qpos = avoidance.qpos.copy()
+                qpos[qpos_adr[arm]] = q[arm] + step * x
+                data.qpos[:] = qpos
+                mujoco.mj_kinematics(model, data)
+                dist.append(mujoco.mj_geomDistance(model, data, g1, g2, 0.2, None))
+            rate = (dist[0] - dist[1]) / (2 * h)
+            worst = max(worst, abs(rate + rows.a[arm, slot] @ x))
+            scale = max(scale, abs(rate))
+    # measured 6.0e-6 m/s of rates up to 1.7 m/s, the same at h = 1e-6: the tolerance of
+    # the closest points MuJoCo's convex solver returns, not the finite difference's
+    assert worst < 1e-5 * scale
+
+
+def test_method_qp_takes_the_same_rows(posed: tuple[Avoidance, np.ndarray]) -> None:
+    """``method: qp`` solves each arm's QP (12) with its damper rows exactly (daqp): its
+    point meets the rows and is a KKT point with its multipliers."""
+    avoidance, q = posed
+    rows = avoidance.rows(q)
+    n = len(q)
+    jac = avoidance.scene.flange_jacobians(avoidance.clearance.data)
+    rng = np.random.default_rng(1)
+    u = 0.05 * rng.standard_normal((n, 3))
+    lo, hi = velocity_bounds(q, -1.5, 1.5, -0.7, 0.7, 7.0)
+    qps = ArmQPs(jac, u, lo, hi, rows=rows)
+    solver = ExactQPSolver(n)
+    x = solver.solve(qps, 1e-3)
+    for i in np.flatnonzero(rows.count):
+        a, b = rows.arm(i)
+        x_ref, _, mu_ref = solve_exact_rows(jac[i], u[i], lo[i], hi[i], a, b)
+        assert x_ref is not None and mu_ref is not None
+        np.testing.assert_array_equal(x[i], x_ref)
+        rows_i = (a, b, solver.mu[i, : len(b)])
+        res = kkt_residuals(jac[i], u[i], lo[i], hi[i], x[i], solver.lam[i], None, rows_i)
+        assert max(res["primal"], res["dual"], res["complementarity"]) < 1e-10
+
+
+@pytest.mark.slow
+def test_with_avoidance_the_crowded_arms_keep_their_distance() -> None:
+    """crowded8 as shipped (avoidance on): the clearance stays at least the safety distance
+    less 1 mm, and the tracking error within 1e-3 m, over the whole 10 s run."""
+    s = crowded()
+    rollout = simulate(s)
+    assert rollout.status == "completed"
+    worst, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"], every=5)
+    summary = summarize(rollout)
+    assert worst >= 0.01 - 1e-3  # measured 9.9 mm (arm 3 link 5, arm 4 link 3, t = 2.7 s)
+    assert summary["tracking_error_max_m"] <= 1e-3
+    assert rollout.series["avoidance_rows"].max() >= 1
