@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from iiwa_coop.control.qp import Inequalities
 from iiwa_coop.errors import ConfigError
@@ -84,85 +85,108 @@ class Avoidance:
         self.dof_adr = np.asarray(scene.dof_adr)
         n, p = scene.n_arms, damper.max_rows
         self.keys = np.full((n, p, 2), -1, dtype=np.int64)
-        self.fresh = np.zeros((n, p), dtype=np.bool_)
+        self.source = np.full((n, p), -1, dtype=np.int64)
         self.ineq = Inequalities(np.zeros((n, p, ARM_DOF)), np.zeros((n, p)), np.zeros(n, np.int64))
         self.min_dist_m = np.full(n, damper.influence_m)
-        self._moves: list[tuple[int, int, int]] = []  # (arm, old slot, new slot)
         self.joint_ids = np.asarray(scene.joint_ids)
         self.geom_joints = _joints_moving(self.clearance.model)
 
     def rows(self, q: np.ndarray) -> Inequalities:
         """The damper rows of every arm at joint angles ``q`` (N, 7), rad: the nearest
-        ``max_rows`` pairs of each arm, in their slots (``count[i]`` slots in use, the
-        slots ``0..count[i]-1``). The returned arrays are reused by the next call."""
+        ``max_rows`` pairs of each arm, nearest first (``count[i]`` slots in use). The
+        returned arrays are reused by the next call."""
         self.qpos[self.qpos_adr] = q
         found = self.clearance.measure(self.qpos)
-        near = np.flatnonzero((found.kind == ARM_ARM) & (found.dist_m < self.damper.influence_m))
-        # each pair gives a row to each of its two arms: (pair, side)
-        pair = np.repeat(near, 2)
-        side = np.tile([0, 1], near.size)
-        arm = found.arm[pair, side]
-        dist = found.dist_m[pair]
-        order = np.lexsort((side, pair, dist, arm))  # by arm, then nearest first
-        pair, side, arm, dist = pair[order], side[order], arm[order], dist[order]
-        n_arms, p = self.keys.shape[:2]
-        rank = np.arange(arm.size) - np.searchsorted(arm, arm)  # 0, 1, .. within each arm
-        keep = rank < p
-        pair, side, arm, dist, slot = pair[keep], side[keep], arm[keep], dist[keep], rank[keep]
-        self.min_dist_m[:] = self.damper.influence_m
-        np.minimum.at(self.min_dist_m, arm, dist)
-        a, b, count = self.ineq.a, self.ineq.b, self.ineq.count
-        count[:] = np.bincount(arm, minlength=n_arms)
-        sign = np.where(side == 0, 1.0, -1.0)  # the normal points from geom 0 to geom 1
-        geom = found.geom[pair, side]
-        a[arm, slot] = sign[:, None] * self._normal_jacobians(
-            arm, geom, found.point_m[pair, side], found.normal[pair]
-        )
-        b[arm, slot] = 0.5 * self.damper.bound_m_s(dist)
-        self._match(arm, slot, found.geom[pair])
-        return self.ineq
+        data, d = self.clearance.data, self.damper
+        ineq = self.ineq
+        damper_rows_into(
+            found.arm, found.geom, found.kind, found.dist_m, found.point_m, found.normal,
+            d.safety_m, d.influence_m, d.xi_m_s, self.joint_ids, self.geom_joints,
+            data.xaxis, data.xanchor, self.keys, self.source, ineq.a, ineq.b, ineq.count,
+            self.min_dist_m,
+        )  # fmt: skip
+        return ineq
 
-    def _normal_jacobians(
-        self, arm: np.ndarray, geom: np.ndarray, point: np.ndarray, normal: np.ndarray
-    ) -> np.ndarray:
-        """(R, 7) ``n^T J_p`` of each row: the point Jacobian of ``point`` (R, 3) on
-        ``geom``'s link of ``arm``, column j ``axis_j x (p - anchor_j)`` for the joints that
-        move the link (the hinge chain's, as ``mj_jac`` computes it), projected on
-        ``normal`` (R, 3)."""
-        data = self.clearance.data
-        joints = self.joint_ids[arm]
-        axis, anchor = data.xaxis[joints], data.xanchor[joints]  # (R, 7, 3)
-        moved = np.arange(ARM_DOF) < self.geom_joints[geom][:, None]
-        cols = np.cross(axis, point[:, None, :] - anchor)
-        return np.einsum("rjc,rc->rj", cols, normal) * moved
-
-    def _match(self, arm: np.ndarray, slot: np.ndarray, keys: np.ndarray) -> None:
-        """Record this period's geom pair of each slot, and where each pair sat last
-        period (:meth:`carry`): ``fresh`` marks the slots whose pair is new."""
-        old = {
-            (int(i), int(g1), int(g2)): int(k)
-            for i, k in zip(*np.nonzero(self.keys[..., 0] >= 0), strict=True)
-            for g1, g2 in [self.keys[i, k]]
-        }
-        self.keys[:] = -1
-        self.keys[arm, slot] = keys
-        self.fresh[:] = True
-        self._moves = []
-        for i, k, (g1, g2) in zip(arm.tolist(), slot.tolist(), keys.tolist(), strict=True):
-            src = old.get((i, g1, g2))
-            if src is not None:
-                self._moves.append((i, src, k))
-                self.fresh[i, k] = False
+    @property
+    def fresh(self) -> np.ndarray:
+        """(N, P) bool: the slots whose pair of geoms is new this period."""
+        return self.source < 0
 
     def carry(self, mu: np.ndarray) -> None:
         """Move the network's multipliers ``mu`` (N, P) to the slots of the last
         :meth:`rows` call: a kept pair's multiplier follows it, a fresh one starts at 0."""
-        if mu.shape != self.fresh.shape:
+        if mu.shape != self.source.shape:
             return
-        old = mu.copy()
-        mu[:] = 0.0
-        for arm, src, dst in self._moves:
-            mu[arm, dst] = old[arm, src]
+        moved = np.take_along_axis(mu, np.maximum(self.source, 0), axis=1)
+        mu[:] = np.where(self.source >= 0, moved, 0.0)
+
+
+@njit(cache=True)
+def damper_rows_into(
+    pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
+    joint_ids, geom_joints, xaxis, xanchor, keys, source, a, b, count, min_dist,
+):  # fmt: skip
+    """Every arm's damper rows from the geom pairs found (:class:`Proximity`'s arrays), into
+    ``a`` (N, P, 7), ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` arm-arm pairs
+    within ``influence_m``, nearest first, the row ``sign n^T J_p`` (``J_p``'s column j
+    ``axis_j x (p - anchor_j)`` for the joints that move the link, as ``mj_jac``; sign +1
+    on the pair's first geom, -1 on its second) and half the damper's bound. ``keys``
+    (N, P, 2) the slots' geom pairs, last period's in, this period's out; ``source``
+    (N, P) the slot each row's pair held last period, -1 if new; ``min_dist`` (N,) the
+    smallest distance each arm senses (``influence_m`` if none). Compiled."""
+    p = b.shape[1]
+    n_near = 0
+    for k in range(dist.size):
+        if kind[k] == ARM_ARM and dist[k] < influence_m:
+            n_near += 1
+    cand_arm = np.empty(2 * n_near, dtype=np.int64)
+    cand_pair = np.empty(2 * n_near, dtype=np.int64)
+    cand_side = np.empty(2 * n_near, dtype=np.int64)
+    order_key = np.empty(2 * n_near)
+    c = 0
+    for k in range(dist.size):
+        if kind[k] == ARM_ARM and dist[k] < influence_m:
+            for side in range(2):
+                cand_arm[c], cand_pair[c], cand_side[c] = pair_arm[k, side], k, side
+                order_key[c] = cand_arm[c] * 4.0 * influence_m + (dist[k] + influence_m)
+                c += 1
+    order = np.argsort(order_key, kind="mergesort")
+    old_keys = keys.copy()
+    keys[:] = -1
+    count[:] = 0
+    min_dist[:] = influence_m
+    for c in order:
+        arm, k, side = cand_arm[c], cand_pair[c], cand_side[c]
+        min_dist[arm] = min(min_dist[arm], dist[k])
+        slot = count[arm]
+        if slot >= p:
+            continue
+        count[arm] += 1
+        sign = 1.0 if side == 0 else -1.0
+        n_moving = geom_joints[pair_geom[k, side]]
+        for j in range(a.shape[2]):
+            value = 0.0
+            if j < n_moving:
+                jid = joint_ids[arm, j]
+                rx = point[k, side, 0] - xanchor[jid, 0]
+                ry = point[k, side, 1] - xanchor[jid, 1]
+                rz = point[k, side, 2] - xanchor[jid, 2]
+                ax, ay, az = xaxis[jid, 0], xaxis[jid, 1], xaxis[jid, 2]
+                value = (
+                    (ay * rz - az * ry) * normal[k, 0]
+                    + (az * rx - ax * rz) * normal[k, 1]
+                    + (ax * ry - ay * rx) * normal[k, 2]
+                )
+            a[arm, slot, j] = sign * value
+        b[arm, slot] = 0.5 * xi_m_s * (dist[k] - safety_m) / (influence_m - safety_m)
+        keys[arm, slot, 0], keys[arm, slot, 1] = pair_geom[k, 0], pair_geom[k, 1]
+        source[arm, slot] = -1
+        for old in range(p):
+            if (
+                old_keys[arm, old, 0] == pair_geom[k, 0]
+                and old_keys[arm, old, 1] == pair_geom[k, 1]
+            ):
+                source[arm, slot] = old
 
 
 def _joints_moving(model: mujoco.MjModel) -> np.ndarray:

@@ -1,0 +1,124 @@
+"""Cost of collision avoidance per control period: the controller with its damper rows
+against the same controller without them, in one process.
+
+crowded8 (kinematic, avoidance on) is run to ``--until`` seconds and its recorded joint
+angles replayed: for each period of the window ``[--from, --until]`` (arms 3 and 4 close,
+rows active) both controllers get the same sensing (the flange positions and Jacobians at
+the recorded angles) and compute their command, in turn, each timed. The avoidance's own
+geometric sensing (MuJoCo's broad phase and ``mj_geomDistance`` of the pairs,
+:meth:`iiwa_coop.world.clearance.Clearance.measure`) is timed apart, as the sensing of the
+flanges is not part of the controller's cost either. Reported: the mean time per period of
+each, the ratio without the geometric sensing (the target: at most 1.5) and with it.
+
+Run: ``python benchmarks/bench_avoidance.py [--from 2.0] [--until 3.5] [--reps 3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from iiwa_coop.config import load_scenario
+from iiwa_coop.control.controller import CooperativeController, Sensing
+from iiwa_coop.run.assemble import (
+    build_controller,
+    build_scene_checked,
+    build_schedule,
+    build_trajectory,
+)
+from iiwa_coop.run.sim import simulate
+
+CROWDED8 = Path(__file__).resolve().parents[1] / "scenarios" / "crowded8.yaml"
+QUIET = ["output.video=false", "output.plots=false"]
+
+
+class Timed:
+    """Wraps a callable and sums the seconds spent in it."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.fn, self.total_s = fn, 0.0
+
+    def __call__(self, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        out = self.fn(*args)
+        self.total_s += time.perf_counter() - t0
+        return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--from", dest="start_s", type=float, default=2.0)
+    parser.add_argument("--until", type=float, default=3.5)
+    parser.add_argument("--reps", type=int, default=3)
+    args = parser.parse_args()
+    s_on = load_scenario(CROWDED8, [*QUIET, f"duration={args.until}"])[0]
+    s_off = load_scenario(
+        CROWDED8, [*QUIET, f"duration={args.until}", "controller.avoidance=null"]
+    )[0]
+    series = simulate(s_on).series
+    scene = build_scene_checked(s_on)
+    data = scene.make_data()
+    t_s, q_rad = series["t"], series["q"]
+    sensing = []
+    for q in q_rad:
+        scene.set_arm_joints(data, q)
+        mujoco.mj_kinematics(scene.model, data)
+        sensing.append(
+            Sensing(
+                q.copy(), scene.flange_positions(data).copy(), scene.flange_jacobians(data).copy()
+            )
+        )
+    window = np.flatnonzero(t_s >= args.start_s - 1e-12)
+    dt_s = s_on.control_dt
+    rows_mean = float(series["avoidance_rows"][window].sum(axis=1).mean())
+    ratios, ratios_all = [], []
+    for rep in range(args.reps):
+        on = build_controller(s_on, build_schedule(s_on), build_trajectory(s_on), scene=scene)
+        off = build_controller(s_off, build_schedule(s_off), build_trajectory(s_off))
+        assert isinstance(on, CooperativeController) and on.avoidance is not None
+        measure = Timed(on.avoidance.clearance.measure)
+        on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
+        rows = Timed(on.avoidance.rows)
+        on.avoidance.rows = rows  # type: ignore[method-assign]
+        solves = {"on": Timed(on.solver.period), "off": Timed(off.solver.period)}
+        on.solver.period, off.solver.period = solves["on"], solves["off"]  # type: ignore[method-assign]
+        for c in (on, off):
+            c.reset(sensing[0])
+            for k in range(window[0]):  # warm up on the run's own start
+                c.command(float(t_s[k]), sensing[k], dt_s)
+        for timer in (measure, rows, *solves.values()):
+            timer.total_s = 0.0
+        spent = {"on": 0.0, "off": 0.0}
+        for k in window:
+            for name, c in (("on", on), ("off", off)) if k % 2 else (("off", off), ("on", on)):
+                t0 = time.perf_counter()
+                c.command(float(t_s[k]), sensing[k], dt_s)
+                spent[name] += time.perf_counter() - t0
+        n = window.size
+        on_s, off_s, geometry_s = spent["on"] / n, spent["off"] / n, measure.total_s / n
+        ratios.append((on_s - geometry_s) / off_s)
+        ratios_all.append(on_s / off_s)
+        print(
+            f"rep {rep}: {n} periods, {rows_mean:.1f} rows per period over the arms; "
+            f"without avoidance {off_s * 1e6:.1f} us, with {on_s * 1e6:.1f} us of which "
+            f"geometric sensing {geometry_s * 1e6:.1f} us; ratio without the sensing "
+            f"{ratios[-1]:.2f}, with it {ratios_all[-1]:.2f}; parts: the rows "
+            f"{(rows.total_s - measure.total_s) / n * 1e6:.1f} us besides the sensing, the "
+            f"solver's period {solves['on'].total_s / n * 1e6:.1f} us against "
+            f"{solves['off'].total_s / n * 1e6:.1f} us",
+            flush=True,
+        )
+    print(
+        f"median ratio without the geometric sensing {np.median(ratios):.2f} (target <= 1.5), "
+        f"with it {np.median(ratios_all):.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
