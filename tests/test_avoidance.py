@@ -54,6 +54,24 @@ def test_bad_damper_is_rejected(kwargs: dict, key: str) -> None:
         Damper(**kwargs)
 
 
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("controller.avoidance.influence_m=0.005", "controller.avoidance.influence_m"),
+        ("controller.method=pinv", "controller.avoidance"),
+        ("controller.avoidance.type=barrier", "controller.avoidance.type"),
+    ],
+)
+def test_bad_avoidance_keys_are_rejected(override: str, key: str) -> None:
+    with pytest.raises(ConfigError, match=key):
+        crowded(override)
+
+
+def test_avoidance_is_off_by_default() -> None:
+    s = load_scenario(SCENARIOS / "circle10.yaml", QUIET)[0]
+    assert s.controller.avoidance is None
+
+
 def min_arm_clearance(scene: Scene, q: np.ndarray, every: int = 10) -> tuple[float, float]:
     """The smallest arm-arm distance over the recorded joint angles ``q`` (T, N, 7), every
     ``every``-th row, by MuJoCo's query; and the row's index."""

@@ -37,7 +37,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator
 
 from iiwa_coop.comms.topology import Topology, named_graph_edges
 from iiwa_coop.errors import ConfigError
@@ -330,6 +330,14 @@ class AvoidanceSpec(_Section):
     max_rows: Annotated[int, Field(ge=1, le=32)] = 8
     """The most rows one arm takes per period (its nearest pairs of links)."""
 
+    @field_validator("influence_m")
+    @classmethod
+    def _beyond_safety(cls, value: float, info: ValidationInfo) -> float:
+        safety = info.data.get("safety_m", 0.0)
+        if value <= safety:
+            raise ValueError(f"expected a number > safety_m = {safety}")
+        return value
+
 
 class ControllerSpec(_Section):
     """``k``: formation feedback gain (10); ``alpha``: escape-velocity gain (12c);
@@ -358,6 +366,13 @@ class ControllerSpec(_Section):
     k_r: NonNegative = 10.0
     avoidance: AvoidanceSpec | None = None
     """Collision avoidance between arms; None (the default) for the paper's scheme."""
+
+    @field_validator("avoidance")
+    @classmethod
+    def _with_a_qp(cls, value: AvoidanceSpec | None, info: ValidationInfo) -> AvoidanceSpec | None:
+        if value is not None and info.data.get("method") == "pinv":
+            raise ValueError("expected null with method pinv (it has no QP for the rows)")
+        return value
 
 
 class Output(_Section):

@@ -115,8 +115,6 @@ def build_avoidance(s: Scenario, scene: Scene | None = None) -> Avoidance | None
     spec = s.controller.avoidance
     if spec is None:
         return None
-    if s.controller.method == "pinv":
-        raise ConfigError("controller.avoidance", "with method pinv", "a method with a QP")
     damper = Damper(spec.safety_m, spec.influence_m, spec.xi, spec.max_rows)
     return Avoidance(scene or build_scene_checked(s), damper)
 
