@@ -17,6 +17,9 @@ The baselines differ in one place each (``controller.method``):
 - ``centralized``: every arm hears the command (B = I).
 - ``hold``: zero joint velocity; the physics floor.
 
+With ``controller.avoidance`` each arm's QP also carries its velocity-damper rows
+(:mod:`iiwa_coop.control.avoidance`), which the solvers take as inequality rows.
+
 The arrays are stacked over arms for speed, but row i uses only arm i's own sensing and
 the messages delivered to arm i (tests/test_controller.py changes a non-neighbour's state
 and checks that arm i's command does not move). Each period runs in compiled kernels

@@ -45,6 +45,12 @@ the piece's linear model differs from ``P`` by at most that much. The result is 
 round-off and the band: halving ``step_s`` (a cap on the step length) changes ``x`` by
 round-off only.
 
+Inequality rows ``A x <= b`` (collision avoidance's dampers, docs/avoidance.md) add
+multipliers ``mu >= 0`` with ``eps mu' = [A x - b]^+_mu`` (:func:`advance_rows_arm`): while a
+row is active it is an equality row of (16) with ``lam_k = -mu_k``, while inactive it is
+absent, so each piece is (16) with the active rows appended to J and is integrated by the
+same kernel; the rows switch with the joints' band.
+
 The compiled kernel loops over the arms, allocates only its scratch (a few small arrays
 per call), and is deterministic (numba, ``fastmath`` off, sequential).
 """
@@ -357,6 +363,17 @@ def _classify(w: float, lo: float, hi: float) -> int:
     if w > hi:
         return 1
     return 0
+
+
+class Rows(NamedTuple):
+    """Inequality rows ``A_i x_i <= b_i`` of every arm and their multipliers, stacked:
+    ``a`` (N, P, m), ``b`` (N, P), ``mu`` (N, P) (>= 0), ``n_rows`` (N,) int64, arm i's
+    rows being its first ``n_rows[i]`` of the P slots."""
+
+    a: np.ndarray
+    b: np.ndarray
+    mu: np.ndarray
+    n_rows: np.ndarray
 
 
 class RowState(NamedTuple):
@@ -804,17 +821,6 @@ def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
     return result
 
 
-class Rows(NamedTuple):
-    """Inequality rows ``A_i x_i <= b_i`` of every arm and their multipliers, stacked:
-    ``a`` (N, P, m), ``b`` (N, P), ``mu`` (N, P) (>= 0), ``n_rows`` (N,) int64, arm i's
-    rows being its first ``n_rows[i]`` of the P slots."""
-
-    a: np.ndarray
-    b: np.ndarray
-    mu: np.ndarray
-    n_rows: np.ndarray
-
-
 # ---------------------------------------------------------------------------------------
 # The network
 # ---------------------------------------------------------------------------------------
@@ -880,7 +886,9 @@ class ProjectionRNN:
 
     With ``qps.linear`` (a linear term c) the network is ``eps x' = -x + P(J^T lam - c)``;
     the arms flagged in ``least_squares`` run the least-squares form with the slack state
-    ``slack`` (N, n) (:func:`advance_resolved`, ``resolution.least_squares_leak``).
+    ``slack`` (N, n) (:func:`advance_resolved`, ``resolution.least_squares_leak``); with
+    ``qps.rows`` the rows' multipliers ``mu`` (N, P) join the state
+    (:func:`advance_rows_arm`).
 
     After a call, ``steps`` (N,) holds the number of exact steps each arm took, and
     ``held_arms`` the number of arms that reached ``MAX_STEPS_PER_ARM`` (0 in every case
