@@ -1,11 +1,13 @@
 # Eight arms on a ring too small for the paper's scheme: they collide without avoidance.
 # circle10's parameters (the paper's Sec. V-A) on eight arms, whose bases stand 0.6 m apart
-# (the scene's least spacing; a ring of radius 0.78 m). With the paper's scheme, seed 1's
-# arms start 28 mm or more apart, but the circle drives arm 3's link 5 into arm 4's link 3:
-# 38 mm deep at t = 5.7 s in kinematic mode (interpenetrating from t = 2.7 s). With
-# controller.avoidance (docs/avoidance.md) every arm adds velocity-damper rows to its QP
-# (12) for its links within 10 cm of a neighbour's, and the pair keeps the 10 mm safety
-# distance. Try `--set controller.avoidance=null` to see the collision.
+# (the scene's least spacing, a ring of 0.78 m). With the paper's scheme (`--set
+# controller.avoidance=null`), seed 1's arms start 56 mm or more apart, but the circle drives
+# arm 3's link 5 into arm 4's link 3 from t = 2.7 s, 38 mm deep at t = 5.7 s (kinematic).
+# With controller.avoidance (docs/avoidance.md) every arm adds velocity-damper rows to its
+# QP (12) for its links within 10 cm of a neighbour's: the two links keep 11.9 mm (the
+# damper's safety distance is 12 mm, 2 mm above physics.safety_distance, for the network's
+# finite convergence), every arm 12.1 mm from the hub, and the tracking error over
+# t >= 5 s is 1.5e-4 m (kinematic).
 # The graph: a ring, leaders 1 and 5 (lambda_min(H) printed by `iiwa-coop validate`).
 name: crowded8
 seed: 1
@@ -29,5 +31,5 @@ controller:
   k: 10
   alpha: 7
   eps: 5.0e-5
-  avoidance: {type: damper, safety_m: 0.01, influence_m: 0.10, xi: 1.0}
+  avoidance: {type: damper, safety_m: 0.012, influence_m: 0.10, xi: 1.0}
 output: {dir: runs, video: true, plots: true}

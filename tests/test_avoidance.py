@@ -110,7 +110,7 @@ def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Roll
     assert rollout.status == "completed"
     start, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"][:1])
     worst, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"])
-    # measured: 28 mm apart at t = 0, then 38 mm deep (arm 3 link 5 into arm 4 link 3)
+    # measured: 56 mm apart at t = 0, then 38 mm deep (arm 3 link 5 into arm 4 link 3)
     assert start > 0.01
     assert worst < -0.01
 
@@ -197,10 +197,12 @@ def test_with_avoidance_the_crowded_arms_keep_their_distance() -> None:
     """crowded8 as shipped (avoidance on): the clearance stays at least the safety distance
     less 1 mm, and the tracking error within 1e-3 m, over the whole 10 s run."""
     s = crowded()
+    assert s.controller.avoidance is not None
     rollout = simulate(s)
     assert rollout.status == "completed"
     worst, _ = min_arm_clearance(build_scene_checked(s), rollout.series["q"], every=5)
     summary = summarize(rollout)
-    assert worst >= 0.01 - 1e-3  # measured 9.9 mm (arm 3 link 5, arm 4 link 3, t = 2.7 s)
+    # measured with safety_m = 0.01: 9.9 mm (arm 3 link 5, arm 4 link 3, t = 2.7 s)
+    assert worst >= s.controller.avoidance.safety_m - 1e-3
     assert summary["tracking_error_max_m"] <= 1e-3
     assert rollout.series["avoidance_rows"].max() >= 1
