@@ -206,3 +206,17 @@ def test_with_avoidance_the_crowded_arms_keep_their_distance() -> None:
     assert worst >= s.controller.avoidance.safety_m - 1e-3
     assert summary["tracking_error_max_m"] <= 1e-3
     assert rollout.series["avoidance_rows"].max() >= 1
+
+
+@pytest.mark.slow
+def test_in_physics_the_crowded_arms_push_without_avoidance_and_not_with_it() -> None:
+    """crowded8 in physics mode with contacts on, 6 s: the paper's scheme presses two links
+    together (a contact force, and tracking worse than 1e-3 m); with the rows, no contact."""
+    off = summarize(simulate(crowded("mode=physics", "duration=6.0", "controller.avoidance=null")))
+    on = summarize(simulate(crowded("mode=physics", "duration=6.0")))
+    # measured: 150 N, 5.3e-3 m without; 0 N, 11.8 mm, 2.3e-4 m with (t >= 3 s)
+    assert off["contact_force_max_n"] > 10.0
+    assert off["tracking_error_max_m"] > 1e-3
+    assert on["contact_force_max_n"] == 0.0
+    assert on["arm_clearance_min_m"] >= 0.012 - 1e-3
+    assert on["tracking_error_max_m"] <= 1e-3
