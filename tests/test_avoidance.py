@@ -34,12 +34,6 @@ def crowded(*overrides: str) -> Scenario:
     return load_scenario(SCENARIOS / "crowded8.yaml", [*QUIET, *overrides])[0]
 
 
-def test_damper_bound_by_hand() -> None:
-    damper = Damper(safety_m=0.01, influence_m=0.10, xi_m_s=1.0)
-    bound = damper.bound_m_s(np.array([0.01, 0.10, 0.055, 0.0]))
-    np.testing.assert_allclose(bound, [0.0, 1.0, 0.5, -1.0 / 9.0], rtol=0, atol=1e-15)
-
-
 @pytest.mark.parametrize(
     ("kwargs", "key"),
     [
@@ -135,7 +129,8 @@ def test_rows_are_mujocos_point_jacobians(posed: tuple[Avoidance, np.ndarray]) -
             mujoco.mj_jac(model, data, jacp, None, found.point_m[k, side], body)
             expected = sign * found.normal[k] @ jacp[:, avoidance.dof_adr[arm]]
             np.testing.assert_allclose(rows.a[arm, slots[0]], expected, rtol=0, atol=1e-12)
-            half = 0.5 * Damper().bound_m_s(found.dist_m[k])
+            # by hand: half of xi (d - d_s) / (d_i - d_s), xi = 1 m/s, d_s = 10 mm, d_i = 0.1 m
+            half = 0.5 * (found.dist_m[k] - 0.01) / (0.10 - 0.01)
             assert rows.b[arm, slots[0]] == pytest.approx(half, abs=1e-15)
             checked += 1
     assert checked == rows.count.sum()

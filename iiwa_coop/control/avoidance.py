@@ -63,16 +63,12 @@ class Damper:
         if not (isinstance(self.max_rows, int) and self.max_rows >= 1):
             raise ConfigError("controller.avoidance.max_rows", self.max_rows, "an integer >= 1")
 
-    def bound_m_s(self, dist_m: np.ndarray) -> np.ndarray:
-        """The pair's damper bound ``xi (d - d_s) / (d_i - d_s)`` (m/s), before the split."""
-        return self.xi_m_s * (dist_m - self.safety_m) / (self.influence_m - self.safety_m)
-
 
 class Avoidance:
     """Each period, every arm's damper rows (:meth:`rows`) from what it senses (module
     docstring). A row's multiplier follows its pair of geoms from period to period while
-    the pair stays within the influence distance (:meth:`carry`); ``fresh`` (N, P) marks
-    the slots whose pair is new this period.
+    the pair stays within the influence distance (:meth:`carry`); ``source`` (N, P) holds
+    the slot each row's pair held in the last period (-1 for a new pair).
 
     After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to a
     neighbour (the influence distance where none is within it)."""
@@ -106,11 +102,6 @@ class Avoidance:
             self.min_dist_m,
         )  # fmt: skip
         return ineq
-
-    @property
-    def fresh(self) -> np.ndarray:
-        """(N, P) bool: the slots whose pair of geoms is new this period."""
-        return self.source < 0
 
     def carry(self, mu: np.ndarray) -> None:
         """Move the network's multipliers ``mu`` (N, P) to the slots of the last
