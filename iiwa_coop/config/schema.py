@@ -41,7 +41,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator
 
 from iiwa_coop.comms.topology import Topology, named_graph_edges
 from iiwa_coop.errors import ConfigError
@@ -380,6 +380,30 @@ class Observer(_Section):
     ``zero_order``, held."""
 
 
+class AvoidanceSpec(_Section):
+    """Collision avoidance between arms (docs/avoidance.md): velocity-damper rows in each
+    arm's QP (12) for its links within ``influence_m`` of a neighbour's."""
+
+    type: Literal["damper"] = "damper"
+    """The row: the velocity damper of Faverjon and Tournassoud."""
+    safety_m: NonNegative = 0.01
+    """The distance the damper keeps between two arms' links (m)."""
+    influence_m: Positive = 0.10
+    """Pairs of links closer than this add a row (m); above ``safety_m``."""
+    xi: Positive = 1.0
+    """The damper's speed: the approach speed allowed at ``influence_m`` (m/s)."""
+    max_rows: Annotated[int, Field(ge=1, le=32)] = 8
+    """The most rows one arm takes per period (its nearest pairs of links)."""
+
+    @field_validator("influence_m")
+    @classmethod
+    def _beyond_safety(cls, value: float, info: ValidationInfo) -> float:
+        safety = info.data.get("safety_m", 0.0)
+        if value <= safety:
+            raise ValueError(f"expected a number > safety_m = {safety}")
+        return value
+
+
 class ControllerSpec(_Section):
     """Each arm's controller: formation feedback (9)-(10) and the QP (12) solved by the
     RNN (16). The defaults are the paper's."""
@@ -415,6 +439,15 @@ class ControllerSpec(_Section):
     rigid-body twists (J is 6 x 7, docs/pose.md)."""
     k_r: NonNegative = 10.0
     """The orientation feedback gain under ``task: pose`` (1/s)."""
+    avoidance: AvoidanceSpec | None = None
+    """Collision avoidance between arms; None (the default) for the paper's scheme."""
+
+    @field_validator("avoidance")
+    @classmethod
+    def _with_a_qp(cls, value: AvoidanceSpec | None, info: ValidationInfo) -> AvoidanceSpec | None:
+        if value is not None and info.data.get("method") == "pinv":
+            raise ValueError("expected null with method pinv (it has no QP for the rows)")
+        return value
 
 
 class Physics(_Section):

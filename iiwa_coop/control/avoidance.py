@@ -1,0 +1,196 @@
+"""Collision avoidance in the distributed scheme: velocity-damper rows of each arm's QP (12)
+(``controller.avoidance``; docs/avoidance.md).
+
+For each pair of geoms of two arms i and j closer than the influence distance ``d_i``, with
+signed distance ``d``, closest points ``p_i`` (on arm i's link) and ``p_j``, and unit normal
+``n`` from ``p_i`` towards ``p_j``, the velocity damper of Faverjon and Tournassoud (as in
+Kanoun, Lamiraux and Wieber's task-priority work) asks::
+
+    d' = n^T (J_pj x_j - J_pi x_i)  >=  -xi (d - d_s) / (d_i - d_s)
+
+with ``J_p`` the translational Jacobian of the closest point on its link, ``d_s`` the
+safety distance and ``xi`` (m/s) the damper's speed. Arm i owns only its own seven columns,
+so the pair's bound is split in halves: arm i adds the row ``n^T J_pi x_i <= beta / 2`` and
+arm j the row ``-n^T J_pj x_j <= beta / 2`` (``beta`` the right-hand side above). Each half
+is what the brief form ``-n_i^T J_p x_i <= xi (d - d_s) / (d_i - d_s) / 2`` reads with
+``n_i`` the normal pointing from the neighbour towards arm i; their sum is the damper.
+
+The sensing model is a proximity channel between physically adjacent arms: at the start of
+a period each arm measures, for its links within ``d_i`` of a neighbour's, the distance,
+the normal and the closest point on its own link (as a proximity skin or a depth camera on
+the arm would). Nothing travels over the communication graph, whose messages and faults
+are the paper's. The geometry is MuJoCo's own (:class:`iiwa_coop.world.clearance.Clearance`:
+``mj_collision`` as the broad phase, ``mj_geomDistance`` for each pair); the point
+Jacobians are ``mj_jac`` on the same posed copy of the scene.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numba import njit
+
+from iiwa_coop.control.qp import Inequalities
+from iiwa_coop.errors import ConfigError
+from iiwa_coop.world.arm import ARM_DOF
+from iiwa_coop.world.clearance import ARM_ARM, Clearance
+from iiwa_coop.world.scene import Scene
+
+
+@dataclass(frozen=True)
+class Damper:
+    """The velocity damper's parameters: the safety distance ``d_s`` (m), the influence
+    distance ``d_i`` (m) within which a pair of geoms adds rows, the damper's speed ``xi``
+    (m/s) and the most rows one arm takes per period (its nearest pairs)."""
+
+    safety_m: float = 0.01
+    influence_m: float = 0.10
+    xi_m_s: float = 1.0
+    max_rows: int = 8
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.safety_m) and self.safety_m >= 0.0):
+            raise ConfigError("controller.avoidance.safety_m", self.safety_m, "a number >= 0 (m)")
+        if not (math.isfinite(self.influence_m) and self.influence_m > self.safety_m):
+            raise ConfigError(
+                "controller.avoidance.influence_m", self.influence_m, "a number > safety_m (m)"
+            )
+        if not (math.isfinite(self.xi_m_s) and self.xi_m_s > 0.0):
+            raise ConfigError("controller.avoidance.xi", self.xi_m_s, "a number > 0 (m/s)")
+        if not (isinstance(self.max_rows, int) and self.max_rows >= 1):
+            raise ConfigError("controller.avoidance.max_rows", self.max_rows, "an integer >= 1")
+
+
+class Avoidance:
+    """Each period, every arm's damper rows (:meth:`rows`) from what it senses (module
+    docstring). A row's multiplier follows its pair of geoms from period to period while
+    the pair stays within the influence distance (:meth:`carry`); ``source`` (N, P) holds
+    the slot each row's pair held in the last period (-1 for a new pair).
+
+    After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to a
+    neighbour (the influence distance where none is within it)."""
+
+    def __init__(self, scene: Scene, damper: Damper) -> None:
+        self.scene, self.damper = scene, damper
+        self.clearance = Clearance(scene, horizon_m=damper.influence_m)
+        self.qpos = scene.model.key_qpos[0].copy()
+        self.qpos_adr = np.asarray(scene.qpos_adr)
+        self.dof_adr = np.asarray(scene.dof_adr)
+        n, p = scene.n_arms, damper.max_rows
+        self.keys = np.full((n, p, 2), -1, dtype=np.int64)
+        self.source = np.full((n, p), -1, dtype=np.int64)
+        self.ineq = Inequalities(np.zeros((n, p, ARM_DOF)), np.zeros((n, p)), np.zeros(n, np.int64))
+        self.min_dist_m = np.full(n, damper.influence_m)
+        self.joint_ids = np.asarray(scene.joint_ids)
+        self.geom_joints = _joints_moving(self.clearance.model)
+
+    def rows(self, q: np.ndarray) -> Inequalities:
+        """The damper rows of every arm at joint angles ``q`` (N, 7), rad: the nearest
+        ``max_rows`` pairs of each arm, nearest first (``count[i]`` slots in use). The
+        returned arrays are reused by the next call."""
+        self.qpos[self.qpos_adr] = q
+        found = self.clearance.measure(self.qpos)
+        data, d = self.clearance.data, self.damper
+        ineq = self.ineq
+        damper_rows_into(
+            found.arm, found.geom, found.kind, found.dist_m, found.point_m, found.normal,
+            d.safety_m, d.influence_m, d.xi_m_s, self.joint_ids, self.geom_joints,
+            data.xaxis, data.xanchor, self.keys, self.source, ineq.a, ineq.b, ineq.count,
+            self.min_dist_m,
+        )  # fmt: skip
+        return ineq
+
+    def carry(self, mu: np.ndarray) -> None:
+        """Move the network's multipliers ``mu`` (N, P) to the slots of the last
+        :meth:`rows` call: a kept pair's multiplier follows it, a fresh one starts at 0."""
+        if mu.shape != self.source.shape:
+            return
+        moved = np.take_along_axis(mu, np.maximum(self.source, 0), axis=1)
+        mu[:] = np.where(self.source >= 0, moved, 0.0)
+
+
+@njit(cache=True)
+def damper_rows_into(
+    pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
+    joint_ids, geom_joints, xaxis, xanchor, keys, source, a, b, count, min_dist,
+):  # fmt: skip
+    """Every arm's damper rows from the geom pairs found (:class:`Proximity`'s arrays), into
+    ``a`` (N, P, 7), ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` arm-arm pairs
+    within ``influence_m``, nearest first, the row ``sign n^T J_p`` (``J_p``'s column j
+    ``axis_j x (p - anchor_j)`` for the joints that move the link, as ``mj_jac``; sign +1
+    on the pair's first geom, -1 on its second) and half the damper's bound. ``keys``
+    (N, P, 2) the slots' geom pairs, last period's in, this period's out; ``source``
+    (N, P) the slot each row's pair held last period, -1 if new; ``min_dist`` (N,) the
+    smallest distance each arm senses (``influence_m`` if none). Compiled."""
+    p = b.shape[1]
+    n_near = 0
+    for k in range(dist.size):
+        if kind[k] == ARM_ARM and dist[k] < influence_m:
+            n_near += 1
+    cand_arm = np.empty(2 * n_near, dtype=np.int64)
+    cand_pair = np.empty(2 * n_near, dtype=np.int64)
+    cand_side = np.empty(2 * n_near, dtype=np.int64)
+    order_key = np.empty(2 * n_near)
+    c = 0
+    for k in range(dist.size):
+        if kind[k] == ARM_ARM and dist[k] < influence_m:
+            for side in range(2):
+                cand_arm[c], cand_pair[c], cand_side[c] = pair_arm[k, side], k, side
+                order_key[c] = cand_arm[c] * 4.0 * influence_m + (dist[k] + influence_m)
+                c += 1
+    order = np.argsort(order_key, kind="mergesort")
+    old_keys = keys.copy()
+    keys[:] = -1
+    count[:] = 0
+    min_dist[:] = influence_m
+    for c in order:
+        arm, k, side = cand_arm[c], cand_pair[c], cand_side[c]
+        min_dist[arm] = min(min_dist[arm], dist[k])
+        slot = count[arm]
+        if slot >= p:
+            continue
+        count[arm] += 1
+        sign = 1.0 if side == 0 else -1.0
+        n_moving = geom_joints[pair_geom[k, side]]
+        for j in range(a.shape[2]):
+            value = 0.0
+            if j < n_moving:
+                jid = joint_ids[arm, j]
+                rx = point[k, side, 0] - xanchor[jid, 0]
+                ry = point[k, side, 1] - xanchor[jid, 1]
+                rz = point[k, side, 2] - xanchor[jid, 2]
+                ax, ay, az = xaxis[jid, 0], xaxis[jid, 1], xaxis[jid, 2]
+                value = (
+                    (ay * rz - az * ry) * normal[k, 0]
+                    + (az * rx - ax * rz) * normal[k, 1]
+                    + (ax * ry - ay * rx) * normal[k, 2]
+                )
+            a[arm, slot, j] = sign * value
+        b[arm, slot] = 0.5 * xi_m_s * (dist[k] - safety_m) / (influence_m - safety_m)
+        keys[arm, slot, 0], keys[arm, slot, 1] = pair_geom[k, 0], pair_geom[k, 1]
+        source[arm, slot] = -1
+        for old in range(p):
+            if (
+                old_keys[arm, old, 0] == pair_geom[k, 0]
+                and old_keys[arm, old, 1] == pair_geom[k, 1]
+            ):
+                source[arm, slot] = old
+
+
+def _joints_moving(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) how many hinge joints move each geom's body: an arm's link k is moved by
+    its joints 1..k (0 for the bases and the world)."""
+    n_joints = np.zeros(model.nbody, dtype=np.int64)
+    for body in range(1, model.nbody):
+        hinge = mujoco.mjtJoint.mjJNT_HINGE
+        own = sum(model.jnt_type[j] == hinge for j in _body_joints(model, body))
+        n_joints[body] = n_joints[model.body_parentid[body]] + own
+    return n_joints[model.geom_bodyid]
+
+
+def _body_joints(model: mujoco.MjModel, body: int) -> range:
+    start = model.body_jntadr[body]
+    return range(start, start + model.body_jntnum[body]) if start >= 0 else range(0)
