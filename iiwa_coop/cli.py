@@ -154,6 +154,13 @@ def _parser() -> argparse.ArgumentParser:
     scene.add_argument("--force", action="store_true", help="write over an existing file")
     runs = sub.add_parser("runs", help="list the run folders in DIR: status, duration, error")
     runs.add_argument("dir", nargs="?", default="runs", help="base folder (default runs/)")
+    export = sub.add_parser(
+        "export", help="write a finished run's (or sweep's) recording for another viewer"
+    )
+    export.add_argument("dir", type=Path, help="a run folder or a sweep folder")
+    export.add_argument(
+        "--rerun", action="store_true", required=True, help="a Rerun recording, DIR/run.rrd"
+    )
     from iiwa_coop.sweep.command import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub)
@@ -178,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         "view": _cmd_view,
         "compare": _cmd_compare,
         "runs": _cmd_runs,
+        "export": _cmd_export,
         "sweep": _cmd_sweep,
         "sweep-report": _cmd_sweep_report,
     }
@@ -587,6 +595,29 @@ def _cmd_runs(args: argparse.Namespace) -> int:
     print(f"{'name':<{width}}  {'status':<11}  {'duration':>9}  tracking error max")
     for r in rows:
         print(f"{r['name']:<{width}}  {r['status']:<11}  {r['duration']:>9}  {r['tracking']}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    """``DIR/run.rrd`` of a run folder, or of a sweep folder (one with ``sweep.yaml``)."""
+    from iiwa_coop.results.rerun import RECORDING_FILE, import_rerun
+
+    import_rerun()  # the one-line install hint before any work
+    started = time.perf_counter()
+    if (args.dir / "sweep.yaml").is_file():
+        from iiwa_coop.sweep.report import write_recording
+
+        path = write_recording(args.dir)
+    else:
+        from iiwa_coop.results.rerun import read_run, write_run_recording
+        from iiwa_coop.run.assemble import build_scene_checked, build_schedule
+
+        run = read_run(args.dir)
+        scene, schedule = build_scene_checked(run.scenario), build_schedule(run.scenario)
+        path = write_run_recording(args.dir / RECORDING_FILE, run, scene, schedule)
+    size_mb = path.stat().st_size / 1e6
+    print(f"recording: {path} ({size_mb:.1f} MB, {time.perf_counter() - started:.1f} s)")
+    print(f"open it with: rerun {path}")
     return 0
 
 

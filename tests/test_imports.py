@@ -22,10 +22,11 @@ PACKAGE = Path(__file__).resolve().parents[1] / "iiwa_coop"
 # Where an import inside a function is allowed (never to dodge a cycle: the cycle test sees
 # these imports too): the command line imports each subcommand's modules when it runs (a
 # fast --help and validate), the package its lazy run_scenario, and a sweep's Ray task the
-# simulation on the worker only.
+# simulation on the worker only, and the Rerun export the optional rerun-sdk when it writes.
 LAZY_IMPORTERS = {
     "iiwa_coop",
     "iiwa_coop.cli",
+    "iiwa_coop.results.rerun",
     "iiwa_coop.sweep.command",
     "iiwa_coop.sweep.execute",
 }
@@ -194,7 +195,7 @@ def _canonical(name: str) -> str:
 
 
 # The subpackage that may import an optional extra: iiwa_coop.envs, the `envs` extra.
-EXTRA_OF = {"iiwa_coop.envs": "envs"}
+EXTRA_OF = {"iiwa_coop.envs": "envs", "iiwa_coop.results.rerun": "rerun"}
 
 
 def _used_distributions(modules: list[str], declared: set[str]) -> set[str]:

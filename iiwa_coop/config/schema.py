@@ -353,6 +353,8 @@ class Output(_Section):
     record_every: Annotated[int, Field(ge=1)] = 1
     figure_format: Literal["pdf", "svg"] | None = None  # a copy of each PNG figure
     video_layout: Literal["scene", "scene+path"] = "scene+path"
+    rerun: bool = False
+    """write ``run.rrd``, the run's Rerun recording, at the end (needs the ``rerun`` extra)."""
 
 
 # ------------------------------------------------------------------------------------ faults

@@ -107,6 +107,10 @@ def write_report(
     lines += ["", "## Metrics", "", *metrics_table(metrics)]
     if video is not None and Path(video).is_file():
         lines += ["", "## Video", "", f"[{Path(video).name}]({_link(Path(video), folder)})"]
+    recording = folder / "run.rrd"
+    if recording.is_file():
+        lines += ["", "## Rerun recording", ""]
+        lines += [f"[{recording.name}]({recording.name}): open it with `rerun {recording.name}`"]
     graphs = [Path(p) for p in graph_figures if Path(p).is_file()]
     if graphs:
         lines += ["", "## Communication topologies", ""]

@@ -33,6 +33,7 @@ from iiwa_coop.results.metrics import summarize
 from iiwa_coop.results.plots import graph_figures, make_figures
 from iiwa_coop.results.render import check_camera, render_video
 from iiwa_coop.results.report import write_report
+from iiwa_coop.results.rerun import RECORDING_FILE, RunData, import_rerun, write_run_recording
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_scene_checked
 from iiwa_coop.run.sim import simulate
@@ -81,6 +82,8 @@ def run_scenario(
         scenario, warnings = load_scenario(scenario, list(overrides))
     if not force:
         check_cost(scenario)
+    if scenario.output.rerun and write:
+        import_rerun()  # EnvironmentProblem, with the install line, before any folder
     scene = prepare_scene(scenario)
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
@@ -271,5 +274,10 @@ def _write_views(
         graphs = [p for p, _ in graph_figures(rollout.schedule, folder / "figures", extra)]
     if s.output.plots:
         metrics["plots_s"] = time.perf_counter() - started
+    if s.output.rerun and rollout.series and rollout.schedule is not None:
+        started = time.perf_counter()
+        run = RunData(folder.name, s, rollout.series, metrics)
+        write_run_recording(folder / RECORDING_FILE, run, scene, rollout.schedule)
+        metrics["rerun_s"] = time.perf_counter() - started
     write_report(folder, s, metrics, figures, graphs, video, rollout.warnings)
     return video

@@ -27,8 +27,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from iiwa_coop.results import outputs
+from iiwa_coop.results.rerun import RECORDING_FILE, read_run, write_sweep_recording
+from iiwa_coop.run.assemble import build_scene_checked, build_schedule
 from iiwa_coop.sweep.execute import RESULTS, load_folder
-from iiwa_coop.sweep.spec import SUMMARY_METRICS, Sweep, format_value
+from iiwa_coop.sweep.spec import SUMMARY_METRICS, Sweep, format_value, scenario_of
 
 Z95 = 1.959963984540054  # standard normal quantile of 0.975
 DPI = 110
@@ -421,3 +423,39 @@ def _point_table(sweep: Sweep, lines: list[dict]) -> str:
                 cols.append(_num(fn(vals)) if np.isfinite(vals).any() else "-")
         rows.append("| " + " | ".join(cols) + " |")
     return "\n".join(rows)
+
+
+def write_recording(folder: str | os.PathLike) -> Path:
+    """``folder/run.rrd``: every kept run (``runs/<id>/`` with a ``timeseries.npz``) as its
+    own entity tree, and each result line's scalar metrics as a table (Rerun). A kept run
+    without its ``scenario.yaml`` (``keep: timeseries``) is the base scenario with the
+    run's ``--set`` overrides, as the sweep ran it."""
+    path = Path(folder)
+    sweep, lines = load_folder(path)
+    runs = []
+    for run in sweep.runs:
+        kept = path / "runs" / run.id
+        if not (kept / "timeseries.npz").is_file():
+            continue
+        scenario = None
+        if not (kept / "scenario.yaml").is_file():
+            scenario, _ = scenario_of(sweep.base_raw, list(run.overrides))
+        data = read_run(kept, scenario)
+        runs.append((data, build_scene_checked(data.scenario), build_schedule(data.scenario)))
+    table = [_table_row(sweep, line) for line in sorted(lines, key=lambda ln: ln["id"])]
+    return write_sweep_recording(path / RECORDING_FILE, sweep.name, runs, table)
+
+
+def _table_row(sweep: Sweep, line: dict[str, Any]) -> dict[str, Any]:
+    """One result line as the recording's table row: id, seed, the varied values, status,
+    success and the scalar metrics (lists are left to results.csv)."""
+    row: dict[str, Any] = {"id": line["id"], "seed": line.get("seed")}
+    row |= {k: line["overrides"].get(k) for k in sweep.varied_keys}
+    row |= {"status": line["status"], "success": str(line.get("success"))}
+    metrics = line.get("metrics", {})
+    row |= {
+        k: metrics[k]
+        for k in SUMMARY_METRICS
+        if isinstance(metrics.get(k), int | float) and not isinstance(metrics.get(k), bool)
+    }
+    return row
