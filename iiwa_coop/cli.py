@@ -52,6 +52,8 @@ HEADLINE = (
     ("status", "status", "{}"),
     ("tracking_error_max_m", "tracking error max (m)", "{:.3e}"),
     ("formation_error_max_m", "formation error max (m)", "{:.3e}"),
+    ("payload_tracking_error_max_m", "payload tracking error max (m)", "{:.3e}"),
+    ("payload_orientation_error_max_rad", "payload orientation error max (rad)", "{:.3e}"),
     ("observer_error_max", "observer error max (m/s)", "{:.3e}"),
     ("equality_residual_max", "equality residual max (m/s)", "{:.3e}"),
     ("stretch_max_m", "payload stretch max (m)", "{:.3e}"),
@@ -97,6 +99,47 @@ def _stops_handed_back(previous: Callable[[Any], object]) -> Callable[[Any], Non
     return hook
 
 
+def version_text() -> str:
+    """``iiwa-coop 0.1.0 (git 264a6fe), MuJoCo 4.2.0``: the git commit where the package
+    sits in a git checkout (an editable install), else left out."""
+    from importlib import metadata
+
+    from iiwa_coop import __version__
+
+    text = f"iiwa-coop {__version__}"
+    commit = _git_commit(Path(__file__).resolve().parent)
+    if commit:
+        text += f" (git {commit})"
+    try:
+        return f"{text}, MuJoCo {metadata.version('mujoco')}"
+    except metadata.PackageNotFoundError:
+        return f"{text}, MuJoCo not installed"
+
+
+def _git_commit(folder: Path) -> str | None:
+    import subprocess
+
+    try:
+        proc = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=folder, capture_output=True, text=True, timeout=10, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return proc.stdout.strip() if proc.returncode == 0 else None
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: :func:`version_text`, then exit 0 (computed only when asked)."""
+
+    def __init__(self, option_strings: list[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        print(version_text())
+        parser.exit()
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="iiwa-coop",
@@ -104,6 +147,9 @@ def _parser() -> argparse.ArgumentParser:
         "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
         epilog="exit codes: 0 done, 1 diverged or failed, 2 bad input, 3 no display (view), "
         "70 internal error, 130 SIGINT, 143 SIGTERM",
+    )
+    parser.add_argument(
+        "--version", action=_VersionAction, help="print the version, git commit and MuJoCo's"
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -392,6 +438,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         parse_methods,
         parse_tasks,
         task_variants,
+        terminal_table,
         with_method,
     )
     from iiwa_coop.run.runner import prepare_scene
@@ -413,7 +460,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     result = compare_methods(scenario, methods, folder, progress, scene, tasks)
     if progress is not None:
         sys.stderr.write("\n")
-    print(result.table)
+    print(terminal_table(result.metrics))
     print(f"compare folder: {folder} ({time.perf_counter() - started:.1f} s)")
     for name, rollout in result.rollouts.items():
         if rollout.status == "interrupted":

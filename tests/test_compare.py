@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -10,7 +11,9 @@ import pytest
 from iiwa_coop.cli import main
 from iiwa_coop.config import parse_scenario
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.results.report import LIST_NOTE
 from iiwa_coop.run.compare import (
+    TERMINAL_WIDTH,
     axis_scales_m,
     compare_methods,
     internal_wrench_figure,
@@ -18,6 +21,7 @@ from iiwa_coop.run.compare import (
     normalised_axis_error,
     parse_methods,
     parse_tasks,
+    terminal_table,
     with_method,
 )
 from tests.conftest import SCENARIOS, load_raw
@@ -58,6 +62,30 @@ def test_table_has_every_metric_per_method(result):
     assert [r["method"] for r in rows] == METHODS
     for row, method in zip(rows, METHODS, strict=True):
         assert float(row["tracking_error_max_m"]) == result.metrics[method]["tracking_error_max_m"]
+
+
+def test_the_printed_table_fits_160_columns_with_lists_as_min_median_max():
+    """Eight compared runs, a 10 x 3 list and per-arm lists: every line within 160
+    characters, every run and metric still there, lists as min / median / max."""
+    lever = np.arange(30.0).reshape(10, 3) / 7.0
+    summary = {
+        "status": "completed",
+        "joint_velocity_measured_excess_max_rad_s": -0.123456789,
+        "weld_force_static_n": [9.81 + k / 3.0 for k in range(10)],
+        "grasp_lever_m": lever.tolist(),
+        "message": "x" * 300,
+    }
+    names = [f"{m}/{t}" for t in ("position", "pose") for m in ("rnn", "no_feedback", "pinv", "qp")]
+    printed = terminal_table({name: summary for name in names})
+    lines = printed.splitlines()
+    assert max(len(line) for line in lines) <= TERMINAL_WIDTH
+    for name in names:
+        assert any(f" {name} |" in line for line in lines)
+    lever_rows = [line for line in lines if line.startswith("| grasp_lever_m ")]
+    assert len(lever_rows) > 1  # the runs came in several blocks
+    median = np.median(lever)
+    assert f" 0 / {median:.3g} / {lever.max():.3g} (n=30) |" in lever_rows[0]
+    assert lines[-1] == LIST_NOTE
 
 
 def test_methods_share_seed_and_start(result):
@@ -149,6 +177,14 @@ def test_compare_position_against_pose_control_on_rigid_grasps(tmp_path, capsys)
     pose, position = result.metrics["rnn/pose"], result.metrics["rnn/position"]
     assert 10.0 * pose["internal_force_max_n"] < position["internal_force_max_n"]
     assert result.files["internal"].is_file()
+    rows = list(csv.DictReader(result.files["csv"].open()))
+    assert [(r["name"], r["method"], r["task"]) for r in rows] == [
+        ("rnn/position", "rnn", "position"),
+        ("rnn/pose", "rnn", "pose"),
+    ]
+    assert json.loads(rows[1]["grasp_lever_m"]) == result.metrics["rnn/pose"]["grasp_lever_m"]
+    printed = terminal_table(result.metrics)
+    assert max(len(line) for line in printed.splitlines()) <= TERMINAL_WIDTH
     assert parse_tasks(" pose, position ,pose") == ["pose", "position"]
     with pytest.raises(ConfigError, match="--tasks: got 'orientation'"):
         parse_tasks("position,orientation")

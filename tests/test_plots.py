@@ -287,3 +287,20 @@ def test_compare_fig3_says_its_normalisation_and_keeps_a_flat_axis_in_metres(cir
     assert "metres" in fig.axes[2].get_title(loc="left")
     for ax in fig.axes:
         assert ax.get_ylim()[0] > 1e-12
+
+
+def test_observer_figure_has_one_unit_and_an_all_zero_panel_says_so(circle_physics):
+    """circle10 moves in the xy plane: every panel in the same speed unit, and the z panel,
+    whose estimates and v_d are all zero, spans -1..1 with a note, not +-0.04."""
+    assert not np.any(circle_physics.series["vhat"][:, :, 2])
+    with figure_style():
+        fig = figure_builders(circle_physics)["observer"]()
+    labelled = [ax for ax in fig.axes if ax.get_ylabel()]
+    units = {re.search(r"\((.*)\)$", ax.get_ylabel()).group(1) for ax in labelled}
+    assert units == {"mm/s"}
+    z_panel = next(ax for ax in labelled if "i,z" in ax.get_ylabel())
+    assert z_panel.get_ylim() == (-1.0, 1.0)
+    assert [t.get_text() for t in z_panel.texts] == ["all zero: nothing moves along z"]
+    x_panel = next(ax for ax in labelled if "i,x" in ax.get_ylabel())
+    assert not x_panel.texts
+    assert max(map(abs, x_panel.get_ylim())) > 10.0  # tens of mm/s: the circle's 62.8 at most

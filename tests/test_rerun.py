@@ -245,7 +245,7 @@ def test_a_sweep_exports_each_kept_run_and_its_metrics_table(tmp_path):
         np.testing.assert_array_equal(values, tracking_error(series))
         assert f"/runs/{line['id']}/scene/arm1/link4" in chunks
     table = chunks["/sweep/metrics"]
-    ids = _column(table, "id")
+    ids = [row for (row,) in _column(table, "id")]
     assert ids == [line["id"] for line in lines]
-    maxima = _column(table, "tracking_error_max_m")
+    maxima = [row for (row,) in _column(table, "tracking_error_max_m")]
     assert maxima == [line["metrics"]["tracking_error_max_m"] for line in lines]

@@ -327,4 +327,14 @@ def _describe(error: ErrorDetails) -> str:
 def scenario_to_yaml(s: Scenario) -> str:
     """The resolved scenario, as it ran, in the file format (defaults filled in)."""
     resolved = s.model_dump(mode="json", by_alias=True) | {"settle_time": s.settle_time_s}
+    resolved["trajectory"] = trajectory_dump(s)
     return yaml.safe_dump(resolved, sort_keys=False)
+
+
+def trajectory_dump(s: Scenario) -> dict[str, Any]:
+    """``trajectory`` as the file writes it: an orientation that only holds (the default,
+    ``[]``, or ``hold`` parts alone) is the word ``hold``."""
+    dumped = s.trajectory.model_dump(mode="json", by_alias=True)
+    if all(part.type == "hold" for part in s.trajectory.orientation):
+        dumped["orientation"] = "hold"
+    return dumped

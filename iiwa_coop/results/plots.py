@@ -496,7 +496,10 @@ def _orientation_error(rollout: Rollout) -> Figure:
             set_log_scale(ax, payload)
 
         panels.append(("payload orientation error (rad)", draw))
-    return _time_figure(rollout, r"orientation error: angle of $R(t)$ from $R_d(t) R(0)$", panels)
+    title = r"orientation error: angle of $R(t)$ from $R_d(t) R(0)$"
+    if "payload_quat" in series and rollout.scenario.payload.grasp == "point":
+        title += "\npoint welds let the flanges turn freely; the payload holds (below)"
+    return _time_figure(rollout, title, panels)
 
 
 def _angular_velocity(rollout: Rollout) -> Figure:
@@ -530,13 +533,15 @@ def _observer(rollout: Rollout) -> Figure:
         [["x", "error"], ["y", "error"], ["z", "error"]], width_ratios=[1.2, 1.0]
     )
     panels: list[Panel] = []
+    scale, unit = unit_for(np.concatenate([vhat.ravel(), v_d.ravel()]), SPEED_UNITS)
     for k, axis in enumerate("xyz"):
-        scale, unit = unit_for(np.concatenate([vhat[:, :, k].ravel(), v_d[:, k]]), SPEED_UNITS)
 
-        def draw(ax: Axes, k: int = k, scale: float = scale) -> None:
+        def draw(ax: Axes, k: int = k) -> None:
             _arm_lines(ax, t, vhat[:, :, k], scale)
             x, v = envelope(t, v_d[:, k])
             ax.plot(x[:, 0], v[:, 0] / scale, **DESIRED_STYLE, label=r"desired $v_d(t)$")
+            if not (np.any(vhat[:, :, k]) or np.any(v_d[:, k])):
+                _mark_all_zero(ax, f"all zero: nothing moves along {'xyz'[k]}")
 
         panels.append((rf"$\hat v_{{i,{axis}}}$ ({unit})", draw))
     estimate_axes = [mosaic[a] for a in "xyz"]
@@ -544,16 +549,25 @@ def _observer(rollout: Rollout) -> Figure:
         ax.sharex(estimate_axes[2])
         ax.tick_params(labelbottom=False)
     _decorate_time_axes(rollout, estimate_axes, panels)
-    error = np.linalg.norm(vhat - v_d[:, None, :], axis=-1)
+    error = np.linalg.norm(vhat - v_d[:, None, :], axis=-1) / scale
     _error_band(mosaic["error"], t, error)
     _decorate_time_axes(
-        rollout, [mosaic["error"]], [(r"$|\hat v_i - v_d|$, max per bin (m/s)", lambda ax: None)]
+        rollout,
+        [mosaic["error"]],
+        [(rf"$|\hat v_i - v_d|$, max per bin ({unit})", lambda ax: None)],
     )
     mosaic["error"].set_title("observer error")
     mosaic["x"].set_title(r"estimates $\hat v_i$ against $v_d$")
     _suptitle(fig, rollout, "velocity observer (7): estimates and error (Fig. 2e)")
     _figure_legend(fig, [*estimate_axes, mosaic["error"]], rollout.scenario.arms.count)
     return fig
+
+
+def _mark_all_zero(ax: Axes, note: str) -> None:
+    """A panel whose every sample is 0: a symmetric unit range (not matplotlib's +-0.04
+    around a constant) and a note saying so."""
+    ax.set_ylim(-1.0, 1.0)
+    ax.text(0.5, 0.62, note, transform=ax.transAxes, ha="center", va="center", color="0.3")
 
 
 def bin_max(

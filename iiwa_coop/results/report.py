@@ -12,7 +12,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from iiwa_coop.config import Scenario
+from iiwa_coop.config.load import trajectory_dump
 from iiwa_coop.results.outputs import write_text
 
 FIGURE_TITLES = {  # in the order of the paper's Fig. 2, then the physics figures
@@ -36,9 +39,30 @@ def _link(target: Path, folder: Path) -> str:
     return Path(os.path.relpath(target, folder)).as_posix()
 
 
+SHORT_LIST = 3  # lists up to this long are printed whole
+LIST_NOTE = "Lists: min / median / max of their n values; summary.json holds every value."
+
+
+def list_summary(values: list[Any]) -> str | None:
+    """A list of numbers (nested: flattened) as ``min / median / max (n=N)`` to 3
+    significant figures (LIST_NOTE says so under a table); up to SHORT_LIST numbers as
+    they are (4 figures). None if not all numbers. summary.json keeps every value."""
+    flat = np.asarray(values, dtype=object).ravel().tolist() if values else []
+    if not flat or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in flat):
+        return None
+    numbers = np.asarray(flat, float)
+    if len(numbers) <= SHORT_LIST:
+        return "[" + ", ".join(f"{v:.4g}" for v in numbers) + "]"
+    low, mid, high = np.min(numbers), np.median(numbers), np.max(numbers)
+    return f"{low:.3g} / {mid:.3g} / {high:.3g} (n={len(numbers)})"
+
+
 def _format(value: Any) -> str:
     if isinstance(value, bool) or value is None:
         return str(value)
+    if isinstance(value, list):
+        summary = list_summary(value)
+        return summary if summary is not None else str(value)
     if isinstance(value, float):
         return f"{value:.4g}" if math.isfinite(value) and abs(value) >= 1e-3 else f"{value:.3e}"
     return str(value)
@@ -53,7 +77,7 @@ def parameter_lines(s: Scenario) -> list[str]:
         + (f", {len(sw.edges)} edges" if sw.edges is not None else f", graph {sw.graph}")
         for sw in topo.switches
     )
-    traj = s.trajectory.model_dump()
+    traj = trajectory_dump(s)
     c, o = s.controller, s.observer
     return [
         f"- mode: {s.mode}; method: {c.method}; seed: {s.seed}",
@@ -81,10 +105,40 @@ def _payload_shape(s: Scenario) -> str:
 NOT_IN_REPORT = ("total_s",)
 
 
-def metrics_table(metrics: dict[str, Any]) -> list[str]:
+# Torques that point welds (torquescale 0) make exactly zero; what is computed is round-off.
+POINT_WELD_TORQUES = ("weld_torque_max_nm", "weld_torque_static_nm", "internal_torque_max_nm")
+
+
+def metric_notes(s: Scenario | None, metrics: dict[str, Any]) -> dict[str, str]:
+    """What a metric's value means where the number alone misleads: under point grasps, the
+    weld torques (zero in the model) and the flanges' orientation error (the flanges turn
+    freely on point welds; the payload's own error is beside it)."""
+    if s is None or s.payload.grasp != "point":
+        return {}
+    notes = {
+        key: f"0: point welds carry no torque (computed round-off: {_format(metrics[key])})"
+        for key in POINT_WELD_TORQUES
+        if metrics.get(key) is not None
+    }
+    flanges, payload = (
+        metrics.get("orientation_error_max_rad"),
+        metrics.get("payload_orientation_error_max_rad"),
+    )
+    if flanges is not None and payload is not None:  # physics mode: the welds act
+        notes["orientation_error_max_rad"] = (
+            f"{_format(flanges)}: the flanges', which point welds let turn; the payload's "
+            f"own: {_format(payload)} rad"
+        )
+    return notes
+
+
+def metrics_table(metrics: dict[str, Any], s: Scenario | None = None) -> list[str]:
     rows = ["| metric | value |", "| --- | --- |"]
     shown = {k: v for k, v in metrics.items() if k not in NOT_IN_REPORT}
-    rows += [f"| {key} | {_format(value)} |" for key, value in shown.items()]
+    notes = metric_notes(s, metrics)
+    rows += [f"| {key} | {notes.get(key) or _format(value)} |" for key, value in shown.items()]
+    if any(isinstance(v, list) and len(v) > SHORT_LIST for v in shown.values()):
+        rows += ["", LIST_NOTE]
     return rows
 
 
@@ -104,7 +158,7 @@ def write_report(
     lines += [f"Status: **{status}**" + (f": {metrics['message']}" if "message" in metrics else "")]
     if warnings:
         lines += ["", "## Warnings", "", *(f"- {w}" for w in dict.fromkeys(warnings))]
-    lines += ["", "## Metrics", "", *metrics_table(metrics)]
+    lines += ["", "## Metrics", "", *metrics_table(metrics, scenario)]
     if video is not None and Path(video).is_file():
         lines += ["", "## Video", "", f"[{Path(video).name}]({_link(Path(video), folder)})"]
     recording = folder / "run.rrd"

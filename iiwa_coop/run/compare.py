@@ -5,7 +5,8 @@ Every method runs on the same scenario, seed, scene and initial state; only
 each task, e.g. position-only against pose control on the same rigid grasps). The comparison
 folder holds:
 
-- ``compare.csv``: one row per method, one column per ``summary.json`` key;
+- ``compare.csv``: one row per compared run (its name and ``controller.task`` first), one
+  column per ``summary.json`` key;
 - ``compare.md``: the same numbers as a markdown table (metrics down, methods across);
 - ``summary.json``: ``{method: summary}``; ``scenario.yaml``: the scenario as it ran;
 - ``fig3_tracking_error.png``: the paper's Fig. 3, the tracking error per axis x, y and z
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +41,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.results import outputs
 from iiwa_coop.results.metrics import displacement, flange_targets, summarize, tracking_error
 from iiwa_coop.results.plots import figure_style, save_figure, set_log_scale
+from iiwa_coop.results.report import LIST_NOTE, list_summary
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_scene_checked
 from iiwa_coop.run.sim import simulate
@@ -49,6 +52,8 @@ TASKS: tuple[str, ...] = get_args(ControllerSpec.model_fields["task"].annotation
 DEFAULT_METHODS = "rnn,no_feedback,pinv,qp"
 DEFAULT_OUT_DIR = Path("compare")
 AXES = ("x", "y", "z")
+TERMINAL_WIDTH = 160  # characters per line of the printed table
+MAX_CELL_CHARS = 40  # a printed cell longer than this is cut (a diverged run's message)
 FLAT_AXIS_REL = 1e-6  # an axis whose r_d range is below this fraction of the largest is flat
 
 
@@ -170,7 +175,8 @@ def _write_outputs(
         "fig3": folder / "fig3_tracking_error.png",
         "tracking": folder / "tracking_error.png",
     }
-    outputs.write_text(files["csv"], csv_text(metrics))
+    tasks = {name: str(r.scenario.controller.task) for name, r in rollouts.items()}
+    outputs.write_text(files["csv"], csv_text(metrics, tasks))
     outputs.write_text(files["table"], table + "\n")
     outputs.write_json(files["summary"], metrics)
     scenario = next(iter(rollouts.values())).scenario
@@ -193,6 +199,8 @@ def metric_keys(metrics: dict[str, dict[str, Any]]) -> list[str]:
 def _cell(value: Any) -> str:
     if value is None:
         return ""
+    if isinstance(value, list) and (summary := list_summary(value)) is not None:
+        return summary
     if isinstance(value, bool | int | np.integer):
         return str(value)
     if isinstance(value, float | np.floating):
@@ -214,15 +222,55 @@ def markdown_table(metrics: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def csv_text(metrics: dict[str, dict[str, Any]]) -> str:
-    """One row per method; floats at full precision (repr)."""
+def terminal_table(metrics: dict[str, dict[str, Any]], width: int = TERMINAL_WIDTH) -> str:
+    """:func:`markdown_table` for a terminal: the compared runs in blocks of columns whose
+    lines fit ``width`` characters (a cell is cut to MAX_CELL_CHARS; compare.md and
+    summary.json keep everything)."""
+    keys, names = metric_keys(metrics), list(metrics)
+    cells = {n: [_cut(_cell(metrics[n].get(k))) for k in keys] for n in names}
+    key_width = max(len("metric"), *(len(k) for k in keys))
+    widths = {n: max(len(n), *(len(c) for c in cells[n])) for n in names}
+    blocks: list[list[str]] = [[]]
+    for name in names:
+        used = key_width + 4 + sum(widths[n] + 3 for n in blocks[-1])
+        if blocks[-1] and used + widths[name] + 3 > width:
+            blocks.append([])
+        blocks[-1].append(name)
+    text = []
+    for block in blocks:
+        rows = [["metric", *block], ["---", *("---" for _ in block)]]
+        rows += [[k, *(cells[n][i] for n in block)] for i, k in enumerate(keys)]
+        sizes = [key_width, *(widths[n] for n in block)]
+        text += [
+            "| " + " | ".join(c.ljust(w) if j == 0 else c.rjust(w) for j, (c, w) in
+                              enumerate(zip(row, sizes, strict=True))) + " |"
+            for row in rows
+        ]  # fmt: skip
+        text.append("")
+    return "\n".join(text) + LIST_NOTE
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= MAX_CELL_CHARS else text[: MAX_CELL_CHARS - 3] + "..."
+
+
+def csv_text(metrics: dict[str, dict[str, Any]], tasks: dict[str, str] | None = None) -> str:
+    """One row per compared run, named (``method`` or ``method/task``) with its
+    ``controller.task`` (``tasks``: name -> task), then every summary key; floats at full
+    precision (repr), lists as JSON."""
     keys = metric_keys(metrics)
+    tasks = tasks or {}
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(keys)
-    for summary in metrics.values():
-        writer.writerow(["" if summary.get(k) is None else summary[k] for k in keys])
+    writer.writerow(["name", "task", *keys])
+    for name, summary in metrics.items():
+        row = ["" if summary.get(k) is None else _csv_value(summary[k]) for k in keys]
+        writer.writerow([name, tasks.get(name, ""), *row])
     return buffer.getvalue()
+
+
+def _csv_value(value: Any) -> Any:
+    return json.dumps(value) if isinstance(value, list | dict) else value
 
 
 def flat_axes(r_d: np.ndarray) -> np.ndarray:
