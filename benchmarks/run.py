@@ -591,8 +591,8 @@ def bench_solve(settings: Settings) -> dict[str, Any]:
     f = feasible
     for name, (x, times) in solvers.items():
         row = {"solver": name, "qps": int(f.sum())}
+        # the median only: a mean would carry the first call, which compiles (numba)
         row["time_median_us"] = 1e6 * float(np.median(times))
-        row["time_mean_us"] = 1e6 * float(np.mean(times))
         row |= _accuracy(x[f], x_star[f], jac[f], u[f], lo[f], hi[f])
         rows.append(row)
     extra = {k: v for k, v in mink_out.items() if k not in ("x", "times")}
@@ -773,12 +773,11 @@ def report(results: dict[str, Any]) -> str:
         f"({so['infeasible']} infeasible, left out; {so['with_active_bound']:.0%} with a bound "
         "active at the optimum):",
         table(
-            ["solver", "median us", "mean us", "|x-x*| med", "|x-x*| max", "|Jx-u| max"],
+            ["solver", "median us", "|x-x*| med", "|x-x*| max", "|Jx-u| max"],
             [
                 [
                     r["solver"],
                     r["time_median_us"],
-                    r["time_mean_us"],
                     r["dx_median_rad_s"],
                     r["dx_max_rad_s"],
                     r["residual_max_m_s"],

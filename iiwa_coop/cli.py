@@ -41,6 +41,7 @@ from iiwa_coop.errors import (
 if TYPE_CHECKING:
     from iiwa_coop.results.rollout import Rollout
 
+COMMAND_STARTED = time.perf_counter()  # this module's import: the command's start
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 MAX_ERROR_CHARS = 299  # so that a line with its newline is under 300
@@ -62,7 +63,7 @@ HEADLINE = (
     ("joint_velocity_excess_max_rad_s", "joint speed excess (rad/s)", "{:.3e}"),
     ("infeasible_steps", "infeasible steps", "{}"),
     ("mujoco_warnings", "MuJoCo warnings", "{}"),
-    ("realtime_factor", "realtime factor", "{:.2f}"),
+    ("realtime_factor", "realtime factor (start-up left out)", "{:.2f}"),
 )
 
 
@@ -507,8 +508,20 @@ class _Progress:
     else one line every PROGRESS_EVERY_S (also while one long control period runs: a
     heartbeat thread repeats the last state), none when ``quiet``."""
 
-    def __init__(self, duration_s: float, terminal: bool, quiet: bool) -> None:
+    def __init__(
+        self,
+        duration_s: float,
+        terminal: bool,
+        quiet: bool,
+        compiling: str | None = None,
+        writes: str = "figures, video",
+    ) -> None:
         self.duration_s, self.terminal, self.quiet = duration_s, terminal, quiet
+        self.compiling = compiling  # said while the first period has not come back
+        self.writing = f"writing the run folder ({writes})"
+        if compiling and not quiet:
+            with contextlib.suppress(OSError, ValueError):
+                print(f"{'' if terminal else 'progress: '}{compiling}", file=sys.stderr)
         self.shown_s = 0.0
         self.state = (0.0, 0.0)
         self.started = time.perf_counter()
@@ -538,11 +551,12 @@ class _Progress:
 
     def _line(self, t_s: float, wall_s: float) -> None:
         done = t_s >= self.duration_s
-        text = (
-            f"writing the run folder (figures, video), {wall_s:.0f} s wall"
-            if done
-            else f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"
-        )
+        if done:
+            text = f"{self.writing}, {wall_s:.0f} s wall"
+        elif t_s == 0.0 and self.compiling:
+            text = f"{self.compiling}, {wall_s:.0f} s wall"
+        else:
+            text = f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"
         with self._lock:
             self.shown_s = wall_s
             with contextlib.suppress(OSError, ValueError):
@@ -555,7 +569,7 @@ class _Progress:
         self.written_up = True
         if self.terminal:
             self._draw(t_s, wall_s)
-            sys.stderr.write("\nwriting the run folder (figures, video) ...\n")
+            sys.stderr.write(f"\n{self.writing} ...\n")
             sys.stderr.flush()
             return
         with self._lock:
@@ -563,17 +577,15 @@ class _Progress:
             with contextlib.suppress(OSError, ValueError):
                 print(
                     f"progress: {t_s:g}/{self.duration_s:g} s simulated in {wall_s:.1f} s wall; "
-                    "writing the run folder (figures, video)",
+                    f"{self.writing}",
                     file=sys.stderr,
                     flush=True,
                 )
 
     def _draw(self, t_s: float, wall_s: float) -> None:
         bar = "#" * int(30 * t_s / self.duration_s)
-        rtf = t_s / wall_s if wall_s > 0 else 0.0
         sys.stderr.write(
-            f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall  "
-            f"x{rtf:.2f} realtime"
+            f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall"
         )
         sys.stderr.flush()
 
@@ -593,7 +605,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
     from iiwa_coop.run.reach import check_reach
-    from iiwa_coop.run.runner import run_scenario
+    from iiwa_coop.run.runner import COMPILE_NOTE, compile_pending, run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     if not args.force:
@@ -603,7 +615,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise reach.error()
     warnings += reach.warnings()
     _print_warnings(warnings)
-    progress = _Progress(scenario.duration, sys.stderr.isatty(), args.quiet)
+    cold = COMPILE_NOTE if compile_pending() else None
+    progress = _Progress(
+        scenario.duration, sys.stderr.isatty(), args.quiet, cold, _folder_contents(scenario)
+    )
     started = time.perf_counter()
     try:
         result = run_scenario(scenario, progress=progress, warnings=warnings, force=args.force)
@@ -614,7 +629,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _print_warnings([line for line in result.rollout.warnings if line not in warnings])
     metrics = result.metrics
     _print_table(metrics)
-    print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")
+    print(f"run folder: {result.folder} ({_time_spent(result, started)})")
     status = result.rollout.status
     if status == "diverged":
         _say(_cut(f"error: the run diverged: {result.rollout.message}"))
@@ -628,6 +643,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _folder_contents(s: Any) -> str:
+    """What the run folder gets besides its summary and time series, for the progress."""
+    parts = [name for name, on in (("figures", s.output.plots), ("video", s.output.video),
+             ("Rerun recording", s.output.rerun)) if on]  # fmt: skip
+    return ", ".join(parts) or "summary and time series"
+
+
+def _time_spent(result: Any, run_started: float) -> str:
+    """``61.6 s: 17.4 s loading and checks, 31.0 s start-up, 6.3 s simulating, 6.9 s
+    writing``: the seconds since the command started (its imports included), where they
+    went. The start-up is the scene, the controller and the first period (which compiles
+    numba's kernels on a cold cache)."""
+    rollout, now = result.rollout, time.perf_counter()
+    before, startup = run_started - COMMAND_STARTED, rollout.startup_s
+    simulating = max(0.0, rollout.wall_time_s - startup)
+    writing = max(0.0, now - run_started - rollout.wall_time_s)
+    return (
+        f"{now - COMMAND_STARTED:.1f} s: {before:.1f} s loading and checks, {startup:.1f} s "
+        f"start-up, {simulating:.1f} s simulating, {writing:.1f} s writing"
+    )
+
+
 def _cmd_runs(args: argparse.Namespace) -> int:
     from iiwa_coop.results.outputs import list_runs
 
@@ -639,9 +676,16 @@ def _cmd_runs(args: argparse.Namespace) -> int:
         print(f"no run folders in {args.dir}")
         return 0
     width = max(len(r["name"]) for r in rows)
-    print(f"{'name':<{width}}  {'status':<11}  {'duration':>9}  tracking error max")
+    method = max(len("method"), *(len(r["method"]) for r in rows))
+    print(
+        f"{'name':<{width}}  {'status':<11}  {'method':<{method}}  {'duration':>9}  "
+        "tracking error max"
+    )
     for r in rows:
-        print(f"{r['name']:<{width}}  {r['status']:<11}  {r['duration']:>9}  {r['tracking']}")
+        print(
+            f"{r['name']:<{width}}  {r['status']:<11}  {r['method']:<{method}}  "
+            f"{r['duration']:>9}  {r['tracking']}"
+        )
     return 0
 
 

@@ -196,7 +196,7 @@ def test_case05_a_long_run_off_a_terminal_prints_progress_lines(monkeypatch, cap
     lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("progress:")]
     assert len(lines) >= 2 and lines[0].endswith(" s wall")
     ends = [x for x in lines if x.startswith("progress: 1.5/1.5 s simulated in ")]
-    assert len(ends) == 1 and ends[0].endswith("; writing the run folder (figures, video)")
+    assert len(ends) == 1 and ends[0].endswith("; writing the run folder (summary and time series)")
     assert main([*args, "--set", f"output.dir={tmp_path / 'b'}", "--quiet"]) == 0
     assert "progress:" not in capsys.readouterr().err
 

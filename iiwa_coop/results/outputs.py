@@ -179,8 +179,9 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
 
 def list_runs(base: str | os.PathLike) -> list[dict[str, str]]:
     """One row per run folder in ``base`` (those holding a summary.json), oldest first:
-    name, status (``running`` only while its process lives, else ``unfinished``),
-    simulated over requested duration, and the tracking error."""
+    name, status (``running`` only while its process lives, else ``unfinished``), the
+    controller's method (a plug-in's ``package.module:Class``), simulated over requested
+    duration, and the tracking error."""
     rows = []
     root = Path(base).expanduser()
     folders = sorted(root.glob("*/summary.json"), key=lambda p: p.stat().st_mtime)
@@ -194,6 +195,7 @@ def list_runs(base: str | os.PathLike) -> list[dict[str, str]]:
             continue
         rows.append(_run_row(path.parent.name, summary))
     for row in rows:
+        row.setdefault("method", "-")
         row.setdefault("duration", "-")
         row.setdefault("tracking", "-")
     return rows
@@ -203,7 +205,7 @@ def _run_row(name: str, summary: dict[str, Any]) -> dict[str, str]:
     status = str(summary.get("status", "unknown"))
     if status == "running" and not _running_here(summary):
         status = "unfinished"
-    row = {"name": name, "status": status}
+    row = {"name": name, "status": status, "method": str(summary.get("method", "-"))}
     simulated, duration = summary.get("simulated_s"), summary.get("duration_s")
     if isinstance(simulated, int | float) and isinstance(duration, int | float):
         row["duration"] = f"{simulated:g}/{duration:g} s"

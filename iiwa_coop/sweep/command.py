@@ -49,10 +49,15 @@ def main_sweep(args: argparse.Namespace) -> int:
     where = f"the cluster at {args.address}" if args.address else f"{workers} local workers"
     print(
         f"{sweep.name}: {describe(sweep)}; {todo} to run; estimated {cost_s / 60:.1f} CPU-min, "
-        f"about {cost_s / 60 / (1 if args.address else workers):.1f} min on {where}"
+        f"about {cost_s / 60 / (1 if args.address else workers):.1f} min on {where} (a first "
+        "guess: the time left is learnt from the first runs that finish)"
     )
     for line in sweep.warnings:
         print(f"warning: {line}", file=sys.stderr)
+    if folder is not None and not todo:  # a finished sweep resumed: no Ray, the report again
+        print(f"nothing to do: every run of {folder} has its result")
+        _finish(folder)
+        return 0
     ray_environment(args.address)
     try:
         import ray

@@ -114,16 +114,29 @@ class StopRequests:
 
 @dataclass
 class Progress:
-    """done / failed / running, runs per minute and time left: redrawn in place on a
-    terminal (``tty``), else a line every 30 s (``lines``), or nothing (``off``)."""
+    """done / failed / running (at most ``slots``, the CPUs: Ray queues the rest), runs
+    per minute and time left: redrawn in place on a terminal (``tty``), else a line every
+    30 s (``lines``), or nothing (``off``). The rate and the time left count only the runs
+    finished here (not those a resumed sweep had), the time left from their median wall
+    time (``walls_s``, learnt from the first runs)."""
 
     total: int
     mode: str
     done: int = 0
     failed: int = 0
     running: int = 0
+    slots: int = 1
     started: float = field(default_factory=time.perf_counter)
     shown: float = 0.0
+    walls_s: list[float] = field(default_factory=list)
+
+    def finished(self, line: dict[str, Any]) -> None:
+        """Count one result line (its ``task_wall_s`` teaches the time left)."""
+        self.done += 1
+        self.failed += line["status"] != "completed"
+        wall = line.get("task_wall_s")
+        if isinstance(wall, int | float):
+            self.walls_s.append(float(wall))
 
     def update(self, force: bool = False) -> None:
         now = time.perf_counter()
@@ -134,11 +147,17 @@ class Progress:
             return
         self.shown = now
         elapsed_min = (now - self.started) / 60
-        rate = self.done / elapsed_min if elapsed_min > 0 else 0.0
-        left = f"~{(self.total - self.done) / rate:.1f} min left" if rate > 0 else "time left: -"
+        here = len(self.walls_s)
+        rate = here / elapsed_min if elapsed_min > 0 and here else 0.0
+        left_runs = self.total - self.done
+        if here and left_runs:
+            per_run_min = float(np.median(self.walls_s)) / 60
+            left = f"~{per_run_min * left_runs / max(1, min(self.slots, left_runs)):.1f} min left"
+        else:
+            left = "time left: -" if left_runs else "0 left"
         line = (
-            f"{self.done}/{self.total} done, {self.failed} failed, {self.running} running, "
-            f"{rate:.1f} runs/min, {left}"
+            f"{self.done}/{self.total} done, {self.failed} failed, "
+            f"{min(self.running, self.slots)} running, {rate:.1f} runs/min, {left}"
         )
         tty = self.mode == "tty"
         sys.stderr.write(("\r" if tty else "") + line + ("\r" if tty and not force else "\n"))
@@ -290,9 +309,10 @@ def execute(
     task = ray.remote(max_retries=1, retry_exceptions=False)(run_task)
     base_ref = ray.put(sweep.base_raw)
     todo = [run for run in sweep.runs if run.id not in done]
-    window = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+    slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    window = max(2, 2 * slots)
     mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
-    progress = Progress(len(sweep.runs), mode, done=len(done))
+    progress = Progress(len(sweep.runs), mode, done=len(done), slots=slots)
     results = ResultsFile(folder / RESULTS)
     pending: dict[Any, tuple[Run, float]] = {}
     queue: Iterator[Run] = iter(todo)
@@ -323,8 +343,7 @@ def execute(
                     if line is not None and line["status"] in RECORDED:  # else: left to resume
                         _keep(folder, run, line.pop("files", {}))
                         results.append(line)
-                        progress.done += 1
-                        progress.failed += line["status"] != "completed"
+                        progress.finished(line)
                 progress.update()
             progress.running = 0
             progress.update(force=True)
