@@ -304,3 +304,18 @@ def test_observer_figure_has_one_unit_and_an_all_zero_panel_says_so(circle_physi
     x_panel = next(ax for ax in labelled if "i,x" in ax.get_ylabel())
     assert not x_panel.texts
     assert max(map(abs, x_panel.get_ylim())) > 10.0  # tens of mm/s: the circle's 62.8 at most
+
+
+def test_sweep_metric_labels_name_their_units_in_the_size_they_have():
+    from iiwa_coop.sweep.report import metric_label, metric_scale
+
+    assert metric_label("tracking_error_max_m") == "tracking error max (m)"
+    assert metric_label("joint_velocity_excess_max_rad_s") == "joint velocity excess max (rad/s)"
+    assert metric_label("internal_torque_max_nm") == "internal torque max (N m)"
+    assert metric_label("weld_force_max_n") == "weld force max (N)"
+    assert metric_label("observer_error_max") == "observer error max (m/s)"
+    assert metric_label("infeasible_steps") == "infeasible steps (periods)"
+    assert metric_scale("tracking_error_max_m", np.array([3.2e-3, 3.6e-3])) == (1e-3, "mm")
+    assert metric_scale("stretch_max_m", np.array([1e-5, 2e-5])) == (1e-6, "µm")
+    assert metric_scale("infeasible_steps", np.array([0.0, 4.0])) == (1.0, None)
+    assert metric_label("tracking_error_max_m", "mm") == "tracking error max (mm)"

@@ -27,6 +27,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from iiwa_coop.results import outputs
+from iiwa_coop.results.plots import LENGTH_UNITS, SPEED_UNITS, unit_for
 from iiwa_coop.results.rerun import RECORDING_FILE, read_run, write_sweep_recording
 from iiwa_coop.run.assemble import build_scene_checked, build_schedule
 from iiwa_coop.sweep.execute import RESULTS, load_folder
@@ -186,8 +187,9 @@ def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str, by: st
     colours = {json.dumps(v): f"C{i}" for i, v in enumerate(_values_of(sweep, by))} if by else {}
     rng = np.random.default_rng(0)
     for ax, name in zip(fig.subplots(1, len(metrics), squeeze=False)[0], metrics, strict=True):
+        scale = metric_scale(name, np.array([metric(ln, name) for ln in lines]))[0]
         per_value = [
-            np.array([metric(ln, name) for ln in lines if ln["overrides"].get(key) == v])
+            np.array([metric(ln, name) for ln in lines if ln["overrides"].get(key) == v]) / scale
             for v in values
         ]
         finite = [v[np.isfinite(v)] for v in per_value]
@@ -199,21 +201,89 @@ def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str, by: st
             )  # fmt: skip
         for pos, value in zip(positions, values, strict=True):
             at = [ln for ln in lines if _at(ln, key, value) and np.isfinite(metric(ln, name))]
-            y = np.array([metric(ln, name) for ln in at])
+            y = np.array([metric(ln, name) for ln in at]) / scale
             c = [colours.get(json.dumps(ln["overrides"].get(by)), "C0") for ln in at]
             ax.scatter(pos + rng.uniform(-0.15, 0.15, len(y)), y, s=8, alpha=0.5, c=c)
-        if _log_scale(np.concatenate(finite) if finite else np.array([])):
-            ax.set_yscale("log")
+        _metric_axis(ax, sweep, name, np.concatenate(finite) if finite else np.array([]), scale)
         ax.set_xticks(positions, [format_value(v) for v in values])
         ax.set_xlabel(key)
-        ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
     if by:
         handles = [Line2D([], [], marker="o", linestyle="", color=c) for c in colours.values()]
         labels = [f"{short(by)}={_cut(format_value(json.loads(v)))}" for v in colours]
         fig.legend(handles, labels, loc="outside right upper", fontsize=7)
-    fig.suptitle(f"{sweep.name}: metrics per {key} (each point a run)", fontsize=10)
+    bounds = any(success_bounds(sweep, name) for name in metrics)
+    note = "; dashed red: the success bound" if bounds else ""
+    fig.suptitle(f"{sweep.name}: metrics per {key} (each point a run{note})", fontsize=10)
     return _save(fig, path)
+
+
+# Metrics whose name carries no unit suffix, and counts.
+METRIC_UNITS = {
+    "observer_error_max": "m/s",
+    "equality_residual_max": "m/s",
+    "lambda_abs_max": "m/s",
+    "infeasible_steps": "periods",
+    "mujoco_warnings": "count",
+    "steps": "periods",
+    "arms": "count",
+}
+UNIT_SUFFIXES = (  # longest first
+    ("_rad_s", "rad/s"), ("_m_s", "m/s"), ("_nm", "N m"), ("_rad", "rad"), ("_m", "m"),
+    ("_n", "N"), ("_s", "s"),
+)  # fmt: skip
+
+
+def metric_unit(name: str) -> str | None:
+    """A metric's unit, from METRIC_UNITS or its name's suffix (None: none known)."""
+    if name in METRIC_UNITS:
+        return METRIC_UNITS[name]
+    return next((unit for suffix, unit in UNIT_SUFFIXES if name.endswith(suffix)), None)
+
+
+def metric_label(name: str, unit: str | None = None) -> str:
+    """``tracking_error_max_m`` -> ``tracking error max (m)``: words, then the unit (or
+    ``unit``, the one the values are shown in)."""
+    own = metric_unit(name)
+    suffix = next((f for f, u in UNIT_SUFFIXES if u == own and name.endswith(f)), "")
+    words = name[: len(name) - len(suffix)].replace("_", " ")
+    shown = unit or own
+    return f"{words} ({shown})" if shown else words
+
+
+def metric_scale(name: str, values: np.ndarray) -> tuple[float, str | None]:
+    """(scale, unit) to show a metric in: lengths and speeds in the SI unit that suits
+    their size (m, mm, um; m/s, mm/s, ...) as the run figures do, others as they are."""
+    units = {"m": LENGTH_UNITS, "m/s": SPEED_UNITS}.get(metric_unit(name) or "")
+    finite = values[np.isfinite(values)]
+    if units is None or not finite.size:
+        return 1.0, None
+    return unit_for(finite, units)
+
+
+def success_bounds(sweep: Sweep, name: str) -> list[float]:
+    """The numbers the success criteria compare metric ``name`` with."""
+    want = sweep.spec.success.get(name)
+    if not isinstance(want, dict):
+        return []
+    return [float(v) for v in want.values() if isinstance(v, int | float)]
+
+
+def _metric_axis(ax: Axes, sweep: Sweep, name: str, values: np.ndarray, scale: float = 1.0) -> None:
+    """A metric's y axis as the run figures draw theirs: its label with the unit, log
+    scale over more than two decades, no offset, the success bound drawn, and an all-zero
+    panel spanning -1..1 with a note (not matplotlib's +-0.04)."""
+    ax.set_ylabel(metric_label(name, metric_scale(name, values * scale)[1]), fontsize=8)
+    finite = values[np.isfinite(values)]
+    if _log_scale(finite):
+        ax.set_yscale("log")
+    else:
+        ax.ticklabel_format(axis="y", useOffset=False)
+    for bound in success_bounds(sweep, name):
+        ax.axhline(bound / scale, color="red", linestyle="--", linewidth=1, label="success bound")
+    if finite.size and not np.any(finite) and not success_bounds(sweep, name):
+        ax.set_ylim(-1.0, 1.0)
+        ax.text(0.5, 0.62, "all zero", transform=ax.transAxes, ha="center", color="0.3")
 
 
 def _heatmap_figure(path: Path, sweep: Sweep, lines: list[dict], kx: str, ky: str) -> Path:
@@ -234,7 +304,8 @@ def _heatmap_figure(path: Path, sweep: Sweep, lines: list[dict], kx: str, ky: st
     ax_m, ax_s = fig.subplots(1, 2)
     log = _log_scale(median.ravel())
     shown = np.log10(median) if log else median
-    _cells(fig, ax_m, shown, xs, ys, kx, ky, f"median {name}" + (" (log10)" if log else ""),
+    title = f"median {metric_label(name)}" + (", log10" if log else "")
+    _cells(fig, ax_m, shown, xs, ys, kx, ky, title,
            [[_num(v) for v in row] for row in median], "viridis")  # fmt: skip
     _cells(fig, ax_s, rate, xs, ys, kx, ky, "success rate",
            [[f"{v:.0%}" if np.isfinite(v) else "-" for v in row] for row in rate], "RdYlGn",
@@ -320,12 +391,13 @@ def _ecdf_figure(path: Path, sweep: Sweep, lines: list[dict]) -> Path:
             values_all.append(values)
     if values_all and _log_scale(np.concatenate(values_all)):
         ax.set_xscale("log")
-    for key, want in sweep.spec.success.items():
-        if key == name and isinstance(want, dict):
-            for bound in want.values():
-                ax.axvline(bound, color="red", linestyle="--", linewidth=1, label="success bound")
-    ax.set_xlabel(name)
+    for bound in success_bounds(sweep, name):
+        ax.axvline(bound, color="red", linestyle="--", linewidth=1, label="success bound")
+    if ax.get_xscale() == "linear":
+        ax.ticklabel_format(axis="x", useOffset=False)
+    ax.set_xlabel(metric_label(name))
     ax.set_ylabel("fraction of runs <= x")
+    ax.set_ylim(0.0, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, loc="lower right")
     shown = "" if every == 1 else f" (every {every}th grid point)"
