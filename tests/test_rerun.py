@@ -79,6 +79,7 @@ def _series(folder: Path) -> dict[str, np.ndarray]:
 def test_the_recording_holds_the_scene_the_graph_and_the_signals(run_folder):
     chunks = _chunks(run_folder / "run.rrd")
     wanted = [
+        "/scene/world/cylinders",
         "/scene/arm1/link3",
         "/scene/arm1/link3/capsules",
         "/scene/arm10/link7",
@@ -151,6 +152,46 @@ def test_the_links_are_posed_where_mujoco_puts_the_flanges(run_folder):
             flange = pos[k] + rot.reshape(3, 3) @ local
             worst = max(worst, float(np.abs(flange - series["ee_pos"][k, arm - 1]).max()))
     assert worst < 2e-6  # float32 over ~1 m
+
+
+def test_the_capsules_lie_where_mujoco_puts_their_geoms(run_folder):
+    """A link's capsules, from the recording (static shapes in the link's frame, the
+    link's pose at a period), against MuJoCo's own geom poses at that period's joints:
+    each capsule's two end points (Rerun's runs from its translation along its z)."""
+    chunks, series = _chunks(run_folder / "run.rrd"), _series(run_folder)
+    from iiwa_coop.config import load_scenario
+    from iiwa_coop.run.assemble import build_scene_checked
+
+    scenario, _ = load_scenario(run_folder / "scenario.yaml")
+    scene = build_scene_checked(scenario)
+    model, data, k = scene.model, scene.make_data(), N_PERIODS - 1
+    data.qpos[scene.qpos_adr] = series["q"][k]
+    data.qpos[scene.payload_qpos_adr : scene.payload_qpos_adr + 3] = series["payload_pos"][k]
+    data.qpos[scene.payload_qpos_adr + 3 : scene.payload_qpos_adr + 7] = series["payload_quat"][k]
+    mujoco.mj_kinematics(model, data)
+    for body in ("arm4/link2", "arm4/link6", "payload"):
+        pose = chunks[f"/scene/{body}"]
+        at = np.array(_column(pose, "Transform3D:translation"), float).reshape(-1, 3)[k]
+        xyzw = np.array(_column(pose, "Transform3D:quaternion"), float).reshape(-1, 4)[k]
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, xyzw[[3, 0, 1, 2]] / np.linalg.norm(xyzw))
+        rot = rot.reshape(3, 3)
+        shapes = chunks[f"/scene/{body}/capsules"]
+        starts = np.array(_column(shapes, "Capsules3D:translations"), float).reshape(-1, 3)
+        lengths = np.array(_column(shapes, "Capsules3D:lengths"), float).ravel()
+        quats = np.array(_column(shapes, "Capsules3D:quaternions"), float).reshape(-1, 4)
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == b
+                 and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE]  # fmt: skip
+        assert len(geoms) == len(starts) > 0
+        for g, start, length, q in zip(geoms, starts, lengths, quats, strict=True):
+            local = np.empty(9)
+            mujoco.mju_quat2Mat(local, q[[3, 0, 1, 2]] / np.linalg.norm(q))
+            axis = rot @ local.reshape(3, 3)[:, 2]
+            ends = [at + rot @ start, at + rot @ start + length * axis]
+            half = model.geom_size[g, 1] * data.geom_xmat[g].reshape(3, 3)[:, 2]
+            truth = [data.geom_xpos[g] - half, data.geom_xpos[g] + half]
+            np.testing.assert_allclose(ends, truth, atol=5e-6)
 
 
 def test_the_graph_drops_the_link_that_is_down_and_the_lost_leader(run_folder):

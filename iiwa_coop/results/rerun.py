@@ -196,11 +196,11 @@ class _Body:
 
 
 def _bodies(scene: Scene, prefix: str) -> list[_Body]:
-    """Every body of the scene with a capsule or cylinder: the arms' links and the
-    payload, each with its entity path."""
+    """Every body of the scene with a capsule or cylinder: the world's (the pedestals),
+    the arms' links and the payload, each with its entity path."""
     model = scene.model
     out = []
-    for b in range(1, model.nbody):
+    for b in range(model.nbody):
         geoms = range(model.body_geomadr[b], model.body_geomadr[b] + model.body_geomnum[b])
         kinds = {int(model.geom_type[g]) for g in geoms}
         if not kinds & {mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER}:
