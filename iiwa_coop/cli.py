@@ -651,8 +651,8 @@ def _folder_contents(s: Any) -> str:
 
 
 def _time_spent(result: Any, run_started: float) -> str:
-    """``61.6 s: 17.4 s loading and checks, 31.0 s start-up, 6.3 s simulating, 6.9 s
-    writing``: the seconds since the command started (its imports included), where they
+    """``61.6 s: 17.4 s loading and checks, 31.0 s start-up, 6.3 s simulating, 6.9 s metrics
+    and writing``: the seconds since the command started (its imports included), where they
     went. The start-up is the scene, the controller and the first period (which compiles
     numba's kernels on a cold cache)."""
     rollout, now = result.rollout, time.perf_counter()
@@ -661,7 +661,7 @@ def _time_spent(result: Any, run_started: float) -> str:
     writing = max(0.0, now - run_started - rollout.wall_time_s)
     return (
         f"{now - COMMAND_STARTED:.1f} s: {before:.1f} s loading and checks, {startup:.1f} s "
-        f"start-up, {simulating:.1f} s simulating, {writing:.1f} s writing"
+        f"start-up, {simulating:.1f} s simulating, {writing:.1f} s metrics and writing"
     )
 
 

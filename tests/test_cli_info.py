@@ -61,7 +61,7 @@ def test_an_empty_numba_cache_says_the_controller_compiles_and_a_warm_one_does_n
     (line,) = [x for x in second.stdout.splitlines() if x.startswith("run folder: ")]
     spent = re.search(
         r"\((\S+) s: (\S+) s loading and checks, (\S+) s start-up, (\S+) s simulating, "
-        r"(\S+) s writing\)$",
+        r"(\S+) s metrics and writing\)$",
         line,
     )
     assert spent is not None, line
