@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -134,7 +135,9 @@ def test_compare_command(tmp_path, write_scenario, capsys):
     args = ["compare", str(path), "--methods", "rnn,qp", "--set", "controller.k=5", "--quiet"]
     assert main([*args, "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
-    assert "| metric | rnn | qp |" in out and "compare folder:" in out
+    assert (
+        re.search(r"^\| metric +\| +rnn \| +qp \|$", out, re.MULTILINE) and "compare folder:" in out
+    )
     (folder,) = (tmp_path / "c").iterdir()
     assert folder.name.startswith("circle10-")
     assert "k: 5.0" in (folder / "scenario.yaml").read_text()

@@ -69,7 +69,7 @@ def test_the_resolved_scenario_writes_orientation_hold_and_reads_back_the_same(t
     from iiwa_coop.config import scenario_to_yaml
 
     scenario, _ = load_scenario(SCENARIOS / "circle10.yaml")
-    assert scenario.trajectory.orientation == []  # the default
+    assert [p.type for p in scenario.trajectory.orientation] == ["hold"]  # the default
     text = scenario_to_yaml(scenario)
     assert "  orientation: hold\n" in text and "orientation: []" not in text
     written = tmp_path / "scenario.yaml"

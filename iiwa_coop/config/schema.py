@@ -249,12 +249,20 @@ def _as_parts(value: Any) -> Any:
     return [value] if isinstance(value, dict) else value
 
 
+def _held() -> list[OrientationPart]:
+    """The default orientation: ``hold``."""
+    return [HoldSpec(type="hold")]
+
+
 class _PathSpec(_Section):
     """What every path has: the payload's desired orientation (``trajectory.orientation``),
     one section or a list of them whose product ``R_1 R_2 ...`` it is (each part turns
-    about axes carried by the parts before it); ``[]`` holds the initial orientation."""
+    about axes carried by the parts before it); ``hold`` (the default) and ``[]`` hold the
+    initial orientation."""
 
-    orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = []
+    orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = Field(
+        default_factory=_held
+    )
 
     def build_orientation(self) -> Orientation:
         parts = tuple(part.build() for part in self.orientation if part.type != "hold")
