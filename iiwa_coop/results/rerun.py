@@ -101,7 +101,7 @@ def read_run(folder: str | os.PathLike, scenario: Scenario | None = None) -> Run
     npz = path / "timeseries.npz"
     if not npz.is_file() or (scenario is None and not (path / "scenario.yaml").is_file()):
         raise ConfigError(
-            "RUN_DIR", str(folder), "a run folder holding scenario.yaml and timeseries.npz"
+            "RUN_DIR", str(folder), "expected a run folder holding scenario.yaml and timeseries.npz"
         )
     if scenario is None:
         scenario, _ = load_scenario(path / "scenario.yaml")
@@ -111,9 +111,11 @@ def read_run(folder: str | os.PathLike, scenario: Scenario | None = None) -> Run
         summary = path / "summary.json"
         metrics = json.loads(summary.read_text()) if summary.is_file() else {}
     except (OSError, ValueError) as err:
-        raise ConfigError("RUN_DIR", str(folder), f"readable run files ({err})") from None
+        raise ConfigError("RUN_DIR", str(folder), f"expected readable run files ({err})") from None
     if not len(series.get("t", ())):
-        raise ConfigError("RUN_DIR", str(folder), "a run that recorded at least one period")
+        raise ConfigError(
+            "RUN_DIR", str(folder), "expected a run that recorded at least one period"
+        )
     return RunData(path.name, scenario, series, metrics if isinstance(metrics, dict) else {})
 
 
