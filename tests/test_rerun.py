@@ -290,3 +290,18 @@ def test_a_sweep_exports_each_kept_run_and_its_metrics_table(tmp_path):
     assert ids == [line["id"] for line in lines]
     maxima = [row for (row,) in _column(table, "tracking_error_max_m")]
     assert maxima == [line["metrics"]["tracking_error_max_m"] for line in lines]
+
+
+def test_the_blueprint_names_the_views_with_their_units(run_folder):
+    reader = RrdReader(run_folder / "run.rrd")
+    (blueprint,) = reader.blueprints()
+    names = set()
+    for chunk in reader.store(store=blueprint).stream():
+        batch = chunk.to_record_batch()
+        for column in batch.schema.names:
+            if column.endswith("display_name"):
+                names |= {v for row in batch.column(column).to_pylist() for v in (row or [])}
+    titles = {sig.title for sig in export.signals(export.read_run(run_folder))}
+    assert "communication graph in force" in names and "faults and topology switches" in names
+    assert any(n.endswith("arms, payload trace, desired path") for n in names)
+    assert titles <= names and "weld force (N)" in titles
