@@ -41,6 +41,7 @@ from iiwa_coop.errors import (
 if TYPE_CHECKING:
     from iiwa_coop.results.rollout import Rollout
 
+COMMAND_STARTED = time.perf_counter()  # this module's import: the command's start
 EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERNAL = 1, 2, 3, 70
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 MAX_ERROR_CHARS = 299  # so that a line with its newline is under 300
@@ -52,6 +53,8 @@ HEADLINE = (
     ("status", "status", "{}"),
     ("tracking_error_max_m", "tracking error max (m)", "{:.3e}"),
     ("formation_error_max_m", "formation error max (m)", "{:.3e}"),
+    ("payload_tracking_error_max_m", "payload tracking error max (m)", "{:.3e}"),
+    ("payload_orientation_error_max_rad", "payload orientation error max (rad)", "{:.3e}"),
     ("observer_error_max", "observer error max (m/s)", "{:.3e}"),
     ("equality_residual_max", "equality residual max (m/s)", "{:.3e}"),
     ("stretch_max_m", "payload stretch max (m)", "{:.3e}"),
@@ -60,7 +63,7 @@ HEADLINE = (
     ("joint_velocity_excess_max_rad_s", "joint speed excess (rad/s)", "{:.3e}"),
     ("infeasible_steps", "infeasible steps", "{}"),
     ("mujoco_warnings", "MuJoCo warnings", "{}"),
-    ("realtime_factor", "realtime factor", "{:.2f}"),
+    ("realtime_factor", "realtime factor (start-up left out)", "{:.2f}"),
 )
 
 
@@ -107,6 +110,47 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_BAD_INPUT)
 
 
+def version_text() -> str:
+    """``iiwa-coop 0.1.0 (git 264a6fe), MuJoCo 4.2.0``: the git commit where the package
+    sits in a git checkout (an editable install), else left out."""
+    from importlib import metadata
+
+    from iiwa_coop import __version__
+
+    text = f"iiwa-coop {__version__}"
+    commit = _git_commit(Path(__file__).resolve().parent)
+    if commit:
+        text += f" (git {commit})"
+    try:
+        return f"{text}, MuJoCo {metadata.version('mujoco')}"
+    except metadata.PackageNotFoundError:
+        return f"{text}, MuJoCo not installed"
+
+
+def _git_commit(folder: Path) -> str | None:
+    import subprocess
+
+    try:
+        proc = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=folder, capture_output=True, text=True, timeout=10, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return proc.stdout.strip() if proc.returncode == 0 else None
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: :func:`version_text`, then exit 0 (computed only when asked)."""
+
+    def __init__(self, option_strings: list[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        print(version_text())
+        parser.exit()
+
+
 def _parser() -> _Parser:
     parser = _Parser(
         prog="iiwa-coop",
@@ -114,6 +158,9 @@ def _parser() -> _Parser:
         "(MuJoCo). Example: iiwa-coop run scenarios/circle10.yaml --set mode=kinematic",
         epilog="exit codes: 0 done, 1 diverged or failed, 2 bad input, 3 no display (view), "
         "70 internal error, 130 SIGINT, 143 SIGTERM",
+    )
+    parser.add_argument(
+        "--version", action=_VersionAction, help="print the version, git commit and MuJoCo's"
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -165,6 +212,13 @@ def _parser() -> _Parser:
     scene.add_argument("--force", action="store_true", help="write over an existing file")
     runs = sub.add_parser("runs", help="list the run folders in DIR: status, duration, error")
     runs.add_argument("dir", nargs="?", default="runs", help="base folder (default runs/)")
+    export = sub.add_parser(
+        "export", help="write a finished run's (or sweep's) recording for another viewer"
+    )
+    export.add_argument("dir", type=Path, help="a run folder or a sweep folder")
+    export.add_argument(
+        "--rerun", action="store_true", required=True, help="a Rerun recording, DIR/run.rrd"
+    )
     from iiwa_coop.sweep.command import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub)
@@ -208,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         "view": _cmd_view,
         "compare": _cmd_compare,
         "runs": _cmd_runs,
+        "export": _cmd_export,
         "sweep": _cmd_sweep,
         "sweep-report": _cmd_sweep_report,
     }
@@ -418,6 +473,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         parse_methods,
         parse_tasks,
         task_variants,
+        terminal_table,
         with_method,
     )
     from iiwa_coop.run.runner import prepare_scene
@@ -443,7 +499,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     result = compare_methods(scenario, methods, folder, progress, scene, tasks)
     if progress is not None:
         sys.stderr.write("\n")
-    print(result.table)
+    print(terminal_table(result.metrics))
     print(f"compare folder: {folder} ({time.perf_counter() - started:.1f} s)")
     for name, rollout in result.rollouts.items():
         if rollout.status == "interrupted":
@@ -490,8 +546,20 @@ class _Progress:
     else one line every PROGRESS_EVERY_S (also while one long control period runs: a
     heartbeat thread repeats the last state), none when ``quiet``."""
 
-    def __init__(self, duration_s: float, terminal: bool, quiet: bool) -> None:
+    def __init__(
+        self,
+        duration_s: float,
+        terminal: bool,
+        quiet: bool,
+        compiling: str | None = None,
+        writes: str = "figures, video",
+    ) -> None:
         self.duration_s, self.terminal, self.quiet = duration_s, terminal, quiet
+        self.compiling = compiling  # said while the first period has not come back
+        self.writing = f"writing the run folder ({writes})"
+        if compiling and not quiet:
+            with contextlib.suppress(OSError, ValueError):
+                print(f"{'' if terminal else 'progress: '}{compiling}", file=sys.stderr)
         self.shown_s = 0.0
         self.state = (0.0, 0.0)
         self.started = time.perf_counter()
@@ -521,11 +589,12 @@ class _Progress:
 
     def _line(self, t_s: float, wall_s: float) -> None:
         done = t_s >= self.duration_s
-        text = (
-            f"writing the run folder (figures, video), {wall_s:.0f} s wall"
-            if done
-            else f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"
-        )
+        if done:
+            text = f"{self.writing}, {wall_s:.0f} s wall"
+        elif t_s == 0.0 and self.compiling:
+            text = f"{self.compiling}, {wall_s:.0f} s wall"
+        else:
+            text = f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"
         with self._lock:
             self.shown_s = wall_s
             with contextlib.suppress(OSError, ValueError):
@@ -538,7 +607,7 @@ class _Progress:
         self.written_up = True
         if self.terminal:
             self._draw(t_s, wall_s)
-            sys.stderr.write("\nwriting the run folder (figures, video) ...\n")
+            sys.stderr.write(f"\n{self.writing} ...\n")
             sys.stderr.flush()
             return
         with self._lock:
@@ -546,17 +615,15 @@ class _Progress:
             with contextlib.suppress(OSError, ValueError):
                 print(
                     f"progress: {t_s:g}/{self.duration_s:g} s simulated in {wall_s:.1f} s wall; "
-                    "writing the run folder (figures, video)",
+                    f"{self.writing}",
                     file=sys.stderr,
                     flush=True,
                 )
 
     def _draw(self, t_s: float, wall_s: float) -> None:
         bar = "#" * int(30 * t_s / self.duration_s)
-        rtf = t_s / wall_s if wall_s > 0 else 0.0
         sys.stderr.write(
-            f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall  "
-            f"x{rtf:.2f} realtime"
+            f"\r[{bar:<30}] {t_s:6.2f}/{self.duration_s:g} s sim  {wall_s:6.1f} s wall"
         )
         sys.stderr.flush()
 
@@ -576,7 +643,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
     from iiwa_coop.run.reach import check_reach
-    from iiwa_coop.run.runner import run_scenario
+    from iiwa_coop.run.runner import COMPILE_NOTE, compile_pending, run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     if not args.force:
@@ -586,7 +653,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise reach.error()
     warnings += reach.warnings()
     _print_warnings(warnings)
-    progress = _Progress(scenario.duration, sys.stderr.isatty(), args.quiet)
+    cold = COMPILE_NOTE if compile_pending() else None
+    progress = _Progress(
+        scenario.duration, sys.stderr.isatty(), args.quiet, cold, _folder_contents(scenario)
+    )
     started = time.perf_counter()
     try:
         result = run_scenario(scenario, progress=progress, warnings=warnings, force=args.force)
@@ -597,7 +667,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _print_warnings([line for line in result.rollout.warnings if line not in warnings])
     metrics = result.metrics
     _print_table(metrics)
-    print(f"run folder: {result.folder} ({time.perf_counter() - started:.1f} s)")
+    print(f"run folder: {result.folder} ({_time_spent(result, started)})")
     status = result.rollout.status
     if status == "diverged":
         _say(_cut(f"error: the run diverged: {result.rollout.message}"))
@@ -611,6 +681,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _folder_contents(s: Any) -> str:
+    """What the run folder gets besides its summary and time series, for the progress."""
+    parts = [name for name, on in (("figures", s.output.plots), ("video", s.output.video),
+             ("Rerun recording", s.output.rerun)) if on]  # fmt: skip
+    return ", ".join(parts) or "summary and time series"
+
+
+def _time_spent(result: Any, run_started: float) -> str:
+    """``61.6 s: 17.4 s loading and checks, 31.0 s start-up, 6.3 s simulating, 6.9 s metrics
+    and writing``: the seconds since the command started (its imports included), where they
+    went. The start-up is the scene, the controller and the first period (which compiles
+    numba's kernels on a cold cache)."""
+    rollout, now = result.rollout, time.perf_counter()
+    before, startup = run_started - COMMAND_STARTED, rollout.startup_s
+    simulating = max(0.0, rollout.wall_time_s - startup)
+    writing = max(0.0, now - run_started - rollout.wall_time_s)
+    return (
+        f"{now - COMMAND_STARTED:.1f} s: {before:.1f} s loading and checks, {startup:.1f} s "
+        f"start-up, {simulating:.1f} s simulating, {writing:.1f} s metrics and writing"
+    )
+
+
 def _cmd_runs(args: argparse.Namespace) -> int:
     from iiwa_coop.results.outputs import list_runs
 
@@ -622,9 +714,39 @@ def _cmd_runs(args: argparse.Namespace) -> int:
         print(f"no run folders in {args.dir}")
         return 0
     width = max(len(r["name"]) for r in rows)
-    print(f"{'name':<{width}}  {'status':<11}  {'duration':>9}  tracking error max")
+    method = max(len("method"), *(len(r["method"]) for r in rows))
+    print(
+        f"{'name':<{width}}  {'status':<11}  {'method':<{method}}  {'duration':>9}  "
+        "tracking error max"
+    )
     for r in rows:
-        print(f"{r['name']:<{width}}  {r['status']:<11}  {r['duration']:>9}  {r['tracking']}")
+        print(
+            f"{r['name']:<{width}}  {r['status']:<11}  {r['method']:<{method}}  "
+            f"{r['duration']:>9}  {r['tracking']}"
+        )
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    """``DIR/run.rrd`` of a run folder, or of a sweep folder (one with ``sweep.yaml``)."""
+    from iiwa_coop.results.rerun import RECORDING_FILE, import_rerun
+
+    import_rerun()  # the one-line install hint before any work
+    started = time.perf_counter()
+    if (args.dir / "sweep.yaml").is_file():
+        from iiwa_coop.sweep.report import write_recording
+
+        path = write_recording(args.dir)
+    else:
+        from iiwa_coop.results.rerun import read_run, write_run_recording
+        from iiwa_coop.run.assemble import build_scene_checked, build_schedule
+
+        run = read_run(args.dir)
+        scene, schedule = build_scene_checked(run.scenario), build_schedule(run.scenario)
+        path = write_run_recording(args.dir / RECORDING_FILE, run, scene, schedule)
+    size_mb = path.stat().st_size / 1e6
+    print(f"recording: {path} ({size_mb:.1f} MB, {time.perf_counter() - started:.1f} s)")
+    print(f"open it with: rerun {path}")
     return 0
 
 

@@ -295,11 +295,14 @@ def _as_parts(value: Any) -> Any:
 class _PathSpec(_Section):
     """What every path has: the payload's desired orientation (``trajectory.orientation``),
     one section or a list of them whose product ``R_1 R_2 ...`` it is (each part turns
-    about axes carried by the parts before it); ``[]`` holds the initial orientation."""
+    about axes carried by the parts before it); ``hold`` (the default) and ``[]`` hold the
+    initial orientation."""
 
-    orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = []
-    """The payload's desired orientation under ``controller.task: pose``: ``hold``, one
-    section, or a list of them (their product); ``[]`` holds the initial orientation."""
+    orientation: Annotated[list[OrientationPart], BeforeValidator(_as_parts)] = Field(
+        default="hold", validate_default=True
+    )
+    """The payload's desired orientation under ``controller.task: pose``: ``hold`` (the
+    default), one section, or a list of them (their product); ``[]`` holds it too."""
 
     def build_orientation(self) -> Orientation:
         parts = tuple(part.build() for part in self.orientation if part.type != "hold")
@@ -486,6 +489,9 @@ class Output(_Section):
     video_layout: Literal["scene", "scene+path"] = "scene+path"
     """``scene+path``: the scene beside a top view of the payload's path; ``scene``: the
     scene alone, the time, topology and leaders in its corner."""
+    rerun: bool = False
+    """Write ``run.rrd``, the run's Rerun recording, at the end (needs the ``rerun``
+    extra: ``pip install -e '.[rerun]'``)."""
 
 
 # ------------------------------------------------------------------------------------ faults
