@@ -14,10 +14,11 @@ from iiwa_coop import so3
 from iiwa_coop.comms.topology import Topology, own_weight
 from iiwa_coop.config import load_scenario
 from iiwa_coop.control.disagreement import local_disagreement
+from iiwa_coop.control.eigen import sym_eig_warm
 from iiwa_coop.control.observer import VelocityObserver
 from iiwa_coop.control.pose import POSE_DIM, pose_displacement_into, pose_qps_into, rotations_into
 from iiwa_coop.control.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
-from iiwa_coop.control.rnn import ProjectionRNN, _sym_eig_warm
+from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.sim import Loop
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
@@ -471,7 +472,7 @@ def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
             near = np.linalg.eigh(k + 1e-3 * np.eye(6) * rng.uniform())[1]
             for basis in (random_basis(rng), near):
                 a, v, b = np.zeros((6, 6)), np.zeros((6, 6)), np.ascontiguousarray(basis)
-                _sym_eig_warm(jac, mode, b, np.full((7, 6), np.nan), a, v)
+                sym_eig_warm(jac, mode, b, np.full((7, 6), np.nan), a, v)
                 np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=1e-14)
                 np.testing.assert_allclose(v.T @ v, np.eye(6), rtol=0, atol=1e-14)
                 np.testing.assert_allclose(np.sort(np.diag(a)), np.linalg.eigvalsh(k), atol=1e-14)
