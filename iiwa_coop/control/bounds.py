@@ -1,5 +1,6 @@
 """The escape-velocity joint-speed bounds (12c), in numpy (no compiled code, for the checks
-that run before a simulation)."""
+that run before a simulation). :func:`escape_bounds` is the formula, written once: the
+controller's compiled kernels compile it (:func:`iiwa_coop.control.qp.scalar_bounds_into`)."""
 
 from __future__ import annotations
 
@@ -39,7 +40,15 @@ def velocity_bounds(
         raise ConfigError("joint_min", joint_min, "below joint_max elementwise")
     if np.any(np.greater_equal(vel_min, vel_max)):
         raise ConfigError("vel_min", vel_min, "below vel_max elementwise")
-    q = np.asarray(q, dtype=np.float64)
+    return escape_bounds(
+        np.asarray(q, dtype=np.float64), joint_min, joint_max, vel_min, vel_max, alpha
+    )
+
+
+def escape_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha):
+    """(12c) without checks: ``lo = max(alpha (theta_min - q), dtheta_min)``, ``hi =
+    min(alpha (theta_max - q), dtheta_max)``, for arrays (numpy, broadcast) or scalars
+    (compiled by :mod:`iiwa_coop.control.qp`)."""
     lo = np.maximum(alpha * np.subtract(joint_min, q), vel_min)
     hi = np.minimum(alpha * np.subtract(joint_max, q), vel_max)
     return lo, hi

@@ -71,26 +71,13 @@ def velocity_bounds(
     vel_max: float | np.ndarray,
     alpha: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Escape-velocity joint-speed bounds (12c), rad/s.
-
-    ``lo = max(alpha (theta_min - q), dtheta_min)``, ``hi = min(alpha (theta_max - q),
-    dtheta_max)``. With ``lo <= x <= hi`` and Euler steps ``q += dt x`` with ``alpha dt <= 1``,
-    a joint inside its range never leaves it.
-
-    Args:
-        q: (N, m) joint angles, rad.
-        joint_min, joint_max: angle limits, rad; scalars, (m,) or (N, m).
-        vel_min, vel_max: speed limits, rad/s; scalars, (m,) or (N, m).
-        alpha: escape gain, 1/s (> 0).
-
-    Returns:
-        lo, hi: (N, m) arrays.
-    """
+    """:func:`iiwa_coop.control.bounds.velocity_bounds` (12c), rad/s, compiled where the
+    limits are valid scalars and ``q`` is (N, m) (the common case, every control period)."""
     q = np.asarray(q, dtype=np.float64)
     valid = _all_scalars(joint_min, joint_max, vel_min, vel_max) and (
         joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf
     )
-    if q.ndim == 2 and valid:  # the common case, compiled
+    if q.ndim == 2 and valid:
         return _scalar_bounds(
             q, float(joint_min), float(joint_max), float(vel_min), float(vel_max), float(alpha)
         )
@@ -100,6 +87,9 @@ def velocity_bounds(
 def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
     num = float | int
     return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
+
+
+_escape_bounds = njit(cache=True, inline="always")(bounds.escape_bounds)  # (12c), written once
 
 
 @njit(cache=True)
@@ -117,8 +107,9 @@ def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
     :func:`velocity_bounds` (compiled: for callers inside a compiled kernel)."""
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
-            lo[i, j] = max(alpha * (joint_min - q[i, j]), vel_min)
-            hi[i, j] = min(alpha * (joint_max - q[i, j]), vel_max)
+            lo[i, j], hi[i, j] = _escape_bounds(
+                q[i, j], joint_min, joint_max, vel_min, vel_max, alpha
+            )
 
 
 @njit(cache=True)
