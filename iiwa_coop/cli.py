@@ -36,6 +36,7 @@ from iiwa_coop.errors import (
     Terminated,
     UsageError,
     short_repr,
+    shorten,
 )
 
 if TYPE_CHECKING:
@@ -106,7 +107,7 @@ class _Parser(argparse.ArgumentParser):
     commands: Mapping[str, argparse.ArgumentParser]  # the subcommands' parsers, by name
 
     def error(self, message: str) -> NoReturn:
-        _say(_cut(f"error: {self.prog}: {message}; see {self.prog} --help"))
+        _say(_one_line(f"error: {self.prog}: {message}; see {self.prog} --help"))
         sys.exit(EXIT_BAD_INPUT)
 
 
@@ -336,7 +337,7 @@ def _show_warning(
 ) -> None:
     """A Python warning (numpy's overflow, say) as one ``warning:`` line, no source echo."""
     where = f"{Path(filename).name}:{lineno}"
-    _say(_cut(f"warning: {category.__name__} ({where}): {message}"))
+    _say(_one_line(f"warning: {category.__name__} ({where}): {message}"))
 
 
 def error_line(err: BaseException) -> tuple[int, str]:
@@ -347,24 +348,26 @@ def error_line(err: BaseException) -> tuple[int, str]:
     if stop is not None:
         return (EXIT_SIGTERM if isinstance(stop, Terminated) else EXIT_SIGINT), "interrupted"
     if isinstance(err, UsageError):  # a bug, not the user's input
-        return EXIT_INTERNAL, _cut(f"internal error (a bug in iiwa-coop; please report it): {err}")
+        return EXIT_INTERNAL, _one_line(
+            f"internal error (a bug in iiwa-coop; please report it): {err}"
+        )
     if isinstance(err, EnvironmentProblem):
-        return EXIT_ENVIRONMENT, _cut(f"error: {err}")
+        return EXIT_ENVIRONMENT, _one_line(f"error: {err}")
     if isinstance(err, IiwaCoopError):
-        return EXIT_BAD_INPUT, _cut(f"error: {err}")
+        return EXIT_BAD_INPUT, _one_line(f"error: {err}")
     if isinstance(err, RecursionError):
         return EXIT_BAD_INPUT, "error: input nested too deeply (RecursionError)"
     if isinstance(err, MemoryError):
         return EXIT_DIVERGED, "error: out of memory (MemoryError); nothing more was written"
     if isinstance(err, UnicodeError):
-        return EXIT_BAD_INPUT, _cut(f"error: text that cannot be encoded or decoded: {err}")
+        return EXIT_BAD_INPUT, _one_line(f"error: text that cannot be encoded or decoded: {err}")
     if isinstance(err, OSError):
         where = f"{short_repr(str(err.filename))}: " if err.filename is not None else ""
         if err.errno == errno.ENOSPC and err.filename is None:
             where = "writing the output: "
         code = EXIT_BAD_INPUT if err.errno in BAD_PATH_ERRNOS else EXIT_DIVERGED
-        return code, _cut(f"error: {where}{_os_reason(err)}")
-    return EXIT_INTERNAL, _cut(
+        return code, _one_line(f"error: {where}{_os_reason(err)}")
+    return EXIT_INTERNAL, _one_line(
         f"internal error (a bug in iiwa-coop; please report it): {type(err).__name__}: {err}"
     )
 
@@ -381,9 +384,9 @@ def _stop_in_chain(err: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
-def _cut(line: str) -> str:
-    line = " ".join(line.split())  # one line, whatever the message held
-    return line if len(line) <= MAX_ERROR_CHARS else line[: MAX_ERROR_CHARS - 3] + "..."
+def _one_line(line: str) -> str:
+    """``line`` on one line, whatever the message held, cut to MAX_ERROR_CHARS."""
+    return shorten(" ".join(line.split()), MAX_ERROR_CHARS)
 
 
 def _say(line: str) -> None:
@@ -482,7 +485,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     given = [name.strip() for name in args.methods.split(",") if name.strip()]
     twice = sorted({name for name in given if given.count(name) > 1})
     if twice:
-        _say(_cut(f"warning: --methods: {', '.join(twice)} given more than once; run once"))
+        _say(_one_line(f"warning: --methods: {', '.join(twice)} given more than once; run once"))
     tasks = None if args.tasks is None else parse_tasks(args.tasks)
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     for method in methods:  # a plug-in that cannot be loaded is refused before any folder
@@ -507,7 +510,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             return _stop_code(rollout)
     diverged = [n for n, r in result.rollouts.items() if r.status == "diverged"]
     for name in diverged:
-        _say(_cut(f"error: {name} diverged: {result.rollouts[name].message}"))
+        _say(_one_line(f"error: {name} diverged: {result.rollouts[name].message}"))
     return EXIT_DIVERGED if diverged else 0
 
 
@@ -670,10 +673,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"run folder: {result.folder} ({_time_spent(result, started)})")
     status = result.rollout.status
     if status == "diverged":
-        _say(_cut(f"error: the run diverged: {result.rollout.message}"))
+        _say(_one_line(f"error: the run diverged: {result.rollout.message}"))
         return EXIT_DIVERGED
     if status == "failed":
-        _say(_cut(f"error: {result.rollout.message}"))
+        _say(_one_line(f"error: {result.rollout.message}"))
         return EXIT_DIVERGED
     if status == "interrupted":
         print(f"stopped: {result.rollout.message}; what was recorded is saved", file=sys.stderr)
@@ -707,7 +710,7 @@ def _cmd_runs(args: argparse.Namespace) -> int:
     from iiwa_coop.results.outputs import list_runs
 
     if not Path(args.dir).is_dir():
-        _say(_cut(f"error: runs: got {str(args.dir)!r}; expected a folder of run folders"))
+        _say(_one_line(f"error: runs: got {str(args.dir)!r}; expected a folder of run folders"))
         return EXIT_BAD_INPUT
     rows = list_runs(args.dir)
     if not rows:

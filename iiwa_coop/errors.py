@@ -19,6 +19,11 @@ def short_repr(value: object, limit: int = MAX_VALUE_CHARS) -> str:
         text = _REPR.repr(value)
     except Exception:  # a value whose repr fails still gets a message
         text = f"<{type(value).__name__}>"
+    return shorten(text, limit)
+
+
+def shorten(text: str, limit: int) -> str:
+    """``text`` cut to ``limit`` characters, its end replaced by ``...`` where it was cut."""
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

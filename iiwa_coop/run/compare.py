@@ -37,7 +37,7 @@ from matplotlib.figure import Figure
 from iiwa_coop.arms.plugins import PLUGIN_PATTERN, is_plugin
 from iiwa_coop.config import Method, Scenario, parse_scenario, scenario_to_yaml
 from iiwa_coop.config.schema import ControllerSpec
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, shorten
 from iiwa_coop.results import outputs
 from iiwa_coop.results.metrics import displacement, flange_targets, summarize, tracking_error
 from iiwa_coop.results.plots import figure_style, save_figure, set_log_scale
@@ -227,7 +227,7 @@ def terminal_table(metrics: dict[str, dict[str, Any]], width: int = TERMINAL_WID
     lines fit ``width`` characters (a cell is cut to MAX_CELL_CHARS; compare.md and
     summary.json keep everything)."""
     keys, names = metric_keys(metrics), list(metrics)
-    cells = {n: [_cut(_cell(metrics[n].get(k))) for k in keys] for n in names}
+    cells = {n: [shorten(_cell(metrics[n].get(k)), MAX_CELL_CHARS) for k in keys] for n in names}
     key_width = max(len("metric"), *(len(k) for k in keys))
     widths = {n: max(len(n), *(len(c) for c in cells[n])) for n in names}
     blocks: list[list[str]] = [[]]
@@ -248,10 +248,6 @@ def terminal_table(metrics: dict[str, dict[str, Any]], width: int = TERMINAL_WID
         ]  # fmt: skip
         text.append("")
     return "\n".join(text) + LIST_NOTE
-
-
-def _cut(text: str) -> str:
-    return text if len(text) <= MAX_CELL_CHARS else text[: MAX_CELL_CHARS - 3] + "..."
 
 
 def csv_text(metrics: dict[str, dict[str, Any]], tasks: dict[str, str] | None = None) -> str:

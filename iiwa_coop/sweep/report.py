@@ -26,6 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from iiwa_coop.errors import shorten
 from iiwa_coop.results import outputs
 from iiwa_coop.results.plots import LENGTH_UNITS, SPEED_UNITS, unit_for
 from iiwa_coop.results.rerun import RECORDING_FILE, read_run, write_sweep_recording
@@ -36,6 +37,7 @@ from iiwa_coop.sweep.spec import SUMMARY_METRICS, Sweep, format_value, scenario_
 Z95 = 1.959963984540054  # standard normal quantile of 0.975
 DPI = 110
 MAX_ECDF_CURVES = 16
+LABEL_CHARS = 16  # a varied value longer than this is cut in a label
 MAX_COLOURS = 6  # a second varied key with at most this many values colours the points
 
 
@@ -75,11 +77,10 @@ def period_cost_per_arm_ms(metrics: dict[str, Any]) -> float | None:
 
 
 def point_label(point: dict[str, Any]) -> str:
-    return ", ".join(f"{short(k)}={_cut(format_value(v))}" for k, v in point.items()) or "base"
-
-
-def _cut(text: str, width: int = 16) -> str:
-    return text if len(text) <= width else text[: width - 3] + "..."
+    return (
+        ", ".join(f"{short(k)}={shorten(format_value(v), LABEL_CHARS)}" for k, v in point.items())
+        or "base"
+    )
 
 
 def short(key: str) -> str:
@@ -210,7 +211,9 @@ def _by_key_figure(path: Path, sweep: Sweep, lines: list[dict], key: str, by: st
         ax.grid(alpha=0.3)
     if by:
         handles = [Line2D([], [], marker="o", linestyle="", color=c) for c in colours.values()]
-        labels = [f"{short(by)}={_cut(format_value(json.loads(v)))}" for v in colours]
+        labels = [
+            f"{short(by)}={shorten(format_value(json.loads(v)), LABEL_CHARS)}" for v in colours
+        ]
         fig.legend(handles, labels, loc="outside right upper", fontsize=7)
     bounds = any(success_bounds(sweep, name) for name in metrics)
     note = "; dashed red: the success bound" if bounds else ""
