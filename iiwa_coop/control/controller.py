@@ -174,59 +174,90 @@ class HoldController:
 
 
 class Messages(NamedTuple):
-    """What the arms heard: message p carries ``sent_vhat[src[p]]``, ``sent_disp[src[p]]``
-    and ``sent_rate[src[p]]`` to arm ``dst[p]`` (:class:`iiwa_coop.comms.network.Delivery`);
-    ``leaders`` (N,) bool."""
+    """What the arms heard this period (:class:`iiwa_coop.comms.network.Delivery`), as the
+    compiled kernels read it: message p carries ``sent_vhat[src[p]]``, ``sent_disp[src[p]]``
+    and ``sent_rate[src[p]]`` to arm ``dst[p]``. E messages, S rows sent, N arms, d the task
+    dimension (3, or 6 with ``task: pose``)."""
 
     src: np.ndarray
+    """(E,) int: the row of ``sent_*`` that each message carries."""
     dst: np.ndarray
+    """(E,) int: the arm that receives each message."""
     sent_vhat: np.ndarray
+    """(S, d) the velocity estimates sent (vhat_j), m/s."""
     sent_disp: np.ndarray
+    """(S, d) the displacements sent (d_j), m."""
     sent_rate: np.ndarray
+    """(S, d) the estimates of the command's rate sent (a_d), m/s^2."""
     leaders: np.ndarray
+    """(N,) bool: the arms that hear the command node now (b_i = 1)."""
 
 
 class ObserverState(NamedTuple):
     """The observer's state and step (:meth:`VelocityObserver.step_state`), which arms
     restart their first-order hold this period, and the command node's rate a_d (what
-    leaders hear besides v_d under the shared-rate hold)."""
+    leaders hear besides v_d under the shared-rate hold). N arms, d the task dimension."""
 
-    vhat: np.ndarray  # (N, 3) m/s
-    z: np.ndarray  # (N, 3)
-    heard_prev: np.ndarray  # (N, 3) m_i of the previous period
-    weight_prev: np.ndarray  # (N,)
-    restart: np.ndarray  # (N,) bool
+    vhat: np.ndarray
+    """(N, d) the velocity estimates vhat_i of (7), m/s."""
+    z: np.ndarray
+    """(N, d) the observer's integral state z_i of (7)."""
+    heard_prev: np.ndarray
+    """(N, d) the heard part m_i of c_i in the previous period (the hold's last sample)."""
+    weight_prev: np.ndarray
+    """(N,) own_weight of the previous period (a changed heard set restarts the hold)."""
+    restart: np.ndarray
+    """(N,) bool: the arms whose first-order hold restarts this period."""
     ramp_on: bool
+    """The first-order hold extrapolates the heard part (else a zero-order hold)."""
     shared: bool
-    command_rate: np.ndarray  # (3,) a_d, m/s^2
-    coeffs: np.ndarray  # (1,) OBSERVER_COEFFS
+    """The shared-rate hold: the ramp is the heard rates (``Work.heard_rate``)."""
+    command_rate: np.ndarray
+    """(d,) the command node's rate a_d, m/s^2 (what leaders hear)."""
+    coeffs: np.ndarray
+    """(1,) the exact step's coefficients, an :data:`OBSERVER_COEFFS` record."""
 
 
 class Work(NamedTuple):
-    """What one period computes, preallocated (valid until the next period): the QPs (12)
-    ``u``, ``lo``, ``hi``; ``c`` (7), ``e`` (9); the heard rates (``heard_rate``, the
-    shared-rate hold's ramp); the observer's new state (``heard``, ``weight``, ``vhat``,
-    ``z``, ``rate``); the residual (12a), the certificate's verdict and the KKT residuals
-    of the solver's point; the gathered messages."""
+    """What one period computes, preallocated (valid until the next period). N arms,
+    E messages, d the task dimension, m = 7 joints."""
 
     c: np.ndarray
+    """(N, d) the velocity disagreement c_i of (7)."""
     e: np.ndarray
+    """(N, d) the formation error e_i of (9), m."""
     u: np.ndarray
+    """(N, d) the QPs' (12a) task velocities u_i = vhat_i - k e_i (10), m/s."""
     lo: np.ndarray
+    """(N, m) the QPs' lower joint-speed bounds (12c), rad/s."""
     hi: np.ndarray
+    """(N, m) the QPs' upper joint-speed bounds (12c), rad/s."""
     heard_rate: np.ndarray
+    """(N, d) the heard rates sum_j a_ij rate_j + b_i a_d (the shared-rate hold's ramp)."""
     heard: np.ndarray
+    """(N, d) the heard part m_i of c_i, the observer's new ``heard_prev``."""
     weight: np.ndarray
+    """(N,) own_weight, sum_j a_ij + b_i over the messages heard."""
     vhat: np.ndarray
+    """(N, d) the observer's new velocity estimates (7), m/s."""
     z: np.ndarray
+    """(N, d) the observer's new integral state (7)."""
     rate: np.ndarray
+    """(N, d) each arm's new estimate of the command's rate v_d', m/s^2."""
     residual: np.ndarray
+    """(N,) |J_i x_i - u_i| of the solver's point, the residual of (12a), m/s."""
     infeasible: np.ndarray
+    """(N,) bool: the certificate's verdict, the arms whose QP (12) is infeasible."""
     kkt_primal: np.ndarray
+    """(N,) the KKT conditions' primal residual at the solver's point."""
     kkt_dual: np.ndarray
+    """(N,) the KKT conditions' dual residual at the solver's point."""
     kkt_complementarity: np.ndarray
+    """(N,) the KKT conditions' complementarity residual at the solver's point."""
     heard_vhat: np.ndarray
+    """(E, d) each message's velocity estimate, gathered from ``Messages.sent_vhat``, m/s."""
     heard_disp: np.ndarray
+    """(E, d) each message's displacement, gathered from ``Messages.sent_disp``, m."""
 
     @classmethod
     def empty(cls, n_arms: int, n_messages: int, dim: int = 3) -> Work:
