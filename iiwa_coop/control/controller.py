@@ -703,112 +703,109 @@ def _messages(heard: Delivery) -> Messages:
 
 
 @njit(cache=True)
-def _task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r):
+def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
-    (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm. With
-    ``lever`` rows (``task: pose``), their 6-D forms (:mod:`iiwa_coop.control.pose`)."""
-    dim = o.vhat.shape[1]
-    for k in range(m.src.size):
+    (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm.
+    ``target``, ``target_disp``: v_d and d_0, or with ``lever`` rows (``task: pose``) the
+    twist xi_d and pose s_d, whose 6-D forms (:mod:`iiwa_coop.control.pose`) put c_i on the
+    twist, e_i on the pose (:func:`iiwa_coop.control.pose.pose_errors_into`) and the
+    rigid-body map of the feedback twist (10) into the QPs
+    (:func:`iiwa_coop.control.pose.pose_qps_into`), each arm's rotation estimate turned into
+    a matrix once for both."""
+    dim = obs.vhat.shape[1]
+    for k in range(msgs.src.size):
         for r in range(dim):
-            w.heard_vhat[k, r] = m.sent_vhat[m.src[k], r]
-            w.heard_disp[k, r] = m.sent_disp[m.src[k], r]
-    n_msg = m.src.size
-    if lever is not None:  # None: compiled without the pose stage (numba prunes it)
-        return _pose_task_stage(m, o, v_d, d_0, disp, q, p, w, lever, k_r)
-    if not disagreement_pair_into(
-        o.vhat,
-        w.heard_vhat[:n_msg],
-        v_d.reshape((1, dim)),
-        disp,
-        w.heard_disp[:n_msg],
-        d_0.reshape((1, dim)),
-        m.dst,
-        m.leaders,
-        w.c,
-        w.e,
-        w.weight,
-    ):
+            work.heard_vhat[k, r] = msgs.sent_vhat[msgs.src[k], r]
+            work.heard_disp[k, r] = msgs.sent_disp[msgs.src[k], r]
+    n_msg = msgs.src.size
+    if lever is None:  # None: compiled without the pose stage (numba prunes it)
+        heard_ok = disagreement_pair_into(
+            obs.vhat,
+            work.heard_vhat[:n_msg],
+            target.reshape((1, dim)),
+            disp,
+            work.heard_disp[:n_msg],
+            target_disp.reshape((1, dim)),
+            msgs.dst,
+            msgs.leaders,
+            work.c,
+            work.e,
+            work.weight,
+        )
+    else:
+        turns = np.empty((disp.shape[0], 3, 3))
+        rotations_into(disp, turns)
+        heard_ok = pose_errors_into(
+            obs.vhat,
+            work.heard_vhat[:n_msg],
+            target.reshape((1, dim)),
+            disp,
+            turns,
+            work.heard_disp[:n_msg],
+            target_disp.reshape((1, dim)),
+            msgs.dst,
+            msgs.leaders,
+            work.c,
+            work.e,
+            work.weight,
+        )
+    if not heard_ok:
         return False
-    _heard_rates(m, o.command_rate, w.heard_rate)
-    period_qps_into(o.vhat, w.e, q, p[0], w.u, w.lo, w.hi)
+    _heard_rates(msgs, obs.command_rate, work.heard_rate)
+    if lever is None:
+        period_qps_into(obs.vhat, work.e, q, qp_params[0], work.u, work.lo, work.hi)
+    else:
+        pose_qps_into(
+            obs.vhat, work.e, turns, lever, k_r, q, qp_params[0], work.u, work.lo, work.hi
+        )
     return True
 
 
 @njit(cache=True)
-def _pose_task_stage(m, o, xi_d, s_d, disp, q, p, w, lever, k_r):
-    """:func:`_task_stage` on the full pose, the messages gathered: c_i (7) on the twist,
-    e_i (9) on the pose (:func:`iiwa_coop.control.pose.pose_errors_into`), the rigid-body map of
-    the feedback twist (10) and the bounds (12c) (:func:`iiwa_coop.control.pose.pose_qps_into`),
-    each arm's rotation estimate turned into a matrix once for both."""
-    n_msg = m.src.size
-    dim = o.vhat.shape[1]
-    turns = np.empty((disp.shape[0], 3, 3))
-    rotations_into(disp, turns)
-    if not pose_errors_into(
-        o.vhat,
-        w.heard_vhat[:n_msg],
-        xi_d.reshape((1, dim)),
-        disp,
-        turns,
-        w.heard_disp[:n_msg],
-        s_d.reshape((1, dim)),
-        m.dst,
-        m.leaders,
-        w.c,
-        w.e,
-        w.weight,
-    ):
-        return False
-    _heard_rates(m, o.command_rate, w.heard_rate)
-    pose_qps_into(o.vhat, w.e, turns, lever, k_r, q, p[0], w.u, w.lo, w.hi)
-    return True
-
-
-@njit(cache=True)
-def _heard_rates(m, command_rate, out):
+def _heard_rates(msgs, command_rate, out):
     """out[i] = sum_j a_ij rate_j + b_i a_d over the messages addressed to arm i, in
     message order (the shared-rate hold's ramp,
     :func:`iiwa_coop.control.observer.observer_step`)."""
     out[:] = 0.0
-    for k in range(m.src.size):
+    for k in range(msgs.src.size):
         for r in range(out.shape[1]):
-            out[m.dst[k], r] += m.sent_rate[m.src[k], r]
+            out[msgs.dst[k], r] += msgs.sent_rate[msgs.src[k], r]
     for i in range(out.shape[0]):
-        if m.leaders[i]:
+        if msgs.leaders[i]:
             for r in range(out.shape[1]):
                 out[i, r] += command_rate[r]
 
 
 @njit(cache=True)
-def _finish_stage(o, jac, p, x, lam, linear, w, rows=None):
+def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
     """The observer's step (7) from c, then the residual (12a), the feasibility
     certificate and the KKT residuals of the solver's ``(x, lam)`` (objective's linear term
     ``linear``, inequality rows ``rows`` (:class:`iiwa_coop.control.rnn.Rows`) or None);
     returns the number of arms the certificate left unsure."""
     observer_step(
-        o.vhat,
-        o.z,
-        o.heard_prev,
-        o.weight_prev,
-        w.c,
-        w.weight,
-        o.restart,
+        obs.vhat,
+        obs.z,
+        obs.heard_prev,
+        obs.weight_prev,
+        work.c,
+        work.weight,
+        obs.restart,
         True,
-        o.ramp_on,
-        o.shared,
-        w.heard_rate,
-        o.coeffs,
-        w.heard,
-        w.vhat,
-        w.z,
-        w.rate,
+        obs.ramp_on,
+        obs.shared,
+        work.heard_rate,
+        obs.coeffs,
+        work.heard,
+        work.vhat,
+        work.z,
+        work.rate,
     )
-    kkt = (w.kkt_primal, w.kkt_dual, w.kkt_complementarity)
-    kkt_into(jac, w.u, w.lo, w.hi, x, lam, linear, *kkt, rows)
-    tol = p[0].feasibility_tol
-    n_unsure = certify(jac, w.u, w.lo, w.hi, x, tol, w.residual, w.infeasible)
+    kkt = (work.kkt_primal, work.kkt_dual, work.kkt_complementarity)
+    kkt_into(jac, work.u, work.lo, work.hi, x, lam, linear, *kkt, rows)
+    tol = qp_params[0].feasibility_tol
+    n_unsure = certify(jac, work.u, work.lo, work.hi, x, tol, work.residual, work.infeasible)
     if rows is not None:  # None: compiled without the rows (numba prunes it)
-        n_unsure = certify_rows(jac, w.u, w.lo, w.hi, x, tol, rows, w.infeasible)
+        n_unsure = certify_rows(jac, work.u, work.lo, work.hi, x, tol, rows, work.infeasible)
     return n_unsure
 
 
@@ -821,15 +818,15 @@ def _task_kernel(
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """:func:`_task_stage` from flat arguments (the entry before a Python solve)."""
-    m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
-    o = ObserverState(
+    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
+    obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    w = Work(
+    work = Work(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    return _task_stage(m, o, v_d, d_0, disp, q, qp_params, w, lever, k_r)
+    return _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r)
 
 
 @njit(cache=True)
@@ -841,17 +838,17 @@ def _finish_kernel(
 ):  # fmt: skip
     """:func:`_finish_stage` from flat arguments (the entry after a Python solve); the
     rows' arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none."""
-    o = ObserverState(
+    obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    w = Work(
+    work = Work(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
     if row_n is None:  # None: compiled without the rows (numba prunes it)
-        return _finish_stage(o, jac, qp_params, x, lam, linear, w)
+        return _finish_stage(obs, jac, qp_params, x, lam, linear, work)
     rows = Rows(row_a, row_b, row_mu, row_n)
-    return _finish_stage(o, jac, qp_params, x, lam, linear, w, rows)
+    return _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
 
 
 @njit(cache=True)
@@ -871,20 +868,20 @@ def _rnn_period(
     None for none)) over ``rnn_params`` (:data:`RNN_PARAMS`), then :func:`_finish_stage`;
     the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
     the outputs are unset."""
-    m = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
-    o = ObserverState(
+    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
+    obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    w = Work(
+    work = Work(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
-    if not _task_stage(m, o, v_d, d_0, disp, q, qp_params, w, lever, k_r):
+    if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):
         return
     out.delivered = True
-    out.status = check_inputs(jac, w.u, w.lo, w.hi, x, lam)
+    out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)
     if out.status != 0:
         return
     r = rnn_params[0]
@@ -894,25 +891,25 @@ def _rnn_period(
     if row_n is not None:  # None: compiled without the rows (numba prunes it)
         rows = Rows(row_a, row_b, row_mu, row_n)
         if r.centring:
-            p = qp_params[0]
-            centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
+            limits = qp_params[0]
+            centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
         out.held_arms = advance_resolved(
-            jac, w.u, w.lo, w.hi, x, lam, linear, slack, least_squares, r.sigma,
+            jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
             r.tau_period, r.tau_cap, steps, rows,
         )  # fmt: skip
-        out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, linear, w, rows)
+        out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     # slack None (the paper's resolution): compiled without the resolved form (pruned)
     if slack is not None and (r.centring or n_least_squares > 0):
         if r.centring:
-            p = qp_params[0]
-            centring_into(q, p.angle_min, p.angle_max, r.centring_gain, linear)
+            limits = qp_params[0]
+            centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
         out.held_arms = advance_resolved(
-            jac, w.u, w.lo, w.hi, x, lam, linear, slack, least_squares, r.sigma,
+            jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
             r.tau_period, r.tau_cap, steps,
         )  # fmt: skip
     else:
         out.held_arms = advance_all_warm(
-            jac, w.u, w.lo, w.hi, x, lam, r.tau_period, r.tau_cap, steps, basis
+            jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis
         )
-    out.n_unsure = _finish_stage(o, jac, qp_params, x, lam, linear, w)
+    out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work)
