@@ -31,7 +31,7 @@ and it gives the step-by-step composition of the modules' public functions to th
 The kernels take named data: the scalars as record arrays (:data:`iiwa_coop.control.qp.QP_PARAMS`,
 :data:`iiwa_coop.control.observer.OBSERVER_COEFFS`, :data:`RNN_PARAMS`) and the arrays flat, which
 the compiled entries bundle into the NamedTuples :class:`Messages`, :class:`ObserverState`
-and :class:`Work` (a NamedTuple passed from Python costs microseconds per call; built
+and :class:`PeriodArrays` (a NamedTuple passed from Python costs microseconds per call; built
 inside, nothing measurable).
 """
 
@@ -211,14 +211,14 @@ class ObserverState(NamedTuple):
     ramp_on: bool
     """The first-order hold extrapolates the heard part (else a zero-order hold)."""
     shared: bool
-    """The shared-rate hold: the ramp is the heard rates (``Work.heard_rate``)."""
+    """The shared-rate hold: the ramp is the heard rates (``PeriodArrays.heard_rate``)."""
     command_rate: np.ndarray
     """(d,) the command node's rate a_d, m/s^2 (what leaders hear)."""
     coeffs: np.ndarray
     """(1,) the exact step's coefficients, an :data:`OBSERVER_COEFFS` record."""
 
 
-class Work(NamedTuple):
+class PeriodArrays(NamedTuple):
     """What one period computes, preallocated (valid until the next period). N arms,
     E messages, d the task dimension, m = 7 joints."""
 
@@ -260,7 +260,7 @@ class Work(NamedTuple):
     """(E, d) each message's displacement, gathered from ``Messages.sent_disp``, m."""
 
     @classmethod
-    def empty(cls, n_arms: int, n_messages: int, dim: int = 3) -> Work:
+    def empty(cls, n_arms: int, n_messages: int, dim: int = 3) -> PeriodArrays:
         """Zeros for ``n_arms`` arms, ``n_messages`` messages, task dimension ``dim``."""
 
         def rows(*shape: int) -> np.ndarray:
@@ -302,7 +302,7 @@ class PeriodInputs(NamedTuple):
     q: np.ndarray  # (N, 7) rad
     jac: np.ndarray  # (N, 3, 7) m/rad
     qp_params: np.ndarray  # (1,) QP_PARAMS
-    work: Work
+    work: PeriodArrays
     lever: np.ndarray | None = None  # (N, 3) m, task: pose
     k_r: float = 0.0  # 1/s, task: pose
     rows: Inequalities | None = None  # collision avoidance's rows A_i x_i <= b_i
@@ -560,7 +560,7 @@ class CooperativeController:
         limits = (bounds.angle_min, bounds.angle_max, bounds.speed_min, bounds.speed_max)
         velocity_bounds(np.zeros((1, ARM_DOF)), *limits, gains.alpha)  # ConfigError if bad
         self.qp_params = qp_params(limits, gains.alpha, self.k_feedback)
-        self._works = self._new_works(n_arms)
+        self._works = self._new_period_arrays(n_arms)
         self._flip = 0
         self._signals: dict[str, np.ndarray] = {}
         self._index_signal = np.array(0)
@@ -574,7 +574,7 @@ class CooperativeController:
         self.observer = self._new_observer(n_arms)
         self._topology_index = 0
         self._index_signal = np.array(0)
-        self._works = self._new_works(n_arms)
+        self._works = self._new_period_arrays(n_arms)
         self._v_d_prev = None
         self.solver.reset()
 
@@ -582,14 +582,16 @@ class CooperativeController:
         g = self.gains
         return VelocityObserver(n_arms, g.k1, g.k2, g.k3, n_task=self.dim, hold=g.observer_hold)
 
-    def _new_works(self, n_arms: int) -> tuple[Work, Work]:
+    def _new_period_arrays(self, n_arms: int) -> tuple[PeriodArrays, PeriodArrays]:
         """Two sets of outputs, used in turn: a period reads the observer's state from the
         set that the previous period wrote."""
         n_messages = max(1, int(self.network.schedule.message_pairs.shape[0]))
-        return Work.empty(n_arms, n_messages, self.dim), Work.empty(n_arms, n_messages, self.dim)
+        return PeriodArrays.empty(n_arms, n_messages, self.dim), PeriodArrays.empty(
+            n_arms, n_messages, self.dim
+        )
 
     @property
-    def work(self) -> Work:
+    def work(self) -> PeriodArrays:
         """The last period's outputs (the QPs (12) included)."""
         return self._works[1 - self._flip]
 
@@ -822,7 +824,7 @@ def _task_kernel(
     obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    work = Work(
+    work = PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
@@ -841,7 +843,7 @@ def _finish_kernel(
     obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    work = Work(
+    work = PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
@@ -872,7 +874,7 @@ def _rnn_period(
     obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
     )
-    work = Work(
+    work = PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip

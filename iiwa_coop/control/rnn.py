@@ -80,7 +80,7 @@ _SHORT_STEP = 0.25  # tau max(1, sqrt(kappa)) below which the mode functions use
 _SERIES_TERMS = 18
 
 
-class Scratch(NamedTuple):
+class PieceArrays(NamedTuple):
     """One arm's working arrays in :func:`_advance_arm` (reused from arm to arm)."""
 
     mode: np.ndarray  # (m,) -1, 0, 1: joint clipped at lo, free, clipped at hi
@@ -331,7 +331,7 @@ def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
             for j in range(n_cols):
                 jac_r[n_task + k, j] = a[k, j]
         lam_r[n_task + k] = -m_k
-    scratch = _new_scratch(n_all, n_cols)
+    scratch = _new_piece_arrays(n_all, n_cols)
     rows = RowState(a, b, mode, n_task)
     steps, held = _advance_arm(
         jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, scratch, None, rows
@@ -365,7 +365,7 @@ def check_inputs(jac, u, lo, hi, x, lam):
 @njit(cache=True)
 def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, rows):
     """Integrate (16) for one arm over ``tau_total`` (units of eps), exactly per piece,
-    in the scratch ``sc`` (:class:`Scratch`). ``basis`` (n, n): the arm's eigenvectors of
+    in the scratch ``sc`` (:class:`PieceArrays`). ``basis`` (n, n): the arm's eigenvectors of
     its last piece, for the warm-started eigenproblem
     (:func:`~iiwa_coop.control.eigen.sym_eig_warm`); None for the cold start
     (:func:`~iiwa_coop.control.eigen.sym_eig`).
@@ -527,7 +527,7 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
 def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
     """:func:`advance_all` with each arm's eigenproblems warm-started from ``basis[i]``
     (N, n, n), updated in place; a None ``basis`` is the cold start."""
-    scratch = _new_scratch(jac.shape[1], jac.shape[2])
+    scratch = _new_piece_arrays(jac.shape[1], jac.shape[2])
     held_arms = 0
     for i in range(jac.shape[0]):
         args = (jac[i], u[i], lo[i], hi[i], x[i], lam[i], tau_total, tau_cap, SWITCH_BAND_W)
@@ -541,8 +541,8 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
 
 
 @njit(cache=True)
-def _new_scratch(n_task, n_joints):
-    return Scratch(
+def _new_piece_arrays(n_task, n_joints):
+    return PieceArrays(
         np.zeros(n_joints, dtype=np.int64),
         np.zeros((n_task, n_task)),
         np.zeros((n_task, n_task)),
@@ -592,7 +592,7 @@ def advance_resolved(
     Returns the number of arms that hit the step cap (as :func:`advance_all`)."""
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
-    plain, augmented = _new_scratch(n_task, n_joints), _new_scratch(n_task, n_aug)
+    plain, augmented = _new_piece_arrays(n_task, n_joints), _new_piece_arrays(n_task, n_aug)
     jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
     lo_s, hi_s, x_s = np.empty(n_joints), np.empty(n_joints), np.empty(n_joints)
     jac_a, lo_a, hi_a, x_a = (
