@@ -1,6 +1,6 @@
 """What a controller pays for going through the per-arm interface, at N = 10 (circle10).
 
-In one process, blocks of ``--block`` periods of ``iiwa-coop run``'s loop (``Loop.advance``)
+In one process, blocks of ``--block`` periods of ``iiwa-coop run``'s loop (``Simulation.advance``)
 take turns, ``--reps`` times, under four controllers: the built-in ``rnn`` (the paper's
 scheme, compiled, all arms at once), ``iiwa_coop.arms.paper_arm:PaperArmController`` (the same
 scheme per arm through the interface, equal to the bit), a per-arm controller that sends 9
@@ -23,7 +23,7 @@ import numpy as np
 from iiwa_coop.arms.interface import ArmView, Inbox
 from iiwa_coop.arms.plugins import allow_plugins
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 METHODS = {
@@ -54,7 +54,7 @@ class Run:
         raw = read_yaml(SCENARIO)
         for item in overrides:
             apply_override(raw, item)
-        self.loop = Loop(parse_scenario(raw)[0], None)
+        self.loop = Simulation(parse_scenario(raw)[0], None)
         self.step = 0
 
     def block(self, n: int) -> float:

@@ -1,7 +1,7 @@
 """A step of each environment against a period of ``iiwa-coop run``, at N = 10 (circle10).
 
 In one process, blocks of ``--block`` periods of each take turns, ``--reps`` times: the
-run's loop (``Loop.advance``: sensing, the paper's controller, recording, physics), a step
+run's loop (``Simulation.advance``: sensing, the paper's controller, recording, physics), a step
 of the Gymnasium environment and a step of the PettingZoo environment, each timed in
 this thread's CPU seconds (``time.thread_time``: on a shared machine the time other
 processes take does not count) (the same two halves
@@ -27,7 +27,7 @@ from iiwa_coop.config import apply_override, parse_scenario, read_yaml
 from iiwa_coop.control.controller import Controller, Sensing
 from iiwa_coop.envs import CoopTransportEnv, CoopTransportParallelEnv
 from iiwa_coop.run.assemble import build_controller
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
 # This thread's CPU seconds: time other processes take on a shared machine does not count.
@@ -41,7 +41,7 @@ class Run:
         raw = read_yaml(SCENARIO)
         for item in overrides:
             apply_override(raw, item)
-        self.loop = Loop(parse_scenario(raw)[0], None)
+        self.loop = Simulation(parse_scenario(raw)[0], None)
         self.step = 0
 
     def block(self, n: int) -> tuple[float, float]:

@@ -1,7 +1,7 @@
 """Cost of ``controller.task: pose`` per control period against ``task: position``.
 
 The same scenario (``scenarios/circle10_pose.yaml``, kinematic, N = 10; and tray6, N = 6)
-runs with each task through its own :class:`iiwa_coop.run.sim.Loop`, whose timing hook adds up
+runs with each task through its own :class:`iiwa_coop.run.sim.Simulation`, whose timing hook adds up
 the seconds spent in ``controller.command`` every period, from period 0 (after a warm-up
 on loops of their own: compiling and caches). The two loops take turns in blocks of
 ``--block`` periods, each going first in turn, so that a slow spell of the machine falls
@@ -19,7 +19,7 @@ import statistics
 from pathlib import Path
 
 from iiwa_coop.config import load_scenario
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 TASKS = ("position", "pose")
@@ -33,7 +33,7 @@ class TimedLoop:
         sets = ["mode=kinematic", "output.video=false", f"controller.task={task}"]
         s, _ = load_scenario(SCENARIOS / name, sets)
         self.times: dict[str, float] = {}
-        self.loop = Loop(s, None, part_times=self.times)
+        self.loop = Simulation(s, None, part_times=self.times)
         self.step = 0
 
     def block_s(self, periods: int) -> float:

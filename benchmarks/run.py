@@ -201,7 +201,7 @@ def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
 def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, Any]]:
     """Median wall time per simulated second of each method's loop after start-up
     (interleaved), its median command time per control step (the loop's timing hook,
-    :class:`iiwa_coop.run.sim.Loop`), and the median of bare ``mj_step`` on the same scene
+    :class:`iiwa_coop.run.sim.Simulation`), and the median of bare ``mj_step`` on the same scene
     (``bare``, interleaved with them); ``reps`` the values of each repetition."""
     scene = build_scene(scene_config(s))
     variants = {m: with_method(s, m) for m in methods}

@@ -14,7 +14,7 @@ import pytest
 from iiwa_coop.config import load_scenario
 from iiwa_coop.results.metrics import GRAVITY_M_S2, summarize
 from iiwa_coop.results.outputs import DeferredSignals
-from iiwa_coop.run.sim import Loop, simulate
+from iiwa_coop.run.sim import Simulation, simulate
 from tests.conftest import SCENARIOS
 
 
@@ -33,7 +33,7 @@ def _symmetric_hold(mass_kg: float):
     )[0]
 
 
-def _weld_forces_on_payload_n(loop: Loop) -> np.ndarray:
+def _weld_forces_on_payload_n(loop: Simulation) -> np.ndarray:
     """(N, 3) world-frame force each weld exerts on the payload, from MuJoCo's rows.
 
     A weld's first three rows are its translational ones, with Jacobian ``J_flange -
@@ -51,7 +51,7 @@ def _weld_forces_on_payload_n(loop: Loop) -> np.ndarray:
 @pytest.mark.parametrize("mass_kg", [2.0, 20.0])
 def test_the_welds_carry_the_payload_weight(mass_kg):
     s = _symmetric_hold(mass_kg)
-    loop = Loop(s, None)
+    loop = Simulation(s, None)
     assert loop.scene.model.body_gravcomp[loop.scene.payload_body_id] == 0.0
     np.testing.assert_allclose(loop.scene.model.opt.gravity, [0.0, 0.0, -GRAVITY_M_S2])
     loop.run(None, 0.0, DeferredSignals())

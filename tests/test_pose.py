@@ -20,7 +20,7 @@ from iiwa_coop.control.pose import POSE_DIM, pose_displacement_into, pose_qps_in
 from iiwa_coop.control.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
 from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
 from iiwa_coop.world.arm import flange_pose_jacobians, flange_poses
 from iiwa_coop.world.scene import Sensor
@@ -31,13 +31,13 @@ DT_S = 1e-3
 ARM, NON_NEIGHBOUR = 0, 4
 
 
-def _loop(name: str, *sets: str) -> Loop:
+def _loop(name: str, *sets: str) -> Simulation:
     s, _ = load_scenario(SCENARIOS / name, ["mode=kinematic", "output.video=false", *sets])
-    return Loop(s, None)
+    return Simulation(s, None)
 
 
 @pytest.fixture(scope="module")
-def pose_loop() -> Loop:
+def pose_loop() -> Simulation:
     return _loop("circle10_pose.yaml")
 
 
@@ -52,7 +52,9 @@ def _flange_pose(scene, data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return data.site_xpos[sites].copy(), data.site_xmat[sites].reshape(-1, 3, 3).copy()
 
 
-def test_sensed_jacobian_is_mj_jac_site_and_the_flange_pose_derivative(pose_loop: Loop) -> None:
+def test_sensed_jacobian_is_mj_jac_site_and_the_flange_pose_derivative(
+    pose_loop: Simulation,
+) -> None:
     """Rows 0..2 against finite differences of the flange position, rows 3..5 of its
     rotation through the log map, and all six against mj_jacSite, at random joints."""
     scene, data = pose_loop.scene, scene_data(pose_loop)
@@ -80,7 +82,7 @@ def test_sensed_jacobian_is_mj_jac_site_and_the_flange_pose_derivative(pose_loop
         np.testing.assert_allclose(w_fd, jac[:, 3:, k], atol=1e-9)
 
 
-def scene_data(loop: Loop) -> mujoco.MjData:
+def scene_data(loop: Simulation) -> mujoco.MjData:
     """A fresh MjData of the loop's scene (the loop's own is left alone)."""
     return loop.scene.make_data()
 

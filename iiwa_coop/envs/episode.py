@@ -1,11 +1,12 @@
 """What both environments share: the scenario and its seeds, one episode stepped period by
 period through the run's own loop, the reward's terms and the offscreen view.
 
-An episode is a :class:`~iiwa_coop.run.sim.Loop` driven from outside: ``reset`` builds the loop
-and takes the first half of period 0 (:meth:`~iiwa_coop.run.sim.Loop.sense_period`); each
-``step`` hands the agents' joint velocities to the second half
-(:meth:`~iiwa_coop.run.sim.Loop.finish_period`) and then senses the next period. The physics, the
-kinematic mode, the faults and the recorded rows are the run's, so an episode's
+An episode is a :class:`~iiwa_coop.run.sim.Simulation` driven from outside: ``reset``
+builds the loop and takes the first half of period 0
+(:meth:`~iiwa_coop.run.sim.Simulation.sense_period`); each ``step`` hands the agents' joint
+velocities to the second half (:meth:`~iiwa_coop.run.sim.Simulation.finish_period`) and then
+senses the next period. The physics, the kinematic mode, the faults and the recorded rows
+are the run's, so an episode's
 :meth:`Episode.rollout` has the run's metrics (:func:`iiwa_coop.results.metrics.summarize`).
 """
 
@@ -51,7 +52,7 @@ from iiwa_coop.results.render import (
 )
 from iiwa_coop.results.rollout import Rollout, Status, completion_warnings
 from iiwa_coop.run.assemble import build_scene_checked
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.scene import Scene
 
@@ -174,7 +175,7 @@ class Episode:
 
     def __init__(self, s: Scenario, scene: Scene, network: Network | None = None) -> None:
         self.s, self.scene = s, scene
-        self.loop = Loop(s, scene, controller=AgentsCommand(network))
+        self.loop = Simulation(s, scene, controller=AgentsCommand(network))
         self.n_arms, self.n_steps = scene.n_arms, self.loop.n_control
         self.step = 0
         self.done = False

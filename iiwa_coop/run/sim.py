@@ -164,7 +164,7 @@ class _SampledTrajectory:
         return self.trajectory.angular_velocity(t_s)
 
 
-class Loop:
+class Simulation:
     """The state of one run: scene, controller, faults, recorder, and where it got to.
 
     ``part_times``, if given, is the public timing hook: every period adds its seconds in
@@ -419,14 +419,14 @@ def simulate(
     an interrupted run the rows of the ``control_steps`` periods it finished, a diverged
     one also the row of the period whose command was not finite. Bad input found while
     building (a scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the
-    loop's timing hook (:class:`Loop`), seconds per part summed over the periods."""
+    loop's timing hook (:class:`Simulation`), seconds per part summed over the periods."""
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
-    loop: Loop | None = None
+    loop: Simulation | None = None
     signals = DeferredSignals()
     try:
         with signals:
-            loop = Loop(s, scene, part_times)
+            loop = Simulation(s, scene, part_times)
             loop.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)

@@ -1,6 +1,6 @@
 """Watch a scenario live: MuJoCo's passive viewer with the controller in the loop.
 
-The loop is :class:`iiwa_coop.run.sim.Loop` (sense, command, actuate, step), paced to real
+The loop is :class:`iiwa_coop.run.sim.Simulation` (sense, command, actuate, step), paced to real
 time, with the desired path of the payload drawn in the viewer. Nothing is recorded: use
 ``iiwa-coop run`` for numbers. The viewer needs a display; without one, ``view_scenario``
 prints one line saying so and returns 1.
@@ -20,7 +20,7 @@ from iiwa_coop.config import Scenario
 from iiwa_coop.errors import EnvironmentProblem, SimulationError
 from iiwa_coop.results.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
 from iiwa_coop.run.assemble import scene_config
-from iiwa_coop.run.sim import Loop
+from iiwa_coop.run.sim import Simulation
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.scene import Scene, build_scene
 
@@ -56,8 +56,8 @@ def _draw_desired_path(
     add_polyline(scn, path, DESIRED_RGBA, DESIRED_WIDTH_PX)
 
 
-class LiveLoop(Loop):
-    """The simulation's loop (:class:`iiwa_coop.run.sim.Loop`, faults included), one control
+class LiveLoop(Simulation):
+    """The simulation's loop (:class:`iiwa_coop.run.sim.Simulation`, faults included), one control
     period at a time; in kinematic mode the payload is carried along rigidly by the mean
     flange displacement, so that it follows the arms on screen."""
 
