@@ -41,7 +41,7 @@ from iiwa_coop.results.metrics import (
     orientation_error,
     tracking_error,
 )
-from iiwa_coop.results.render import LEADER_RGBA
+from iiwa_coop.results.render import LEADER_RGBA, path_plane_axes
 from iiwa_coop.results.rollout import Rollout
 
 STYLE_PATH = Path(__file__).parents[1] / "styles" / "iiwa_coop.mplstyle"
@@ -385,21 +385,13 @@ def _joint_speeds(rollout: Rollout) -> Figure:
 # ------------------------------------------------------------------------- paths and errors
 
 
-def moving_axes(r_d: np.ndarray) -> tuple[int, int, int]:
-    """The task axes ordered by how far the desired path moves along them: the two of the
-    plane first (in x, y, z order), then the third."""
-    order = np.argsort(-np.ptp(r_d, axis=0), kind="stable")
-    a, b = sorted(order[:2])
-    return int(a), int(b), int(order[2])
-
-
 def _arm1_path(rollout: Rollout) -> Figure:
     """Fig. 2(a): arm 1's flange displacement d_1 = r_1(t) - r_1(0) against the desired
     d_0 = r_d(t) - r_d(0): in the plane the path moves in (equal aspect), and along the
     third axis over time."""
     series = rollout.series
     t, d1, d0 = series["t"], displacement(series)[:, 0], series["r_d"]
-    a, b, c = moving_axes(d0)
+    a, b, c = path_plane_axes(d0)
     names = "xyz"
     fig = Figure(figsize=(FIG_WIDTH_IN, 4.4), layout="constrained")
     plane, third = fig.subplots(1, 2, width_ratios=[1.0, 1.15])
