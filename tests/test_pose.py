@@ -23,7 +23,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.sim import Simulation
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
 from iiwa_coop.world.arm import flange_pose_jacobians, flange_poses
-from iiwa_coop.world.scene import Sensor
+from iiwa_coop.world.sensor import Sensor
 from tests.conftest import SCENARIOS
 
 DT_S = 1e-3

@@ -19,7 +19,7 @@ from iiwa_coop.results.render import (
     set_replay_state,
 )
 from iiwa_coop.run.sim import simulate
-from iiwa_coop.world.scene import rotations_to_quats_into
+from iiwa_coop.world.sensor import rotations_to_quats_into
 from tests.conftest import SCENARIOS, load_raw
 
 

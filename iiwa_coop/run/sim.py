@@ -37,7 +37,8 @@ from iiwa_coop.run.assemble import (
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance
-from iiwa_coop.world.scene import Scene, Sensor
+from iiwa_coop.world.scene import Scene
+from iiwa_coop.world.sensor import Sensor
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
