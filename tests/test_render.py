@@ -18,17 +18,14 @@ import pytest
 from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario, parse_scenario
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.results.camera import FRAME_MARGIN, camera_axes, frame_points, project
 from iiwa_coop.results.render import (
-    FRAME_MARGIN,
     build_replay,
-    camera_axes,
     decorate,
     frame_label,
-    frame_points,
     frame_rows,
     frames,
     geom_owners,
-    project,
     render_video,
     scene_width,
     set_replay_state,

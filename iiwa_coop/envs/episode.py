@@ -34,8 +34,8 @@ from iiwa_coop.errors import (
     SimulationError,
     UsageError,
 )
+from iiwa_coop.results.camera import AUTO_CAMERA, framed_camera, named_camera
 from iiwa_coop.results.render import (
-    AUTO_CAMERA,
     DESIRED_RGBA,
     DESIRED_WIDTH_PX,
     PAYLOAD_ALPHA,
@@ -43,9 +43,7 @@ from iiwa_coop.results.render import (
     OffscreenRenderer,
     add_polyline,
     check_camera,
-    framed_camera,
     geom_owners,
-    named_camera,
     no_gl_reason,
     render_model,
     set_replay_state,
