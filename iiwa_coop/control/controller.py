@@ -215,7 +215,8 @@ class ObserverState(NamedTuple):
     command_rate: np.ndarray
     """(d,) the command node's rate a_d, m/s^2 (what leaders hear)."""
     coeffs: np.ndarray
-    """(1,) the exact step's coefficients, an :data:`OBSERVER_COEFFS` record."""
+    """(1,) the exact step's coefficients, an
+    :data:`~iiwa_coop.control.observer.OBSERVER_COEFFS` record."""
 
 
 class PeriodArrays(NamedTuple):
