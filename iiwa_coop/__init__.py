@@ -6,9 +6,14 @@ Partially Known Information Using Recurrent Neural Network" (IEEE Access, 2020) 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes.util
 import os
+import stat
+import sys
+import tempfile
 from importlib import metadata
+from pathlib import Path
 from typing import Any
 
 try:
@@ -42,6 +47,71 @@ def _choose_gl_backend() -> None:
 
 
 _choose_gl_backend()
+
+
+def _can_write(folder: Path) -> bool:
+    """Whether ``folder`` could be made (its nearest existing ancestor is writable) and written."""
+    for candidate in (folder, *folder.parents):
+        if candidate.exists():
+            return candidate.is_dir() and os.access(candidate, os.W_OK | os.X_OK)
+    return False
+
+
+def _private_folder(folder: Path) -> bool:
+    """Make ``folder`` (mode 0700) and say whether it is this user's alone.
+
+    numba's cache holds pickles that it loads: in a shared place such as /tmp, a folder made
+    by another user would run that user's code here.
+    """
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        info = folder.lstat()
+    except OSError:
+        return False
+    shared = stat.S_IWGRP | stat.S_IWOTH
+    mine = not hasattr(os, "getuid") or info.st_uid == os.getuid()
+    return stat.S_ISDIR(info.st_mode) and mine and not info.st_mode & shared
+
+
+def _user_id() -> str:
+    return str(os.getuid()) if hasattr(os, "getuid") else os.environ.get("USERNAME", "user")
+
+
+def _choose_numba_cache() -> None:
+    """numba's compile cache needs a writable folder chosen before numba is first imported.
+
+    ``@njit(cache=True)`` raises at import ("no locator available") where it can write
+    neither the package's ``__pycache__`` nor the user's cache folder: a system-wide install
+    or a container image run by another user. Keep ``NUMBA_CACHE_DIR`` when it is set, and
+    numba's default beside the package when that is writable; else use the user's cache
+    folder (``$XDG_CACHE_HOME`` or ``~/.cache``), else a private one in the temporary folder;
+    else turn the cache off (``IIWA_COOP_NUMBA_CACHE=off``, read by :mod:`iiwa_coop.jit`:
+    each process compiles its kernels afresh) and say so once.
+    """
+    if os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("IIWA_COOP_NUMBA_CACHE") == "off":
+        return
+    package = Path(__file__).resolve().parent
+    sources = [package, *(p.parent for p in package.glob("*/__init__.py"))]
+    if all(_can_write(folder / "__pycache__") for folder in sources):
+        return
+    user_cache = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    candidates = [Path(user_cache) / "numba"] if os.path.isabs(user_cache) else []
+    with contextlib.suppress(FileNotFoundError):  # raised where no temporary folder is usable
+        candidates.append(Path(tempfile.gettempdir()) / f"iiwa-coop-numba-{_user_id()}")
+    for folder in candidates:
+        if _can_write(folder) and _private_folder(folder):
+            os.environ["NUMBA_CACHE_DIR"] = str(folder)
+            return
+    os.environ["IIWA_COOP_NUMBA_CACHE"] = "off"
+    print(
+        "warning: numba's compile cache is off: neither the package's __pycache__ nor "
+        f"{' nor '.join(map(str, candidates)) or 'a cache folder'} is writable (set "
+        "NUMBA_CACHE_DIR to a writable folder); each process compiles its kernels afresh",
+        file=sys.stderr,
+    )
+
+
+_choose_numba_cache()
 
 
 def __getattr__(name: str) -> Any:

@@ -41,7 +41,7 @@ MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
 # The layers, bottom first: a module imports from its own layer or from layers below it,
 # never from one above. A name is a module or a subpackage (every module under it).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iiwa_coop.errors", "iiwa_coop.so3"),
+    ("iiwa_coop.errors", "iiwa_coop.so3", "iiwa_coop.jit"),
     ("iiwa_coop.trajectory",),
     ("iiwa_coop.world",),
     ("iiwa_coop.comms",),

@@ -30,10 +30,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop.comms.faults import FaultPlan
 from iiwa_coop.comms.topology import Schedule
+from iiwa_coop.jit import njit
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,6 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple, Protocol
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop.comms.network import Delivery, Network
 from iiwa_coop.control.disagreement import disagreement_pair_into
@@ -72,6 +71,7 @@ from iiwa_coop.control.rnn import (
     check_inputs,
 )
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
 

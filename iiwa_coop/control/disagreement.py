@@ -8,7 +8,8 @@ the network that delivered them; the graph itself is :mod:`iiwa_coop.comms.topol
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from iiwa_coop.jit import njit
 
 
 def local_disagreement(

@@ -14,9 +14,9 @@ i's row depends only on its own state and its neighbours' messages.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 
 HOLDS = ("shared_rate", "first_order", "zero_order")
 

@@ -30,12 +30,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop import so3
 from iiwa_coop.control.disagreement import _degrees, _disagreement
 from iiwa_coop.control.qp import scalar_bounds_into
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 from iiwa_coop.trajectory import Trajectory
 
 exp_into = njit(cache=True)(so3.exp_into)

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
-from numba import njit
 
 from iiwa_coop.control import bounds
 from iiwa_coop.errors import UsageError
+from iiwa_coop.jit import njit
 
 FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""

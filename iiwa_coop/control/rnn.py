@@ -56,10 +56,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop.control.qp import ArmQPs
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""

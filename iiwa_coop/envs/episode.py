@@ -20,7 +20,6 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from iiwa_coop.comms.network import Network
 from iiwa_coop.config import Scenario
@@ -33,6 +32,7 @@ from iiwa_coop.errors import (
     SimulationError,
     UsageError,
 )
+from iiwa_coop.jit import njit
 from iiwa_coop.results.render import (
     AUTO_CAMERA,
     DESIRED_RGBA,

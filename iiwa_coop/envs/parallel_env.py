@@ -57,7 +57,6 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 from pettingzoo import ParallelEnv
 
 from iiwa_coop.comms.network import Network, Slots
@@ -78,6 +77,7 @@ from iiwa_coop.envs.gym_env import (
     steps_per_second,
 )
 from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop.jit import njit
 from iiwa_coop.run.assemble import build_fault_plan, build_schedule
 from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
 from iiwa_coop.world.arm import ARM_DOF

@@ -32,11 +32,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
 
 from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 from iiwa_coop.trajectory import max_speed_m_s
 from iiwa_coop.world.arm import (
     ARM_DOF,

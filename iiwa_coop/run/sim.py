@@ -19,11 +19,11 @@ from collections.abc import Callable
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from iiwa_coop.config import Scenario
 from iiwa_coop.control.controller import Controller, Sensing
 from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
+from iiwa_coop.jit import njit
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import Rollout, completion_warnings
 from iiwa_coop.run.assemble import (

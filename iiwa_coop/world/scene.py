@@ -30,9 +30,9 @@ from xml.etree import ElementTree
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from iiwa_coop.errors import ConfigError, IiwaCoopError
+from iiwa_coop.jit import njit
 from iiwa_coop.world.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 from iiwa_coop.world.wrench import weld_first_rows, weld_signals_into
 

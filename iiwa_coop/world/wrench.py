@@ -32,7 +32,8 @@ import math
 
 import mujoco
 import numpy as np
-from numba import njit
+
+from iiwa_coop.jit import njit
 
 
 @njit(cache=True)
