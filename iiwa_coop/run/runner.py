@@ -86,14 +86,32 @@ def run_scenario(
     if folder is not None:
         _start_folder(folder, scenario)
     rollout = simulate(scenario, scene=scene, progress=progress)
-    rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)
-    metrics = summarize(rollout) | {"plots_s": None, "video_s": None}
-    metrics["total_s"] = time.perf_counter() - started
-    rollout.warnings += window_warnings(metrics)
-    result = RunResult(rollout, metrics, folder, rollout.warnings)
-    if folder is not None:
-        _write_folder(result, started)
+    with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
+        _pause_after_loop(held)
+        rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)
+        metrics = summarize(rollout) | {"plots_s": None, "video_s": None}
+        metrics["total_s"] = time.perf_counter() - started
+        rollout.warnings += window_warnings(metrics)
+        result = RunResult(rollout, metrics, folder, rollout.warnings)
+        if folder is not None:
+            _write_folder(result, started, held)
     return result
+
+
+PAUSE_AFTER_LOOP_ENV = "IIWA_COOP_PAUSE_AFTER_LOOP_S"
+
+
+def _pause_after_loop(held: outputs.DeferredSignals) -> None:
+    """For the tests of a stop between the simulation loop and the run folder: with
+    ``IIWA_COOP_PAUSE_AFTER_LOOP_S`` set, say so on stderr and wait there that many
+    seconds at most, or until a signal is held."""
+    wait_s = float(os.environ.get(PAUSE_AFTER_LOOP_ENV) or 0.0)
+    if wait_s <= 0.0:
+        return
+    print(f"paused after the simulation loop ({PAUSE_AFTER_LOOP_ENV})", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + wait_s
+    while not held.pending and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def _start_folder(folder: Path, s: Scenario) -> None:
@@ -121,11 +139,17 @@ def _running_summary(s: Scenario) -> dict[str, Any]:
     }
 
 
-def _write_folder(result: RunResult, started: float) -> None:
+def _write_folder(result: RunResult, started: float, held: outputs.DeferredSignals) -> None:
     """The time series, the views, and summary.json last, whatever stops them (``total_s``:
-    the wall seconds since ``started``, a perf_counter reading)."""
+    the wall seconds since ``started``, a perf_counter reading). ``held``: the stops held
+    since the loop ended; one there skips the views and is the run's status, as is one
+    while the folder is written; one after the status is decided is dropped (the run's
+    status is on disk)."""
     folder, rollout = result.folder, result.rollout
     assert folder is not None
+    if held.pending:
+        when = "after the simulation loop, before the run folder was written"
+        _mark_interrupted(rollout, _signal_error(held.pending), when)
     stops = _Stops()
     try:
         with stops:
@@ -140,12 +164,15 @@ def _write_folder(result: RunResult, started: float) -> None:
         rollout.message = f"writing the run folder: {_describe(err)}"
     if stops.caught and rollout.status != "interrupted":  # one a library swallowed
         _mark_interrupted(rollout, _signal_error(stops.caught), "while the run folder was written")
+    if held.pending and rollout.status != "interrupted":  # one between the two
+        _mark_interrupted(rollout, _signal_error(held.pending), "while the run folder was written")
     result.metrics["status"] = rollout.status
     result.metrics["total_s"] = time.perf_counter() - started
     if rollout.message:
         result.metrics["message"] = rollout.message
     with outputs.signals_deferred():
         _write_summary(result)
+    held.pending = 0
 
 
 def _describe(err: BaseException) -> str:
