@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -71,8 +72,13 @@ class ScenarioSource:
         else:
             self.raw = read_yaml(scenario)
         for key, value in overrides.items():
-            text = json.dumps(value, default=_plain)
-            apply_override(self.raw, f"{key.replace('__', '.')}={text}")
+            name = key.replace("__", ".")
+            try:
+                text = json.dumps(value, default=_plain)
+            except (TypeError, ValueError):  # an object, bytes, a circular list
+                valid = "a YAML value (a number, string, bool, None, or a list or dict of them)"
+                raise ConfigError(name, f"type {type(value).__name__}", valid) from None
+            apply_override(self.raw, f"{name}={text}")
         self.base, self.warnings = parse_scenario(self.raw)
         if self.base.controller.task != "position":
             valid = "position (the environments cover the position task only)"
@@ -99,6 +105,34 @@ def _plain(value: Any) -> Any:
     if isinstance(value, np.generic | np.ndarray):
         return value.tolist()
     raise TypeError(f"{type(value).__name__} is not a YAML value")
+
+
+def checked_seed(seed: Any) -> int | None:
+    """``reset(seed=...)``: None, or an integer >= 0 (the scenario's ``seed``); UsageError
+    otherwise (a float, a string, a bool, a negative number)."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise UsageError("reset(seed=...)", seed, "None or an integer >= 0")
+    return int(seed)
+
+
+def checked_rewards(rewards: Any, shape: tuple[int, ...], episode: Episode) -> np.ndarray:
+    """What ``reward(terms)`` returned, as float64 of ``shape``: UsageError for another
+    shape, a value that is not a real number, or one that is not finite while the state has
+    not diverged (a diverged step's reward is whatever the terms gave; ``terminated`` and
+    ``info["message"]`` say why)."""
+    try:
+        values = np.asarray(rewards)
+    except (TypeError, ValueError):
+        values = np.asarray(None)
+    if values.dtype.kind not in "fiu" or values.shape != shape:
+        got = f"a {type(rewards).__name__} of dtype {values.dtype}, shape {values.shape}"
+        raise UsageError("reward(terms)", got, f"real numbers in shape {shape}")
+    values = values.astype(np.float64)
+    if not episode.message and not np.isfinite(values).all():
+        raise UsageError("reward(terms)", values.tolist(), "finite numbers")
+    return values
 
 
 def next_seed(rng: np.random.Generator) -> int:

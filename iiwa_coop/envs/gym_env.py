@@ -50,6 +50,8 @@ from iiwa_coop.envs.episode import (
     LiveView,
     RewardTerms,
     ScenarioSource,
+    checked_rewards,
+    checked_seed,
     info_of,
     next_seed,
 )
@@ -85,14 +87,28 @@ def joint_bound_rad(s: Scenario) -> float:
 
 
 def checked_action(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """``value`` as a float64 array of ``shape``; UsageError naming ``name`` otherwise."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise UsageError(name, f"a {type(value).__name__}", f"numbers in shape {shape}") from None
+    """``value`` as a float64 array of ``shape``: real numbers (integers or floats), never
+    coerced from complex numbers, strings or booleans; UsageError naming ``name`` otherwise."""
+    array = real_array(value)
+    if array is None:
+        try:
+            got = f"dtype {np.asarray(value).dtype}"
+        except (TypeError, ValueError):  # a ragged list
+            got = f"a {type(value).__name__}"
+        raise UsageError(name, got, f"real numbers in shape {shape}")
     if array.shape != shape:
         raise UsageError(name, f"shape {array.shape}", f"shape {shape}")
-    return array
+    return array.astype(np.float64, copy=False)
+
+
+def real_array(value: Any) -> np.ndarray | None:
+    """``value`` as an array of integers or floats, or None (complex numbers, strings,
+    booleans, objects, ragged lists)."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        return None
+    return array if array.dtype.kind in "fiu" else None
 
 
 def float_box(shape: tuple[int, ...], bound: float, high: float | None = None) -> spaces.Box:
@@ -149,6 +165,7 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         self._seeded = False
         self.episode: Episode | None = None
         self._view = LiveView()
+        self._closed = False
         self._rnn: ProjectionRNN | None = None
         self._resolution = PAPER
         self._least_squares = np.zeros(n, np.bool_)
@@ -161,6 +178,8 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Observation, dict[str, Any]]:
+        self._open()
+        seed = checked_seed(seed)
         super().reset(seed=seed)
         if seed is not None:
             self._scenario_seed, self._seeded = int(seed), True
@@ -186,14 +205,19 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         else:
             diverged = episode.advance(self._joint_velocities(action))
         terms = episode.terms()
-        reward = float(self.reward_of(terms))
+        reward = float(checked_rewards(self.reward_of(terms), (), episode))
         info = info_of(episode) | {"terms": terms.as_info()}
         return self._observe(), reward, diverged, episode.truncated, info
 
     def _live(self) -> Episode:
+        self._open()
         if self.episode is None:
             raise UsageError("step", "before reset()", "reset() first")
         return self.episode
+
+    def _open(self) -> None:
+        if self._closed:
+            raise UsageError("the environment", "closed", "a new one (close() ends it)")
 
     def _joint_velocities(self, action: np.ndarray) -> np.ndarray:
         """The action as (N, 7) targets: as given, or for ``task`` through the QP (12) with
@@ -239,4 +263,6 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         return self._view.frame(self._live())
 
     def close(self) -> None:
+        """Frees the renderer; the environment then refuses reset() and step()."""
         self._view.close()
+        self._closed = True

@@ -59,6 +59,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from iiwa_coop.arms.plugins import MAX_MESSAGE_SIZE
 from iiwa_coop.comms.network import Network, Slots
 from iiwa_coop.config import Scenario
 from iiwa_coop.envs.episode import (
@@ -66,6 +67,8 @@ from iiwa_coop.envs.episode import (
     LiveView,
     RewardTerms,
     ScenarioSource,
+    checked_rewards,
+    checked_seed,
     info_of,
     next_seed,
 )
@@ -74,6 +77,7 @@ from iiwa_coop.envs.gym_env import (
     checked_action,
     float_box,
     joint_bound_rad,
+    real_array,
     steps_per_second,
 )
 from iiwa_coop.errors import ConfigError, UsageError
@@ -115,8 +119,9 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if not (isinstance(message_size, int) and message_size >= 0):
-            raise ConfigError("message_size", message_size, "an integer >= 0")
+        size_ok = isinstance(message_size, int) and not isinstance(message_size, bool)
+        if not (size_ok and 0 <= message_size <= MAX_MESSAGE_SIZE):
+            raise ConfigError("message_size", message_size, f"an integer in 0..{MAX_MESSAGE_SIZE}")
         if render_mode not in (None, "rgb_array"):
             raise ConfigError("render_mode", render_mode, "None or rgb_array")
         self.source = ScenarioSource(scenario, overrides)
@@ -134,6 +139,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._scenario_seed, self._seeded = s.seed, False
         self.episode: Episode | None = None
         self._view = LiveView()
+        self._closed = False
         # one space object per agent, as PettingZoo requires (kept here, not in a cache
         # that would keep the environment alive)
         spaces_of = [self._spaces(s) for _ in self.possible_agents]
@@ -197,9 +203,11 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Obs], dict[str, dict[str, Any]]]:
+        self._open()
+        seed = checked_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            self._scenario_seed, self._seeded = int(seed), True
+            self._scenario_seed, self._seeded = seed, True
         elif self._seeded:
             self._scenario_seed = next_seed(self._rng)
         s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
@@ -274,7 +282,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             self._exchange()
         else:
             self._disp = episode.seen.ee_pos - episode.ee_pos0
-        rewards = np.asarray(self.reward_of(episode.terms()), dtype=np.float64)
+        rewards = checked_rewards(self.reward_of(episode.terms()), (self.n_arms,), episode)
         obs = self._observations()
         info = info_of(episode)
         agents = self.agents
@@ -291,26 +299,39 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
 
     def _joint_velocities(self, actions: dict[str, Action], step: int) -> np.ndarray:
         """The agents' (N, 7) joint velocities; their messages into what was sent for the
-        next period. An agent that does not act sends zeros and commands zeros."""
+        next period. An agent that does not act sends zeros and commands zeros. When every
+        agent acts, in order, with the right keys, its arrays are stacked at once, with the
+        checks that :meth:`_checked_actions` makes agent by agent (which names the first
+        wrong one)."""
+        if not isinstance(actions, Mapping):
+            got = f"a {type(actions).__name__}"
+            raise UsageError("actions", got, "a dict of agent name -> action dict")
         sent = self._sent[(step + 1) % self._depth]
-        if list(actions) == self.possible_agents:  # all act, in order: one copy each
-            try:
-                moves = np.array([a["joint_velocity"] for a in actions.values()], np.float64)
-                if self.message_size:
-                    sent[:] = [a["message"] for a in actions.values()]
-                if moves.shape == (self.n_arms, ARM_DOF):
-                    return moves
-            except (TypeError, ValueError, KeyError, IndexError):
-                pass  # found and named below, agent by agent
+        if list(actions) == self.possible_agents and all(map(self._keys_ok, actions.values())):
+            n, m = self.n_arms, self.message_size
+            moves = real_array([a["joint_velocity"] for a in actions.values()])
+            messages = real_array([a["message"] for a in actions.values()]) if m else sent
+            if _shaped(moves, (n, ARM_DOF)) and _shaped(messages, (n, m)):
+                sent[:] = messages
+                return moves.astype(np.float64)  # type: ignore[union-attr]
+        return self._checked_actions(actions, sent)
+
+    def _keys_ok(self, action: Any) -> bool:
+        """An action dict with ``joint_velocity``, ``message`` where ``message_size`` > 0
+        (optional otherwise), and nothing else."""
+        keys = {"joint_velocity", "message"} if self.message_size else {"joint_velocity"}
+        return isinstance(action, Mapping) and keys <= set(action) <= ACTION_KEYS
+
+    def _checked_actions(self, actions: Mapping[str, Action], sent: np.ndarray) -> np.ndarray:
         joint_vel = np.zeros((self.n_arms, ARM_DOF))
         sent[:] = 0.0
         for agent, action in actions.items():
             i = self._arm(agent)
-            keys = {"joint_velocity", "message"} if self.message_size else {"joint_velocity"}
-            if not (isinstance(action, Mapping) and keys <= set(action) <= ACTION_KEYS):
-                got = sorted(action) if isinstance(action, Mapping) else type(action).__name__
-                raise UsageError(f"actions[{agent!r}]", got, f"a dict of {', '.join(sorted(keys))}")
             name = f"actions[{agent!r}]"
+            if not self._keys_ok(action):
+                got = sorted(action) if isinstance(action, Mapping) else type(action).__name__
+                keys = "joint_velocity, message" if self.message_size else "joint_velocity"
+                raise UsageError(name, got, f"a dict of {keys}")
             joint_vel[i] = checked_action(
                 f"{name}['joint_velocity']", action["joint_velocity"], (ARM_DOF,)
             )
@@ -321,6 +342,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         return joint_vel
 
     def _live(self) -> Episode:
+        self._open()
         if self.episode is None:
             raise UsageError("step", "before reset()", "reset() first")
         return self.episode
@@ -380,7 +402,13 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         return self._view.frame(self._live())
 
     def close(self) -> None:
+        """Frees the renderer; the environment then refuses reset() and step()."""
         self._view.close()
+        self._closed = True
+
+    def _open(self) -> None:
+        if self._closed:
+            raise UsageError("the environment", "closed", "a new one (close() ends it)")
 
 
 @njit(cache=True)
@@ -466,6 +494,10 @@ def _period_signals(
                 command[i, r] = command[i, 3 + r] = command[i, 6 + r] = 0.0
     v_d_prev[:] = v_d
     return changed
+
+
+def _shaped(a: np.ndarray | None, shape: tuple[int, ...]) -> bool:
+    return a is not None and a.shape == shape
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
