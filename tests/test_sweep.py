@@ -3,6 +3,7 @@ SIGINT and --resume, a diverging run and a worker killed with SIGKILL."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -11,6 +12,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -137,31 +139,96 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
-    """``ray start --head`` on 127.0.0.1 in a subprocess; the sweep joins it with
-    ``--address``. Stopped in a finally by ending that process (``ray start --block`` stops
-    what it started), not with ``ray stop``, which would stop every Ray on the machine."""
+RAY_ENV = dict(
+    os.environ,
+    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
+    RAY_USAGE_STATS_ENABLED="0",
+    # a raylet waits this long for its agents, a node for its raylet (a loaded machine)
+    RAY_agent_register_timeout_ms="300000",
+    RAY_raylet_start_wait_time_s="300",
+)
+RAY_CLI = str(Path(sys.executable).parent / "ray")
+
+
+def _ray_head_node(*args: str, cpus: int) -> subprocess.Popen:
+    """``ray start --head --block`` on 127.0.0.1 with ``args``."""
+    return subprocess.Popen(
+        [RAY_CLI, "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+         "--num-cpus", str(cpus), "--include-dashboard=false", "--disable-usage-stats", *args],
+        env=RAY_ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
+# A second node joining the head, as ``ray start --address`` makes one (a raylet and its
+# agents), on 127.0.0.1: ``ray start`` itself refuses to join with Ray's single-machine
+# switch on, and without it resolves 127.0.0.1 to this machine's outside address. It
+# prints its raylet's pid and stops its processes on SIGTERM.
+JOIN = """
+import signal, sys, time
+from ray._private.node import Node
+from ray._private.parameter import RayParams
+gcs, cpus, *ports = sys.argv[1:]
+names = ("dashboard_agent_listen_port", "metrics_agent_port", "runtime_env_agent_port",
+         "metrics_export_port")
+params = RayParams(node_ip_address="127.0.0.1", gcs_address=gcs, num_cpus=int(cpus),
+                   **{name: int(port) for name, port in zip(names, ports)})
+node = Node(params, head=False, shutdown_at_exit=True, spawn_reaper=True)
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+print(node.all_processes["raylet"][0].process.pid, flush=True)
+while True:
+    time.sleep(1)
+"""
+
+
+def _ray_join(address: str, cpus: int) -> tuple[subprocess.Popen, psutil.Process]:
+    """A second node joining the cluster at ``address``: its process and its raylet."""
+    ports = [str(_free_port()) for _ in range(4)]
+    node = subprocess.Popen(
+        [sys.executable, "-c", JOIN, address, str(cpus), *ports],
+        env=RAY_ENV, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    assert node.stdout is not None
+    return node, psutil.Process(int(node.stdout.readline()))
+
+
+def _wait_for_nodes(address: str, count: int, *nodes: subprocess.Popen) -> None:
+    """Until ``ray status`` shows ``count`` live nodes."""
+    deadline = time.monotonic() + 180
+    while True:
+        status = subprocess.run(
+            [RAY_CLI, "status", "--address", address], env=RAY_ENV,
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        active = status.stdout.split("Pending:")[0].count("node_")
+        if status.returncode == 0 and active >= count:
+            return
+        assert time.monotonic() < deadline, f"{count} nodes did not start: {status.stdout}"
+        assert all(node.poll() is None for node in nodes), "a Ray node ended"
+        time.sleep(1)
+
+
+@contextlib.contextmanager
+def _ray_head(cpus: int) -> Iterator[tuple[str, subprocess.Popen]]:
+    """``ray start --head`` on 127.0.0.1 in a subprocess: its address and process. Stopped
+    on the way out by ending that process (``ray start --block`` stops what it started),
+    not with ``ray stop``, which would stop every Ray on the machine."""
     port = _free_port()
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's sockets live there
-    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
-    ray_cli = str(Path(sys.executable).parent / "ray")
-    head = subprocess.Popen(
-        [ray_cli, "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
-         "--port", str(port), "--num-cpus", "2", "--include-dashboard=false",
-         "--disable-usage-stats", "--temp-dir", temp_dir],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    head = _ray_head_node("--port", str(port), "--temp-dir", temp_dir, cpus=cpus)
     try:
-        deadline = time.monotonic() + 120
-        while subprocess.run(
-            [ray_cli, "status", "--address", f"127.0.0.1:{port}"], env=env,
-            capture_output=True, timeout=60,
-        ).returncode:  # fmt: skip
-            assert time.monotonic() < deadline and head.poll() is None, "the head did not start"
-            time.sleep(1)
+        _wait_for_nodes(f"127.0.0.1:{port}", 1, head)
+        yield f"127.0.0.1:{port}", head
+    finally:
+        head.terminate()
+        head.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
+    """The sweep joins a ``ray start --head`` cluster with ``--address``."""
+    with _ray_head(cpus=2) as (address, head):
         path = _six_run_sweep(tmp_path)
-        proc = _sweep(str(path), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"))
+        proc = _sweep(str(path), "--address", address, "--out", str(tmp_path / "o"))
         assert proc.returncode == 0, proc.stderr
         assert "on the cluster at 127.0.0.1:" in proc.stdout
         lines = _lines(_folder(tmp_path / "o"))
@@ -173,16 +240,13 @@ def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
             tmp_path / "plug-in", set={"mode": "kinematic", "duration": 0.2} | QUIET | PLUG_IN,
             seeds=2, success={"status": "completed"},
         )  # fmt: skip
-        proc = _sweep(str(plugin), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "p"))
+        proc = _sweep(str(plugin), "--address", address, "--out", str(tmp_path / "p"))
         assert proc.returncode == 0, proc.stderr  # the cluster's workers import the plug-in
         assert [line["status"] for line in _lines(_folder(tmp_path / "p"))] == ["completed"] * 2
         cluster = [psutil.Process(head.pid), *psutil.Process(head.pid).children(recursive=True)]
         listening = _listening(cluster)
         assert any(name == "gcs_server" for name, _ in listening)
         assert all(ip in LOOPBACK for _, ip in listening), listening
-    finally:
-        head.terminate()
-        head.wait(timeout=60)
 
 
 @pytest.mark.slow
@@ -226,6 +290,85 @@ def _titled(root: psutil.Process, title: str) -> psutil.Process | None:
         except psutil.Error:
             continue
     return None
+
+
+def _by_id(folder: Path) -> dict[str, dict]:
+    """The results lines by run id, each id once."""
+    lines = _lines(folder)
+    by_id = {line["id"]: line for line in lines}
+    assert len(by_id) == len(lines), "a run recorded twice"
+    return by_id
+
+
+def _same_runs(folder: Path, reference: Path, ids: list[str]) -> None:
+    """Each run's untimed metrics and time series equal the reference sweep's, to the bit."""
+    mine, theirs = _by_id(folder), _by_id(reference)
+    assert sorted(mine) == sorted(theirs) == ids
+    for run_id in ids:
+        assert _untimed(mine[run_id]["metrics"]) == _untimed(theirs[run_id]["metrics"]), run_id
+        with (
+            np.load(folder / "runs" / run_id / "timeseries.npz") as a,
+            np.load(reference / "runs" / run_id / "timeseries.npz") as b,
+        ):
+            assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_a_sweep_outlives_a_lost_node_and_resumes_after_its_driver_is_killed(tmp_path):
+    """A head (1 CPU, ``ray start --head``) and a second node (1 CPU) joining it, both on
+    127.0.0.1 (listening on loopback only). The second node's raylet is killed (SIGKILL)
+    while it runs a task: the sweep finishes on the head, each run recorded once. Then the
+    same sweep on the head alone, its driver killed (SIGKILL) after two lines, and
+    ``--resume``: every run once, each equal to the first sweep's to the bit (metrics but
+    the timings, time series)."""
+    path = _sweep_file(
+        tmp_path, set={"mode": "kinematic", "duration": 2.0} | QUIET, seeds=5, keep="timeseries",
+    )  # fmt: skip
+    ids = [f"{i:04d}" for i in range(5)]
+    with _ray_head(cpus=1) as (address, head):
+        node, raylet = _ray_join(address, cpus=1)
+        try:
+            _wait_for_nodes(address, 2, head, node)
+            joined = [psutil.Process(node.pid), *psutil.Process(node.pid).children(recursive=True)]
+            listening = _listening(joined)
+            assert any(name == "raylet" for name, _ in listening)
+            assert all(ip in LOOPBACK for _, ip in listening), listening
+            proc = _start(str(path), "--address", address, "--out", str(tmp_path / "lost"))
+            try:
+                deadline = time.monotonic() + 300
+                while _titled(raylet, "iiwa-coop run") is None:
+                    assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+                    time.sleep(0.1)
+                assert _finished(tmp_path / "lost") < len(ids)
+                raylet.kill()
+                stdout, stderr = proc.communicate(timeout=600)
+            finally:
+                proc.kill()
+        finally:
+            node.terminate()
+            node.wait(timeout=60)
+        assert proc.returncode == 0, stderr
+        assert "recorded 5/5 runs (5 completed)" in stdout
+        reference = _folder(tmp_path / "lost")
+        assert {line["status"] for line in _by_id(reference).values()} == {"completed"}
+
+        out = tmp_path / "resumed"
+        proc = _start(str(path), "--address", address, "--out", str(out))
+        try:
+            deadline = time.monotonic() + 300
+            while _finished(out) < 2:
+                assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+                time.sleep(0.05)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=60)
+        finally:
+            proc.kill()
+        folder = _folder(out)
+        assert 2 <= len(_by_id(folder)) < len(ids)
+        again = _sweep("--resume", str(folder), "--address", address, timeout=600)
+        assert again.returncode == 0, again.stderr
+        _same_runs(folder, reference, ids)
 
 
 @pytest.mark.slow
