@@ -172,8 +172,12 @@ def test_orientation_errors_against_an_oscillating_command():
     t = np.linspace(0.0, 1.0, 101)
     rot_d = s.trajectory.build().rotation(t)
     start = Rotation.random(3, random_state=4)
-    turned = Rotation.from_matrix(rot_d[:, None]) * start[None]  # (T, 3): R_d(t) R_i(0)
-    as_wxyz = np.roll(np.stack([r.as_quat() for r in turned]), 1, axis=-1)
+    # (T, 3): R_d(t) R_i(0), as a flat stack of rotations (scipy before 1.17 takes no
+    # leading dimensions)
+    turned = Rotation.from_matrix(np.repeat(rot_d, 3, axis=0)) * Rotation.concatenate(
+        [start] * len(t)
+    )
+    as_wxyz = np.roll(turned.as_quat().reshape(len(t), 3, 4), 1, axis=-1)
     np.testing.assert_allclose(orientation_error(as_wxyz, rot_d), 0.0, atol=1e-12)
     still = np.broadcast_to(as_wxyz[:1], as_wxyz.shape)
     expected = np.abs(0.3 * np.sin(2 * np.pi * t))[:, None]

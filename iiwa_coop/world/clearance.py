@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from numba import njit
 
+from iiwa_coop.jit import njit
 from iiwa_coop.world.scene import Scene, contact_bits
 
 CLEARANCE_HORIZON_M = 0.05
