@@ -16,7 +16,7 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.control.disagreement import local_disagreement
 from iiwa_coop.control.observer import VelocityObserver
 from iiwa_coop.control.pose import POSE_DIM, pose_displacement_into, pose_qps_into, rotations_into
-from iiwa_coop.control.qp import ArmQPs, kkt_residuals, qp_params, solve_exact, velocity_bounds
+from iiwa_coop.control.qp import qp_params
 from iiwa_coop.control.rnn import ProjectionRNN, _sym_eig_warm
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.sim import Loop
@@ -24,6 +24,7 @@ from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
 from iiwa_coop.world.arm import flange_pose_jacobians, flange_poses
 from iiwa_coop.world.scene import Sensor
 from tests.conftest import SCENARIOS
+from tests.qp_cases import feasible_qps
 
 DT_S = 1e-3
 # circle10's graph (scenarios/circle10.yaml), 0-based: arm 0's neighbours are 1 and 9
@@ -302,47 +303,12 @@ def test_a_neighbours_rotation_reaches_an_arm(running_pose) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-class PoseProblems:
-    """500 feasible 6 x 7 QPs (12) at random joints, with speed limits around the
-    minimum-norm solution's size so that some bind; their exact solutions (daqp)."""
-
-    def __init__(self, n: int, seed: int) -> None:
-        rng = np.random.default_rng(seed)
-        rows = []
-        while len(rows) < n:
-            q = rng.uniform(-1.5, 1.5, (1, 7))
-            jac = flange_pose_jacobians(q)[0]
-            direction = rng.standard_normal(6)
-            u = direction / np.linalg.norm(direction) * rng.uniform(0.02, 0.3)
-            scale = np.abs(np.linalg.pinv(jac) @ u).max()
-            vel_max = np.minimum(scale * rng.uniform(0.5, 1.3, 7), 2.0)
-            vel_min = -np.minimum(scale * rng.uniform(0.5, 1.3, 7), 2.0)
-            lo, hi = velocity_bounds(q, -1.5, 1.5, vel_min, vel_max, 7.0)
-            x_star, lam_star = solve_exact(jac, u, lo[0], hi[0])
-            if x_star is not None:
-                rows.append((jac, u, lo[0], hi[0], x_star, lam_star))
-        jac, u, lo, hi, x_star, lam_star = (np.array(a) for a in zip(*rows, strict=True))
-        self.qps = ArmQPs(jac, u, lo, hi)
-        self.x_star, self.lam_star = x_star, lam_star
-        self.active = (np.abs(x_star - lo) < 1e-9) | (np.abs(x_star - hi) < 1e-9)
-
-    def kkt_max(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        q = self.qps
-        return np.array(
-            [
-                max(r["primal"], r["dual"], r["complementarity"])
-                for r in (
-                    kkt_residuals(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i], x[i], lam[i])
-                    for i in range(len(x))
-                )
-            ]
-        )
-
-
 def test_rnn_reaches_the_exact_optimum_of_500_pose_qps() -> None:
     """From rest, (16) with n = 6 reaches daqp's x* on every QP within 1e-9 rad/s; the
     time is doubled until the KKT residuals vanish (slow modes: eps / sigma_min(J_F)^2)."""
-    problems = PoseProblems(500, seed=1406)
+    problems = feasible_qps(
+        500, seed=1406, jacobian=lambda q: flange_pose_jacobians(q)[0], speed_spread=(0.5, 1.3)
+    )
     assert problems.active.any(axis=1).mean() > 0.3  # bounds bind at many optima
     qps = problems.qps
     net = ProjectionRNN(len(qps.jac), 5e-5, n_task=POSE_DIM)

@@ -15,7 +15,6 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.control.qp import (
     ArmQPs,
     centring_term,
-    kkt_residuals,
     solve_exact,
     solve_least_squares,
     velocity_bounds,
@@ -26,7 +25,8 @@ from iiwa_coop.results.metrics import summarize, tracking_error
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.sim import simulate
 from tests.conftest import SCENARIOS
-from tests.test_rnn import ALPHA, ANGLE_MAX_RAD, DT_S, EPS_S, closed_loop_sequence, dh_flange
+from tests.qp_cases import ALPHA, ANGLE_MAX_RAD, QPCases, dh_flange, feasible_qps
+from tests.test_rnn import DT_S, EPS_S, closed_loop_sequence
 
 GAIN = 2.0  # rad^2/s, the issue's measured centring gain
 LEAK = 1e-3  # 1/s, the least-squares form's default
@@ -45,46 +45,17 @@ def test_centring_term_by_hand() -> None:
 # ---------------------------------------------------------------------------------------
 
 
-class CentringProblems:
-    """QPs ``min |x|^2/2 + c^T x`` s.t. (12), c the centring term at the arm's q."""
-
-    def __init__(self, n: int, seed: int) -> None:
-        rng = np.random.default_rng(seed)
-        rows = []
-        while len(rows) < n:
-            q = rng.uniform(-ANGLE_MAX_RAD, ANGLE_MAX_RAD, (1, 7))
-            jac = dh_flange(q)[1][0]
-            direction = rng.standard_normal(3)
-            u = direction / np.linalg.norm(direction) * rng.uniform(0.02, 0.3)
-            scale = np.abs(np.linalg.pinv(jac) @ u).max()
-            vel_max = np.minimum(scale * rng.uniform(0.4, 1.5, 7), 2.0)
-            vel_min = -np.minimum(scale * rng.uniform(0.4, 1.5, 7), 2.0)
-            lo, hi = velocity_bounds(q, -ANGLE_MAX_RAD, ANGLE_MAX_RAD, vel_min, vel_max, ALPHA)
-            c = centring_term(q, -ANGLE_MAX_RAD, ANGLE_MAX_RAD, GAIN)[0]
-            x_star, lam_star = solve_exact(jac, u, lo[0], hi[0], c)
-            if x_star is not None:
-                rows.append((jac, u, lo[0], hi[0], c, x_star, lam_star))
-        jac, u, lo, hi, c, x_star, lam_star = (np.array(a) for a in zip(*rows, strict=True))
-        self.qps = ArmQPs(jac, u, lo, hi, c)
-        self.x_star, self.lam_star = x_star, lam_star
-        self.active = (np.abs(x_star - lo) < 1e-9) | (np.abs(x_star - hi) < 1e-9)
-
-    def kkt_max(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        q = self.qps
-        assert q.linear is not None
-        out = []
-        for i in range(len(x)):
-            r = kkt_residuals(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i], x[i], lam[i], q.linear[i])
-            out.append(max(r["primal"], r["dual"], r["complementarity"]))
-        return np.array(out)
-
-
 @pytest.fixture(scope="module")
-def centring() -> CentringProblems:
-    return CentringProblems(500, seed=2024)
+def centring() -> QPCases:
+    """500 random bounded QPs with the centring term at each arm's q as linear term."""
+
+    def term(q: np.ndarray) -> np.ndarray:
+        return centring_term(q, -ANGLE_MAX_RAD, ANGLE_MAX_RAD, GAIN)[0]
+
+    return feasible_qps(500, seed=2024, linear=term)
 
 
-def test_centring_problems_differ_from_min_norm(centring: CentringProblems) -> None:
+def test_centring_problems_differ_from_min_norm(centring: QPCases) -> None:
     q = centring.qps
     x_min_norm = np.array(
         [solve_exact(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i])[0] for i in range(len(q.jac))]
@@ -95,7 +66,7 @@ def test_centring_problems_differ_from_min_norm(centring: CentringProblems) -> N
     assert centring.kkt_max(centring.x_star, centring.lam_star).max() < 1e-12
 
 
-def test_centring_rnn_converges_to_the_exact_optimum(centring: CentringProblems) -> None:
+def test_centring_rnn_converges_to_the_exact_optimum(centring: QPCases) -> None:
     """``eps x' = -x + P(J^T lam - c)``, ``eps lam' = u - J x`` from rest reaches daqp's
     optimum of ``|x|^2/2 + c^T x`` s.t. (12) on all 500 QPs (time doubled until the KKT
     residuals vanish, as for the paper's objective in test_rnn.py)."""
@@ -132,7 +103,7 @@ def _rk4_centring(qps: ArmQPs, tau: float, h: float) -> tuple[np.ndarray, np.nda
     return x, lam
 
 
-def test_centring_integration_matches_independent_rk4(centring: CentringProblems) -> None:
+def test_centring_integration_matches_independent_rk4(centring: QPCases) -> None:
     """The shift ``x~ = x + c`` makes the centring network the paper's (16) on a shifted
     QP; integrated exactly it agrees with an RK4 of the unshifted equations (one period)."""
     sub = slice(0, 40)

@@ -25,34 +25,11 @@ from iiwa_coop.control.qp import (
 )
 from iiwa_coop.control.rnn import ProjectionRNN, _mode_functions
 from iiwa_coop.errors import ConfigError, UsageError
+from tests.qp_cases import ALPHA, ANGLE_MAX_RAD, QPCases, dh_flange, feasible_qps
 
 EPS_S = 5e-5  # the paper's eps (Sec. V-A)
 DT_S = 1e-3
-ALPHA = 7.0
-ANGLE_MAX_RAD, SPEED_MAX_RAD_S = 1.5, 0.7
-# NOTES.md, Table 1 (standard DH, a = 0 for every link)
-DH_D_M = np.array([0.34, 0.0, 0.4, 0.0, 0.4, 0.0, 0.126])
-DH_ALPHA_RAD = np.array([np.pi / 2] * 6 + [0.0])
-
-
-def dh_flange(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) flange positions and (N, 3, 7) geometric translational Jacobians."""
-    n_arms = len(q)
-    rot = np.tile(np.eye(3), (n_arms, 1, 1))
-    pos = np.zeros((n_arms, 3))
-    cols = []
-    for i in range(7):
-        cols.append((rot[:, :, 2].copy(), pos.copy()))
-        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
-        ca, sa = np.cos(DH_ALPHA_RAD[i]), np.sin(DH_ALPHA_RAD[i])
-        local = np.zeros((n_arms, 3, 3))
-        local[:, 0] = np.stack([ct, -st * ca, st * sa], axis=1)
-        local[:, 1] = np.stack([st, ct * ca, -ct * sa], axis=1)
-        local[:, 2, 1], local[:, 2, 2] = sa, ca
-        pos = pos + rot[:, :, 2] * DH_D_M[i]
-        rot = rot @ local
-    jac = np.stack([np.cross(z, pos - o) for z, o in cols], axis=2)
-    return pos, jac
+SPEED_MAX_RAD_S = 0.7
 
 
 def test_dh_jacobian_matches_finite_differences() -> None:
@@ -74,57 +51,19 @@ def test_dh_jacobian_matches_finite_differences() -> None:
 # ---------------------------------------------------------------------------------------
 
 
-class Problems:
-    """Stacked QPs (12) with their exact solutions (daqp)."""
-
-    def __init__(self, n: int, seed: int) -> None:
-        rng = np.random.default_rng(seed)
-        rows = []
-        while len(rows) < n:
-            q = rng.uniform(-ANGLE_MAX_RAD, ANGLE_MAX_RAD, (1, 7))
-            jac = dh_flange(q)[1][0]
-            direction = rng.standard_normal(3)
-            u = direction / np.linalg.norm(direction) * rng.uniform(0.02, 0.3)
-            # speed limits around the minimum-norm solution's size, so some bind
-            scale = np.abs(np.linalg.pinv(jac) @ u).max()
-            vel_max = np.minimum(scale * rng.uniform(0.4, 1.5, 7), 2.0)
-            vel_min = -np.minimum(scale * rng.uniform(0.4, 1.5, 7), 2.0)
-            lo, hi = velocity_bounds(q, -ANGLE_MAX_RAD, ANGLE_MAX_RAD, vel_min, vel_max, ALPHA)
-            x_star, lam_star = solve_exact(jac, u, lo[0], hi[0])
-            if x_star is not None:
-                rows.append((jac, u, lo[0], hi[0], x_star, lam_star))
-        jac, u, lo, hi, x_star, lam_star = (np.array(a) for a in zip(*rows, strict=True))
-        self.qps = ArmQPs(jac, u, lo, hi)
-        self.x_star, self.lam_star = x_star, lam_star
-        self.active = (np.abs(x_star - lo) < 1e-9) | (np.abs(x_star - hi) < 1e-9)
-
-    def kkt_max(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """(N,) the largest of the primal, dual and complementarity residuals."""
-        q = self.qps
-        return np.array(
-            [
-                max(r["primal"], r["dual"], r["complementarity"])
-                for r in (
-                    kkt_residuals(q.jac[i], q.task_vel[i], q.lo[i], q.hi[i], x[i], lam[i])
-                    for i in range(len(x))
-                )
-            ]
-        )
-
-
 @pytest.fixture(scope="module")
-def problems() -> Problems:
-    return Problems(500, seed=12345)
+def problems() -> QPCases:
+    return feasible_qps(500, seed=12345)
 
 
-def test_random_qps_have_active_bounds(problems: Problems) -> None:
+def test_random_qps_have_active_bounds(problems: QPCases) -> None:
     # measured: 56.8 % of the problems have a bound active at the optimum (0.85 on average)
     assert problems.active.any(axis=1).mean() > 0.4
     kkt = problems.kkt_max(problems.x_star, problems.lam_star)
     assert kkt.max() < 1e-12  # daqp's solution, with lam in the RNN's sign convention
 
 
-def test_rnn_converges_to_the_exact_optimum(problems: Problems) -> None:
+def test_rnn_converges_to_the_exact_optimum(problems: QPCases) -> None:
     """From rest, (16) reaches x* on all 500 QPs. The slowest mode has time constant
     eps / kappa_min with kappa_min = sigma_min(J_F)^2 as small as 2.6e-6 m^2 here (near-
     singular configurations): those need minutes of simulated time, which the exact
@@ -168,7 +107,7 @@ def rk4_network(qps: ArmQPs, sign: float, tau: float, h: float) -> tuple[np.ndar
     return x, lam
 
 
-def test_printed_sign_fails_on_the_same_problems(problems: Problems) -> None:
+def test_printed_sign_fails_on_the_same_problems(problems: QPCases) -> None:
     """NOTES.md erratum 1: ``P(-J^T lam)`` as printed in (16a) never reaches x*; its lam
     keeps growing (x sticks to a corner of the box), while the corrected sign converges."""
     qps = problems.qps
@@ -186,7 +125,7 @@ def test_printed_sign_fails_on_the_same_problems(problems: Problems) -> None:
     assert np.median(ok) < 0.02  # measured 6.2e-3 rad/s, still converging (slow modes)
 
 
-def test_exact_integration_matches_independent_rk4(problems: Problems) -> None:
+def test_exact_integration_matches_independent_rk4(problems: QPCases) -> None:
     """One control period from rest (where the projection switches most), 50 QPs."""
     qps = ArmQPs(*(getattr(problems.qps, f)[:50] for f in ("jac", "task_vel", "lo", "hi")))
     x_rk4, lam_rk4 = rk4_network(qps, 1.0, DT_S / EPS_S, 0.01)
@@ -387,7 +326,7 @@ def test_equality_residual_by_hand() -> None:
     np.testing.assert_allclose(equality_residual(qps, x), [3.0, math.sqrt(14.0)], rtol=1e-15)
 
 
-def test_kkt_residuals_vanish_at_the_exact_solution(problems: Problems) -> None:
+def test_kkt_residuals_vanish_at_the_exact_solution(problems: QPCases) -> None:
     q = problems.qps
     i = int(np.flatnonzero(problems.active.any(axis=1))[0])
     args = (q.jac[i], q.task_vel[i], q.lo[i], q.hi[i])
@@ -443,7 +382,7 @@ def test_bad_input_is_rejected() -> None:
         )
 
 
-def test_qp_checks_are_the_residual_and_the_exact_verdict(problems: Problems) -> None:
+def test_qp_checks_are_the_residual_and_the_exact_verdict(problems: QPCases) -> None:
     """On the 500 QPs, at x* nudged (certificate by correction), at x = 0 with u scaled
     beyond reach (infeasible), and mixed: qp_checks gives equality_residual, and its
     infeasible flags are daqp's verdict on the QP itself."""
@@ -481,7 +420,7 @@ def test_a_singular_jacobian_goes_to_the_exact_check(monkeypatch: pytest.MonkeyP
     assert not infeasible[0] and len(calls) == 1
 
 
-def test_unchecked_qps_keep_the_arrays_given(problems: Problems) -> None:
+def test_unchecked_qps_keep_the_arrays_given(problems: QPCases) -> None:
     q = problems.qps
     fast = ArmQPs.unchecked(q.jac, q.task_vel, q.lo, q.hi)
     assert fast.jac is q.jac and fast.task_vel is q.task_vel and fast.lo is q.lo
