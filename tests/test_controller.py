@@ -4,7 +4,10 @@ only arm i's state and what its neighbours send)."""
 
 from __future__ import annotations
 
+import ast
 import copy
+import inspect
+import textwrap
 
 import numpy as np
 import pytest
@@ -13,14 +16,19 @@ from iiwa_coop.comms.faults import FaultPlan
 from iiwa_coop.comms.network import Network
 from iiwa_coop.comms.topology import Schedule, Topology, own_weight
 from iiwa_coop.config import initial_joints_rad, load_scenario
+from iiwa_coop.control import controller as controller_module
 from iiwa_coop.control.controller import (
     CooperativeController,
     Gains,
     JointBounds,
+    Messages,
+    ObserverState,
+    PeriodInputs,
     PinvSolver,
     RNNSolver,
     Sensing,
     SplitPeriod,
+    Work,
 )
 from iiwa_coop.control.disagreement import local_disagreement
 from iiwa_coop.control.observer import VelocityObserver
@@ -31,7 +39,7 @@ from iiwa_coop.control.qp import (
     kkt_residuals,
     velocity_bounds,
 )
-from iiwa_coop.control.rnn import ProjectionRNN
+from iiwa_coop.control.rnn import ProjectionRNN, Resolution
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.assemble import build_schedule, build_trajectory, scene_config
 from iiwa_coop.run.sim import simulate
@@ -370,3 +378,127 @@ def test_the_readable_observer_replays_a_whole_run(name):
     assert len(series["t"]) == round(s.duration / s.control_dt)
     replay = _replay_observer(s, series["v_d"])
     np.testing.assert_allclose(series["vhat"], replay, rtol=0.0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------
+# The compiled entries' flat arguments and the containers they are spread from
+# ---------------------------------------------------------------------------------------
+
+KERNELS = ("_task_kernel", "_finish_kernel", "_rnn_period")
+CONTAINERS = {"Messages": Messages, "ObserverState": ObserverState, "Work": Work}
+
+
+def _rebuilt(kernel) -> dict[str, tuple[str, ...]]:
+    """The containers a compiled entry rebuilds from its flat arguments: the container's
+    name, and the names of the arguments it is given, in order."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(kernel.py_func)))
+    found = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) in CONTAINERS:
+            assert not node.keywords and all(isinstance(a, ast.Name) for a in node.args)
+            found[node.func.id] = tuple(a.id for a in node.args)
+    return found
+
+
+def test_the_entries_that_take_spread_containers_are_the_ones_checked():
+    """Every compiled function that the controller calls with spread arguments is one of
+    KERNELS, and each of those rebuilds the containers it is spread from."""
+    tree = ast.parse(inspect.getsource(controller_module))
+    spread = {
+        node.func.id
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Name)
+        and any(isinstance(a, ast.Starred) for a in node.args)
+        and hasattr(getattr(controller_module, node.func.id, None), "py_func")
+    }
+    assert spread == set(KERNELS)
+    assert set(_rebuilt(controller_module._rnn_period)) == set(CONTAINERS)
+    assert set(_rebuilt(controller_module._task_kernel)) == set(CONTAINERS)
+    assert set(_rebuilt(controller_module._finish_kernel)) == {"ObserverState", "Work"}
+
+
+@pytest.mark.parametrize("name", KERNELS)
+def test_an_entrys_arguments_run_as_the_fields_of_its_containers(name):
+    """The parameters of a compiled entry hold, in a run, the fields of each container it
+    rebuilds, in the container's order (a name taken by an earlier container gets
+    ``_out``: Work's ``vhat``, ``z``, ``rate``), and it rebuilds the container from them
+    in that order: a field added, dropped or moved in Messages, ObserverState or Work but
+    not in the entry fails here."""
+    kernel = getattr(controller_module, name)
+    params = list(inspect.signature(kernel.py_func).parameters)
+    for container, args in _rebuilt(kernel).items():
+        fields = CONTAINERS[container]._fields
+        assert [a.removesuffix("_out") for a in args] == list(fields), container
+        start = params.index(args[0])
+        assert params[start : start + len(args)] == list(args), container
+
+
+class _Recording:
+    """A solver that keeps the period's inputs."""
+
+    inputs: PeriodInputs
+
+    def period(self, inputs, dt_s):
+        self.inputs = inputs
+        return super().period(inputs, dt_s)
+
+
+class RecordingRNN(_Recording, RNNSolver):
+    pass
+
+
+class RecordingSplitRNN(_Recording, SplitRNN):
+    pass
+
+
+def _assert_named_right(kernel, args: tuple, solver) -> None:
+    """Each of ``args`` handed to the compiled ``kernel`` is what its parameter's name
+    says: a container's field, a :class:`PeriodInputs` field, or the solver's own state
+    (by identity)."""
+    bound = inspect.signature(kernel.py_func).bind(*args).arguments
+    inputs, rnn = solver.inputs, solver.rnn
+    containers = {"Messages": inputs.messages, "ObserverState": inputs.observer}
+    containers["Work"] = inputs.work
+    named = {"x": rnn.x, "lam": rnn.lam, "steps": rnn.steps, "basis": rnn.basis}
+    named |= {"slack": rnn.slack, "least_squares": solver._least_squares}
+    named |= {"rnn_params": solver._params, "status_out": solver._status}
+    named["linear"] = solver._linear
+    for container, names in _rebuilt(kernel).items():
+        named |= dict(zip(names, containers[container], strict=True))
+    for name, value in bound.items():
+        if name in PeriodInputs._fields:
+            assert value is getattr(inputs, name), name
+        elif kernel.__name__ == "_finish_kernel" and name == "linear":  # the split's zeros
+            assert value.shape == rnn.x.shape and not value.any(), name
+        else:
+            assert value is named[name], name
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_each_argument_the_kernels_get_is_the_one_their_signature_names(
+    circle10, monkeypatch, fused
+):
+    """A few periods through the RNN's one-call period and the split one, each compiled
+    entry checking what it is handed before it runs (:func:`_assert_named_right`), so
+    that a call that spreads its arguments in another order fails here."""
+    s, scene = circle10
+    checked: list[str] = []
+    kind = RecordingRNN if fused else RecordingSplitRNN
+    resolution = Resolution(infeasible="least_squares")  # the RNN's slack is passed
+    solver = kind(s.arms.count, s.controller.eps, s.controller.rnn_step, resolution)
+    for name in KERNELS:
+        kernel = getattr(controller_module, name)
+
+        def checking(*args, _kernel=kernel):
+            _assert_named_right(_kernel, args, solver)
+            checked.append(_kernel.__name__)
+            return _kernel(*args)
+
+        monkeypatch.setattr(controller_module, name, checking)
+    controller = _controller(s, solver)
+    loop = Kinematic(scene, initial_joints_rad(s))
+    controller.reset(loop.sense())
+    for step in range(3):
+        loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
+    assert checked == (["_rnn_period"] if fused else ["_task_kernel", "_finish_kernel"]) * 3
