@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from tests.conftest import ROOT
+from tests.conftest import HANG_S, ROOT
 
 
 def test_benchmarks_quick(tmp_path):
@@ -15,7 +15,7 @@ def test_benchmarks_quick(tmp_path):
         [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick", "--out", str(out)],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_S,
         cwd=ROOT,
     )
     assert done.returncode == 0, done.stderr[-2000:]

@@ -10,7 +10,7 @@ import numpy as np
 import yaml
 
 from iiwa_coop.cli import main
-from tests.conftest import SCENARIOS
+from tests.conftest import HANG_S, SCENARIOS
 
 SUMMARY_KEYS = {
     "scenario", "mode", "method", "arms", "seed", "duration_s", "steps", "settle_time_s",
@@ -49,7 +49,7 @@ def test_a_bad_key_exits_2_without_traceback(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(SCENARIOS / "circle10.yaml"),
          "--set", "controller.kk=3", "--set", f"output.dir={tmp_path}"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=HANG_S,
     )  # fmt: skip
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr + proc.stdout

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import HANG_S
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "envs.md"
 BLOCKS = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.DOTALL)
@@ -29,7 +31,7 @@ def test_a_loop_of_the_doc_runs(block):
         capture_output=True,
         text=True,
         env=env,
-        timeout=300,
+        timeout=HANG_S,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert re.search(r"\d+ periods, return -?\d", out.stdout), out.stdout

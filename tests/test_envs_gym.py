@@ -18,6 +18,7 @@ from iiwa_coop.envs import ENV_ID, CoopTransportEnv
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_controller
+from tests.conftest import HANG_S
 from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
 
 CIRCLE10 = "scenarios/circle10.yaml"
@@ -49,7 +50,7 @@ def test_registered_and_made_by_id():
         "print(type(env.unwrapped).__name__)"
     )
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=HANG_S
     )
     assert out.stdout.strip() == "CoopTransportEnv", out.stderr[-1000:]
 

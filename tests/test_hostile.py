@@ -10,12 +10,14 @@ from __future__ import annotations
 import errno
 import json
 import os
+import resource
 import signal
 import stat
 import subprocess
 import sys
 import time
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,7 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.config.checks import check_cost, estimate_cost
 from iiwa_coop.errors import ConfigError, Terminated, short_repr
 from iiwa_coop.run import runner
+from tests.conftest import HANG_S, stderr_rest, stderr_until, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -35,7 +38,7 @@ QUICK = ["--set", "mode=kinematic", "--set", "duration=0.05"]
 NO_VIEWS = ["--set", "output.video=false", "--set", "output.plots=false"]
 
 
-def _cli(*args: str, cwd: Path | None = None, timeout: float = 120, **env: str):
+def _cli(*args: str, cwd: Path | None = None, timeout: float = HANG_S, **env: str):
     """``iiwa-coop ARGS`` in a fresh interpreter: (exit code, stdout, stderr)."""
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", *args],
@@ -58,7 +61,7 @@ def _one_error(stderr: str) -> str:
     return errors[0]
 
 
-def _refused(*args: str, cwd: Path | None = None, timeout: float = 60, **env: str) -> str:
+def _refused(*args: str, cwd: Path | None = None, timeout: float = HANG_S, **env: str) -> str:
     rc, _, err = _cli(*args, cwd=cwd, timeout=timeout, **env)
     assert rc == 2, err
     return _one_error(err)
@@ -109,13 +112,19 @@ i: &i [*h, *h, *h, *h, *h, *h, *h, *h, *h]
 """
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of the ended subprocesses of this process so far (user + system)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def test_case01_alias_bomb_is_refused_at_once(tmp_path):
-    started = time.perf_counter()
+    started = _children_cpu_s()
     line = _refused("validate", str(_scenario(tmp_path, BOMB)))
     assert "alias" in line and "line 3" in line
     line = _refused("validate", str(CIRCLE10), "--set", "controller.k=[&a [1, 2, 3], *a, *a]")
     assert line.startswith("error: --set controller.k") and "alias" in line
-    assert time.perf_counter() - started < 30  # two interpreters; was > 60 s and 1.7 GB
+    assert _children_cpu_s() - started < 30  # two interpreters' CPU s; was > 60 s and 1.7 GB
 
 
 def test_case02_large_file_is_refused_before_it_is_read(tmp_path):
@@ -231,7 +240,7 @@ def test_case09_stdout_on_a_full_device(tmp_path):
         proc = subprocess.run(
             [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), *QUICK, *NO_VIEWS,
              "--set", f"output.dir={tmp_path}"],
-            stdout=full, stderr=subprocess.PIPE, text=True, timeout=120,
+            stdout=full, stderr=subprocess.PIPE, text=True, timeout=HANG_S,
         )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr
@@ -310,6 +319,19 @@ def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_
     assert ("report.md" in summary["outputs"]) == swallow  # the report comes after
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="a SIGINT after the loop and before the run folder is written (metrics, warnings) "
+    "escapes run_scenario: exit 130, but summary.json stays 'running' (measured; a real "
+    "SIGINT sent at the 'writing the run folder' progress line lands there)",
+)
+def test_case10_21_sigint_between_the_loop_and_the_folder_is_an_interrupted_run(
+    monkeypatch, tmp_path
+):
+    code, folder = _sigint_during(monkeypatch, tmp_path, "summarize", swallow=False)
+    assert code == 130 and _summary(folder)["status"] == "interrupted"
+
+
 def test_case10_a_sigint_inside_a_weakref_callback_is_recorded_not_printed(
     monkeypatch, capsys, tmp_path
 ):
@@ -354,51 +376,58 @@ def test_case10_a_stop_a_c_callback_swallowed_still_stops_the_command(monkeypatc
         ref = weakref.ref(node, lambda _: signal.default_int_handler(signal.SIGINT, None))
         del node  # KeyboardInterrupt inside the callback: Python can only report it
         assert ref() is None
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:  # the handed-back stop lands here
+        for _ in range(6000):  # 60 s or more: the handed-back stop lands here, else 0
             time.sleep(0.01)
         return 0
 
     reported: list = []
     monkeypatch.setattr(sys, "unraisablehook", reported.append)
     monkeypatch.setattr(cli, "_cmd_validate", swallowed_then_busy)
-    started = time.monotonic()
     assert main(["validate", str(CIRCLE10)]) == 130
-    assert time.monotonic() - started < 2.0 and not reported
+    assert not reported
     assert capsys.readouterr().err.count("\n") == 1
     assert sys.unraisablehook == reported.append  # put back
 
 
+def _run_folder_begun(out: Path) -> Callable[[], bool]:
+    return lambda: bool(list(out.glob("*/scenario.yaml")))
+
+
+def _writing_the_folder(line: str) -> bool:
+    return line.startswith("progress: ") and "writing the run folder" in line
+
+
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_case10_sigint_at_any_moment_leaves_a_status_that_matches_the_exit_code(tmp_path):
-    """SIGINT at several moments of a real run with figures and video: always one of 0 or
-    130, the summary's status the same, no traceback."""
+    """SIGINT at several moments of a real run with figures and video, counted from what
+    the process shows (its run folder begun: the scene, kernels and loop to come; its line
+    that the figures and video are next) and never from its start: always one of 0 or 130,
+    the summary's status the same, no traceback."""
     seen = set()
-    for k, delay_s in enumerate((0.5, 2.0, 3.5, 5.0, 6.5, 8.0)):
+    moments = [("begun", 0.0), ("begun", 0.5), ("begun", 2.0), ("writing", 0.5), ("writing", 2.0)]
+    for k, (moment, after_s) in enumerate(moments):
         out = tmp_path / f"r{k}"
         proc = subprocess.Popen(
             [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), "--set",
              "duration=0.5", "--set", "output.width=160", "--set", "output.height=120",
              "--set", f"output.dir={out}"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
             env={**os.environ, "MUJOCO_GL": "egl"},
         )  # fmt: skip
-        time.sleep(delay_s)
+        if moment == "begun":
+            wait_until(_run_folder_begun(out), proc, "the run folder")
+            err = ""
+        else:
+            err = stderr_until(proc, _writing_the_folder)
+        time.sleep(after_s)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        err += stderr_rest(proc)
         assert "Traceback" not in err and "Exception ignored" not in err, err
-        folders = _folders(out)
-        if proc.returncode == -signal.SIGINT:
-            # the signal came before the interpreter had installed its handler (a cold start
-            # in a fresh venv): the OS ended it, which a shell reports as 130, before
-            # anything was written
-            assert not folders and not err, err
-            continue
         assert proc.returncode in (0, 130), err
-        if folders:
-            status = _summary(folders[0])["status"]
-            assert status == {0: "completed", 130: "interrupted"}[proc.returncode]
-            seen.add(status)
+        status = _summary(_only_folder(out))["status"]
+        assert status == {0: "completed", 130: "interrupted"}[proc.returncode], (moment, err)
+        seen.add(status)
     assert "interrupted" in seen
 
 
@@ -528,9 +557,7 @@ def test_case20_a_killed_run_leaves_a_folder_that_says_so(tmp_path):
          *NO_VIEWS, "--set", f"output.dir={tmp_path}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    deadline = time.monotonic() + 60
-    while not list(tmp_path.glob("*/scenario.yaml")) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    wait_until(_run_folder_begun(tmp_path), proc, "the run folder")
     folder = _only_folder(tmp_path)
     running = _summary(folder)
     assert running["status"] == "running" and running["pid"] == proc.pid
@@ -605,7 +632,7 @@ def test_case23_files_respect_the_umask(tmp_path):
         flag = ["--set", f"output.dir={out}"] if command == "run" else ["--out", str(out)]
         proc = subprocess.run(
             [sys.executable, "-m", "iiwa_coop.cli", command, str(CIRCLE10), *QUICK, *extra, *flag],
-            capture_output=True, text=True, timeout=300, preexec_fn=umask022,
+            capture_output=True, text=True, timeout=HANG_S, preexec_fn=umask022,
             env={**os.environ, "MUJOCO_GL": "egl"},
         )  # fmt: skip
         assert proc.returncode == 0, proc.stderr

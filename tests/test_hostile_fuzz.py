@@ -1,8 +1,8 @@
 """200 randomly mutated scenarios (seeded, so CI repeats them): keys dropped, values replaced
 by values of other types, numbers scaled by up to 1e+-300, strings lengthened, unknown keys
-added. Each must end in exit 0, 1 or 2 within a time bound, with no traceback and no raw
-Python warning, and exit 2 must never leave a folder. Most go through the CLI's ``main`` in
-this process (fast); a few through a subprocess."""
+added. Each must end in exit 0, 1 or 2 within a bound on its CPU time, with no traceback
+and no raw Python warning, and exit 2 must never leave a folder. Most go through the CLI's
+``main`` in this process (fast); a few through a subprocess."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import copy
 import math
 import os
 import random
+import resource
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -22,11 +22,12 @@ import pytest
 import yaml
 
 from iiwa_coop.cli import main
+from tests.conftest import HANG_S
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
 N_SCENARIOS, N_SUBPROCESS, SEED = 200, 6, 20261216
-TIME_BOUND_S = 30.0  # per scenario; the slowest measured: see the report
+CPU_BOUND_S = 30.0  # CPU seconds per scenario; the slowest measured: see the report
 OTHER_TYPES: list[Any] = [None, True, False, "text", 3, -1, 0, 0.5, -2.5, [], {}, [1, 2],
                           {"a": 1}, "1e5", [[1], [3]], math.inf, -math.inf, math.nan]  # fmt: skip
 
@@ -91,6 +92,13 @@ def mutate(raw: dict[str, Any], rng: random.Random) -> dict[str, Any]:
     return raw
 
 
+def _cpu_s() -> float:
+    """CPU seconds so far of this process and of its ended subprocesses."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def _folders(base: Path) -> set[Path]:
     return {p for p in base.rglob("*") if p.is_dir() and (p / "scenario.yaml").exists()}
 
@@ -106,11 +114,11 @@ def test_200_mutated_scenarios_end_cleanly(tmp_path, monkeypatch, capsys):
         path = tmp_path / f"m{k:03d}.yaml"
         path.write_text(yaml.safe_dump(mutate(base, rng), width=10**9))
         before = _folders(tmp_path)
-        started = time.perf_counter()
+        started = _cpu_s()
         if k < N_SUBPROCESS:
             proc = subprocess.run(
                 [sys.executable, "-m", "iiwa_coop.cli", "run", str(path), "--quiet"],
-                capture_output=True, text=True, timeout=TIME_BOUND_S + 30, cwd=tmp_path,
+                capture_output=True, text=True, timeout=HANG_S, cwd=tmp_path,
                 env={**os.environ, "MUJOCO_GL": "egl"},
             )  # fmt: skip
             code, err = proc.returncode, proc.stderr
@@ -119,11 +127,11 @@ def test_200_mutated_scenarios_end_cleanly(tmp_path, monkeypatch, capsys):
                 warnings.simplefilter("error")  # a raw numpy warning is a defect too
                 code = main(["run", str(path), "--quiet"])
             err = capsys.readouterr().err
-        elapsed = time.perf_counter() - started
-        slowest = max(slowest, elapsed)
+        cpu_s = _cpu_s() - started
+        slowest = max(slowest, cpu_s)
         where = f"scenario {k} ({path.read_text()[:300]!r}): exit {code}, stderr {err[-500:]!r}"
         assert code in (0, 1, 2), where
-        assert elapsed < TIME_BOUND_S, where
+        assert cpu_s < CPU_BOUND_S, where
         assert "Traceback" not in err and "Warning:" not in err, where
         assert all(len(line) < 400 for line in err.splitlines()), where
         if code == 2:

@@ -18,6 +18,8 @@ from pathlib import Path
 import networkx as nx
 import pytest
 
+from tests.conftest import HANG_S
+
 PACKAGE = Path(__file__).resolve().parents[1] / "iiwa_coop"
 # Where an import inside a function is allowed (never to dodge a cycle: the cycle test sees
 # these imports too): the command line imports each subcommand's modules when it runs (a
@@ -176,7 +178,7 @@ def test_data_modules_load_neither_mujoco_nor_numba(module):
         "print(json.dumps([m for m in ('mujoco', 'numba') if m in sys.modules]))"
     )
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=HANG_S
     )
     assert json.loads(out.stdout) == []
 

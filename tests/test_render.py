@@ -40,7 +40,7 @@ from iiwa_coop.run.assemble import build_schedule, scene_config
 from iiwa_coop.run.sim import simulate
 from iiwa_coop.run.viewer import LiveLoop
 from iiwa_coop.world.scene import build_scene
-from tests.conftest import SCENARIOS
+from tests.conftest import HANG_S, SCENARIOS
 
 CHANGED_LEVELS = 40  # a pixel "changed" between frames if a channel moved this much
 LABEL_ROWS = 80  # the corner label (time, topology, leaders) lies above this pixel row
@@ -226,7 +226,7 @@ def run_without_gl(tmp_path, backend: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["MUJOCO_GL"] = backend
     return subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=HANG_S
     )
 
 

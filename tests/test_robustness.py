@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import mujoco
@@ -24,7 +23,7 @@ from iiwa_coop.results.rollout import Rollout, completion_warnings
 from iiwa_coop.run.runner import run_scenario
 from iiwa_coop.run.sim import simulate
 from iiwa_coop.world.scene import Scene
-from tests.conftest import ROOT, load_raw
+from tests.conftest import HANG_S, ROOT, load_raw, stderr_rest, stderr_until
 
 QUIET = ["output.video=false", "output.plots=false"]
 
@@ -82,7 +81,7 @@ def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(path), "--quiet"],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=HANG_S,
         cwd=ROOT,
     )
     assert proc.returncode == 1, proc.stderr
@@ -249,29 +248,31 @@ def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
 # --------------------------------------------------------------------------- interruption
 
 
+def _loop_under_way(line: str) -> bool:
+    """A progress line (one every 5 s of wall time) past 0 s simulated."""
+    return line.startswith("progress: ") and float(line.split()[1].split("/")[0]) > 0.0
+
+
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     ("signum", "code", "name"),
     [(signal.SIGINT, 130, "KeyboardInterrupt"), (signal.SIGTERM, 143, "Terminated")],
 )
 def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name):
+    """The signal is sent once the run says its loop is under way (a progress line)."""
     path = _scenario_file(tmp_path, "duration=60")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "iiwa_coop.cli", "run", str(path), "--quiet"],
-        stdout=subprocess.PIPE,
+        [sys.executable, "-m", "iiwa_coop.cli", "run", str(path)],
+        stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
         cwd=ROOT,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
-        deadline = time.monotonic() + 90
-        while not list((tmp_path / "runs").glob("*/scenario.yaml")):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the run never started"
-            time.sleep(0.05)
-        time.sleep(3.0)  # the scene is built and the loop under way (also on a loaded machine)
+        err = stderr_until(proc, _loop_under_way)
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=60)
+        err += stderr_rest(proc)
     finally:
         proc.kill()
     assert proc.returncode == code, err

@@ -20,7 +20,7 @@ import yaml
 
 from iiwa_coop.cli import main
 from iiwa_coop.sweep.spec import TIMING_METRICS
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import HANG_S, ROOT, SCENARIOS, wait_until
 
 CIRCLE10 = SCENARIOS / "circle10.yaml"
 LOOPBACK = ("127.0.0.1", "::1", "::ffff:127.0.0.1")
@@ -35,7 +35,7 @@ def _sweep_file(tmp_path: Path, **body) -> Path:
     return path
 
 
-def _sweep(*args: str, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
+def _sweep(*args: str, timeout: float = HANG_S, **popen) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "sweep", *args],
         capture_output=True, text=True, timeout=timeout, cwd=ROOT, **popen,
@@ -153,12 +153,11 @@ def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
         while subprocess.run(
             [ray_cli, "status", "--address", f"127.0.0.1:{port}"], env=env,
-            capture_output=True, timeout=60,
+            capture_output=True, timeout=HANG_S,
         ).returncode:  # fmt: skip
-            assert time.monotonic() < deadline and head.poll() is None, "the head did not start"
+            assert head.poll() is None, "the head ended before it answered"
             time.sleep(1)
         path = _six_run_sweep(tmp_path)
         proc = _sweep(str(path), "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"))
@@ -182,7 +181,7 @@ def test_the_same_sweep_on_a_ray_cluster_started_with_ray_start(tmp_path):
         assert all(ip in LOOPBACK for _, ip in listening), listening
     finally:
         head.terminate()
-        head.wait(timeout=60)
+        head.wait(timeout=HANG_S)
 
 
 @pytest.mark.slow
@@ -194,12 +193,9 @@ def test_sigint_keeps_what_finished_and_resume_runs_only_the_missing(tmp_path):
     out = tmp_path / "out"
     proc = _start(str(path), "--workers", "1", "--grace", "0", "--out", str(out))
     try:
-        deadline = time.monotonic() + 240
-        while _finished(out) < 2:
-            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
-            time.sleep(0.1)
+        wait_until(lambda: _finished(out) >= 2, proc, "two runs recorded")
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=120)
+        _, stderr = proc.communicate(timeout=HANG_S)
     finally:
         proc.kill()
     assert proc.returncode == 130, stderr
@@ -240,9 +236,8 @@ def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_complete
     try:
         driver = psutil.Process(proc.pid)
         killed: list[int] = []
-        deadline = time.monotonic() + 240
         while len(killed) < 2:
-            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            assert proc.poll() is None, proc.communicate()
             worker = _titled(driver, "iiwa-coop run 0002")
             if worker is not None and worker.pid not in killed:
                 if not killed:
@@ -252,7 +247,7 @@ def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_complete
                 worker.send_signal(signal.SIGKILL)
                 killed.append(worker.pid)
             time.sleep(0.1)
-        stdout, stderr = proc.communicate(timeout=180)
+        stdout, stderr = proc.communicate(timeout=HANG_S)
     finally:
         proc.kill()
     assert proc.returncode == 0, stderr

@@ -18,7 +18,7 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.runner import run_scenario
 from iiwa_coop.sweep.report import ecdf, wilson_interval
 from iiwa_coop.sweep.spec import SUMMARY_METRICS, format_value, load_sweep
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import HANG_S, ROOT, SCENARIOS
 
 CIRCLE10 = SCENARIOS / "circle10.yaml"
 
@@ -155,7 +155,7 @@ def test_a_bad_sweep_file_through_the_command_has_no_traceback(tmp_path):
     path = _sweep_file(tmp_path, {"grid": {"controller.kk": [1]}})
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "sweep", str(path), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120, cwd=ROOT,
+        capture_output=True, text=True, timeout=HANG_S, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
