@@ -193,9 +193,8 @@ def test_pairwise_angle_matches_scipy():
     quat = np.roll(rot.as_quat(), 1, axis=1).reshape(600, 5, 4)
     quat[::3] *= -1.0  # q and -q are one rotation
     mats = rot.as_matrix().reshape(600, 5, 3, 3)
-    brute = [
-        max((Rotation.from_matrix(a[i]).inv() * Rotation.from_matrix(a[j])).magnitude()
-            for i in range(5) for j in range(5))
-        for a in mats
-    ]  # fmt: skip
+    arms = [Rotation.from_matrix(mats[:, i]) for i in range(5)]  # each over the 600 samples
+    brute = np.max(
+        [(arms[i].inv() * arms[j]).magnitude() for i in range(5) for j in range(5)], axis=0
+    )  # every pair, through scipy's own composition
     np.testing.assert_allclose(max_pairwise_angle_rad(quat), brute, atol=1e-12)
