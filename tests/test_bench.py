@@ -6,9 +6,12 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from tests.conftest import HANG_S, ROOT
 
 
+@pytest.mark.e2e
 def test_benchmarks_quick(tmp_path):
     out = tmp_path / "results.json"
     done = subprocess.run(

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import yaml
 
 from iiwa_coop.cli import main
@@ -45,6 +46,7 @@ def test_run_writes_scenario_summary_and_timeseries(tmp_path, capsys):
     assert "tracking error max" in out and str(folder) in out
 
 
+@pytest.mark.e2e
 def test_a_bad_key_exits_2_without_traceback(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(SCENARIOS / "circle10.yaml"),
@@ -86,6 +88,7 @@ def test_scene_writes_xml_that_mujoco_loads(tmp_path):
     assert (model.nu, model.neq) == (84, 6)  # per joint a velocity servo and a load motor
 
 
+@pytest.mark.e2e
 def test_the_summary_times_each_part_of_the_run(tmp_path, capsys):
     code = main([
         "run", str(SCENARIOS / "circle10.yaml"), "--quiet",

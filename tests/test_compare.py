@@ -36,6 +36,7 @@ def result(tmp_path_factory):
     return compare_methods(_short(), METHODS, tmp_path_factory.mktemp("cmp") / "out")
 
 
+@pytest.mark.e2e
 def test_compare_writes_table_and_figures(result):
     for key in ("csv", "table", "summary", "fig3", "tracking"):
         path = result.files[key]
@@ -47,6 +48,7 @@ def test_compare_writes_table_and_figures(result):
     assert not result.stopped
 
 
+@pytest.mark.e2e
 def test_table_has_every_metric_per_method(result):
     lines = result.table.splitlines()
     assert lines[0] == "| metric | rnn | no_feedback | hold |"
@@ -60,6 +62,7 @@ def test_table_has_every_metric_per_method(result):
         assert float(row["tracking_error_max_m"]) == result.metrics[method]["tracking_error_max_m"]
 
 
+@pytest.mark.e2e
 def test_methods_share_seed_and_start(result):
     q0 = [r.series["q"][0] for r in result.rollouts.values()]
     for q in q0[1:]:
@@ -99,6 +102,7 @@ def test_with_method_changes_only_the_method():
     assert t.controller.k == s.controller.k
 
 
+@pytest.mark.e2e
 def test_compare_command(tmp_path, write_scenario, capsys):
     raw = load_raw("circle10")
     raw["duration"], raw["mode"] = 0.2, "kinematic"
@@ -116,6 +120,7 @@ def test_compare_command(tmp_path, write_scenario, capsys):
     assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.e2e
 def test_compare_draws_the_internal_wrench_in_physics_mode(tmp_path):
     raw = load_raw("circle10")
     raw |= {"duration": 0.3, "payload": {"mass": 2.0, "grasp": "rigid"}}
@@ -137,6 +142,7 @@ def test_compare_draws_the_internal_wrench_in_physics_mode(tmp_path):
     )
 
 
+@pytest.mark.e2e
 def test_compare_position_against_pose_control_on_rigid_grasps(tmp_path, capsys):
     """circle10_pose with --tasks position,pose: the same method under both tasks; pose
     control squeezes the payload far less (measured over 0.3-0.6 s: about 4 N against 70 N;

@@ -22,6 +22,7 @@ def test_the_doc_has_its_loops():
     assert all(len(block.strip().splitlines()) <= 12 for block in BLOCKS)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("block", BLOCKS, ids=[f"block{k}" for k in range(len(BLOCKS))])
 def test_a_loop_of_the_doc_runs(block):
     env = os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}

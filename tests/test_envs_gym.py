@@ -30,6 +30,7 @@ SMALL = {
 }
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("action_space", ["joint_velocity", "task"])
 def test_check_env_passes(action_space):
     env = CoopTransportEnv(CIRCLE10, action_space=action_space, render_mode="rgb_array", **SMALL)
@@ -39,6 +40,7 @@ def test_check_env_passes(action_space):
         check_env(env)
 
 
+@pytest.mark.e2e
 def test_registered_and_made_by_id():
     env = gym.make(ENV_ID, scenario=CIRCLE10, **SMALL)
     obs, _ = env.reset(seed=3)
@@ -179,6 +181,7 @@ def test_default_reward_is_minus_the_documented_terms():
     assert reward2 == -10.0 * terms["stretch_m"]
 
 
+@pytest.mark.e2e
 def test_renders_the_state_now():
     env = CoopTransportEnv(CIRCLE10, render_mode="rgb_array", **SMALL)
     env.reset()

@@ -118,6 +118,7 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+@pytest.mark.e2e
 def test_case01_alias_bomb_is_refused_at_once(tmp_path):
     started = _children_cpu_s()
     line = _refused("validate", str(_scenario(tmp_path, BOMB)))
@@ -127,12 +128,14 @@ def test_case01_alias_bomb_is_refused_at_once(tmp_path):
     assert _children_cpu_s() - started < 30  # two interpreters' CPU s; was > 60 s and 1.7 GB
 
 
+@pytest.mark.e2e
 def test_case02_large_file_is_refused_before_it_is_read(tmp_path):
     big = _scenario(tmp_path, "name: big\n# " + "x" * 5_000_000 + "\n")
     line = _refused("validate", str(big))
     assert "1048576 bytes (1 MiB)" in line and "5000013 bytes" in line
 
 
+@pytest.mark.e2e
 def test_case03_deep_nesting_is_refused(tmp_path):
     line = _refused("validate", str(_scenario(tmp_path, "name: " + "[" * 900 + "\n")))
     assert "at most 32 levels" in line
@@ -152,6 +155,7 @@ def test_an_echoed_value_is_cut_short_whatever_it_holds():
 # ----------------------------------------------------------------------- 4-5: cost at load
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     ("sets", "words"),
     [
@@ -171,6 +175,7 @@ def test_case04_05_a_run_past_the_cost_limits_is_refused_with_the_estimate(sets,
         check_cost(s)
 
 
+@pytest.mark.e2e
 def test_case04_force_lets_it_through_and_validate_prints_the_estimates():
     rc, out, err = _cli("validate", str(CIRCLE10), "--set", "timestep=1e-9", "--force")
     assert rc == 0, err
@@ -213,11 +218,13 @@ def test_case05_a_long_run_off_a_terminal_prints_progress_lines(monkeypatch, cap
 # -------------------------------------------------------------- 6-10: one line, no traceback
 
 
+@pytest.mark.e2e
 def test_case06_a_top_level_integer_key(tmp_path):
     line = _refused("validate", str(_scenario(tmp_path, "12: 1\n")))
     assert "line 1" in line and "got 12" in line and "text key" in line
 
 
+@pytest.mark.e2e
 def test_case07_long_folder_names_name_their_key(tmp_path):
     line = _refused("run", str(CIRCLE10), "--set", f"output.dir={tmp_path / ('d' * 300)}")
     assert line.startswith("error: output.dir:") and "255 bytes" in line
@@ -226,6 +233,7 @@ def test_case07_long_folder_names_name_their_key(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case08_an_ascii_stdout_gets_the_path_escaped(tmp_path):
     xml = tmp_path / "scène.xml"
     rc, out, err = _cli(
@@ -235,6 +243,7 @@ def test_case08_an_ascii_stdout_gets_the_path_escaped(tmp_path):
     assert xml.read_text().startswith("<mujoco") and "sc\\xe8ne.xml" in out
 
 
+@pytest.mark.e2e
 def test_case09_stdout_on_a_full_device(tmp_path):
     with open("/dev/full", "w") as full:
         proc = subprocess.run(
@@ -307,6 +316,7 @@ def _sigint_during(monkeypatch, tmp_path, target: str, swallow: bool) -> tuple[i
     return main([*args, "--set", f"output.dir={tmp_path}"]), _only_folder(tmp_path)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("swallow", [False, True])
 def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_path, swallow):
     code, folder = _sigint_during(monkeypatch, tmp_path, "make_figures", swallow)
@@ -332,6 +342,7 @@ def test_case10_21_sigint_between_the_loop_and_the_folder_is_an_interrupted_run(
     assert code == 130 and _summary(folder)["status"] == "interrupted"
 
 
+@pytest.mark.e2e
 def test_case10_a_sigint_inside_a_weakref_callback_is_recorded_not_printed(
     monkeypatch, capsys, tmp_path
 ):
@@ -434,6 +445,7 @@ def test_case10_sigint_at_any_moment_leaves_a_status_that_matches_the_exit_code(
 # ---------------------------------------------------------------------- 11-19: no nonsense
 
 
+@pytest.mark.e2e
 def test_case11_duplicate_keys_name_the_key_and_both_lines(tmp_path):
     text = CIRCLE10.read_text() + "\ncontroller: {k: 3}\n"
     first = 1 + next(i for i, x in enumerate(text.splitlines()) if x.startswith("controller:"))
@@ -442,6 +454,7 @@ def test_case11_duplicate_keys_name_the_key_and_both_lines(tmp_path):
     assert f"line {last}" in line and f"line {first}" in line and "'controller'" in line
 
 
+@pytest.mark.e2e
 def test_case12_record_every_that_leaves_too_few_rows(tmp_path):
     line = _refused(
         "run", str(CIRCLE10), *QUICK, "--set", "output.record_every=100000", cwd=tmp_path
@@ -450,6 +463,7 @@ def test_case12_record_every_that_leaves_too_few_rows(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case13_an_empty_settle_window_is_said_and_warned(tmp_path):
     rc, _, err = _cli(
         "run", str(CIRCLE10), "--set", "mode=kinematic", "--set", "duration=0.3", "--set",
@@ -474,6 +488,7 @@ def test_case13_an_interrupted_run_says_which_window_its_metrics_cover(tmp_path)
     assert "cover the whole run, 0 s to 0.099 s" in runner.window_warnings(metrics)[0]
 
 
+@pytest.mark.e2e
 def test_case14_a_huge_line_direction_is_normalised(tmp_path):
     rc, _, err = _cli(
         "run", str(CIRCLE10), *QUICK, *NO_VIEWS, "--set", "trajectory={type: line}", "--set",
@@ -491,6 +506,7 @@ def series_t(r_d: np.ndarray) -> np.ndarray:
     return np.arange(len(r_d)) * 0.001
 
 
+@pytest.mark.e2e
 def test_case15_an_unknown_camera_is_refused_at_load(tmp_path):
     for command in ("validate", "run"):
         line = _refused(command, str(CIRCLE10), *QUICK, "--set", "output.camera=nope", cwd=tmp_path)
@@ -498,12 +514,14 @@ def test_case15_an_unknown_camera_is_refused_at_load(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case16_20_a_huge_jitter_is_blamed_on_its_key_and_leaves_no_folder(tmp_path):
     line = _refused("run", str(CIRCLE10), "--set", "arms.placement_jitter=1e300", cwd=tmp_path)
     assert line.startswith("error: arms.placement_jitter: got 1e+300; expected <= 100 m")
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case17_scene_never_writes_over_its_scenario_or_another_file(tmp_path):
     scenario = _scenario(tmp_path, CIRCLE10.read_text())
     before = scenario.read_text()
@@ -516,6 +534,7 @@ def test_case17_scene_never_writes_over_its_scenario_or_another_file(tmp_path):
     assert rc == 0 and other.read_text().startswith("<mujoco"), err
 
 
+@pytest.mark.e2e
 def test_case18_absurd_physics_is_warned_at_load_and_at_the_end(tmp_path):
     rc, _, err = _cli("validate", str(CIRCLE10), "--set", "payload.mass=1e9")
     assert rc == 0 and "warning: payload.mass: 1e+09 kg" in err and "plausible: 0.01 to 70" in err
@@ -532,6 +551,7 @@ def test_case18_absurd_physics_is_warned_at_load_and_at_the_end(tmp_path):
     assert "the payload moved" in (_only_folder(tmp_path) / "report.md").read_text()
 
 
+@pytest.mark.e2e
 def test_case19_paths_tilde_empty_and_compare_out(tmp_path):
     home = tmp_path / "home"
     home.mkdir()
@@ -551,6 +571,7 @@ def test_case19_paths_tilde_empty_and_compare_out(tmp_path):
 # ------------------------------------------------------------------ 20-23: the run folder
 
 
+@pytest.mark.e2e
 def test_case20_a_killed_run_leaves_a_folder_that_says_so(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), "--set", "duration=30",
@@ -593,6 +614,7 @@ def test_case20_22_a_full_disk_while_writing_the_time_series(monkeypatch, capsys
     assert "tracking_error_max_m" in summary  # the metrics are kept
 
 
+@pytest.mark.e2e
 @pytest.mark.slow
 def test_case22_a_real_full_disk(tmp_path):
     """A 1 MiB tmpfs as output.dir (needs root and mount; skipped elsewhere)."""
@@ -623,6 +645,7 @@ def _modes(folder: Path) -> dict[str, int]:
     }
 
 
+@pytest.mark.e2e
 def test_case23_files_respect_the_umask(tmp_path):
     def umask022():
         os.umask(0o022)

@@ -103,6 +103,7 @@ def _folders(base: Path) -> set[Path]:
     return {p for p in base.rglob("*") if p.is_dir() and (p / "scenario.yaml").exists()}
 
 
+@pytest.mark.e2e
 @pytest.mark.slow  # about 50 to 100 s on 2 shared cores
 def test_200_mutated_scenarios_end_cleanly(tmp_path, monkeypatch, capsys):
     rng = random.Random(SEED)

@@ -168,6 +168,7 @@ def test_imports_inside_functions_only_where_allowed():
     assert lazy == set()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "module",
     ["iiwa_coop.config", "iiwa_coop.results.metrics", "iiwa_coop.results.rollout", "iiwa_coop.cli"],

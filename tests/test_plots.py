@@ -29,6 +29,8 @@ from iiwa_coop.run.assemble import build_schedule
 from iiwa_coop.run.sim import simulate
 from tests.conftest import load_raw
 
+pytestmark = pytest.mark.e2e  # every test draws figures (matplotlib, Agg)
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ALWAYS = {
     "arm1_path", "joint_angles", "joint_speeds", "tracking_error", "displacement",

@@ -130,6 +130,7 @@ def test_a_plugin_failing_during_a_run_ends_it_diverged(plugins, capsys, params,
     assert summary["steps"] == 20  # the 20 periods before t = 0.02 s, recorded
 
 
+@pytest.mark.e2e
 def test_the_example_runs_through_run_and_compare(plugins, capsys, tmp_path):
     path, runs = plugins
     sets = ["--set", f"controller.method={EXAMPLE}", "--set", "controller.params.gain=40"]

@@ -80,6 +80,7 @@ def physics_video(physics_run):
     return path, read_frames(path)
 
 
+@pytest.mark.e2e
 def test_video_has_the_configured_frames_and_size(physics_run, physics_video):
     rollout, _, _ = physics_run
     path, frames = physics_video
@@ -91,6 +92,7 @@ def test_video_has_the_configured_frames_and_size(physics_run, physics_video):
     assert not list(path.parent.glob(".video.partial*"))
 
 
+@pytest.mark.e2e
 def test_frames_change_while_the_arms_move_and_not_when_frozen(physics_run, physics_video):
     rollout, scene, out = physics_run
     _, frames = physics_video
@@ -240,11 +242,13 @@ def assert_no_video_line(result: subprocess.CompletedProcess, tmp_path) -> None:
     assert not (tmp_path / "video.mp4").exists()
 
 
+@pytest.mark.e2e
 def test_no_display_glfw_gives_the_no_video_line(tmp_path):
     """GLFW cannot make a context without a display: the run completes without video."""
     assert_no_video_line(run_without_gl(tmp_path, "glfw"), tmp_path)
 
 
+@pytest.mark.e2e
 def test_invalid_mujoco_gl_gives_the_no_video_line(tmp_path):
     assert_no_video_line(run_without_gl(tmp_path, "invalid"), tmp_path)
 
@@ -295,6 +299,7 @@ PANEL_CHANGED_SHARE = 0.01  # of the path panel's pixels, between the first and 
 TRACE_GROWTH_PX = 150
 
 
+@pytest.mark.e2e
 def test_path_panel_shows_the_motion(physics_run, physics_video):
     """Between the first and the last frame the trace grows along the path: the path
     panel (right of the scene) changes in more than 1 % of its pixels, below the clock."""
@@ -313,6 +318,7 @@ def yellow_pixels(image: np.ndarray) -> int:
     return int(((image[..., 0] > 200) & (image[..., 1] > 170) & (image[..., 2] < 80)).sum())
 
 
+@pytest.mark.e2e
 def test_scene_layout_fills_the_frame_with_the_scene(physics_run):
     rollout, scene, _ = physics_run
     first = next(frames(rollout, scene, 320, 240, 10.0, "auto", "scene"))

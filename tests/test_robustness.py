@@ -74,6 +74,7 @@ def _keep_sigterm_handler():
 # --------------------------------------------------------------------------- divergence
 
 
+@pytest.mark.e2e
 def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
     """10^30 kg, weighing 10^31 N on the welds: the arms' joints pass 50 rad/s in 1 ms."""
     path = _scenario_file(tmp_path, "payload.mass=1e30", "duration=1")

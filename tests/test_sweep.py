@@ -22,6 +22,8 @@ from iiwa_coop.cli import main
 from iiwa_coop.sweep.spec import TIMING_METRICS
 from tests.conftest import HANG_S, ROOT, SCENARIOS, wait_until
 
+pytestmark = pytest.mark.e2e  # every test starts the command line, and Ray
+
 CIRCLE10 = SCENARIOS / "circle10.yaml"
 LOOPBACK = ("127.0.0.1", "::1", "::ffff:127.0.0.1")
 QUIET = {"output.video": False, "output.plots": False}

@@ -151,6 +151,7 @@ def test_a_bad_sweep_file_exits_2_with_one_line_and_leaves_nothing(tmp_path, cap
     assert not out_dir.exists()
 
 
+@pytest.mark.e2e
 def test_a_bad_sweep_file_through_the_command_has_no_traceback(tmp_path):
     path = _sweep_file(tmp_path, {"grid": {"controller.kk": [1]}})
     proc = subprocess.run(
