@@ -182,6 +182,7 @@ def test_case04_force_lets_it_through_and_validate_prints_the_estimates():
     assert "cost: 1e+10 physics steps, 1e+04 control periods" in out
 
 
+@pytest.mark.slow  # every run of every shipped sweep: 2164 scenarios, 16 CPU s
 def test_no_shipped_scenario_or_sweep_passes_a_cost_limit():
     from iiwa_coop.sweep.spec import load_sweep
 

@@ -193,7 +193,7 @@ def replay(seq: list[ArmQPs], step_s: float | None) -> np.ndarray:
     return out
 
 
-@njit(cache=False)
+@njit(cache=True)
 def _rhs(jac, u, lo, hi, x, lam, dx, dlam):
     """(16) corrected, in tau = t / eps, into dx and dlam."""
     for j in range(len(x)):
@@ -208,7 +208,7 @@ def _rhs(jac, u, lo, hi, x, lam, dx, dlam):
         dlam[r] = acc
 
 
-@njit(cache=False)
+@njit(cache=True)
 def _rk4_replay(jac, u, lo, hi, tau_period, h):
     """RK4 of (16) over a sequence of held QPs, from rest; x at the end of every period."""
     n_periods, n_arms, n_task, n_joints = jac.shape
