@@ -57,12 +57,14 @@ def test_baseline_runs_clean(method, mode):
         np.testing.assert_array_equal(rollout.series["joint_vel_cmd"], 0.0)
 
 
+@pytest.mark.slow  # four full 10 s runs, shared
 def test_circle10_qps_stay_feasible(kinematic_runs):
     """The comparisons below presume the QP (12) has a solution every period."""
     for method in ("rnn", "qp"):
         assert summarize(kinematic_runs[method])["infeasible_steps"] == 0
 
 
+@pytest.mark.slow  # four full 10 s runs, shared
 @pytest.mark.xfail(
     strict=True,
     reason="measured 1.10e-5 m over 10 s (near t = 0.1 s; 1.05e-5 at t = 2-5 s): where an "
@@ -77,11 +79,13 @@ def test_rnn_tracks_like_the_exact_qp(kinematic_runs):
     assert gap <= AGREEMENT_M
 
 
+@pytest.mark.slow  # four full 10 s runs, shared
 def test_qp_meets_the_equality_exactly(kinematic_runs):
     m = summarize(kinematic_runs["qp"])
     assert m["equality_residual_max"] < 1e-12
 
 
+@pytest.mark.slow  # four full 10 s runs, shared
 def test_feedback_beats_no_feedback(kinematic_runs):
     """Sec. V-B: without position feedback (eq. (8)) the error drifts to about 1e-3 m."""
     rnn, nofb = (
@@ -92,6 +96,7 @@ def test_feedback_beats_no_feedback(kinematic_runs):
     assert nofb > 5e-4  # the drift the paper shows, not a near tie
 
 
+@pytest.mark.slow  # four full 10 s runs, shared
 def test_centralized_observer_beats_distributed(kinematic_runs):
     dist, cent = (
         summarize(kinematic_runs[m])["observer_error_max"] for m in ("rnn", "centralized")

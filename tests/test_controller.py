@@ -158,7 +158,12 @@ def _make_solver(kind: str, s):
 
 @pytest.mark.parametrize(
     ("solver", "switching", "seed", "periods"),
-    [("rnn", False, 1, 60), ("rnn", True, 1, 60), ("pinv", False, 1, 60), ("rnn", False, 0, 2980)],
+    [
+        ("rnn", False, 1, 60),
+        ("rnn", True, 1, 60),
+        ("pinv", False, 1, 60),
+        pytest.param("rnn", False, 0, 2980, marks=pytest.mark.slow),  # 3 s, step by step
+    ],
 )
 def test_command_is_the_step_by_step_scheme_to_the_bit(circle10, solver, switching, seed, periods):
     """The closed loop (a topology switch at 0.02 s where asked; with seed 0 arm 10's QP
