@@ -18,6 +18,7 @@ from iiwa_coop.envs import ENV_ID, CoopTransportEnv
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_controller
+from tests.conftest import HANG_S
 from tests.test_envs_reference import CASE_IDS, CASES, assert_same_run, run_rollout
 
 CIRCLE10 = "scenarios/circle10.yaml"
@@ -29,6 +30,7 @@ SMALL = {
 }
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("action_space", ["joint_velocity", "task"])
 def test_check_env_passes(action_space):
     env = CoopTransportEnv(CIRCLE10, action_space=action_space, render_mode="rgb_array", **SMALL)
@@ -38,6 +40,7 @@ def test_check_env_passes(action_space):
         check_env(env)
 
 
+@pytest.mark.e2e
 def test_registered_and_made_by_id():
     env = gym.make(ENV_ID, scenario=CIRCLE10, **SMALL)
     obs, _ = env.reset(seed=3)
@@ -49,7 +52,7 @@ def test_registered_and_made_by_id():
         "print(type(env.unwrapped).__name__)"
     )
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=HANG_S
     )
     assert out.stdout.strip() == "CoopTransportEnv", out.stderr[-1000:]
 
@@ -178,6 +181,7 @@ def test_default_reward_is_minus_the_documented_terms():
     assert reward2 == -10.0 * terms["stretch_m"]
 
 
+@pytest.mark.e2e
 def test_renders_the_state_now():
     env = CoopTransportEnv(CIRCLE10, render_mode="rgb_array", **SMALL)
     env.reset()

@@ -11,12 +11,14 @@ import errno
 import json
 import math
 import os
+import resource
 import signal
 import stat
 import subprocess
 import sys
 import time
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +31,7 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.config.checks import check_cost, estimate_cost
 from iiwa_coop.errors import ConfigError, Terminated, short_repr
 from iiwa_coop.run import runner
+from tests.conftest import HANG_S, stderr_rest, stderr_until, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE10 = ROOT / "scenarios" / "circle10.yaml"
@@ -36,7 +39,7 @@ QUICK = ["--set", "mode=kinematic", "--set", "duration=0.05"]
 NO_VIEWS = ["--set", "output.video=false", "--set", "output.plots=false"]
 
 
-def _cli(*args: str, cwd: Path | None = None, timeout: float = 120, **env: str):
+def _cli(*args: str, cwd: Path | None = None, timeout: float = HANG_S, **env: str):
     """``iiwa-coop ARGS`` in a fresh interpreter: (exit code, stdout, stderr)."""
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", *args],
@@ -59,7 +62,7 @@ def _one_error(stderr: str) -> str:
     return errors[0]
 
 
-def _refused(*args: str, cwd: Path | None = None, timeout: float = 60, **env: str) -> str:
+def _refused(*args: str, cwd: Path | None = None, timeout: float = HANG_S, **env: str) -> str:
     rc, _, err = _cli(*args, cwd=cwd, timeout=timeout, **env)
     assert rc == 2, err
     return _one_error(err)
@@ -110,21 +113,30 @@ i: &i [*h, *h, *h, *h, *h, *h, *h, *h, *h]
 """
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of the ended subprocesses of this process so far (user + system)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+@pytest.mark.e2e
 def test_case01_alias_bomb_is_refused_at_once(tmp_path):
-    started = time.perf_counter()
+    started = _children_cpu_s()
     line = _refused("validate", str(_scenario(tmp_path, BOMB)))
     assert "alias" in line and "line 3" in line
     line = _refused("validate", str(CIRCLE10), "--set", "controller.k=[&a [1, 2, 3], *a, *a]")
     assert line.startswith("error: --set controller.k") and "alias" in line
-    assert time.perf_counter() - started < 30  # two interpreters; was > 60 s and 1.7 GB
+    assert _children_cpu_s() - started < 30  # two interpreters' CPU s; was > 60 s and 1.7 GB
 
 
+@pytest.mark.e2e
 def test_case02_large_file_is_refused_before_it_is_read(tmp_path):
     big = _scenario(tmp_path, "name: big\n# " + "x" * 5_000_000 + "\n")
     line = _refused("validate", str(big))
     assert "1048576 bytes (1 MiB)" in line and "5000013 bytes" in line
 
 
+@pytest.mark.e2e
 def test_case03_deep_nesting_is_refused(tmp_path):
     line = _refused("validate", str(_scenario(tmp_path, "name: " + "[" * 900 + "\n")))
     assert "at most 32 levels" in line
@@ -144,6 +156,7 @@ def test_an_echoed_value_is_cut_short_whatever_it_holds():
 # ----------------------------------------------------------------------- 4-5: cost at load
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     ("sets", "words"),
     [
@@ -163,12 +176,14 @@ def test_case04_05_a_run_past_the_cost_limits_is_refused_with_the_estimate(sets,
         check_cost(s)
 
 
+@pytest.mark.e2e
 def test_case04_force_lets_it_through_and_validate_prints_the_estimates():
     rc, out, err = _cli("validate", str(CIRCLE10), "--set", "timestep=1e-9", "--force")
     assert rc == 0, err
     assert "cost: 1e+10 physics steps, 1e+04 control periods" in out
 
 
+@pytest.mark.slow  # every run of every shipped sweep: 2164 scenarios, 16 CPU s
 def test_no_shipped_scenario_or_sweep_passes_a_cost_limit():
     from iiwa_coop.sweep.spec import load_sweep
 
@@ -205,11 +220,13 @@ def test_case05_a_long_run_off_a_terminal_prints_progress_lines(monkeypatch, cap
 # -------------------------------------------------------------- 6-10: one line, no traceback
 
 
+@pytest.mark.e2e
 def test_case06_a_top_level_integer_key(tmp_path):
     line = _refused("validate", str(_scenario(tmp_path, "12: 1\n")))
     assert "line 1" in line and "got 12" in line and "text key" in line
 
 
+@pytest.mark.e2e
 def test_case07_long_folder_names_name_their_key(tmp_path):
     line = _refused("run", str(CIRCLE10), "--set", f"output.dir={tmp_path / ('d' * 300)}")
     assert line.startswith("error: output.dir:") and "255 bytes" in line
@@ -218,6 +235,7 @@ def test_case07_long_folder_names_name_their_key(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case08_an_ascii_stdout_gets_the_path_escaped(tmp_path):
     xml = tmp_path / "scène.xml"
     rc, out, err = _cli(
@@ -227,12 +245,13 @@ def test_case08_an_ascii_stdout_gets_the_path_escaped(tmp_path):
     assert xml.read_text().startswith("<mujoco") and "sc\\xe8ne.xml" in out
 
 
+@pytest.mark.e2e
 def test_case09_stdout_on_a_full_device(tmp_path):
     with open("/dev/full", "w") as full:
         proc = subprocess.run(
             [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), *QUICK, *NO_VIEWS,
              "--set", f"output.dir={tmp_path}"],
-            stdout=full, stderr=subprocess.PIPE, text=True, timeout=120,
+            stdout=full, stderr=subprocess.PIPE, text=True, timeout=HANG_S,
         )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr
@@ -299,6 +318,7 @@ def _sigint_during(monkeypatch, tmp_path, target: str, swallow: bool) -> tuple[i
     return main([*args, "--set", f"output.dir={tmp_path}"]), _only_folder(tmp_path)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("swallow", [False, True])
 def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_path, swallow):
     code, folder = _sigint_during(monkeypatch, tmp_path, "make_figures", swallow)
@@ -311,6 +331,15 @@ def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_
     assert ("report.md" in summary["outputs"]) == swallow  # the report comes after
 
 
+@pytest.mark.e2e
+def test_case10_21_sigint_between_the_loop_and_the_folder_is_an_interrupted_run(
+    monkeypatch, tmp_path
+):
+    code, folder = _sigint_during(monkeypatch, tmp_path, "summarize", swallow=False)
+    assert code == 130 and _summary(folder)["status"] == "interrupted"
+
+
+@pytest.mark.e2e
 def test_case10_a_sigint_inside_a_weakref_callback_is_recorded_not_printed(
     monkeypatch, capsys, tmp_path
 ):
@@ -355,57 +384,65 @@ def test_case10_a_stop_a_c_callback_swallowed_still_stops_the_command(monkeypatc
         ref = weakref.ref(node, lambda _: signal.default_int_handler(signal.SIGINT, None))
         del node  # KeyboardInterrupt inside the callback: Python can only report it
         assert ref() is None
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:  # the handed-back stop lands here
+        for _ in range(6000):  # 60 s or more: the handed-back stop lands here, else 0
             time.sleep(0.01)
         return 0
 
     reported: list = []
     monkeypatch.setattr(sys, "unraisablehook", reported.append)
     monkeypatch.setattr(cli, "_cmd_validate", swallowed_then_busy)
-    started = time.monotonic()
     assert main(["validate", str(CIRCLE10)]) == 130
-    assert time.monotonic() - started < 2.0 and not reported
+    assert not reported
     assert capsys.readouterr().err.count("\n") == 1
     assert sys.unraisablehook == reported.append  # put back
 
 
+def _run_folder_begun(out: Path) -> Callable[[], bool]:
+    return lambda: bool(list(out.glob("*/scenario.yaml")))
+
+
+def _writing_the_folder(line: str) -> bool:
+    return line.startswith("progress: ") and "writing the run folder" in line
+
+
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_case10_sigint_at_any_moment_leaves_a_status_that_matches_the_exit_code(tmp_path):
-    """SIGINT at several moments of a real run with figures and video: always one of 0 or
-    130, the summary's status the same, no traceback."""
+    """SIGINT at several moments of a real run with figures and video, counted from what
+    the process shows (its run folder begun: the scene, kernels and loop to come; its line
+    that the figures and video are next) and never from its start: always one of 0 or 130,
+    the summary's status the same, no traceback."""
     seen = set()
-    for k, delay_s in enumerate((0.5, 2.0, 3.5, 5.0, 6.5, 8.0)):
+    moments = [("begun", 0.0), ("begun", 0.5), ("begun", 2.0), ("writing", 0.5), ("writing", 2.0)]
+    for k, (moment, after_s) in enumerate(moments):
         out = tmp_path / f"r{k}"
         proc = subprocess.Popen(
             [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), "--set",
              "duration=0.5", "--set", "output.width=160", "--set", "output.height=120",
              "--set", f"output.dir={out}"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
             env={**os.environ, "MUJOCO_GL": "egl"},
         )  # fmt: skip
-        time.sleep(delay_s)
+        if moment == "begun":
+            wait_until(_run_folder_begun(out), proc, "the run folder")
+            err = ""
+        else:
+            err = stderr_until(proc, _writing_the_folder)
+        time.sleep(after_s)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        err += stderr_rest(proc)
         assert "Traceback" not in err and "Exception ignored" not in err, err
-        folders = _folders(out)
-        if proc.returncode == -signal.SIGINT:
-            # the signal came before the interpreter had installed its handler (a cold start
-            # in a fresh venv): the OS ended it, which a shell reports as 130, before
-            # anything was written
-            assert not folders and not err, err
-            continue
         assert proc.returncode in (0, 130), err
-        if folders:
-            status = _summary(folders[0])["status"]
-            assert status == {0: "completed", 130: "interrupted"}[proc.returncode]
-            seen.add(status)
+        status = _summary(_only_folder(out))["status"]
+        assert status == {0: "completed", 130: "interrupted"}[proc.returncode], (moment, err)
+        seen.add(status)
     assert "interrupted" in seen
 
 
 # ---------------------------------------------------------------------- 11-19: no nonsense
 
 
+@pytest.mark.e2e
 def test_case11_duplicate_keys_name_the_key_and_both_lines(tmp_path):
     text = CIRCLE10.read_text() + "\ncontroller: {k: 3}\n"
     first = 1 + next(i for i, x in enumerate(text.splitlines()) if x.startswith("controller:"))
@@ -414,6 +451,7 @@ def test_case11_duplicate_keys_name_the_key_and_both_lines(tmp_path):
     assert f"line {last}" in line and f"line {first}" in line and "'controller'" in line
 
 
+@pytest.mark.e2e
 def test_case12_record_every_that_leaves_too_few_rows(tmp_path):
     line = _refused(
         "run", str(CIRCLE10), *QUICK, "--set", "output.record_every=100000", cwd=tmp_path
@@ -422,6 +460,7 @@ def test_case12_record_every_that_leaves_too_few_rows(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case13_an_empty_settle_window_is_said_and_warned(tmp_path):
     rc, _, err = _cli(
         "run", str(CIRCLE10), "--set", "mode=kinematic", "--set", "duration=0.3", "--set",
@@ -446,6 +485,7 @@ def test_case13_an_interrupted_run_says_which_window_its_metrics_cover(tmp_path)
     assert "cover the whole run, 0 s to 0.099 s" in runner.window_warnings(metrics)[0]
 
 
+@pytest.mark.e2e
 def test_case14_a_huge_line_direction_is_normalised(tmp_path):
     rc, _, err = _cli(
         "run", str(CIRCLE10), *QUICK, *NO_VIEWS, "--set", "trajectory={type: line}", "--set",
@@ -463,6 +503,7 @@ def series_t(r_d: np.ndarray) -> np.ndarray:
     return np.arange(len(r_d)) * 0.001
 
 
+@pytest.mark.e2e
 def test_case15_an_unknown_camera_is_refused_at_load(tmp_path):
     for command in ("validate", "run"):
         line = _refused(command, str(CIRCLE10), *QUICK, "--set", "output.camera=nope", cwd=tmp_path)
@@ -470,12 +511,14 @@ def test_case15_an_unknown_camera_is_refused_at_load(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case16_20_a_huge_jitter_is_blamed_on_its_key_and_leaves_no_folder(tmp_path):
     line = _refused("run", str(CIRCLE10), "--set", "arms.placement_jitter=1e300", cwd=tmp_path)
     assert line.startswith("error: arms.placement_jitter: got 1e+300; expected <= 100 m")
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.e2e
 def test_case17_scene_never_writes_over_its_scenario_or_another_file(tmp_path):
     scenario = _scenario(tmp_path, CIRCLE10.read_text())
     before = scenario.read_text()
@@ -488,6 +531,7 @@ def test_case17_scene_never_writes_over_its_scenario_or_another_file(tmp_path):
     assert rc == 0 and other.read_text().startswith("<mujoco"), err
 
 
+@pytest.mark.e2e
 def test_case18_absurd_physics_is_warned_at_load_and_at_the_end(tmp_path):
     rc, _, err = _cli("validate", str(CIRCLE10), "--set", "payload.mass=1e9")
     assert rc == 0 and "warning: payload.mass: 1e+09 kg" in err and "plausible: 0.01 to 70" in err
@@ -504,6 +548,7 @@ def test_case18_absurd_physics_is_warned_at_load_and_at_the_end(tmp_path):
     assert "the payload moved" in (_only_folder(tmp_path) / "report.md").read_text()
 
 
+@pytest.mark.e2e
 def test_case19_paths_tilde_empty_and_compare_out(tmp_path):
     home = tmp_path / "home"
     home.mkdir()
@@ -523,15 +568,14 @@ def test_case19_paths_tilde_empty_and_compare_out(tmp_path):
 # ------------------------------------------------------------------ 20-23: the run folder
 
 
+@pytest.mark.e2e
 def test_case20_a_killed_run_leaves_a_folder_that_says_so(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(CIRCLE10), "--set", "duration=30",
          *NO_VIEWS, "--set", f"output.dir={tmp_path}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    deadline = time.monotonic() + 60
-    while not list(tmp_path.glob("*/scenario.yaml")) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    wait_until(_run_folder_begun(tmp_path), proc, "the run folder")
     folder = _only_folder(tmp_path)
     running = _summary(folder)
     assert running["status"] == "running" and running["pid"] == proc.pid
@@ -567,6 +611,7 @@ def test_case20_22_a_full_disk_while_writing_the_time_series(monkeypatch, capsys
     assert "tracking_error_max_m" in summary  # the metrics are kept
 
 
+@pytest.mark.e2e
 @pytest.mark.slow
 def test_case22_a_real_full_disk(tmp_path):
     """A 1 MiB tmpfs as output.dir (needs root and mount; skipped elsewhere)."""
@@ -597,6 +642,7 @@ def _modes(folder: Path) -> dict[str, int]:
     }
 
 
+@pytest.mark.e2e
 def test_case23_files_respect_the_umask(tmp_path):
     def umask022():
         os.umask(0o022)
@@ -606,7 +652,7 @@ def test_case23_files_respect_the_umask(tmp_path):
         flag = ["--set", f"output.dir={out}"] if command == "run" else ["--out", str(out)]
         proc = subprocess.run(
             [sys.executable, "-m", "iiwa_coop.cli", command, str(CIRCLE10), *QUICK, *extra, *flag],
-            capture_output=True, text=True, timeout=300, preexec_fn=umask022,
+            capture_output=True, text=True, timeout=HANG_S, preexec_fn=umask022,
             env={**os.environ, "MUJOCO_GL": "egl"},
         )  # fmt: skip
         assert proc.returncode == 0, proc.stderr

@@ -22,7 +22,9 @@ import yaml
 
 from iiwa_coop.cli import main
 from iiwa_coop.sweep.spec import TIMING_METRICS
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import HANG_S, ROOT, SCENARIOS, wait_until
+
+pytestmark = pytest.mark.e2e  # every test starts the command line, and Ray
 
 CIRCLE10 = SCENARIOS / "circle10.yaml"
 LOOPBACK = ("127.0.0.1", "::1", "::ffff:127.0.0.1")
@@ -37,7 +39,7 @@ def _sweep_file(tmp_path: Path, **body) -> Path:
     return path
 
 
-def _sweep(*args: str, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
+def _sweep(*args: str, timeout: float = HANG_S, **popen) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "sweep", *args],
         capture_output=True, text=True, timeout=timeout, cwd=ROOT, **popen,
@@ -193,17 +195,17 @@ def _ray_join(address: str, cpus: int) -> tuple[subprocess.Popen, psutil.Process
 
 def _wait_for_nodes(address: str, count: int, *nodes: subprocess.Popen) -> None:
     """Until ``ray status`` shows ``count`` live nodes."""
-    deadline = time.monotonic() + 180
+    hung = time.monotonic() + HANG_S  # a hang, not a slow machine, fails here
     while True:
         status = subprocess.run(
             [RAY_CLI, "status", "--address", address], env=RAY_ENV,
-            capture_output=True, text=True, timeout=60,
+            capture_output=True, text=True, timeout=HANG_S,
         )  # fmt: skip
         active = status.stdout.split("Pending:")[0].count("node_")
         if status.returncode == 0 and active >= count:
             return
-        assert time.monotonic() < deadline, f"{count} nodes did not start: {status.stdout}"
         assert all(node.poll() is None for node in nodes), "a Ray node ended"
+        assert time.monotonic() < hung, f"{count} nodes did not start: {status.stdout}"
         time.sleep(1)
 
 
@@ -220,7 +222,7 @@ def _ray_head(cpus: int) -> Iterator[tuple[str, subprocess.Popen]]:
         yield f"127.0.0.1:{port}", head
     finally:
         head.terminate()
-        head.wait(timeout=60)
+        head.wait(timeout=HANG_S)
 
 
 @pytest.mark.slow
@@ -258,12 +260,9 @@ def test_sigint_keeps_what_finished_and_resume_runs_only_the_missing(tmp_path):
     out = tmp_path / "out"
     proc = _start(str(path), "--workers", "1", "--grace", "0", "--out", str(out))
     try:
-        deadline = time.monotonic() + 240
-        while _finished(out) < 2:
-            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
-            time.sleep(0.1)
+        wait_until(lambda: _finished(out) >= 2, proc, "two runs recorded")
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=120)
+        _, stderr = proc.communicate(timeout=HANG_S)
     finally:
         proc.kill()
     assert proc.returncode == 130, stderr
@@ -383,9 +382,8 @@ def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_complete
     try:
         driver = psutil.Process(proc.pid)
         killed: list[int] = []
-        deadline = time.monotonic() + 240
         while len(killed) < 2:
-            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            assert proc.poll() is None, proc.communicate()
             worker = _titled(driver, "iiwa-coop run 0002")
             if worker is not None and worker.pid not in killed:
                 if not killed:
@@ -395,7 +393,7 @@ def test_a_diverging_run_and_a_killed_worker_are_recorded_and_the_sweep_complete
                 worker.send_signal(signal.SIGKILL)
                 killed.append(worker.pid)
             time.sleep(0.1)
-        stdout, stderr = proc.communicate(timeout=180)
+        stdout, stderr = proc.communicate(timeout=HANG_S)
     finally:
         proc.kill()
     assert proc.returncode == 0, stderr
