@@ -7,7 +7,7 @@ hand and each phase is timed per period: sensing (``flange_jacobians`` and
 same loop with ``controller.method: hold`` gives the floor. Every figure is the median over
 ``--reps`` repetitions of the mean over ``--periods`` periods, measured in one process.
 
-Then the end-to-end figure of issue 5: wall time of ``simulate`` per simulated second of
+Then the end-to-end figure: wall time of ``simulate`` per simulated second of
 circle10 physics with ``rnn`` over the same with ``hold`` (median of ``--reps`` alternating
 runs; and the realtime factor). ``--parts`` adds the parts of ``command``, timed in place.
 

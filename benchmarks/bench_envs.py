@@ -8,7 +8,7 @@ processes take does not count) (the same two halves
 of the loop, plus building the observations, the network's delivery of the agents'
 messages, and the reward). The agents' actions come from the paper's controller, computed
 outside the timed step: the ratio is what the door costs on top of a policy. Reported:
-the median seconds per period of each and the ratios (issue 15's target: <= 1.3), and,
+the median seconds per period of each and the ratios (the target: <= 1.3), and,
 for reference, each env step plus the controller's own command.
 
 Run: ``python benchmarks/bench_envs.py [--mode physics] [--reps 15] [--block 200]``.

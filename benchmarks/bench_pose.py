@@ -7,7 +7,7 @@ on loops of their own: compiling and caches). The two loops take turns in blocks
 ``--block`` periods, each going first in turn, so that a slow spell of the machine falls
 on both; each pair of blocks gives one ratio, pose over position. Reported: the medians
 over ``--rounds`` pairs, the ratio's quartiles, and the ratio of the two total times.
-Issue 14 asks for at most 1.5. On a shared machine, pin it: ``taskset -c 1 python ...``.
+The target is at most 1.5. On a shared machine, pin it: ``taskset -c 1 python ...``.
 
 Run: ``python benchmarks/bench_pose.py [--block 100] [--rounds 40]``.
 """

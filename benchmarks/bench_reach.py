@@ -1,4 +1,4 @@
-"""The reachability check against real runs (issue 13), and what the reachable start gives.
+"""The reachability check against real runs, and what the reachable start gives.
 
 For seeds 0..N-1 of a scenario (default circle10, kinematic, 10 s), this runs the scenario
 in-process (runner.run_scenario, nothing written) and records per seed: infeasible_steps,

@@ -1,4 +1,4 @@
-"""Recovery after an unreachable window (issue 13): the paper's scheme against
+"""Recovery after an unreachable window: the paper's scheme against
 ``controller.infeasible: least_squares`` (with either objective), on circle10 kinematic.
 
 For each seed, the time at which the tracking error falls below 1e-4 m for good, measured

@@ -1,4 +1,4 @@
-# Issue 14's full-pose transport: six iiwa arms carry a tray (rigid grasps) around a circle
+# Full-pose transport: six iiwa arms carry a tray (rigid grasps) around a circle
 # of radius 0.1 m while it tilts +-0.2 rad about its long axis (x at t = 0, carried by the
 # turn) and turns 0.5 rad about the vertical, in 10 s; two leaders hear the command.
 # task: pose (docs/pose.md): every arm tracks its flange's full pose, the 6 x 7 QP (12).

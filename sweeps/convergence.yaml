@@ -1,4 +1,4 @@
-# Convergence from every start (issue 13): circle10 kinematic over 200 random initial poses,
+# Convergence from every start (docs/reachability.md): circle10 kinematic over 200 random initial poses,
 # the paper's form against the joint-limit-aware options, from the paper's random start and
 # from the reachable start (arms.initial_joints.reachable: docs/reachability.md). Success is
 # what the paper reports: every QP (12) feasible and the tracking error within 1e-4 m over

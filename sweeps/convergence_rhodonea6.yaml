@@ -1,4 +1,4 @@
-# Convergence from every start (issue 13), rhodonea6 kinematic over 200 random initial poses
+# Convergence from every start (docs/reachability.md), rhodonea6 kinematic over 200 random initial poses
 # (0.1 randn + 1): the paper's form against centring + least squares from the reachable
 # start (arms.initial_joints.reachable: docs/reachability.md). Success as in convergence.yaml:
 # every QP (12) feasible and the tracking error within 1e-4 m over t >= 5 s (across the

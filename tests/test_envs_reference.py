@@ -108,7 +108,7 @@ CASE_IDS = ["physics", "kinematic", "physics-faults-switch"]
 
 
 def assert_same_run(env: Rollout, run: Rollout, mode: str) -> None:
-    """The issue's 1e-12 on the two figures, and the flanges' whole paths to the bit."""
+    """The target of 1e-12 on the two figures, and the flanges' whole paths to the bit."""
     env_metrics, run_metrics = summarize(env), summarize(run)
     keys = ["tracking_error_max_m"] + (["stretch_max_m"] if mode == "physics" else [])
     for key in keys:

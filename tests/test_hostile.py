@@ -1,4 +1,4 @@
-"""Hostile and careless input (issue 10's 23 cases), and the run folder's life.
+"""Hostile and careless input (23 cases from a review), and the run folder's life.
 
 Each case runs through the command line, in a subprocess where the case is about the
 process (exit code, stderr, signals, encodings, umask), and checks the exit code, that

@@ -342,7 +342,7 @@ def test_restart_drops_the_ramp_of_the_flagged_arms_only() -> None:
     assert not np.array_equal(usual.vhat[0], forgot.vhat[0])  # the ramp did matter
 
 
-# --- The holds' stability (issue 13, section 2) ------------------------------------------
+# --- The holds' stability (docs/redundancy.md) ---------------------------------------------------
 
 V_LINE = np.array([0.03, -0.01, 0.02])  # a constant command velocity along a line, m/s
 STAR_T_S = 6.0

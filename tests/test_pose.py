@@ -394,18 +394,18 @@ def test_exact_qp_run_moves_the_grasp_points_as_one_rigid_body(rigidity) -> None
     "1e-9 m near dt = 1 us",
 )
 def test_exact_qp_run_is_rigid_to_a_nanometre(rigidity) -> None:
-    """Issue 14's target for the kinematic run: pairwise rigidity to 1e-9 m."""
+    """The full-pose task's target for the kinematic run: pairwise rigidity to 1e-9 m."""
     assert rigidity["rigid"] < 1e-9
 
 
 def test_exact_qp_run_is_rigid_in_the_limit_of_the_control_period() -> None:
-    """Issue 14's rigidity with every arm hearing the command (so that each tracks the
+    """The full-pose task's rigidity with every arm hearing the command (so that each tracks the
     same payload twist, the premise of the rigid-body map; gains as in tray6): the run
     departs from one rigid body only by the kinematic mode's Euler step of the joints
     (a flange moved by constant joint speeds over a period is off its commanded twist by
     O(dt^2), a bias O(dt) that the feedback holds at O(dt / k)). Halving the period halves
     the departure (measured ratio 0.4999, seen from each frame and as distances), and the
-    first-order extrapolation to dt -> 0, ``2 r(dt / 2) - r(dt)``, is below issue 14's 1e-9
+    first-order extrapolation to dt -> 0, ``2 r(dt / 2) - r(dt)``, is below the target's 1e-9
     m (measured 1.7e-10 m; 8.8e-11 m for the pairwise distances). 1 ms and 0.5 ms over
     1.5 s <= t <= 2.5 s (after the observers' start-up transient)."""
     every_arm = "topology.leaders=[1,2,3,4,5,6]"

@@ -1,4 +1,4 @@
-"""Issue 14's physics targets for pose control through rigid welds, on circle10_pose.yaml
+"""The physics targets of pose control through rigid welds, on circle10_pose.yaml
 as shipped (10 s, physics): position within 1e-3 m, orientation within 5e-3 rad, no MuJoCo
 warning, welds at the micrometre level, and an internal force at least ten times lower than
 position-only control's on the same rigid grasps (measured: 8.8 N against 483 N)."""

@@ -1,4 +1,4 @@
-"""The shipped full-pose scenarios (``task: pose``) meet issue 14's kinematic targets:
+"""The shipped full-pose scenarios (``task: pose``) meet the full-pose task's kinematic targets:
 position tracking <= 1e-4 m and orientation <= 1e-3 rad over t >= settle, joint bounds
 never exceeded, no infeasible period. Measured from the flanges themselves against the
 rigid-body motion the command asks of each: ``r_i* = r_i(0) + d_0 + (R_d - I) o_i`` and

@@ -1,5 +1,5 @@
 """Reachability (iiwa_coop.run.reach) against independent truths: MuJoCo's kinematics, closed-form
-reach of a straight arm, the figures of issue 13 and real kinematic runs."""
+reach of a straight arm, the figures measured when the check was built, and real kinematic runs."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_track_path_follows_a_reachable_path_continuously():
     assert np.abs(np.diff(path[0], axis=0)).max() < 0.1
 
 
-# Issue 13, section 1 (bounded IK from 40-60 random starts at 0.25 s resolution):
+# The reachability check's measurement (bounded IK from 40-60 random starts at 0.25 s resolution):
 # seed -> (arm, window start s, window end s, worst miss mm)
 ISSUE_FIGURES = {
     0: (10, 3.6, 4.6, 5.0),

@@ -28,7 +28,7 @@ from tests.conftest import SCENARIOS
 from tests.qp_cases import ALPHA, ANGLE_MAX_RAD, QPCases, dh_flange, feasible_qps
 from tests.test_rnn import DT_S, EPS_S, closed_loop_sequence
 
-GAIN = 2.0  # rad^2/s, the issue's measured centring gain
+GAIN = 2.0  # rad^2/s, the centring gain measured for the unreachable windows
 LEAK = 1e-3  # 1/s, the least-squares form's default
 
 
@@ -289,7 +289,7 @@ def test_least_squares_keeps_lambda_bounded_in_the_loop() -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured with observer.hold: shared_rate (the stable default, issue 13 section 2): "
+    reason="measured with observer.hold: shared_rate (the stable default; docs/redundancy.md): "
     "RNN against exact QP 2.0e-4 rad/s with centring, 1.0e-5 with min_norm; the 2.1e-4 "
     "min_norm gap measured before was the first-order hold's chaotic estimate moving the QP",
 )
@@ -312,10 +312,10 @@ def test_exact_qp_solver_has_the_rnn_objective() -> None:
     assert objective_effect > 10.0 * gaps["centring"]
 
 
-# When the failing arm's flange target is back in reach (issue 13's bounded-IK windows,
+# When the failing arm's flange target is back in reach (the reachability check's windows,
 # confirmed by tests/test_reach.py): seed -> end of the unreachable window, s
 WINDOW_END_S = {0: 4.6, 4: 5.75, 11: 6.75}
-RECOVERY_S = 1.0  # issue 13: below 1e-4 m within 1 s after the window ends
+RECOVERY_S = 1.0  # the target: below 1e-4 m within 1 s after the window ends
 
 
 def _recovered_from_s(seed: int, *extra: str) -> float:
