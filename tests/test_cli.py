@@ -7,10 +7,11 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import yaml
 
 from iiwa_coop.cli import main
-from tests.conftest import SCENARIOS
+from tests.conftest import HANG_S, SCENARIOS
 
 SUMMARY_KEYS = {
     "scenario", "mode", "method", "arms", "seed", "duration_s", "steps", "settle_time_s",
@@ -45,11 +46,12 @@ def test_run_writes_scenario_summary_and_timeseries(tmp_path, capsys):
     assert "tracking error max" in out and str(folder) in out
 
 
+@pytest.mark.e2e
 def test_a_bad_key_exits_2_without_traceback(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(SCENARIOS / "circle10.yaml"),
          "--set", "controller.kk=3", "--set", f"output.dir={tmp_path}"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=HANG_S,
     )  # fmt: skip
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr + proc.stdout
@@ -86,6 +88,7 @@ def test_scene_writes_xml_that_mujoco_loads(tmp_path):
     assert (model.nu, model.neq) == (84, 6)  # per joint a velocity servo and a load motor
 
 
+@pytest.mark.e2e
 def test_the_summary_times_each_part_of_the_run(tmp_path, capsys):
     code = main([
         "run", str(SCENARIOS / "circle10.yaml"), "--quiet",

@@ -18,6 +18,8 @@ from pathlib import Path
 import networkx as nx
 import pytest
 
+from tests.conftest import HANG_S
+
 PACKAGE = Path(__file__).resolve().parents[1] / "iiwa_coop"
 # Where an import inside a function is allowed (never to dodge a cycle: the cycle test sees
 # these imports too): the command line imports each subcommand's modules when it runs (a
@@ -42,7 +44,7 @@ MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
 # The layers, bottom first: a module imports from its own layer or from layers below it,
 # never from one above. A name is a module or a subpackage (every module under it).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iiwa_coop.errors", "iiwa_coop.so3"),
+    ("iiwa_coop.errors", "iiwa_coop.so3", "iiwa_coop.jit"),
     ("iiwa_coop.trajectory",),
     ("iiwa_coop.world",),
     ("iiwa_coop.comms",),
@@ -167,6 +169,7 @@ def test_imports_inside_functions_only_where_allowed():
     assert lazy == set()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "module",
     ["iiwa_coop.config", "iiwa_coop.results.metrics", "iiwa_coop.results.rollout", "iiwa_coop.cli"],
@@ -177,7 +180,7 @@ def test_data_modules_load_neither_mujoco_nor_numba(module):
         "print(json.dumps([m for m in ('mujoco', 'numba') if m in sys.modules]))"
     )
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=HANG_S
     )
     assert json.loads(out.stdout) == []
 

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from iiwa_coop.control.qp import Inequalities
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.jit import njit
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import ARM_ARM, Clearance
 from iiwa_coop.world.scene import Scene

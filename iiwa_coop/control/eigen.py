@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from iiwa_coop.jit import njit
 
 _TINY_ANGLE_THETA = 134217728.0  # 2^27
 _SMALL_ANGLE_THETA = 1e4  # series for the rotation of nearly diagonal 2 x 2 blocks

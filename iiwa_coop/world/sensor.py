@@ -9,8 +9,8 @@ import math
 
 import mujoco
 import numpy as np
-from numba import njit
 
+from iiwa_coop.jit import njit
 from iiwa_coop.world.scene import Scene, hinge_jacobians_into
 from iiwa_coop.world.wrench import weld_first_rows, weld_signals_into
 
