@@ -246,7 +246,7 @@ class PeriodArrays(NamedTuple):
     rate: np.ndarray
     """(N, d) each arm's new estimate of the command's rate v_d', m/s^2."""
     residual: np.ndarray
-    """(N,) |J_i x_i - u_i| of the solver's point, the residual of (12a), m/s."""
+    """(N,) ``|J_i x_i - u_i|`` of the solver's point, the residual of (12a), m/s."""
     infeasible: np.ndarray
     """(N,) bool: the certificate's verdict, the arms whose QP (12) is infeasible."""
     kkt_primal: np.ndarray

@@ -2,7 +2,7 @@
 MuJoCo scene with its welds and sensing (:mod:`~iiwa_coop.world.scene`), and the weld
 wrenches read from MuJoCo's constraint rows (:mod:`~iiwa_coop.world.wrench`).
 
-Importing it checks the installed MuJoCo against :data:`MUJOCO_REQUIRED` (the lower bound
+Importing it checks the installed MuJoCo against ``MUJOCO_REQUIRED`` (the lower bound
 in pyproject.toml), before anything loads MuJoCo: an older one is one line naming both
 versions (:class:`~iiwa_coop.errors.IiwaCoopError`, exit 2), not an XML or attribute error
 from deep inside a run."""

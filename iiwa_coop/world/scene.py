@@ -62,12 +62,13 @@ ARM_CONTYPE = 2
 PAYLOAD_CONTYPE = 4
 PEDESTAL_CONTYPE = 8
 FLOOR_CONAFFINITY = ARM_CONTYPE | PAYLOAD_CONTYPE
-WELDED_LINKS = ("link6", "link7")  # each arm's links whose contact with the payload is the grasp
+#: Each arm's links whose contact with the payload is the grasp.
+WELDED_LINKS = ("link6", "link7")
 PAYLOAD_SPOKE_RADIUS_M = 0.012
 PAYLOAD_RIM_RADIUS_M = 0.018
-# The hub's rim joins the spokes halfway out, not at the grasp points: a rim through the
-# grasp points runs through the arms' wrists (link 5, 0.126 m behind the flange), by up to
-# 27 mm on circle10.
+#: Where the hub's rim joins the spokes, as a share of the spoke: halfway out, not at the
+#: grasp points, where a rim runs through the arms' wrists (link 5, 0.126 m behind the
+#: flange), by up to 27 mm on circle10.
 PAYLOAD_RIM_AT = 0.5
 MIN_PEDESTAL_HEIGHT_M = 0.05  # a box's rim sets each arm's pedestal height (at least this)
 CAMERA_NAMES = ("overview", "top")
