@@ -428,6 +428,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"{window.label}: in force for {window.start_s:g} s <= t < {window.end_s:g} s")
     for arm in reach.arms:
         print(f"reachability: {arm.line()}")
+    for line in reach.clearance_lines():
+        print(line)
     if is_plugin(scenario.controller.method):
         print(f"controller: {describe(scenario.controller.method, scenario.controller.params)}")
     print(f"cost: {describe_cost(cost)}")

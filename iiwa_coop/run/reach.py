@@ -13,8 +13,13 @@ it, no objective and no solver can follow it. This module answers, before a run:
 - along the continuous path from the arm's start: the smallest joint margin, and how close
   the task velocity v_d comes to the edge of what joint speeds within (12c) give (the QP
   turns infeasible there, usually a little before the target leaves the reach);
+- :func:`check_team_clearance`: along those paths, the whole team posed (every arm on its
+  tracked joints, the payload at its desired pose), the pairs of arms, and of an arm and the
+  payload, that come within ``physics.safety_distance``, measured by MuJoCo
+  (:class:`~iiwa_coop.world.clearance.Clearance`);
 - :func:`reachable_start`: a start with the flange on the same grasp point whose own
-  continuous joint path stays within reach with the largest such clearance
+  continuous joint path stays within reach with the largest such clearance, and keeps the
+  safety distance from the other arms and the payload along the path
   (``arms.initial_joints.reachable: true``).
 
 Time resolution: the miss is 1-Lipschitz in the target, so between two samples at which the
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import mujoco
 import numpy as np
 
 from iiwa_coop.config import Scenario, initial_joints_rad, worst_direction_speed_m_s
@@ -46,7 +52,8 @@ from iiwa_coop.world.arm import (
     flange_jacobians,
     flange_poses,
 )
-from iiwa_coop.world.scene import SceneConfig, build_scene
+from iiwa_coop.world.clearance import CLEARANCE_HORIZON_M, Clearance
+from iiwa_coop.world.scene import Scene, SceneConfig, build_scene
 
 SAMPLE_STEP_M = REACH_SAMPLE_STEP_M  # the target moves at most this far between two samples
 MISS_TOL_M = 1e-5  # a sample is out of reach where the best configuration misses by more
@@ -54,6 +61,7 @@ RESTARTS = 24  # random configurations tried per arm at each sample the warm sta
 START_CANDIDATES = 24  # random configurations on the grasp point tried by reachable_start
 REDRAWS = 20  # fresh draws of an arm's initial joints when no start on its grasp point serves
 MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start is marginal
+START_CLEARANCE_SPACING_S = 0.05  # the start search measures the team's clearance this often
 _MAX_ITER = 60
 _CONVERGED_M = 1e-12
 
@@ -270,6 +278,17 @@ class ReachReport:
     arms: tuple[ArmReach, ...]
     peak_speed_m_s: float  # max |v_d|
     start_warnings: tuple[str, ...] = ()  # of reachable_start, with initial_joints.reachable
+    encounters: tuple[Encounter, ...] = ()  # pairs within safety_m along the start's paths
+    safety_m: float = 0.0  # physics.safety_distance
+
+    def clearance_lines(self) -> list[str]:
+        """validate's clearance report: one line per pair within the safety distance."""
+        if not self.encounters:
+            return [
+                f"clearance: no two arms, nor an arm and the payload, come within "
+                f"{1e3 * self.safety_m:g} mm along the path ({len(self.times_s)} samples)"
+            ]
+        return [f"clearance: {e.line(self.safety_m)}" for e in self.encounters]
 
     @property
     def unreachable(self) -> tuple[ArmReach, ...]:
@@ -292,6 +311,7 @@ class ReachReport:
     def warnings(self) -> list[str]:
         """Load-time warnings of ``run``: failing arms, then marginal ones."""
         lines = list(self.start_warnings) + [f"reachability: {a.line()}" for a in self.failing]
+        lines += [f"clearance: {e.line(self.safety_m)}" for e in self.encounters]
         return lines + [
             f"reachability: arm {a.arm}: its start's path passes "
             f"{1e3 * a.speed_clearance_m_s:.1f} mm/s from the edge of the joint-speed bounds "
@@ -364,6 +384,113 @@ def base_rotations(s: Scenario, q0: np.ndarray) -> np.ndarray:
     return _BASES[key]
 
 
+def team_scene(s: Scenario, q0: np.ndarray) -> Scene:
+    """The scene a run of ``s`` builds from the start q0 (N, 7): its placement, payload and
+    grasp sites (the contacts are the clearance probe's own)."""
+    return build_scene(
+        SceneConfig(
+            arm_count=s.arms.count,
+            initial_joints_rad=q0,
+            grasp=s.payload.grasp,
+            seed=s.seed,
+            placement_jitter_m=s.arms.placement_jitter,
+            ring_radius_m=s.arms.ring_radius,
+            payload_shape=s.payload.shape,
+            payload_size_m=s.payload.size_m(),
+        )
+    )
+
+
+@dataclass(frozen=True)
+class Encounter:
+    """A pair that comes within the safety distance along the tracked paths: ``arms`` its
+    two arms (1-based; 0 for the payload), ``links`` the bodies of its closest geoms then,
+    ``dist_m`` its least signed distance (< 0: interpenetrating), ``at_s`` when, and
+    ``from_s`` the first sample within the safety distance."""
+
+    arms: tuple[int, int]
+    links: tuple[str, str]
+    dist_m: float
+    at_s: float
+    from_s: float
+
+    def line(self, safety_m: float) -> str:
+        other = "the payload" if self.arms[1] == 0 else f"arm {self.arms[1]}"
+        return (
+            f"arm {self.arms[0]} and {other} come within {1e3 * safety_m:g} mm from "
+            f"{self.from_s:.2f} s, closest {1e3 * self.dist_m:.1f} mm at {self.at_s:.2f} s "
+            f"({self.links[0]}, {self.links[1]})"
+        )
+
+
+class TeamClearance:
+    """The clearance of the whole team along tracked joint paths, by
+    :class:`~iiwa_coop.world.clearance.Clearance` (MuJoCo's ``mj_geomDistance``): at each
+    sample time every arm on its joints, the payload at its desired pose
+    (``p(0) + d_0(t)``, ``R_d(t)``), i.e. the team at consensus on the path."""
+
+    def __init__(self, s: Scenario, q0: np.ndarray, times_s: np.ndarray) -> None:
+        self.safety_m = float(s.physics.safety_distance)
+        self.times_s = np.asarray(times_s, float)
+        self.probe = Clearance(team_scene(s, q0), max(CLEARANCE_HORIZON_M, 2 * self.safety_m))
+        trajectory = s.trajectory.build()
+        qpos = np.tile(self.probe.model.key_qpos[0], (len(self.times_s), 1))
+        qpos[:, :3] += trajectory.displacement(self.times_s)
+        for row, rot in zip(qpos, trajectory.rotation(self.times_s), strict=True):
+            mujoco.mju_mat2Quat(row[3:7], rot.ravel())
+        self._qpos = qpos
+
+    def sweep(
+        self, path: np.ndarray, samples: slice = slice(None)
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Along joint paths (N, T, 7), at the sample times ``samples``: the distance of
+        each recorded pair of arms (T', P) and of each arm to the payload (T', N), and their
+        closest geoms (T', P, 2), (T', N, 2)."""
+        probe, qpos, path = self.probe, self._qpos[samples].copy(), path[:, samples]
+        qpos[:, 7:] = np.transpose(path, (1, 0, 2)).reshape(len(qpos), -1)
+        n_t, n_p, n_arms = len(qpos), len(probe.arm_pairs), path.shape[0]
+        arm_arm, payload = np.empty((n_t, n_p)), np.empty((n_t, n_arms))
+        arm_geoms, payload_geoms = np.empty((n_t, n_p, 2), int), np.empty((n_t, n_arms, 2), int)
+        for k in range(n_t):
+            probe.measure(qpos[k])
+            arm_arm[k], arm_geoms[k] = probe.arm_arm_m, probe.arm_arm_geoms
+            payload[k], payload_geoms[k] = probe.arm_payload_m, probe.arm_payload_geoms
+        return arm_arm, payload, arm_geoms, payload_geoms
+
+    def per_arm_m(self, path: np.ndarray, samples: slice = slice(None)) -> np.ndarray:
+        """(N,) each arm's least distance to any other arm or the payload along joint paths
+        (N, T, 7), at the sample times ``samples``."""
+        arm_arm, payload, _, _ = self.sweep(path, samples)
+        least = payload.min(axis=0)
+        pairs, pair_least = self.probe.arm_pairs, arm_arm.min(axis=0)
+        np.minimum.at(least, pairs[:, 0], pair_least)
+        np.minimum.at(least, pairs[:, 1], pair_least)
+        return least
+
+    def encounters(self, path: np.ndarray) -> tuple[Encounter, ...]:
+        """The pairs of arms, and of an arm and the payload, that come within the safety
+        distance along joint paths (N, T, 7), closest first."""
+        arm_arm, payload, arm_geoms, payload_geoms = self.sweep(path)
+        pairs = [(int(i) + 1, int(j) + 1) for i, j in self.probe.arm_pairs]
+        pairs += [(i + 1, 0) for i in range(path.shape[0])]
+        dist = np.concatenate([arm_arm, payload], axis=1)
+        geoms = np.concatenate([arm_geoms, payload_geoms], axis=1)
+        found = []
+        for p in np.flatnonzero(dist.min(axis=0) < self.safety_m):
+            k = int(np.argmin(dist[:, p]))
+            g1, g2 = geoms[k, p]
+            found.append(
+                Encounter(
+                    arms=pairs[p],
+                    links=(self.probe.link_name(g1), self.probe.link_name(g2)),
+                    dist_m=float(dist[k, p]),
+                    at_s=float(self.times_s[k]),
+                    from_s=float(self.times_s[np.argmax(dist[:, p] < self.safety_m)]),
+                )
+            )
+        return tuple(sorted(found, key=lambda e: e.dist_m))
+
+
 def clear_caches() -> None:
     """Forget the cached base orientations and reachable starts."""
     _BASES.clear()
@@ -383,7 +510,9 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
     Two passes over the samples of :func:`sample_times_s`: the continuous path from the
     arm's start q0 (default: the scenario's initial joints), then, at every sample where that
     path misses, RESTARTS random configurations plus the best of the previous sample; the
-    miss is the least of all. Random draws come from the scenario seed (repeatable).
+    miss is the least of all. Random draws come from the scenario seed (repeatable). At
+    every one of those samples the whole team is posed on its start's paths
+    (:class:`TeamClearance`): the pairs that come within ``physics.safety_distance``.
     """
     q0 = start_joints_rad(s) if q0 is None else np.asarray(q0, float)
     times = sample_times_s(s)
@@ -409,7 +538,11 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
         if s.arms.initial_joints.reachable
         else ()
     )
-    return ReachReport(times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings)
+    encounters = TeamClearance(s, q0, times).encounters(path)
+    return ReachReport(
+        times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings, encounters,
+        s.physics.safety_distance,
+    )  # fmt: skip
 
 
 def _restarted_miss(
