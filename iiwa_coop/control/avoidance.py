@@ -117,7 +117,8 @@ def damper_rows_into(
     pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
     joint_ids, geom_joints, xaxis, xanchor, keys, source, a, b, count, min_dist,
 ):  # fmt: skip
-    """Every arm's damper rows from the geom pairs found (:class:`~iiwa_coop.world.clearance.Proximity`'s arrays), into
+    """Every arm's damper rows from the geom pairs found
+    (:class:`~iiwa_coop.world.clearance.Proximity`'s arrays), into
     ``a`` (N, P, 7), ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` arm-arm pairs
     within ``influence_m``, nearest first, the row ``sign n^T J_p`` (``J_p``'s column j
     ``axis_j x (p - anchor_j)`` for the joints that move the link, as ``mj_jac``; sign +1

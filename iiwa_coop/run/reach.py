@@ -13,7 +13,7 @@ it, no objective and no solver can follow it. This module answers, before a run:
 - along the continuous path from the arm's start: the smallest joint margin, and how close
   the task velocity v_d comes to the edge of what joint speeds within (12c) give (the QP
   turns infeasible there, usually a little before the target leaves the reach);
-- :func:`check_team_clearance`: along those paths, the whole team posed (every arm on its
+- :class:`TeamClearance`: along those paths, the whole team posed (every arm on its
   tracked joints, the payload at its desired pose), the pairs of arms, and of an arm and the
   payload, that come within ``physics.safety_distance``, measured by MuJoCo
   (:class:`~iiwa_coop.world.clearance.Clearance`);

@@ -461,9 +461,9 @@ def simulate(
 
 def record_clearance(rollout: Rollout, scene: Scene) -> None:
     """The clearance series of every recorded period
-    (:class:`~iiwa_coop.world.clearance.Clearance` on the recorded joints and payload pose: in kinematic mode the payload
-    moved with the flanges, as the video shows it), into ``rollout.series``, and the
-    closest approach per kind of pair into ``rollout.closest``."""
+    (:class:`~iiwa_coop.world.clearance.Clearance` on the recorded joints and payload pose:
+    in kinematic mode the payload moved with the flanges, as the video shows it), into
+    ``rollout.series``, and the closest approach per kind of pair into ``rollout.closest``."""
     series = rollout.series
     if not series:
         return
