@@ -469,6 +469,8 @@ def _assert_named_right(kernel, args: tuple, solver) -> None:
     named |= {"slack": rnn.slack, "least_squares": solver._least_squares}
     named |= {"rnn_params": solver._params, "status_out": solver._status}
     named["linear"] = solver._linear
+    # circle10 runs without controller.avoidance: the kernels get no inequality rows
+    named |= dict.fromkeys(("row_a", "row_b", "row_mu", "row_n"))
     for container, names in _rebuilt(kernel).items():
         named |= dict(zip(names, containers[container], strict=True))
     for name, value in bound.items():

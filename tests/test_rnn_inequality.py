@@ -13,20 +13,21 @@ import pytest
 
 from iiwa_coop.control.qp import ArmQPs, Inequalities, kkt_residuals, solve_exact_rows
 from iiwa_coop.control.rnn import ProjectionRNN
-from tests.test_rnn import DT_S, EPS_S, Problems, closed_loop_sequence, dh_flange
+from tests.qp_cases import dh_flange, feasible_qps
+from tests.test_rnn import DT_S, EPS_S, closed_loop_sequence
 
 MAX_ROWS = 3
 
 
 class RowProblems:
-    """500 QPs (12) of :class:`tests.test_rnn.Problems` with 1 to 3 rows ``a x <= b`` each,
+    """500 QPs (12) of :func:`tests.qp_cases.feasible_qps` with 1 to 3 rows ``a x <= b`` each,
     rows shaped like the dampers (``a = n^T J_p``, a unit vector times a point Jacobian of
     the DH chain): each cuts the problem's own optimum off by up to 5 cm/s, one in five is
     moved 1 m/s away (inactive); a problem is kept where daqp finds the rows feasible and
     one of them active (``mu > 1e-6``)."""
 
     def __init__(self, n: int, seed: int) -> None:
-        base = Problems(2 * n, seed=12345)
+        base = feasible_qps(2 * n, seed=12345)
         rng = np.random.default_rng(seed)
         q = base.qps
         picked, a, b, count, x_star, lam_star, mu_star = [], [], [], [], [], [], []

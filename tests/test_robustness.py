@@ -58,7 +58,8 @@ def _assert_complete(folder: Path, status: str) -> dict:
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == status
     with np.load(folder / "timeseries.npz") as npz:
-        lengths = {name: len(npz[name]) for name in npz.files}
+        # arm_pairs (P, 2) names arm_clearance_m's columns: the one array that is not a series
+        lengths = {name: len(npz[name]) for name in npz.files if name != "arm_pairs"}
     assert set(lengths.values()) == {summary["steps"]}, lengths
     assert not list(folder.glob(".*.tmp"))
     return summary
@@ -242,7 +243,7 @@ def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
     assert (rollout.status, rollout.control_steps) == ("interrupted", 21)
     assert rollout.message == "interrupted by _Term at t = 0.021 s"
     assert rollout.stop_signal == "SIGTERM"  # the signal caught, whatever its handler raised
-    assert {len(v) for v in rollout.series.values()} == {21}
+    assert {len(v) for k, v in rollout.series.items() if k != "arm_pairs"} == {21}
     assert signal.getsignal(signal.SIGTERM) is _raise_term
 
 
@@ -425,4 +426,4 @@ def test_mujoco_names_the_warning_it_counts():
 def test_record_every_keeps_every_nth_period_and_the_series_aligned():
     rollout = simulate(_scenario("duration=0.1", "output.record_every=7"))
     assert np.allclose(rollout.series["t"], np.arange(0, 100, 7) * 1e-3)
-    assert {len(v) for v in rollout.series.values()} == {15}
+    assert {len(v) for k, v in rollout.series.items() if k != "arm_pairs"} == {15}

@@ -803,8 +803,8 @@ def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
         work.z,
         work.rate,
     )
-    kkt = (work.kkt_primal, work.kkt_dual, work.kkt_complementarity)
-    kkt_into(jac, work.u, work.lo, work.hi, x, lam, linear, *kkt, rows)
+    kkt_into(jac, work.u, work.lo, work.hi, x, lam, linear, work.kkt_primal, work.kkt_dual,
+             work.kkt_complementarity, rows)  # fmt: skip
     tol = qp_params[0].feasibility_tol
     n_unsure = certify(jac, work.u, work.lo, work.hi, x, tol, work.residual, work.infeasible)
     if rows is not None:  # None: compiled without the rows (numba prunes it)
