@@ -560,11 +560,9 @@ class _Progress:
         writes: str = "figures, video",
     ) -> None:
         self.duration_s, self.terminal, self.quiet = duration_s, terminal, quiet
-        self.compiling = compiling  # said while the first period has not come back
+        self.compiling = compiling  # said once the run has begun (its folder exists)
+        self.announced = False
         self.writing = f"writing the run folder ({writes})"
-        if compiling and not quiet:
-            with contextlib.suppress(OSError, ValueError):
-                print(f"{'' if terminal else 'progress: '}{compiling}", file=sys.stderr)
         self.shown_s = 0.0
         self.state = (0.0, 0.0)
         self.started = time.perf_counter()
@@ -578,6 +576,10 @@ class _Progress:
         self.state = (t_s, wall_s)
         if self.quiet:
             return
+        if self.compiling and not self.announced:  # the first call: the run has begun
+            self.announced = True
+            with contextlib.suppress(OSError, ValueError):
+                print(f"{'' if self.terminal else 'progress: '}{self.compiling}", file=sys.stderr)
         if t_s >= self.duration_s:  # the last period: the run folder is written next
             self._simulated(t_s, wall_s)
         elif self.terminal and wall_s >= 1.0 and wall_s - self.shown_s >= 0.2:
@@ -596,7 +598,7 @@ class _Progress:
         done = t_s >= self.duration_s
         if done:
             text = f"{self.writing}, {wall_s:.0f} s wall"
-        elif t_s == 0.0 and self.compiling:
+        elif t_s == 0.0 and self.compiling and self.announced:
             text = f"{self.compiling}, {wall_s:.0f} s wall"
         else:
             text = f"{t_s:.2f}/{self.duration_s:g} s simulated, {wall_s:.0f} s wall"

@@ -102,6 +102,8 @@ def run_scenario(
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
         _start_folder(folder, scenario)
+    if progress is not None:
+        progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
     rollout = simulate(scenario, scene=scene, progress=progress)
     with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
         _pause_after_loop(held)
