@@ -58,7 +58,7 @@ def test_a_bad_key_exits_2_without_traceback(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "error: controller.kk: got 3; unknown key; did you mean 'k'? valid keys: method, "
         "params, k, alpha, eps, rnn_step, redundancy, centring_gain, infeasible, "
-        "least_squares_leak, task, k_r"
+        "least_squares_leak, task, k_r, avoidance"
     ]
     assert not any(tmp_path.iterdir())
 

@@ -147,7 +147,8 @@ def test_the_example_runs_through_run_and_compare(plugins, capsys, tmp_path):
     methods = f"rnn,{EXAMPLE}"
     compare = ["compare", str(path), *QUICK, *sets, "--methods", methods, "--quiet"]
     assert main([*compare, "--out", str(out)]) == 0
-    assert f"| metric | rnn | {EXAMPLE} |" in capsys.readouterr().out
+    header = rf"\| metric +\| +rnn +\| +{re.escape(EXAMPLE)} +\|"  # cells padded to align
+    assert re.search(header, capsys.readouterr().out)
     (compared,) = out.iterdir()
     both = json.loads((compared / "summary.json").read_text())
     assert both[EXAMPLE]["status"] == both["rnn"]["status"] == "completed"

@@ -62,5 +62,6 @@ def test_a_stop_after_the_loop_keeps_the_time_series(tmp_path, signum, code, nam
     )
     assert summary["steps"] == 200  # every period of the run, recorded and kept
     with np.load(folder / "timeseries.npz") as npz:
-        assert {len(npz[key]) for key in npz.files} == {200}
+        # arm_pairs (P, 2) names arm_clearance_m's columns: the one array that is not a series
+        assert {len(npz[key]) for key in npz.files if key != "arm_pairs"} == {200}
     assert not (folder / "figures").exists()  # the views are skipped, as after any stop
