@@ -743,7 +743,7 @@ def _clearance(rollout: Rollout) -> Figure:
             ),
         ),
     ]
-    title = "clearance of the closest pairs (< 0: interpenetrating)"
+    title = "closest pairs (< 0: interpenetrating)"
     return _time_figure(rollout, title, panels, arm_key=False)
 
 
