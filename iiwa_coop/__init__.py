@@ -114,6 +114,28 @@ def _choose_numba_cache() -> None:
 _choose_numba_cache()
 
 
+def _choose_matplotlib_config() -> None:
+    """Matplotlib's config and font-cache folder, chosen before matplotlib is first imported.
+
+    Where ``$XDG_CONFIG_HOME/matplotlib`` (or ``~/.config/matplotlib``) cannot be written,
+    matplotlib makes a new temporary folder in every process and warns in three lines each
+    time. Keep ``MPLCONFIGDIR`` when it is set; else use a private folder in the temporary
+    folder that every process of this user shares (its font cache is built once).
+    """
+    if os.environ.get("MPLCONFIGDIR"):
+        return
+    config = os.environ.get("XDG_CONFIG_HOME") or os.path.expanduser("~/.config")
+    if os.path.isabs(config) and _can_write(Path(config) / "matplotlib"):
+        return
+    with contextlib.suppress(FileNotFoundError):  # raised where no temporary folder is usable
+        folder = Path(tempfile.gettempdir()) / f"iiwa-coop-matplotlib-{_user_id()}"
+        if _can_write(folder) and _private_folder(folder):
+            os.environ["MPLCONFIGDIR"] = str(folder)
+
+
+_choose_matplotlib_config()
+
+
 def __getattr__(name: str) -> Any:
     """``from iiwa_coop import run_scenario`` without importing MuJoCo for every submodule."""
     if name == "run_scenario":

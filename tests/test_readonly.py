@@ -84,9 +84,11 @@ def test_a_readonly_install_caches_in_a_private_temporary_folder(readonly, tmp_p
     assert where.stdout.strip() == str(tree / "iiwa_coop" / "__init__.py"), where.stderr
     done = _iiwa_coop(tree, home, tmp, "validate", str(SCENARIO), *SHORT)
     assert done.returncode == 0, done.stderr
-    assert "numba" not in done.stderr
+    assert "numba" not in done.stderr and "Matplotlib" not in done.stderr, done.stderr
+    for kind in ("numba", "matplotlib"):  # a private folder each, shared by the processes
+        (cache,) = tmp.glob(f"iiwa-coop-{kind}-*")
+        assert cache.stat().st_mode & 0o777 == 0o700
     (cache,) = tmp.glob("iiwa-coop-numba-*")
-    assert cache.stat().st_mode & 0o777 == 0o700
     assert list(cache.rglob("*.nbi")), "the kernels' cache index is in the private folder"
     assert not list(tree.rglob("*.nbi")) and not list(home.iterdir())
     out = tmp_path / "runs"
