@@ -19,19 +19,16 @@ from iiwa_coop.cli import main
 from iiwa_coop.config import load_scenario, parse_scenario
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.results.camera import FRAME_MARGIN, camera_axes, frame_points, project
+from iiwa_coop.results.overlay import scene_width
 from iiwa_coop.results.render import (
-    build_replay,
     decorate,
     frame_label,
-    frame_rows,
     frames,
     geom_owners,
     render_video,
-    scene_width,
     set_replay_state,
-    topology_per_row,
-    video_duration_s,
 )
+from iiwa_coop.results.replay import build_replay, frame_rows, topology_per_row, video_duration_s
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_schedule, scene_config
 from iiwa_coop.run.sim import simulate

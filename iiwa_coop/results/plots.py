@@ -41,7 +41,8 @@ from iiwa_coop.results.metrics import (
     orientation_error,
     tracking_error,
 )
-from iiwa_coop.results.render import LEADER_RGBA, path_plane_axes
+from iiwa_coop.results.overlay import path_plane_axes
+from iiwa_coop.results.replay import LEADER_RGBA
 from iiwa_coop.results.rollout import Rollout
 
 STYLE_PATH = Path(__file__).parents[1] / "styles" / "iiwa_coop.mplstyle"

@@ -1,9 +1,7 @@
-"""Offscreen frames and the run's MP4: the recorded states replayed through MuJoCo's renderer.
+"""The run's MP4: the recorded states replayed through MuJoCo's offscreen renderer, then
+encoded to H.264.
 
-Nothing is simulated again. Frame k shows the recorded row nearest ``t = k / fps``: the arms
-at their recorded joints; the payload at its recorded pose (physics mode) or moved rigidly by
-the arms' mean flange displacement (kinematic mode, where the payload is not simulated).
-
+The frames show a :class:`~iiwa_coop.results.replay.Replay` (nothing is simulated again).
 The scene (left) is seen by a camera framed on the team: it looks down at the arms' bases
 and the whole desired path from above and to the side, at a distance that just fits them
 (``output.camera: auto``, :func:`~iiwa_coop.results.camera.frame_points`), unless a named
@@ -17,10 +15,10 @@ and the desired frame (the same colours, thin, pale) at the desired point, turne
 ``R_d(t) R(0)``.
 The payload is drawn see-through so that the paths inside its hub show.
 
-With ``output.video_layout: scene+path`` (the default) a second panel (right) shows the
-payload's path in the plane it moves in, zoomed to the path: the desired path, the trace,
-both points now, a scale bar, the current payload tracking error in mm, and the time, topology and
-leaders. With ``scene`` that text sits in the scene's top-left corner instead.
+With ``output.video_layout: scene+path`` (the default) the path panel
+(:class:`~iiwa_coop.results.overlay.PathPanel`) stands to the right; the arms' numbers and
+the panel are drawn with PIL (:mod:`~iiwa_coop.results.overlay`). With ``scene`` the time,
+topology and leaders sit in the scene's top-left corner instead.
 """
 
 from __future__ import annotations
@@ -31,31 +29,28 @@ import itertools
 import os
 import warnings
 from collections.abc import Generator
-from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
 import mujoco
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image
 
-from iiwa_coop.comms.faults import fault_windows
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.results.camera import (
-    AUTO_CAMERA,
-    camera_id,
-    framed_camera,
-    named_camera,
-    project,
+from iiwa_coop.results.camera import AUTO_CAMERA, camera_id, framed_camera, named_camera
+from iiwa_coop.results.metrics import rotation_matrices
+from iiwa_coop.results.overlay import ArmNumbers, PathPanel, arm_number_positions, scene_width
+from iiwa_coop.results.replay import (
+    DESIRED_RGBA,
+    LEADER_RGBA,
+    MAX_PATH_SEGMENTS,
+    TRACE_RGBA,
+    Replay,
+    build_replay,
 )
-from iiwa_coop.results.metrics import payload_world_pose, rotation_matrices
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.world.clearance import ARM_PEDESTAL, Clearance, Proximity
 from iiwa_coop.world.scene import Scene
 
-DESIRED_RGBA = np.array([1.0, 1.0, 1.0, 0.9], np.float32)
-TRACE_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
-LEADER_RGBA = np.array([0.9, 0.1, 0.9, 1.0], np.float32)
 LEADER_TINT = 0.7  # share of LEADER_RGBA in a leader arm's geom colour
 PAYLOAD_ALPHA = 0.45
 CLOSE_RGBA = np.array([1.0, 0.05, 0.05, 1.0], np.float32)  # a pair within the safety distance
@@ -68,7 +63,6 @@ FRAME_AXIS_M = 0.25  # length of the drawn frame axes
 FRAME_AXIS_WIDTH_M = (0.012, 0.006)  # the payload's frame, the desired one
 AXIS_RGB = np.array([[0.9, 0.15, 0.1], [0.1, 0.75, 0.2], [0.15, 0.35, 0.95]], np.float32)
 DESIRED_AXIS_TINT = 0.55  # share of white in the desired frame's colours
-MAX_PATH_SEGMENTS = 400  # per drawn polyline
 NO_GL_HELP = (
     "install EGL (apt-get install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, "
     "or install OSMesa (apt-get install libosmesa6) and set MUJOCO_GL=osmesa"
@@ -85,113 +79,7 @@ RENDER_SLICES_STACKS = (16, 8)
 FFMPEG_ARGS = ("-preset", "veryfast", "-movflags", "+faststart")
 _EYE = np.eye(3).ravel()
 FREE_FOVY_DEG = 45.0
-PATH_PANEL_SHARE = 0.4  # of the frame's width, for the path panel
-PANEL_BG = (22, 26, 34)
-PANEL_FG = (230, 230, 230)
-PANEL_GRID = (70, 76, 88)
-FONT_FILE = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"
-MAX_ARM_NUMBERS = 20  # more arms: arm 1 and every 10th are numbered
-MAX_FAULT_LINES = 3
-FAULT_RGB = (255, 120, 100)
 _GL_ERRORS = (RuntimeError, ImportError, OSError, AttributeError, mujoco.FatalError)
-
-
-@dataclass(frozen=True)
-class Replay:
-    """Per-frame arrays of a rollout, world frame: what each video frame shows."""
-
-    rows: np.ndarray  # (F,) recorded row shown in each frame
-    t_s: np.ndarray  # (F,) its time, s
-    q: np.ndarray  # (F, N, 7) joint angles, rad
-    payload_pos: np.ndarray  # (F, 3) payload body position, m
-    payload_quat: np.ndarray  # (F, 4) payload orientation (w, x, y, z)
-    desired_pos: np.ndarray  # (F, 3) payload(0) + r_d(t), m
-    desired_rot: np.ndarray  # (F, 3, 3) the desired orientation R_d(t) R(0)
-    leaders: np.ndarray  # (F, N) bool, leaders of the topology in force
-    topology: np.ndarray  # (F,) index of the topology in force
-    desired_path: np.ndarray  # (P, 3) the whole desired path, decimated, m
-    base_pos: np.ndarray  # (N, 3) the arms' bases on the floor, m
-    faults: list[list[str]]  # (F,) the labels of the faults in force in each frame
-
-
-def video_duration_s(rollout: Rollout) -> float:
-    """The recorded span: the scenario's duration, or less for a run that stopped early."""
-    s, t = rollout.scenario, rollout.series["t"]
-    row_dt_s = s.control_dt * s.output.record_every
-    return float(min(s.duration, t[-1] - t[0] + row_dt_s))
-
-
-def frame_rows(t_s: np.ndarray, fps: float, n_frames: int) -> np.ndarray:
-    """Index of the recorded time nearest ``t_s[0] + k / fps`` for each frame k."""
-    target = t_s[0] + np.arange(n_frames) / fps
-    right = np.clip(np.searchsorted(t_s, target), 1, len(t_s) - 1)
-    left = right - 1
-    nearer_left = np.abs(t_s[left] - target) <= np.abs(t_s[right] - target)
-    rows = np.where(nearer_left, left, right)
-    return rows if len(t_s) > 1 else np.zeros(n_frames, int)
-
-
-def topology_per_row(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
-    """(T,) index of the topology in force and (T, N) its leaders: as recorded, or from the
-    schedule when the controller recorded none (hold)."""
-    series = rollout.series
-    if "leaders" in series and "topology_index" in series:
-        return series["topology_index"].astype(int), series["leaders"].astype(bool)
-    schedule = rollout.schedule
-    if schedule is None:
-        raise ValueError("the rollout records no topology and carries no schedule")
-    index = np.array([schedule.index_at(float(t)) for t in series["t"]], int)
-    return index, np.array([schedule.topologies[k].leaders for k in index], bool)
-
-
-def build_replay(rollout: Rollout, scene: Scene, fps: float) -> Replay:
-    series = rollout.series
-    n_frames = max(1, round(video_duration_s(rollout) * fps))
-    rows = frame_rows(series["t"], fps, n_frames)
-    pos, quat = payload_world_pose(rollout, scene)
-    desired = pos[0] + series["r_d"]
-    desired_rot = desired_rotations(rollout, quat[0], rows)
-    stride = max(1, -(-len(desired) // MAX_PATH_SEGMENTS))
-    path = np.concatenate([desired[::stride], desired[-1:]])
-    topology, leaders = topology_per_row(rollout)
-    return Replay(
-        rows=rows,
-        t_s=series["t"][rows],
-        q=series["q"][rows],
-        payload_pos=pos[rows],
-        payload_quat=quat[rows],
-        desired_pos=desired[rows],
-        desired_rot=desired_rot,
-        leaders=leaders[rows],
-        topology=topology[rows],
-        desired_path=path,
-        base_pos=base_positions(scene),
-        faults=faults_per_frame(rollout, rows),
-    )
-
-
-def desired_rotations(rollout: Rollout, start_quat: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) the payload's desired orientation ``R_d(t) R(0)`` at the frames' rows."""
-    s = rollout.scenario
-    r_d = s.trajectory.build().rotation(rollout.series["t"][rows])
-    return r_d @ rotation_matrices(start_quat)
-
-
-def faults_per_frame(rollout: Rollout, rows: np.ndarray) -> list[list[str]]:
-    """For each frame, the labels (``faults[k] type detail``) of the faults in force."""
-    labels = [w.label for w in fault_windows(rollout.scenario)]
-    active = rollout.series.get("fault_active")
-    if active is None or not labels:
-        return [[] for _ in rows]
-    return [[labels[j] for j in np.flatnonzero(active[row])] for row in rows]
-
-
-def base_positions(scene: Scene) -> np.ndarray:
-    """(N, 3) where each arm stands: the centre of its pedestal's foot, world frame, m."""
-    model = scene.model
-    pos = np.array([model.geom(f"pedestal{i + 1}").pos for i in range(scene.n_arms)], float)
-    pos[:, 2] = 0.0
-    return pos
 
 
 def set_replay_state(
@@ -319,9 +207,6 @@ def frame_label(replay: Replay, k: int) -> tuple[str, str]:
     )
 
 
-# ----------------------------------------------------------------------------- camera
-
-
 def auto_camera(
     model: mujoco.MjModel, data: mujoco.MjData, replay: Replay, aspect: float
 ) -> mujoco.MjvCamera:
@@ -331,210 +216,6 @@ def auto_camera(
         [data.xpos[arm_bodies], arm_number_positions(replay), replay.desired_path]
     )
     return framed_camera(points, FREE_FOVY_DEG, aspect)
-
-
-# ----------------------------------------------------------------------------- 2-D overlays
-
-
-def path_plane_axes(r_d: np.ndarray) -> tuple[int, int, int]:
-    """The task axes ordered by how far the desired path moves along them: the two of the
-    plane first (in x, y, z order), then the third."""
-    order = np.argsort(-np.ptp(r_d, axis=0), kind="stable")
-    a, b = sorted(order[:2])
-    return int(a), int(b), int(order[2])
-
-
-def _font(size_px: float) -> ImageFont.FreeTypeFont:
-    return ImageFont.truetype(str(FONT_FILE), max(8, round(size_px)))
-
-
-def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
-    r, g, b = (round(255 * float(c)) for c in rgba[:3])
-    return r, g, b
-
-
-def arm_number_positions(replay: Replay) -> np.ndarray:
-    """(N, 3) where each arm's number is written: on the floor, just outside its base."""
-    centre = replay.base_pos.mean(axis=0)
-    outward = replay.base_pos - centre
-    norm = np.linalg.norm(outward, axis=1, keepdims=True)
-    outward = np.divide(outward, norm, out=np.zeros_like(outward), where=norm > 0)
-    return replay.base_pos + 0.24 * outward
-
-
-class ArmNumbers:
-    """Each arm's 1-based number drawn at its base, the leaders' in the leader colour."""
-
-    def __init__(self, replay: Replay, height_px: int) -> None:
-        n = len(replay.base_pos)
-        self.shown = [i for i in range(n) if n <= MAX_ARM_NUMBERS or i == 0 or (i + 1) % 10 == 0]
-        self.world = arm_number_positions(replay)[self.shown]
-        self.font = _font(height_px / 26)
-        self.pixels: np.ndarray | None = None
-
-    def place(self, glcam: mujoco.MjvGLCamera, fovy_deg: float, width: int, height: int) -> None:
-        """Project the numbers once, with the camera the first frame was drawn with."""
-        eye = np.array(glcam.pos, float)
-        forward, up = np.array(glcam.forward, float), np.array(glcam.up, float)
-        self.pixels = project(self.world, eye, forward, up, fovy_deg, width, height)
-
-    def draw(self, image: Image.Image, leaders: np.ndarray) -> None:
-        if self.pixels is None:
-            return
-        draw = ImageDraw.Draw(image)
-        for arm, (x, y) in zip(self.shown, self.pixels, strict=True):
-            colour = _rgb(LEADER_RGBA) if leaders[arm] else (255, 255, 255)
-            draw.text(
-                (x, y),
-                str(arm + 1),
-                font=self.font,
-                fill=colour,
-                anchor="mm",
-                stroke_width=3,
-                stroke_fill=(0, 0, 0),
-            )
-
-
-def nice_length_m(at_most_m: float) -> float:
-    """The largest 1, 2 or 5 times a power of ten that is at most ``at_most_m``."""
-    decade = 10.0 ** np.floor(np.log10(at_most_m))
-    return float(max(m * decade for m in (1.0, 2.0, 5.0) if m * decade <= at_most_m))
-
-
-class PathPanel:
-    """The video's right-hand panel: the payload's path in its plane, zoomed to it.
-
-    A static background (title, frame, desired path, scale bar, legend) is drawn once; each
-    frame adds the trace so far, the desired point and the payload now, the payload tracking error
-    in mm, and the time, topology and leaders."""
-
-    def __init__(self, replay: Replay, width: int, height: int) -> None:
-        self.replay, self.width, self.height = replay, width, height
-        a, b, _ = path_plane_axes(replay.desired_path - replay.desired_path[0])
-        self.axes = (a, b)
-        unit = min(width / 256, height / 480)
-        self.unit = unit
-        self.fonts = {key: _font(size * unit) for key, size in (("s", 13), ("m", 15), ("l", 22))}
-        pad = 10 * unit
-        self.box = (
-            pad,
-            86 * unit,
-            width - pad,
-            min(height - 150 * unit, 86 * unit + width - 2 * pad),
-        )
-        points = np.concatenate(
-            [replay.desired_path[:, self.axes], replay.payload_pos[:, self.axes]]
-        )
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        centre, half = 0.5 * (lo + hi), 0.5 * float(max((hi - lo).max(), 1e-3))
-        x0, y0, x1, y1 = self.box
-        self.scale_px_per_m = 0.86 * min(x1 - x0, y1 - y0) / (2 * half)
-        self.centre_m, self.centre_px = centre, (0.5 * (x0 + x1), 0.5 * (y0 + y1))
-        self.background = self._background()
-        self.error_mm = 1e3 * np.linalg.norm(replay.payload_pos - replay.desired_pos, axis=1)
-
-    def to_px(self, points: np.ndarray) -> list[tuple[float, float]]:
-        rel = (np.asarray(points)[:, self.axes] - self.centre_m) * self.scale_px_per_m
-        return [(self.centre_px[0] + u, self.centre_px[1] - v) for u, v in rel]
-
-    def _background(self) -> Image.Image:
-        image = Image.new("RGB", (self.width, self.height), PANEL_BG)
-        draw = ImageDraw.Draw(image)
-        names = "xyz"
-        a, b = self.axes
-        view = "top view" if (a, b) == (0, 1) else "side view"
-        draw.text(
-            (self.width / 2, 6 * self.unit),
-            f"payload path, {view} ({names[a]}-{names[b]})",
-            font=self.fonts["s"],
-            fill=PANEL_FG,
-            anchor="mt",
-        )
-        draw.rectangle(self.box, outline=PANEL_GRID, width=1)
-        draw.line(
-            self.to_px(self.replay.desired_path),
-            fill=_rgb(DESIRED_RGBA),
-            width=max(2, round(2 * self.unit)),
-            joint="curve",
-        )
-        self._scale_bar(draw)
-        self._legend(draw)
-        return image
-
-    def _scale_bar(self, draw: ImageDraw.ImageDraw) -> None:
-        box_w_m = (self.box[2] - self.box[0]) / self.scale_px_per_m
-        length_m = nice_length_m(0.4 * box_w_m)
-        x0, y = self.box[0] + 8 * self.unit, self.box[3] - 10 * self.unit
-        x1 = x0 + length_m * self.scale_px_per_m
-        draw.line([(x0, y), (x1, y)], fill=PANEL_FG, width=max(2, round(2 * self.unit)))
-        draw.text(
-            (0.5 * (x0 + x1), y - 4 * self.unit),
-            f"{1e3 * length_m:g} mm",
-            font=self.fonts["s"],
-            fill=PANEL_FG,
-            anchor="mb",
-        )
-
-    def _legend(self, draw: ImageDraw.ImageDraw) -> None:
-        y = self.height - 22 * self.unit
-        x = 12 * self.unit
-        for label, colour, width in (("desired", DESIRED_RGBA, 2), ("payload", TRACE_RGBA, 5)):
-            draw.line(
-                [(x, y), (x + 22 * self.unit, y)],
-                fill=_rgb(colour),
-                width=max(1, round(width * self.unit)),
-            )
-            draw.text(
-                (x + 28 * self.unit, y), label, font=self.fonts["s"], fill=PANEL_FG, anchor="lm"
-            )
-            x += 120 * self.unit
-
-    def draw(self, k: int) -> np.ndarray:
-        """Frame k's panel, (height, width, 3) uint8."""
-        image = self.background.copy()
-        draw = ImageDraw.Draw(image)
-        self._draw_path(draw, k)
-        self._draw_text(draw, k)
-        return np.asarray(image)
-
-    def _draw_path(self, draw: ImageDraw.ImageDraw, k: int) -> None:
-        replay, r = self.replay, 5 * self.unit
-        stride = max(1, -(-(k + 1) // MAX_PATH_SEGMENTS))
-        trace = np.concatenate(
-            [replay.payload_pos[: k + 1 : stride], replay.payload_pos[k : k + 1]]
-        )
-        width = max(2, round(4 * self.unit))
-        draw.line(self.to_px(trace), fill=_rgb(TRACE_RGBA), width=width, joint="curve")
-        (dx, dy), (px, py) = self.to_px(np.stack([replay.desired_pos[k], replay.payload_pos[k]]))
-        draw.ellipse((dx - r, dy - r, dx + r, dy + r), outline=_rgb(DESIRED_RGBA), width=2)
-        draw.ellipse((px - r, py - r, px + r, py + r), fill=_rgb(TRACE_RGBA), outline=(0, 0, 0))
-
-    def _draw_text(self, draw: ImageDraw.ImageDraw, k: int) -> None:
-        """Time, topology and leaders above the path; the error and any fault below it."""
-        replay, u, fonts = self.replay, self.unit, self.fonts
-        left, right = 12 * u, self.width - 12 * u
-        draw.text((left, 28 * u), f"t = {replay.t_s[k]:.2f} s", font=fonts["m"], fill=PANEL_FG)
-        topology = f"topology {replay.topology[k] + 1}"
-        draw.text((right, 28 * u), topology, font=fonts["m"], fill=PANEL_FG, anchor="ra")
-        leaders = ", ".join(str(i + 1) for i in np.flatnonzero(replay.leaders[k]))
-        leaders = self.fit(f"leaders {leaders}", fonts["m"])
-        draw.text((left, 52 * u), leaders, font=fonts["m"], fill=_rgb(LEADER_RGBA))
-        y = self.box[3] + 14 * u
-        draw.text((left, y), "payload tracking error now", font=fonts["s"], fill=PANEL_FG)
-        error = f"{self.error_mm[k]:.3f} mm"
-        draw.text((left, y + 18 * u), error, font=fonts["l"], fill=_rgb(TRACE_RGBA))
-        for n, label in enumerate(replay.faults[k][:MAX_FAULT_LINES]):
-            line = self.fit(label, fonts["s"])
-            draw.text((left, y + (50 + 17 * n) * u), line, font=fonts["s"], fill=FAULT_RGB)
-
-    def fit(self, text: str, font: ImageFont.FreeTypeFont) -> str:
-        """``text`` cut short with an ellipsis to fit the panel's width."""
-        room = self.width - 24 * self.unit
-        if font.getlength(text) <= room:
-            return text
-        while text and font.getlength(text + "…") > room:
-            text = text[:-1]
-        return text.rstrip(", ") + "…"
 
 
 def render_model(scene: Scene, width: int, height: int) -> mujoco.MjModel:
@@ -645,11 +326,6 @@ def no_gl_reason(err: BaseException) -> str:
     detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
     problem = os.environ.get(GL_PROBLEM_ENV) or f"MUJOCO_GL={backend}: {detail}"
     return f"no video: no OpenGL context ({problem}); {NO_GL_HELP}"
-
-
-def scene_width(width: int, layout: str) -> int:
-    """Pixels of the frame's width given to the 3-D scene; the rest is the path panel."""
-    return width if layout == "scene" else width - round(PATH_PANEL_SHARE * width)
 
 
 def frames(

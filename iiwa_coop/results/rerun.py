@@ -43,7 +43,7 @@ from iiwa_coop.results.metrics import (
     tracking_error,
 )
 from iiwa_coop.results.plots import _graph_layout, arm_colours
-from iiwa_coop.results.render import LEADER_RGBA, TRACE_RGBA
+from iiwa_coop.results.replay import LEADER_RGBA, TRACE_RGBA
 from iiwa_coop.results.rollout import Rollout
 
 if TYPE_CHECKING:
