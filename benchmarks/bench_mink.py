@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from iiwa_coop import so3
-from iiwa_coop.control.qp import ArmQPs, solve_exact, velocity_bounds
+from iiwa_coop.control.qp import ArmQPs, scalar_bounds_into, solve_exact
 from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
 from iiwa_coop.world.arm import ARM_XML_PATH, FLANGE_SITE
@@ -110,8 +110,9 @@ def run(solver: str, duration_s: float, gain: float = GAIN) -> dict[str, float]:
             pos_d, rot_d, twist = desired(t_s, r0, f0, lever)
             u = twist + gain * np.concatenate([pos_d - pos, so3.log(rot_d @ rot.T)])
             jac = arm.jacobian()
-            lo, hi = velocity_bounds(
-                q[None], -ANGLE_RAD, ANGLE_RAD, -SPEED_RAD_S, SPEED_RAD_S, ALPHA
+            lo, hi = np.empty((1, 7)), np.empty((1, 7))
+            scalar_bounds_into(
+                q[None], -ANGLE_RAD, ANGLE_RAD, -SPEED_RAD_S, SPEED_RAD_S, ALPHA, lo, hi
             )
             if solver == "daqp":
                 x, _ = solve_exact(jac, u, lo[0], hi[0])

@@ -19,7 +19,8 @@ import time
 import mujoco
 import numpy as np
 
-from iiwa_coop.control.qp import ArmQPs, velocity_bounds
+from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.control.qp import ArmQPs
 from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.world.arm import ARM_XML_PATH
 

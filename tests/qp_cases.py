@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact, velocity_bounds
+from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact
 
 ANGLE_MAX_RAD = 1.5  # the joint range of the cases, +-rad
 ALPHA = 7.0  # the bounds' (12c) gain

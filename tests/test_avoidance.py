@@ -16,8 +16,9 @@ import pytest
 from iiwa_coop.config import load_scenario
 from iiwa_coop.config.schema import Scenario
 from iiwa_coop.control.avoidance import Avoidance, Damper
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.controller import ExactQPSolver
-from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact_rows, velocity_bounds
+from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact_rows
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.results.metrics import summarize
 from iiwa_coop.results.rollout import Rollout

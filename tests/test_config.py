@@ -169,15 +169,24 @@ def test_missing_file(tmp_path):
 
 
 def test_the_pre_run_bounds_are_the_controllers_bit_for_bit():
-    """config's numpy (12c) (no compiled code) against the controller's (qp.py)."""
-    from iiwa_coop.control.bounds import velocity_bounds as numpy_bounds
-    from iiwa_coop.control.qp import velocity_bounds as controller_bounds
+    """config's numpy (12c) (no compiled code) against the controller's compiled period
+    (qp.py's period_qps_into, from the controller's QP_PARAMS record)."""
+    from iiwa_coop.control.bounds import velocity_bounds
+    from iiwa_coop.control.qp import period_qps_into, qp_params
 
-    q = np.random.default_rng(0).uniform(-2.0, 2.0, (20, 7))
-    for limits in ((-1.5, 1.5, -0.7, 0.7), (np.full(7, -1.2), 1.3, -0.5, np.full(7, 0.9))):
-        got, want = numpy_bounds(q, *limits, 7.0), controller_bounds(q, *limits, 7.0)
-        np.testing.assert_array_equal(got[0], want[0])
-        np.testing.assert_array_equal(got[1], want[1])
+    q = np.random.default_rng(0).uniform(-2.0, 2.0, (20, 7))  # inside and outside the range
+    for limits, alpha in (((-1.5, 1.5, -0.7, 0.7), 7.0), ((-1.2, 1.3, -0.5, 0.9), 3.3)):
+        lo, hi = np.full_like(q, np.nan), np.full_like(q, np.nan)
+        u = np.empty((20, 3))
+        period_qps_into(
+            np.zeros((20, 3)), np.zeros((20, 3)), q, qp_params(limits, alpha, 10.0)[0], u, lo, hi
+        )
+        got = velocity_bounds(q, *limits, alpha)
+        np.testing.assert_array_equal(got[0], lo)
+        np.testing.assert_array_equal(got[1], hi)
+        # both sides of each max and min are taken: the speed limit and the angle term
+        assert (lo == limits[2]).any() and (lo > limits[2]).any()
+        assert (hi == limits[3]).any() and (hi < limits[3]).any()
 
 
 def test_the_resolved_scenario_fills_in_the_settle_time():

@@ -17,6 +17,7 @@ from iiwa_coop.comms.network import Network
 from iiwa_coop.comms.topology import Schedule, Topology, own_weight
 from iiwa_coop.config import initial_joints_rad, load_scenario
 from iiwa_coop.control import controller as controller_module
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.controller import (
     CooperativeController,
     Gains,
@@ -37,7 +38,6 @@ from iiwa_coop.control.qp import (
     equality_residual,
     infeasible_arms,
     kkt_residuals,
-    velocity_bounds,
 )
 from iiwa_coop.control.rnn import ProjectionRNN, Resolution
 from iiwa_coop.errors import ConfigError

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.controller import Sensing
-from iiwa_coop.control.qp import solve_exact, velocity_bounds
+from iiwa_coop.control.qp import solve_exact
 from iiwa_coop.envs import ENV_ID, CoopTransportEnv
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.results.rollout import Rollout

@@ -12,12 +12,12 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from iiwa_coop.config import load_scenario
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.qp import (
     ArmQPs,
     centring_term,
     solve_exact,
     solve_least_squares,
-    velocity_bounds,
 )
 from iiwa_coop.control.rnn import ProjectionRNN, Resolution, advance_all, advance_resolved
 from iiwa_coop.errors import ConfigError

@@ -14,6 +14,7 @@ import scipy.linalg
 from numba import njit
 
 import iiwa_coop.control.qp as qp_module
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.qp import (
     ArmQPs,
     equality_residual,
@@ -21,7 +22,6 @@ from iiwa_coop.control.qp import (
     kkt_residuals,
     qp_checks,
     solve_exact,
-    velocity_bounds,
 )
 from iiwa_coop.control.rnn import ProjectionRNN, _mode_functions
 from iiwa_coop.errors import ConfigError, UsageError

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from iiwa_coop.arms.interface import ArmView, Inbox
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.disagreement import local_disagreement_pair
 from iiwa_coop.control.observer import VelocityObserver
 from iiwa_coop.control.qp import (
@@ -29,7 +30,7 @@ from iiwa_coop.control.qp import (
     centring_term,
     kkt_into,
     qp_checks,
-    velocity_bounds,
+    scalar_bounds_into,
 )
 from iiwa_coop.control.rnn import ProjectionRNN, Resolution
 
@@ -121,7 +122,8 @@ class PaperArmController:
         lim = view.limits
         q = view.q_rad.reshape(1, 7).copy()  # writable copies: daqp takes no read-only arrays
         limits = (lim.angle_min_rad, lim.angle_max_rad, lim.speed_min_rad_s, lim.speed_max_rad_s)
-        lo, hi = velocity_bounds(q, *limits, self.alpha)  # (12c)
+        lo, hi = np.empty_like(q), np.empty_like(q)
+        scalar_bounds_into(q, *limits, self.alpha, lo, hi)  # (12c), limits checked by config
         linear = None
         if self.resolution.redundancy == "centring":
             gain = self.resolution.centring_gain

@@ -1,6 +1,7 @@
-"""The escape-velocity joint-speed bounds (12c), in numpy (no compiled code, for the checks
-that run before a simulation). :func:`escape_bounds` is the formula, written once: the
-controller's compiled kernels compile it (:func:`iiwa_coop.control.qp.scalar_bounds_into`)."""
+"""The escape-velocity joint-speed bounds (12c): :func:`velocity_bounds`, checked and in
+numpy (no compiled code, so the checks that run before a simulation load no numba).
+:func:`escape_bounds` is the formula, written once: the compiled kernels compile it
+(:func:`iiwa_coop.control.qp.scalar_bounds_into`, the fast path every control period)."""
 
 from __future__ import annotations
 
@@ -33,6 +34,14 @@ def velocity_bounds(
 
     Returns:
         lo, hi: (N, m) arrays.
+
+    Raises:
+        ConfigError: alpha is not a finite number > 0, or a minimum is not below its
+            maximum.
+
+    Every control period, with limits already checked, the compiled
+    :func:`iiwa_coop.control.qp.scalar_bounds_into` computes the same bounds, bit for bit,
+    for scalar limits.
     """
     if not (math.isfinite(alpha) and alpha > 0.0):
         raise ConfigError("alpha", alpha, "a finite number > 0 (1/s)")

@@ -31,6 +31,7 @@ import daqp
 import numpy as np
 
 from iiwa_coop.control import bounds
+from iiwa_coop.control.bounds import velocity_bounds as velocity_bounds  # kept importable here
 from iiwa_coop.errors import UsageError
 from iiwa_coop.jit import njit
 
@@ -63,48 +64,14 @@ def qp_params(limits: tuple[float, float, float, float], alpha: float, k: float)
     return params
 
 
-def velocity_bounds(
-    q: np.ndarray,
-    joint_min: float | np.ndarray,
-    joint_max: float | np.ndarray,
-    vel_min: float | np.ndarray,
-    vel_max: float | np.ndarray,
-    alpha: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`iiwa_coop.control.bounds.velocity_bounds` (12c), rad/s, compiled where the
-    limits are valid scalars and ``q`` is (N, m) (the common case, every control period)."""
-    q = np.asarray(q, dtype=np.float64)
-    valid = _all_scalars(joint_min, joint_max, vel_min, vel_max) and (
-        joint_min < joint_max and vel_min < vel_max and 0.0 < alpha < math.inf
-    )
-    if q.ndim == 2 and valid:
-        return _scalar_bounds(
-            q, float(joint_min), float(joint_max), float(vel_min), float(vel_max), float(alpha)
-        )
-    return bounds.velocity_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha)  # checks
-
-
-def _all_scalars(a: object, b: object, c: object, d: object) -> bool:
-    num = float | int
-    return isinstance(a, num) and isinstance(b, num) and isinstance(c, num) and isinstance(d, num)
-
-
 _escape_bounds = njit(cache=True, inline="always")(bounds.escape_bounds)  # (12c), written once
 
 
 @njit(cache=True)
-def _scalar_bounds(q, joint_min, joint_max, vel_min, vel_max, alpha):
-    """(12c) for scalar limits, in one pass (the common case, every control period)."""
-    lo = np.empty_like(q)
-    hi = np.empty_like(q)
-    scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
-    return lo, hi
-
-
-@njit(cache=True)
 def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi):
-    """(12c) into ``lo``, ``hi`` for scalar limits already checked by
-    :func:`velocity_bounds` (compiled: for callers inside a compiled kernel)."""
+    """:func:`~iiwa_coop.control.bounds.velocity_bounds` (12c) into ``lo``, ``hi`` (N, m),
+    for an (N, m) ``q`` and scalar limits already checked by it (compiled: the fast path
+    every control period, inside a compiled kernel or from Python)."""
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
             lo[i, j], hi[i, j] = _escape_bounds(
