@@ -1,11 +1,13 @@
 # Scale: 100 arms on a ring graph, 30 of them leaders, carrying one ring-shaped payload
 # around the paper's circle. Not in the paper; parameters as in circle10 (Sec. V-A) but
-# joint bounds +-2 rad as in rhodonea6 (Sec. V-C): with +-1.5 rad, two of the hundred
-# random initial poses (arms 8 and 87) pin joints on their bounds and the QP (12) goes
-# infeasible for 2.5 s (try --set "arms.joint_limits=[-1.5, 1.5]").
+# joint bounds +-2 rad as in rhodonea6 (Sec. V-C).
+# The start (not the paper's random one): every arm's flange faces the hub, level (joints 2, 4,
+# 6 at 1.2, 1.0, 1.4 rad, the others 0), so its own spoke runs on from the flange, in front of
+# link 5. From the paper's random start (0.1 randn + 1) some wrists face away and lay link 5
+# along the arm's own spoke: arm 40's comes within 5.6 mm of it (validate: seeds 2 to 5
+# put 3 to 7 arms within 10 mm of theirs). Now every two arms, and every arm and the
+# payload, keep more than 50 mm (kinematic and physics, contacts on).
 # About 0.85 x realtime on one core (README, Performance).
-# Clearance: two arms keep 21.7 mm; arm 40's link 5 comes within 5.6 mm of the hub's spokes at
-# t = 3.38 s (kinematic), short of the 10 mm safety distance.
 name: ring100
 seed: 1
 mode: physics
@@ -14,7 +16,7 @@ timestep: 0.001
 control_dt: 0.001
 arms:
   count: 100
-  initial_joints: {mean: 1.0, std: 0.1}
+  initial_joints: {values: [[0.0, 1.2, 0.0, 1.0, 0.0, 1.4, 0.0]]}
   joint_limits: [-2.0, 2.0]
   velocity_limits: [-0.7, 0.7]
 payload: {mass: 20.0, grasp: point}
