@@ -177,7 +177,7 @@ def test_compare_draws_the_internal_wrench_in_physics_mode(tmp_path):
 def test_compare_position_against_pose_control_on_rigid_grasps(tmp_path, capsys):
     """circle10_pose with --tasks position,pose: the same method under both tasks; pose
     control squeezes the payload far less (measured over 0.3-0.6 s: about 4 N against 70 N;
-    over the shipped 10 s, 8.8 N against 483 N)."""
+    over the shipped 10 s, 0.86 N against 234 N)."""
     raw = load_raw("circle10_pose")
     raw["duration"] = 0.6
     s = parse_scenario(raw)[0]

@@ -1,7 +1,7 @@
 """The physics targets of pose control through rigid welds, on circle10_pose.yaml
 as shipped (10 s, physics): position within 1e-3 m, orientation within 5e-3 rad, no MuJoCo
 warning, welds at the micrometre level, and an internal force at least ten times lower than
-position-only control's on the same rigid grasps (measured: 8.8 N against 483 N)."""
+position-only control's on the same rigid grasps (measured: 0.86 N against 234 N)."""
 
 from __future__ import annotations
 
@@ -28,11 +28,11 @@ def summaries() -> dict[str, dict]:
 def test_pose_control_tracks_the_pose_through_rigid_welds(summaries):
     m = summaries["pose"]
     assert m["status"] == "completed" and m["mujoco_warnings"] == 0
-    assert m["payload_tracking_error_max_m"] <= 1e-3  # measured 1.8e-4
-    assert m["tracking_error_max_m"] <= 1e-3  # 2.2e-4
-    assert m["payload_orientation_error_max_rad"] <= 5e-3  # 1.1e-4
-    assert m["orientation_error_max_rad"] <= 5e-3  # 1.1e-4
-    assert m["weld_violation_max_m"] <= 1e-5  # 2.7e-6
+    assert m["payload_tracking_error_max_m"] <= 1e-3  # measured 7.3e-5
+    assert m["tracking_error_max_m"] <= 1e-3  # 7.7e-5
+    assert m["payload_orientation_error_max_rad"] <= 5e-3  # 1.9e-5
+    assert m["orientation_error_max_rad"] <= 5e-3  # 1.9e-5
+    assert m["weld_violation_max_m"] <= 1e-5  # 2.5e-6
 
 
 def test_pose_control_squeezes_the_payload_ten_times_less_than_position_control(summaries):

@@ -53,7 +53,7 @@ def kinematic_errors(name: str, *sets: str) -> dict[str, float]:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["circle10_pose.yaml", "tray6.yaml"])
 def test_pose_scenarios_meet_the_kinematic_targets(name: str) -> None:
-    """Measured: circle10_pose 6.3e-5 m, 8.9e-6 rad; tray6 3.3e-5 m, 6.2e-5 rad."""
+    """Measured: circle10_pose 1.4e-5 m, 2.0e-6 rad; tray6 2.9e-5 m, 6.7e-5 rad."""
     errors = kinematic_errors(name)
     assert errors["infeasible_periods"] == 0
     assert errors["joint_excess_rad"] <= 0.0

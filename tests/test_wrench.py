@@ -216,8 +216,8 @@ def _tray_scenario(grasp: str) -> dict:
     raw["payload"] = {"mass": 3.0, "grasp": grasp, "shape": "box", "size": [0.6, 0.4, 0.02]}
     raw["topology"] = {"edges": [[1, 2], [2, 3], [3, 4], [4, 1]], "leaders": [1, 3]}
     raw["output"] = {"video": False, "plots": False}
-    # Newton on the welds alone: no contact may push the tray (a box tray's rim lies
-    # inside the arms' wrists today, as in tray6, which ships with contacts off too)
+    # Newton on the welds alone: no contact may push the tray (from circle10's random
+    # start the tray's rim lies inside the arms' wrists)
     raw["physics"] = {"contacts": "none"}
     return raw
 
