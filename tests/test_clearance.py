@@ -174,20 +174,7 @@ def test_same_whatever_the_run_s_contacts(crowded):
 
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
-NOT_YET = {
-    "circle10_pose": "arm 4's link 5 passes 48 mm into its own spoke at t = 3.4 s (kinematic, "
-    "ring 1.2-1.4 m alike): the pose task turns the wrist back along the spoke",
-    "tray6": "links 5 pass 27-55 mm into the tray in every start tried with the tool down or "
-    "forward, and 48 mm with today's (the tool points back over the tray)",
-    "ring100": "arm 40's link 5 comes within 5.6 mm of the hub's spokes at t = 3.38 s "
-    "(kinematic); two arms keep 21.7 mm",
-}
-SHIPPED = [
-    pytest.param(p.stem, marks=pytest.mark.xfail(strict=True, reason=NOT_YET[p.stem]))
-    if p.stem in NOT_YET
-    else p.stem
-    for p in sorted(SCENARIOS.glob("*.yaml"))
-]
+SHIPPED = sorted(p.stem for p in SCENARIOS.glob("*.yaml"))
 
 
 def _pairs_within(model, data, g1, g2, limit_m):
@@ -198,17 +185,20 @@ def _pairs_within(model, data, g1, g2, limit_m):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mode", ["kinematic", "physics"])
 @pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_scenario_keeps_the_safety_distance(name):
-    """Each shipped scenario, run kinematically for its whole duration, replayed at 100
-    recorded instants through mj_geomDistance (every pair of geoms of two arms, and of an
-    arm and the payload but links 6, 7, whose bounding spheres come within 0.1 m): no pair
-    is ever closer than physics.safety_distance (0.01 m)."""
-    s, _ = load_scenario(SCENARIOS / f"{name}.yaml", ["mode=kinematic"])
+def test_shipped_scenario_keeps_the_safety_distance(name, mode):
+    """Each shipped scenario as shipped (contacts on in physics mode), run in each mode for
+    its whole duration, replayed at 100 recorded instants through mj_geomDistance (every
+    pair of geoms of two arms, and of an arm and the payload but links 6, 7, whose bounding
+    spheres come within 0.1 m): no pair is ever closer than physics.safety_distance
+    (0.01 m)."""
+    s, _ = load_scenario(SCENARIOS / f"{name}.yaml", [f"mode={mode}"])
     every = round(s.duration / s.control_dt / 100)
     s, _ = load_scenario(
-        SCENARIOS / f"{name}.yaml", ["mode=kinematic", f"output.record_every={every}"]
+        SCENARIOS / f"{name}.yaml", [f"mode={mode}", f"output.record_every={every}"]
     )
+    assert s.physics.contacts == "all"
     rollout = simulate(s)
     assert rollout.status == "completed"
     scene = rollout.scene
