@@ -23,6 +23,7 @@ import numpy as np
 from iiwa_coop.arms.interface import ArmView, Inbox
 from iiwa_coop.arms.plugins import allow_plugins
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
+from iiwa_coop.run.assemble import assemble
 from iiwa_coop.run.sim import Simulation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
@@ -54,7 +55,7 @@ class Run:
         raw = read_yaml(SCENARIO)
         for item in overrides:
             apply_override(raw, item)
-        self.loop = Simulation(parse_scenario(raw)[0], None)
+        self.loop = Simulation(assemble(parse_scenario(raw)[0]))
         self.step = 0
 
     def block(self, n: int) -> float:

@@ -26,7 +26,7 @@ import numpy as np
 from iiwa_coop.config import apply_override, parse_scenario, read_yaml
 from iiwa_coop.control.controller import Controller, Sensing
 from iiwa_coop.envs import CoopTransportEnv, CoopTransportParallelEnv
-from iiwa_coop.run.assemble import build_controller
+from iiwa_coop.run.assemble import assemble, build_controller
 from iiwa_coop.run.sim import Simulation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "circle10.yaml"
@@ -41,7 +41,7 @@ class Run:
         raw = read_yaml(SCENARIO)
         for item in overrides:
             apply_override(raw, item)
-        self.loop = Simulation(parse_scenario(raw)[0], None)
+        self.loop = Simulation(assemble(parse_scenario(raw)[0]))
         self.step = 0
 
     def block(self, n: int) -> tuple[float, float]:

@@ -19,6 +19,7 @@ import statistics
 from pathlib import Path
 
 from iiwa_coop.config import load_scenario
+from iiwa_coop.run.assemble import assemble
 from iiwa_coop.run.sim import Simulation
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -33,7 +34,7 @@ class TimedLoop:
         sets = ["mode=kinematic", "output.video=false", f"controller.task={task}"]
         s, _ = load_scenario(SCENARIOS / name, sets)
         self.times: dict[str, float] = {}
-        self.loop = Simulation(s, None, part_times=self.times)
+        self.loop = Simulation(assemble(s), part_times=self.times)
         self.step = 0
 
     def block_s(self, periods: int) -> float:

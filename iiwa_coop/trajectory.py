@@ -28,6 +28,7 @@ from iiwa_coop import so3
 from iiwa_coop.errors import ConfigError
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+SAMPLE_BLOCK = 1024  # control periods of a path sampled at once (SampledTrajectory)
 
 
 class Orientation(Protocol):
@@ -361,3 +362,52 @@ def _golden_max(f: Callable[[float], float], lo: float, hi: float, tol: float) -
             d = a + _INV_PHI * (b - a)
             fd = f(d)
     return max(fc, fd, f(lo), f(hi))
+
+
+class SampledTrajectory:
+    """``trajectory`` sampled at the control periods (``dt_s`` apart), ``SAMPLE_BLOCK``
+    periods at a time (one vectorised evaluation): the one a run's controller and recorder
+    share. Times off the control grid, and arrays of times, are evaluated directly."""
+
+    def __init__(self, trajectory: Trajectory, dt_s: float) -> None:
+        self.trajectory, self.dt_s = trajectory, dt_s
+        self._first = 0
+        self._d = self._v = np.zeros((0, 3))
+        self._t_last: float | None = None
+        self._last = (self._d, self._v)
+
+    def at_step(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(d_0, v_d)`` of period ``step`` (views into the block)."""
+        k = step - self._first
+        if not 0 <= k < len(self._d):
+            t_s = np.arange(step, step + SAMPLE_BLOCK) * self.dt_s
+            self._d = self.trajectory.displacement(t_s)
+            self._v = self.trajectory.velocity(t_s)
+            self._first, k = step, 0
+        return self._d[k], self._v[k]
+
+    def _sample(self, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The sample at ``t_s`` if it is a control period's time, else None."""
+        if not isinstance(t_s, float | int) or t_s < 0.0:
+            return None
+        if t_s == self._t_last:  # the controller asks for both at the same t
+            return self._last
+        step = round(t_s / self.dt_s)
+        if step * self.dt_s != t_s:
+            return None
+        self._t_last, self._last = t_s, self.at_step(step)
+        return self._last
+
+    def displacement(self, t_s: float | np.ndarray) -> np.ndarray:
+        sample = self._sample(t_s)
+        return self.trajectory.displacement(t_s) if sample is None else sample[0]
+
+    def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
+        sample = self._sample(t_s)
+        return self.trajectory.velocity(t_s) if sample is None else sample[1]
+
+    def rotation(self, t_s: float | np.ndarray) -> np.ndarray:
+        return self.trajectory.rotation(t_s)
+
+    def angular_velocity(self, t_s: float | np.ndarray) -> np.ndarray:
+        return self.trajectory.angular_velocity(t_s)

@@ -14,6 +14,7 @@ import pytest
 from iiwa_coop.config import load_scenario
 from iiwa_coop.results.metrics import GRAVITY_M_S2, summarize
 from iiwa_coop.results.outputs import DeferredSignals
+from iiwa_coop.run.assemble import assemble
 from iiwa_coop.run.sim import Simulation, simulate
 from tests.conftest import SCENARIOS
 
@@ -51,7 +52,7 @@ def _weld_forces_on_payload_n(loop: Simulation) -> np.ndarray:
 @pytest.mark.parametrize("mass_kg", [2.0, 20.0])
 def test_the_welds_carry_the_payload_weight(mass_kg):
     s = _symmetric_hold(mass_kg)
-    loop = Simulation(s, None)
+    loop = Simulation(assemble(s))
     assert loop.scene.model.body_gravcomp[loop.scene.payload_body_id] == 0.0
     np.testing.assert_allclose(loop.scene.model.opt.gravity, [0.0, 0.0, -GRAVITY_M_S2])
     loop.run(None, 0.0, DeferredSignals())

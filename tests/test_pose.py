@@ -20,6 +20,7 @@ from iiwa_coop.control.pose import POSE_DIM, pose_displacement_into, pose_qps_in
 from iiwa_coop.control.qp import qp_params
 from iiwa_coop.control.rnn import ProjectionRNN
 from iiwa_coop.errors import ConfigError
+from iiwa_coop.run.assemble import assemble
 from iiwa_coop.run.sim import Simulation
 from iiwa_coop.trajectory import Circle, Oscillation, Product, Waypoints
 from iiwa_coop.world.arm import flange_pose_jacobians, flange_poses
@@ -34,7 +35,7 @@ ARM, NON_NEIGHBOUR = 0, 4
 
 def _loop(name: str, *sets: str) -> Simulation:
     s, _ = load_scenario(SCENARIOS / name, ["mode=kinematic", "output.video=false", *sets])
-    return Simulation(s, None)
+    return Simulation(assemble(s))
 
 
 @pytest.fixture(scope="module")

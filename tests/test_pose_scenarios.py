@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from iiwa_coop import so3
 from iiwa_coop.config import load_scenario
 from iiwa_coop.results.metrics import displacement, summarize
+from iiwa_coop.run.assemble import assemble
 from iiwa_coop.run.sim import Simulation, simulate
 from tests.conftest import SCENARIOS
 
@@ -21,7 +22,7 @@ def kinematic_errors(name: str, *sets: str) -> dict[str, float]:
     """The worst position (m) and orientation (rad) error of any flange over t >= settle,
     how far the joints went past their bounds (rad; <= 0 inside), the infeasible periods."""
     s, _ = load_scenario(SCENARIOS / name, ["mode=kinematic", "output.video=false", *sets])
-    loop = Simulation(s, None)
+    loop = Simulation(assemble(s))
     scene, data, traj = loop.scene, loop.data, loop.trajectory
     sites = scene.flange_site_ids
     pos0 = data.site_xpos[sites].copy()

@@ -96,9 +96,9 @@ def test_an_absurd_payload_diverges_through_the_cli(tmp_path):
 def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, capsys):
     """A trajectory that turns NaN at t = 0.05 s (asked at one time or at many, as the
     loop samples it): the leaders' estimates follow."""
-    from iiwa_coop.run import sim
+    from iiwa_coop.run import assemble
 
-    real = sim.build_trajectory
+    real = assemble.build_trajectory
 
     class Poisoned:
         def __init__(self, inner):
@@ -111,7 +111,7 @@ def test_a_nan_in_the_command_path_is_caught_and_saved(tmp_path, monkeypatch, ca
             v = self.inner.velocity(t_s)
             return np.where(np.asarray(t_s)[..., None] >= 0.05, np.nan, v)
 
-    monkeypatch.setattr(sim, "build_trajectory", lambda s: Poisoned(real(s)))
+    monkeypatch.setattr(assemble, "build_trajectory", lambda s: Poisoned(real(s)))
     code = main(["run", str(_scenario_file(tmp_path, "duration=0.2")), "--quiet"])
     err = capsys.readouterr().err
     assert code == 1
@@ -161,9 +161,9 @@ def test_interrupted_while_building_returns_an_empty_rollout(monkeypatch):
 
 
 def test_a_nan_command_ends_the_run_and_says_where(monkeypatch):
-    from iiwa_coop.run import sim
+    from iiwa_coop.run import assemble
 
-    real = sim.build_controller
+    real = assemble.build_controller
 
     def poisoned(*args):
         controller = real(*args)
@@ -177,7 +177,7 @@ def test_a_nan_command_ends_the_run_and_says_where(monkeypatch):
         controller.command = nan_at_arm_4
         return controller
 
-    monkeypatch.setattr(sim, "build_controller", poisoned)
+    monkeypatch.setattr(assemble, "build_controller", poisoned)
     rollout = simulate(_scenario("duration=0.1"))
     assert (rollout.status, rollout.control_steps) == ("diverged", 30)
     assert rollout.message == "t = 0.0300 s: NaN in the command of arm 4 joint 6"
@@ -185,9 +185,9 @@ def test_a_nan_command_ends_the_run_and_says_where(monkeypatch):
 
 
 def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
-    from iiwa_coop.run import sim
+    from iiwa_coop.run import assemble
 
-    real = sim.build_controller
+    real = assemble.build_controller
 
     def interrupted_at_step_20(*args):
         controller = real(*args)
@@ -201,7 +201,7 @@ def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
         controller.command = maybe_stop
         return controller
 
-    monkeypatch.setattr(sim, "build_controller", interrupted_at_step_20)
+    monkeypatch.setattr(assemble, "build_controller", interrupted_at_step_20)
     rollout = simulate(_scenario("duration=0.1", "output.record_every=3"))
     assert (rollout.status, rollout.control_steps) == ("interrupted", 20)
     assert rollout.message == "interrupted by KeyboardInterrupt at t = 0.020 s"
@@ -220,10 +220,10 @@ def _raise_term(signum, frame):
 def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
     """SIGTERM sent from inside the controller at step 20: step 20 finishes, the run stops
     before step 21, and the handler in place (here raising _Term) is the one that ran."""
-    from iiwa_coop.run import sim
+    from iiwa_coop.run import assemble
 
     signal.signal(signal.SIGTERM, _raise_term)
-    real = sim.build_controller
+    real = assemble.build_controller
 
     def signalled_at_step_20(*args):
         controller = real(*args)
@@ -238,7 +238,7 @@ def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
         controller.command = maybe_signal
         return controller
 
-    monkeypatch.setattr(sim, "build_controller", signalled_at_step_20)
+    monkeypatch.setattr(assemble, "build_controller", signalled_at_step_20)
     rollout = simulate(_scenario("duration=0.1"))
     assert (rollout.status, rollout.control_steps) == ("interrupted", 21)
     assert rollout.message == "interrupted by _Term at t = 0.021 s"

@@ -8,7 +8,8 @@ import pytest
 from iiwa_coop.config import load_scenario
 from iiwa_coop.results.metrics import summarize
 from iiwa_coop.run.assemble import build_trajectory, scene_config
-from iiwa_coop.run.sim import LOOP_PARTS, SAMPLE_BLOCK, simulate
+from iiwa_coop.run.sim import LOOP_PARTS, simulate
+from iiwa_coop.trajectory import SAMPLE_BLOCK
 from iiwa_coop.world.scene import build_scene
 from tests.conftest import SCENARIOS
 

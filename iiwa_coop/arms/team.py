@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from iiwa_coop.arms.interface import ArmController, ArmLimits, ArmView, Command, Inbox
-from iiwa_coop.comms.network import Network, Post, Slots
+from iiwa_coop.comms.network import InboxLayout, Network, Post
 from iiwa_coop.control.controller import Sensing, command_rate
 from iiwa_coop.errors import ControllerError, IiwaCoopError, short_repr
 from iiwa_coop.trajectory import Trajectory
@@ -182,8 +182,8 @@ class ArmTeam:
 def _slots(pairs: np.ndarray, n_arms: int) -> tuple[list[np.ndarray], np.ndarray]:
     """Each arm's inbox senders (read-only, ascending, -1 padding to the largest inbox) and
     ``slot[dst, src]``, the slot of the message src -> dst
-    (:class:`~iiwa_coop.comms.network.Slots`)."""
-    slots = Slots(pairs, n_arms)
+    (:class:`~iiwa_coop.comms.network.InboxLayout`)."""
+    slots = InboxLayout(pairs, n_arms)
     padded = [_frozen(np.array(s + [-1] * (slots.width - len(s)), np.int64)) for s in slots.senders]
     return padded, slots.index.T.copy()
 

@@ -167,14 +167,23 @@ class Network:
         return {} if mail is None else mail.counts
 
 
-class Slots:
-    """Each receiver's fixed inbox slots: the arms that send to it in any graph of the
-    schedule (``pairs``, (P, 2) directed (src, dst)), ascending, one slot each; a message
-    src -> dst goes to slot ``index[src, dst]`` (-1: no such pair)."""
+class InboxLayout:
+    """Which slot of each arm's inbox holds which sender's messages: one slot per arm that
+    sends to it in any graph of the schedule (``pairs``, (P, 2) directed (src, dst)), in
+    ascending order of the senders."""
+
+    senders: list[list[int]]
+    """``senders[dst]``: the arms whose messages can reach arm ``dst``, ascending; slot ``k``
+    of its inbox holds ``senders[dst][k]``'s."""
+    width: int
+    """The largest inbox's number of slots (0 without pairs)."""
+    index: np.ndarray
+    """(N, N) int64: ``index[src, dst]`` the slot of arm ``dst``'s inbox that arm ``src``'s
+    messages go to; -1 where ``src`` never sends to ``dst``."""
 
     def __init__(self, pairs: np.ndarray, n_arms: int) -> None:
         self.senders = [sorted(int(j) for j in pairs[pairs[:, 1] == i, 0]) for i in range(n_arms)]
-        self.width = max((len(s) for s in self.senders), default=0)  # the largest inbox
+        self.width = max((len(s) for s in self.senders), default=0)
         self.index = np.full((n_arms, n_arms), -1, np.int64)
         for i, senders in enumerate(self.senders):
             for k, j in enumerate(senders):

@@ -1,7 +1,8 @@
 """What both environments share: the scenario and its seeds, one episode stepped period by
 period through the run's own loop, the reward's terms and the offscreen view.
 
-An episode is a :class:`~iiwa_coop.run.sim.Simulation` driven from outside: ``reset``
+An episode is a :class:`~iiwa_coop.run.sim.Simulation` of an assembled plan
+(:func:`~iiwa_coop.run.assemble.assemble`, the agents commanding) driven from outside: ``reset``
 builds the loop and takes the first half of period 0
 (:meth:`~iiwa_coop.run.sim.Simulation.sense_period`); each ``step`` hands the agents' joint
 velocities to the second half (:meth:`~iiwa_coop.run.sim.Simulation.finish_period`) and then
@@ -23,10 +24,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from iiwa_coop.comms.network import Network
 from iiwa_coop.config import Scenario
 from iiwa_coop.config.load import apply_override, parse_scenario, read_yaml
-from iiwa_coop.control.controller import Sensing
 from iiwa_coop.errors import (
     ConfigError,
     EnvironmentProblem,
@@ -50,7 +49,7 @@ from iiwa_coop.results.render import (
     set_replay_state,
 )
 from iiwa_coop.results.rollout import Rollout, Status, completion_warnings
-from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.assemble import CommandedBy, assemble, build_scene_checked
 from iiwa_coop.run.sim import Simulation
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.scene import Scene
@@ -139,23 +138,6 @@ def next_seed(rng: np.random.Generator) -> int:
     return int(rng.integers(SEED_LIMIT))
 
 
-class AgentsCommand:
-    """The loop's controller when the agents command: never asked for a command. Carries the
-    environment's network (None for one agent), whose counts the loop records with faults."""
-
-    def __init__(self, network: Network | None = None) -> None:
-        self.network = network
-
-    def reset(self, sensing: Sensing) -> None:
-        del sensing
-
-    def command(self, t_s: float, sensing: Sensing, dt_s: float) -> np.ndarray:
-        raise UsageError("AgentsCommand.command", t_s, "the agents' actions, through step()")
-
-    def telemetry(self) -> dict[str, np.ndarray]:
-        return {}
-
-
 @dataclass(frozen=True)
 class RewardTerms:
     """What a period left, for the reward (true state, after the step; metres, radians):
@@ -202,12 +184,12 @@ def _terms_into(ee, ee0, d_0, dist0, q, q_min, q_max, tracking, excess):
 
 
 class Episode:
-    """One episode: ``scenario`` in ``scene`` with the agents commanding (``network``: the
-    one the agents' messages go through, or None)."""
+    """One episode: ``scenario`` in ``scene`` with the agents commanding (``commanded_by``:
+    one agent, or one per arm whose messages go through the plan's ``network``)."""
 
-    def __init__(self, s: Scenario, scene: Scene, network: Network | None = None) -> None:
+    def __init__(self, s: Scenario, scene: Scene, commanded_by: CommandedBy = "one_agent") -> None:
         self.s, self.scene = s, scene
-        self.loop = Simulation(s, scene, controller=AgentsCommand(network))
+        self.loop = Simulation(assemble(s, scene=scene, commanded_by=commanded_by))
         self.n_arms, self.n_steps = scene.n_arms, self.loop.n_control
         self.step = 0
         self.done = False
@@ -375,6 +357,39 @@ class LiveView:
         if self._view is not None:
             self._view.close()
             self._view = None
+
+
+class EnvLifecycle:
+    """What both environments do around their episodes: ``render()`` and ``close()``, and
+    the checks that refuse a closed environment, or a step before ``reset()``. Mixed in
+    first; the environment sets ``render_mode``, ``episode`` (None until a reset),
+    ``_view`` (a :class:`LiveView`) and ``_closed``."""
+
+    render_mode: str | None
+    episode: Episode | None
+    _view: LiveView
+    _closed: bool
+
+    def render(self) -> np.ndarray | None:
+        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        return self._view.frame(self._live())
+
+    def close(self) -> None:
+        """Frees the renderer; the environment then refuses reset() and step()."""
+        self._view.close()
+        self._closed = True
+
+    def _live(self) -> Episode:
+        self._open()
+        if self.episode is None:
+            raise UsageError("step", "before reset()", "reset() first")
+        return self.episode
+
+    def _open(self) -> None:
+        if self._closed:
+            raise UsageError("the environment", "closed", "a new one (close() ends it)")
 
 
 def info_of(episode: Episode) -> dict[str, Any]:

@@ -46,6 +46,7 @@ from iiwa_coop.config import Scenario
 from iiwa_coop.control.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
 from iiwa_coop.control.rnn import PAPER, ProjectionRNN, Resolution
 from iiwa_coop.envs.episode import (
+    EnvLifecycle,
     Episode,
     LiveView,
     RewardTerms,
@@ -117,7 +118,7 @@ def float_box(shape: tuple[int, ...], bound: float, high: float | None = None) -
     return spaces.Box(low, high, shape, np.float64)
 
 
-class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
+class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
     """N iiwa arms carrying one payload along the scenario's path (module docstring).
 
     ``scenario``: a YAML path or a :class:`~iiwa_coop.config.Scenario`; ``overrides`` as
@@ -209,16 +210,6 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
         info = info_of(episode) | {"terms": terms.as_info()}
         return self._observe(), reward, diverged, episode.truncated, info
 
-    def _live(self) -> Episode:
-        self._open()
-        if self.episode is None:
-            raise UsageError("step", "before reset()", "reset() first")
-        return self.episode
-
-    def _open(self) -> None:
-        if self._closed:
-            raise UsageError("the environment", "closed", "a new one (close() ends it)")
-
     def _joint_velocities(self, action: np.ndarray) -> np.ndarray:
         """The action as (N, 7) targets: as given, or for ``task`` through the QP (12) with
         the scenario's ``controller.redundancy`` and ``controller.infeasible`` (an arm whose
@@ -255,14 +246,3 @@ class CoopTransportEnv(gym.Env[Observation, np.ndarray]):
             "r_d": r_d,
             "v_d": v_d,
         }
-
-    def render(self) -> np.ndarray | None:
-        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self._view.frame(self._live())
-
-    def close(self) -> None:
-        """Frees the renderer; the environment then refuses reset() and step()."""
-        self._view.close()
-        self._closed = True

@@ -60,9 +60,10 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from iiwa_coop.arms.plugins import MAX_MESSAGE_SIZE
-from iiwa_coop.comms.network import Network, Slots
+from iiwa_coop.comms.network import InboxLayout
 from iiwa_coop.config import Scenario
 from iiwa_coop.envs.episode import (
+    EnvLifecycle,
     Episode,
     LiveView,
     RewardTerms,
@@ -82,7 +83,7 @@ from iiwa_coop.envs.gym_env import (
 )
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.jit import njit
-from iiwa_coop.run.assemble import build_fault_plan, build_schedule
+from iiwa_coop.run.assemble import build_schedule
 from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
 from iiwa_coop.world.arm import ARM_DOF
 
@@ -100,7 +101,7 @@ def default_rewards(terms: RewardTerms) -> np.ndarray:
     return -(team + terms.tracking_error_m + terms.joint_excess_rad)
 
 
-class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
+class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
     """N arms carrying one payload, one agent each (module docstring). ``scenario`` and
     ``overrides`` as for :class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`."""
 
@@ -133,7 +134,7 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         schedule = build_schedule(s)
-        self.slots = Slots(schedule.message_pairs, self.n_arms)
+        self.slots = InboxLayout(schedule.message_pairs, self.n_arms)
         self.n_slots = max(1, self.slots.width)  # K, at least one (every shape non-empty)
         self.n_topologies = len(schedule.topologies)
         self._scenario_seed, self._seeded = s.seed, False
@@ -211,9 +212,9 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         elif self._seeded:
             self._scenario_seed = next_seed(self._rng)
         s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
-        schedule = build_schedule(s)
-        self.network = Network(schedule, faults=build_fault_plan(s, schedule))
-        self.episode = Episode(s, scene, self.network)
+        self.episode = Episode(s, scene, "agent_per_arm")
+        assert self.episode.loop.network is not None  # the plan's, for the agents' messages
+        self.network = self.episode.loop.network
         self.agents = list(self.possible_agents)
         self._new_mail()
         self._exchange()
@@ -341,12 +342,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
                 )
         return joint_vel
 
-    def _live(self) -> Episode:
-        self._open()
-        if self.episode is None:
-            raise UsageError("step", "before reset()", "reset() first")
-        return self.episode
-
     def _observations(self) -> dict[str, Obs]:
         """Each agent's observation: its rows of arrays made anew each step, and of the
         network's flags made anew only when they change, read-only (:meth:`_renew_steady`):
@@ -394,21 +389,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         }
         rows = {key: _read_only(value.copy()) for key, value in flags.items()}
         self._steady = [{key: value[i] for key, value in rows.items()} for i in range(self.n_arms)]
-
-    def render(self) -> np.ndarray | None:
-        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self._view.frame(self._live())
-
-    def close(self) -> None:
-        """Frees the renderer; the environment then refuses reset() and step()."""
-        self._view.close()
-        self._closed = True
-
-    def _open(self) -> None:
-        if self._closed:
-            raise UsageError("the environment", "closed", "a new one (close() ends it)")
 
 
 @njit(cache=True)

@@ -1,13 +1,18 @@
 """One run end to end: scenario in; Rollout, metrics, figures, video and report out.
 
+The data flows one way: the scenario's cost is checked,
+:func:`~iiwa_coop.run.assemble.assemble` makes the run's plan (the scene built once, its
+camera checked), :func:`~iiwa_coop.run.sim.simulate` runs it, and the results layer writes
+what it recorded.
+
 The run folder's life: everything that can be checked before the simulation is checked
-first (the scenario, its cost, the compiled scene and its camera), and only then is the
-folder made, so bad input never leaves one. ``summary.json`` is written first (``status:
-running``, with the pid and host of the process), then ``scenario.yaml``, the time series,
-and ``summary.json`` again, last, with the final status and ``outputs``: the files the
-folder holds. The final status is the one the CLI's exit code says: ``completed`` (0),
-``diverged`` or ``failed`` (1: an error while writing, e.g. a full disk), ``interrupted``
-(130 / 143, also during figures or video).
+first (the scenario, its cost, the plan: the compiled scene and its camera, the controller
+or plug-in team), and only then is the folder made, so bad input never leaves one.
+``summary.json`` is written first (``status: running``, with the pid and host of the
+process), then ``scenario.yaml``, the time series, and ``summary.json`` again, last, with
+the final status and ``outputs``: the files the folder holds. The final status is the one
+the CLI's exit code says: ``completed`` (0), ``diverged`` or ``failed`` (1: an error while
+writing, e.g. a full disk), ``interrupted`` (130 / 143, also during figures or video).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from iiwa_coop.results.render import check_camera, render_video
 from iiwa_coop.results.report import write_report
 from iiwa_coop.results.rerun import RECORDING_FILE, RunData, import_rerun, write_run_recording
 from iiwa_coop.results.rollout import Rollout
-from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.assemble import assemble, build_scene_checked
 from iiwa_coop.run.sim import all_finite, simulate
 from iiwa_coop.world.scene import Scene
 
@@ -85,9 +90,11 @@ def run_scenario(
 
     Bad input (ConfigError; also a cost past the limits of
     :func:`~iiwa_coop.config.checks.check_cost` unless ``force``) is raised before any
-    folder exists. With ``write``, the run folder is written as the module says; unless
-    the run was interrupted, the figures, the video and ``report.md`` as ``output`` asks,
-    and the time they took (``plots_s``, ``video_s``, ``total_s``) in the last summary.json.
+    folder exists, as is a stop while the plan is assembled (KeyboardInterrupt, or
+    :class:`~iiwa_coop.errors.Terminated`). With ``write``, the run folder is written as the
+    module says; unless the run was interrupted, the figures, the video and ``report.md`` as
+    ``output`` asks, and the time they took (``plots_s``, ``video_s``, ``total_s``) in the
+    last summary.json.
     ``warnings``: those found when a parsed Scenario was loaded, for the report.
     """
     started = time.perf_counter()
@@ -98,13 +105,13 @@ def run_scenario(
         check_cost(scenario)
     if scenario.output.rerun and write:
         import_rerun()  # EnvironmentProblem, with the install line, before any folder
-    scene = prepare_scene(scenario)
+    plan = assemble(scenario, scene=prepare_scene(scenario))
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     if folder is not None:
         _start_folder(folder, scenario)
     if progress is not None:
         progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
-    rollout = simulate(scenario, scene=scene, progress=progress)
+    rollout = simulate(plan, progress=progress)
     with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
         _pause_after_loop(held)
         rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)

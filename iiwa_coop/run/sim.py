@@ -21,20 +21,13 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.config import Scenario
-from iiwa_coop.control.controller import Controller, Sensing
+from iiwa_coop.control.controller import Sensing
 from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
 from iiwa_coop.jit import njit
 from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
-from iiwa_coop.run.assemble import (
-    build_controller,
-    build_fault_plan,
-    build_scene_checked,
-    build_schedule,
-    build_trajectory,
-)
-from iiwa_coop.trajectory import Trajectory
+from iiwa_coop.run.assemble import RunPlan, assemble
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance
 from iiwa_coop.world.scene import Scene
@@ -42,7 +35,6 @@ from iiwa_coop.world.sensor import Sensor
 
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
-SAMPLE_BLOCK = 1024  # control periods of the path sampled at once
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
 PHYSICS_SERIES = (
@@ -116,57 +108,10 @@ def _warning_place(scene: Scene, kind: mujoco.mjtWarning, info: int) -> str:
     return f" (last at arm {arm + 1} joint {joint + 1})"
 
 
-class _SampledTrajectory:
-    """The trajectory sampled at the control periods, ``SAMPLE_BLOCK`` periods at a time
-    (one vectorised evaluation), shared by the controller and the recorder. Times off the
-    control grid, and arrays of times, are evaluated directly."""
-
-    def __init__(self, trajectory: Trajectory, dt_s: float) -> None:
-        self.trajectory, self.dt_s = trajectory, dt_s
-        self._first = 0
-        self._d = self._v = np.zeros((0, 3))
-        self._t_last: float | None = None
-        self._last = (self._d, self._v)
-
-    def at_step(self, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(d_0, v_d)`` of period ``step`` (views into the block)."""
-        k = step - self._first
-        if not 0 <= k < len(self._d):
-            t_s = np.arange(step, step + SAMPLE_BLOCK) * self.dt_s
-            self._d = self.trajectory.displacement(t_s)
-            self._v = self.trajectory.velocity(t_s)
-            self._first, k = step, 0
-        return self._d[k], self._v[k]
-
-    def _sample(self, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The sample at ``t_s`` if it is a control period's time, else None."""
-        if not isinstance(t_s, float | int) or t_s < 0.0:
-            return None
-        if t_s == self._t_last:  # the controller asks for both at the same t
-            return self._last
-        step = round(t_s / self.dt_s)
-        if step * self.dt_s != t_s:
-            return None
-        self._t_last, self._last = t_s, self.at_step(step)
-        return self._last
-
-    def displacement(self, t_s: float | np.ndarray) -> np.ndarray:
-        sample = self._sample(t_s)
-        return self.trajectory.displacement(t_s) if sample is None else sample[0]
-
-    def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
-        sample = self._sample(t_s)
-        return self.trajectory.velocity(t_s) if sample is None else sample[1]
-
-    def rotation(self, t_s: float | np.ndarray) -> np.ndarray:
-        return self.trajectory.rotation(t_s)
-
-    def angular_velocity(self, t_s: float | np.ndarray) -> np.ndarray:
-        return self.trajectory.angular_velocity(t_s)
-
-
 class Simulation:
-    """The state of one run: scene, controller, faults, recorder, and where it got to.
+    """The state of one run of ``plan`` (:func:`~iiwa_coop.run.assemble.assemble`'s, whose
+    parts it holds as attributes: ``scene``, ``trajectory``, ``schedule``, ``faults``,
+    ``network``, ``controller``): the recorder, the MuJoCo state, and where it got to.
 
     ``part_times``, if given, is the public timing hook: every period adds its seconds in
     ``mj_step``, ``sense`` (measuring and checking the state), ``command`` (the
@@ -176,24 +121,13 @@ class Simulation:
     A period is :meth:`sense_period`, the controller's command, then :meth:`finish_period`:
     the run (:meth:`advance`) and the environments of :mod:`iiwa_coop.envs` (which take the
     command from their agents, ``controller`` then standing for them) share these two
-    halves. ``controller`` (default: the scenario's) is reset here, on the first sensing."""
+    halves. The plan's controller is reset here, on the first sensing."""
 
-    def __init__(
-        self,
-        s: Scenario,
-        scene: Scene | None,
-        part_times: dict[str, float] | None = None,
-        controller: Controller | None = None,
-    ) -> None:
-        self.s = s
-        self.scene = scene or build_scene_checked(s)
-        self.trajectory = _SampledTrajectory(build_trajectory(s), s.control_dt)
-        self.schedule = build_schedule(s)
-        self.faults = build_fault_plan(s, self.schedule)
-        self.controller = controller or build_controller(
-            s, self.schedule, self.trajectory, self.faults
-        )
-        self.network = getattr(self.controller, "network", None)
+    def __init__(self, plan: RunPlan, part_times: dict[str, float] | None = None) -> None:
+        self.plan = plan
+        self.s = s = plan.scenario
+        self.scene, self.trajectory, self.schedule = plan.scene, plan.trajectory, plan.schedule
+        self.faults, self.network, self.controller = plan.faults, plan.network, plan.controller
         self.data = self.scene.make_data()
         self.physics = s.mode == "physics"
         self.n_control = round(s.duration / s.control_dt)
@@ -227,7 +161,7 @@ class Simulation:
             for part in LOOP_PARTS:
                 part_times.setdefault(part, 0.0)
         self._names: list[str] = []
-        self.q_kin = self.scene.config.initial_joints_rad.copy()
+        self.q_kin = plan.start_joints_rad.copy()
         self.scene.set_arm_joints(self.data, self.q_kin)
         sensing = self.sensing
         self.sensor.sense(sensing.q, sensing.ee_pos, sensing.jac, False, sensing.ee_rot)  # step 0
@@ -408,26 +342,32 @@ class Simulation:
 
 
 def simulate(
-    s: Scenario,
+    run: RunPlan | Scenario,
     scene: Scene | None = None,
     progress: Callable[[float, float], None] | None = None,
     part_times: dict[str, float] | None = None,
 ) -> Rollout:
-    """Run scenario ``s``. Never raises for a divergence or an interruption: SIGINT and
-    SIGTERM (also while the scene is built) stop the run between two control periods,
-    through the handlers in place (see :class:`~iiwa_coop.results.outputs.DeferredSignals`). The
-    Rollout then holds what was recorded up to that point, with its status and message:
-    an interrupted run the rows of the ``control_steps`` periods it finished, a diverged
-    one also the row of the period whose command was not finite. Bad input found while
-    building (a scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the
-    loop's timing hook (:class:`Simulation`), seconds per part summed over the periods."""
+    """Run ``run``: a plan (:func:`~iiwa_coop.run.assemble.assemble`'s), or a scenario, which
+    is assembled here first (on ``scene`` if given; a plan holds its own). Never raises for a
+    divergence or an interruption: SIGINT and SIGTERM (also while a scenario is assembled)
+    stop the run between two control periods, through the handlers in place (see
+    :class:`~iiwa_coop.results.outputs.DeferredSignals`). The Rollout then holds what was
+    recorded up to that point, with its status and message: an interrupted run the rows of
+    the ``control_steps`` periods it finished, a diverged one also the row of the period
+    whose command was not finite. Bad input found while assembling (a scene MuJoCo cannot
+    compile) raises ConfigError. ``part_times``: the loop's timing hook
+    (:class:`Simulation`), seconds per part summed over the periods."""
+    if isinstance(run, RunPlan) and scene is not None:
+        raise TypeError("simulate(plan, scene=...): a plan holds its scene")
+    s = run.scenario if isinstance(run, RunPlan) else run
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
     loop: Simulation | None = None
     signals = DeferredSignals()
     try:
         with signals:
-            loop = Simulation(s, scene, part_times)
+            plan = run if isinstance(run, RunPlan) else assemble(run, scene=scene)
+            loop = Simulation(plan, part_times)
             loop.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)

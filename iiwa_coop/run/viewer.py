@@ -19,10 +19,9 @@ import numpy as np
 from iiwa_coop.config import Scenario
 from iiwa_coop.errors import EnvironmentProblem, SimulationError
 from iiwa_coop.results.render import DESIRED_RGBA, DESIRED_WIDTH_PX, MAX_PATH_SEGMENTS, add_polyline
-from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.run.assemble import RunPlan, assemble
 from iiwa_coop.run.sim import Simulation
 from iiwa_coop.trajectory import Trajectory
-from iiwa_coop.world.scene import Scene, build_scene
 
 SYNC_PERIOD_S = 1.0 / 60.0  # simulated time between viewer refreshes
 
@@ -61,10 +60,10 @@ class LiveLoop(Simulation):
     period at a time; in kinematic mode the payload is carried along rigidly by the mean
     flange displacement, so that it follows the arms on screen."""
 
-    def __init__(self, s: Scenario, scene: Scene) -> None:
-        super().__init__(s, scene)
-        self.ee0 = scene.flange_positions(self.data).copy()
-        adr = scene.payload_qpos_adr
+    def __init__(self, plan: RunPlan) -> None:
+        super().__init__(plan)
+        self.ee0 = self.scene.flange_positions(self.data).copy()
+        adr = self.scene.payload_qpos_adr
         self.payload0 = self.data.qpos[adr : adr + 3].copy()
 
     def step_period(self, step: int) -> None:
@@ -89,8 +88,8 @@ def view_scenario(scenario: Scenario) -> int:
     import mujoco.viewer
 
     s = scenario
-    scene = build_scene(scene_config(s))
-    loop = LiveLoop(s, scene)
+    loop = LiveLoop(assemble(s))
+    scene = loop.scene
     n_control = round(s.duration / s.control_dt)
     per_sync = max(1, round(SYNC_PERIOD_S / s.control_dt))
     with mujoco.viewer.launch_passive(scene.model, loop.data) as handle:
