@@ -360,15 +360,51 @@ class LiveView:
 
 
 class EnvLifecycle:
-    """What both environments do around their episodes: ``render()`` and ``close()``, and
-    the checks that refuse a closed environment, or a step before ``reset()``. Mixed in
-    first; the environment sets ``render_mode``, ``episode`` (None until a reset),
-    ``_view`` (a :class:`LiveView`) and ``_closed``."""
+    """What both environments share around their episodes: the scenario source and its
+    seeds, the episode now, ``render()`` and ``close()``, and the checks that refuse a
+    closed environment or a step before ``reset()``. Mixed in first; :meth:`_begin` starts
+    it from the constructor's arguments."""
 
-    render_mode: str | None
-    episode: Episode | None
-    _view: LiveView
-    _closed: bool
+    def _begin(
+        self,
+        scenario: str | os.PathLike[str] | Scenario,
+        overrides: Mapping,
+        render_mode: str | None,
+    ) -> Scenario:
+        """The scenario source of ``scenario`` with ``overrides``, no episode yet, the view;
+        returns the base scenario. ConfigError for a bad ``render_mode`` or override."""
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError("render_mode", render_mode, "None or rgb_array")
+        self.render_mode = render_mode
+        self.source = ScenarioSource(scenario, overrides)
+        self.episode: Episode | None = None
+        self._scenario_seed, self._seeded = self.source.base.seed, False
+        self._view = LiveView()
+        self._closed = False
+        return self.source.base
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario of the episode now (its seed is the last reset's)."""
+        return self.episode.s if self.episode is not None else self.source.base
+
+    def _new_episode(
+        self,
+        seed: int | None,
+        rng: np.random.Generator | None,
+        commanded_by: CommandedBy = "one_agent",
+    ) -> Episode:
+        """The episode of a ``reset(seed=...)`` (``seed`` checked): the scenario with
+        ``seed``; without one, after a seeded reset, with a seed drawn from ``rng`` (the
+        generator that reset seeded); else the last one again."""
+        if seed is not None:
+            self._scenario_seed, self._seeded = seed, True
+        elif self._seeded:
+            assert rng is not None  # seeded with the first seeded reset
+            self._scenario_seed = next_seed(rng)
+        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
+        self.episode = Episode(s, scene, commanded_by)
+        return self.episode
 
     def render(self) -> np.ndarray | None:
         """The state now as an RGB array (``render_mode="rgb_array"``), else None."""

@@ -45,17 +45,7 @@ from gymnasium import spaces
 from iiwa_coop.config import Scenario
 from iiwa_coop.control.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
 from iiwa_coop.control.rnn import PAPER, ProjectionRNN, Resolution
-from iiwa_coop.envs.episode import (
-    EnvLifecycle,
-    Episode,
-    LiveView,
-    RewardTerms,
-    ScenarioSource,
-    checked_rewards,
-    checked_seed,
-    info_of,
-    next_seed,
-)
+from iiwa_coop.envs.episode import EnvLifecycle, RewardTerms, checked_rewards, checked_seed, info_of
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
 from iiwa_coop.world.arm import ARM_DOF
@@ -137,11 +127,8 @@ class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
     ) -> None:
         if action_space not in ("joint_velocity", "task"):
             raise ConfigError("action_space", action_space, "joint_velocity or task")
-        if render_mode not in (None, "rgb_array"):
-            raise ConfigError("render_mode", render_mode, "None or rgb_array")
-        self.source = ScenarioSource(scenario, overrides)
-        s = self.source.base
-        self.action_kind, self.reward_of, self.render_mode = action_space, reward, render_mode
+        s = self._begin(scenario, overrides, render_mode)
+        self.action_kind, self.reward_of = action_space, reward
         self.metadata = {**self.metadata, "render_fps": steps_per_second(s)}
         n = s.arms.count
         if action_space == "task":
@@ -162,19 +149,9 @@ class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
                 "v_d": float_box((3,), WORLD_BOUND_M),
             }
         )
-        self._scenario_seed = s.seed
-        self._seeded = False
-        self.episode: Episode | None = None
-        self._view = LiveView()
-        self._closed = False
         self._rnn: ProjectionRNN | None = None
         self._resolution = PAPER
         self._least_squares = np.zeros(n, np.bool_)
-
-    @property
-    def scenario(self) -> Scenario:
-        """The scenario of the episode now (its seed is the last reset's)."""
-        return self.episode.s if self.episode is not None else self.source.base
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -182,12 +159,8 @@ class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
         self._open()
         seed = checked_seed(seed)
         super().reset(seed=seed)
-        if seed is not None:
-            self._scenario_seed, self._seeded = int(seed), True
-        elif self._seeded:
-            self._scenario_seed = next_seed(self.np_random)
-        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
-        self.episode = Episode(s, scene)
+        episode = self._new_episode(seed, self.np_random)
+        s = episode.s
         if self.action_kind == "task":
             c = s.controller
             self._resolution = Resolution(
@@ -195,7 +168,7 @@ class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
             )
             self._rnn = ProjectionRNN(s.arms.count, c.eps, c.rnn_step, resolution=self._resolution)
             self._least_squares = np.zeros(s.arms.count, np.bool_)
-        return self._observe(), info_of(self.episode)
+        return self._observe(), info_of(episode)
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         episode = self._live()

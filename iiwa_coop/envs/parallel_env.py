@@ -62,17 +62,7 @@ from pettingzoo import ParallelEnv
 from iiwa_coop.arms.plugins import MAX_MESSAGE_SIZE
 from iiwa_coop.comms.network import InboxLayout
 from iiwa_coop.config import Scenario
-from iiwa_coop.envs.episode import (
-    EnvLifecycle,
-    Episode,
-    LiveView,
-    RewardTerms,
-    ScenarioSource,
-    checked_rewards,
-    checked_seed,
-    info_of,
-    next_seed,
-)
+from iiwa_coop.envs.episode import EnvLifecycle, RewardTerms, checked_rewards, checked_seed, info_of
 from iiwa_coop.envs.gym_env import (
     WORLD_BOUND_M,
     checked_action,
@@ -123,11 +113,8 @@ class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
         size_ok = isinstance(message_size, int) and not isinstance(message_size, bool)
         if not (size_ok and 0 <= message_size <= MAX_MESSAGE_SIZE):
             raise ConfigError("message_size", message_size, f"an integer in 0..{MAX_MESSAGE_SIZE}")
-        if render_mode not in (None, "rgb_array"):
-            raise ConfigError("render_mode", render_mode, "None or rgb_array")
-        self.source = ScenarioSource(scenario, overrides)
-        s = self.source.base
-        self.message_size, self.reward_of, self.render_mode = message_size, reward, render_mode
+        s = self._begin(scenario, overrides, render_mode)
+        self.message_size, self.reward_of = message_size, reward
         self.metadata = {**self.metadata, "render_fps": steps_per_second(s)}
         self.n_arms = s.arms.count
         self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
@@ -137,10 +124,7 @@ class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
         self.slots = InboxLayout(schedule.message_pairs, self.n_arms)
         self.n_slots = max(1, self.slots.width)  # K, at least one (every shape non-empty)
         self.n_topologies = len(schedule.topologies)
-        self._scenario_seed, self._seeded = s.seed, False
-        self.episode: Episode | None = None
-        self._view = LiveView()
-        self._closed = False
+        self._rng: np.random.Generator | None = None  # seeded by the first seeded reset
         # one space object per agent, as PettingZoo requires (kept here, not in a cache
         # that would keep the environment alive)
         spaces_of = [self._spaces(s) for _ in self.possible_agents]
@@ -195,10 +179,6 @@ class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
             raise UsageError("agent", agent, f"one of {self.possible_agents}")
         return i
 
-    @property
-    def scenario(self) -> Scenario:
-        return self.episode.s if self.episode is not None else self.source.base
-
     # ---------------------------------------------------------------------- episode
 
     def reset(
@@ -208,17 +188,13 @@ class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
         seed = checked_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            self._scenario_seed, self._seeded = seed, True
-        elif self._seeded:
-            self._scenario_seed = next_seed(self._rng)
-        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
-        self.episode = Episode(s, scene, "agent_per_arm")
-        assert self.episode.loop.network is not None  # the plan's, for the agents' messages
-        self.network = self.episode.loop.network
+        episode = self._new_episode(seed, self._rng, "agent_per_arm")
+        assert episode.loop.network is not None  # the plan's, for the agents' messages
+        self.network = episode.loop.network
         self.agents = list(self.possible_agents)
         self._new_mail()
         self._exchange()
-        info = info_of(self.episode)
+        info = info_of(episode)
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def _new_mail(self) -> None:
