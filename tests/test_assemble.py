@@ -11,8 +11,10 @@ import pytest
 from iiwa_coop.config import load_scenario
 from iiwa_coop.control.avoidance import Avoidance
 from iiwa_coop.control.controller import CooperativeController
+from iiwa_coop.errors import UsageError
 from iiwa_coop.run import assemble as assembly
 from iiwa_coop.run.runner import run_scenario
+from iiwa_coop.run.sim import simulate
 from iiwa_coop.world.scene import Scene
 from tests.conftest import SCENARIOS
 
@@ -98,3 +100,10 @@ def test_a_stop_while_a_run_is_assembled_leaves_no_folder(monkeypatch, tmp_path)
     with pytest.raises(KeyboardInterrupt):
         run_scenario(s)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_plan_holds_its_own_scene():
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml", QUICK)
+    plan = assembly.assemble(s)
+    with pytest.raises(UsageError, match="a plan holds its own"):
+        simulate(plan, scene=plan.scene)

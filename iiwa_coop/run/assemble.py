@@ -42,9 +42,10 @@ from iiwa_coop.trajectory import SampledTrajectory, Trajectory
 from iiwa_coop.world.scene import Scene, SceneConfig, build_scene
 
 CommandedBy = Literal["controller", "one_agent", "agent_per_arm"]
-"""Who commands the arms: the scenario's controller (or plug-in team); one agent for all the
-arms (:class:`~iiwa_coop.envs.CoopTransportEnv`); or one agent per arm, whose messages go
-through the scenario's network (:class:`~iiwa_coop.envs.CoopTransportParallelEnv`)."""
+"""Who commands the arms: the scenario's controller (or plug-in team); one agent for all
+the arms (:class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`); or one agent per arm, whose
+messages go through the scenario's network
+(:class:`~iiwa_coop.envs.parallel_env.CoopTransportParallelEnv`)."""
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -22,7 +22,13 @@ import numpy as np
 
 from iiwa_coop.config import Scenario
 from iiwa_coop.control.controller import Sensing
-from iiwa_coop.errors import ControllerError, IiwaCoopError, SimulationError, Terminated
+from iiwa_coop.errors import (
+    ControllerError,
+    IiwaCoopError,
+    SimulationError,
+    Terminated,
+    UsageError,
+)
 from iiwa_coop.jit import njit
 from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.results.outputs import DeferredSignals
@@ -358,7 +364,7 @@ def simulate(
     compile) raises ConfigError. ``part_times``: the loop's timing hook
     (:class:`Simulation`), seconds per part summed over the periods."""
     if isinstance(run, RunPlan) and scene is not None:
-        raise TypeError("simulate(plan, scene=...): a plan holds its scene")
+        raise UsageError("simulate(scene=...)", "with a plan", "no scene: a plan holds its own")
     s = run.scenario if isinstance(run, RunPlan) else run
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
