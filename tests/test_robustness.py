@@ -209,6 +209,28 @@ def test_an_interruption_keeps_the_rows_of_the_finished_periods(monkeypatch):
     assert np.allclose(rollout.series["t"], np.arange(0, 20, 3) * 1e-3)
 
 
+def test_a_stop_while_the_rollout_is_put_together_keeps_every_row(monkeypatch):
+    """SIGINT while the clearance series are measured, after the last period: the rollout
+    is interrupted, not lost, and holds all 100 periods."""
+    from iiwa_coop.run import sim
+
+    real = sim.record_clearance
+
+    def signalled(rollout, scene):
+        os.kill(os.getpid(), signal.SIGINT)
+        real(rollout, scene)
+
+    monkeypatch.setattr(sim, "record_clearance", signalled)
+    rollout = simulate(_scenario("duration=0.1"))
+    assert (rollout.status, rollout.control_steps, rollout.stop_signal) == (
+        "interrupted",
+        100,
+        "SIGINT",
+    )
+    assert rollout.message == "interrupted by SIGINT after the simulation loop"
+    assert len(rollout.series["t"]) == 100 and "arm_clearance_m" in rollout.series
+
+
 class _Term(KeyboardInterrupt):
     """Stands in for the CLI's Terminated."""
 

@@ -360,8 +360,9 @@ def simulate(
     :class:`~iiwa_coop.results.outputs.DeferredSignals`). The Rollout then holds what was
     recorded up to that point, with its status and message: an interrupted run the rows of
     the ``control_steps`` periods it finished, a diverged one also the row of the period
-    whose command was not finite. Bad input found while assembling (a scene MuJoCo cannot
-    compile) raises ConfigError. ``part_times``: the loop's timing hook
+    whose command was not finite; a stop after the last period, while the rollout is put
+    together, makes it interrupted with every row kept. Bad input found while assembling (a
+    scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the loop's timing hook
     (:class:`Simulation`), seconds per part summed over the periods."""
     if isinstance(run, RunPlan) and scene is not None:
         raise UsageError("simulate(scene=...)", "with a plan", "no scene: a plan holds its own")
@@ -389,6 +390,19 @@ def simulate(
         every = s.output.record_every
         loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
     assert loop is not None  # a failure while building raised or returned above
+    with DeferredSignals() as after:  # a stop while the rollout is put together: its status
+        _put_together(rollout, loop, wall0)
+        if after.pending and rollout.status != "interrupted":
+            rollout.status = "interrupted"
+            rollout.stop_signal = "SIGTERM" if after.pending == signal.SIGTERM else "SIGINT"
+            rollout.message = f"interrupted by {rollout.stop_signal} after the simulation loop"
+        after.pending = 0
+        rollout.warnings = completion_warnings(rollout)
+    return rollout
+
+
+def _put_together(rollout: Rollout, loop: Simulation, wall0: float) -> None:
+    """What ``loop`` recorded and measured into ``rollout``, with the clearance series."""
     rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
     if loop.first_period_done is not None:
@@ -401,8 +415,6 @@ def simulate(
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
     record_clearance(rollout, loop.scene)
-    rollout.warnings = completion_warnings(rollout)
-    return rollout
 
 
 def record_clearance(rollout: Rollout, scene: Scene) -> None:
