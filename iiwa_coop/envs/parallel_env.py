@@ -60,18 +60,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from iiwa_coop.arms.plugins import MAX_MESSAGE_SIZE
-from iiwa_coop.comms.network import Network, Slots
+from iiwa_coop.comms.network import InboxLayout
 from iiwa_coop.config import Scenario
-from iiwa_coop.envs.episode import (
-    Episode,
-    LiveView,
-    RewardTerms,
-    ScenarioSource,
-    checked_rewards,
-    checked_seed,
-    info_of,
-    next_seed,
-)
+from iiwa_coop.envs.episode import EnvLifecycle, RewardTerms, checked_rewards, checked_seed, info_of
 from iiwa_coop.envs.gym_env import (
     WORLD_BOUND_M,
     checked_action,
@@ -82,7 +73,7 @@ from iiwa_coop.envs.gym_env import (
 )
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.jit import njit
-from iiwa_coop.run.assemble import build_fault_plan, build_schedule
+from iiwa_coop.run.assemble import build_schedule
 from iiwa_coop.run.sim import MAX_JOINT_SPEED_RAD_S
 from iiwa_coop.world.arm import ARM_DOF
 
@@ -100,7 +91,7 @@ def default_rewards(terms: RewardTerms) -> np.ndarray:
     return -(team + terms.tracking_error_m + terms.joint_excess_rad)
 
 
-class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
+class CoopTransportParallelEnv(EnvLifecycle, ParallelEnv[str, Obs, Action]):
     """N arms carrying one payload, one agent each (module docstring). ``scenario`` and
     ``overrides`` as for :class:`~iiwa_coop.envs.gym_env.CoopTransportEnv`."""
 
@@ -122,24 +113,18 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         size_ok = isinstance(message_size, int) and not isinstance(message_size, bool)
         if not (size_ok and 0 <= message_size <= MAX_MESSAGE_SIZE):
             raise ConfigError("message_size", message_size, f"an integer in 0..{MAX_MESSAGE_SIZE}")
-        if render_mode not in (None, "rgb_array"):
-            raise ConfigError("render_mode", render_mode, "None or rgb_array")
-        self.source = ScenarioSource(scenario, overrides)
-        s = self.source.base
-        self.message_size, self.reward_of, self.render_mode = message_size, reward, render_mode
+        s = self._begin(scenario, overrides, render_mode)
+        self.message_size, self.reward_of = message_size, reward
         self.metadata = {**self.metadata, "render_fps": steps_per_second(s)}
         self.n_arms = s.arms.count
         self.possible_agents = [f"arm_{i + 1}" for i in range(self.n_arms)]
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         schedule = build_schedule(s)
-        self.slots = Slots(schedule.message_pairs, self.n_arms)
+        self.slots = InboxLayout(schedule.message_pairs, self.n_arms)
         self.n_slots = max(1, self.slots.width)  # K, at least one (every shape non-empty)
         self.n_topologies = len(schedule.topologies)
-        self._scenario_seed, self._seeded = s.seed, False
-        self.episode: Episode | None = None
-        self._view = LiveView()
-        self._closed = False
+        self._rng: np.random.Generator | None = None  # seeded by the first seeded reset
         # one space object per agent, as PettingZoo requires (kept here, not in a cache
         # that would keep the environment alive)
         spaces_of = [self._spaces(s) for _ in self.possible_agents]
@@ -194,10 +179,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
             raise UsageError("agent", agent, f"one of {self.possible_agents}")
         return i
 
-    @property
-    def scenario(self) -> Scenario:
-        return self.episode.s if self.episode is not None else self.source.base
-
     # ---------------------------------------------------------------------- episode
 
     def reset(
@@ -207,17 +188,13 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         seed = checked_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            self._scenario_seed, self._seeded = seed, True
-        elif self._seeded:
-            self._scenario_seed = next_seed(self._rng)
-        s, scene = self.source.at_seed(self._scenario_seed, self.render_mode is not None)
-        schedule = build_schedule(s)
-        self.network = Network(schedule, faults=build_fault_plan(s, schedule))
-        self.episode = Episode(s, scene, self.network)
+        episode = self._new_episode(seed, self._rng, "agent_per_arm")
+        assert episode.loop.network is not None  # the plan's, for the agents' messages
+        self.network = episode.loop.network
         self.agents = list(self.possible_agents)
         self._new_mail()
         self._exchange()
-        info = info_of(self.episode)
+        info = info_of(episode)
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def _new_mail(self) -> None:
@@ -341,12 +318,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
                 )
         return joint_vel
 
-    def _live(self) -> Episode:
-        self._open()
-        if self.episode is None:
-            raise UsageError("step", "before reset()", "reset() first")
-        return self.episode
-
     def _observations(self) -> dict[str, Obs]:
         """Each agent's observation: its rows of arrays made anew each step, and of the
         network's flags made anew only when they change, read-only (:meth:`_renew_steady`):
@@ -394,21 +365,6 @@ class CoopTransportParallelEnv(ParallelEnv[str, Obs, Action]):
         }
         rows = {key: _read_only(value.copy()) for key, value in flags.items()}
         self._steady = [{key: value[i] for key, value in rows.items()} for i in range(self.n_arms)]
-
-    def render(self) -> np.ndarray | None:
-        """The state now as an RGB array (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self._view.frame(self._live())
-
-    def close(self) -> None:
-        """Frees the renderer; the environment then refuses reset() and step()."""
-        self._view.close()
-        self._closed = True
-
-    def _open(self) -> None:
-        if self._closed:
-            raise UsageError("the environment", "closed", "a new one (close() ends it)")
 
 
 @njit(cache=True)
