@@ -334,6 +334,13 @@ def test_rnn_reaches_the_exact_optimum_of_500_pose_qps() -> None:
 # ---------------------------------------------------------------------------------------
 
 
+# The start these figures were measured from (tray6's former one): there every arm's QP (12)
+# stays feasible with all six arms leaders; from tray6's shipped start (flanges facing the
+# tray, chosen for clearance) arms 5 and 6 meet 13 infeasible periods in that variant, a joint
+# 0.04 rad from its bound. A kinematic QP property: the arms' clearance plays no part.
+RIGID_START = "arms.initial_joints={values: [[0.0, 0.8, 0.0, 1.2, 0.0, -0.9, 0.0]]}"
+
+
 def _rigidity_run(
     lever_scale: float = 1.0, *sets: str, duration_s: float = 3.0, from_s: float = 2.0
 ) -> dict[str, float]:
@@ -342,7 +349,7 @@ def _rigidity_run(
     body over ``t >= from_s``, each seen from every other's frame (``rigid``) and as
     pairwise distances (``distance``), m; the worst period's equality residual |J x - u|
     (12a) and the number of infeasible periods."""
-    loop = _loop("tray6.yaml", f"duration={duration_s}", "controller.method=qp", *sets)
+    loop = _loop("tray6.yaml", f"duration={duration_s}", "controller.method=qp", RIGID_START, *sets)
     loop.controller.pose.lever *= lever_scale
     scene, data = loop.scene, loop.data
     sites = scene.flange_site_ids

@@ -30,7 +30,7 @@ from iiwa_coop.results.render import (
 )
 from iiwa_coop.results.replay import build_replay, frame_rows, topology_per_row, video_duration_s
 from iiwa_coop.results.rollout import Rollout
-from iiwa_coop.run.assemble import build_schedule, scene_config
+from iiwa_coop.run.assemble import assemble, build_schedule, scene_config
 from iiwa_coop.run.sim import simulate
 from iiwa_coop.run.viewer import LiveLoop
 from iiwa_coop.world.scene import build_scene
@@ -278,11 +278,10 @@ def test_viewer_loop_reproduces_the_simulation(mode):
         SCENARIOS / "circle10.yaml", ["duration=0.05", f"mode={mode}", *SMALL_ARMS]
     )
     recorded = simulate(s).series["q"]
-    scene = build_scene(scene_config(s))
-    loop = LiveLoop(s, scene)
+    loop = LiveLoop(assemble(s))
     for step in range(len(recorded) - 1):
         loop.step_period(step)
-    q_live = loop.data.qpos[scene.qpos_adr]
+    q_live = loop.data.qpos[loop.scene.qpos_adr]
     np.testing.assert_allclose(q_live, recorded[-1], rtol=0, atol=1e-12)
     assert np.abs(recorded[-1] - recorded[0]).max() > 1e-4  # the arms did move
 

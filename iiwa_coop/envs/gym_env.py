@@ -43,7 +43,13 @@ import numpy as np
 from gymnasium import spaces
 
 from iiwa_coop.config import Scenario
-from iiwa_coop.control.qp import FEASIBILITY_TOL, ArmQPs, centring_term, qp_checks, velocity_bounds
+from iiwa_coop.control.qp import (
+    FEASIBILITY_TOL,
+    ArmQPs,
+    centring_term,
+    qp_checks,
+    scalar_bounds_into,
+)
 from iiwa_coop.control.rnn import PAPER, ProjectionRNN, Resolution
 from iiwa_coop.envs.episode import EnvLifecycle, RewardTerms, checked_rewards, checked_seed, info_of
 from iiwa_coop.errors import ConfigError, UsageError
@@ -193,7 +199,8 @@ class CoopTransportEnv(EnvLifecycle, gym.Env[Observation, np.ndarray]):
         episode = self._live()
         s, seen = episode.s, episode.seen
         (q_min, q_max), (v_min, v_max) = s.arms.joint_limits, s.arms.velocity_limits
-        lo, hi = velocity_bounds(seen.q, q_min, q_max, v_min, v_max, s.controller.alpha)
+        lo, hi = np.empty_like(seen.q), np.empty_like(seen.q)
+        scalar_bounds_into(seen.q, q_min, q_max, v_min, v_max, s.controller.alpha, lo, hi)  # (12c)
         resolution = self._resolution
         linear = None
         if resolution.redundancy == "centring":
