@@ -228,13 +228,44 @@ class Rows(NamedTuple):
 
 class RowState(NamedTuple):
     """One arm's inequality rows ``a x <= b`` inside :func:`_advance_arm`: ``a`` (p, m) and
-    ``b`` (p,) the rows, ``mode`` (p,) 1 active, 0 inactive, ``n_eq`` the index of the
-    first row in ``jac`` and ``lam`` (the equality rows come first)."""
+    ``b`` (p,) the rows, ``mode`` (p,) 1 active, 0 inactive, ``n_eq`` the number of
+    equality rows, which come first in ``jac`` and ``lam``; the active rows follow them in
+    the order of ``a`` (:func:`_place_rows`), the inactive ones are left out. ``held`` (p,)
+    each row's ``lam`` (``-mu``) while the rows are placed anew."""
 
     a: np.ndarray
     b: np.ndarray
     mode: np.ndarray
     n_eq: int
+    held: np.ndarray
+
+
+@njit(cache=True)
+def _place_rows(jac, u, lam, rows):
+    """Write the active rows after the equality rows of ``jac``, ``u`` and ``lam`` (``lam``
+    from ``rows.held``), in the order of ``rows.a``; returns the number of rows in use.
+    Leaving the inactive rows out changes nothing but the cost: in (16) such a row would be
+    a zero row of ``jac`` with ``u = lam = 0``, an exact zero block of ``K`` and an idle
+    mode."""
+    a, b, mode, n_eq, held = rows
+    r = n_eq
+    for k in range(b.size):
+        if mode[k] == 1:
+            for j in range(a.shape[1]):
+                jac[r, j] = a[k, j]
+            u[r], lam[r] = b[k], held[k]
+            r += 1
+    return r
+
+
+@njit(cache=True)
+def _rows_in_use(rows):
+    """The equality rows and the active inequality rows: how many rows :func:`_place_rows`
+    put in use."""
+    n = rows.n_eq
+    for k in range(rows.mode.size):
+        n += rows.mode[k]
+    return n
 
 
 @njit(cache=True)
@@ -252,12 +283,13 @@ def _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s):
     """The inequality rows' part of conservative advancement: the step ``s`` shortened so
     that no row reaches its switching level, or -1 after switching the rows that did.
 
-    An active row k (``mu_k = -lam[n_eq + k]``) turns inactive once ``mu_k <= -band / 2``
-    (``mu_k`` is then set to 0); an inactive row turns active once ``g_k = a_k x - b_k >=
-    band / 2``. The bounds: ``|mu'| <= |lam'| <= b1``, ``|mu''| <= b2``; ``|x_F'| <= b1``
-    (the same energy argument as for lam), ``|x_C'|`` decays, so ``|g'| <= |a_k| (b1 +
-    |x_C'(0)|)`` and ``|g''| <= |a_k| (b1 (1 + sigma_max(J_F)) + |x_C'(0)|)``."""
-    a, b, mode, n_eq = rows
+    An active row k (``mu_k = -lam[r]``, r its place) turns inactive once ``mu_k <=
+    -band / 2`` (``mu_k`` is then set to 0); an inactive row turns active once ``g_k = a_k x
+    - b_k >= band / 2``; after a switch the rows are placed anew (:func:`_place_rows`). The
+    bounds: ``|mu'| <= |lam'| <= b1``, ``|mu''| <= b2``; ``|x_F'| <= b1`` (the same energy
+    argument as for lam), ``|x_C'|`` decays, so ``|g'| <= |a_k| (b1 + |x_C'(0)|)`` and
+    ``|g''| <= |a_k| (b1 (1 + sigma_max(J_F)) + |x_C'(0)|)``."""
+    a, b, mode, n_eq, held = rows
     stop = 0.5 * band
     xc = 0.0
     for j in range(x.size):
@@ -265,19 +297,18 @@ def _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s):
             xc += sc.xd[j] * sc.xd[j]
     xc = math.sqrt(xc)
     switched = False
+    r = n_eq  # the place of the next active row
     for k in range(b.size):
-        r = n_eq + k
         if mode[k] == 1:
+            held[k] = lam[r]
             d = band - lam[r]  # mu + band
             if d <= stop:
                 mode[k] = 0
-                lam[r] = 0.0
-                u[r] = 0.0
-                for j in range(x.size):
-                    jac[r, j] = 0.0
+                held[k] = 0.0
                 switched = True
             else:
                 s = min(s, _safe_step(d - 0.5 * stop, -sc.lam_dot[r], b1, b2))
+            r += 1
         else:
             g, gd, an = -b[k], 0.0, 0.0
             for j in range(x.size):
@@ -288,15 +319,17 @@ def _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s):
             d = band - g
             if d <= stop:
                 mode[k] = 1
-                u[r] = b[k]
-                for j in range(x.size):
-                    jac[r, j] = a[k, j]
+                held[k] = 0.0
                 switched = True
             else:
                 c1 = an * (b1 + xc)
                 c2 = an * (b1 * (1.0 + sq_kap_max) + xc)
                 s = min(s, _safe_step(d - 0.5 * stop, -gd, c1, c2))
-    return -1.0 if switched else s
+    if not switched:
+        return s
+    n_rows = _place_rows(jac, u, lam, rows)
+    _column_norms(jac[:n_rows], sc.colnorm)
+    return -1.0
 
 
 @njit(cache=True)
@@ -314,8 +347,8 @@ def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
     n_task, n_cols = jac.shape
     n_rows = b.size
     n_all = n_task + n_rows
-    jac_r, u_r, lam_r = np.zeros((n_all, n_cols)), np.zeros(n_all), np.zeros(n_all)
-    mode = np.zeros(n_rows, dtype=np.int64)
+    jac_r, u_r, lam_r = np.empty((n_all, n_cols)), np.empty(n_all), np.empty(n_all)
+    mode, held = np.zeros(n_rows, dtype=np.int64), np.zeros(n_rows)
     for r in range(n_task):
         u_r[r], lam_r[r] = u[r], lam[r]
         for j in range(n_cols):
@@ -327,20 +360,22 @@ def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
             g += a[k, j] * x[j]
         if m_k > 0.0 or g > 0.0:
             mode[k] = 1
-            u_r[n_task + k] = b[k]
-            for j in range(n_cols):
-                jac_r[n_task + k, j] = a[k, j]
-        lam_r[n_task + k] = -m_k
+            held[k] = -m_k
+    rows = RowState(a, b, mode, n_task, held)
+    _place_rows(jac_r, u_r, lam_r, rows)
     scratch = _new_piece_arrays(n_all, n_cols)
-    rows = RowState(a, b, mode, n_task)
-    steps, held = _advance_arm(
+    steps, n_held = _advance_arm(
         jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, scratch, None, rows
     )
     for r in range(n_task):
         lam[r] = lam_r[r]
+    r = n_task
     for k in range(n_rows):
-        mu[k] = max(-lam_r[n_task + k], 0.0)
-    return steps, held
+        mu[k] = 0.0
+        if mode[k] == 1:
+            mu[k] = max(-lam_r[r], 0.0)
+            r += 1
+    return steps, n_held
 
 
 @njit(cache=True)
@@ -371,15 +406,17 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
     (:func:`~iiwa_coop.control.eigen.sym_eig`).
 
     ``rows`` (:class:`RowState`, or None for (16) alone): the rows ``n_eq..`` of ``jac``,
-    ``u`` and ``lam`` are inequality rows ``a_k x <= b_k`` with ``lam = -mu``, each either
-    active (its row of ``jac`` and ``u`` is ``a_k``, ``b_k``: the piece is (16) with the row
-    appended) or inactive (zeros: ``mu_k`` rests at 0); a row switches with the same band
-    as the joints (:func:`advance_rows_arm`).
+    ``u`` and ``lam`` in use are the active inequality rows ``a_k x <= b_k`` with ``lam =
+    -mu`` (the piece is (16) with them appended; an inactive row's ``mu_k`` rests at 0, and
+    the row is left out); a row switches with the same band as the joints
+    (:func:`advance_rows_arm`), and the next piece has the rows then in use.
 
     Returns ``(steps, held)``; ``held`` is 1 if ``MAX_STEPS_PER_ARM`` was reached and the
     rest of the interval was integrated without looking for switches.
     """
     n_task, n_joints = jac.shape
+    if rows is not None:  # None: compiled without the rows (numba prunes it)
+        n_task = _rows_in_use(rows)
     stop = 0.5 * band
     mode, kmat, umat, w, wd, colnorm, jtb = (
         sc.mode, sc.kmat, sc.umat, sc.w, sc.wd, sc.colnorm, sc.jtb
@@ -398,7 +435,9 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
     steps = 0
     held = 0
     while tau_left > 0.0:
-        # --- a new piece: the active set is `mode` ---
+        # --- a new piece: the active set is `mode` (and the rows') ---
+        if rows is not None:
+            n_task = _rows_in_use(rows)
         for r in range(n_task):
             jcc[r] = 0.0
         for j in range(n_joints):
@@ -406,7 +445,10 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
                 cj = lo[j] if mode[j] < 0 else hi[j]
                 for r in range(n_task):
                     jcc[r] += jac[r, j] * cj
-        if basis is None:  # None: compiled without the warm start (numba prunes it)
+        if rows is not None:  # the rows in use: the leading blocks
+            free_gram_into(jac[:n_task], mode, kmat[:n_task, :n_task])
+            sym_eig(kmat[:n_task, :n_task], umat[:n_task, :n_task])
+        elif basis is None:  # None: compiled without the warm start (numba prunes it)
             free_gram_into(jac, mode, kmat)
             sym_eig(kmat, umat)
         else:
@@ -481,7 +523,6 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
                     s = _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s)
                     if s < 0.0:
                         switched = True
-                        _column_norms(jac, colnorm)
                 if switched:
                     break
             # --- exact step of length s within the piece ---
