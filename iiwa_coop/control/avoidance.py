@@ -86,6 +86,8 @@ class Avoidance:
         self.min_dist_m = np.full(n, damper.influence_m)
         self.joint_ids = np.asarray(scene.joint_ids)
         self.geom_joints = _joints_moving(self.clearance.model)
+        data = self.clearance.data  # its joint frames, read once: views of the posed copy
+        self._frames = (data.xaxis, data.xanchor)
 
     def rows(self, q: np.ndarray) -> Inequalities:
         """The damper rows of every arm at joint angles ``q`` (N, 7), rad: the nearest
@@ -93,23 +95,30 @@ class Avoidance:
         returned arrays are reused by the next call."""
         self.qpos[self.qpos_adr] = q
         found = self.clearance.measure(self.qpos)
-        data, d = self.clearance.data, self.damper
-        ineq = self.ineq
+        d, ineq = self.damper, self.ineq
         damper_rows_into(
             found.arm, found.geom, found.kind, found.dist_m, found.point_m, found.normal,
             d.safety_m, d.influence_m, d.xi_m_s, self.joint_ids, self.geom_joints,
-            data.xaxis, data.xanchor, self.keys, self.source, ineq.a, ineq.b, ineq.count,
-            self.min_dist_m,
+            *self._frames, self.keys, self.source, ineq.a, ineq.b, ineq.count, self.min_dist_m,
         )  # fmt: skip
         return ineq
 
     def carry(self, mu: np.ndarray) -> None:
         """Move the network's multipliers ``mu`` (N, P) to the slots of the last
         :meth:`rows` call: a kept pair's multiplier follows it, a fresh one starts at 0."""
-        if mu.shape != self.source.shape:
-            return
-        moved = np.take_along_axis(mu, np.maximum(self.source, 0), axis=1)
-        mu[:] = np.where(self.source >= 0, moved, 0.0)
+        if mu.shape == self.source.shape:
+            carry_into(mu, self.source)
+
+
+@njit(cache=True)
+def carry_into(mu, source):
+    """``mu[i, s] = mu[i, source[i, s]]`` (the value before the call), 0 where ``source``
+    is -1 (compiled)."""
+    last = np.empty(mu.shape[1])
+    for i in range(mu.shape[0]):
+        last[:] = mu[i]
+        for slot in range(mu.shape[1]):
+            mu[i, slot] = last[source[i, slot]] if source[i, slot] >= 0 else 0.0
 
 
 @njit(cache=True)

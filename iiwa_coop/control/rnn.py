@@ -713,6 +713,22 @@ def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
     return result
 
 
+@njit(cache=True)
+def _row_fault(a, b, count):
+    """What is wrong with the rows ``a`` (N, P, m), ``b`` (N, P), ``count`` (N,): 0 nothing,
+    1 a non-finite entry, 2 a count outside 0..P (compiled: checked every period)."""
+    for i in range(b.shape[0]):
+        for k in range(b.shape[1]):
+            if not math.isfinite(b[i, k]):
+                return 1
+            for j in range(a.shape[2]):
+                if not math.isfinite(a[i, k, j]):
+                    return 1
+        if not 0 <= count[i] <= b.shape[1]:
+            return 2
+    return 0
+
+
 # ---------------------------------------------------------------------------------------
 # The network
 # ---------------------------------------------------------------------------------------
@@ -857,9 +873,12 @@ class ProjectionRNN:
         count = np.ascontiguousarray(rows.count, dtype=np.int64)
         if a.shape[:2] != b.shape or a.shape[0] != self.n_arms or a.shape[2] != self.n_joints:
             raise ConfigError("ArmQPs.rows", a.shape, f"shape ({self.n_arms}, P, {self.n_joints})")
-        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        if count.shape != (self.n_arms,):
+            raise ConfigError("ArmQPs.rows.count", count.shape, f"shape ({self.n_arms},)")
+        fault = _row_fault(a, b, count)
+        if fault == 1:
             raise ConfigError("ArmQPs.rows", "non-finite", "finite entries")
-        if not ((count >= 0) & (count <= b.shape[1])).all():
+        if fault == 2:
             raise ConfigError("ArmQPs.rows.count", count.tolist(), f"in 0..{b.shape[1]}")
         if self.mu.shape != b.shape:
             self.mu = np.zeros(b.shape)
