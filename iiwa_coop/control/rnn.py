@@ -332,6 +332,34 @@ def _row_events(jac, u, x, lam, rows, sc, band, b1, b2, sq_kap_max, s):
     return -1.0
 
 
+class RowWork(NamedTuple):
+    """The working arrays of :func:`_advance_rows` for up to p rows of width up to m and n
+    equality rows (reused from arm to arm, of either width): the piece's ``jac`` ((n + p)
+    m,) flat, ``u``, ``lam`` (n + p,), the rows' ``mode``, ``held`` (p,)
+    (:class:`RowState`), a shifted copy of the rows ``a`` (p m,) flat, ``b``, ``mu`` (p,)
+    (:func:`_shifted_rows`) and the piece's :class:`PieceArrays`."""
+
+    jac: np.ndarray
+    u: np.ndarray
+    lam: np.ndarray
+    mode: np.ndarray
+    held: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    mu: np.ndarray
+    piece: PieceArrays
+
+
+@njit(cache=True)
+def _new_row_work(n_task, n_rows, n_cols):
+    n_all = n_task + n_rows
+    return RowWork(
+        np.empty(n_all * n_cols), np.empty(n_all), np.empty(n_all),
+        np.zeros(n_rows, dtype=np.int64), np.zeros(n_rows), np.zeros(n_rows * n_cols),
+        np.empty(n_rows), np.empty(n_rows), _new_piece_arrays(n_all, n_cols),
+    )  # fmt: skip
+
+
 @njit(cache=True)
 def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
     """Integrate the primal-dual network of the QP ``min |x|^2 / 2`` s.t. ``J x = u``,
@@ -344,11 +372,21 @@ def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
     Each piece is (16) with the active rows appended to J (``lam = -mu`` there), so
     :func:`_advance_arm` integrates it exactly; ``x``, ``lam`` (n,) and ``mu`` (p,) are
     updated in place (``mu >= 0`` on return). Returns ``(steps, held)``."""
+    work = _new_row_work(jac.shape[0], b.size, jac.shape[1])
+    return _advance_rows(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap, work)
+
+
+@njit(cache=True)
+def _advance_rows(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap, work):
+    """:func:`advance_rows_arm` in the workspace ``work`` (:class:`RowWork`, for at least
+    ``b.size`` rows of the width of ``jac``)."""
     n_task, n_cols = jac.shape
     n_rows = b.size
     n_all = n_task + n_rows
-    jac_r, u_r, lam_r = np.empty((n_all, n_cols)), np.empty(n_all), np.empty(n_all)
-    mode, held = np.zeros(n_rows, dtype=np.int64), np.zeros(n_rows)
+    jac_r = work.jac[: n_all * n_cols].reshape((n_all, n_cols))
+    u_r, lam_r = work.u[:n_all], work.lam[:n_all]
+    mode, held = work.mode[:n_rows], work.held[:n_rows]
+    mode[:] = 0
     for r in range(n_task):
         u_r[r], lam_r[r] = u[r], lam[r]
         for j in range(n_cols):
@@ -363,9 +401,8 @@ def advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap):
             held[k] = -m_k
     rows = RowState(a, b, mode, n_task, held)
     _place_rows(jac_r, u_r, lam_r, rows)
-    scratch = _new_piece_arrays(n_all, n_cols)
     steps, n_held = _advance_arm(
-        jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, scratch, None, rows
+        jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, work.piece, None, rows
     )
     for r in range(n_task):
         lam[r] = lam_r[r]
@@ -634,6 +671,8 @@ def advance_resolved(
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
     plain, augmented = _new_piece_arrays(n_task, n_joints), _new_piece_arrays(n_task, n_aug)
+    if rows is not None:  # None: compiled without the rows (numba prunes it)
+        row_work = _new_row_work(n_task, rows.b.shape[1], n_aug)
     jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
     lo_s, hi_s, x_s = np.empty(n_joints), np.empty(n_joints), np.empty(n_joints)
     jac_a, lo_a, hi_a, x_a = (
@@ -662,8 +701,9 @@ def advance_resolved(
             lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
             if n_rows > 0:
                 n_steps, held = _shifted_rows(
-                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap
-                )
+                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap,
+                    row_work,
+                )  # fmt: skip
             else:
                 n_steps, held = _advance_arm(
                     jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
@@ -678,8 +718,9 @@ def advance_resolved(
                     jac_s[r, j] = jac[i, r, j]
             if n_rows > 0:
                 n_steps, held = _shifted_rows(
-                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], rows, i, linear[i], tau_total, tau_cap
-                )
+                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], rows, i, linear[i], tau_total, tau_cap,
+                    row_work,
+                )  # fmt: skip
             else:
                 n_steps, held = _advance_arm(
                     jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
@@ -693,21 +734,23 @@ def advance_resolved(
 
 
 @njit(cache=True)
-def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap):
+def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, work):
     """Arm i's rows in the shifted (and perhaps augmented) variables of
-    :func:`advance_resolved`, integrated by :func:`advance_rows_arm`."""
-    n_rows, n_joints = rows.n_rows[i], linear.size
-    a = np.zeros((n_rows, jac.shape[1]))
-    b = np.empty(n_rows)
-    mu = np.empty(n_rows)
+    :func:`advance_resolved`, integrated by :func:`advance_rows_arm` in ``work``
+    (:class:`RowWork`)."""
+    n_rows, n_joints, n_cols = rows.n_rows[i], linear.size, jac.shape[1]
+    a = work.a[: n_rows * n_cols].reshape((n_rows, n_cols))
+    b, mu = work.b[:n_rows], work.mu[:n_rows]
     for k in range(n_rows):
         acc = rows.b[i, k]
         for j in range(n_joints):
             a[k, j] = rows.a[i, k, j]
             acc += rows.a[i, k, j] * linear[j]
+        for j in range(n_joints, a.shape[1]):
+            a[k, j] = 0.0
         b[k] = acc
         mu[k] = rows.mu[i, k]
-    result = advance_rows_arm(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap)
+    result = _advance_rows(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap, work)
     for k in range(n_rows):
         rows.mu[i, k] = mu[k]
     return result
