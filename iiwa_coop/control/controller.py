@@ -721,37 +721,16 @@ def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever,
             work.heard_vhat[k, r] = msgs.sent_vhat[msgs.src[k], r]
             work.heard_disp[k, r] = msgs.sent_disp[msgs.src[k], r]
     n_msg = msgs.src.size
+    # the arguments that the 3-D and the 6-D errors share (the 6-D take the rotations between)
+    own = (obs.vhat, work.heard_vhat[:n_msg], target.reshape((1, dim)), disp)
+    rest = (work.heard_disp[:n_msg], target_disp.reshape((1, dim)), msgs.dst, msgs.leaders,
+            work.c, work.e, work.weight)  # fmt: skip
     if lever is None:  # None: compiled without the pose stage (numba prunes it)
-        heard_ok = disagreement_pair_into(
-            obs.vhat,
-            work.heard_vhat[:n_msg],
-            target.reshape((1, dim)),
-            disp,
-            work.heard_disp[:n_msg],
-            target_disp.reshape((1, dim)),
-            msgs.dst,
-            msgs.leaders,
-            work.c,
-            work.e,
-            work.weight,
-        )
+        heard_ok = disagreement_pair_into(*own, *rest)
     else:
         turns = np.empty((disp.shape[0], 3, 3))
         rotations_into(disp, turns)
-        heard_ok = pose_errors_into(
-            obs.vhat,
-            work.heard_vhat[:n_msg],
-            target.reshape((1, dim)),
-            disp,
-            turns,
-            work.heard_disp[:n_msg],
-            target_disp.reshape((1, dim)),
-            msgs.dst,
-            msgs.leaders,
-            work.c,
-            work.e,
-            work.weight,
-        )
+        heard_ok = pose_errors_into(*own, turns, *rest)
     if not heard_ok:
         return False
     _heard_rates(msgs, obs.command_rate, work.heard_rate)
