@@ -1,16 +1,21 @@
 """Cost of collision avoidance per control period: the controller with its damper rows
 against the same controller without them, in one process.
 
-crowded8 (kinematic, avoidance on) is run to ``--until`` seconds and its recorded joint
-angles replayed: for each period of the window ``[--from, --until]`` (arms 3 and 4 close,
-rows active) both controllers get the same sensing (the flange positions and Jacobians at
-the recorded angles) and compute their command, in turn, each timed. The avoidance's own
-geometric sensing (MuJoCo's broad phase and ``mj_geomDistance`` of the pairs,
+The scenario (``--scenario``: crowded8 as shipped, or circle10 with ``controller.avoidance:
+{type: damper}``; kinematic, avoidance on) is run to ``--until`` seconds and its recorded
+joint angles replayed: for each period of the window ``[--from, --until]`` (on crowded8
+arms 3 and 4 close, rows active) both controllers get the same sensing (the flange
+positions and Jacobians at the recorded angles) and compute their command, in turn, each
+timed in this process's CPU time. The avoidance's own geometric sensing (MuJoCo's broad
+phase and ``mj_geomDistance`` of the pairs,
 :meth:`iiwa_coop.world.clearance.Clearance.measure`) is timed apart, as the sensing of the
-flanges is not part of the controller's cost either. Reported: the mean time per period of
-each, the ratio without the geometric sensing (the target: at most 1.5) and with it.
+flanges is not part of the controller's cost either. Reported per repetition and as the
+best of the repetitions (each controller's least mean time per period): the mean time per
+period of each, the ratio without the geometric sensing (the target: at most 1.5, not met:
+2.16 on crowded8 and 1.71 on circle10 as measured in docs/avoidance.md) and with it.
 
-Run: ``python benchmarks/bench_avoidance.py [--from 2.0] [--until 3.5] [--reps 3]``.
+Run: ``python benchmarks/bench_avoidance.py [--scenario crowded8] [--from 2.0] [--until
+3.5] [--reps 3]``.
 """
 
 from __future__ import annotations
@@ -34,8 +39,10 @@ from iiwa_coop.run.assemble import (
 )
 from iiwa_coop.run.sim import simulate
 
-CROWDED8 = Path(__file__).resolve().parents[1] / "scenarios" / "crowded8.yaml"
-QUIET = ["output.video=false", "output.plots=false"]
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+QUIET = ["output.video=false", "output.plots=false", "mode=kinematic"]
+AVOIDANCE_ON = {"crowded8": [], "circle10": ["controller.avoidance={type: damper}"]}
+TARGET_RATIO = 1.5
 
 
 class Timed:
@@ -45,22 +52,22 @@ class Timed:
         self.fn, self.total_s = fn, 0.0
 
     def __call__(self, *args: Any) -> Any:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = self.fn(*args)
-        self.total_s += time.perf_counter() - t0
+        self.total_s += time.process_time() - t0
         return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", choices=sorted(AVOIDANCE_ON), default="crowded8")
     parser.add_argument("--from", dest="start_s", type=float, default=2.0)
     parser.add_argument("--until", type=float, default=3.5)
     parser.add_argument("--reps", type=int, default=3)
     args = parser.parse_args()
-    s_on = load_scenario(CROWDED8, [*QUIET, f"duration={args.until}"])[0]
-    s_off = load_scenario(
-        CROWDED8, [*QUIET, f"duration={args.until}", "controller.avoidance=null"]
-    )[0]
+    path, on_keys = SCENARIOS / f"{args.scenario}.yaml", AVOIDANCE_ON[args.scenario]
+    s_on = load_scenario(path, [*QUIET, *on_keys, f"duration={args.until}"])[0]
+    s_off = load_scenario(path, [*QUIET, f"duration={args.until}", "controller.avoidance=null"])[0]
     series = simulate(s_on).series
     scene = build_scene_checked(s_on)
     data = scene.make_data()
@@ -78,6 +85,7 @@ def main() -> None:
     dt_s = s_on.control_dt
     rows_mean = float(series["avoidance_rows"][window].sum(axis=1).mean())
     ratios, ratios_all = [], []
+    best = {"on": np.inf, "off": np.inf, "geometry": np.inf}
     for rep in range(args.reps):
         on = build_controller(s_on, build_schedule(s_on), build_trajectory(s_on), scene=scene)
         off = build_controller(s_off, build_schedule(s_off), build_trajectory(s_off))
@@ -97,11 +105,14 @@ def main() -> None:
         spent = {"on": 0.0, "off": 0.0}
         for k in window:
             for name, c in (("on", on), ("off", off)) if k % 2 else (("off", off), ("on", on)):
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 c.command(float(t_s[k]), sensing[k], dt_s)
-                spent[name] += time.perf_counter() - t0
+                spent[name] += time.process_time() - t0
         n = window.size
         on_s, off_s, geometry_s = spent["on"] / n, spent["off"] / n, measure.total_s / n
+        best["off"] = min(best["off"], off_s)
+        best["on"] = min(best["on"], on_s - geometry_s)
+        best["geometry"] = min(best["geometry"], geometry_s)
         ratios.append((on_s - geometry_s) / off_s)
         ratios_all.append(on_s / off_s)
         print(
@@ -115,8 +126,11 @@ def main() -> None:
             flush=True,
         )
     print(
-        f"median ratio without the geometric sensing {np.median(ratios):.2f} (target <= 1.5), "
-        f"with it {np.median(ratios_all):.2f}"
+        f"{args.scenario}: median ratio without the geometric sensing {np.median(ratios):.2f} "
+        f"(target <= {TARGET_RATIO}), with it {np.median(ratios_all):.2f}; best of "
+        f"{args.reps}: without avoidance {best['off'] * 1e6:.1f} us, with it "
+        f"{best['on'] * 1e6:.1f} us besides {best['geometry'] * 1e6:.1f} us of geometric "
+        f"sensing: ratio {best['on'] / best['off']:.2f}"
     )
 
 
