@@ -44,14 +44,13 @@ import numpy as np
 
 from iiwa_coop.comms.network import Delivery, Network
 from iiwa_coop.control.avoidance import Avoidance
-from iiwa_coop.control.disagreement import disagreement_pair_into
 from iiwa_coop.control.observer import VelocityObserver, observer_step
 from iiwa_coop.control.pose import (
     POSE_DIM,
     PoseTask,
-    pose_errors_into,
     pose_qps_into,
     rotations_into,
+    task_errors_into,
 )
 from iiwa_coop.control.qp import (
     ArmQPs,
@@ -721,16 +720,15 @@ def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever,
             work.heard_vhat[k, r] = msgs.sent_vhat[msgs.src[k], r]
             work.heard_disp[k, r] = msgs.sent_disp[msgs.src[k], r]
     n_msg = msgs.src.size
-    # the arguments that the 3-D and the 6-D errors share (the 6-D take the rotations between)
-    own = (obs.vhat, work.heard_vhat[:n_msg], target.reshape((1, dim)), disp)
+    shared = (obs.vhat, work.heard_vhat[:n_msg], target.reshape((1, dim)), disp)
     rest = (work.heard_disp[:n_msg], target_disp.reshape((1, dim)), msgs.dst, msgs.leaders,
             work.c, work.e, work.weight)  # fmt: skip
     if lever is None:  # None: compiled without the pose stage (numba prunes it)
-        heard_ok = disagreement_pair_into(*own, *rest)
+        heard_ok = task_errors_into(shared, None, rest)
     else:
         turns = np.empty((disp.shape[0], 3, 3))
         rotations_into(disp, turns)
-        heard_ok = pose_errors_into(*own, turns, *rest)
+        heard_ok = task_errors_into(shared, turns, rest)
     if not heard_ok:
         return False
     _heard_rates(msgs, obs.command_rate, work.heard_rate)

@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from iiwa_coop import so3
-from iiwa_coop.control.disagreement import _degrees, _disagreement
+from iiwa_coop.control.disagreement import _degrees, _disagreement, disagreement_pair_into
 from iiwa_coop.control.qp import scalar_bounds_into
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
@@ -124,6 +124,20 @@ def pose_errors_into(own_xi, rec_xi, xi_d, own_s, turns, rec_s, s_d, dst, b, c_o
             _add_relative_log(turns[i], command, scratch, e_out[i, 3:])
         weight[i] += 1.0 * b[i]
     return True
+
+
+@njit(cache=True, inline="always")
+def task_errors_into(shared, turns, rest):
+    """c_i (7) and e_i (9) of either task, their arguments written once: ``shared`` = (own
+    velocity estimates, received ones, command, own displacement) and ``rest`` = (received
+    displacements, command, dst, b, c_out, e_out, weight) of
+    :func:`~iiwa_coop.control.disagreement.disagreement_pair_into` (the 3-D task, ``turns``
+    None) or of :func:`pose_errors_into` (the 6-D task, with the rotations ``turns``
+    between them). Compiled, and inlined where it is called (numba IR), so that the
+    kernels compile as with the direct calls; False if a message is addressed to no arm."""
+    if turns is None:  # None: compiled without the pose stage (numba prunes it)
+        return disagreement_pair_into(*shared, *rest)
+    return pose_errors_into(*shared, turns, *rest)
 
 
 @njit(cache=True)
