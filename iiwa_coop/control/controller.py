@@ -44,6 +44,7 @@ import numpy as np
 
 from iiwa_coop.comms.network import Delivery, Network
 from iiwa_coop.control.avoidance import Avoidance
+from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.observer import VelocityObserver, observer_step
 from iiwa_coop.control.pose import (
     POSE_DIM,
@@ -65,7 +66,6 @@ from iiwa_coop.control.qp import (
     qp_params,
     solve_exact_rows,
     solve_least_squares,
-    velocity_bounds,
 )
 from iiwa_coop.control.rnn import (
     PAPER,

@@ -31,7 +31,6 @@ import daqp
 import numpy as np
 
 from iiwa_coop.control import bounds
-from iiwa_coop.control.bounds import velocity_bounds as velocity_bounds  # kept importable here
 from iiwa_coop.errors import UsageError
 from iiwa_coop.jit import njit
 

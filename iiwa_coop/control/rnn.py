@@ -671,6 +671,7 @@ def advance_resolved(
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
     plain, augmented = _new_piece_arrays(n_task, n_joints), _new_piece_arrays(n_task, n_aug)
+    row_work = None
     if rows is not None:  # None: compiled without the rows (numba prunes it)
         row_work = _new_row_work(n_task, rows.b.shape[1], n_aug)
     jac_s, u_s = np.empty((n_task, n_joints)), np.empty(n_task)
@@ -688,9 +689,6 @@ def advance_resolved(
         for j in range(n_joints):
             c = linear[i, j]
             lo_s[j], hi_s[j], x_s[j] = lo[i, j] + c, hi[i, j] + c, x[i, j] + c
-        n_rows = 0
-        if rows is not None:  # None: compiled without the rows (numba prunes it)
-            n_rows = rows.n_rows[i]
         if least_squares[i]:
             for r in range(n_task):
                 for j in range(n_joints):
@@ -699,16 +697,10 @@ def advance_resolved(
                 lo_a[n_joints + r], hi_a[n_joints + r] = -SLACK_BOUND, SLACK_BOUND
                 x_a[n_joints + r] = slack[i, r]
             lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
-            if n_rows > 0:
-                n_steps, held = _shifted_rows(
-                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap,
-                    row_work,
-                )  # fmt: skip
-            else:
-                n_steps, held = _advance_arm(
-                    jac_a, u_s, lo_a, hi_a, x_a, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
-                    augmented, None, None,
-                )  # fmt: skip
+            n_steps, held = _advance_piece(
+                jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap,
+                row_work, augmented,
+            )  # fmt: skip
             x_s[:] = x_a[:n_joints]
             slack[i, :] = x_a[n_joints:]
         else:
@@ -716,21 +708,31 @@ def advance_resolved(
                 slack[i, r] = 0.0
                 for j in range(n_joints):
                     jac_s[r, j] = jac[i, r, j]
-            if n_rows > 0:
-                n_steps, held = _shifted_rows(
-                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], rows, i, linear[i], tau_total, tau_cap,
-                    row_work,
-                )  # fmt: skip
-            else:
-                n_steps, held = _advance_arm(
-                    jac_s, u_s, lo_s, hi_s, x_s, lam[i], tau_total, tau_cap, SWITCH_BAND_W,
-                    plain, None, None,
-                )  # fmt: skip
+            n_steps, held = _advance_piece(
+                jac_s, u_s, lo_s, hi_s, x_s, lam[i], rows, i, linear[i], tau_total, tau_cap,
+                row_work, plain,
+            )  # fmt: skip
         for j in range(n_joints):
             x[i, j] = x_s[j] - linear[i, j]
         steps[i] = n_steps
         held_arms += held
     return held_arms
+
+
+@njit(cache=True)
+def _advance_piece(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, row_work, pieces):
+    """Arm i's piece of :func:`advance_resolved`: with its active rows by
+    :func:`_shifted_rows`, else the box and the equality alone by :func:`_advance_arm`. The
+    rows' test is on ``rows`` itself, so that numba prunes the rows' call where it compiles
+    without them (None)."""
+    if rows is not None:  # noqa: SIM102 (numba prunes a test of rows alone, not an "and")
+        if rows.n_rows[i] > 0:
+            return _shifted_rows(
+                jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, row_work
+            )
+    return _advance_arm(
+        jac, u, lo, hi, x, lam, tau_total, tau_cap, SWITCH_BAND_W, pieces, None, None
+    )
 
 
 @njit(cache=True)
