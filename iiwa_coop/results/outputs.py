@@ -174,7 +174,16 @@ def write_json(path: str | os.PathLike, payload: dict[str, Any]) -> None:
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
-    _atomic(Path(path), lambda handle: np.savez_compressed(handle, allow_pickle=False, **arrays))
+    _atomic(Path(path), lambda handle: save_npz(handle, arrays))
+
+
+def save_npz(handle: BinaryIO, arrays: dict[str, np.ndarray]) -> None:
+    """The arrays into ``handle``, compressed, none of them pickled (numpy before 2.1 has no
+    ``allow_pickle`` in ``savez_compressed``: it would store the keyword as one more array)."""
+    pickled = [name for name, a in arrays.items() if np.asarray(a).dtype.hasobject]
+    if pickled:
+        raise ValueError(f"save_npz: {', '.join(pickled)} would be pickled (object arrays)")
+    np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]  # (names, not options)
 
 
 MAX_SUMMARY_BYTES = 1 << 24  # a summary.json larger than this is no summary (16 MiB)

@@ -90,7 +90,7 @@ def _kept_files(result: RunResult, keep: str) -> dict[str, bytes]:
         }
     if keep == "timeseries":
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, allow_pickle=False, **result.rollout.series)
+        outputs.save_npz(buffer, result.rollout.series)
         summary = json.dumps(result.metrics, indent=2, allow_nan=True) + "\n"
         return {"timeseries.npz": buffer.getvalue(), "summary.json": summary.encode()}
     return {}

@@ -26,7 +26,11 @@ def generated(rng: random.Random) -> list[str]:
     """The cases, then standard-library and installed top-level modules (some dotted),
     each with a made-up class name."""
     stdlib = sorted(name for name in sys.stdlib_module_names if not name.startswith("_"))
-    installed = sorted(set(importlib.metadata.packages_distributions()) - {"iiwa_coop"})
+    installed = sorted(  # importable names only (mypyc's helper modules start with digits)
+        name
+        for name in set(importlib.metadata.packages_distributions()) - {"iiwa_coop"}
+        if name.isidentifier()
+    )
     names = rng.sample(stdlib, N_STDLIB) + rng.sample(installed, min(N_INSTALLED, len(installed)))
     dotted = [f"{name}.{rng.choice(['util', 'core', 'x'])}" for name in rng.sample(names, 10)]
     return CASES + [f"{name}:{rng.choice(['Arm', 'Popen', 'X'])}" for name in names + dotted]
