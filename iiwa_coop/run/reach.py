@@ -34,7 +34,7 @@ two samples (:func:`track_path`), the branch the centring QP takes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -52,8 +52,8 @@ from iiwa_coop.world.arm import (
     flange_jacobians,
     flange_poses,
 )
-from iiwa_coop.world.clearance import CLEARANCE_HORIZON_M, Clearance
-from iiwa_coop.world.scene import Scene, SceneConfig, build_scene
+from iiwa_coop.world.clearance import ARM_REACH_M, CLEARANCE_HORIZON_M, Clearance
+from iiwa_coop.world.scene import WELDED_LINKS, Scene, SceneConfig, build_scene
 
 SAMPLE_STEP_M = REACH_SAMPLE_STEP_M  # the target moves at most this far between two samples
 MISS_TOL_M = 1e-5  # a sample is out of reach where the best configuration misses by more
@@ -62,6 +62,8 @@ START_CANDIDATES = 24  # random configurations on the grasp point tried by reach
 REDRAWS = 20  # fresh draws of an arm's initial joints when no start on its grasp point serves
 MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start is marginal
 START_CLEARANCE_SPACING_S = 0.05  # the start search measures the team's clearance this often
+SWEEP_CHUNK = 16  # samples per chunk of the start search's sweep of one arm's candidates
+START_ROUNDS = 3  # rounds of the start search's coordinate descent on the team's clearance
 _MAX_ITER = 60
 _CONVERGED_M = 1e-12
 
@@ -441,7 +443,7 @@ class TeamClearance:
         self._qpos = qpos
 
     def sweep(
-        self, path: np.ndarray, samples: slice = slice(None)
+        self, path: np.ndarray, samples: slice | np.ndarray = slice(None)
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Along joint paths (N, T, 7), at the sample times ``samples``: the distance of
         each recorded pair of arms (T', P) and of each arm to the payload (T', N), and their
@@ -457,7 +459,7 @@ class TeamClearance:
             payload[k], payload_geoms[k] = probe.arm_payload_m, probe.arm_payload_geoms
         return arm_arm, payload, arm_geoms, payload_geoms
 
-    def per_arm_m(self, path: np.ndarray, samples: slice = slice(None)) -> np.ndarray:
+    def per_arm_m(self, path: np.ndarray, samples: slice | np.ndarray = slice(None)) -> np.ndarray:
         """(N,) each arm's least distance to any other arm or the payload along joint paths
         (N, T, 7), at the sample times ``samples``."""
         arm_arm, payload, _, _ = self.sweep(path, samples)
@@ -466,6 +468,74 @@ class TeamClearance:
         np.minimum.at(least, pairs[:, 0], pair_least)
         np.minimum.at(least, pairs[:, 1], pair_least)
         return least
+
+    def arm_distances_m(
+        self, arm: int, paths: np.ndarray, rest: np.ndarray, samples: np.ndarray, floor_m: float
+    ) -> np.ndarray:
+        """(C, S) the least distance of arm ``arm`` (0-based), on each of the joint paths
+        (C, T, 7), to the other arms, on ``rest`` (N, T, 7), and to the payload, at the
+        sample indices ``samples`` (S,), swept in that order, SWEEP_CHUNK at a time. A max-min
+        search: a path's sweep stops after the chunk in which it reads the floor or less (its
+        later samples read the horizon), the floor being ``floor_m`` raised to the least
+        distance of each path swept to the end. The rest of the team is posed once per
+        sample; each path poses only this arm (``mj_kinematics``), MuJoCo's bounding spheres
+        (``geom_rbound``) keep the geom pairs that may lie within the horizon, and
+        ``mj_geomDistance`` measures them, as :class:`~iiwa_coop.world.clearance.Clearance`
+        does."""
+        model, horizon = self.probe.model, self.probe.horizon_m
+        data = mujoco.MjData(model)
+        mine, other, counted = self._arm_geoms(arm)
+        qpos = self._qpos[samples].copy()
+        qpos[:, 7:] = np.transpose(rest[:, samples], (1, 0, 2)).reshape(len(qpos), -1)
+        rest_pos, rest_mat = _geom_poses(model, data, qpos, other)
+        base = data.xpos[model.body(f"arm{arm + 1}/link0").id]
+        apart = np.linalg.norm(rest_pos - base, axis=-1) - model.geom_rbound[other]
+        keep = (apart < ARM_REACH_M + horizon).any(axis=0)  # within this arm's reach
+        other, counted = other[keep], counted[:, keep]
+        rest_pos, rest_mat = rest_pos[:, keep], rest_mat[:, keep]
+        cols = slice(7 + ARM_DOF * arm, 7 + ARM_DOF * (arm + 1))
+        reach_m = model.geom_rbound[mine][:, None] + model.geom_rbound[other][None] + horizon
+        reach_m[~counted] = 0.0
+        reach_sq = np.where(counted, reach_m, 0.0) ** 2
+        rest_sq = np.einsum("sgi,sgi->sg", rest_pos, rest_pos)
+        out = np.full((len(paths), len(samples)), horizon)
+        for c, path in enumerate(paths[:, samples]):
+            for start in range(0, len(samples), SWEEP_CHUNK):
+                chunk = slice(start, start + SWEEP_CHUNK)
+                rows = qpos[chunk].copy()
+                rows[:, cols] = path[chunk]
+                pos, mat = _geom_poses(model, data, rows, mine)
+                gap_sq = np.einsum("sgi,shi->sgh", pos, -2.0 * rest_pos[chunk])
+                gap_sq += np.einsum("sgi,sgi->sg", pos, pos)[:, :, None] + rest_sq[chunk][:, None]
+                near = gap_sq < reach_sq
+                for k in np.flatnonzero(near.any(axis=(1, 2))).tolist():
+                    data.geom_xpos[mine], data.geom_xmat[mine] = pos[k], mat[k]
+                    data.geom_xpos[other] = rest_pos[start + k]
+                    data.geom_xmat[other] = rest_mat[start + k]
+                    g, h = np.nonzero(near[k])
+                    out[c, start + k] = min(
+                        mujoco.mj_geomDistance(model, data, g1, g2, horizon, None)
+                        for g1, g2 in zip(mine[g].tolist(), other[h].tolist(), strict=True)
+                    )
+                if out[c, chunk].min() <= floor_m:
+                    break
+            else:
+                floor_m = max(floor_m, out[c].min())
+        return out
+
+    def _arm_geoms(self, arm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The probe's collision geoms of arm ``arm``, those of the other arms and the
+        payload, and which of their pairs count (not the payload with the welded links)."""
+        probe, model = self.probe, self.probe.model
+        solid = model.geom_contype > 0
+        mine = np.flatnonzero(solid & (probe.geom_arm == arm))
+        other = np.flatnonzero(
+            solid & (((probe.geom_arm >= 0) & (probe.geom_arm != arm)) | probe._payload_geom)
+        )
+        welded = [model.body(f"arm{arm + 1}/{link}").id for link in WELDED_LINKS]
+        grasp = np.isin(model.geom_bodyid[mine], welded)
+        counted = ~(grasp[:, None] & probe._payload_geom[other][None])
+        return mine, other, counted
 
     def encounters(self, path: np.ndarray) -> tuple[Encounter, ...]:
         """The pairs of arms, and of an arm and the payload, that come within the safety
@@ -489,6 +559,19 @@ class TeamClearance:
                 )
             )
         return tuple(sorted(found, key=lambda e: e.dist_m))
+
+
+def _geom_poses(
+    model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, geoms: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The world positions (S, G, 3) and orientations (S, G, 9) of ``geoms`` at each row
+    of ``qpos`` (S, nq), by ``mj_kinematics``."""
+    pos, mat = np.empty((len(qpos), len(geoms), 3)), np.empty((len(qpos), len(geoms), 9))
+    for k, row in enumerate(qpos):
+        data.qpos[:] = row
+        mujoco.mj_kinematics(model, data)
+        pos[k], mat[k] = data.geom_xpos[geoms], data.geom_xmat[geoms]
+    return pos, mat
 
 
 def clear_caches() -> None:
@@ -643,6 +726,26 @@ class ReachableStart:
     margin_rad: np.ndarray
     speed_clearance_m_s: np.ndarray
     warnings: tuple[str, ...]
+    pool: _Candidates | None = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """The start search's candidates on the grasp points: per arm, C configurations
+    ``joints_rad`` (N, C, 7), their tracked joint paths ``path`` (N, C, T, 7) at
+    :func:`sample_times_s`, their speed clearance ``score`` (N, C) (-inf where a path does
+    not follow the target), their smallest joint margin ``margin_rad`` (N, C), and the one
+    chosen per arm ``chosen`` (N,)."""
+
+    joints_rad: np.ndarray
+    path: np.ndarray
+    score: np.ndarray
+    margin_rad: np.ndarray
+    chosen: np.ndarray
+
+    def paths(self, choice: np.ndarray) -> np.ndarray:
+        """(N, T, 7) the team's joint paths for one candidate index per arm."""
+        return self.path[np.arange(len(choice)), choice]
 
 
 _STARTS: dict[str, ReachableStart] = {}
@@ -671,7 +774,7 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
     key += repr(np.asarray(q_grasp).tolist())
     if key not in _STARTS:
-        _STARTS[key] = _redrawn_start(s, np.asarray(q_grasp, float))
+        _STARTS[key] = _team_start(s, _redrawn_start(s, np.asarray(q_grasp, float)))
     return _STARTS[key]
 
 
@@ -730,13 +833,92 @@ def _search_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     velocity = np.repeat(_task_velocities(s, q_grasp, times), n_cand, axis=0)
     clearance = -velocity_shortfall_m_s(s, path, velocity).max(axis=1)
     score = np.where(follows, clearance, -np.inf).reshape(n_arms, n_cand)
-    best = np.arange(n_arms) * n_cand + np.argmax(score, axis=1)
-    margin = np.minimum(path[best] - lo, hi - path[best]).min(axis=(1, 2))
-    found = follows[best]
-    joints = np.where(found[:, None], cand[best], q_grasp)
-    clearance_m_s = np.where(found, clearance[best], np.nan)
-    margin_rad = np.where(found, margin, np.nan)
-    return ReachableStart(joints, margin_rad, clearance_m_s, _start_warnings(clearance_m_s))
+    margin = np.minimum(path - lo, hi - path).min(axis=(1, 2)).reshape(n_arms, n_cand)
+    pool = _Candidates(
+        cand.reshape(n_arms, n_cand, ARM_DOF), path.reshape(n_arms, n_cand, *path.shape[1:]),
+        score, margin, np.argmax(score, axis=1),
+    )  # fmt: skip
+    return _chosen_start(pool, q_grasp)
+
+
+def _chosen_start(pool: _Candidates, q_grasp: np.ndarray) -> ReachableStart:
+    """The start of the candidates ``pool.chosen``; an arm without a candidate that follows
+    the path keeps q_grasp (nan clearance and margin)."""
+    rows = np.arange(len(q_grasp)), pool.chosen
+    found = np.isfinite(pool.score[rows])
+    joints = np.where(found[:, None], pool.joints_rad[rows], q_grasp)
+    clearance_m_s = np.where(found, pool.score[rows], np.nan)
+    margin_rad = np.where(found, pool.margin_rad[rows], np.nan)
+    return ReachableStart(joints, margin_rad, clearance_m_s, _start_warnings(clearance_m_s), pool)
+
+
+def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
+    """The team step of :func:`reachable_start`: the chosen starts' paths posed together
+    (:class:`TeamClearance`, every START_CLEARANCE_SPACING_S); each arm within
+    ``physics.safety_distance`` of another arm or the payload, closest first, takes the
+    candidate on its grasp point (of those that follow the path with a speed clearance of
+    at least MARGINAL_CLEARANCE of the peak path speed, or its own if less) whose least
+    distance to the rest of the team, as it stands, is the largest; up to START_ROUNDS
+    rounds. The result is confirmed at every sample; an arm still within the safety
+    distance is warned about."""
+    pool, safety_m = start.pool, float(s.physics.safety_distance)
+    if pool is None or s.controller.task == "pose" or s.arms.count < 2:
+        return start
+    times = sample_times_s(s)
+    team = TeamClearance(s, start.joints_rad, times)
+    step_s = times[1] - times[0] if len(times) > 1 else START_CLEARANCE_SPACING_S
+    coarse = np.arange(0, len(times), max(1, round(START_CLEARANCE_SPACING_S / step_s)))
+    rows = np.arange(len(pool.chosen))
+    floor_m_s = np.minimum(MARGINAL_CLEARANCE * peak_speed_m_s(s), pool.score[rows, pool.chosen])
+    choice = pool.chosen.copy()
+    stale = np.ones(len(choice), bool)  # another arm moved since this arm's last search
+    for _ in range(START_ROUNDS):
+        least = team.per_arm_m(pool.paths(choice), coarse)
+        close = np.flatnonzero((least < safety_m) & stale)
+        if not len(close):
+            break
+        for i in close[np.argsort(least[close])]:
+            best = _best_for_arm(team, pool, choice, int(i), floor_m_s[i], coarse)
+            stale[i] = False
+            if best != choice[i]:
+                choice[i], stale[np.arange(len(choice)) != i] = best, True
+    least = team.per_arm_m(pool.paths(choice))
+    chosen = _chosen_start(replace(pool, chosen=choice), start.joints_rad)
+    crowded = tuple(
+        f"arms.initial_joints.reachable: arm {i + 1}: no start on its grasp point keeps "
+        f"{1e3 * safety_m:g} mm from the other arms and the payload along the path "
+        f"(best {1e3 * least[i]:.1f} mm; see iiwa-coop validate)"
+        for i in np.flatnonzero(least < safety_m)
+    )
+    redrawn = tuple(w for w in start.warnings if "drawn again" in w)
+    return replace(chosen, warnings=redrawn + chosen.warnings + crowded)
+
+
+def _best_for_arm(
+    team: TeamClearance,
+    pool: _Candidates,
+    choice: np.ndarray,
+    arm: int,
+    floor_m_s: float,
+    samples: np.ndarray,
+) -> int:
+    """The candidate of ``arm`` with at least ``floor_m_s`` of speed clearance whose least
+    distance to the rest of the team (on ``choice``) at ``samples`` is the largest; ties go
+    to the larger speed clearance. The samples are swept closest first (as the current
+    candidate sees them), so that a candidate that cannot win is dropped early."""
+    rest = pool.paths(choice)
+    seen = team.arm_distances_m(arm, rest[arm][None], rest, samples, -np.inf)[0]
+    samples = samples[np.argsort(seen, kind="stable")]
+    score = pool.score[arm]
+    allowed = np.flatnonzero(np.isfinite(score) & (score >= floor_m_s))
+    allowed = allowed[np.argsort(-score[allowed], kind="stable")]
+    others = allowed[allowed != choice[arm]]
+    if not len(others):
+        return int(choice[arm])
+    least = team.arm_distances_m(arm, pool.path[arm, others], rest, samples, seen.min())
+    if least.min(axis=1).max() <= seen.min():
+        return int(choice[arm])
+    return int(others[np.argmax(least.min(axis=1))])
 
 
 def _start_warnings(clearance_m_s: np.ndarray) -> tuple[str, ...]:
