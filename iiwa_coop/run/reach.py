@@ -282,9 +282,15 @@ class ReachReport:
     start_warnings: tuple[str, ...] = ()  # of reachable_start, with initial_joints.reachable
     encounters: tuple[Encounter, ...] = ()  # pairs within safety_m along the start's paths
     safety_m: float = 0.0  # physics.safety_distance
+    clearance_predicted: bool = True  # False under controller.task: pose
 
     def clearance_lines(self) -> list[str]:
         """validate's clearance report: one line per pair within the safety distance."""
+        if not self.clearance_predicted:
+            return [
+                "clearance: not predicted under controller.task: pose (the check tracks the "
+                "position task's joint paths, which the pose task's orientation feedback leaves)"
+            ]
         if not self.encounters:
             return [
                 f"clearance: no two arms, nor an arm and the payload, come within "
@@ -595,7 +601,8 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
     path misses, RESTARTS random configurations plus the best of the previous sample; the
     miss is the least of all. Random draws come from the scenario seed (repeatable). At
     every one of those samples the whole team is posed on its start's paths
-    (:class:`TeamClearance`): the pairs that come within ``physics.safety_distance``.
+    (:class:`TeamClearance`): the pairs that come within ``physics.safety_distance``;
+    not under ``controller.task: pose``, whose joints leave those position-task paths.
     """
     q0 = start_joints_rad(s) if q0 is None else np.asarray(q0, float)
     times = sample_times_s(s)
@@ -621,10 +628,11 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
         if s.arms.initial_joints.reachable
         else ()
     )
-    encounters = TeamClearance(s, q0, times).encounters(path)
+    predicted = s.controller.task == "position"
+    encounters = TeamClearance(s, q0, times).encounters(path) if predicted else ()
     return ReachReport(
         times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings, encounters,
-        s.physics.safety_distance,
+        s.physics.safety_distance, predicted,
     )  # fmt: skip
 
 
