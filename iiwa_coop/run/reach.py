@@ -18,9 +18,10 @@ it, no objective and no solver can follow it. This module answers, before a run:
   payload, that come within ``physics.safety_distance``, measured by MuJoCo
   (:class:`~iiwa_coop.world.clearance.Clearance`);
 - :func:`reachable_start`: a start with the flange on the same grasp point whose own
-  continuous joint path stays within reach with the largest such clearance, and keeps the
-  safety distance from the other arms and the payload along the path
-  (``arms.initial_joints.reachable: true``).
+  continuous joint path stays within reach with the largest such clearance, then, for the
+  arms that come within the safety distance of another arm or the payload along the path,
+  the candidate that keeps the most distance from the rest of the team; an arm that no
+  candidate keeps clear is warned about (``arms.initial_joints.reachable: true``).
 
 Time resolution: the miss is 1-Lipschitz in the target, so between two samples at which the
 target moves by at most ``SAMPLE_STEP_M`` the miss exceeds the sampled one by at most
@@ -778,6 +779,12 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     sites where the flanges start); a draw is kept where it raises the arm's clearance, and
     the redraws stop once every arm has a clearance above the margin. With explicit
     ``values`` the joints are kept and the arm is warned about.
+
+    Last, the team (:func:`_team_start`): an arm whose path comes within
+    ``physics.safety_distance`` of another arm or the payload takes, among its candidates
+    that keep MARGINAL_CLEARANCE of speed clearance, the one farthest from the rest of the
+    team (coordinate descent, up to START_ROUNDS rounds); not under ``controller.task:
+    pose``, whose joints leave the tracked paths.
     """
     key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
     key += repr(np.asarray(q_grasp).tolist())
