@@ -477,18 +477,26 @@ class TeamClearance:
         return least
 
     def arm_distances_m(
-        self, arm: int, paths: np.ndarray, rest: np.ndarray, samples: np.ndarray, floor_m: float
+        self,
+        arm: int,
+        paths: np.ndarray,
+        rest: np.ndarray,
+        samples: np.ndarray,
+        floor_m: float = -np.inf,
+        enough_m: float = np.inf,
     ) -> np.ndarray:
-        """(C, S) the least distance of arm ``arm`` (0-based), on each of the joint paths
+        """(C, S, 2) the least distance of arm ``arm`` (0-based), on each of the joint paths
         (C, T, 7), to the other arms, on ``rest`` (N, T, 7), and to the payload, at the
-        sample indices ``samples`` (S,), swept in that order, SWEEP_CHUNK at a time. A max-min
-        search: a path's sweep stops after the chunk in which it reads the floor or less (its
-        later samples read the horizon), the floor being ``floor_m`` raised to the least
-        distance of each path swept to the end. The rest of the team is posed once per
-        sample; each path poses only this arm (``mj_kinematics``), MuJoCo's bounding spheres
-        (``geom_rbound``) keep the geom pairs that may lie within the horizon, and
-        ``mj_geomDistance`` measures them, as :class:`~iiwa_coop.world.clearance.Clearance`
-        does."""
+        sample indices ``samples`` (S,), swept in that order, SWEEP_CHUNK at a time.
+
+        A max-min search on :func:`_team_score` (each least distance counted up to
+        ``enough_m``): a path's sweep stops after the chunk in which its score so far reads
+        the floor or less (its later samples read the horizon), the floor being ``floor_m``
+        raised to the score of each path swept to the end. The rest of the team is posed
+        once per sample; each path poses only this arm (``mj_kinematics``), MuJoCo's
+        bounding spheres (``geom_rbound``) keep the geom pairs that may lie within the
+        horizon, and ``mj_geomDistance`` measures them, as
+        :class:`~iiwa_coop.world.clearance.Clearance` does."""
         model, horizon = self.probe.model, self.probe.horizon_m
         data = mujoco.MjData(model)
         mine, other, counted = self._arm_geoms(arm)
@@ -505,7 +513,8 @@ class TeamClearance:
         reach_m[~counted] = 0.0
         reach_sq = np.where(counted, reach_m, 0.0) ** 2
         rest_sq = np.einsum("sgi,sgi->sg", rest_pos, rest_pos)
-        out = np.full((len(paths), len(samples)), horizon)
+        out = np.full((len(paths), len(samples), 2), horizon)
+        kind = self.probe._payload_geom[other].astype(int)  # 0: an arm's, 1: the payload's
         for c, path in enumerate(paths[:, samples]):
             for start in range(0, len(samples), SWEEP_CHUNK):
                 chunk = slice(start, start + SWEEP_CHUNK)
@@ -519,15 +528,13 @@ class TeamClearance:
                     data.geom_xpos[mine], data.geom_xmat[mine] = pos[k], mat[k]
                     data.geom_xpos[other] = rest_pos[start + k]
                     data.geom_xmat[other] = rest_mat[start + k]
-                    g, h = np.nonzero(near[k])
-                    out[c, start + k] = min(
-                        mujoco.mj_geomDistance(model, data, g1, g2, horizon, None)
-                        for g1, g2 in zip(mine[g].tolist(), other[h].tolist(), strict=True)
-                    )
-                if out[c, chunk].min() <= floor_m:
+                    for g, h in zip(*np.nonzero(near[k]), strict=True):
+                        d = mujoco.mj_geomDistance(model, data, mine[g], other[h], horizon, None)
+                        out[c, start + k, kind[h]] = min(out[c, start + k, kind[h]], d)
+                if _team_score(out[c], enough_m) <= floor_m:
                     break
             else:
-                floor_m = max(floor_m, out[c].min())
+                floor_m = max(floor_m, _team_score(out[c], enough_m))
         return out
 
     def _arm_geoms(self, arm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -566,6 +573,14 @@ class TeamClearance:
                 )
             )
         return tuple(sorted(found, key=lambda e: e.dist_m))
+
+
+def _team_score(distances_m: np.ndarray, enough_m: float) -> float:
+    """The start search's score of one arm's path from its distances (S, 2) to the other
+    arms and to the payload: the least of each, counted up to ``enough_m``, summed. Either
+    distance can raise it, so an arm that no candidate keeps clear of the payload still
+    takes the candidate that parts it from the other arms."""
+    return float(np.minimum(distances_m.min(axis=0), enough_m).sum())
 
 
 def _geom_poses(
@@ -872,10 +887,10 @@ def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
     (:class:`TeamClearance`, every START_CLEARANCE_SPACING_S); each arm within
     ``physics.safety_distance`` of another arm or the payload, closest first, takes the
     candidate on its grasp point (of those that follow the path with a speed clearance of
-    at least MARGINAL_CLEARANCE of the peak path speed, or its own if less) whose least
-    distance to the rest of the team, as it stands, is the largest; up to START_ROUNDS
-    rounds. The result is confirmed at every sample; an arm still within the safety
-    distance is warned about."""
+    at least MARGINAL_CLEARANCE of the peak path speed, or its own if less) that keeps the
+    most distance from the rest of the team, as it stands (:func:`_best_for_arm`); up to
+    START_ROUNDS rounds, an arm searched again only after another arm has moved. The result
+    is confirmed at every sample; an arm still within the safety distance is warned about."""
     pool, safety_m = start.pool, float(s.physics.safety_distance)
     if pool is None or s.controller.task == "pose" or s.arms.count < 2:
         return start
@@ -893,7 +908,7 @@ def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
         if not len(close):
             break
         for i in close[np.argsort(least[close])]:
-            best = _best_for_arm(team, pool, choice, int(i), floor_m_s[i], coarse)
+            best = _best_for_arm(team, pool, choice, int(i), floor_m_s[i], coarse, safety_m)
             stale[i] = False
             if best != choice[i]:
                 choice[i], stale[np.arange(len(choice)) != i] = best, True
@@ -916,24 +931,27 @@ def _best_for_arm(
     arm: int,
     floor_m_s: float,
     samples: np.ndarray,
+    safety_m: float,
 ) -> int:
-    """The candidate of ``arm`` with at least ``floor_m_s`` of speed clearance whose least
-    distance to the rest of the team (on ``choice``) at ``samples`` is the largest; ties go
-    to the larger speed clearance. The samples are swept closest first (as the current
-    candidate sees them), so that a candidate that cannot win is dropped early."""
+    """The candidate of ``arm`` with at least ``floor_m_s`` of speed clearance whose
+    :func:`_team_score` against the rest of the team (on ``choice``) at ``samples``, each
+    distance counted up to ``safety_m``, is the largest; ties go to the larger speed
+    clearance, and the current candidate is kept unless another scores more. The samples
+    are swept closest first (as the current candidate sees them), so that a candidate that
+    cannot win is dropped early."""
     rest = pool.paths(choice)
-    seen = team.arm_distances_m(arm, rest[arm][None], rest, samples, -np.inf)[0]
-    samples = samples[np.argsort(seen, kind="stable")]
+    seen = team.arm_distances_m(arm, rest[arm][None], rest, samples)[0]
+    samples = samples[np.argsort(seen.min(axis=1), kind="stable")]
     score = pool.score[arm]
     allowed = np.flatnonzero(np.isfinite(score) & (score >= floor_m_s))
-    allowed = allowed[np.argsort(-score[allowed], kind="stable")]
-    others = allowed[allowed != choice[arm]]
+    others = allowed[np.argsort(-score[allowed], kind="stable")]
+    others = others[others != choice[arm]]
+    current = _team_score(seen, safety_m)
     if not len(others):
         return int(choice[arm])
-    least = team.arm_distances_m(arm, pool.path[arm, others], rest, samples, seen.min())
-    if least.min(axis=1).max() <= seen.min():
-        return int(choice[arm])
-    return int(others[np.argmax(least.min(axis=1))])
+    swept = team.arm_distances_m(arm, pool.path[arm, others], rest, samples, current, safety_m)
+    got = np.array([_team_score(d, safety_m) for d in swept])
+    return int(others[np.argmax(got)]) if got.max() > current else int(choice[arm])
 
 
 def _start_warnings(clearance_m_s: np.ndarray) -> tuple[str, ...]:
