@@ -64,6 +64,7 @@ REDRAWS = 20  # fresh draws of an arm's initial joints when no start on its gras
 MARGINAL_CLEARANCE = 0.05  # below this fraction of the peak path speed a start is marginal
 START_CLEARANCE_SPACING_S = 0.05  # the start search measures the team's clearance this often
 SWEEP_CHUNK = 16  # samples per chunk of the start search's sweep of one arm's candidates
+KEPT_SPEED_SHARE = 0.5  # the team step keeps at least this share of an arm's speed clearance
 START_ROUNDS = 3  # rounds of the start search's coordinate descent on the team's clearance
 _MAX_ITER = 60
 _CONVERGED_M = 1e-12
@@ -887,7 +888,8 @@ def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
     (:class:`TeamClearance`, every START_CLEARANCE_SPACING_S); each arm within
     ``physics.safety_distance`` of another arm or the payload, closest first, takes the
     candidate on its grasp point (of those that follow the path with a speed clearance of
-    at least MARGINAL_CLEARANCE of the peak path speed, or its own if less) that keeps the
+    at least KEPT_SPEED_SHARE of its own and MARGINAL_CLEARANCE of the peak path speed, or
+    its own if less) that keeps the
     most distance from the rest of the team, as it stands (:func:`_best_for_arm`); up to
     START_ROUNDS rounds, an arm searched again only after another arm has moved. The result
     is confirmed at every sample; an arm still within the safety distance is warned about."""
@@ -899,7 +901,10 @@ def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
     step_s = times[1] - times[0] if len(times) > 1 else START_CLEARANCE_SPACING_S
     coarse = np.arange(0, len(times), max(1, round(START_CLEARANCE_SPACING_S / step_s)))
     rows = np.arange(len(pool.chosen))
-    floor_m_s = np.minimum(MARGINAL_CLEARANCE * peak_speed_m_s(s), pool.score[rows, pool.chosen])
+    own_m_s = pool.score[rows, pool.chosen]
+    floor_m_s = np.maximum(
+        np.minimum(MARGINAL_CLEARANCE * peak_speed_m_s(s), own_m_s), KEPT_SPEED_SHARE * own_m_s
+    )
     choice = pool.chosen.copy()
     stale = np.ones(len(choice), bool)  # another arm moved since this arm's last search
     for _ in range(START_ROUNDS):
