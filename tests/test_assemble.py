@@ -4,6 +4,7 @@ stop while a run is assembled leaves no run folder."""
 from __future__ import annotations
 
 import ast
+import json
 from pathlib import Path
 
 import pytest
@@ -100,6 +101,21 @@ def test_a_stop_while_a_run_is_assembled_leaves_no_folder(monkeypatch, tmp_path)
     with pytest.raises(KeyboardInterrupt):
         run_scenario(s)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_stop_as_the_run_begins_is_the_folders_status(tmp_path):
+    """A SIGINT (KeyboardInterrupt) at the progress line of t = 0, when the folder exists and
+    the loop does not yet hold the signals: run_scenario re-raises it, and summary.json says
+    interrupted, never running."""
+
+    def progress(t_s: float, wall_s: float) -> None:
+        raise KeyboardInterrupt
+
+    s, _ = load_scenario(SCENARIOS / "circle10.yaml", [*QUICK, f"output.dir={tmp_path}"])
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(s, progress=progress)
+    (summary,) = tmp_path.glob("circle10-*/summary.json")
+    assert json.loads(summary.read_text())["status"] == "interrupted"
 
 
 def test_a_plan_holds_its_own_scene():

@@ -107,20 +107,25 @@ def run_scenario(
         import_rerun()  # EnvironmentProblem, with the install line, before any folder
     plan = assemble(scenario, scene=prepare_scene(scenario))
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
-    if folder is not None:
-        _start_folder(folder, scenario)
-    if progress is not None:
-        progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
-    rollout = simulate(plan, progress=progress)
-    with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
-        _pause_after_loop(held)
-        rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)
-        metrics = summarize(rollout) | {"plots_s": None, "video_s": None}
-        metrics["total_s"] = time.perf_counter() - started
-        rollout.warnings += window_warnings(metrics)
-        result = RunResult(rollout, metrics, folder, rollout.warnings)
+    try:  # a stop that no hold below catches (between two of them) is the folder's status
         if folder is not None:
-            _write_folder(result, started, held)
+            _start_folder(folder, scenario)
+        if progress is not None:
+            progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
+        rollout = simulate(plan, progress=progress)
+        with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
+            _pause_after_loop(held)
+            rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)
+            metrics = summarize(rollout) | {"plots_s": None, "video_s": None}
+            metrics["total_s"] = time.perf_counter() - started
+            rollout.warnings += window_warnings(metrics)
+            result = RunResult(rollout, metrics, folder, rollout.warnings)
+            if folder is not None:
+                _write_folder(result, started, held)
+    except KeyboardInterrupt as err:
+        if folder is not None:
+            _mark_folder_interrupted(folder, scenario, err)
+        raise
     return result
 
 
@@ -141,17 +146,23 @@ def _pause_after_loop(held: outputs.DeferredSignals) -> None:
 
 
 def _start_folder(folder: Path, s: Scenario) -> None:
-    """summary.json (running), then scenario.yaml; a stop meanwhile is recorded as such."""
-    summary = _running_summary(s)
-    try:
+    """summary.json (running), then scenario.yaml."""
+    outputs.write_json(folder / "summary.json", _running_summary(s))
+    outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(s))
+
+
+def _mark_folder_interrupted(folder: Path, s: Scenario, err: KeyboardInterrupt) -> None:
+    """summary.json for a stop that no hold caught: as the run begins (before the loop holds
+    the signals), or in the few instructions between two holds; no row is kept."""
+    stop = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+    files = sorted({"summary.json", *_files_in(folder)})
+    summary = _running_summary(s) | {
+        "status": "interrupted",
+        "message": f"interrupted by {stop} before the run",
+        "outputs": files,
+    }
+    with outputs.signals_deferred():
         outputs.write_json(folder / "summary.json", summary)
-        outputs.write_text(folder / "scenario.yaml", scenario_to_yaml(s))
-    except KeyboardInterrupt as err:
-        stop = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
-        summary |= {"status": "interrupted", "message": f"interrupted by {stop} before the run"}
-        with outputs.signals_deferred():
-            outputs.write_json(folder / "summary.json", summary)
-        raise
 
 
 def _running_summary(s: Scenario) -> dict[str, Any]:
