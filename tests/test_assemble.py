@@ -37,6 +37,7 @@ def _counted(monkeypatch, cls: type) -> list[object]:
     return made
 
 
+@pytest.mark.slow  # a whole run_scenario with the rows compiled: 41 s of the quick tier cold
 def test_a_run_builds_its_scene_and_controller_once(monkeypatch):
     """crowded8 with controller.avoidance, whose damper rows sense the scene: through
     run_scenario, one Scene, one controller, one Avoidance, and all on that one scene."""
