@@ -20,11 +20,11 @@ from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.controller import ExactQPSolver
 from iiwa_coop.control.qp import ArmQPs, kkt_residuals, solve_exact_rows
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.results.metrics import summarize
+from iiwa_coop.results.metrics import payload_world_pose, summarize
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import build_scene_checked
 from iiwa_coop.run.sim import simulate
-from iiwa_coop.world.clearance import ARM_ARM, Clearance
+from iiwa_coop.world.clearance import ARM_ARM, ARM_PAYLOAD, Clearance
 from iiwa_coop.world.scene import Scene
 from tests.conftest import SCENARIOS
 
@@ -89,15 +89,19 @@ def without() -> tuple[Scenario, Rollout]:
 
 
 @pytest.fixture(scope="module")
-def posed(without: tuple[Scenario, Rollout]) -> tuple[Avoidance, np.ndarray]:
+def posed(without: tuple[Scenario, Rollout]) -> tuple[Avoidance, np.ndarray, np.ndarray]:
     """The crowded scene's avoidance at t = 2.5 s of the run without it (arms 3 and 4
-    within a few cm), its rows formed."""
+    within a few cm, every wrist near the payload), its rows formed; the joint angles and
+    the payload's pose."""
     s, rollout = without
     k = int(np.searchsorted(rollout.series["t"], 2.5))
     q = rollout.series["q"][k]
-    avoidance = Avoidance(build_scene_checked(s), Damper())
-    avoidance.rows(q)
-    return avoidance, q
+    scene = build_scene_checked(s)
+    pos, quat = payload_world_pose(rollout, scene)
+    pose = np.concatenate([pos[k], quat[k]])
+    avoidance = Avoidance(scene, Damper())
+    avoidance.rows(q, pose)
+    return avoidance, q, pose
 
 
 def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Rollout]) -> None:
@@ -110,18 +114,23 @@ def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Roll
     assert worst < -0.01
 
 
-def test_rows_are_mujocos_point_jacobians(posed: tuple[Avoidance, np.ndarray]) -> None:
-    """Each row is ``+-n^T J_p`` with ``J_p`` MuJoCo's ``mj_jac`` at the closest point."""
-    avoidance, q = posed
-    rows = avoidance.rows(q)
+def test_rows_are_mujocos_point_jacobians(
+    posed: tuple[Avoidance, np.ndarray, np.ndarray],
+) -> None:
+    """Each row between two arms is ``+-n^T J_p`` with ``J_p`` MuJoCo's ``mj_jac`` at the
+    closest point, with half the damper's bound; against the payload ``n^T (J_p - J_P)``,
+    ``J_P`` the ``mj_jac`` of the flange site carried by the flange (a point grasp), with
+    the whole bound."""
+    avoidance, q, pose = posed
+    rows = avoidance.rows(q, pose)
     found = avoidance.clearance.measure(avoidance.qpos)
     model, data = avoidance.clearance.model, avoidance.clearance.data
     mujoco.mj_comPos(model, data)
-    jacp = np.zeros((3, model.nv))
-    assert rows.count.sum() >= 4  # measured: 14 rows over 4 arms
-    checked = 0
-    for k in np.flatnonzero((found.kind == ARM_ARM) & (found.dist_m < 0.1)):
-        for side, sign in ((0, 1.0), (1, -1.0)):
+    jacp, jac_site = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    assert (rows.count >= 2).all()  # measured: 1 to 8 rows on each of the 8 arms
+    checked = {ARM_ARM: 0, ARM_PAYLOAD: 0}
+    for k in np.flatnonzero(found.dist_m < 0.1):
+        for side, sign in ((0, 1.0), (1, -1.0))[: 2 if found.kind[k] == ARM_ARM else 1]:
             arm, geom = found.arm[k, side], found.geom[k, side]
             slots = np.flatnonzero((avoidance.keys[arm] == found.geom[k]).all(axis=1))
             if slots.size == 0:
@@ -129,20 +138,31 @@ def test_rows_are_mujocos_point_jacobians(posed: tuple[Avoidance, np.ndarray]) -
             body = int(model.geom_bodyid[geom])
             mujoco.mj_jac(model, data, jacp, None, found.point_m[k, side], body)
             expected = sign * found.normal[k] @ jacp[:, avoidance.dof_adr[arm]]
+            # by hand: xi (d - d_s) / (d_i - d_s), xi = 1 m/s, d_s = 10 mm, d_i = 0.1 m,
+            # halved between two arms
+            bound = (found.dist_m[k] - 0.01) / (0.10 - 0.01)
+            if found.kind[k] == ARM_PAYLOAD:
+                mujoco.mj_jacSite(model, data, jac_site, None, avoidance.scene.flange_site_ids[arm])
+                expected -= found.normal[k] @ jac_site[:, avoidance.dof_adr[arm]]
+            elif found.kind[k] == ARM_ARM:
+                bound *= 0.5
             np.testing.assert_allclose(rows.a[arm, slots[0]], expected, rtol=0, atol=1e-12)
-            # by hand: half of xi (d - d_s) / (d_i - d_s), xi = 1 m/s, d_s = 10 mm, d_i = 0.1 m
-            half = 0.5 * (found.dist_m[k] - 0.01) / (0.10 - 0.01)
-            assert rows.b[arm, slots[0]] == pytest.approx(half, abs=1e-15)
-            checked += 1
-    assert checked == rows.count.sum()
+            assert rows.b[arm, slots[0]] == pytest.approx(bound, abs=1e-15)
+            checked[found.kind[k]] = checked.get(found.kind[k], 0) + 1
+    assert sum(checked.values()) == rows.count.sum()
+    assert checked[ARM_ARM] >= 4 and checked[ARM_PAYLOAD] >= 8
 
 
-def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray]) -> None:
-    """Moving arm i by ``h x`` changes the pair's MuJoCo distance at the rate ``-a x``."""
-    avoidance, q = posed
-    rows = avoidance.rows(q)
+def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray, np.ndarray]) -> None:
+    """Moving arm i by ``h x`` (and the payload with its grasp point: the point grasp's
+    model) changes the pair's MuJoCo distance at the rate ``-a x``."""
+    avoidance, q, pose = posed
+    rows = avoidance.rows(q, pose)
     model, data = avoidance.clearance.model, avoidance.clearance.data
     qpos_adr = avoidance.qpos_adr
+    data.qpos[:] = avoidance.qpos
+    mujoco.mj_kinematics(model, data)
+    grasp_m = data.site_xpos[avoidance.scene.flange_site_ids].copy()
     rng = np.random.default_rng(0)
     h = 1e-5
     worst, scale = 0.0, 0.0
@@ -156,6 +176,9 @@ def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray]) -> 
                 qpos[qpos_adr[arm]] = q[arm] + step * x
                 data.qpos[:] = qpos
                 mujoco.mj_kinematics(model, data)
+                site = data.site_xpos[avoidance.scene.flange_site_ids[arm]].copy()
+                data.qpos[avoidance.payload_qpos][:3] += site - grasp_m[arm]
+                mujoco.mj_kinematics(model, data)
                 dist.append(mujoco.mj_geomDistance(model, data, g1, g2, 0.2, None))
             rate = (dist[0] - dist[1]) / (2 * h)
             worst = max(worst, abs(rate + rows.a[arm, slot] @ x))
@@ -165,11 +188,11 @@ def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray]) -> 
     assert worst < 1e-5 * scale
 
 
-def test_method_qp_takes_the_same_rows(posed: tuple[Avoidance, np.ndarray]) -> None:
+def test_method_qp_takes_the_same_rows(posed: tuple[Avoidance, np.ndarray, np.ndarray]) -> None:
     """``method: qp`` solves each arm's QP (12) with its damper rows exactly (daqp): its
     point meets the rows and is a KKT point with its multipliers."""
-    avoidance, q = posed
-    rows = avoidance.rows(q)
+    avoidance, q, pose = posed
+    rows = avoidance.rows(q, pose)
     n = len(q)
     jac = avoidance.scene.flange_jacobians(avoidance.clearance.data)
     rng = np.random.default_rng(1)

@@ -1,27 +1,37 @@
 """Collision avoidance in the distributed scheme: velocity-damper rows of each arm's QP (12)
 (``controller.avoidance``; docs/avoidance.md).
 
-For each pair of geoms of two arms i and j closer than the influence distance ``d_i``, with
-signed distance ``d``, closest points ``p_i`` (on arm i's link) and ``p_j``, and unit normal
-``n`` from ``p_i`` towards ``p_j``, the velocity damper of Faverjon and Tournassoud (as in
+For each counted pair of geoms closer than the influence distance ``d_i`` (two arms' links,
+an arm's link and the payload, an arm's link and a pedestal: the pairs
+:class:`~iiwa_coop.world.clearance.Clearance` counts), with signed distance ``d``, closest
+points ``p_i`` (on arm i's link) and ``p_o`` (on the other body), and unit normal ``n``
+from ``p_i`` towards ``p_o``, the velocity damper of Faverjon and Tournassoud (as in
 Kanoun, Lamiraux and Wieber's task-priority work) asks::
 
-    d' = n^T (J_pj x_j - J_pi x_i)  >=  -xi (d - d_s) / (d_i - d_s)
+    d' = n^T (v_o - J_pi x_i)  >=  -beta,   beta = xi (d - d_s) / (d_i - d_s)
 
 with ``J_p`` the translational Jacobian of the closest point on its link, ``d_s`` the
-safety distance and ``xi`` (m/s) the damper's speed. Arm i owns only its own seven columns,
-so the pair's bound is split in halves: arm i adds the row ``n^T J_pi x_i <= beta / 2`` and
-arm j the row ``-n^T J_pj x_j <= beta / 2`` (``beta`` the right-hand side above). Each half
-is what the brief form ``-n_i^T J_p x_i <= xi (d - d_s) / (d_i - d_s) / 2`` reads with
-``n_i`` the normal pointing from the neighbour towards arm i; their sum is the damper.
+safety distance and ``xi`` (m/s) the damper's speed. Arm i owns only its own seven columns:
 
-The sensing model is a proximity channel between physically adjacent arms: at the start of
-a period each arm measures, for its links within ``d_i`` of a neighbour's, the distance,
-the normal and the closest point on its own link (as a proximity skin or a depth camera on
-the arm would). Nothing travels over the communication graph, whose messages and faults
-are the paper's. The geometry is MuJoCo's own (:class:`iiwa_coop.world.clearance.Clearance`:
+- *two arms*, ``v_o = J_pj x_j``: the pair's bound is split in halves, arm i adds the row
+  ``n^T J_pi x_i <= beta / 2`` and arm j the row ``-n^T J_pj x_j <= beta / 2``; their sum
+  is the damper.
+- *the payload*, which arm i's flange holds: ``v_o`` is the payload point's velocity that
+  arm i's own joints give it through the weld, ``J_P x_i`` with ``J_P`` the Jacobian of a
+  point ``P`` carried by the flange (all seven joints). A rigid grasp carries the payload
+  point itself, ``P = p_o``; a point grasp carries only the grasp point, ``P`` the flange
+  site (the payload does not turn with the flange, and the team turns it only as its
+  formation turns). One row, the whole bound: ``n^T (J_pi - J_P) x_i <= beta``.
+- *a pedestal*, fixed: ``v_o = 0``, the row ``n^T J_pi x_i <= beta``.
+
+The sensing model is a proximity channel between physically adjacent bodies: at the start
+of a period each arm measures, for its links within ``d_i`` of another arm, the payload or
+a pedestal, the distance, the normal and the closest points (as a proximity skin or a depth
+camera on the arm would), from the joint angles of every arm and the payload's pose.
+Nothing travels over the communication graph, whose messages and faults are the paper's.
+The geometry is MuJoCo's own (:class:`~iiwa_coop.world.clearance.Clearance`:
 ``mj_collision`` as the broad phase, ``mj_geomDistance`` for each pair); the point
-Jacobians are ``mj_jac`` on the same posed copy of the scene.
+Jacobians are ``mj_jac``'s columns on the same posed copy of the scene.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ from iiwa_coop.control.qp import Inequalities
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
 from iiwa_coop.world.arm import ARM_DOF
-from iiwa_coop.world.clearance import ARM_ARM, Clearance
+from iiwa_coop.world.clearance import ARM_ARM, ARM_PAYLOAD, Clearance
 from iiwa_coop.world.scene import Scene
 
 
@@ -70,8 +80,8 @@ class Avoidance:
     the pair stays within the influence distance (:meth:`carry`); ``source`` (N, P) holds
     the slot each row's pair held in the last period (-1 for a new pair).
 
-    After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to a
-    neighbour (the influence distance where none is within it)."""
+    After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to
+    another body (the influence distance where none is within it)."""
 
     def __init__(self, scene: Scene, damper: Damper) -> None:
         self.scene, self.damper = scene, damper
@@ -86,20 +96,25 @@ class Avoidance:
         self.min_dist_m = np.full(n, damper.influence_m)
         self.joint_ids = np.asarray(scene.joint_ids)
         self.geom_joints = _joints_moving(self.clearance.model)
-        data = self.clearance.data  # its joint frames, read once: views of the posed copy
-        self._frames = (data.xaxis, data.xanchor)
+        data = self.clearance.data  # its frames, read once: views of the posed copy
+        self._frames = (data.xaxis, data.xanchor, data.site_xpos)
+        self._grasp = (np.asarray(scene.flange_site_ids), scene.config.grasp == "rigid")
+        self.payload_qpos = slice(scene.payload_qpos_adr, scene.payload_qpos_adr + 7)
 
-    def rows(self, q: np.ndarray) -> Inequalities:
-        """The damper rows of every arm at joint angles ``q`` (N, 7), rad: the nearest
-        ``max_rows`` pairs of each arm, nearest first (``count[i]`` slots in use). The
-        returned arrays are reused by the next call."""
+    def rows(self, q: np.ndarray, payload_pose: np.ndarray) -> Inequalities:
+        """The damper rows of every arm at joint angles ``q`` (N, 7), rad, with the payload
+        at ``payload_pose`` (7,) (position, m; unit quaternion): the nearest ``max_rows``
+        pairs of each arm, nearest first (``count[i]`` slots in use). The returned arrays
+        are reused by the next call."""
         self.qpos[self.qpos_adr] = q
+        self.qpos[self.payload_qpos] = payload_pose
         found = self.clearance.measure(self.qpos)
         d, ineq = self.damper, self.ineq
         damper_rows_into(
             found.arm, found.geom, found.kind, found.dist_m, found.point_m, found.normal,
             d.safety_m, d.influence_m, d.xi_m_s, self.joint_ids, self.geom_joints,
-            *self._frames, self.keys, self.source, ineq.a, ineq.b, ineq.count, self.min_dist_m,
+            *self._frames, *self._grasp, self.keys, self.source, ineq.a, ineq.b, ineq.count,
+            self.min_dist_m,
         )  # fmt: skip
         return ineq
 
@@ -124,62 +139,60 @@ def carry_into(mu, source):
 @njit(cache=True)
 def damper_rows_into(
     pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
-    joint_ids, geom_joints, xaxis, xanchor, keys, source, a, b, count, min_dist,
+    joint_ids, geom_joints, xaxis, xanchor, site_xpos, flange_site_ids, rigid_grasp,
+    keys, source, a, b, count, min_dist,
 ):  # fmt: skip
-    """Every arm's damper rows from the geom pairs found
-    (:class:`~iiwa_coop.world.clearance.Proximity`'s arrays), into
-    ``a`` (N, P, 7), ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` arm-arm pairs
-    within ``influence_m``, nearest first, the row ``sign n^T J_p`` (``J_p``'s column j
-    ``axis_j x (p - anchor_j)`` for the joints that move the link, as ``mj_jac``; sign +1
-    on the pair's first geom, -1 on its second) and half the damper's bound. ``keys``
-    (N, P, 2) the slots' geom pairs, last period's in, this period's out; ``source``
-    (N, P) the slot each row's pair held last period, -1 if new; ``min_dist`` (N,) the
-    smallest distance each arm senses (``influence_m`` if none). Compiled."""
-    p = b.shape[1]
-    n_near = 0
+    """Every arm's damper rows (module docstring) from the geom pairs found
+    (:class:`~iiwa_coop.world.clearance.Proximity`'s arrays), into ``a`` (N, P, 7),
+    ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` pairs within ``influence_m``,
+    nearest first. A row is ``sign n^T J_p`` less, against the payload, ``n^T J_P``
+    (:func:`_point_jacobian_row`; sign +1 on a pair's first geom, -1 on its second), and
+    its bound half the damper's between two arms, the whole against the payload or a
+    pedestal. ``keys`` (N, P, 2) the slots' geom pairs, last period's in, this period's
+    out; ``source`` (N, P) the slot each row's pair held last period, -1 if new;
+    ``min_dist`` (N,) the smallest distance each arm senses (``influence_m`` if none).
+    Compiled."""
+    p, dof = b.shape[1], a.shape[2]
+    n_sides = 0
     for k in range(dist.size):
-        if kind[k] == ARM_ARM and dist[k] < influence_m:
-            n_near += 1
-    cand_arm = np.empty(2 * n_near, dtype=np.int64)
-    cand_pair = np.empty(2 * n_near, dtype=np.int64)
-    cand_side = np.empty(2 * n_near, dtype=np.int64)
-    order_key = np.empty(2 * n_near)
+        if dist[k] < influence_m:
+            n_sides += 2 if kind[k] == ARM_ARM else 1
+    cand_pair = np.empty(n_sides, dtype=np.int64)
+    cand_side = np.empty(n_sides, dtype=np.int64)
+    order_key = np.empty(n_sides)
     c = 0
     for k in range(dist.size):
-        if kind[k] == ARM_ARM and dist[k] < influence_m:
-            for side in range(2):
-                cand_arm[c], cand_pair[c], cand_side[c] = pair_arm[k, side], k, side
-                order_key[c] = cand_arm[c] * 4.0 * influence_m + (dist[k] + influence_m)
+        if dist[k] < influence_m:
+            for side in range(2 if kind[k] == ARM_ARM else 1):
+                cand_pair[c], cand_side[c] = k, side
+                order_key[c] = pair_arm[k, side] * 4.0 * influence_m + (dist[k] + influence_m)
                 c += 1
     order = np.argsort(order_key, kind="mergesort")
     old_keys = keys.copy()
     keys[:] = -1
     count[:] = 0
     min_dist[:] = influence_m
+    other = np.empty(3)
     for c in order:
-        arm, k, side = cand_arm[c], cand_pair[c], cand_side[c]
+        k, side = cand_pair[c], cand_side[c]
+        arm = pair_arm[k, side]
         min_dist[arm] = min(min_dist[arm], dist[k])
         slot = count[arm]
         if slot >= p:
             continue
         count[arm] += 1
         sign = 1.0 if side == 0 else -1.0
-        n_moving = geom_joints[pair_geom[k, side]]
-        for j in range(a.shape[2]):
-            value = 0.0
-            if j < n_moving:
-                jid = joint_ids[arm, j]
-                rx = point[k, side, 0] - xanchor[jid, 0]
-                ry = point[k, side, 1] - xanchor[jid, 1]
-                rz = point[k, side, 2] - xanchor[jid, 2]
-                ax, ay, az = xaxis[jid, 0], xaxis[jid, 1], xaxis[jid, 2]
-                value = (
-                    (ay * rz - az * ry) * normal[k, 0]
-                    + (az * rx - ax * rz) * normal[k, 1]
-                    + (ax * ry - ay * rx) * normal[k, 2]
-                )
-            a[arm, slot, j] = sign * value
-        b[arm, slot] = 0.5 * xi_m_s * (dist[k] - safety_m) / (influence_m - safety_m)
+        _point_jacobian_row(
+            point[k, side], normal[k], sign, geom_joints[pair_geom[k, side]], joint_ids[arm],
+            xaxis, xanchor, a[arm, slot],
+        )  # fmt: skip
+        if kind[k] == ARM_PAYLOAD:  # the payload point, carried by this arm's flange
+            other[:] = point[k, 1] if rigid_grasp else site_xpos[flange_site_ids[arm]]
+            _point_jacobian_row(
+                other, normal[k], -1.0, dof, joint_ids[arm], xaxis, xanchor, a[arm, slot], True
+            )
+        share = 0.5 if kind[k] == ARM_ARM else 1.0
+        b[arm, slot] = share * xi_m_s * (dist[k] - safety_m) / (influence_m - safety_m)
         keys[arm, slot, 0], keys[arm, slot, 1] = pair_geom[k, 0], pair_geom[k, 1]
         source[arm, slot] = -1
         for old in range(p):
@@ -188,6 +201,30 @@ def damper_rows_into(
                 and old_keys[arm, old, 1] == pair_geom[k, 1]
             ):
                 source[arm, slot] = old
+
+
+@njit(cache=True)
+def _point_jacobian_row(
+    point, normal, sign, n_moving, arm_joints, xaxis, xanchor, out, add=False
+):  # fmt: skip
+    """``out = sign n^T J`` (or ``out +=`` with ``add``), ``J`` the translational
+    Jacobian over one arm's seven joints of ``point`` carried by a body that its first
+    ``n_moving`` joints move: column j ``axis_j x (point - anchor_j)`` for those joints,
+    zero for the rest (as ``mj_jac``). Compiled."""
+    for j in range(out.size):
+        value = 0.0
+        if j < n_moving:
+            jid = arm_joints[j]
+            rx = point[0] - xanchor[jid, 0]
+            ry = point[1] - xanchor[jid, 1]
+            rz = point[2] - xanchor[jid, 2]
+            ax, ay, az = xaxis[jid, 0], xaxis[jid, 1], xaxis[jid, 2]
+            value = (
+                (ay * rz - az * ry) * normal[0]
+                + (az * rx - ax * rz) * normal[1]
+                + (ax * ry - ay * rx) * normal[2]
+            )
+        out[j] = out[j] + sign * value if add else sign * value
 
 
 def _joints_moving(model: mujoco.MjModel) -> np.ndarray:

@@ -104,13 +104,16 @@ PERIOD_STATUS = np.dtype(
 class Sensing:
     """What the arms measure at the start of a control period (world frame). With
     ``controller.task: pose`` also the flange rotations, the 6 x 7 Jacobians (translational
-    rows over rotational rows) and, read at reset only, the payload's initial position."""
+    rows over rotational rows) and, read at reset only, the payload's initial position.
+    With ``controller.avoidance`` also the payload's pose, which its damper rows against the
+    payload sense (:mod:`iiwa_coop.control.avoidance`)."""
 
     q: np.ndarray  # (N, 7) joint angles, rad
     ee_pos: np.ndarray  # (N, 3) flange positions, m
     jac: np.ndarray  # (N, 3, 7) flange translational Jacobians, m/rad; (N, 6, 7) for pose
     ee_rot: np.ndarray | None = None  # (N, 3, 3) flange rotations (task: pose)
     payload_pos: np.ndarray | None = None  # (3,) the payload's position, m (task: pose)
+    payload_pose: np.ndarray | None = None  # (7,) its position (m) and quaternion (avoidance)
 
     def moved(self, ee_pos: np.ndarray) -> Sensing:
         """The same sensing with the flange positions ``ee_pos`` (a measurement's noise)."""
@@ -617,7 +620,7 @@ class CooperativeController:
         if sensing.q.shape != (n_arms, ARM_DOF):
             raise ConfigError("Sensing.q", sensing.q.shape, f"shape ({n_arms}, {ARM_DOF})")
         work = self._works[self._flip]
-        rows = self._rows(sensing.q)
+        rows = self._rows(sensing)
         inputs = PeriodInputs(
             _messages(heard),
             self._observer_state(dt_s, heard, v_d),
@@ -661,11 +664,14 @@ class CooperativeController:
             self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
         return x
 
-    def _rows(self, q: np.ndarray) -> Inequalities | None:
-        """The damper rows at ``q``, the solver's multipliers moved to their slots."""
+    def _rows(self, sensing: Sensing) -> Inequalities | None:
+        """The damper rows at the sensed state, the solver's multipliers moved to their
+        slots."""
         if self.avoidance is None:
             return None
-        rows = self.avoidance.rows(q)
+        if sensing.payload_pose is None:
+            raise ConfigError("Sensing.payload_pose", None, "the payload's pose (avoidance)")
+        rows = self.avoidance.rows(sensing.q, sensing.payload_pose)
         mu = self.solver.row_multipliers(rows.b.shape)
         if mu is not None:
             self.avoidance.carry(mu)

@@ -109,24 +109,31 @@ def max_pairwise_angle_rad(quat: np.ndarray) -> np.ndarray:
 
 
 def payload_world_pose(rollout: Rollout, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 3) position and (T, 4) quaternion of the payload per recorded row.
-
-    Physics mode: as recorded. Kinematic mode: the home pose moved by the rigid motion that
-    puts the grasp points (the flanges at t = 0) best where the flanges are (Kabsch: the
-    rotation from the SVD of the points' cross-covariance; without rotation, the mean flange
-    displacement). The grasp points move rigidly only if the arms keep formation; two arms
-    leave the turn about their line undetermined."""
+    """(T, 3) position and (T, 4) quaternion of the payload per recorded row: as recorded
+    in physics mode, :func:`flange_fit_pose` of the recorded flanges in kinematic mode."""
     series = rollout.series
     if "payload_pos" in series:
         return series["payload_pos"], series["payload_quat"]
     home = scene.model.key("home").qpos[scene.payload_qpos_adr : scene.payload_qpos_adr + 7]
-    ee = series["ee_pos"]
-    start, now = ee[0] - ee[0].mean(axis=0), ee - ee.mean(axis=1, keepdims=True)
+    return flange_fit_pose(series["ee_pos"][0], series["ee_pos"], home)
+
+
+def flange_fit_pose(
+    ee0: np.ndarray, ee: np.ndarray, home: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the payload is when nothing simulates it (kinematic mode): its home pose
+    ``home`` (7,) (position, quaternion) moved by the rigid motion that puts the grasp
+    points (the flanges ``ee0`` (N, 3) at t = 0) best where the flanges ``ee`` (T, N, 3)
+    are. Kabsch: the rotation from the SVD of the points' cross-covariance; without
+    rotation, the mean flange displacement. The grasp points move rigidly only if the arms
+    keep formation; two arms leave the turn about their line undetermined. Returns (T, 3)
+    positions and (T, 4) quaternions."""
+    start, now = ee0 - ee0.mean(axis=0), ee - ee.mean(axis=1, keepdims=True)
     u, _, vt = np.linalg.svd(np.einsum("ni,tnj->tij", start, now))
     flip = np.ones((len(ee), 3))
     flip[:, 2] = np.sign(np.linalg.det(u @ vt))
     turn = np.einsum("tji,tj,tkj->tik", vt, flip, u)  # V diag(1, 1, det) U^T
-    pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee[0].mean(axis=0))
+    pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee0.mean(axis=0))
     return pos, rotation_quats(turn @ rotation_matrices(home[3:]))
 
 
