@@ -28,6 +28,8 @@ from iiwa_coop.world.sensor import Sensor
 from tests.conftest import SCENARIOS
 from tests.qp_cases import feasible_qps
 
+EPS = float(np.finfo(np.float64).eps)
+
 DT_S = 1e-3
 # circle10's graph (scenarios/circle10.yaml), 0-based: arm 0's neighbours are 1 and 9
 ARM, NON_NEIGHBOUR = 0, 4
@@ -438,7 +440,8 @@ def test_exact_qp_run_is_rigid_in_the_limit_of_the_control_period() -> None:
 def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
     """The 6 x 6 eigenproblem of each piece, K = J_F J_F^T over the free joints, started
     from the last one's eigenvectors (a random orthonormal basis here, and a nearby one):
-    K = V diag V^T to round-off, with every joint free and with two clipped."""
+    K = V diag V^T to round-off (relative to ||K||), with every joint free and with two
+    clipped."""
     rng = np.random.default_rng(5)
     for _ in range(50):
         jac = flange_pose_jacobians(rng.uniform(-1.5, 1.5, (1, 7)))[0]
@@ -449,9 +452,13 @@ def test_warm_started_eigenproblem_is_the_exact_decomposition() -> None:
             for basis in (random_basis(rng), near):
                 a, v, b = np.zeros((6, 6)), np.zeros((6, 6)), np.ascontiguousarray(basis)
                 sym_eig_warm(jac, mode, b, np.full((7, 6), np.nan), a, v)
-                np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=1e-14)
+                # round-off of a 6 x 6 Jacobi solve: a few ten eps ||K|| (measured at most
+                # 16 eps ||K|| for the rebuilt K, 9 for the eigenvalues, 9 eps for V^T V)
+                round_off = 64 * EPS * np.linalg.norm(k, 2)
+                np.testing.assert_allclose(v @ np.diag(np.diag(a)) @ v.T, k, rtol=0, atol=round_off)
                 np.testing.assert_allclose(v.T @ v, np.eye(6), rtol=0, atol=1e-14)
-                np.testing.assert_allclose(np.sort(np.diag(a)), np.linalg.eigvalsh(k), atol=1e-14)
+                eigenvalues = np.linalg.eigvalsh(k)
+                np.testing.assert_allclose(np.sort(np.diag(a)), eigenvalues, atol=round_off)
                 np.testing.assert_array_equal(b, v)  # the basis of the next piece
 
 
