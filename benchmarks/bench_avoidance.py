@@ -31,6 +31,7 @@ import numpy as np
 
 from iiwa_coop.config import load_scenario
 from iiwa_coop.control.controller import CooperativeController, Sensing
+from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.run.assemble import (
     build_controller,
     build_scene_checked,
@@ -68,17 +69,22 @@ def main() -> None:
     path, on_keys = SCENARIOS / f"{args.scenario}.yaml", AVOIDANCE_ON[args.scenario]
     s_on = load_scenario(path, [*QUIET, *on_keys, f"duration={args.until}"])[0]
     s_off = load_scenario(path, [*QUIET, f"duration={args.until}", "controller.avoidance=null"])[0]
-    series = simulate(s_on).series
+    rollout = simulate(s_on)
+    series = rollout.series
     scene = build_scene_checked(s_on)
     data = scene.make_data()
     t_s, q_rad = series["t"], series["q"]
+    payload_pos, payload_quat = payload_world_pose(rollout, scene)
     sensing = []
-    for q in q_rad:
+    for q, pos, quat in zip(q_rad, payload_pos, payload_quat, strict=True):
         scene.set_arm_joints(data, q)
         mujoco.mj_kinematics(scene.model, data)
         sensing.append(
             Sensing(
-                q.copy(), scene.flange_positions(data).copy(), scene.flange_jacobians(data).copy()
+                q.copy(),
+                scene.flange_positions(data).copy(),
+                scene.flange_jacobians(data).copy(),
+                payload_pose=np.concatenate([pos, quat]),
             )
         )
     window = np.flatnonzero(t_s >= args.start_s - 1e-12)

@@ -99,7 +99,7 @@ def posed(without: tuple[Scenario, Rollout]) -> tuple[Avoidance, np.ndarray, np.
     scene = build_scene_checked(s)
     pos, quat = payload_world_pose(rollout, scene)
     pose = np.concatenate([pos[k], quat[k]])
-    avoidance = Avoidance(scene, Damper())
+    avoidance = Avoidance(scene, Damper(), s.arms.velocity_limits)
     avoidance.rows(q, pose)
     return avoidance, q, pose
 
@@ -114,27 +114,34 @@ def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Roll
     assert worst < -0.01
 
 
+def with_every_row(avoidance: Avoidance) -> Avoidance:
+    """The same scene's avoidance with joint-speed limits of 1000 rad/s and 64 rows an
+    arm: every pair within the influence distance gets its row."""
+    return Avoidance(avoidance.scene, Damper(max_rows=64), (-1e3, 1e3))
+
+
+@pytest.mark.parametrize("every_row", [False, True])
 def test_rows_are_mujocos_point_jacobians(
-    posed: tuple[Avoidance, np.ndarray, np.ndarray],
+    posed: tuple[Avoidance, np.ndarray, np.ndarray], every_row: bool
 ) -> None:
     """Each row between two arms is ``+-n^T J_p`` with ``J_p`` MuJoCo's ``mj_jac`` at the
     closest point, with half the damper's bound; against the payload ``n^T (J_p - J_P)``,
     ``J_P`` the ``mj_jac`` of the flange site carried by the flange (a point grasp), with
-    the whole bound."""
+    the whole bound. A row that no joint speed within the limits can break is left out
+    (``every_row``: limits of 1000 rad/s and 64 rows an arm, so that none is)."""
     avoidance, q, pose = posed
+    if every_row:
+        avoidance = with_every_row(avoidance)
     rows = avoidance.rows(q, pose)
     found = avoidance.clearance.measure(avoidance.qpos)
     model, data = avoidance.clearance.model, avoidance.clearance.data
     mujoco.mj_comPos(model, data)
     jacp, jac_site = np.zeros((3, model.nv)), np.zeros((3, model.nv))
-    assert (rows.count >= 2).all()  # measured: 1 to 8 rows on each of the 8 arms
-    checked = {ARM_ARM: 0, ARM_PAYLOAD: 0}
+    speed_min, speed_max = avoidance.speed_limits_rad_s
+    checked, left_out = {ARM_ARM: 0, ARM_PAYLOAD: 0}, 0
     for k in np.flatnonzero(found.dist_m < 0.1):
         for side, sign in ((0, 1.0), (1, -1.0))[: 2 if found.kind[k] == ARM_ARM else 1]:
             arm, geom = found.arm[k, side], found.geom[k, side]
-            slots = np.flatnonzero((avoidance.keys[arm] == found.geom[k]).all(axis=1))
-            if slots.size == 0:
-                continue  # beyond the arm's max_rows nearest
             body = int(model.geom_bodyid[geom])
             mujoco.mj_jac(model, data, jacp, None, found.point_m[k, side], body)
             expected = sign * found.normal[k] @ jacp[:, avoidance.dof_adr[arm]]
@@ -146,17 +153,31 @@ def test_rows_are_mujocos_point_jacobians(
                 expected -= found.normal[k] @ jac_site[:, avoidance.dof_adr[arm]]
             elif found.kind[k] == ARM_ARM:
                 bound *= 0.5
+            slots = np.flatnonzero((avoidance.keys[arm] == found.geom[k]).all(axis=1))
+            if np.maximum(expected * speed_min, expected * speed_max).sum() <= bound:
+                assert slots.size == 0  # no speed within the limits breaks it
+                left_out += 1
+                continue
+            if slots.size == 0:
+                assert rows.count[arm] == avoidance.damper.max_rows  # beyond its nearest
+                continue
             np.testing.assert_allclose(rows.a[arm, slots[0]], expected, rtol=0, atol=1e-12)
             assert rows.b[arm, slots[0]] == pytest.approx(bound, abs=1e-15)
             checked[found.kind[k]] = checked.get(found.kind[k], 0) + 1
     assert sum(checked.values()) == rows.count.sum()
-    assert checked[ARM_ARM] >= 4 and checked[ARM_PAYLOAD] >= 8
+    if every_row:  # measured: 135 rows between arms, 16 against the payload, 1 against a
+        # pedestal; 9 rows of a zero Jacobian (a wrist about its own spoke's end) left out
+        assert checked[ARM_ARM] >= 100 and checked[ARM_PAYLOAD] >= 8
+    else:  # measured: 51 rows between arms kept; 72 left out, every one against the payload
+        assert checked[ARM_ARM] >= 40 and left_out >= 40
 
 
 def test_rows_predict_the_distance_rate(posed: tuple[Avoidance, np.ndarray, np.ndarray]) -> None:
     """Moving arm i by ``h x`` (and the payload with its grasp point: the point grasp's
-    model) changes the pair's MuJoCo distance at the rate ``-a x``."""
-    avoidance, q, pose = posed
+    model) changes the pair's MuJoCo distance at the rate ``-a x``: every row, between arms
+    and against the payload."""
+    avoidance, q, _ = posed
+    avoidance, pose = with_every_row(avoidance), posed[2]
     rows = avoidance.rows(q, pose)
     model, data = avoidance.clearance.model, avoidance.clearance.data
     qpos_adr = avoidance.qpos_adr

@@ -83,8 +83,11 @@ class Avoidance:
     After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to
     another body (the influence distance where none is within it)."""
 
-    def __init__(self, scene: Scene, damper: Damper) -> None:
+    def __init__(
+        self, scene: Scene, damper: Damper, speed_limits_rad_s: tuple[float, float]
+    ) -> None:
         self.scene, self.damper = scene, damper
+        self.speed_limits_rad_s = (float(speed_limits_rad_s[0]), float(speed_limits_rad_s[1]))
         self.clearance = Clearance(scene, horizon_m=damper.influence_m)
         self.qpos = scene.model.key_qpos[0].copy()
         self.qpos_adr = np.asarray(scene.qpos_adr)
@@ -112,9 +115,9 @@ class Avoidance:
         d, ineq = self.damper, self.ineq
         damper_rows_into(
             found.arm, found.geom, found.kind, found.dist_m, found.point_m, found.normal,
-            d.safety_m, d.influence_m, d.xi_m_s, self.joint_ids, self.geom_joints,
-            *self._frames, *self._grasp, self.keys, self.source, ineq.a, ineq.b, ineq.count,
-            self.min_dist_m,
+            d.safety_m, d.influence_m, d.xi_m_s, *self.speed_limits_rad_s, self.joint_ids,
+            self.geom_joints, *self._frames, *self._grasp, self.keys, self.source, ineq.a,
+            ineq.b, ineq.count, self.min_dist_m,
         )  # fmt: skip
         return ineq
 
@@ -139,19 +142,21 @@ def carry_into(mu, source):
 @njit(cache=True)
 def damper_rows_into(
     pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
-    joint_ids, geom_joints, xaxis, xanchor, site_xpos, flange_site_ids, rigid_grasp,
-    keys, source, a, b, count, min_dist,
+    speed_min, speed_max, joint_ids, geom_joints, xaxis, xanchor, site_xpos,
+    flange_site_ids, rigid_grasp, keys, source, a, b, count, min_dist,
 ):  # fmt: skip
     """Every arm's damper rows (module docstring) from the geom pairs found
     (:class:`~iiwa_coop.world.clearance.Proximity`'s arrays), into ``a`` (N, P, 7),
     ``b`` (N, P), ``count`` (N,): per arm its nearest ``P`` pairs within ``influence_m``,
-    nearest first. A row is ``sign n^T J_p`` less, against the payload, ``n^T J_P``
-    (:func:`_point_jacobian_row`; sign +1 on a pair's first geom, -1 on its second), and
-    its bound half the damper's between two arms, the whole against the payload or a
-    pedestal. ``keys`` (N, P, 2) the slots' geom pairs, last period's in, this period's
-    out; ``source`` (N, P) the slot each row's pair held last period, -1 if new;
-    ``min_dist`` (N,) the smallest distance each arm senses (``influence_m`` if none).
-    Compiled."""
+    nearest first, leaving out a row that no joint speed in ``[speed_min, speed_max]``
+    (rad/s) can break (``max_x a x <= b`` over that box, which holds the bounds (12c)):
+    such a row never binds, and its multiplier would stay 0. A row is ``sign n^T J_p``
+    less, against the payload, ``n^T J_P`` (:func:`_point_jacobian_row`; sign +1 on a
+    pair's first geom, -1 on its second), and its bound half the damper's between two
+    arms, the whole against the payload or a pedestal. ``keys`` (N, P, 2) the slots' geom
+    pairs, last period's in, this period's out; ``source`` (N, P) the slot each row's pair
+    held last period, -1 if new; ``min_dist`` (N,) the smallest distance each arm senses
+    (``influence_m`` if none). Compiled."""
     p, dof = b.shape[1], a.shape[2]
     n_sides = 0
     for k in range(dist.size):
@@ -180,7 +185,6 @@ def damper_rows_into(
         slot = count[arm]
         if slot >= p:
             continue
-        count[arm] += 1
         sign = 1.0 if side == 0 else -1.0
         _point_jacobian_row(
             point[k, side], normal[k], sign, geom_joints[pair_geom[k, side]], joint_ids[arm],
@@ -193,6 +197,12 @@ def damper_rows_into(
             )
         share = 0.5 if kind[k] == ARM_ARM else 1.0
         b[arm, slot] = share * xi_m_s * (dist[k] - safety_m) / (influence_m - safety_m)
+        reach = 0.0  # the most a x can be over the speed box
+        for j in range(dof):
+            reach += max(a[arm, slot, j] * speed_max, a[arm, slot, j] * speed_min)
+        if reach <= b[arm, slot]:
+            continue
+        count[arm] += 1
         keys[arm, slot, 0], keys[arm, slot, 1] = pair_geom[k, 0], pair_geom[k, 1]
         source[arm, slot] = -1
         for old in range(p):

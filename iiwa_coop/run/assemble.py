@@ -229,7 +229,7 @@ def build_avoidance(s: Scenario, scene: Scene | None = None) -> Avoidance | None
     if spec is None:
         return None
     damper = Damper(spec.safety_m, spec.influence_m, spec.xi, spec.max_rows)
-    return Avoidance(scene or build_scene_checked(s), damper)
+    return Avoidance(scene or build_scene_checked(s), damper, s.arms.velocity_limits)
 
 
 def build_team(
