@@ -229,7 +229,8 @@ def build_avoidance(s: Scenario, scene: Scene | None = None) -> Avoidance | None
     if spec is None:
         return None
     damper = Damper(spec.safety_m, spec.influence_m, spec.xi, spec.max_rows)
-    return Avoidance(scene or build_scene_checked(s), damper, s.arms.velocity_limits)
+    speed_min, speed_max = s.arms.velocity_limits
+    return Avoidance(scene or build_scene_checked(s), damper, (speed_min, speed_max))
 
 
 def build_team(
