@@ -876,13 +876,19 @@ def _rnn_period(
         n_least_squares += least_squares[i]
     if row_n is not None:  # None: compiled without the rows (numba prunes it)
         rows = Rows(row_a, row_b, row_mu, row_n)
-        if r.centring:
-            limits = qp_params[0]
-            centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
-        out.held_arms = advance_resolved(
-            jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
-            r.tau_period, r.tau_cap, steps, rows,
-        )  # fmt: skip
+        if r.centring or n_least_squares > 0:
+            if r.centring:
+                limits = qp_params[0]
+                centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
+            out.held_arms = advance_resolved(
+                jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
+                r.tau_period, r.tau_cap, steps, rows,
+            )  # fmt: skip
+        else:  # the paper's objective: an arm without rows is (16) as without avoidance
+            out.held_arms = advance_all_warm(
+                jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis,
+                rows,
+            )  # fmt: skip
         out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     # slack None (the paper's resolution): compiled without the resolved form (pruned)

@@ -602,13 +602,29 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
 
 
 @njit(cache=True)
-def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis):
+def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, rows=None):
     """:func:`advance_all` with each arm's eigenproblems warm-started from ``basis[i]``
-    (N, n, n), updated in place; a None ``basis`` is the cold start."""
+    (N, n, n), updated in place; a None ``basis`` is the cold start. ``rows``
+    (:class:`Rows`, or None): an arm with inequality rows (its first ``n_rows[i]``) is
+    integrated by :func:`advance_rows_arm` with its multipliers ``mu`` (updated); an arm
+    without any, as without ``rows``."""
     scratch = _new_piece_arrays(jac.shape[1], jac.shape[2])
+    row_work = None
+    if rows is not None:  # None: compiled without the rows (numba prunes it)
+        row_work = _new_row_work(jac.shape[1], rows.b.shape[1], jac.shape[2])
     held_arms = 0
     for i in range(jac.shape[0]):
         args = (jac[i], u[i], lo[i], hi[i], x[i], lam[i], tau_total, tau_cap, SWITCH_BAND_W)
+        if rows is not None:  # noqa: SIM102 (numba prunes a test of rows alone, not an "and")
+            if rows.n_rows[i] > 0:
+                n = rows.n_rows[i]
+                n_steps, held = _advance_rows(
+                    jac[i], u[i], lo[i], hi[i], x[i], lam[i], rows.a[i, :n], rows.b[i, :n],
+                    rows.mu[i, :n], tau_total, tau_cap, row_work,
+                )  # fmt: skip
+                steps[i] = n_steps
+                held_arms += held
+                continue
         if basis is None:  # None: compiled without the warm start (numba prunes it)
             n_steps, held = _advance_arm(*args, scratch, None, None)
         else:
@@ -891,11 +907,13 @@ class ProjectionRNN:
         tau_total = self.check_call(qps.jac.shape, duration_s)
         args = (qps.jac, qps.task_vel, qps.lo, qps.hi, self.x, self.lam)
         status = check_inputs(*args)
-        resolved = qps.linear is not None or qps.rows is not None
+        resolved = qps.linear is not None
         if status:
             held_arms = 0
         elif not resolved and (least_squares is None or not least_squares.any()):
-            held_arms = advance_all_warm(*args, tau_total, self.tau_cap, self.steps, self.basis)
+            held_arms = advance_all_warm(
+                *args, tau_total, self.tau_cap, self.steps, self.basis, self.row_state(qps.rows)
+            )
         else:
             linear = np.zeros_like(self.x) if qps.linear is None else qps.linear
             if not np.isfinite(linear).all():
