@@ -265,10 +265,17 @@ def _third_party(tree: ast.Module) -> list[str]:
     ]
 
 
+DATA_PACKAGES = {"iiwa_coop.styles", "iiwa_coop.assets", "iiwa_coop.assets.iiwa7"}
+"""Folders of data, no code, that the wheel carries as packages (assets/ is mapped in)."""
+
+
 def test_the_wheel_lists_every_subpackage():
-    """pyproject.toml names the packages one by one (assets/ is mapped in): a new
-    subpackage left out would be missing from the wheel."""
+    """pyproject.toml names the packages one by one: a new subpackage left out would be
+    missing from the wheel; each folder of data has its files in the package data."""
     setuptools = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]
-    listed = set(setuptools["setuptools"]["packages"]) - {"iiwa_coop.assets"}
+    listed = set(setuptools["setuptools"]["packages"])
     found = {_module_name(p) for p in PACKAGE.rglob("__init__.py")}
-    assert listed == found
+    assert listed - DATA_PACKAGES == found
+    package_data = setuptools["setuptools"]["package-data"]
+    for name in DATA_PACKAGES:
+        assert name in listed and package_data[name], name
