@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+import pytest
 
 from iiwa_coop.config import initial_joints_rad, load_scenario
+from iiwa_coop.run.assemble import scene_config
 from iiwa_coop.run.reach import (
     MARGINAL_CLEARANCE,
     TeamClearance,
@@ -18,9 +20,12 @@ from iiwa_coop.run.reach import (
     peak_speed_m_s,
     reachable_start,
     sample_times_s,
+    team_scene,
     track_path,
 )
 from iiwa_coop.world.arm import flange_poses
+from iiwa_coop.world.clearance import Clearance
+from iiwa_coop.world.scene import build_scene
 
 
 def _scenario(name: str, *overrides: str):
@@ -34,7 +39,8 @@ def test_validate_finds_the_crowded_pair_and_its_distance_is_mujocos():
     s = _scenario("crowded8", "controller.avoidance=null")
     report = check_reach(s)
     first = report.encounters[0]
-    assert first.arms == (3, 4) and first.links == ("arm3/link5", "arm4/link3")
+    assert (first.arm, first.other) == (3, "arm 4")
+    assert first.links == ("arm3/link5", "arm4/link3")
     assert first.dist_m < -0.02 and 5.0 < first.at_s < 6.0
     assert any("arm 3 and arm 4" in line for line in report.clearance_lines())
     # the same state posed by hand: tracked joints at the closest sample, payload at r_d
@@ -81,12 +87,11 @@ def test_the_team_step_parts_the_arms_seed_1_drove_into_each_other():
     times = sample_times_s(s)
     first = _redrawn_start(s, initial_joints_rad(s))
     team = TeamClearance(s, first.joints_rad, times)
-    before, _, _, _ = team.sweep(first.pool.paths(first.pool.chosen))
+    before = team.sweep(first.pool.paths(first.pool.chosen)).arm_arm_m
     assert before.min() < -0.013  # the pair the run measured
     start = reachable_start(s, initial_joints_rad(s))
     paths = start.pool.paths(start.pool.chosen)
-    arm_arm, _, _, _ = team.sweep(paths)
-    assert arm_arm.min() >= s.physics.safety_distance
+    assert team.sweep(paths).arm_arm_m.min() >= s.physics.safety_distance
     least = team.per_arm_m(paths)
     warned = [w for w in start.warnings if "keeps 10 mm" in w]
     assert len(warned) == int((least < s.physics.safety_distance).sum()) > 0
@@ -98,18 +103,60 @@ def test_the_team_step_parts_the_arms_seed_1_drove_into_each_other():
                                flange_poses(first.joints_rad)[0], atol=1e-9)  # fmt: skip
 
 
-def test_one_arm_sweep_equals_the_team_probe():
+@pytest.mark.parametrize("seed", [1, 2])
+def test_one_arm_sweep_equals_the_team_probe(seed):
     """The start search's one-arm sweep (bounding spheres, then mj_geomDistance) reads what
-    the whole team's probe (mj_collision, then mj_geomDistance) reads, arm by arm."""
-    s = _reachable(1)
-    start = reachable_start(s, initial_joints_rad(s))
+    the whole team's probe (mj_collision, then mj_geomDistance) reads, arm by arm and
+    sample by sample: to the other arms, to the payload and to the pedestals. Seed 2 from
+    the speed-clearance choice alone, whose arm 5 starts inside its pedestal."""
+    s = _reachable(seed)
+    start = _redrawn_start(s, initial_joints_rad(s))
     times = sample_times_s(s)
     team = TeamClearance(s, start.joints_rad, times)
     paths, every = start.pool.paths(start.pool.chosen), np.arange(0, len(times), 2)
-    least = team.per_arm_m(paths, every)
+    probe = team.sweep(paths, every)
+    assert (probe.arm_pedestal_m < team.probe.horizon_m).any()  # pedestals within reading
+    pairs = team.probe.arm_pairs
     for i in range(len(paths)):
-        swept = team.arm_distances_m(i, paths[i][None], paths, every, -np.inf)
-        assert abs(swept.min() - least[i]) < 1e-12
+        swept = team.arm_distances_m(i, paths[i][None], paths, every, -np.inf)[0]
+        arm_arm = probe.arm_arm_m[:, (pairs == i).any(axis=1)].min(axis=1)
+        want = np.column_stack([arm_arm, probe.arm_payload_m[:, i], probe.arm_pedestal_m[:, i]])
+        np.testing.assert_allclose(swept, want, rtol=0, atol=1e-12)
+
+
+def test_validate_names_an_arm_inside_its_pedestal():
+    """circle10 seed 2 from the speed-clearance choice alone: arm 5's link 3 starts inside
+    pedestal 5 (-15.1 mm); validate names the pedestal, at MuJoCo's distance of the posed
+    team at t = 0."""
+    s = _reachable(2)
+    first = _redrawn_start(s, initial_joints_rad(s))
+    report = check_reach(s, first.joints_rad)
+    hit = next(e for e in report.encounters if e.other == "pedestal 5")
+    assert (hit.arm, hit.links, hit.from_s, hit.at_s) == (5, ("arm5/link3", "pedestal5"), 0, 0)
+    assert hit.dist_m < -0.01
+    assert "clearance: arm 5 and pedestal 5 come within 10 mm from 0.00 s" in "\n".join(
+        report.clearance_lines()
+    )
+    scene = team_scene(s, first.joints_rad)
+    probe = Clearance(scene)
+    probe.measure(scene.make_data().qpos)
+    assert abs(probe.arm_pedestal_m[4] - hit.dist_m) < 1e-9
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_reachable_start_keeps_the_arms_off_their_pedestals(seed):
+    """circle10 seeds 2 and 3: before the team step counted the pedestals, the reachable
+    start put an arm's link 3 into its own pedestal at t = 0 (the runs' summary.json
+    arm_pedestal_clearance_min_m: seed 2 arm 5, -23.9 mm; seed 3 arm 10, -36.2 mm). Now,
+    in the run's own scene at the start joints, MuJoCo's distance of every arm to every
+    pedestal is at least the safety distance, and validate finds no arm near a pedestal
+    along the path."""
+    s = _reachable(seed)
+    scene = build_scene(scene_config(s))
+    probe = Clearance(scene)
+    probe.measure(scene.make_data().qpos)
+    assert probe.arm_pedestal_m.min() >= s.physics.safety_distance
+    assert not [e for e in check_reach(s).encounters if e.other.startswith("pedestal")]
 
 
 def test_the_reachable_start_is_repeatable():

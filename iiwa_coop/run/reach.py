@@ -15,13 +15,14 @@ it, no objective and no solver can follow it. This module answers, before a run:
   turns infeasible there, usually a little before the target leaves the reach);
 - :class:`TeamClearance`: along those paths, the whole team posed (every arm on its
   tracked joints, the payload at its desired pose), the pairs of arms, and of an arm and the
-  payload, that come within ``physics.safety_distance``, measured by MuJoCo
+  payload or a pedestal, that come within ``physics.safety_distance``, measured by MuJoCo
   (:class:`~iiwa_coop.world.clearance.Clearance`);
 - :func:`reachable_start`: a start with the flange on the same grasp point whose own
   continuous joint path stays within reach with the largest such clearance, then, for the
-  arms that come within the safety distance of another arm or the payload along the path,
-  the candidate that keeps the most distance from the rest of the team; an arm that no
-  candidate keeps clear is warned about (``arms.initial_joints.reachable: true``).
+  arms that come within the safety distance of another arm, the payload or a pedestal
+  along the path, the candidate that keeps the most distance from the rest of the team
+  and the pedestals; an arm that no candidate keeps clear is warned about
+  (``arms.initial_joints.reachable: true``).
 
 Time resolution: the miss is 1-Lipschitz in the target, so between two samples at which the
 target moves by at most ``SAMPLE_STEP_M`` the miss exceeds the sampled one by at most
@@ -36,6 +37,7 @@ two samples (:func:`track_path`), the branch the centring QP takes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -295,8 +297,8 @@ class ReachReport:
             ]
         if not self.encounters:
             return [
-                f"clearance: no two arms, nor an arm and the payload, come within "
-                f"{1e3 * self.safety_m:g} mm along the path ({len(self.times_s)} samples)"
+                "clearance: no two arms, nor an arm and the payload or a pedestal, come "
+                f"within {1e3 * self.safety_m:g} mm along the path ({len(self.times_s)} samples)"
             ]
         return [f"clearance: {e.line(self.safety_m)}" for e in self.encounters]
 
@@ -413,31 +415,47 @@ def team_scene(s: Scenario, q0: np.ndarray) -> Scene:
 
 @dataclass(frozen=True)
 class Encounter:
-    """A pair that comes within the safety distance along the tracked paths: ``arms`` its
-    two arms (1-based; 0 for the payload), ``links`` the bodies of its closest geoms then,
-    ``dist_m`` its least signed distance (< 0: interpenetrating), ``at_s`` when, and
-    ``from_s`` the first sample within the safety distance."""
+    """A pair that comes within the safety distance along the tracked paths: ``arm`` its
+    arm (1-based), ``other`` what the arm comes close to (``arm 4``, ``the payload``,
+    ``pedestal 5``), ``links`` the bodies of its closest geoms then (a pedestal's own
+    name), ``dist_m`` its least signed distance (< 0: interpenetrating), ``at_s`` when,
+    and ``from_s`` the first sample within the safety distance."""
 
-    arms: tuple[int, int]
+    arm: int
+    other: str
     links: tuple[str, str]
     dist_m: float
     at_s: float
     from_s: float
 
     def line(self, safety_m: float) -> str:
-        other = "the payload" if self.arms[1] == 0 else f"arm {self.arms[1]}"
         return (
-            f"arm {self.arms[0]} and {other} come within {1e3 * safety_m:g} mm from "
+            f"arm {self.arm} and {self.other} come within {1e3 * safety_m:g} mm from "
             f"{self.from_s:.2f} s, closest {1e3 * self.dist_m:.1f} mm at {self.at_s:.2f} s "
             f"({self.links[0]}, {self.links[1]})"
         )
+
+
+class Sweep(NamedTuple):
+    """:meth:`TeamClearance.sweep`'s distances at T' sample times: of each recorded pair
+    of arms (T', P), of each arm to the payload (T', N) and to the nearest pedestal
+    (T', N), and the geoms of each closest pair (the arm's first), (T', P, 2) and
+    (T', N, 2)."""
+
+    arm_arm_m: np.ndarray
+    arm_payload_m: np.ndarray
+    arm_pedestal_m: np.ndarray
+    arm_arm_geoms: np.ndarray
+    arm_payload_geoms: np.ndarray
+    arm_pedestal_geoms: np.ndarray
 
 
 class TeamClearance:
     """The clearance of the whole team along tracked joint paths, by
     :class:`~iiwa_coop.world.clearance.Clearance` (MuJoCo's ``mj_geomDistance``): at each
     sample time every arm on its joints, the payload at its desired pose
-    (``p(0) + d_0(t)``, ``R_d(t)``), i.e. the team at consensus on the path."""
+    (``p(0) + d_0(t)``, ``R_d(t)``), i.e. the team at consensus on the path, and the
+    pedestals where they stand."""
 
     def __init__(self, s: Scenario, q0: np.ndarray, times_s: np.ndarray) -> None:
         self.safety_m = float(s.physics.safety_distance)
@@ -450,29 +468,29 @@ class TeamClearance:
             mujoco.mju_mat2Quat(row[3:7], rot.ravel())
         self._qpos = qpos
 
-    def sweep(
-        self, path: np.ndarray, samples: slice | np.ndarray = slice(None)
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Along joint paths (N, T, 7), at the sample times ``samples``: the distance of
-        each recorded pair of arms (T', P) and of each arm to the payload (T', N), and their
-        closest geoms (T', P, 2), (T', N, 2)."""
+    def sweep(self, path: np.ndarray, samples: slice | np.ndarray = slice(None)) -> Sweep:
+        """The probe's distances (:class:`Sweep`) along joint paths (N, T, 7), at the
+        sample times ``samples``."""
         probe, qpos, path = self.probe, self._qpos[samples].copy(), path[:, samples]
         qpos[:, 7:] = np.transpose(path, (1, 0, 2)).reshape(len(qpos), -1)
         n_t, n_p, n_arms = len(qpos), len(probe.arm_pairs), path.shape[0]
-        arm_arm, payload = np.empty((n_t, n_p)), np.empty((n_t, n_arms))
-        arm_geoms, payload_geoms = np.empty((n_t, n_p, 2), int), np.empty((n_t, n_arms, 2), int)
+        out = Sweep(
+            np.empty((n_t, n_p)), np.empty((n_t, n_arms)), np.empty((n_t, n_arms)),
+            np.empty((n_t, n_p, 2), int), np.empty((n_t, n_arms, 2), int),
+            np.empty((n_t, n_arms, 2), int),
+        )  # fmt: skip
         for k in range(n_t):
             probe.measure(qpos[k])
-            arm_arm[k], arm_geoms[k] = probe.arm_arm_m, probe.arm_arm_geoms
-            payload[k], payload_geoms[k] = probe.arm_payload_m, probe.arm_payload_geoms
-        return arm_arm, payload, arm_geoms, payload_geoms
+            for name, values in zip(Sweep._fields, out, strict=True):
+                values[k] = getattr(probe, name)  # Clearance's minima of the same names
+        return out
 
     def per_arm_m(self, path: np.ndarray, samples: slice | np.ndarray = slice(None)) -> np.ndarray:
-        """(N,) each arm's least distance to any other arm or the payload along joint paths
-        (N, T, 7), at the sample times ``samples``."""
-        arm_arm, payload, _, _ = self.sweep(path, samples)
-        least = payload.min(axis=0)
-        pairs, pair_least = self.probe.arm_pairs, arm_arm.min(axis=0)
+        """(N,) each arm's least distance to any other arm, the payload or a pedestal along
+        joint paths (N, T, 7), at the sample times ``samples``."""
+        swept = self.sweep(path, samples)
+        least = np.minimum(swept.arm_payload_m, swept.arm_pedestal_m).min(axis=0)
+        pairs, pair_least = self.probe.arm_pairs, swept.arm_arm_m.min(axis=0)
         np.minimum.at(least, pairs[:, 0], pair_least)
         np.minimum.at(least, pairs[:, 1], pair_least)
         return least
@@ -486,9 +504,10 @@ class TeamClearance:
         floor_m: float = -np.inf,
         enough_m: float = np.inf,
     ) -> np.ndarray:
-        """(C, S, 2) the least distance of arm ``arm`` (0-based), on each of the joint paths
-        (C, T, 7), to the other arms, on ``rest`` (N, T, 7), and to the payload, at the
-        sample indices ``samples`` (S,), swept in that order, SWEEP_CHUNK at a time.
+        """(C, S, 3) the least distance of arm ``arm`` (0-based), on each of the joint paths
+        (C, T, 7), to the other arms, on ``rest`` (N, T, 7), to the payload and to the
+        pedestals, at the sample indices ``samples`` (S,), swept in that order, SWEEP_CHUNK
+        at a time.
 
         A max-min search on :func:`_team_score` (each least distance counted up to
         ``enough_m``): a path's sweep stops after the chunk in which its score so far reads
@@ -500,22 +519,21 @@ class TeamClearance:
         :class:`~iiwa_coop.world.clearance.Clearance` does."""
         model, horizon = self.probe.model, self.probe.horizon_m
         data = mujoco.MjData(model)
-        mine, other, counted = self._arm_geoms(arm)
+        mine, other, counted, kind = self._arm_geoms(arm)
         qpos = self._qpos[samples].copy()
         qpos[:, 7:] = np.transpose(rest[:, samples], (1, 0, 2)).reshape(len(qpos), -1)
         rest_pos, rest_mat = _geom_poses(model, data, qpos, other)
         base = data.xpos[model.body(f"arm{arm + 1}/link0").id]
         apart = np.linalg.norm(rest_pos - base, axis=-1) - model.geom_rbound[other]
         keep = (apart < ARM_REACH_M + horizon).any(axis=0)  # within this arm's reach
-        other, counted = other[keep], counted[:, keep]
+        other, counted, kind = other[keep], counted[:, keep], kind[keep]
         rest_pos, rest_mat = rest_pos[:, keep], rest_mat[:, keep]
         cols = slice(7 + ARM_DOF * arm, 7 + ARM_DOF * (arm + 1))
         reach_m = model.geom_rbound[mine][:, None] + model.geom_rbound[other][None] + horizon
         reach_m[~counted] = 0.0
         reach_sq = np.where(counted, reach_m, 0.0) ** 2
         rest_sq = np.einsum("sgi,sgi->sg", rest_pos, rest_pos)
-        out = np.full((len(paths), len(samples), 2), horizon)
-        kind = self.probe._payload_geom[other].astype(int)  # 0: an arm's, 1: the payload's
+        out = np.full((len(paths), len(samples), 3), horizon)
         for c, path in enumerate(paths[:, samples]):
             for start in range(0, len(samples), SWEEP_CHUNK):
                 chunk = slice(start, start + SWEEP_CHUNK)
@@ -538,35 +556,42 @@ class TeamClearance:
                 floor_m = max(floor_m, _team_score(out[c], enough_m))
         return out
 
-    def _arm_geoms(self, arm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The probe's collision geoms of arm ``arm``, those of the other arms and the
-        payload, and which of their pairs count (not the payload with the welded links)."""
+    def _arm_geoms(self, arm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The probe's collision geoms of arm ``arm``; those of the other arms, the payload
+        and the pedestals (the probe's other solid geoms, as Clearance tells them apart);
+        which of their pairs count: not the payload with the welded links, nor two geoms
+        fixed to one body (the arm's base, welded to the world, and a pedestal: MuJoCo never
+        collides them); and each other geom's column of :meth:`arm_distances_m` (0: an
+        arm's, 1: the payload's, 2: a pedestal's)."""
         probe, model = self.probe, self.probe.model
         solid = model.geom_contype > 0
         mine = np.flatnonzero(solid & (probe.geom_arm == arm))
-        other = np.flatnonzero(
-            solid & (((probe.geom_arm >= 0) & (probe.geom_arm != arm)) | probe._payload_geom)
-        )
+        other = np.flatnonzero(solid & (probe.geom_arm != arm))
         welded = [model.body(f"arm{arm + 1}/{link}").id for link in WELDED_LINKS]
         grasp = np.isin(model.geom_bodyid[mine], welded)
+        weld = model.body_weldid[model.geom_bodyid]
         counted = ~(grasp[:, None] & probe._payload_geom[other][None])
-        return mine, other, counted
+        counted &= weld[mine][:, None] != weld[other][None]
+        kind = np.where(probe.geom_arm[other] >= 0, 0, np.where(probe._payload_geom[other], 1, 2))
+        return mine, other, counted, kind
 
     def encounters(self, path: np.ndarray) -> tuple[Encounter, ...]:
-        """The pairs of arms, and of an arm and the payload, that come within the safety
-        distance along joint paths (N, T, 7), closest first."""
-        arm_arm, payload, arm_geoms, payload_geoms = self.sweep(path)
-        pairs = [(int(i) + 1, int(j) + 1) for i, j in self.probe.arm_pairs]
-        pairs += [(i + 1, 0) for i in range(path.shape[0])]
-        dist = np.concatenate([arm_arm, payload], axis=1)
-        geoms = np.concatenate([arm_geoms, payload_geoms], axis=1)
+        """The pairs of arms, and of an arm and the payload or a pedestal, that come within
+        the safety distance along joint paths (N, T, 7), closest first (of the pedestals,
+        the one closest then)."""
+        swept = self.sweep(path)
+        dist = np.concatenate([swept.arm_arm_m, swept.arm_payload_m, swept.arm_pedestal_m], 1)
+        geoms = np.concatenate(
+            [swept.arm_arm_geoms, swept.arm_payload_geoms, swept.arm_pedestal_geoms], 1
+        )
         found = []
         for p in np.flatnonzero(dist.min(axis=0) < self.safety_m):
             k = int(np.argmin(dist[:, p]))
             g1, g2 = geoms[k, p]
             found.append(
                 Encounter(
-                    arms=pairs[p],
+                    arm=int(self.probe.geom_arm[g1]) + 1,
+                    other=self._owner(g2),
                     links=(self.probe.link_name(g1), self.probe.link_name(g2)),
                     dist_m=float(dist[k, p]),
                     at_s=float(self.times_s[k]),
@@ -575,12 +600,23 @@ class TeamClearance:
             )
         return tuple(sorted(found, key=lambda e: e.dist_m))
 
+    def _owner(self, geom: int) -> str:
+        """What a probe geom belongs to, as an encounter names it: ``arm 4``, ``the
+        payload`` or ``pedestal 5`` (the geom ``pedestal5``)."""
+        arm = int(self.probe.geom_arm[geom])
+        if arm >= 0:
+            return f"arm {arm + 1}"
+        if self.probe._payload_geom[geom]:
+            return "the payload"
+        return self.probe.model.geom(geom).name.replace("pedestal", "pedestal ")
+
 
 def _team_score(distances_m: np.ndarray, enough_m: float) -> float:
-    """The start search's score of one arm's path from its distances (S, 2) to the other
-    arms and to the payload: the least of each, counted up to ``enough_m``, summed. Either
-    distance can raise it, so an arm that no candidate keeps clear of the payload still
-    takes the candidate that parts it from the other arms."""
+    """The start search's score of one arm's path from its distances (S, 3) to the other
+    arms, to the payload and to the pedestals: the least of each, counted up to
+    ``enough_m``, summed. Each distance can raise it, so an arm that no candidate keeps
+    clear of the payload still takes the candidate that parts it from the other arms and
+    the pedestals."""
     return float(np.minimum(distances_m.min(axis=0), enough_m).sum())
 
 
@@ -797,10 +833,10 @@ def reachable_start(s: Scenario, q_grasp: np.ndarray) -> ReachableStart:
     ``values`` the joints are kept and the arm is warned about.
 
     Last, the team (:func:`_team_start`): an arm whose path comes within
-    ``physics.safety_distance`` of another arm or the payload takes, among its candidates
-    that keep MARGINAL_CLEARANCE of speed clearance, the one farthest from the rest of the
-    team (coordinate descent, up to START_ROUNDS rounds); not under ``controller.task:
-    pose``, whose joints leave the tracked paths.
+    ``physics.safety_distance`` of another arm, the payload or a pedestal takes, among its
+    candidates that keep MARGINAL_CLEARANCE of speed clearance, the one farthest from the
+    rest of the team and the pedestals (coordinate descent, up to START_ROUNDS rounds); not
+    under ``controller.task: pose``, whose joints leave the tracked paths.
     """
     key = s.model_dump_json(include={"seed", "duration", "arms", "trajectory", "controller"})
     key += repr(np.asarray(q_grasp).tolist())
@@ -886,13 +922,13 @@ def _chosen_start(pool: _Candidates, q_grasp: np.ndarray) -> ReachableStart:
 def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
     """The team step of :func:`reachable_start`: the chosen starts' paths posed together
     (:class:`TeamClearance`, every START_CLEARANCE_SPACING_S); each arm within
-    ``physics.safety_distance`` of another arm or the payload, closest first, takes the
-    candidate on its grasp point (of those that follow the path with a speed clearance of
-    at least KEPT_SPEED_SHARE of its own and MARGINAL_CLEARANCE of the peak path speed, or
-    its own if less) that keeps the
-    most distance from the rest of the team, as it stands (:func:`_best_for_arm`); up to
-    START_ROUNDS rounds, an arm searched again only after another arm has moved. The result
-    is confirmed at every sample; an arm still within the safety distance is warned about."""
+    ``physics.safety_distance`` of another arm, the payload or a pedestal, closest first,
+    takes the candidate on its grasp point (of those that follow the path with a speed
+    clearance of at least KEPT_SPEED_SHARE of its own and MARGINAL_CLEARANCE of the peak
+    path speed, or its own if less) that keeps the most distance from the rest of the team,
+    as it stands, and the pedestals (:func:`_best_for_arm`); up to START_ROUNDS rounds, an
+    arm searched again only after another arm has moved. The result is confirmed at every
+    sample; an arm still within the safety distance is warned about."""
     pool, safety_m = start.pool, float(s.physics.safety_distance)
     if pool is None or s.controller.task == "pose" or s.arms.count < 2:
         return start
@@ -921,8 +957,8 @@ def _team_start(s: Scenario, start: ReachableStart) -> ReachableStart:
     chosen = _chosen_start(replace(pool, chosen=choice), start.joints_rad)
     crowded = tuple(
         f"arms.initial_joints.reachable: arm {i + 1}: no start on its grasp point keeps "
-        f"{1e3 * safety_m:g} mm from the other arms and the payload along the path "
-        f"(best {1e3 * least[i]:.1f} mm; see iiwa-coop validate)"
+        f"{1e3 * safety_m:g} mm from the other arms, the payload and the pedestals along "
+        f"the path (best {1e3 * least[i]:.1f} mm; see iiwa-coop validate)"
         for i in np.flatnonzero(least < safety_m)
     )
     redrawn = tuple(w for w in start.warnings if "drawn again" in w)
@@ -939,11 +975,11 @@ def _best_for_arm(
     safety_m: float,
 ) -> int:
     """The candidate of ``arm`` with at least ``floor_m_s`` of speed clearance whose
-    :func:`_team_score` against the rest of the team (on ``choice``) at ``samples``, each
-    distance counted up to ``safety_m``, is the largest; ties go to the larger speed
-    clearance, and the current candidate is kept unless another scores more. The samples
-    are swept closest first (as the current candidate sees them), so that a candidate that
-    cannot win is dropped early."""
+    :func:`_team_score` against the rest of the team (on ``choice``) and the pedestals at
+    ``samples``, each distance counted up to ``safety_m``, is the largest; ties go to the
+    larger speed clearance, and the current candidate is kept unless another scores more.
+    The samples are swept closest first (as the current candidate sees them), so that a
+    candidate that cannot win is dropped early."""
     rest = pool.paths(choice)
     seen = team.arm_distances_m(arm, rest[arm][None], rest, samples)[0]
     samples = samples[np.argsort(seen.min(axis=1), kind="stable")]
