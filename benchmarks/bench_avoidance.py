@@ -3,16 +3,19 @@ against the same controller without them, in one process.
 
 The scenario (``--scenario``: crowded8 as shipped, or circle10 with ``controller.avoidance:
 {type: damper}``; kinematic, avoidance on) is run to ``--until`` seconds and its recorded
-joint angles replayed: for each period of the window ``[--from, --until]`` (on crowded8
-arms 3 and 4 close, rows active) both controllers get the same sensing (the flange
-positions and Jacobians at the recorded angles) and compute their command, in turn, each
-timed in this process's CPU time. The avoidance's own geometric sensing (MuJoCo's broad
-phase and ``mj_geomDistance`` of the pairs,
-:meth:`iiwa_coop.world.clearance.Clearance.measure`) is timed apart, as the sensing of the
-flanges is not part of the controller's cost either. Reported per repetition and as the
+joint angles and payload poses replayed: for each period of the window ``[--from,
+--until]`` (on crowded8 arms 3 and 4 close, rows active) both controllers get the same
+sensing (the flange positions and Jacobians at the recorded angles, the payload's pose) and
+compute their command, in turn, each timed in this process's CPU time. The avoidance's
+own geometric sensing (MuJoCo's broad phase and ``mj_geomDistance`` of the pairs,
+:meth:`iiwa_coop.world.clearance.Clearance.measure`) is timed apart and taken off, as the
+sensing of the flanges is not part of the controller's cost either; the controller without
+avoidance carries a timer of the same cost around its (empty) rows step, so that neither
+side pays more for the timing. Reported per repetition and as the
 best of the repetitions (each controller's least mean time per period): the mean time per
-period of each, the ratio without the geometric sensing (the target: at most 1.5, not met:
-2.16 on crowded8 and 1.71 on circle10 as measured in docs/avoidance.md) and with it.
+period of each, the ratio without the geometric sensing (the target: at most 1.5,
+docs/avoidance.md) and with it; then one more repetition with the parts timed (which
+costs a little CPU time per timer).
 
 Run: ``python benchmarks/bench_avoidance.py [--scenario crowded8] [--from 2.0] [--until
 3.5] [--reps 3]``.
@@ -24,7 +27,7 @@ import argparse
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Generic, ParamSpec, TypeVar
 
 import mujoco
 import numpy as np
@@ -44,17 +47,19 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 QUIET = ["output.video=false", "output.plots=false", "mode=kinematic"]
 AVOIDANCE_ON = {"crowded8": [], "circle10": ["controller.avoidance={type: damper}"]}
 TARGET_RATIO = 1.5
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
-class Timed:
-    """Wraps a callable and sums the seconds spent in it."""
+class Timed(Generic[P, R]):
+    """Wraps a callable and sums the CPU seconds spent in it."""
 
-    def __init__(self, fn: Callable[..., Any]) -> None:
+    def __init__(self, fn: Callable[P, R]) -> None:
         self.fn, self.total_s = fn, 0.0
 
-    def __call__(self, *args: Any) -> Any:
+    def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
         t0 = time.process_time()
-        out = self.fn(*args)
+        out = self.fn(*args, **kwargs)
         self.total_s += time.process_time() - t0
         return out
 
@@ -88,47 +93,41 @@ def main() -> None:
             )
         )
     window = np.flatnonzero(t_s >= args.start_s - 1e-12)
-    dt_s = s_on.control_dt
     rows_mean = float(series["avoidance_rows"][window].sum(axis=1).mean())
-    ratios, ratios_all = [], []
-    best = {"on": np.inf, "off": np.inf, "geometry": np.inf}
-    for rep in range(args.reps):
+
+    def controllers() -> tuple[CooperativeController, CooperativeController]:
+        """Both controllers, warmed up on the run's own start up to the window."""
         on = build_controller(s_on, build_schedule(s_on), build_trajectory(s_on), scene=scene)
         off = build_controller(s_off, build_schedule(s_off), build_trajectory(s_off))
         assert isinstance(on, CooperativeController) and on.avoidance is not None
-        measure = Timed(on.avoidance.clearance.measure)
-        on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
-        rows = Timed(on.avoidance.rows)
-        on.avoidance.rows = rows  # type: ignore[method-assign]
-        solves = {"on": Timed(on.solver.period), "off": Timed(off.solver.period)}
-        on.solver.period, off.solver.period = solves["on"], solves["off"]  # type: ignore[method-assign]
+        assert isinstance(off, CooperativeController)
         for c in (on, off):
             c.reset(sensing[0])
-            for k in range(window[0]):  # warm up on the run's own start
-                c.command(float(t_s[k]), sensing[k], dt_s)
-        for timer in (measure, rows, *solves.values()):
-            timer.total_s = 0.0
-        spent = {"on": 0.0, "off": 0.0}
-        for k in window:
-            for name, c in (("on", on), ("off", off)) if k % 2 else (("off", off), ("on", on)):
-                t0 = time.process_time()
-                c.command(float(t_s[k]), sensing[k], dt_s)
-                spent[name] += time.process_time() - t0
-        n = window.size
-        on_s, off_s, geometry_s = spent["on"] / n, spent["off"] / n, measure.total_s / n
+            for k in range(window[0]):
+                c.command(float(t_s[k]), sensing[k], s_on.control_dt)
+        return on, off
+
+    ratios, ratios_all = [], []
+    best = {"on": np.inf, "off": np.inf, "geometry": np.inf}
+    for rep in range(args.reps):
+        on, off = controllers()
+        assert on.avoidance is not None
+        measure = Timed(on.avoidance.clearance.measure)
+        on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
+        off._rows = Timed(off._rows)  # type: ignore[method-assign]  # the same timer's cost
+        spent = _interleaved(on, off, sensing, t_s, window, s_on.control_dt)
+        geometry_s = measure.total_s / window.size
+        on_s, off_s = spent["on"], spent["off"]
         best["off"] = min(best["off"], off_s)
         best["on"] = min(best["on"], on_s - geometry_s)
         best["geometry"] = min(best["geometry"], geometry_s)
         ratios.append((on_s - geometry_s) / off_s)
         ratios_all.append(on_s / off_s)
         print(
-            f"rep {rep}: {n} periods, {rows_mean:.1f} rows per period over the arms; "
-            f"without avoidance {off_s * 1e6:.1f} us, with {on_s * 1e6:.1f} us of which "
+            f"rep {rep}: {window.size} periods, {rows_mean:.1f} rows per period over the "
+            f"arms; without avoidance {off_s * 1e6:.1f} us, with {on_s * 1e6:.1f} us, of which "
             f"geometric sensing {geometry_s * 1e6:.1f} us; ratio without the sensing "
-            f"{ratios[-1]:.2f}, with it {ratios_all[-1]:.2f}; parts: the rows "
-            f"{(rows.total_s - measure.total_s) / n * 1e6:.1f} us besides the sensing, the "
-            f"solver's period {solves['on'].total_s / n * 1e6:.1f} us against "
-            f"{solves['off'].total_s / n * 1e6:.1f} us",
+            f"{ratios[-1]:.2f}, with it {ratios_all[-1]:.2f}",
             flush=True,
         )
     print(
@@ -137,6 +136,52 @@ def main() -> None:
         f"{args.reps}: without avoidance {best['off'] * 1e6:.1f} us, with it "
         f"{best['on'] * 1e6:.1f} us besides {best['geometry'] * 1e6:.1f} us of geometric "
         f"sensing: ratio {best['on'] / best['off']:.2f}"
+    )
+    _print_parts(*controllers(), sensing, t_s, window, s_on.control_dt)
+
+
+def _interleaved(
+    on: CooperativeController,
+    off: CooperativeController,
+    sensing: list[Sensing],
+    t_s: np.ndarray,
+    window: np.ndarray,
+    dt_s: float,
+) -> dict[str, float]:
+    """Each controller's mean CPU time per period (s) over the window, their periods in
+    turn (the order alternating)."""
+    spent = {"on": 0.0, "off": 0.0}
+    for k in window:
+        for name, c in (("on", on), ("off", off)) if k % 2 else (("off", off), ("on", on)):
+            t0 = time.process_time()
+            c.command(float(t_s[k]), sensing[k], dt_s)
+            spent[name] += time.process_time() - t0
+    return {name: total / window.size for name, total in spent.items()}
+
+
+def _print_parts(
+    on: CooperativeController,
+    off: CooperativeController,
+    sensing: list[Sensing],
+    t_s: np.ndarray,
+    window: np.ndarray,
+    dt_s: float,
+) -> None:
+    """One more repetition, its parts timed: the geometric sensing, the rows besides it and
+    the solver's period of each controller."""
+    assert on.avoidance is not None
+    measure = Timed(on.avoidance.clearance.measure)
+    on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
+    rows = Timed(on.avoidance.rows)
+    on.avoidance.rows = rows  # type: ignore[method-assign]
+    solves = {"on": Timed(on.solver.period), "off": Timed(off.solver.period)}
+    on.solver.period, off.solver.period = solves["on"], solves["off"]  # type: ignore[method-assign]
+    _interleaved(on, off, sensing, t_s, window, dt_s)
+    n = window.size
+    print(
+        f"parts (timed): geometric sensing {measure.total_s / n * 1e6:.1f} us, the rows "
+        f"{(rows.total_s - measure.total_s) / n * 1e6:.1f} us besides it, the solver's period "
+        f"{solves['on'].total_s / n * 1e6:.1f} us against {solves['off'].total_s / n * 1e6:.1f} us"
     )
 
 

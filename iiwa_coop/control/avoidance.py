@@ -91,6 +91,7 @@ class Avoidance:
         self.clearance = Clearance(scene, horizon_m=damper.influence_m)
         self.qpos = scene.model.key_qpos[0].copy()
         self.qpos_adr = np.asarray(scene.qpos_adr)
+        self._arm_qpos = _as_slice(self.qpos_adr.ravel())
         self.dof_adr = np.asarray(scene.dof_adr)
         n, p = scene.n_arms, damper.max_rows
         self.keys = np.full((n, p, 2), -1, dtype=np.int64)
@@ -109,7 +110,7 @@ class Avoidance:
         at ``payload_pose`` (7,) (position, m; unit quaternion): the nearest ``max_rows``
         pairs of each arm, nearest first (``count[i]`` slots in use). The returned arrays
         are reused by the next call."""
-        self.qpos[self.qpos_adr] = q
+        self.qpos[self._arm_qpos] = q.reshape(-1)
         self.qpos[self.payload_qpos] = payload_pose
         found = self.clearance.measure(self.qpos)
         d, ineq = self.damper, self.ineq
@@ -235,6 +236,16 @@ def _point_jacobian_row(
                 + (ax * ry - ay * rx) * normal[2]
             )
         out[j] = out[j] + sign * value if add else sign * value
+
+
+def _as_slice(addresses: np.ndarray) -> slice | np.ndarray:
+    """``addresses`` as a slice where they run one after another (the scene puts the arms'
+    joints in one block), which numpy writes faster than an index array; else as they
+    are."""
+    start = int(addresses[0])
+    if np.array_equal(addresses, np.arange(start, start + addresses.size)):
+        return slice(start, start + addresses.size)
+    return addresses
 
 
 def _joints_moving(model: mujoco.MjModel) -> np.ndarray:
