@@ -2,11 +2,11 @@
 
 Reads a finished sweep's ``results.jsonl`` (for example ``sweeps/clearance200.yaml``), and
 for each run without ``controller.avoidance`` runs the check (``reach.check_reach``) on the
-same scenario: does it predict a pair of arms, or an arm and the payload or a pedestal, within
-``physics.safety_distance``? The run's own ``arm_clearance_min_m``,
-``arm_payload_clearance_min_m`` and ``arm_pedestal_clearance_min_m`` (MuJoCo's distance
-query on the recorded state) are the truth. Prints the agreement, and the seeds where the
-two disagree.
+same scenario. For each kind of pair (two arms, an arm and the payload, an arm and a
+pedestal): does the check predict one within ``physics.safety_distance``? The run's own
+``arm_clearance_min_m``, ``arm_payload_clearance_min_m`` and
+``arm_pedestal_clearance_min_m`` (MuJoCo's distance query on the recorded state) are the
+truth. Prints, per kind, the agreement and the seeds where the two disagree.
 
     python benchmarks/bench_clearance_check.py sweeps/clearance200-<stamp>/results.jsonl
 """
@@ -21,9 +21,15 @@ from pathlib import Path
 import yaml
 
 from iiwa_coop.config.load import apply_override, parse_scenario
-from iiwa_coop.run.reach import check_reach
+from iiwa_coop.run.reach import Encounter, check_reach
 
-CLEARANCE_KINDS = ("", "payload_", "pedestal_")  # arm_<kind>clearance_min_m in summary.json
+KINDS = {"arm": "", "payload": "payload_", "pedestal": "pedestal_"}
+"""Each kind of pair, and its key in summary.json: ``arm_<key>clearance_min_m``."""
+
+
+def kind_of(encounter: Encounter) -> str:
+    """The kind of pair of one of the check's encounters (a key of :data:`KINDS`)."""
+    return "payload" if encounter.other == "the payload" else encounter.other.split()[0]
 
 
 def main() -> None:
@@ -35,31 +41,30 @@ def main() -> None:
     rows = [json.loads(line) for line in args.results.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if r["overrides"].get("controller.avoidance") is None]
     rows = sorted(rows, key=lambda r: r["seed"])[: args.limit]
-    table = {(True, True): [], (True, False): [], (False, True): [], (False, False): []}
+    table = {kind: {(p, t): [] for p in (True, False) for t in (True, False)} for kind in KINDS}
     for row in rows:
         raw = copy.deepcopy(base)
         for item in row["set"]:
             apply_override(raw, item)
         s = parse_scenario(raw)[0]
-        report = check_reach(s)
-        metrics = row["metrics"]
-        safety = s.physics.safety_distance
-        least_m = min(metrics[f"arm_{kind}clearance_min_m"] for kind in CLEARANCE_KINDS)
-        truth = least_m < safety
-        predicted = bool(report.encounters)
-        table[(predicted, truth)].append(row["seed"])
+        predicted = {kind_of(e) for e in check_reach(s).encounters}
+        line = []
+        for kind, key in KINDS.items():
+            least_m = row["metrics"][f"arm_{key}clearance_min_m"]
+            truth = least_m < s.physics.safety_distance
+            table[kind][(kind in predicted, truth)].append(row["seed"])
+            line.append(
+                f"{kind}: check {'within' if kind in predicted else 'clear'}, run "
+                f"{1e3 * least_m:.1f} mm"
+            )
+        print(f"seed {row['seed']}: " + "; ".join(line), flush=True)
+    for kind, cells in table.items():
+        agree = len(cells[(True, True)]) + len(cells[(False, False)])
         print(
-            f"seed {row['seed']}: check {'within' if predicted else 'clear'}, run "
-            f"{'within' if truth else 'clear'} (least {1e3 * least_m:.1f} mm)",
-            flush=True,
+            f"{kind}: agreement {agree} of {len(rows)}; both within {len(cells[(True, True)])}, "
+            f"both clear {len(cells[(False, False)])}; check within but run clear: seeds "
+            f"{cells[(True, False)]}; check clear but run within: seeds {cells[(False, True)]}"
         )
-    agree = len(table[(True, True)]) + len(table[(False, False)])
-    print(
-        f"{len(rows)} runs: agreement {agree} of {len(rows)}; both within "
-        f"{len(table[(True, True)])}, both clear {len(table[(False, False)])}; check within but "
-        f"run clear: seeds {table[(True, False)]}; check clear but run within: seeds "
-        f"{table[(False, True)]}"
-    )
 
 
 if __name__ == "__main__":
