@@ -159,6 +159,22 @@ def test_the_reachable_start_keeps_the_arms_off_their_pedestals(seed):
     assert not [e for e in check_reach(s).encounters if e.other.startswith("pedestal")]
 
 
+@pytest.mark.parametrize("seed", [103, 106])
+def test_the_reachable_start_starts_clear_of_the_payload(seed):
+    """circle10 seeds 103 and 106: before the team step scored the start itself, the
+    reachable start put a wrist into the payload at t = 0 (the runs' summary.json with
+    avoidance on: seed 103 arm 9 link 5, -2.2 mm; seed 106 arm 10 link 5, -0.7 mm), which
+    no damper can undo before the bodies have met. Now, in the run's own scene at the start
+    joints, MuJoCo's distance of every arm to the payload, to the other arms and to the
+    pedestals is at least the safety distance."""
+    s = _reachable(seed)
+    scene = build_scene(scene_config(s))
+    probe = Clearance(scene)
+    probe.measure(scene.make_data().qpos)
+    least_m = min(probe.arm_payload_m.min(), probe.arm_arm_m.min(), probe.arm_pedestal_m.min())
+    assert least_m >= s.physics.safety_distance  # measured 23.4 mm (103), 30.7 mm (106)
+
+
 def test_the_reachable_start_is_repeatable():
     s = _reachable(1)
     first = reachable_start(s, initial_joints_rad(s))

@@ -550,10 +550,10 @@ class TeamClearance:
                     for g, h in zip(*np.nonzero(near[k]), strict=True):
                         d = mujoco.mj_geomDistance(model, data, mine[g], other[h], horizon, None)
                         out[c, start + k, kind[h]] = min(out[c, start + k, kind[h]], d)
-                if _team_score(out[c], enough_m) <= floor_m:
+                if _team_score(out[c], enough_m, samples) <= floor_m:
                     break
             else:
-                floor_m = max(floor_m, _team_score(out[c], enough_m))
+                floor_m = max(floor_m, _team_score(out[c], enough_m, samples))
         return out
 
     def _arm_geoms(self, arm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -611,13 +611,20 @@ class TeamClearance:
         return self.probe.model.geom(geom).name.replace("pedestal", "pedestal ")
 
 
-def _team_score(distances_m: np.ndarray, enough_m: float) -> float:
+def _team_score(distances_m: np.ndarray, enough_m: float, samples: np.ndarray) -> float:
     """The start search's score of one arm's path from its distances (S, 3) to the other
-    arms, to the payload and to the pedestals: the least of each, counted up to
-    ``enough_m``, summed. Each distance can raise it, so an arm that no candidate keeps
-    clear of the payload still takes the candidate that parts it from the other arms and
-    the pedestals."""
-    return float(np.minimum(distances_m.min(axis=0), enough_m).sum())
+    arms, to the payload and to the pedestals at the sample indices ``samples`` (S,): the
+    least of each along the path, and again at the start (sample 0, if among them), each
+    counted up to ``enough_m``, summed. Each distance can raise it, so an arm that no
+    candidate keeps clear of the payload along the path still takes the candidate that
+    parts it from the other arms and the pedestals, and one that starts clear of it: a run
+    can part bodies that come close (``controller.avoidance``), not bodies that start
+    inside each other."""
+    score = np.minimum(distances_m.min(axis=0), enough_m).sum()
+    at_start = distances_m[samples == 0]
+    if len(at_start):
+        score += np.minimum(at_start[0], enough_m).sum()
+    return float(score)
 
 
 def _geom_poses(
@@ -982,16 +989,16 @@ def _best_for_arm(
     candidate that cannot win is dropped early."""
     rest = pool.paths(choice)
     seen = team.arm_distances_m(arm, rest[arm][None], rest, samples)[0]
+    current = _team_score(seen, safety_m, samples)
     samples = samples[np.argsort(seen.min(axis=1), kind="stable")]
     score = pool.score[arm]
     allowed = np.flatnonzero(np.isfinite(score) & (score >= floor_m_s))
     others = allowed[np.argsort(-score[allowed], kind="stable")]
     others = others[others != choice[arm]]
-    current = _team_score(seen, safety_m)
     if not len(others):
         return int(choice[arm])
     swept = team.arm_distances_m(arm, pool.path[arm, others], rest, samples, current, safety_m)
-    got = np.array([_team_score(d, safety_m) for d in swept])
+    got = np.array([_team_score(d, safety_m, samples) for d in swept])
     return int(others[np.argmax(got)]) if got.max() > current else int(choice[arm])
 
 
