@@ -1,13 +1,14 @@
 # Clearance over 200 starts: circle10 kinematic (seeds 0..199) from the reachable start with
 # centring and least squares, without and with controller.avoidance (velocity-damper rows in
-# each arm's QP (12), docs/avoidance.md). Every run measures its clearance with MuJoCo's
-# distance query: how many runs bring two arms, or an arm and the payload, into each other
-# (penetration_s > 0), and whether the tracking error stays within 1e-4 m over t >= 5 s.
-# Measured on parts of it (docs/avoidance.md): with the reachable start's team step no two
-# arms meet (0 of 30 seeds, 10 of 40 before it), but the hub's rim meets a wrist (link 5) on
-# every seed (-30 to -10 mm), with or without the damper, whose rows are between arms only;
-# tracking within 1e-4 m on all of them. The reachable start's search costs 15 to 120 s a
-# run on this 2-core machine: the whole sweep takes hours.
+# each arm's QP (12) against the other arms, the payload and the pedestals;
+# docs/avoidance.md). Every run measures its clearance with MuJoCo's distance query: how
+# many runs bring two bodies into each other (penetration_s > 0), and whether the tracking
+# error stays within 1e-4 m over t >= 5 s.
+# Measured (docs/avoidance.md, about 16 minutes on 2 local workers): without avoidance 200
+# of 200 runs put a wrist into the payload (-30.9 to -7.0 mm), tracking within 1e-4 m on
+# all; with it none of the 200 interpenetrates (least 9.1 mm), and 176 of 200 track within
+# 1e-4 m: the others pinch one arm between its wrist on its spoke and its upper arm on its
+# pedestal, where the least-squares policy keeps the rows and gives up the path.
 name: clearance200
 base: ../scenarios/circle10.yaml
 set:

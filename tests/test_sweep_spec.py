@@ -17,7 +17,7 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.runner import run_scenario
 from iiwa_coop.sweep.report import ecdf, wilson_interval
-from iiwa_coop.sweep.spec import SUMMARY_METRICS, format_value, load_sweep
+from iiwa_coop.sweep.spec import SUMMARY_METRICS, estimate_cost_s, format_value, load_sweep
 from tests.conftest import HANG_S, ROOT, SCENARIOS
 
 CIRCLE10 = SCENARIOS / "circle10.yaml"
@@ -264,3 +264,13 @@ def test_an_ipv6_address_where_nothing_listens_exits_2_at_once(tmp_path, capsys)
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.startswith(f"error: --address: got '[::1]:{port}'; expected a running Ray")
     assert "refused" in line.lower(), line
+
+
+def test_the_cost_estimate_counts_avoidance_and_the_reachable_start():
+    """sweeps/clearance200.yaml as measured on 2 local workers: 400 runs, medians of 2.6 s
+    a run without avoidance and 6.3 s with it (task wall time, the reachable start's search
+    included), 29.7 CPU-min in all. The estimate said 9.0 CPU-min before it counted the
+    avoidance and the search; it must come within 30 % of the measure."""
+    sweep = load_sweep(ROOT / "sweeps" / "clearance200.yaml")
+    measured_s = 200 * 2.6 + 200 * 6.3
+    assert abs(estimate_cost_s(sweep) / measured_s - 1.0) < 0.3  # 29.3 CPU-min

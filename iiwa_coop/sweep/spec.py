@@ -80,6 +80,12 @@ _FAULT_OFF_KEYS = ("probability", "steps", "std")  # a swept 0 here means: no su
 # warm worker (scene build), measured on the 2-core development machine (circle10, 2 s).
 COST_S_PER_ARM_S = {"kinematic": 0.012, "physics": 0.030}
 COST_S_PER_RUN = 0.15
+# What controller.avoidance adds per simulated second per arm (its geometric sensing and
+# rows), and the reachable start's search per arm: circle10 kinematic over 200 seeds
+# (sweeps/clearance200.yaml), medians of 4.19 s against 0.51 s simulating 10 s with ten
+# arms; a whole run without avoidance took 2.6 s, 1.35 s before the search was counted.
+COST_S_PER_ARM_S_AVOIDANCE = 0.037
+COST_S_PER_ARM_REACHABLE_START = 0.12
 MAX_RUNS = 100_000  # runs in one sweep (grid x samples x random.n x seeds)
 MAX_DRAW = 2.0**62  # a random draw's bounds are smaller than this (numpy's int64 range)
 
@@ -542,8 +548,23 @@ def estimate_cost_s(sweep: Sweep) -> float:
         duration = float(raw.get("duration", 10.0))
         arms = int(raw.get("arms", {}).get("count", 1))
         mode = raw.get("mode", "physics")
-        total += COST_S_PER_RUN + duration * arms * COST_S_PER_ARM_S.get(mode, 0.03)
+        per_arm_s = COST_S_PER_ARM_S.get(mode, 0.03)
+        if _nested(raw, "controller", "avoidance") is not None:
+            per_arm_s += COST_S_PER_ARM_S_AVOIDANCE
+        total += COST_S_PER_RUN + duration * arms * per_arm_s
+        if _nested(raw, "arms", "initial_joints", "reachable") is True:
+            total += arms * COST_S_PER_ARM_REACHABLE_START
     return total
+
+
+def _nested(raw: dict[str, Any], *keys: str) -> Any:
+    """``raw[k1][k2]...``, None where a level is missing or is no mapping."""
+    value: Any = raw
+    for key in keys:
+        if not isinstance(value, dict):
+            return None
+        value = value.get(key)
+    return value
 
 
 def describe(sweep: Sweep) -> str:
