@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Generic, ParamSpec, TypeVar
 
@@ -93,6 +94,7 @@ def main() -> None:
             )
         )
     window = np.flatnonzero(t_s >= args.start_s - 1e-12)
+    replay = Replay(sensing, t_s, window, s_on.control_dt)
     rows_mean = float(series["avoidance_rows"][window].sum(axis=1).mean())
 
     def controllers() -> tuple[CooperativeController, CooperativeController]:
@@ -115,7 +117,7 @@ def main() -> None:
         measure = Timed(on.avoidance.clearance.measure)
         on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
         off._rows = Timed(off._rows)  # type: ignore[method-assign]  # the same timer's cost
-        spent = _interleaved(on, off, sensing, t_s, window, s_on.control_dt)
+        spent = _interleaved(on, off, replay)
         geometry_s = measure.total_s / window.size
         on_s, off_s = spent["on"], spent["off"]
         best["off"] = min(best["off"], off_s)
@@ -137,36 +139,35 @@ def main() -> None:
         f"{best['on'] * 1e6:.1f} us besides {best['geometry'] * 1e6:.1f} us of geometric "
         f"sensing: ratio {best['on'] / best['off']:.2f}"
     )
-    _print_parts(*controllers(), sensing, t_s, window, s_on.control_dt)
+    _print_parts(*controllers(), replay)
+
+
+@dataclass(frozen=True)
+class Replay:
+    """What both controllers are fed: the sensing of each recorded period, its time
+    ``t_s`` (s), the periods timed (``window``, indices) and the control period ``dt_s``."""
+
+    sensing: list[Sensing]
+    t_s: np.ndarray
+    window: np.ndarray
+    dt_s: float
 
 
 def _interleaved(
-    on: CooperativeController,
-    off: CooperativeController,
-    sensing: list[Sensing],
-    t_s: np.ndarray,
-    window: np.ndarray,
-    dt_s: float,
+    on: CooperativeController, off: CooperativeController, replay: Replay
 ) -> dict[str, float]:
     """Each controller's mean CPU time per period (s) over the window, their periods in
     turn (the order alternating)."""
     spent = {"on": 0.0, "off": 0.0}
-    for k in window:
+    for k in replay.window:
         for name, c in (("on", on), ("off", off)) if k % 2 else (("off", off), ("on", on)):
             t0 = time.process_time()
-            c.command(float(t_s[k]), sensing[k], dt_s)
+            c.command(float(replay.t_s[k]), replay.sensing[k], replay.dt_s)
             spent[name] += time.process_time() - t0
-    return {name: total / window.size for name, total in spent.items()}
+    return {name: total / replay.window.size for name, total in spent.items()}
 
 
-def _print_parts(
-    on: CooperativeController,
-    off: CooperativeController,
-    sensing: list[Sensing],
-    t_s: np.ndarray,
-    window: np.ndarray,
-    dt_s: float,
-) -> None:
+def _print_parts(on: CooperativeController, off: CooperativeController, replay: Replay) -> None:
     """One more repetition, its parts timed: the geometric sensing, the rows besides it and
     the solver's period of each controller."""
     assert on.avoidance is not None
@@ -176,8 +177,8 @@ def _print_parts(
     on.avoidance.rows = rows  # type: ignore[method-assign]
     solves = {"on": Timed(on.solver.period), "off": Timed(off.solver.period)}
     on.solver.period, off.solver.period = solves["on"], solves["off"]  # type: ignore[method-assign]
-    _interleaved(on, off, sensing, t_s, window, dt_s)
-    n = window.size
+    _interleaved(on, off, replay)
+    n = replay.window.size
     print(
         f"parts (timed): geometric sensing {measure.total_s / n * 1e6:.1f} us, the rows "
         f"{(rows.total_s - measure.total_s) / n * 1e6:.1f} us besides it, the solver's period "
