@@ -384,19 +384,20 @@ class Observer(_Section):
 
 
 class AvoidanceSpec(_Section):
-    """Collision avoidance between arms (docs/avoidance.md): velocity-damper rows in each
-    arm's QP (12) for its links within ``influence_m`` of a neighbour's."""
+    """Collision avoidance (docs/avoidance.md): velocity-damper rows in each arm's QP (12)
+    for its links within ``influence_m`` of a neighbour's links, the payload or a
+    pedestal."""
 
     type: Literal["damper"] = "damper"
     """The row: the velocity damper of Faverjon and Tournassoud."""
     safety_m: NonNegative = 0.01
-    """The distance the damper keeps between two arms' links (m)."""
+    """The distance the damper keeps between an arm's link and another body (m)."""
     influence_m: Positive = 0.10
-    """Pairs of links closer than this add a row (m); above ``safety_m``."""
+    """Pairs of geoms closer than this add a row (m); above ``safety_m``."""
     xi: Positive = 1.0
     """The damper's speed: the approach speed allowed at ``influence_m`` (m/s)."""
     max_rows: Annotated[int, Field(ge=1, le=32)] = 8
-    """The most rows one arm takes per period (its nearest pairs of links)."""
+    """The most rows one arm takes per period (its nearest pairs)."""
 
     @field_validator("influence_m")
     @classmethod
@@ -443,7 +444,8 @@ class ControllerSpec(_Section):
     k_r: NonNegative = 10.0
     """The orientation feedback gain under ``task: pose`` (1/s)."""
     avoidance: AvoidanceSpec | None = None
-    """Collision avoidance between arms; None (the default) for the paper's scheme."""
+    """Collision avoidance: damper rows against the other arms, the payload and the
+    pedestals; None (the default) for the paper's scheme."""
 
     @field_validator("avoidance")
     @classmethod
