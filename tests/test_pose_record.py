@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from iiwa_coop.config import load_scenario, parse_scenario
-from iiwa_coop.results.metrics import payload_world_pose, stretch
+from iiwa_coop.results.metrics import FlangeFit, flange_fit_pose, payload_world_pose, stretch
 from iiwa_coop.results.render import decorate, geom_owners, set_replay_state
 from iiwa_coop.results.replay import build_replay
 from iiwa_coop.run.sim import simulate
@@ -82,6 +82,28 @@ def test_kinematic_replay_moves_the_payload_with_the_flanges_rigid_motion():
         set_replay_state(scene, scene.model, data, series["q"][row], pos[row], quat[row])
         gap = data.site_xpos[scene.grasp_site_ids] - series["ee_pos"][row]
         assert np.abs(gap).max() < (1e-12 if row == 0 else 2.0 * spread + 1e-9)
+
+
+def test_the_loops_flange_fit_is_the_recorded_runs_fit():
+    """The kinematic loop's payload pose of one state (FlangeFit, for the damper rows
+    against the payload) is the batch fit of the replay and the clearance
+    (flange_fit_pose), to round-off: 200 flange sets moved by scipy's random rotations
+    and a random shift, with 0.1 mm of non-rigid noise, each against a random home pose."""
+    rng = np.random.default_rng(7)
+    turns, homes = Rotation.random(200, random_state=8), Rotation.random(200, random_state=9)
+    worst = 0.0
+    for k in range(200):
+        ee0 = rng.standard_normal((10, 3))
+        ee = turns[k].apply(ee0) + rng.standard_normal(3) + 1e-4 * rng.standard_normal((10, 3))
+        home = np.concatenate([rng.standard_normal(3), np.roll(homes[k].as_quat(), 1)])
+        pos, quat = flange_fit_pose(ee0, ee[None], home)
+        out = np.empty(7)
+        FlangeFit(ee0, home).pose_into(ee, out)
+        same_sign = np.sign(out[3:] @ quat[0])  # q and -q are one rotation
+        worst = max(
+            worst, np.abs(out[:3] - pos[0]).max(), np.abs(same_sign * out[3:] - quat[0]).max()
+        )
+    assert worst < 1e-12  # measured 1.8e-15
 
 
 def test_the_video_draws_the_payload_frame_and_the_desired_one():

@@ -30,7 +30,7 @@ from iiwa_coop.errors import (
     UsageError,
 )
 from iiwa_coop.jit import njit
-from iiwa_coop.results.metrics import flange_fit_pose, payload_world_pose
+from iiwa_coop.results.metrics import FlangeFit, payload_world_pose
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
 from iiwa_coop.run.assemble import RunPlan, assemble
@@ -150,8 +150,7 @@ class Simulation:
             self.data.xpos[self.scene.payload_body_id].copy(),
             np.zeros(7) if s.controller.avoidance is not None else None,
         )
-        self._ee_pos0: np.ndarray | None = None  # the flanges at t = 0 (kinematic pose fit)
-        self._payload_home = np.zeros(7)  # the payload's pose at t = 0 (kinematic pose fit)
+        self._flange_fit: FlangeFit | None = None  # the kinematic payload pose, from t = 0
         self._qvel, self._weld_gap, self._weld_force = (
             np.zeros((n_arms, ARM_DOF)),
             np.zeros(n_arms),
@@ -277,16 +276,14 @@ class Simulation:
     def _sense_payload_pose(self, out: np.ndarray, ee_pos: np.ndarray) -> None:
         """The payload's pose (7,) into ``out``: the simulated one in physics mode; in
         kinematic mode the rigid fit of the grasp points to the flanges, as the run's
-        clearance and video pose it (:func:`~iiwa_coop.results.metrics.flange_fit_pose`)."""
+        clearance and video pose it (:class:`~iiwa_coop.results.metrics.FlangeFit`)."""
         adr = self.scene.payload_qpos_adr
         if self.physics:
             out[:] = self.data.qpos[adr : adr + 7]
             return
-        if self._ee_pos0 is None:
-            self._ee_pos0 = ee_pos.copy()
-            self._payload_home = self.scene.model.key("home").qpos[adr : adr + 7].copy()
-        pos, quat = flange_fit_pose(self._ee_pos0, ee_pos[None], self._payload_home)
-        out[:3], out[3:] = pos[0], quat[0]
+        if self._flange_fit is None:  # the flanges at t = 0 are the grasp points
+            self._flange_fit = FlangeFit(ee_pos, self.scene.model.key("home").qpos[adr : adr + 7])
+        self._flange_fit.pose_into(ee_pos, out)
 
     def _count_unrecorded(self) -> None:
         """Infeasible periods that no recorded row holds, so that none goes uncounted."""
