@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 
 from iiwa_coop import so3
@@ -136,30 +135,6 @@ def flange_fit_pose(
     turn = np.einsum("tji,tj,tkj->tik", vt, flip, u)  # V diag(1, 1, det) U^T
     pos = ee.mean(axis=1) + np.einsum("tij,j->ti", turn, home[:3] - ee0.mean(axis=0))
     return pos, rotation_quats(turn @ rotation_matrices(home[3:]))
-
-
-class FlangeFit:
-    """:func:`flange_fit_pose` for one state at a time, set up once for the flanges at
-    t = 0 ``ee0`` (N, 3) and the payload's home pose ``home`` (7,): the kinematic loop's
-    payload pose, every control period."""
-
-    def __init__(self, ee0: np.ndarray, home: np.ndarray) -> None:
-        self._mean0 = ee0.mean(axis=0)
-        self._start = ee0 - self._mean0
-        self._offset = home[:3] - self._mean0
-        self._home_rot = rotation_matrices(home[3:])
-        self._rot = np.empty(9)
-
-    def pose_into(self, ee: np.ndarray, out: np.ndarray) -> None:
-        """The fitted pose for the flanges ``ee`` (N, 3) into ``out`` (7,): position,
-        then unit quaternion (w, x, y, z)."""
-        mean = ee.mean(axis=0)
-        u, _, vt = np.linalg.svd(self._start.T @ (ee - mean))
-        flip = np.array([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-        turn = (vt.T * flip) @ u.T  # V diag(1, 1, det) U^T
-        out[:3] = mean + turn @ self._offset
-        self._rot[:] = (turn @ self._home_rot).ravel()
-        mujoco.mju_mat2Quat(out[3:], self._rot)
 
 
 def tracking_error(series: dict[str, np.ndarray], target: np.ndarray | None = None) -> np.ndarray:

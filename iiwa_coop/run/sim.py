@@ -30,7 +30,7 @@ from iiwa_coop.errors import (
     UsageError,
 )
 from iiwa_coop.jit import njit
-from iiwa_coop.results.metrics import FlangeFit, payload_world_pose
+from iiwa_coop.results.metrics import payload_world_pose, rotation_matrices
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
 from iiwa_coop.run.assemble import RunPlan, assemble
@@ -276,7 +276,7 @@ class Simulation:
     def _sense_payload_pose(self, out: np.ndarray, ee_pos: np.ndarray) -> None:
         """The payload's pose (7,) into ``out``: the simulated one in physics mode; in
         kinematic mode the rigid fit of the grasp points to the flanges, as the run's
-        clearance and video pose it (:class:`~iiwa_coop.results.metrics.FlangeFit`)."""
+        clearance and video pose it (:class:`FlangeFit`)."""
         adr = self.scene.payload_qpos_adr
         if self.physics:
             out[:] = self.data.qpos[adr : adr + 7]
@@ -470,6 +470,30 @@ def record_clearance(rollout: Rollout, scene: Scene) -> None:
             tuple(int(a) for a in arms),
             (clearance.link_name(g1), clearance.link_name(g2)),
         )
+
+
+class FlangeFit:
+    """:func:`~iiwa_coop.results.metrics.flange_fit_pose` for one state at a time, set up
+    once for the flanges at t = 0 ``ee0`` (N, 3) and the payload's home pose ``home``
+    (7,): the kinematic loop's payload pose, every control period."""
+
+    def __init__(self, ee0: np.ndarray, home: np.ndarray) -> None:
+        self._mean0 = ee0.mean(axis=0)
+        self._start = ee0 - self._mean0
+        self._offset = home[:3] - self._mean0
+        self._home_rot = rotation_matrices(home[3:])
+        self._rot = np.empty(9)
+
+    def pose_into(self, ee: np.ndarray, out: np.ndarray) -> None:
+        """The fitted pose for the flanges ``ee`` (N, 3) into ``out`` (7,): position,
+        then unit quaternion (w, x, y, z)."""
+        mean = ee.mean(axis=0)
+        u, _, vt = np.linalg.svd(self._start.T @ (ee - mean))
+        flip = np.array([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+        turn = (vt.T * flip) @ u.T  # V diag(1, 1, det) U^T
+        out[:3] = mean + turn @ self._offset
+        self._rot[:] = (turn @ self._home_rot).ravel()
+        mujoco.mju_mat2Quat(out[3:], self._rot)
 
 
 def recorded_qpos(rollout: Rollout, scene: Scene) -> np.ndarray:
