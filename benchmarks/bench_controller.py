@@ -116,7 +116,7 @@ class PartTimer:
         return timed
 
 
-MODULE_PARTS = ("_rnn_period", "_task_kernel", "_finish_kernel")
+MODULE_PARTS = ("rnn_period", "_task_kernel", "_finish_kernel")
 
 
 def instrument(controller, timer: PartTimer) -> None:

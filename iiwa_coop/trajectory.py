@@ -386,6 +386,12 @@ class SampledTrajectory:
             self._first, k = step, 0
         return self._d[k], self._v[k]
 
+    def block(self, step: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """The sampled block that holds period ``step``, as :meth:`at_step` reads it: the
+        block's first period, then ``d_0`` and ``v_d`` (B, 3) of its periods."""
+        self.at_step(step)
+        return self._first, self._d, self._v
+
     def _sample(self, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The sample at ``t_s`` if it is a control period's time, else None."""
         if not isinstance(t_s, float | int) or t_s < 0.0:

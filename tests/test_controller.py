@@ -389,7 +389,7 @@ def test_the_readable_observer_replays_a_whole_run(name):
 # The compiled entries' flat arguments and the containers they are spread from
 # ---------------------------------------------------------------------------------------
 
-KERNELS = ("_task_kernel", "_finish_kernel", "_rnn_period")
+KERNELS = ("_task_kernel", "_finish_kernel", "rnn_period")
 CONTAINERS = {"Messages": Messages, "ObserverState": ObserverState, "PeriodArrays": PeriodArrays}
 
 
@@ -418,7 +418,7 @@ def test_the_entries_that_take_spread_containers_are_the_ones_checked():
         and hasattr(getattr(controller_module, node.func.id, None), "py_func")
     }
     assert spread == set(KERNELS)
-    assert set(_rebuilt(controller_module._rnn_period)) == set(CONTAINERS)
+    assert set(_rebuilt(controller_module.rnn_period)) == set(CONTAINERS)
     assert set(_rebuilt(controller_module._task_kernel)) == set(CONTAINERS)
     assert set(_rebuilt(controller_module._finish_kernel)) == {"ObserverState", "PeriodArrays"}
 
@@ -508,4 +508,4 @@ def test_each_argument_the_kernels_get_is_the_one_their_signature_names(
     controller.reset(loop.sense())
     for step in range(3):
         loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
-    assert checked == (["_rnn_period"] if fused else ["_task_kernel", "_finish_kernel"]) * 3
+    assert checked == (["rnn_period"] if fused else ["_task_kernel", "_finish_kernel"]) * 3

@@ -53,14 +53,15 @@ def _run_folder(tmp_path: Path) -> Path:
     return folder
 
 
-def _assert_complete(folder: Path, status: str) -> dict:
-    """summary.json says ``status``; timeseries.npz loads and holds every finished step."""
+def _assert_complete(folder: Path, status: str, every: int = 1) -> dict:
+    """summary.json says ``status``; timeseries.npz loads and holds every finished step
+    (recorded ``every`` periods)."""
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == status
     with np.load(folder / "timeseries.npz") as npz:
         # arm_pairs (P, 2) names arm_clearance_m's columns: the one array that is not a series
         lengths = {name: len(npz[name]) for name in npz.files if name != "arm_pairs"}
-    assert set(lengths.values()) == {summary["steps"]}, lengths
+    assert set(lengths.values()) == {-(-summary["steps"] // every)}, lengths
     assert not list(folder.glob(".*.tmp"))
     return summary
 
@@ -277,14 +278,23 @@ def _loop_under_way(line: str) -> bool:
     return line.startswith("progress: ") and float(line.split()[1].split("/")[0]) > 0.0
 
 
+MID_RUN = {  # the overrides, the run's periods, and its rows' spacing
+    "physics": (["duration=60"], 60_000, 1),
+    # the compiled loop (iiwa_coop.run.compiled): a stop lands between two of its chunks
+    "kinematic": (["mode=kinematic", "duration=600", "output.record_every=100"], 600_000, 100),
+}
+
+
 @pytest.mark.e2e
 @pytest.mark.parametrize(
     ("signum", "code", "name"),
     [(signal.SIGINT, 130, "KeyboardInterrupt"), (signal.SIGTERM, 143, "Terminated")],
 )
-def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name):
+@pytest.mark.parametrize("mode", MID_RUN)
+def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name, mode):
     """The signal is sent once the run says its loop is under way (a progress line)."""
-    path = _scenario_file(tmp_path, "duration=60")
+    overrides, periods, every = MID_RUN[mode]
+    path = _scenario_file(tmp_path, *overrides)
     proc = subprocess.Popen(
         [sys.executable, "-m", "iiwa_coop.cli", "run", str(path)],
         stdout=subprocess.DEVNULL,
@@ -302,8 +312,8 @@ def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name)
     assert proc.returncode == code, err
     assert "Traceback" not in err
     assert f"stopped: interrupted by {name}" in err
-    summary = _assert_complete(_run_folder(tmp_path), "interrupted")
-    assert 0 < summary["steps"] < 60_000
+    summary = _assert_complete(_run_folder(tmp_path), "interrupted", every)
+    assert 0 < summary["steps"] < periods
     assert summary["simulated_s"] == pytest.approx(summary["steps"] * 0.001)
 
 

@@ -152,6 +152,14 @@ class Network:
         age = self._faults.step_of(t_s) - mail.sent_step[pairs]
         return Post(mail.src[pairs], heard.dst, heard.sent_vhat, age, heard.leaders, k)
 
+    def fixed_links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(src, dst, leaders)`` of every period's delivery where they never change (one
+        topology, no communication fault): what the compiled run loop delivers with, as
+        :meth:`exchange` does; None otherwise."""
+        if self._mail is not None or len(self._links) != 1:
+            return None
+        return (*self._links[0], self._leaders[0])
+
     def leaders_at(self, t_s: float) -> np.ndarray:
         """(N,) bool: who hears the command node in the period at ``t_s`` (leader loss
         applied), as the period's delivery will say."""

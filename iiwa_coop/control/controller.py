@@ -322,6 +322,35 @@ class PeriodStatus(NamedTuple):
     n_unsure: int
 
 
+class CompiledPeriods(NamedTuple):
+    """What a compiled loop reads and writes to run :class:`CooperativeController`'s periods
+    (:meth:`CooperativeController.compiled_periods`): the network's fixed links, the
+    observer's constants, the controller's, the RNN's state, and the two work sets."""
+
+    src: np.ndarray
+    dst: np.ndarray
+    leaders: np.ndarray
+    restart: np.ndarray  # (N,) bool, all False: the fixed links never restart a hold
+    ramp_on: bool
+    shared: bool
+    coeffs: np.ndarray
+    ee_pos0: np.ndarray
+    v_d_prev: np.ndarray  # (3,) the last period's v_d, updated as periods run
+    qp_params: np.ndarray
+    topology_index: int
+    x: np.ndarray
+    lam: np.ndarray
+    steps: np.ndarray
+    basis: np.ndarray | None
+    linear: np.ndarray
+    slack: np.ndarray | None  # None: the paper's resolution, (16) as printed
+    least_squares: np.ndarray
+    rnn_params: np.ndarray
+    status: np.ndarray
+    works: tuple[PeriodArrays, PeriodArrays]
+    flip: int  # the work set the next period writes
+
+
 class JointSolver(Protocol):
     """Maps the per-arm QPs (12) of one period to joint velocities."""
 
@@ -396,7 +425,7 @@ class SplitPeriod:
 
 class RNNSolver:
     """The recurrent network (16), integrated over the control period; its period is one
-    compiled call (:func:`_rnn_period`).
+    compiled call (:func:`rnn_period`).
 
     With ``resolution.infeasible: least_squares``, an arm runs the least-squares form in
     the period after the one whose QP (12) was certified infeasible (the certificate
@@ -455,7 +484,7 @@ class RNNSolver:
             rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, slack,
             self._least_squares, self._params, self._status, *flat,
         )  # fmt: skip
-        _rnn_period(*m, *o, *refs, *state, *w)
+        rnn_period(*m, *o, *refs, *state, *w)
         result = PeriodStatus(*self._status[0].item())
         if result.delivered:
             rnn.finish(result.status, result.held_arms, w.lo, w.hi)
@@ -644,7 +673,21 @@ class CooperativeController:
         if result.n_unsure:  # arms the certificate left unsure: decide them exactly
             qps = ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi, None, rows)
             check_unsure(qps, work.infeasible)
-        self._signals = {
+        self._signals = self._period_signals(vhat, work, heard.leaders)
+        if pose is not None:
+            self._signals["omega_hat"] = vhat[:, 3:]
+            self._signals["formation_error_rot"] = work.e[:, 3:]
+        if rows is not None and self.avoidance is not None:
+            self._signals["avoidance_rows"] = rows.count.copy()
+            self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
+        return x
+
+    def _period_signals(
+        self, vhat: np.ndarray, work: PeriodArrays, leaders: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """The telemetry of a period that started from the estimates ``vhat`` and wrote
+        ``work``."""
+        return {
             "vhat": vhat[:, :3],
             "lam": self.solver.lam,
             "formation_error": work.e[:, :3],
@@ -653,16 +696,55 @@ class CooperativeController:
             "kkt_dual": work.kkt_dual,
             "kkt_complementarity": work.kkt_complementarity,
             "infeasible": work.infeasible,
-            "leaders": heard.leaders,
+            "leaders": leaders,
             "topology_index": self._index_signal,
         }
-        if pose is not None:
-            self._signals["omega_hat"] = vhat[:, 3:]
-            self._signals["formation_error_rot"] = work.e[:, 3:]
-        if rows is not None and self.avoidance is not None:
-            self._signals["avoidance_rows"] = rows.count.copy()
-            self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
-        return x
+
+    def compiled_periods(self, dt_s: float) -> CompiledPeriods | None:
+        """The state through which a compiled loop (:mod:`iiwa_coop.run.compiled`) runs this
+        controller's next periods of ``dt_s`` itself, as :meth:`command` would, to the bit;
+        :meth:`resume` takes it back. None where it cannot: the pose task, avoidance, a
+        solver other than the RNN (16), links that change (faults, a switching topology),
+        or before the first period (the observer's hold has no history yet)."""
+        links = self.network.fixed_links()
+        solver = self.solver
+        if (
+            links is None
+            or self.pose is not None
+            or self.avoidance is not None
+            or type(solver) is not RNNSolver
+            or self.observer._heard_prev is None
+            or self._v_d_prev is None
+        ):
+            return None
+        _, _, _, _, ramp_on, shared, coeffs = self.observer.step_state(dt_s)
+        rnn = solver.rnn
+        slack = None if solver.resolution.paper else rnn.slack
+        return CompiledPeriods(
+            *links, self._no_restart, ramp_on, shared, coeffs, self.ee_pos0,
+            np.array(self._v_d_prev, dtype=np.float64), self.qp_params, int(self._topology_index),
+            rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack, solver._least_squares,
+            solver._params, solver._status, self._works, self._flip,
+        )  # fmt: skip
+
+    def resume(self, periods: CompiledPeriods, flip: int, jac: np.ndarray) -> None:
+        """Take back the state after the compiled loop ran periods from ``periods``
+        (:meth:`compiled_periods`), the last of them leaving the work sets at ``flip``: the
+        observer's estimates, the telemetry, and, where that period's certificate left arms
+        unsure, their exact decision (daqp), as :meth:`command` ends a period."""
+        self._flip = flip
+        done, before = self._works[1 - flip], self._works[flip]
+        self.observer.step_commit(done.heard, done.weight, done.vhat, done.z, done.rate)
+        self._v_d_prev = periods.v_d_prev.copy()
+        solver = self.solver
+        assert isinstance(solver, RNNSolver)
+        result = PeriodStatus(*solver._status[0].item())
+        solver._last_infeasible = done.infeasible
+        solver.rnn.held_arms = result.held_arms
+        if result.n_unsure:
+            qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, None)
+            check_unsure(qps, done.infeasible)
+        self._signals = self._period_signals(before.vhat, done, periods.leaders)
 
     def _rows(self, sensing: Sensing) -> Inequalities | None:
         """The damper rows at the sensed state, the solver's multipliers moved to their
@@ -838,7 +920,7 @@ def _finish_kernel(
 
 
 @njit(cache=True)
-def _rnn_period(
+def rnn_period(
     src, dst, sent_vhat, sent_disp, sent_rate, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
     v_d, d_0, disp, q, jac, qp_params, lever, k_r,

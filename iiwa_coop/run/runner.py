@@ -41,7 +41,8 @@ from iiwa_coop.results.report import write_report
 from iiwa_coop.results.rerun import RECORDING_FILE, RunData, import_rerun, write_run_recording
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import assemble, build_scene_checked
-from iiwa_coop.run.sim import all_finite, simulate
+from iiwa_coop.run.compiled import all_finite
+from iiwa_coop.run.sim import simulate
 from iiwa_coop.world.scene import Scene
 
 MIN_MOTION_FRACTION = 0.01  # below this share of the commanded path, the payload "did not move"
@@ -62,7 +63,7 @@ COMPILE_NOTE = "compiling the controller (first run only, about 25 s)"
 def compile_pending() -> bool:
     """Whether numba's cache (``__pycache__`` or ``NUMBA_CACHE_DIR``) lacks the compiled
     loop, so that the first control period compiles the controller (25 to 70 s on a fresh
-    tree). Read from the cache index of :func:`~iiwa_coop.run.sim.all_finite`, which every
+    tree). Read from the cache index of :func:`~iiwa_coop.run.compiled.all_finite`, which every
     run compiles with the rest; False if numba's cache cannot be read."""
     try:
         return not all_finite._cache._cache_file._load_index()

@@ -12,7 +12,6 @@ Two modes (``mode``):
 
 from __future__ import annotations
 
-import math
 import signal
 import time
 from collections.abc import Callable
@@ -21,7 +20,7 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.config import Scenario
-from iiwa_coop.control.controller import Sensing
+from iiwa_coop.control.controller import CompiledPeriods, CooperativeController, Sensing
 from iiwa_coop.errors import (
     ControllerError,
     IiwaCoopError,
@@ -29,16 +28,28 @@ from iiwa_coop.errors import (
     Terminated,
     UsageError,
 )
-from iiwa_coop.jit import njit
 from iiwa_coop.results.metrics import payload_world_pose, rotation_matrices
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
 from iiwa_coop.run.assemble import RunPlan, assemble
+from iiwa_coop.run.compiled import (
+    CHUNK_PERIODS,
+    HANDED_OVER,
+    SENSING_FAILED,
+    SERIES,
+    KinematicState,
+    all_finite,
+    all_within,
+    c_api_ready,
+    kinematic_periods,
+    kinematic_state,
+)
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance
 from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import Sensor
 
+LOOPS = ("auto", "reference")
 # Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
 MAX_JOINT_SPEED_RAD_S = 50.0
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
@@ -127,10 +138,19 @@ class Simulation:
     A period is :meth:`sense_period`, the controller's command, then :meth:`finish_period`:
     the run (:meth:`advance`) and the environments of :mod:`iiwa_coop.envs` (which take the
     command from their agents, ``controller`` then standing for them) share these two
-    halves. The plan's controller is reset here, on the first sensing."""
+    halves. The plan's controller is reset here, on the first sensing.
 
-    def __init__(self, plan: RunPlan, part_times: dict[str, float] | None = None) -> None:
-        self.plan = plan
+    ``loop``: ``auto`` runs the periods after the first through the compiled loop
+    (:mod:`iiwa_coop.run.compiled`) where it covers the run and ``part_times`` is not
+    asked for, the same periods to the bit; ``reference``: every period here, in Python.
+    ``periods_compiled`` counts those the compiled loop ran."""
+
+    def __init__(
+        self, plan: RunPlan, part_times: dict[str, float] | None = None, loop: str = "auto"
+    ) -> None:
+        if loop not in LOOPS:
+            raise UsageError("loop", loop, f"one of {', '.join(LOOPS)}")
+        self.plan, self.loop = plan, loop
         self.s = s = plan.scenario
         self.scene, self.trajectory, self.schedule = plan.scene, plan.trajectory, plan.schedule
         self.faults, self.network, self.controller = plan.faults, plan.network, plan.controller
@@ -178,6 +198,9 @@ class Simulation:
         self.step = 0
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
+        self.periods_compiled = 0
+        self._compiled: tuple[CompiledPeriods, KinematicState] | None = None
+        self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
         self,
@@ -186,21 +209,74 @@ class Simulation:
         signals: DeferredSignals,
     ) -> None:
         dt, every = self.s.control_dt, self.s.output.record_every
-        for step in range(self.n_control):
+        step = 0
+        while step < self.n_control:
             self.step = step
-            if signals.pending:  # a stop lands here, between two whole periods
+            if signals.pending:  # a stop lands here, between two whole periods or chunks
                 signals.deliver()
-            self.advance(step, step % every == 0)
-            if step == 0:
+            if self._compiled is None:
+                self.advance(step, step % every == 0)
+                step += 1
+            else:
+                step = self._run_compiled(step)
+            if step == 1:
                 self.first_period_done = time.perf_counter()
-            if progress is not None and step % 200 == 0:
-                progress(step * dt, time.perf_counter() - wall0)
+                self._compiled = self._compiled_setup()
+            if progress is not None and (step - 1) % CHUNK_PERIODS == 0:
+                progress((step - 1) * dt, time.perf_counter() - wall0)
         self.step = self.n_control
         if progress is not None:
             progress(self.n_control * dt, time.perf_counter() - wall0)
         if self.physics and _warning_count(self.data):
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
+
+    def _compiled_setup(self) -> tuple[CompiledPeriods, KinematicState] | None:
+        """What the compiled loop runs this run's next periods from, after its first; None
+        where it does not cover the run (it then takes this loop)."""
+        sensing = self.sensing
+        if (
+            self.loop != "auto"
+            or self.physics
+            or self.part_times is not None
+            or self.faults is not None
+            or sensing.ee_rot is not None
+            or sensing.payload_pose is not None
+            or tuple(self._names) != SERIES
+            or not isinstance(self.controller, CooperativeController)
+        ):
+            return None
+        periods = self.controller.compiled_periods(self.s.control_dt)
+        if periods is None or not c_api_ready():
+            return None
+        self._flip = periods.flip
+        return periods, kinematic_state(self.scene, self.data, self.sensor, sensing)
+
+    def _run_compiled(self, first: int) -> int:
+        """Periods from ``first`` to the next progress point through the compiled loop; a
+        period it hands over is ended here. Returns the next period to run."""
+        assert self._compiled is not None and isinstance(self.controller, CooperativeController)
+        periods, state = self._compiled
+        s, every = self.s, self.s.output.record_every
+        path_first, d_0, v_d = self.trajectory.block(first)
+        last = (first // CHUNK_PERIODS + 1) * CHUNK_PERIODS
+        last = min(last, self.n_control - 1, path_first + len(d_0) - 1)
+        rec = tuple(self.rec.arrays[name] for name in SERIES)
+        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = kinematic_periods(
+            first, last, s.control_dt, every, self.rec.rows, self.unrecorded_infeasible,
+            self._flip, self.q_kin, (path_first, d_0, v_d), state, periods, rec,
+        )  # fmt: skip
+        self.periods_compiled += k - first
+        self.step = k
+        if how == HANDED_OVER or k > first:
+            self.controller.resume(periods, self._flip, self.sensing.jac)
+        if how == HANDED_OVER:
+            self.finish_period(k, periods.x, k % every == 0)
+            return k + 1
+        if how == SENSING_FAILED:
+            self.advance(k, k % every == 0)  # its sensing fails again: SimulationError
+            return k + 1
+        return k
 
     def advance(self, step: int, record: bool = False) -> np.ndarray:
         """One control period: sense, check, command, (record,) actuate, step. Returns the
@@ -368,6 +444,7 @@ def simulate(
     scene: Scene | None = None,
     progress: Callable[[float, float], None] | None = None,
     part_times: dict[str, float] | None = None,
+    loop: str = "auto",
 ) -> Rollout:
     """Run ``run``: a plan (:func:`~iiwa_coop.run.assemble.assemble`'s), or a scenario, which
     is assembled here first (on ``scene`` if given; a plan holds its own). Never raises for a
@@ -379,35 +456,38 @@ def simulate(
     whose command was not finite; a stop after the last period, while the rollout is put
     together, makes it interrupted with every row kept. Bad input found while assembling (a
     scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the loop's timing hook
-    (:class:`Simulation`), seconds per part summed over the periods."""
+    (:class:`Simulation`), seconds per part summed over the periods; ``loop``: the
+    compiled loop where it covers the run (``auto``), or the reference loop."""
     if isinstance(run, RunPlan) and scene is not None:
         raise UsageError("simulate(scene=...)", "with a plan", "no scene: a plan holds its own")
     s = run.scenario if isinstance(run, RunPlan) else run
+    if loop not in LOOPS:
+        raise UsageError("simulate(loop=...)", loop, f"one of {', '.join(LOOPS)}")
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
-    loop: Simulation | None = None
+    sim: Simulation | None = None
     signals = DeferredSignals()
     try:
         with signals:
             plan = run if isinstance(run, RunPlan) else assemble(run, scene=scene)
-            loop = Simulation(plan, part_times)
-            loop.run(progress, wall0, signals)
+            sim = Simulation(plan, part_times, loop)
+            sim.run(progress, wall0, signals)
     except SimulationError as err:
         rollout.status, rollout.message = "diverged", str(err)
     except (IiwaCoopError, np.linalg.LinAlgError, FloatingPointError) as err:
-        if loop is None:
+        if sim is None:
             raise  # bad input found while building
-        rollout.status, rollout.message = "diverged", loop.controller_failure(err)
+        rollout.status, rollout.message = "diverged", sim.controller_failure(err)
     except KeyboardInterrupt as err:
-        t_s = 0.0 if loop is None else loop.step * s.control_dt
+        t_s = 0.0 if sim is None else sim.step * s.control_dt
         _stopped(rollout, err, signals.delivered, t_s, wall0)
-        if loop is None:
+        if sim is None:
             return rollout
         every = s.output.record_every
-        loop.rec.keep((loop.step + every - 1) // every)  # not the row of the unfinished period
-    assert loop is not None  # a failure while building raised or returned above
+        sim.rec.keep((sim.step + every - 1) // every)  # not the row of the unfinished period
+    assert sim is not None  # a failure while building raised or returned above
     with DeferredSignals() as after:  # a stop while the rollout is put together: its status
-        _put_together(rollout, loop, wall0)
+        _put_together(rollout, sim, wall0)
         if after.pending and rollout.status != "interrupted":
             rollout.status = "interrupted"
             rollout.stop_signal = "SIGTERM" if after.pending == signal.SIGTERM else "SIGINT"
@@ -519,24 +599,6 @@ def _stopped(
     rollout.message = f"interrupted by {type(err).__name__} at t = {t_s:.3f} s"
     rollout.wall_time_s = time.perf_counter() - wall0
     return rollout
-
-
-@njit(cache=True)
-def all_finite(a: np.ndarray) -> bool:
-    """Every entry of ``a`` finite (compiled: the per-period check of the command)."""
-    for v in a.flat:  # noqa: SIM110 (numba: a plain loop, no generator)
-        if not math.isfinite(v):
-            return False
-    return True
-
-
-@njit(cache=True)
-def all_within(a: np.ndarray, bound: float) -> bool:
-    """Every entry of ``a`` within ``[-bound, bound]`` (compiled, as :func:`all_finite`)."""
-    for v in a.flat:  # noqa: SIM110 (numba: a plain loop, no generator)
-        if not abs(v) <= bound:
-            return False
-    return True
 
 
 def _actuator_rows(scene: Scene, data: mujoco.MjData, ids: np.ndarray, first: int) -> np.ndarray:

@@ -1,0 +1,233 @@
+"""The compiled run loop (iiwa_coop.run.compiled) against the reference loop: the same
+periods to the bit, on every recorded series, the status and the counters; MuJoCo's C API
+reached through the bindings' addresses, checked, and the fallback when it is not."""
+
+from __future__ import annotations
+
+import random
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+
+from iiwa_coop.config import apply_override, parse_scenario
+from iiwa_coop.config.checks import check_cost
+from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop.run import compiled, sim
+from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.sim import Simulation, simulate
+from iiwa_coop.world.capi import c_api_problem
+from tests.conftest import SCENARIOS, load_raw
+from tests.test_hostile_fuzz import _base, mutate
+
+KINEMATIC = ["mode=kinematic", "output.video=false", "output.plots=false"]
+
+
+def _scenario(name: str = "circle10", *overrides: str):
+    raw = load_raw(name)
+    for item in [*KINEMATIC, *overrides]:
+        apply_override(raw, item)
+    return parse_scenario(raw)[0]
+
+
+def _compiled_run(s, scene=None):
+    """``simulate(s, scene)`` (the compiled loop where it covers s), and how many periods
+    the compiled loop ran."""
+    counts = []
+    real = Simulation.run
+
+    def run(self, *args):
+        try:
+            real(self, *args)
+        finally:
+            counts.append(self.periods_compiled)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Simulation, "run", run)
+        rollout = simulate(s, scene=scene)
+    return rollout, counts[-1]  # the run's own (the reachable start's search runs its own)
+
+
+def _assert_same(reference, rollout) -> None:
+    assert (rollout.status, rollout.message) == (reference.status, reference.message)
+    assert rollout.control_steps == reference.control_steps
+    assert rollout.unrecorded_infeasible_periods == reference.unrecorded_infeasible_periods
+    assert rollout.closest == reference.closest
+    assert rollout.series.keys() == reference.series.keys()
+    for name, values in reference.series.items():
+        np.testing.assert_array_equal(rollout.series[name], values, err_msg=name, strict=True)
+
+
+CASES = {
+    "paper": ["duration=1.5"],
+    "no feedback": ["duration=0.6", "controller.method=no_feedback"],
+    "infeasible, winding up": ["duration=1.2", "seed=0"],
+    "every 7th period recorded": ["duration=0.9", "output.record_every=7"],
+    "least squares": ["duration=0.7", "controller.infeasible=least_squares"],
+    "first-order hold": ["duration=0.5", "observer.hold=first_order"],
+    "zero-order hold": ["duration=0.5", "observer.hold=zero_order"],
+    "2 ms periods": ["duration=0.8", "control_dt=0.002", "timestep=0.002"],
+}
+EXPLODING = ["duration=0.6", "arms.velocity_limits=[-90, 90]", "controller.alpha=2000"]
+
+
+def test_a_command_past_the_speed_check_diverges_as_in_the_reference_loop():
+    """A feedback gain that the period cannot carry: the compiled periods run until the
+    command passes 50 rad/s, that period is handed over, recorded and failed in Python."""
+    s = _scenario("circle10", *EXPLODING, "controller.k=3000")
+    rollout, periods_compiled = _compiled_run(s)
+    assert rollout.status == "diverged" and "state exploded" in rollout.message
+    assert periods_compiled == rollout.control_steps - 1 > 1
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+@pytest.mark.parametrize("overrides", CASES.values(), ids=CASES.keys())
+def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides):
+    """circle10 in kinematic mode, with what changes the period's path through the loop:
+    QPs the certificate leaves unsure (handed over to daqp in Python), the infeasible
+    seed, rows skipped, the resolved RNN's slack (least squares), the observer's holds,
+    and the period."""
+    s = _scenario("circle10", *overrides)
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled > 0.5 * rollout.control_steps
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def test_a_centring_run_whose_every_period_is_unsure_is_handed_over_each_period():
+    """The reachable start with centring and least squares (sweeps/clearance200.yaml): the
+    certificate of the paper's QP leaves arms unsure in every period, so every period's
+    controller runs compiled and is ended in Python (daqp); the same rollout."""
+    s = _scenario(
+        "circle10",
+        "duration=0.4",
+        "arms.initial_joints.reachable=true",
+        "controller.redundancy=centring",
+        "controller.infeasible=least_squares",
+    )
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled == 0
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def test_the_paper_seed_hands_unsure_periods_to_python():
+    """Seed 1 drives joints onto their bounds: some periods' certificates are unsure and
+    are decided in Python (daqp), the rest run compiled, and the run equals the reference."""
+    s = _scenario("circle10", "duration=3.0")  # unsure from about 1.9 s
+    rollout, periods_compiled = _compiled_run(s)
+    _assert_same(simulate(s, loop="reference"), rollout)
+    assert 0 < rollout.control_steps - 1 - periods_compiled < rollout.control_steps // 2
+
+
+def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_it(
+    monkeypatch,
+):
+    """A NaN joint written into the state before the third chunk: that chunk hands its
+    first period back before anything of it ran, and the Python loop fails it as its own."""
+    s = _scenario("circle10", "duration=1.0")
+    calls = []
+    real = sim.kinematic_periods
+
+    def poisoned(first, last, *args):
+        calls.append(first)
+        if len(calls) == 3:
+            state = args[-3]
+            state.qpos[state.qpos_adr[2, 0]] = np.nan
+        return real(first, last, *args)
+
+    monkeypatch.setattr(sim, "kinematic_periods", poisoned)
+    rollout, _ = _compiled_run(s)
+    assert rollout.status == "diverged"
+    assert rollout.message == f"t = {calls[2] * 0.001:.4f} s: NaN in the measured state of arm 3"
+    assert rollout.control_steps == calls[2] == len(rollout.series["t"])
+
+
+def test_every_shipped_scenario_in_kinematic_mode_runs_the_same_in_both_loops():
+    """Each shipped scenario, kinematic, 0.3 s: the compiled loop where it covers the
+    scenario, the reference loop elsewhere; the same rollout."""
+    covered = []
+    for path in sorted(SCENARIOS.glob("*.yaml")):
+        try:
+            s = _scenario(path.stem, "duration=0.3")
+        except ConfigError:  # a fault or switch after 0.3 s: both take the reference loop
+            raw = load_raw(path.stem)
+            assert raw.get("faults") or raw["topology"].get("switches"), path.stem
+            continue
+        rollout, periods_compiled = _compiled_run(s)
+        _assert_same(simulate(s, loop="reference"), rollout)
+        if periods_compiled:
+            covered.append(path.stem)
+    assert covered == ["circle10", "ring100"]  # the pose task, avoidance: not yet covered
+
+
+@pytest.mark.slow
+def test_50_random_valid_scenarios_run_the_same_in_both_loops():
+    """The fuzz test's mutations of a kinematic circle10 (tests/test_hostile_fuzz.py),
+    those that parse, pass the cost check and take well under a second, 0.3 s each."""
+    rng = random.Random(20261224)
+    base = _base() | {"duration": 0.3}
+    checked = covered = 0
+    while checked < 50:
+        try:
+            s = parse_scenario(mutate(base, rng))[0]
+            check_cost(s)
+        except ConfigError:
+            continue
+        if s.duration > 0.3 or s.controller.eps < 1e-7:  # seconds each (the RNN's steps ~ 1/eps)
+            continue
+        scene = build_scene_checked(s)
+        rollout, periods_compiled = _compiled_run(s, scene)
+        _assert_same(simulate(s, scene=scene, loop="reference"), rollout)
+        checked += 1
+        covered += periods_compiled > 0
+    assert covered >= 25
+
+
+def test_the_c_api_answers_through_the_bindings_addresses():
+    assert c_api_problem() is None
+
+
+def test_a_wrong_address_is_caught():
+    """A data address that is another MjData's: the call moves that one, not the view."""
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    other = mujoco.MjData(model)
+
+    def wrong(obj):
+        return other._address if isinstance(obj, mujoco.MjData) else obj._address
+
+    assert "did not move the Python view" in c_api_problem(wrong)
+
+
+def test_bindings_without_addresses_are_caught():
+    def missing(obj):
+        raise AttributeError(f"'{type(obj).__name__}' object has no attribute '_address'")
+
+    assert "not reachable from compiled code" in c_api_problem(missing)
+
+
+@pytest.fixture
+def c_api_check():
+    compiled.c_api_ready.cache_clear()
+    yield
+    compiled.c_api_ready.cache_clear()
+
+
+def test_without_the_c_api_every_run_takes_the_reference_loop_after_one_warning(
+    monkeypatch, c_api_check
+):
+    monkeypatch.setattr(compiled, "c_api_problem", lambda: "no _address here")
+    s = _scenario("circle10", "duration=0.2")
+    with pytest.warns(RuntimeWarning, match="the compiled run loop is off.*no _address here"):
+        first, periods_compiled = _compiled_run(s)
+    assert periods_compiled == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the check and its warning: once per process
+        second, periods_compiled = _compiled_run(s)
+    assert periods_compiled == 0
+    _assert_same(first, second)
+
+
+def test_the_reference_loop_is_asked_for_by_name():
+    s = _scenario("circle10", "duration=0.05")
+    with pytest.raises(UsageError, match="loop"):
+        simulate(s, loop="fast")
