@@ -116,8 +116,10 @@ def ring_raw(n_arms: int) -> dict[str, Any]:
     return raw
 
 
-def run_once(s: Scenario, scene: Scene, part_times: dict[str, float] | None = None) -> Rollout:
-    rollout = sim.simulate(s, scene=scene, part_times=part_times)
+def run_once(
+    s: Scenario, scene: Scene, part_times: dict[str, float] | None = None, loop: str = "auto"
+) -> Rollout:
+    rollout = sim.simulate(s, scene=scene, part_times=part_times, loop=loop)
     if rollout.status != "completed" or rollout.mujoco_warnings:
         raise RuntimeError(f"{s.name} {s.controller.method}: {rollout.status} {rollout.message}")
     return rollout
@@ -181,8 +183,8 @@ def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
     bare ``mj_step`` from rest (interleaved); what stays of a loop whose every other part
     cost nothing."""
     scene = build_scene(scene_config(s))
-    with applied_controls() as applied:
-        run_once(with_method(s, "rnn"), scene)
+    with applied_controls() as applied:  # the reference loop's Python mj_step2, recorded
+        run_once(with_method(s, "rnn"), scene, loop="reference")
     controls, final_qpos = applied["ctrl"], applied["data"].qpos.copy()
     replay, bare = [], []
     for _ in range(reps):
@@ -426,8 +428,8 @@ def record_periods(s: Scenario, scene: Scene) -> list[Recorded]:
         return out
 
     RNNSolver.period = period_spy  # type: ignore[method-assign]
-    try:
-        run_once(with_method(s, "rnn"), scene)
+    try:  # the reference loop: the compiled one calls the period's kernel, not this
+        run_once(with_method(s, "rnn"), scene, loop="reference")
     finally:
         RNNSolver.period = period  # type: ignore[method-assign]
     return periods

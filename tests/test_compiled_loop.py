@@ -68,29 +68,57 @@ CASES = {
     "first-order hold": ["duration=0.5", "observer.hold=first_order"],
     "zero-order hold": ["duration=0.5", "observer.hold=zero_order"],
     "2 ms periods": ["duration=0.8", "control_dt=0.002", "timestep=0.002"],
+    "physics": ["mode=physics", "duration=0.6"],
+    "physics, rigid grasps": ["mode=physics", "duration=0.4", "payload.grasp=rigid"],
+    "physics, two steps a period": ["mode=physics", "duration=0.4", "timestep=0.0005"],
+    "physics, every 3rd period recorded": ["mode=physics", "duration=0.4", "output.record_every=3"],
+    "physics, infeasible": ["mode=physics", "duration=1.2", "seed=0"],
 }
 EXPLODING = ["duration=0.6", "arms.velocity_limits=[-90, 90]", "controller.alpha=2000"]
 
 
-def test_a_command_past_the_speed_check_diverges_as_in_the_reference_loop():
-    """A feedback gain that the period cannot carry: the compiled periods run until the
-    command passes 50 rad/s, that period is handed over, recorded and failed in Python."""
-    s = _scenario("circle10", *EXPLODING, "controller.k=3000")
+THROWN = ["mode=physics", "arms.actuator_kv=1e12", "timestep=0.02", "control_dt=0.02"]
+DIVERGING = {
+    "a command past the speed check": ([*EXPLODING, "controller.k=3000"], "state exploded"),
+    "a joint thrown past its bound": ([*THROWN, "duration=1"], "outside arms.joint_limits"),
+}
+
+
+@pytest.mark.parametrize(("overrides", "message"), DIVERGING.values(), ids=DIVERGING.keys())
+def test_a_diverging_run_ends_as_in_the_reference_loop(overrides, message):
+    """A feedback gain that the period cannot carry (kinematic: the command passes
+    50 rad/s), and a servo so stiff that a joint overshoots its bound (physics: the speed
+    bounds (12c) are empty, the RNN's check fails): the compiled periods run until that
+    period, which is handed over and failed in Python, its row kept where the reference
+    keeps it."""
+    s = _scenario("circle10", *overrides)
     rollout, periods_compiled = _compiled_run(s)
-    assert rollout.status == "diverged" and "state exploded" in rollout.message
-    assert periods_compiled == rollout.control_steps - 1 > 1
+    assert rollout.status == "diverged" and message in rollout.message
+    assert 0 < periods_compiled < rollout.control_steps
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
 @pytest.mark.parametrize("overrides", CASES.values(), ids=CASES.keys())
 def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides):
-    """circle10 in kinematic mode, with what changes the period's path through the loop:
+    """circle10 in kinematic and physics mode, with what changes a period's path through
+    the loop:
     QPs the certificate leaves unsure (handed over to daqp in Python), the infeasible
     seed, rows skipped, the resolved RNN's slack (least squares), the observer's holds,
     and the period."""
     s = _scenario("circle10", *overrides)
     rollout, periods_compiled = _compiled_run(s)
     assert periods_compiled > 0.5 * rollout.control_steps
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def test_a_physics_run_whose_arms_collide_records_the_contact_forces_as_the_reference():
+    """circle10's bases on the 0.97 m ring: arm 3 runs into arm 4 from about 4.2 s, and
+    the contact forces (``mj_contactForce`` on the contacts in MuJoCo's arena, read through
+    mjData's offsets) are the reference loop's to the bit."""
+    s = _scenario("circle10", "mode=physics", "arms.ring_radius=0.97", "duration=4.4")
+    rollout, periods_compiled = _compiled_run(s)
+    assert rollout.series["contact_force_n"].max() > 1.0
+    assert periods_compiled > 0.8 * rollout.control_steps
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
@@ -126,7 +154,7 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     first period back before anything of it ran, and the Python loop fails it as its own."""
     s = _scenario("circle10", "duration=1.0")
     calls = []
-    real = sim.kinematic_periods
+    real = sim.run_periods
 
     def poisoned(first, last, *args):
         calls.append(first)
@@ -135,20 +163,21 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
             state.qpos[state.qpos_adr[2, 0]] = np.nan
         return real(first, last, *args)
 
-    monkeypatch.setattr(sim, "kinematic_periods", poisoned)
+    monkeypatch.setattr(sim, "run_periods", poisoned)
     rollout, _ = _compiled_run(s)
     assert rollout.status == "diverged"
     assert rollout.message == f"t = {calls[2] * 0.001:.4f} s: NaN in the measured state of arm 3"
     assert rollout.control_steps == calls[2] == len(rollout.series["t"])
 
 
-def test_every_shipped_scenario_in_kinematic_mode_runs_the_same_in_both_loops():
-    """Each shipped scenario, kinematic, 0.3 s: the compiled loop where it covers the
-    scenario, the reference loop elsewhere; the same rollout."""
+@pytest.mark.parametrize("mode", ["kinematic", "physics"])
+def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
+    """Each shipped scenario, 0.3 s: the compiled loop where it covers the scenario, the
+    reference loop elsewhere; the same rollout."""
     covered = []
     for path in sorted(SCENARIOS.glob("*.yaml")):
         try:
-            s = _scenario(path.stem, "duration=0.3")
+            s = _scenario(path.stem, "duration=0.3", f"mode={mode}")
         except ConfigError:  # a fault or switch after 0.3 s: both take the reference loop
             raw = load_raw(path.stem)
             assert raw.get("faults") or raw["topology"].get("switches"), path.stem

@@ -278,8 +278,9 @@ def _loop_under_way(line: str) -> bool:
     return line.startswith("progress: ") and float(line.split()[1].split("/")[0]) > 0.0
 
 
-MID_RUN = {  # the overrides, the run's periods, and its rows' spacing
-    "physics": (["duration=60"], 60_000, 1),
+MID_RUN = {  # the overrides, the run's periods, and its rows' spacing (the first progress
+    # line comes after 5 s of wall time: long runs, few rows)
+    "physics": (["duration=300", "output.record_every=100"], 300_000, 100),
     # the compiled loop (iiwa_coop.run.compiled): a stop lands between two of its chunks
     "kinematic": (["mode=kinematic", "duration=600", "output.record_every=100"], 600_000, 100),
 }

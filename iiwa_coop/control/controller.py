@@ -705,11 +705,14 @@ class CooperativeController:
         controller's next periods of ``dt_s`` itself, as :meth:`command` would, to the bit;
         :meth:`resume` takes it back. None where it cannot: the pose task, avoidance, a
         solver other than the RNN (16), links that change (faults, a switching topology),
-        or before the first period (the observer's hold has no history yet)."""
+        a subclass or a method replaced on the instance, or before the first period (the
+        observer's hold has no history yet)."""
         links = self.network.fixed_links()
         solver = self.solver
         if (
-            links is None
+            type(self) is not CooperativeController
+            or any(callable(getattr(CooperativeController, name, None)) for name in vars(self))
+            or links is None
             or self.pose is not None
             or self.avoidance is not None
             or type(solver) is not RNNSolver
@@ -731,7 +734,8 @@ class CooperativeController:
         """Take back the state after the compiled loop ran periods from ``periods``
         (:meth:`compiled_periods`), the last of them leaving the work sets at ``flip``: the
         observer's estimates, the telemetry, and, where that period's certificate left arms
-        unsure, their exact decision (daqp), as :meth:`command` ends a period."""
+        unsure, their exact decision (daqp), as :meth:`command` ends a period; ConfigError
+        where its solver failed, as there."""
         self._flip = flip
         done, before = self._works[1 - flip], self._works[flip]
         self.observer.step_commit(done.heard, done.weight, done.vhat, done.z, done.rate)
@@ -739,8 +743,11 @@ class CooperativeController:
         solver = self.solver
         assert isinstance(solver, RNNSolver)
         result = PeriodStatus(*solver._status[0].item())
+        if not result.delivered:
+            n_arms = len(done.vhat)
+            raise ConfigError("Delivery.dst", periods.dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+        solver.rnn.finish(result.status, result.held_arms, done.lo, done.hi)
         solver._last_infeasible = done.infeasible
-        solver.rnn.held_arms = result.held_arms
         if result.n_unsure:
             qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, None)
             check_unsure(qps, done.infeasible)

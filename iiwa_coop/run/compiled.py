@@ -28,12 +28,25 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
+from numba import carray
 
 from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.jit import njit
-from iiwa_coop.world.capi import c_api_problem, call_model_data, function_addresses
+from iiwa_coop.world.capi import (
+    DataFields,
+    c_api_problem,
+    call_contact_force,
+    call_model_data,
+    data_fields,
+    doubles_at,
+    function_addresses,
+    ints_at,
+    read_address,
+    read_int,
+)
 from iiwa_coop.world.scene import Scene
-from iiwa_coop.world.sensor import Sensor, rotations_to_quats_into, sense_into
+from iiwa_coop.world.sensor import physics_signals_into, rotations_to_quats_into, sense_into
+from iiwa_coop.world.wrench import weld_signals_into
 
 CHUNK_PERIODS = 200
 """Periods per compiled call at most: the loop's progress interval; in a chunk of
@@ -44,7 +57,15 @@ SERIES = (
     "equality_residual", "kkt_primal", "kkt_dual", "kkt_complementarity", "infeasible",
     "leaders", "topology_index", "ee_quat",
 )  # fmt: skip
-"""The recorded series the compiled loop writes, in the recorder's order."""
+"""The recorded series the compiled loop writes, in the recorder's order; in physics mode
+:data:`PHYSICS_SERIES` follow."""
+PHYSICS_SERIES = (
+    "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
+    "internal_wrench", "contact_force_n",
+)  # fmt: skip
+"""The physics mode's recorded series, after :data:`SERIES`, in the recorder's order."""
+MAX_JOINT_SPEED_RAD_S = 50.0
+"""Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded."""
 
 RAN, HANDED_OVER, SENSING_FAILED = 0, 1, 2
 """How a chunk ended: every period ran; period k's controller ran and Python ends the
@@ -69,15 +90,23 @@ def all_within(a: np.ndarray, bound: float) -> bool:
     return True
 
 
-class KinematicState(NamedTuple):
-    """The MuJoCo state the kinematic periods read and write: the C calls (function, model
-    and data addresses), the data's views, the scene's indices, the run's sensing and
-    joints, and the period's scratch arrays."""
+class LoopState(NamedTuple):
+    """The MuJoCo state the compiled periods read and write: the mode, the C calls
+    (function, model and data addresses, ``mjData``'s field offsets), the data's views, the
+    scene's indices, the run's sensing and joints, the actuators, and the period's scratch
+    arrays."""
 
-    kinematics: int  # mj_kinematics
+    physics: bool
+    steps_per_period: int  # physics steps per control period
+    kinematics: int  # the C functions: mj_kinematics
     com_pos: int  # mj_comPos
+    step: int  # mj_step
+    step1: int  # mj_step1
+    step2: int  # mj_step2
+    contact_force: int  # mj_contactForce
     model: int
     data: int
+    fields: DataFields
     xaxis: np.ndarray
     xanchor: np.ndarray
     site_xpos: np.ndarray
@@ -88,29 +117,53 @@ class KinematicState(NamedTuple):
     joint_ids: np.ndarray
     site_ids: np.ndarray
     qpos_adr: np.ndarray
-    max_speed: float  # rad/s: beyond it a command has exploded
+    max_speed: float  # rad/s: beyond it a state or a kinematic command has exploded
     q: np.ndarray  # (N, 7) the sensed joints
     ee_pos: np.ndarray  # (N, 3) the sensed flanges
     jac: np.ndarray  # (N, 3, 7) their Jacobians
+    ctrl: np.ndarray  # (N, 7) the velocity servos' targets (a view of data.ctrl)
+    load_ctrl: np.ndarray  # (N, 7) the load motors' torques (a view of data.ctrl)
+    load_share_n: float
+    load_limit_nm: np.ndarray  # (N, 7)
+    dof_adr: np.ndarray
+    grasp_ids: np.ndarray
+    welds_in_order: bool
+    first_rows: np.ndarray  # (N,) each weld's first efc row when all are active in order
+    payload_dof: int
+    payload_rot: np.ndarray  # (3, 3) a view of the payload's xmat
+    payload_pos: np.ndarray  # (3,) a view of its xpos
+    payload_quat: np.ndarray  # (4,) a view of its xquat
+    rigid: bool
+    sparse: bool
+    nv: int
     disp: np.ndarray  # (N, 3) scratch: the flanges' displacements
     command_rate: np.ndarray  # (3,) scratch: a_d
     ee_quat: np.ndarray  # (N, 4) scratch: the flanges' orientations
+    qvel_arms: np.ndarray  # (N, 7) scratch: the recorded physics signals
+    weld_gap: np.ndarray  # (N,)
+    weld_force: np.ndarray  # (N,)
+    weld_wrench: np.ndarray  # (N, 6)
+    internal: np.ndarray  # (N, 6)
+    grasp_offset: np.ndarray  # (N, 3)
+    contact: np.ndarray  # (6,) one contact's force
 
 
 @njit(cache=True, nogil=True)
-def kinematic_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s, c, rec):
-    """Periods ``first`` to ``last`` of a kinematic run (:class:`KinematicState` ``s``,
-    :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the joints ``q_kin``,
-    the sampled path ``(first period, d_0, v_d)``, the recorder's arrays ``rec`` in
-    :data:`SERIES` order, its next ``row``, the work set ``flip`` the next period writes,
-    the count of infeasible periods no row holds). Returns ``(how, k, flip, row,
-    unrecorded)``: how the chunk ended (:data:`RAN`, k = last + 1, or the period k handed
-    over) and the counters after it."""
+def run_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s, c, rec):
+    """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
+    :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
+    ``q_kin``, the sampled path ``(first period, d_0, v_d)``, the recorder's arrays ``rec``
+    in :data:`SERIES` (then :data:`PHYSICS_SERIES`) order, its next ``row``, the work set
+    ``flip`` the next period writes, the count of infeasible periods no row holds).
+    Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
+    last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
     for k in range(first, last + 1):
+        if s.physics:
+            call_model_data(s.step1, s.model, s.data)
         if sense_into(
             s.xaxis, s.xanchor, s.site_xpos, s.qpos, s.qvel, s.warnings, s.joint_ids,
-            s.site_ids, s.qpos_adr, False, s.max_speed, s.q, s.ee_pos, s.jac,
+            s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
             return SENSING_FAILED, k, flip, row, unrecorded
         d_0, v_d = path_d[k - path_first], path_v[k - path_first]
@@ -132,28 +185,43 @@ def kinematic_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, pa
         )  # fmt: skip
         flip = 1 - flip
         c.v_d_prev[:] = v_d
-        status = c.status[0]
-        if (
-            not status.delivered
-            or status.status != 0
-            or status.n_unsure > 0
-            or not all_finite(c.x)
-            or not all_within(c.x, s.max_speed)
-        ):
+        record = k % every == 0
+        if _needs_python(s, c, record):
             return HANDED_OVER, k, flip, row, unrecorded
-        if k % every == 0:
+        if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
             _record(rec, row, k * dt_s, s, c, d_0, v_d, old.vhat, new)
+            if s.physics:
+                _record_physics(rec, row, s)
             row += 1
         elif new.infeasible.any():
             unrecorded += 1
-        for i in range(q_kin.shape[0]):
-            for j in range(q_kin.shape[1]):
-                q_kin[i, j] = q_kin[i, j] + c.x[i, j] * dt_s
-                s.qpos[s.qpos_adr[i, j]] = q_kin[i, j]
-        call_model_data(s.kinematics, s.model, s.data)
-        call_model_data(s.com_pos, s.model, s.data)
+        if s.physics:
+            _actuate(s, c.x)
+        else:
+            for i in range(q_kin.shape[0]):
+                for j in range(q_kin.shape[1]):
+                    q_kin[i, j] = q_kin[i, j] + c.x[i, j] * dt_s
+                    s.qpos[s.qpos_adr[i, j]] = q_kin[i, j]
+            call_model_data(s.kinematics, s.model, s.data)
+            call_model_data(s.com_pos, s.model, s.data)
     return RAN, last + 1, flip, row, unrecorded
+
+
+@njit(cache=True, nogil=True)
+def _needs_python(s, c, record):
+    """Whether the Python loop ends this period: its solver failed, its certificate left
+    arms unsure (daqp decides them), its command is not finite (or, kinematic, too fast),
+    or a physics row needs the welds' general path (not all active in arm order)."""
+    status = c.status[0]
+    if not status.delivered or status.status != 0 or status.n_unsure > 0:
+        return True
+    if not all_finite(c.x) or not (s.physics or all_within(c.x, s.max_speed)):
+        return True
+    if record and s.physics:
+        all_active = read_int(s.data + s.fields.ne) == 6 * s.first_rows.shape[0]
+        return not (s.welds_in_order and all_active)
+    return False
 
 
 @njit(cache=True, nogil=True)
@@ -179,19 +247,101 @@ def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work):
     rec[16][row] = s.ee_quat
 
 
-def kinematic_state(
-    scene: Scene, data: mujoco.MjData, sensor: Sensor, sensing: Sensing
-) -> KinematicState:
-    """The :class:`KinematicState` of a run on ``scene``'s ``data``, sensed into
-    ``sensing``'s arrays."""
+@njit(cache=True, nogil=True)
+def _record_physics(rec, row, s):
+    """The physics part of row ``row`` (:data:`PHYSICS_SERIES`), read from the data's
+    ``efc_*`` arrays and contacts where MuJoCo's arena holds them this step."""
+    f, data = s.fields, s.data
+    ne, nefc, n_jac = read_int(data + f.ne), read_int(data + f.nefc), read_int(data + f.nJ)
+    efc_force = carray(doubles_at(read_address(data + f.efc_force)), nefc)
+    physics_signals_into(
+        s.qvel, s.site_xpos, efc_force, ne, s.dof_adr, s.site_ids, s.grasp_ids,
+        s.welds_in_order, s.qvel_arms, s.weld_gap, s.weld_force,
+    )  # fmt: skip
+    weld_signals_into(
+        carray(doubles_at(read_address(data + f.efc_J)), n_jac),
+        carray(ints_at(read_address(data + f.efc_J_rownnz)), nefc),
+        carray(ints_at(read_address(data + f.efc_J_rowadr)), nefc),
+        carray(ints_at(read_address(data + f.efc_J_colind)), n_jac),
+        s.sparse, s.nv, efc_force, s.first_rows, s.payload_dof, s.payload_rot,
+        s.payload_pos, s.site_xpos, s.grasp_ids, s.rigid, s.grasp_offset, s.weld_wrench,
+        s.internal,
+    )  # fmt: skip
+    largest = 0.0
+    contacts = read_address(data + f.contact)
+    for k in range(read_int(data + f.ncon)):
+        if read_int(contacts + k * f.contact_bytes + f.contact_efc_address) >= 0:
+            call_contact_force(s.contact_force, s.model, data, k, s.contact.ctypes.data)
+            if s.contact[0] > largest:
+                largest = s.contact[0]
+    rec[17][row] = s.qvel_arms
+    rec[18][row] = s.payload_pos
+    rec[19][row] = s.payload_quat
+    rec[20][row] = s.weld_gap
+    rec[21][row] = s.weld_force
+    rec[22][row] = s.weld_wrench
+    rec[23][row] = s.internal
+    rec[24][row] = largest
+
+
+@njit(cache=True, nogil=True)
+def _actuate(s, x):
+    """The command ``x`` to the velocity servos, each arm's load torque
+    (:meth:`~iiwa_coop.world.scene.Scene.load_torques_into`) to its motors, then the
+    physics over the period: ``mj_step2``, then ``mj_step``."""
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            s.ctrl[i, j] = x[i, j]
+            torque = s.jac[i, 2, j] * s.load_share_n
+            limit = s.load_limit_nm[i, j]
+            if torque < -limit:
+                torque = -limit
+            elif torque > limit:
+                torque = limit
+            s.load_ctrl[i, j] = torque
+    call_model_data(s.step2, s.model, s.data)
+    for _ in range(s.steps_per_period - 1):
+        call_model_data(s.step, s.model, s.data)
+
+
+def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndarray, ...]:
+    """The recorder's ``arrays`` as :func:`run_periods` writes them: :data:`SERIES`, then
+    :data:`PHYSICS_SERIES`, which a kinematic run stands in for with empty arrays of their
+    kinds (one compiled kernel serves both modes)."""
+    if PHYSICS_SERIES[0] in arrays:
+        return tuple(arrays[name] for name in SERIES + PHYSICS_SERIES)
+    empty = (
+        (n_arms, 7), (3,), (4,), (n_arms,), (n_arms,), (n_arms, 6), (n_arms, 6), (),
+    )  # fmt: skip
+    return (*(arrays[name] for name in SERIES), *(np.zeros((0, *shape)) for shape in empty))
+
+
+def loop_state(
+    scene: Scene,
+    data: mujoco.MjData,
+    sensing: Sensing,
+    physics: bool,
+    steps_per_period: int,
+    actuators: tuple[np.ndarray, np.ndarray],
+) -> LoopState:
+    """The :class:`LoopState` of a run on ``scene``'s ``data``, sensed into ``sensing``'s
+    arrays; ``actuators``: the (N, 7) views of ``data.ctrl`` of its servos and motors."""
     calls = function_addresses()
-    n_arms = scene.n_arms
-    return KinematicState(
-        calls["mj_kinematics"], calls["mj_comPos"], scene.model._address, data._address,
-        data.xaxis, data.xanchor, data.site_xpos, data.site_xmat, data.qpos, data.qvel,
-        data.warning.number, scene.joint_ids, scene.flange_site_ids, scene.qpos_adr,
-        sensor.max_speed, sensing.q, sensing.ee_pos, sensing.jac, np.zeros((n_arms, 3)),
-        np.zeros(3), np.zeros((n_arms, 4)),
+    model, n_arms, body = scene.model, scene.n_arms, scene.payload_body_id
+    return LoopState(
+        physics, steps_per_period, calls["mj_kinematics"], calls["mj_comPos"],
+        calls["mj_step"], calls["mj_step1"], calls["mj_step2"], calls["mj_contactForce"],
+        model._address, data._address, data_fields(), data.xaxis, data.xanchor,
+        data.site_xpos, data.site_xmat, data.qpos, data.qvel, data.warning.number,
+        scene.joint_ids, scene.flange_site_ids, scene.qpos_adr, MAX_JOINT_SPEED_RAD_S,
+        sensing.q, sensing.ee_pos, sensing.jac, *actuators, float(scene.load_share_n),
+        scene.load_torque_limit_nm, scene.dof_adr, scene.grasp_site_ids,
+        bool(scene.welds_in_arm_order), 6 * np.arange(n_arms, dtype=np.int64),
+        int(model.jnt_dofadr[model.body_jntadr[body]]), data.xmat[body].reshape(3, 3),
+        data.xpos[body], data.xquat[body], scene.config.grasp == "rigid",
+        bool(mujoco.mj_isSparse(model)), int(model.nv), np.zeros((n_arms, 3)), np.zeros(3),
+        np.zeros((n_arms, 4)), np.zeros((n_arms, 7)), np.zeros(n_arms), np.zeros(n_arms),
+        np.zeros((n_arms, 6)), np.zeros((n_arms, 6)), np.zeros((n_arms, 3)), np.zeros(6),
     )  # fmt: skip
 
 

@@ -35,14 +35,17 @@ from iiwa_coop.run.assemble import RunPlan, assemble
 from iiwa_coop.run.compiled import (
     CHUNK_PERIODS,
     HANDED_OVER,
+    MAX_JOINT_SPEED_RAD_S,
+    PHYSICS_SERIES,
     SENSING_FAILED,
     SERIES,
-    KinematicState,
+    LoopState,
     all_finite,
     all_within,
     c_api_ready,
-    kinematic_periods,
-    kinematic_state,
+    loop_state,
+    recorded_arrays,
+    run_periods,
 )
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance
@@ -50,14 +53,8 @@ from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import Sensor
 
 LOOPS = ("auto", "reference")
-# Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded.
-MAX_JOINT_SPEED_RAD_S = 50.0
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
-PHYSICS_SERIES = (
-    "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
-    "internal_wrench", "contact_force_n",
-)  # fmt: skip
 
 
 class _Recorder:
@@ -199,7 +196,7 @@ class Simulation:
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
         self.periods_compiled = 0
-        self._compiled: tuple[CompiledPeriods, KinematicState] | None = None
+        self._compiled: tuple[CompiledPeriods, LoopState] | None = None
         self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
@@ -231,18 +228,18 @@ class Simulation:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def _compiled_setup(self) -> tuple[CompiledPeriods, KinematicState] | None:
+    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState] | None:
         """What the compiled loop runs this run's next periods from, after its first; None
         where it does not cover the run (it then takes this loop)."""
         sensing = self.sensing
+        series = SERIES + (PHYSICS_SERIES if self.physics else ())
         if (
             self.loop != "auto"
-            or self.physics
             or self.part_times is not None
             or self.faults is not None
             or sensing.ee_rot is not None
             or sensing.payload_pose is not None
-            or tuple(self._names) != SERIES
+            or tuple(self._names) != series
             or not isinstance(self.controller, CooperativeController)
         ):
             return None
@@ -250,7 +247,10 @@ class Simulation:
         if periods is None or not c_api_ready():
             return None
         self._flip = periods.flip
-        return periods, kinematic_state(self.scene, self.data, self.sensor, sensing)
+        actuators = (self._ctrl, self._load_ctrl)
+        steps = self.s.steps_per_control if self.physics else 1
+        state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
+        return periods, state
 
     def _run_compiled(self, first: int) -> int:
         """Periods from ``first`` to the next progress point through the compiled loop; a
@@ -261,9 +261,10 @@ class Simulation:
         path_first, d_0, v_d = self.trajectory.block(first)
         last = (first // CHUNK_PERIODS + 1) * CHUNK_PERIODS
         last = min(last, self.n_control - 1, path_first + len(d_0) - 1)
-        rec = tuple(self.rec.arrays[name] for name in SERIES)
-        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = kinematic_periods(
-            first, last, s.control_dt, every, self.rec.rows, self.unrecorded_infeasible,
+        rec = recorded_arrays(self.rec.arrays, self.scene.n_arms)
+        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(
+            first, last, s.control_dt, min(every, self.n_control), self.rec.rows,
+            self.unrecorded_infeasible,
             self._flip, self.q_kin, (path_first, d_0, v_d), state, periods, rec,
         )  # fmt: skip
         self.periods_compiled += k - first
@@ -273,9 +274,9 @@ class Simulation:
         if how == HANDED_OVER:
             self.finish_period(k, periods.x, k % every == 0)
             return k + 1
-        if how == SENSING_FAILED:
-            self.advance(k, k % every == 0)  # its sensing fails again: SimulationError
-            return k + 1
+        if how == SENSING_FAILED:  # (mj_step1 ran) its checks fail here: SimulationError
+            self._sense(k * s.control_dt)
+            self._compiled = None  # else the reference loop runs the period
         return k
 
     def advance(self, step: int, record: bool = False) -> np.ndarray:
