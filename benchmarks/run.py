@@ -202,22 +202,23 @@ def bench_floor(s: Scenario, reps: int) -> dict[str, Any]:
 
 def timed_runs(s: Scenario, methods: list[str], reps: int) -> dict[str, dict[str, Any]]:
     """Median wall time per simulated second of each method's loop after start-up
-    (interleaved), its median command time per control step (the loop's timing hook,
-    :class:`iiwa_coop.run.sim.Simulation`), and the median of bare ``mj_step`` on the same scene
-    (``bare``, interleaved with them); ``reps`` the values of each repetition."""
+    (interleaved; the compiled loop where it covers the method), its median command time per
+    control step (the loop's timing hook, :class:`iiwa_coop.run.sim.Simulation`, in a second
+    run: the hook takes the reference loop), and the median of bare ``mj_step`` on the same
+    scene (``bare``, interleaved with them); ``reps`` the values of each repetition."""
     scene = build_scene(scene_config(s))
     variants = {m: with_method(s, m) for m in methods}
-    for m in methods:  # warm-up: compiled kernels, caches
-        run_once(variants[m].model_copy(update={"duration": 0.01}), scene)
+    for m in methods:  # warm-up: compiled kernels (the compiled loop's too), caches
+        run_once(variants[m].model_copy(update={"duration": 0.01}), scene, loop="compiled")
     per_s: dict[str, list[float]] = {m: [] for m in [*methods, "bare"]}
     command_s: dict[str, list[float]] = {m: [] for m in methods}
     n_steps = round(s.duration / s.timestep)
     for _ in range(reps):
         per_s["bare"].append(bare_per_sim_s(scene, n_steps))
         for m in methods:
+            per_s[m].append(loop_per_sim_s(run_once(variants[m], scene, loop="compiled")))
             parts: dict[str, float] = {}
             rollout = run_once(variants[m], scene, parts)
-            per_s[m].append(loop_per_sim_s(rollout))
             command_s[m].append(parts["command"] / rollout.control_steps)
     out: dict[str, dict[str, Any]] = {
         m: {"wall_per_sim_s": float(np.median(v)), "reps": v} for m, v in per_s.items()
@@ -744,7 +745,7 @@ def report(results: dict[str, Any]) -> str:
     rows = [[p, rnn_b["parts_us"].get(p, 0.0), hold_b["parts_us"].get(p, 0.0)] for p in parts]
     rows += [["  " + p, v, ""] for p, v in rnn_b["command_parts_us"].items()]
     rows.append(["loop total", rnn_b["loop_us_per_step"], hold_b["loop_us_per_step"]])
-    lines += ["   where the time goes (us per control step, instrumented run):"]
+    lines += ["   where the time goes (us per control step, the reference loop instrumented):"]
     lines += [table(["part", "rnn", "hold"], rows)]
     if "scaling" not in results:
         return "\n".join(lines)

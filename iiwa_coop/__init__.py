@@ -20,7 +20,7 @@ try:
     __version__ = metadata.version("iiwa-coop")  # pyproject.toml holds the one number
 except metadata.PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
-__all__ = ["run_scenario"]
+__all__ = ["run_batch", "run_scenario"]
 
 _GL_OFF = ("disable", "disabled", "off", "false", "0")
 _GL_LIBRARIES = {"egl": "EGL", "osmesa": "OSMesa", "glx": "GL", "glfw": "glfw"}
@@ -137,9 +137,14 @@ _choose_matplotlib_config()
 
 
 def __getattr__(name: str) -> Any:
-    """``from iiwa_coop import run_scenario`` without importing MuJoCo for every submodule."""
+    """``from iiwa_coop import run_scenario`` (or ``run_batch``) without importing MuJoCo for
+    every submodule."""
     if name == "run_scenario":
         from iiwa_coop.run.runner import run_scenario
 
         return run_scenario
+    if name == "run_batch":
+        from iiwa_coop.run.batch import run_batch
+
+        return run_batch
     raise AttributeError(f"module 'iiwa_coop' has no attribute {name!r}")

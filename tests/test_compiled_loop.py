@@ -32,8 +32,8 @@ def _scenario(name: str = "circle10", *overrides: str):
 
 
 def _compiled_run(s, scene=None):
-    """``simulate(s, scene)`` (the compiled loop where it covers s), and how many periods
-    the compiled loop ran."""
+    """``simulate(s, scene, loop="compiled")`` (the compiled loop where it covers s), and
+    how many periods the compiled loop ran."""
     counts = []
     real = Simulation.run
 
@@ -45,7 +45,7 @@ def _compiled_run(s, scene=None):
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(Simulation, "run", run)
-        rollout = simulate(s, scene=scene)
+        rollout = simulate(s, scene=scene, loop="compiled")
     return rollout, counts[-1]  # the run's own (the reachable start's search runs its own)
 
 
@@ -159,7 +159,7 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     def poisoned(first, last, *args):
         calls.append(first)
         if len(calls) == 3:
-            state = args[-3]
+            state = args[-4]
             state.qpos[state.qpos_adr[2, 0]] = np.nan
         return real(first, last, *args)
 
@@ -254,6 +254,53 @@ def test_without_the_c_api_every_run_takes_the_reference_loop_after_one_warning(
         second, periods_compiled = _compiled_run(s)
     assert periods_compiled == 0
     _assert_same(first, second)
+
+
+def _auto_run(s):
+    rollout, _ = _compiled_run(s)  # the compiled loop compiled, or loaded, in this process
+    counts = []
+    real = Simulation.run
+
+    def run(self, *args):
+        real(self, *args)
+        counts.append(self.periods_compiled)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Simulation, "run", run)
+        auto = simulate(s)
+    _assert_same(rollout, auto)
+    return counts[-1]
+
+
+def test_auto_takes_the_compiled_loop_once_its_kernel_is_compiled():
+    assert _auto_run(_scenario("circle10", "duration=0.3")) > 0
+
+
+def test_auto_leaves_a_short_run_to_the_reference_loop_until_the_kernel_is_cached(
+    monkeypatch,
+):
+    """Not yet compiled, nor in numba's cache: a run shorter than COMPILE_PAYS_PERIODS
+    takes the reference loop (its first run is not slowed by the compile), a longer one
+    compiles the kernel."""
+    monkeypatch.setattr(compiled, "is_compiled", lambda kernel, args: False)
+    s = _scenario("circle10", "duration=0.3")
+    assert _auto_run(s) == 0
+    monkeypatch.setattr(compiled, "COMPILE_PAYS_PERIODS", 300)
+    assert _auto_run(s) > 0
+
+
+def test_is_compiled_reads_numbas_cache_index():
+    """The compiled loop's kernel, once compiled with its cache on, is found in the index
+    of a fresh dispatcher of the same function, as numba would load it; a new signature is
+    not."""
+    from iiwa_coop.jit import is_compiled
+
+    kernel = compiled.all_finite
+    kernel(np.zeros(3))
+    fresh = type(kernel)(kernel.py_func, targetoptions=kernel.targetoptions)
+    fresh.enable_caching()
+    assert is_compiled(fresh, (np.zeros(3),))
+    assert not is_compiled(fresh, (np.zeros((2, 2, 2, 2), dtype=np.int8),))
 
 
 def test_the_reference_loop_is_asked_for_by_name():

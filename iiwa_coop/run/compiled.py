@@ -30,8 +30,8 @@ import mujoco
 import numpy as np
 from numba import carray
 
-from iiwa_coop.control.controller import Sensing, rnn_period
-from iiwa_coop.jit import njit
+from iiwa_coop.control.controller import CompiledPeriods, Sensing, rnn_period
+from iiwa_coop.jit import address_of, call_by_address, is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
     c_api_problem,
@@ -149,12 +149,41 @@ class LoopState(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def run_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s, c, rec):
+def period_args(s, c, old, new, d_0, v_d):
+    """The arguments of :func:`~iiwa_coop.control.controller.rnn_period` for a period that
+    reads the work set ``old`` and writes ``new``, as the controller's command passes them
+    (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
+    the path's ``d_0`` and ``v_d``)."""
+    return (
+        c.src, c.dst, old.vhat, s.disp, old.rate, c.leaders,
+        old.vhat, old.z, old.heard, old.weight, c.restart, c.ramp_on, c.shared,
+        s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, None, 0.0,
+        c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
+        c.status, None, None, None, None,
+        new.c, new.e, new.u, new.lo, new.hi, new.heard_rate, new.heard, new.weight,
+        new.vhat, new.z, new.rate, new.residual, new.infeasible, new.kkt_primal,
+        new.kkt_dual, new.kkt_complementarity, new.heard_vhat, new.heard_disp,
+    )  # fmt: skip
+
+
+def period_address(s: LoopState, c: CompiledPeriods) -> int:
+    """The native address of :func:`~iiwa_coop.control.controller.rnn_period` for the
+    arguments :func:`period_args` gives (the kernel the controller's command calls)."""
+    path = np.zeros((1, 3))
+    return address_of(rnn_period, period_args(s, c, *c.works, path[0], path[0]))
+
+
+@njit(cache=True, nogil=True)
+def run_periods(
+    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s, c, period, rec
+):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
     ``q_kin``, the sampled path ``(first period, d_0, v_d)``, the recorder's arrays ``rec``
     in :data:`SERIES` (then :data:`PHYSICS_SERIES`) order, its next ``row``, the work set
-    ``flip`` the next period writes, the count of infeasible periods no row holds).
+    ``flip`` the next period writes, the count of infeasible periods no row holds). The
+    controller's period runs at the native address ``period`` (:func:`period_address`):
+    called, not linked in, it costs this kernel no compile time.
     Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
@@ -173,16 +202,7 @@ def run_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s,
             s.command_rate[r] = (v_d[r] - c.v_d_prev[r]) / dt_s
         if c.rnn_params[0].least_squares:
             c.least_squares[:] = old.infeasible
-        rnn_period(
-            c.src, c.dst, old.vhat, s.disp, old.rate, c.leaders,
-            old.vhat, old.z, old.heard, old.weight, c.restart, c.ramp_on, c.shared,
-            s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, None, 0.0,
-            c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
-            c.status, None, None, None, None,
-            new.c, new.e, new.u, new.lo, new.hi, new.heard_rate, new.heard, new.weight,
-            new.vhat, new.z, new.rate, new.residual, new.infeasible, new.kkt_primal,
-            new.kkt_dual, new.kkt_complementarity, new.heard_vhat, new.heard_disp,
-        )  # fmt: skip
+        call_by_address(period, period_args(s, c, old, new, d_0, v_d))
         flip = 1 - flip
         c.v_d_prev[:] = v_d
         record = k % every == 0
@@ -208,7 +228,7 @@ def run_periods(first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s,
     return RAN, last + 1, flip, row, unrecorded
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _needs_python(s, c, record):
     """Whether the Python loop ends this period: its solver failed, its certificate left
     arms unsure (daqp decides them), its command is not finite (or, kinematic, too fast),
@@ -224,30 +244,45 @@ def _needs_python(s, c, record):
     return False
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
+def _row1(dest, row, src):
+    """``dest[row] = src`` for a 1-D ``src``, entry by entry (light to compile)."""
+    for i in range(src.shape[0]):
+        dest[row, i] = src[i]
+
+
+@njit(inline="always")
+def _row2(dest, row, src):
+    """``dest[row] = src`` for a 2-D ``src``, entry by entry (light to compile)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dest[row, i, j] = src[i, j]
+
+
+@njit(inline="always")
 def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work):
     """Row ``row`` of the recorder's arrays ``rec`` (:data:`SERIES`), as the Python loop
     writes it."""
     rec[0][row] = t_s
-    rec[1][row] = s.q
-    rec[2][row] = c.x
-    rec[3][row] = s.ee_pos
-    rec[4][row] = d_0
-    rec[5][row] = v_d
-    rec[6][row] = vhat[:, :3]
-    rec[7][row] = c.lam
-    rec[8][row] = work.e[:, :3]
-    rec[9][row] = work.residual
-    rec[10][row] = work.kkt_primal
-    rec[11][row] = work.kkt_dual
-    rec[12][row] = work.kkt_complementarity
-    rec[13][row] = work.infeasible
-    rec[14][row] = c.leaders
+    _row2(rec[1], row, s.q)
+    _row2(rec[2], row, c.x)
+    _row2(rec[3], row, s.ee_pos)
+    _row1(rec[4], row, d_0)
+    _row1(rec[5], row, v_d)
+    _row2(rec[6], row, vhat[:, :3])
+    _row2(rec[7], row, c.lam)
+    _row2(rec[8], row, work.e[:, :3])
+    _row1(rec[9], row, work.residual)
+    _row1(rec[10], row, work.kkt_primal)
+    _row1(rec[11], row, work.kkt_dual)
+    _row1(rec[12], row, work.kkt_complementarity)
+    _row1(rec[13], row, work.infeasible)
+    _row1(rec[14], row, c.leaders)
     rec[15][row] = c.topology_index
-    rec[16][row] = s.ee_quat
+    _row2(rec[16], row, s.ee_quat)
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _record_physics(rec, row, s):
     """The physics part of row ``row`` (:data:`PHYSICS_SERIES`), read from the data's
     ``efc_*`` arrays and contacts where MuJoCo's arena holds them this step."""
@@ -274,17 +309,17 @@ def _record_physics(rec, row, s):
             call_contact_force(s.contact_force, s.model, data, k, s.contact.ctypes.data)
             if s.contact[0] > largest:
                 largest = s.contact[0]
-    rec[17][row] = s.qvel_arms
-    rec[18][row] = s.payload_pos
-    rec[19][row] = s.payload_quat
-    rec[20][row] = s.weld_gap
-    rec[21][row] = s.weld_force
-    rec[22][row] = s.weld_wrench
-    rec[23][row] = s.internal
+    _row2(rec[17], row, s.qvel_arms)
+    _row1(rec[18], row, s.payload_pos)
+    _row1(rec[19], row, s.payload_quat)
+    _row1(rec[20], row, s.weld_gap)
+    _row1(rec[21], row, s.weld_force)
+    _row2(rec[22], row, s.weld_wrench)
+    _row2(rec[23], row, s.internal)
     rec[24][row] = largest
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _actuate(s, x):
     """The command ``x`` to the velocity servos, each arm's load torque
     (:meth:`~iiwa_coop.world.scene.Scene.load_torques_into`) to its motors, then the
@@ -343,6 +378,19 @@ def loop_state(
         np.zeros((n_arms, 4)), np.zeros((n_arms, 7)), np.zeros(n_arms), np.zeros(n_arms),
         np.zeros((n_arms, 6)), np.zeros((n_arms, 6)), np.zeros((n_arms, 3)), np.zeros(6),
     )  # fmt: skip
+
+
+COMPILE_PAYS_PERIODS = 400_000
+"""Control periods from which a run wins back the compiled loop's compile (about 9 s on
+this project's 2-core machine, against 14 to 27 us saved per period on circle10)."""
+
+
+def compile_pays(n_periods: int, chunk: tuple) -> bool:
+    """Whether a run of ``n_periods`` takes the compiled loop when asked for ``auto``:
+    :func:`run_periods` for the types of ``chunk`` (its arguments) is compiled or in
+    numba's cache already, or the run is long enough to win the compile back
+    (:data:`COMPILE_PAYS_PERIODS`). So a first short run is never slower for it."""
+    return n_periods >= COMPILE_PAYS_PERIODS or is_compiled(run_periods, chunk)
 
 
 @functools.cache

@@ -43,7 +43,9 @@ from iiwa_coop.run.compiled import (
     all_finite,
     all_within,
     c_api_ready,
+    compile_pays,
     loop_state,
+    period_address,
     recorded_arrays,
     run_periods,
 )
@@ -52,7 +54,7 @@ from iiwa_coop.world.clearance import Clearance
 from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import Sensor
 
-LOOPS = ("auto", "reference")
+LOOPS = ("auto", "compiled", "reference")
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
 
@@ -137,10 +139,12 @@ class Simulation:
     command from their agents, ``controller`` then standing for them) share these two
     halves. The plan's controller is reset here, on the first sensing.
 
-    ``loop``: ``auto`` runs the periods after the first through the compiled loop
+    ``loop``: ``compiled`` runs the periods after the first through the compiled loop
     (:mod:`iiwa_coop.run.compiled`) where it covers the run and ``part_times`` is not
-    asked for, the same periods to the bit; ``reference``: every period here, in Python.
-    ``periods_compiled`` counts those the compiled loop ran."""
+    asked for, the same periods to the bit; ``auto`` does so where the compiled loop is in
+    numba's cache already or the run is long enough to win its compile back
+    (:func:`~iiwa_coop.run.compiled.compile_pays`); ``reference``: every period here, in
+    Python. ``periods_compiled`` counts those the compiled loop ran."""
 
     def __init__(
         self, plan: RunPlan, part_times: dict[str, float] | None = None, loop: str = "auto"
@@ -196,7 +200,7 @@ class Simulation:
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
         self.periods_compiled = 0
-        self._compiled: tuple[CompiledPeriods, LoopState] | None = None
+        self._compiled: tuple[CompiledPeriods, LoopState, int] | None = None
         self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
@@ -228,13 +232,13 @@ class Simulation:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState] | None:
+    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState, int] | None:
         """What the compiled loop runs this run's next periods from, after its first; None
         where it does not cover the run (it then takes this loop)."""
         sensing = self.sensing
         series = SERIES + (PHYSICS_SERIES if self.physics else ())
         if (
-            self.loop != "auto"
+            self.loop == "reference"
             or self.part_times is not None
             or self.faults is not None
             or sensing.ee_rot is not None
@@ -244,29 +248,42 @@ class Simulation:
         ):
             return None
         periods = self.controller.compiled_periods(self.s.control_dt)
-        if periods is None or not c_api_ready():
+        if periods is None:
             return None
         self._flip = periods.flip
         actuators = (self._ctrl, self._load_ctrl)
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
-        return periods, state
+        chunk = self._chunk((periods, state, 0), 1)
+        if self.loop == "auto" and not compile_pays(self.n_control, chunk):
+            return None
+        if not c_api_ready():
+            return None
+        return periods, state, period_address(state, periods)
+
+    def _chunk(self, compiled: tuple[CompiledPeriods, LoopState, int], first: int) -> tuple:
+        """The arguments of :func:`~iiwa_coop.run.compiled.run_periods` for the periods from
+        ``first`` to the next progress point (or the path's sampled block's end)."""
+        periods, state, period = compiled
+        path_first, d_0, v_d = self.trajectory.block(first)
+        last = (first // CHUNK_PERIODS + 1) * CHUNK_PERIODS
+        last = min(last, self.n_control - 1, path_first + len(d_0) - 1)
+        rec = recorded_arrays(self.rec.arrays, self.scene.n_arms)
+        return (
+            first, last, self.s.control_dt, min(self.s.output.record_every, self.n_control),
+            self.rec.rows, self.unrecorded_infeasible, self._flip, self.q_kin,
+            (path_first, d_0, v_d), state, periods, period, rec,
+        )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
         """Periods from ``first`` to the next progress point through the compiled loop; a
         period it hands over is ended here. Returns the next period to run."""
         assert self._compiled is not None and isinstance(self.controller, CooperativeController)
-        periods, state = self._compiled
+        periods = self._compiled[0]
         s, every = self.s, self.s.output.record_every
-        path_first, d_0, v_d = self.trajectory.block(first)
-        last = (first // CHUNK_PERIODS + 1) * CHUNK_PERIODS
-        last = min(last, self.n_control - 1, path_first + len(d_0) - 1)
-        rec = recorded_arrays(self.rec.arrays, self.scene.n_arms)
         how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(
-            first, last, s.control_dt, min(every, self.n_control), self.rec.rows,
-            self.unrecorded_infeasible,
-            self._flip, self.q_kin, (path_first, d_0, v_d), state, periods, rec,
-        )  # fmt: skip
+            *self._chunk(self._compiled, first)
+        )
         self.periods_compiled += k - first
         self.step = k
         if how == HANDED_OVER or k > first:
@@ -446,6 +463,7 @@ def simulate(
     progress: Callable[[float, float], None] | None = None,
     part_times: dict[str, float] | None = None,
     loop: str = "auto",
+    signals: DeferredSignals | None = None,
 ) -> Rollout:
     """Run ``run``: a plan (:func:`~iiwa_coop.run.assemble.assemble`'s), or a scenario, which
     is assembled here first (on ``scene`` if given; a plan holds its own). Never raises for a
@@ -458,7 +476,9 @@ def simulate(
     together, makes it interrupted with every row kept. Bad input found while assembling (a
     scene MuJoCo cannot compile) raises ConfigError. ``part_times``: the loop's timing hook
     (:class:`Simulation`), seconds per part summed over the periods; ``loop``: the
-    compiled loop where it covers the run (``auto``), or the reference loop."""
+    compiled loop where it covers the run (``auto``), or the reference loop; ``signals``:
+    where the stops are held (default: this thread's SIGINT and SIGTERM handlers;
+    :func:`~iiwa_coop.run.batch.run_batch` hands each run its own)."""
     if isinstance(run, RunPlan) and scene is not None:
         raise UsageError("simulate(scene=...)", "with a plan", "no scene: a plan holds its own")
     s = run.scenario if isinstance(run, RunPlan) else run
@@ -467,7 +487,8 @@ def simulate(
     rollout = Rollout(s, {})
     wall0 = time.perf_counter()
     sim: Simulation | None = None
-    signals = DeferredSignals()
+    if signals is None:
+        signals = DeferredSignals()
     try:
         with signals:
             plan = run if isinstance(run, RunPlan) else assemble(run, scene=scene)

@@ -1,0 +1,115 @@
+"""Many runs at once: K runs of one scenario, each with its own overrides (seed, initial
+joints, gains, observer gains, trajectory parameters, faults, sensor noise), on T threads.
+
+Runs whose scene is the same (overrides that leave the model alone: gains, observer gains,
+the trajectory, faults; not a seed, whose start the scene's welds hold) share one compiled
+``MjModel``; each run has its own ``MjData``, controller and recorder, and equals the run
+made alone, to the bit (tests/test_batch.py). The compiled loop
+(:mod:`iiwa_coop.run.compiled`) releases Python's lock for each chunk of control periods,
+so the threads run their chunks on as many cores; what a run does in Python (assembling,
+its first period, the periods it hands back, the clearance series) takes turns. A batch
+of :data:`~iiwa_coop.run.compiled.COMPILE_PAYS_PERIODS` periods or more compiles the
+compiled loop if it is not in numba's cache yet; a smaller one takes it only from there.
+
+A stop (SIGINT, SIGTERM) while the batch runs is held: every run under way stops between
+two chunks and ends ``interrupted`` with what it recorded, as :func:`simulate` ends one,
+and the runs not yet begun end at their first period; :func:`run_batch` then returns.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor, wait
+
+import yaml
+
+from iiwa_coop.config import (
+    Scenario,
+    apply_override,
+    load_scenario,
+    parse_scenario,
+    scenario_to_yaml,
+)
+from iiwa_coop.config.checks import check_cost
+from iiwa_coop.errors import ConfigError, Terminated
+from iiwa_coop.results.outputs import DeferredSignals
+from iiwa_coop.results.rollout import Rollout
+from iiwa_coop.run.assemble import scene_config
+from iiwa_coop.run.compiled import COMPILE_PAYS_PERIODS
+from iiwa_coop.run.runner import prepare_scene
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.scene import Scene
+
+WAIT_S = 0.05
+"""How often the batch's own thread looks for a held stop (s)."""
+
+
+class _RunStop(DeferredSignals):
+    """One run's stop in a batch: marked by the batch's thread, which holds the signals;
+    :meth:`deliver` raises it in the run's thread as the handler there would
+    (KeyboardInterrupt; :class:`~iiwa_coop.errors.Terminated` for SIGTERM)."""
+
+    def deliver(self) -> None:
+        if self.pending:
+            signum, self.pending = self.pending, 0
+            self.delivered = signum
+            raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def batch_scenarios(
+    scenario: str | os.PathLike[str] | Scenario, overrides_per_run: Sequence[Sequence[str]]
+) -> list[Scenario]:
+    """The runs' scenarios: ``scenario`` (a YAML path or a parsed Scenario) with each run's
+    ``--set`` overrides, each checked before any run begins (ConfigError, the run's index
+    first in the key; also a cost past :func:`~iiwa_coop.config.checks.check_cost`'s
+    limits)."""
+    out = []
+    for k, overrides in enumerate(overrides_per_run):
+        try:
+            if isinstance(scenario, Scenario):
+                raw = yaml.safe_load(scenario_to_yaml(scenario))
+                for item in overrides:
+                    apply_override(raw, item)
+                s = parse_scenario(raw)[0]
+            else:
+                s = load_scenario(scenario, list(overrides))[0]
+            check_cost(s)
+        except ConfigError as err:
+            raise type(err)(f"run {k}: {err.key}", err.value, err.valid) from None
+        out.append(s)
+    return out
+
+
+def run_batch(
+    scenario: str | os.PathLike[str] | Scenario,
+    overrides_per_run: Sequence[Sequence[str]],
+    threads: int | None = None,
+) -> list[Rollout]:
+    """One :class:`~iiwa_coop.results.rollout.Rollout` per entry of ``overrides_per_run``
+    (each a list of ``--set`` overrides of ``scenario``), in that order, each equal to
+    ``simulate`` of that run alone; run on ``threads`` threads (default: the CPUs this
+    process may use). Bad input raises ConfigError before any run; a stop ends the runs as
+    the module says."""
+    scenarios = batch_scenarios(scenario, overrides_per_run)
+    scenes: dict[str, Scene] = {}
+    for s in scenarios:
+        key = repr(scene_config(s))
+        if key not in scenes:
+            scenes[key] = prepare_scene(s)
+    periods = sum(round(s.duration / s.control_dt) for s in scenarios)
+    loop = "compiled" if periods >= COMPILE_PAYS_PERIODS else "auto"  # the batch wins it back
+    stops = [_RunStop() for _ in scenarios]
+    n_threads = threads or len(os.sched_getaffinity(0))
+    with DeferredSignals() as held, ThreadPoolExecutor(max_workers=n_threads) as pool:
+        futures = [
+            pool.submit(simulate, s, scenes[repr(scene_config(s))], loop=loop, signals=stop)
+            for s, stop in zip(scenarios, stops, strict=True)
+        ]
+        while wait(futures, timeout=WAIT_S).not_done:
+            if held.pending:
+                for stop in stops:
+                    stop.pending = held.pending
+                held.pending = 0  # taken by the runs: each says so in its status
+    return [f.result() for f in futures]
