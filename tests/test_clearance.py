@@ -122,6 +122,27 @@ def test_clearance_equals_mj_geomDistance(crowded):
     assert np.all(penetrating >= 3), penetrating
 
 
+def test_the_compiled_rows_are_measure_state_by_state(crowded, monkeypatch):
+    """measure_rows (one compiled call through MuJoCo's C API) on 60 random states of the
+    crowded scene, one of them not finite, equals measure() state by state, to the bit."""
+    from iiwa_coop.world import clearance as clearance_module
+
+    scene, clearance = crowded
+    rng, data = np.random.default_rng(11), scene.make_data()
+    states = []
+    for k in range(60):
+        _random_state(scene, rng, data, k)
+        states.append(data.qpos.copy())
+    qpos = np.array(states)
+    qpos[7, 3] = np.nan
+    compiled = clearance.measure_rows(qpos)
+    monkeypatch.setattr(clearance_module, "c_api_problem_once", lambda: "row by row")
+    by_state = clearance.measure_rows(qpos)
+    assert np.isnan(compiled[0][7]).all() and (compiled[1] < 0.0).any()
+    for a, b in zip(compiled, by_state, strict=True):
+        np.testing.assert_array_equal(a, b, strict=True)
+
+
 def test_closest_points_and_normal(crowded):
     """Each contact's two points are mj_geomDistance's segment for its geom pair, 1e-9 m
     apart from it; the normal is the unit vector from the first point to the second

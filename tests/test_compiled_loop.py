@@ -244,7 +244,7 @@ def c_api_check():
 def test_without_the_c_api_every_run_takes_the_reference_loop_after_one_warning(
     monkeypatch, c_api_check
 ):
-    monkeypatch.setattr(compiled, "c_api_problem", lambda: "no _address here")
+    monkeypatch.setattr(compiled, "c_api_problem_once", lambda: "no _address here")
     s = _scenario("circle10", "duration=0.2")
     with pytest.warns(RuntimeWarning, match="the compiled run loop is off.*no _address here"):
         first, periods_compiled = _compiled_run(s)

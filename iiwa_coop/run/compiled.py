@@ -34,7 +34,7 @@ from iiwa_coop.control.controller import CompiledPeriods, Sensing, rnn_period
 from iiwa_coop.jit import address_of, call_by_address, is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
-    c_api_problem,
+    c_api_problem_once,
     call_contact_force,
     call_model_data,
     data_fields,
@@ -397,8 +397,9 @@ def compile_pays(n_periods: int, chunk: tuple) -> bool:
 def c_api_ready() -> bool:
     """Whether MuJoCo's C API answers from compiled code here
     (:func:`~iiwa_coop.world.capi.c_api_problem`, checked once per process); if not, one
-    warning says why, and every run takes the reference loop."""
-    problem = c_api_problem()
+    warning says why, every run takes the reference loop, and the clearance is measured
+    row by row."""
+    problem = c_api_problem_once()
     if problem is not None:
         warnings.warn(
             f"the compiled run loop is off, every run takes the Python loop: {problem}",

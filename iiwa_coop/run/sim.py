@@ -545,18 +545,9 @@ def record_clearance(rollout: Rollout, scene: Scene) -> None:
         return
     clearance = Clearance(scene)
     qpos = recorded_qpos(rollout, scene)
-    rows, n = len(qpos), scene.n_arms
-    out = {
-        "arm_clearance_m": np.full((rows, len(clearance.arm_pairs)), np.nan),
-        "arm_payload_clearance_m": np.full((rows, n), np.nan),
-        "arm_pedestal_clearance_m": np.full((rows, n), np.nan),
-    }
-    measured = (clearance.arm_arm_m, clearance.arm_payload_m, clearance.arm_pedestal_m)
+    names = ("arm_clearance_m", "arm_payload_clearance_m", "arm_pedestal_clearance_m")
+    out = dict(zip(names, clearance.measure_rows(qpos), strict=True))
     geoms = (clearance.arm_arm_geoms, clearance.arm_payload_geoms, clearance.arm_pedestal_geoms)
-    for k in np.flatnonzero(np.isfinite(qpos).all(axis=1)):
-        clearance.measure(qpos[k])
-        for dest, now in zip(out.values(), measured, strict=True):
-            dest[k] = now
     series |= out
     series["arm_pairs"] = clearance.arm_pairs + 1
     for kind, values, closest_geoms in zip(CLOSEST_KINDS, out.values(), geoms, strict=True):

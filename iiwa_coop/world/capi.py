@@ -35,6 +35,7 @@ from iiwa_coop.jit import njit
 _LIBRARY_NAMES = ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
 _FUNCTIONS = (
     "mj_kinematics", "mj_comPos", "mj_step", "mj_step1", "mj_step2", "mj_contactForce",
+    "mj_collision", "mj_geomDistance",
 )  # fmt: skip
 _SCALAR_BYTES = {
     "mjtNum": 8, "double": 8, "float": 4, "int": 4, "unsigned int": 4, "mjtBool": 1,
@@ -88,6 +89,36 @@ def _call_contact_force(
     return signature, codegen
 
 
+def _call_geom_distance(
+    typingctx: Any, function: Any, model: Any, data: Any, geoms: Any, distmax: Any, fromto: Any
+) -> Any:
+    """``mj_geomDistance(model, data, geom1, geom2, distmax, fromto)`` at address
+    ``function`` (``geoms`` a pair of ints, ``fromto`` the address of 6 doubles): the signed
+    distance, up to ``distmax``."""
+    signature = types.float64(types.intp, types.intp, types.intp, geoms, types.float64, types.intp)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        function_addr, model_addr, data_addr, pair, distmax_value, fromto_addr = args
+        doubles, int32 = ir.DoubleType().as_pointer(), ir.IntType(32)
+        kind = ir.FunctionType(
+            ir.DoubleType(), [_POINTER, _POINTER, int32, int32, ir.DoubleType(), doubles]
+        )
+        callee = builder.inttoptr(function_addr, kind.as_pointer())
+        return builder.call(
+            callee,
+            [
+                builder.inttoptr(model_addr, _POINTER),
+                builder.inttoptr(data_addr, _POINTER),
+                builder.trunc(builder.extract_value(pair, 0), int32),
+                builder.trunc(builder.extract_value(pair, 1), int32),
+                distmax_value,
+                builder.inttoptr(fromto_addr, doubles),
+            ],
+        )
+
+    return signature, codegen
+
+
 def _load(kind: Any, value: Any) -> Any:
     """An intrinsic that reads a C ``value`` (an llvmlite type) at an integer address, as
     numba's ``kind``."""
@@ -117,6 +148,7 @@ def _pointer_to(kind: Any) -> Any:
 
 call_model_data: Any = intrinsic(_call)
 call_contact_force: Any = intrinsic(_call_contact_force)
+call_geom_distance: Any = intrinsic(_call_geom_distance)
 read_int: Any = _load(types.int64, ir.IntType(32))
 """The C ``int`` at an address, as an int64."""
 read_address: Any = _load(types.int64, ir.IntType(64))
@@ -140,6 +172,7 @@ class DataFields(NamedTuple):
     efc_force: int
     contact: int
     contact_efc_address: int
+    contact_geom: int  # mjContact.geom: int[2]
     contact_bytes: int
 
 
@@ -180,7 +213,7 @@ def data_fields() -> DataFields:
     return DataFields(
         data["ne"], data["nefc"], data["nJ"], data["ncon"], data["efc_J"],
         data["efc_J_rownnz"], data["efc_J_rowadr"], data["efc_J_colind"], data["efc_force"],
-        data["contact"], contact["efc_address"], contact_bytes,
+        data["contact"], contact["efc_address"], contact["geom"], contact_bytes,
     )  # fmt: skip
 
 
@@ -208,10 +241,11 @@ def _steps(function, model, data, n):
 
 
 @njit(cache=True)
-def _read(data, fields, contact_force, model, result):
-    """What the compiled loop reads of ``data`` through ``fields`` (the check's): the
-    counts, the first entry of each ``efc_*`` array, the first contact's ``efc_address``,
-    and its force (``mj_contactForce``) into ``result``."""
+def _read(data, fields, contact_force, model, result, geom_distance, fromto):
+    """What the compiled code reads of ``data`` through ``fields`` (the check's): the
+    counts, the first entry of each ``efc_*`` array, the first contacts' ``efc_address``
+    and a geom, the first contact's force (``mj_contactForce``) into ``result``, and the
+    distance of geoms 1 and 2 (``mj_geomDistance``), their points into ``fromto``."""
     counts = (read_int(data + fields.ne), read_int(data + fields.nefc), read_int(data + fields.nJ),
               read_int(data + fields.ncon))  # fmt: skip
     jac = carray(doubles_at(read_address(data + fields.efc_J)), 1)[0]
@@ -222,8 +256,10 @@ def _read(data, fields, contact_force, model, result):
     contact = read_address(data + fields.contact)
     efc_address = read_int(contact + fields.contact_efc_address)
     second = read_int(contact + fields.contact_bytes + fields.contact_efc_address)
+    geom = read_int(contact + fields.contact_bytes + fields.contact_geom + 4)
     call_contact_force(contact_force, model, data, 0, result.ctypes.data)
-    return counts, (jac, force), (rownnz, rowadr, colind, efc_address, second)
+    distance = call_geom_distance(geom_distance, model, data, (1, 2), 1.0, fromto.ctypes.data)
+    return counts, (jac, force, distance), (rownnz, rowadr, colind, efc_address, second, geom)
 
 
 _CHECK_XML = """<mujoco><option jacobian="sparse"/><worldbody><geom type="plane" size="1 1 .1"/>
@@ -260,27 +296,39 @@ def c_api_problem(address_of: Any = None) -> str | None:
         _steps(functions["mj_step"], *addresses, 50)
         if not (ours.time == theirs.time and np.array_equal(ours.qpos, theirs.qpos)):
             return "mj_step through MjData._address did not step the Python view's qpos"
-        return _fields_problem(model, ours, addresses, functions["mj_contactForce"])
+        return _fields_problem(model, ours, addresses, functions)
     except (AttributeError, ImportError, KeyError, OSError, TypeError, ValueError) as err:
         return f"MuJoCo's C API is not reachable from compiled code: {err}"
 
 
+@functools.cache
+def c_api_problem_once() -> str | None:
+    """:func:`c_api_problem`, checked once per process."""
+    return c_api_problem()
+
+
 def _fields_problem(
-    model: mujoco.MjModel, data: mujoco.MjData, addresses: tuple[int, int], contact_force: int
+    model: mujoco.MjModel, data: mujoco.MjData, addresses: tuple[int, int], functions: dict
 ) -> str | None:
-    """None if :func:`data_fields` reads in ``data`` what its Python views hold."""
+    """None if :func:`data_fields` reads in ``data`` what its Python views hold, and
+    ``mj_contactForce`` and ``mj_geomDistance`` answer as the bindings' calls do."""
     if data.ncon < 2 or data.ne == 0:
         return "the C API check's model has no contacts or equality rows"
-    result, theirs = np.zeros(6), np.zeros(6)
-    counts, (jac, force), rows = _read(addresses[1], data_fields(), contact_force, addresses[0],
-                                       result)  # fmt: skip
+    result, theirs, fromto, their_fromto = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
+    counts, (jac, force, distance), rows = _read(
+        addresses[1], data_fields(), functions["mj_contactForce"], addresses[0], result,
+        functions["mj_geomDistance"], fromto,
+    )  # fmt: skip
     mujoco.mj_contactForce(model, data, 0, theirs)
+    their_distance = mujoco.mj_geomDistance(model, data, 1, 2, 1.0, their_fromto)
+    if distance != their_distance or not np.array_equal(fromto, their_fromto):
+        return "mj_geomDistance through MjData._address is not the bindings' call"
     expected = (
         (data.ne, data.nefc, data.nJ, data.ncon),
-        (data.efc_J[0], data.efc_force[0]),
+        (data.efc_J[0], data.efc_force[0], their_distance),
         (data.efc_J_rownnz[0], data.efc_J_rowadr[0], data.efc_J_colind[0],
-         data.contact.efc_address[0], data.contact.efc_address[1]),
+         data.contact.efc_address[0], data.contact.efc_address[1], data.contact.geom[1, 1]),
     )  # fmt: skip
-    if (counts, (jac, force), rows) != expected or not np.array_equal(result, theirs):
+    if (counts, (jac, force, distance), rows) != expected or not np.array_equal(result, theirs):
         return "mjData's fields as laid out from mujoco.introspect are not the bindings' views"
     return None

@@ -31,6 +31,15 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.jit import njit
+from iiwa_coop.world.capi import (
+    c_api_problem_once,
+    call_geom_distance,
+    call_model_data,
+    data_fields,
+    function_addresses,
+    read_address,
+    read_int,
+)
 from iiwa_coop.world.scene import Scene, contact_bits
 
 CLEARANCE_HORIZON_M = 0.05
@@ -142,6 +151,35 @@ class Clearance:
             self.arm_pedestal_m, self.arm_pedestal_geoms,
         )  # fmt: skip
 
+    def measure_rows(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`measure` for each row of ``qpos`` (T, nq): the per-pair minima
+        ``arm_arm_m`` (T, P), ``arm_payload_m`` (T, N) and ``arm_pedestal_m`` (T, N), NaN
+        where a row is not finite. One compiled call, without Python's lock, through MuJoCo's
+        C API (:mod:`iiwa_coop.world.capi`) where it answers; else row by row."""
+        rows, n = len(qpos), self.scene.n_arms
+        out = (
+            np.full((rows, len(self.arm_pairs)), np.nan),
+            np.full((rows, n), np.nan),
+            np.full((rows, n), np.nan),
+        )
+        finite = np.isfinite(qpos).all(axis=1)
+        if c_api_problem_once() is None:
+            calls = function_addresses()
+            functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
+            if not _measure_rows(
+                np.ascontiguousarray(qpos, dtype=np.float64), finite, functions,
+                self.model._address, self.data._address, data_fields(), self.data.qpos,
+                self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m, *out,
+            ):  # fmt: skip
+                raise AssertionError("two arms closer than ARM_REACH_M allows")
+            return out
+        measured = (self.arm_arm_m, self.arm_payload_m, self.arm_pedestal_m)
+        for k in np.flatnonzero(finite):
+            self.measure(qpos[k])
+            for dest, now in zip(out, measured, strict=True):
+                dest[k] = now
+        return out
+
     def link_name(self, geom: int) -> str:
         """The body that a geom belongs to, e.g. ``arm3/link5`` or ``payload``; a
         pedestal's own name."""
@@ -194,6 +232,54 @@ def _reduce_into(
         if dist[k] < best[slot]:
             best[slot] = dist[k]
             geoms[slot, 0], geoms[slot, 1] = geom[k, 0], geom[k, 1]
+
+
+@njit(cache=True, nogil=True)
+def _measure_rows(
+    qpos_rows, finite, functions, model, data, fields, qpos, geom_arm, payload_geom,
+    pair_index, horizon_m, arm_arm_m, arm_payload_m, arm_pedestal_m,
+):  # fmt: skip
+    """:meth:`Clearance.measure`'s minima for each finite row of ``qpos_rows`` into row k of
+    the three outputs: the probe posed (``mj_kinematics``), ``mj_collision``'s contacts read
+    from ``data`` (:class:`~iiwa_coop.world.capi.DataFields`), their counted pairs'
+    ``mj_geomDistance`` within the horizon, reduced per pair. False if two arms that the
+    scene does not record come within the horizon."""
+    kinematics, collision, geom_distance = functions
+    fromto = np.zeros(6)
+    aa, ap, pd = arm_arm_m[0].copy(), arm_payload_m[0].copy(), arm_pedestal_m[0].copy()
+    aa_geoms = np.empty((aa.size, 2), np.int64)
+    ap_geoms, pd_geoms = np.empty((ap.size, 2), np.int64), np.empty((pd.size, 2), np.int64)
+    for k in range(qpos_rows.shape[0]):
+        if not finite[k]:
+            continue
+        qpos[:] = qpos_rows[k]
+        call_model_data(kinematics, model, data)
+        call_model_data(collision, model, data)
+        n_contacts, contacts = read_int(data + fields.ncon), read_address(data + fields.contact)
+        contact_geom = np.empty((n_contacts, 2), np.int32)
+        for c in range(n_contacts):
+            where = contacts + c * fields.contact_bytes + fields.contact_geom
+            contact_geom[c, 0], contact_geom[c, 1] = read_int(where), read_int(where + 4)
+        pairs, kind = _counted_pairs(contact_geom, geom_arm, payload_geom)
+        near = np.empty(len(pairs), np.bool_)
+        dist = np.empty(len(pairs))
+        for p in range(len(pairs)):
+            pair = (pairs[p, 0], pairs[p, 1])
+            dist[p] = call_geom_distance(geom_distance, model, data, pair, horizon_m,
+                                         fromto.ctypes.data)  # fmt: skip
+            near[p] = dist[p] < horizon_m
+        geoms, kinds = pairs[near], kind[near]
+        arms = np.empty_like(geoms)
+        for p in range(len(geoms)):
+            arms[p, 0], arms[p, 1] = geom_arm[geoms[p, 0]], geom_arm[geoms[p, 1]]
+            if kinds[p] == ARM_ARM and pair_index[arms[p, 0], arms[p, 1]] < 0:
+                return False
+        _reduce_into(
+            kinds, arms, geoms, dist[near], pair_index, horizon_m, aa, aa_geoms, ap, ap_geoms,
+            pd, pd_geoms,
+        )  # fmt: skip
+        arm_arm_m[k], arm_payload_m[k], arm_pedestal_m[k] = aa, ap, pd
+    return True
 
 
 def _arm_of(geom_name: str) -> int:
