@@ -274,3 +274,13 @@ def test_the_cost_estimate_counts_avoidance_and_the_reachable_start():
     sweep = load_sweep(ROOT / "sweeps" / "clearance200.yaml")
     measured_s = 200 * 2.6 + 200 * 6.3
     assert abs(estimate_cost_s(sweep) / measured_s - 1.0) < 0.3  # 29.3 CPU-min
+
+
+def test_a_sweep_long_enough_to_win_the_compile_back_takes_the_compiled_loop(tmp_path):
+    """seeds200 (400 runs of 10 000 periods) compiles the compiled loop on its workers;
+    a sweep of two 0.1 s runs takes it only from numba's cache (``auto``)."""
+    from iiwa_coop.sweep.execute import _loop_for
+
+    seeds200 = load_sweep(ROOT / "sweeps" / "seeds200.yaml")
+    assert _loop_for(seeds200, len(seeds200.runs)) == "compiled"
+    assert _loop_for(seeds200, 2) == "auto"

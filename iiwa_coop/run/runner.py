@@ -86,6 +86,7 @@ def run_scenario(
     progress: Callable[[float, float], None] | None = None,
     warnings: Sequence[str] = (),
     force: bool = False,
+    loop: str = "auto",
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
@@ -96,7 +97,8 @@ def run_scenario(
     module says; unless the run was interrupted, the figures, the video and ``report.md`` as
     ``output`` asks, and the time they took (``plots_s``, ``video_s``, ``total_s``) in the
     last summary.json.
-    ``warnings``: those found when a parsed Scenario was loaded, for the report.
+    ``warnings``: those found when a parsed Scenario was loaded, for the report; ``loop``:
+    the simulation loop (:class:`~iiwa_coop.run.sim.Simulation`).
     """
     started = time.perf_counter()
     warnings = list(warnings)
@@ -113,7 +115,7 @@ def run_scenario(
             _start_folder(folder, scenario)
         if progress is not None:
             progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
-        rollout = simulate(plan, progress=progress)
+        rollout = simulate(plan, progress=progress, loop=loop)
         with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
             _pause_after_loop(held)
             rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)

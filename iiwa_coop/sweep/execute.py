@@ -49,13 +49,17 @@ EXIT_DONE, EXIT_INCOMPLETE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
 
 
 def run_task(
-    base_raw: dict[str, Any], run: dict[str, Any], keep: str, plugins: dict[str, list[str]]
+    base_raw: dict[str, Any],
+    run: dict[str, Any],
+    keep: str,
+    plugins: dict[str, list[str]],
+    loop: str = "auto",
 ) -> dict[str, Any]:
     """One run, on a Ray worker: the base mapping with the run's ``--set`` overrides, as
     ``iiwa-coop run BASE --set ...`` parses and runs it, with the plug-ins the sweep's
-    process allows (``plugins``: :func:`~iiwa_coop.arms.plugins.plugin_policy`). Never raises
-    for a run's own failure: bad input is ``invalid``, an exception ``raised``, with its
-    message."""
+    process allows (``plugins``: :func:`~iiwa_coop.arms.plugins.plugin_policy`), through the
+    ``loop`` of :class:`~iiwa_coop.run.sim.Simulation`. Never raises for a run's own
+    failure: bad input is ``invalid``, an exception ``raised``, with its message."""
     from iiwa_coop.run.runner import run_scenario
 
     allow_plugins(**plugins)
@@ -66,7 +70,7 @@ def run_task(
         with tempfile.TemporaryDirectory(prefix="iiwa-coop-run-") as tmp:
             extra = [f"output.dir={json.dumps(tmp)}"] if keep == "all" else []
             scenario, warnings = scenario_of(base_raw, [*run["set"], *extra])
-            result = run_scenario(scenario, write=keep == "all", warnings=warnings)
+            result = run_scenario(scenario, write=keep == "all", warnings=warnings, loop=loop)
             out["files"] = _kept_files(result, keep)
         metrics = result.metrics
         out |= {"status": metrics["status"], "message": metrics.get("message", "")}
@@ -354,6 +358,7 @@ def execute(
     base_ref = ray.put(sweep.base_raw)
     policy = plugin_policy()  # what the workers may import: what this process may
     todo = [run for run in sweep.runs if run.id not in done]
+    loop = _loop_for(sweep, len(todo))
     slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
     window = max(2, 2 * slots)
     mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
@@ -371,7 +376,7 @@ def execute(
                         break
                     name = f"iiwa-coop run {run.id}"
                     ref = task.options(name=name).remote(
-                        base_ref, run.as_dict(), sweep.spec.keep, policy
+                        base_ref, run.as_dict(), sweep.spec.keep, policy, loop
                     )
                     pending[ref] = (run, time.perf_counter())
                 if not pending:
@@ -404,6 +409,20 @@ def execute(
         print(f"error: {missing} runs were interrupted on their workers; resume", file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_DONE
+
+
+def _loop_for(sweep: Sweep, n_runs: int) -> str:
+    """``compiled`` where ``n_runs`` runs of the base scenario's length win back the
+    compiled loop's compile (:data:`~iiwa_coop.run.compiled.COMPILE_PAYS_PERIODS`, once per
+    worker where numba's cache lacks it), else ``auto``."""
+    from iiwa_coop.run.compiled import COMPILE_PAYS_PERIODS
+
+    try:
+        base = scenario_of(sweep.base_raw, [])[0]
+    except ConfigError:  # a base that only its runs' overrides complete
+        return "auto"
+    periods = n_runs * round(base.duration / base.control_dt)
+    return "compiled" if periods >= COMPILE_PAYS_PERIODS else "auto"
 
 
 def _result_line(sweep: Sweep, run: Run, ref: Any, submitted: float) -> dict[str, Any] | None:
