@@ -650,7 +650,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from iiwa_coop.config import load_scenario
     from iiwa_coop.config.checks import check_cost
     from iiwa_coop.run.reach import check_reach
-    from iiwa_coop.run.runner import COMPILE_NOTE, compile_pending, run_scenario
+    from iiwa_coop.run.runner import compile_note, run_scenario
 
     scenario, warnings = load_scenario(args.scenario, args.overrides)
     if not args.force:
@@ -660,7 +660,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise reach.error()
     warnings += reach.warnings()
     _print_warnings(warnings)
-    cold = COMPILE_NOTE if compile_pending() else None
+    cold = compile_note(scenario)
     progress = _Progress(
         scenario.duration, sys.stderr.isatty(), args.quiet, cold, _folder_contents(scenario)
     )

@@ -307,3 +307,17 @@ def test_the_reference_loop_is_asked_for_by_name():
     s = _scenario("circle10", "duration=0.05")
     with pytest.raises(UsageError, match="loop"):
         simulate(s, loop="fast")
+
+
+def test_a_long_run_says_it_compiles_the_compiled_loop(monkeypatch):
+    """With the controller cached but nothing of the compiled loop: a run long enough to
+    compile it says so; a short one and a run of another method do not."""
+    from iiwa_coop.run import runner
+
+    monkeypatch.setattr(
+        runner, "compile_pending", lambda kernel=None: kernel is runner.run_periods
+    )
+    long = ["duration=400", "output.record_every=1000"]
+    assert runner.compile_note(_scenario("circle10", *long)) == runner.LOOP_COMPILE_NOTE
+    assert runner.compile_note(_scenario("circle10", "duration=10")) is None
+    assert runner.compile_note(_scenario("circle10", *long, "controller.method=qp")) is None

@@ -41,7 +41,7 @@ from iiwa_coop.results.report import write_report
 from iiwa_coop.results.rerun import RECORDING_FILE, RunData, import_rerun, write_run_recording
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import assemble, build_scene_checked
-from iiwa_coop.run.compiled import all_finite
+from iiwa_coop.run.compiled import COMPILE_PAYS_PERIODS, all_finite, run_periods
 from iiwa_coop.run.sim import simulate
 from iiwa_coop.world.scene import Scene
 
@@ -58,17 +58,32 @@ class RunResult:
 
 
 COMPILE_NOTE = "compiling the controller (first run only, about 25 s)"
+LOOP_COMPILE_NOTE = "compiling the compiled run loop (once, about 10 s)"
 
 
-def compile_pending() -> bool:
-    """Whether numba's cache (``__pycache__`` or ``NUMBA_CACHE_DIR``) lacks the compiled
-    loop, so that the first control period compiles the controller (25 to 70 s on a fresh
-    tree). Read from the cache index of :func:`~iiwa_coop.run.compiled.all_finite`, which every
-    run compiles with the rest; False if numba's cache cannot be read."""
+def compile_pending(kernel: Any = all_finite) -> bool:
+    """Whether numba's cache (``__pycache__`` or ``NUMBA_CACHE_DIR``) holds nothing of
+    ``kernel``: by default :func:`~iiwa_coop.run.compiled.all_finite`, which every run
+    compiles with the controller, so that the first control period compiles the controller
+    (25 to 70 s on a fresh tree); False if numba's cache cannot be read."""
     try:
-        return not all_finite._cache._cache_file._load_index()
+        return not kernel._cache._cache_file._load_index()
     except (AttributeError, OSError, ValueError, EOFError):
         return False
+
+
+def compile_note(s: Scenario) -> str | None:
+    """What a run of ``s`` compiles before its periods go on, to be said while it does:
+    the controller on a cold cache (:data:`COMPILE_NOTE`), else the compiled run loop where
+    the run is long enough to compile it (:func:`~iiwa_coop.run.compiled.compile_pays`)
+    and the cache holds none of it; None if nothing."""
+    if compile_pending():
+        return COMPILE_NOTE
+    long_enough = round(s.duration / s.control_dt) >= COMPILE_PAYS_PERIODS
+    covered = s.controller.method in ("rnn", "no_feedback") and not s.faults
+    if long_enough and covered and compile_pending(run_periods):
+        return LOOP_COMPILE_NOTE
+    return None
 
 
 def prepare_scene(s: Scenario) -> Scene:
