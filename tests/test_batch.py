@@ -8,7 +8,7 @@ import signal
 import numpy as np
 import pytest
 
-from iiwa_coop.errors import ConfigError
+from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.run import batch, sim
 from iiwa_coop.run.batch import batch_scenarios, run_batch
 from iiwa_coop.run.sim import simulate
@@ -87,3 +87,19 @@ def test_a_stop_ends_every_run_with_what_it_recorded(monkeypatch):
     for rollout in rollouts:
         assert rollout.stop_signal == "SIGINT"
         assert len(rollout.series.get("t", ())) == rollout.control_steps < 5000
+
+
+def test_recorders_that_together_pass_the_memory_limit_are_refused(monkeypatch):
+    """Each run alone fits; the 40 rollouts held together would not."""
+    from iiwa_coop.config import checks
+
+    one = checks.estimate_cost(batch_scenarios(CIRCLE10, [["duration=1"]])[0])["recorder_bytes"]
+    monkeypatch.setattr(batch, "cost_limits", lambda: {"recorder_bytes": 10 * one})
+    with pytest.raises(ConfigError, match="recorders together"):
+        run_batch(CIRCLE10, [["duration=1", f"controller.k={k}"] for k in range(40)])
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5])
+def test_a_thread_count_below_one_is_a_usage_error(threads):
+    with pytest.raises(UsageError, match="threads"):
+        run_batch(CIRCLE10, [["duration=0.02"]], threads=threads)

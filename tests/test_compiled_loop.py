@@ -314,9 +314,7 @@ def test_a_long_run_says_it_compiles_the_compiled_loop(monkeypatch):
     compile it says so; a short one and a run of another method do not."""
     from iiwa_coop.run import runner
 
-    monkeypatch.setattr(
-        runner, "compile_pending", lambda kernel=None: kernel is runner.run_periods
-    )
+    monkeypatch.setattr(runner, "compile_pending", lambda kernel=None: kernel is runner.run_periods)
     long = ["duration=400", "output.record_every=1000"]
     assert runner.compile_note(_scenario("circle10", *long)) == runner.LOOP_COMPILE_NOTE
     assert runner.compile_note(_scenario("circle10", "duration=10")) is None

@@ -32,8 +32,8 @@ from iiwa_coop.config import (
     parse_scenario,
     scenario_to_yaml,
 )
-from iiwa_coop.config.checks import check_cost
-from iiwa_coop.errors import ConfigError, Terminated
+from iiwa_coop.config.checks import check_cost, cost_limits
+from iiwa_coop.errors import ConfigError, CostError, Terminated, UsageError
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import Rollout
 from iiwa_coop.run.assemble import scene_config
@@ -64,8 +64,8 @@ def batch_scenarios(
     """The runs' scenarios: ``scenario`` (a YAML path or a parsed Scenario) with each run's
     ``--set`` overrides, each checked before any run begins (ConfigError, the run's index
     first in the key; also a cost past :func:`~iiwa_coop.config.checks.check_cost`'s
-    limits)."""
-    out = []
+    limits, and recorders that together would take more than its memory limit)."""
+    out, recorders = [], 0.0
     for k, overrides in enumerate(overrides_per_run):
         try:
             if isinstance(scenario, Scenario):
@@ -75,10 +75,17 @@ def batch_scenarios(
                 s = parse_scenario(raw)[0]
             else:
                 s = load_scenario(scenario, list(overrides))[0]
-            check_cost(s)
+            recorders += check_cost(s)["recorder_bytes"]
         except ConfigError as err:
             raise type(err)(f"run {k}: {err.key}", err.value, err.valid) from None
         out.append(s)
+    limit = cost_limits()["recorder_bytes"]
+    if recorders > limit:  # the runs' rollouts are held together
+        raise CostError(
+            "run_batch (the runs' recorders together)",
+            f"{recorders / 2**30:.3g} GiB",
+            f"expected at most {limit / 2**30:.3g} GiB: fewer or shorter runs per batch",
+        )
     return out
 
 
@@ -92,6 +99,8 @@ def run_batch(
     ``simulate`` of that run alone; run on ``threads`` threads (default: the CPUs this
     process may use). Bad input raises ConfigError before any run; a stop ends the runs as
     the module says."""
+    if threads is not None and not (isinstance(threads, int) and threads >= 1):
+        raise UsageError("run_batch(threads=...)", threads, "a count >= 1, or None (the CPUs)")
     scenarios = batch_scenarios(scenario, overrides_per_run)
     scenes: dict[str, Scene] = {}
     for s in scenarios:
