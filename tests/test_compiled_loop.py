@@ -98,6 +98,28 @@ def test_a_diverging_run_ends_as_in_the_reference_loop(overrides, message):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
+POSE_CASES = {
+    "circle10_pose kinematic": ("circle10_pose", ["duration=0.5"]),
+    "circle10_pose physics": ("circle10_pose", ["mode=physics", "duration=0.5"]),
+    "tray6 physics, no feedback": (
+        "tray6",
+        ["mode=physics", "duration=0.4", "controller.method=no_feedback"],
+    ),
+}
+
+
+@pytest.mark.parametrize(("name", "overrides"), POSE_CASES.values(), ids=POSE_CASES.keys())
+def test_the_pose_task_runs_the_same_in_both_loops(name, overrides):
+    """The 6-D task: the flanges' rotations and the Jacobians' rotational rows sensed, the
+    pose reference and displacements, the rotational feedback, and the rotational series
+    recorded, as the reference loop does them."""
+    s = _scenario(name, *overrides)
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled > 0.5 * rollout.control_steps
+    assert "omega_hat" in rollout.series
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
 @pytest.mark.parametrize("overrides", CASES.values(), ids=CASES.keys())
 def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides):
     """circle10 in kinematic and physics mode, with what changes a period's path through
@@ -186,7 +208,7 @@ def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
         _assert_same(simulate(s, loop="reference"), rollout)
         if periods_compiled:
             covered.append(path.stem)
-    assert covered == ["circle10", "ring100"]  # the pose task, avoidance: not yet covered
+    assert covered == ["circle10", "circle10_pose", "ring100", "tray6"]  # not avoidance
 
 
 @pytest.mark.slow

@@ -349,6 +349,18 @@ class CompiledPeriods(NamedTuple):
     status: np.ndarray
     works: tuple[PeriodArrays, PeriodArrays]
     flip: int  # the work set the next period writes
+    pose: PosePeriods | None  # the pose task's grasps; None: the position task
+
+
+class PosePeriods(NamedTuple):
+    """The pose task's part of :class:`CompiledPeriods` (:mod:`iiwa_coop.control.pose`):
+    the lever arms ``o_i`` (N, 3), the rotational feedback gain ``k_r`` (0 without
+    feedback), and the flanges' positions (N, 3) and rotations (N, 3, 3) at t = 0."""
+
+    lever: np.ndarray
+    k_r: float
+    ee_pos0: np.ndarray
+    ee_rot0: np.ndarray
 
 
 class JointSolver(Protocol):
@@ -674,9 +686,6 @@ class CooperativeController:
             qps = ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi, None, rows)
             check_unsure(qps, work.infeasible)
         self._signals = self._period_signals(vhat, work, heard.leaders)
-        if pose is not None:
-            self._signals["omega_hat"] = vhat[:, 3:]
-            self._signals["formation_error_rot"] = work.e[:, 3:]
         if rows is not None and self.avoidance is not None:
             self._signals["avoidance_rows"] = rows.count.copy()
             self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
@@ -686,8 +695,8 @@ class CooperativeController:
         self, vhat: np.ndarray, work: PeriodArrays, leaders: np.ndarray
     ) -> dict[str, np.ndarray]:
         """The telemetry of a period that started from the estimates ``vhat`` and wrote
-        ``work``."""
-        return {
+        ``work``; with the pose task, the rotational parts last."""
+        signals = {
             "vhat": vhat[:, :3],
             "lam": self.solver.lam,
             "formation_error": work.e[:, :3],
@@ -699,11 +708,15 @@ class CooperativeController:
             "leaders": leaders,
             "topology_index": self._index_signal,
         }
+        if self.pose is not None:
+            signals["omega_hat"] = vhat[:, 3:]
+            signals["formation_error_rot"] = work.e[:, 3:]
+        return signals
 
     def compiled_periods(self, dt_s: float) -> CompiledPeriods | None:
         """The state through which a compiled loop (:mod:`iiwa_coop.run.compiled`) runs this
         controller's next periods of ``dt_s`` itself, as :meth:`command` would, to the bit;
-        :meth:`resume` takes it back. None where it cannot: the pose task, avoidance, a
+        :meth:`resume` takes it back. None where it cannot: avoidance, a
         solver other than the RNN (16), links that change (faults, a switching topology),
         a subclass or a method replaced on the instance, or before the first period (the
         observer's hold has no history yet)."""
@@ -713,7 +726,6 @@ class CooperativeController:
             type(self) is not CooperativeController
             or any(callable(getattr(CooperativeController, name, None)) for name in vars(self))
             or links is None
-            or self.pose is not None
             or self.avoidance is not None
             or type(solver) is not RNNSolver
             or self.observer._heard_prev is None
@@ -723,11 +735,15 @@ class CooperativeController:
         _, _, _, _, ramp_on, shared, coeffs = self.observer.step_state(dt_s)
         rnn = solver.rnn
         slack = None if solver.resolution.paper else rnn.slack
+        pose = self.pose
+        grasps = None
+        if pose is not None:
+            grasps = PosePeriods(pose.lever, self._k_r, pose.ee_pos0, pose.ee_rot0)
         return CompiledPeriods(
             *links, self._no_restart, ramp_on, shared, coeffs, self.ee_pos0,
             np.array(self._v_d_prev, dtype=np.float64), self.qp_params, int(self._topology_index),
             rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack, solver._least_squares,
-            solver._params, solver._status, self._works, self._flip,
+            solver._params, solver._status, self._works, self._flip, grasps,
         )  # fmt: skip
 
     def resume(self, periods: CompiledPeriods, flip: int, jac: np.ndarray) -> None:

@@ -217,6 +217,13 @@ class PoseTask:
             self._first, self._dt_s, k = step, dt_s, 0
         return self._xi[k], self._s[k]
 
+    def block(self, step: int, dt_s: float) -> tuple[int, np.ndarray, np.ndarray]:
+        """The sampled block that holds period ``step``, as :meth:`reference` reads it: the
+        block's first period, then ``s_d`` and ``xi_d`` (B, 6) of its periods (the order of
+        :meth:`~iiwa_coop.trajectory.SampledTrajectory.block`'s ``d_0`` and ``v_d``)."""
+        self.reference(step * dt_s, dt_s)
+        return self._first, self._s, self._xi
+
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         traj = self.trajectory
         xi = np.concatenate([traj.velocity(t_s), traj.angular_velocity(t_s)], axis=1)

@@ -30,8 +30,9 @@ import mujoco
 import numpy as np
 from numba import carray
 
-from iiwa_coop.control.controller import CompiledPeriods, Sensing, rnn_period
-from iiwa_coop.jit import address_of, call_by_address, is_compiled, njit
+from iiwa_coop.control.controller import Sensing, rnn_period
+from iiwa_coop.control.pose import pose_displacement_into
+from iiwa_coop.jit import is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
     c_api_problem_once,
@@ -45,7 +46,12 @@ from iiwa_coop.world.capi import (
     read_int,
 )
 from iiwa_coop.world.scene import Scene
-from iiwa_coop.world.sensor import physics_signals_into, rotations_to_quats_into, sense_into
+from iiwa_coop.world.sensor import (
+    physics_signals_into,
+    rotation_rows_into,
+    rotations_to_quats_into,
+    sense_into,
+)
 from iiwa_coop.world.wrench import weld_signals_into
 
 CHUNK_PERIODS = 200
@@ -55,10 +61,12 @@ circle10's (about 10 ms) a signal waits far less than the 0.5 s a stop may take.
 SERIES = (
     "t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d", "vhat", "lam", "formation_error",
     "equality_residual", "kkt_primal", "kkt_dual", "kkt_complementarity", "infeasible",
-    "leaders", "topology_index", "ee_quat",
+    "leaders", "topology_index",
 )  # fmt: skip
-"""The recorded series the compiled loop writes, in the recorder's order; in physics mode
-:data:`PHYSICS_SERIES` follow."""
+"""The recorded series the compiled loop writes first, in the recorder's order; then
+:data:`POSE_SERIES` (the pose task), ``ee_quat``, and :data:`PHYSICS_SERIES` (physics)."""
+POSE_SERIES = ("omega_hat", "formation_error_rot")
+"""The pose task's recorded series, after :data:`SERIES`."""
 PHYSICS_SERIES = (
     "qvel", "payload_pos", "payload_quat", "weld_violation", "weld_force", "weld_wrench",
     "internal_wrench", "contact_force_n",
@@ -120,7 +128,8 @@ class LoopState(NamedTuple):
     max_speed: float  # rad/s: beyond it a state or a kinematic command has exploded
     q: np.ndarray  # (N, 7) the sensed joints
     ee_pos: np.ndarray  # (N, 3) the sensed flanges
-    jac: np.ndarray  # (N, 3, 7) their Jacobians
+    jac: np.ndarray  # (N, 3, 7) their Jacobians ((N, 6, 7) with the pose task)
+    ee_rot: np.ndarray  # (N, 3, 3) the flanges' rotations (the pose task; else unused)
     ctrl: np.ndarray  # (N, 7) the velocity servos' targets (a view of data.ctrl)
     load_ctrl: np.ndarray  # (N, 7) the load motors' torques (a view of data.ctrl)
     load_share_n: float
@@ -136,8 +145,8 @@ class LoopState(NamedTuple):
     rigid: bool
     sparse: bool
     nv: int
-    disp: np.ndarray  # (N, 3) scratch: the flanges' displacements
-    command_rate: np.ndarray  # (3,) scratch: a_d
+    disp: np.ndarray  # (N, 3) scratch: the flanges' displacements ((N, 6): the pose's)
+    command_rate: np.ndarray  # (3,) scratch: a_d ((6,) with the pose task)
     ee_quat: np.ndarray  # (N, 4) scratch: the flanges' orientations
     qvel_arms: np.ndarray  # (N, 7) scratch: the recorded physics signals
     weld_gap: np.ndarray  # (N,)
@@ -149,15 +158,17 @@ class LoopState(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def period_args(s, c, old, new, d_0, v_d):
+def period_args(s, c, old, new, d_0, v_d, lever, k_r):
     """The arguments of :func:`~iiwa_coop.control.controller.rnn_period` for a period that
     reads the work set ``old`` and writes ``new``, as the controller's command passes them
     (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
-    the path's ``d_0`` and ``v_d``)."""
+    the reference ``d_0`` and ``v_d``, or the pose task's ``s_d`` and ``xi_d`` with its
+    ``lever`` and ``k_r``: None and 0 for the position task): one list for the kernel and
+    its tests."""
     return (
         c.src, c.dst, old.vhat, s.disp, old.rate, c.leaders,
         old.vhat, old.z, old.heard, old.weight, c.restart, c.ramp_on, c.shared,
-        s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, None, 0.0,
+        s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, lever, k_r,
         c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
         c.status, None, None, None, None,
         new.c, new.e, new.u, new.lo, new.hi, new.heard_rate, new.heard, new.weight,
@@ -166,51 +177,60 @@ def period_args(s, c, old, new, d_0, v_d):
     )  # fmt: skip
 
 
-def period_address(s: LoopState, c: CompiledPeriods) -> int:
-    """The native address of :func:`~iiwa_coop.control.controller.rnn_period` for the
-    arguments :func:`period_args` gives (the kernel the controller's command calls)."""
-    path = np.zeros((1, 3))
-    return address_of(rnn_period, period_args(s, c, *c.works, path[0], path[0]))
-
-
 @njit(cache=True, nogil=True)
 def run_periods(
-    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, s, c, period, rec
+    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec
 ):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
-    ``q_kin``, the sampled path ``(first period, d_0, v_d)``, the recorder's arrays ``rec``
-    in :data:`SERIES` (then :data:`PHYSICS_SERIES`) order, its next ``row``, the work set
-    ``flip`` the next period writes, the count of infeasible periods no row holds). The
-    controller's period runs at the native address ``period`` (:func:`period_address`):
-    called, not linked in, it costs this kernel no compile time.
+    ``q_kin``, the sampled path ``(first period, d_0, v_d)`` that the rows record, the
+    controller's sampled reference: the same, or with the pose task (``pose``, its
+    :class:`~iiwa_coop.control.controller.PosePeriods`; None for the position task)
+    ``(first period, s_d, xi_d)``; the recorder's arrays ``rec`` as
+    :func:`recorded_arrays` orders them, its next ``row``, the work set ``flip`` the next
+    period writes, the count of infeasible periods no row holds).
     Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
+    ref_first, ref_d, ref_v = reference
     for k in range(first, last + 1):
         if s.physics:
             call_model_data(s.step1, s.model, s.data)
+        if pose is not None:
+            rotation_rows_into(s.xaxis, s.site_xmat, s.joint_ids, s.site_ids, s.jac, s.ee_rot)
         if sense_into(
             s.xaxis, s.xanchor, s.site_xpos, s.qpos, s.qvel, s.warnings, s.joint_ids,
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
             return SENSING_FAILED, k, flip, row, unrecorded
         d_0, v_d = path_d[k - path_first], path_v[k - path_first]
+        target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
         old, new = c.works[1 - flip], c.works[flip]
-        s.disp[:] = s.ee_pos - c.ee_pos0
-        for r in range(3):
-            s.command_rate[r] = (v_d[r] - c.v_d_prev[r]) / dt_s
+        if pose is None:
+            s.disp[:] = s.ee_pos - c.ee_pos0
+        else:
+            pose_displacement_into(
+                s.ee_pos, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp
+            )
+        for r in range(target_v.shape[0]):
+            s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
         if c.rnn_params[0].least_squares:
             c.least_squares[:] = old.infeasible
-        call_by_address(period, period_args(s, c, old, new, d_0, v_d))
+        if pose is None:
+            rnn_period(*period_args(s, c, old, new, target_d, target_v, None, 0.0))
+        else:
+            rnn_period(*period_args(s, c, old, new, target_d, target_v, pose.lever, pose.k_r))
         flip = 1 - flip
-        c.v_d_prev[:] = v_d
+        c.v_d_prev[:] = target_v
         record = k % every == 0
         if _needs_python(s, c, record):
             return HANDED_OVER, k, flip, row, unrecorded
         if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
             _record(rec, row, k * dt_s, s, c, d_0, v_d, old.vhat, new)
+            if pose is not None:
+                _row2(rec[16], row, old.vhat[:, 3:])
+                _row2(rec[17], row, new.e[:, 3:])
             if s.physics:
                 _record_physics(rec, row, s)
             row += 1
@@ -279,7 +299,7 @@ def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work):
     _row1(rec[13], row, work.infeasible)
     _row1(rec[14], row, c.leaders)
     rec[15][row] = c.topology_index
-    _row2(rec[16], row, s.ee_quat)
+    _row2(rec[18], row, s.ee_quat)
 
 
 @njit(inline="always")
@@ -309,14 +329,14 @@ def _record_physics(rec, row, s):
             call_contact_force(s.contact_force, s.model, data, k, s.contact.ctypes.data)
             if s.contact[0] > largest:
                 largest = s.contact[0]
-    _row2(rec[17], row, s.qvel_arms)
-    _row1(rec[18], row, s.payload_pos)
-    _row1(rec[19], row, s.payload_quat)
-    _row1(rec[20], row, s.weld_gap)
-    _row1(rec[21], row, s.weld_force)
-    _row2(rec[22], row, s.weld_wrench)
-    _row2(rec[23], row, s.internal)
-    rec[24][row] = largest
+    _row2(rec[19], row, s.qvel_arms)
+    _row1(rec[20], row, s.payload_pos)
+    _row1(rec[21], row, s.payload_quat)
+    _row1(rec[22], row, s.weld_gap)
+    _row1(rec[23], row, s.weld_force)
+    _row2(rec[24], row, s.weld_wrench)
+    _row2(rec[25], row, s.internal)
+    rec[26][row] = largest
 
 
 @njit(inline="always")
@@ -339,16 +359,29 @@ def _actuate(s, x):
         call_model_data(s.step, s.model, s.data)
 
 
+def recorded_names(pose: bool, physics: bool) -> tuple[str, ...]:
+    """The series a run records, in the recorder's order: :data:`SERIES`, the pose task's
+    :data:`POSE_SERIES`, ``ee_quat``, then in physics mode :data:`PHYSICS_SERIES`."""
+    return (
+        SERIES + (POSE_SERIES if pose else ()) + ("ee_quat",) + (PHYSICS_SERIES if physics else ())
+    )
+
+
 def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndarray, ...]:
-    """The recorder's ``arrays`` as :func:`run_periods` writes them: :data:`SERIES`, then
-    :data:`PHYSICS_SERIES`, which a kinematic run stands in for with empty arrays of their
-    kinds (one compiled kernel serves both modes)."""
-    if PHYSICS_SERIES[0] in arrays:
-        return tuple(arrays[name] for name in SERIES + PHYSICS_SERIES)
-    empty = (
-        (n_arms, 7), (3,), (4,), (n_arms,), (n_arms,), (n_arms, 6), (n_arms, 6), (),
-    )  # fmt: skip
-    return (*(arrays[name] for name in SERIES), *(np.zeros((0, *shape)) for shape in empty))
+    """The recorder's ``arrays`` as :func:`run_periods` writes them, every run's layout
+    (``recorded_names(True, True)``): a series the run does not record (the pose task's, the
+    physics') stands in as an empty array of its kind, so that one compiled kernel serves
+    every run of a kind."""
+    shapes = {
+        "omega_hat": (n_arms, 3), "formation_error_rot": (n_arms, 3), "qvel": (n_arms, 7),
+        "payload_pos": (3,), "payload_quat": (4,), "weld_violation": (n_arms,),
+        "weld_force": (n_arms,), "weld_wrench": (n_arms, 6), "internal_wrench": (n_arms, 6),
+        "contact_force_n": (),
+    }  # fmt: skip
+    return tuple(
+        arrays[name] if name in arrays else np.zeros((0, *shapes[name]))
+        for name in recorded_names(True, True)
+    )
 
 
 def loop_state(
@@ -363,18 +396,21 @@ def loop_state(
     arrays; ``actuators``: the (N, 7) views of ``data.ctrl`` of its servos and motors."""
     calls = function_addresses()
     model, n_arms, body = scene.model, scene.n_arms, scene.payload_body_id
+    dim = sensing.jac.shape[1]  # 3, or 6 with the pose task
     return LoopState(
         physics, steps_per_period, calls["mj_kinematics"], calls["mj_comPos"],
         calls["mj_step"], calls["mj_step1"], calls["mj_step2"], calls["mj_contactForce"],
         model._address, data._address, data_fields(), data.xaxis, data.xanchor,
         data.site_xpos, data.site_xmat, data.qpos, data.qvel, data.warning.number,
         scene.joint_ids, scene.flange_site_ids, scene.qpos_adr, MAX_JOINT_SPEED_RAD_S,
-        sensing.q, sensing.ee_pos, sensing.jac, *actuators, float(scene.load_share_n),
+        sensing.q, sensing.ee_pos, sensing.jac,
+        np.zeros((n_arms, 3, 3)) if sensing.ee_rot is None else sensing.ee_rot, *actuators,
+        float(scene.load_share_n),
         scene.load_torque_limit_nm, scene.dof_adr, scene.grasp_site_ids,
         bool(scene.welds_in_arm_order), 6 * np.arange(n_arms, dtype=np.int64),
         int(model.jnt_dofadr[model.body_jntadr[body]]), data.xmat[body].reshape(3, 3),
         data.xpos[body], data.xquat[body], scene.config.grasp == "rigid",
-        bool(mujoco.mj_isSparse(model)), int(model.nv), np.zeros((n_arms, 3)), np.zeros(3),
+        bool(mujoco.mj_isSparse(model)), int(model.nv), np.zeros((n_arms, dim)), np.zeros(dim),
         np.zeros((n_arms, 4)), np.zeros((n_arms, 7)), np.zeros(n_arms), np.zeros(n_arms),
         np.zeros((n_arms, 6)), np.zeros((n_arms, 6)), np.zeros((n_arms, 3)), np.zeros(6),
     )  # fmt: skip

@@ -58,7 +58,9 @@ class RunResult:
 
 
 COMPILE_NOTE = "compiling the controller (first run only, about 25 s)"
+"""What a run says while numba compiles the controller into an empty cache."""
 LOOP_COMPILE_NOTE = "compiling the compiled run loop (once, about 10 s)"
+"""What a long run says while numba compiles the compiled loop (:mod:`iiwa_coop.run.compiled`)."""
 
 
 def compile_pending(kernel: Any = all_finite) -> bool:

@@ -38,15 +38,14 @@ from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
     SENSING_FAILED,
-    SERIES,
     LoopState,
     all_finite,
     all_within,
     c_api_ready,
     compile_pays,
     loop_state,
-    period_address,
     recorded_arrays,
+    recorded_names,
     run_periods,
 )
 from iiwa_coop.world.arm import ARM_DOF
@@ -200,7 +199,7 @@ class Simulation:
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
         self.periods_compiled = 0
-        self._compiled: tuple[CompiledPeriods, LoopState, int] | None = None
+        self._compiled: tuple[CompiledPeriods, LoopState] | None = None
         self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
@@ -232,16 +231,15 @@ class Simulation:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState, int] | None:
+    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState] | None:
         """What the compiled loop runs this run's next periods from, after its first; None
         where it does not cover the run (it then takes this loop)."""
         sensing = self.sensing
-        series = SERIES + (PHYSICS_SERIES if self.physics else ())
+        series = recorded_names(sensing.ee_rot is not None, self.physics)
         if (
             self.loop == "reference"
             or self.part_times is not None
             or self.faults is not None
-            or sensing.ee_rot is not None
             or sensing.payload_pose is not None
             or tuple(self._names) != series
             or not isinstance(self.controller, CooperativeController)
@@ -254,25 +252,29 @@ class Simulation:
         actuators = (self._ctrl, self._load_ctrl)
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
-        chunk = self._chunk((periods, state, 0), 1)
+        chunk = self._chunk((periods, state), 1)
         if self.loop == "auto" and not compile_pays(self.n_control, chunk):
             return None
         if not c_api_ready():
             return None
-        return periods, state, period_address(state, periods)
+        return periods, state
 
-    def _chunk(self, compiled: tuple[CompiledPeriods, LoopState, int], first: int) -> tuple:
+    def _chunk(self, compiled: tuple[CompiledPeriods, LoopState], first: int) -> tuple:
         """The arguments of :func:`~iiwa_coop.run.compiled.run_periods` for the periods from
         ``first`` to the next progress point (or the path's sampled block's end)."""
-        periods, state, period = compiled
-        path_first, d_0, v_d = self.trajectory.block(first)
+        periods, state = compiled
+        path = self.trajectory.block(first)
+        pose = getattr(self.controller, "pose", None)
+        reference = path if pose is None else pose.block(first, self.s.control_dt)
         last = (first // CHUNK_PERIODS + 1) * CHUNK_PERIODS
-        last = min(last, self.n_control - 1, path_first + len(d_0) - 1)
+        for block_first, block, _ in (path, reference):
+            last = min(last, block_first + len(block) - 1)
         rec = recorded_arrays(self.rec.arrays, self.scene.n_arms)
         return (
-            first, last, self.s.control_dt, min(self.s.output.record_every, self.n_control),
-            self.rec.rows, self.unrecorded_infeasible, self._flip, self.q_kin,
-            (path_first, d_0, v_d), state, periods, period, rec,
+            first, min(last, self.n_control - 1), self.s.control_dt,
+            min(self.s.output.record_every, self.n_control), self.rec.rows,
+            self.unrecorded_infeasible, self._flip, self.q_kin, path, reference, state,
+            periods, periods.pose, rec,
         )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
