@@ -5,14 +5,15 @@ It runs what :class:`~iiwa_coop.run.sim.Simulation` runs, period by period and t
 (tests/test_compiled_loop.py): sensing, the paper's controller (the network's messages, the
 observer (7), the formation feedback (9)-(10), the QP (12) and the RNN (16), one
 :func:`~iiwa_coop.control.controller.rnn_period` call), the row of the recorded periods, and
-the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. So far it covers the
-kinematic mode of ``method: rnn`` and ``no_feedback`` on the position task, without faults,
-avoidance or a switching topology; every other run takes the reference loop.
+the actuation: ``mj_step2`` and ``mj_step`` (physics) or the kinematic step ``q <- q + x dt``
+with MuJoCo's forward kinematics. It covers ``method: rnn`` and ``no_feedback`` on the
+position and pose tasks, in both modes, without faults, avoidance or a switching topology;
+every other run takes the reference loop.
 
 A period that needs Python (a QP whose certificate is unsure, decided exactly by daqp; a
-command that is not finite or too fast; a solver's failure) is handed back after its
-controller ran, and the Python loop ends it as it ends its own
-(:meth:`~iiwa_coop.control.controller.CooperativeController.resume`, then
+command that is not finite or too fast; a solver's failure; a physics row whose welds need
+the general path) is handed back after its controller ran, and the Python loop ends it as
+it ends its own (:meth:`~iiwa_coop.control.controller.CooperativeController.resume`, then
 :meth:`~iiwa_coop.run.sim.Simulation.finish_period`). A state whose sensing fails is
 handed back before anything of its period ran. The Python loop calls the compiled one a
 chunk of periods at a time (:data:`CHUNK_PERIODS`), and acts on signals and progress
@@ -163,8 +164,7 @@ def period_args(s, c, old, new, d_0, v_d, lever, k_r):
     reads the work set ``old`` and writes ``new``, as the controller's command passes them
     (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
     the reference ``d_0`` and ``v_d``, or the pose task's ``s_d`` and ``xi_d`` with its
-    ``lever`` and ``k_r``: None and 0 for the position task): one list for the kernel and
-    its tests."""
+    ``lever`` and ``k_r``: None and 0 for the position task)."""
     return (
         c.src, c.dst, old.vhat, s.disp, old.rate, c.leaders,
         old.vhat, old.z, old.heard, old.weight, c.restart, c.ramp_on, c.shared,
