@@ -81,6 +81,7 @@ def test_a_stop_ends_every_run_with_what_it_recorded(monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(sim, "run_periods", signalled)
+    monkeypatch.setattr(batch, "COMPILE_PAYS_PERIODS", 1)  # the compiled loop, cached or not
     runs = [["mode=kinematic", "duration=5", *QUIET, f"seed={k}"] for k in range(4)]
     rollouts = run_batch(CIRCLE10, runs, threads=2)
     assert {r.status for r in rollouts} == {"interrupted"}

@@ -102,19 +102,19 @@ def run_batch(
     if threads is not None and not (isinstance(threads, int) and threads >= 1):
         raise UsageError("run_batch(threads=...)", threads, "a count >= 1, or None (the CPUs)")
     scenarios = batch_scenarios(scenario, overrides_per_run)
+    keys = [repr(scene_config(s)) for s in scenarios]
     scenes: dict[str, Scene] = {}
-    for s in scenarios:
-        key = repr(scene_config(s))
+    for key, s in zip(keys, scenarios, strict=True):
         if key not in scenes:
             scenes[key] = prepare_scene(s)
     periods = sum(round(s.duration / s.control_dt) for s in scenarios)
     loop = "compiled" if periods >= COMPILE_PAYS_PERIODS else "auto"  # the batch wins it back
     stops = [_RunStop() for _ in scenarios]
-    n_threads = threads or len(os.sched_getaffinity(0))
+    n_threads = threads or _usable_cpus()
     with DeferredSignals() as held, ThreadPoolExecutor(max_workers=n_threads) as pool:
         futures = [
-            pool.submit(simulate, s, scenes[repr(scene_config(s))], loop=loop, signals=stop)
-            for s, stop in zip(scenarios, stops, strict=True)
+            pool.submit(simulate, s, scenes[key], loop=loop, signals=stop)
+            for s, key, stop in zip(scenarios, keys, stops, strict=True)
         ]
         while wait(futures, timeout=WAIT_S).not_done:
             if held.pending:
@@ -122,3 +122,10 @@ def run_batch(
                     stop.pending = held.pending
                 held.pending = 0  # taken by the runs: each says so in its status
     return [f.result() for f in futures]
+
+
+def _usable_cpus() -> int:
+    """The CPUs this process may run on (all of them where the OS cannot say)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
