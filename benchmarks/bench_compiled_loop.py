@@ -1,6 +1,8 @@
 """The compiled run loop against the reference loop, kinematic mode (``iiwa_coop.run.compiled``).
 
-For circle10 and ring100 in kinematic mode (``rnn``, the paper's scheme): the CPU time per
+For circle10 and ring100 in kinematic mode (``rnn``, the paper's scheme), and
+circle10_faults (its six faults) and rhodonea6 (its switch at 5 s) over their whole 10 s
+(their windows are in time, so ``--duration`` leaves them alone): the CPU time per
 control period of the simulation loop (``Simulation.run``: sensing, controller, recording,
 the kinematic step; the clearance measured afterwards left out), with ``loop="reference"``
 and with the compiled loop, interleaved in every repetition on the same scene; and the
@@ -44,8 +46,10 @@ def whole_cpu_s(s, scene, loop: str) -> float:
     return time.thread_time() - started
 
 
-def bench(name: str, duration_s: float, reps: int) -> None:
-    s, _ = load_scenario(f"scenarios/{name}.yaml", [*QUIET, f"duration={duration_s}"])
+def bench(name: str, duration_s: float | None, reps: int) -> None:
+    """The figures of scenario ``name`` over ``duration_s`` (None: its own)."""
+    length = [] if duration_s is None else [f"duration={duration_s}"]
+    s, _ = load_scenario(f"scenarios/{name}.yaml", [*QUIET, *length])
     scene = build_scene_checked(s)
     for loop in LOOPS:  # compile and load every kernel first
         loop_cpu_s(s, scene, loop)
@@ -59,7 +63,7 @@ def bench(name: str, duration_s: float, reps: int) -> None:
             whole[loop].append(whole_cpu_s(s, scene, loop))
             compiled_share = max(compiled_share, compiled / periods)
     ref, fast = per_period["reference"], per_period["compiled"]
-    print(f"{name}, kinematic, {duration_s:g} s, {reps} repetitions (CPU time)")
+    print(f"{name}, kinematic, {s.duration:g} s, {reps} repetitions (CPU time)")
     print(f"  periods the compiled loop ran: {100 * compiled_share:.1f} %")
     for label, (a, b) in {
         "loop, us per period": (ref, fast),
@@ -79,6 +83,8 @@ def main() -> None:
     args = parser.parse_args()
     for name in ("circle10", "ring100"):
         bench(name, args.duration, args.reps)
+    for name in ("circle10_faults", "rhodonea6"):
+        bench(name, None, args.reps)
 
 
 if __name__ == "__main__":

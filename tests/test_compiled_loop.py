@@ -4,6 +4,7 @@ reached through the bindings' addresses, checked, and the fallback when it is no
 
 from __future__ import annotations
 
+import json
 import random
 import warnings
 
@@ -15,7 +16,7 @@ from iiwa_coop.config import apply_override, parse_scenario
 from iiwa_coop.config.checks import check_cost
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.run import compiled, sim
-from iiwa_coop.run.assemble import build_scene_checked
+from iiwa_coop.run.assemble import build_fault_plan, build_scene_checked, build_schedule
 from iiwa_coop.run.sim import Simulation, simulate
 from iiwa_coop.world.capi import c_api_problem
 from tests.conftest import SCENARIOS, load_raw
@@ -108,6 +109,93 @@ POSE_CASES = {
 }
 
 
+# circle10_faults' six faults, their windows scaled from its 10 s to 1 s.
+EVERY_FAULT_IN_1_S = "faults=" + json.dumps([
+    {"type": "packet_loss", "probability": 0.2},
+    {"type": "link_down", "edge": [4, 9], "from": 0.2, "to": 0.4},
+    {"type": "delay", "steps": 3, "from": 0.4, "to": 0.5},
+    {"type": "leader_loss", "arm": 5, "at": 0.6},
+    {"type": "sensor_noise", "std": 5.0e-5, "from": 0.7, "to": 0.8},
+    {"type": "actuator_fault", "arm": 2, "joint": 1, "from": 0.85, "to": 0.9},
+])  # fmt: skip
+# rhodonea6's switch (Fig. 4a -> 4b) at 0.3 s, and back to the ring at 0.6 s.
+TWO_SWITCHES = "topology.switches=" + json.dumps([
+    {"at": 0.3, "edges": [[1, 3], [3, 5], [5, 1], [2, 4], [4, 6], [6, 2], [1, 2]],
+     "leaders": [2, 6]},
+    {"at": 0.6, "edges": [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1]], "leaders": [1, 3]},
+])  # fmt: skip
+NETWORK_CASES = {
+    "every fault, kinematic": ("circle10_faults", ["duration=1.0", EVERY_FAULT_IN_1_S]),
+    "every fault, physics": (
+        "circle10_faults",
+        ["mode=physics", "duration=1.0", EVERY_FAULT_IN_1_S],
+    ),
+    "every fault, first-order hold, every 3rd period recorded": (
+        "circle10_faults",
+        ["duration=1.0", EVERY_FAULT_IN_1_S, "observer.hold=first_order", "output.record_every=3"],
+    ),
+    "every fault, the pose task": ("circle10_pose", ["duration=1.0", EVERY_FAULT_IN_1_S]),
+    "two switches": ("rhodonea6", ["mode=physics", "duration=0.9", TWO_SWITCHES]),
+    "two switches, first-order hold, centralized": (
+        "rhodonea6",
+        ["duration=0.9", TWO_SWITCHES, "observer.hold=first_order",
+         "controller.method=centralized"],
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "overrides"), NETWORK_CASES.values(), ids=NETWORK_CASES.keys())
+def test_faults_and_switches_run_the_same_in_both_loops(name, overrides):
+    """Packet loss (its draws taken ahead from the fault's own generator), a link down, a
+    delay, a lost leader, sensor noise (drawn ahead too), a stuck joint, and switching
+    topologies (the hold restarts at a switch): the same periods, messages and recorded
+    fault series as the reference loop's."""
+    s = _scenario(name, *overrides)
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled > 0.5 * rollout.control_steps
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops():
+    """Centring and least squares leave most periods unsure, so most are handed to Python
+    after their controller ran compiled: the draws taken ahead are spent only up to the
+    period handed over, its noisy measurement and its stuck joint recorded as the
+    reference records them."""
+    s = _scenario(
+        "circle10_faults",
+        "duration=1.0",
+        EVERY_FAULT_IN_1_S,
+        "controller.redundancy=centring",
+        "controller.infeasible=least_squares",
+    )
+    rollout, periods_compiled = _compiled_run(s)
+    assert 0 < periods_compiled < 0.5 * rollout.control_steps
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def test_the_draws_taken_ahead_are_those_the_python_loop_draws():
+    """Two chunks' packet-loss and sensor-noise draws taken ahead
+    (FaultPlan.draw_ahead), against a second plan asked step by step (lost,
+    sensor_noise), and the generators left by FaultPlan.spend where that plan's are."""
+    s = _scenario("circle10_faults", "duration=1.0", EVERY_FAULT_IN_1_S)
+    plan, alone = (build_fault_plan(s, build_schedule(s)) for _ in range(2))
+    assert plan is not None and alone is not None
+    table = plan.table(compiled.CHUNK_PERIODS)
+    for first, last, ran in [(690, 889, 750), (751, 950, 950)]:
+        plan.draw_ahead(table, first, last)
+        for step in range(first, ran + 1):
+            lost, noise = alone.lost(step), alone.sensor_noise(step)
+            assert lost is not None
+            drawn = table.loss_draws[0, step - first] < 0.2
+            np.testing.assert_array_equal(drawn, lost, strict=True)
+            if noise is not None:
+                row = step - max(700, first)
+                np.testing.assert_array_equal(5.0e-5 * table.noise_draws[0, row], noise)
+        plan.spend(first, ran)
+    for mine, theirs in zip(plan._rngs, alone._rngs, strict=True):
+        assert mine.bit_generator.state == theirs.bit_generator.state
+
+
 @pytest.mark.parametrize(("name", "overrides"), POSE_CASES.values(), ids=POSE_CASES.keys())
 def test_the_pose_task_runs_the_same_in_both_loops(name, overrides):
     """The 6-D task: the flanges' rotations and the Jacobians' rotational rows sensed, the
@@ -181,7 +269,7 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     def poisoned(first, last, *args):
         calls.append(first)
         if len(calls) == 3:
-            state = args[-4]
+            state = args[-5]
             state.qpos[state.qpos_adr[2, 0]] = np.nan
         return real(first, last, *args)
 
@@ -209,6 +297,20 @@ def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
         if periods_compiled:
             covered.append(path.stem)
     assert covered == ["circle10", "circle10_pose", "ring100", "tray6"]  # not avoidance
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("name", "mode"),
+    [("circle10_faults", "kinematic"), ("circle10_faults", "physics"), ("rhodonea6", "kinematic")],
+)
+def test_the_shipped_fault_and_switch_scenarios_run_the_same_in_both_loops(name, mode):
+    """circle10_faults (its six faults) in both modes and rhodonea6 (its switch at 5 s),
+    whole: the compiled loop runs them as the reference loop does."""
+    s = _scenario(name, f"mode={mode}")
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled > 0.5 * rollout.control_steps
+    _assert_same(simulate(s, loop="reference"), rollout)
 
 
 @pytest.mark.slow

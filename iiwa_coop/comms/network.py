@@ -28,10 +28,11 @@ the same rules (:meth:`Network.post`, which also says how old each message is).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from iiwa_coop.comms.faults import FaultPlan
+from iiwa_coop.comms.faults import FaultPlan, network_faults_into
 from iiwa_coop.comms.topology import Schedule
 from iiwa_coop.jit import njit
 
@@ -87,6 +88,51 @@ class Post:
     age_steps: np.ndarray  # (E,) control periods since it was sent (0: this period)
     leaders: np.ndarray  # (N,) bool: who hears the command node now
     topology_index: int  # which entry of the schedule is in force
+
+
+class Mail(NamedTuple):
+    """The mailboxes of :class:`_Mailboxes` (its own arrays, so both loops share their
+    state) and the scratch of one period's delivery, as the compiled loop reads them; with
+    no communication faults, empty."""
+
+    in_topology: np.ndarray  # (T, P) bool: the pairs each topology sends
+    src: np.ndarray  # (P,) int64: each pair's sender
+    dst: np.ndarray  # (P,) int64: each pair's receiver
+    sent_vhat: np.ndarray  # (D, N, d) what every arm sent over the last D periods
+    sent_disp: np.ndarray
+    sent_rate: np.ndarray
+    box_vhat: np.ndarray  # (P, d) the last value each pair received
+    box_disp: np.ndarray
+    box_rate: np.ndarray
+    sent_step: np.ndarray  # (P,) int64: the step it was sent at (-1: empty)
+    age_prev: np.ndarray  # (P,) int64
+    rows: np.ndarray  # (P,) int64: 0, 1, 2, ...
+    up: np.ndarray  # (P,) bool scratch: the pairs up this period
+    lost: np.ndarray  # (P,) bool scratch: the pairs packet loss drops
+    lost_leaders: np.ndarray  # (N,) bool scratch
+    out_dst: np.ndarray  # (P,) int64: the delivered messages' receivers
+    out_vhat: np.ndarray  # (P, d) the delivered messages
+    out_disp: np.ndarray
+    out_rate: np.ndarray
+    irregular: np.ndarray  # (N,) bool: Delivery.irregular
+    counts: np.ndarray  # (3,) int64: delivered, up, lost
+
+
+class CompiledNetwork(NamedTuple):
+    """The network as the compiled run loop delivers its messages (:meth:`Network.compiled`,
+    :func:`plain_delivery`, :func:`mailed_delivery`): T topologies of at most E messages
+    over N arms, the topology in force at each period of a chunk, and the mailboxes where
+    communication faults route the messages (``mailed``)."""
+
+    src: np.ndarray  # (T, E) int64: topology k's senders, its first n_messages[k] entries
+    dst: np.ndarray  # (T, E) int64: their receivers
+    n_messages: np.ndarray  # (T,) int64
+    leaders: np.ndarray  # (T, N) bool: who hears the command node (before leader loss)
+    topology: np.ndarray  # (C,) int64: the topology of each period of the chunk
+    mailed: bool
+    mail: Mail
+    heard_leaders: np.ndarray  # (N,) bool: the leaders of the last period mailed
+    no_restart: np.ndarray  # (N,) bool, all False: plain links never restart a hold
 
 
 class Network:
@@ -152,13 +198,35 @@ class Network:
         age = self._faults.step_of(t_s) - mail.sent_step[pairs]
         return Post(mail.src[pairs], heard.dst, heard.sent_vhat, age, heard.leaders, k)
 
-    def fixed_links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """``(src, dst, leaders)`` of every period's delivery where they never change (one
-        topology, no communication fault): what the compiled run loop delivers with, as
-        :meth:`exchange` does; None otherwise."""
-        if self._mail is not None or len(self._links) != 1:
-            return None
-        return (*self._links[0], self._leaders[0])
+    def compiled(self, periods: int) -> CompiledNetwork:
+        """The network as the compiled run loop delivers it, for chunks of up to
+        ``periods`` periods (:class:`CompiledNetwork`); its mailboxes are this network's."""
+        n_arms = self.schedule.n_arms
+        width = max(max(src.size for src, _ in self._links), 1)
+        src = np.zeros((len(self._links), width), np.int64)
+        dst = np.zeros_like(src)
+        for k, (s, d) in enumerate(self._links):
+            src[k, : s.size], dst[k, : d.size] = s, d
+        count = np.array([s.size for s, _ in self._links], np.int64)
+        mail = self._mail.compiled() if self._mail is not None else _no_mail(n_arms)
+        return CompiledNetwork(
+            src, dst, count, np.array(self._leaders), np.zeros(periods, np.int64),
+            self._mail is not None, mail, np.zeros(n_arms, np.bool_),
+            np.zeros(n_arms, np.bool_),
+        )  # fmt: skip
+
+    def topologies_into(self, out: np.ndarray, first: int, dt_s: float) -> None:
+        """``out[m]``: the index of the topology in force in period ``first + m`` (of
+        ``dt_s``), as :meth:`exchange` finds it."""
+        t_s = np.arange(first, first + out.size) * dt_s
+        out[:] = np.searchsorted(self.schedule.times_s, t_s, side="right") - 1
+
+    def take_counts(self, compiled: CompiledNetwork) -> None:
+        """The counts of the last period the compiled loop delivered, as :meth:`telemetry`
+        reports them."""
+        if self._mail is not None:
+            _, n_up, n_lost = compiled.mail.counts
+            self._mail.counts = {"links_up": np.array(n_up), "messages_lost": np.array(n_lost)}
 
     def leaders_at(self, t_s: float) -> np.ndarray:
         """(N,) bool: who hears the command node in the period at ``t_s`` (leader loss
@@ -198,6 +266,18 @@ class InboxLayout:
                 self.index[j, i] = k
 
 
+def _no_mail(n_arms: int) -> Mail:
+    """The empty :class:`Mail` of a network without communication faults."""
+    pairs, arms = np.zeros(0, np.int64), np.zeros(n_arms, np.bool_)
+    return Mail(
+        np.zeros((1, 0), np.bool_), pairs, pairs, np.zeros((1, n_arms, 0)),
+        np.zeros((1, n_arms, 0)), np.zeros((1, n_arms, 0)), np.zeros((0, 0)), np.zeros((0, 0)),
+        np.zeros((0, 0)), pairs, pairs, pairs, np.zeros(0, np.bool_), np.zeros(0, np.bool_),
+        arms, pairs, np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)), arms.copy(),
+        np.zeros(3, np.int64),
+    )  # fmt: skip
+
+
 class _Mailboxes:
     """One mailbox per directed pair of ``schedule.message_pairs``, and a ring buffer of
     what every arm sent over the last ``max_delay_steps + 1`` periods. ``widths``: the sizes of
@@ -226,6 +306,20 @@ class _Mailboxes:
         self._no_loss = np.zeros(n_pairs, np.bool_)
         self._rows = np.arange(n_pairs, dtype=np.int64)
         self.counts: dict[str, np.ndarray] = {}
+
+    def compiled(self) -> Mail:
+        """These mailboxes as the compiled loop reads them (:class:`Mail`)."""
+        n_pairs, n_arms = self.src.size, self.n_arms
+        return Mail(
+            np.array(self.in_topology, np.bool_).reshape(-1, n_pairs),
+            self.src.astype(np.int64), self.dst.astype(np.int64), self.sent_vhat,
+            self.sent_disp, self.sent_rate, self.box_vhat, self.box_disp, self.box_rate,
+            self.sent_step, self.age_prev, self._rows, np.zeros(n_pairs, np.bool_),
+            np.zeros(n_pairs, np.bool_), np.zeros(n_arms, np.bool_),
+            np.zeros(n_pairs, np.int64), np.zeros_like(self.box_vhat),
+            np.zeros_like(self.box_disp), np.zeros_like(self.box_rate),
+            np.zeros(n_arms, np.bool_), np.zeros(3, np.int64),
+        )  # fmt: skip
 
     def exchange(
         self,
@@ -320,3 +414,43 @@ def _deliver(
         out_rate[n] = box_rate[p]
         n += 1
     counts[0] = n
+
+
+@njit(cache=True, inline="always")
+def plain_delivery(net, k, vhat, disp, rate):
+    """What :meth:`Network.exchange` delivers through topology ``k`` without communication
+    faults, of the senders' ``vhat``, ``disp`` and ``rate`` (N, d): ``(src, dst, sent_vhat,
+    sent_disp, sent_rate, leaders, restart)`` as :class:`Delivery` holds them (``restart``
+    its ``irregular``: none)."""
+    n = net.n_messages[k]
+    return net.src[k, :n], net.dst[k, :n], vhat, disp, rate, net.leaders[k], net.no_restart
+
+
+@njit(cache=True)
+def mailed_delivery(net, faults, step, k, vhat, disp, rate):
+    """What :meth:`Network.exchange` delivers at step ``step`` through topology ``k`` and
+    the mailboxes, ``faults`` a :class:`~iiwa_coop.comms.faults.FaultTable` after
+    :func:`~iiwa_coop.comms.faults.faults_at`, as :func:`plain_delivery` returns it
+    (``restart`` the arms whose messages' age changed); the leaders also into
+    ``net.heard_leaders``."""
+    mail = net.mail
+    slot = step % mail.sent_vhat.shape[0]
+    mail.sent_vhat[slot], mail.sent_disp[slot], mail.sent_rate[slot] = vhat, disp, rate
+    delay = network_faults_into(
+        faults, step, mail.in_topology[k], mail.up, mail.lost, mail.lost_leaders
+    )
+    mail.irregular[:] = False
+    mail.counts[:] = 0
+    _deliver(
+        step, delay, mail.up, mail.lost, mail.src, mail.dst, mail.sent_vhat, mail.sent_disp,
+        mail.sent_rate, mail.box_vhat, mail.box_disp, mail.box_rate, mail.sent_step,
+        mail.age_prev, mail.out_dst, mail.out_vhat, mail.out_disp, mail.out_rate,
+        mail.irregular, mail.counts,
+    )  # fmt: skip
+    n = mail.counts[0]
+    for i in range(net.heard_leaders.size):
+        net.heard_leaders[i] = net.leaders[k, i] and not mail.lost_leaders[i]
+    return (
+        mail.rows[:n], mail.out_dst[:n], mail.out_vhat[:n], mail.out_disp[:n],
+        mail.out_rate[:n], net.heard_leaders, mail.irregular,
+    )  # fmt: skip

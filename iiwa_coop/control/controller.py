@@ -42,7 +42,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from iiwa_coop.comms.network import Delivery, Network
+from iiwa_coop.comms.network import CompiledNetwork, Delivery, Network
 from iiwa_coop.control.avoidance import Avoidance
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.observer import VelocityObserver, observer_step
@@ -324,20 +324,17 @@ class PeriodStatus(NamedTuple):
 
 class CompiledPeriods(NamedTuple):
     """What a compiled loop reads and writes to run :class:`CooperativeController`'s periods
-    (:meth:`CooperativeController.compiled_periods`): the network's fixed links, the
+    (:meth:`CooperativeController.compiled_periods`): the network as it delivers, the
     observer's constants, the controller's, the RNN's state, and the two work sets."""
 
-    src: np.ndarray
-    dst: np.ndarray
-    leaders: np.ndarray
-    restart: np.ndarray  # (N,) bool, all False: the fixed links never restart a hold
-    ramp_on: bool
+    network: CompiledNetwork
+    ramp_on: bool  # the first-order hold extrapolates (but not in a period that switches)
     shared: bool
     coeffs: np.ndarray
     ee_pos0: np.ndarray
     v_d_prev: np.ndarray  # (3,) the last period's v_d, updated as periods run
     qp_params: np.ndarray
-    topology_index: int
+    topology_index: np.ndarray  # (1,) int64: the topology in force, updated as periods run
     x: np.ndarray
     lam: np.ndarray
     steps: np.ndarray
@@ -713,19 +710,17 @@ class CooperativeController:
             signals["formation_error_rot"] = work.e[:, 3:]
         return signals
 
-    def compiled_periods(self, dt_s: float) -> CompiledPeriods | None:
+    def compiled_periods(self, dt_s: float, chunk_periods: int) -> CompiledPeriods | None:
         """The state through which a compiled loop (:mod:`iiwa_coop.run.compiled`) runs this
-        controller's next periods of ``dt_s`` itself, as :meth:`command` would, to the bit;
-        :meth:`resume` takes it back. None where it cannot: avoidance, a
-        solver other than the RNN (16), links that change (faults, a switching topology),
-        a subclass or a method replaced on the instance, or before the first period (the
-        observer's hold has no history yet)."""
-        links = self.network.fixed_links()
+        controller's next periods of ``dt_s``, up to ``chunk_periods`` a call, itself, as
+        :meth:`command` would, to the bit; :meth:`resume` takes it back. None where it
+        cannot: avoidance, a solver other than the RNN (16), a subclass or a method
+        replaced on the instance, or before the first period (the observer's hold has no
+        history yet)."""
         solver = self.solver
         if (
             type(self) is not CooperativeController
             or any(callable(getattr(CooperativeController, name, None)) for name in vars(self))
-            or links is None
             or self.avoidance is not None
             or type(solver) is not RNNSolver
             or self.observer._heard_prev is None
@@ -740,8 +735,9 @@ class CooperativeController:
         if pose is not None:
             grasps = PosePeriods(pose.lever, self._k_r, pose.ee_pos0, pose.ee_rot0)
         return CompiledPeriods(
-            *links, self._no_restart, ramp_on, shared, coeffs, self.ee_pos0,
-            np.array(self._v_d_prev, dtype=np.float64), self.qp_params, int(self._topology_index),
+            self.network.compiled(chunk_periods), ramp_on, shared, coeffs, self.ee_pos0,
+            np.array(self._v_d_prev, dtype=np.float64), self.qp_params,
+            np.array([self._topology_index], np.int64),
             rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack, solver._least_squares,
             solver._params, solver._status, self._works, self._flip, grasps,
         )  # fmt: skip
@@ -759,15 +755,20 @@ class CooperativeController:
         solver = self.solver
         assert isinstance(solver, RNNSolver)
         result = PeriodStatus(*solver._status[0].item())
+        net, index = periods.network, int(periods.topology_index[0])
         if not result.delivered:
-            n_arms = len(done.vhat)
-            raise ConfigError("Delivery.dst", periods.dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+            n_arms, dst = len(done.vhat), net.dst[index, : net.n_messages[index]]
+            raise ConfigError("Delivery.dst", dst.tolist(), f"arm ids in 0..{n_arms - 1}")
+        if index != self._topology_index:
+            self._topology_index, self._index_signal = index, np.array(index)
+        self.network.take_counts(net)
         solver.rnn.finish(result.status, result.held_arms, done.lo, done.hi)
         solver._last_infeasible = done.infeasible
         if result.n_unsure:
             qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, None)
             check_unsure(qps, done.infeasible)
-        self._signals = self._period_signals(before.vhat, done, periods.leaders)
+        leaders = net.heard_leaders if net.mailed else net.leaders[index]
+        self._signals = self._period_signals(before.vhat, done, leaders.copy())
 
     def _rows(self, sensing: Sensing) -> Inequalities | None:
         """The damper rows at the sensed state, the solver's multipliers moved to their

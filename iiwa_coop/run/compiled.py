@@ -6,8 +6,10 @@ It runs what :class:`~iiwa_coop.run.sim.Simulation` runs, period by period and t
 observer (7), the formation feedback (9)-(10), the QP (12) and the RNN (16), one
 :func:`~iiwa_coop.control.controller.rnn_period` call), the row of the recorded periods, and
 the actuation: ``mj_step2`` and ``mj_step`` (physics) or the kinematic step ``q <- q + x dt``
-with MuJoCo's forward kinematics. It covers ``method: rnn`` and ``no_feedback`` on the
-position and pose tasks, in both modes, without faults, avoidance or a switching topology;
+with MuJoCo's forward kinematics. It covers ``method: rnn``, ``no_feedback`` and
+``centralized`` on the position and pose tasks, in both modes, with every fault type and a
+switching topology (the random faults' draws taken ahead for each chunk from the run's own
+generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not avoidance;
 every other run takes the reference loop.
 
 A period that needs Python (a QP whose certificate is unsure, decided exactly by daqp; a
@@ -31,6 +33,8 @@ import mujoco
 import numpy as np
 from numba import carray
 
+from iiwa_coop.comms.faults import FaultPlan, FaultTable, actuated_into, faults_at, measured_into
+from iiwa_coop.comms.network import mailed_delivery, plain_delivery
 from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
 from iiwa_coop.jit import is_compiled, njit
@@ -56,8 +60,11 @@ from iiwa_coop.world.sensor import (
 from iiwa_coop.world.wrench import weld_signals_into
 
 CHUNK_PERIODS = 200
-"""Periods per compiled call at most: the loop's progress interval; in a chunk of
-circle10's (about 10 ms) a signal waits far less than the 0.5 s a stop may take."""
+"""The loop's progress interval: a compiled call runs up to the next multiple of it (so
+``CHUNK_PERIODS + 1`` periods at most, :data:`CHUNK_ROOM`); in a chunk of circle10's
+(about 10 ms) a signal waits far less than the 0.5 s a stop may take."""
+CHUNK_ROOM = CHUNK_PERIODS + 1
+"""The periods of one compiled call at most: the room of its per-period arrays."""
 
 SERIES = (
     "t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d", "vhat", "lam", "formation_error",
@@ -73,6 +80,10 @@ PHYSICS_SERIES = (
     "internal_wrench", "contact_force_n",
 )  # fmt: skip
 """The physics mode's recorded series, after :data:`SERIES`, in the recorder's order."""
+FAULT_SERIES = (
+    "fault_active", "links_up", "messages_lost", "ee_pos_measured", "joint_vel_target"
+)  # fmt: skip
+"""The faults' recorded series, last, those of the run's faults (:func:`fault_series`)."""
 MAX_JOINT_SPEED_RAD_S = 50.0
 """Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded."""
 
@@ -158,16 +169,47 @@ class LoopState(NamedTuple):
     contact: np.ndarray  # (6,) one contact's force
 
 
-@njit(cache=True, nogil=True)
-def period_args(s, c, old, new, d_0, v_d, lever, k_r):
+class FaultPeriods(NamedTuple):
+    """The faults as the compiled periods apply them: the run's
+    :class:`~iiwa_coop.comms.faults.FaultTable` (none: an empty one) and the period's
+    flanges as measured (N, 3) (sensor noise added), the noise's scratch, and the
+    joint-velocity targets as actuated (N, 7) (stuck joints at zero)."""
+
+    table: FaultTable
+    seen: np.ndarray
+    noise: np.ndarray
+    target: np.ndarray
+
+
+def fault_periods(faults: FaultPlan | None, n_arms: int) -> FaultPeriods:
+    """The :class:`FaultPeriods` of a run with ``faults`` (None: none), chunks of up to
+    :data:`CHUNK_ROOM` periods."""
+    table = FaultPlan.none(n_arms) if faults is None else faults.table(CHUNK_ROOM)
+    return FaultPeriods(table, np.zeros((n_arms, 3)), np.zeros((n_arms, 3)), np.zeros((n_arms, 7)))
+
+
+def fault_series(faults: FaultPlan | None, mailed: bool) -> tuple[str, ...]:
+    """The series of :data:`FAULT_SERIES` a run with ``faults`` records (``mailed``: its
+    network routes messages through mailboxes, communication faults)."""
+    if faults is None:
+        return ()
+    kept = (True, mailed, mailed, faults.has_sensor, faults.has_actuator)
+    return tuple(name for name, kept in zip(FAULT_SERIES, kept, strict=True) if kept)
+
+
+@njit(inline="always")
+def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
     """The arguments of :func:`~iiwa_coop.control.controller.rnn_period` for a period that
     reads the work set ``old`` and writes ``new``, as the controller's command passes them
     (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
-    the reference ``d_0`` and ``v_d``, or the pose task's ``s_d`` and ``xi_d`` with its
-    ``lever`` and ``k_r``: None and 0 for the position task)."""
+    what the network delivered, ``heard`` (:func:`~iiwa_coop.comms.network.plain_delivery`),
+    whether the hold extrapolates; the reference ``d_0`` and ``v_d``, or the pose task's
+    ``s_d`` and ``xi_d`` with its ``lever`` and ``k_r``: None and 0 for the position
+    task)."""
+    src, dst, sent_vhat, sent_disp, sent_rate, leaders, restart = heard
     return (
-        c.src, c.dst, old.vhat, s.disp, old.rate, c.leaders,
-        old.vhat, old.z, old.heard, old.weight, c.restart, c.ramp_on, c.shared,
+        src, dst, sent_vhat, sent_disp, sent_rate, leaders,
+        old.vhat, old.z, old.heard, old.weight, restart, ramp_on, c.shared,
         s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, lever, k_r,
         c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
         c.status, None, None, None, None,
@@ -179,7 +221,7 @@ def period_args(s, c, old, new, d_0, v_d, lever, k_r):
 
 @njit(cache=True, nogil=True)
 def run_periods(
-    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec
+    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec, f
 ):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
@@ -188,7 +230,8 @@ def run_periods(
     :class:`~iiwa_coop.control.controller.PosePeriods`; None for the position task)
     ``(first period, s_d, xi_d)``; the recorder's arrays ``rec`` as
     :func:`recorded_arrays` orders them, its next ``row``, the work set ``flip`` the next
-    period writes, the count of infeasible periods no row holds).
+    period writes, the count of infeasible periods no row holds; the faults ``f``,
+    :class:`FaultPeriods`, their draws taken ahead from ``first``).
     Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
@@ -203,45 +246,65 @@ def run_periods(
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
             return SENSING_FAILED, k, flip, row, unrecorded
+        seen, target = s.ee_pos, c.x  # without faults: as sensed, as commanded
+        faulty = f.table.start.size > 0
+        if faulty:
+            faults_at(f.table, k)
+            measured_into(f.table, k, s.ee_pos, f.noise, f.seen)
+            seen = f.seen
         d_0, v_d = path_d[k - path_first], path_v[k - path_first]
         target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
         old, new = c.works[1 - flip], c.works[flip]
         if pose is None:
-            s.disp[:] = s.ee_pos - c.ee_pos0
+            s.disp[:] = seen - c.ee_pos0
         else:
-            pose_displacement_into(
-                s.ee_pos, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp
-            )
+            pose_displacement_into(seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp)
+        topology = c.network.topology[k - first]
+        if c.network.mailed:
+            heard = mailed_delivery(c.network, f.table, k, topology, old.vhat, s.disp, old.rate)
+        else:
+            heard = plain_delivery(c.network, topology, old.vhat, s.disp, old.rate)
+        ramp_on = c.ramp_on
+        if topology != c.topology_index[0]:  # a switch: the hold restarts
+            c.topology_index[0] = topology
+            ramp_on = False
         for r in range(target_v.shape[0]):
             s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
         if c.rnn_params[0].least_squares:
             c.least_squares[:] = old.infeasible
         if pose is None:
-            rnn_period(*period_args(s, c, old, new, target_d, target_v, None, 0.0))
+            args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0)
         else:
-            rnn_period(*period_args(s, c, old, new, target_d, target_v, pose.lever, pose.k_r))
+            args = period_args(
+                s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r
+            )
+        rnn_period(*args)
         flip = 1 - flip
         c.v_d_prev[:] = target_v
+        if faulty:
+            actuated_into(f.table, c.x, f.target)
+            target = f.target
         record = k % every == 0
-        if _needs_python(s, c, record):
+        if _needs_python(s, c, target, record):
             return HANDED_OVER, k, flip, row, unrecorded
         if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
-            _record(rec, row, k * dt_s, s, c, d_0, v_d, old.vhat, new)
+            _record(rec, row, k * dt_s, s, c, d_0, v_d, old.vhat, new, heard[5])
             if pose is not None:
                 _row2(rec[16], row, old.vhat[:, 3:])
                 _row2(rec[17], row, new.e[:, 3:])
             if s.physics:
                 _record_physics(rec, row, s)
+            _record_faults(rec, row, c, f.table.active, seen, target)
             row += 1
         elif new.infeasible.any():
             unrecorded += 1
         if s.physics:
-            _actuate(s, c.x)
+            _actuate(s, target)
         else:
             for i in range(q_kin.shape[0]):
                 for j in range(q_kin.shape[1]):
-                    q_kin[i, j] = q_kin[i, j] + c.x[i, j] * dt_s
+                    q_kin[i, j] = q_kin[i, j] + target[i, j] * dt_s
                     s.qpos[s.qpos_adr[i, j]] = q_kin[i, j]
             call_model_data(s.kinematics, s.model, s.data)
             call_model_data(s.com_pos, s.model, s.data)
@@ -249,14 +312,15 @@ def run_periods(
 
 
 @njit(inline="always")
-def _needs_python(s, c, record):
+def _needs_python(s, c, target, record):
     """Whether the Python loop ends this period: its solver failed, its certificate left
-    arms unsure (daqp decides them), its command is not finite (or, kinematic, too fast),
-    or a physics row needs the welds' general path (not all active in arm order)."""
+    arms unsure (daqp decides them), its command is not finite (or, kinematic, its
+    ``target`` too fast), or a physics row needs the welds' general path (not all active in
+    arm order)."""
     status = c.status[0]
     if not status.delivered or status.status != 0 or status.n_unsure > 0:
         return True
-    if not all_finite(c.x) or not (s.physics or all_within(c.x, s.max_speed)):
+    if not all_finite(c.x) or not (s.physics or all_within(target, s.max_speed)):
         return True
     if record and s.physics:
         all_active = read_int(s.data + s.fields.ne) == 6 * s.first_rows.shape[0]
@@ -280,7 +344,7 @@ def _row2(dest, row, src):
 
 
 @njit(inline="always")
-def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work):
+def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work, leaders):
     """Row ``row`` of the recorder's arrays ``rec`` (:data:`SERIES`), as the Python loop
     writes it."""
     rec[0][row] = t_s
@@ -297,9 +361,25 @@ def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work):
     _row1(rec[11], row, work.kkt_dual)
     _row1(rec[12], row, work.kkt_complementarity)
     _row1(rec[13], row, work.infeasible)
-    _row1(rec[14], row, c.leaders)
-    rec[15][row] = c.topology_index
+    _row1(rec[14], row, leaders)
+    rec[15][row] = c.topology_index[0]
     _row2(rec[18], row, s.ee_quat)
+
+
+@njit(inline="always")
+def _record_faults(rec, row, c, active, seen, target):
+    """The faults' part of row ``row`` (:data:`FAULT_SERIES`): those in force, the network's
+    counts, the flanges as measured and the targets as actuated, of the series the run
+    records (the others stand in empty)."""
+    if rec[27].shape[0] > 0:
+        _row1(rec[27], row, active)
+    if rec[28].shape[0] > 0:
+        rec[28][row] = c.network.mail.counts[1]
+        rec[29][row] = c.network.mail.counts[2]
+    if rec[30].shape[0] > 0:
+        _row2(rec[30], row, seen)
+    if rec[31].shape[0] > 0:
+        _row2(rec[31], row, target)
 
 
 @njit(inline="always")
@@ -359,28 +439,30 @@ def _actuate(s, x):
         call_model_data(s.step, s.model, s.data)
 
 
-def recorded_names(pose: bool, physics: bool) -> tuple[str, ...]:
+def recorded_names(pose: bool, physics: bool, faults: tuple[str, ...] = ()) -> tuple[str, ...]:
     """The series a run records, in the recorder's order: :data:`SERIES`, the pose task's
-    :data:`POSE_SERIES`, ``ee_quat``, then in physics mode :data:`PHYSICS_SERIES`."""
-    return (
-        SERIES + (POSE_SERIES if pose else ()) + ("ee_quat",) + (PHYSICS_SERIES if physics else ())
-    )
+    :data:`POSE_SERIES`, ``ee_quat``, in physics mode :data:`PHYSICS_SERIES`, then the
+    faults' (:func:`fault_series`)."""
+    head = SERIES + (POSE_SERIES if pose else ()) + ("ee_quat",)
+    return head + (PHYSICS_SERIES if physics else ()) + faults
 
 
 def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndarray, ...]:
     """The recorder's ``arrays`` as :func:`run_periods` writes them, every run's layout
-    (``recorded_names(True, True)``): a series the run does not record (the pose task's, the
-    physics') stands in as an empty array of its kind, so that one compiled kernel serves
-    every run of a kind."""
+    (``recorded_names(True, True, FAULT_SERIES)``): a series the run does not record (the
+    pose task's, the physics', the faults') stands in as an empty array of its kind, so
+    that one compiled kernel serves every run of a kind."""
     shapes = {
         "omega_hat": (n_arms, 3), "formation_error_rot": (n_arms, 3), "qvel": (n_arms, 7),
         "payload_pos": (3,), "payload_quat": (4,), "weld_violation": (n_arms,),
         "weld_force": (n_arms,), "weld_wrench": (n_arms, 6), "internal_wrench": (n_arms, 6),
-        "contact_force_n": (),
+        "contact_force_n": (), "fault_active": (0,), "links_up": (), "messages_lost": (),
+        "ee_pos_measured": (n_arms, 3), "joint_vel_target": (n_arms, 7),
     }  # fmt: skip
+    kinds = {"fault_active": np.bool_, "links_up": np.int64, "messages_lost": np.int64}
     return tuple(
-        arrays[name] if name in arrays else np.zeros((0, *shapes[name]))
-        for name in recorded_names(True, True)
+        arrays[name] if name in arrays else np.zeros((0, *shapes[name]), kinds.get(name, float))
+        for name in recorded_names(True, True, FAULT_SERIES)
     )
 
 

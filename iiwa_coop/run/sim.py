@@ -34,15 +34,19 @@ from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completio
 from iiwa_coop.run.assemble import RunPlan, assemble
 from iiwa_coop.run.compiled import (
     CHUNK_PERIODS,
+    CHUNK_ROOM,
     HANDED_OVER,
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
     SENSING_FAILED,
+    FaultPeriods,
     LoopState,
     all_finite,
     all_within,
     c_api_ready,
     compile_pays,
+    fault_periods,
+    fault_series,
     loop_state,
     recorded_arrays,
     recorded_names,
@@ -199,7 +203,7 @@ class Simulation:
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
         self.periods_compiled = 0
-        self._compiled: tuple[CompiledPeriods, LoopState] | None = None
+        self._compiled: tuple[CompiledPeriods, LoopState, FaultPeriods] | None = None
         self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
@@ -231,38 +235,40 @@ class Simulation:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState] | None:
+    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState, FaultPeriods] | None:
         """What the compiled loop runs this run's next periods from, after its first; None
         where it does not cover the run (it then takes this loop)."""
         sensing = self.sensing
-        series = recorded_names(sensing.ee_rot is not None, self.physics)
         if (
             self.loop == "reference"
             or self.part_times is not None
-            or self.faults is not None
             or sensing.payload_pose is not None
-            or tuple(self._names) != series
             or not isinstance(self.controller, CooperativeController)
         ):
             return None
-        periods = self.controller.compiled_periods(self.s.control_dt)
+        periods = self.controller.compiled_periods(self.s.control_dt, CHUNK_ROOM)
         if periods is None:
+            return None
+        faults = fault_series(self.faults, periods.network.mailed)
+        if tuple(self._names) != recorded_names(sensing.ee_rot is not None, self.physics, faults):
             return None
         self._flip = periods.flip
         actuators = (self._ctrl, self._load_ctrl)
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
-        chunk = self._chunk((periods, state), 1)
-        if self.loop == "auto" and not compile_pays(self.n_control, chunk):
+        compiled = periods, state, fault_periods(self.faults, self.scene.n_arms)
+        if self.loop == "auto" and not compile_pays(self.n_control, self._chunk(compiled, 1)):
             return None
         if not c_api_ready():
             return None
-        return periods, state
+        return compiled
 
-    def _chunk(self, compiled: tuple[CompiledPeriods, LoopState], first: int) -> tuple:
+    def _chunk(
+        self, compiled: tuple[CompiledPeriods, LoopState, FaultPeriods], first: int
+    ) -> tuple:
         """The arguments of :func:`~iiwa_coop.run.compiled.run_periods` for the periods from
         ``first`` to the next progress point (or the path's sampled block's end)."""
-        periods, state = compiled
+        periods, state, faults = compiled
         path = self.trajectory.block(first)
         pose = getattr(self.controller, "pose", None)
         reference = path if pose is None else pose.block(first, self.s.control_dt)
@@ -274,23 +280,31 @@ class Simulation:
             first, min(last, self.n_control - 1), self.s.control_dt,
             min(self.s.output.record_every, self.n_control), self.rec.rows,
             self.unrecorded_infeasible, self._flip, self.q_kin, path, reference, state,
-            periods, periods.pose, rec,
+            periods, periods.pose, rec, faults,
         )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
         """Periods from ``first`` to the next progress point through the compiled loop; a
         period it hands over is ended here. Returns the next period to run."""
         assert self._compiled is not None and isinstance(self.controller, CooperativeController)
-        periods = self._compiled[0]
+        periods, _, faults = self._compiled
         s, every = self.s, self.s.output.record_every
-        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(
-            *self._chunk(self._compiled, first)
-        )
+        chunk = self._chunk(self._compiled, first)
+        last = chunk[1]
+        in_force = periods.network.topology[: last - first + 1]
+        self.controller.network.topologies_into(in_force, first, s.control_dt)
+        if self.faults is not None:
+            self.faults.draw_ahead(faults.table, first, last)
+        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(*chunk)
+        if self.faults is not None:  # the draws of the periods that ran, no more
+            self.faults.spend(first, k if how == HANDED_OVER else k - 1)
         self.periods_compiled += k - first
         self.step = k
         if how == HANDED_OVER or k > first:
             self.controller.resume(periods, self._flip, self.sensing.jac)
         if how == HANDED_OVER:
+            if self.faults is not None and self.faults.has_sensor:
+                self._seen = self.sensing.moved(faults.seen.copy())
             self.finish_period(k, periods.x, k % every == 0)
             return k + 1
         if how == SENSING_FAILED:  # (mj_step1 ran) its checks fail here: SimulationError
