@@ -74,6 +74,8 @@ CASES = {
     "physics, two steps a period": ["mode=physics", "duration=0.4", "timestep=0.0005"],
     "physics, every 3rd period recorded": ["mode=physics", "duration=0.4", "output.record_every=3"],
     "physics, infeasible": ["mode=physics", "duration=1.2", "seed=0"],
+    "hold": ["duration=0.4", "controller.method=hold"],
+    "hold, physics": ["mode=physics", "duration=0.4", "controller.method=hold"],
 }
 EXPLODING = ["duration=0.6", "arms.velocity_limits=[-90, 90]", "controller.alpha=2000"]
 
@@ -135,6 +137,10 @@ NETWORK_CASES = {
         ["duration=1.0", EVERY_FAULT_IN_1_S, "observer.hold=first_order", "output.record_every=3"],
     ),
     "every fault, the pose task": ("circle10_pose", ["duration=1.0", EVERY_FAULT_IN_1_S]),
+    "every fault, hold": (
+        "circle10_faults",
+        ["mode=physics", "duration=1.0", EVERY_FAULT_IN_1_S, "controller.method=hold"],
+    ),
     "two switches": ("rhodonea6", ["mode=physics", "duration=0.9", TWO_SWITCHES]),
     "two switches, first-order hold, centralized": (
         "rhodonea6",
@@ -214,7 +220,7 @@ def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides
     the loop:
     QPs the certificate leaves unsure (handed over to daqp in Python), the infeasible
     seed, rows skipped, the resolved RNN's slack (least squares), the observer's holds,
-    and the period."""
+    the period, and ``hold`` (no controller: the loop's floor)."""
     s = _scenario("circle10", *overrides)
     rollout, periods_compiled = _compiled_run(s)
     assert periods_compiled > 0.5 * rollout.control_steps

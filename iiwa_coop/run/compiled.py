@@ -66,13 +66,15 @@ CHUNK_PERIODS = 200
 CHUNK_ROOM = CHUNK_PERIODS + 1
 """The periods of one compiled call at most: the room of its per-period arrays."""
 
+ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
+"""The recorded series every run writes first, in the recorder's order."""
 SERIES = (
-    "t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d", "vhat", "lam", "formation_error",
-    "equality_residual", "kkt_primal", "kkt_dual", "kkt_complementarity", "infeasible",
-    "leaders", "topology_index",
+    *ROW_HEAD, "vhat", "lam", "formation_error", "equality_residual", "kkt_primal",
+    "kkt_dual", "kkt_complementarity", "infeasible", "leaders", "topology_index",
 )  # fmt: skip
-"""The recorded series the compiled loop writes first, in the recorder's order; then
-:data:`POSE_SERIES` (the pose task), ``ee_quat``, and :data:`PHYSICS_SERIES` (physics)."""
+"""The recorded series the compiled loop writes first, the paper's controller's after
+:data:`ROW_HEAD`, in the recorder's order; then :data:`POSE_SERIES` (the pose task),
+``ee_quat``, and :data:`PHYSICS_SERIES` (physics)."""
 POSE_SERIES = ("omega_hat", "formation_error_rot")
 """The pose task's recorded series, after :data:`SERIES`."""
 PHYSICS_SERIES = (
@@ -236,6 +238,7 @@ def run_periods(
     last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
     ref_first, ref_d, ref_v = reference
+    held = np.zeros(q_kin.shape)  # hold's command
     for k in range(first, last + 1):
         if s.physics:
             call_model_data(s.step1, s.model, s.data)
@@ -246,58 +249,42 @@ def run_periods(
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
             return SENSING_FAILED, k, flip, row, unrecorded
-        seen, target = s.ee_pos, c.x  # without faults: as sensed, as commanded
+        seen = s.ee_pos  # without sensor noise: as sensed
         faulty = f.table.start.size > 0
         if faulty:
             faults_at(f.table, k)
             measured_into(f.table, k, s.ee_pos, f.noise, f.seen)
             seen = f.seen
         d_0, v_d = path_d[k - path_first], path_v[k - path_first]
-        target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
-        old, new = c.works[1 - flip], c.works[flip]
-        if pose is None:
-            s.disp[:] = seen - c.ee_pos0
+        if c is None:  # hold: zero joint velocity (numba prunes the branches on c)
+            cmd = held
         else:
-            pose_displacement_into(seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp)
-        topology = c.network.topology[k - first]
-        if c.network.mailed:
-            heard = mailed_delivery(c.network, f.table, k, topology, old.vhat, s.disp, old.rate)
-        else:
-            heard = plain_delivery(c.network, topology, old.vhat, s.disp, old.rate)
-        ramp_on = c.ramp_on
-        if topology != c.topology_index[0]:  # a switch: the hold restarts
-            c.topology_index[0] = topology
-            ramp_on = False
-        for r in range(target_v.shape[0]):
-            s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
-        if c.rnn_params[0].least_squares:
-            c.least_squares[:] = old.infeasible
-        if pose is None:
-            args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0)
-        else:
-            args = period_args(
-                s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r
-            )
-        rnn_period(*args)
-        flip = 1 - flip
-        c.v_d_prev[:] = target_v
+            old, new = c.works[1 - flip], c.works[flip]
+            target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
+            leaders = _control(s, c, pose, f.table, k, k - first, old, new, seen, target_d,
+                               target_v, dt_s)  # fmt: skip
+            flip = 1 - flip
+            cmd = c.x
+        target = cmd  # without a stuck joint: as commanded
         if faulty:
-            actuated_into(f.table, c.x, f.target)
+            actuated_into(f.table, cmd, f.target)
             target = f.target
         record = k % every == 0
-        if _needs_python(s, c, target, record):
+        if _needs_python(s, c, cmd, target, record):
             return HANDED_OVER, k, flip, row, unrecorded
         if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
-            _record(rec, row, k * dt_s, s, c, d_0, v_d, old.vhat, new, heard[5])
-            if pose is not None:
-                _row2(rec[16], row, old.vhat[:, 3:])
-                _row2(rec[17], row, new.e[:, 3:])
+            _record(rec, row, k * dt_s, s, cmd, d_0, v_d)
+            if c is not None:
+                _record_controller(rec, row, c, old.vhat, new, leaders)
+                if pose is not None:
+                    _row2(rec[16], row, old.vhat[:, 3:])
+                    _row2(rec[17], row, new.e[:, 3:])
             if s.physics:
                 _record_physics(rec, row, s)
-            _record_faults(rec, row, c, f.table.active, seen, target)
+            _record_faults(rec, row, f.table.active, seen, target)
             row += 1
-        elif new.infeasible.any():
+        elif c is not None and new.infeasible.any():
             unrecorded += 1
         if s.physics:
             _actuate(s, target)
@@ -312,15 +299,49 @@ def run_periods(
 
 
 @njit(inline="always")
-def _needs_python(s, c, target, record):
+def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s):
+    """The controller's period ``step`` (``period`` of the chunk) from the work set ``old``
+    into ``new``, the flanges as ``seen``, as :meth:`CooperativeController.command` runs it:
+    the displacements, the network's delivery, a switch restarting the hold, the command
+    node's rate, then :func:`~iiwa_coop.control.controller.rnn_period`. Returns the
+    leaders of the period."""
+    if pose is None:
+        s.disp[:] = seen - c.ee_pos0
+    else:
+        pose_displacement_into(seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp)
+    topology = c.network.topology[period]
+    if c.network.mailed:
+        heard = mailed_delivery(c.network, faults, step, topology, old.vhat, s.disp, old.rate)
+    else:
+        heard = plain_delivery(c.network, topology, old.vhat, s.disp, old.rate)
+    ramp_on = c.ramp_on
+    if topology != c.topology_index[0]:  # a switch: the hold restarts
+        c.topology_index[0] = topology
+        ramp_on = False
+    for r in range(target_v.shape[0]):
+        s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
+    if c.rnn_params[0].least_squares:
+        c.least_squares[:] = old.infeasible
+    if pose is None:
+        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0)
+    else:
+        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r)
+    rnn_period(*args)
+    c.v_d_prev[:] = target_v
+    return heard[5]
+
+
+@njit(inline="always")
+def _needs_python(s, c, cmd, target, record):
     """Whether the Python loop ends this period: its solver failed, its certificate left
-    arms unsure (daqp decides them), its command is not finite (or, kinematic, its
+    arms unsure (daqp decides them), its command ``cmd`` is not finite (or, kinematic, its
     ``target`` too fast), or a physics row needs the welds' general path (not all active in
     arm order)."""
-    status = c.status[0]
-    if not status.delivered or status.status != 0 or status.n_unsure > 0:
-        return True
-    if not all_finite(c.x) or not (s.physics or all_within(target, s.max_speed)):
+    if c is not None:
+        status = c.status[0]
+        if not status.delivered or status.status != 0 or status.n_unsure > 0:
+            return True
+    if not all_finite(cmd) or not (s.physics or all_within(target, s.max_speed)):
         return True
     if record and s.physics:
         all_active = read_int(s.data + s.fields.ne) == 6 * s.first_rows.shape[0]
@@ -344,15 +365,22 @@ def _row2(dest, row, src):
 
 
 @njit(inline="always")
-def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work, leaders):
-    """Row ``row`` of the recorder's arrays ``rec`` (:data:`SERIES`), as the Python loop
-    writes it."""
+def _record(rec, row, t_s, s, cmd, d_0, v_d):
+    """Row ``row`` of the recorder's arrays ``rec``, as the Python loop writes it: the
+    time, the arms, the command ``cmd`` and the path (:data:`ROW_HEAD`), ``ee_quat``."""
     rec[0][row] = t_s
     _row2(rec[1], row, s.q)
-    _row2(rec[2], row, c.x)
+    _row2(rec[2], row, cmd)
     _row2(rec[3], row, s.ee_pos)
     _row1(rec[4], row, d_0)
     _row1(rec[5], row, v_d)
+    _row2(rec[18], row, s.ee_quat)
+
+
+@njit(inline="always")
+def _record_controller(rec, row, c, vhat, work, leaders):
+    """The controller's part of row ``row`` (:data:`SERIES` after :data:`ROW_HEAD`): the
+    estimates the period started from, ``vhat``, and what it wrote, ``work``."""
     _row2(rec[6], row, vhat[:, :3])
     _row2(rec[7], row, c.lam)
     _row2(rec[8], row, work.e[:, :3])
@@ -363,19 +391,18 @@ def _record(rec, row, t_s, s, c, d_0, v_d, vhat, work, leaders):
     _row1(rec[13], row, work.infeasible)
     _row1(rec[14], row, leaders)
     rec[15][row] = c.topology_index[0]
-    _row2(rec[18], row, s.ee_quat)
+    if rec[28].shape[0] > 0:  # the mailboxes' counts (FAULT_SERIES)
+        rec[28][row] = c.network.mail.counts[1]
+        rec[29][row] = c.network.mail.counts[2]
 
 
 @njit(inline="always")
-def _record_faults(rec, row, c, active, seen, target):
-    """The faults' part of row ``row`` (:data:`FAULT_SERIES`): those in force, the network's
-    counts, the flanges as measured and the targets as actuated, of the series the run
-    records (the others stand in empty)."""
+def _record_faults(rec, row, active, seen, target):
+    """The faults' part of row ``row`` (:data:`FAULT_SERIES`, the mailboxes' counts left to
+    :func:`_record_controller`): those in force, the flanges as measured and the targets as
+    actuated, of the series the run records (the others stand in empty)."""
     if rec[27].shape[0] > 0:
         _row1(rec[27], row, active)
-    if rec[28].shape[0] > 0:
-        rec[28][row] = c.network.mail.counts[1]
-        rec[29][row] = c.network.mail.counts[2]
     if rec[30].shape[0] > 0:
         _row2(rec[30], row, seen)
     if rec[31].shape[0] > 0:
@@ -439,27 +466,36 @@ def _actuate(s, x):
         call_model_data(s.step, s.model, s.data)
 
 
-def recorded_names(pose: bool, physics: bool, faults: tuple[str, ...] = ()) -> tuple[str, ...]:
-    """The series a run records, in the recorder's order: :data:`SERIES`, the pose task's
+def recorded_names(
+    pose: bool, physics: bool, faults: tuple[str, ...] = (), controller: bool = True
+) -> tuple[str, ...]:
+    """The series a run records, in the recorder's order: :data:`SERIES` (only
+    :data:`ROW_HEAD` without a ``controller``: ``hold``), the pose task's
     :data:`POSE_SERIES`, ``ee_quat``, in physics mode :data:`PHYSICS_SERIES`, then the
     faults' (:func:`fault_series`)."""
-    head = SERIES + (POSE_SERIES if pose else ()) + ("ee_quat",)
-    return head + (PHYSICS_SERIES if physics else ()) + faults
+    head = (SERIES + (POSE_SERIES if pose else ())) if controller else ROW_HEAD
+    return head + ("ee_quat",) + (PHYSICS_SERIES if physics else ()) + faults
 
 
 def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndarray, ...]:
     """The recorder's ``arrays`` as :func:`run_periods` writes them, every run's layout
     (``recorded_names(True, True, FAULT_SERIES)``): a series the run does not record (the
-    pose task's, the physics', the faults') stands in as an empty array of its kind, so
-    that one compiled kernel serves every run of a kind."""
+    controller's with ``hold``, the pose task's, the physics', the faults') stands in as an
+    empty array of its kind, so that one compiled kernel serves every run of a kind."""
     shapes = {
-        "omega_hat": (n_arms, 3), "formation_error_rot": (n_arms, 3), "qvel": (n_arms, 7),
-        "payload_pos": (3,), "payload_quat": (4,), "weld_violation": (n_arms,),
+        "vhat": (n_arms, 3), "lam": (n_arms, 3), "formation_error": (n_arms, 3),
+        "equality_residual": (n_arms,), "kkt_primal": (n_arms,), "kkt_dual": (n_arms,),
+        "kkt_complementarity": (n_arms,), "infeasible": (n_arms,), "leaders": (n_arms,),
+        "topology_index": (), "omega_hat": (n_arms, 3), "formation_error_rot": (n_arms, 3),
+        "qvel": (n_arms, 7), "payload_pos": (3,), "payload_quat": (4,), "weld_violation": (n_arms,),
         "weld_force": (n_arms,), "weld_wrench": (n_arms, 6), "internal_wrench": (n_arms, 6),
         "contact_force_n": (), "fault_active": (0,), "links_up": (), "messages_lost": (),
         "ee_pos_measured": (n_arms, 3), "joint_vel_target": (n_arms, 7),
     }  # fmt: skip
-    kinds = {"fault_active": np.bool_, "links_up": np.int64, "messages_lost": np.int64}
+    kinds = {
+        "infeasible": np.bool_, "leaders": np.bool_, "topology_index": np.int64,
+        "fault_active": np.bool_, "links_up": np.int64, "messages_lost": np.int64,
+    }  # fmt: skip
     return tuple(
         arrays[name] if name in arrays else np.zeros((0, *shapes[name]), kinds.get(name, float))
         for name in recorded_names(True, True, FAULT_SERIES)

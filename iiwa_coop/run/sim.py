@@ -20,7 +20,12 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.config import Scenario
-from iiwa_coop.control.controller import CompiledPeriods, CooperativeController, Sensing
+from iiwa_coop.control.controller import (
+    CompiledPeriods,
+    CooperativeController,
+    HoldController,
+    Sensing,
+)
 from iiwa_coop.errors import (
     ControllerError,
     IiwaCoopError,
@@ -38,6 +43,7 @@ from iiwa_coop.run.compiled import (
     HANDED_OVER,
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
+    ROW_HEAD,
     SENSING_FAILED,
     FaultPeriods,
     LoopState,
@@ -58,8 +64,10 @@ from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import Sensor
 
 LOOPS = ("auto", "compiled", "reference")
+Compiled = tuple[CompiledPeriods | None, LoopState, FaultPeriods]
+"""What the compiled loop runs a run from: the controller's state (None: ``hold``), the
+MuJoCo state and the faults."""
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
-ROW_HEAD = ("t", "q", "joint_vel_cmd", "ee_pos", "r_d", "v_d")
 
 
 class _Recorder:
@@ -203,7 +211,7 @@ class Simulation:
         self.unrecorded_infeasible = 0
         self.first_period_done: float | None = None
         self.periods_compiled = 0
-        self._compiled: tuple[CompiledPeriods, LoopState, FaultPeriods] | None = None
+        self._compiled: Compiled | None = None
         self._flip = 0  # the compiled loop's: the controller's work set the next period writes
 
     def run(
@@ -235,24 +243,34 @@ class Simulation:
             t_end = self.n_control * dt
             raise SimulationError(f"MuJoCo warning: {_warning_names(self.scene, self.data)}", t_end)
 
-    def _compiled_setup(self) -> tuple[CompiledPeriods, LoopState, FaultPeriods] | None:
-        """What the compiled loop runs this run's next periods from, after its first; None
-        where it does not cover the run (it then takes this loop)."""
-        sensing = self.sensing
+    def _compiled_setup(self) -> Compiled | None:
+        """What the compiled loop runs this run's next periods from, after its first (no
+        controller's state for ``hold``); None where it does not cover the run (it then
+        takes this loop)."""
+        sensing, controller = self.sensing, self.controller
+        pose = sensing.ee_rot is not None
         if (
             self.loop == "reference"
             or self.part_times is not None
             or sensing.payload_pose is not None
-            or not isinstance(self.controller, CooperativeController)
+            or not (
+                isinstance(controller, CooperativeController)
+                or (type(controller) is HoldController and not pose)
+            )
         ):
             return None
-        periods = self.controller.compiled_periods(self.s.control_dt, CHUNK_ROOM)
-        if periods is None:
+        periods = None
+        if isinstance(controller, CooperativeController):
+            periods = controller.compiled_periods(self.s.control_dt, CHUNK_ROOM)
+            if periods is None:
+                return None
+        mailed = periods is not None and periods.network.mailed
+        expected = recorded_names(
+            pose, self.physics, fault_series(self.faults, mailed), periods is not None
+        )
+        if tuple(self._names) != expected:
             return None
-        faults = fault_series(self.faults, periods.network.mailed)
-        if tuple(self._names) != recorded_names(sensing.ee_rot is not None, self.physics, faults):
-            return None
-        self._flip = periods.flip
+        self._flip = 0 if periods is None else periods.flip
         actuators = (self._ctrl, self._load_ctrl)
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
@@ -263,9 +281,7 @@ class Simulation:
             return None
         return compiled
 
-    def _chunk(
-        self, compiled: tuple[CompiledPeriods, LoopState, FaultPeriods], first: int
-    ) -> tuple:
+    def _chunk(self, compiled: Compiled, first: int) -> tuple:
         """The arguments of :func:`~iiwa_coop.run.compiled.run_periods` for the periods from
         ``first`` to the next progress point (or the path's sampled block's end)."""
         periods, state, faults = compiled
@@ -280,19 +296,21 @@ class Simulation:
             first, min(last, self.n_control - 1), self.s.control_dt,
             min(self.s.output.record_every, self.n_control), self.rec.rows,
             self.unrecorded_infeasible, self._flip, self.q_kin, path, reference, state,
-            periods, periods.pose, rec, faults,
+            periods, None if periods is None else periods.pose, rec, faults,
         )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
         """Periods from ``first`` to the next progress point through the compiled loop; a
         period it hands over is ended here. Returns the next period to run."""
-        assert self._compiled is not None and isinstance(self.controller, CooperativeController)
+        assert self._compiled is not None
         periods, _, faults = self._compiled
-        s, every = self.s, self.s.output.record_every
+        s, every, controller = self.s, self.s.output.record_every, self.controller
         chunk = self._chunk(self._compiled, first)
         last = chunk[1]
-        in_force = periods.network.topology[: last - first + 1]
-        self.controller.network.topologies_into(in_force, first, s.control_dt)
+        if isinstance(controller, CooperativeController):
+            assert periods is not None
+            in_force = periods.network.topology[: last - first + 1]
+            controller.network.topologies_into(in_force, first, s.control_dt)
         if self.faults is not None:
             self.faults.draw_ahead(faults.table, first, last)
         how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(*chunk)
@@ -300,12 +318,17 @@ class Simulation:
             self.faults.spend(first, k if how == HANDED_OVER else k - 1)
         self.periods_compiled += k - first
         self.step = k
-        if how == HANDED_OVER or k > first:
-            self.controller.resume(periods, self._flip, self.sensing.jac)
+        if isinstance(controller, CooperativeController) and (how == HANDED_OVER or k > first):
+            assert periods is not None
+            controller.resume(periods, self._flip, self.sensing.jac)
         if how == HANDED_OVER:
             if self.faults is not None and self.faults.has_sensor:
                 self._seen = self.sensing.moved(faults.seen.copy())
-            self.finish_period(k, periods.x, k % every == 0)
+            if periods is None:  # hold
+                cmd = controller.command(k * s.control_dt, self._seen, s.control_dt)
+            else:  # the controller's period ran compiled
+                cmd = periods.x
+            self.finish_period(k, cmd, k % every == 0)
             return k + 1
         if how == SENSING_FAILED:  # (mj_step1 ran) its checks fail here: SimulationError
             self._sense(k * s.control_dt)
