@@ -24,4 +24,8 @@ __all__ = [
 ENV_ID = "iiwa_coop/CoopTransport-v0"
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(ENV_ID, entry_point="iiwa_coop.envs.gym_env:CoopTransportEnv")
+    gymnasium.register(
+        ENV_ID,
+        entry_point="iiwa_coop.envs.gym_env:CoopTransportEnv",
+        vector_entry_point="iiwa_coop.envs.vector_env:CoopTransportVectorEnv",
+    )
