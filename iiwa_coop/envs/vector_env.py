@@ -124,6 +124,7 @@ class CoopTransportVectorEnv(VectorEnv):
         self._terminated = np.zeros(num_envs, np.bool_)
         self._truncated = np.zeros(num_envs, np.bool_)
         self._messages: dict[int, str] = {}
+        self._everyone = np.ones(num_envs, np.bool_)  # the mask of a key every info has
         self.steps_compiled = 0  # sub-environment steps the kernel ran
 
     @property
@@ -165,9 +166,12 @@ class CoopTransportVectorEnv(VectorEnv):
         ended); ``actions`` (K, *single action shape*)."""
         if self.closed:
             raise UsageError("step", "after close()", "a new vector environment")
-        actions = np.ascontiguousarray(
-            checked_action("actions", actions, self.action_space.shape or ())
-        )
+        shape = self.action_space.shape or ()
+        if not (type(actions) is np.ndarray and actions.dtype == np.float64):
+            actions = checked_action("actions", actions, shape)
+        elif actions.shape != shape:
+            raise UsageError("actions", f"shape {actions.shape}", f"shape {shape}")
+        actions = np.ascontiguousarray(actions)
         resetting = self._autoreset.copy()
         self._messages = {}
         ran = self._run_kernel(actions, resetting)
@@ -211,15 +215,15 @@ class CoopTransportVectorEnv(VectorEnv):
             self._rows, self._every, self._dt_s, *self._path, self._joint_limits, out,
         )  # fmt: skip
         ran = run & (out.how != LEFT)
-        self.steps_compiled += int(ran.sum())
-        self._joint_vel[ran] = actions[ran]
+        self.steps_compiled += int(np.count_nonzero(ran))
+        np.copyto(self._joint_vel, actions, where=ran[:, None, None])
         self._stale |= ran
-        self._terminated[ran] = False
-        self._truncated[ran] = self._steps[ran] >= self._n_steps[ran]
+        self._terminated &= ~ran
+        np.copyto(self._truncated, self._steps >= self._n_steps, where=ran)
         for i in np.flatnonzero(ran & (out.how == SENSING_FAILED)).tolist():
             self._messages_on_failure(i)
         if self._default_reward:
-            self._rewards[ran] = out.reward[ran]
+            np.copyto(self._rewards, out.reward, where=ran)
         else:
             for i in np.flatnonzero(ran).tolist():
                 self._rewards[i] = self._custom_reward(i)
@@ -303,9 +307,9 @@ class CoopTransportVectorEnv(VectorEnv):
         out, k = self._out, self.num_envs
         info: dict[str, Any] = {
             "t_s": self._steps * self._dt_s,
-            "_t_s": np.ones(k, np.bool_),
+            "_t_s": self._everyone.copy(),
             "step": self._steps.copy(),
-            "_step": np.ones(k, np.bool_),
+            "_step": self._everyone.copy(),
         }
         if self._messages:
             messages, has = np.full(k, None, object), np.zeros(k, np.bool_)
