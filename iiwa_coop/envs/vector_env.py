@@ -67,7 +67,8 @@ class CoopTransportVectorEnv(VectorEnv):
 
     While the kernel steps a sub-environment, its episode's Python counters (the period,
     the recorder's rows, the last action) lag behind; :attr:`envs` brings them up to date,
-    so that what a sub-environment's ``episode`` says is what its own steps would say."""
+    so that what a sub-environment's ``episode`` says is what its own steps would say.
+    Step the sub-environments only through this environment."""
 
     metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["rgb_array"],
