@@ -58,7 +58,6 @@ from iiwa_coop.errors import ConfigError, SimulationError, UsageError
 from iiwa_coop.run.compiled import c_api_ready
 
 OBSERVATION_KEYS = ("q", "qvel", "ee_pos", "jac", "payload_pos", "payload_quat", "r_d", "v_d")
-TERM_KEYS = ("tracking_error_m", "stretch_m", "joint_excess_rad")
 
 
 class CoopTransportVectorEnv(VectorEnv):

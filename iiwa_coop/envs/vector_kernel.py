@@ -71,7 +71,7 @@ ADDRESSES = (
     "payload_home",
 )  # fmt: skip
 """An episode's row of addresses (:func:`episode_addresses`), then its recorder's arrays in
-:func:`recorded_series` order."""
+:func:`recorded_series` order (0 for the physics series in kinematic mode)."""
 (
     MODEL, DATA, XAXIS, XANCHOR, SITE_XPOS, SITE_XMAT, QPOS, QVEL, WARNING, CTRL, XPOS, XQUAT,
     XMAT, Q, EE_POS, JAC, Q_KIN, EE_POS0, DIST0, PAYLOAD_HOME,
@@ -195,6 +195,7 @@ def episode_addresses(episode: Episode) -> tuple[np.ndarray, np.ndarray] | None:
         episode.dist0.ctypes.data, home.ctypes.data,
         *(a.ctypes.data for a in loop.rec.arrays.values()),
     ]  # fmt: skip
+    row += [0] * (REC + len(recorded_series(True)) - len(row))  # kinematic: no physics series
     return np.array(row, np.int64), home
 
 
