@@ -97,10 +97,11 @@ def test_each_sub_environment_equals_the_single_environment(mode):
     assert unwrapped.steps_compiled == COMPILED_STEPS[mode]
 
 
-def test_gymnasium_checks_and_a_custom_reward():
+def test_gymnasium_checks_a_custom_reward_and_sparser_rows():
+    custom = {"reward": lambda terms: -float(terms.stretch_m), "output__record_every": 3}
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # make_vec warns of missing autoreset metadata
-        native, sync = _pair("kinematic", reward=lambda terms: -float(terms.stretch_m))
+        native, sync = _pair("kinematic", **custom)
     assert native.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     single = sync.envs[0].unwrapped
     assert native.single_observation_space == single.observation_space
@@ -120,7 +121,9 @@ def test_gymnasium_checks_and_a_custom_reward():
         assert data_equivalence(ours, theirs, exact=True)
         assert data_equivalence(kept, copied, exact=True)  # a step never writes a kept one
         kept, copied = ours[0], copy.deepcopy(ours[0])
-    assert native.unwrapped.steps_compiled > 0  # the custom reward on the kernel's terms
+    assert native.unwrapped.steps_compiled == NUM_ENVS * 4  # the reward on the kernel's terms
+    for i in range(NUM_ENVS):
+        _same_rollout(native.unwrapped, sync, i)  # the rows of periods 0 and 3
     native.close()
     with pytest.raises(UsageError, match="after close"):
         native.step(actions)
