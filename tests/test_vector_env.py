@@ -124,6 +124,8 @@ def test_gymnasium_checks_a_custom_reward_and_sparser_rows():
     assert native.unwrapped.steps_compiled == NUM_ENVS * 4  # the reward on the kernel's terms
     for i in range(NUM_ENVS):
         _same_rollout(native.unwrapped, sync, i)  # the rows of periods 0 and 3
+    with pytest.raises(UsageError, match="reset_mask"):
+        native.reset(options={"reset_mask": np.ones(NUM_ENVS, np.bool_)})
     native.close()
     with pytest.raises(UsageError, match="after close"):
         native.step(actions)

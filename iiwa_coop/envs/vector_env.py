@@ -137,7 +137,10 @@ class CoopTransportVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Observation, dict[str, Any]]:
-        """Every sub-environment reset, i with ``seed + i`` (or ``seed[i]`` of a list)."""
+        """Every sub-environment reset, i with ``seed + i`` (or ``seed[i]`` of a list);
+        ``options`` go to each (a partial reset, ``reset_mask``, is not offered)."""
+        if options is not None and "reset_mask" in options:
+            raise UsageError("reset(options=...)", "reset_mask", "every sub-environment reset")
         seeds = self._seeds(seed)
         if isinstance(seed, int):
             super().reset(seed=seed)
