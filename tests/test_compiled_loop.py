@@ -19,7 +19,7 @@ from iiwa_coop.run import compiled, sim
 from iiwa_coop.run.assemble import build_fault_plan, build_scene_checked, build_schedule
 from iiwa_coop.run.sim import Simulation, simulate
 from iiwa_coop.world.capi import c_api_problem
-from tests.conftest import SCENARIOS, load_raw
+from tests.conftest import load_raw
 from tests.test_hostile_fuzz import _base, mutate
 
 KINEMATIC = ["mode=kinematic", "output.video=false", "output.plots=false"]
@@ -74,8 +74,6 @@ CASES = {
     "physics, two steps a period": ["mode=physics", "duration=0.4", "timestep=0.0005"],
     "physics, every 3rd period recorded": ["mode=physics", "duration=0.4", "output.record_every=3"],
     "physics, infeasible": ["mode=physics", "duration=1.2", "seed=0"],
-    "hold": ["duration=0.4", "controller.method=hold"],
-    "hold, physics": ["mode=physics", "duration=0.4", "controller.method=hold"],
 }
 EXPLODING = ["duration=0.6", "arms.velocity_limits=[-90, 90]", "controller.alpha=2000"]
 
@@ -101,16 +99,6 @@ def test_a_diverging_run_ends_as_in_the_reference_loop(overrides, message):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-POSE_CASES = {
-    "circle10_pose kinematic": ("circle10_pose", ["duration=0.5"]),
-    "circle10_pose physics": ("circle10_pose", ["mode=physics", "duration=0.5"]),
-    "tray6 physics, no feedback": (
-        "tray6",
-        ["mode=physics", "duration=0.4", "controller.method=no_feedback"],
-    ),
-}
-
-
 # circle10_faults' six faults, their windows scaled from its 10 s to 1 s.
 EVERY_FAULT_IN_1_S = "faults=" + json.dumps([
     {"type": "packet_loss", "probability": 0.2},
@@ -120,46 +108,6 @@ EVERY_FAULT_IN_1_S = "faults=" + json.dumps([
     {"type": "sensor_noise", "std": 5.0e-5, "from": 0.7, "to": 0.8},
     {"type": "actuator_fault", "arm": 2, "joint": 1, "from": 0.85, "to": 0.9},
 ])  # fmt: skip
-# rhodonea6's switch (Fig. 4a -> 4b) at 0.3 s, and back to the ring at 0.6 s.
-TWO_SWITCHES = "topology.switches=" + json.dumps([
-    {"at": 0.3, "edges": [[1, 3], [3, 5], [5, 1], [2, 4], [4, 6], [6, 2], [1, 2]],
-     "leaders": [2, 6]},
-    {"at": 0.6, "edges": [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1]], "leaders": [1, 3]},
-])  # fmt: skip
-NETWORK_CASES = {
-    "every fault, kinematic": ("circle10_faults", ["duration=1.0", EVERY_FAULT_IN_1_S]),
-    "every fault, physics": (
-        "circle10_faults",
-        ["mode=physics", "duration=1.0", EVERY_FAULT_IN_1_S],
-    ),
-    "every fault, first-order hold, every 3rd period recorded": (
-        "circle10_faults",
-        ["duration=1.0", EVERY_FAULT_IN_1_S, "observer.hold=first_order", "output.record_every=3"],
-    ),
-    "every fault, the pose task": ("circle10_pose", ["duration=1.0", EVERY_FAULT_IN_1_S]),
-    "every fault, hold": (
-        "circle10_faults",
-        ["mode=physics", "duration=1.0", EVERY_FAULT_IN_1_S, "controller.method=hold"],
-    ),
-    "two switches": ("rhodonea6", ["mode=physics", "duration=0.9", TWO_SWITCHES]),
-    "two switches, first-order hold, centralized": (
-        "rhodonea6",
-        ["duration=0.9", TWO_SWITCHES, "observer.hold=first_order",
-         "controller.method=centralized"],
-    ),
-}  # fmt: skip
-
-
-@pytest.mark.parametrize(("name", "overrides"), NETWORK_CASES.values(), ids=NETWORK_CASES.keys())
-def test_faults_and_switches_run_the_same_in_both_loops(name, overrides):
-    """Packet loss (its draws taken ahead from the fault's own generator), a link down, a
-    delay, a lost leader, sensor noise (drawn ahead too), a stuck joint, and switching
-    topologies (the hold restarts at a switch): the same periods, messages and recorded
-    fault series as the reference loop's."""
-    s = _scenario(name, *overrides)
-    rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled > 0.5 * rollout.control_steps
-    _assert_same(simulate(s, loop="reference"), rollout)
 
 
 def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops():
@@ -202,25 +150,13 @@ def test_the_draws_taken_ahead_are_those_the_python_loop_draws():
         assert mine.bit_generator.state == theirs.bit_generator.state
 
 
-@pytest.mark.parametrize(("name", "overrides"), POSE_CASES.values(), ids=POSE_CASES.keys())
-def test_the_pose_task_runs_the_same_in_both_loops(name, overrides):
-    """The 6-D task: the flanges' rotations and the Jacobians' rotational rows sensed, the
-    pose reference and displacements, the rotational feedback, and the rotational series
-    recorded, as the reference loop does them."""
-    s = _scenario(name, *overrides)
-    rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled > 0.5 * rollout.control_steps
-    assert "omega_hat" in rollout.series
-    _assert_same(simulate(s, loop="reference"), rollout)
-
-
 @pytest.mark.parametrize("overrides", CASES.values(), ids=CASES.keys())
 def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides):
     """circle10 in kinematic and physics mode, with what changes a period's path through
     the loop:
     QPs the certificate leaves unsure (handed over to daqp in Python), the infeasible
     seed, rows skipped, the resolved RNN's slack (least squares), the observer's holds,
-    the period, and ``hold`` (no controller: the loop's floor)."""
+    and the period."""
     s = _scenario("circle10", *overrides)
     rollout, periods_compiled = _compiled_run(s)
     assert periods_compiled > 0.5 * rollout.control_steps
@@ -284,39 +220,6 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     assert rollout.status == "diverged"
     assert rollout.message == f"t = {calls[2] * 0.001:.4f} s: NaN in the measured state of arm 3"
     assert rollout.control_steps == calls[2] == len(rollout.series["t"])
-
-
-@pytest.mark.parametrize("mode", ["kinematic", "physics"])
-def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
-    """Each shipped scenario, 0.3 s: the compiled loop where it covers the scenario, the
-    reference loop elsewhere; the same rollout."""
-    covered = []
-    for path in sorted(SCENARIOS.glob("*.yaml")):
-        try:
-            s = _scenario(path.stem, "duration=0.3", f"mode={mode}")
-        except ConfigError:  # a fault or switch after 0.3 s: both take the reference loop
-            raw = load_raw(path.stem)
-            assert raw.get("faults") or raw["topology"].get("switches"), path.stem
-            continue
-        rollout, periods_compiled = _compiled_run(s)
-        _assert_same(simulate(s, loop="reference"), rollout)
-        if periods_compiled:
-            covered.append(path.stem)
-    assert covered == ["circle10", "circle10_pose", "ring100", "tray6"]  # not avoidance
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    ("name", "mode"),
-    [("circle10_faults", "kinematic"), ("circle10_faults", "physics"), ("rhodonea6", "kinematic")],
-)
-def test_the_shipped_fault_and_switch_scenarios_run_the_same_in_both_loops(name, mode):
-    """circle10_faults (its six faults) in both modes and rhodonea6 (its switch at 5 s),
-    whole: the compiled loop runs them as the reference loop does."""
-    s = _scenario(name, f"mode={mode}")
-    rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled > 0.5 * rollout.control_steps
-    _assert_same(simulate(s, loop="reference"), rollout)
 
 
 @pytest.mark.slow

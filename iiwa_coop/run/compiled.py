@@ -2,16 +2,16 @@
 called from inside (:mod:`iiwa_coop.world.capi`), no Python between two periods.
 
 It runs what :class:`~iiwa_coop.run.sim.Simulation` runs, period by period and to the bit
-(tests/test_compiled_loop.py): sensing, the paper's controller (the network's messages, the
-observer (7), the formation feedback (9)-(10), the QP (12) and the RNN (16), one
-:func:`~iiwa_coop.control.controller.rnn_period` call), the row of the recorded periods, and
-the actuation: ``mj_step2`` and ``mj_step`` (physics) or the kinematic step ``q <- q + x dt``
-with MuJoCo's forward kinematics. It covers ``method: rnn``, ``no_feedback`` and
-``centralized`` on the position and pose tasks, and ``hold`` (no controller: the loop's
-floor) on the position task, in both modes, with every fault type and a switching topology
-(the random faults' draws taken ahead for each chunk from the run's own generators,
-:meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not avoidance; every other run
-takes the reference loop.
+(tests/test_compiled_loop.py, tests/test_compiled_network.py): sensing, the paper's
+controller (the network's messages, the observer (7), the formation feedback (9)-(10), the
+QP (12) and the RNN (16), one :func:`~iiwa_coop.control.controller.rnn_period` call), the
+row of the recorded periods, and the actuation: ``mj_step2`` and ``mj_step`` (physics) or
+the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. It covers ``method:
+rnn``, ``no_feedback`` and ``centralized`` on the position and pose tasks, and ``hold`` (no
+controller: the loop's floor) on the position task, in both modes, with every fault type
+and a switching topology (the random faults' draws taken ahead for each chunk from the
+run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
+avoidance; every other run takes the reference loop.
 
 A period that needs Python (a QP whose certificate is unsure, decided exactly by daqp; a
 command that is not finite or too fast; a solver's failure; a physics row whose welds need
