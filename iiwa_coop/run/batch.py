@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, wait
 
@@ -56,6 +57,26 @@ class _RunStop(DeferredSignals):
             signum, self.pending = self.pending, 0
             self.delivered = signum
             raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+class SceneCache:
+    """The prepared scenes (:func:`~iiwa_coop.run.runner.prepare_scene`) of a batch's runs,
+    one per scene (:func:`~iiwa_coop.run.assemble.scene_config`) and camera checked: a
+    run whose scene is already here gets it, else it is built. Safe from several threads
+    (one builds at a time); a build that raises is not kept, so each run that needs it
+    raises as it would alone."""
+
+    def __init__(self) -> None:
+        self._scenes: dict[tuple[str, str | None], Scene] = {}
+        self._lock = threading.Lock()
+
+    def prepare(self, s: Scenario) -> Scene:
+        """The scene of ``s``, built on first use (ConfigError as :func:`prepare_scene`)."""
+        key = (repr(scene_config(s)), s.output.camera if s.output.video else None)
+        with self._lock:
+            if key not in self._scenes:
+                self._scenes[key] = prepare_scene(s)
+            return self._scenes[key]
 
 
 def batch_scenarios(
@@ -102,19 +123,16 @@ def run_batch(
     if threads is not None and not (isinstance(threads, int) and threads >= 1):
         raise UsageError("run_batch(threads=...)", threads, "a count >= 1, or None (the CPUs)")
     scenarios = batch_scenarios(scenario, overrides_per_run)
-    keys = [repr(scene_config(s)) for s in scenarios]
-    scenes: dict[str, Scene] = {}
-    for key, s in zip(keys, scenarios, strict=True):
-        if key not in scenes:
-            scenes[key] = prepare_scene(s)
+    cache = SceneCache()
+    scenes = [cache.prepare(s) for s in scenarios]
     periods = sum(round(s.duration / s.control_dt) for s in scenarios)
     loop = "compiled" if periods >= COMPILE_PAYS_PERIODS else "auto"  # the batch wins it back
     stops = [_RunStop() for _ in scenarios]
     n_threads = threads or _usable_cpus()
     with DeferredSignals() as held, ThreadPoolExecutor(max_workers=n_threads) as pool:
         futures = [
-            pool.submit(simulate, s, scenes[key], loop=loop, signals=stop)
-            for s, key, stop in zip(scenarios, keys, stops, strict=True)
+            pool.submit(simulate, s, scene, loop=loop, signals=stop)
+            for s, scene, stop in zip(scenarios, scenes, stops, strict=True)
         ]
         while wait(futures, timeout=WAIT_S).not_done:
             if held.pending:

@@ -104,6 +104,7 @@ def run_scenario(
     warnings: Sequence[str] = (),
     force: bool = False,
     loop: str = "auto",
+    prepare: Callable[[Scenario], Scene] = prepare_scene,
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
@@ -115,7 +116,9 @@ def run_scenario(
     ``output`` asks, and the time they took (``plots_s``, ``video_s``, ``total_s``) in the
     last summary.json.
     ``warnings``: those found when a parsed Scenario was loaded, for the report; ``loop``:
-    the simulation loop (:class:`~iiwa_coop.run.sim.Simulation`).
+    the simulation loop (:class:`~iiwa_coop.run.sim.Simulation`); ``prepare``: how the
+    run's scene is made (:func:`prepare_scene`; a batch passes
+    :meth:`~iiwa_coop.run.batch.SceneCache.prepare`, which shares it between runs).
     """
     started = time.perf_counter()
     warnings = list(warnings)
@@ -125,7 +128,7 @@ def run_scenario(
         check_cost(scenario)
     if scenario.output.rerun and write:
         import_rerun()  # EnvironmentProblem, with the install line, before any folder
-    plan = assemble(scenario, scene=prepare_scene(scenario))
+    plan = assemble(scenario, scene=prepare(scenario))
     folder = outputs.new_run_folder(scenario.output.dir, scenario.name) if write else None
     try:  # a stop that no hold below catches (between two of them) is the folder's status
         if folder is not None:

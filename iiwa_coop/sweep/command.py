@@ -30,6 +30,9 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--out", type=Path, default=Path("sweeps"), help="base folder (sweeps/)")
     sweep.add_argument("--grace", type=float, default=30.0, help="s to let runs finish on SIGINT")
     sweep.add_argument(
+        "--batch", default=None, metavar="K", help="runs per Ray task (default: chosen)"
+    )
+    sweep.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="add to the sweep's set: (every run), e.g. --set duration=2",
     )  # fmt: skip
@@ -69,7 +72,7 @@ def main_sweep(args: argparse.Namespace) -> int:
         if folder is None:
             folder = new_sweep_folder(args.out, sweep)
         print(f"sweep folder: {folder}")
-        code = execute(sweep, folder, done, grace_s=args.grace)
+        code = execute(sweep, folder, done, grace_s=args.grace, batch=args.batch)
     finally:
         ray.shutdown()
     _finish(folder)
@@ -78,8 +81,11 @@ def main_sweep(args: argparse.Namespace) -> int:
 
 def _check_arguments(args: argparse.Namespace) -> None:
     """The command line's values, checked before anything is read or Ray is started."""
+    from iiwa_coop.sweep.batches import check_batch
     from iiwa_coop.sweep.execute import split_address
 
+    if args.batch is not None:
+        args.batch = check_batch(args.batch)
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", args.workers, "expected a count >= 1")
     if not (math.isfinite(args.grace) and args.grace >= 0):

@@ -1,17 +1,23 @@
-"""Running a sweep on Ray: one task per run, results appended to the sweep folder as they come.
+"""Running a sweep on Ray: one task per batch of runs, results appended to the sweep folder
+per run as they come.
 
 Without ``--address`` a local Ray instance is started with ``--workers`` CPUs, bound to the
-loopback interface, and shut down at the end; with one, the sweep joins that cluster. Each
-run is a task (:func:`run_task`) that parses the base scenario with its overrides exactly as
-``iiwa-coop run`` does and returns its summary; Ray reuses worker processes, so imports and
-numba's compiled kernels (loaded from its on-disk cache) are paid once per worker.
+loopback interface, and shut down at the end; with one, the sweep joins that cluster. The
+runs still to do go to Ray in batches (:mod:`iiwa_coop.sweep.batches`): a task
+(:func:`run_batch_task`) runs each run of its batch as :func:`run_task` does, on its
+node's cores as threads, the runs that share a compiled model sharing it, and returns one
+result per run. A run parses the base scenario with its overrides exactly as ``iiwa-coop
+run`` does and returns its summary; Ray reuses worker processes, so imports and numba's
+compiled kernels (loaded from its on-disk cache) are paid once per worker.
 
 What comes back is appended to ``results.jsonl`` at once, one whole line per run, flushed
 and fsynced, with SIGINT and SIGTERM held over the write. A run that diverges or raises is a
-result like any other; a worker killed under a task is retried once (``max_retries=1``),
-then recorded as ``lost``. SIGINT or SIGTERM stops scheduling, lets the running tasks
-finish for ``grace_s`` (a second signal: at once), cancels the rest and keeps everything
-that finished; ``--resume`` then runs only the runs that have no line.
+result like any other, and only that run's. A worker killed under a task is retried once
+(``max_retries=1``); a batch of several runs that is lost again goes back to the queue as
+one task per run, so that only a run whose own task is lost twice is recorded as ``lost``.
+SIGINT or SIGTERM stops scheduling, lets the running tasks finish for ``grace_s`` (a second
+signal: at once), cancels the rest and keeps everything that finished; ``--resume`` then
+runs only the runs that have no line.
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -37,9 +44,11 @@ from iiwa_coop import __version__
 from iiwa_coop.arms.plugins import allow_plugins, plugin_policy
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.results import outputs
-from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, scenario_of
+from iiwa_coop.sweep.batches import batch_size, batch_threads, plan_batches
+from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, estimate_cost_s, scenario_of
 
 if TYPE_CHECKING:  # the runner loads MuJoCo: only the Ray task imports it, at run time
+    from iiwa_coop.run.batch import SceneCache
     from iiwa_coop.run.runner import RunResult
 
 RESULTS = "results.jsonl"
@@ -54,15 +63,19 @@ def run_task(
     keep: str,
     plugins: dict[str, list[str]],
     loop: str = "auto",
+    scenes: SceneCache | None = None,
 ) -> dict[str, Any]:
     """One run, on a Ray worker: the base mapping with the run's ``--set`` overrides, as
     ``iiwa-coop run BASE --set ...`` parses and runs it, with the plug-ins the sweep's
     process allows (``plugins``: :func:`~iiwa_coop.arms.plugins.plugin_policy`), through the
-    ``loop`` of :class:`~iiwa_coop.run.sim.Simulation`. Never raises for a run's own
-    failure: bad input is ``invalid``, an exception ``raised``, with its message."""
+    ``loop`` of :class:`~iiwa_coop.run.sim.Simulation`, its scene from ``scenes`` (a batch's,
+    shared with its other runs; default: its own). Never raises for a run's own failure:
+    bad input is ``invalid``, an exception ``raised``, with its message."""
+    from iiwa_coop.run.batch import SceneCache
     from iiwa_coop.run.runner import run_scenario
 
     allow_plugins(**plugins)
+    scenes = scenes or SceneCache()
 
     started = time.perf_counter()
     out: dict[str, Any] = {"id": run["id"], "host": socket.gethostname(), "pid": os.getpid()}
@@ -70,7 +83,10 @@ def run_task(
         with tempfile.TemporaryDirectory(prefix="iiwa-coop-run-") as tmp:
             extra = [f"output.dir={json.dumps(tmp)}"] if keep == "all" else []
             scenario, warnings = scenario_of(base_raw, [*run["set"], *extra])
-            result = run_scenario(scenario, write=keep == "all", warnings=warnings, loop=loop)
+            result = run_scenario(
+                scenario, write=keep == "all", warnings=warnings, loop=loop,
+                prepare=scenes.prepare,
+            )  # fmt: skip
             out["files"] = _kept_files(result, keep)
         metrics = result.metrics
         out |= {"status": metrics["status"], "message": metrics.get("message", "")}
@@ -81,6 +97,27 @@ def run_task(
         out |= {"status": "raised", "message": f"{type(err).__name__}: {err}"}
     out["task_wall_s"] = time.perf_counter() - started
     return out
+
+
+def run_batch_task(
+    base_raw: dict[str, Any],
+    runs: list[dict[str, Any]],
+    keep: str,
+    plugins: dict[str, list[str]],
+    loop: str,
+    threads: int,
+) -> list[dict[str, Any]]:
+    """One batch, on a Ray worker: each of ``runs`` as :func:`run_task` runs it, on
+    ``threads`` threads (in this thread if 1), the runs whose scene is the same sharing it
+    (:class:`~iiwa_coop.run.batch.SceneCache`); their results, in order."""
+    from iiwa_coop.run.batch import SceneCache
+
+    scenes = SceneCache()
+    if threads == 1:
+        return [run_task(base_raw, run, keep, plugins, loop, scenes) for run in runs]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        done = [pool.submit(run_task, base_raw, run, keep, plugins, loop, scenes) for run in runs]
+        return [future.result() for future in done]
 
 
 def _kept_files(result: RunResult, keep: str) -> dict[str, bytes]:
@@ -346,39 +383,47 @@ def _probe(address: str, timeout_s: float = 5.0) -> None:
 
 
 def execute(
-    sweep: Sweep, folder: Path, done: set[str], grace_s: float = 30.0, show: bool = True
+    sweep: Sweep,
+    folder: Path,
+    done: set[str],
+    grace_s: float = 30.0,
+    show: bool = True,
+    batch: int | None = None,
 ) -> int:
     """Run every run of ``sweep`` not in ``done`` on the Ray instance this process is
-    connected to, appending to ``folder/results.jsonl``. Returns the exit code: 0 when every
-    run has its line, 130 / 143 when SIGINT / SIGTERM stopped it, 1 when runs were
-    interrupted on their workers (a stop from outside: no line, ``--resume`` runs them)."""
+    connected to, in batches of ``batch`` runs (default: chosen, see
+    :mod:`iiwa_coop.sweep.batches`), appending to ``folder/results.jsonl``. Returns the exit
+    code: 0 when every run has its line, 130 / 143 when SIGINT / SIGTERM stopped it, 1 when
+    runs were interrupted on their workers (a stop from outside: no line, ``--resume`` runs
+    them)."""
     import ray
 
-    task = ray.remote(max_retries=1, retry_exceptions=False)(run_task)
+    task = ray.remote(max_retries=1, retry_exceptions=False)(run_batch_task)
     base_ref = ray.put(sweep.base_raw)
     policy = plugin_policy()  # what the workers may import: what this process may
     todo = [run for run in sweep.runs if run.id not in done]
     loop = _loop_for(sweep, len(todo))
     slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
-    window = max(2, 2 * slots)
+    size, threads = _batching(sweep, len(todo), slots, batch)
+    queue = deque(plan_batches(todo, size))
+    window = max(2, 2 * (slots // threads))
     mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
+    if show and todo:
+        print(f"{len(queue)} Ray tasks of up to {size} runs, {threads} threads each")
     progress = Progress(len(sweep.runs), mode, done=len(done), slots=slots)
     results = ResultsFile(folder / RESULTS)
-    pending: dict[Any, tuple[Run, float]] = {}
-    queue: Iterator[Run] = iter(todo)
+    pending: dict[Any, tuple[list[Run], float]] = {}
     try:
         with StopRequests() as stop:
             deadline = None
             while True:
-                while not stop.count and len(pending) < window:
-                    run = next(queue, None)
-                    if run is None:
-                        break
-                    name = f"iiwa-coop run {run.id}"
-                    ref = task.options(name=name).remote(
-                        base_ref, run.as_dict(), sweep.spec.keep, policy, loop
-                    )
-                    pending[ref] = (run, time.perf_counter())
+                while not stop.count and queue and len(pending) < window:
+                    runs = queue.popleft()
+                    ref = task.options(name=_task_name(runs), num_cpus=threads).remote(
+                        base_ref, [run.as_dict() for run in runs], sweep.spec.keep, policy,
+                        loop, min(threads, len(runs)),
+                    )  # fmt: skip
+                    pending[ref] = (runs, time.perf_counter())
                 if not pending:
                     break
                 if stop.count and deadline is None:
@@ -387,15 +432,17 @@ def execute(
                     for ref in pending:
                         ray.cancel(ref, force=True)
                     break
-                progress.running = len(pending)
+                progress.running = sum(len(runs) for runs, _ in pending.values())
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
                 for ref in ready:
-                    run, submitted = pending.pop(ref)
-                    line = _result_line(sweep, run, ref, submitted)
-                    if line is not None and line["status"] in RECORDED:  # else: left to resume
-                        _keep(folder, run, line.pop("files", {}))
-                        results.append(line)
-                        progress.finished(line)
+                    runs, submitted = pending.pop(ref)
+                    outs = _batch_outs(ref, runs, queue, stopping=bool(stop.count))
+                    for run, out in zip(runs, outs, strict=False):  # none: not run
+                        line = _result_line(sweep, run, out, submitted)
+                        if line["status"] in RECORDED:  # else: left to resume
+                            _keep(folder, run, line.pop("files", {}))
+                            results.append(line)
+                            progress.finished(line)
                 progress.update()
             progress.running = 0
             progress.update(force=True)
@@ -409,6 +456,47 @@ def execute(
         print(f"error: {missing} runs were interrupted on their workers; resume", file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_DONE
+
+
+def _batching(sweep: Sweep, n_runs: int, slots: int, batch: int | None) -> tuple[int, int]:
+    """The batch size K (``batch``, else :func:`~iiwa_coop.sweep.batches.batch_size`) and
+    the threads (and Ray CPUs) of a task, never more than its K runs."""
+    threads = min(batch_threads(sweep.spec.keep), slots)
+    if batch is None:
+        run_cost_s = estimate_cost_s(sweep) / max(1, len(sweep.runs))
+        batch = batch_size(n_runs, slots // threads, threads, run_cost_s)
+    return batch, min(threads, batch)
+
+
+def _task_name(runs: list[Run]) -> str:
+    """What ``ps`` shows for the task's worker: ``iiwa-coop run <id>`` for a single run,
+    ``iiwa-coop batch <first id>..<last id> (K runs)`` for a batch."""
+    if len(runs) == 1:
+        return f"iiwa-coop run {runs[0].id}"
+    return f"iiwa-coop batch {runs[0].id}..{runs[-1].id} ({len(runs)} runs)"
+
+
+def _batch_outs(
+    ref: Any, runs: list[Run], queue: deque[list[Run]], stopping: bool
+) -> list[dict[str, Any]]:
+    """The results of a finished task, one per run; none for a task cancelled by a stop.
+    A task whose worker died twice (SIGKILL, out of memory) or whose node was lost: its
+    run is ``lost``; a batch of several goes back to the front of the ``queue`` as one
+    task per run (none when ``stopping``: resume runs them)."""
+    import ray
+    from ray.exceptions import RayError, TaskCancelledError
+
+    try:
+        return ray.get(ref)
+    except TaskCancelledError:
+        return []
+    except RayError as err:
+        if len(runs) > 1:
+            if not stopping:
+                queue.extendleft([run] for run in reversed(runs))
+            return []
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        return [{"status": "lost", "message": f"{type(err).__name__}: {first}"[:500]}]
 
 
 def _loop_for(sweep: Sweep, n_runs: int) -> str:
@@ -425,19 +513,10 @@ def _loop_for(sweep: Sweep, n_runs: int) -> str:
     return "compiled" if periods >= COMPILE_PAYS_PERIODS else "auto"
 
 
-def _result_line(sweep: Sweep, run: Run, ref: Any, submitted: float) -> dict[str, Any] | None:
-    """The results line of a finished task; None for a task cancelled by a stop."""
-    import ray
-    from ray.exceptions import RayError, TaskCancelledError
-
+def _result_line(sweep: Sweep, run: Run, out: dict[str, Any], submitted: float) -> dict[str, Any]:
+    """The results line of a run, from its task's result ``out`` (``sweep_wall_s``: since
+    its task was submitted)."""
     base = {"id": run.id, "overrides": run.point, "seed": run.seed, "set": list(run.overrides)}
-    try:
-        out = ray.get(ref)
-    except TaskCancelledError:
-        return None
-    except RayError as err:  # the worker died twice (SIGKILL, out of memory) or its node
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        out = {"status": "lost", "message": f"{type(err).__name__}: {first}"[:500]}
     line = base | {"status": out["status"], "message": out.get("message", "")}
     metrics = out.get("metrics", {})
     line["success"] = out["status"] == "completed" and sweep.success(metrics)
