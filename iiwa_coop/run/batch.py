@@ -3,11 +3,12 @@ joints, gains, observer gains, trajectory parameters, faults, sensor noise), on 
 
 Runs whose scene is the same (overrides that leave the model alone: gains, observer gains,
 the trajectory, faults; not a seed, whose start the scene's welds hold) share one compiled
-``MjModel``; each run has its own ``MjData``, controller and recorder, and equals the run
-made alone, to the bit (tests/test_batch.py). The compiled loop
-(:mod:`iiwa_coop.run.compiled`) releases Python's lock for each chunk of control periods,
-so the threads run their chunks on as many cores; what a run does in Python (assembling,
-its first period, the periods it hands back, the clearance series) takes turns. A batch
+``MjModel`` (:class:`SceneCache`, which a sweep's batch uses too); each run has its own
+``MjData``, controller and recorder, and equals the run made alone, to the bit
+(tests/test_batch.py). The compiled loop (:mod:`iiwa_coop.run.compiled`) releases Python's
+lock for each chunk of control periods, and the clearance series for its one compiled
+call, so the threads run those on as many cores; what a run does in Python (assembling,
+its first period, the periods it hands back) takes turns. A batch
 of :data:`~iiwa_coop.run.compiled.COMPILE_PAYS_PERIODS` periods or more compiles the
 compiled loop if it is not in numba's cache yet; a smaller one takes it only from there.
 
