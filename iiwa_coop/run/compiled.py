@@ -302,7 +302,8 @@ def run_periods(
 @njit(inline="always")
 def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s):
     """The controller's period ``step`` (``period`` of the chunk) from the work set ``old``
-    into ``new``, the flanges as ``seen``, as :meth:`CooperativeController.command` runs it:
+    into ``new``, the flanges as ``seen``, as
+    :meth:`~iiwa_coop.control.controller.CooperativeController.command` runs it:
     the displacements, the network's delivery, a switch restarting the hold, the command
     node's rate, then :func:`~iiwa_coop.control.controller.rnn_period`. Returns the
     leaders of the period."""

@@ -290,9 +290,9 @@ def _arm_of(geom_name: str) -> int:
 
 def _probe_model(model: mujoco.MjModel, horizon_m: float) -> mujoco.MjModel:
     """A copy of ``model`` in which the counted pairs collide within the margin
-    ``horizon_m`` and nothing touches the floor. The bodies' contact bits and margins, which
-    MuJoCo's broad phase reads, are the union and the largest of their geoms' ones, as the
-    compiler makes them."""
+    ``horizon_m``, one contact each, and nothing touches the floor. The bodies' contact
+    bits and margins, which MuJoCo's broad phase reads, are the union and the largest of
+    their geoms' ones, as the compiler makes them."""
     probe = copy.deepcopy(model)
     for g in range(probe.ngeom):
         bits = contact_bits(probe.geom(g).name, True)
@@ -302,6 +302,9 @@ def _probe_model(model: mujoco.MjModel, horizon_m: float) -> mujoco.MjModel:
             probe.geom_contype[g], probe.geom_conaffinity[g] = bits
             probe.geom_margin[g] = PROBE_MARGIN_SHARE * horizon_m
             probe.geom_gap[g] = 0.0
+    # One contact a pair is enough to name it a candidate: MuJoCo's extra contacts on flat
+    # faces (multi-CCD) only cost time (38 against 47 us a circle10 state).
+    probe.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
     probe.body_contype[:] = probe.body_conaffinity[:] = probe.body_margin[:] = 0
     for g, body in enumerate(probe.geom_bodyid):
         probe.body_contype[body] |= probe.geom_contype[g]
