@@ -110,20 +110,29 @@ EVERY_FAULT_IN_1_S = "faults=" + json.dumps([
 ])  # fmt: skip
 
 
+# Without the formation feedback, seed 0 drives arms into QPs (12) that have no solution
+# from about 3.1 s: daqp proves it in Python, period by period.
+INFEASIBLE_FROM_3_1_S = ["duration=4.0", "controller.k=0", "seed=0"]
+# circle10_faults' six faults in the last 0.8 s of that run, while its QPs are infeasible.
+EVERY_FAULT_AFTER_3_2_S = "faults=" + json.dumps([
+    {"type": "packet_loss", "probability": 0.2},
+    {"type": "link_down", "edge": [4, 9], "from": 3.2, "to": 3.4},
+    {"type": "delay", "steps": 3, "from": 3.4, "to": 3.5},
+    {"type": "leader_loss", "arm": 5, "at": 3.6},
+    {"type": "sensor_noise", "std": 5.0e-5, "from": 3.7, "to": 3.8},
+    {"type": "actuator_fault", "arm": 2, "joint": 1, "from": 3.85, "to": 3.9},
+])  # fmt: skip
+
+
 def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops():
-    """Centring and least squares leave most periods unsure, so most are handed to Python
-    after their controller ran compiled: the draws taken ahead are spent only up to the
-    period handed over, its noisy measurement and its stuck joint recorded as the
-    reference records them."""
-    s = _scenario(
-        "circle10_faults",
-        "duration=1.0",
-        EVERY_FAULT_IN_1_S,
-        "controller.redundancy=centring",
-        "controller.infeasible=least_squares",
-    )
+    """Periods whose QPs are infeasible are handed to Python after their controller ran
+    compiled (880 of them here): the draws taken ahead are spent only up to the period
+    handed over, its noisy measurement and its stuck joint recorded as the reference
+    records them."""
+    s = _scenario("circle10_faults", *INFEASIBLE_FROM_3_1_S, EVERY_FAULT_AFTER_3_2_S)
     rollout, periods_compiled = _compiled_run(s)
-    assert 0 < periods_compiled < 0.5 * rollout.control_steps
+    handed_over = rollout.control_steps - 1 - periods_compiled
+    assert 0.15 * rollout.control_steps < handed_over < 0.5 * rollout.control_steps
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
@@ -174,10 +183,12 @@ def test_a_physics_run_whose_arms_collide_records_the_contact_forces_as_the_refe
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-def test_a_centring_run_whose_every_period_is_unsure_is_handed_over_each_period():
+def test_a_centring_run_at_the_reachable_start_is_certified_and_runs_compiled():
     """The reachable start with centring and least squares (sweeps/clearance200.yaml): the
-    certificate of the paper's QP leaves arms unsure in every period, so every period's
-    controller runs compiled and is ended in Python (daqp); the same rollout."""
+    RNN's point misses (12b) by up to 0.1 m/s and its least-norm correction leaves the box
+    in every period (until 2026-12-24 each was handed to daqp), but the correction over
+    the joints left free certifies every arm (qp.certify): every period runs compiled, the
+    same rollout."""
     s = _scenario(
         "circle10",
         "duration=0.4",
@@ -186,17 +197,19 @@ def test_a_centring_run_whose_every_period_is_unsure_is_handed_over_each_period(
         "controller.infeasible=least_squares",
     )
     rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled == 0
+    assert periods_compiled == rollout.control_steps - 1
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-def test_the_paper_seed_hands_unsure_periods_to_python():
-    """Seed 1 drives joints onto their bounds: some periods' certificates are unsure and
-    are decided in Python (daqp), the rest run compiled, and the run equals the reference."""
-    s = _scenario("circle10", "duration=3.0")  # unsure from about 1.9 s
+def test_infeasible_periods_are_handed_to_python():
+    """Periods whose QPs (12) have no solution leave their certificate unsure and are
+    decided in Python (daqp: 889 periods here, each with an infeasible arm), the rest run
+    compiled, and the run equals the reference."""
+    s = _scenario("circle10", *INFEASIBLE_FROM_3_1_S)
     rollout, periods_compiled = _compiled_run(s)
     _assert_same(simulate(s, loop="reference"), rollout)
-    assert 0 < rollout.control_steps - 1 - periods_compiled < rollout.control_steps // 2
+    handed_over = rollout.control_steps - 1 - periods_compiled
+    assert handed_over == rollout.series["infeasible"].any(axis=1).sum() == 889
 
 
 def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_it(

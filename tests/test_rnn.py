@@ -17,6 +17,7 @@ import iiwa_coop.control.qp as qp_module
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.qp import (
     ArmQPs,
+    certify,
     equality_residual,
     infeasible_arms,
     kkt_residuals,
@@ -362,6 +363,31 @@ def test_infeasible_arms_checks_only_the_suspects(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(qp_module, "solve_exact", counting)
     np.testing.assert_array_equal(infeasible_arms(qps, x), [False, True, False])
     assert len(calls) == 1  # arm 1 only: arms 0 and 2 passed the cheap tests
+
+
+@pytest.mark.parametrize(("scale", "n_feasible", "n_least_norm"), [(1.0, 500, 216), (1.5, 75, 0)])
+def test_the_pinned_correction_certifies_without_daqp_and_never_wrongly(
+    problems: QPCases, scale: float, n_feasible: int, n_least_norm: int
+) -> None:
+    """The 500 QPs with u scaled by ``scale`` (daqp: ``n_feasible`` have a solution), from
+    the box-clipped pseudo-inverse point: certify never calls an arm certain that daqp
+    finds infeasible, and certifies 498 and 73 of the feasible ones, where the least-norm
+    correction alone (x + J^T (J J^T)^-1 (u - J x) in the box) certifies ``n_least_norm``:
+    the correction over the joints left free once those it pushes out are pinned at their
+    bounds."""
+    q = problems.qps
+    u = q.task_vel * scale
+    x = np.clip(np.einsum("nij,nj->ni", np.linalg.pinv(q.jac), u), q.lo, q.hi)
+    residual, unsure = np.empty(len(x)), np.empty(len(x), dtype=np.bool_)
+    certify(q.jac, u, q.lo, q.hi, x, 1e-6, residual, unsure)
+    feasible = [solve_exact(q.jac[i], u[i], q.lo[i], q.hi[i])[0] is not None for i in range(len(x))]
+    gram = np.einsum("nij,nkj->nik", q.jac, q.jac)
+    step = np.linalg.solve(gram, (u - np.einsum("nij,nj->ni", q.jac, x))[..., None])[..., 0]
+    corrected = x + np.einsum("nij,ni->nj", q.jac, step)
+    least_norm = np.all((corrected >= q.lo - 1e-6) & (corrected <= q.hi + 1e-6), axis=1)
+    assert sum(feasible) == n_feasible and least_norm.sum() == n_least_norm
+    assert not np.any(~unsure & ~np.array(feasible))
+    assert (~unsure).sum() == {1.0: 498, 1.5: 73}[scale]
 
 
 def test_bad_input_is_rejected() -> None:

@@ -409,8 +409,9 @@ def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
 @njit(cache=True)
 def certify(jac, u, lo, hi, x, tol, residual, unsure):
     """Fills ``residual`` (12a) and ``unsure``: neither ``x`` nor its least-norm correction
-    ``x + J^T (J J^T)^-1 (u - J x)`` is a feasible point of (12) to ``tol``. Returns the
-    number of unsure arms (compiled: :func:`qp_checks` and the controller's kernel)."""
+    ``x + J^T (J J^T)^-1 (u - J x)`` nor its pinned correction (:func:`_pinned_in_box`) is
+    a feasible point of (12) to ``tol``. Returns the number of unsure arms (compiled:
+    :func:`qp_checks` and the controller's kernel)."""
     n_arms, n_task, n_joints = jac.shape
     outside = _residuals(jac, u, lo, hi, x, residual)
     gram = np.empty((n_task, n_task))
@@ -438,10 +439,64 @@ def certify(jac, u, lo, hi, x, tol, residual, unsure):
             for r in range(n_task):
                 corrected += jac[i, r, j] * step[r]
             in_box = in_box and lo[i, j] - tol <= corrected <= hi[i, j] + tol
-        unsure[i] = not in_box
+        unsure[i] = not (in_box or _pinned_in_box(jac[i], u[i], lo[i], hi[i], x[i], tol))
     for i in range(n_arms):
         n_unsure += unsure[i]
     return n_unsure
+
+
+@njit(cache=True)
+def _pinned_in_box(jac, u, lo, hi, x, tol):
+    """Whether one arm's (12) has a feasible point to ``tol`` near ``x`` (m,): from ``x``
+    clipped into the box, the least-norm correction onto ``J p = u`` over the joints not
+    pinned, each joint that a correction takes out of the box pinned at that bound, until a
+    correction stays in the box and meets ``J p = u`` to ``tol`` (certain; the residual is
+    checked, as the free joints' Gram matrix can be singular to round-off) or fewer joints
+    than task rows are left."""
+    n_task, n_joints = jac.shape
+    point = np.minimum(np.maximum(x, lo), hi)
+    free = np.ones(n_joints, np.bool_)
+    gram, step = np.empty((n_task, n_task)), np.empty(n_task)
+    corrected = np.empty(n_joints)
+    for _ in range(n_joints - n_task + 1):
+        for r in range(n_task):
+            acc = u[r]
+            for j in range(n_joints):
+                acc -= jac[r, j] * point[j]
+            step[r] = acc
+            for c in range(n_task):
+                acc = 0.0
+                for j in range(n_joints):
+                    if free[j]:
+                        acc += jac[r, j] * jac[c, j]
+                gram[r, c] = acc
+        if not _solve_in_place(gram, step):
+            return False
+        in_box = True
+        for j in range(n_joints):
+            corrected[j] = point[j]
+            if not free[j]:
+                continue
+            for r in range(n_task):
+                corrected[j] += jac[r, j] * step[r]
+            if corrected[j] < lo[j] - tol or corrected[j] > hi[j] + tol:
+                point[j] = lo[j] if corrected[j] < lo[j] else hi[j]
+                free[j] = in_box = False
+        if in_box:
+            return _meets_task(jac, u, corrected, tol)
+    return False
+
+
+@njit(cache=True)
+def _meets_task(jac, u, x, tol):
+    """``|J x - u| <= tol`` in every task row."""
+    for r in range(jac.shape[0]):
+        acc = -u[r]
+        for j in range(x.size):
+            acc += jac[r, j] * x[j]
+        if abs(acc) > tol:
+            return False
+    return True
 
 
 @njit(cache=True)
