@@ -99,29 +99,27 @@ def test_a_diverging_run_ends_as_in_the_reference_loop(overrides, message):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-# circle10_faults' six faults, their windows scaled from its 10 s to 1 s.
-EVERY_FAULT_IN_1_S = "faults=" + json.dumps([
-    {"type": "packet_loss", "probability": 0.2},
-    {"type": "link_down", "edge": [4, 9], "from": 0.2, "to": 0.4},
-    {"type": "delay", "steps": 3, "from": 0.4, "to": 0.5},
-    {"type": "leader_loss", "arm": 5, "at": 0.6},
-    {"type": "sensor_noise", "std": 5.0e-5, "from": 0.7, "to": 0.8},
-    {"type": "actuator_fault", "arm": 2, "joint": 1, "from": 0.85, "to": 0.9},
-])  # fmt: skip
+def _every_fault(first_s: float) -> str:
+    """circle10_faults' six faults as an override, their windows (within its 10 s) scaled
+    to a tenth and moved to start at ``first_s``."""
+    return "faults=" + json.dumps([
+        {"type": "packet_loss", "probability": 0.2},
+        {"type": "link_down", "edge": [4, 9], "from": first_s + 0.2, "to": first_s + 0.4},
+        {"type": "delay", "steps": 3, "from": first_s + 0.4, "to": first_s + 0.5},
+        {"type": "leader_loss", "arm": 5, "at": first_s + 0.6},
+        {"type": "sensor_noise", "std": 5.0e-5, "from": first_s + 0.7, "to": first_s + 0.8},
+        {"type": "actuator_fault", "arm": 2, "joint": 1, "from": first_s + 0.85,
+         "to": first_s + 0.9},
+    ])  # fmt: skip
+
+
+EVERY_FAULT_IN_1_S = _every_fault(0.0)
 
 
 # Without the formation feedback, seed 0 drives arms into QPs (12) that have no solution
 # from about 3.1 s: daqp proves it in Python, period by period.
 INFEASIBLE_FROM_3_1_S = ["duration=4.0", "controller.k=0", "seed=0"]
-# circle10_faults' six faults in the last 0.8 s of that run, while its QPs are infeasible.
-EVERY_FAULT_AFTER_3_2_S = "faults=" + json.dumps([
-    {"type": "packet_loss", "probability": 0.2},
-    {"type": "link_down", "edge": [4, 9], "from": 3.2, "to": 3.4},
-    {"type": "delay", "steps": 3, "from": 3.4, "to": 3.5},
-    {"type": "leader_loss", "arm": 5, "at": 3.6},
-    {"type": "sensor_noise", "std": 5.0e-5, "from": 3.7, "to": 3.8},
-    {"type": "actuator_fault", "arm": 2, "joint": 1, "from": 3.85, "to": 3.9},
-])  # fmt: skip
+EVERY_FAULT_AFTER_3_2_S = _every_fault(3.0)  # while that run's QPs are infeasible
 
 
 def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops():

@@ -40,14 +40,16 @@ from iiwa_coop.jit import njit
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
+    ROW_HEAD,
     _actuate,
+    _record_head,
     _record_physics,
     _row1,
     _row2,
+    _welds_need_python,
     all_finite,
     all_within,
 )
-from iiwa_coop.run.sim import ROW_HEAD
 from iiwa_coop.trajectory import SampledTrajectory
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.capi import (
@@ -57,7 +59,6 @@ from iiwa_coop.world.capi import (
     doubles_at,
     function_addresses,
     ints_at,
-    read_int,
 )
 from iiwa_coop.world.sensor import SENSED_FINE, rotations_to_quats_into, sense_into
 
@@ -393,22 +394,8 @@ def _needs_python(h, s, x, record):
     if not all_finite(x) or not (h.physics or all_within(x, h.max_speed)):
         return True
     if record and h.physics:
-        all_active = read_int(s.data + h.fields.ne) == 6 * h.first_rows.shape[0]
-        return not (h.welds_in_order and all_active)
+        return _welds_need_python(s.data, h.fields, h.first_rows, h.welds_in_order)
     return False
-
-
-@njit(inline="always")
-def _record_head(rec, row, t_s, q, x, ee_pos, d_0, v_d):
-    """The head of row ``row`` (the run's ``ROW_HEAD``), as
-    :meth:`~iiwa_coop.run.sim.Simulation.finish_period` writes it: the state the period
-    started from, its command and the path."""
-    rec[0][row] = t_s
-    _row2(rec[1], row, q)
-    _row2(rec[2], row, x)
-    _row2(rec[3], row, ee_pos)
-    _row1(rec[4], row, d_0)
-    _row1(rec[5], row, v_d)
 
 
 @njit(inline="always")

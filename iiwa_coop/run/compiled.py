@@ -346,9 +346,17 @@ def _needs_python(s, c, cmd, target, record):
     if not all_finite(cmd) or not (s.physics or all_within(target, s.max_speed)):
         return True
     if record and s.physics:
-        all_active = read_int(s.data + s.fields.ne) == 6 * s.first_rows.shape[0]
-        return not (s.welds_in_order and all_active)
+        return _welds_need_python(s.data, s.fields, s.first_rows, s.welds_in_order)
     return False
+
+
+@njit(inline="always")
+def _welds_need_python(data, fields, first_rows, welds_in_order):
+    """Whether a physics row's weld signals need the Python loop's general path: the welds
+    are not all active (``ne`` rows, :class:`~iiwa_coop.world.capi.DataFields`) in arm
+    order."""
+    all_active = read_int(data + fields.ne) == 6 * first_rows.shape[0]
+    return not (welds_in_order and all_active)
 
 
 @njit(inline="always")
@@ -370,13 +378,21 @@ def _row2(dest, row, src):
 def _record(rec, row, t_s, s, cmd, d_0, v_d):
     """Row ``row`` of the recorder's arrays ``rec``, as the Python loop writes it: the
     time, the arms, the command ``cmd`` and the path (:data:`ROW_HEAD`), ``ee_quat``."""
+    _record_head(rec, row, t_s, s.q, cmd, s.ee_pos, d_0, v_d)
+    _row2(rec[18], row, s.ee_quat)
+
+
+@njit(inline="always")
+def _record_head(rec, row, t_s, q, cmd, ee_pos, d_0, v_d):
+    """The head of row ``row`` (:data:`ROW_HEAD`), as
+    :meth:`~iiwa_coop.run.sim.Simulation.finish_period` writes it: the state the period
+    started from, its command and the path."""
     rec[0][row] = t_s
-    _row2(rec[1], row, s.q)
+    _row2(rec[1], row, q)
     _row2(rec[2], row, cmd)
-    _row2(rec[3], row, s.ee_pos)
+    _row2(rec[3], row, ee_pos)
     _row1(rec[4], row, d_0)
     _row1(rec[5], row, v_d)
-    _row2(rec[18], row, s.ee_quat)
 
 
 @njit(inline="always")
