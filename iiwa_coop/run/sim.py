@@ -304,7 +304,7 @@ class Simulation:
         period it hands over is ended here. Returns the next period to run."""
         assert self._compiled is not None
         periods, _, faults = self._compiled
-        s, every, controller = self.s, self.s.output.record_every, self.controller
+        s, controller = self.s, self.controller
         chunk = self._chunk(self._compiled, first)
         last = chunk[1]
         if isinstance(controller, CooperativeController):
@@ -322,18 +322,27 @@ class Simulation:
             assert periods is not None
             controller.resume(periods, self._flip, self.sensing.jac)
         if how == HANDED_OVER:
-            if self.faults is not None and self.faults.has_sensor:
-                self._seen = self.sensing.moved(faults.seen.copy())
-            if periods is None:  # hold
-                cmd = controller.command(k * s.control_dt, self._seen, s.control_dt)
-            else:  # the controller's period ran compiled
-                cmd = periods.x
-            self.finish_period(k, cmd, k % every == 0)
+            self._end_handed_over(k, periods, faults)
             return k + 1
         if how == SENSING_FAILED:  # (mj_step1 ran) its checks fail here: SimulationError
             self._sense(k * s.control_dt)
             self._compiled = None  # else the reference loop runs the period
         return k
+
+    def _end_handed_over(
+        self, step: int, periods: CompiledPeriods | None, faults: FaultPeriods
+    ) -> None:
+        """End period ``step``, whose sensing (and controller, but for ``hold``) the
+        compiled loop ran, as this loop ends its own: what the arms measured (sensor
+        noise), the command, then :meth:`finish_period`."""
+        s = self.s
+        if self.faults is not None and self.faults.has_sensor:
+            self._seen = self.sensing.moved(faults.seen.copy())
+        if periods is None:  # hold
+            cmd = self.controller.command(step * s.control_dt, self._seen, s.control_dt)
+        else:  # the controller's period ran compiled
+            cmd = periods.x
+        self.finish_period(step, cmd, step % s.output.record_every == 0)
 
     def advance(self, step: int, record: bool = False) -> np.ndarray:
         """One control period: sense, check, command, (record,) actuate, step. Returns the
