@@ -207,10 +207,10 @@ class Network:
         dst = np.zeros_like(src)
         for k, (s, d) in enumerate(self._links):
             src[k, : s.size], dst[k, : d.size] = s, d
-        count = np.array([s.size for s, _ in self._links], np.int64)
+        n_messages = np.array([s.size for s, _ in self._links], np.int64)
         mail = self._mail.compiled() if self._mail is not None else _no_mail(n_arms)
         return CompiledNetwork(
-            src, dst, count, np.array(self._leaders), np.zeros(periods, np.int64),
+            src, dst, n_messages, np.array(self._leaders), np.zeros(periods, np.int64),
             self._mail is not None, mail, np.zeros(n_arms, np.bool_),
             np.zeros(n_arms, np.bool_),
         )  # fmt: skip
