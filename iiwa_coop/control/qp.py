@@ -452,12 +452,13 @@ def _pinned_in_box(jac, u, lo, hi, x, tol):
     pinned, each joint that a correction takes out of the box pinned at that bound, until a
     correction stays in the box and meets ``J p = u`` to ``tol`` (certain; the residual is
     checked, as the free joints' Gram matrix can be singular to round-off) or fewer joints
-    than task rows are left."""
+    than task rows are left. (Plain loops: they compile faster than array expressions.)"""
     n_task, n_joints = jac.shape
-    point = np.minimum(np.maximum(x, lo), hi)
+    point, corrected = np.empty(n_joints), np.empty(n_joints)
     free = np.ones(n_joints, np.bool_)
+    for j in range(n_joints):
+        point[j] = min(max(x[j], lo[j]), hi[j])
     gram, step = np.empty((n_task, n_task)), np.empty(n_task)
-    corrected = np.empty(n_joints)
     for _ in range(n_joints - n_task + 1):
         for r in range(n_task):
             acc = u[r]
@@ -483,20 +484,14 @@ def _pinned_in_box(jac, u, lo, hi, x, tol):
                 point[j] = lo[j] if corrected[j] < lo[j] else hi[j]
                 free[j] = in_box = False
         if in_box:
-            return _meets_task(jac, u, corrected, tol)
+            for r in range(n_task):  # the residual of (12b) at the corrected point
+                acc = -u[r]
+                for j in range(n_joints):
+                    acc += jac[r, j] * corrected[j]
+                if abs(acc) > tol:
+                    return False
+            return True
     return False
-
-
-@njit(cache=True)
-def _meets_task(jac, u, x, tol):
-    """``|J x - u| <= tol`` in every task row."""
-    for r in range(jac.shape[0]):
-        acc = -u[r]
-        for j in range(x.size):
-            acc += jac[r, j] * x[j]
-        if abs(acc) > tol:
-            return False
-    return True
 
 
 @njit(cache=True)
