@@ -36,6 +36,11 @@ from iiwa_coop.jit import njit
 
 FEASIBILITY_TOL = 1e-6
 """Residual tolerance of the feasibility certificate (:func:`infeasible_arms`)."""
+EXACT_RESIDUAL_M_S = 1e-9
+"""The residual of (12b) below which the certificate's pinned correction
+(:func:`_pinned_in_box`) counts as exact (m/s): it solves ``J p = u`` but for round-off,
+and more means its Gram matrix was singular to round-off. (With ``FEASIBILITY_TOL`` there,
+three of seeds200's 400 runs each had one period certified that daqp finds infeasible.)"""
 
 _DAQP_OPTIMAL = (1, 2)
 _DAQP_INF = 1e30  # daqp's "no bound"
@@ -450,9 +455,10 @@ def _pinned_in_box(jac, u, lo, hi, x, tol):
     """Whether one arm's (12) has a feasible point to ``tol`` near ``x`` (m,): from ``x``
     clipped into the box, the least-norm correction onto ``J p = u`` over the joints not
     pinned, each joint that a correction takes out of the box pinned at that bound, until a
-    correction stays in the box and meets ``J p = u`` to ``tol`` (certain; the residual is
-    checked, as the free joints' Gram matrix can be singular to round-off) or fewer joints
-    than task rows are left. (Plain loops: they compile faster than array expressions.)"""
+    correction stays in the box to ``tol`` and meets ``J p = u`` to
+    :data:`EXACT_RESIDUAL_M_S` (certain; the residual is checked, as the free joints' Gram
+    matrix can be singular to round-off) or fewer joints than task rows are left. (Plain
+    loops: they compile faster than array expressions.)"""
     n_task, n_joints = jac.shape
     point, corrected = np.empty(n_joints), np.empty(n_joints)
     free = np.ones(n_joints, np.bool_)
@@ -488,7 +494,7 @@ def _pinned_in_box(jac, u, lo, hi, x, tol):
                 acc = -u[r]
                 for j in range(n_joints):
                     acc += jac[r, j] * corrected[j]
-                if abs(acc) > tol:
+                if abs(acc) > EXACT_RESIDUAL_M_S:
                     return False
             return True
     return False
