@@ -1,5 +1,6 @@
-"""What the command line says about itself and about a first run: ``--version``, the
-compile message on an empty numba cache, where a run's time went, what the folder gets."""
+"""What the command line says about itself and about its runs: ``--version``, ``runs``,
+a sweep's progress. (The compile message on an empty numba cache, and where a run's time
+went: tests/test_readonly.py.)"""
 
 from __future__ import annotations
 
@@ -12,7 +13,6 @@ from importlib import metadata
 import pytest
 
 from iiwa_coop import __version__
-from iiwa_coop.run.runner import COMPILE_NOTE
 from tests.conftest import SCENARIOS
 
 QUIET_RUN = ["--set", "mode=kinematic", "--set", "duration=0.05"]
@@ -41,34 +41,6 @@ def test_version_prints_the_version_the_commit_and_mujoco():
     )  # fmt: skip
     if head.returncode == 0:  # a checkout: the commit is the one checked out
         assert f"(git {head.stdout.strip()})" in line
-
-
-@pytest.mark.e2e
-@pytest.mark.slow
-def test_an_empty_numba_cache_says_the_controller_compiles_and_a_warm_one_does_not(tmp_path):
-    """A fresh NUMBA_CACHE_DIR: the first run says it compiles (numba fills the cache);
-    the same run again, on the cache it left, does not."""
-    env = os.environ | {"NUMBA_CACHE_DIR": str(tmp_path / "numba")}
-    args = ["run", str(SCENARIOS / "circle10.yaml"), *QUIET_RUN, *NO_VIEWS]
-    first = _cli(*args, "--set", f"output.dir={tmp_path / 'a'}", env=env)
-    assert first.returncode == 0, first.stderr
-    assert f"progress: {COMPILE_NOTE}" in first.stderr.splitlines()
-    assert any((tmp_path / "numba").rglob("*.nbi"))  # numba did cache there
-    second = _cli(*args, "--set", f"output.dir={tmp_path / 'b'}", env=env)
-    assert second.returncode == 0, second.stderr
-    assert COMPILE_NOTE not in second.stderr
-    # where the time went, one figure per part, and what the folder got
-    (line,) = [x for x in second.stdout.splitlines() if x.startswith("run folder: ")]
-    spent = re.search(
-        r"\((\S+) s: (\S+) s loading and checks, (\S+) s start-up, (\S+) s simulating, "
-        r"(\S+) s metrics and writing\)$",
-        line,
-    )
-    assert spent is not None, line
-    total, *parts = map(float, spent.groups())
-    assert sum(parts) == pytest.approx(total, abs=0.25)  # each part rounded to 0.1 s
-    assert "; writing the run folder (summary and time series)" in second.stderr
-    assert "realtime factor (start-up left out)" in second.stdout
 
 
 def test_runs_lists_each_run_with_its_method(tmp_path, capsys):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -18,9 +19,12 @@ from pathlib import Path
 
 import pytest
 
+from iiwa_coop.run.runner import COMPILE_NOTE
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "circle10.yaml"
 SHORT = ["--set", "mode=kinematic", "--set", "duration=0.05", "--set", "output.video=false"]
+NO_PLOTS = ["--set", "output.plots=false"]
 pytestmark = pytest.mark.e2e
 
 
@@ -77,7 +81,10 @@ def _iiwa_coop(tree: Path, home: Path, tmp: Path, *args: str) -> subprocess.Comp
 
 
 def test_a_readonly_install_caches_in_a_private_temporary_folder(readonly, tmp_path):
+    """From an empty cache: ``validate``, then a first run that says it compiles, then a
+    second that does not and says where its time went."""
     tree, home = readonly
+    out = tmp_path / "runs"
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     where = _python(tree, home, tmp, "-c", "import iiwa_coop; print(iiwa_coop.__file__)")
@@ -91,12 +98,28 @@ def test_a_readonly_install_caches_in_a_private_temporary_folder(readonly, tmp_p
     (cache,) = tmp.glob("iiwa-coop-numba-*")
     assert list(cache.rglob("*.nbi")), "the kernels' cache index is in the private folder"
     assert not list(tree.rglob("*.nbi")) and not list(home.iterdir())
-    out = tmp_path / "runs"
-    run = _iiwa_coop(tree, home, tmp, "run", str(SCENARIO), *SHORT, "--quiet",
-                     "--set", f"output.dir={out}")  # fmt: skip
-    assert run.returncode == 0, run.stderr
+    # the first run compiles the controller into that folder and says so; the second does not
+    first = _iiwa_coop(tree, home, tmp, "run", str(SCENARIO), *SHORT, "--set", f"output.dir={out}")
+    assert first.returncode == 0, first.stderr
+    assert f"progress: {COMPILE_NOTE}" in first.stderr.splitlines()
     (summary,) = out.glob("circle10-*/summary.json")
     assert json.loads(summary.read_text())["status"] == "completed"
+    second = _iiwa_coop(tree, home, tmp, "run", str(SCENARIO), *SHORT, *NO_PLOTS,
+                        "--set", f"output.dir={tmp_path / 'again'}")  # fmt: skip
+    assert second.returncode == 0, second.stderr
+    assert COMPILE_NOTE not in second.stderr
+    # where the time went, one figure per part, and what the folder got
+    (line,) = [x for x in second.stdout.splitlines() if x.startswith("run folder: ")]
+    spent = re.search(
+        r"\((\S+) s: (\S+) s loading and checks, (\S+) s start-up, (\S+) s simulating, "
+        r"(\S+) s metrics and writing\)$",
+        line,
+    )
+    assert spent is not None, line
+    total, *parts = map(float, spent.groups())
+    assert sum(parts) == pytest.approx(total, abs=0.25)  # each part rounded to 0.1 s
+    assert "; writing the run folder (summary and time series)" in second.stderr
+    assert "realtime factor (start-up left out)" in second.stdout
 
 
 def test_no_writable_folder_turns_the_cache_off_and_says_so_once(readonly, tmp_path):

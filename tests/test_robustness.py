@@ -288,12 +288,17 @@ MID_RUN = {  # the overrides, the run's periods, and its rows' spacing (the firs
 
 @pytest.mark.e2e
 @pytest.mark.parametrize(
-    ("signum", "code", "name"),
-    [(signal.SIGINT, 130, "KeyboardInterrupt"), (signal.SIGTERM, 143, "Terminated")],
+    ("mode", "signum", "code", "name"),
+    [
+        ("kinematic", signal.SIGINT, 130, "KeyboardInterrupt"),
+        ("physics", signal.SIGTERM, 143, "Terminated"),
+    ],
 )
-@pytest.mark.parametrize("mode", MID_RUN)
-def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, signum, code, name, mode):
-    """The signal is sent once the run says its loop is under way (a progress line)."""
+def test_a_signal_mid_run_writes_what_was_recorded(tmp_path, mode, signum, code, name):
+    """The signal is sent once the run says its loop is under way (a progress line). Each
+    mode and each signal once (each case waits for a progress line, 5 s of wall time): the
+    other two pairs take the same paths, as the command line turns either signal into one
+    exception and either mode stops between two chunks of the compiled loop."""
     overrides, periods, every = MID_RUN[mode]
     path = _scenario_file(tmp_path, *overrides)
     proc = subprocess.Popen(
