@@ -86,7 +86,8 @@ def _random_state(scene, rng, data, k):
 def test_clearance_equals_mj_geomDistance(crowded):
     """20 random states: every pair's clearance equals the smallest mj_geomDistance over
     its geom pairs to 1e-9 m, and the module's closest pair of geoms is at that distance,
-    with the closest points of mj_geomDistance's segment. Several states interpenetrate."""
+    with the closest points of mj_geomDistance's segment; the pairs come in the order of
+    their geom ids. Several states interpenetrate."""
     scene, clearance = crowded
     data = mujoco.MjData(scene.model)
     rng = np.random.default_rng(0)
@@ -95,7 +96,9 @@ def test_clearance_equals_mj_geomDistance(crowded):
     pairs = [tuple(p) for p in clearance.arm_pairs]
     for k in range(20):
         _random_state(scene, rng, data, k)
-        clearance.measure(data.qpos)
+        found = clearance.measure(data.qpos)
+        codes = found.geom[:, 0] * scene.model.ngeom + found.geom[:, 1]
+        assert np.all(np.diff(codes) > 0)
         arm_arm, arm_payload, arm_pedestal = _truth(scene.model, data, h)
         cases = [
             (arm_arm, clearance.arm_arm_m, clearance.arm_arm_geoms, pairs),

@@ -6,8 +6,13 @@ collide (:func:`~iiwa_coop.world.scene.contact_bits` with contacts on, whatever 
 own model has) within a margin a little beyond ``horizon_m`` (MuJoCo adds the two geoms'
 margins, so each gets :data:`PROBE_MARGIN_SHARE` of it), and the floor none.
 :meth:`Clearance.measure` poses that copy (``mj_kinematics``) and runs ``mj_collision`` as
-the broad phase: MuJoCo's bounding boxes, bounding spheres and collision functions keep the
-geom pairs that may lie within the horizon. Each such pair then gets ``mj_geomDistance``
+the broad phase on a second copy, :func:`_broad_model`, that shares the posed data and in
+which each cylinder collides as the capsule of its radius and half-length, which contains it
+(MuJoCo's capsule pairs are closed forms; its cylinder pairs an iterative convex solver, to
+1e-6 m): MuJoCo's bounding boxes, bounding spheres and collision functions keep the geom
+pairs that may lie within the horizon, and a pair of cylinders within it is never lost, as
+the capsules are no farther apart. Each such pair then gets ``mj_geomDistance`` on the
+probe itself
 with ``distmax = horizon_m`` and its ``fromto`` segment: the signed distance (negative:
 interpenetrating) and the two closest points. (For convex pairs, MuJoCo's contacts inside a
 margin and ``mj_geomDistance`` run different solvers, which differ by up to 1e-4 m when
@@ -60,8 +65,9 @@ ARM_ARM, ARM_PAYLOAD, ARM_PEDESTAL = 1, 2, 3
 
 @dataclass(frozen=True)
 class Proximity:
-    """The counted geom pairs within the horizon at one state, each once: ``geom`` (k, 2)
-    the two geom ids, an arm's first (of two arms, the lower-numbered), ``arm`` (k, 2)
+    """The counted geom pairs within the horizon at one state, each once, in the order of
+    their geom ids: ``geom`` (k, 2) the two geom ids, an arm's first (of two arms, the
+    lower-numbered), ``arm`` (k, 2)
     their arms (0-based; -1 for the payload or a pedestal), ``kind`` (k,) :data:`ARM_ARM`,
     :data:`ARM_PAYLOAD` or :data:`ARM_PEDESTAL`, ``dist_m`` (k,) the signed distance,
     ``point_m`` (k, 2, 3) the closest point on each geom (world frame, ``fromto``) and
@@ -88,6 +94,7 @@ class Clearance:
     def __init__(self, scene: Scene, horizon_m: float = CLEARANCE_HORIZON_M) -> None:
         self.scene, self.horizon_m = scene, float(horizon_m)
         self.model = _probe_model(scene.model, self.horizon_m)
+        self.broad = _broad_model(self.model)
         self.data = mujoco.MjData(self.model)
         model, n = self.model, scene.n_arms
         names = [model.geom(g).name for g in range(model.ngeom)]
@@ -116,14 +123,14 @@ class Clearance:
         model, data = self.model, self.data
         data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
-        mujoco.mj_collision(model, data)
+        mujoco.mj_collision(self.broad, data)
         found = self._distances(*self._candidates())
         self._reduce(found)
         return found
 
     def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
-        """The counted geom pairs that ``mj_collision`` found within the probe's margin,
-        each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and their
+        """The counted geom pairs that ``mj_collision`` found within the broad model's
+        margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and their
         kinds (k,)."""
         return _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
 
@@ -168,7 +175,8 @@ class Clearance:
             functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
             if not _measure_rows(
                 np.ascontiguousarray(qpos, dtype=np.float64), finite, functions,
-                self.model._address, self.data._address, data_fields(), self.data.qpos,
+                self.model._address, self.broad._address, self.data._address, data_fields(),
+                self.data.qpos,
                 self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m, *out,
             ):  # fmt: skip
                 raise AssertionError("two arms closer than ARM_REACH_M allows")
@@ -190,9 +198,11 @@ class Clearance:
 @njit(cache=True)
 def _counted_pairs(contact_geom, geom_arm, payload_geom):
     """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
-    arm's geom first; of two arms, the lower arm's), and their kinds."""
+    arm's geom first; of two arms, the lower arm's), in the order of their geom ids (not
+    of MuJoCo's contacts, which its broad phase may change), and their kinds."""
     pairs = np.empty((len(contact_geom), 2), np.int64)
     kind = np.empty(len(contact_geom), np.int64)
+    codes = np.empty(len(contact_geom), np.int64)
     seen = set()
     count = 0
     for k in range(len(contact_geom)):
@@ -206,10 +216,11 @@ def _counted_pairs(contact_geom, geom_arm, payload_geom):
         if code in seen:
             continue
         seen.add(code)
-        pairs[count, 0], pairs[count, 1] = g1, g2
+        pairs[count, 0], pairs[count, 1], codes[count] = g1, g2, code
         kind[count] = ARM_ARM if a2 >= 0 else (ARM_PAYLOAD if payload_geom[g2] else ARM_PEDESTAL)
         count += 1
-    return pairs[:count], kind[:count]
+    order = np.argsort(codes[:count])
+    return pairs[order], kind[order]
 
 
 @njit(cache=True)
@@ -236,14 +247,14 @@ def _reduce_into(
 
 @njit(cache=True, nogil=True)
 def _measure_rows(
-    qpos_rows, finite, functions, model, data, fields, qpos, geom_arm, payload_geom,
+    qpos_rows, finite, functions, model, broad, data, fields, qpos, geom_arm, payload_geom,
     pair_index, horizon_m, arm_arm_m, arm_payload_m, arm_pedestal_m,
 ):  # fmt: skip
     """:meth:`Clearance.measure`'s minima for each finite row of ``qpos_rows`` into row k of
-    the three outputs: the probe posed (``mj_kinematics``), ``mj_collision``'s contacts read
-    from ``data`` (:class:`~iiwa_coop.world.capi.DataFields`), their counted pairs'
-    ``mj_geomDistance`` within the horizon, reduced per pair. False if two arms that the
-    scene does not record come within the horizon."""
+    the three outputs: the probe ``model`` posed (``mj_kinematics``), the ``broad`` model's
+    ``mj_collision`` contacts read from ``data`` (:class:`~iiwa_coop.world.capi.DataFields`),
+    their counted pairs' ``mj_geomDistance`` within the horizon, reduced per pair. False if
+    two arms that the scene does not record come within the horizon."""
     kinematics, collision, geom_distance = functions
     fromto = np.zeros(6)
     aa, ap, pd = arm_arm_m[0].copy(), arm_payload_m[0].copy(), arm_pedestal_m[0].copy()
@@ -254,7 +265,7 @@ def _measure_rows(
             continue
         qpos[:] = qpos_rows[k]
         call_model_data(kinematics, model, data)
-        call_model_data(collision, model, data)
+        call_model_data(collision, broad, data)
         n_contacts, contacts = read_int(data + fields.ncon), read_address(data + fields.contact)
         contact_geom = np.empty((n_contacts, 2), np.int32)
         for c in range(n_contacts):
@@ -311,3 +322,16 @@ def _probe_model(model: mujoco.MjModel, horizon_m: float) -> mujoco.MjModel:
         probe.body_conaffinity[body] |= probe.geom_conaffinity[g]
         probe.body_margin[body] = max(probe.body_margin[body], probe.geom_margin[g])
     return probe
+
+
+def _broad_model(probe: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the ``probe`` in which each cylinder is the capsule of its radius and
+    half-length, for the broad phase only: it holds the cylinder, so it is never farther
+    from another geom, and MuJoCo collides capsules in closed form (16 against 34 us a
+    circle10 state). The bounding spheres and boxes stay the cylinders', which hold every
+    point of the cylinder that the capsules' pairs are tested against."""
+    broad = copy.deepcopy(probe)
+    broad.geom_type[broad.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER] = (
+        mujoco.mjtGeom.mjGEOM_CAPSULE
+    )
+    return broad
