@@ -131,8 +131,11 @@ class Clearance:
     def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
         """The counted geom pairs that ``mj_collision`` found within the broad model's
         margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and their
-        kinds (k,)."""
-        return _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
+        kinds (k,); in the order of their geom ids, not of MuJoCo's contacts (which its broad
+        phase may change)."""
+        pairs, kind = _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
+        order = np.argsort(pairs[:, 0] * self.model.ngeom + pairs[:, 1])
+        return pairs[order], kind[order]
 
     def _distances(self, pairs: np.ndarray, kind: np.ndarray) -> Proximity:
         """``mj_geomDistance`` (``distmax`` the horizon) of each candidate pair; those
@@ -198,11 +201,9 @@ class Clearance:
 @njit(cache=True)
 def _counted_pairs(contact_geom, geom_arm, payload_geom):
     """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
-    arm's geom first; of two arms, the lower arm's), in the order of their geom ids (not
-    of MuJoCo's contacts, which its broad phase may change), and their kinds."""
+    arm's geom first; of two arms, the lower arm's), and their kinds."""
     pairs = np.empty((len(contact_geom), 2), np.int64)
     kind = np.empty(len(contact_geom), np.int64)
-    codes = np.empty(len(contact_geom), np.int64)
     seen = set()
     count = 0
     for k in range(len(contact_geom)):
@@ -216,11 +217,10 @@ def _counted_pairs(contact_geom, geom_arm, payload_geom):
         if code in seen:
             continue
         seen.add(code)
-        pairs[count, 0], pairs[count, 1], codes[count] = g1, g2, code
+        pairs[count, 0], pairs[count, 1] = g1, g2
         kind[count] = ARM_ARM if a2 >= 0 else (ARM_PAYLOAD if payload_geom[g2] else ARM_PEDESTAL)
         count += 1
-    order = np.argsort(codes[:count])
-    return pairs[order], kind[order]
+    return pairs[:count], kind[:count]
 
 
 @njit(cache=True)
