@@ -157,7 +157,18 @@ def test_the_draws_taken_ahead_are_those_the_python_loop_draws():
         assert mine.bit_generator.state == theirs.bit_generator.state
 
 
-@pytest.mark.parametrize("overrides", CASES.values(), ids=CASES.keys())
+SPECIALIZED = {"least squares"}
+"""Cases that take a kernel specialization of their own (the resolved RNN's slack): in the
+slow tier, so that the quick tier compiles the position task's and ``hold``'s alone."""
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        pytest.param(v, id=k, marks=[pytest.mark.slow] * (k in SPECIALIZED))
+        for k, v in CASES.items()
+    ],
+)
 def test_the_compiled_loop_runs_the_reference_loops_periods_to_the_bit(overrides):
     """circle10 in kinematic and physics mode, with what changes a period's path through
     the loop:
@@ -181,6 +192,7 @@ def test_a_physics_run_whose_arms_collide_records_the_contact_forces_as_the_refe
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
+@pytest.mark.slow  # the resolved RNN's kernel specialization (SPECIALIZED)
 def test_a_centring_run_at_the_reachable_start_is_certified_and_runs_compiled():
     """The reachable start with centring and least squares (sweeps/clearance200.yaml): the
     RNN's point misses (12b) by up to 0.1 m/s and its least-norm correction leaves the box

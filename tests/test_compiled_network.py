@@ -1,7 +1,9 @@
 """The compiled run loop (iiwa_coop.run.compiled) against the reference loop, on what
 takes other compiled specializations or other paths through it: the pose task, hold,
 every fault type, switching topologies, and the shipped scenarios; the same periods to
-the bit (the core cases: tests/test_compiled_loop.py, whose helpers these use)."""
+the bit (the core cases: tests/test_compiled_loop.py, whose helpers these use). Those that
+take the pose task's kernel specialization are in the slow tier, so that the quick tier
+compiles the position task's and ``hold``'s alone."""
 
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ POSE_CASES = {
 }
 
 
+@pytest.mark.slow  # the pose task's kernel specialization, as in the two tests below
 @pytest.mark.parametrize(("name", "overrides"), POSE_CASES.values(), ids=POSE_CASES.keys())
 def test_the_pose_task_runs_the_same_in_both_loops(name, overrides):
     """The 6-D task: the flanges' rotations and the Jacobians' rotational rows sensed, the
@@ -83,7 +86,13 @@ NETWORK_CASES = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize(("name", "overrides"), NETWORK_CASES.values(), ids=NETWORK_CASES.keys())
+@pytest.mark.parametrize(
+    ("name", "overrides"),
+    [
+        pytest.param(*v, id=k, marks=[pytest.mark.slow] * ("pose" in k))
+        for k, v in NETWORK_CASES.items()
+    ],
+)
 def test_faults_and_switches_run_the_same_in_both_loops(name, overrides):
     """Packet loss (its draws taken ahead from the fault's own generator), a link down, a
     delay, a lost leader, sensor noise (drawn ahead too), a stuck joint, and switching
@@ -95,6 +104,7 @@ def test_faults_and_switches_run_the_same_in_both_loops(name, overrides):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
+@pytest.mark.slow  # circle10_pose and tray6: the pose task's kernel specialization
 @pytest.mark.parametrize("mode", ["kinematic", "physics"])
 def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
     """Each shipped scenario, 0.3 s: the compiled loop where it covers the scenario, the
