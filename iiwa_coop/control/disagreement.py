@@ -32,9 +32,9 @@ def local_disagreement(
     received = np.asarray(received, dtype=float).reshape(dst.size, dim)
     reference = np.asarray(reference, dtype=float).reshape(-1, dim)
     out, degree = np.empty_like(own), np.empty(own.shape[0])
-    if not _degrees(dst, degree):
+    if not in_degrees_into(dst, degree):
         raise _bad_dst(own.shape[0])
-    _disagreement(own, received, dst, degree, b, reference, out)
+    disagreement_into(own, received, dst, degree, b, reference, out)
     return out
 
 
@@ -90,7 +90,7 @@ def _bad_dst(n_arms: int) -> ValueError:
 
 
 @njit(cache=True)
-def _degrees(dst, degree):
+def in_degrees_into(dst, degree):
     """degree[i] = the number of messages addressed to arm i (sum_j a_ij); False if a
     message is addressed to no arm."""
     degree[:] = 0.0
@@ -102,7 +102,7 @@ def _degrees(dst, degree):
 
 
 @njit(cache=True)
-def _disagreement(own, received, dst, degree, b, reference, out):
+def disagreement_into(own, received, dst, degree, b, reference, out):
     """out = degree * own - (sum of the messages received) + b (own - reference).
 
     The sums run over the messages in order, from 0, as ``np.bincount`` does."""
@@ -124,10 +124,10 @@ def disagreement_pair_into(own_a, rec_a, ref_a, own_b, rec_b, ref_b, dst, b, out
     """:func:`local_disagreement_pair` into ``out_a``, ``out_b``, ``weight``; references
     (1, d) or (N, d); False if a message is addressed to no arm (compiled: for callers
     inside a compiled kernel)."""
-    if not _degrees(dst, weight):
+    if not in_degrees_into(dst, weight):
         return False
-    _disagreement(own_a, rec_a, dst, weight, b, ref_a, out_a)
-    _disagreement(own_b, rec_b, dst, weight, b, ref_b, out_b)
+    disagreement_into(own_a, rec_a, dst, weight, b, ref_a, out_a)
+    disagreement_into(own_b, rec_b, dst, weight, b, ref_b, out_b)
     for i in range(weight.size):
         weight[i] += 1.0 * b[i]
     return True

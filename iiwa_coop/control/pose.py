@@ -32,7 +32,11 @@ import math
 import numpy as np
 
 from iiwa_coop import so3
-from iiwa_coop.control.disagreement import _degrees, _disagreement, disagreement_pair_into
+from iiwa_coop.control.disagreement import (
+    disagreement_into,
+    disagreement_pair_into,
+    in_degrees_into,
+)
 from iiwa_coop.control.qp import scalar_bounds_into
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
@@ -106,10 +110,10 @@ def pose_errors_into(own_xi, rec_xi, xi_d, own_s, turns, rec_s, s_d, dst, b, c_o
     rotation estimate (:func:`rotations_into`), each received rotation vector and the
     command's turned into a matrix once. False if a message is addressed to no arm
     (compiled)."""
-    if not _degrees(dst, weight):
+    if not in_degrees_into(dst, weight):
         return False
-    _disagreement(own_xi, rec_xi, dst, weight, b, xi_d, c_out)
-    _disagreement(own_s[:, :3], rec_s[:, :3], dst, weight, b, s_d[:, :3], e_out[:, :3])
+    disagreement_into(own_xi, rec_xi, dst, weight, b, xi_d, c_out)
+    disagreement_into(own_s[:, :3], rec_s[:, :3], dst, weight, b, s_d[:, :3], e_out[:, :3])
     heard, command = np.empty((3, 3)), np.empty((3, 3))
     scratch = (np.empty((3, 3)), np.empty(3))
     for i in range(e_out.shape[0]):

@@ -159,7 +159,7 @@ class RewardTerms:
 
 
 @njit(cache=True)
-def _terms_into(ee, ee0, d_0, dist0, q, q_min, q_max, tracking, excess):
+def reward_terms_into(ee, ee0, d_0, dist0, q, q_min, q_max, tracking, excess):
     """:class:`RewardTerms` into ``tracking`` and ``excess`` (N,); returns the stretch."""
     n = ee.shape[0]
     for i in range(n):
@@ -263,7 +263,7 @@ class Episode:
         d_0, _ = self.loop.trajectory.at_step(self.step)
         tracking, excess = np.empty(self.n_arms), np.empty(self.n_arms)
         q_min, q_max = self.s.arms.joint_limits
-        stretch = _terms_into(
+        stretch = reward_terms_into(
             sensing.ee_pos, self.ee_pos0, d_0, self.dist0, sensing.q, q_min, q_max, tracking, excess
         )
         return RewardTerms(tracking, stretch, excess)

@@ -35,20 +35,20 @@ import mujoco
 import numpy as np
 from numba import carray
 
-from iiwa_coop.envs.episode import Episode, _terms_into
+from iiwa_coop.envs.episode import Episode, reward_terms_into
 from iiwa_coop.jit import njit
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
     ROW_HEAD,
-    _actuate,
-    _record_head,
-    _record_physics,
-    _row1,
-    _row2,
-    _welds_need_python,
+    actuate,
     all_finite,
     all_within,
+    record_head,
+    record_physics,
+    row1,
+    row2,
+    welds_need_python,
 )
 from iiwa_coop.trajectory import SampledTrajectory
 from iiwa_coop.world.arm import ARM_DOF
@@ -248,7 +248,7 @@ def empty_batch(num_envs: int, n_arms: int) -> Batch:
 class EpisodeView(NamedTuple):
     """One episode as the kernel reads it: the fields of
     :class:`~iiwa_coop.run.compiled.LoopState` that the run loop's parts it calls read
-    (``_actuate``, ``_record_physics``), its joints, start and recorder."""
+    (``actuate``, ``record_physics``), its joints, start and recorder."""
 
     physics: bool
     steps_per_period: int
@@ -356,15 +356,15 @@ def step_episodes(
         site_xmat = _doubles(row[SITE_XMAT], (h.n_sites, 9))
         if record:
             rec = _recorder(h, row, n)
-            _record_head(rec, rows[i], k * dt_s, q, x, ee_pos, path_d[k], path_v[k])
+            record_head(rec, rows[i], k * dt_s, q, x, ee_pos, path_d[k], path_v[k])
             rotations_to_quats_into(site_xmat, h.site_ids, h.ee_quat)
-            _row2(rec[18], rows[i], h.ee_quat)
+            row2(rec[18], rows[i], h.ee_quat)
             if h.physics:
-                _record_physics(rec, rows[i], s)
+                record_physics(rec, rows[i], s)
             rows[i] += 1
         qpos = _doubles(row[QPOS], h.n_qpos)
         if h.physics:
-            _actuate(s, x)
+            actuate(s, x)
             call_model_data(h.step1, s.model, s.data)
         else:
             _integrate(h, qpos, _doubles(row[Q_KIN], (n, 7)), x, dt_s)
@@ -380,8 +380,8 @@ def step_episodes(
         out.how[i] = RAN if sensed == SENSED_FINE else SENSING_FAILED
         ee_pos0 = _doubles(row[EE_POS0], (n, 3))
         _observe_into(s, q, ee_pos, ee_pos0, _doubles(row[PAYLOAD_HOME], 7), x, i, out)
-        _row1(out.r_d, i, path_d[k])
-        _row1(out.v_d, i, path_v[k])
+        row1(out.r_d, i, path_d[k])
+        row1(out.v_d, i, path_v[k])
         dist0 = _doubles(row[DIST0], (n, n))
         _reward_into(q, ee_pos, ee_pos0, dist0, path_d[k], limits, i, out)
 
@@ -394,7 +394,7 @@ def _needs_python(h, s, x, record):
     if not all_finite(x) or not (h.physics or all_within(x, h.max_speed)):
         return True
     if record and h.physics:
-        return _welds_need_python(s.data, h.fields, h.first_rows, h.welds_in_order)
+        return welds_need_python(s.data, h.fields, h.first_rows, h.welds_in_order)
     return False
 
 
@@ -415,18 +415,18 @@ def _observe_into(s, q, ee_pos, ee_pos0, home, x, i, out):
     or the home pose moved by the flanges' mean displacement, summed arm by arm as numpy's
     mean over the arms sums them)."""
     n = q.shape[0]
-    _row2(out.q, i, q)
-    _row2(out.ee_pos, i, ee_pos)
+    row2(out.q, i, q)
+    row2(out.ee_pos, i, ee_pos)
     for a in range(n):
-        _row2(out.jac[i], a, s.jac[a])
+        row2(out.jac[i], a, s.jac[a])
     if s.physics:
         for a in range(n):
             for j in range(q.shape[1]):
                 out.qvel[i, a, j] = s.qvel[s.dof_adr[a, j]]
-        _row1(out.payload_pos, i, s.payload_pos)
-        _row1(out.payload_quat, i, s.payload_quat)
+        row1(out.payload_pos, i, s.payload_pos)
+        row1(out.payload_quat, i, s.payload_quat)
         return
-    _row2(out.qvel, i, x)
+    row2(out.qvel, i, x)
     for r in range(3):
         total = ee_pos[0, r] - ee_pos0[0, r]
         for a in range(1, n):
@@ -441,7 +441,9 @@ def _reward_into(q, ee_pos, ee_pos0, dist0, d_0, limits, i, out):
     """Row ``i`` of the reward's terms (the episode's own kernel) and of
     :func:`~iiwa_coop.envs.gym_env.default_reward`, summed in its order."""
     tracking, excess = out.tracking_m[i], out.excess_rad[i]
-    stretch = _terms_into(ee_pos, ee_pos0, d_0, dist0, q, limits[0], limits[1], tracking, excess)
+    stretch = reward_terms_into(
+        ee_pos, ee_pos0, d_0, dist0, q, limits[0], limits[1], tracking, excess
+    )
     out.stretch_m[i] = stretch
     n = tracking.shape[0]
     total_tracking, total_excess = 0.0, 0.0

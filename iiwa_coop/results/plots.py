@@ -806,7 +806,7 @@ def make_figures(rollout: Rollout, folder: str | os.PathLike) -> dict[str, Path]
 # ------------------------------------------------------------------------- communication graphs
 
 
-def _graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
+def graph_layout(n_arms: int) -> dict[int | str, tuple[float, float]]:
     """Arms on a circle, counter-clockwise from the right (as placed in the scene); the
     command node outside it, top left, so that no edge runs through it."""
     angle = 2 * np.pi * np.arange(n_arms) / n_arms
@@ -826,7 +826,7 @@ def draw_topology(
     graph = nx.Graph()
     graph.add_nodes_from(range(n_arms))
     graph.add_edges_from(edges)
-    pos = _graph_layout(n_arms)
+    pos = graph_layout(n_arms)
     node_size = 520 if n_arms <= 20 else max(40, 520 * 20 // n_arms)
     nx.draw_networkx_edges(graph, pos, ax=ax, width=1.5, edge_color="0.3", node_size=node_size)
     for i in np.flatnonzero(leaders):

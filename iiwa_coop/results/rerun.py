@@ -42,7 +42,7 @@ from iiwa_coop.results.metrics import (
     stretch,
     tracking_error,
 )
-from iiwa_coop.results.plots import _graph_layout, arm_colours
+from iiwa_coop.results.plots import arm_colours, graph_layout
 from iiwa_coop.results.replay import LEADER_RGBA, TRACE_RGBA
 from iiwa_coop.results.rollout import Rollout
 
@@ -400,7 +400,7 @@ def _log_graph(
     """The communication graph in force, logged where it changes: the arms (leaders in
     the video's colour) and the command node 0 joined to the leaders."""
     n_arms = run.scenario.arms.count
-    layout = _graph_layout(n_arms)
+    layout = graph_layout(n_arms)
     ids = [str(i + 1) for i in range(n_arms)] + ["0"]
     positions = [layout[i] for i in range(n_arms)] + [layout["command"]]
     positions = [(100 * x, -100 * y) for x, y in positions]  # the graph view's y points down

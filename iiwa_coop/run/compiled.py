@@ -279,16 +279,16 @@ def run_periods(
             if c is not None:
                 _record_controller(rec, row, c, old.vhat, new, leaders)
                 if pose is not None:
-                    _row2(rec[16], row, old.vhat[:, 3:])
-                    _row2(rec[17], row, new.e[:, 3:])
+                    row2(rec[16], row, old.vhat[:, 3:])
+                    row2(rec[17], row, new.e[:, 3:])
             if s.physics:
-                _record_physics(rec, row, s)
+                record_physics(rec, row, s)
             _record_faults(rec, row, f.table.active, seen, target)
             row += 1
         elif c is not None and new.infeasible.any():
             unrecorded += 1
         if s.physics:
-            _actuate(s, target)
+            actuate(s, target)
         else:
             for i in range(q_kin.shape[0]):
                 for j in range(q_kin.shape[1]):
@@ -346,12 +346,12 @@ def _needs_python(s, c, cmd, target, record):
     if not all_finite(cmd) or not (s.physics or all_within(target, s.max_speed)):
         return True
     if record and s.physics:
-        return _welds_need_python(s.data, s.fields, s.first_rows, s.welds_in_order)
+        return welds_need_python(s.data, s.fields, s.first_rows, s.welds_in_order)
     return False
 
 
 @njit(inline="always")
-def _welds_need_python(data, fields, first_rows, welds_in_order):
+def welds_need_python(data, fields, first_rows, welds_in_order):
     """Whether a physics row's weld signals need the Python loop's general path: the welds
     are not all active (``ne`` rows, :class:`~iiwa_coop.world.capi.DataFields`) in arm
     order."""
@@ -360,14 +360,14 @@ def _welds_need_python(data, fields, first_rows, welds_in_order):
 
 
 @njit(inline="always")
-def _row1(dest, row, src):
+def row1(dest, row, src):
     """``dest[row] = src`` for a 1-D ``src``, entry by entry (light to compile)."""
     for i in range(src.shape[0]):
         dest[row, i] = src[i]
 
 
 @njit(inline="always")
-def _row2(dest, row, src):
+def row2(dest, row, src):
     """``dest[row] = src`` for a 2-D ``src``, entry by entry (light to compile)."""
     for i in range(src.shape[0]):
         for j in range(src.shape[1]):
@@ -378,36 +378,36 @@ def _row2(dest, row, src):
 def _record(rec, row, t_s, s, cmd, d_0, v_d):
     """Row ``row`` of the recorder's arrays ``rec``, as the Python loop writes it: the
     time, the arms, the command ``cmd`` and the path (:data:`ROW_HEAD`), ``ee_quat``."""
-    _record_head(rec, row, t_s, s.q, cmd, s.ee_pos, d_0, v_d)
-    _row2(rec[18], row, s.ee_quat)
+    record_head(rec, row, t_s, s.q, cmd, s.ee_pos, d_0, v_d)
+    row2(rec[18], row, s.ee_quat)
 
 
 @njit(inline="always")
-def _record_head(rec, row, t_s, q, cmd, ee_pos, d_0, v_d):
+def record_head(rec, row, t_s, q, cmd, ee_pos, d_0, v_d):
     """The head of row ``row`` (:data:`ROW_HEAD`), as
     :meth:`~iiwa_coop.run.sim.Simulation.finish_period` writes it: the state the period
     started from, its command and the path."""
     rec[0][row] = t_s
-    _row2(rec[1], row, q)
-    _row2(rec[2], row, cmd)
-    _row2(rec[3], row, ee_pos)
-    _row1(rec[4], row, d_0)
-    _row1(rec[5], row, v_d)
+    row2(rec[1], row, q)
+    row2(rec[2], row, cmd)
+    row2(rec[3], row, ee_pos)
+    row1(rec[4], row, d_0)
+    row1(rec[5], row, v_d)
 
 
 @njit(inline="always")
 def _record_controller(rec, row, c, vhat, work, leaders):
     """The controller's part of row ``row`` (:data:`SERIES` after :data:`ROW_HEAD`): the
     estimates the period started from, ``vhat``, and what it wrote, ``work``."""
-    _row2(rec[6], row, vhat[:, :3])
-    _row2(rec[7], row, c.lam)
-    _row2(rec[8], row, work.e[:, :3])
-    _row1(rec[9], row, work.residual)
-    _row1(rec[10], row, work.kkt_primal)
-    _row1(rec[11], row, work.kkt_dual)
-    _row1(rec[12], row, work.kkt_complementarity)
-    _row1(rec[13], row, work.infeasible)
-    _row1(rec[14], row, leaders)
+    row2(rec[6], row, vhat[:, :3])
+    row2(rec[7], row, c.lam)
+    row2(rec[8], row, work.e[:, :3])
+    row1(rec[9], row, work.residual)
+    row1(rec[10], row, work.kkt_primal)
+    row1(rec[11], row, work.kkt_dual)
+    row1(rec[12], row, work.kkt_complementarity)
+    row1(rec[13], row, work.infeasible)
+    row1(rec[14], row, leaders)
     rec[15][row] = c.topology_index[0]
     if rec[28].shape[0] > 0:  # the mailboxes' counts (FAULT_SERIES)
         rec[28][row] = c.network.mail.counts[1]
@@ -420,15 +420,15 @@ def _record_faults(rec, row, active, seen, target):
     :func:`_record_controller`): those in force, the flanges as measured and the targets as
     actuated, of the series the run records (the others stand in empty)."""
     if rec[27].shape[0] > 0:
-        _row1(rec[27], row, active)
+        row1(rec[27], row, active)
     if rec[30].shape[0] > 0:
-        _row2(rec[30], row, seen)
+        row2(rec[30], row, seen)
     if rec[31].shape[0] > 0:
-        _row2(rec[31], row, target)
+        row2(rec[31], row, target)
 
 
 @njit(inline="always")
-def _record_physics(rec, row, s):
+def record_physics(rec, row, s):
     """The physics part of row ``row`` (:data:`PHYSICS_SERIES`), read from the data's
     ``efc_*`` arrays and contacts where MuJoCo's arena holds them this step."""
     f, data = s.fields, s.data
@@ -454,18 +454,18 @@ def _record_physics(rec, row, s):
             call_contact_force(s.contact_force, s.model, data, k, s.contact.ctypes.data)
             if s.contact[0] > largest:
                 largest = s.contact[0]
-    _row2(rec[19], row, s.qvel_arms)
-    _row1(rec[20], row, s.payload_pos)
-    _row1(rec[21], row, s.payload_quat)
-    _row1(rec[22], row, s.weld_gap)
-    _row1(rec[23], row, s.weld_force)
-    _row2(rec[24], row, s.weld_wrench)
-    _row2(rec[25], row, s.internal)
+    row2(rec[19], row, s.qvel_arms)
+    row1(rec[20], row, s.payload_pos)
+    row1(rec[21], row, s.payload_quat)
+    row1(rec[22], row, s.weld_gap)
+    row1(rec[23], row, s.weld_force)
+    row2(rec[24], row, s.weld_wrench)
+    row2(rec[25], row, s.internal)
     rec[26][row] = largest
 
 
 @njit(inline="always")
-def _actuate(s, x):
+def actuate(s, x):
     """The command ``x`` to the velocity servos, each arm's load torque
     (:meth:`~iiwa_coop.world.scene.Scene.load_torques_into`) to its motors, then the
     physics over the period: ``mj_step2``, then ``mj_step``."""
