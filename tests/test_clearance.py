@@ -29,6 +29,19 @@ def crowded():
     return scene, Clearance(scene)
 
 
+@pytest.fixture(scope="module")
+def crowded_box():
+    """:func:`crowded` with a box payload (0.5 x 0.4 x 0.1 m): a box against the cylinders
+    that the broad phase takes as capsules."""
+    q0 = np.random.default_rng(3).normal(1.0, 0.1, size=(N_ARMS, ARM_DOF))
+    config = SceneConfig(
+        arm_count=N_ARMS, initial_joints_rad=q0, ring_radius_m=0.6, payload_shape="box",
+        payload_size_m=(0.5, 0.4, 0.1),
+    )  # fmt: skip
+    scene = build_scene(config)
+    return scene, Clearance(scene)
+
+
 def _owner(model: mujoco.MjModel, g: int) -> tuple[str, int, str]:
     """('arm', arm, link) / ('payload', -1, '') / ('pedestal', -1, '') / ('other', -1, '')."""
     body = model.body(model.geom_bodyid[g]).name
@@ -83,12 +96,13 @@ def _random_state(scene, rng, data, k):
     mujoco.mj_kinematics(scene.model, data)
 
 
-def test_clearance_equals_mj_geomDistance(crowded):
+@pytest.mark.parametrize("payload", ["crowded", "crowded_box"])
+def test_clearance_equals_mj_geomDistance(payload, request):
     """20 random states: every pair's clearance equals the smallest mj_geomDistance over
     its geom pairs to 1e-9 m, and the module's closest pair of geoms is at that distance,
     with the closest points of mj_geomDistance's segment; the pairs come in the order of
-    their geom ids. Several states interpenetrate."""
-    scene, clearance = crowded
+    their geom ids. Several states interpenetrate. A hub payload and a box."""
+    scene, clearance = request.getfixturevalue(payload)
     data = mujoco.MjData(scene.model)
     rng = np.random.default_rng(0)
     penetrating = np.zeros(3, int)
