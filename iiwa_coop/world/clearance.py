@@ -6,18 +6,16 @@ collide (:func:`~iiwa_coop.world.scene.contact_bits` with contacts on, whatever 
 own model has) within a margin a little beyond ``horizon_m`` (MuJoCo adds the two geoms'
 margins, so each gets :data:`PROBE_MARGIN_SHARE` of it), and the floor none.
 :meth:`Clearance.measure` poses that copy (``mj_kinematics``) and runs ``mj_collision`` as
-the broad phase on a second copy, :func:`_broad_model`, that shares the posed data and in
-which each cylinder collides as the capsule of its radius and half-length, which contains it
-(MuJoCo's capsule pairs are closed forms; its cylinder pairs an iterative convex solver, to
-1e-6 m): MuJoCo's bounding boxes, bounding spheres and collision functions keep the geom
-pairs that may lie within the horizon, and a pair of cylinders within it is never lost, as
-the capsules are no farther apart. Each such pair then gets ``mj_geomDistance`` on the
-probe itself
-with ``distmax = horizon_m`` and its ``fromto`` segment: the signed distance (negative:
-interpenetrating) and the two closest points. (For convex pairs, MuJoCo's contacts inside a
-margin and ``mj_geomDistance`` run different solvers, which differ by up to 1e-4 m when
-geoms interpenetrate: the distance is always ``mj_geomDistance``'s.) No force is ever
-computed: the copy is never stepped.
+the broad phase on a second copy, :func:`_broad_model`, which shares the posed data and in
+which each cylinder collides as the capsule of its radius and half-length. The capsule
+holds the cylinder, so a pair within the horizon is never lost, and MuJoCo collides
+capsules in closed form (cylinders with an iterative convex solver, to 1e-6 m, about twice
+the cost). Each pair that the broad phase keeps then gets ``mj_geomDistance`` on the probe
+itself, with ``distmax = horizon_m`` and its ``fromto`` segment: the signed distance
+(negative: interpenetrating) and the two closest points. (For convex pairs, MuJoCo's
+contacts inside a margin and ``mj_geomDistance`` run different solvers, which differ by up
+to 1e-4 m when geoms interpenetrate: the distance is always ``mj_geomDistance``'s.) No
+force is ever computed: the copies are never stepped.
 
 The pairs that count: geoms of two different arms; an arm and the payload, leaving out the
 arm's links welded to the payload (:data:`~iiwa_coop.world.scene.WELDED_LINKS`, whose
