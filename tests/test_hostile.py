@@ -7,6 +7,7 @@ stderr holds one ``error:`` line (no traceback, under 300 characters) and what i
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import json
 import math
@@ -298,9 +299,11 @@ def test_case10_the_top_level_handler_maps_every_error(monkeypatch, capsys, err,
     assert stderr.count("\n") == 1 and len(stderr.rstrip()) < 300 and words in stderr, stderr
 
 
-def _sigint_during(monkeypatch, tmp_path, target: str, swallow: bool) -> tuple[int, Path]:
-    """A run whose figures are interrupted by a real SIGINT (swallowed or not, as a library
-    may do inside a weakref callback)."""
+def _sigint_during(monkeypatch, tmp_path, target: str, then: str) -> tuple[int, Path]:
+    """A run whose figures are interrupted by a real SIGINT, which the library in the way
+    then lets go (``raise``), swallows (``swallow``, as inside a weakref callback) or turns
+    into an error of its own (``ctypes``: the ArgumentError, unchained, that ctypes raises
+    when the signal lands while it converts a call's arguments)."""
     real = getattr(runner, target)
 
     def interrupted(*args, **kwargs):
@@ -309,8 +312,10 @@ def _sigint_during(monkeypatch, tmp_path, target: str, swallow: bool) -> tuple[i
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.5)
         except KeyboardInterrupt:
-            if not swallow:
+            if then == "raise":
                 raise
+            if then == "ctypes":
+                raise ctypes.ArgumentError("argument 2: KeyboardInterrupt: ") from None
         return out
 
     monkeypatch.setattr(runner, target, interrupted)
@@ -319,23 +324,23 @@ def _sigint_during(monkeypatch, tmp_path, target: str, swallow: bool) -> tuple[i
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("swallow", [False, True])
-def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_path, swallow):
-    code, folder = _sigint_during(monkeypatch, tmp_path, "make_figures", swallow)
+@pytest.mark.parametrize("then", ["raise", "swallow", "ctypes"])
+def test_case10_21_sigint_during_figures_is_an_interrupted_run(monkeypatch, tmp_path, then):
+    code, folder = _sigint_during(monkeypatch, tmp_path, "make_figures", then)
     summary = _summary(folder)
     assert code == 130 and summary["status"] == "interrupted"
     assert "SIGINT" in summary["message"]
     on_disk = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
     assert summary["outputs"] == sorted(on_disk, key=lambda p: (p.count("/"), p))
     assert "timeseries.npz" in summary["outputs"]
-    assert ("report.md" in summary["outputs"]) == swallow  # the report comes after
+    assert ("report.md" in summary["outputs"]) == (then == "swallow")  # it comes after
 
 
 @pytest.mark.e2e
 def test_case10_21_sigint_between_the_loop_and_the_folder_is_an_interrupted_run(
     monkeypatch, tmp_path
 ):
-    code, folder = _sigint_during(monkeypatch, tmp_path, "summarize", swallow=False)
+    code, folder = _sigint_during(monkeypatch, tmp_path, "summarize", then="raise")
     assert code == 130 and _summary(folder)["status"] == "interrupted"
 
 

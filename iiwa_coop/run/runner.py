@@ -219,9 +219,15 @@ def _write_folder(result: RunResult, started: float, held: outputs.DeferredSigna
                 result.video = _write_views(folder, rollout.scene, rollout, result.metrics)
     except KeyboardInterrupt as err:
         _mark_interrupted(rollout, err, "while the run folder was written")
-    except (OSError, MemoryError) as err:
-        rollout.status = "failed"
-        rollout.message = f"writing the run folder: {_describe(err)}"
+    except Exception as err:
+        # After a stop was caught, an error is that stop, turned by a library into one of
+        # its own (ctypes raises ArgumentError("argument 2: KeyboardInterrupt: "), unchained,
+        # when the signal lands while it converts a call's arguments): the status below.
+        if not stops.caught:
+            if not isinstance(err, OSError | MemoryError):
+                raise
+            rollout.status = "failed"
+            rollout.message = f"writing the run folder: {_describe(err)}"
     if stops.caught and rollout.status != "interrupted":  # one a library swallowed
         _mark_interrupted(rollout, _signal_error(stops.caught), "while the run folder was written")
     if held.pending and rollout.status != "interrupted":  # one between the two
