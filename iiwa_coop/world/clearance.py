@@ -65,12 +65,12 @@ ARM_ARM, ARM_PAYLOAD, ARM_PEDESTAL = 1, 2, 3
 class Proximity:
     """The counted geom pairs within the horizon at one state, each once, in the order of
     their geom ids: ``geom`` (k, 2) the two geom ids, an arm's first (of two arms, the
-    lower-numbered), ``arm`` (k, 2)
-    their arms (0-based; -1 for the payload or a pedestal), ``kind`` (k,) :data:`ARM_ARM`,
-    :data:`ARM_PAYLOAD` or :data:`ARM_PEDESTAL`, ``dist_m`` (k,) the signed distance,
-    ``point_m`` (k, 2, 3) the closest point on each geom (world frame, ``fromto``) and
-    ``normal`` (k, 3) the unit normal from the first geom towards the second,
-    ``(point_2 - point_1) / dist`` (zero where the geoms just touch)."""
+    lower-numbered), ``arm`` (k, 2) their arms (0-based; -1 for the payload or a
+    pedestal), ``kind`` (k,) :data:`ARM_ARM`, :data:`ARM_PAYLOAD` or :data:`ARM_PEDESTAL`,
+    ``dist_m`` (k,) the signed distance, ``point_m`` (k, 2, 3) the closest point on each
+    geom (world frame, ``fromto``) and ``normal`` (k, 3) the unit normal from the first
+    geom towards the second, ``(point_2 - point_1) / dist`` (zero where the geoms just
+    touch)."""
 
     geom: np.ndarray
     arm: np.ndarray
@@ -128,9 +128,9 @@ class Clearance:
 
     def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
         """The counted geom pairs that ``mj_collision`` found within the broad model's
-        margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and their
-        kinds (k,); in the order of their geom ids, not of MuJoCo's contacts (which its broad
-        phase may change)."""
+        margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and
+        their kinds (k,); in the order of their geom ids, not of MuJoCo's contacts (which
+        its broad phase may change)."""
         pairs, kind = _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
         order = np.argsort(pairs[:, 0] * self.model.ngeom + pairs[:, 1])
         return pairs[order], kind[order]
@@ -177,8 +177,8 @@ class Clearance:
             if not _measure_rows(
                 np.ascontiguousarray(qpos, dtype=np.float64), finite, functions,
                 self.model._address, self.broad._address, self.data._address, data_fields(),
-                self.data.qpos,
-                self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m, *out,
+                self.data.qpos, self.geom_arm, self._payload_geom, self._pair_index,
+                self.horizon_m, *out,
             ):  # fmt: skip
                 raise AssertionError("two arms closer than ARM_REACH_M allows")
             return out
@@ -326,8 +326,8 @@ def _broad_model(probe: mujoco.MjModel) -> mujoco.MjModel:
     """A copy of the ``probe`` in which each cylinder is the capsule of its radius and
     half-length, for the broad phase only: it holds the cylinder, so it is never farther
     from another geom, and MuJoCo collides capsules in closed form (16 against 34 us a
-    circle10 state). The bounding spheres and boxes stay the cylinders', which hold every
-    point of the cylinder that the capsules' pairs are tested against."""
+    circle10 state). The bounding spheres and boxes stay the cylinders': a pair that they
+    drop has its cylinders beyond the margin, and the cylinders are what counts."""
     broad = copy.deepcopy(probe)
     broad.geom_type[broad.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER] = (
         mujoco.mjtGeom.mjGEOM_CAPSULE
