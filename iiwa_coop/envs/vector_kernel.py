@@ -42,8 +42,7 @@ from iiwa_coop.run.compiled import (
     PHYSICS_SERIES,
     ROW_HEAD,
     actuate,
-    all_finite,
-    all_within,
+    command_needs_python,
     record_head,
     record_physics,
     row1,
@@ -391,11 +390,11 @@ def _needs_python(h, s, x, record):
     """Whether Python runs this step (nothing of it run here): an action that is not
     finite, in kinematic mode one beyond the speed limit, or a physics row whose welds
     need the general path (not all active in arm order)."""
-    if not all_finite(x) or not (h.physics or all_within(x, h.max_speed)):
+    if command_needs_python(x, x, h.physics, h.max_speed):
         return True
-    if record and h.physics:
-        return welds_need_python(s.data, h.fields, h.first_rows, h.welds_in_order)
-    return False
+    return (
+        record and h.physics and welds_need_python(s.data, h.fields, h.first_rows, h.welds_in_order)
+    )
 
 
 @njit(inline="always")

@@ -343,11 +343,18 @@ def _needs_python(s, c, cmd, target, record):
         status = c.status[0]
         if not status.delivered or status.status != 0 or status.n_unsure > 0:
             return True
-    if not all_finite(cmd) or not (s.physics or all_within(target, s.max_speed)):
+    if command_needs_python(cmd, target, s.physics, s.max_speed):
         return True
-    if record and s.physics:
-        return welds_need_python(s.data, s.fields, s.first_rows, s.welds_in_order)
-    return False
+    return (
+        record and s.physics and welds_need_python(s.data, s.fields, s.first_rows, s.welds_in_order)
+    )
+
+
+@njit(inline="always")
+def command_needs_python(cmd, target, physics, max_speed):
+    """Whether the Python loop's checks end a period or step: its command ``cmd`` is not
+    finite, or (kinematic) its ``target`` is beyond ``max_speed`` (rad/s)."""
+    return not all_finite(cmd) or not (physics or all_within(target, max_speed))
 
 
 @njit(inline="always")
