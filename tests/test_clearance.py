@@ -10,11 +10,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+import yaml
 
 from iiwa_coop.config import load_scenario
 from iiwa_coop.run.sim import recorded_qpos, simulate
 from iiwa_coop.world.arm import ARM_DOF, HARDWARE_JOINT_LIMITS_RAD
-from iiwa_coop.world.clearance import Clearance
+from iiwa_coop.world.clearance import CLEARANCE_HORIZON_M, Clearance
 from iiwa_coop.world.scene import WELDED_LINKS, SceneConfig, build_scene
 
 N_ARMS = 6
@@ -160,6 +161,94 @@ def test_the_compiled_rows_are_measure_state_by_state(crowded, monkeypatch):
         np.testing.assert_array_equal(a, b, strict=True)
 
 
+@pytest.fixture(scope="module")
+def spaced():
+    """:func:`crowded` on a ring of 0.7 m: the arms at their start neither touch one another
+    nor the payload; swung by 0.1 rad they come in and out of one another."""
+    q0 = np.random.default_rng(3).normal(1.0, 0.1, size=(N_ARMS, ARM_DOF))
+    scene = build_scene(SceneConfig(arm_count=N_ARMS, initial_joints_rad=q0, ring_radius_m=0.7))
+    return scene, Clearance(scene)
+
+
+def _swept_path(scene, rng, rows, swing_rad):
+    """(rows, nq) a smooth path of the whole scene: each joint swings about its start by up
+    to ``swing_rad``, a few times over the path, and the payload drifts by 0.02 m."""
+    t = np.linspace(0.0, 1.0, rows)[:, None]
+    n_q = N_ARMS * ARM_DOF
+    phase = 2 * np.pi * (rng.uniform(0.5, 3.0, n_q) * t + rng.random(n_q))
+    qpos = np.tile(scene.model.key("home").qpos, (rows, 1))
+    qpos[:, scene.qpos_adr.ravel()] += rng.uniform(0.0, swing_rad, n_q) * np.sin(phase)
+    qpos[:, :3] += 0.02 * np.sin(2 * np.pi * t * np.array([1.0, 2.0, 3.0]))
+    return qpos
+
+
+@pytest.mark.parametrize("swing_rad", [0.1, 0.3])
+def test_minima_equal_the_series_minima(spaced, swing_rad):
+    """Clearance.minima (bounds that skip pairs and rows) equals the minima of the whole
+    series (measure_rows), to the bit, on smooth paths in and out of interpenetration:
+    each kind's minimum, its row and column, and the rows with a negative distance; the
+    rows not finite count for nothing."""
+    from iiwa_coop.world.clearance import series_minima
+
+    scene, clearance = spaced
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        qpos = _swept_path(scene, rng, 1500, swing_rad)
+        qpos[100:120] = np.nan
+        expected = series_minima(clearance.measure_rows(qpos), clearance.horizon_m)
+        assert 200 < expected.penetrating_rows < 1450, expected
+        assert clearance.minima(qpos) == expected
+    far = np.tile(scene.model.key("home").qpos, (3, 1))  # the start: nothing interpenetrates
+    expected = series_minima(clearance.measure_rows(far), clearance.horizon_m)
+    assert expected.penetrating_rows == 0 and 0.0 < expected.min_m[1] < clearance.horizon_m
+    assert clearance.minima(far) == expected
+    assert clearance.minima(far[:0]).min_m == (None, None, None)
+
+
+def test_the_minima_bounds_hold(spaced):
+    """The bounds that Clearance.minima skips by, against mj_geomDistance (distmax 1 m) at
+    pairs of states 0.02 to 0.3 rad apart: for every counted geom pair, the distance moves
+    by at most the first geom's motion in the second's frame (_distance_moved of the two
+    relative poses), and by at most the two geoms' motions in the world frame."""
+    from iiwa_coop.world.clearance import _distance_moved, _moved, _relative_pose_into
+
+    scene, clearance = spaced
+    model, data = clearance.model, mujoco.MjData(clearance.model)
+    rbound, rng = model.geom_rbound, np.random.default_rng(9)
+    counted = np.flatnonzero(model.geom_contype != 0)
+    pairs = [
+        (g1, g2) for g1 in counted for g2 in counted
+        if clearance.geom_arm[g1] >= 0 and clearance.geom_arm[g1] != clearance.geom_arm[g2]
+    ]  # fmt: skip
+    worst = {"relative": 0.0, "world": 0.0}
+    for step in [0.02, 0.05, 0.1, 0.3] * 3:
+        start = scene.model.key("home").qpos.copy()
+        start[scene.qpos_adr.ravel()] += rng.normal(0.0, 0.15, N_ARMS * ARM_DOF)
+        end = start.copy()
+        end[scene.qpos_adr.ravel()] += rng.normal(0.0, step, N_ARMS * ARM_DOF)
+        end[:3] += rng.normal(0.0, step / 5, 3)
+        poses, dist = [], []
+        for qpos in (start, end):
+            data.qpos[:] = qpos
+            mujoco.mj_kinematics(model, data)
+            poses.append((data.geom_xpos.copy(), data.geom_xmat.copy()))
+            dist.append([mujoco.mj_geomDistance(model, data, *p, 1.0, None) for p in pairs])
+        (pos0, mat0), (pos1, mat1) = poses
+        change = np.abs(np.subtract(*dist))
+        for (g1, g2), moved in zip(pairs, change, strict=True):
+            rel0, rel1 = np.empty(12), np.empty(12)
+            _relative_pose_into(pos0, mat0, g1, g2, rel0)
+            _relative_pose_into(pos1, mat1, g1, g2, rel1)
+            relative = _distance_moved(rel1, rel0, rbound[g1])
+            world = _moved(pos1, mat1, pos0, mat0, g1, rbound) + _moved(
+                pos1, mat1, pos0, mat0, g2, rbound
+            )
+            assert moved <= relative + 1e-6 and moved <= world + 1e-6, (g1, g2, moved)
+            worst["relative"] = max(worst["relative"], moved / max(relative, 1e-12))
+            worst["world"] = max(worst["world"], moved / max(world, 1e-12))
+    assert min(worst.values()) > 0.5, worst  # the bounds are not vacuous
+
+
 def test_closest_points_and_normal(crowded):
     """Each contact's two points are mj_geomDistance's segment for its geom pair, 1e-9 m
     apart from it; the normal is the unit vector from the first point to the second
@@ -267,3 +356,35 @@ def test_shipped_scenario_keeps_the_safety_distance(name, mode):
                 smallest["payload"] = min(smallest["payload"], d)
     safety = s.physics.safety_distance
     assert smallest["arm"] >= safety and smallest["payload"] >= safety, smallest
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("crowded8", ["duration=2.0", "controller.avoidance=null"]),
+        ("circle10", ["mode=kinematic", "duration=2.0", "seed=4", "controller.k=0"]),
+    ],
+)
+def test_a_sweep_s_summary_equals_the_run_s(name, overrides):
+    """A sweep's run with ``keep: summary`` measures only the clearance's minima
+    (Clearance.minima); its summary equals that of the same run with the whole series,
+    every figure but the timings: crowded8 without its avoidance (arms within 25 to 30 mm of
+    one another and of the payload) and circle10 from a seed whose arm 1.6 mm from a
+    pedestal is the closest pair."""
+    from iiwa_coop.arms.plugins import plugin_policy
+    from iiwa_coop.run.runner import run_scenario
+    from iiwa_coop.sweep.execute import run_task
+    from iiwa_coop.sweep.spec import TIMING_METRICS
+
+    s, _ = load_scenario(SCENARIOS / f"{name}.yaml", overrides)
+    whole = run_scenario(s, write=False).metrics
+    base = yaml.safe_load((SCENARIOS / f"{name}.yaml").read_text())
+    run = {"id": "0000", "set": overrides}
+    line = run_task(base, run, "summary", plugin_policy())
+    assert line["status"] == "completed", line
+
+    def untimed(metrics):
+        return {k: v for k, v in metrics.items() if k not in TIMING_METRICS}
+
+    assert untimed(line["metrics"]) == untimed(whole)
+    assert whole["arm_payload_clearance_min_m"] < CLEARANCE_HORIZON_M

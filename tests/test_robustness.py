@@ -217,9 +217,9 @@ def test_a_stop_while_the_rollout_is_put_together_keeps_every_row(monkeypatch):
 
     real = sim.record_clearance
 
-    def signalled(rollout, scene):
+    def signalled(rollout, scene, series):
         os.kill(os.getpid(), signal.SIGINT)
-        real(rollout, scene)
+        real(rollout, scene, series)
 
     monkeypatch.setattr(sim, "record_clearance", signalled)
     rollout = simulate(_scenario("duration=0.1"))

@@ -226,7 +226,7 @@ def _summarize(rollout: Rollout) -> dict[str, Any]:
         out |= _motion_metrics(rollout)
     if rollout.grasp_lever_m is not None:  # with timeseries.npz, enough to recompute them
         out["grasp_lever_m"] = rollout.grasp_lever_m.tolist()
-    if "arm_clearance_m" in series:
+    if rollout.clearance is not None:
         out |= _clearance_metrics(rollout)
     if steps and s.mode == "physics":
         out |= _physics_metrics(s, series)
@@ -282,12 +282,10 @@ def _clearance_metrics(rollout: Rollout) -> dict[str, Any]:
     """The smallest clearance per kind of pair over the recorded periods (at most the
     clearance horizon: pairs never measured farther), where and when; the time with any
     two bodies interpenetrating."""
-    series = rollout.series
+    assert rollout.clearance is not None
     out: dict[str, Any] = {}
-    for kind in CLOSEST_KINDS:
-        values = series[f"{kind}_clearance_m"]
-        finite = values[np.isfinite(values)]
-        out[f"{kind}_clearance_min_m"] = float(finite.min()) if finite.size else None
+    for kind, smallest in zip(CLOSEST_KINDS, rollout.clearance.min_m, strict=True):
+        out[f"{kind}_clearance_min_m"] = smallest
         closest = rollout.closest.get(kind)  # None: no pair came within the horizon
         out[f"{kind}_clearance_min_at"] = closest and {
             "arms": list(closest.arms),
@@ -295,8 +293,8 @@ def _clearance_metrics(rollout: Rollout) -> dict[str, Any]:
             "t_s": closest.t_s,
         }
     out["penetration_s"] = penetration_s(rollout)
-    if "contact_force_n" in series:
-        out["contact_force_max_n"] = float(series["contact_force_n"].max())
+    if "contact_force_n" in rollout.series:
+        out["contact_force_max_n"] = float(rollout.series["contact_force_n"].max())
     return out
 
 

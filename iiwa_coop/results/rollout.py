@@ -15,6 +15,7 @@ from iiwa_coop.config import Scenario
 
 if TYPE_CHECKING:
     from iiwa_coop.comms.topology import Schedule
+    from iiwa_coop.world.clearance import ClearanceMinima
     from iiwa_coop.world.scene import Scene
 
 # failed: not written; running: an environment's episode not yet at its end
@@ -65,6 +66,8 @@ class Rollout:
     # controller.task: pose: each flange's lever arm r_i(0) - p_0 from the payload's initial
     # position (N, 3), m; None for the position task
     grasp_lever_m: np.ndarray | None = None
+    # the smallest clearance per kind of pair over the recorded rows (None: not measured)
+    clearance: ClearanceMinima | None = None
     # the closest approach per kind of pair (CLOSEST_KINDS), where a pair came within the
     # clearance horizon
     closest: dict[str, Closest] = field(default_factory=dict)
@@ -73,16 +76,10 @@ class Rollout:
 def penetration_s(rollout: Rollout) -> float:
     """Recorded time (s) with any two bodies interpenetrating: two arms, an arm and the
     payload or a pedestal (each recorded period counts ``record_every`` control periods)."""
-    series = rollout.series
-    if "arm_clearance_m" not in series:
+    if rollout.clearance is None:
         return 0.0
-    inside = np.zeros(len(series["t"]), bool)
-    for kind in CLOSEST_KINDS:
-        values = series[f"{kind}_clearance_m"]
-        if values.size:
-            inside |= np.nanmin(values, axis=1) < 0.0
     s = rollout.scenario
-    return float(inside.sum() * s.control_dt * s.output.record_every)
+    return float(rollout.clearance.penetrating_rows * s.control_dt * s.output.record_every)
 
 
 def completion_warnings(rollout: Rollout) -> list[str]:

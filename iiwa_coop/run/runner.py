@@ -32,7 +32,7 @@ import numpy as np
 
 from iiwa_coop.config import Scenario, load_scenario, scenario_to_yaml
 from iiwa_coop.config.checks import check_cost
-from iiwa_coop.errors import Terminated
+from iiwa_coop.errors import Terminated, UsageError
 from iiwa_coop.results import outputs
 from iiwa_coop.results.metrics import summarize
 from iiwa_coop.results.plots import graph_figures, make_figures
@@ -105,6 +105,7 @@ def run_scenario(
     force: bool = False,
     loop: str = "auto",
     prepare: Callable[[Scenario], Scene] = prepare_scene,
+    clearance_series: bool = True,
 ) -> RunResult:
     """Run a scenario (a YAML path or a parsed Scenario) and return what it recorded.
 
@@ -118,8 +119,12 @@ def run_scenario(
     ``warnings``: those found when a parsed Scenario was loaded, for the report; ``loop``:
     the simulation loop (:class:`~iiwa_coop.run.sim.Simulation`); ``prepare``: how the
     run's scene is made (:func:`prepare_scene`; a batch passes
-    :meth:`~iiwa_coop.run.batch.SceneCache.prepare`, which shares it between runs).
+    :meth:`~iiwa_coop.run.batch.SceneCache.prepare`, which shares it between runs);
+    ``clearance_series``: as :func:`~iiwa_coop.run.sim.simulate` takes it (without it,
+    ``write`` is refused: the figures and the time series need it).
     """
+    if write and not clearance_series:
+        raise UsageError("run_scenario(clearance_series=...)", "False", "True when writing")
     started = time.perf_counter()
     warnings = list(warnings)
     if not isinstance(scenario, Scenario):
@@ -135,7 +140,7 @@ def run_scenario(
             _start_folder(folder, scenario)
         if progress is not None:
             progress(0.0, 0.0)  # the run has begun: every check has passed, its folder exists
-        rollout = simulate(plan, progress=progress, loop=loop)
+        rollout = simulate(plan, progress=progress, loop=loop, clearance_series=clearance_series)
         with outputs.signals_deferred() as held:  # from the loop's end: a stop keeps the data
             _pause_after_loop(held)
             rollout.warnings = warnings + rollout.warnings + motion_warnings(rollout)

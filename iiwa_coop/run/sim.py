@@ -59,7 +59,7 @@ from iiwa_coop.run.compiled import (
     run_periods,
 )
 from iiwa_coop.world.arm import ARM_DOF
-from iiwa_coop.world.clearance import Clearance
+from iiwa_coop.world.clearance import Clearance, series_minima
 from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import Sensor
 
@@ -512,6 +512,7 @@ def simulate(
     part_times: dict[str, float] | None = None,
     loop: str = "auto",
     signals: DeferredSignals | None = None,
+    clearance_series: bool = True,
 ) -> Rollout:
     """Run ``run``: a plan (:func:`~iiwa_coop.run.assemble.assemble`'s), or a scenario, which
     is assembled here first (on ``scene`` if given; a plan holds its own). Never raises for a
@@ -526,7 +527,10 @@ def simulate(
     (:class:`Simulation`), seconds per part summed over the periods; ``loop``: the
     compiled loop where it covers the run (``auto``), or the reference loop; ``signals``:
     where the stops are held (default: this thread's SIGINT and SIGTERM handlers;
-    :func:`~iiwa_coop.run.batch.run_batch` hands each run its own)."""
+    :func:`~iiwa_coop.run.batch.run_batch` hands each run its own); ``clearance_series``:
+    whether the clearance of every recorded period goes into the series (else only its
+    minima, :attr:`~iiwa_coop.results.rollout.Rollout.clearance`, are measured: a sweep's
+    ``keep: summary``)."""
     if isinstance(run, RunPlan) and scene is not None:
         raise UsageError("simulate(scene=...)", "with a plan", "no scene: a plan holds its own")
     s = run.scenario if isinstance(run, RunPlan) else run
@@ -557,7 +561,7 @@ def simulate(
         sim.rec.keep((sim.step + every - 1) // every)  # not the row of the unfinished period
     assert sim is not None  # a failure while building raised or returned above
     with DeferredSignals() as after:  # a stop while the rollout is put together: its status
-        _put_together(rollout, sim, wall0)
+        _put_together(rollout, sim, wall0, clearance_series)
         if after.pending and rollout.status != "interrupted":
             rollout.status = "interrupted"
             rollout.stop_signal = "SIGTERM" if after.pending == signal.SIGTERM else "SIGINT"
@@ -567,8 +571,9 @@ def simulate(
     return rollout
 
 
-def _put_together(rollout: Rollout, loop: Simulation, wall0: float) -> None:
-    """What ``loop`` recorded and measured into ``rollout``, with the clearance series."""
+def _put_together(rollout: Rollout, loop: Simulation, wall0: float, clearance_series: bool) -> None:
+    """What ``loop`` recorded and measured into ``rollout``, with the clearance (its series
+    if ``clearance_series``, else its minima only)."""
     rollout.control_steps = loop.step
     rollout.wall_time_s = time.perf_counter() - wall0
     if loop.first_period_done is not None:
@@ -580,34 +585,42 @@ def _put_together(rollout: Rollout, loop: Simulation, wall0: float) -> None:
     rollout.grasp_lever_m = None if pose is None else pose.lever.copy()
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
-    record_clearance(rollout, loop.scene)
+    record_clearance(rollout, loop.scene, clearance_series)
 
 
-def record_clearance(rollout: Rollout, scene: Scene) -> None:
-    """The clearance series of every recorded period
-    (:class:`~iiwa_coop.world.clearance.Clearance` on the recorded joints and payload pose:
-    in kinematic mode the payload moved with the flanges, as the video shows it), into
-    ``rollout.series``, and the closest approach per kind of pair into ``rollout.closest``."""
-    series = rollout.series
-    if not series:
+def record_clearance(rollout: Rollout, scene: Scene, series: bool = True) -> None:
+    """The clearance of every recorded period (:class:`~iiwa_coop.world.clearance.Clearance`
+    on the recorded joints and payload pose: in kinematic mode the payload moved with the
+    flanges, as the video shows it): with ``series``, its series into ``rollout.series``;
+    the smallest per kind of pair into ``rollout.clearance`` (without ``series``, from
+    :meth:`~iiwa_coop.world.clearance.Clearance.minima`, the same to the bit) and the
+    closest approach per kind into ``rollout.closest``."""
+    if not rollout.series:
         return
     clearance = Clearance(scene)
     qpos = recorded_qpos(rollout, scene)
-    names = ("arm_clearance_m", "arm_payload_clearance_m", "arm_pedestal_clearance_m")
-    out = dict(zip(names, clearance.measure_rows(qpos), strict=True))
+    if series:
+        names = ("arm_clearance_m", "arm_payload_clearance_m", "arm_pedestal_clearance_m")
+        rows = clearance.measure_rows(qpos)
+        rollout.series |= dict(zip(names, rows, strict=True))
+        rollout.series["arm_pairs"] = clearance.arm_pairs + 1
+        rollout.clearance = series_minima(rows, clearance.horizon_m)
+    else:
+        rollout.clearance = clearance.minima(qpos)
+    minima = rollout.clearance
     geoms = (clearance.arm_arm_geoms, clearance.arm_payload_geoms, clearance.arm_pedestal_geoms)
-    series |= out
-    series["arm_pairs"] = clearance.arm_pairs + 1
-    for kind, values, closest_geoms in zip(CLOSEST_KINDS, out.values(), geoms, strict=True):
-        if not np.isfinite(values).any() or np.nanmin(values) >= clearance.horizon_m:
+    for kind, smallest, at, closest_geoms in zip(
+        CLOSEST_KINDS, minima.min_m, minima.at, geoms, strict=True
+    ):
+        if at is None or smallest is None:
             continue
-        row, col = np.unravel_index(int(np.nanargmin(values)), values.shape)
+        row, col = at
         clearance.measure(qpos[row])
         g1, g2 = closest_geoms[col]
-        arms = series["arm_pairs"][col] if kind == "arm" else [col + 1]
+        arms = clearance.arm_pairs[col] + 1 if kind == "arm" else [col + 1]
         rollout.closest[kind] = Closest(
-            float(values[row, col]),
-            float(series["t"][row]),
+            smallest,
+            float(rollout.series["t"][row]),
             tuple(int(a) for a in arms),
             (clearance.link_name(g1), clearance.link_name(g2)),
         )

@@ -85,7 +85,7 @@ def run_task(
             scenario, warnings = scenario_of(base_raw, [*run["set"], *extra])
             result = run_scenario(
                 scenario, write=keep == "all", warnings=warnings, loop=loop,
-                prepare=scenes.prepare,
+                prepare=scenes.prepare, clearance_series=keep != "summary",
             )  # fmt: skip
             out["files"] = _kept_files(result, keep)
         metrics = result.metrics

@@ -28,6 +28,7 @@ A distance is reported up to ``horizon_m``: a pair farther apart reads ``horizon
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -59,6 +60,12 @@ PROBE_MARGIN_SHARE = 0.6
 no pair within the horizon is missed by the broad phase's own distance tolerance."""
 ARM_ARM, ARM_PAYLOAD, ARM_PEDESTAL = 1, 2, 3
 """The kinds of a counted geom pair (:attr:`Proximity.kind`)."""
+ANCHOR_HORIZON_M = 0.15
+"""How far :meth:`Clearance.minima` looks at the states it anchors its bounds on (m)."""
+BOUND_SLACK_M = 1e-3
+"""Taken off every lower bound of :meth:`Clearance.minima` (m): a thousand times MuJoCo's
+distance tolerance (``ccd_tolerance``, 1e-6 m), so that a distance computed a little low
+is never skipped."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,41 @@ class Proximity:
     dist_m: np.ndarray
     point_m: np.ndarray
     normal: np.ndarray
+
+
+@dataclass(frozen=True)
+class ClearanceMinima:
+    """A run's closest approaches over its recorded rows, without the rows: for each kind of
+    pair (arm-arm, arm-payload, arm-pedestal, in that order), ``min_m`` the smallest
+    clearance (m; the horizon where no pair came within it; None where the kind has no
+    pair or no row is finite) and ``at`` its row and column (of arm-arm, the pair of arms
+    ``Clearance.arm_pairs``; else the arm), the first in row order (None where no pair came
+    within the horizon); ``penetrating_rows`` the rows with any two bodies interpenetrating.
+    The same figures as the series' (:func:`series_minima`), to the bit."""
+
+    min_m: tuple[float | None, float | None, float | None]
+    at: tuple[tuple[int, int] | None, tuple[int, int] | None, tuple[int, int] | None]
+    penetrating_rows: int
+
+
+def series_minima(
+    series: tuple[np.ndarray, np.ndarray, np.ndarray], horizon_m: float
+) -> ClearanceMinima:
+    """The :class:`ClearanceMinima` of the series of :meth:`Clearance.measure_rows`."""
+    mins: list[float | None] = []
+    ats: list[tuple[int, int] | None] = []
+    inside = np.zeros(len(series[0]), bool)
+    for values in series:
+        finite = np.isfinite(values)
+        if not finite.any():
+            mins.append(None)
+            ats.append(None)
+            continue
+        inside |= np.where(finite, values, np.inf).min(axis=1) < 0.0
+        mins.append(float(values[finite].min()))
+        row, col = np.unravel_index(int(np.nanargmin(values)), values.shape)
+        ats.append((int(row), int(col)) if mins[-1] < horizon_m else None)  # type: ignore[operator]
+    return ClearanceMinima((mins[0], mins[1], mins[2]), (ats[0], ats[1], ats[2]), int(inside.sum()))
 
 
 class Clearance:
@@ -113,6 +155,7 @@ class Clearance:
         )
         self.arm_arm_geoms = np.full((len(self.arm_pairs), 2), -1)
         self.arm_payload_geoms, self.arm_pedestal_geoms = np.full((n, 2), -1), np.full((n, 2), -1)
+        self._anchor: mujoco.MjModel | None = None  # minima's broad phase, made when needed
 
     def measure(self, qpos: np.ndarray) -> Proximity:
         """Pose the scene at ``qpos`` (the scene's whole qpos: payload, then arms), find the
@@ -189,6 +232,45 @@ class Clearance:
                 dest[k] = now
         return out
 
+    def minima(self, qpos: np.ndarray) -> ClearanceMinima:
+        """The :class:`ClearanceMinima` of :meth:`measure_rows`'s series of ``qpos`` (T,
+        nq), to the bit, without measuring each pair at each row: only those that a bound
+        leaves able to set a new minimum or to interpenetrate.
+
+        An anchor row lists the counted pairs within :data:`ANCHOR_HORIZON_M` (the broad
+        phase on a third copy of the probe, with that margin) and their distances d_a.
+        Distance is 1-Lipschitz in a rigid motion of either geom, so at a later row a
+        pair's distance is at least ``d_a - |r - r_a| - rbound_1 |R - R_a|_F``, with ``(R,
+        r)`` the first geom's pose in the second's frame (``rbound_1`` its bounding
+        radius; 2 sin(theta/2) <= the Frobenius norm): a pair whose bound, less
+        :data:`BOUND_SLACK_M`, is above its kind's minimum so far and above zero is
+        skipped, and every other gets ``mj_geomDistance`` as the series do. An unlisted
+        pair is at least the anchor horizon less twice the most any geom moved since the
+        anchor; when that falls to a kind's minimum, the row is a new anchor."""
+        if c_api_problem_once() is not None:
+            return series_minima(self.measure_rows(qpos), self.horizon_m)
+        if self._anchor is None:
+            self._anchor = _broad_model(_probe_model(self.scene.model, ANCHOR_HORIZON_M))
+        calls = function_addresses()
+        functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
+        model, data, n = self.model, self.data, self.scene.n_arms
+        n_cols = np.array([len(self.arm_pairs), n, n])
+        best, at = np.full(3, self.horizon_m), np.full((3, 2), -1)
+        finite = np.isfinite(qpos).all(axis=1)
+        penetrating = _minima_rows(
+            np.ascontiguousarray(qpos, dtype=np.float64), finite, functions, model._address,
+            self._anchor._address, data._address, data_fields(), data.qpos, data.geom_xpos,
+            data.geom_xmat, model.geom_rbound, np.flatnonzero(model.geom_contype != 0),
+            self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m,
+            ANCHOR_HORIZON_M, n_cols, best, at,
+        )  # fmt: skip
+        if penetrating < 0:
+            raise AssertionError("two arms closer than ARM_REACH_M allows")
+        measured = finite.any() & (n_cols > 0)
+        mins = [float(best[k]) if measured[k] else None for k in range(3)]
+        ats = [(int(at[k, 0]), int(at[k, 1])) if at[k, 0] >= 0 else None for k in range(3)]
+        return ClearanceMinima((mins[0], mins[1], mins[2]), (ats[0], ats[1], ats[2]), penetrating)
+
     def link_name(self, geom: int) -> str:
         """The body that a geom belongs to, e.g. ``arm3/link5`` or ``payload``; a
         pedestal's own name."""
@@ -264,12 +346,7 @@ def _measure_rows(
         qpos[:] = qpos_rows[k]
         call_model_data(kinematics, model, data)
         call_model_data(collision, broad, data)
-        n_contacts, contacts = read_int(data + fields.ncon), read_address(data + fields.contact)
-        contact_geom = np.empty((n_contacts, 2), np.int32)
-        for c in range(n_contacts):
-            where = contacts + c * fields.contact_bytes + fields.contact_geom
-            contact_geom[c, 0], contact_geom[c, 1] = read_int(where), read_int(where + 4)
-        pairs, kind = _counted_pairs(contact_geom, geom_arm, payload_geom)
+        pairs, kind = _counted_pairs(_contact_geoms(data, fields), geom_arm, payload_geom)
         near = np.empty(len(pairs), np.bool_)
         dist = np.empty(len(pairs))
         for p in range(len(pairs)):
@@ -289,6 +366,144 @@ def _measure_rows(
         )  # fmt: skip
         arm_arm_m[k], arm_payload_m[k], arm_pedestal_m[k] = aa, ap, pd
     return True
+
+
+@njit(cache=True, nogil=True)
+def _contact_geoms(data, fields):
+    """The (ncon, 2) geom ids of the contacts in the ``mjData`` at address ``data``."""
+    n_contacts, contacts = read_int(data + fields.ncon), read_address(data + fields.contact)
+    contact_geom = np.empty((n_contacts, 2), np.int32)
+    for c in range(n_contacts):
+        where = contacts + c * fields.contact_bytes + fields.contact_geom
+        contact_geom[c, 0], contact_geom[c, 1] = read_int(where), read_int(where + 4)
+    return contact_geom
+
+
+@njit(cache=True, nogil=True)
+def _minima_rows(
+    qpos_rows, finite, functions, model, anchor, data, fields, qpos, geom_pos, geom_mat,
+    geom_rbound, counted, geom_arm, payload_geom, pair_index, horizon_m, anchor_m, n_cols,
+    best, at,
+):  # fmt: skip
+    """:meth:`Clearance.minima`'s rows: ``best`` (3,) each kind's minimum (from the
+    horizon) and ``at`` (3, 2) its row and column (-1 while none is below the horizon),
+    updated in place; returns the rows with a negative distance, or -1 if two arms that
+    the scene does not record come within the horizon. ``model`` and ``anchor``: the probe
+    and the anchor's broad model, sharing the ``mjData`` at ``data`` (``qpos``,
+    ``geom_pos``, ``geom_mat`` its views)."""
+    kinematics, collision, geom_distance = functions
+    fromto = np.zeros(6)
+    pos_then, mat_then = geom_pos.copy(), geom_mat.copy()
+    row_min = np.empty((3, max(n_cols.max(), 1)))
+    pairs, kinds, cols = np.empty((0, 2), np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
+    dist_then, rel_then = np.empty(0), np.empty((0, 12))
+    rel = np.empty(12)
+    anchored, penetrating = False, 0
+    for k in range(qpos_rows.shape[0]):
+        if not finite[k]:
+            continue
+        qpos[:] = qpos_rows[k]
+        call_model_data(kinematics, model, data)
+        if anchored:
+            moved = 0.0
+            for g in counted:
+                moved = max(moved, _moved(geom_pos, geom_mat, pos_then, mat_then, g, geom_rbound))
+            anchored = anchor_m - 2.0 * moved - BOUND_SLACK_M > best.max()
+        if not anchored:
+            call_model_data(collision, anchor, data)
+            found = _anchor_pairs(
+                _contact_geoms(data, fields), geom_distance, model, data, geom_pos, geom_mat,
+                geom_arm, payload_geom, pair_index, horizon_m, anchor_m,
+            )  # fmt: skip
+            clear, pairs, kinds, cols, dist_then, rel_then = found
+            if not clear:
+                return -1
+            pos_then[:], mat_then[:] = geom_pos, geom_mat
+            anchored = True
+        row_min[:] = horizon_m
+        for p in range(len(pairs)):
+            g1, g2, kind = pairs[p, 0], pairs[p, 1], kinds[p] - 1
+            _relative_pose_into(geom_pos, geom_mat, g1, g2, rel)
+            moved = _distance_moved(rel, rel_then[p], geom_rbound[g1])
+            if dist_then[p] - BOUND_SLACK_M - moved > max(best[kind], 0.0):
+                continue
+            d = call_geom_distance(geom_distance, model, data, (g1, g2), horizon_m,
+                                   fromto.ctypes.data)  # fmt: skip
+            row_min[kind, cols[p]] = min(row_min[kind, cols[p]], d)
+        inside = False
+        for kind in range(3):
+            for c in range(n_cols[kind]):
+                inside |= row_min[kind, c] < 0.0
+                if row_min[kind, c] < best[kind]:
+                    best[kind], at[kind, 0], at[kind, 1] = row_min[kind, c], k, c
+        penetrating += inside
+    return penetrating
+
+
+@njit(cache=True, nogil=True)
+def _anchor_pairs(
+    contact_geom, geom_distance, model, data, geom_pos, geom_mat, geom_arm, payload_geom,
+    pair_index, horizon_m, anchor_m,
+):  # fmt: skip
+    """The counted pairs among the anchor's contacts within ``anchor_m``: their geoms (k,
+    2), kinds, columns, distances and relative poses (:func:`_relative_pose_into`), after
+    a flag: False if two arms that the scene does not record are within ``horizon_m``."""
+    fromto, clear = np.zeros(6), True
+    pairs, kind = _counted_pairs(contact_geom, geom_arm, payload_geom)
+    keep, cols = np.zeros(len(pairs), np.bool_), np.empty(len(pairs), np.int64)
+    dist = np.empty(len(pairs))
+    for p in range(len(pairs)):
+        pair = (pairs[p, 0], pairs[p, 1])
+        arm1, arm2 = geom_arm[pair[0]], geom_arm[pair[1]]
+        cols[p] = pair_index[arm1, arm2] if kind[p] == ARM_ARM else arm1
+        limit = horizon_m if cols[p] < 0 else anchor_m
+        dist[p] = call_geom_distance(geom_distance, model, data, pair, limit, fromto.ctypes.data)
+        clear = clear and not (cols[p] < 0 and dist[p] < horizon_m)
+        keep[p] = cols[p] >= 0 and dist[p] < anchor_m
+    pairs, kind, cols, dist = pairs[keep], kind[keep], cols[keep], dist[keep]
+    rel = np.empty((len(pairs), 12))
+    for p in range(len(pairs)):
+        _relative_pose_into(geom_pos, geom_mat, pairs[p, 0], pairs[p, 1], rel[p])
+    return clear, pairs, kind, cols, dist, rel
+
+
+@njit(cache=True, nogil=True)
+def _relative_pose_into(geom_pos, geom_mat, g1, g2, out):
+    """Geom ``g1``'s centre and axes in geom ``g2``'s frame, ``R2^T (c1 - c2)`` and ``R2^T
+    R1`` (row-major), into ``out`` (12,)."""
+    for i in range(3):
+        acc = 0.0
+        for j in range(3):
+            acc += geom_mat[g2, 3 * j + i] * (geom_pos[g1, j] - geom_pos[g2, j])
+        out[i] = acc
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += geom_mat[g2, 3 * j + i] * geom_mat[g1, 3 * j + c]
+            out[3 + 3 * i + c] = acc
+
+
+@njit(cache=True, nogil=True)
+def _distance_moved(pose, pose_then, rbound):
+    """Bound on how far any point of a geom of bounding radius ``rbound`` moved between two
+    of its poses (12,) in one frame: ``|r - r_then| + rbound |R - R_then|_F``."""
+    shift = turn = 0.0
+    for i in range(3):
+        shift += (pose[i] - pose_then[i]) ** 2
+    for i in range(3, 12):
+        turn += (pose[i] - pose_then[i]) ** 2
+    return math.sqrt(shift) + rbound * math.sqrt(turn)
+
+
+@njit(cache=True, nogil=True)
+def _moved(geom_pos, geom_mat, pos_then, mat_then, g, geom_rbound):
+    """:func:`_distance_moved` of geom ``g`` in the world frame."""
+    shift = turn = 0.0
+    for i in range(3):
+        shift += (geom_pos[g, i] - pos_then[g, i]) ** 2
+    for i in range(9):
+        turn += (geom_mat[g, i] - mat_then[g, i]) ** 2
+    return math.sqrt(shift) + geom_rbound[g] * math.sqrt(turn)
 
 
 def _arm_of(geom_name: str) -> int:
