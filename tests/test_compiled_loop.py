@@ -122,11 +122,12 @@ INFEASIBLE_FROM_3_1_S = ["duration=4.0", "controller.k=0", "seed=0"]
 EVERY_FAULT_AFTER_3_2_S = _every_fault(3.0)  # while that run's QPs are infeasible
 
 
-def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops():
-    """Periods whose QPs are infeasible are handed to Python after their controller ran
-    compiled (880 of them here): the draws taken ahead are spent only up to the period
-    handed over, its noisy measurement and its stuck joint recorded as the reference
-    records them."""
+def test_faults_in_the_periods_handed_over_run_the_same_in_both_loops(monkeypatch):
+    """Without room for unsure arms (UNSURE_ROOM 0), periods whose QPs are infeasible are
+    handed to Python after their controller ran compiled (880 of them here): the draws
+    taken ahead are spent only up to the period handed over, its noisy measurement and its
+    stuck joint recorded as the reference records them."""
+    monkeypatch.setattr(sim, "UNSURE_ROOM", 0)
     s = _scenario("circle10_faults", *INFEASIBLE_FROM_3_1_S, EVERY_FAULT_AFTER_3_2_S)
     rollout, periods_compiled = _compiled_run(s)
     handed_over = rollout.control_steps - 1 - periods_compiled
@@ -211,15 +212,23 @@ def test_a_centring_run_at_the_reachable_start_is_certified_and_runs_compiled():
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-def test_infeasible_periods_are_handed_to_python():
-    """Periods whose QPs (12) have no solution leave their certificate unsure and are
-    decided in Python (daqp: 889 periods here, each with an infeasible arm), the rest run
-    compiled, and the run equals the reference."""
-    s = _scenario("circle10", *INFEASIBLE_FROM_3_1_S)
+@pytest.mark.parametrize(
+    "room, every, handed_over",
+    [(compiled.UNSURE_ROOM, 1, 0), (0, 1, 889), (40, 1, 18), (compiled.UNSURE_ROOM, 3, 0)],
+)
+def test_infeasible_periods_are_decided_after_their_chunk(monkeypatch, room, every, handed_over):
+    """Periods whose QPs (12) have no solution leave their certificate unsure; their arms
+    are decided by daqp after the chunk (889 periods here, each with an infeasible arm),
+    into their rows or, every 3rd period recorded, the count of the others. Where the
+    room for them (UNSURE_ROOM) runs out, a period is handed to Python, which decides it
+    (all of them without room). Every way, the run equals the reference."""
+    monkeypatch.setattr(sim, "UNSURE_ROOM", room)
+    s = _scenario("circle10", *INFEASIBLE_FROM_3_1_S, f"output.record_every={every}")
     rollout, periods_compiled = _compiled_run(s)
     _assert_same(simulate(s, loop="reference"), rollout)
-    handed_over = rollout.control_steps - 1 - periods_compiled
-    assert handed_over == rollout.series["infeasible"].any(axis=1).sum() == 889
+    assert rollout.control_steps - 1 - periods_compiled == handed_over
+    infeasible = rollout.series["infeasible"].any(axis=1).sum()
+    assert infeasible + rollout.unrecorded_infeasible_periods == 889
 
 
 def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_it(
@@ -234,7 +243,7 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     def poisoned(first, last, *args):
         calls.append(first)
         if len(calls) == 3:
-            state = args[-5]
+            state = args[-6]
             state.qpos[state.qpos_adr[2, 0]] = np.nan
         return real(first, last, *args)
 

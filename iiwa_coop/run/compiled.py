@@ -38,6 +38,7 @@ from iiwa_coop.comms.faults import FaultPlan, FaultTable, actuated_into, faults_
 from iiwa_coop.comms.network import mailed_delivery, plain_delivery
 from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
+from iiwa_coop.control.qp import solve_exact
 from iiwa_coop.jit import is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
@@ -90,6 +91,10 @@ FAULT_SERIES = (
 MAX_JOINT_SPEED_RAD_S = 50.0
 """Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded."""
 
+UNSURE_ROOM = 1024
+"""The unsure arms a chunk may leave for daqp after it (:class:`UnsureArms`); past them a
+period with unsure arms is handed back."""
+
 RAN, HANDED_OVER, SENSING_FAILED = 0, 1, 2
 """How a chunk ended: every period ran; period k's controller ran and Python ends the
 period; period k's sensing failed, before anything of it ran."""
@@ -111,6 +116,64 @@ def all_within(a: np.ndarray, bound: float) -> bool:
         if not abs(v) <= bound:
             return False
     return True
+
+
+class UnsureArms(NamedTuple):
+    """The arms whose QP (12) the certificate left unsure in the periods of a chunk, for
+    daqp to decide after it (:func:`decide_unsure`), where the verdict steers nothing
+    (``controller.infeasible: paper``): their number ``kept`` (1,), and per arm its
+    ``period``, ``arm``, recorded ``row`` (-1: none) and QP: ``jac`` (., m, 7), ``u`` (.,
+    m), ``lo`` and ``hi`` (., 7)."""
+
+    kept: np.ndarray
+    period: np.ndarray
+    arm: np.ndarray
+    row: np.ndarray
+    jac: np.ndarray
+    u: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def unsure_arms(n_task: int, room: int = UNSURE_ROOM) -> UnsureArms:
+    """An empty :class:`UnsureArms` with room for ``room`` arms of ``n_task`` task rows."""
+    period, arm, row = (np.zeros(room, np.int64) for _ in range(3))
+    return UnsureArms(
+        np.zeros(1, np.int64), period, arm, row, np.zeros((room, n_task, 7)),
+        np.zeros((room, n_task)), np.zeros((room, 7)), np.zeros((room, 7)),
+    )  # fmt: skip
+
+
+def decide_unsure(unsure: UnsureArms, infeasible: np.ndarray) -> int:
+    """Decide the arms of ``unsure`` exactly (daqp, as the loop's certificate check does),
+    each verdict into its recorded row of ``infeasible`` (T, N); empties ``unsure``.
+    Returns the number of unrecorded periods with an infeasible arm."""
+    n = int(unsure.kept[0])
+    verdict = np.array(
+        [
+            solve_exact(unsure.jac[e], unsure.u[e], unsure.lo[e], unsure.hi[e])[0] is None
+            for e in range(n)
+        ],
+        dtype=bool,
+    )
+    row, arm, period = unsure.row[:n], unsure.arm[:n], unsure.period[:n]
+    recorded = row >= 0
+    infeasible[row[recorded], arm[recorded]] = verdict[recorded]
+    unsure.kept[0] = 0
+    return len(np.unique(period[~recorded & verdict]))
+
+
+@njit(inline="always")
+def _defer_unsure(unsure, period, row, jac, work):
+    """Keep the unsure arms of ``period`` (its ``work`` set's flags; recorded ``row``, -1
+    for none) in ``unsure``, with their QPs."""
+    for i in range(work.infeasible.size):
+        if work.infeasible[i]:
+            e = unsure.kept[0]
+            unsure.period[e], unsure.arm[e], unsure.row[e] = period, i, row
+            unsure.jac[e], unsure.u[e] = jac[i], work.u[i]
+            unsure.lo[e], unsure.hi[e] = work.lo[i], work.hi[i]
+            unsure.kept[0] = e + 1
 
 
 class LoopState(NamedTuple):
@@ -224,7 +287,8 @@ def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
 
 @njit(cache=True, nogil=True)
 def run_periods(
-    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec, f
+    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec, f,
+    unsure,
 ):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
@@ -234,7 +298,9 @@ def run_periods(
     ``(first period, s_d, xi_d)``; the recorder's arrays ``rec`` as
     :func:`recorded_arrays` orders them, its next ``row``, the work set ``flip`` the next
     period writes, the count of infeasible periods no row holds; the faults ``f``,
-    :class:`FaultPeriods`, their draws taken ahead from ``first``).
+    :class:`FaultPeriods`, their draws taken ahead from ``first``; ``unsure`` the arms that
+    the certificate leaves unsure, :class:`UnsureArms`, their rows flagged infeasible until
+    :func:`decide_unsure`).
     Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over) and the counters after it."""
     path_first, path_d, path_v = path
@@ -271,8 +337,10 @@ def run_periods(
             actuated_into(f.table, cmd, f.target)
             target = f.target
         record = k % every == 0
-        if _needs_python(s, c, cmd, target, record):
+        if _needs_python(s, c, cmd, target, record, unsure):
             return HANDED_OVER, k, flip, row, unrecorded
+        if c is not None and c.status[0].n_unsure > 0:
+            _defer_unsure(unsure, k, row if record else -1, s.jac, new)
         if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
             _record(rec, row, k * dt_s, s, cmd, d_0, v_d)
@@ -285,8 +353,6 @@ def run_periods(
                 record_physics(rec, row, s)
             _record_faults(rec, row, f.table.active, seen, target)
             row += 1
-        elif c is not None and new.infeasible.any():
-            unrecorded += 1
         if s.physics:
             actuate(s, target)
         else:
@@ -334,14 +400,18 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
 
 
 @njit(inline="always")
-def _needs_python(s, c, cmd, target, record):
+def _needs_python(s, c, cmd, target, record, unsure):
     """Whether the Python loop ends this period: its solver failed, its certificate left
-    arms unsure (daqp decides them), its command ``cmd`` is not finite (or, kinematic, its
-    ``target`` too fast), or a physics row needs the welds' general path (not all active in
-    arm order)."""
+    arms unsure that ``unsure`` cannot keep (no room, or ``controller.infeasible:
+    least_squares``, whose next period reads the verdict), its command ``cmd`` is not
+    finite (or, kinematic, its ``target`` too fast), or a physics row needs the welds'
+    general path (not all active in arm order)."""
     if c is not None:
         status = c.status[0]
-        if not status.delivered or status.status != 0 or status.n_unsure > 0:
+        if not status.delivered or status.status != 0:
+            return True
+        no_room = unsure.kept[0] + status.n_unsure > unsure.period.size
+        if status.n_unsure > 0 and (no_room or c.rnn_params[0].least_squares):
             return True
     if command_needs_python(cmd, target, s.physics, s.max_speed):
         return True

@@ -45,18 +45,21 @@ from iiwa_coop.run.compiled import (
     PHYSICS_SERIES,
     ROW_HEAD,
     SENSING_FAILED,
+    UNSURE_ROOM,
     FaultPeriods,
     LoopState,
     all_finite,
     all_within,
     c_api_ready,
     compile_pays,
+    decide_unsure,
     fault_periods,
     fault_series,
     loop_state,
     recorded_arrays,
     recorded_names,
     run_periods,
+    unsure_arms,
 )
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance, series_minima
@@ -275,6 +278,7 @@ class Simulation:
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
         compiled = periods, state, fault_periods(self.faults, self.scene.n_arms)
+        self._unsure = unsure_arms(sensing.jac.shape[1], 0 if periods is None else UNSURE_ROOM)
         if self.loop == "auto" and not compile_pays(self.n_control, self._chunk(compiled, 1)):
             return None
         if not c_api_ready():
@@ -296,7 +300,7 @@ class Simulation:
             first, min(last, self.n_control - 1), self.s.control_dt,
             min(self.s.output.record_every, self.n_control), self.rec.rows,
             self.unrecorded_infeasible, self._flip, self.q_kin, path, reference, state,
-            periods, None if periods is None else periods.pose, rec, faults,
+            periods, None if periods is None else periods.pose, rec, faults, self._unsure,
         )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
@@ -314,6 +318,9 @@ class Simulation:
         if self.faults is not None:
             self.faults.draw_ahead(faults.table, first, last)
         how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(*chunk)
+        if self._unsure.kept[0]:
+            infeasible = self.rec.arrays["infeasible"]
+            self.unrecorded_infeasible += decide_unsure(self._unsure, infeasible)
         if self.faults is not None:  # the draws of the periods that ran, no more
             self.faults.spend(first, k if how == HANDED_OVER else k - 1)
         self.periods_compiled += k - first
