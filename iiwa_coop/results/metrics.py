@@ -99,12 +99,12 @@ def orientation_error(quat: np.ndarray, rot_d: np.ndarray) -> np.ndarray:
 
 
 def max_pairwise_angle_rad(quat: np.ndarray) -> np.ndarray:
-    """``max_ij angle(q_i, q_j)`` per time for quaternions (T, N, 4), chunked over time."""
-    out = np.empty(len(quat))
-    for start in range(0, len(quat), _PAIR_CHUNK):
-        block = quat[start : start + _PAIR_CHUNK]
-        angle = quat_angle_rad(block[:, :, None, :], block[:, None, :, :])
-        out[start : start + len(block)] = angle.max(axis=(1, 2))
+    """``max_ij angle(q_i, q_j)`` per time for quaternions (T, N, 4), pair by pair over
+    ``i < j`` (:func:`quat_angle_rad` is symmetric to the bit)."""
+    out = np.zeros(len(quat))
+    for i in range(quat.shape[1]):
+        for j in range(i + 1, quat.shape[1]):
+            np.maximum(out, quat_angle_rad(quat[:, i], quat[:, j]), out=out)
     return out
 
 
