@@ -240,13 +240,15 @@ class Clearance:
         An anchor row lists the counted pairs within :data:`ANCHOR_HORIZON_M` (the broad
         phase on a third copy of the probe, with that margin) and their distances d_a.
         Distance is 1-Lipschitz in a rigid motion of either geom, so at a later row a
-        pair's distance is at least ``d_a - |r - r_a| - rbound_1 |R - R_a|_F``, with ``(R,
-        r)`` the first geom's pose in the second's frame (``rbound_1`` its bounding
-        radius; 2 sin(theta/2) <= the Frobenius norm): a pair whose bound, less
-        :data:`BOUND_SLACK_M`, is above its kind's minimum so far and above zero is
-        skipped, and every other gets ``mj_geomDistance`` as the series do. An unlisted
-        pair is at least the anchor horizon less twice the most any geom moved since the
-        anchor; when that falls to a kind's minimum, the row is a new anchor."""
+        pair's distance is at least ``d_a`` less the most any point of either geom moved
+        since (``|c - c_a| + rbound |R - R_a|_F`` each, world frame: 2 sin(theta/2) <= the
+        Frobenius norm), and at least ``d_a - |r - r_a| - rbound_1 |R - R_a|_F``, with
+        ``(R, r)`` the first geom's pose in the second's frame, which a team moving
+        together hardly changes. A pair whose bound, less :data:`BOUND_SLACK_M`, is above
+        its kind's minimum so far and above zero is skipped, and every other gets
+        ``mj_geomDistance`` as the series do. An unlisted pair is at least the anchor
+        horizon less twice the most any geom moved; when that falls to a kind's minimum,
+        the row is a new anchor."""
         if c_api_problem_once() is not None:
             return series_minima(self.measure_rows(qpos), self.horizon_m)
         if self._anchor is None:
@@ -394,6 +396,7 @@ def _minima_rows(
     kinematics, collision, geom_distance = functions
     fromto = np.zeros(6)
     pos_then, mat_then = geom_pos.copy(), geom_mat.copy()
+    motion = np.zeros(geom_pos.shape[0])  # each geom's, since the anchor (_moved)
     row_min = np.empty((3, max(n_cols.max(), 1)))
     pairs, kinds, cols = np.empty((0, 2), np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
     dist_then, rel_then = np.empty(0), np.empty((0, 12))
@@ -405,10 +408,9 @@ def _minima_rows(
         qpos[:] = qpos_rows[k]
         call_model_data(kinematics, model, data)
         if anchored:
-            moved = 0.0
             for g in counted:
-                moved = max(moved, _moved(geom_pos, geom_mat, pos_then, mat_then, g, geom_rbound))
-            anchored = anchor_m - 2.0 * moved - BOUND_SLACK_M > best.max()
+                motion[g] = _moved(geom_pos, geom_mat, pos_then, mat_then, g, geom_rbound)
+            anchored = anchor_m - 2.0 * motion.max() - BOUND_SLACK_M > best.max()
         if not anchored:
             call_model_data(collision, anchor, data)
             found = _anchor_pairs(
@@ -418,14 +420,16 @@ def _minima_rows(
             clear, pairs, kinds, cols, dist_then, rel_then = found
             if not clear:
                 return -1
-            pos_then[:], mat_then[:] = geom_pos, geom_mat
+            pos_then[:], mat_then[:], motion[:] = geom_pos, geom_mat, 0.0
             anchored = True
         row_min[:] = horizon_m
         for p in range(len(pairs)):
             g1, g2, kind = pairs[p, 0], pairs[p, 1], kinds[p] - 1
+            floor = max(best[kind], 0.0) + BOUND_SLACK_M
+            if dist_then[p] - motion[g1] - motion[g2] > floor:  # the world frame's bound
+                continue
             _relative_pose_into(geom_pos, geom_mat, g1, g2, rel)
-            moved = _distance_moved(rel, rel_then[p], geom_rbound[g1])
-            if dist_then[p] - BOUND_SLACK_M - moved > max(best[kind], 0.0):
+            if dist_then[p] - _distance_moved(rel, rel_then[p], geom_rbound[g1]) > floor:
                 continue
             d = call_geom_distance(geom_distance, model, data, (g1, g2), horizon_m,
                                    fromto.ctypes.data)  # fmt: skip
