@@ -315,7 +315,7 @@ def run_periods(
             s.xaxis, s.xanchor, s.site_xpos, s.qpos, s.qvel, s.warnings, s.joint_ids,
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
-            return SENSING_FAILED, k, flip, row, unrecorded
+            return _ended(s, SENSING_FAILED, k, flip, row, unrecorded)
         seen = s.ee_pos  # without sensor noise: as sensed
         faulty = f.table.start.size > 0
         if faulty:
@@ -338,7 +338,7 @@ def run_periods(
             target = f.target
         record = k % every == 0
         if _needs_python(s, c, cmd, target, record, unsure):
-            return HANDED_OVER, k, flip, row, unrecorded
+            return _ended(s, HANDED_OVER, k, flip, row, unrecorded)
         if c is not None and c.status[0].n_unsure > 0:
             _defer_unsure(unsure, k, row if record else -1, s.jac, new)
         if record:
@@ -361,8 +361,18 @@ def run_periods(
                     q_kin[i, j] = q_kin[i, j] + target[i, j] * dt_s
                     s.qpos[s.qpos_adr[i, j]] = q_kin[i, j]
             call_model_data(s.kinematics, s.model, s.data)
-            call_model_data(s.com_pos, s.model, s.data)
-    return RAN, last + 1, flip, row, unrecorded
+    return _ended(s, RAN, last + 1, flip, row, unrecorded)
+
+
+@njit(inline="always")
+def _ended(s, how, k, flip, row, unrecorded):
+    """The end of a chunk, :func:`run_periods`'s return: in kinematic mode ``mj_comPos``
+    first, which the periods leave out (nothing they measure reads the bodies' inertias
+    and motion axes about the centre of mass), so that ``mjData`` is the reference loop's
+    (:meth:`~iiwa_coop.world.scene.Scene.set_arm_joints`) wherever Python takes over."""
+    if not s.physics:
+        call_model_data(s.com_pos, s.model, s.data)
+    return how, k, flip, row, unrecorded
 
 
 @njit(inline="always")
