@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from iiwa_coop.config import load_scenario
+from iiwa_coop.errors import UsageError
 from iiwa_coop.run.sim import recorded_qpos, simulate
 from iiwa_coop.world.arm import ARM_DOF, HARDWARE_JOINT_LIMITS_RAD
 from iiwa_coop.world.clearance import CLEARANCE_HORIZON_M, Clearance
@@ -388,3 +389,5 @@ def test_a_sweep_s_summary_equals_the_run_s(name, overrides):
 
     assert untimed(line["metrics"]) == untimed(whole)
     assert whole["arm_payload_clearance_min_m"] < CLEARANCE_HORIZON_M
+    with pytest.raises(UsageError, match="clearance_series"):  # a run folder needs the series
+        run_scenario(s, clearance_series=False)

@@ -287,8 +287,7 @@ def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
 
 @njit(cache=True, nogil=True)
 def run_periods(
-    first, last, dt_s, every, row, unrecorded, flip, q_kin, path, reference, s, c, pose, rec, f,
-    unsure,
+    first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure
 ):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
@@ -297,12 +296,12 @@ def run_periods(
     :class:`~iiwa_coop.control.controller.PosePeriods`; None for the position task)
     ``(first period, s_d, xi_d)``; the recorder's arrays ``rec`` as
     :func:`recorded_arrays` orders them, its next ``row``, the work set ``flip`` the next
-    period writes, the count of infeasible periods no row holds; the faults ``f``,
+    period writes; the faults ``f``,
     :class:`FaultPeriods`, their draws taken ahead from ``first``; ``unsure`` the arms that
     the certificate leaves unsure, :class:`UnsureArms`, their rows flagged infeasible until
     :func:`decide_unsure`).
-    Returns ``(how, k, flip, row, unrecorded)``: how the chunk ended (:data:`RAN`, k =
-    last + 1, or the period k handed over) and the counters after it."""
+    Returns ``(how, k, flip, row)``: how the chunk ended (:data:`RAN`, k =
+    last + 1, or the period k handed over), the next work set and row."""
     path_first, path_d, path_v = path
     ref_first, ref_d, ref_v = reference
     held = np.zeros(q_kin.shape)  # hold's command
@@ -315,7 +314,7 @@ def run_periods(
             s.xaxis, s.xanchor, s.site_xpos, s.qpos, s.qvel, s.warnings, s.joint_ids,
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
         ):  # fmt: skip
-            return _ended(s, SENSING_FAILED, k, flip, row, unrecorded)
+            return _ended(s, SENSING_FAILED, k, flip, row)
         seen = s.ee_pos  # without sensor noise: as sensed
         faulty = f.table.start.size > 0
         if faulty:
@@ -338,7 +337,7 @@ def run_periods(
             target = f.target
         record = k % every == 0
         if _needs_python(s, c, cmd, target, record, unsure):
-            return _ended(s, HANDED_OVER, k, flip, row, unrecorded)
+            return _ended(s, HANDED_OVER, k, flip, row)
         if c is not None and c.status[0].n_unsure > 0:
             _defer_unsure(unsure, k, row if record else -1, s.jac, new)
         if record:
@@ -361,18 +360,18 @@ def run_periods(
                     q_kin[i, j] = q_kin[i, j] + target[i, j] * dt_s
                     s.qpos[s.qpos_adr[i, j]] = q_kin[i, j]
             call_model_data(s.kinematics, s.model, s.data)
-    return _ended(s, RAN, last + 1, flip, row, unrecorded)
+    return _ended(s, RAN, last + 1, flip, row)
 
 
 @njit(inline="always")
-def _ended(s, how, k, flip, row, unrecorded):
+def _ended(s, how, k, flip, row):
     """The end of a chunk, :func:`run_periods`'s return: in kinematic mode ``mj_comPos``
     first, which the periods leave out (nothing they measure reads the bodies' inertias
     and motion axes about the centre of mass), so that ``mjData`` is the reference loop's
     (:meth:`~iiwa_coop.world.scene.Scene.set_arm_joints`) wherever Python takes over."""
     if not s.physics:
         call_model_data(s.com_pos, s.model, s.data)
-    return how, k, flip, row, unrecorded
+    return how, k, flip, row
 
 
 @njit(inline="always")

@@ -299,7 +299,7 @@ class Simulation:
         return (
             first, min(last, self.n_control - 1), self.s.control_dt,
             min(self.s.output.record_every, self.n_control), self.rec.rows,
-            self.unrecorded_infeasible, self._flip, self.q_kin, path, reference, state,
+            self._flip, self.q_kin, path, reference, state,
             periods, None if periods is None else periods.pose, rec, faults, self._unsure,
         )  # fmt: skip
 
@@ -317,7 +317,7 @@ class Simulation:
             controller.network.topologies_into(in_force, first, s.control_dt)
         if self.faults is not None:
             self.faults.draw_ahead(faults.table, first, last)
-        how, k, self._flip, self.rec.rows, self.unrecorded_infeasible = run_periods(*chunk)
+        how, k, self._flip, self.rec.rows = run_periods(*chunk)
         if self._unsure.kept[0]:
             infeasible = self.rec.arrays["infeasible"]
             self.unrecorded_infeasible += decide_unsure(self._unsure, infeasible)
