@@ -188,7 +188,7 @@ def test_minima_equal_the_series_minima(spaced, swing_rad):
     """Clearance.minima (bounds that skip pairs and rows) equals the minima of the whole
     series (measure_rows), to the bit, on smooth paths in and out of interpenetration:
     each kind's minimum, its row and column, and the rows with a negative distance; the
-    rows not finite count for nothing."""
+    rows not finite count for nothing; a horizon of 0.4 m as well."""
     from iiwa_coop.world.clearance import series_minima
 
     scene, clearance = spaced
@@ -199,6 +199,14 @@ def test_minima_equal_the_series_minima(spaced, swing_rad):
         expected = series_minima(clearance.measure_rows(qpos), clearance.horizon_m)
         assert 200 < expected.penetrating_rows < 1450, expected
         assert clearance.minima(qpos) == expected
+    q0 = np.random.default_rng(3).normal(1.0, 0.1, size=(N_ARMS, ARM_DOF))
+    config = SceneConfig(arm_count=N_ARMS, initial_joints_rad=q0, ring_radius_m=0.9)
+    wide_scene = build_scene(config)  # arms 0.18 m apart at the start
+    wide = Clearance(wide_scene, horizon_m=0.4)  # a minimum beyond the default anchor's 0.15 m
+    qpos = _swept_path(wide_scene, rng, 300, 0.05)
+    expected = series_minima(wide.measure_rows(qpos), wide.horizon_m)
+    assert 0.15 < expected.min_m[0] < wide.horizon_m, expected
+    assert wide.minima(qpos) == expected
     far = np.tile(scene.model.key("home").qpos, (3, 1))  # the start: nothing interpenetrates
     expected = series_minima(clearance.measure_rows(far), clearance.horizon_m)
     assert expected.penetrating_rows == 0 and 0.0 < expected.min_m[1] < clearance.horizon_m

@@ -60,8 +60,9 @@ PROBE_MARGIN_SHARE = 0.6
 no pair within the horizon is missed by the broad phase's own distance tolerance."""
 ARM_ARM, ARM_PAYLOAD, ARM_PEDESTAL = 1, 2, 3
 """The kinds of a counted geom pair (:attr:`Proximity.kind`)."""
-ANCHOR_HORIZON_M = 0.15
-"""How far :meth:`Clearance.minima` looks at the states it anchors its bounds on (m)."""
+ANCHOR_HORIZONS = 3.0
+"""How far :meth:`Clearance.minima` looks at the states it anchors its bounds on, in
+horizons (0.15 m at the default horizon)."""
 BOUND_SLACK_M = 1e-3
 """Taken off every lower bound of :meth:`Clearance.minima` (m): a thousand times MuJoCo's
 distance tolerance (``ccd_tolerance``, 1e-6 m), so that a distance computed a little low
@@ -237,8 +238,8 @@ class Clearance:
         nq), to the bit, without measuring each pair at each row: only those that a bound
         leaves able to set a new minimum or to interpenetrate.
 
-        An anchor row lists the counted pairs within :data:`ANCHOR_HORIZON_M` (the broad
-        phase on a third copy of the probe, with that margin) and their distances d_a.
+        An anchor row lists the counted pairs within :data:`ANCHOR_HORIZONS` horizons (the
+        broad phase on a third copy of the probe, with that margin) and their distances d_a.
         Distance is 1-Lipschitz in a rigid motion of either geom, so at a later row a
         pair's distance is at least ``d_a`` less the most any point of either geom moved
         since (``|c - c_a| + rbound |R - R_a|_F`` each, world frame: 2 sin(theta/2) <= the
@@ -251,8 +252,9 @@ class Clearance:
         the row is a new anchor."""
         if c_api_problem_once() is not None:
             return series_minima(self.measure_rows(qpos), self.horizon_m)
+        anchor_m = ANCHOR_HORIZONS * self.horizon_m
         if self._anchor is None:
-            self._anchor = _broad_model(_probe_model(self.scene.model, ANCHOR_HORIZON_M))
+            self._anchor = _broad_model(_probe_model(self.scene.model, anchor_m))
         calls = function_addresses()
         functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
         model, data, n = self.model, self.data, self.scene.n_arms
@@ -264,7 +266,7 @@ class Clearance:
             self._anchor._address, data._address, data_fields(), data.qpos, data.geom_xpos,
             data.geom_xmat, model.geom_rbound, np.flatnonzero(model.geom_contype != 0),
             self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m,
-            ANCHOR_HORIZON_M, n_cols, best, at,
+            anchor_m, n_cols, best, at,
         )  # fmt: skip
         if penetrating < 0:
             raise AssertionError("two arms closer than ARM_REACH_M allows")
