@@ -19,13 +19,18 @@ from tests.test_compiled_loop import EVERY_FAULT_IN_1_S, _assert_same, _compiled
 HOLD_CASES = {
     "hold": ("circle10", ["duration=0.4", "controller.method=hold"]),
     "hold, physics": ("circle10", ["mode=physics", "duration=0.4", "controller.method=hold"]),
+    "hold, the pose task": ("circle10_pose", ["duration=0.4", "controller.method=hold"]),
+    "hold, the pose task, physics": (
+        "tray6",
+        ["mode=physics", "duration=0.4", "controller.method=hold"],
+    ),
 }
 
 
 @pytest.mark.parametrize(("name", "overrides"), HOLD_CASES.values(), ids=HOLD_CASES.keys())
 def test_hold_runs_the_same_in_both_loops(name, overrides):
-    """``hold`` (zero joint velocity, no controller: the loop's floor): the rows, the
-    physics and the actuators as the reference loop writes them."""
+    """``hold`` (zero joint velocity, no controller: the loop's floor), on either task: the
+    rows, the physics and the actuators as the reference loop writes them."""
     s = _scenario(name, *overrides)
     rollout, periods_compiled = _compiled_run(s)
     assert periods_compiled > 0.5 * rollout.control_steps

@@ -8,7 +8,7 @@ QP (12) and the RNN (16), :func:`~iiwa_coop.control.controller.period_kernel`), 
 row of the recorded periods, and the actuation: ``mj_step2`` and ``mj_step`` (physics) or
 the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. It covers ``method:
 rnn``, ``no_feedback`` and ``centralized`` on the position and pose tasks, and ``hold`` (no
-controller: the loop's floor) on the position task, in both modes, with every fault type
+controller: the loop's floor) on either, in both modes, with every fault type
 and a switching topology (the random faults' draws taken ahead for each chunk from the
 run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
 avoidance; every other run takes the reference loop.

@@ -257,8 +257,7 @@ class Simulation:
             or self.part_times is not None
             or sensing.payload_pose is not None
             or not (
-                isinstance(controller, CooperativeController)
-                or (type(controller) is HoldController and not pose)
+                isinstance(controller, CooperativeController) or type(controller) is HoldController
             )
         ):
             return None
