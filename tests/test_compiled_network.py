@@ -38,6 +38,28 @@ def test_hold_runs_the_same_in_both_loops(name, overrides):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
+PINV_CASES = {
+    "pinv, infeasible": ("circle10", ["duration=3.2", "seed=0", "controller.method=pinv"]),
+    "pinv, physics": ("circle10", ["mode=physics", "duration=0.5", "controller.method=pinv"]),
+    "pinv, the pose task": ("circle10_pose", ["duration=0.5", "controller.method=pinv"]),
+}
+
+
+@pytest.mark.slow  # the foil's kernel specialization
+@pytest.mark.parametrize(("name", "overrides"), PINV_CASES.values(), ids=PINV_CASES.keys())
+def test_the_pinv_foil_runs_the_same_in_both_loops(name, overrides):
+    """``pinv`` (the clipped pseudo-inverse in place of the RNN): the commands, the QPs'
+    residuals and certificates (seed 0: arm 10's QP infeasible from 2.955 s, its clipped
+    commands unsure, decided by daqp after the chunk) and the multipliers it does not
+    have, as the reference loop writes them."""
+    s = _scenario(name, *overrides)
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled == rollout.control_steps - 1
+    assert not rollout.series["lam"].any()
+    assert rollout.series["infeasible"].any() == ("seed=0" in overrides)
+    _assert_same(simulate(s, loop="reference"), rollout)
+
+
 POSE_CASES = {
     "circle10_pose kinematic": ("circle10_pose", ["duration=0.5"]),
     "circle10_pose physics": ("circle10_pose", ["mode=physics", "duration=0.5"]),

@@ -19,6 +19,7 @@ from iiwa_coop.config import initial_joints_rad, load_scenario
 from iiwa_coop.control import controller as controller_module
 from iiwa_coop.control.bounds import velocity_bounds
 from iiwa_coop.control.controller import (
+    PINV_RTOL,
     CooperativeController,
     Gains,
     JointBounds,
@@ -30,6 +31,7 @@ from iiwa_coop.control.controller import (
     RNNSolver,
     Sensing,
     SplitPeriod,
+    pinv_clipped_into,
 )
 from iiwa_coop.control.disagreement import local_disagreement
 from iiwa_coop.control.observer import VelocityObserver
@@ -509,3 +511,32 @@ def test_each_argument_the_kernels_get_is_the_one_their_signature_names(
     for step in range(3):
         loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
     assert checked == (["rnn_period"] if fused else ["_task_kernel", "_finish_kernel"]) * 3
+
+
+@pytest.mark.parametrize("n_task", [3, 6])
+def test_the_pinv_foil_is_numpys_clipped_pseudo_inverse(n_task):
+    """``pinv_clipped_into`` against ``np.clip(np.linalg.pinv(J) @ u, lo, hi)`` (numpy's SVD)
+    on 400 random J: full rank to within 30 eps cond(J)^2 relative (it goes through J J^T),
+    of rank n - 1 (a row a multiple of another) to 1e-12 relative (the zero mode dropped,
+    not inverted), and a zero J gives zero; the bounds clip it as np.clip does."""
+    rng = np.random.default_rng(7)
+    jac = 0.5 * rng.normal(size=(400, n_task, 7))
+    u = rng.normal(size=(400, n_task))
+    free = np.full((400, 7), np.inf)
+    x = np.empty((400, 7))
+    pinv_clipped_into(jac, u, -free, free, PINV_RTOL, x)
+    exact = np.einsum("nij,nj->ni", np.linalg.pinv(jac), u)
+    error = np.abs(x - exact).max(axis=1) / np.abs(exact).max(axis=1)
+    assert np.all(error <= 30 * np.finfo(float).eps * np.linalg.cond(jac) ** 2)
+    deficient = jac.copy()
+    deficient[:, -1] = 0.7 * deficient[:, 0]
+    pinv_clipped_into(deficient, u, -free, free, PINV_RTOL, x)
+    exact = np.einsum("nij,nj->ni", np.linalg.pinv(deficient), u)
+    assert np.abs(x - exact).max() <= 1e-12 * np.abs(exact).max()
+    pinv_clipped_into(np.zeros_like(jac[:2]), u[:2], -free[:2], free[:2], PINV_RTOL, x[:2])
+    assert not x[:2].any()
+    lo, hi = -0.3 * np.ones((400, 7)), 0.2 * np.ones((400, 7))
+    pinv_clipped_into(jac, u, lo, hi, PINV_RTOL, x)
+    clipped = np.clip(np.einsum("nij,nj->ni", np.linalg.pinv(jac), u), lo, hi)
+    assert 0 < np.mean(x == lo) + np.mean(x == hi) < 1
+    np.testing.assert_allclose(x, clipped, rtol=0, atol=1e-12)

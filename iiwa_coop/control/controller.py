@@ -45,6 +45,7 @@ import numpy as np
 from iiwa_coop.comms.network import CompiledNetwork, Delivery, Network
 from iiwa_coop.control.avoidance import Avoidance
 from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.control.eigen import sym_eig
 from iiwa_coop.control.observer import VelocityObserver, observer_step
 from iiwa_coop.control.pose import (
     POSE_DIM,
@@ -348,6 +349,7 @@ class CompiledPeriods(NamedTuple):
     works: tuple[PeriodArrays, PeriodArrays]
     flip: int  # the work set the next period writes
     pose: PosePeriods | None  # the pose task's grasps; None: the position task
+    pinv: np.ndarray | None  # (1,) the pinv foil's cutoff (PINV_RTOL); None: the RNN (16)
 
 
 class PosePeriods(NamedTuple):
@@ -556,18 +558,77 @@ class ExactQPSolver(SplitPeriod):
 
 
 class PinvSolver(SplitPeriod):
-    """Resolved rate: ``x = J^+ u``, then clipped to [lo, hi] (Sec. III-B's foil)."""
+    """Resolved rate: ``x = J^+ u``, then clipped to [lo, hi] (Sec. III-B's foil), by
+    :func:`pinv_clipped_into` in both loops. The solver's state that the compiled loop
+    reads (:meth:`CooperativeController.compiled_periods`) is inert but for ``x``: no
+    multipliers (``lam`` stays zero), no steps, no linear term."""
 
     def __init__(self, n_arms: int, n_task: int = 3) -> None:
         self.lam = np.zeros((n_arms, n_task))
         self._mu = np.zeros((n_arms, 0))
+        self.x = np.zeros((n_arms, ARM_DOF))
+        self.steps = np.zeros(n_arms, dtype=np.int64)
+        self.linear = np.zeros((n_arms, ARM_DOF))
+        self.least_squares = np.zeros(n_arms, dtype=np.bool_)
+        self.params = np.zeros(1, dtype=RNN_PARAMS)
+        self.status = np.zeros(1, dtype=PERIOD_STATUS)
+        self.cutoff = np.array([PINV_RTOL])
 
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
-        x = np.einsum("nij,nj->ni", np.linalg.pinv(qps.jac), qps.task_vel)
-        return np.clip(x, qps.lo, qps.hi)
+        pinv_clipped_into(qps.jac, qps.task_vel, qps.lo, qps.hi, PINV_RTOL, self.x)
+        return self.x
 
     def reset(self) -> None:
-        pass
+        self.x[:] = 0.0
+
+
+PINV_RTOL = 7 * 2.0**-52
+"""The modes of ``J J^T`` whose eigenvalue is at most this times the largest are dropped
+from ``J^+`` (``max(n, m) eps``, m = 7 joints): the eigenvalues carry an absolute error of
+about ``eps`` times the largest, so a smaller one is round-off of a zero. That drops the
+singular values below ``sqrt(7 eps) = 3.9e-8`` times the largest, where numpy's ``pinv``
+(SVD) drops those below ``7 eps``; between the two J is singular to within round-off of
+its square, and ``J^+ u`` is clipped to the bounds either way."""
+
+
+@njit(cache=True)
+def pinv_clipped_into(jac, u, lo, hi, rtol, x):
+    """``x_i = clip(J_i^+ u_i, lo_i, hi_i)`` for each arm (``jac`` (N, n, m)): the
+    minimum-norm solution of (12a), ``J^T U diag(1 / kappa) U^T u`` over ``J J^T = U
+    diag(kappa) U^T`` (:func:`~iiwa_coop.control.eigen.sym_eig`), dropping the modes whose
+    eigenvalue is at most ``rtol`` times the largest (:data:`PINV_RTOL`); then clipped to the
+    bounds (12c). Agrees with ``np.clip(np.linalg.pinv(J) @ u, lo, hi)`` to about ``eps
+    cond(J)^2`` relative (tests/test_controller.py), and is the same code in both loops."""
+    n_arms, n_task, n_joints = jac.shape
+    gram, basis = np.empty((n_task, n_task)), np.empty((n_task, n_task))
+    coef, dual = np.empty(n_task), np.empty(n_task)
+    for i in range(n_arms):
+        for r in range(n_task):
+            for c in range(n_task):
+                acc = 0.0
+                for j in range(n_joints):
+                    acc += jac[i, r, j] * jac[i, c, j]
+                gram[r, c] = acc
+        sym_eig(gram, basis)
+        kappa_max = 0.0
+        for k in range(n_task):
+            kappa_max = max(kappa_max, gram[k, k])
+        cutoff = rtol * kappa_max
+        for k in range(n_task):
+            proj = 0.0
+            for r in range(n_task):
+                proj += basis[r, k] * u[i, r]
+            coef[k] = proj / gram[k, k] if gram[k, k] > cutoff else 0.0
+        for r in range(n_task):  # (J J^T)^+ u
+            acc = 0.0
+            for k in range(n_task):
+                acc += basis[r, k] * coef[k]
+            dual[r] = acc
+        for j in range(n_joints):
+            acc = 0.0
+            for r in range(n_task):
+                acc += jac[i, r, j] * dual[r]
+            x[i, j] = min(max(acc, lo[i, j]), hi[i, j])
 
 
 class CooperativeController:
@@ -715,32 +776,44 @@ class CooperativeController:
         """The state through which a compiled loop (:mod:`iiwa_coop.run.compiled`) runs this
         controller's next periods of ``dt_s``, up to ``chunk_periods`` a call, itself, as
         :meth:`command` would, to the bit; :meth:`resume` takes it back. None where it
-        cannot: avoidance, a solver other than the RNN (16), a subclass or a method
-        replaced on the instance, or before the first period (the observer's hold has no
+        cannot: avoidance, a solver other than the RNN (16) or ``pinv``, a subclass or a
+        method replaced on the instance, or before the first period (the observer's hold has no
         history yet)."""
         solver = self.solver
         if (
             type(self) is not CooperativeController
             or any(callable(getattr(CooperativeController, name, None)) for name in vars(self))
             or self.avoidance is not None
-            or type(solver) is not RNNSolver
+            or type(solver) not in (RNNSolver, PinvSolver)
             or self.observer._heard_prev is None
             or self._v_d_prev is None
         ):
             return None
         _, _, _, _, ramp_on, shared, coeffs = self.observer.step_state(dt_s)
-        rnn = solver.rnn
-        slack = None if solver.resolution.paper else rnn.slack
         pose = self.pose
         grasps = None
         if pose is not None:
             grasps = PosePeriods(pose.lever, self._k_r, pose.ee_pos0, pose.ee_rot0)
+        if isinstance(solver, RNNSolver):
+            rnn = solver.rnn
+            slack = None if solver.resolution.paper else rnn.slack
+            state = (
+                rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack,
+                solver._least_squares, solver._params, solver._status,
+            )  # fmt: skip
+            pinv = None
+        else:
+            assert isinstance(solver, PinvSolver)
+            state = (
+                solver.x, solver.lam, solver.steps, None, solver.linear, None,
+                solver.least_squares, solver.params, solver.status,
+            )  # fmt: skip
+            pinv = solver.cutoff
         return CompiledPeriods(
             self.network.compiled(chunk_periods), ramp_on, shared, coeffs, self.ee_pos0,
             np.array(self._v_d_prev, dtype=np.float64), self.qp_params,
-            np.array([self._topology_index], np.int64),
-            rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack, solver._least_squares,
-            solver._params, solver._status, self._works, self._flip, grasps,
+            np.array([self._topology_index], np.int64), *state, self._works, self._flip,
+            grasps, pinv,
         )  # fmt: skip
 
     def resume(self, periods: CompiledPeriods, flip: int, jac: np.ndarray) -> None:
@@ -754,8 +827,8 @@ class CooperativeController:
         self.observer.step_commit(done.heard, done.weight, done.vhat, done.z, done.rate)
         self._v_d_prev = periods.v_d_prev.copy()
         solver = self.solver
-        assert isinstance(solver, RNNSolver)
-        result = PeriodStatus(*solver._status[0].item())
+        assert isinstance(solver, RNNSolver | PinvSolver)
+        result = PeriodStatus(*periods.status[0].item())
         net, index = periods.network, int(periods.topology_index[0])
         if not result.delivered:
             n_arms, dst = len(done.vhat), net.dst[index, : net.n_messages[index]]
@@ -763,8 +836,9 @@ class CooperativeController:
         if index != self._topology_index:
             self._topology_index, self._index_signal = index, np.array(index)
         self.network.take_counts(net)
-        solver.rnn.finish(result.status, result.held_arms, done.lo, done.hi)
-        solver._last_infeasible = done.infeasible
+        if isinstance(solver, RNNSolver):
+            solver.rnn.finish(result.status, result.held_arms, done.lo, done.hi)
+            solver._last_infeasible = done.infeasible
         if result.n_unsure:
             qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, None)
             check_unsure(qps, done.infeasible)
@@ -968,14 +1042,14 @@ def rnn_period(
     pieces = new_piece_arrays(jac.shape[1], jac.shape[2])
     solver = (x, lam, steps, basis, linear, least_squares, rnn_params, status_out, pieces)
     if row_n is None:  # None: compiled without the rows (numba prunes it)
-        period_kernel(msgs, obs, work, refs, solver, slack, None)
+        period_kernel(msgs, obs, work, refs, solver, slack, None, None)
     else:
         rows = Rows(row_a, row_b, row_mu, row_n)
-        period_kernel(msgs, obs, work, refs, solver, slack, rows)
+        period_kernel(msgs, obs, work, refs, solver, slack, rows, None)
 
 
 @njit(cache=True)
-def period_kernel(msgs, obs, work, refs, solver, slack, rows):
+def period_kernel(msgs, obs, work, refs, solver, slack, rows, pinv):
     """The RNN's whole period: :func:`_task_stage`, the RNN (16)
     (:func:`iiwa_coop.control.rnn.advance_all_into`, or
     :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
@@ -987,8 +1061,10 @@ def period_kernel(msgs, obs, work, refs, solver, slack, rows):
     ``rnn_params`` an :data:`RNN_PARAMS` record and ``pieces`` the RNN's working arrays
     (:func:`iiwa_coop.control.rnn.new_piece_arrays`); ``slack`` None for the paper's
     resolution; ``rows`` the inequality rows (:class:`iiwa_coop.control.rnn.Rows`, None for
-    none). The compiled loop hands it its work sets and working arrays as they are,
-    allocated once a chunk, instead of every array through a call of its own."""
+    none); ``pinv`` (1,) the cutoff of :func:`pinv_clipped_into` for the ``pinv`` foil in
+    place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN). The compiled loop
+    hands it its work sets and working arrays as they are, allocated once a chunk, instead
+    of every array through a call of its own."""
     v_d, d_0, disp, q, jac, qp_params, lever, k_r = refs
     x, lam, steps, basis, linear, least_squares, rnn_params, status_out, pieces = solver
     out = status_out[0]
@@ -996,6 +1072,10 @@ def period_kernel(msgs, obs, work, refs, solver, slack, rows):
     if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):
         return
     out.delivered = True
+    if pinv is not None:  # None: compiled without the foil (numba prunes it)
+        pinv_clipped_into(jac, work.u, work.lo, work.hi, pinv[0], x)
+        out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work)
+        return
     out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)
     if out.status != 0:
         return

@@ -7,8 +7,9 @@ controller (the network's messages, the observer (7), the formation feedback (9)
 QP (12) and the RNN (16), :func:`~iiwa_coop.control.controller.period_kernel`), the
 row of the recorded periods, and the actuation: ``mj_step2`` and ``mj_step`` (physics) or
 the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. It covers ``method:
-rnn``, ``no_feedback`` and ``centralized`` on the position and pose tasks, and ``hold`` (no
-controller: the loop's floor) on either, in both modes, with every fault type
+rnn``, ``no_feedback``, ``centralized`` and the ``pinv`` foil on the position and pose
+tasks, and ``hold`` (no controller: the loop's floor) on either, in both modes, with every
+fault type
 and a switching topology (the random faults' draws taken ahead for each chunk from the
 run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
 avoidance; every other run takes the reference loop.
@@ -389,7 +390,7 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
         refs = (target_v, target_d, s.disp, s.q, s.jac, c.qp_params, None, 0.0)
     else:
         refs = (target_v, target_d, s.disp, s.q, s.jac, c.qp_params, pose.lever, pose.k_r)
-    period_kernel(msgs, obs, new, refs, solver, c.slack, None)
+    period_kernel(msgs, obs, new, refs, solver, c.slack, None, c.pinv)
     c.v_d_prev[:] = target_v
     return heard[5]
 
