@@ -473,6 +473,7 @@ def _assert_named_right(kernel, args: tuple, solver) -> None:
     named["linear"] = solver._linear
     # circle10 runs without controller.avoidance: the kernels get no inequality rows
     named |= dict.fromkeys(("row_a", "row_b", "row_mu", "row_n"))
+    named["pinv"] = None  # the RNN, not the foil
     for container, names in _rebuilt(kernel).items():
         named |= dict(zip(names, containers[container], strict=True))
     for name, value in bound.items():

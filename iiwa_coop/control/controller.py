@@ -73,10 +73,9 @@ from iiwa_coop.control.rnn import (
     ProjectionRNN,
     Resolution,
     Rows,
-    advance_all_into,
+    advance_all_warm,
     advance_resolved,
     check_inputs,
-    new_piece_arrays,
 )
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
@@ -496,7 +495,7 @@ class RNNSolver:
             rnn.x, rnn.lam, rnn.steps, rnn.basis, self._linear, slack,
             self._least_squares, self._params, self._status, *flat,
         )  # fmt: skip
-        rnn_period(*m, *o, *refs, *state, *w)
+        rnn_period(*m, *o, *refs, *state, *w, None)
         result = PeriodStatus(*self._status[0].item())
         if result.delivered:
             rnn.finish(result.status, result.held_arms, w.lo, w.hi)
@@ -1026,10 +1025,16 @@ def rnn_period(
     x, lam, steps, basis, linear, slack, least_squares, rnn_params, status_out,
     row_a, row_b, row_mu, row_n,
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
-    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
+    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp, pinv,
 ):  # fmt: skip
-    """:func:`period_kernel` from flat arguments (the entry from Python); the rows'
-    arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none."""
+    """The RNN's whole period in one call: :func:`_task_stage`, the RNN (16)
+    (:func:`iiwa_coop.control.rnn.advance_all_warm`, or
+    :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
+    ``least_squares``, or inequality rows ``row_*`` (:class:`iiwa_coop.control.rnn.Rows`,
+    None for none)) over ``rnn_params`` (:data:`RNN_PARAMS`), then :func:`_finish_stage`;
+    the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
+    the outputs are unset. ``pinv`` (1,): the cutoff of :func:`pinv_clipped_into`, the
+    ``pinv`` foil in place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN)."""
     msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
     obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
@@ -1038,35 +1043,6 @@ def rnn_period(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    refs = (v_d, d_0, disp, q, jac, qp_params, lever, k_r)
-    pieces = new_piece_arrays(jac.shape[1], jac.shape[2])
-    solver = (x, lam, steps, basis, linear, least_squares, rnn_params, status_out, pieces)
-    if row_n is None:  # None: compiled without the rows (numba prunes it)
-        period_kernel(msgs, obs, work, refs, solver, slack, None, None)
-    else:
-        rows = Rows(row_a, row_b, row_mu, row_n)
-        period_kernel(msgs, obs, work, refs, solver, slack, rows, None)
-
-
-@njit(cache=True)
-def period_kernel(msgs, obs, work, refs, solver, slack, rows, pinv):
-    """The RNN's whole period: :func:`_task_stage`, the RNN (16)
-    (:func:`iiwa_coop.control.rnn.advance_all_into`, or
-    :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
-    ``least_squares``), then :func:`_finish_stage`; the outcome into the
-    :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage the outputs are unset.
-
-    ``refs`` = ``(v_d, d_0, disp, q, jac, qp_params, lever, k_r)``; ``solver`` = ``(x, lam,
-    steps, basis, linear, least_squares, rnn_params, status_out, pieces)``, with
-    ``rnn_params`` an :data:`RNN_PARAMS` record and ``pieces`` the RNN's working arrays
-    (:func:`iiwa_coop.control.rnn.new_piece_arrays`); ``slack`` None for the paper's
-    resolution; ``rows`` the inequality rows (:class:`iiwa_coop.control.rnn.Rows`, None for
-    none); ``pinv`` (1,) the cutoff of :func:`pinv_clipped_into` for the ``pinv`` foil in
-    place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN). The compiled loop
-    hands it its work sets and working arrays as they are, allocated once a chunk, instead
-    of every array through a call of its own."""
-    v_d, d_0, disp, q, jac, qp_params, lever, k_r = refs
-    x, lam, steps, basis, linear, least_squares, rnn_params, status_out, pieces = solver
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
     if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):
@@ -1083,7 +1059,8 @@ def period_kernel(msgs, obs, work, refs, solver, slack, rows, pinv):
     n_least_squares = 0
     for i in range(least_squares.size):
         n_least_squares += least_squares[i]
-    if rows is not None:  # None: compiled without the rows (numba prunes it)
+    if row_n is not None:  # None: compiled without the rows (numba prunes it)
+        rows = Rows(row_a, row_b, row_mu, row_n)
         if r.centring or n_least_squares > 0:
             if r.centring:
                 limits = qp_params[0]
@@ -1093,9 +1070,9 @@ def period_kernel(msgs, obs, work, refs, solver, slack, rows, pinv):
                 r.tau_period, r.tau_cap, steps, rows,
             )  # fmt: skip
         else:  # the paper's objective: an arm without rows is (16) as without avoidance
-            out.held_arms = advance_all_into(
+            out.held_arms = advance_all_warm(
                 jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis,
-                rows, pieces,
+                rows,
             )  # fmt: skip
         out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
@@ -1109,8 +1086,7 @@ def period_kernel(msgs, obs, work, refs, solver, slack, rows, pinv):
             r.tau_period, r.tau_cap, steps,
         )  # fmt: skip
     else:
-        out.held_arms = advance_all_into(
-            jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis, None,
-            pieces,
-        )  # fmt: skip
+        out.held_arms = advance_all_warm(
+            jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis
+        )
     out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work)

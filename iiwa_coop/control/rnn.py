@@ -356,7 +356,7 @@ def _new_row_work(n_task, n_rows, n_cols):
     return RowWork(
         np.empty(n_all * n_cols), np.empty(n_all), np.empty(n_all),
         np.zeros(n_rows, dtype=np.int64), np.zeros(n_rows), np.zeros(n_rows * n_cols),
-        np.empty(n_rows), np.empty(n_rows), new_piece_arrays(n_all, n_cols),
+        np.empty(n_rows), np.empty(n_rows), _new_piece_arrays(n_all, n_cols),
     )  # fmt: skip
 
 
@@ -608,15 +608,7 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
     (:class:`Rows`, or None): an arm with inequality rows (its first ``n_rows[i]``) is
     integrated by :func:`advance_rows_arm` with its multipliers ``mu`` (updated); an arm
     without any, as without ``rows``."""
-    scratch = new_piece_arrays(jac.shape[1], jac.shape[2])
-    return advance_all_into(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, rows, scratch)
-
-
-@njit(cache=True)
-def advance_all_into(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, rows, scratch):
-    """:func:`advance_all_warm` in the working arrays ``scratch`` (:class:`PieceArrays`
-    of :func:`new_piece_arrays` for this task dimension), which a compiled loop allocates
-    once for all its periods."""
+    scratch = _new_piece_arrays(jac.shape[1], jac.shape[2])
     row_work = None
     if rows is not None:  # None: compiled without the rows (numba prunes it)
         row_work = _new_row_work(jac.shape[1], rows.b.shape[1], jac.shape[2])
@@ -643,8 +635,7 @@ def advance_all_into(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
 
 
 @njit(cache=True)
-def new_piece_arrays(n_task, n_joints):
-    """Zeroed :class:`PieceArrays` for an arm of ``n_task`` rows and ``n_joints`` joints."""
+def _new_piece_arrays(n_task, n_joints):
     return PieceArrays(
         np.zeros(n_joints, dtype=np.int64),
         np.zeros((n_task, n_task)),
@@ -695,7 +686,7 @@ def advance_resolved(
     Returns the number of arms that hit the step cap (as :func:`advance_all`)."""
     n_arms, n_task, n_joints = jac.shape
     n_aug = n_joints + n_task
-    plain, augmented = new_piece_arrays(n_task, n_joints), new_piece_arrays(n_task, n_aug)
+    plain, augmented = _new_piece_arrays(n_task, n_joints), _new_piece_arrays(n_task, n_aug)
     row_work = None
     if rows is not None:  # None: compiled without the rows (numba prunes it)
         row_work = _new_row_work(n_task, rows.b.shape[1], n_aug)

@@ -4,14 +4,13 @@ called from inside (:mod:`iiwa_coop.world.capi`), no Python between two periods.
 It runs what :class:`~iiwa_coop.run.sim.Simulation` runs, period by period and to the bit
 (tests/test_compiled_loop.py, tests/test_compiled_network.py): sensing, the paper's
 controller (the network's messages, the observer (7), the formation feedback (9)-(10), the
-QP (12) and the RNN (16), :func:`~iiwa_coop.control.controller.period_kernel`), the
+QP (12) and the RNN (16), one :func:`~iiwa_coop.control.controller.rnn_period` call), the
 row of the recorded periods, and the actuation: ``mj_step2`` and ``mj_step`` (physics) or
 the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. It covers ``method:
 rnn``, ``no_feedback``, ``centralized`` and the ``pinv`` foil on the position and pose
 tasks, and ``hold`` (no controller: the loop's floor) on either, in both modes, with every
-fault type
-and a switching topology (the random faults' draws taken ahead for each chunk from the
-run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
+fault type and a switching topology (the random faults' draws taken ahead for each chunk
+from the run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
 avoidance; every other run takes the reference loop.
 
 A period that needs Python (a QP whose certificate is unsure, decided exactly by daqp; a
@@ -37,10 +36,9 @@ from numba import carray
 
 from iiwa_coop.comms.faults import FaultPlan, FaultTable, actuated_into, faults_at, measured_into
 from iiwa_coop.comms.network import mailed_delivery, plain_delivery
-from iiwa_coop.control.controller import Messages, ObserverState, Sensing, period_kernel
+from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
 from iiwa_coop.control.qp import solve_exact
-from iiwa_coop.control.rnn import new_piece_arrays
 from iiwa_coop.jit import is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
@@ -265,6 +263,28 @@ def fault_series(faults: FaultPlan | None, mailed: bool) -> tuple[str, ...]:
     return tuple(name for name, kept in zip(FAULT_SERIES, kept, strict=True) if kept)
 
 
+@njit(inline="always")
+def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
+    """The arguments of :func:`~iiwa_coop.control.controller.rnn_period` for a period that
+    reads the work set ``old`` and writes ``new``, as the controller's command passes them
+    (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
+    what the network delivered, ``heard`` (:func:`~iiwa_coop.comms.network.plain_delivery`),
+    whether the hold extrapolates; the reference ``d_0`` and ``v_d``, or the pose task's
+    ``s_d`` and ``xi_d`` with its ``lever`` and ``k_r``: None and 0 for the position
+    task)."""
+    src, dst, sent_vhat, sent_disp, sent_rate, leaders, restart = heard
+    return (
+        src, dst, sent_vhat, sent_disp, sent_rate, leaders,
+        old.vhat, old.z, old.heard, old.weight, restart, ramp_on, c.shared,
+        s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, lever, k_r,
+        c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
+        c.status, None, None, None, None,
+        new.c, new.e, new.u, new.lo, new.hi, new.heard_rate, new.heard, new.weight,
+        new.vhat, new.z, new.rate, new.residual, new.infeasible, new.kkt_primal,
+        new.kkt_dual, new.kkt_complementarity, new.heard_vhat, new.heard_disp,
+    )  # fmt: skip
+
+
 @njit(cache=True, nogil=True)
 def run_periods(
     first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure
@@ -285,7 +305,6 @@ def run_periods(
     path_first, path_d, path_v = path
     ref_first, ref_d, ref_v = reference
     held = np.zeros(q_kin.shape)  # hold's command
-    pieces = new_piece_arrays(s.jac.shape[1], s.jac.shape[2])  # the RNN's working arrays
     for k in range(first, last + 1):
         if s.physics:
             call_model_data(s.step1, s.model, s.data)
@@ -309,7 +328,7 @@ def run_periods(
             old, new = c.works[1 - flip], c.works[flip]
             target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
             leaders = _control(s, c, pose, f.table, k, k - first, old, new, seen, target_d,
-                               target_v, dt_s, pieces)  # fmt: skip
+                               target_v, dt_s)  # fmt: skip
             flip = 1 - flip
             cmd = c.x
         target = cmd  # without a stuck joint: as commanded
@@ -356,13 +375,13 @@ def _ended(s, how, k, flip, row):
 
 
 @njit(inline="always")
-def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s, pieces):
+def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s):
     """The controller's period ``step`` (``period`` of the chunk) from the work set ``old``
     into ``new``, the flanges as ``seen``, as
     :meth:`~iiwa_coop.control.controller.CooperativeController.command` runs it:
     the displacements, the network's delivery, a switch restarting the hold, the command
-    node's rate, then :func:`~iiwa_coop.control.controller.period_kernel` (the RNN's
-    working arrays ``pieces``). Returns the leaders of the period."""
+    node's rate, then :func:`~iiwa_coop.control.controller.rnn_period`. Returns the
+    leaders of the period."""
     if pose is None:
         s.disp[:] = seen - c.ee_pos0
     else:
@@ -380,17 +399,11 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
         s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
     if c.rnn_params[0].least_squares:
         c.least_squares[:] = old.infeasible
-    src, dst, sent_vhat, sent_disp, sent_rate, leaders, restart = heard
-    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
-    obs = ObserverState(old.vhat, old.z, old.heard, old.weight, restart, ramp_on, c.shared,
-                        s.command_rate, c.coeffs)  # fmt: skip
-    solver = (c.x, c.lam, c.steps, c.basis, c.linear, c.least_squares, c.rnn_params, c.status,
-              pieces)  # fmt: skip
     if pose is None:
-        refs = (target_v, target_d, s.disp, s.q, s.jac, c.qp_params, None, 0.0)
+        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0)
     else:
-        refs = (target_v, target_d, s.disp, s.q, s.jac, c.qp_params, pose.lever, pose.k_r)
-    period_kernel(msgs, obs, new, refs, solver, c.slack, None, c.pinv)
+        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r)
+    rnn_period(*args, c.pinv)
     c.v_d_prev[:] = target_v
     return heard[5]
 
