@@ -794,25 +794,20 @@ class CooperativeController:
         if pose is not None:
             grasps = PosePeriods(pose.lever, self._k_r, pose.ee_pos0, pose.ee_rot0)
         if isinstance(solver, RNNSolver):
-            rnn = solver.rnn
+            rnn, pinv = solver.rnn, None
+            x, lam, steps, basis, linear = rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear
             slack = None if solver.resolution.paper else rnn.slack
-            state = (
-                rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear, slack,
-                solver._least_squares, solver._params, solver._status,
-            )  # fmt: skip
-            pinv = None
+            flags, params, status = solver._least_squares, solver._params, solver._status
         else:
             assert isinstance(solver, PinvSolver)
-            state = (
-                solver.x, solver.lam, solver.steps, None, solver.linear, None,
-                solver.least_squares, solver.params, solver.status,
-            )  # fmt: skip
-            pinv = solver.cutoff
+            x, lam, steps, basis, linear = solver.x, solver.lam, solver.steps, None, solver.linear
+            slack, pinv = None, solver.cutoff
+            flags, params, status = solver.least_squares, solver.params, solver.status
         return CompiledPeriods(
             self.network.compiled(chunk_periods), ramp_on, shared, coeffs, self.ee_pos0,
             np.array(self._v_d_prev, dtype=np.float64), self.qp_params,
-            np.array([self._topology_index], np.int64), *state, self._works, self._flip,
-            grasps, pinv,
+            np.array([self._topology_index], np.int64), x, lam, steps, basis, linear, slack,
+            flags, params, status, self._works, self._flip, grasps, pinv,
         )  # fmt: skip
 
     def resume(self, periods: CompiledPeriods, flip: int, jac: np.ndarray) -> None:

@@ -1,7 +1,7 @@
 """The symmetric eigensolver of the projection network's pieces (:mod:`iiwa_coop.control.rnn`):
 cyclic Jacobi on the small ``K = J_F J_F^T`` (n x n, n the task dimension), cold
 (:func:`sym_eig`) or warm-started from the previous piece's eigenvectors
-(:func:`sym_eig_warm`, for task dimensions above 3), and the Gram matrix it is given
+(:func:`sym_eig_warm`, the network's), and the Gram matrix it is given
 (:func:`free_gram_into`). Compiled (numba, ``fastmath`` off), deterministic.
 """
 
@@ -110,8 +110,7 @@ def sym_eig_warm(jac, mode, basis, jtb, a, v):
     for the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues
     on its diagonal, ``v = basis`` the eigenvectors. The basis stays orthonormal to
     round-off per call, which adds up from piece to piece like a random walk (docs/pose.md).
-    Used for task dimensions above 3 (``controller.task: pose``), where a cold start costs
-    about twice the sweeps."""
+    The network's eigensolver on both tasks: a cold start costs about twice the sweeps."""
     n, n_joints = jac.shape
     for j in range(n_joints):
         if mode[j] == 0:

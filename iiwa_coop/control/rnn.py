@@ -890,11 +890,9 @@ class ProjectionRNN:
         self.resolution = resolution
         self.sigma = math.sqrt(resolution.least_squares_leak)
         self.steps = np.zeros(self.n_arms, dtype=np.int64)
-        # the warm start of each arm's eigenproblems, for task dimensions above 3
-        self.basis: np.ndarray | None = None
-        if self.n_task > 3:
-            self.basis = np.zeros((self.n_arms, self.n_task, self.n_task))
-            self.basis[:] = np.eye(self.n_task)
+        # the warm start of each arm's eigenproblems (eigen.sym_eig_warm)
+        self.basis = np.zeros((self.n_arms, self.n_task, self.n_task))
+        self.basis[:] = np.eye(self.n_task)
         self.held_arms = 0
         self.tau_cap = math.inf if step_s is None else step_s / eps  # step cap, units of eps
 
@@ -975,5 +973,4 @@ class ProjectionRNN:
         self.lam[:] = 0.0 if lam is None else lam
         self.slack[:] = 0.0
         self.mu[:] = 0.0
-        if self.basis is not None:
-            self.basis[:] = np.eye(self.n_task)
+        self.basis[:] = np.eye(self.n_task)
