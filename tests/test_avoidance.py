@@ -114,6 +114,35 @@ def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Roll
     assert worst < -0.01
 
 
+@pytest.mark.parametrize("grasp", ["point", "rigid"])
+def test_the_compiled_rows_are_the_bindings_rows(
+    without: tuple[Scenario, Rollout], grasp: str
+) -> None:
+    """One compiled call through MuJoCo's C API (Avoidance.compiled) senses what the
+    bindings' calls sense (Clearance.measure), to the bit: every row, slot, kept pair,
+    multiplier's source and sensed distance, period after period over the crowded run
+    without avoidance (it interpenetrates from 2.7 s: negative distances too), each arm
+    limited to 3 rows so that the nearest pairs are chosen."""
+    s, rollout = without
+    scene = build_scene_checked(crowded("controller.avoidance=null", f"payload.grasp={grasp}"))
+    pos, quat = payload_world_pose(rollout, scene)
+    compiled, bindings = (Avoidance(scene, Damper(max_rows=3), s.arms.velocity_limits)
+                          for _ in range(2))  # fmt: skip
+    assert compiled.compiled is not None
+    bindings.compiled = None
+    rows_seen = negative = 0
+    for k in range(0, len(pos), 7):
+        pose = np.concatenate([pos[k], quat[k]])
+        ours, theirs = (a.rows(rollout.series["q"][k], pose) for a in (compiled, bindings))
+        for name in ("a", "b", "count"):
+            np.testing.assert_array_equal(getattr(ours, name), getattr(theirs, name))
+        for name in ("keys", "source", "min_dist_m"):
+            np.testing.assert_array_equal(getattr(compiled, name), getattr(bindings, name))
+        rows_seen += int(ours.count.sum())
+        negative += bool((compiled.min_dist_m < 0.0).any())
+    assert rows_seen > 100 and negative > 5
+
+
 def with_every_row(avoidance: Avoidance) -> Avoidance:
     """The same scene's avoidance with joint-speed limits of 1000 rad/s and 64 rows an
     arm: every pair within the influence distance gets its row."""

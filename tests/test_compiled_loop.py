@@ -243,7 +243,7 @@ def test_a_state_whose_sensing_fails_is_reported_as_the_reference_loop_reports_i
     def poisoned(first, last, *args):
         calls.append(first)
         if len(calls) == 3:
-            state = args[-6]
+            state = args[7]  # the LoopState, after dt_s .. reference
             state.qpos[state.qpos_adr[2, 0]] = np.nan
         return real(first, last, *args)
 

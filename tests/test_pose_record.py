@@ -13,8 +13,8 @@ from iiwa_coop.config import load_scenario, parse_scenario
 from iiwa_coop.results.metrics import flange_fit_pose, payload_world_pose, stretch
 from iiwa_coop.results.render import decorate, geom_owners, set_replay_state
 from iiwa_coop.results.replay import build_replay
-from iiwa_coop.run.sim import FlangeFit, simulate
-from iiwa_coop.world.sensor import rotations_to_quats_into
+from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.sensor import FlangeFit, rotations_to_quats_into
 from tests.conftest import SCENARIOS, load_raw
 
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -46,7 +47,8 @@ from iiwa_coop.control.qp import Inequalities
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
 from iiwa_coop.world.arm import ARM_DOF
-from iiwa_coop.world.clearance import ARM_ARM, ARM_PAYLOAD, Clearance
+from iiwa_coop.world.capi import DataFields, c_api_problem_once, data_fields, function_addresses
+from iiwa_coop.world.clearance import ARM_ARM, ARM_PAYLOAD, Clearance, near_pairs
 from iiwa_coop.world.scene import Scene
 
 
@@ -74,6 +76,46 @@ class Damper:
             raise ConfigError("controller.avoidance.max_rows", self.max_rows, "an integer >= 1")
 
 
+class DamperRows(NamedTuple):
+    """What :func:`damper_rows_at` reads and writes, one compiled call a period (the
+    reference loop's and the compiled loop's, :mod:`iiwa_coop.run.compiled`): the probe's
+    C calls (``mj_kinematics``, ``mj_collision``, ``mj_geomDistance``), its model, broad
+    model and data (addresses) and :class:`~iiwa_coop.world.capi.DataFields`; the scene's
+    qpos to pose (``qpos``, then the data's view ``data_qpos``) and where the arms' joints
+    and the payload's pose go in it; the counted geoms; the damper; the probe's frames;
+    the grasp; and the rows' arrays, :class:`Avoidance`'s own."""
+
+    functions: tuple[int, int, int]
+    model: int
+    broad: int
+    data: int
+    fields: DataFields
+    qpos: np.ndarray
+    data_qpos: np.ndarray
+    qpos_adr: np.ndarray  # (N, 7)
+    payload_adr: int
+    geom_arm: np.ndarray
+    payload_geom: np.ndarray
+    safety_m: float
+    influence_m: float
+    xi_m_s: float
+    speed_min: float
+    speed_max: float
+    joint_ids: np.ndarray
+    geom_joints: np.ndarray
+    xaxis: np.ndarray
+    xanchor: np.ndarray
+    site_xpos: np.ndarray
+    flange_site_ids: np.ndarray
+    rigid_grasp: bool
+    keys: np.ndarray
+    source: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    n_rows: np.ndarray
+    min_dist: np.ndarray
+
+
 class Avoidance:
     """Each period, every arm's damper rows (:meth:`rows`) from what it senses (module
     docstring). A row's multiplier follows its pair of geoms from period to period while
@@ -81,7 +123,11 @@ class Avoidance:
     the slot each row's pair held in the last period (-1 for a new pair).
 
     After :meth:`rows`: ``min_dist_m`` (N,) the smallest distance each arm senses to
-    another body (the influence distance where none is within it)."""
+    another body (the influence distance where none is within it).
+
+    ``compiled``: the :class:`DamperRows` of one compiled call a period, through MuJoCo's C
+    API (:mod:`iiwa_coop.world.capi`); None where that does not answer, and the rows are
+    sensed through the bindings, :meth:`Clearance.measure`, to the same bits."""
 
     def __init__(
         self, scene: Scene, damper: Damper, speed_limits_rad_s: tuple[float, float]
@@ -104,12 +150,28 @@ class Avoidance:
         self._frames = (data.xaxis, data.xanchor, data.site_xpos)
         self._grasp = (np.asarray(scene.flange_site_ids), scene.config.grasp == "rigid")
         self.payload_qpos = slice(scene.payload_qpos_adr, scene.payload_qpos_adr + 7)
+        self.compiled = self._damper_rows() if c_api_problem_once() is None else None
+
+    def _damper_rows(self) -> DamperRows:
+        c, d, ineq = self.clearance, self.damper, self.ineq
+        calls = function_addresses()
+        functions = (calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"])
+        return DamperRows(
+            functions, c.model._address, c.broad._address, c.data._address, data_fields(),
+            self.qpos, c.data.qpos, self.qpos_adr, self.scene.payload_qpos_adr, c.geom_arm,
+            c._payload_geom, d.safety_m, d.influence_m, d.xi_m_s, *self.speed_limits_rad_s,
+            self.joint_ids, self.geom_joints, *self._frames, *self._grasp, self.keys,
+            self.source, ineq.a, ineq.b, ineq.count, self.min_dist_m,
+        )  # fmt: skip
 
     def rows(self, q: np.ndarray, payload_pose: np.ndarray) -> Inequalities:
         """The damper rows of every arm at joint angles ``q`` (N, 7), rad, with the payload
         at ``payload_pose`` (7,) (position, m; unit quaternion): the nearest ``max_rows``
         pairs of each arm, nearest first (``count[i]`` slots in use). The returned arrays
         are reused by the next call."""
+        if self.compiled is not None:
+            damper_rows_at(self.compiled, q, payload_pose)
+            return self.ineq
         self.qpos[self._arm_qpos] = q.reshape(-1)
         self.qpos[self.payload_qpos] = payload_pose
         found = self.clearance.measure(self.qpos)
@@ -129,7 +191,30 @@ class Avoidance:
             carry_into(mu, self.source)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def damper_rows_at(rows, q, payload_pose):
+    """:meth:`Avoidance.rows` in one compiled call (:class:`DamperRows` ``rows``): the
+    scene's qpos at the joints ``q`` (N, 7) and the payload's pose (7,), the pairs that
+    sense (:func:`~iiwa_coop.world.clearance.near_pairs`), then :func:`damper_rows_into`."""
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            rows.qpos[rows.qpos_adr[i, j]] = q[i, j]
+    for r in range(7):
+        rows.qpos[rows.payload_adr + r] = payload_pose[r]
+    rows.data_qpos[:] = rows.qpos
+    geom, arm, kind, dist, point, normal = near_pairs(
+        rows.functions, rows.model, rows.broad, rows.data, rows.fields, rows.geom_arm,
+        rows.payload_geom, rows.influence_m,
+    )  # fmt: skip
+    damper_rows_into(
+        arm, geom, kind, dist, point, normal, rows.safety_m, rows.influence_m, rows.xi_m_s,
+        rows.speed_min, rows.speed_max, rows.joint_ids, rows.geom_joints, rows.xaxis,
+        rows.xanchor, rows.site_xpos, rows.flange_site_ids, rows.rigid_grasp, rows.keys,
+        rows.source, rows.a, rows.b, rows.n_rows, rows.min_dist,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
 def carry_into(mu, source):
     """``mu[i, s] = mu[i, source[i, s]]`` (the value before the call), 0 where ``source``
     is -1 (compiled)."""
@@ -140,7 +225,7 @@ def carry_into(mu, source):
             mu[i, slot] = last[source[i, slot]] if source[i, slot] >= 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def damper_rows_into(
     pair_arm, pair_geom, kind, dist, point, normal, safety_m, influence_m, xi_m_s,
     speed_min, speed_max, joint_ids, geom_joints, xaxis, xanchor, site_xpos,
@@ -214,7 +299,7 @@ def damper_rows_into(
                 source[arm, slot] = old
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _point_jacobian_row(
     point, normal, sign, n_moving, arm_joints, xaxis, xanchor, out, add=False
 ):  # fmt: skip

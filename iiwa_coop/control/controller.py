@@ -744,10 +744,15 @@ class CooperativeController:
             qps = ArmQPs.unchecked(inputs.jac, work.u, work.lo, work.hi, None, rows)
             check_unsure(qps, work.infeasible)
         self._signals = self._period_signals(vhat, work, heard.leaders)
+        self._avoidance_signals(rows)
+        return x
+
+    def _avoidance_signals(self, rows: Inequalities | None) -> None:
+        """The damper rows' telemetry, after the rest: each arm's rows in use and the
+        smallest distance it sensed (m)."""
         if rows is not None and self.avoidance is not None:
             self._signals["avoidance_rows"] = rows.count.copy()
             self._signals["avoidance_dist"] = self.avoidance.min_dist_m.copy()
-        return x
 
     def _period_signals(
         self, vhat: np.ndarray, work: PeriodArrays, leaders: np.ndarray
@@ -774,15 +779,20 @@ class CooperativeController:
     def compiled_periods(self, dt_s: float, chunk_periods: int) -> CompiledPeriods | None:
         """The state through which a compiled loop (:mod:`iiwa_coop.run.compiled`) runs this
         controller's next periods of ``dt_s``, up to ``chunk_periods`` a call, itself, as
-        :meth:`command` would, to the bit; :meth:`resume` takes it back. None where it
-        cannot: avoidance, a solver other than the RNN (16) or ``pinv``, a subclass or a
-        method replaced on the instance, or before the first period (the observer's hold has no
-        history yet)."""
-        solver = self.solver
+        :meth:`command` would, to the bit; :meth:`resume` takes it back (the damper rows of
+        ``avoidance`` are the loop's to sense, :class:`~iiwa_coop.run.compiled.AvoidancePeriods`).
+        None where it cannot: a solver other than the RNN (16) or ``pinv`` (``pinv`` without
+        avoidance), avoidance whose rows are not sensed through MuJoCo's C API, a subclass
+        or a method replaced on the instance, or before the first period (the observer's
+        hold has no history yet)."""
+        solver, avoidance = self.solver, self.avoidance
+        rows_elsewhere = avoidance is not None and (
+            avoidance.compiled is None or type(solver) is PinvSolver
+        )
         if (
             type(self) is not CooperativeController
             or any(callable(getattr(CooperativeController, name, None)) for name in vars(self))
-            or self.avoidance is not None
+            or rows_elsewhere
             or type(solver) not in (RNNSolver, PinvSolver)
             or self.observer._heard_prev is None
             or self._v_d_prev is None
@@ -796,7 +806,7 @@ class CooperativeController:
         if isinstance(solver, RNNSolver):
             rnn, pinv = solver.rnn, None
             x, lam, steps, basis, linear = rnn.x, rnn.lam, rnn.steps, rnn.basis, solver._linear
-            slack = None if solver.resolution.paper else rnn.slack
+            slack = None if solver.resolution.paper and avoidance is None else rnn.slack
             flags, params, status = solver._least_squares, solver._params, solver._status
         else:
             assert isinstance(solver, PinvSolver)
@@ -833,11 +843,13 @@ class CooperativeController:
         if isinstance(solver, RNNSolver):
             solver.rnn.finish(result.status, result.held_arms, done.lo, done.hi)
             solver._last_infeasible = done.infeasible
+        rows = None if self.avoidance is None else self.avoidance.ineq
         if result.n_unsure:
-            qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, None)
+            qps = ArmQPs.unchecked(jac, done.u, done.lo, done.hi, None, rows)
             check_unsure(qps, done.infeasible)
         leaders = net.heard_leaders if net.mailed else net.leaders[index]
         self._signals = self._period_signals(before.vhat, done, leaders.copy())
+        self._avoidance_signals(rows)
 
     def _rows(self, sensing: Sensing) -> Inequalities | None:
         """The damper rows at the sensed state, the solver's multipliers moved to their

@@ -775,7 +775,7 @@ def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, w
 
 
 @njit(cache=True)
-def _row_fault(a, b, count):
+def row_fault(a, b, count):
     """What is wrong with the rows ``a`` (N, P, m), ``b`` (N, P), ``count`` (N,): 0 nothing,
     1 a non-finite entry, 2 a count outside 0..P (compiled: checked every period)."""
     for i in range(b.shape[0]):
@@ -936,7 +936,7 @@ class ProjectionRNN:
             raise ConfigError("ArmQPs.rows", a.shape, f"shape ({self.n_arms}, P, {self.n_joints})")
         if count.shape != (self.n_arms,):
             raise ConfigError("ArmQPs.rows.count", count.shape, f"shape ({self.n_arms},)")
-        fault = _row_fault(a, b, count)
+        fault = row_fault(a, b, count)
         if fault == 1:
             raise ConfigError("ArmQPs.rows", "non-finite", "finite entries")
         if fault == 2:

@@ -10,8 +10,10 @@ the kinematic step ``q <- q + x dt`` with MuJoCo's forward kinematics. It covers
 rnn``, ``no_feedback``, ``centralized`` and the ``pinv`` foil on the position and pose
 tasks, and ``hold`` (no controller: the loop's floor) on either, in both modes, with every
 fault type and a switching topology (the random faults' draws taken ahead for each chunk
-from the run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), but not
-avoidance; every other run takes the reference loop.
+from the run's own generators, :meth:`~iiwa_coop.comms.faults.FaultPlan.draw_ahead`), and
+with ``controller.avoidance`` on the RNN (its damper rows sensed through MuJoCo's C API,
+:func:`~iiwa_coop.control.avoidance.damper_rows_at`, as the reference loop senses them);
+every other run takes the reference loop.
 
 A period that needs Python (a QP whose certificate is unsure, decided exactly by daqp; a
 command that is not finite or too fast; a solver's failure; a physics row whose welds need
@@ -36,9 +38,11 @@ from numba import carray
 
 from iiwa_coop.comms.faults import FaultPlan, FaultTable, actuated_into, faults_at, measured_into
 from iiwa_coop.comms.network import mailed_delivery, plain_delivery
+from iiwa_coop.control.avoidance import DamperRows, carry_into, damper_rows_at
 from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
-from iiwa_coop.control.qp import solve_exact
+from iiwa_coop.control.qp import solve_exact, solve_exact_rows
+from iiwa_coop.control.rnn import row_fault
 from iiwa_coop.jit import is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
@@ -54,6 +58,7 @@ from iiwa_coop.world.capi import (
 )
 from iiwa_coop.world.scene import Scene
 from iiwa_coop.world.sensor import (
+    flange_fit_into,
     physics_signals_into,
     rotation_rows_into,
     rotations_to_quats_into,
@@ -88,6 +93,9 @@ FAULT_SERIES = (
     "fault_active", "links_up", "messages_lost", "ee_pos_measured", "joint_vel_target"
 )  # fmt: skip
 """The faults' recorded series, last, those of the run's faults (:func:`fault_series`)."""
+AVOIDANCE_SERIES = ("avoidance_rows", "avoidance_dist")
+"""``controller.avoidance``'s recorded series, after :data:`POSE_SERIES`: each arm's damper
+rows in use and the smallest distance it senses (m)."""
 MAX_JOINT_SPEED_RAD_S = 50.0
 """Beyond this joint speed (rad/s; m/s or rad/s for the payload) the state has exploded."""
 
@@ -97,7 +105,8 @@ period with unsure arms is handed back."""
 
 RAN, HANDED_OVER, SENSING_FAILED = 0, 1, 2
 """How a chunk ended: every period ran; period k's controller ran and Python ends the
-period; period k's sensing failed, before anything of it ran."""
+period; period k's sensing (of its state, or of its damper rows) failed, before anything of
+its controller ran."""
 
 
 @njit(cache=True)
@@ -123,7 +132,9 @@ class UnsureArms(NamedTuple):
     daqp to decide after it (:func:`decide_unsure`), where the verdict steers nothing
     (``controller.infeasible: paper``): their number ``kept`` (1,), and per arm its
     ``period``, ``arm``, recorded ``row`` (-1: none) and QP: ``jac`` (., m, 7), ``u`` (.,
-    m), ``lo`` and ``hi`` (., 7)."""
+    m), ``lo`` and ``hi`` (., 7), and its damper rows (``controller.avoidance``; P = 0
+    without): ``row_a`` (., P, 7), ``row_b`` (., P), ``row_n`` (.,) those in use, or all
+    three None for no rows at all."""
 
     kept: np.ndarray
     period: np.ndarray
@@ -133,29 +144,38 @@ class UnsureArms(NamedTuple):
     u: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    row_a: np.ndarray | None
+    row_b: np.ndarray | None
+    row_n: np.ndarray | None
 
 
-def unsure_arms(n_task: int, room: int = UNSURE_ROOM) -> UnsureArms:
-    """An empty :class:`UnsureArms` with room for ``room`` arms of ``n_task`` task rows."""
+def unsure_arms(n_task: int, room: int = UNSURE_ROOM, n_slots: int | None = None) -> UnsureArms:
+    """An empty :class:`UnsureArms` with room for ``room`` arms of ``n_task`` task rows and
+    ``n_slots`` damper rows (None: no rows)."""
     period, arm, row = (np.zeros(room, np.int64) for _ in range(3))
+    rows: tuple[np.ndarray | None, ...] = (None, None, None)
+    if n_slots is not None:
+        rows = (np.zeros((room, n_slots, 7)), np.zeros((room, n_slots)), np.zeros(room, np.int64))
     return UnsureArms(
         np.zeros(1, np.int64), period, arm, row, np.zeros((room, n_task, 7)),
-        np.zeros((room, n_task)), np.zeros((room, 7)), np.zeros((room, 7)),
+        np.zeros((room, n_task)), np.zeros((room, 7)), np.zeros((room, 7)), *rows,
     )  # fmt: skip
 
 
 def decide_unsure(unsure: UnsureArms, infeasible: np.ndarray) -> int:
-    """Decide the arms of ``unsure`` exactly (daqp, as the loop's certificate check does),
-    each verdict into its recorded row of ``infeasible`` (T, N); empties ``unsure``.
-    Returns the number of unrecorded periods with an infeasible arm."""
+    """Decide the arms of ``unsure`` exactly (daqp, with their rows if any, as the loop's
+    certificate check does), each verdict into its recorded row of ``infeasible`` (T, N);
+    empties ``unsure``. Returns the number of unrecorded periods with an infeasible arm."""
     n = int(unsure.kept[0])
-    verdict = np.array(
-        [
-            solve_exact(unsure.jac[e], unsure.u[e], unsure.lo[e], unsure.hi[e])[0] is None
-            for e in range(n)
-        ],
-        dtype=bool,
-    )
+    verdict = np.zeros(n, dtype=bool)
+    for e in range(n):
+        qp = (unsure.jac[e], unsure.u[e], unsure.lo[e], unsure.hi[e])
+        if unsure.row_n is None or unsure.row_a is None or unsure.row_b is None:
+            verdict[e] = solve_exact(*qp)[0] is None
+        else:
+            used = int(unsure.row_n[e])
+            a, b = unsure.row_a[e, :used], unsure.row_b[e, :used]
+            verdict[e] = solve_exact_rows(*qp, a, b)[0] is None
     row, arm, period = unsure.row[:n], unsure.arm[:n], unsure.period[:n]
     recorded = row >= 0
     infeasible[row[recorded], arm[recorded]] = verdict[recorded]
@@ -164,15 +184,19 @@ def decide_unsure(unsure: UnsureArms, infeasible: np.ndarray) -> int:
 
 
 @njit(inline="always")
-def _defer_unsure(unsure, period, row, jac, work):
+def _defer_unsure(unsure, period, row, jac, work, avoid):
     """Keep the unsure arms of ``period`` (its ``work`` set's flags; recorded ``row``, -1
-    for none) in ``unsure``, with their QPs."""
+    for none) in ``unsure``, with their QPs and damper rows (``avoid``,
+    :class:`AvoidancePeriods`, or None)."""
     for i in range(work.infeasible.size):
         if work.infeasible[i]:
             e = unsure.kept[0]
             unsure.period[e], unsure.arm[e], unsure.row[e] = period, i, row
             unsure.jac[e], unsure.u[e] = jac[i], work.u[i]
             unsure.lo[e], unsure.hi[e] = work.lo[i], work.hi[i]
+            if avoid is not None:  # (None: pruned; then unsure has no rows)
+                unsure.row_a[e], unsure.row_b[e] = avoid.rows.a[i], avoid.rows.b[i]
+                unsure.row_n[e] = avoid.rows.n_rows[i]
             unsure.kept[0] = e + 1
 
 
@@ -235,6 +259,22 @@ class LoopState(NamedTuple):
     contact: np.ndarray  # (6,) one contact's force
 
 
+class AvoidancePeriods(NamedTuple):
+    """``controller.avoidance`` as the compiled periods sense it: the damper rows' call
+    (:class:`~iiwa_coop.control.avoidance.DamperRows`), the RNN's row multipliers ``mu``
+    (N, P), which follow their pairs (:func:`~iiwa_coop.control.avoidance.carry_into`); the
+    payload's pose (7,) as sensed, scratch: in physics mode the simulated one at its
+    ``payload_adr`` in qpos, in kinematic mode the rigid fit of the grasp points to the
+    flanges (:class:`~iiwa_coop.world.sensor.FlangeFit`'s ``fit``: start, offset, home
+    rotation)."""
+
+    rows: DamperRows
+    mu: np.ndarray
+    pose: np.ndarray
+    payload_adr: int
+    fit: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
 class FaultPeriods(NamedTuple):
     """The faults as the compiled periods apply them: the run's
     :class:`~iiwa_coop.comms.faults.FaultTable` (none: an empty one) and the period's
@@ -264,21 +304,22 @@ def fault_series(faults: FaultPlan | None, mailed: bool) -> tuple[str, ...]:
 
 
 @njit(inline="always")
-def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
+def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r, rows):
     """The arguments of :func:`~iiwa_coop.control.controller.rnn_period` for a period that
     reads the work set ``old`` and writes ``new``, as the controller's command passes them
     (:class:`LoopState` ``s``, :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``;
     what the network delivered, ``heard`` (:func:`~iiwa_coop.comms.network.plain_delivery`),
     whether the hold extrapolates; the reference ``d_0`` and ``v_d``, or the pose task's
     ``s_d`` and ``xi_d`` with its ``lever`` and ``k_r``: None and 0 for the position
-    task)."""
+    task; the damper rows ``rows``, :class:`~iiwa_coop.control.rnn.Rows`' four arrays, or
+    four None)."""
     src, dst, sent_vhat, sent_disp, sent_rate, leaders, restart = heard
     return (
         src, dst, sent_vhat, sent_disp, sent_rate, leaders,
         old.vhat, old.z, old.heard, old.weight, restart, ramp_on, c.shared,
         s.command_rate, c.coeffs, v_d, d_0, s.disp, s.q, s.jac, c.qp_params, lever, k_r,
         c.x, c.lam, c.steps, c.basis, c.linear, c.slack, c.least_squares, c.rnn_params,
-        c.status, None, None, None, None,
+        c.status, rows[0], rows[1], rows[2], rows[3],
         new.c, new.e, new.u, new.lo, new.hi, new.heard_rate, new.heard, new.weight,
         new.vhat, new.z, new.rate, new.residual, new.infeasible, new.kkt_primal,
         new.kkt_dual, new.kkt_complementarity, new.heard_vhat, new.heard_disp,
@@ -287,7 +328,8 @@ def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r):
 
 @njit(cache=True, nogil=True)
 def run_periods(
-    first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure
+    first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure,
+    avoid,
 ):  # fmt: skip
     """Periods ``first`` to ``last`` of a run (:class:`LoopState` ``s``,
     :class:`~iiwa_coop.control.controller.CompiledPeriods` ``c``, the kinematic joints
@@ -299,7 +341,7 @@ def run_periods(
     period writes; the faults ``f``,
     :class:`FaultPeriods`, their draws taken ahead from ``first``; ``unsure`` the arms that
     the certificate leaves unsure, :class:`UnsureArms`, their rows flagged infeasible until
-    :func:`decide_unsure`).
+    :func:`decide_unsure`); ``avoid`` the damper rows, :class:`AvoidancePeriods`, or None).
     Returns ``(how, k, flip, row)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over), the next work set and row."""
     path_first, path_d, path_v = path
@@ -321,6 +363,9 @@ def run_periods(
             faults_at(f.table, k)
             measured_into(f.table, k, s.ee_pos, f.noise, f.seen)
             seen = f.seen
+        if avoid is not None and not sense_rows(s, avoid):  # (None: numba prunes it)
+            return _ended(s, SENSING_FAILED, k, flip, row)
+        rows = row_arrays(avoid)
         d_0, v_d = path_d[k - path_first], path_v[k - path_first]
         if c is None:  # hold: zero joint velocity (numba prunes the branches on c)
             cmd = held
@@ -328,7 +373,7 @@ def run_periods(
             old, new = c.works[1 - flip], c.works[flip]
             target_d, target_v = ref_d[k - ref_first], ref_v[k - ref_first]
             leaders = _control(s, c, pose, f.table, k, k - first, old, new, seen, target_d,
-                               target_v, dt_s)  # fmt: skip
+                               target_v, dt_s, rows)  # fmt: skip
             flip = 1 - flip
             cmd = c.x
         target = cmd  # without a stuck joint: as commanded
@@ -339,7 +384,7 @@ def run_periods(
         if _needs_python(s, c, cmd, target, record, unsure):
             return _ended(s, HANDED_OVER, k, flip, row)
         if c is not None and c.status[0].n_unsure > 0:
-            _defer_unsure(unsure, k, row if record else -1, s.jac, new)
+            _defer_unsure(unsure, k, row if record else -1, s.jac, new, avoid)
         if record:
             rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
             _record(rec, row, k * dt_s, s, cmd, d_0, v_d)
@@ -348,6 +393,9 @@ def run_periods(
                 if pose is not None:
                     row2(rec[16], row, old.vhat[:, 3:])
                     row2(rec[17], row, new.e[:, 3:])
+            if avoid is not None:
+                row1(rec[32], row, avoid.rows.n_rows)
+                row1(rec[33], row, avoid.rows.min_dist)
             if s.physics:
                 record_physics(rec, row, s)
             _record_faults(rec, row, f.table.active, seen, target)
@@ -375,13 +423,38 @@ def _ended(s, how, k, flip, row):
 
 
 @njit(inline="always")
-def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s):
+def row_arrays(avoid):
+    """The damper rows' arrays that :func:`~iiwa_coop.control.controller.rnn_period` takes
+    (:class:`~iiwa_coop.control.rnn.Rows`' four), four None without ``avoid``."""
+    if avoid is None:
+        return (None, None, None, None)
+    return (avoid.rows.a, avoid.rows.b, avoid.mu, avoid.rows.n_rows)
+
+
+@njit(inline="always")
+def sense_rows(s, avoid):
+    """The period's damper rows (:class:`AvoidancePeriods` ``avoid``), as the reference
+    loop senses them: the payload's pose, the rows at the sensed joints
+    (:func:`~iiwa_coop.control.avoidance.damper_rows_at`), the multipliers moved with their
+    pairs. False if the rows are not finite (the reference loop's error then)."""
+    if s.physics:
+        for r in range(7):
+            avoid.pose[r] = s.qpos[avoid.payload_adr + r]
+    else:
+        flange_fit_into(avoid.fit[0], avoid.fit[1], avoid.fit[2], s.ee_pos, avoid.pose)
+    damper_rows_at(avoid.rows, s.q, avoid.pose)
+    carry_into(avoid.mu, avoid.rows.source)
+    return row_fault(avoid.rows.a, avoid.rows.b, avoid.rows.n_rows) == 0
+
+
+@njit(inline="always")
+def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_v, dt_s, rows):
     """The controller's period ``step`` (``period`` of the chunk) from the work set ``old``
     into ``new``, the flanges as ``seen``, as
     :meth:`~iiwa_coop.control.controller.CooperativeController.command` runs it:
     the displacements, the network's delivery, a switch restarting the hold, the command
-    node's rate, then :func:`~iiwa_coop.control.controller.rnn_period`. Returns the
-    leaders of the period."""
+    node's rate, then :func:`~iiwa_coop.control.controller.rnn_period` with the damper
+    ``rows`` (four None for none). Returns the leaders of the period."""
     if pose is None:
         s.disp[:] = seen - c.ee_pos0
     else:
@@ -400,9 +473,11 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
     if c.rnn_params[0].least_squares:
         c.least_squares[:] = old.infeasible
     if pose is None:
-        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0)
+        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0, rows)
     else:
-        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r)
+        args = period_args(
+            s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r, rows
+        )
     rnn_period(*args, c.pinv)
     c.v_d_prev[:] = target_v
     return heard[5]
@@ -571,21 +646,28 @@ def actuate(s, x):
 
 
 def recorded_names(
-    pose: bool, physics: bool, faults: tuple[str, ...] = (), controller: bool = True
+    pose: bool,
+    physics: bool,
+    faults: tuple[str, ...] = (),
+    controller: bool = True,
+    avoidance: bool = False,
 ) -> tuple[str, ...]:
     """The series a run records, in the recorder's order: :data:`SERIES` (only
     :data:`ROW_HEAD` without a ``controller``: ``hold``), the pose task's
-    :data:`POSE_SERIES`, ``ee_quat``, in physics mode :data:`PHYSICS_SERIES`, then the
-    faults' (:func:`fault_series`)."""
-    head = (SERIES + (POSE_SERIES if pose else ())) if controller else ROW_HEAD
+    :data:`POSE_SERIES`, the damper rows' :data:`AVOIDANCE_SERIES`, ``ee_quat``, in physics
+    mode :data:`PHYSICS_SERIES`, then the faults' (:func:`fault_series`)."""
+    head: tuple[str, ...] = ROW_HEAD
+    if controller:
+        head = SERIES + (POSE_SERIES if pose else ()) + (AVOIDANCE_SERIES if avoidance else ())
     return head + ("ee_quat",) + (PHYSICS_SERIES if physics else ()) + faults
 
 
 def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndarray, ...]:
     """The recorder's ``arrays`` as :func:`run_periods` writes them, every run's layout
-    (``recorded_names(True, True, FAULT_SERIES)``): a series the run does not record (the
-    controller's with ``hold``, the pose task's, the physics', the faults') stands in as an
-    empty array of its kind, so that one compiled kernel serves every run of a kind."""
+    (``recorded_names(True, True, FAULT_SERIES)``, then :data:`AVOIDANCE_SERIES`): a series
+    the run does not record (the controller's with ``hold``, the pose task's, the
+    physics', the faults', the damper rows') stands in as an empty array of its kind, so
+    that one compiled kernel serves every run of a kind."""
     shapes = {
         "vhat": (n_arms, 3), "lam": (n_arms, 3), "formation_error": (n_arms, 3),
         "equality_residual": (n_arms,), "kkt_primal": (n_arms,), "kkt_dual": (n_arms,),
@@ -595,14 +677,16 @@ def recorded_arrays(arrays: dict[str, np.ndarray], n_arms: int) -> tuple[np.ndar
         "weld_force": (n_arms,), "weld_wrench": (n_arms, 6), "internal_wrench": (n_arms, 6),
         "contact_force_n": (), "fault_active": (0,), "links_up": (), "messages_lost": (),
         "ee_pos_measured": (n_arms, 3), "joint_vel_target": (n_arms, 7),
+        "avoidance_rows": (n_arms,), "avoidance_dist": (n_arms,),
     }  # fmt: skip
     kinds = {
         "infeasible": np.bool_, "leaders": np.bool_, "topology_index": np.int64,
         "fault_active": np.bool_, "links_up": np.int64, "messages_lost": np.int64,
+        "avoidance_rows": np.int64,
     }  # fmt: skip
     return tuple(
         arrays[name] if name in arrays else np.zeros((0, *shapes[name]), kinds.get(name, float))
-        for name in recorded_names(True, True, FAULT_SERIES)
+        for name in recorded_names(True, True, FAULT_SERIES) + AVOIDANCE_SERIES
     )
 
 

@@ -33,7 +33,7 @@ from iiwa_coop.errors import (
     Terminated,
     UsageError,
 )
-from iiwa_coop.results.metrics import payload_world_pose, rotation_matrices
+from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.results.outputs import DeferredSignals
 from iiwa_coop.results.rollout import CLOSEST_KINDS, Closest, Rollout, completion_warnings
 from iiwa_coop.run.assemble import RunPlan, assemble
@@ -46,6 +46,7 @@ from iiwa_coop.run.compiled import (
     ROW_HEAD,
     SENSING_FAILED,
     UNSURE_ROOM,
+    AvoidancePeriods,
     FaultPeriods,
     LoopState,
     all_finite,
@@ -64,12 +65,12 @@ from iiwa_coop.run.compiled import (
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.clearance import Clearance, series_minima
 from iiwa_coop.world.scene import Scene
-from iiwa_coop.world.sensor import Sensor
+from iiwa_coop.world.sensor import FlangeFit, Sensor
 
 LOOPS = ("auto", "compiled", "reference")
-Compiled = tuple[CompiledPeriods | None, LoopState, FaultPeriods]
+Compiled = tuple[CompiledPeriods | None, LoopState, FaultPeriods, AvoidancePeriods | None]
 """What the compiled loop runs a run from: the controller's state (None: ``hold``), the
-MuJoCo state and the faults."""
+MuJoCo state, the faults and the damper rows (None: no ``controller.avoidance``)."""
 LOOP_PARTS = ("mj_step", "sense", "command", "record", "actuate")
 
 
@@ -255,7 +256,6 @@ class Simulation:
         if (
             self.loop == "reference"
             or self.part_times is not None
-            or sensing.payload_pose is not None
             or not (
                 isinstance(controller, CooperativeController) or type(controller) is HoldController
             )
@@ -267,27 +267,51 @@ class Simulation:
             if periods is None:
                 return None
         mailed = periods is not None and periods.network.mailed
+        avoid = self._avoidance_periods()
         expected = recorded_names(
-            pose, self.physics, fault_series(self.faults, mailed), periods is not None
-        )
+            pose, self.physics, fault_series(self.faults, mailed), periods is not None,
+            avoid is not None,
+        )  # fmt: skip
         if tuple(self._names) != expected:
             return None
         self._flip = 0 if periods is None else periods.flip
         actuators = (self._ctrl, self._load_ctrl)
         steps = self.s.steps_per_control if self.physics else 1
         state = loop_state(self.scene, self.data, sensing, self.physics, steps, actuators)
-        compiled = periods, state, fault_periods(self.faults, self.scene.n_arms)
-        self._unsure = unsure_arms(sensing.jac.shape[1], 0 if periods is None else UNSURE_ROOM)
+        compiled = periods, state, fault_periods(self.faults, self.scene.n_arms), avoid
+        room = 0 if periods is None else UNSURE_ROOM
+        slots = None if avoid is None else avoid.rows.b.shape[1]
+        self._unsure = unsure_arms(sensing.jac.shape[1], room, slots)
         if self.loop == "auto" and not compile_pays(self.n_control, self._chunk(compiled, 1)):
             return None
         if not c_api_ready():
             return None
         return compiled
 
+    def _avoidance_periods(self) -> AvoidancePeriods | None:
+        """The damper rows as the compiled loop senses them, or None without
+        ``controller.avoidance`` (the controller's
+        :meth:`~iiwa_coop.control.controller.CooperativeController.compiled_periods`
+        declines where the rows are not the loop's to sense)."""
+        controller = self.controller
+        avoidance = getattr(controller, "avoidance", None)
+        if avoidance is None or avoidance.compiled is None:
+            return None
+        assert isinstance(controller, CooperativeController)
+        mu = controller.solver.row_multipliers(avoidance.ineq.b.shape)
+        assert mu is not None and self.sensing.payload_pose is not None
+        fit = self._flange_fit
+        fit_arrays = (np.zeros((0, 3)), np.zeros(3), np.zeros(9))
+        if fit is not None:
+            fit_arrays = (fit.start, fit.offset, fit.home_rot)
+        pose = self.sensing.payload_pose
+        adr = self.scene.payload_qpos_adr
+        return AvoidancePeriods(avoidance.compiled, mu, pose, adr, fit_arrays)
+
     def _chunk(self, compiled: Compiled, first: int) -> tuple:
         """The arguments of :func:`~iiwa_coop.run.compiled.run_periods` for the periods from
         ``first`` to the next progress point (or the path's sampled block's end)."""
-        periods, state, faults = compiled
+        periods, state, faults, avoid = compiled
         path = self.trajectory.block(first)
         pose = getattr(self.controller, "pose", None)
         reference = path if pose is None else pose.block(first, self.s.control_dt)
@@ -299,14 +323,14 @@ class Simulation:
             first, min(last, self.n_control - 1), self.s.control_dt,
             min(self.s.output.record_every, self.n_control), self.rec.rows,
             self._flip, self.q_kin, path, reference, state,
-            periods, None if periods is None else periods.pose, rec, faults, self._unsure,
+            periods, None if periods is None else periods.pose, rec, faults, self._unsure, avoid,
         )  # fmt: skip
 
     def _run_compiled(self, first: int) -> int:
         """Periods from ``first`` to the next progress point through the compiled loop; a
         period it hands over is ended here. Returns the next period to run."""
         assert self._compiled is not None
-        periods, _, faults = self._compiled
+        periods, _, faults, _ = self._compiled
         s, controller = self.s, self.controller
         chunk = self._chunk(self._compiled, first)
         last = chunk[1]
@@ -630,30 +654,6 @@ def record_clearance(rollout: Rollout, scene: Scene, series: bool = True) -> Non
             tuple(int(a) for a in arms),
             (clearance.link_name(g1), clearance.link_name(g2)),
         )
-
-
-class FlangeFit:
-    """:func:`~iiwa_coop.results.metrics.flange_fit_pose` for one state at a time, set up
-    once for the flanges at t = 0 ``ee0`` (N, 3) and the payload's home pose ``home``
-    (7,): the kinematic loop's payload pose, every control period."""
-
-    def __init__(self, ee0: np.ndarray, home: np.ndarray) -> None:
-        self._mean0 = ee0.mean(axis=0)
-        self._start = ee0 - self._mean0
-        self._offset = home[:3] - self._mean0
-        self._home_rot = rotation_matrices(home[3:])
-        self._rot = np.empty(9)
-
-    def pose_into(self, ee: np.ndarray, out: np.ndarray) -> None:
-        """The fitted pose for the flanges ``ee`` (N, 3) into ``out`` (7,): position,
-        then unit quaternion (w, x, y, z)."""
-        mean = ee.mean(axis=0)
-        u, _, vt = np.linalg.svd(self._start.T @ (ee - mean))
-        flip = np.array([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-        turn = (vt.T * flip) @ u.T  # V diag(1, 1, det) U^T
-        out[:3] = mean + turn @ self._offset
-        self._rot[:] = (turn @ self._home_rot).ravel()
-        mujoco.mju_mat2Quat(out[3:], self._rot)
 
 
 def recorded_qpos(rollout: Rollout, scene: Scene) -> np.ndarray:

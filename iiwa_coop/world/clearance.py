@@ -175,7 +175,7 @@ class Clearance:
         margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and
         their kinds (k,); in the order of their geom ids, not of MuJoCo's contacts (which
         its broad phase may change)."""
-        pairs, kind = _counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
+        pairs, kind = counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
         order = np.argsort(pairs[:, 0] * self.model.ngeom + pairs[:, 1])
         return pairs[order], kind[order]
 
@@ -188,9 +188,8 @@ class Clearance:
             dist[k] = mujoco.mj_geomDistance(model, data, g1, g2, h, fromto[k])
         near = dist < h
         pairs, dist, point = pairs[near], dist[near], fromto[near].reshape(-1, 2, 3)
-        gap = point[:, 1] - point[:, 0]
-        length = np.linalg.norm(gap, axis=1)
-        normal = gap * (np.sign(dist) / np.where(length > 0.0, length, 1.0))[:, None]
+        normal = np.empty((len(pairs), 3))
+        normals_into(point, dist, normal)
         return Proximity(pairs, self.geom_arm[pairs], kind[near], dist, point, normal)
 
     def _reduce(self, found: Proximity) -> None:
@@ -283,7 +282,7 @@ class Clearance:
 
 
 @njit(cache=True)
-def _counted_pairs(contact_geom, geom_arm, payload_geom):
+def counted_pairs(contact_geom, geom_arm, payload_geom):
     """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
     arm's geom first; of two arms, the lower arm's), and their kinds."""
     pairs = np.empty((len(contact_geom), 2), np.int64)
@@ -305,6 +304,48 @@ def _counted_pairs(contact_geom, geom_arm, payload_geom):
         kind[count] = ARM_ARM if a2 >= 0 else (ARM_PAYLOAD if payload_geom[g2] else ARM_PEDESTAL)
         count += 1
     return pairs[:count], kind[:count]
+
+
+@njit(cache=True, nogil=True)
+def normals_into(point, dist, normal):
+    """:attr:`Proximity.normal` (k, 3) from the closest points ``point`` (k, 2, 3) and the
+    signed distances ``dist`` (k,): ``sign(d) (p_2 - p_1) / |p_2 - p_1|``, zero where the
+    points coincide."""
+    for k in range(dist.size):
+        gap = point[k, 1] - point[k, 0]
+        length = math.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
+        sign = 1.0 if dist[k] > 0.0 else (-1.0 if dist[k] < 0.0 else 0.0)
+        scale = sign / length if length > 0.0 else sign
+        for r in range(3):
+            normal[k, r] = gap[r] * scale
+
+
+@njit(cache=True, nogil=True)
+def near_pairs(functions, model, broad, data, fields, geom_arm, payload_geom, horizon_m):
+    """:meth:`Clearance.measure`'s pairs through MuJoCo's C API, the same to the bit: the
+    probe ``model`` posed at its data's qpos (``mj_kinematics``), the ``broad`` model's
+    ``mj_collision`` contacts (the ``mjData`` at ``data``, read through ``fields``), their
+    counted pairs in the order of their geom ids, each within ``horizon_m`` with its
+    ``mj_geomDistance``. Returns :class:`Proximity`'s arrays: ``(geom, arm, kind, dist_m,
+    point_m, normal)``."""
+    kinematics, collision, geom_distance = functions
+    call_model_data(kinematics, model, data)
+    call_model_data(collision, broad, data)
+    pairs, kind = counted_pairs(contact_geoms(data, fields), geom_arm, payload_geom)
+    order = np.argsort(pairs[:, 0] * geom_arm.size + pairs[:, 1])
+    pairs, kind = pairs[order], kind[order]
+    dist, fromto = np.empty(len(pairs)), np.zeros((len(pairs), 6))
+    for p in range(len(pairs)):
+        dist[p] = call_geom_distance(geom_distance, model, data, (pairs[p, 0], pairs[p, 1]),
+                                     horizon_m, fromto[p].ctypes.data)  # fmt: skip
+    near = dist < horizon_m
+    pairs, dist, point = pairs[near], dist[near], fromto[near].reshape((-1, 2, 3))
+    normal = np.empty((len(pairs), 3))
+    normals_into(point, dist, normal)
+    arms = np.empty_like(pairs)
+    for p in range(len(pairs)):
+        arms[p, 0], arms[p, 1] = geom_arm[pairs[p, 0]], geom_arm[pairs[p, 1]]
+    return pairs, arms, kind[near], dist, point, normal
 
 
 @njit(cache=True)
@@ -350,7 +391,7 @@ def _measure_rows(
         qpos[:] = qpos_rows[k]
         call_model_data(kinematics, model, data)
         call_model_data(collision, broad, data)
-        pairs, kind = _counted_pairs(_contact_geoms(data, fields), geom_arm, payload_geom)
+        pairs, kind = counted_pairs(contact_geoms(data, fields), geom_arm, payload_geom)
         near = np.empty(len(pairs), np.bool_)
         dist = np.empty(len(pairs))
         for p in range(len(pairs)):
@@ -373,7 +414,7 @@ def _measure_rows(
 
 
 @njit(cache=True, nogil=True)
-def _contact_geoms(data, fields):
+def contact_geoms(data, fields):
     """The (ncon, 2) geom ids of the contacts in the ``mjData`` at address ``data``."""
     n_contacts, contacts = read_int(data + fields.ncon), read_address(data + fields.contact)
     contact_geom = np.empty((n_contacts, 2), np.int32)
@@ -416,7 +457,7 @@ def _minima_rows(
         if not anchored:
             call_model_data(collision, anchor, data)
             found = _anchor_pairs(
-                _contact_geoms(data, fields), geom_distance, model, data, geom_pos, geom_mat,
+                contact_geoms(data, fields), geom_distance, model, data, geom_pos, geom_mat,
                 geom_arm, payload_geom, pair_index, horizon_m, anchor_m,
             )  # fmt: skip
             clear, pairs, kinds, cols, dist_then, rel_then = found
@@ -455,7 +496,7 @@ def _anchor_pairs(
     2), kinds, columns, distances and relative poses (:func:`_relative_pose_into`), after
     a flag: False if two arms that the scene does not record are within ``horizon_m``."""
     fromto, clear = np.zeros(6), True
-    pairs, kind = _counted_pairs(contact_geom, geom_arm, payload_geom)
+    pairs, kind = counted_pairs(contact_geom, geom_arm, payload_geom)
     keep, cols = np.zeros(len(pairs), np.bool_), np.empty(len(pairs), np.int64)
     dist = np.empty(len(pairs))
     for p in range(len(pairs)):

@@ -191,3 +191,58 @@ def rotations_to_quats_into(xmat, ids, out):
         sign = -1.0 if w < 0.0 else 1.0
         norm = sign / math.sqrt(w * w + x * x + y * y + z * z)
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = w * norm, x * norm, y * norm, z * norm
+
+
+class FlangeFit:
+    """:func:`~iiwa_coop.results.metrics.flange_fit_pose` for one state at a time, set up
+    once for the flanges at t = 0 ``ee0`` (N, 3) and the payload's home pose ``home``
+    (7,): the kinematic loop's payload pose, every control period (the damper rows
+    against the payload sense it, :mod:`iiwa_coop.control.avoidance`), one compiled call,
+    :func:`flange_fit_into`, in either run loop."""
+
+    def __init__(self, ee0: np.ndarray, home: np.ndarray) -> None:
+        mean0 = ee0.mean(axis=0)
+        self.start = np.ascontiguousarray(ee0 - mean0)  # (N, 3) the grasp points, centred
+        self.offset = home[:3] - mean0  # (3,) the payload's origin from their mean
+        self.home_rot = np.zeros(9)  # its home rotation, row-major
+        mujoco.mju_quat2Mat(self.home_rot, home[3:])
+
+    def pose_into(self, ee: np.ndarray, out: np.ndarray) -> None:
+        """The fitted pose for the flanges ``ee`` (N, 3) into ``out`` (7,): position,
+        then unit quaternion (w, x, y, z), w >= 0."""
+        flange_fit_into(self.start, self.offset, self.home_rot, ee, out)
+
+
+@njit(cache=True, nogil=True)
+def flange_fit_into(start, offset, home_rot, ee, out):
+    """:class:`FlangeFit`'s pose (Kabsch): the mean of the flanges ``ee`` (N, 3) plus the
+    rotation ``R = V diag(1, 1, det(U V^T)) U^T`` (``U S V^T`` the SVD of ``start^T (ee -
+    mean)``) of the ``offset``; the quaternion of ``R`` times the ``home_rot``
+    (:func:`rotations_to_quats_into`). Into ``out`` (7,)."""
+    n = ee.shape[0]
+    mean = np.zeros(3)
+    for i in range(n):
+        for r in range(3):
+            mean[r] += ee[i, r]
+    mean /= n
+    cross = np.zeros((3, 3))
+    for i in range(n):
+        for r in range(3):
+            for c in range(3):
+                cross[r, c] += start[i, r] * (ee[i, c] - mean[c])
+    u, _, vt = np.linalg.svd(cross)
+    flip = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    turn = np.zeros((3, 3))
+    for r in range(3):
+        for c in range(3):
+            for k in range(3):
+                turn[r, c] += vt[k, r] * (flip if k == 2 else 1.0) * u[c, k]
+    rot = np.zeros((1, 9))
+    for r in range(3):
+        out[r] = mean[r] + turn[r, 0] * offset[0] + turn[r, 1] * offset[1] + turn[r, 2] * offset[2]
+        for c in range(3):
+            for k in range(3):
+                rot[0, 3 * r + c] += turn[r, k] * home_rot[3 * k + c]
+    quat = np.zeros((1, 4))
+    rotations_to_quats_into(rot, np.zeros(1, np.int64), quat)
+    out[3:] = quat[0]
