@@ -114,24 +114,31 @@ def test_without_avoidance_two_arms_interpenetrate(without: tuple[Scenario, Roll
     assert worst < -0.01
 
 
-@pytest.mark.parametrize("grasp", ["point", "rigid"])
+@pytest.mark.parametrize(("grasp", "every_row"), [("point", False), ("rigid", True)])
 def test_the_compiled_rows_are_the_bindings_rows(
-    without: tuple[Scenario, Rollout], grasp: str
+    without: tuple[Scenario, Rollout], grasp: str, every_row: bool
 ) -> None:
     """One compiled call through MuJoCo's C API (Avoidance.compiled) senses what the
     bindings' calls sense (Clearance.measure), to the bit: every row, slot, kept pair,
-    multiplier's source and sensed distance, period after period over the crowded run
-    without avoidance (it interpenetrates from 2.7 s: negative distances too), each arm
-    limited to 3 rows so that the nearest pairs are chosen."""
+    multiplier's source and sensed distance, every 7th period of the crowded run without
+    avoidance (it interpenetrates from 2.7 s: negative distances too), then 60 of its
+    states in random order (the tracked pairs' anchor set anew). Each arm limited to 3
+    rows, so that the nearest pairs are chosen; or (``every_row``) with 64 rows and speed
+    limits of 1000 rad/s, so that every pair within the influence distance is a row."""
     s, rollout = without
     scene = build_scene_checked(crowded("controller.avoidance=null", f"payload.grasp={grasp}"))
     pos, quat = payload_world_pose(rollout, scene)
-    compiled, bindings = (Avoidance(scene, Damper(max_rows=3), s.arms.velocity_limits)
-                          for _ in range(2))  # fmt: skip
+    damper, limits = (
+        (Damper(max_rows=64), (-1e3, 1e3))
+        if every_row
+        else (Damper(max_rows=3), s.arms.velocity_limits)
+    )
+    compiled, bindings = (Avoidance(scene, damper, limits) for _ in range(2))
     assert compiled.compiled is not None
     bindings.compiled = None
     rows_seen = negative = 0
-    for k in range(0, len(pos), 7):
+    shuffled = np.random.default_rng(3).permutation(len(pos))[:60]
+    for k in [*range(0, len(pos), 7), *shuffled]:
         pose = np.concatenate([pos[k], quat[k]])
         ours, theirs = (a.rows(rollout.series["q"][k], pose) for a in (compiled, bindings))
         for name in ("a", "b", "count"):
@@ -140,7 +147,7 @@ def test_the_compiled_rows_are_the_bindings_rows(
             np.testing.assert_array_equal(getattr(compiled, name), getattr(bindings, name))
         rows_seen += int(ours.count.sum())
         negative += bool((compiled.min_dist_m < 0.0).any())
-    assert rows_seen > 100 and negative > 5
+    assert rows_seen > (20_000 if every_row else 400) and negative > 5
 
 
 def with_every_row(avoidance: Avoidance) -> Avoidance:

@@ -31,7 +31,11 @@ camera on the arm would), from the joint angles of every arm and the payload's p
 Nothing travels over the communication graph, whose messages and faults are the paper's.
 The geometry is MuJoCo's own (:class:`~iiwa_coop.world.clearance.Clearance`:
 ``mj_collision`` as the broad phase, ``mj_geomDistance`` for each pair); the point
-Jacobians are ``mj_jac``'s columns on the same posed copy of the scene.
+Jacobians are ``mj_jac``'s columns on the same posed copy of the scene. A period's rows are
+one compiled call through MuJoCo's C API (:func:`damper_rows_at`), in either run loop,
+which leaves out the ``mj_geomDistance`` of a pair that a bound from an earlier state
+proves beyond ``d_i`` (:func:`~iiwa_coop.world.clearance.tracked_pairs`): the same rows,
+to the bit, as measuring every pair (tests/test_avoidance.py).
 """
 
 from __future__ import annotations
@@ -48,7 +52,13 @@ from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.capi import DataFields, c_api_problem_once, data_fields, function_addresses
-from iiwa_coop.world.clearance import ARM_ARM, ARM_PAYLOAD, Clearance, near_pairs
+from iiwa_coop.world.clearance import (
+    ARM_ARM,
+    ARM_PAYLOAD,
+    Clearance,
+    PairTracker,
+    tracked_pairs,
+)
 from iiwa_coop.world.scene import Scene
 
 
@@ -79,15 +89,16 @@ class Damper:
 class DamperRows(NamedTuple):
     """What :func:`damper_rows_at` reads and writes, one compiled call a period (the
     reference loop's and the compiled loop's, :mod:`iiwa_coop.run.compiled`): the probe's
-    C calls (``mj_kinematics``, ``mj_collision``, ``mj_geomDistance``), its model, broad
-    model and data (addresses) and :class:`~iiwa_coop.world.capi.DataFields`; the scene's
+    C calls (``mj_kinematics``, ``mj_collision``, ``mj_geomDistance``), its model
+    (address), the pairs it tracks (:class:`~iiwa_coop.world.clearance.PairTracker`), its
+    data (address) and :class:`~iiwa_coop.world.capi.DataFields`; the scene's
     qpos to pose (``qpos``, then the data's view ``data_qpos``) and where the arms' joints
     and the payload's pose go in it; the counted geoms; the damper; the probe's frames;
     the grasp; and the rows' arrays, :class:`Avoidance`'s own."""
 
     functions: tuple[int, int, int]
     model: int
-    broad: int
+    tracker: PairTracker
     data: int
     fields: DataFields
     qpos: np.ndarray
@@ -157,7 +168,7 @@ class Avoidance:
         calls = function_addresses()
         functions = (calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"])
         return DamperRows(
-            functions, c.model._address, c.broad._address, c.data._address, data_fields(),
+            functions, c.model._address, c.tracker(), c.data._address, data_fields(),
             self.qpos, c.data.qpos, self.qpos_adr, self.scene.payload_qpos_adr, c.geom_arm,
             c._payload_geom, d.safety_m, d.influence_m, d.xi_m_s, *self.speed_limits_rad_s,
             self.joint_ids, self.geom_joints, *self._frames, *self._grasp, self.keys,
@@ -195,16 +206,16 @@ class Avoidance:
 def damper_rows_at(rows, q, payload_pose):
     """:meth:`Avoidance.rows` in one compiled call (:class:`DamperRows` ``rows``): the
     scene's qpos at the joints ``q`` (N, 7) and the payload's pose (7,), the pairs that
-    sense (:func:`~iiwa_coop.world.clearance.near_pairs`), then :func:`damper_rows_into`."""
+    sense (:func:`~iiwa_coop.world.clearance.tracked_pairs`), then :func:`damper_rows_into`."""
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
             rows.qpos[rows.qpos_adr[i, j]] = q[i, j]
     for r in range(7):
         rows.qpos[rows.payload_adr + r] = payload_pose[r]
     rows.data_qpos[:] = rows.qpos
-    geom, arm, kind, dist, point, normal = near_pairs(
-        rows.functions, rows.model, rows.broad, rows.data, rows.fields, rows.geom_arm,
-        rows.payload_geom, rows.influence_m,
+    geom, arm, kind, dist, point, normal = tracked_pairs(
+        rows.functions, rows.model, rows.data, rows.fields, rows.geom_arm, rows.payload_geom,
+        rows.influence_m, rows.tracker,
     )  # fmt: skip
     damper_rows_into(
         arm, geom, kind, dist, point, normal, rows.safety_m, rows.influence_m, rows.xi_m_s,

@@ -30,6 +30,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -121,6 +122,32 @@ def series_minima(
         row, col = np.unravel_index(int(np.nanargmin(values)), values.shape)
         ats.append((int(row), int(col)) if mins[-1] < horizon_m else None)  # type: ignore[operator]
     return ClearanceMinima((mins[0], mins[1], mins[2]), (ats[0], ats[1], ats[2]), int(inside.sum()))
+
+
+class PairTracker(NamedTuple):
+    """What :func:`tracked_pairs` keeps from one state to the next: the anchor's broad
+    model (address; margin ``anchor_m``), the counted pairs of the last anchor state
+    within ``anchor_m`` (the first ``state[0]`` of ``pairs`` (M, 2) in the order of their
+    geom ids, their ``kind``, distance ``dist_then`` and relative pose ``rel_then`` (M,
+    12)), whether an anchor is set (``state[1]``), the geoms' poses then and how far each
+    moved since (``motion``); and what the bounds read: the geoms that collide, their
+    bounding radii, the probe data's geom poses, the recorded pairs of arms."""
+
+    anchor: int
+    anchor_m: float
+    counted: np.ndarray
+    geom_rbound: np.ndarray
+    geom_pos: np.ndarray
+    geom_mat: np.ndarray
+    pair_index: np.ndarray
+    pos_then: np.ndarray
+    mat_then: np.ndarray
+    motion: np.ndarray
+    pairs: np.ndarray
+    kind: np.ndarray
+    dist_then: np.ndarray
+    rel_then: np.ndarray
+    state: np.ndarray
 
 
 class Clearance:
@@ -252,8 +279,7 @@ class Clearance:
         if c_api_problem_once() is not None:
             return series_minima(self.measure_rows(qpos), self.horizon_m)
         anchor_m = ANCHOR_HORIZONS * self.horizon_m
-        if self._anchor is None:
-            self._anchor = _broad_model(_probe_model(self.scene.model, anchor_m))
+        anchor = self._anchor_model()
         calls = function_addresses()
         functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
         model, data, n = self.model, self.data, self.scene.n_arms
@@ -262,7 +288,7 @@ class Clearance:
         finite = np.isfinite(qpos).all(axis=1)
         penetrating = _minima_rows(
             np.ascontiguousarray(qpos, dtype=np.float64), finite, functions, model._address,
-            self._anchor._address, data._address, data_fields(), data.qpos, data.geom_xpos,
+            anchor._address, data._address, data_fields(), data.qpos, data.geom_xpos,
             data.geom_xmat, model.geom_rbound, np.flatnonzero(model.geom_contype != 0),
             self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m,
             anchor_m, n_cols, best, at,
@@ -273,6 +299,38 @@ class Clearance:
         mins = [float(best[k]) if measured[k] else None for k in range(3)]
         ats = [(int(at[k, 0]), int(at[k, 1])) if at[k, 0] >= 0 else None for k in range(3)]
         return ClearanceMinima((mins[0], mins[1], mins[2]), (ats[0], ats[1], ats[2]), penetrating)
+
+    def _anchor_model(self) -> mujoco.MjModel:
+        """The broad phase of the anchor states (:meth:`minima`, :func:`tracked_pairs`): the
+        probe's, with a margin of :data:`ANCHOR_HORIZONS` horizons; made on first use."""
+        if self._anchor is None:
+            anchor_m = ANCHOR_HORIZONS * self.horizon_m
+            self._anchor = _broad_model(_probe_model(self.scene.model, anchor_m))
+        return self._anchor
+
+    def tracker(self) -> PairTracker:
+        """A :class:`PairTracker` of this probe, without an anchor yet, with room for every
+        counted pair."""
+        model, data = self.model, self.data
+        return PairTracker(
+            self._anchor_model()._address, ANCHOR_HORIZONS * self.horizon_m,
+            np.flatnonzero(model.geom_contype != 0), model.geom_rbound, data.geom_xpos,
+            data.geom_xmat, self._pair_index, data.geom_xpos.copy(), data.geom_xmat.copy(),
+            np.zeros(model.ngeom), *_pair_room(self._count_pairs()), np.zeros(2, np.int64),
+        )  # fmt: skip
+
+    def _count_pairs(self) -> int:
+        """How many counted pairs the scene has: of two recorded arms, an arm and the
+        payload, an arm and a pedestal (a bound on :class:`PairTracker`'s pairs)."""
+        model, arm = self.model, self.geom_arm
+        colliding = model.geom_contype != 0
+        g1, g2 = np.triu_indices(model.ngeom, 1)
+        both = colliding[g1] & colliding[g2]
+        g1, g2 = g1[both], g2[both]
+        a1, a2 = np.minimum(arm[g1], arm[g2]), np.maximum(arm[g1], arm[g2])
+        two_arms = (a1 >= 0) & (a1 != a2)
+        recorded = self._pair_index[np.maximum(a1, 0), np.maximum(a2, 0)] >= 0
+        return int(((two_arms & recorded) | ((a1 < 0) & (a2 >= 0))).sum())
 
     def link_name(self, geom: int) -> str:
         """The body that a geom belongs to, e.g. ``arm3/link5`` or ``payload``; a
@@ -320,32 +378,78 @@ def normals_into(point, dist, normal):
             normal[k, r] = gap[r] * scale
 
 
+def _pair_room(room: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:class:`PairTracker`'s pairs, kinds, distances and relative poses, for ``room``."""
+    return (
+        np.zeros((room, 2), np.int64), np.zeros(room, np.int64), np.zeros(room),
+        np.zeros((room, 12)),
+    )  # fmt: skip
+
+
 @njit(cache=True, nogil=True)
-def near_pairs(functions, model, broad, data, fields, geom_arm, payload_geom, horizon_m):
-    """:meth:`Clearance.measure`'s pairs through MuJoCo's C API, the same to the bit: the
-    probe ``model`` posed at its data's qpos (``mj_kinematics``), the ``broad`` model's
-    ``mj_collision`` contacts (the ``mjData`` at ``data``, read through ``fields``), their
-    counted pairs in the order of their geom ids, each within ``horizon_m`` with its
-    ``mj_geomDistance``. Returns :class:`Proximity`'s arrays: ``(geom, arm, kind, dist_m,
-    point_m, normal)``."""
+def tracked_pairs(functions, model, data, fields, geom_arm, payload_geom, horizon_m, tracker):
+    """:meth:`Clearance.measure`'s pairs through MuJoCo's C API, the same to the bit, at the
+    probe ``model``'s data's qpos (the ``mjData`` at ``data``, read through ``fields``):
+    the counted pairs within ``horizon_m``, in the order of their geom ids, each with its
+    ``mj_geomDistance``, which only the pairs that :meth:`Clearance.minima`'s bounds leave
+    able to come within ``horizon_m`` get. The bounds start from the anchor state that
+    ``tracker`` (:class:`PairTracker`) keeps, set anew when a pair it did not list could
+    come within the horizon. A pair left out is beyond the horizon (by more than
+    :data:`BOUND_SLACK_M`), where the measure drops it. Returns :class:`Proximity`'s
+    arrays: ``(geom, arm, kind, dist_m, point_m, normal)``."""
     kinematics, collision, geom_distance = functions
+    t = tracker
     call_model_data(kinematics, model, data)
-    call_model_data(collision, broad, data)
-    pairs, kind = counted_pairs(contact_geoms(data, fields), geom_arm, payload_geom)
-    order = np.argsort(pairs[:, 0] * geom_arm.size + pairs[:, 1])
-    pairs, kind = pairs[order], kind[order]
-    dist, fromto = np.empty(len(pairs)), np.zeros((len(pairs), 6))
-    for p in range(len(pairs)):
-        dist[p] = call_geom_distance(geom_distance, model, data, (pairs[p, 0], pairs[p, 1]),
-                                     horizon_m, fromto[p].ctypes.data)  # fmt: skip
-    near = dist < horizon_m
-    pairs, dist, point = pairs[near], dist[near], fromto[near].reshape((-1, 2, 3))
-    normal = np.empty((len(pairs), 3))
-    normals_into(point, dist, normal)
+    if t.state[1]:
+        for g in t.counted:
+            t.motion[g] = _moved(t.geom_pos, t.geom_mat, t.pos_then, t.mat_then, g, t.geom_rbound)
+        t.state[1] = t.anchor_m - 2.0 * t.motion.max() - BOUND_SLACK_M > horizon_m
+    if not t.state[1]:
+        call_model_data(collision, t.anchor, data)
+        _anchor_into(t, contact_geoms(data, fields), geom_distance, model, data, geom_arm,
+                     payload_geom, horizon_m)  # fmt: skip
+    n, limit = t.state[0], horizon_m + BOUND_SLACK_M
+    found, dist, fromto = np.empty(n, np.int64), np.empty(n), np.zeros((n, 6))
+    rel = np.empty(12)
+    m = 0
+    for p in range(n):
+        g1, g2 = t.pairs[p, 0], t.pairs[p, 1]
+        if t.dist_then[p] - t.motion[g1] - t.motion[g2] > limit:  # the world frame's bound
+            continue
+        _relative_pose_into(t.geom_pos, t.geom_mat, g1, g2, rel)
+        if t.dist_then[p] - _distance_moved(rel, t.rel_then[p], t.geom_rbound[g1]) > limit:
+            continue
+        d = call_geom_distance(geom_distance, model, data, (g1, g2), horizon_m,
+                               fromto[m].ctypes.data)  # fmt: skip
+        if d < horizon_m:
+            found[m], dist[m] = p, d
+            m += 1
+    pairs, point = t.pairs[found[:m]], fromto[:m].copy().reshape((m, 2, 3))
+    normal = np.empty((m, 3))
+    normals_into(point, dist[:m], normal)
     arms = np.empty_like(pairs)
-    for p in range(len(pairs)):
+    for p in range(m):
         arms[p, 0], arms[p, 1] = geom_arm[pairs[p, 0]], geom_arm[pairs[p, 1]]
-    return pairs, arms, kind[near], dist, point, normal
+    return pairs, arms, t.kind[found[:m]], dist[:m].copy(), point, normal
+
+
+@njit(cache=True, nogil=True)
+def _anchor_into(t, contact_geom, geom_distance, model, data, geom_arm, payload_geom, horizon_m):
+    """A new anchor for :func:`tracked_pairs`' tracker ``t`` at the posed state: the counted
+    pairs among the anchor's contacts ``contact_geom`` within its distance, in the order of
+    their geom ids (:func:`_anchor_pairs`)."""
+    clear, pairs, kind, _, dist, rel = _anchor_pairs(
+        contact_geom, geom_distance, model, data, t.geom_pos, t.geom_mat, geom_arm,
+        payload_geom, t.pair_index, horizon_m, t.anchor_m,
+    )  # fmt: skip
+    if not clear:
+        raise AssertionError("two arms closer than ARM_REACH_M allows")
+    order = np.argsort(pairs[:, 0] * geom_arm.size + pairs[:, 1])
+    for p in range(order.size):
+        t.pairs[p], t.kind[p] = pairs[order[p]], kind[order[p]]
+        t.dist_then[p], t.rel_then[p] = dist[order[p]], rel[order[p]]
+    t.state[0], t.state[1] = order.size, 1
+    t.pos_then[:], t.mat_then[:], t.motion[:] = t.geom_pos, t.geom_mat, 0.0
 
 
 @njit(cache=True)
