@@ -7,15 +7,14 @@ joint angles and payload poses replayed: for each period of the window ``[--from
 --until]`` (on crowded8 arms 3 and 4 close, rows active) both controllers get the same
 sensing (the flange positions and Jacobians at the recorded angles, the payload's pose) and
 compute their command, in turn, each timed in this process's CPU time. The avoidance's
-own geometric sensing (MuJoCo's broad phase and ``mj_geomDistance`` of the pairs,
-:meth:`iiwa_coop.world.clearance.Clearance.measure`) is timed apart and taken off, as the
-sensing of the flanges is not part of the controller's cost either; the controller without
-avoidance carries a timer of the same cost around its (empty) rows step, so that neither
-side pays more for the timing. Reported per repetition and as the
-best of the repetitions (each controller's least mean time per period): the mean time per
-period of each, the ratio without the geometric sensing (the target: at most 1.5,
-docs/avoidance.md) and with it; then one more repetition with the parts timed (which
-costs a little CPU time per timer).
+own geometric sensing (the pairs within the influence distance and their distances,
+:func:`iiwa_coop.world.clearance.tracked_pairs`, inside the rows' one compiled call) is
+timed apart, on a twin of the controller's avoidance fed the same periods, and taken off,
+as the sensing of the flanges is not part of the controller's cost either. Reported per
+repetition and as the best of the repetitions (each controller's least mean time per
+period): the mean time per period of each, the ratio without the geometric sensing (the
+target: at most 1.5, docs/avoidance.md) and with it; then one more repetition with the
+parts timed (which costs a little CPU time per timer).
 
 Run: ``python benchmarks/bench_avoidance.py [--scenario crowded8] [--from 2.0] [--until
 3.5] [--reps 3]``.
@@ -34,6 +33,7 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.config import load_scenario
+from iiwa_coop.control.avoidance import Avoidance
 from iiwa_coop.control.controller import CooperativeController, Sensing
 from iiwa_coop.results.metrics import payload_world_pose
 from iiwa_coop.run.assemble import (
@@ -43,6 +43,7 @@ from iiwa_coop.run.assemble import (
     build_trajectory,
 )
 from iiwa_coop.run.sim import simulate
+from iiwa_coop.world.clearance import tracked_pairs
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 QUIET = ["output.video=false", "output.plots=false", "mode=kinematic"]
@@ -114,11 +115,8 @@ def main() -> None:
     for rep in range(args.reps):
         on, off = controllers()
         assert on.avoidance is not None
-        measure = Timed(on.avoidance.clearance.measure)
-        on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
-        off._rows = Timed(off._rows)  # type: ignore[method-assign]  # the same timer's cost
         spent = _interleaved(on, off, replay)
-        geometry_s = measure.total_s / window.size
+        geometry_s = _geometry_s(on.avoidance, replay)
         on_s, off_s = spent["on"], spent["off"]
         best["off"] = min(best["off"], off_s)
         best["on"] = min(best["on"], on_s - geometry_s)
@@ -167,22 +165,41 @@ def _interleaved(
     return {name: total / replay.window.size for name, total in spent.items()}
 
 
+def _geometry_s(avoidance: Avoidance, replay: Replay) -> float:
+    """The mean CPU time per period (s) of the geometric sensing inside ``avoidance``'s rows
+    over the window: :func:`~iiwa_coop.world.clearance.tracked_pairs` on a twin (the same
+    scene and damper), fed every period from the first, as the controller's rows are."""
+    twin = Avoidance(avoidance.scene, avoidance.damper, avoidance.speed_limits_rad_s)
+    rows = twin.compiled
+    assert rows is not None
+    spent = 0.0
+    for k, sensing in enumerate(replay.sensing[: replay.window[-1] + 1]):
+        assert sensing.payload_pose is not None
+        twin.qpos[twin.qpos_adr.ravel()] = sensing.q.ravel()
+        twin.qpos[twin.payload_qpos] = sensing.payload_pose
+        rows.data_qpos[:] = twin.qpos
+        t0 = time.process_time()
+        tracked_pairs(rows.functions, rows.model, rows.data, rows.fields, rows.geom_arm,
+                      rows.payload_geom, rows.influence_m, rows.tracker)  # fmt: skip
+        spent += (time.process_time() - t0) if k >= replay.window[0] else 0.0
+    return spent / replay.window.size
+
+
 def _print_parts(on: CooperativeController, off: CooperativeController, replay: Replay) -> None:
-    """One more repetition, its parts timed: the geometric sensing, the rows besides it and
-    the solver's period of each controller."""
+    """One more repetition, its parts timed: the rows (their geometric sensing included)
+    and the solver's period of each controller."""
     assert on.avoidance is not None
-    measure = Timed(on.avoidance.clearance.measure)
-    on.avoidance.clearance.measure = measure  # type: ignore[method-assign]
     rows = Timed(on.avoidance.rows)
     on.avoidance.rows = rows  # type: ignore[method-assign]
+    off._rows = Timed(off._rows)  # type: ignore[method-assign]  # the same timer's cost
     solves = {"on": Timed(on.solver.period), "off": Timed(off.solver.period)}
     on.solver.period, off.solver.period = solves["on"], solves["off"]  # type: ignore[method-assign]
     _interleaved(on, off, replay)
     n = replay.window.size
     print(
-        f"parts (timed): geometric sensing {measure.total_s / n * 1e6:.1f} us, the rows "
-        f"{(rows.total_s - measure.total_s) / n * 1e6:.1f} us besides it, the solver's period "
-        f"{solves['on'].total_s / n * 1e6:.1f} us against {solves['off'].total_s / n * 1e6:.1f} us"
+        f"parts (timed): the rows, their sensing included, {rows.total_s / n * 1e6:.1f} us; the "
+        f"solver's period {solves['on'].total_s / n * 1e6:.1f} us against "
+        f"{solves['off'].total_s / n * 1e6:.1f} us"
     )
 
 
