@@ -83,33 +83,6 @@ def test_the_pose_task_runs_the_same_in_both_loops(name, overrides):
     _assert_same(simulate(s, loop="reference"), rollout)
 
 
-AVOIDANCE_CASES = {
-    "crowded8 kinematic": ("crowded8", ["duration=3.0"]),
-    "crowded8 physics": ("crowded8", ["mode=physics", "duration=0.6"]),
-    "crowded8, every fault, rigid grasp": (
-        "crowded8",
-        ["duration=1.0", EVERY_FAULT_IN_1_S.replace("[4, 9]", "[4, 5]"), "payload.grasp=rigid"],
-    ),
-}
-
-
-@pytest.mark.slow  # the damper rows' kernel specialization
-@pytest.mark.parametrize(
-    ("name", "overrides"), AVOIDANCE_CASES.values(), ids=AVOIDANCE_CASES.keys()
-)
-def test_avoidance_runs_the_same_in_both_loops(name, overrides):
-    """``controller.avoidance``: the damper rows sensed through MuJoCo's C API (the payload
-    fitted to the flanges in kinematic mode, simulated in physics), their multipliers
-    carried with their pairs, the unsure arms decided with their rows after the chunk
-    (crowded8 kinematic: arm 3's link 5 within 12 mm of arm 4's link 3 from 2.6 s), and
-    the rows' series, as the reference loop does them."""
-    s = _scenario(name, *overrides)
-    rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled == rollout.control_steps - 1
-    assert rollout.series["avoidance_rows"].any()
-    _assert_same(simulate(s, loop="reference"), rollout)
-
-
 # rhodonea6's switch (Fig. 4a -> 4b) at 0.3 s, and back to the ring at 0.6 s.
 TWO_SWITCHES = "topology.switches=" + json.dumps([
     {"at": 0.3, "edges": [[1, 3], [3, 5], [5, 1], [2, 4], [4, 6], [6, 2], [1, 2]],
@@ -162,9 +135,12 @@ def test_faults_and_switches_run_the_same_in_both_loops(name, overrides):
 @pytest.mark.parametrize("mode", ["kinematic", "physics"])
 def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
     """Each shipped scenario, 0.3 s: the compiled loop where it covers the scenario, the
-    reference loop elsewhere; the same rollout."""
+    reference loop elsewhere; the same rollout. (crowded8, whose avoidance takes a kernel
+    specialization of its own: tests/test_compiled_avoidance.py, in both modes.)"""
     covered = []
     for path in sorted(SCENARIOS.glob("*.yaml")):
+        if path.stem == "crowded8":
+            continue
         try:
             s = _scenario(path.stem, "duration=0.3", f"mode={mode}")
         except ConfigError:  # a fault or switch after 0.3 s: both take the reference loop
@@ -175,7 +151,7 @@ def test_every_shipped_scenario_runs_the_same_in_both_loops(mode):
         _assert_same(simulate(s, loop="reference"), rollout)
         if periods_compiled:
             covered.append(path.stem)
-    assert covered == ["circle10", "circle10_pose", "crowded8", "ring100", "tray6"]
+    assert covered == ["circle10", "circle10_pose", "ring100", "tray6"]
 
 
 @pytest.mark.slow

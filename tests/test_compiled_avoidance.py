@@ -1,0 +1,38 @@
+"""The compiled run loop (iiwa_coop.run.compiled) against the reference loop with
+``controller.avoidance``: the damper rows sensed in the loop, on a kernel specialization of
+its own (so in the slow tier, and in a file of its own, which pytest-xdist's ``loadfile``
+gives a worker of its own). The shipped crowded8 in both modes, with every fault and a
+rigid grasp; the same periods to the bit."""
+
+from __future__ import annotations
+
+import pytest
+
+from iiwa_coop.run.sim import simulate
+from tests.test_compiled_loop import EVERY_FAULT_IN_1_S, _assert_same, _compiled_run, _scenario
+
+AVOIDANCE_CASES = {
+    "crowded8 kinematic": ("crowded8", ["duration=3.0"]),
+    "crowded8 physics": ("crowded8", ["mode=physics", "duration=0.6"]),
+    "crowded8, every fault, rigid grasp": (
+        "crowded8",
+        ["duration=1.0", EVERY_FAULT_IN_1_S.replace("[4, 9]", "[4, 5]"), "payload.grasp=rigid"],
+    ),
+}
+
+
+@pytest.mark.slow  # the damper rows' kernel specialization
+@pytest.mark.parametrize(
+    ("name", "overrides"), AVOIDANCE_CASES.values(), ids=AVOIDANCE_CASES.keys()
+)
+def test_avoidance_runs_the_same_in_both_loops(name, overrides):
+    """``controller.avoidance``: the damper rows sensed through MuJoCo's C API (the payload
+    fitted to the flanges in kinematic mode, simulated in physics), their multipliers
+    carried with their pairs, the unsure arms decided with their rows after the chunk
+    (crowded8 kinematic: arm 3's link 5 within 12 mm of arm 4's link 3 from 2.6 s), and
+    the rows' series, as the reference loop does them."""
+    s = _scenario(name, *overrides)
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled == rollout.control_steps - 1
+    assert rollout.series["avoidance_rows"].any()
+    _assert_same(simulate(s, loop="reference"), rollout)
