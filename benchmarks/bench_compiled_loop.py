@@ -1,8 +1,9 @@
 """The compiled run loop against the reference loop, kinematic mode (``iiwa_coop.run.compiled``).
 
-For circle10 and ring100 in kinematic mode (``rnn``, the paper's scheme), and
-circle10_faults (its six faults) and rhodonea6 (its switch at 5 s) over their whole 10 s
-(their windows are in time, so ``--duration`` leaves them alone): the CPU time per
+For circle10, ring100 and crowded8 (its collision avoidance, the damper rows sensed every
+period) in kinematic mode (``rnn``, the paper's scheme), and circle10_faults (its six
+faults) and rhodonea6 (its switch at 5 s) over their whole 10 s (their windows are in
+time, so ``--duration`` leaves them alone): the CPU time per
 control period of the simulation loop (``Simulation.run``: sensing, controller, recording,
 the kinematic step; the clearance measured afterwards left out), with ``loop="reference"``
 and with the compiled loop, interleaved in every repetition on the same scene; and the
@@ -81,7 +82,7 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--duration", type=float, default=3.0, help="simulated s per run")
     args = parser.parse_args()
-    for name in ("circle10", "ring100"):
+    for name in ("circle10", "ring100", "crowded8"):
         bench(name, args.duration, args.reps)
     for name in ("circle10_faults", "rhodonea6"):
         bench(name, None, args.reps)

@@ -444,6 +444,8 @@ def _anchor_into(t, contact_geom, geom_distance, model, data, geom_arm, payload_
     )  # fmt: skip
     if not clear:
         raise AssertionError("two arms closer than ARM_REACH_M allows")
+    if len(pairs) > t.pairs.shape[0]:
+        raise AssertionError("more counted pairs than Clearance._count_pairs counts")
     order = np.argsort(pairs[:, 0] * geom_arm.size + pairs[:, 1])
     for p in range(order.size):
         t.pairs[p], t.kind[p] = pairs[order[p]], kind[order[p]]
