@@ -64,6 +64,21 @@ def test_validate_finds_the_crowded_pair_and_its_distance_is_mujocos():
     assert abs(least - first.dist_m) < 1e-9
 
 
+def test_with_avoidance_the_lines_say_the_paths_are_without_it():
+    """crowded8 as shipped (avoidance on): the same pairs on the same paths, each line (of
+    validate and of the run's load-time warnings) saying that the paths are the scheme's
+    without avoidance; without it, none does."""
+    on, off = (
+        check_reach(_scenario("crowded8", *sets)) for sets in ([], ["controller.avoidance=null"])
+    )
+    assert on.encounters == off.encounters and on.encounters
+    suffix = ", on the paths without avoidance (controller.avoidance is on)"
+    clearance = [line for line in on.warnings() if line.startswith("clearance:")]
+    for lines in (on.clearance_lines(), clearance):
+        assert len(lines) == len(on.encounters) and all(line.endswith(suffix) for line in lines)
+    assert not any(suffix in line for line in off.clearance_lines() + off.warnings())
+
+
 def test_validate_finds_no_pair_on_circle10():
     report = check_reach(_scenario("circle10", "mode=kinematic"))
     assert report.encounters == ()

@@ -287,6 +287,7 @@ class ReachReport:
     encounters: tuple[Encounter, ...] = ()  # pairs within safety_m along the start's paths
     safety_m: float = 0.0  # physics.safety_distance
     clearance_predicted: bool = True  # False under controller.task: pose
+    avoidance: bool = False  # controller.avoidance is on: the paths are the scheme's without it
 
     def clearance_lines(self) -> list[str]:
         """validate's clearance report: one line per pair within the safety distance."""
@@ -300,7 +301,15 @@ class ReachReport:
                 "clearance: no two arms, nor an arm and the payload or a pedestal, come "
                 f"within {1e3 * self.safety_m:g} mm along the path ({len(self.times_s)} samples)"
             ]
-        return [f"clearance: {e.line(self.safety_m)}" for e in self.encounters]
+        return [self._encounter_line(e) for e in self.encounters]
+
+    def _encounter_line(self, e: Encounter) -> str:
+        """One pair's clearance line; with ``controller.avoidance`` said to be on paths that
+        the damper rows are there to bend."""
+        line = f"clearance: {e.line(self.safety_m)}"
+        if self.avoidance:
+            line += ", on the paths without avoidance (controller.avoidance is on)"
+        return line
 
     @property
     def unreachable(self) -> tuple[ArmReach, ...]:
@@ -323,7 +332,7 @@ class ReachReport:
     def warnings(self) -> list[str]:
         """Load-time warnings of ``run``: failing arms, then marginal ones."""
         lines = list(self.start_warnings) + [f"reachability: {a.line()}" for a in self.failing]
-        lines += [f"clearance: {e.line(self.safety_m)}" for e in self.encounters]
+        lines += [self._encounter_line(e) for e in self.encounters]
         return lines + [
             f"reachability: arm {a.arm}: its start's path passes "
             f"{1e3 * a.speed_clearance_m_s:.1f} mm/s from the edge of the joint-speed bounds "
@@ -692,7 +701,7 @@ def check_reach(s: Scenario, q0: np.ndarray | None = None) -> ReachReport:
     encounters = TeamClearance(s, q0, times).encounters(path) if predicted else ()
     return ReachReport(
         times, miss, start_miss, answers, peak_speed_m_s(s), start_warnings, encounters,
-        s.physics.safety_distance, predicted,
+        s.physics.safety_distance, predicted, s.controller.avoidance is not None,
     )  # fmt: skip
 
 
