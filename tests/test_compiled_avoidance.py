@@ -12,27 +12,45 @@ from iiwa_coop.run.sim import simulate
 from tests.test_compiled_loop import EVERY_FAULT_IN_1_S, _assert_same, _compiled_run, _scenario
 
 AVOIDANCE_CASES = {
-    "crowded8 kinematic": ("crowded8", ["duration=3.0"]),
-    "crowded8 physics": ("crowded8", ["mode=physics", "duration=0.6"]),
+    "crowded8 kinematic": ("crowded8", ["duration=3.0"], 0),
+    "crowded8 physics": ("crowded8", ["mode=physics", "duration=0.6"], 0),
     "crowded8, every fault, rigid grasp": (
         "crowded8",
         ["duration=1.0", EVERY_FAULT_IN_1_S.replace("[4, 9]", "[4, 5]"), "payload.grasp=rigid"],
+        0,
+    ),
+    "clearance200's settings, seed 7": (
+        "circle10",
+        [
+            "mode=kinematic",
+            "duration=2.0",
+            "seed=7",
+            "arms.initial_joints.reachable=true",
+            "controller.redundancy=centring",
+            "controller.infeasible=least_squares",
+            "controller.avoidance={type: damper, safety_m: 0.012}",
+        ],
+        250,
     ),
 }
+"""Each case's scenario, overrides, and the periods it hands back to Python (least squares
+reads each verdict in its next period: 250 of 2000, as measured)."""
 
 
 @pytest.mark.slow  # the damper rows' kernel specialization
 @pytest.mark.parametrize(
-    ("name", "overrides"), AVOIDANCE_CASES.values(), ids=AVOIDANCE_CASES.keys()
+    ("name", "overrides", "handed_back"), AVOIDANCE_CASES.values(), ids=AVOIDANCE_CASES.keys()
 )
-def test_avoidance_runs_the_same_in_both_loops(name, overrides):
+def test_avoidance_runs_the_same_in_both_loops(name, overrides, handed_back):
     """``controller.avoidance``: the damper rows sensed through MuJoCo's C API (the payload
     fitted to the flanges in kinematic mode, simulated in physics), their multipliers
     carried with their pairs, the unsure arms decided with their rows after the chunk
-    (crowded8 kinematic: arm 3's link 5 within 12 mm of arm 4's link 3 from 2.6 s), and
-    the rows' series, as the reference loop does them."""
+    (crowded8 kinematic: arm 3's link 5 within 12 mm of arm 4's link 3 from 2.6 s), or
+    handed back and decided with them in Python (least squares, with centring and the
+    reachable start: sweeps/clearance200.yaml's settings), and the rows' series, as the
+    reference loop does them."""
     s = _scenario(name, *overrides)
     rollout, periods_compiled = _compiled_run(s)
-    assert periods_compiled == rollout.control_steps - 1
+    assert periods_compiled == rollout.control_steps - 1 - handed_back
     assert rollout.series["avoidance_rows"].any()
     _assert_same(simulate(s, loop="reference"), rollout)
