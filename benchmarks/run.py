@@ -343,7 +343,8 @@ def bench_ring100(settings: Settings) -> dict[str, Any]:
 
 
 COLD_START = """
-import json, time
+import gc, json, time
+from numba.core.registry import CPUDispatcher
 t0 = time.perf_counter()
 from iiwa_coop.run.assemble import scene_config
 from iiwa_coop.config import load_scenario
@@ -356,7 +357,12 @@ t2 = time.perf_counter()
 rollout = simulate(s, scene=scene)
 t3 = time.perf_counter()
 assert rollout.status == "completed", rollout.message
-print(json.dumps({{"import_s": t1 - t0, "scene_s": t2 - t1, "first_run_s": t3 - t2}}))
+twice = sorted(
+    f.py_func.__qualname__ for f in gc.get_objects()
+    if isinstance(f, CPUDispatcher) and len(f.signatures) > 1
+)
+print(json.dumps({{"import_s": t1 - t0, "scene_s": t2 - t1, "first_run_s": t3 - t2,
+                  "compiled_twice": twice}}))
 """
 
 
@@ -373,7 +379,9 @@ def bench_cold_start(reps: int) -> dict[str, Any]:
                 [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
             )
             rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    times = [k for k in rows[0] if k.endswith("_s")]
+    out: dict[str, Any] = {k: float(np.median([r[k] for r in rows])) for k in times}
+    out["compiled_twice"] = sorted({name for r in rows for name in r["compiled_twice"]})
     out["total_s"] = out["import_s"] + out["scene_s"] + out["first_run_s"]
     return out
 
@@ -738,7 +746,8 @@ def report(results: dict[str, Any]) -> str:
         lines.append(
             f"   (d) cold start (empty numba cache): {cold['total_s']:.1f} s = imports "
             f"{cold['import_s']:.1f} + scene {cold['scene_s']:.2f} + first run (compiles) "
-            f"{cold['first_run_s']:.1f}"
+            f"{cold['first_run_s']:.1f}; kernels compiled for two signatures: "
+            f"{', '.join(cold['compiled_twice']) or 'none'}"
         )
     rnn_b, hold_b = cl["breakdown"]["rnn"], cl["breakdown"]["hold"]
     parts = list(dict.fromkeys([*rnn_b["parts_us"], *hold_b["parts_us"]]))

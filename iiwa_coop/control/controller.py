@@ -41,6 +41,8 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple, Protocol
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from iiwa_coop.comms.network import CompiledNetwork, Delivery, Network
 from iiwa_coop.control.avoidance import Avoidance
@@ -72,10 +74,10 @@ from iiwa_coop.control.rnn import (
     PAPER,
     ProjectionRNN,
     Resolution,
-    Rows,
     advance_all_warm,
     advance_resolved,
     check_inputs,
+    rows_or_none,
 )
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.jit import njit
@@ -916,22 +918,57 @@ def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever,
     shared = (obs.vhat, work.heard_vhat[:n_msg], target.reshape((1, dim)), disp)
     rest = (work.heard_disp[:n_msg], target_disp.reshape((1, dim)), msgs.dst, msgs.leaders,
             work.c, work.e, work.weight)  # fmt: skip
-    if lever is None:  # None: compiled without the pose stage (numba prunes it)
-        heard_ok = task_errors_into(shared, None, rest)
-    else:
-        turns = np.empty((disp.shape[0], 3, 3))
-        rotations_into(disp, turns)
-        heard_ok = task_errors_into(shared, turns, rest)
-    if not heard_ok:
+    turns = pose_turns(lever, disp)
+    if not task_errors_into(shared, turns, rest):
         return False
     _heard_rates(msgs, obs.command_rate, work.heard_rate)
-    if lever is None:
-        period_qps_into(obs.vhat, work.e, q, qp_params[0], work.u, work.lo, work.hi)
-    else:
-        pose_qps_into(
-            obs.vhat, work.e, turns, lever, k_r, q, qp_params[0], work.u, work.lo, work.hi
-        )
+    qps_into(obs.vhat, work.e, turns, lever, k_r, q, qp_params[0], work.u, work.lo, work.hi)
     return True
+
+
+def pose_turns(lever, disp):
+    """Each arm's rotation estimate of ``disp`` (N, 6) as a matrix, (N, 3, 3), with the
+    pose stage (``lever`` rows); None without it. In a kernel it, and :func:`qps_into`,
+    are chosen by ``lever``'s type, so that each callee compiles once
+    (:func:`iiwa_coop.jit.row_or_none`)."""
+    if lever is None:
+        return None
+    turns = np.empty((disp.shape[0], 3, 3))
+    rotations_into(disp, turns)
+    return turns
+
+
+@overload(pose_turns)
+def _pose_turns(lever, disp):
+    if isinstance(lever, types.NoneType):
+        return lambda lever, disp: None
+
+    def turns_of(lever, disp):  # without the test on lever, which would make it optional
+        turns = np.empty((disp.shape[0], 3, 3))
+        rotations_into(disp, turns)
+        return turns
+
+    return turns_of
+
+
+def qps_into(vhat, e, turns, lever, k_r, q, limits, u, lo, hi):
+    """The QPs (12) into ``u``, ``lo``, ``hi``: :func:`iiwa_coop.control.qp.period_qps_into`,
+    or with the pose stage (``lever`` rows) :func:`iiwa_coop.control.pose.pose_qps_into`."""
+    if lever is None:
+        period_qps_into(vhat, e, q, limits, u, lo, hi)
+    else:
+        pose_qps_into(vhat, e, turns, lever, k_r, q, limits, u, lo, hi)
+
+
+@overload(qps_into)
+def _qps_into(vhat, e, turns, lever, k_r, q, limits, u, lo, hi):
+    if isinstance(lever, types.NoneType):
+        return lambda vhat, e, turns, lever, k_r, q, limits, u, lo, hi: period_qps_into(
+            vhat, e, q, limits, u, lo, hi
+        )
+    return lambda vhat, e, turns, lever, k_r, q, limits, u, lo, hi: pose_qps_into(
+        vhat, e, turns, lever, k_r, q, limits, u, lo, hi
+    )
 
 
 @njit(cache=True)
@@ -1018,9 +1055,7 @@ def _finish_kernel(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
-    if row_n is None:  # None: compiled without the rows (numba prunes it)
-        return _finish_stage(obs, jac, qp_params, x, lam, linear, work)
-    rows = Rows(row_a, row_b, row_mu, row_n)
+    rows = rows_or_none(row_a, row_b, row_mu, row_n)
     return _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
 
 
@@ -1050,6 +1085,7 @@ def rnn_period(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
     )  # fmt: skip
+    rows = rows_or_none(row_a, row_b, row_mu, row_n)
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
     if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):
@@ -1057,7 +1093,7 @@ def rnn_period(
     out.delivered = True
     if pinv is not None:  # None: compiled without the foil (numba prunes it)
         pinv_clipped_into(jac, work.u, work.lo, work.hi, pinv[0], x)
-        out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work)
+        out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)
     if out.status != 0:
@@ -1066,34 +1102,18 @@ def rnn_period(
     n_least_squares = 0
     for i in range(least_squares.size):
         n_least_squares += least_squares[i]
-    if row_n is not None:  # None: compiled without the rows (numba prunes it)
-        rows = Rows(row_a, row_b, row_mu, row_n)
-        if r.centring or n_least_squares > 0:
-            if r.centring:
-                limits = qp_params[0]
-                centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
-            out.held_arms = advance_resolved(
-                jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
-                r.tau_period, r.tau_cap, steps, rows,
-            )  # fmt: skip
-        else:  # the paper's objective: an arm without rows is (16) as without avoidance
-            out.held_arms = advance_all_warm(
-                jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis,
-                rows,
-            )  # fmt: skip
-        out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
-        return
-    # slack None (the paper's resolution): compiled without the resolved form (pruned)
+    # slack None (the paper's resolution, never with rows): compiled without the resolved
+    # form (pruned)
     if slack is not None and (r.centring or n_least_squares > 0):
         if r.centring:
             limits = qp_params[0]
             centring_into(q, limits.angle_min, limits.angle_max, r.centring_gain, linear)
         out.held_arms = advance_resolved(
             jac, work.u, work.lo, work.hi, x, lam, linear, slack, least_squares, r.sigma,
-            r.tau_period, r.tau_cap, steps,
+            r.tau_period, r.tau_cap, steps, rows,
         )  # fmt: skip
-    else:
+    else:  # the paper's objective: an arm without rows is (16) as without avoidance
         out.held_arms = advance_all_warm(
-            jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis
+            jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis, rows
         )
-    out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work)
+    out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)

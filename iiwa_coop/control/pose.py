@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from iiwa_coop import so3
 from iiwa_coop.control.disagreement import (
@@ -130,18 +132,25 @@ def pose_errors_into(own_xi, rec_xi, xi_d, own_s, turns, rec_s, s_d, dst, b, c_o
     return True
 
 
-@njit(cache=True, inline="always")
 def task_errors_into(shared, turns, rest):
     """c_i (7) and e_i (9) of either task, their arguments written once: ``shared`` = (own
     velocity estimates, received ones, command, own displacement) and ``rest`` = (received
     displacements, command, dst, b, c_out, e_out, weight) of
     :func:`~iiwa_coop.control.disagreement.disagreement_pair_into` (the 3-D task, ``turns``
     None) or of :func:`pose_errors_into` (the 6-D task, with the rotations ``turns``
-    between them). Compiled, and inlined where it is called (numba IR), so that the
-    kernels compile as with the direct calls; False if a message is addressed to no arm."""
-    if turns is None:  # None: compiled without the pose stage (numba prunes it)
+    between them). False if a message is addressed to no arm. In a kernel the task is
+    chosen by ``turns``' type, so that only its callee compiles
+    (:func:`iiwa_coop.jit.row_or_none`)."""
+    if turns is None:
         return disagreement_pair_into(*shared, *rest)
     return pose_errors_into(*shared, turns, *rest)
+
+
+@overload(task_errors_into)
+def _task_errors_into(shared, turns, rest):
+    if isinstance(turns, types.NoneType):
+        return lambda shared, turns, rest: disagreement_pair_into(*shared, *rest)
+    return lambda shared, turns, rest: pose_errors_into(*shared, turns, *rest)
 
 
 @njit(cache=True)

@@ -62,11 +62,13 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from iiwa_coop.control.eigen import free_gram_into, sym_eig, sym_eig_warm
 from iiwa_coop.control.qp import ArmQPs, Inequalities
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import njit, row_or_none
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""
@@ -224,6 +226,20 @@ class Rows(NamedTuple):
     b: np.ndarray
     mu: np.ndarray
     n_rows: np.ndarray
+
+
+def rows_or_none(a, b, mu, n_rows):
+    """``Rows(a, b, mu, n_rows)``, or None where ``n_rows`` is None (in a kernel chosen by
+    the arguments' type, so that a callee taking the rows compiles once:
+    :func:`iiwa_coop.jit.row_or_none`)."""
+    return None if n_rows is None else Rows(a, b, mu, n_rows)
+
+
+@overload(rows_or_none)
+def _rows_or_none(a, b, mu, n_rows):
+    if isinstance(n_rows, types.NoneType):
+        return lambda a, b, mu, n_rows: None
+    return lambda a, b, mu, n_rows: Rows(a, b, mu, n_rows)
 
 
 class RowState(NamedTuple):
@@ -598,7 +614,7 @@ def advance_all(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps):
     """Integrate (16) for every arm (inputs checked by :func:`check_inputs`); returns the
     number of arms that hit the step cap, ``steps`` (N,) receives the steps per arm
     (compiled: :meth:`ProjectionRNN.advance` and the controller's kernel)."""
-    return advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, None)
+    return advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, None, None)
 
 
 @njit(cache=True)
@@ -625,10 +641,7 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
                 steps[i] = n_steps
                 held_arms += held
                 continue
-        if basis is None:  # None: compiled without the warm start (numba prunes it)
-            n_steps, held = _advance_arm(*args, scratch, None, None)
-        else:
-            n_steps, held = _advance_arm(*args, scratch, basis[i], None)
+        n_steps, held = _advance_arm(*args, scratch, row_or_none(basis, i), None)
         steps[i] = n_steps
         held_arms += held
     return held_arms

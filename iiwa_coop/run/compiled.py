@@ -34,7 +34,8 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from numba import carray
+from numba import carray, types
+from numba.extending import overload
 
 from iiwa_coop.comms.faults import FaultPlan, FaultTable, actuated_into, faults_at, measured_into
 from iiwa_coop.comms.network import mailed_delivery, plain_delivery
@@ -422,13 +423,35 @@ def _ended(s, how, k, flip, row):
     return how, k, flip, row
 
 
-@njit(inline="always")
+def pose_terms(pose):
+    """The pose stage's ``lever`` rows and rotation gain ``k_r`` that
+    :func:`~iiwa_coop.control.controller.rnn_period` takes: ``(None, 0.0)`` without
+    ``pose`` (in a kernel chosen by its type, as :func:`row_arrays`)."""
+    return (None, 0.0) if pose is None else (pose.lever, pose.k_r)
+
+
+@overload(pose_terms)
+def _pose_terms(pose):
+    if isinstance(pose, types.NoneType):
+        return lambda pose: (None, 0.0)
+    return lambda pose: (pose.lever, pose.k_r)
+
+
 def row_arrays(avoid):
     """The damper rows' arrays that :func:`~iiwa_coop.control.controller.rnn_period` takes
-    (:class:`~iiwa_coop.control.rnn.Rows`' four), four None without ``avoid``."""
+    (:class:`~iiwa_coop.control.rnn.Rows`' four), four None without ``avoid`` (in a kernel
+    chosen by its type: a test ``avoid is None`` would make them optional arrays, and
+    ``rnn_period`` a second specialization; :func:`iiwa_coop.jit.row_or_none`)."""
     if avoid is None:
         return (None, None, None, None)
     return (avoid.rows.a, avoid.rows.b, avoid.mu, avoid.rows.n_rows)
+
+
+@overload(row_arrays)
+def _row_arrays(avoid):
+    if isinstance(avoid, types.NoneType):
+        return lambda avoid: (None, None, None, None)
+    return lambda avoid: (avoid.rows.a, avoid.rows.b, avoid.mu, avoid.rows.n_rows)
 
 
 @njit(inline="always")
@@ -472,12 +495,8 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
         s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
     if c.rnn_params[0].least_squares:
         c.least_squares[:] = old.infeasible
-    if pose is None:
-        args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, None, 0.0, rows)
-    else:
-        args = period_args(
-            s, c, old, new, heard, ramp_on, target_d, target_v, pose.lever, pose.k_r, rows
-        )
+    lever, k_r = pose_terms(pose)
+    args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, lever, k_r, rows)
     rnn_period(*args, c.pinv)
     c.v_d_prev[:] = target_v
     return heard[5]

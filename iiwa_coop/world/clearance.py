@@ -202,7 +202,8 @@ class Clearance:
         margin, each once, the arm's geom first (of two arms, the lower arm's): (k, 2), and
         their kinds (k,); in the order of their geom ids, not of MuJoCo's contacts (which
         its broad phase may change)."""
-        pairs, kind = counted_pairs(self.data.contact.geom, self.geom_arm, self._payload_geom)
+        geoms = np.ascontiguousarray(self.data.contact.geom)  # the compiled calls' layout
+        pairs, kind = counted_pairs(geoms, self.geom_arm, self._payload_geom)
         order = np.argsort(pairs[:, 0] * self.model.ngeom + pairs[:, 1])
         return pairs[order], kind[order]
 
