@@ -9,6 +9,7 @@ import copy
 import warnings
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
@@ -17,6 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from iiwa_coop.envs import ENV_ID
 from iiwa_coop.envs.vector_env import CoopTransportVectorEnv
+from iiwa_coop.envs.vector_kernel import TWIN_FIELDS, kinematics_twin, twin_problem
 from iiwa_coop.errors import UsageError
 
 SMALL = {
@@ -28,7 +30,10 @@ SMALL = {
 }
 NUM_ENVS = 3
 STEPS = 45
-DATA_FIELDS = ("qpos", "qvel", "ctrl", "xpos", "xquat", "site_xpos", "cinert", "cdof", "time")
+DATA_FIELDS = (
+    "qpos", "qvel", "ctrl", "xpos", "xquat", "xipos", "xanchor", "site_xpos", "site_xmat",
+    "geom_xpos", "geom_xmat", "cinert", "cdof", "time",
+)  # fmt: skip
 # The steps the kernel runs (not each episode's first step, the resets, the actions it
 # leaves to Python): sub-environment 0 runs 40 periods, then 4 from step 42; 1 ends at its
 # non-finite action of step 3, then runs 40 from step 5; 2 explodes in physics at step 37
@@ -140,3 +145,31 @@ def test_a_scenario_with_faults_steps_through_the_single_environment():
         actions = _actions("kinematic", step, rng)
         assert data_equivalence(native.step(actions), sync.step(actions), exact=True)
     assert native.unwrapped.steps_compiled == 0  # the kernel covers no faults
+
+
+def test_the_kinematics_twin_poses_all_but_the_geoms_to_the_bit():
+    """``kinematics_twin``: ``mj_kinematics`` on a copy of the model whose bodies own no
+    geoms writes every field it writes on the model, to the bit, at random states of the
+    shipped circle10 (the payload's free joint moved too), and leaves the geoms' poses;
+    ``twin_problem`` says so, and names a twin that poses another field."""
+    native = CoopTransportVectorEnv(1, "scenarios/circle10.yaml", mode="kinematic")
+    native.reset(seed=0)
+    episode = native.envs[0].episode
+    model, data = episode.scene.model, episode.loop.data
+    twin = kinematics_twin(model)
+    assert model.body_geomnum.sum() == model.ngeom > 0  # the model itself is untouched
+    assert twin_problem(model, twin, data) is None
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        full, skipped = copy.copy(data), copy.copy(data)
+        full.qpos[:] += rng.uniform(-1.0, 1.0, model.nq)
+        skipped.qpos[:] = full.qpos
+        mujoco.mj_kinematics(model, full)
+        mujoco.mj_kinematics(twin, skipped)
+        for name in TWIN_FIELDS:
+            assert np.array_equal(getattr(full, name), getattr(skipped, name)), name
+        assert np.array_equal(skipped.geom_xpos, data.geom_xpos)  # left as they were
+    moved = kinematics_twin(model)
+    moved.body_pos[5, 0] += 1e-9
+    assert twin_problem(model, moved, data) == "mj_kinematics without the geoms gives another xpos"
+    assert twin_problem(model, model, data) == "mj_kinematics without the geoms still poses them"

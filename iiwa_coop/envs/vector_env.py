@@ -26,6 +26,7 @@ environment records it: ``env.envs[i].episode.rollout()`` is sub-environment i's
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -49,10 +50,12 @@ from iiwa_coop.envs.vector_kernel import (
     Shared,
     empty_batch,
     episode_addresses,
+    kinematics_twin,
     path_table,
     shared_of,
     shares,
     step_episodes,
+    twin_problem,
 )
 from iiwa_coop.errors import ConfigError, SimulationError, UsageError
 from iiwa_coop.run.compiled import c_api_ready
@@ -116,6 +119,7 @@ class CoopTransportVectorEnv(VectorEnv):
         self._shared: Shared | None = None  # what the kernel reads of every episode
         self._addresses = np.zeros((num_envs, 0), np.int64)  # each episode's, as it reads it
         self._kept: list[Any] = [None] * num_envs  # what those addresses point into
+        self._twins: bool | None = None  # kinematics_twin works here (checked once)
         self._path: tuple[np.ndarray, np.ndarray] | None = None
         self._covered = np.zeros(num_envs, np.bool_)  # the kernel's state is current
         self._stale = np.zeros(num_envs, np.bool_)  # the episode's counters lag behind
@@ -266,7 +270,8 @@ class CoopTransportVectorEnv(VectorEnv):
         episode.loop.rec.rows = int(self._rows[i])
         episode.joint_vel = self._joint_vel[i].copy()
         episode.done = bool(episode.message) or episode.step >= episode.n_steps
-        if not episode.loop.physics:  # what the kernel left out (module docstring)
+        if not episode.loop.physics:  # what the kernel left out (vector_kernel's docstring)
+            mujoco.mj_kinematics(episode.scene.model, episode.loop.data)
             mujoco.mj_comPos(episode.scene.model, episode.loop.data)
         self._stale[i] = False
 
@@ -283,10 +288,13 @@ class CoopTransportVectorEnv(VectorEnv):
         self._steps[i] = episode.step
         if not self._compiled or episode.done:
             return
-        found = episode_addresses(episode)
+        kept = self._kept[i]
+        same_scene = kept is not None and kept[0].scene is episode.scene
+        twin = kept[2] if same_scene else self._twin(episode)
+        found = episode_addresses(episode, twin)
         if found is None:
             return
-        if self._kept[i] is None or self._kept[i][0] is not episode:  # a new episode
+        if kept is None or kept[0] is not episode:  # a new episode
             shared = shared_of(episode)
             if self._shared is None:
                 self._shared, self._path = shared, path_table(episode)
@@ -295,9 +303,29 @@ class CoopTransportVectorEnv(VectorEnv):
         row, home = found
         if self._addresses.shape[1] == 0:  # the first: every episode's row is as wide
             self._addresses = np.zeros((self.num_envs, row.size), np.int64)
-        self._addresses[i], self._kept[i] = row, (episode, home)
+        self._addresses[i], self._kept[i] = row, (episode, home, twin)
         self._covered[i], self._rows[i] = True, episode.loop.rec.rows
         self._n_steps[i], self._load_share_n[i] = episode.n_steps, episode.scene.load_share_n
+
+    def _twin(self, episode: Any) -> mujoco.MjModel:
+        """The model the kernel runs ``mj_kinematics`` on for ``episode``: in kinematic mode
+        its :func:`~iiwa_coop.envs.vector_kernel.kinematics_twin` (where the first one made
+        passes :func:`~iiwa_coop.envs.vector_kernel.twin_problem`; else one warning, and the
+        model itself), in physics mode the model."""
+        model = episode.scene.model
+        if episode.loop.physics or self._twins is False:
+            return model
+        twin = kinematics_twin(model)
+        if self._twins is None:
+            problem = twin_problem(model, twin, episode.loop.data)
+            if problem is not None:
+                warnings.warn(
+                    f"the vector environment poses every geom: {problem}",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            self._twins = problem is None
+        return twin if self._twins else model
 
     def _observation(self) -> Observation:
         out = self._out
