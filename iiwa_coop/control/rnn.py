@@ -498,14 +498,7 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
                 cj = lo[j] if mode[j] < 0 else hi[j]
                 for r in range(n_task):
                     jcc[r] += jac[r, j] * cj
-        if rows is not None:  # the rows in use: the leading blocks
-            free_gram_into(jac[:n_task], mode, kmat[:n_task, :n_task])
-            sym_eig(kmat[:n_task, :n_task], umat[:n_task, :n_task])
-        elif basis is None:  # None: compiled without the warm start (numba prunes it)
-            free_gram_into(jac, mode, kmat)
-            sym_eig(kmat, umat)
-        else:
-            sym_eig_warm(jac, mode, basis, jtb, kmat, umat)
+        piece_eigen_into(jac, mode, basis, jtb, kmat, umat, rows, n_task)
         kap_max = 0.0
         for k in range(n_task):
             kap[k] = max(kmat[k, k], 0.0)
@@ -607,6 +600,44 @@ def _advance_arm(jac, u, lo, hi, x, lam, tau_total, tau_cap, band, sc, basis, ro
             tau_left -= s
             steps += 1
     return steps, held
+
+
+def piece_eigen_into(jac, mode, basis, jtb, kmat, umat, rows, n_task):
+    """A new piece's eigenproblem (its active set ``mode``): the free Gram matrix into
+    ``kmat`` and its eigenvectors into ``umat``, of the leading ``n_task`` blocks (the rows
+    in use) with ``rows``, cold without ``basis``, else warm-started from ``basis``
+    (:func:`~iiwa_coop.control.eigen.sym_eig_warm`). In a kernel chosen by the types of
+    ``rows`` and ``basis``, so that only the one a specialization takes compiles
+    (:func:`iiwa_coop.jit.row_or_none`)."""
+    if rows is not None:
+        free_gram_into(jac[:n_task], mode, kmat[:n_task, :n_task])
+        sym_eig(kmat[:n_task, :n_task], umat[:n_task, :n_task])
+    elif basis is None:
+        free_gram_into(jac, mode, kmat)
+        sym_eig(kmat, umat)
+    else:
+        sym_eig_warm(jac, mode, basis, jtb, kmat, umat)
+
+
+@overload(piece_eigen_into)
+def _piece_eigen_into(jac, mode, basis, jtb, kmat, umat, rows, n_task):
+    if not isinstance(rows, types.NoneType):
+
+        def leading(jac, mode, basis, jtb, kmat, umat, rows, n_task):
+            free_gram_into(jac[:n_task], mode, kmat[:n_task, :n_task])
+            sym_eig(kmat[:n_task, :n_task], umat[:n_task, :n_task])
+
+        return leading
+    if isinstance(basis, types.NoneType):
+
+        def cold(jac, mode, basis, jtb, kmat, umat, rows, n_task):
+            free_gram_into(jac, mode, kmat)
+            sym_eig(kmat, umat)
+
+        return cold
+    return lambda jac, mode, basis, jtb, kmat, umat, rows, n_task: sym_eig_warm(
+        jac, mode, basis, jtb, kmat, umat
+    )
 
 
 @njit(cache=True)
