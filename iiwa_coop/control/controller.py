@@ -931,24 +931,21 @@ def pose_turns(lever, disp):
     pose stage (``lever`` rows); None without it. In a kernel it, and :func:`qps_into`,
     are chosen by ``lever``'s type, so that each callee compiles once
     (:func:`iiwa_coop.jit.row_or_none`)."""
-    if lever is None:
-        return None
-    turns = np.empty((disp.shape[0], 3, 3))
-    rotations_into(disp, turns)
-    return turns
+    return None if lever is None else _rotation_matrices(disp)
 
 
 @overload(pose_turns)
 def _pose_turns(lever, disp):
     if isinstance(lever, types.NoneType):
         return lambda lever, disp: None
+    return lambda lever, disp: _rotation_matrices(disp)
 
-    def turns_of(lever, disp):  # without the test on lever, which would make it optional
-        turns = np.empty((disp.shape[0], 3, 3))
-        rotations_into(disp, turns)
-        return turns
 
-    return turns_of
+@njit(cache=True)
+def _rotation_matrices(disp):
+    turns = np.empty((disp.shape[0], 3, 3))
+    rotations_into(disp, turns)
+    return turns
 
 
 def qps_into(vhat, e, turns, lever, k_r, q, limits, u, lo, hi):
