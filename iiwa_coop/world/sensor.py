@@ -171,26 +171,32 @@ class Sensor:
 @njit(cache=True)
 def rotations_to_quats_into(xmat, ids, out):
     """out[i] (w, x, y, z), w >= 0: the unit quaternion of the rotation ``xmat[ids[i]]``
-    (9 entries, row-major), by Shepperd's method (the largest of the four squares first)."""
+    (9 entries, row-major), :func:`rotation_to_quat_into`'s."""
     for i in range(ids.shape[0]):
-        m = xmat[ids[i]]
-        trace = m[0] + m[4] + m[8]
-        big = max(trace, m[0], m[4], m[8])
-        if big == trace:
-            s = 2.0 * math.sqrt(1.0 + trace)
-            w, x, y, z = s / 4.0, (m[7] - m[5]) / s, (m[2] - m[6]) / s, (m[3] - m[1]) / s
-        elif big == m[0]:
-            s = 2.0 * math.sqrt(1.0 + m[0] - m[4] - m[8])
-            w, x, y, z = (m[7] - m[5]) / s, s / 4.0, (m[1] + m[3]) / s, (m[2] + m[6]) / s
-        elif big == m[4]:
-            s = 2.0 * math.sqrt(1.0 + m[4] - m[0] - m[8])
-            w, x, y, z = (m[2] - m[6]) / s, (m[1] + m[3]) / s, s / 4.0, (m[5] + m[7]) / s
-        else:
-            s = 2.0 * math.sqrt(1.0 + m[8] - m[0] - m[4])
-            w, x, y, z = (m[3] - m[1]) / s, (m[2] + m[6]) / s, (m[5] + m[7]) / s, s / 4.0
-        sign = -1.0 if w < 0.0 else 1.0
-        norm = sign / math.sqrt(w * w + x * x + y * y + z * z)
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = w * norm, x * norm, y * norm, z * norm
+        rotation_to_quat_into(xmat[ids[i]], out[i])
+
+
+@njit(cache=True)
+def rotation_to_quat_into(m, out):
+    """out (w, x, y, z), w >= 0: the unit quaternion of the rotation ``m`` (9 entries,
+    row-major), by Shepperd's method (the largest of the four squares first)."""
+    trace = m[0] + m[4] + m[8]
+    big = max(trace, m[0], m[4], m[8])
+    if big == trace:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        w, x, y, z = s / 4.0, (m[7] - m[5]) / s, (m[2] - m[6]) / s, (m[3] - m[1]) / s
+    elif big == m[0]:
+        s = 2.0 * math.sqrt(1.0 + m[0] - m[4] - m[8])
+        w, x, y, z = (m[7] - m[5]) / s, s / 4.0, (m[1] + m[3]) / s, (m[2] + m[6]) / s
+    elif big == m[4]:
+        s = 2.0 * math.sqrt(1.0 + m[4] - m[0] - m[8])
+        w, x, y, z = (m[2] - m[6]) / s, (m[1] + m[3]) / s, s / 4.0, (m[5] + m[7]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[8] - m[0] - m[4])
+        w, x, y, z = (m[3] - m[1]) / s, (m[2] + m[6]) / s, (m[5] + m[7]) / s, s / 4.0
+    sign = -1.0 if w < 0.0 else 1.0
+    norm = sign / math.sqrt(w * w + x * x + y * y + z * z)
+    out[0], out[1], out[2], out[3] = w * norm, x * norm, y * norm, z * norm
 
 
 class FlangeFit:
@@ -237,12 +243,10 @@ def flange_fit_into(start, offset, home_rot, ee, out):
         for c in range(3):
             for k in range(3):
                 turn[r, c] += vt[k, r] * (flip if k == 2 else 1.0) * u[c, k]
-    rot = np.zeros((1, 9))
+    rot = np.zeros(9)
     for r in range(3):
         out[r] = mean[r] + turn[r, 0] * offset[0] + turn[r, 1] * offset[1] + turn[r, 2] * offset[2]
         for c in range(3):
             for k in range(3):
-                rot[0, 3 * r + c] += turn[r, k] * home_rot[3 * k + c]
-    quat = np.zeros((1, 4))
-    rotations_to_quats_into(rot, np.zeros(1, np.int64), quat)
-    out[3:] = quat[0]
+                rot[3 * r + c] += turn[r, k] * home_rot[3 * k + c]
+    rotation_to_quat_into(rot, out[3:])
