@@ -119,7 +119,7 @@ class CoopTransportVectorEnv(VectorEnv):
         self._shared: Shared | None = None  # what the kernel reads of every episode
         self._addresses = np.zeros((num_envs, 0), np.int64)  # each episode's, as it reads it
         self._kept: list[Any] = [None] * num_envs  # what those addresses point into
-        self._twins: bool | None = None  # kinematics_twin works here (checked once)
+        self._hide_geoms: bool | None = None  # the kernel's kinematics (checked once)
         self._path: tuple[np.ndarray, np.ndarray] | None = None
         self._covered = np.zeros(num_envs, np.bool_)  # the kernel's state is current
         self._stale = np.zeros(num_envs, np.bool_)  # the episode's counters lag behind
@@ -288,14 +288,11 @@ class CoopTransportVectorEnv(VectorEnv):
         self._steps[i] = episode.step
         if not self._compiled or episode.done:
             return
-        kept = self._kept[i]
-        same_scene = kept is not None and kept[0].scene is episode.scene
-        twin = kept[2] if same_scene else self._twin(episode)
-        found = episode_addresses(episode, twin)
+        found = episode_addresses(episode)
         if found is None:
             return
-        if kept is None or kept[0] is not episode:  # a new episode
-            shared = shared_of(episode)
+        if self._kept[i] is None or self._kept[i][0] is not episode:  # a new episode
+            shared = shared_of(episode, self._geoms_hidden(episode))
             if self._shared is None:
                 self._shared, self._path = shared, path_table(episode)
             if not shares(self._shared, shared):
@@ -303,29 +300,25 @@ class CoopTransportVectorEnv(VectorEnv):
         row, home = found
         if self._addresses.shape[1] == 0:  # the first: every episode's row is as wide
             self._addresses = np.zeros((self.num_envs, row.size), np.int64)
-        self._addresses[i], self._kept[i] = row, (episode, home, twin)
+        self._addresses[i], self._kept[i] = row, (episode, home)
         self._covered[i], self._rows[i] = True, episode.loop.rec.rows
         self._n_steps[i], self._load_share_n[i] = episode.n_steps, episode.scene.load_share_n
 
-    def _twin(self, episode: Any) -> mujoco.MjModel:
-        """The model the kernel runs ``mj_kinematics`` on for ``episode``: in kinematic mode
-        its :func:`~iiwa_coop.envs.vector_kernel.kinematics_twin` (where the first one made
-        passes :func:`~iiwa_coop.envs.vector_kernel.twin_problem`; else one warning, and the
-        model itself), in physics mode the model."""
-        model = episode.scene.model
-        if episode.loop.physics or self._twins is False:
-            return model
-        twin = kinematics_twin(model)
-        if self._twins is None:
-            problem = twin_problem(model, twin, episode.loop.data)
+    def _geoms_hidden(self, episode: Any) -> bool:
+        """Whether the kernel's kinematics leave the geoms' poses (kinematic mode, where
+        :func:`~iiwa_coop.envs.vector_kernel.twin_problem` finds nothing, checked on the
+        first episode; else one warning)."""
+        if self._hide_geoms is None and not episode.loop.physics:
+            model = episode.scene.model
+            problem = twin_problem(model, kinematics_twin(model), episode.loop.data)
             if problem is not None:
                 warnings.warn(
                     f"the vector environment poses every geom: {problem}",
                     RuntimeWarning,
                     stacklevel=3,
                 )
-            self._twins = problem is None
-        return twin if self._twins else model
+            self._hide_geoms = problem is None
+        return bool(self._hide_geoms) and not episode.loop.physics
 
     def _observation(self) -> Observation:
         out = self._out

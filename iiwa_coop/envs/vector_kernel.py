@@ -11,9 +11,10 @@ torque, ``mj_step2`` and ``mj_step`` (physics) or the kinematic step ``q <- q + 
 reward's terms with :func:`~iiwa_coop.envs.gym_env.default_reward`. It calls the compiled
 run loop's parts (:mod:`iiwa_coop.run.compiled`, :mod:`iiwa_coop.world.sensor`,
 :mod:`iiwa_coop.world.capi`). In kinematic mode it leaves out what nothing it measures
-reads: the geoms' poses (``mj_kinematics`` runs on the episode's :func:`kinematics_twin`)
-and ``mj_comPos`` (the bodies' inertias and motion axes about the centre of mass). The
-vector environment computes both when it brings an episode's Python side up to date.
+reads: the geoms' poses (it hides the bodies' geoms from ``mj_kinematics`` for its call,
+where :func:`twin_problem` found that this changes nothing else) and ``mj_comPos`` (the
+bodies' inertias and motion axes about the centre of mass). The vector environment computes
+both when it brings an episode's Python side up to date.
 
 Each episode is one row of addresses (:func:`episode_addresses`: its ``mjModel`` and
 ``mjData``, the data's arrays, its sensing, joints and recorder), read in the kernel as
@@ -68,14 +69,14 @@ RAN, LEFT, SENSING_FAILED = 0, 1, 2
 before anything of its step ran; stepped it, and the sensing after the step failed."""
 
 ADDRESSES = (
-    "model", "kinematics_model", "data", "xaxis", "xanchor", "site_xpos", "site_xmat", "qpos",
+    "model", "body_geomnum", "data", "xaxis", "xanchor", "site_xpos", "site_xmat", "qpos",
     "qvel", "warning", "ctrl", "xpos", "xquat", "xmat", "q", "ee_pos", "jac", "q_kin",
     "ee_pos0", "dist0", "payload_home",
 )  # fmt: skip
 """An episode's row of addresses (:func:`episode_addresses`), then its recorder's arrays in
 :func:`recorded_series` order (0 for the physics series in kinematic mode)."""
 (
-    MODEL, KINEMATICS_MODEL, DATA, XAXIS, XANCHOR, SITE_XPOS, SITE_XMAT, QPOS, QVEL, WARNING,
+    MODEL, BODY_GEOMNUM, DATA, XAXIS, XANCHOR, SITE_XPOS, SITE_XMAT, QPOS, QVEL, WARNING,
     CTRL, XPOS, XQUAT, XMAT, Q, EE_POS, JAC, Q_KIN, EE_POS0, DIST0, PAYLOAD_HOME,
 ) = range(len(ADDRESSES))  # fmt: skip
 REC = len(ADDRESSES)  # the first recorded series' address
@@ -122,6 +123,7 @@ class Shared(NamedTuple):
     sparse: bool
     nv: int
     max_speed: float
+    hide_geoms: bool  # mj_kinematics without the geoms' poses (module docstring)
     ee_quat: np.ndarray  # scratch, (N, 4)
     qvel_arms: np.ndarray  # scratch, the recorded physics signals
     weld_gap: np.ndarray
@@ -130,11 +132,12 @@ class Shared(NamedTuple):
     internal: np.ndarray
     grasp_offset: np.ndarray
     contact: np.ndarray
+    geom_counts: np.ndarray  # scratch, (n_bodies,) the bodies' geom counts while hidden
 
 
-def shared_of(episode: Episode) -> Shared:
+def shared_of(episode: Episode, hide_geoms: bool) -> Shared:
     """The :class:`Shared` of ``episode``'s scenario (another episode of it shares it if
-    :func:`shares` says so)."""
+    :func:`shares` says so); ``hide_geoms``: kinematics without the geoms' poses."""
     loop, scene = episode.loop, episode.scene
     model, n = scene.model, scene.n_arms
     calls = function_addresses()
@@ -148,8 +151,9 @@ def shared_of(episode: Episode) -> Shared:
         bool(scene.welds_in_arm_order), 6 * np.arange(n, dtype=np.int64),
         int(model.jnt_dofadr[model.body_jntadr[scene.payload_body_id]]),
         scene.config.grasp == "rigid", bool(mujoco.mj_isSparse(model)), int(model.nv),
-        MAX_JOINT_SPEED_RAD_S, np.zeros((n, 4)), np.zeros((n, ARM_DOF)), np.zeros(n),
-        np.zeros(n), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 3)), np.zeros(6),
+        MAX_JOINT_SPEED_RAD_S, hide_geoms, np.zeros((n, 4)), np.zeros((n, ARM_DOF)),
+        np.zeros(n), np.zeros(n), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 3)),
+        np.zeros(6), np.zeros(model.nbody, np.int32),
     )  # fmt: skip
 
 
@@ -164,9 +168,10 @@ def shares(a: Shared, b: Shared) -> bool:
 
 
 def kinematics_twin(model: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy of ``model`` whose bodies own no geoms (``body_geomnum`` 0): ``mj_kinematics``
-    on it poses the bodies, joints and sites as on ``model``, to the bit, and leaves the
-    geoms' poses as they were (circle10: 3.3 us a call instead of 4.4)."""
+    """A copy of ``model`` whose bodies own no geoms (``body_geomnum`` 0), as the kernel
+    makes ``model`` for its ``mj_kinematics`` call (:func:`twin_problem`'s): the bodies,
+    joints and sites posed as on ``model``, to the bit, the geoms' poses left as they were
+    (circle10: 3.3 us a call instead of 4.4)."""
     twin = copy.copy(model)
     twin.body_geomnum[:] = 0
     return twin
@@ -197,11 +202,8 @@ def twin_problem(model: mujoco.MjModel, twin: mujoco.MjModel, data: mujoco.MjDat
     return None
 
 
-def episode_addresses(
-    episode: Episode, twin: mujoco.MjModel
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``episode``'s row of addresses (:data:`ADDRESSES`, then its recorder's arrays; its
-    model's ``twin``, :func:`kinematics_twin` or the model itself, for ``mj_kinematics``) and
+def episode_addresses(episode: Episode) -> tuple[np.ndarray, np.ndarray] | None:
+    """``episode``'s row of addresses (:data:`ADDRESSES`, then its recorder's arrays) and
     the payload's home pose it points to (to be kept alive with the episode), or None where
     the kernel does not cover it: faults, a payload pose in the sensing
     (``controller.avoidance``), a timing hook, arrays not laid out as the kernel reads them,
@@ -222,10 +224,14 @@ def episode_addresses(
     ]  # fmt: skip
     if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in arrays):
         return None
+    geom_counts = loop.scene.model.body_geomnum
+    if not (geom_counts.flags.c_contiguous and geom_counts.dtype == np.int32):
+        return None
     adr = loop.scene.payload_qpos_adr
     home = loop.scene.model.key("home").qpos[adr : adr + 7].copy()
     row = [
-        loop.scene.model._address, twin._address, data._address, data.xaxis.ctypes.data,
+        loop.scene.model._address, geom_counts.ctypes.data, data._address,
+        data.xaxis.ctypes.data,
         data.xanchor.ctypes.data, data.site_xpos.ctypes.data, data.site_xmat.ctypes.data,
         data.qpos.ctypes.data, data.qvel.ctypes.data, data.warning.lastinfo.ctypes.data,
         data.ctrl.ctypes.data, data.xpos.ctypes.data, data.xquat.ctypes.data,
@@ -406,7 +412,7 @@ def step_episodes(
             call_model_data(h.step1, s.model, s.data)
         else:
             _integrate(h, qpos, _doubles(row[Q_KIN], (n, 7)), x, dt_s)
-            call_model_data(h.kinematics, row[KINEMATICS_MODEL], s.data)
+            _kinematics(h, row, s)
         k += 1
         steps[i] = k
         warnings = carray(ints_at(row[WARNING]), (h.n_warnings, 2))[:, 1]
@@ -444,6 +450,22 @@ def _integrate(h, qpos, q_kin, x, dt_s):
         for j in range(q_kin.shape[1]):
             q_kin[i, j] = q_kin[i, j] + x[i, j] * dt_s
             qpos[h.qpos_adr[i, j]] = q_kin[i, j]
+
+
+@njit(inline="always")
+def _kinematics(h, row, s):
+    """``mj_kinematics`` of the episode; with ``h.hide_geoms`` its bodies' geom counts zeroed
+    for the call (the geoms' poses left as they were) and put back."""
+    if not h.hide_geoms:
+        call_model_data(h.kinematics, s.model, s.data)
+        return
+    counts = carray(ints_at(row[BODY_GEOMNUM]), h.n_bodies)
+    for b in range(h.n_bodies):
+        h.geom_counts[b] = counts[b]
+        counts[b] = 0
+    call_model_data(h.kinematics, s.model, s.data)
+    for b in range(h.n_bodies):
+        counts[b] = h.geom_counts[b]
 
 
 @njit(inline="always")
