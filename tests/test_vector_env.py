@@ -16,7 +16,7 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from iiwa_coop.envs import ENV_ID
+from iiwa_coop.envs import ENV_ID, vector_env
 from iiwa_coop.envs.vector_env import CoopTransportVectorEnv
 from iiwa_coop.envs.vector_kernel import TWIN_FIELDS, kinematics_twin, twin_problem
 from iiwa_coop.errors import UsageError
@@ -173,3 +173,24 @@ def test_the_kinematics_twin_poses_all_but_the_geoms_to_the_bit():
     moved.body_pos[5, 0] += 1e-9
     assert twin_problem(model, moved, data) == "mj_kinematics without the geoms gives another xpos"
     assert twin_problem(model, model, data) == "mj_kinematics without the geoms still poses them"
+
+
+def test_where_hiding_the_geoms_would_change_the_kinematics_the_kernel_poses_them(monkeypatch):
+    """If ``twin_problem`` finds a difference (another MuJoCo), one warning says so, and the
+    kernel's own kinematics pose every geom: MuJoCo's state equals the single
+    environment's without ``envs`` bringing it up to date."""
+    monkeypatch.setattr(vector_env, "twin_problem", lambda model, twin, data: "a stand-in")
+    native, sync = _pair("kinematic")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert data_equivalence(native.reset(seed=4), sync.reset(seed=4), exact=True)
+        rng = np.random.default_rng(3)
+        for step in range(1, 3):
+            actions = rng.uniform(-0.5, 0.5, (NUM_ENVS, 2, 7))
+            assert data_equivalence(native.step(actions), sync.step(actions), exact=True), step
+    said = [str(w.message) for w in caught if "geom" in str(w.message)]
+    assert said == ["the vector environment poses every geom: a stand-in"]
+    assert native.unwrapped.steps_compiled == NUM_ENVS  # the second step of each
+    for ours, theirs in zip(native.unwrapped._envs, sync.envs, strict=True):
+        data, their_data = ours.episode.loop.data, theirs.unwrapped.episode.loop.data
+        assert np.array_equal(data.geom_xpos, their_data.geom_xpos)
