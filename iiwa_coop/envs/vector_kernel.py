@@ -231,8 +231,8 @@ def episode_addresses(episode: Episode) -> tuple[np.ndarray, np.ndarray] | None:
     home = loop.scene.model.key("home").qpos[adr : adr + 7].copy()
     row = [
         loop.scene.model._address, geom_counts.ctypes.data, data._address,
-        data.xaxis.ctypes.data,
-        data.xanchor.ctypes.data, data.site_xpos.ctypes.data, data.site_xmat.ctypes.data,
+        data.xaxis.ctypes.data, data.xanchor.ctypes.data, data.site_xpos.ctypes.data,
+        data.site_xmat.ctypes.data,
         data.qpos.ctypes.data, data.qvel.ctypes.data, data.warning.lastinfo.ctypes.data,
         data.ctrl.ctypes.data, data.xpos.ctypes.data, data.xquat.ctypes.data,
         data.xmat.ctypes.data, sensing.q.ctypes.data, sensing.ee_pos.ctypes.data,
