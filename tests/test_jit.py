@@ -1,12 +1,17 @@
-"""iiwa_coop.jit's ``row_or_none``: a kernel argument that may be None, with its callee
-compiled once for the argument's type."""
+"""iiwa_coop.jit: ``row_or_none``, a kernel argument that may be None, with its callee
+compiled once for the argument's type; ``borrowed``, views of a kernel's arrays without
+reference counts, and ``keep_alive``."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
-from iiwa_coop.jit import row_or_none
+from iiwa_coop.jit import borrowed, keep_alive, njit, row_or_none
 
 
 def _leaf():
@@ -50,3 +55,67 @@ def test_a_test_is_none_compiles_its_callee_twice_where_the_argument_is_an_array
 
     assert total(np.ones((1, 2)), np.ones((1, 2))) == 4.0
     assert len(leaf.signatures) == 2
+
+
+@intrinsic
+def _meminfo(typingctx, array):
+    """The address of ``array``'s reference count (its meminfo), 0 for none."""
+
+    def codegen(context, builder, sig, args):
+        view = context.make_array(sig.args[0])(context, builder, value=args[0])
+        return builder.ptrtoint(view.meminfo, context.get_value_type(types.intp))
+
+    return types.intp(array), codegen
+
+
+class _Pair(NamedTuple):
+    a: np.ndarray
+    b: np.ndarray
+
+
+@numba.njit
+def _write_through(tree):
+    a, pair, nothing, count = borrowed(tree)
+    a[0] = 1.0
+    pair.b[1, 0] = 2.0
+    counts = (_meminfo(tree[0]), _meminfo(a), _meminfo(pair.a), _meminfo(pair.b))
+    return counts, nothing is None, count, pair.a.sum(), pair.b.shape, pair.b.strides
+
+
+def test_a_borrowed_tree_views_the_same_memory_without_reference_counts():
+    a, pair = np.zeros(2), _Pair(np.arange(3.0), np.zeros((4, 3))[::2])  # a strided view
+    counts, nothing, count, total, shape, strides = _write_through((a, pair, None, 7))
+    assert counts[0] != 0 and counts[1:] == (0, 0, 0)  # the argument is counted, its views not
+    assert nothing and count == 7 and total == 3.0
+    assert shape == pair.b.shape and strides == pair.b.strides
+    assert a[0] == 1.0 and pair.b[1, 0] == 2.0 and pair.b.base[2, 0] == 2.0
+
+
+@numba.njit
+def _held_until_kept(n):
+    owned = (np.ones(n), np.ones((n, 2)))
+    ones, twos = borrowed(owned)
+    other = (np.full(n, 7.0), np.full((n, 2), 7.0))  # would take the memory of a freed owner
+    twos *= 2.0
+    total = ones.sum() + twos.sum()
+    keep_alive(owned)
+    return total, other[0][0]
+
+
+def test_a_kernels_own_borrowed_arrays_hold_their_values_until_keep_alive():
+    """numba lets go of a value after its last use: without ``keep_alive`` the owner of
+    the views would be freed at ``borrowed``, and the next arrays of its sizes would be
+    allocated in its memory."""
+    for n in (1, 5, 64, 1000):
+        assert _held_until_kept(n) == (5.0 * n, 7.0)
+
+
+def test_the_kernels_use_numpys_error_model():
+    """A float division by zero in a kernel is IEEE's inf, as in numpy, not an exception
+    (the exception's exit would keep every array's reference count, see ``borrowed``)."""
+
+    @njit
+    def ratio(a, b):
+        return a / b
+
+    assert ratio(1.0, 0.0) == np.inf and np.isnan(ratio(0.0, 0.0))

@@ -80,7 +80,7 @@ from iiwa_coop.control.rnn import (
     rows_or_none,
 )
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowed, njit
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
 
@@ -1074,15 +1074,20 @@ def rnn_period(
     the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
     the outputs are unset. ``pinv`` (1,): the cutoff of :func:`pinv_clipped_into`, the
     ``pinv`` foil in place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN)."""
-    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
-    obs = ObserverState(
+    msgs = borrowed(Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders))
+    obs = borrowed(ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    )
-    work = PeriodArrays(
+    ))  # fmt: skip
+    work = borrowed(PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    )  # fmt: skip
-    rows = rows_or_none(row_a, row_b, row_mu, row_n)
+    ))  # fmt: skip
+    v_d, d_0, disp, q, jac, qp_params, lever, x, lam, steps, basis, linear = borrowed(
+        (v_d, d_0, disp, q, jac, qp_params, lever, x, lam, steps, basis, linear)
+    )  # views without reference counts (iiwa_coop.jit.borrowed); pinv and slack stay
+    # arguments, whose None numba prunes
+    least_squares, rnn_params, status_out = borrowed((least_squares, rnn_params, status_out))
+    rows = borrowed(rows_or_none(row_a, row_b, row_mu, row_n))
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
     if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):

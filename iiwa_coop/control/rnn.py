@@ -68,7 +68,7 @@ from numba.extending import overload
 from iiwa_coop.control.eigen import free_gram_into, sym_eig, sym_eig_warm
 from iiwa_coop.control.qp import ArmQPs, Inequalities
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import njit, row_or_none
+from iiwa_coop.jit import borrowed, keep_alive, njit, row_or_none
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""
@@ -655,7 +655,8 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
     (:class:`Rows`, or None): an arm with inequality rows (its first ``n_rows[i]``) is
     integrated by :func:`advance_rows_arm` with its multipliers ``mu`` (updated); an arm
     without any, as without ``rows``."""
-    scratch = _new_piece_arrays(jac.shape[1], jac.shape[2])
+    owned = _new_piece_arrays(jac.shape[1], jac.shape[2])
+    scratch = borrowed(owned)
     row_work = None
     if rows is not None:  # None: compiled without the rows (numba prunes it)
         row_work = _new_row_work(jac.shape[1], rows.b.shape[1], jac.shape[2])
@@ -675,6 +676,7 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
         n_steps, held = _advance_arm(*args, scratch, row_or_none(basis, i), None)
         steps[i] = n_steps
         held_arms += held
+    keep_alive(owned)
     return held_arms
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from numba import carray
 
 from iiwa_coop.envs.episode import Episode, reward_terms_into
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowed, njit
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
@@ -386,6 +386,9 @@ def step_episodes(
     (N, 7); ``every`` the scenario's ``output.record_every``, ``path_d`` and ``path_v``
     :func:`path_table`'s, ``limits`` ``(q_min, q_max)`` rad. Writes ``out``
     (:class:`Batch`) and advances ``steps`` and ``rows`` of the sub-environments stepped."""
+    h, addresses, load_share_n, run, actions, steps, rows, path_d, path_v, limits, out = borrowed(
+        (h, addresses, load_share_n, run, actions, steps, rows, path_d, path_v, limits, out)
+    )  # views without reference counts (:func:`iiwa_coop.jit.borrowed`)
     n = actions.shape[1]
     for i in range(addresses.shape[0]):
         if not run[i]:

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowed, njit
 from iiwa_coop.world.capi import (
     c_api_problem_once,
     call_geom_distance,
@@ -543,6 +543,12 @@ def _minima_rows(
     the scene does not record come within the horizon. ``model`` and ``anchor``: the probe
     and the anchor's broad model, sharing the ``mjData`` at ``data`` (``qpos``,
     ``geom_pos``, ``geom_mat`` its views)."""
+    qpos_rows, finite, qpos, geom_pos, geom_mat, geom_rbound, counted, geom_arm = borrowed(
+        (qpos_rows, finite, qpos, geom_pos, geom_mat, geom_rbound, counted, geom_arm)
+    )  # views without reference counts (iiwa_coop.jit.borrowed)
+    payload_geom, pair_index, n_cols, best, at = borrowed(
+        (payload_geom, pair_index, n_cols, best, at)
+    )
     kinematics, collision, geom_distance = functions
     fromto = np.zeros(6)
     pos_then, mat_then = geom_pos.copy(), geom_mat.copy()
