@@ -682,25 +682,21 @@ def advance_all_warm(jac, u, lo, hi, x, lam, tau_total, tau_cap, steps, basis, r
 
 @njit(cache=True)
 def _new_piece_arrays(n_task, n_joints):
+    """Zeroed :class:`PieceArrays` in two allocations: the modes, and one buffer that the
+    float arrays are consecutive views of."""
+    n, m = n_task, n_joints
+    floats = np.zeros(2 * n * n + m * n + 4 * m + 9 * n)
+    square = floats[: 2 * n * n].reshape((2, n, n))  # kmat, umat
+    jtb = floats[2 * n * n : (2 * n + m) * n].reshape((m, n))
+    per_joint = floats[(2 * n + m) * n : (2 * n + m) * n + 4 * m].reshape((4, m))
+    per_mode = floats[(2 * n + m) * n + 4 * m :].reshape((9, n))
+    w, wd, xd, colnorm = per_joint[0], per_joint[1], per_joint[2], per_joint[3]
+    kappa, jcc, g, jx, lam_dot = per_mode[0], per_mode[1], per_mode[2], per_mode[3], per_mode[4]
+    jcx_dot, modes, um, ell = per_mode[5], per_mode[6], per_mode[7], per_mode[8]
     return PieceArrays(
-        np.zeros(n_joints, dtype=np.int64),
-        np.zeros((n_task, n_task)),
-        np.zeros((n_task, n_task)),
-        np.zeros(n_joints),
-        np.zeros(n_joints),
-        np.zeros(n_joints),
-        np.zeros(n_joints),
-        np.zeros((n_joints, n_task)),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-        np.zeros(n_task),
-    )
+        np.zeros(m, dtype=np.int64), square[0], square[1], w, wd, xd, colnorm, jtb, kappa, jcc,
+        g, jx, lam_dot, jcx_dot, modes, um, ell,
+    )  # fmt: skip
 
 
 SLACK_BOUND = 1e12
