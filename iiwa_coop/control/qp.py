@@ -203,15 +203,14 @@ class ArmQPs:
 def equality_residual(qps: ArmQPs, x: np.ndarray) -> np.ndarray:
     """(N,) ``|J_i x_i - u_i|`` (12a), m/s."""
     residual = np.empty(qps.jac.shape[0])
-    _residuals(qps.jac, qps.task_vel, qps.lo, qps.hi, np.asarray(x, np.float64), residual)
+    _residuals(qps.jac, qps.task_vel, np.asarray(x, np.float64), residual)
     return residual
 
 
 @njit(cache=True)
-def _residuals(jac, u, lo, hi, x, residual):
-    """Fills ``residual`` with ``|J x - u|`` per arm; returns how far x leaves its box."""
+def _residuals(jac, u, x, residual):
+    """Fills ``residual`` with ``|J x - u|`` per arm."""
     n_arms, n_task, n_joints = jac.shape
-    outside = np.zeros(n_arms)
     for i in range(n_arms):
         total = 0.0
         for r in range(n_task):
@@ -220,9 +219,6 @@ def _residuals(jac, u, lo, hi, x, residual):
                 acc += jac[i, r, j] * x[i, j]
             total += acc * acc
         residual[i] = math.sqrt(total)
-        for j in range(n_joints):
-            outside[i] = max(outside[i], lo[i, j] - x[i, j], x[i, j] - hi[i, j])
-    return outside
 
 
 def solve_exact(
@@ -418,12 +414,14 @@ def certify(jac, u, lo, hi, x, tol, residual, unsure):
     a feasible point of (12) to ``tol``. Returns the number of unsure arms (compiled:
     :func:`qp_checks` and the controller's kernel)."""
     n_arms, n_task, n_joints = jac.shape
-    outside = _residuals(jac, u, lo, hi, x, residual)
-    gram = np.empty((n_task, n_task))
-    step = np.empty(n_task)
+    _residuals(jac, u, x, residual)
+    gram, step = np.empty((n_task, n_task)), np.empty(n_task)
     n_unsure = 0
     for i in range(n_arms):
-        unsure[i] = not (residual[i] <= tol and outside[i] <= tol)
+        outside = 0.0
+        for j in range(n_joints):
+            outside = max(outside, lo[i, j] - x[i, j], x[i, j] - hi[i, j])
+        unsure[i] = not (residual[i] <= tol and outside <= tol)
         if not unsure[i]:
             continue
         for r in range(n_task):
