@@ -24,10 +24,11 @@ _Tree = TypeVar("_Tree")
 
 def njit(*args: Any, **options: Any) -> Any:
     """``numba.njit`` with ``cache`` off where the cache has no folder, and numpy's error
-    model: a float division by zero gives IEEE's inf or nan, as in numpy, instead of
+    model: a division by zero gives what numpy gives (inf or nan for floats) instead of
     raising. A kernel whose division may raise carries an exit that releases every array
     it holds, and numba then keeps the reference counting of all of them (see
-    :func:`borrowed`); every kernel here guards its divisions."""
+    :func:`borrowed`). A non-finite result is caught where the loops check their commands
+    and states."""
     if not CACHE_ON:
         options["cache"] = False
     options.setdefault("error_model", "numpy")
