@@ -1,7 +1,8 @@
 """numba's ``njit``, with the compile cache that importing :mod:`iiwa_coop` chose and
 numpy's error model, whether a kernel's code is compiled or cached (:func:`is_compiled`),
-:func:`row_or_none`, for an argument that may be None, and :func:`borrowed`, views of a
-kernel's arrays without their reference counts.
+:func:`row_or_none`, for an argument that may be None, :func:`borrowed`, views of a
+kernel's arrays without their reference counts (:class:`BorrowedArray`), and
+:func:`ordinary`, the same views typed as ordinary arrays again.
 
 Every kernel asks for ``cache=True``; where no folder can hold numba's cache
 (``IIWA_COOP_NUMBA_CACHE=off``), the kernels compile without one instead of raising.
@@ -16,7 +17,8 @@ from typing import Any, TypeVar, cast
 import numba
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic, overload
+from numba.core.datamodel.models import StructModel
+from numba.extending import intrinsic, lower_cast, overload, register_model
 
 CACHE_ON = os.environ.get("IIWA_COOP_NUMBA_CACHE") != "off"
 _Tree = TypeVar("_Tree")
@@ -65,43 +67,128 @@ def _row_or_none(array, i):  # numba compares the names, unannotated, with the l
     return lambda array, i: array[i]
 
 
+class BorrowedArray(types.Array):
+    """numba's type of an array that :func:`borrowed` made: an ordinary array whose
+    meminfo (its reference count) is a plain null pointer, so that numba emits no
+    reference counting for it at all, wherever it is passed or bound. Its views and
+    slices are ordinary arrays, with a null meminfo (their counting is a call that finds
+    no count)."""
+
+    def __init__(self, dtype: Any, ndim: int, layout: Any, readonly: bool = False,
+                 aligned: bool = True) -> None:  # fmt: skip
+        name = f"borrowed {types.Array(dtype, ndim, layout, readonly, aligned=aligned)}"
+        super().__init__(dtype, ndim, layout, readonly=readonly, name=name, aligned=aligned)
+
+
+@register_model(BorrowedArray)
+class _BorrowedArrayModel(StructModel):
+    """numba's array layout (``ArrayModel``'s members), with the meminfo a plain
+    pointer: the same machine type, without the reference count."""
+
+    def __init__(self, dmm: Any, fe_type: Any) -> None:
+        members = [
+            ("meminfo", types.voidptr),
+            ("parent", types.pyobject),
+            ("nitems", types.intp),
+            ("itemsize", types.intp),
+            ("data", types.CPointer(fe_type.dtype)),
+            ("shape", types.UniTuple(types.intp, fe_type.ndim)),
+            ("strides", types.UniTuple(types.intp, fe_type.ndim)),
+        ]
+        super().__init__(dmm, fe_type, members)
+
+
+@lower_cast(BorrowedArray, types.Array)
+@lower_cast(types.Array, BorrowedArray)
+def _same_array(context: Any, builder: Any, from_kind: Any, to_kind: Any, value: Any) -> Any:
+    """A borrowed array as an ordinary one (where numba unifies the two, its meminfo is
+    null), or an ordinary one as borrowed (its count kept by its owner): the same value."""
+    return value
+
+
 def _borrowed(typingctx: Any, tree: Any) -> Any:
     """``tree`` (an array, a tuple or named tuple of them, nested, or anything else) with
-    each array replaced by a view of the same memory that carries no reference count.
+    each array replaced by a view of the same memory that carries no reference count, of
+    type :class:`BorrowedArray`.
 
     numba counts the references of every array it passes: an atomic add when a function
     binds an array argument or a tuple's member, an atomic subtract when it lets go of it.
     Its pruning pass removes such pairs only in small control flow, so a kernel of loops
     and branches pays two atomic operations an array a call: about half of the network's
-    period (16) did (docs/performance.md). A view without a count costs none. It is valid
-    while the arrays it views are alive: take it of a kernel's arguments, or of arrays
-    that the kernel holds until it returns, and never return it or store it beyond the
-    call (an array the kernel made itself: until :func:`keep_alive` of it)."""
-    return tree(tree), lambda context, builder, sig, args: _borrow(
-        context, builder, sig.args[0], args[0]
+    period (16) did (docs/performance.md). A borrowed array costs none. It is valid while
+    the arrays it views are alive: take it of a kernel's arguments, or of arrays that the
+    kernel holds until it returns, and never return it or store it beyond the call (an
+    array the kernel made itself: until :func:`keep_alive` of it)."""
+    return _with_arrays(tree, _as_borrowed)(tree), lambda context, builder, sig, args: _borrow(
+        context, builder, sig.args[0], sig.return_type, args[0]
     )
 
 
 borrowed: Callable[[_Tree], _Tree] = cast(Any, intrinsic(_borrowed))
 
 
-def _borrow(context: Any, builder: Any, kind: Any, value: Any) -> Any:
+def _with_arrays(kind: Any, array_kind: Callable[[Any], Any]) -> Any:
+    """``kind`` with each array type, in tuples and named tuples too, ``array_kind`` of it."""
+    if isinstance(kind, types.Array):
+        return array_kind(kind)
+    if isinstance(kind, types.NamedUniTuple):
+        member = _with_arrays(kind.dtype, array_kind)
+        return types.NamedUniTuple(member, kind.count, kind.instance_class)
+    if isinstance(kind, types.NamedTuple):
+        members = [_with_arrays(t, array_kind) for t in kind.types]
+        return types.NamedTuple(members, kind.instance_class)
+    if isinstance(kind, types.UniTuple):
+        return types.UniTuple(_with_arrays(kind.dtype, array_kind), kind.count)
+    if isinstance(kind, types.Tuple):
+        return types.Tuple([_with_arrays(t, array_kind) for t in kind.types])
+    return kind
+
+
+def _as_borrowed(kind: Any) -> BorrowedArray:
+    return BorrowedArray(kind.dtype, kind.ndim, kind.layout, not kind.mutable, kind.aligned)
+
+
+def _as_ordinary(kind: Any) -> Any:
+    return types.Array(kind.dtype, kind.ndim, kind.layout, not kind.mutable, aligned=kind.aligned)
+
+
+def _borrow(context: Any, builder: Any, kind: Any, out_kind: Any, value: Any) -> Any:
+    """The value of ``kind`` as ``out_kind`` (borrowed arrays): each array's fields
+    but its meminfo and parent, which are null."""
     if isinstance(kind, types.Array):
         source = context.make_array(kind)(context, builder, value=value)
-        view = context.make_array(kind)(context, builder)
+        view = context.make_array(out_kind)(context, builder)
         for field in ("nitems", "itemsize", "data", "shape", "strides"):
             setattr(view, field, getattr(source, field))
         view.meminfo = cgutils.get_null_value(view.meminfo.type)
         view.parent = cgutils.get_null_value(view.parent.type)
         return view._getvalue()
     if isinstance(kind, types.BaseTuple):
-        out = cgutils.get_null_value(context.get_value_type(kind))
-        for i, member in enumerate(cast(Any, kind).types):
-            part = _borrow(context, builder, member, builder.extract_value(value, i))
+        out = cgutils.get_null_value(context.get_value_type(out_kind))
+        pairs = zip(cast(Any, kind).types, cast(Any, out_kind).types, strict=True)
+        for i, (member, out_member) in enumerate(pairs):
+            part = _borrow(context, builder, member, out_member, builder.extract_value(value, i))
             out = builder.insert_value(out, part, i)
         return out
     context.nrt.incref(builder, kind, value)  # the caller releases what an intrinsic returns
     return value
+
+
+def _ordinary(typingctx: Any, tree: Any) -> Any:
+    """``tree`` with each :class:`BorrowedArray` typed as an ordinary array again (its
+    meminfo stays null, and its counting is a call that finds no count): for a call from
+    a borrowing kernel to a kernel that Python calls too, which numba then compiles once,
+    for ordinary arrays, instead of once more for borrowed ones (each compile of a kernel
+    optimizes the code of all its callees again)."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        context.nrt.incref(builder, sig.return_type, args[0])  # the caller releases it
+        return args[0]  # the same machine value: the types differ in their meminfo only
+
+    return _with_arrays(tree, _as_ordinary)(tree), codegen
+
+
+ordinary: Callable[[_Tree], _Tree] = cast(Any, intrinsic(_ordinary))
 
 
 def _keep_alive(typingctx: Any, tree: Any) -> Any:

@@ -2,12 +2,18 @@
 ``controller.avoidance``: the damper rows sensed in the loop, on a kernel specialization of
 its own (so in the slow tier, and in a file of its own, which pytest-xdist's ``loadfile``
 gives a worker of its own). The shipped crowded8 in both modes, with every fault and a
-rigid grasp; the same periods to the bit."""
+rigid grasp; the same periods to the bit. Then that no kernel compiled both for borrowed
+and for ordinary arrays."""
 
 from __future__ import annotations
 
-import pytest
+import gc
 
+import pytest
+from numba import types
+from numba.core.registry import CPUDispatcher
+
+from iiwa_coop.jit import BorrowedArray
 from iiwa_coop.run.sim import simulate
 from tests.test_compiled_loop import EVERY_FAULT_IN_1_S, _assert_same, _compiled_run, _scenario
 
@@ -54,3 +60,38 @@ def test_avoidance_runs_the_same_in_both_loops(name, overrides, handed_back):
     assert periods_compiled == rollout.control_steps - 1 - handed_back
     assert rollout.series["avoidance_rows"].any()
     _assert_same(simulate(s, loop="reference"), rollout)
+
+
+def _kernels_compiled_both_ways() -> list[str]:
+    """The project's kernels that this process compiled both for borrowed arrays
+    (:class:`iiwa_coop.jit.BorrowedArray`) and for ordinary ones."""
+
+    def lends(kind) -> bool:
+        if isinstance(kind, BorrowedArray):
+            return True
+        return isinstance(kind, types.BaseTuple) and any(lends(t) for t in kind.types)
+
+    both = []
+    for kernel in (k for k in gc.get_objects() if isinstance(k, CPUDispatcher)):
+        name = f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}"
+        kinds = {any(lends(t) for t in sig) for sig in kernel.signatures}
+        if name.startswith("iiwa_coop.") and kinds == {True, False}:
+            both.append(name)
+    return sorted(both)
+
+
+@pytest.mark.slow  # the pose task's and the pinv foil's specializations
+def test_no_kernel_compiles_for_both_borrowed_and_ordinary_arrays():
+    """Each compile of a kernel optimizes the code of all its callees again, so a kernel
+    that both Python and a borrowing kernel call takes ordinary arrays from both
+    (``iiwa_coop.jit.ordinary``). Checked after this file's runs (avoidance, every fault,
+    least squares, both modes) and the position and pose tasks, ``rnn`` and ``pinv``,
+    each in both loops."""
+    cases = [
+        ("circle10", "mode=physics"), ("circle10_pose",), ("circle10", "controller.method=pinv")
+    ]  # fmt: skip
+    for name, *overrides in cases:
+        s = _scenario(name, "duration=0.1", *overrides)
+        assert simulate(s, loop="reference").status == "completed"
+        assert _compiled_run(s)[0].status == "completed"
+    assert _kernels_compiled_both_ways() == []

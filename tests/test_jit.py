@@ -1,6 +1,6 @@
 """iiwa_coop.jit: ``row_or_none``, a kernel argument that may be None, with its callee
 compiled once for the argument's type; ``borrowed``, views of a kernel's arrays without
-reference counts, and ``keep_alive``."""
+reference counts (of a type numba counts no references of), and ``keep_alive``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from iiwa_coop.jit import borrowed, keep_alive, njit, row_or_none
+from iiwa_coop.jit import BorrowedArray, borrowed, keep_alive, njit, ordinary, row_or_none
 
 
 def _leaf():
@@ -89,6 +89,64 @@ def test_a_borrowed_tree_views_the_same_memory_without_reference_counts():
     assert nothing and count == 7 and total == 3.0
     assert shape == pair.b.shape and strides == pair.b.strides
     assert a[0] == 1.0 and pair.b[1, 0] == 2.0 and pair.b.base[2, 0] == 2.0
+
+
+@numba.njit
+def _weighted(pair, n):
+    """A callee that binds its arguments, with control flow that numba's pruning of
+    reference counts leaves alone."""
+    t = 0.0
+    for i in range(n):
+        if pair.a[i % pair.a.shape[0]] > 0.5:
+            t += pair.b[i % pair.b.shape[0], 0]
+        else:
+            t -= 1.0
+    return t
+
+
+@numba.njit
+def _passes(pair, n):
+    return _weighted(pair, n)
+
+
+@numba.njit
+def _passes_borrowed(pair, n):
+    return _weighted(borrowed(pair), n)
+
+
+def test_a_callee_of_borrowed_arrays_counts_no_references():
+    """``borrowed`` arrays are of a type (``BorrowedArray``) that numba counts no
+    references of: its callee's code has none of the atomic adds and subtracts that the
+    same callee of ordinary arrays has."""
+    pair = _Pair(np.array([1.0, 0.0, 1.0]), np.ones((2, 2)))
+    assert _passes(pair, 10) == _passes_borrowed(pair, 10) == 4.0
+    plain, lent = _weighted.signatures
+    assert isinstance(lent[0][0], BorrowedArray) and not isinstance(plain[0][0], BorrowedArray)
+    counts = {}
+    for sig in (plain, lent):
+        code = _weighted.inspect_llvm(sig)
+        counts[sig] = (code.count("call void @NRT_incref"), code.count("call void @NRT_decref"))
+    assert min(counts[plain]) > 0 and counts[lent] == (0, 0)
+
+
+def test_ordinary_gives_a_borrowing_kernels_callee_the_types_python_gives_it():
+    """A callee that Python calls too compiles once where the borrowing kernel passes it
+    ``ordinary`` views, and once more where it passes borrowed ones (each compile
+    optimizes the code of all its callees again)."""
+    callee = numba.njit(_weighted.py_func)
+
+    @numba.njit
+    def lends_ordinary(pair, n):
+        return callee(ordinary(borrowed(pair)), n)
+
+    @numba.njit
+    def lends(pair, n):
+        return callee(borrowed(pair), n)
+
+    pair = _Pair(np.array([1.0, 0.0, 1.0]), np.ones((2, 2)))
+    assert callee(pair, 10) == 4.0 and len(callee.signatures) == 1
+    assert lends_ordinary(pair, 10) == 4.0 and len(callee.signatures) == 1
+    assert lends(pair, 10) == 4.0 and len(callee.signatures) == 2
 
 
 @numba.njit

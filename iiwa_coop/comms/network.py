@@ -34,7 +34,7 @@ import numpy as np
 
 from iiwa_coop.comms.faults import FaultPlan, network_faults_into
 from iiwa_coop.comms.topology import Schedule
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import njit, ordinary
 
 
 @dataclass(frozen=True)
@@ -441,12 +441,13 @@ def mailed_delivery(net, faults, step, k, vhat, disp, rate):
     )
     mail.irregular[:] = False
     mail.counts[:] = 0
-    _deliver(
+    # the types that Network.exchange gives _deliver (iiwa_coop.jit.ordinary): compiled once
+    _deliver(*ordinary((
         step, delay, mail.up, mail.lost, mail.src, mail.dst, mail.sent_vhat, mail.sent_disp,
         mail.sent_rate, mail.box_vhat, mail.box_disp, mail.box_rate, mail.sent_step,
         mail.age_prev, mail.out_dst, mail.out_vhat, mail.out_disp, mail.out_rate,
         mail.irregular, mail.counts,
-    )  # fmt: skip
+    )))  # fmt: skip
     n = mail.counts[0]
     for i in range(net.heard_leaders.size):
         net.heard_leaders[i] = net.leaders[k, i] and not mail.lost_leaders[i]

@@ -68,7 +68,7 @@ from numba.extending import overload
 from iiwa_coop.control.eigen import free_gram_into, sym_eig, sym_eig_warm
 from iiwa_coop.control.qp import ArmQPs, Inequalities
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import borrowed, keep_alive, njit, row_or_none
+from iiwa_coop.jit import borrowed, keep_alive, njit, ordinary, row_or_none
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""
@@ -418,8 +418,9 @@ def _advance_rows(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap, work):
     rows = RowState(a, b, mode, n_task, held)
     _place_rows(jac_r, u_r, lam_r, rows)
     steps, n_held = _advance_arm(
-        jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, work.piece, None, rows
-    )
+        jac_r, u_r, lo, hi, x, lam_r, tau_total, tau_cap, SWITCH_BAND_W, borrowed(work.piece),
+        None, rows,
+    )  # fmt: skip
     for r in range(n_task):
         lam[r] = lam_r[r]
     r = n_task
@@ -632,7 +633,7 @@ def _piece_eigen_into(jac, mode, basis, jtb, kmat, umat, rows, n_task):
 
         def cold(jac, mode, basis, jtb, kmat, umat, rows, n_task):
             free_gram_into(jac, mode, kmat)
-            sym_eig(kmat, umat)
+            sym_eig(*ordinary((kmat, umat)))  # as pinv_clipped_into's: compiled once
 
         return cold
     return lambda jac, mode, basis, jtb, kmat, umat, rows, n_task: sym_eig_warm(
@@ -789,7 +790,7 @@ def _advance_piece(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, 
                 jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, row_work
             )
     return _advance_arm(
-        jac, u, lo, hi, x, lam, tau_total, tau_cap, SWITCH_BAND_W, pieces, None, None
+        jac, u, lo, hi, x, lam, tau_total, tau_cap, SWITCH_BAND_W, borrowed(pieces), None, None
     )
 
 

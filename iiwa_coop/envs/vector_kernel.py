@@ -39,7 +39,7 @@ import numpy as np
 from numba import carray
 
 from iiwa_coop.envs.episode import Episode, reward_terms_into
-from iiwa_coop.jit import borrowed, njit
+from iiwa_coop.jit import borrowed, njit, ordinary
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
@@ -404,7 +404,7 @@ def step_episodes(
         if record:
             rec = _recorder(h, row, n)
             record_head(rec, rows[i], k * dt_s, q, x, ee_pos, path_d[k], path_v[k])
-            rotations_to_quats_into(site_xmat, h.site_ids, h.ee_quat)
+            rotations_to_quats_into(*ordinary((site_xmat, h.site_ids, h.ee_quat)))
             row2(rec[18], rows[i], h.ee_quat)
             if h.physics:
                 record_physics(rec, rows[i], s)
