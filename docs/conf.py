@@ -46,7 +46,7 @@ nitpick_ignore_regex = [
     (
         r"py:.*",
         r"(np|numpy|mujoco|pathlib|os|types|collections|xml|yaml|matplotlib|pydantic"
-        r"|pydantic_core|networkx|gymnasium|pettingzoo|argparse|PIL|rerun|rr)\..*",
+        r"|pydantic_core|networkx|gymnasium|pettingzoo|argparse|PIL|rerun|rr|numba)\..*",
     ),
     # names that signatures show as written in annotations: type aliases, the schema's
     # annotated types and their arguments, names imported from other libraries
