@@ -80,7 +80,7 @@ from iiwa_coop.control.rnn import (
     rows_or_none,
 )
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import borrowed, njit
+from iiwa_coop.jit import borrowed, njit, ordinary
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
 
@@ -1024,15 +1024,17 @@ def _task_kernel(
     c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
-    """:func:`_task_stage` from flat arguments (the entry before a Python solve)."""
-    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
-    obs = ObserverState(
+    """:func:`_task_stage` from flat arguments (the entry before a Python solve), borrowed
+    as :func:`rnn_period` borrows them (the stage then compiles once for both)."""
+    msgs = borrowed(Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders))
+    obs = borrowed(ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    )
-    work = PeriodArrays(
+    ))  # fmt: skip
+    work = borrowed(PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    )  # fmt: skip
+    ))  # fmt: skip
+    v_d, d_0, disp, q, qp_params, lever = borrowed((v_d, d_0, disp, q, qp_params, lever))
     return _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r)
 
 
@@ -1044,15 +1046,17 @@ def _finish_kernel(
     infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
 ):  # fmt: skip
     """:func:`_finish_stage` from flat arguments (the entry after a Python solve); the
-    rows' arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none."""
-    obs = ObserverState(
+    rows' arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none; borrowed as
+    :func:`rnn_period` borrows them."""
+    obs = borrowed(ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    )
-    work = PeriodArrays(
+    ))  # fmt: skip
+    work = borrowed(PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    )  # fmt: skip
-    rows = rows_or_none(row_a, row_b, row_mu, row_n)
+    ))  # fmt: skip
+    jac, qp_params, x, lam, linear = borrowed((jac, qp_params, x, lam, linear))
+    rows = borrowed(rows_or_none(row_a, row_b, row_mu, row_n))
     return _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
 
 
@@ -1094,7 +1098,7 @@ def rnn_period(
         return
     out.delivered = True
     if pinv is not None:  # None: compiled without the foil (numba prunes it)
-        pinv_clipped_into(jac, work.u, work.lo, work.hi, pinv[0], x)
+        pinv_clipped_into(*ordinary((jac, work.u, work.lo, work.hi, pinv[0], x)))  # as Python's
         out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)
