@@ -1098,7 +1098,8 @@ def rnn_period(
         return
     out.delivered = True
     if pinv is not None:  # None: compiled without the foil (numba prunes it)
-        pinv_clipped_into(*ordinary((jac, work.u, work.lo, work.hi, pinv[0], x)))  # as Python's
+        plain = ordinary(work)  # the types Python gives pinv_clipped_into: compiled once
+        pinv_clipped_into(ordinary(jac), plain.u, plain.lo, plain.hi, pinv[0], ordinary(x))
         out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)
