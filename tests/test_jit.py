@@ -126,7 +126,7 @@ def test_a_callee_of_borrowed_arrays_counts_no_references():
     for sig in (plain, lent):
         code = _weighted.inspect_llvm(sig)
         counts[sig] = (code.count("call void @NRT_incref"), code.count("call void @NRT_decref"))
-    assert min(counts[plain]) > 0 and counts[lent] == (0, 0)
+    assert sum(counts[plain]) > 0 and counts[lent] == (0, 0)  # numba 0.59 prunes the increfs
 
 
 def test_ordinary_gives_a_borrowing_kernels_callee_the_types_python_gives_it():
