@@ -1,8 +1,9 @@
 """numba's ``njit``, with the compile cache that importing :mod:`iiwa_coop` chose and
 numpy's error model, whether a kernel's code is compiled or cached (:func:`is_compiled`),
 :func:`row_or_none`, for an argument that may be None, :func:`borrowed`, views of a
-kernel's arrays without their reference counts (:class:`BorrowedArray`), and
-:func:`ordinary`, the same views typed as ordinary arrays again.
+kernel's arrays without their reference counts (:class:`BorrowedArray`),
+:func:`ordinary`, the same views typed as ordinary arrays again, and :func:`borrowing`,
+a kernel whose arrays from Python arrive borrowed.
 
 Every kernel asks for ``cache=True``; where no folder can hold numba's cache
 (``IIWA_COOP_NUMBA_CACHE=off``), the kernels compile without one instead of raising.
@@ -15,10 +16,12 @@ from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
 import numba
+from llvmlite import ir
 from numba import types
-from numba.core import cgutils
+from numba.core import cgutils, sigutils
 from numba.core.datamodel.models import StructModel
-from numba.extending import intrinsic, lower_cast, overload, register_model
+from numba.core.registry import CPUDispatcher
+from numba.extending import NativeValue, intrinsic, lower_cast, overload, register_model, unbox
 
 CACHE_ON = os.environ.get("IIWA_COOP_NUMBA_CACHE") != "off"
 _Tree = TypeVar("_Tree")
@@ -37,11 +40,47 @@ def njit(*args: Any, **options: Any) -> Any:
     return numba.njit(*args, **options)
 
 
+def borrowing(*args: Any, **options: Any) -> Any:
+    """:func:`njit` for a kernel that Python calls with arrays (in tuples and named tuples
+    too): it compiles for their :func:`borrowed` types, so that its arguments themselves
+    carry no reference counts (:class:`BorrowingKernel`)."""
+    cache = options.pop("cache", False) and CACHE_ON
+    target_options = {"nopython": True, "boundscheck": None, "error_model": "numpy", **options}
+
+    def kernel(function: Callable) -> BorrowingKernel:
+        dispatcher = BorrowingKernel(function, targetoptions=target_options)
+        if cache:
+            dispatcher.enable_caching()
+        return dispatcher
+
+    return kernel(*args) if args else kernel
+
+
+class BorrowingKernel(CPUDispatcher):
+    """A kernel whose arrays from Python arrive borrowed (:func:`borrowing`): numba's
+    dispatcher, which compiles each call's argument types with :class:`BorrowedArray` for
+    their arrays and files the code under the types Python's values have. Its arguments
+    are views that Python's caller holds for the call, as :func:`borrowed` of them in the
+    kernel would be, but they stay arguments: numba prunes a branch on ``x is None`` only
+    where ``x`` is an argument, and a kernel that borrowed its arguments into new names
+    had to call another kernel, whose code numba then optimizes a second time."""
+
+    def compile(self, sig: Any) -> Any:
+        kinds, return_kind = sigutils.normalize_signature(sig)
+        lent = tuple(_with_arrays(kind, _as_borrowed) for kind in kinds)
+        entry = super().compile(lent if return_kind is None else return_kind(*lent))
+        dispatch = cast(Any, self)._insert  # numba's C dispatcher's table of types
+        dispatch([kind._code for kind in kinds], entry, False)  # filed under Python's types
+        return entry
+
+
 def is_compiled(kernel: Any, args: tuple) -> bool:
     """Whether ``kernel``'s code for the types of ``args`` is compiled in this process or
     in numba's on-disk cache (so that a call costs no compile); False where the cache
     cannot say."""
     kinds = tuple(numba.typeof(arg) for arg in args)
+    if isinstance(kernel, BorrowingKernel):
+        kinds = tuple(_with_arrays(kind, _as_borrowed) for kind in kinds)
     if kinds in kernel.overloads:
         return True
     try:
@@ -104,6 +143,25 @@ def _same_array(context: Any, builder: Any, from_kind: Any, to_kind: Any, value:
     """A borrowed array as an ordinary one (where numba unifies the two, its meminfo is
     null), or an ordinary one as borrowed (its count kept by its owner): the same value."""
     return value
+
+
+@unbox(BorrowedArray)
+def _unbox_borrowed(kind: Any, obj: Any, c: Any) -> NativeValue:
+    """A numpy array from Python as a :class:`BorrowedArray`: numba's own unboxing, but
+    with numba's adaptor for arrays without a meminfo (the caller holds the array)."""
+    view = c.context.make_array(kind)(c.context, c.builder)
+    adapt = cgutils.get_or_insert_function(
+        c.builder.module, ir.FunctionType(ir.IntType(32), [c.pyapi.pyobj, c.pyapi.voidptr]),
+        "numba_adapt_ndarray",
+    )  # fmt: skip
+    code = c.builder.call(adapt, (obj, c.builder.bitcast(view._getpointer(), c.pyapi.voidptr)))
+    itemsize = view.itemsize.type(numba.np.numpy_support.as_dtype(kind.dtype).itemsize)
+    failed = c.builder.or_(
+        cgutils.is_not_null(c.builder, code), c.builder.icmp_unsigned("!=", view.itemsize, itemsize)
+    )
+    with c.builder.if_then(failed, likely=False):
+        c.pyapi.err_set_string("PyExc_TypeError", "not an array of the kernel's type")
+    return NativeValue(c.builder.load(view._getpointer()), is_error=failed)
 
 
 def _borrowed(typingctx: Any, tree: Any) -> Any:

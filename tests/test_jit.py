@@ -1,9 +1,11 @@
 """iiwa_coop.jit: ``row_or_none``, a kernel argument that may be None, with its callee
 compiled once for the argument's type; ``borrowed``, views of a kernel's arrays without
-reference counts (of a type numba counts no references of), and ``keep_alive``."""
+reference counts (of a type numba counts no references of), and ``keep_alive``;
+``borrowing``, a kernel whose arguments from Python arrive borrowed."""
 
 from __future__ import annotations
 
+import sys
 from typing import NamedTuple
 
 import numba
@@ -11,7 +13,17 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from iiwa_coop.jit import BorrowedArray, borrowed, keep_alive, njit, ordinary, row_or_none
+from iiwa_coop.jit import (
+    BorrowedArray,
+    BorrowingKernel,
+    borrowed,
+    borrowing,
+    is_compiled,
+    keep_alive,
+    njit,
+    ordinary,
+    row_or_none,
+)
 
 
 def _leaf():
@@ -177,3 +189,54 @@ def test_the_kernels_use_numpys_error_model():
         return a / b
 
     assert ratio(1.0, 0.0) == np.inf and np.isnan(ratio(0.0, 0.0))
+
+
+def _lends(pair, n, weight):
+    """What a kernel sees of its arguments: their reference counts (0: none), the callee's
+    total, plus ``weight[0]`` where it is given (``weight[0]`` does not type for None, so
+    the branch must be pruned), and the strides of ``pair.b``, after a write to it."""
+    counts = (_meminfo(pair.a), _meminfo(pair.b))
+    pair.b[1, 0] = 2.0
+    if weight is None:
+        return counts, _weighted(pair, n), pair.b.strides
+    return counts, _weighted(pair, n) + weight[0], pair.b.strides
+
+
+def test_a_borrowing_kernel_takes_pythons_arrays_without_reference_counts():
+    """Its arguments are Python's arrays, typed borrowed: the same memory (a strided view
+    too), no count in the kernel's code, none taken of Python's objects, and a branch on
+    an argument's None pruned, as for any argument; the same function under ``njit``
+    counts its arrays."""
+    kernel, plain = borrowing(_lends), njit(_lends)
+    pair = _Pair(np.array([1.0, 0.0, 1.0]), np.zeros((4, 2))[::2])  # b: every other row
+    held = sys.getrefcount(pair.a), sys.getrefcount(pair.b)
+    counts, total, strides = kernel(pair, 10, None)
+    assert counts == (0, 0) and total == 3 * 2.0 - 3.0  # b[1, 0] at i = 3, 5, 9; a 0 at 1, 4, 7
+    assert strides == pair.b.strides and pair.b.base[2, 0] == 2.0
+    assert (sys.getrefcount(pair.a), sys.getrefcount(pair.b)) == held
+    assert kernel(pair, 10, np.array([0.5]))[1] == total + 0.5
+    assert plain(pair, 10, None)[1] == total and plain(pair, 10, None)[0] != (0, 0)
+    assert len(kernel.signatures) == 2
+    for sig in kernel.signatures:
+        assert isinstance(sig[0][0], BorrowedArray)
+        assert "@NRT_incref" not in kernel.inspect_llvm(sig).replace("declare void @NRT_i", "")
+    assert "call void @NRT_incref" in plain.inspect_llvm(plain.signatures[0])
+
+
+@borrowing(cache=True)
+def _cached_sum(pair):
+    return pair.a.sum() + pair.b.sum()
+
+
+def test_a_borrowing_kernels_code_is_cached_and_loaded_for_pythons_types():
+    """Compiled with the cache on, its borrowed signature is in numba's index, found by
+    ``is_compiled`` for Python's values; a fresh dispatcher of the same function loads it
+    from there and runs it without compiling."""
+    pair = _Pair(np.ones(3), np.ones((2, 2)))
+    assert _cached_sum(pair) == 7.0
+    fresh = BorrowingKernel(_cached_sum.py_func, targetoptions=_cached_sum.targetoptions)
+    fresh.enable_caching()
+    assert is_compiled(fresh, (pair,))
+    assert not is_compiled(fresh, (_Pair(np.ones(3, dtype=np.int8), np.ones((2, 2))),))
+    assert fresh(pair) == 7.0 and sum(fresh._cache_hits.values()) == 1
+    assert not fresh._cache_misses

@@ -44,7 +44,7 @@ from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
 from iiwa_coop.control.qp import solve_exact, solve_exact_rows
 from iiwa_coop.control.rnn import row_fault
-from iiwa_coop.jit import borrowed, is_compiled, njit, ordinary
+from iiwa_coop.jit import borrowing, is_compiled, njit, ordinary
 from iiwa_coop.world.capi import (
     DataFields,
     c_api_problem_once,
@@ -327,7 +327,7 @@ def period_args(s, c, old, new, heard, ramp_on, d_0, v_d, lever, k_r, rows):
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def run_periods(
     first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure,
     avoid,
@@ -343,19 +343,9 @@ def run_periods(
     :class:`FaultPeriods`, their draws taken ahead from ``first``; ``unsure`` the arms that
     the certificate leaves unsure, :class:`UnsureArms`, their rows flagged infeasible until
     :func:`decide_unsure`); ``avoid`` the damper rows, :class:`AvoidancePeriods`, or None).
+    The arrays arrive borrowed (:func:`iiwa_coop.jit.borrowing`).
     Returns ``(how, k, flip, row)``: how the chunk ended (:data:`RAN`, k =
     last + 1, or the period k handed over), the next work set and row."""
-    arrays = borrowed((q_kin, path, reference, s, c, pose, rec, f, unsure, avoid))
-    return _periods(first, last, dt_s, every, row, flip, *arrays)
-
-
-@njit(cache=True, nogil=True)
-def _periods(
-    first, last, dt_s, every, row, flip, q_kin, path, reference, s, c, pose, rec, f, unsure,
-    avoid,
-):  # fmt: skip
-    """:func:`run_periods` on views of its arrays without reference counts
-    (:func:`iiwa_coop.jit.borrowed`)."""
     path_first, path_d, path_v = path
     ref_first, ref_d, ref_v = reference
     held = np.zeros(q_kin.shape)  # hold's command
