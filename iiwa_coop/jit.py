@@ -1,9 +1,8 @@
 """numba's ``njit``, with the compile cache that importing :mod:`iiwa_coop` chose and
 numpy's error model, whether a kernel's code is compiled or cached (:func:`is_compiled`),
 :func:`row_or_none`, for an argument that may be None, :func:`borrowed`, views of a
-kernel's arrays without their reference counts (:class:`BorrowedArray`),
-:func:`ordinary`, the same views typed as ordinary arrays again, and :func:`borrowing`,
-a kernel whose arrays from Python arrive borrowed.
+kernel's arrays without their reference counts (:class:`BorrowedArray`), and
+:func:`borrowing`, a kernel whose arrays from Python arrive borrowed.
 
 Every kernel asks for ``cache=True``; where no folder can hold numba's cache
 (``IIWA_COOP_NUMBA_CACHE=off``), the kernels compile without one instead of raising.
@@ -57,13 +56,21 @@ def borrowing(*args: Any, **options: Any) -> Any:
 
 
 class BorrowingKernel(CPUDispatcher):
-    """A kernel whose arrays from Python arrive borrowed (:func:`borrowing`): numba's
-    dispatcher, which compiles each call's argument types with :class:`BorrowedArray` for
-    their arrays and files the code under the types Python's values have. Its arguments
-    are views that Python's caller holds for the call, as :func:`borrowed` of them in the
-    kernel would be, but they stay arguments: numba prunes a branch on ``x is None`` only
-    where ``x`` is an argument, and a kernel that borrowed its arguments into new names
-    had to call another kernel, whose code numba then optimizes a second time."""
+    """A kernel whose arrays arrive borrowed (:func:`borrowing`): numba's dispatcher,
+    which compiles each call's argument types with :class:`BorrowedArray` for their
+    arrays and files the code under the types Python's values have.
+
+    - Its arguments are views that the caller holds for the call, as :func:`borrowed` of
+      them in the kernel would be, but they stay arguments: numba prunes a branch on
+      ``x is None`` only where ``x`` is an argument (a kernel that borrowed its arguments
+      into new names had to call an inner kernel, whose code numba then optimized and
+      compiled a second time in the outer one's).
+    - A kernel's call passes its arrays, borrowed or its own, as borrowed too (the same
+      value), so one compile serves Python and every kernel that calls it. numba does not
+      convert named tuples: a kernel borrows a named tuple of its own arrays first. A kernel under
+      :func:`njit` that both call compiles once more for borrowed arrays, and each compile
+      optimizes the code of all its callees again.
+    - Never return an argument, or a view of one, to Python: it is not the kernel's."""
 
     def compile(self, sig: Any) -> Any:
         kinds, return_kind = sigutils.normalize_signature(sig)
@@ -140,8 +147,9 @@ class _BorrowedArrayModel(StructModel):
 @lower_cast(BorrowedArray, types.Array)
 @lower_cast(types.Array, BorrowedArray)
 def _same_array(context: Any, builder: Any, from_kind: Any, to_kind: Any, value: Any) -> Any:
-    """A borrowed array as an ordinary one (where numba unifies the two, its meminfo is
-    null), or an ordinary one as borrowed (its count kept by its owner): the same value."""
+    """A borrowed array as an ordinary one (where numba unifies the two: its meminfo is
+    null, or its owner's), or an ordinary one as borrowed (a kernel's array that it
+    passes to a :class:`BorrowingKernel`, counted by the caller): the same value."""
     return value
 
 
@@ -206,10 +214,6 @@ def _as_borrowed(kind: Any) -> BorrowedArray:
     return BorrowedArray(kind.dtype, kind.ndim, kind.layout, not kind.mutable, kind.aligned)
 
 
-def _as_ordinary(kind: Any) -> Any:
-    return types.Array(kind.dtype, kind.ndim, kind.layout, not kind.mutable, aligned=kind.aligned)
-
-
 def _borrow(context: Any, builder: Any, kind: Any, out_kind: Any, value: Any) -> Any:
     """The value of ``kind`` as ``out_kind`` (borrowed arrays): each array's fields
     but its meminfo and parent, which are null."""
@@ -230,23 +234,6 @@ def _borrow(context: Any, builder: Any, kind: Any, out_kind: Any, value: Any) ->
         return out
     context.nrt.incref(builder, kind, value)  # the caller releases what an intrinsic returns
     return value
-
-
-def _ordinary(typingctx: Any, tree: Any) -> Any:
-    """``tree`` with each :class:`BorrowedArray` typed as an ordinary array again (its
-    meminfo stays null, and its counting is a call that finds no count): for a call from
-    a borrowing kernel to a kernel that Python calls too, which numba then compiles once,
-    for ordinary arrays, instead of once more for borrowed ones (each compile of a kernel
-    optimizes the code of all its callees again)."""
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        context.nrt.incref(builder, sig.return_type, args[0])  # the caller releases it
-        return args[0]  # the same machine value: the types differ in their meminfo only
-
-    return _with_arrays(tree, _as_ordinary)(tree), codegen
-
-
-ordinary: Callable[[_Tree], _Tree] = cast(Any, intrinsic(_ordinary))
 
 
 def _keep_alive(typingctx: Any, tree: Any) -> Any:

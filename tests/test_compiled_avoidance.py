@@ -83,12 +83,13 @@ def _kernels_compiled_both_ways() -> list[str]:
 @pytest.mark.slow  # the pose task's and the pinv foil's specializations
 def test_no_kernel_compiles_for_both_borrowed_and_ordinary_arrays():
     """Each compile of a kernel optimizes the code of all its callees again, so a kernel
-    that both Python and a borrowing kernel call takes ordinary arrays from both
-    (``iiwa_coop.jit.ordinary``). Checked after this file's runs (avoidance, every fault,
-    least squares, both modes) and the position and pose tasks, ``rnn`` and ``pinv``,
-    each in both loops. numba sees a callee's types only where it compiles the caller: a
-    caller loaded from its cache brings its callees' code along, so the check bites with an
-    empty cache (CI's first run), and a warm one finds less."""
+    that both Python and a borrowing kernel call is itself one
+    (``iiwa_coop.jit.borrowing``): it compiles for borrowed arrays only. Checked after
+    this file's runs (avoidance, every fault, least squares, both modes) and the position
+    and pose tasks, ``rnn`` and ``pinv``, each in both loops. numba sees a callee's
+    types only where it compiles the caller: a caller loaded from its cache brings its
+    callees' code along, so the check bites with an empty cache (CI's first run), and a
+    warm one, or one that another worker fills, finds less."""
     cases = [
         ("circle10", "mode=physics"), ("circle10_pose",), ("circle10", "controller.method=pinv")
     ]  # fmt: skip

@@ -391,7 +391,8 @@ def test_the_readable_observer_replays_a_whole_run(name):
 # The compiled entries' flat arguments and the containers they are spread from
 # ---------------------------------------------------------------------------------------
 
-KERNELS = ("_task_kernel", "_finish_kernel", "rnn_period")
+KERNELS = ("rnn_period",)
+STAGES = ("_task_stage", "_finish_stage")  # the split period's, given the containers
 CONTAINERS = {"Messages": Messages, "ObserverState": ObserverState, "PeriodArrays": PeriodArrays}
 
 
@@ -421,8 +422,6 @@ def test_the_entries_that_take_spread_containers_are_the_ones_checked():
     }
     assert spread == set(KERNELS)
     assert set(_rebuilt(controller_module.rnn_period)) == set(CONTAINERS)
-    assert set(_rebuilt(controller_module._task_kernel)) == set(CONTAINERS)
-    assert set(_rebuilt(controller_module._finish_kernel)) == {"ObserverState", "PeriodArrays"}
 
 
 @pytest.mark.parametrize("name", KERNELS)
@@ -479,7 +478,23 @@ def _assert_named_right(kernel, args: tuple, solver) -> None:
     for name, value in bound.items():
         if name in PeriodInputs._fields:
             assert value is getattr(inputs, name), name
-        elif kernel.__name__ == "_finish_kernel" and name == "linear":  # the split's zeros
+        else:
+            assert value is named[name], name
+
+
+def _assert_stage_named_right(kernel, args: tuple, solver) -> None:
+    """Each of ``args`` handed to a split period's stage is what its parameter's name
+    says: the containers themselves, a :class:`PeriodInputs` field, the solver's own state
+    (by identity), or the split's zero linear term."""
+    bound = inspect.signature(kernel.py_func).bind(*args).arguments
+    inputs, rnn = solver.inputs, solver.rnn
+    named = {"msgs": inputs.messages, "obs": inputs.observer, "work": inputs.work}
+    named |= {"target": inputs.v_d, "target_disp": inputs.d_0, "x": rnn.x, "lam": rnn.lam}
+    named["rows"] = None  # circle10 runs without controller.avoidance
+    for name, value in bound.items():
+        if name in PeriodInputs._fields:
+            assert value is getattr(inputs, name), name
+        elif name == "linear":  # the split's zeros
             assert value.shape == rnn.x.shape and not value.any(), name
         else:
             assert value is named[name], name
@@ -490,18 +505,20 @@ def test_each_argument_the_kernels_get_is_the_one_their_signature_names(
     circle10, monkeypatch, fused
 ):
     """A few periods through the RNN's one-call period and the split one, each compiled
-    entry checking what it is handed before it runs (:func:`_assert_named_right`), so
-    that a call that spreads its arguments in another order fails here."""
+    entry checking what it is handed before it runs (:func:`_assert_named_right`,
+    :func:`_assert_stage_named_right`), so that a call that spreads its arguments in
+    another order fails here."""
     s, scene = circle10
     checked: list[str] = []
     kind = RecordingRNN if fused else RecordingSplitRNN
     resolution = Resolution(infeasible="least_squares")  # the RNN's slack is passed
     solver = kind(s.arms.count, s.controller.eps, s.controller.rnn_step, resolution)
-    for name in KERNELS:
+    check = _assert_named_right if fused else _assert_stage_named_right
+    for name in KERNELS if fused else STAGES:  # (rnn_period compiles a call of each stage)
         kernel = getattr(controller_module, name)
 
         def checking(*args, _kernel=kernel):
-            _assert_named_right(_kernel, args, solver)
+            check(_kernel, args, solver)
             checked.append(_kernel.__name__)
             return _kernel(*args)
 
@@ -511,7 +528,7 @@ def test_each_argument_the_kernels_get_is_the_one_their_signature_names(
     controller.reset(loop.sense())
     for step in range(3):
         loop.step(controller.command(step * DT_S, loop.sense(), DT_S).copy())
-    assert checked == (["rnn_period"] if fused else ["_task_kernel", "_finish_kernel"]) * 3
+    assert checked == (["rnn_period"] if fused else ["_task_stage", "_finish_stage"]) * 3
 
 
 @pytest.mark.parametrize("n_task", [3, 6])

@@ -1,7 +1,8 @@
 """iiwa_coop.jit: ``row_or_none``, a kernel argument that may be None, with its callee
 compiled once for the argument's type; ``borrowed``, views of a kernel's arrays without
 reference counts (of a type numba counts no references of), and ``keep_alive``;
-``borrowing``, a kernel whose arguments from Python arrive borrowed."""
+``borrowing``, a kernel whose arguments from Python arrive borrowed, compiled once for
+Python's calls and kernels'."""
 
 from __future__ import annotations
 
@@ -21,7 +22,6 @@ from iiwa_coop.jit import (
     is_compiled,
     keep_alive,
     njit,
-    ordinary,
     row_or_none,
 )
 
@@ -141,24 +141,37 @@ def test_a_callee_of_borrowed_arrays_counts_no_references():
     assert sum(counts[plain]) > 0 and counts[lent] == (0, 0)  # numba 0.59 prunes the increfs
 
 
-def test_ordinary_gives_a_borrowing_kernels_callee_the_types_python_gives_it():
-    """A callee that Python calls too compiles once where the borrowing kernel passes it
-    ``ordinary`` views, and once more where it passes borrowed ones (each compile
-    optimizes the code of all its callees again)."""
-    callee = numba.njit(_weighted.py_func)
+def _total(x):
+    return x.sum()
 
-    @numba.njit
-    def lends_ordinary(pair, n):
-        return callee(ordinary(borrowed(pair)), n)
+
+def test_a_borrowing_kernel_compiles_once_for_python_and_for_kernels():
+    """A kernel that Python calls and kernels call too has one signature, borrowed, for
+    Python's arrays, a kernel's borrowed views and a kernel's own arrays, which the call
+    passes as borrowed (the caller holds them; in a named tuple, which numba does not
+    convert, borrowed first): numba compiles and optimizes its code once, where a kernel
+    under ``njit`` would compile once more for borrowed arrays (and each compile
+    optimizes the code of all its callees again)."""
+    callee, total = borrowing(_weighted.py_func), borrowing(_total)
 
     @numba.njit
     def lends(pair, n):
         return callee(borrowed(pair), n)
 
+    @numba.njit
+    def owns(n):
+        pair = _Pair(np.array([1.0, 0.0, 1.0]), np.ones((2, 2)))
+        weighted = callee(borrowed(pair), n)
+        keep_alive(pair)
+        return weighted + total(np.ones(3))  # an array of its own, passed as it is
+
     pair = _Pair(np.array([1.0, 0.0, 1.0]), np.ones((2, 2)))
-    assert callee(pair, 10) == 4.0 and len(callee.signatures) == 1
-    assert lends_ordinary(pair, 10) == 4.0 and len(callee.signatures) == 1
-    assert lends(pair, 10) == 4.0 and len(callee.signatures) == 2
+    assert callee(pair, 10) == lends(pair, 10) == owns(10) - 3.0 == 4.0
+    assert total(np.ones(3)) == 3.0
+    assert len(callee.signatures) == len(total.signatures) == 1
+    plain = numba.njit(_weighted.py_func)
+    assert plain(pair, 10) == numba.njit(lambda p, n: plain(borrowed(p), n))(pair, 10)
+    assert len(plain.signatures) == 2
 
 
 @numba.njit

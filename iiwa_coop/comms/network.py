@@ -34,7 +34,7 @@ import numpy as np
 
 from iiwa_coop.comms.faults import FaultPlan, network_faults_into
 from iiwa_coop.comms.topology import Schedule
-from iiwa_coop.jit import njit, ordinary
+from iiwa_coop.jit import borrowing, njit
 
 
 @dataclass(frozen=True)
@@ -378,7 +378,7 @@ class _Mailboxes:
         )
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def _deliver(
     step, delay, up, lost, src, dst, sent_vhat, sent_disp, sent_rate, box_vhat, box_disp,
     box_rate, sent_step, age_prev, out_dst, out_vhat, out_disp, out_rate, irregular, counts,
@@ -441,13 +441,12 @@ def mailed_delivery(net, faults, step, k, vhat, disp, rate):
     )
     mail.irregular[:] = False
     mail.counts[:] = 0
-    # the types that Network.exchange gives _deliver (iiwa_coop.jit.ordinary): compiled once
-    _deliver(*ordinary((
+    _deliver(
         step, delay, mail.up, mail.lost, mail.src, mail.dst, mail.sent_vhat, mail.sent_disp,
         mail.sent_rate, mail.box_vhat, mail.box_disp, mail.box_rate, mail.sent_step,
         mail.age_prev, mail.out_dst, mail.out_vhat, mail.out_disp, mail.out_rate,
         mail.irregular, mail.counts,
-    )))  # fmt: skip
+    )  # fmt: skip
     n = mail.counts[0]
     for i in range(net.heard_leaders.size):
         net.heard_leaders[i] = net.leaders[k, i] and not mail.lost_leaders[i]

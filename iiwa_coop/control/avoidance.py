@@ -49,7 +49,7 @@ import numpy as np
 
 from iiwa_coop.control.qp import Inequalities
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.world.arm import ARM_DOF
 from iiwa_coop.world.capi import DataFields, c_api_problem_once, data_fields, function_addresses
 from iiwa_coop.world.clearance import (
@@ -202,7 +202,7 @@ class Avoidance:
             carry_into(mu, self.source)
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def damper_rows_at(rows, q, payload_pose):
     """:meth:`Avoidance.rows` in one compiled call (:class:`DamperRows` ``rows``): the
     scene's qpos at the joints ``q`` (N, 7) and the payload's pose (7,), the pairs that
@@ -225,7 +225,7 @@ def damper_rows_at(rows, q, payload_pose):
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def carry_into(mu, source):
     """``mu[i, s] = mu[i, source[i, s]]`` (the value before the call), 0 where ``source``
     is -1 (compiled)."""

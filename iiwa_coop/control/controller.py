@@ -74,13 +74,14 @@ from iiwa_coop.control.rnn import (
     PAPER,
     ProjectionRNN,
     Resolution,
+    Rows,
     advance_all_warm,
     advance_resolved,
     check_inputs,
     rows_or_none,
 )
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import borrowed, njit, ordinary
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.trajectory import Trajectory
 from iiwa_coop.world.arm import ARM_DOF
 
@@ -402,12 +403,11 @@ class SplitPeriod:
         raise NotImplementedError
 
     def period(self, inputs: PeriodInputs, dt_s: float) -> tuple[np.ndarray, PeriodStatus]:
-        m, o, w = inputs.messages, inputs.observer, inputs.work
-        refs = (
-            inputs.v_d, inputs.d_0, inputs.disp, inputs.q, inputs.jac, inputs.qp_params,
-            inputs.lever, inputs.k_r,
-        )  # fmt: skip
-        if not _task_kernel(*m, *o, *refs, *w):
+        o, w = inputs.observer, inputs.work
+        if not _task_stage(
+            inputs.messages, o, inputs.v_d, inputs.d_0, inputs.disp, inputs.q,
+            inputs.qp_params, w, inputs.lever, inputs.k_r,
+        ):  # fmt: skip
             return inputs.work.u, PeriodStatus(False, 0, 0, 0)
         linear = None
         if self.resolution.redundancy == "centring":
@@ -417,10 +417,8 @@ class SplitPeriod:
         rows = inputs.rows
         x = self.solve(ArmQPs.unchecked(inputs.jac, w.u, w.lo, w.hi, linear, rows), dt_s)
         lin = np.zeros_like(x) if linear is None else linear
-        flat: _RowArrays = (None, None, None, None)
-        if rows is not None:
-            flat = (rows.a, rows.b, self.mu, rows.count)
-        n_unsure = _finish_kernel(*o, inputs.jac, inputs.qp_params, x, self.lam, lin, *flat, *w)
+        mu_rows = None if rows is None else Rows(rows.a, rows.b, self.mu, rows.count)
+        n_unsure = _finish_stage(o, inputs.jac, inputs.qp_params, x, self.lam, lin, w, mu_rows)
         return x, PeriodStatus(True, 0, 0, n_unsure)
 
     _mu: np.ndarray  # (N, P) the rows' multipliers of the last solve
@@ -592,7 +590,7 @@ singular values below ``sqrt(7 eps) = 3.9e-8`` times the largest, where numpy's 
 its square, and ``J^+ u`` is clipped to the bounds either way."""
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def pinv_clipped_into(jac, u, lo, hi, rtol, x):
     """``x_i = clip(J_i^+ u_i, lo_i, hi_i)`` for each arm (``jac`` (N, n, m)): the
     minimum-norm solution of (12a), ``J^T U diag(1 / kappa) U^T u`` over ``J J^T = U
@@ -899,7 +897,7 @@ def _messages(heard: Delivery) -> Messages:
 # ---------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
     (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm.
@@ -983,7 +981,7 @@ def _heard_rates(msgs, command_rate, out):
                 out[i, r] += command_rate[r]
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
     """The observer's step (7) from c, then the residual (12a), the feasibility
     certificate and the KKT residuals of the solver's ``(x, lam)`` (objective's linear term
@@ -1016,51 +1014,7 @@ def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
     return n_unsure
 
 
-@njit(cache=True)
-def _task_kernel(
-    src, dst, sent_vhat, sent_disp, sent_rate, leaders,
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
-    v_d, d_0, disp, q, jac, qp_params, lever, k_r,
-    c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
-    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-):  # fmt: skip
-    """:func:`_task_stage` from flat arguments (the entry before a Python solve), borrowed
-    as :func:`rnn_period` borrows them (the stage then compiles once for both)."""
-    msgs = borrowed(Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders))
-    obs = borrowed(ObserverState(
-        vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    ))  # fmt: skip
-    work = borrowed(PeriodArrays(
-        c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
-        infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    ))  # fmt: skip
-    v_d, d_0, disp, q, qp_params, lever = borrowed((v_d, d_0, disp, q, qp_params, lever))
-    return _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r)
-
-
-@njit(cache=True)
-def _finish_kernel(
-    vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
-    jac, qp_params, x, lam, linear, row_a, row_b, row_mu, row_n,
-    c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
-    infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-):  # fmt: skip
-    """:func:`_finish_stage` from flat arguments (the entry after a Python solve); the
-    rows' arrays (:class:`iiwa_coop.control.rnn.Rows`) None for none; borrowed as
-    :func:`rnn_period` borrows them."""
-    obs = borrowed(ObserverState(
-        vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    ))  # fmt: skip
-    work = borrowed(PeriodArrays(
-        c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
-        infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    ))  # fmt: skip
-    jac, qp_params, x, lam, linear = borrowed((jac, qp_params, x, lam, linear))
-    rows = borrowed(rows_or_none(row_a, row_b, row_mu, row_n))
-    return _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
-
-
-@njit(cache=True)
+@borrowing(cache=True)
 def rnn_period(
     src, dst, sent_vhat, sent_disp, sent_rate, leaders,
     vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs,
@@ -1078,28 +1032,22 @@ def rnn_period(
     the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
     the outputs are unset. ``pinv`` (1,): the cutoff of :func:`pinv_clipped_into`, the
     ``pinv`` foil in place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN)."""
-    msgs = borrowed(Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders))
-    obs = borrowed(ObserverState(
+    msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
+    obs = ObserverState(
         vhat, z, heard_prev, weight_prev, restart, ramp_on, shared, command_rate, coeffs
-    ))  # fmt: skip
-    work = borrowed(PeriodArrays(
+    )  # fmt: skip
+    work = PeriodArrays(
         c, e, u, lo, hi, heard_rate, heard, weight, vhat_out, z_out, rate_out, residual,
         infeasible, kkt_primal, kkt_dual, kkt_complementarity, heard_vhat, heard_disp,
-    ))  # fmt: skip
-    v_d, d_0, disp, q, jac, qp_params, lever, x, lam, steps, basis, linear = borrowed(
-        (v_d, d_0, disp, q, jac, qp_params, lever, x, lam, steps, basis, linear)
-    )  # views without reference counts (iiwa_coop.jit.borrowed); pinv and slack stay
-    # arguments, whose None numba prunes
-    least_squares, rnn_params, status_out = borrowed((least_squares, rnn_params, status_out))
-    rows = borrowed(rows_or_none(row_a, row_b, row_mu, row_n))
+    )  # fmt: skip
+    rows = rows_or_none(row_a, row_b, row_mu, row_n)
     out = status_out[0]
     out.delivered, out.status, out.held_arms, out.n_unsure = False, 0, 0, 0
     if not _task_stage(msgs, obs, v_d, d_0, disp, q, qp_params, work, lever, k_r):
         return
     out.delivered = True
     if pinv is not None:  # None: compiled without the foil (numba prunes it)
-        plain = ordinary(work)  # the types Python gives pinv_clipped_into: compiled once
-        pinv_clipped_into(ordinary(jac), plain.u, plain.lo, plain.hi, pinv[0], ordinary(x))
+        pinv_clipped_into(jac, work.u, work.lo, work.hi, pinv[0], x)
         out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)
         return
     out.status = check_inputs(jac, work.u, work.lo, work.hi, x, lam)

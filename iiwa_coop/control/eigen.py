@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing, njit
 
 _TINY_ANGLE_THETA = 134217728.0  # 2^27
 _SMALL_ANGLE_THETA = 1e4  # series for the rotation of nearly diagonal 2 x 2 blocks
@@ -70,7 +70,7 @@ def _jacobi_rotate(a: np.ndarray, v: np.ndarray, p: int, q: int, series: bool = 
         v[r, q] = h + sin_t * (g - h * tau)
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def sym_eig(a: np.ndarray, v: np.ndarray) -> None:
     """Cyclic Jacobi on the symmetric ``a`` (overwritten: its diagonal ends as the
     eigenvalues); ``v`` receives the orthonormal eigenvectors as columns."""

@@ -41,7 +41,7 @@ from iiwa_coop.control.disagreement import (
 )
 from iiwa_coop.control.qp import scalar_bounds_into
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.trajectory import Trajectory
 
 exp_into = njit(cache=True)(so3.exp_into)
@@ -56,7 +56,7 @@ SAMPLE_BLOCK = 1000
 """Control periods of the command evaluated at once (:meth:`PoseTask.reference`)."""
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def pose_displacement_into(ee_pos, ee_pos0, ee_rot, ee_rot0, lever, out):
     """Each arm's estimate of the payload's pose since t = 0, ``out[i] = (dp_i, log dR_i)``
     (N, 6): ``dR_i = F_i F_i(0)^T``, ``dp_i = r_i - r_i(0) + o_i - dR_i o_i`` from the

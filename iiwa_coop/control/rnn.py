@@ -68,7 +68,7 @@ from numba.extending import overload
 from iiwa_coop.control.eigen import free_gram_into, sym_eig, sym_eig_warm
 from iiwa_coop.control.qp import ArmQPs, Inequalities
 from iiwa_coop.errors import ConfigError
-from iiwa_coop.jit import borrowed, keep_alive, njit, ordinary, row_or_none
+from iiwa_coop.jit import borrowed, borrowing, keep_alive, njit, row_or_none
 
 SWITCH_BAND_W = 1e-10
 """rad/s: a joint switches once ``w_j`` is this far beyond its bound (hysteresis)."""
@@ -633,7 +633,7 @@ def _piece_eigen_into(jac, mode, basis, jtb, kmat, umat, rows, n_task):
 
         def cold(jac, mode, basis, jtb, kmat, umat, rows, n_task):
             free_gram_into(jac, mode, kmat)
-            sym_eig(*ordinary((kmat, umat)))  # as pinv_clipped_into's: compiled once
+            sym_eig(kmat, umat)
 
         return cold
     return lambda jac, mode, basis, jtb, kmat, umat, rows, n_task: sym_eig_warm(
@@ -817,7 +817,7 @@ def _shifted_rows(jac, u, lo, hi, x, lam, rows, i, linear, tau_total, tau_cap, w
     return result
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def row_fault(a, b, count):
     """What is wrong with the rows ``a`` (N, P, m), ``b`` (N, P), ``count`` (N,): 0 nothing,
     1 a non-finite entry, 2 a count outside 0..P (compiled: checked every period)."""

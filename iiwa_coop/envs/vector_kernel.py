@@ -39,7 +39,7 @@ import numpy as np
 from numba import carray
 
 from iiwa_coop.envs.episode import Episode, reward_terms_into
-from iiwa_coop.jit import borrowed, njit, ordinary
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
@@ -374,7 +374,7 @@ def _recorder(h, row, n):
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def step_episodes(
     h, addresses, load_share_n, run, actions, steps, rows, every, dt_s, path_d, path_v, limits,
     out,
@@ -386,9 +386,6 @@ def step_episodes(
     (N, 7); ``every`` the scenario's ``output.record_every``, ``path_d`` and ``path_v``
     :func:`path_table`'s, ``limits`` ``(q_min, q_max)`` rad. Writes ``out``
     (:class:`Batch`) and advances ``steps`` and ``rows`` of the sub-environments stepped."""
-    h, addresses, load_share_n, run, actions, steps, rows, path_d, path_v, limits, out = borrowed(
-        (h, addresses, load_share_n, run, actions, steps, rows, path_d, path_v, limits, out)
-    )  # views without reference counts (:func:`iiwa_coop.jit.borrowed`)
     n = actions.shape[1]
     for i in range(addresses.shape[0]):
         if not run[i]:
@@ -404,7 +401,7 @@ def step_episodes(
         if record:
             rec = _recorder(h, row, n)
             record_head(rec, rows[i], k * dt_s, q, x, ee_pos, path_d[k], path_v[k])
-            rotations_to_quats_into(*ordinary((site_xmat, h.site_ids, h.ee_quat)))
+            rotations_to_quats_into(site_xmat, h.site_ids, h.ee_quat)
             row2(rec[18], rows[i], h.ee_quat)
             if h.physics:
                 record_physics(rec, rows[i], s)

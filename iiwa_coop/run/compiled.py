@@ -44,7 +44,7 @@ from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
 from iiwa_coop.control.qp import solve_exact, solve_exact_rows
 from iiwa_coop.control.rnn import row_fault
-from iiwa_coop.jit import borrowing, is_compiled, njit, ordinary
+from iiwa_coop.jit import borrowing, is_compiled, njit
 from iiwa_coop.world.capi import (
     DataFields,
     c_api_problem_once,
@@ -353,12 +353,11 @@ def run_periods(
         if s.physics:
             call_model_data(s.step1, s.model, s.data)
         if pose is not None:
-            rotation_rows_into(*ordinary((s.xaxis, s.site_xmat, s.joint_ids, s.site_ids,
-                                          s.jac, s.ee_rot)))  # fmt: skip
-        if sense_into(*ordinary((
+            rotation_rows_into(s.xaxis, s.site_xmat, s.joint_ids, s.site_ids, s.jac, s.ee_rot)
+        if sense_into(
             s.xaxis, s.xanchor, s.site_xpos, s.qpos, s.qvel, s.warnings, s.joint_ids,
             s.site_ids, s.qpos_adr, s.physics, s.max_speed, s.q, s.ee_pos, s.jac,
-        ))):  # fmt: skip
+        ):  # fmt: skip
             return _ended(s, SENSING_FAILED, k, flip, row)
         seen = s.ee_pos  # without sensor noise: as sensed
         faulty = f.table.start.size > 0
@@ -389,7 +388,7 @@ def run_periods(
         if c is not None and c.status[0].n_unsure > 0:
             _defer_unsure(unsure, k, row if record else -1, s.jac, new, avoid)
         if record:
-            rotations_to_quats_into(*ordinary((s.site_xmat, s.site_ids, s.ee_quat)))
+            rotations_to_quats_into(s.site_xmat, s.site_ids, s.ee_quat)
             _record(rec, row, k * dt_s, s, cmd, d_0, v_d)
             if c is not None:
                 _record_controller(rec, row, c, old.vhat, new, leaders)
@@ -466,11 +465,10 @@ def sense_rows(s, avoid):
         for r in range(7):
             avoid.pose[r] = s.qpos[avoid.payload_adr + r]
     else:
-        flange_fit_into(*ordinary((avoid.fit[0], avoid.fit[1], avoid.fit[2], s.ee_pos,
-                                   avoid.pose)))  # fmt: skip
-    damper_rows_at(*ordinary((avoid.rows, s.q, avoid.pose)))
-    carry_into(*ordinary((avoid.mu, avoid.rows.source)))
-    return row_fault(*ordinary((avoid.rows.a, avoid.rows.b, avoid.rows.n_rows))) == 0
+        flange_fit_into(avoid.fit[0], avoid.fit[1], avoid.fit[2], s.ee_pos, avoid.pose)
+    damper_rows_at(avoid.rows, s.q, avoid.pose)
+    carry_into(avoid.mu, avoid.rows.source)
+    return row_fault(avoid.rows.a, avoid.rows.b, avoid.rows.n_rows) == 0
 
 
 @njit(inline="always")
@@ -484,8 +482,7 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
     if pose is None:
         s.disp[:] = seen - c.ee_pos0
     else:
-        pose_displacement_into(*ordinary((seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0,
-                                          pose.lever, s.disp)))  # fmt: skip
+        pose_displacement_into(seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp)
     topology = c.network.topology[period]
     if c.network.mailed:
         heard = mailed_delivery(c.network, faults, step, topology, old.vhat, s.disp, old.rate)
@@ -501,7 +498,7 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
         c.least_squares[:] = old.infeasible
     lever, k_r = pose_terms(pose)
     args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, lever, k_r, rows)
-    rnn_period(*ordinary((*args, c.pinv)))
+    rnn_period(*args, c.pinv)
     c.v_d_prev[:] = target_v
     return heard[5]
 
@@ -618,11 +615,11 @@ def record_physics(rec, row, s):
     f, data = s.fields, s.data
     ne, nefc, n_jac = read_int(data + f.ne), read_int(data + f.nefc), read_int(data + f.nJ)
     efc_force = carray(doubles_at(read_address(data + f.efc_force)), nefc)
-    physics_signals_into(*ordinary((
+    physics_signals_into(
         s.qvel, s.site_xpos, efc_force, ne, s.dof_adr, s.site_ids, s.grasp_ids,
         s.welds_in_order, s.qvel_arms, s.weld_gap, s.weld_force,
-    )))  # fmt: skip
-    weld_signals_into(*ordinary((
+    )  # fmt: skip
+    weld_signals_into(
         carray(doubles_at(read_address(data + f.efc_J)), n_jac),
         carray(ints_at(read_address(data + f.efc_J_rownnz)), nefc),
         carray(ints_at(read_address(data + f.efc_J_rowadr)), nefc),
@@ -630,7 +627,7 @@ def record_physics(rec, row, s):
         s.sparse, s.nv, efc_force, s.first_rows, s.payload_dof, s.payload_rot,
         s.payload_pos, s.site_xpos, s.grasp_ids, s.rigid, s.grasp_offset, s.weld_wrench,
         s.internal,
-    )))  # fmt: skip
+    )  # fmt: skip
     largest = 0.0
     contacts = read_address(data + f.contact)
     for k in range(read_int(data + f.ncon)):

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import borrowed, njit
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.world.capi import (
     c_api_problem_once,
     call_geom_distance,
@@ -340,7 +340,7 @@ class Clearance:
         return self.model.body(body).name if body else self.model.geom(geom).name
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def counted_pairs(contact_geom, geom_arm, payload_geom):
     """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
     arm's geom first; of two arms, the lower arm's), and their kinds."""
@@ -531,7 +531,7 @@ def contact_geoms(data, fields):
     return contact_geom
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def _minima_rows(
     qpos_rows, finite, functions, model, anchor, data, fields, qpos, geom_pos, geom_mat,
     geom_rbound, counted, geom_arm, payload_geom, pair_index, horizon_m, anchor_m, n_cols,
@@ -543,12 +543,6 @@ def _minima_rows(
     the scene does not record come within the horizon. ``model`` and ``anchor``: the probe
     and the anchor's broad model, sharing the ``mjData`` at ``data`` (``qpos``,
     ``geom_pos``, ``geom_mat`` its views)."""
-    qpos_rows, finite, qpos, geom_pos, geom_mat, geom_rbound, counted, geom_arm = borrowed(
-        (qpos_rows, finite, qpos, geom_pos, geom_mat, geom_rbound, counted, geom_arm)
-    )  # views without reference counts (iiwa_coop.jit.borrowed)
-    payload_geom, pair_index, n_cols, best, at = borrowed(
-        (payload_geom, pair_index, n_cols, best, at)
-    )
     kinematics, collision, geom_distance = functions
     fromto = np.zeros(6)
     pos_then, mat_then = geom_pos.copy(), geom_mat.copy()

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from iiwa_coop.errors import ConfigError, IiwaCoopError
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing
 from iiwa_coop.world.arm import ARM_DOF, ARM_XML_PATH, HARDWARE_JOINT_LIMITS_RAD, flange_poses
 
 Grasp = Literal["point", "rigid"]
@@ -287,7 +287,7 @@ class Scene:
         return path
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def hinge_jacobians_into(xaxis, xanchor, site_xpos, joint_ids, site_ids, out):
     """out[i, :, k] = axis x (p_flange - anchor) of arm i's hinge k (world frame)."""
     for i in range(joint_ids.shape[0]):

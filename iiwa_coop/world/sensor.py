@@ -10,12 +10,12 @@ import math
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing, njit
 from iiwa_coop.world.scene import Scene, hinge_jacobians_into
 from iiwa_coop.world.wrench import weld_first_rows, weld_signals_into
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def rotation_rows_into(xaxis, site_xmat, joint_ids, site_ids, jac, ee_rot):
     """``controller.task: pose``: rows 3..5 of the (N, 6, 7) flange Jacobians, each hinge's
     world axis (the flange's angular velocity per joint speed), and the flange rotations
@@ -34,7 +34,7 @@ SENSED_FINE, SENSED_NAN, SENSED_WARNING, SENSED_FAST = 0, 1, 2, 3
 warning, a speed beyond the limit."""
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def sense_into(
     xaxis, xanchor, site_xpos, qpos, qvel, warnings, joint_ids, site_ids, qpos_adr,
     check_physics, max_speed, q, ee_pos, jac,
@@ -65,7 +65,7 @@ def sense_into(
     return SENSED_FINE
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def physics_signals_into(
     qvel, site_xpos, efc_force, n_eq_rows, dof_adr, flange_ids, grasp_ids, welds_in_order,
     qvel_out, violation_out, force_out,
@@ -168,7 +168,7 @@ class Sensor:
         )  # fmt: skip
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def rotations_to_quats_into(xmat, ids, out):
     """out[i] (w, x, y, z), w >= 0: the unit quaternion of the rotation ``xmat[ids[i]]``
     (9 entries, row-major), :func:`rotation_to_quat_into`'s."""
@@ -219,7 +219,7 @@ class FlangeFit:
         flange_fit_into(self.start, self.offset, self.home_rot, ee, out)
 
 
-@njit(cache=True, nogil=True)
+@borrowing(cache=True, nogil=True)
 def flange_fit_into(start, offset, home_rot, ee, out):
     """:class:`FlangeFit`'s pose (Kabsch): the mean of the flanges ``ee`` (N, 3) plus the
     rotation ``R = V diag(1, 1, det(U V^T)) U^T`` (``U S V^T`` the SVD of ``start^T (ee -

@@ -33,7 +33,7 @@ import math
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import njit
+from iiwa_coop.jit import borrowing, njit
 
 
 @njit(cache=True)
@@ -73,7 +73,7 @@ def _wrenches_kernel(
         out[i, 5] -= ox * fy - oy * fx
 
 
-@njit(cache=True)
+@borrowing(cache=True)
 def weld_signals_into(
     efc_j, rownnz, rowadr, colind, sparse, nv, efc_force, first_rows, dof0, rot, origin,
     site_xpos, grasp_ids, rigid, offset, wrench, internal,
