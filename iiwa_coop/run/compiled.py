@@ -743,8 +743,10 @@ def loop_state(
 
 
 COMPILE_PAYS_PERIODS = 400_000
-"""Control periods from which a run wins back the compiled loop's compile (about 9 s on
-this project's 2-core machine, against 14 to 27 us saved per period on circle10)."""
+"""Control periods from which a run wins back the compiled loop's compile, which numba's
+cache then keeps (about 9 s on this project's 2-core machine on a quiet day of the
+seventh session, about 31 s in a slow hour of the tenth, against 14 to 27 us saved per
+period on circle10)."""
 
 
 def compile_pays(n_periods: int, chunk: tuple) -> bool:
