@@ -32,10 +32,12 @@ def njit(*args: Any, **options: Any) -> Any:
     raising. A kernel whose division may raise carries an exit that releases every array
     it holds, and numba then keeps the reference counting of all of them (see
     :func:`borrowed`). A non-finite result is caught where the loops check their commands
-    and states."""
+    and states. No C callback is compiled for a kernel (``no_cfunc_wrapper``): nothing
+    takes a kernel's address, and each cost a cold start about 15 ms."""
     if not CACHE_ON:
         options["cache"] = False
     options.setdefault("error_model", "numpy")
+    options.setdefault("no_cfunc_wrapper", True)
     return numba.njit(*args, **options)
 
 
@@ -44,7 +46,10 @@ def borrowing(*args: Any, **options: Any) -> Any:
     too): it compiles for their :func:`borrowed` types, so that its arguments themselves
     carry no reference counts (:class:`BorrowingKernel`)."""
     cache = options.pop("cache", False) and CACHE_ON
-    target_options = {"nopython": True, "boundscheck": None, "error_model": "numpy", **options}
+    target_options = {
+        "nopython": True, "boundscheck": None, "error_model": "numpy", "no_cfunc_wrapper": True,
+        **options,
+    }  # fmt: skip
 
     def kernel(function: Callable) -> BorrowingKernel:
         dispatcher = BorrowingKernel(function, targetoptions=target_options)

@@ -204,6 +204,23 @@ def test_the_kernels_use_numpys_error_model():
     assert ratio(1.0, 0.0) == np.inf and np.isnan(ratio(0.0, 0.0))
 
 
+def test_the_kernels_compile_no_c_callback():
+    """numba's C callback of a kernel (``cfunc.`` in its code) is left out: nothing takes a
+    kernel's address, and each cost a cold start time. ``numba.njit`` compiles one."""
+
+    def twice(a):
+        return 2.0 * a
+
+    kinds = (types.float64[::1],)
+    for kernel in (njit(twice), borrowing(twice)):
+        kernel.compile(kinds)
+        code = kernel.inspect_llvm(kernel.signatures[0])
+        assert "define" in code and "cfunc." not in code
+    plain = numba.njit(twice)
+    plain.compile(kinds)
+    assert "cfunc." in plain.inspect_llvm(plain.signatures[0])
+
+
 def _lends(pair, n, weight):
     """What a kernel sees of its arguments: their reference counts (0: none), the callee's
     total, plus ``weight[0]`` where it is given (``weight[0]`` does not type for None, so

@@ -897,7 +897,7 @@ def _messages(heard: Delivery) -> Messages:
 # ---------------------------------------------------------------------------------------
 
 
-@borrowing(cache=True)
+@borrowing(cache=True, inline="always")  # in rnn_period: one library less to compile
 def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
     (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm.
@@ -966,7 +966,7 @@ def _qps_into(vhat, e, turns, lever, k_r, q, limits, u, lo, hi):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heard_rates(msgs, command_rate, out):
     """out[i] = sum_j a_ij rate_j + b_i a_d over the messages addressed to arm i, in
     message order (the shared-rate hold's ramp,

@@ -99,7 +99,7 @@ def sym_eig(a: np.ndarray, v: np.ndarray) -> None:
                 _jacobi_rotate(a, v, p, q)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sym_eig_warm(jac, mode, basis, jtb, a, v):
     """The eigenproblem of ``K = J_F J_F^T`` (the columns of ``jac`` (n, m) whose ``mode``
     is 0, free) started from the orthonormal ``basis`` (n, n), the previous piece's

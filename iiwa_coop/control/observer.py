@@ -258,7 +258,7 @@ def _sign(v: float) -> float:
     return 0.0 if v == 0.0 else v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observer_step(
     vhat, z, heard_prev, w_prev, c, w, restart, implicit, ramp_on, shared, heard_rate, coeffs,
     heard, vhat_out, z_out, rate_out,

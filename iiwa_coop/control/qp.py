@@ -83,7 +83,7 @@ def scalar_bounds_into(q, joint_min, joint_max, vel_min, vel_max, alpha, lo, hi)
             )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def period_qps_into(vhat, e, q, p, u, lo, hi):
     """The period's QPs: the task velocities (10) ``u = vhat - k e`` and the bounds (12c),
     from the record ``p`` (:data:`QP_PARAMS`), into ``u``, ``lo``, ``hi`` (compiled)."""
@@ -207,7 +207,7 @@ def equality_residual(qps: ArmQPs, x: np.ndarray) -> np.ndarray:
     return residual
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _residuals(jac, u, x, residual):
     """Fills ``residual`` with ``|J x - u|`` per arm."""
     n_arms, n_task, n_joints = jac.shape
@@ -407,7 +407,7 @@ def check_unsure(qps: ArmQPs, flags: np.ndarray) -> None:
         flags[i] = x_i is None
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def certify(jac, u, lo, hi, x, tol, residual, unsure):
     """Fills ``residual`` (12a) and ``unsure``: neither ``x`` nor its least-norm correction
     ``x + J^T (J J^T)^-1 (u - J x)`` nor its pinned correction (:func:`_pinned_in_box`) is
@@ -448,7 +448,7 @@ def certify(jac, u, lo, hi, x, tol, residual, unsure):
     return n_unsure
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pinned_in_box(jac, u, lo, hi, x, tol):
     """Whether one arm's (12) has a feasible point to ``tol`` near ``x`` (m,): from ``x``
     clipped into the box, the least-norm correction onto ``J p = u`` over the joints not

@@ -432,7 +432,7 @@ def _advance_rows(jac, u, lo, hi, x, lam, a, b, mu, tau_total, tau_cap, work):
     return steps, n_held
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_inputs(jac, u, lo, hi, x, lam):
     """0 if fine; i + 1 if arm i has lo > hi; -(i + 1) if arm i has a non-finite entry."""
     n_arms, n_task, n_joints = jac.shape

@@ -455,7 +455,7 @@ def _anchor_into(t, contact_geom, geom_distance, model, data, geom_arm, payload_
     t.pos_then[:], t.mat_then[:], t.motion[:] = t.geom_pos, t.geom_mat, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _reduce_into(
     kind, arm, geom, dist, pair_index, horizon_m,
     arm_arm_m, arm_arm_geoms, arm_payload_m, arm_payload_geoms, arm_pedestal_m,
@@ -489,13 +489,14 @@ def _measure_rows(
     two arms that the scene does not record come within the horizon."""
     kinematics, collision, geom_distance = functions
     fromto = np.zeros(6)
-    aa, ap, pd = arm_arm_m[0].copy(), arm_payload_m[0].copy(), arm_pedestal_m[0].copy()
-    aa_geoms = np.empty((aa.size, 2), np.int64)
-    ap_geoms, pd_geoms = np.empty((ap.size, 2), np.int64), np.empty((pd.size, 2), np.int64)
+    aa_geoms = np.empty((arm_arm_m.shape[1], 2), np.int64)
+    ap_geoms = np.empty((arm_payload_m.shape[1], 2), np.int64)
+    pd_geoms = np.empty((arm_pedestal_m.shape[1], 2), np.int64)
     for k in range(qpos_rows.shape[0]):
         if not finite[k]:
             continue
-        qpos[:] = qpos_rows[k]
+        for j in range(qpos.size):  # a loop: numba's array-to-slice copy compiles its
+            qpos[j] = qpos_rows[k, j]  # shape error's message, 1.5 s of a cold start
         call_model_data(kinematics, model, data)
         call_model_data(collision, broad, data)
         pairs, kind = counted_pairs(contact_geoms(data, fields), geom_arm, payload_geom)
@@ -513,10 +514,9 @@ def _measure_rows(
             if kinds[p] == ARM_ARM and pair_index[arms[p, 0], arms[p, 1]] < 0:
                 return False
         _reduce_into(
-            kinds, arms, geoms, dist[near], pair_index, horizon_m, aa, aa_geoms, ap, ap_geoms,
-            pd, pd_geoms,
+            kinds, arms, geoms, dist[near], pair_index, horizon_m, arm_arm_m[k], aa_geoms,
+            arm_payload_m[k], ap_geoms, arm_pedestal_m[k], pd_geoms,
         )  # fmt: skip
-        arm_arm_m[k], arm_payload_m[k], arm_pedestal_m[k] = aa, ap, pd
     return True
 
 

@@ -186,7 +186,7 @@ def internal_wrench_into(wrench, offset, rigid, out):
 PIVOT_TOL = 1e-10
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def solve_psd_into(a, b, y):
     """y <- a solution of ``a y = b`` for a symmetric positive semi-definite ``a`` and a
     ``b`` in its range (``G G^T y = G w``: any solution gives the same ``G^T y``), by
