@@ -981,7 +981,7 @@ def _heard_rates(msgs, command_rate, out):
                 out[i, r] += command_rate[r]
 
 
-@borrowing(cache=True)
+@borrowing(cache=True, inline="always")
 def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
     """The observer's step (7) from c, then the residual (12a), the feasibility
     certificate and the KKT residuals of the solver's ``(x, lam)`` (objective's linear term
@@ -1009,9 +1009,24 @@ def _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows=None):
              work.kkt_complementarity, rows)  # fmt: skip
     tol = qp_params[0].feasibility_tol
     n_unsure = certify(jac, work.u, work.lo, work.hi, x, tol, work.residual, work.infeasible)
-    if rows is not None:  # None: compiled without the rows (numba prunes it)
-        n_unsure = certify_rows(jac, work.u, work.lo, work.hi, x, tol, rows, work.infeasible)
-    return n_unsure
+    return rows_verdict(jac, work.u, work.lo, work.hi, x, tol, rows, work.infeasible, n_unsure)
+
+
+def rows_verdict(jac, u, lo, hi, x, tol, rows, unsure, n_unsure):
+    """The number of unsure arms: with inequality ``rows``, :func:`certify_rows`' (it
+    decides the arms with rows anew); without, ``n_unsure``. In a kernel it is chosen by
+    ``rows``' type, so that :func:`_finish_stage` tests no argument for None and goes
+    into :func:`rnn_period`'s code (``inline``)."""
+    return n_unsure if rows is None else certify_rows(jac, u, lo, hi, x, tol, rows, unsure)
+
+
+@overload(rows_verdict)
+def _rows_verdict(jac, u, lo, hi, x, tol, rows, unsure, n_unsure):
+    if isinstance(rows, types.NoneType):
+        return lambda jac, u, lo, hi, x, tol, rows, unsure, n_unsure: n_unsure
+    return lambda jac, u, lo, hi, x, tol, rows, unsure, n_unsure: certify_rows(
+        jac, u, lo, hi, x, tol, rows, unsure
+    )
 
 
 @borrowing(cache=True)
