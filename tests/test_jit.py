@@ -206,7 +206,8 @@ def test_the_kernels_use_numpys_error_model():
 
 def test_the_kernels_compile_no_c_callback():
     """numba's C callback of a kernel (``cfunc.`` in its code) is left out: nothing takes a
-    kernel's address, and each cost a cold start time. ``numba.njit`` compiles one."""
+    kernel's address, and each costs a cold start about 15 ms. ``numba.njit`` compiles
+    one."""
 
     def twice(a):
         return 2.0 * a

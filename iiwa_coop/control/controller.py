@@ -897,7 +897,7 @@ def _messages(heard: Delivery) -> Messages:
 # ---------------------------------------------------------------------------------------
 
 
-@borrowing(cache=True, inline="always")  # in rnn_period: one library less to compile
+@borrowing(cache=True, inline="always")
 def _task_stage(msgs, obs, target, target_disp, disp, q, qp_params, work, lever, k_r):
     """c_i (7), e_i (9) and own_weight from the messages addressed to arm i, then the QPs
     (12): u_i (10) and the bounds (12c). False if a message is addressed to no arm.
