@@ -569,8 +569,10 @@ class _Progress:
         self._lock = threading.Lock()
         self._done = threading.Event()
         self.written_up = False  # the end of the simulation said (_simulated)
+        self._beat = None
         if not quiet and not terminal:
-            threading.Thread(target=self._heartbeat, daemon=True).start()
+            self._beat = threading.Thread(target=self._heartbeat, daemon=True)
+            self._beat.start()
 
     def __call__(self, t_s: float, wall_s: float) -> None:
         self.state = (t_s, wall_s)
@@ -635,8 +637,11 @@ class _Progress:
         sys.stderr.flush()
 
     def stop(self) -> None:
-        """No more heartbeat lines."""
+        """No more heartbeat lines: the heartbeat has ended when this returns (a line it was
+        printing is out before the command's next output)."""
         self._done.set()
+        if self._beat is not None:
+            self._beat.join()
 
     def close(self, t_s: float, wall_s: float) -> None:
         """The final state (the loop reports only every 200 periods), then a new line."""

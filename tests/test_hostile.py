@@ -218,6 +218,20 @@ def test_case05_a_long_run_off_a_terminal_prints_progress_lines(monkeypatch, cap
     assert "progress:" not in capsys.readouterr().err
 
 
+def test_case05_no_progress_line_comes_after_the_run(monkeypatch, capsys):
+    """The heartbeat of a run off a terminal has ended once its progress is stopped: no
+    line of it lands in what comes next (it did, in a quiet run after a loud one)."""
+    monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.002)
+    progress = cli._Progress(1.0, terminal=False, quiet=False)
+    progress(1.0, 0.5)  # the run's end: the heartbeat repeats "writing the run folder"
+    time.sleep(0.05)
+    progress.stop()
+    assert not progress._beat.is_alive()
+    assert "writing the run folder" in capsys.readouterr().err
+    time.sleep(0.05)
+    assert capsys.readouterr().err == ""
+
+
 # -------------------------------------------------------------- 6-10: one line, no traceback
 
 
