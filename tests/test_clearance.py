@@ -141,25 +141,65 @@ def test_clearance_equals_mj_geomDistance(payload, request):
     assert np.all(penetrating >= 3), penetrating
 
 
-def test_the_compiled_rows_are_measure_state_by_state(crowded, monkeypatch):
-    """measure_rows (one compiled call through MuJoCo's C API) on 60 random states of the
-    crowded scene, one of them not finite, equals measure() state by state, to the bit."""
-    from iiwa_coop.world import clearance as clearance_module
-
-    scene, clearance = crowded
-    rng, data = np.random.default_rng(11), scene.make_data()
+def _random_states(scene, rows, seed):
+    """(rows, nq) random states of ``scene`` (:func:`_random_state`), row 7 not finite."""
+    rng, data = np.random.default_rng(seed), scene.make_data()
     states = []
-    for k in range(60):
+    for k in range(rows):
         _random_state(scene, rng, data, k)
         states.append(data.qpos.copy())
     qpos = np.array(states)
     qpos[7, 3] = np.nan
-    compiled = clearance.measure_rows(qpos)
+    return qpos
+
+
+def test_the_compiled_rows_are_measure_state_by_state(crowded, monkeypatch):
+    """measure_rows by its compiled call through MuJoCo's C API, on 60 random states of the
+    crowded scene, one of them not finite, equals measure() state by state, to the bit:
+    asked for row by row, and without the C API."""
+    from iiwa_coop.world import clearance as clearance_module
+
+    scene, clearance = crowded
+    qpos = _random_states(scene, 60, 11)
+    compiled = clearance.measure_rows(qpos, compiled=True)
+    row_by_row = clearance.measure_rows(qpos, compiled=False)
     monkeypatch.setattr(clearance_module, "c_api_problem_once", lambda: "row by row")
-    by_state = clearance.measure_rows(qpos)
+    without_c_api = clearance.measure_rows(qpos, compiled=True)
     assert np.isnan(compiled[0][7]).all() and (compiled[1] < 0.0).any()
-    for a, b in zip(compiled, by_state, strict=True):
+    for a, b, c in zip(compiled, row_by_row, without_c_api, strict=True):
         np.testing.assert_array_equal(a, b, strict=True)
+        np.testing.assert_array_equal(a, c, strict=True)
+
+
+def test_a_short_series_is_measured_row_by_row_until_its_kernel_is_compiled(crowded, monkeypatch):
+    """Left to choose, measure_rows and minima take their compiled kernel for a series of
+    SHORT_SERIES_ROWS rows or more, or where the kernel is compiled already; a shorter
+    series, its kernel not compiled, is measured row by row (a short first run does not
+    pay the compile). The same numbers either way."""
+    from iiwa_coop.world import clearance as clearance_module
+
+    scene, clearance = crowded
+    qpos = _random_states(scene, 12, 13)
+    expected = clearance.measure_rows(qpos, compiled=True), clearance.minima(qpos, compiled=True)
+    states_measured = []
+    measure = Clearance.measure
+    monkeypatch.setattr(
+        Clearance, "measure", lambda self, q: states_measured.append(q) or measure(self, q)
+    )
+
+    def both_ways(rows_by_state):
+        states_measured.clear()
+        rows, minima = clearance.measure_rows(qpos), clearance.minima(qpos)
+        assert len(states_measured) == rows_by_state
+        assert minima == expected[1]
+        for a, b in zip(expected[0], rows, strict=True):
+            np.testing.assert_array_equal(a, b, strict=True)
+
+    both_ways(0)  # compiled in this process
+    monkeypatch.setattr(clearance_module, "is_compiled", lambda kernel, args: False)
+    both_ways(2 * 11)  # twice each finite state: the series, and the minima's series
+    monkeypatch.setattr(clearance_module, "SHORT_SERIES_ROWS", len(qpos))
+    both_ways(0)
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +238,7 @@ def test_minima_equal_the_series_minima(spaced, swing_rad):
         qpos[100:120] = np.nan
         expected = series_minima(clearance.measure_rows(qpos), clearance.horizon_m)
         assert 200 < expected.penetrating_rows < 1450, expected
-        assert clearance.minima(qpos) == expected
+        assert clearance.minima(qpos, compiled=True) == expected
     q0 = np.random.default_rng(3).normal(1.0, 0.1, size=(N_ARMS, ARM_DOF))
     config = SceneConfig(arm_count=N_ARMS, initial_joints_rad=q0, ring_radius_m=0.9)
     wide_scene = build_scene(config)  # arms 0.18 m apart at the start
@@ -206,12 +246,12 @@ def test_minima_equal_the_series_minima(spaced, swing_rad):
     qpos = _swept_path(wide_scene, rng, 300, 0.05)
     expected = series_minima(wide.measure_rows(qpos), wide.horizon_m)
     assert 0.15 < expected.min_m[0] < wide.horizon_m, expected
-    assert wide.minima(qpos) == expected
+    assert wide.minima(qpos, compiled=True) == expected
     far = np.tile(scene.model.key("home").qpos, (3, 1))  # the start: nothing interpenetrates
     expected = series_minima(clearance.measure_rows(far), clearance.horizon_m)
     assert expected.penetrating_rows == 0 and 0.0 < expected.min_m[1] < clearance.horizon_m
-    assert clearance.minima(far) == expected
-    assert clearance.minima(far[:0]).min_m == (None, None, None)
+    assert clearance.minima(far, compiled=True) == expected
+    assert clearance.minima(far[:0], compiled=True).min_m == (None, None, None)
 
 
 def test_the_minima_bounds_hold(spaced):

@@ -30,12 +30,12 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import borrowing, njit
+from iiwa_coop.jit import borrowing, is_compiled, njit
 from iiwa_coop.world.capi import (
     c_api_problem_once,
     call_geom_distance,
@@ -68,6 +68,13 @@ BOUND_SLACK_M = 1e-3
 """Taken off every lower bound of :meth:`Clearance.minima` (m): a thousand times MuJoCo's
 distance tolerance (``ccd_tolerance``, 1e-6 m), so that a distance computed a little low
 is never skipped."""
+SHORT_SERIES_ROWS = 1_000
+"""Rows below which :meth:`Clearance.measure_rows` and :meth:`Clearance.minima` measure row
+by row unless their compiled kernel is compiled already, in this process or in numba's
+cache: so that a short first run does not pay that kernel's first compile (about 2 s of a
+cold start on this project's 2-core machine, in a slow hour), which row by row costs back
+only after about 7 000 rows (0.35 ms a row against 0.04 ms). A longer series compiles it,
+once: numba's cache keeps it for every later run."""
 
 
 @dataclass(frozen=True)
@@ -230,11 +237,14 @@ class Clearance:
             self.arm_pedestal_m, self.arm_pedestal_geoms,
         )  # fmt: skip
 
-    def measure_rows(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def measure_rows(
+        self, qpos: np.ndarray, compiled: bool | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`measure` for each row of ``qpos`` (T, nq): the per-pair minima
         ``arm_arm_m`` (T, P), ``arm_payload_m`` (T, N) and ``arm_pedestal_m`` (T, N), NaN
         where a row is not finite. One compiled call, without Python's lock, through MuJoCo's
-        C API (:mod:`iiwa_coop.world.capi`) where it answers; else row by row."""
+        C API (:mod:`iiwa_coop.world.capi`) where it answers and :func:`_takes_kernel` says
+        so for ``compiled``; else row by row, the same to the bit."""
         rows, n = len(qpos), self.scene.n_arms
         out = (
             np.full((rows, len(self.arm_pairs)), np.nan),
@@ -245,14 +255,16 @@ class Clearance:
         if c_api_problem_once() is None:
             calls = function_addresses()
             functions = calls["mj_kinematics"], calls["mj_collision"], calls["mj_geomDistance"]
-            if not _measure_rows(
+            args = (
                 np.ascontiguousarray(qpos, dtype=np.float64), finite, functions,
                 self.model._address, self.broad._address, self.data._address, data_fields(),
                 self.data.qpos, self.geom_arm, self._payload_geom, self._pair_index,
                 self.horizon_m, *out,
-            ):  # fmt: skip
-                raise AssertionError("two arms closer than ARM_REACH_M allows")
-            return out
+            )  # fmt: skip
+            if _takes_kernel(_measure_rows, args, compiled):
+                if not _measure_rows(*args):
+                    raise AssertionError("two arms closer than ARM_REACH_M allows")
+                return out
         measured = (self.arm_arm_m, self.arm_payload_m, self.arm_pedestal_m)
         for k in np.flatnonzero(finite):
             self.measure(qpos[k])
@@ -260,7 +272,7 @@ class Clearance:
                 dest[k] = now
         return out
 
-    def minima(self, qpos: np.ndarray) -> ClearanceMinima:
+    def minima(self, qpos: np.ndarray, compiled: bool | None = None) -> ClearanceMinima:
         """The :class:`ClearanceMinima` of :meth:`measure_rows`'s series of ``qpos`` (T,
         nq), to the bit, without measuring each pair at each row: only those that a bound
         leaves able to set a new minimum or to interpenetrate.
@@ -276,7 +288,8 @@ class Clearance:
         its kind's minimum so far and above zero is skipped, and every other gets
         ``mj_geomDistance`` as the series do. An unlisted pair is at least the anchor
         horizon less twice the most any geom moved; when that falls to a kind's minimum,
-        the row is a new anchor."""
+        the row is a new anchor. Compiled as :func:`_takes_kernel` says for ``compiled``;
+        else the minima of :meth:`measure_rows`."""
         if c_api_problem_once() is not None:
             return series_minima(self.measure_rows(qpos), self.horizon_m)
         anchor_m = ANCHOR_HORIZONS * self.horizon_m
@@ -287,13 +300,16 @@ class Clearance:
         n_cols = np.array([len(self.arm_pairs), n, n])
         best, at = np.full(3, self.horizon_m), np.full((3, 2), -1)
         finite = np.isfinite(qpos).all(axis=1)
-        penetrating = _minima_rows(
+        args = (
             np.ascontiguousarray(qpos, dtype=np.float64), finite, functions, model._address,
             anchor._address, data._address, data_fields(), data.qpos, data.geom_xpos,
             data.geom_xmat, model.geom_rbound, np.flatnonzero(model.geom_contype != 0),
             self.geom_arm, self._payload_geom, self._pair_index, self.horizon_m,
             anchor_m, n_cols, best, at,
         )  # fmt: skip
+        if not _takes_kernel(_minima_rows, args, compiled):
+            return series_minima(self.measure_rows(qpos), self.horizon_m)
+        penetrating = _minima_rows(*args)
         if penetrating < 0:
             raise AssertionError("two arms closer than ARM_REACH_M allows")
         measured = finite.any() & (n_cols > 0)
@@ -338,6 +354,16 @@ class Clearance:
         pedestal's own name."""
         body = self.model.geom_bodyid[geom]
         return self.model.body(body).name if body else self.model.geom(geom).name
+
+
+def _takes_kernel(kernel: Any, args: tuple, compiled: bool | None) -> bool:
+    """Whether the probe measures a series by ``kernel(*args)`` (``args[0]`` its qpos rows)
+    rather than row by row: as ``compiled`` asks, or with None where the series has
+    :data:`SHORT_SERIES_ROWS` rows or more or ``kernel`` is compiled for ``args`` already
+    (:func:`~iiwa_coop.jit.is_compiled`)."""
+    if compiled is None:
+        return len(args[0]) >= SHORT_SERIES_ROWS or is_compiled(kernel, args)
+    return compiled
 
 
 @borrowing(cache=True)
