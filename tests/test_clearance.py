@@ -171,11 +171,11 @@ def test_the_compiled_rows_are_measure_state_by_state(crowded, monkeypatch):
         np.testing.assert_array_equal(a, c, strict=True)
 
 
-def test_a_short_series_is_measured_row_by_row_until_its_kernel_is_compiled(crowded, monkeypatch):
-    """Left to choose, measure_rows and minima take their compiled kernel for a series of
-    SHORT_SERIES_ROWS rows or more, or where the kernel is compiled already; a shorter
-    series, its kernel not compiled, is measured row by row (a short first run does not
-    pay the compile). The same numbers either way."""
+def test_short_series_are_measured_row_by_row_until_their_kernel_pays(crowded, monkeypatch):
+    """Left to choose, measure_rows and minima take their compiled kernel where it is
+    compiled already, or once the process has measured ROWS_BEFORE_COMPILING rows row by
+    row with the series at hand; before, row by row (a short first run does not pay the
+    compile, many short ones pay it once). The same numbers either way."""
     from iiwa_coop.world import clearance as clearance_module
 
     scene, clearance = crowded
@@ -197,9 +197,11 @@ def test_a_short_series_is_measured_row_by_row_until_its_kernel_is_compiled(crow
 
     both_ways(0)  # compiled in this process
     monkeypatch.setattr(clearance_module, "is_compiled", lambda kernel, args: False)
-    both_ways(2 * 11)  # twice each finite state: the series, and the minima's series
-    monkeypatch.setattr(clearance_module, "SHORT_SERIES_ROWS", len(qpos))
-    both_ways(0)
+    monkeypatch.setattr(clearance_module, "_rows_measured_row_by_row", 0)
+    monkeypatch.setattr(clearance_module, "ROWS_BEFORE_COMPILING", 3 * len(qpos))
+    both_ways(2 * 11)  # each finite state twice: the series, and the minima's series
+    assert clearance_module._rows_measured_row_by_row == 2 * len(qpos)
+    both_ways(0)  # 12 more rows reach the 36
 
 
 @pytest.fixture(scope="module")

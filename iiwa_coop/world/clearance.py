@@ -68,13 +68,15 @@ BOUND_SLACK_M = 1e-3
 """Taken off every lower bound of :meth:`Clearance.minima` (m): a thousand times MuJoCo's
 distance tolerance (``ccd_tolerance``, 1e-6 m), so that a distance computed a little low
 is never skipped."""
-SHORT_SERIES_ROWS = 1_000
-"""Rows below which :meth:`Clearance.measure_rows` and :meth:`Clearance.minima` measure row
-by row unless their compiled kernel is compiled already, in this process or in numba's
-cache: so that a short first run does not pay that kernel's first compile (about 2 s of a
-cold start on this project's 2-core machine, in a slow hour), which row by row costs back
-only after about 7 000 rows (0.35 ms a row against 0.04 ms). A longer series compiles it,
-once: numba's cache keeps it for every later run."""
+ROWS_BEFORE_COMPILING = 1_000
+"""Rows a process measures row by row, in all, before :meth:`Clearance.measure_rows` and
+:meth:`Clearance.minima` take their compiled kernel, unless it is compiled already, in the
+process or in numba's cache. So a short first run does not pay that kernel's first compile
+(about 2 s of a cold start on this project's 2-core machine, in a slow hour), and many
+short ones pay it after at most this many rows row by row (0.35 ms a row against 0.04 ms
+compiled: about 0.3 s); numba's cache then keeps it for every later run."""
+_rows_measured_row_by_row = 0
+"""The rows this process has measured row by row (:func:`_takes_kernel`)."""
 
 
 @dataclass(frozen=True)
@@ -265,6 +267,8 @@ class Clearance:
                 if not _measure_rows(*args):
                     raise AssertionError("two arms closer than ARM_REACH_M allows")
                 return out
+        global _rows_measured_row_by_row
+        _rows_measured_row_by_row += rows
         measured = (self.arm_arm_m, self.arm_payload_m, self.arm_pedestal_m)
         for k in np.flatnonzero(finite):
             self.measure(qpos[k])
@@ -358,11 +362,12 @@ class Clearance:
 
 def _takes_kernel(kernel: Any, args: tuple, compiled: bool | None) -> bool:
     """Whether the probe measures a series by ``kernel(*args)`` (``args[0]`` its qpos rows)
-    rather than row by row: as ``compiled`` asks, or with None where the series has
-    :data:`SHORT_SERIES_ROWS` rows or more or ``kernel`` is compiled for ``args`` already
-    (:func:`~iiwa_coop.jit.is_compiled`)."""
+    rather than row by row: as ``compiled`` asks, or with None where ``kernel`` is compiled
+    for ``args`` already (:func:`~iiwa_coop.jit.is_compiled`) or the process has measured
+    :data:`ROWS_BEFORE_COMPILING` rows row by row with these."""
     if compiled is None:
-        return len(args[0]) >= SHORT_SERIES_ROWS or is_compiled(kernel, args)
+        rows = _rows_measured_row_by_row + len(args[0])
+        return rows >= ROWS_BEFORE_COMPILING or is_compiled(kernel, args)
     return compiled
 
 
