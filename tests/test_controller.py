@@ -44,7 +44,7 @@ from iiwa_coop.control.qp import (
 from iiwa_coop.control.rnn import ProjectionRNN, Resolution
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.run.assemble import build_schedule, build_trajectory, scene_config
-from iiwa_coop.run.sim import simulate
+from iiwa_coop.run.sim import Simulation, simulate
 from iiwa_coop.world.scene import Scene, build_scene
 from tests.conftest import SCENARIOS
 
@@ -558,3 +558,28 @@ def test_the_pinv_foil_is_numpys_clipped_pseudo_inverse(n_task):
     clipped = np.clip(np.einsum("nij,nj->ni", np.linalg.pinv(jac), u), lo, hi)
     assert 0 < np.mean(x == lo) + np.mean(x == hi) < 1
     np.testing.assert_allclose(x, clipped, rtol=0, atol=1e-12)
+
+
+def test_a_wound_up_network_takes_as_few_pieces_as_a_fresh_basis_allows(monkeypatch):
+    """circle10 kinematic, seed 114, k = 10: from about 1 s on its QPs turn infeasible and
+    the multipliers wind up to 2.5e4 by 3 s. The network's exact steps per arm and period
+    stay those of cold-started eigenproblems (measured 1.59 on average, 27 at most, over
+    the 4 s, either way): the warm basis is made orthonormal again at each piece. Drifting
+    by 1e-14 (a1fa096), its round-off times the multipliers crossed the switching band,
+    and arms took 20 000 steps a period, the cap (134 on average)."""
+    s = load_scenario(
+        SCENARIOS / "circle10.yaml", ["mode=kinematic", "controller.k=10", "seed=114", "duration=4"]
+    )[0]
+    steps = []
+    advance = Simulation.advance
+
+    def counting(self, step, record):
+        advance(self, step, record)
+        steps.append(self.controller.solver.rnn.steps.copy())
+
+    monkeypatch.setattr(Simulation, "advance", counting)
+    rollout = simulate(s, loop="reference")
+    steps = np.array(steps)
+    assert len(steps) == 4000 and rollout.series["infeasible"].sum() > 1000
+    assert np.abs(rollout.series["lam"]).max() > 2e4
+    assert steps.mean() < 2.0 and steps.max() < 100, (steps.mean(), steps.max())

@@ -15,6 +15,7 @@ from numba import njit
 
 import iiwa_coop.control.qp as qp_module
 from iiwa_coop.control.bounds import velocity_bounds
+from iiwa_coop.control.eigen import orthonormalized_into, sym_eig_warm
 from iiwa_coop.control.qp import (
     ArmQPs,
     certify,
@@ -451,3 +452,35 @@ def test_unchecked_qps_keep_the_arrays_given(problems: QPCases) -> None:
     fast = ArmQPs.unchecked(q.jac, q.task_vel, q.lo, q.hi)
     assert fast.jac is q.jac and fast.task_vel is q.task_vel and fast.lo is q.lo
     assert fast.hi is q.hi
+
+
+def test_the_warm_basis_stays_orthonormal_to_round_off() -> None:
+    """The warm-started 3 x 3 eigenproblem of a piece (eigen.sym_eig_warm) from a basis
+    off by 1e-9 (|B^T B - I|) returns one orthonormal to a few eps, and keeps it so over
+    20 000 pieces of a slowly turning Jacobian, a joint freed and clipped in turn: K = V
+    diag V^T to round-off throughout. One Newton-Schulz step (orthonormalized_into) takes
+    an error e to about e^2."""
+    rng = np.random.default_rng(3)
+    eps = float(np.finfo(np.float64).eps)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    drifted = q + 1e-9 * rng.standard_normal((3, 3))
+    fixed, gram = np.empty((3, 3)), np.empty((3, 3))
+    orthonormalized_into(drifted, gram, fixed)
+    assert np.abs(drifted.T @ drifted - np.eye(3)).max() > 1e-10
+    assert np.abs(fixed.T @ fixed - np.eye(3)).max() < 4 * eps
+    jac0 = dh_flange(np.full((1, 7), 1.0))[1][0]
+    turn = 1e-4 * rng.standard_normal((3, 7))
+    basis, a, v, jtb = drifted.copy(), np.empty((3, 3)), np.empty((3, 3)), np.empty((7, 3))
+    worst = 0.0
+    for k in range(20_000):
+        jac = jac0 + math.sin(1e-3 * k) * turn
+        mode = np.zeros(7, np.int64)
+        mode[k % 7] = (k // 7) % 3 - 1
+        sym_eig_warm(jac, mode, basis, jtb, a, v)
+        worst = max(worst, np.abs(basis.T @ basis - np.eye(3)).max())
+        if k % 1000 == 0:
+            free = jac[:, mode == 0]
+            np.testing.assert_allclose(
+                v @ np.diag(np.diag(a)) @ v.T, free @ free.T, rtol=0, atol=64 * eps * 10
+            )
+    assert worst < 8 * eps, worst  # measured 4 eps

@@ -108,16 +108,20 @@ def sym_eig_warm(jac, mode, basis, jtb, a, v):
     when K moved little. It stops once the upper off-diagonal entries' norm is below one
     ulp of the diagonal's (squared: ``2^-104`` of it), round-off for the eigenvalues and,
     for the eigenvectors, round-off over the gaps. ``a`` (n, n) ends with the eigenvalues
-    on its diagonal, ``v = basis`` the eigenvectors. The basis stays orthonormal to
-    round-off per call, which adds up from piece to piece like a random walk (docs/pose.md).
+    on its diagonal, ``v = basis`` the eigenvectors. The start is ``basis`` made
+    orthonormal again (:func:`orthonormalized_into`): each call's rotations keep it so to
+    round-off, which would add up from piece to piece like a random walk, and a wound-up
+    ``lam`` (1e4 and more on an infeasible QP) turns a drift of 1e-14 into errors in
+    ``w = J^T lam`` beyond the network's switching band (``rnn.SWITCH_BAND_W``, 1e-10).
     The network's eigensolver on both tasks: a cold start costs about twice the sweeps."""
     n, n_joints = jac.shape
+    orthonormalized_into(basis, a, v)
     for j in range(n_joints):
         if mode[j] == 0:
             for c in range(n):
                 acc = 0.0
                 for k in range(n):
-                    acc += jac[k, j] * basis[k, c]
+                    acc += jac[k, j] * v[k, c]
                 jtb[j, c] = acc
     for r in range(n):
         for c in range(r, n):
@@ -127,9 +131,6 @@ def sym_eig_warm(jac, mode, basis, jtb, a, v):
                     acc += jtb[j, r] * jtb[j, c]
             a[r, c] = acc
             a[c, r] = acc
-    for r in range(n):
-        for c in range(n):
-            v[r, c] = basis[r, c]
     for _ in range(64):
         off, diag = 0.0, 0.0
         for p in range(n):
@@ -147,6 +148,27 @@ def sym_eig_warm(jac, mode, basis, jtb, a, v):
     for r in range(n):
         for c in range(n):
             basis[r, c] = v[r, c]
+
+
+@njit(cache=True)
+def orthonormalized_into(basis, gram, out):
+    """``out = basis (3 I - basis^T basis) / 2``, one Newton-Schulz step towards the nearest
+    orthonormal matrix: a basis off by ``e`` (``|B^T B - I|``) comes out off by about
+    ``e^2``, so one whose columns are orthonormal to round-off stays so. ``gram`` (n, n)
+    is scratch (it ends as ``B^T B``)."""
+    n = basis.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += basis[k, r] * basis[k, c]
+            gram[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = 1.5 * basis[r, c]
+            for k in range(n):
+                acc -= 0.5 * basis[r, k] * gram[k, c]
+            out[r, c] = acc
 
 
 @njit(cache=True)
