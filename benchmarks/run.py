@@ -357,9 +357,10 @@ t2 = time.perf_counter()
 rollout = simulate(s, scene=scene)
 t3 = time.perf_counter()
 assert rollout.status == "completed", rollout.message
+# type(), not isinstance(): isinstance() of a weak proxy whose object is gone raises
 twice = sorted(
     f.py_func.__qualname__ for f in gc.get_objects()
-    if isinstance(f, CPUDispatcher) and len(f.signatures) > 1
+    if issubclass(type(f), CPUDispatcher) and len(f.signatures) > 1
 )
 print(json.dumps({{"import_s": t1 - t0, "scene_s": t2 - t1, "first_run_s": t3 - t2,
                   "compiled_twice": twice}}))

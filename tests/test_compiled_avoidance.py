@@ -72,7 +72,8 @@ def _kernels_compiled_both_ways() -> list[str]:
         return isinstance(kind, types.BaseTuple) and any(lends(t) for t in kind.types)
 
     both = []
-    for kernel in (k for k in gc.get_objects() if isinstance(k, CPUDispatcher)):
+    # by type(): isinstance() of a weak proxy whose object is gone raises ReferenceError
+    for kernel in (k for k in gc.get_objects() if issubclass(type(k), CPUDispatcher)):
         name = f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}"
         kinds = {any(lends(t) for t in sig) for sig in kernel.signatures}
         if name.startswith("iiwa_coop.") and kinds == {True, False}:
