@@ -77,7 +77,7 @@ def _untimed(line: dict) -> dict:
 @pytest.mark.e2e
 def test_a_batched_sweep_equals_the_unbatched_one_and_resumes_in_a_batch(tmp_path, ray_local):
     """Four runs (k 0 and 10 x seeds 0 and 1, kept time series): in one task of 4 (one
-    worker process, two threads) and in four tasks of 1, the same lines but the timings,
+    worker process, one run after another) and in four tasks of 1, the same lines but the timings,
     and the same files to the bit. Then two lines deleted and the folder resumed with
     ``batch=2``: only those two run again, in one task, and equal what they were."""
     sweep = _sweep(tmp_path, grid={"controller.k": [0, 10]}, seeds=2, keep="timeseries")

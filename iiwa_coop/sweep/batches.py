@@ -1,14 +1,12 @@
-"""A sweep's runs in batches: one Ray task runs K runs on every core of its node.
+"""A sweep's runs in batches: one Ray task runs K runs, one after another, on one CPU.
 
 The runs still to do are ordered so that those which may share a compiled model sit side by
 side (:func:`locality_key`: the overrides other than the keys that leave the model alone),
 then cut into batches of K. K is ``--batch K``, or chosen (:func:`batch_size`) so that each
 batch in flight at once gets about :data:`BATCHES_PER_SLOT` batches of the sweep and no
-batch is estimated to take more than :data:`MAX_BATCH_S` on its threads: the progress line
-moves and a stop's grace lets the batches under way finish. A task's threads are the CPUs
-of the smallest node (:func:`batch_threads`), so that a batch fits on any node; with
-``keep: all`` a run writes figures and video, which are not safe on threads, and a batch
-takes one CPU and runs its runs one after another.
+batch is estimated to take more than :data:`MAX_BATCH_S`: the progress line moves and a
+stop's grace lets the batches under way finish. Ray runs as many batches at once as the
+cluster has CPUs (:data:`TASK_THREADS`).
 
 Which runs share a model is decided on the worker, exactly
 (:class:`~iiwa_coop.run.batch.SceneCache`); the order here only makes sharing likely.
@@ -22,6 +20,13 @@ from collections.abc import Sequence
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.sweep.spec import Run
 
+TASK_THREADS = 1
+"""A batch's threads (its Ray CPUs). Processes, not threads, share a node's cores: the
+threads of one batch take turns at Python's lock for each run's Python (assembling, the
+periods handed back, the clearance's and the summary's), and ``sweeps/seeds200.yaml`` on
+2 workers took 297 s in batches of 14 on 2 threads, 179 s in batches of 7 on one CPU each
+and 174 s with one run a task (a slow hour, numba's cache warm). ``keep: all`` needs it
+too: figures and video are not safe on threads."""
 BATCHES_PER_SLOT = 4
 """Batches per batch slot (a batch in flight at once) when K is chosen."""
 MAX_BATCH_S = 10.0
@@ -67,18 +72,3 @@ def plan_batches(runs: Sequence[Run], size: int) -> list[list[Run]]:
     side by side (a stable order: the sweep's own among equals)."""
     ordered = sorted(runs, key=locality_key)
     return [ordered[k : k + size] for k in range(0, len(ordered), size)]
-
-
-def batch_threads(keep: str) -> int:
-    """A batch's threads (its Ray CPUs): the CPUs of the smallest live node of the cluster
-    this process is connected to; 1 with ``keep: all`` (see the module)."""
-    import ray
-
-    if keep == "all":
-        return 1
-    cpus = [
-        int(node["Resources"].get("CPU", 0))
-        for node in ray.nodes()
-        if node.get("Alive") and node["Resources"].get("CPU", 0) >= 1
-    ]
-    return max(1, min(cpus, default=1))

@@ -44,7 +44,7 @@ from iiwa_coop import __version__
 from iiwa_coop.arms.plugins import allow_plugins, plugin_policy
 from iiwa_coop.errors import ConfigError
 from iiwa_coop.results import outputs
-from iiwa_coop.sweep.batches import batch_size, batch_threads, plan_batches
+from iiwa_coop.sweep.batches import TASK_THREADS, batch_size, plan_batches
 from iiwa_coop.sweep.spec import Run, Sweep, SweepFile, estimate_cost_s, scenario_of
 
 if TYPE_CHECKING:  # the runner loads MuJoCo: only the Ray task imports it, at run time
@@ -409,7 +409,7 @@ def execute(
     window = max(2, 2 * (slots // threads))
     mode = ("tty" if sys.stderr.isatty() else "lines") if show else "off"
     if show and todo:
-        print(f"{len(queue)} Ray tasks of up to {size} runs, {threads} threads each")
+        print(f"{len(queue)} Ray tasks of up to {size} runs, one CPU each")
     progress = Progress(len(sweep.runs), mode, done=len(done), slots=slots)
     results = ResultsFile(folder / RESULTS)
     pending: dict[Any, tuple[list[Run], float]] = {}
@@ -460,12 +460,12 @@ def execute(
 
 def _batching(sweep: Sweep, n_runs: int, slots: int, batch: int | None) -> tuple[int, int]:
     """The batch size K (``batch``, else :func:`~iiwa_coop.sweep.batches.batch_size`) and
-    the threads (and Ray CPUs) of a task, never more than its K runs."""
-    threads = min(batch_threads(sweep.spec.keep), slots)
+    the threads (and Ray CPUs) of a task: one, :data:`~iiwa_coop.sweep.batches.TASK_THREADS`
+    says why."""
     if batch is None:
         run_cost_s = estimate_cost_s(sweep) / max(1, len(sweep.runs))
-        batch = batch_size(n_runs, slots // threads, threads, run_cost_s)
-    return batch, min(threads, batch)
+        batch = batch_size(n_runs, slots // TASK_THREADS, TASK_THREADS, run_cost_s)
+    return batch, TASK_THREADS
 
 
 def _task_name(runs: list[Run]) -> str:
