@@ -16,7 +16,7 @@ from tests.conftest import HANG_S, SCENARIOS
 SUMMARY_KEYS = {
     "scenario", "mode", "method", "arms", "seed", "duration_s", "steps", "settle_time_s",
     "tracking_error_max_m", "tracking_error_final_m", "formation_error_max_m",
-    "observer_error_max", "equality_residual_max", "infeasible_steps",
+    "observer_error_max", "equality_residual_max", "infeasible_steps", "rnn_step_cap_periods",
     "joint_angle_excess_max_rad", "joint_velocity_excess_max_rad_s", "stretch_max_m",
     "weld_violation_max_m", "weld_force_max_n", "payload_tracking_error_max_m",
     "mujoco_warnings", "wall_time_s", "realtime_factor", "status",

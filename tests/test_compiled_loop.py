@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from iiwa_coop.config import apply_override, parse_scenario
-from iiwa_coop.config.checks import check_cost
+from iiwa_coop.config.checks import RNN_STEPS_CAP_PER_ARM, check_cost
+from iiwa_coop.control.rnn import MAX_STEPS_PER_ARM
 from iiwa_coop.errors import ConfigError, UsageError
+from iiwa_coop.results.metrics import summarize
 from iiwa_coop.run import compiled, sim
 from iiwa_coop.run.assemble import build_fault_plan, build_scene_checked, build_schedule
 from iiwa_coop.run.sim import Simulation, simulate
@@ -54,6 +56,7 @@ def _assert_same(reference, rollout) -> None:
     assert (rollout.status, rollout.message) == (reference.status, reference.message)
     assert rollout.control_steps == reference.control_steps
     assert rollout.unrecorded_infeasible_periods == reference.unrecorded_infeasible_periods
+    assert rollout.step_cap_periods == reference.step_cap_periods
     assert rollout.closest == reference.closest
     assert rollout.series.keys() == reference.series.keys()
     for name, values in reference.series.items():
@@ -210,6 +213,22 @@ def test_a_centring_run_at_the_reachable_start_is_certified_and_runs_compiled():
     rollout, periods_compiled = _compiled_run(s)
     assert periods_compiled == rollout.control_steps - 1
     _assert_same(simulate(s, loop="reference"), rollout)
+
+
+@pytest.mark.parametrize(("steps_per_period", "capped"), [(15_000, 0), (25_000, 6)])
+def test_periods_at_the_rnns_step_cap_are_counted_the_same_in_both_loops(steps_per_period, capped):
+    """``controller.rnn_step`` of a period over 25 000: each arm takes at least 25 000
+    exact steps a period, past the cap of 20 000 (rnn.MAX_STEPS_PER_ARM), so each of the 6
+    periods counts, in the summary and in a warning; over 15 000 (and a few switches),
+    none does. The compiled loop counts as the reference loop does."""
+    assert RNN_STEPS_CAP_PER_ARM == MAX_STEPS_PER_ARM  # the scenario checks' copy
+    s = _scenario("circle10", "duration=0.006", f"controller.rnn_step={1e-3 / steps_per_period}")
+    rollout, periods_compiled = _compiled_run(s)
+    assert periods_compiled == 5
+    _assert_same(simulate(s, loop="reference"), rollout)
+    assert summarize(rollout)["rnn_step_cap_periods"] == rollout.step_cap_periods == capped
+    warned = [w for w in rollout.warnings if "exact steps per arm" in w]
+    assert len(warned) == (capped > 0)
 
 
 @pytest.mark.parametrize(

@@ -99,8 +99,11 @@ RNN_PARAMS = np.dtype(
 :class:`iiwa_coop.control.rnn.Resolution` (centring and its gain, least squares and its sigma)."""
 
 PERIOD_STATUS = np.dtype(
-    [("delivered", np.bool_), ("status", np.int64), ("held_arms", np.int64), ("n_unsure", np.int64)]
-)
+    [
+        ("delivered", np.bool_), ("status", np.int64), ("held_arms", np.int64),
+        ("n_unsure", np.int64), ("step_cap_periods", np.int64),
+    ]
+)  # fmt: skip
 """What the RNN's period kernel reports (one record; see :class:`PeriodStatus`)."""
 
 
@@ -318,12 +321,15 @@ class PeriodInputs(NamedTuple):
 class PeriodStatus(NamedTuple):
     """What a period's kernel reports: every message addressed to an arm; the RNN's
     input check (0 fine, see :func:`iiwa_coop.control.rnn.check_inputs`); arms that hit the RNN's
-    step cap; arms that the certificate left unsure (to decide exactly)."""
+    step cap (:data:`~iiwa_coop.control.rnn.MAX_STEPS_PER_ARM`); arms that the certificate
+    left unsure (to decide exactly); and, kept from period to period, the periods so far in
+    which an arm hit the step cap."""
 
     delivered: bool
     status: int
     held_arms: int
     n_unsure: int
+    step_cap_periods: int
 
 
 class CompiledPeriods(NamedTuple):
@@ -408,7 +414,7 @@ class SplitPeriod:
             inputs.messages, o, inputs.v_d, inputs.d_0, inputs.disp, inputs.q,
             inputs.qp_params, w, inputs.lever, inputs.k_r,
         ):  # fmt: skip
-            return inputs.work.u, PeriodStatus(False, 0, 0, 0)
+            return inputs.work.u, PeriodStatus(False, 0, 0, 0, 0)
         linear = None
         if self.resolution.redundancy == "centring":
             p = inputs.qp_params[0]
@@ -419,7 +425,7 @@ class SplitPeriod:
         lin = np.zeros_like(x) if linear is None else linear
         mu_rows = None if rows is None else Rows(rows.a, rows.b, self.mu, rows.count)
         n_unsure = _finish_stage(o, inputs.jac, inputs.qp_params, x, self.lam, lin, w, mu_rows)
-        return x, PeriodStatus(True, 0, 0, n_unsure)
+        return x, PeriodStatus(True, 0, 0, n_unsure, 0)
 
     _mu: np.ndarray  # (N, P) the rows' multipliers of the last solve
 
@@ -468,6 +474,13 @@ class RNNSolver:
     def lam(self) -> np.ndarray:
         return self.rnn.lam
 
+    @property
+    def step_cap_periods(self) -> int:
+        """The periods so far in which an arm's network reached
+        :data:`~iiwa_coop.control.rnn.MAX_STEPS_PER_ARM` (the rest of such a period ran
+        without switching at a bound)."""
+        return int(self._status[0]["step_cap_periods"])
+
     def solve(self, qps: ArmQPs, dt_s: float) -> np.ndarray:
         return self.rnn.advance(qps, dt_s)
 
@@ -515,6 +528,7 @@ class RNNSolver:
         self.rnn.reset()
         self._least_squares[:] = False
         self._last_infeasible = None
+        self._status[:] = 0
 
 
 class ExactQPSolver(SplitPeriod):
@@ -1044,7 +1058,8 @@ def rnn_period(
     :func:`iiwa_coop.control.rnn.advance_resolved` with centring or arms in
     ``least_squares``, or inequality rows ``row_*`` (:class:`iiwa_coop.control.rnn.Rows`,
     None for none)) over ``rnn_params`` (:data:`RNN_PARAMS`), then :func:`_finish_stage`;
-    the outcome into the :data:`PERIOD_STATUS` record ``status_out``. Past a failed stage
+    the outcome into the :data:`PERIOD_STATUS` record ``status_out`` (whose
+    ``step_cap_periods`` counts on from call to call). Past a failed stage
     the outputs are unset. ``pinv`` (1,): the cutoff of :func:`pinv_clipped_into`, the
     ``pinv`` foil in place of the RNN, as :class:`SplitPeriod` runs it (None: the RNN)."""
     msgs = Messages(src, dst, sent_vhat, sent_disp, sent_rate, leaders)
@@ -1086,4 +1101,6 @@ def rnn_period(
         out.held_arms = advance_all_warm(
             jac, work.u, work.lo, work.hi, x, lam, r.tau_period, r.tau_cap, steps, basis, rows
         )
+    if out.held_arms > 0:
+        out.step_cap_periods += 1
     out.n_unsure = _finish_stage(obs, jac, qp_params, x, lam, linear, work, rows)

@@ -278,6 +278,7 @@ class Episode:
         rollout.mujoco_warnings = int(loop.data.warning.number.sum())
         rollout.scene, rollout.schedule = self.scene, loop.schedule
         rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
+        rollout.step_cap_periods = loop.step_cap_periods
         rollout.warnings = completion_warnings(rollout)
         return rollout
 

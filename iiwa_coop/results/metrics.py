@@ -275,6 +275,8 @@ def _motion_metrics(rollout: Rollout) -> dict[str, Any]:
         out["infeasible_s_per_arm"] = [round(float(v), 9) for v in per_arm]
     if "lam" in series:
         out["lambda_abs_max"] = float(np.abs(series["lam"]).max())
+    if rollout.step_cap_periods is not None:
+        out["rnn_step_cap_periods"] = rollout.step_cap_periods
     return out
 
 

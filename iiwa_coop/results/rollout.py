@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from iiwa_coop.config import Scenario
+from iiwa_coop.config.checks import RNN_STEPS_CAP_PER_ARM
 
 if TYPE_CHECKING:
     from iiwa_coop.comms.topology import Schedule
@@ -63,6 +64,9 @@ class Rollout:
     scene: Scene | None = None
     schedule: Schedule | None = None
     unrecorded_infeasible_periods: int = 0  # with output.record_every > 1
+    # the control periods in which an arm's RNN (16) reached its step cap (MAX_STEPS_PER_ARM)
+    # and ran the rest of the period without switching at a bound; None: no RNN
+    step_cap_periods: int | None = None
     # controller.task: pose: each flange's lever arm r_i(0) - p_0 from the payload's initial
     # position (N, 3), m; None for the position task
     grasp_lever_m: np.ndarray | None = None
@@ -85,8 +89,9 @@ def penetration_s(rollout: Rollout) -> float:
 def completion_warnings(rollout: Rollout) -> list[str]:
     """Warnings about a finished run that the scenario could not rule out beforehand: two
     bodies interpenetrated (:func:`penetration_warnings`); QP (12) infeasible (the bounds
-    cannot give the task velocity) in some recorded periods."""
-    return penetration_warnings(rollout) + _infeasible_warnings(rollout)
+    cannot give the task velocity) in some recorded periods; the RNN reached its step cap.
+    """
+    return penetration_warnings(rollout) + _infeasible_warnings(rollout) + _cap_warnings(rollout)
 
 
 def penetration_warnings(rollout: Rollout) -> list[str]:
@@ -120,4 +125,15 @@ def _infeasible_warnings(rollout: Rollout) -> list[str]:
         f"periods (first at t = {series['t'][first]:.3f} s; arms {arms}): the joint bounds "
         "could not give the task velocity there, so tracking is not guaranteed; slow the "
         "trajectory or widen arms.velocity_limits / arms.joint_limits"
+    ]
+
+
+def _cap_warnings(rollout: Rollout) -> list[str]:
+    if not rollout.step_cap_periods:
+        return []
+    return [
+        f"the RNN (16) reached its cap of {RNN_STEPS_CAP_PER_ARM} exact steps per arm in "
+        f"{rollout.step_cap_periods} control periods: it ran the rest of each without "
+        "switching at a joint bound, so the joint limits are not guaranteed there "
+        "(rnn_step_cap_periods in summary.json)"
     ]

@@ -24,6 +24,7 @@ from iiwa_coop.control.controller import (
     CompiledPeriods,
     CooperativeController,
     HoldController,
+    RNNSolver,
     Sensing,
 )
 from iiwa_coop.errors import (
@@ -517,6 +518,14 @@ class Simulation:
             row["joint_vel_target"] = target
         return row
 
+    @property
+    def step_cap_periods(self) -> int | None:
+        """The periods so far in which an arm's RNN (16) reached its step cap
+        (:attr:`~iiwa_coop.control.controller.RNNSolver.step_cap_periods`); None for a
+        controller without the RNN."""
+        solver = getattr(self.controller, "solver", None)
+        return solver.step_cap_periods if isinstance(solver, RNNSolver) else None
+
     def controller_failure(self, err: Exception) -> str:
         """Why the controller could not go on: a joint so far past its bound that the
         speed bounds (12c) are empty, or else (and always for a per-arm controller's own
@@ -615,6 +624,7 @@ def _put_together(rollout: Rollout, loop: Simulation, wall0: float, clearance_se
     rollout.grasp_lever_m = None if pose is None else pose.lever.copy()
     rollout.schedule = loop.schedule
     rollout.unrecorded_infeasible_periods = loop.unrecorded_infeasible
+    rollout.step_cap_periods = loop.step_cap_periods
     record_clearance(rollout, loop.scene, clearance_series)
 
 

@@ -227,6 +227,7 @@ METRIC_UNITS = {
     "equality_residual_max": "m/s",
     "lambda_abs_max": "m/s",
     "infeasible_steps": "periods",
+    "rnn_step_cap_periods": "periods",
     "mujoco_warnings": "count",
     "steps": "periods",
     "arms": "count",
