@@ -16,7 +16,14 @@ from iiwa_coop.config import load_scenario
 from iiwa_coop.errors import UsageError
 from iiwa_coop.run.sim import recorded_qpos, simulate
 from iiwa_coop.world.arm import ARM_DOF, HARDWARE_JOINT_LIMITS_RAD
-from iiwa_coop.world.clearance import CLEARANCE_HORIZON_M, Clearance
+from iiwa_coop.world.clearance import (
+    ARM_ARM,
+    ARM_PAYLOAD,
+    ARM_PEDESTAL,
+    CLEARANCE_HORIZON_M,
+    Clearance,
+    counted_pairs,
+)
 from iiwa_coop.world.scene import WELDED_LINKS, SceneConfig, build_scene
 
 N_ARMS = 6
@@ -298,6 +305,30 @@ def test_the_minima_bounds_hold(spaced):
             worst["relative"] = max(worst["relative"], moved / max(relative, 1e-12))
             worst["world"] = max(worst["world"], moved / max(world, 1e-12))
     assert min(worst.values()) > 0.5, worst  # the bounds are not vacuous
+
+
+@pytest.mark.parametrize("n_contacts", [0, 1, 7, 3000])
+def test_counted_pairs_are_each_pair_once_in_the_order_they_first_come(crowded, n_contacts):
+    """Random contacts among the crowded scene's geoms, half of them repeated, in either
+    order: each counted pair once, oriented, in the order of its first contact, with its
+    kind, as a dict of the pairs seen gives them."""
+    scene, clearance = crowded
+    rng = np.random.default_rng(n_contacts)
+    geoms = rng.integers(0, scene.model.ngeom, size=(n_contacts // 2 + 1, 2))
+    contacts = np.concatenate([geoms, geoms[:, ::-1]])[rng.permutation(2 * len(geoms))]
+    contacts = np.ascontiguousarray(contacts[:n_contacts])
+    arm, payload = clearance.geom_arm, clearance._payload_geom
+    expected: dict[tuple[int, int], int] = {}
+    for g1, g2 in contacts.tolist():
+        if arm[g1] < 0 or (arm[g2] >= 0 and arm[g2] < arm[g1]):
+            g1, g2 = g2, g1
+        if arm[g1] >= 0 and arm[g1] != arm[g2]:
+            kind = ARM_ARM if arm[g2] >= 0 else (ARM_PAYLOAD if payload[g2] else ARM_PEDESTAL)
+            expected.setdefault((g1, g2), kind)
+    pairs, kinds = counted_pairs(contacts, arm, payload)
+    assert [tuple(p) for p in pairs.tolist()] == list(expected)
+    assert kinds.tolist() == list(expected.values())
+    assert n_contacts < 1000 or len(expected) > 100  # many pairs, and repeats among them
 
 
 def test_closest_points_and_normal(crowded):

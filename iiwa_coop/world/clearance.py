@@ -371,15 +371,30 @@ def _takes_kernel(kernel: Any, args: tuple, compiled: bool | None) -> bool:
     return compiled
 
 
+PROBE_MULTIPLIER = 40503
+"""Spreads the pair codes over :func:`counted_pairs`' table (Knuth's multiplicative hash;
+codes up to 2e14, ngeom up to 1e7, stay within int64)."""
+
+
 @borrowing(cache=True)
 def counted_pairs(contact_geom, geom_arm, payload_geom):
     """The distinct counted geom pairs among the contacts' (ncon, 2) geoms, oriented (an
-    arm's geom first; of two arms, the lower arm's), and their kinds."""
-    pairs = np.empty((len(contact_geom), 2), np.int64)
-    kind = np.empty(len(contact_geom), np.int64)
-    seen = set()
+    arm's geom first; of two arms, the lower arm's), in the order they first come, and
+    their kinds. The pairs seen are kept in an open-addressing table of codes
+    ``g1 * ngeom + g2`` (linear probing, at most half full), not in a numba set, whose
+    hashing takes about 1 s of a cold start to compile."""
+    n_contacts = len(contact_geom)
+    pairs = np.empty((n_contacts, 2), np.int64)
+    kind = np.empty(n_contacts, np.int64)
+    mask = 1
+    while mask < 2 * n_contacts:
+        mask *= 2
+    mask -= 1
+    seen = np.empty(mask + 1, np.int64)
+    for slot in range(mask + 1):
+        seen[slot] = -1
     count = 0
-    for k in range(len(contact_geom)):
+    for k in range(n_contacts):
         g1, g2 = contact_geom[k, 0], contact_geom[k, 1]
         a1, a2 = geom_arm[g1], geom_arm[g2]
         if a1 < 0 or (a2 >= 0 and a2 < a1):
@@ -387,9 +402,12 @@ def counted_pairs(contact_geom, geom_arm, payload_geom):
         if a1 < 0 or a1 == a2:
             continue
         code = g1 * len(geom_arm) + g2
-        if code in seen:
+        slot = (code * PROBE_MULTIPLIER) & mask
+        while seen[slot] >= 0 and seen[slot] != code:
+            slot = (slot + 1) & mask
+        if seen[slot] == code:
             continue
-        seen.add(code)
+        seen[slot] = code
         pairs[count, 0], pairs[count, 1] = g1, g2
         kind[count] = ARM_ARM if a2 >= 0 else (ARM_PAYLOAD if payload_geom[g2] else ARM_PEDESTAL)
         count += 1
