@@ -11,6 +11,8 @@ interleaved, the wall time of ``--steps`` steps of all ``--sims`` simulations:
 - ``Batch.step()`` once a step, as a controller that reads the state every control period
   must call it (circle10 takes one physics step a period), on 1 and on T threads;
 - ``Batch.step(nstep=steps)``, once: the batch's own floor, no Python between steps;
+- both again with ``persistent=True`` (one ``MjData`` per simulation, kept between calls,
+  as the C API loop keeps them);
 - the C API loop, on 1 and on T threads (T = the CPUs this process may use).
 
 Reported: steps per wall second (a step of one simulation counts one), best of the
@@ -31,7 +33,6 @@ import time
 from collections.abc import Callable
 
 import mujoco
-import mujoco.batch
 import numpy as np
 
 from iiwa_coop.config import load_scenario
@@ -39,6 +40,11 @@ from iiwa_coop.jit import njit
 from iiwa_coop.run.assemble import scene_config
 from iiwa_coop.world.capi import call_model_data, function_addresses
 from iiwa_coop.world.scene import build_scene
+
+try:
+    import mujoco.batch
+except ImportError:  # pyproject allows MuJoCo 4.0; the batch came with 4.2
+    raise SystemExit(f"mujoco.batch needs MuJoCo 4.2 or later, not {mujoco.__version__}") from None
 
 CIRCLE10 = "scenarios/circle10.yaml"
 
@@ -93,18 +99,23 @@ def main() -> None:
     scene = build_scene(scene_config(s))
     model, home = scene.model, scene.model.key("home").id
     counts = sorted({1, len(os.sched_getaffinity(0))})
-    batches = {t: mujoco.batch.Batch(model, nsim=args.sims, nthread=t) for t in counts}
+    batches = {
+        (t, kept): mujoco.batch.Batch(model, nsim=args.sims, nthread=t, persistent=kept)
+        for t in counts
+        for kept in (False, True)
+    }
     datas = [scene.make_data() for _ in range(args.sims)]
     c_api_loop(model, datas[:1], 1, 1)  # compiles the loop
     paths: dict[str, Callable[[], tuple[float, np.ndarray]]] = {}
     for t in counts:
         on = f"{t} thread{'s' * (t > 1)}"
-        paths[f"batch, a call a step, {on}"] = functools.partial(
-            batch_loop, batches[t], args.steps, True
-        )
-        paths[f"batch, one call, {on}"] = functools.partial(
-            batch_loop, batches[t], args.steps, False
-        )
+        for kept, kind in ((False, "batch"), (True, "persistent batch")):
+            paths[f"{kind}, a call a step, {on}"] = functools.partial(
+                batch_loop, batches[t, kept], args.steps, True
+            )
+            paths[f"{kind}, one call, {on}"] = functools.partial(
+                batch_loop, batches[t, kept], args.steps, False
+            )
         paths[f"C API loop, {on}"] = functools.partial(c_api_loop, model, datas, args.steps, t)
     walls: dict[str, list[float]] = {name: [] for name in paths}
     ends = []

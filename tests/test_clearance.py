@@ -316,7 +316,7 @@ def test_counted_pairs_are_each_pair_once_in_the_order_they_first_come(crowded, 
     rng = np.random.default_rng(n_contacts)
     geoms = rng.integers(0, scene.model.ngeom, size=(n_contacts // 2 + 1, 2))
     contacts = np.concatenate([geoms, geoms[:, ::-1]])[rng.permutation(2 * len(geoms))]
-    contacts = np.ascontiguousarray(contacts[:n_contacts])
+    contacts = np.ascontiguousarray(contacts[:n_contacts], dtype=np.int32)  # MuJoCo's
     arm, payload = clearance.geom_arm, clearance._payload_geom
     expected: dict[tuple[int, int], int] = {}
     for g1, g2 in contacts.tolist():

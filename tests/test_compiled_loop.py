@@ -18,7 +18,7 @@ from iiwa_coop.control.rnn import MAX_STEPS_PER_ARM
 from iiwa_coop.errors import ConfigError, UsageError
 from iiwa_coop.results.metrics import summarize
 from iiwa_coop.run import compiled, sim
-from iiwa_coop.run.assemble import build_fault_plan, build_scene_checked, build_schedule
+from iiwa_coop.run.assemble import assemble, build_fault_plan, build_scene_checked, build_schedule
 from iiwa_coop.run.sim import Simulation, simulate
 from iiwa_coop.world.capi import c_api_problem
 from tests.conftest import load_raw
@@ -220,7 +220,8 @@ def test_periods_at_the_rnns_step_cap_are_counted_the_same_in_both_loops(steps_p
     """``controller.rnn_step`` of a period over 25 000: each arm takes at least 25 000
     exact steps a period, past the cap of 20 000 (rnn.MAX_STEPS_PER_ARM), so each of the 6
     periods counts, in the summary and in a warning; over 15 000 (and a few switches),
-    none does. The compiled loop counts as the reference loop does."""
+    none does. The compiled loop counts as the reference loop does, and two runs of one plan
+    count each its own."""
     assert RNN_STEPS_CAP_PER_ARM == MAX_STEPS_PER_ARM  # the scenario checks' copy
     s = _scenario("circle10", "duration=0.006", f"controller.rnn_step={1e-3 / steps_per_period}")
     rollout, periods_compiled = _compiled_run(s)
@@ -229,6 +230,8 @@ def test_periods_at_the_rnns_step_cap_are_counted_the_same_in_both_loops(steps_p
     assert summarize(rollout)["rnn_step_cap_periods"] == rollout.step_cap_periods == capped
     warned = [w for w in rollout.warnings if "exact steps per arm" in w]
     assert len(warned) == (capped > 0)
+    plan = assemble(s)  # its controller counts afresh in each run
+    assert [simulate(plan, loop="reference").step_cap_periods for _ in "ab"] == [capped] * 2
 
 
 @pytest.mark.parametrize(

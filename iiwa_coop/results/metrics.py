@@ -10,8 +10,8 @@ the settled window; ``payload_weight_n`` is ``m g``. The weld torques (about eac
 point) follow the forces; the internal force and torque (:mod:`iiwa_coop.world.wrench`: the part of
 the welds' wrenches that cancels on the payload) are the largest per arm over the settled
 window. All are taken over the recorded control
-periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps``, which
-counts every period. The last recorded period starts at
+periods (every one, unless ``output.record_every > 1``), except ``infeasible_steps`` and
+``rnn_step_cap_periods``, which count every period. The last recorded period starts at
 ``duration - control_dt``: ``tracking_error_final_m`` is taken there.
 """
 

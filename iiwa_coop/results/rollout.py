@@ -133,7 +133,7 @@ def _cap_warnings(rollout: Rollout) -> list[str]:
         return []
     return [
         f"the RNN (16) reached its cap of {RNN_STEPS_CAP_PER_ARM} exact steps per arm in "
-        f"{rollout.step_cap_periods} control periods: it ran the rest of each without "
+        f"{rollout.step_cap_periods} control period(s): it ran the rest of each without "
         "switching at a joint bound, so the joint limits are not guaranteed there "
         "(rnn_step_cap_periods in summary.json)"
     ]

@@ -372,8 +372,8 @@ def _takes_kernel(kernel: Any, args: tuple, compiled: bool | None) -> bool:
 
 
 PROBE_MULTIPLIER = 40503
-"""Spreads the pair codes over :func:`counted_pairs`' table (Knuth's multiplicative hash;
-codes up to 2e14, ngeom up to 1e7, stay within int64)."""
+"""Spreads the pair codes over :func:`counted_pairs`' table (an odd multiplier, the low
+bits kept; codes up to 2e14, ngeom up to 1e7, stay within int64)."""
 
 
 @borrowing(cache=True)
