@@ -4,9 +4,10 @@ per run as they come.
 Without ``--address`` a local Ray instance is started with ``--workers`` CPUs, bound to the
 loopback interface, and shut down at the end; with one, the sweep joins that cluster. The
 runs still to do go to Ray in batches (:mod:`iiwa_coop.sweep.batches`): a task
-(:func:`run_batch_task`) runs each run of its batch as :func:`run_task` does, on its
-node's cores as threads, the runs that share a compiled model sharing it, and returns one
-result per run. A run parses the base scenario with its overrides exactly as ``iiwa-coop
+(:func:`run_batch_task`) runs each run of its batch as :func:`run_task` does, one after
+another on one CPU (:data:`~iiwa_coop.sweep.batches.TASK_THREADS`; Ray runs as many tasks
+at once as there are CPUs), the runs that share a compiled model sharing it, and returns
+one result per run. A run parses the base scenario with its overrides exactly as ``iiwa-coop
 run`` does and returns its summary; Ray reuses worker processes, so imports and numba's
 compiled kernels (loaded from its on-disk cache) are paid once per worker.
 
