@@ -69,6 +69,20 @@ def test_the_paper_per_arm_is_the_compiled_run_to_the_bit(mode, extra, params):
         assert not per_arm.series["leaders"][-1, 2]  # arm 3 lost the command
 
 
+def test_the_paper_per_arm_counts_the_step_cap_as_the_compiled_run():
+    """``rnn_step`` of a period / 25 000 takes each arm's network past its cap of 20 000
+    steps in every one of the 6 periods: the per-arm team counts them as the compiled run
+    does, and warns."""
+    step = "controller.rnn_step=4e-08"
+    ref, per_arm = _pair(
+        "circle10.yaml", "mode=kinematic", "duration=0.006", step,
+        params=("controller.params.rnn_step=4e-08",),
+    )  # fmt: skip
+    assert summarize(ref)["rnn_step_cap_periods"] == 6
+    assert summarize(per_arm)["rnn_step_cap_periods"] == 6
+    assert any("exact steps per arm" in w for w in per_arm.warnings)
+
+
 class Probe:
     """Sends its own flange position and joint angles; keeps what it was handed."""
 

@@ -104,7 +104,10 @@ class ArmController(Protocol):
     """One arm's controller. The team makes one instance per arm, each from the same
     class and parameters (``controller.params``), and calls, per run, ``reset`` once, then
     every period ``send`` and ``act``. An optional ``telemetry() -> dict[str, array]``
-    (the same names and shapes every period) is recorded per arm, stacked over the arms."""
+    (the same names and shapes every period) is recorded per arm, stacked over the arms. An
+    arm that runs the RNN (16) may say ``step_capped`` (bool, after ``act``) whether its
+    network reached its step cap this period: the run then counts the periods in which any
+    arm did (``rnn_step_cap_periods``) and warns of them."""
 
     message_size: int
     """The length M of the vector ``send`` returns (0: the arm sends nothing)."""

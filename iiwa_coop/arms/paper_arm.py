@@ -75,6 +75,7 @@ class PaperArmController:
         self.least_squares = np.zeros(1, dtype=np.bool_)
         self.no_restart = np.zeros(1, dtype=np.bool_)
         self.signals: dict[str, np.ndarray] = {}
+        self.step_capped = False  # the network reached MAX_STEPS_PER_ARM this period
 
     def reset(self, view: ArmView) -> None:
         k1, k2, k3, hold = self.gains
@@ -85,6 +86,7 @@ class PaperArmController:
         self.age_prev = None
         self.least_squares[:] = False
         self.signals = {}
+        self.step_capped = False
 
     def send(self, view: ArmView) -> np.ndarray:
         """``(vhat_i, d_i, rate_i)``: the estimate, the displacement and the rate estimate."""
@@ -132,6 +134,7 @@ class PaperArmController:
         qps = ArmQPs.unchecked(jac, u, lo, hi, linear)
         vhat = self.observer.vhat
         x = self.rnn.advance(qps, view.dt_s, self.least_squares)
+        self.step_capped = self.rnn.held_arms > 0
         residual, infeasible = qp_checks(qps, x, FEASIBILITY_TOL)
         if self.resolution.infeasible == "least_squares":
             self.least_squares[:] = infeasible  # the next period's form

@@ -55,9 +55,14 @@ class ArmTeam:
         self._post: Post | None = None
         self._signals: dict[str, np.ndarray] = {}
         self._names: tuple[tuple[str, tuple[int, ...], str], ...] | None = None
+        # the periods in which an arm said ``step_capped``; None: no arm says it
+        capped = any(hasattr(arm, "step_capped") for arm in self.arms)
+        self.step_cap_periods: int | None = 0 if capped else None
 
     def reset(self, sensing: Sensing) -> None:
         self._v_d_prev, self._names, self._signals = None, None, {}
+        if self.step_cap_periods is not None:
+            self.step_cap_periods = 0
         views = self._views(0.0, self.dt_s, sensing, np.zeros(3))
         for i, (arm, view) in enumerate(zip(self.arms, views, strict=True)):
             self._call(i, "reset", arm.reset, view)
@@ -72,6 +77,10 @@ class ArmTeam:
         x = np.empty((len(self.arms), ARM_DOF))
         for i, (arm, view, inbox) in enumerate(zip(self.arms, views, inboxes, strict=True)):
             x[i] = self._vector(i, "act", self._call(i, "act", arm.act, view, inbox), ARM_DOF)
+        if self.step_cap_periods is not None and any(
+            getattr(arm, "step_capped", False) for arm in self.arms
+        ):
+            self.step_cap_periods += 1
         self._record(self._post)
         return x
 

@@ -521,10 +521,13 @@ class Simulation:
     @property
     def step_cap_periods(self) -> int | None:
         """The periods so far in which an arm's RNN (16) reached its step cap
-        (:attr:`~iiwa_coop.control.controller.RNNSolver.step_cap_periods`); None for a
-        controller without the RNN."""
+        (:attr:`~iiwa_coop.control.controller.RNNSolver.step_cap_periods`, or a plug-in
+        team's, :class:`~iiwa_coop.arms.team.ArmTeam`); None for a controller without the
+        RNN."""
         solver = getattr(self.controller, "solver", None)
-        return solver.step_cap_periods if isinstance(solver, RNNSolver) else None
+        if isinstance(solver, RNNSolver):
+            return solver.step_cap_periods
+        return getattr(self.controller, "step_cap_periods", None)
 
     def controller_failure(self, err: Exception) -> str:
         """Why the controller could not go on: a joint so far past its bound that the
