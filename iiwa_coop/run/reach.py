@@ -125,7 +125,8 @@ def _ik_row(q, target, lo, hi, max_iter):
     for k in range(ARM_DOF):
         q[k] = min(max(q[k], lo[k]), hi[k])
     _dh_chain(q, pos, rot, jac, frames)
-    err[:] = target - pos
+    for i in range(3):  # loops, not slice copies: those compile their shape error's message
+        err[i] = target[i] - pos[i]
     miss = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
     mu = 1e-6
     for _ in range(max_iter):
@@ -139,11 +140,14 @@ def _ik_row(q, target, lo, hi, max_iter):
         for k in range(ARM_DOF):
             q_new[k] = min(max(q[k] + step[k], lo[k]), hi[k])
         _dh_chain(q_new, pos_new, rot, jac_new, frames)
-        err_new[:] = target - pos_new
+        for i in range(3):
+            err_new[i] = target[i] - pos_new[i]
         miss_new = np.sqrt(err_new[0] ** 2 + err_new[1] ** 2 + err_new[2] ** 2)
         if miss_new < miss:
             gain = miss - miss_new
-            q[:], jac[:], err[:], miss = q_new, jac_new, err_new, miss_new
+            for k in range(ARM_DOF):
+                q[k] = q_new[k]
+            jac, jac_new, err, err_new, miss = jac_new, jac, err_new, err, miss_new
             mu = max(mu / 4.0, 1e-12)
             if gain < 1e-10:
                 break
@@ -187,9 +191,11 @@ def _track_batch(q, targets, lo, hi, give_up_m, centring_gain, dt_s, path, miss)
             if k > 0 and centring_gain > 0.0:
                 _centring_drift(q[b], lo, hi, centring_gain, dt_s)
             miss[b, k] = _ik_row(q[b], targets[b, k], lo, hi, _MAX_ITER)
-            path[b, k] = q[b]
-            if miss[b, k] > give_up_m:
-                path[b, k + 1 :] = q[b]
+            gave_up = miss[b, k] > give_up_m
+            for r in range(k, targets.shape[1] if gave_up else k + 1):  # held from k on
+                for j in range(ARM_DOF):
+                    path[b, r, j] = q[b, j]
+            if gave_up:
                 break
 
 
