@@ -498,10 +498,25 @@ def _anchor_into(t, contact_geom, geom_distance, model, data, geom_arm, payload_
         raise AssertionError("more counted pairs than Clearance._count_pairs counts")
     order = np.argsort(pairs[:, 0] * geom_arm.size + pairs[:, 1])
     for p in range(order.size):
-        t.pairs[p], t.kind[p] = pairs[order[p]], kind[order[p]]
-        t.dist_then[p], t.rel_then[p] = dist[order[p]], rel[order[p]]
+        src = order[p]
+        t.pairs[p, 0], t.pairs[p, 1], t.kind[p] = pairs[src, 0], pairs[src, 1], kind[src]
+        t.dist_then[p] = dist[src]
+        for r in range(rel.shape[1]):
+            t.rel_then[p, r] = rel[src, r]
     t.state[0], t.state[1] = order.size, 1
-    t.pos_then[:], t.mat_then[:], t.motion[:] = t.geom_pos, t.geom_mat, 0.0
+    _copy_into(t.geom_pos, t.pos_then)
+    _copy_into(t.geom_mat, t.mat_then)
+    t.motion[:] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _copy_into(src, dest):
+    """``dest[:] = src`` for 2-D arrays of one shape, entry by entry: numba's copy into a
+    slice compiles its shape error's message (string formatting, about 4 s the first time
+    in a process)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dest[i, j] = src[i, j]
 
 
 @njit(cache=True, inline="always")
@@ -604,7 +619,8 @@ def _minima_rows(
     for k in range(qpos_rows.shape[0]):
         if not finite[k]:
             continue
-        qpos[:] = qpos_rows[k]
+        for j in range(qpos.size):
+            qpos[j] = qpos_rows[k, j]
         call_model_data(kinematics, model, data)
         if anchored:
             for g in counted:
@@ -619,7 +635,9 @@ def _minima_rows(
             clear, pairs, kinds, cols, dist_then, rel_then = found
             if not clear:
                 return -1
-            pos_then[:], mat_then[:], motion[:] = geom_pos, geom_mat, 0.0
+            _copy_into(geom_pos, pos_then)
+            _copy_into(geom_mat, mat_then)
+            motion[:] = 0.0
             anchored = True
         row_min[:] = horizon_m
         for p in range(len(pairs)):
