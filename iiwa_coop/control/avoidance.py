@@ -212,7 +212,8 @@ def damper_rows_at(rows, q, payload_pose):
             rows.qpos[rows.qpos_adr[i, j]] = q[i, j]
     for r in range(7):
         rows.qpos[rows.payload_adr + r] = payload_pose[r]
-    rows.data_qpos[:] = rows.qpos
+    for r in range(rows.qpos.size):  # a loop: a slice copy compiles its shape error's message
+        rows.data_qpos[r] = rows.qpos[r]
     geom, arm, kind, dist, point, normal = tracked_pairs(
         rows.functions, rows.model, rows.data, rows.fields, rows.geom_arm, rows.payload_geom,
         rows.influence_m, rows.tracker,
@@ -231,7 +232,8 @@ def carry_into(mu, source):
     is -1 (compiled)."""
     last = np.empty(mu.shape[1])
     for i in range(mu.shape[0]):
-        last[:] = mu[i]
+        for slot in range(mu.shape[1]):  # loops, not slice copies: those compile their
+            last[slot] = mu[i, slot]  # shape error's message (about 4 s the first time)
         for slot in range(mu.shape[1]):
             mu[i, slot] = last[source[i, slot]] if source[i, slot] >= 0 else 0.0
 
@@ -288,7 +290,8 @@ def damper_rows_into(
             xaxis, xanchor, a[arm, slot],
         )  # fmt: skip
         if kind[k] == ARM_PAYLOAD:  # the payload point, carried by this arm's flange
-            other[:] = point[k, 1] if rigid_grasp else site_xpos[flange_site_ids[arm]]
+            for r in range(3):
+                other[r] = point[k, 1, r] if rigid_grasp else site_xpos[flange_site_ids[arm], r]
             _point_jacobian_row(
                 other, normal[k], -1.0, dof, joint_ids[arm], xaxis, xanchor, a[arm, slot], True
             )

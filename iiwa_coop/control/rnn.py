@@ -755,13 +755,16 @@ def advance_resolved(
                 jac_a[r, n_joints + r] = sigma
                 lo_a[n_joints + r], hi_a[n_joints + r] = -SLACK_BOUND, SLACK_BOUND
                 x_a[n_joints + r] = slack[i, r]
-            lo_a[:n_joints], hi_a[:n_joints], x_a[:n_joints] = lo_s, hi_s, x_s
+            for j in range(n_joints):  # loops, not slice copies: those compile their shape
+                lo_a[j], hi_a[j], x_a[j] = lo_s[j], hi_s[j], x_s[j]  # error's message
             n_steps, held = _advance_piece(
                 jac_a, u_s, lo_a, hi_a, x_a, lam[i], rows, i, linear[i], tau_total, tau_cap,
                 row_work, augmented,
             )  # fmt: skip
-            x_s[:] = x_a[:n_joints]
-            slack[i, :] = x_a[n_joints:]
+            for j in range(n_joints):
+                x_s[j] = x_a[j]
+            for r in range(n_task):
+                slack[i, r] = x_a[n_joints + r]
         else:
             for r in range(n_task):
                 slack[i, r] = 0.0
