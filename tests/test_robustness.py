@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -274,8 +275,10 @@ def test_a_signal_inside_a_period_stops_the_run_after_that_period(monkeypatch):
 
 
 def _loop_under_way(line: str) -> bool:
-    """A progress line (one every 5 s of wall time) past 0 s simulated."""
-    return line.startswith("progress: ") and float(line.split()[1].split("/")[0]) > 0.0
+    """A progress line (one every 5 s of wall time) past 0 s simulated; not the line that
+    says the compiled loop compiles (a cold cache)."""
+    done = re.match(r"progress: ([0-9.]+)/", line)
+    return done is not None and float(done[1]) > 0.0
 
 
 MID_RUN = {  # the overrides, the run's periods, and its rows' spacing (the first progress
