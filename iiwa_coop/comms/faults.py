@@ -319,7 +319,8 @@ def network_faults_into(table, step, in_topology, up, lost, lost_leaders):
     of ``in_topology`` that no link_down cuts, ``lost`` those packet loss drops,
     ``lost_leaders`` the arms that no longer hear the command. Returns the delay in force
     (periods)."""
-    up[:] = in_topology
+    for k in range(up.size):  # a loop: a slice copy compiles its shape error's message
+        up[k] = in_topology[k]
     lost[:] = False
     lost_leaders[:] = False
     delay = 0
@@ -366,7 +367,9 @@ def measured_into(table, step, ee_pos, noise, out):
 def actuated_into(table, cmd, out):
     """``out``: the joint-velocity targets the actuators get from ``cmd`` (N, 7) (after
     :func:`faults_at`), a stuck joint's held at zero as :meth:`FaultPlan.stuck_joints`."""
-    out[:] = cmd
+    for i in range(cmd.shape[0]):  # loops, not a slice copy (its shape error's message)
+        for j in range(cmd.shape[1]):
+            out[i, j] = cmd[i, j]
     for f in range(table.start.size):
         if table.active[f] and table.kind[f] == ACTUATOR_FAULT:
             out[table.arm[f], table.joint[f]] = 0.0

@@ -193,10 +193,19 @@ def _defer_unsure(unsure, period, row, jac, work, avoid):
         if work.infeasible[i]:
             e = unsure.kept[0]
             unsure.period[e], unsure.arm[e], unsure.row[e] = period, i, row
-            unsure.jac[e], unsure.u[e] = jac[i], work.u[i]
-            unsure.lo[e], unsure.hi[e] = work.lo[i], work.hi[i]
+            # loops, not row copies: those compile their shape error's message
+            for r in range(jac.shape[1]):
+                unsure.u[e, r] = work.u[i, r]
+                for j in range(jac.shape[2]):
+                    unsure.jac[e, r, j] = jac[i, r, j]
+            for j in range(jac.shape[2]):
+                unsure.lo[e, j], unsure.hi[e, j] = work.lo[i, j], work.hi[i, j]
             if avoid is not None:  # (None: pruned; then unsure has no rows)
-                unsure.row_a[e], unsure.row_b[e] = avoid.rows.a[i], avoid.rows.b[i]
+                a = avoid.rows.a
+                for r in range(a.shape[1]):
+                    unsure.row_b[e, r] = avoid.rows.b[i, r]
+                    for j in range(a.shape[2]):
+                        unsure.row_a[e, r, j] = a[i, r, j]
                 unsure.row_n[e] = avoid.rows.n_rows[i]
             unsure.kept[0] = e + 1
 
@@ -479,8 +488,10 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
     the displacements, the network's delivery, a switch restarting the hold, the command
     node's rate, then :func:`~iiwa_coop.control.controller.rnn_period` with the damper
     ``rows`` (four None for none). Returns the leaders of the period."""
-    if pose is None:
-        s.disp[:] = seen - c.ee_pos0
+    if pose is None:  # loops, not slice copies: those compile their shape error's message
+        for i in range(seen.shape[0]):
+            for r in range(seen.shape[1]):
+                s.disp[i, r] = seen[i, r] - c.ee_pos0[i, r]
     else:
         pose_displacement_into(seen, pose.ee_pos0, s.ee_rot, pose.ee_rot0, pose.lever, s.disp)
     topology = c.network.topology[period]
@@ -495,11 +506,13 @@ def _control(s, c, pose, faults, step, period, old, new, seen, target_d, target_
     for r in range(target_v.shape[0]):
         s.command_rate[r] = (target_v[r] - c.v_d_prev[r]) / dt_s
     if c.rnn_params[0].least_squares:
-        c.least_squares[:] = old.infeasible
+        for i in range(old.infeasible.size):
+            c.least_squares[i] = old.infeasible[i]
     lever, k_r = pose_terms(pose)
     args = period_args(s, c, old, new, heard, ramp_on, target_d, target_v, lever, k_r, rows)
     rnn_period(*args, c.pinv)
-    c.v_d_prev[:] = target_v
+    for r in range(target_v.shape[0]):
+        c.v_d_prev[r] = target_v[r]
     return heard[5]
 
 
