@@ -1,5 +1,6 @@
-"""numba's ``njit``, with the compile cache that importing :mod:`iiwa_coop` chose and
-numpy's error model, whether a kernel's code is compiled or cached (:func:`is_compiled`),
+"""numba's ``njit``, with the compile cache that importing :mod:`iiwa_coop` chose, numpy's
+error model and no Python wrapper for code that only other kernels call (:class:`Kernel`),
+whether a kernel's code is compiled or cached (:func:`is_compiled`),
 :func:`row_or_none`, for an argument that may be None, :func:`borrowed`, views of a
 kernel's arrays without their reference counts (:class:`BorrowedArray`), and
 :func:`borrowing`, a kernel whose arrays from Python arrive borrowed.
@@ -17,7 +18,8 @@ from typing import Any, TypeVar, cast
 import numba
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils, sigutils
+from numba.core import caching, cgutils, sigutils
+from numba.core.compiler_lock import global_compiler_lock
 from numba.core.datamodel.models import StructModel
 from numba.core.registry import CPUDispatcher
 from numba.extending import NativeValue, intrinsic, lower_cast, overload, register_model, unbox
@@ -27,37 +29,137 @@ _Tree = TypeVar("_Tree")
 
 
 def njit(*args: Any, **options: Any) -> Any:
-    """``numba.njit`` with ``cache`` off where the cache has no folder, and numpy's error
-    model: a division by zero gives what numpy gives (inf or nan for floats) instead of
-    raising. A kernel whose division may raise carries an exit that releases every array
-    it holds, and numba then keeps the reference counting of all of them (see
-    :func:`borrowed`). A non-finite result is caught where the loops check their commands
-    and states. No C callback is compiled for a kernel (``no_cfunc_wrapper``): nothing
-    takes a kernel's address, and each cost a cold start about 15 ms."""
-    if not CACHE_ON:
-        options["cache"] = False
-    options.setdefault("error_model", "numpy")
-    options.setdefault("no_cfunc_wrapper", True)
-    return numba.njit(*args, **options)
+    """``numba.njit`` as a :class:`Kernel`, with ``cache`` off where the cache has no
+    folder, and numpy's error model: a division by zero gives what numpy gives (inf or nan
+    for floats) instead of raising. A kernel whose division may raise carries an exit that
+    releases every array it holds, and numba then keeps the reference counting of all of
+    them (see :func:`borrowed`). A non-finite result is caught where the loops check their
+    commands and states. No C callback is compiled for a kernel (``no_cfunc_wrapper``):
+    nothing takes a kernel's address, and each cost a cold start about 15 ms."""
+    return _dispatcher(Kernel, args, options)
 
 
 def borrowing(*args: Any, **options: Any) -> Any:
     """:func:`njit` for a kernel that Python calls with arrays (in tuples and named tuples
     too): it compiles for their :func:`borrowed` types, so that its arguments themselves
     carry no reference counts (:class:`BorrowingKernel`)."""
+    return _dispatcher(BorrowingKernel, args, options)
+
+
+def _dispatcher(kind: type[CPUDispatcher], args: tuple, options: dict) -> Any:
+    """A ``kind`` of each function in ``args``, or the decorator that makes one."""
     cache = options.pop("cache", False) and CACHE_ON
     target_options = {
         "nopython": True, "boundscheck": None, "error_model": "numpy", "no_cfunc_wrapper": True,
         **options,
     }  # fmt: skip
 
-    def kernel(function: Callable) -> BorrowingKernel:
-        dispatcher = BorrowingKernel(function, targetoptions=target_options)
+    def kernel(function: Callable) -> CPUDispatcher:
+        dispatcher = kind(function, targetoptions=target_options)
         if cache:
             dispatcher.enable_caching()
         return dispatcher
 
     return kernel(*args) if args else kernel
+
+
+class _KernelCache(caching.FunctionCache):
+    """numba's cache of a kernel's code, with the code compiled for other kernels alone
+    (:class:`Kernel`) in files of its own (``<kernel>.callers.nbi`` and its data): a call
+    from Python never loads it, and processes that save the two at once never write one
+    index (numba numbers a kernel's entries from the index each process read last)."""
+
+    def __init__(self, py_func: Any) -> None:
+        super().__init__(py_func)
+        self._files_for_python = self._cache_file
+        self._files_for_callers = caching.IndexDataCacheFile(
+            cache_path=self._cache_path,
+            filename_base=f"{self._impl.filename_base}.callers",
+            source_stamp=self._impl.locator.get_source_stamp(),
+        )
+
+    def for_callers(self, on: bool) -> None:
+        """Read and write the callers' files (``on``) or Python's."""
+        self._cache_file = self._files_for_callers if on else self._files_for_python
+
+
+class Kernel(CPUDispatcher):
+    """numba's dispatcher (:func:`njit`'s), but a signature that another kernel's typing
+    asks for compiles without the wrapper that converts Python's objects into the kernel's
+    arguments and its result back (numba's "cpython wrapper"). Most kernels are called by
+    kernels alone, and their wrappers were about a twentieth of a cold start's compile.
+
+    Code compiled for callers never goes into the table that Python's calls look up, whose
+    entry would call a wrapper that is not there, nor into the cache's files for Python
+    (:class:`_KernelCache`). A call from Python of such a signature compiles it again, as
+    numba would have (a wrapper added to the same code read a null environment for its
+    arrays' types): kernels that Python calls are under :func:`borrowing`, which keeps
+    numba's wrappers."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._typing_callers = 0
+        self._adding_for_callers = False
+        self._callers_only: set[tuple] = set()
+
+    def enable_caching(self) -> None:
+        self._cache = _KernelCache(self.py_func)
+
+    def get_call_template(self, args: Any, kws: Any) -> Any:
+        """numba's call template, for a caller's typing: its compiles are for callers."""
+        self._typing_callers += 1
+        try:
+            return super().get_call_template(args, kws)
+        finally:
+            self._typing_callers -= 1
+
+    def compile(self, sig: Any) -> Any:
+        kinds = tuple(sigutils.normalize_signature(sig)[0])
+        if not self._typing_callers:
+            if kinds in self._callers_only:  # a Python call: compiled again, with the wrapper
+                self._callers_only.discard(kinds)
+                del self.overloads[kinds]
+            return super().compile(sig)
+        if kinds not in self.overloads and not self._loaded_for_python(kinds):
+            self._compile_for_callers(sig)
+        return cast(Any, self.overloads[kinds]).entry_point
+
+    def _loaded_for_python(self, kinds: tuple) -> bool:
+        """Whether numba's cache had the code compiled for Python, which callers link as
+        well (a cached kernel costs no compile, whoever calls it)."""
+        with global_compiler_lock:
+            cres = self._cache.load_overload(kinds, self.targetctx)
+            if cres is None:
+                return False
+            self.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
+            super().add_overload(cres)
+            return True
+
+    def _compile_for_callers(self, sig: Any) -> None:
+        """numba's compile (or its cache's code) of ``sig`` without the Python wrapper."""
+        compiler = cast(Any, self)._compiler
+        options = compiler.targetoptions
+        compiler.targetoptions = {**options, "no_cpython_wrapper": True}
+        self._set_for_callers(True)
+        try:
+            super().compile(sig)
+        finally:
+            compiler.targetoptions = options
+            self._set_for_callers(False)
+
+    def _set_for_callers(self, on: bool) -> None:
+        """Whether the overload being added, and the cache's files, are for callers alone."""
+        self._adding_for_callers = on
+        if isinstance(self._cache, _KernelCache):
+            self._cache.for_callers(on)
+
+    def add_overload(self, cres: Any) -> None:
+        if not self._adding_for_callers:
+            super().add_overload(cres)
+            return
+        kinds = tuple(cres.signature.args)
+        self.overloads[kinds] = cres  # the callers' typing reads it; Python's table does not
+        self._callers_only.add(kinds)
 
 
 class BorrowingKernel(CPUDispatcher):
@@ -93,7 +195,7 @@ def is_compiled(kernel: Any, args: tuple) -> bool:
     kinds = tuple(numba.typeof(arg) for arg in args)
     if isinstance(kernel, BorrowingKernel):
         kinds = tuple(_with_arrays(kind, _as_borrowed) for kind in kinds)
-    if kinds in kernel.overloads:
+    if kinds in kernel.overloads and kinds not in getattr(kernel, "_callers_only", ()):
         return True
     try:
         cache = kernel._cache

@@ -1,4 +1,5 @@
-"""iiwa_coop.jit: ``row_or_none``, a kernel argument that may be None, with its callee
+"""iiwa_coop.jit: ``Kernel``, code that only kernels call compiled without its Python
+wrapper; ``row_or_none``, a kernel argument that may be None, with its callee
 compiled once for the argument's type; ``borrowed``, views of a kernel's arrays without
 reference counts (of a type numba counts no references of), and ``keep_alive``;
 ``borrowing``, a kernel whose arguments from Python arrive borrowed, compiled once for
@@ -6,17 +7,20 @@ Python's calls and kernels'."""
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from typing import NamedTuple
 
 import numba
 import numpy as np
 from numba import types
+from numba.core import event
 from numba.extending import intrinsic
 
 from iiwa_coop.jit import (
     BorrowedArray,
     BorrowingKernel,
+    Kernel,
     borrowed,
     borrowing,
     is_compiled,
@@ -271,3 +275,83 @@ def test_a_borrowing_kernels_code_is_cached_and_loaded_for_pythons_types():
     assert not is_compiled(fresh, (_Pair(np.ones(3, dtype=np.int8), np.ones((2, 2))),))
     assert fresh(pair) == 7.0 and sum(fresh._cache_hits.values()) == 1
     assert not fresh._cache_misses
+
+
+WRAPPER = "@_ZN7cpython"  # the name numba gives a kernel's Python wrapper
+
+
+def _compiles(run):
+    """``run()`` and the kernels (``Kernel``) numba compiled meanwhile, by name."""
+    with event.install_recorder("numba:compile") as recorded:
+        result = run()
+    kernels = [ev.data["dispatcher"] for _, ev in recorded.buffer if ev.is_start]
+    return result, [kernel.py_func.__name__ for kernel in kernels if isinstance(kernel, Kernel)]
+
+
+def test_code_that_only_kernels_call_has_no_python_wrapper_until_python_calls_it():
+    """A kernel that a caller's typing compiles has no wrapper for Python in its code
+    (numba's ``cpython`` function, which ``numba.njit`` compiles in every kernel); a call
+    from Python then compiles it again with the wrapper, and gets what the caller got, an
+    array too."""
+
+    def tripled(a):
+        return 3.0 * a
+
+    callee = njit(tripled)
+    caller = njit(lambda a: callee(a).sum() + 1.0)
+    x = np.array([1.0, 2.0])
+    assert _compiles(lambda: caller(x)) == (10.0, ["<lambda>", "tripled"])
+    (sig,) = callee.signatures
+    assert "define" in callee.inspect_llvm(sig) and WRAPPER not in callee.inspect_llvm(sig)
+    tripled_x, compiled = _compiles(lambda: callee(x))
+    assert tripled_x.tolist() == [3.0, 6.0] and compiled == ["tripled"]
+    assert WRAPPER in callee.inspect_llvm(sig) and callee.signatures == [sig]
+    assert callee(np.array([2.0])).tolist() == [6.0]  # Python's signature first: as numba's
+    plain = numba.njit(tripled)
+    plain(x)
+    assert WRAPPER in plain.inspect_llvm(plain.signatures[0])
+
+
+def _indexes(folder):
+    """The kinds of numba's index files in ``folder``: ``nbi`` (Python's code),
+    ``callers.nbi``."""
+    return sorted(path.name.split(".py", 1)[1].split(".", 1)[1] for path in folder.rglob("*.nbi"))
+
+
+CACHED_CALLEE = """
+def scaled_sum(a):
+    return 5.0 * a.sum()
+"""
+
+
+def test_code_compiled_for_callers_is_cached_apart_from_the_code_for_python(tmp_path, monkeypatch):
+    """numba's cache files a kernel's code for callers under keys of its own: a Python call
+    in a later process never loads it (it would call a wrapper that is not there), it
+    compiles and caches the code for Python, which a later caller loads in turn, compiling
+    nothing."""
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "cache"))
+    source = tmp_path / "cached_callee.py"
+    source.write_text(CACHED_CALLEE)
+    spec = importlib.util.spec_from_file_location("cached_callee", source)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    x = np.array([1.0, 2.0])
+
+    def fresh():  # a later process's dispatcher: nothing compiled, the same cache
+        return njit(cache=True)(module.scaled_sum)
+
+    first = fresh()
+    assert _compiles(lambda: njit(lambda a: first(a) - 1.0)(x)) == (
+        14.0,
+        ["<lambda>", "scaled_sum"],
+    )
+    assert list(first._cache_misses.values()) == [1] and not is_compiled(fresh(), (x,))
+    assert _indexes(tmp_path / "cache") == ["callers.nbi"]  # files of their own
+    second = fresh()
+    assert _compiles(lambda: second(x)) == (15.0, ["scaled_sum"])  # compiled for Python
+    assert list(second._cache_misses.values()) == [1] and is_compiled(fresh(), (x,))
+    assert _indexes(tmp_path / "cache") == ["callers.nbi", "nbi"]
+    third = fresh()
+    assert _compiles(lambda: njit(lambda a: third(a) + 1.0)(x)) == (16.0, ["<lambda>"])
+    assert isinstance(third, Kernel) and third(x) == 15.0
