@@ -114,26 +114,29 @@ class Kernel(CPUDispatcher):
             self._typing_callers -= 1
 
     def compile(self, sig: Any) -> Any:
+        """numba's compile, for Python or, within a caller's typing, for callers. Under
+        numba's compile lock, which the caller's typing holds: a Python call from another
+        thread waits until that typing is done."""
         kinds = tuple(sigutils.normalize_signature(sig)[0])
-        if not self._typing_callers:
-            if kinds in self._callers_only:  # a Python call: compiled again, with the wrapper
-                self._callers_only.discard(kinds)
-                del self.overloads[kinds]
-            return super().compile(sig)
-        if kinds not in self.overloads and not self._loaded_for_python(kinds):
-            self._compile_for_callers(sig)
-        return cast(Any, self.overloads[kinds]).entry_point
+        with global_compiler_lock:
+            if not self._typing_callers:
+                if kinds in self._callers_only:  # a Python call: compiled again, wrapped
+                    self._callers_only.discard(kinds)
+                    del self.overloads[kinds]
+                return super().compile(sig)
+            if kinds not in self.overloads and not self._loaded_for_python(kinds):
+                self._compile_for_callers(sig)
+            return cast(Any, self.overloads[kinds]).entry_point
 
     def _loaded_for_python(self, kinds: tuple) -> bool:
         """Whether numba's cache had the code compiled for Python, which callers link as
         well (a cached kernel costs no compile, whoever calls it)."""
-        with global_compiler_lock:
-            cres = self._cache.load_overload(kinds, self.targetctx)
-            if cres is None:
-                return False
-            self.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
-            super().add_overload(cres)
-            return True
+        cres = self._cache.load_overload(kinds, self.targetctx)
+        if cres is None:
+            return False
+        self.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
+        super().add_overload(cres)
+        return True
 
     def _compile_for_callers(self, sig: Any) -> None:
         """numba's compile (or its cache's code) of ``sig`` without the Python wrapper."""
