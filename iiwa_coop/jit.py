@@ -2,8 +2,9 @@
 error model and no Python wrapper for code that only other kernels call (:class:`Kernel`),
 whether a kernel's code is compiled or cached (:func:`is_compiled`),
 :func:`row_or_none`, for an argument that may be None, :func:`borrowed`, views of a
-kernel's arrays without their reference counts (:class:`BorrowedArray`), and
-:func:`borrowing`, a kernel whose arrays from Python arrive borrowed.
+kernel's arrays without their reference counts (:class:`BorrowedArray`),
+:func:`borrowing`, a kernel whose arrays from Python arrive borrowed, and :func:`row1` and
+:func:`row2`, a row copied entry by entry.
 
 Every kernel asks for ``cache=True``; where no folder can hold numba's cache
 (``IIWA_COOP_NUMBA_CACHE=off``), the kernels compile without one instead of raising.
@@ -353,3 +354,20 @@ def _keep_alive(typingctx: Any, tree: Any) -> Any:
 
 
 keep_alive: Callable[[Any], None] = cast(Any, intrinsic(_keep_alive))
+
+
+@njit(inline="always")
+def row1(dest, row, src):
+    """``dest[row] = src`` for a 1-D ``src``, entry by entry. A copy into a slice or a row
+    (``a[k] = b``, ``a[:] = b``) compiles numba's shape error with its formatted message:
+    1.5 to 5 s the first time a process needs it (CONTRIBUTING.md)."""
+    for i in range(src.shape[0]):
+        dest[row, i] = src[i]
+
+
+@njit(inline="always")
+def row2(dest, row, src):
+    """``dest[row] = src`` for a 2-D ``src``, entry by entry (:func:`row1`)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dest[row, i, j] = src[i, j]

@@ -34,7 +34,7 @@ import numpy as np
 
 from iiwa_coop.comms.faults import FaultPlan, network_faults_into
 from iiwa_coop.comms.topology import Schedule
-from iiwa_coop.jit import borrowing, njit
+from iiwa_coop.jit import borrowing, njit, row1
 
 
 @dataclass(frozen=True)
@@ -397,9 +397,9 @@ def _deliver(
             counts[2] += 1
         elif step >= delay:
             old = (step - delay) % depth
-            _row_into(sent_vhat[old], src[p], box_vhat, p)
-            _row_into(sent_disp[old], src[p], box_disp, p)
-            _row_into(sent_rate[old], src[p], box_rate, p)
+            row1(box_vhat, p, sent_vhat[old, src[p]])
+            row1(box_disp, p, sent_disp[old, src[p]])
+            row1(box_rate, p, sent_rate[old, src[p]])
             sent_step[p] = step - delay
         if sent_step[p] < 0:
             age_prev[p] = -1
@@ -409,19 +409,11 @@ def _deliver(
             irregular[dst[p]] = True
         age_prev[p] = age
         out_dst[n] = dst[p]
-        _row_into(box_vhat, p, out_vhat, n)
-        _row_into(box_disp, p, out_disp, n)
-        _row_into(box_rate, p, out_rate, n)
+        row1(out_vhat, n, box_vhat[p])
+        row1(out_disp, n, box_disp[p])
+        row1(out_rate, n, box_rate[p])
         n += 1
     counts[0] = n
-
-
-@njit(cache=True, inline="always")
-def _row_into(src, k, dest, m):
-    """``dest[m] = src[k]``, entry by entry: numba's row copy compiles its shape error's
-    message (string formatting, about 4 s the first time in a process)."""
-    for r in range(src.shape[1]):
-        dest[m, r] = src[k, r]
 
 
 @njit(cache=True, inline="always")
@@ -444,9 +436,9 @@ def mailed_delivery(net, faults, step, k, vhat, disp, rate):
     mail = net.mail
     slot = step % mail.sent_vhat.shape[0]
     for i in range(vhat.shape[0]):
-        _row_into(vhat, i, mail.sent_vhat[slot], i)
-        _row_into(disp, i, mail.sent_disp[slot], i)
-        _row_into(rate, i, mail.sent_rate[slot], i)
+        row1(mail.sent_vhat[slot], i, vhat[i])
+        row1(mail.sent_disp[slot], i, disp[i])
+        row1(mail.sent_rate[slot], i, rate[i])
     delay = network_faults_into(
         faults, step, mail.in_topology[k], mail.up, mail.lost, mail.lost_leaders
     )

@@ -39,7 +39,7 @@ import numpy as np
 from numba import carray
 
 from iiwa_coop.envs.episode import Episode, reward_terms_into
-from iiwa_coop.jit import borrowing, njit
+from iiwa_coop.jit import borrowing, njit, row1, row2
 from iiwa_coop.run.compiled import (
     MAX_JOINT_SPEED_RAD_S,
     PHYSICS_SERIES,
@@ -48,8 +48,6 @@ from iiwa_coop.run.compiled import (
     command_needs_python,
     record_head,
     record_physics,
-    row1,
-    row2,
     welds_need_python,
 )
 from iiwa_coop.trajectory import SampledTrajectory

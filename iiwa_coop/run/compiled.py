@@ -44,7 +44,7 @@ from iiwa_coop.control.controller import Sensing, rnn_period
 from iiwa_coop.control.pose import pose_displacement_into
 from iiwa_coop.control.qp import solve_exact, solve_exact_rows
 from iiwa_coop.control.rnn import row_fault
-from iiwa_coop.jit import borrowing, is_compiled, njit
+from iiwa_coop.jit import borrowing, is_compiled, njit, row1, row2
 from iiwa_coop.world.capi import (
     DataFields,
     c_api_problem_once,
@@ -551,21 +551,6 @@ def welds_need_python(data, fields, first_rows, welds_in_order):
     order."""
     all_active = read_int(data + fields.ne) == 6 * first_rows.shape[0]
     return not (welds_in_order and all_active)
-
-
-@njit(inline="always")
-def row1(dest, row, src):
-    """``dest[row] = src`` for a 1-D ``src``, entry by entry (light to compile)."""
-    for i in range(src.shape[0]):
-        dest[row, i] = src[i]
-
-
-@njit(inline="always")
-def row2(dest, row, src):
-    """``dest[row] = src`` for a 2-D ``src``, entry by entry (light to compile)."""
-    for i in range(src.shape[0]):
-        for j in range(src.shape[1]):
-            dest[row, i, j] = src[i, j]
 
 
 @njit(inline="always")

@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import mujoco
 import numpy as np
 
-from iiwa_coop.jit import borrowing, is_compiled, njit
+from iiwa_coop.jit import borrowing, is_compiled, njit, row1
 from iiwa_coop.world.capi import (
     c_api_problem_once,
     call_geom_distance,
@@ -504,19 +504,10 @@ def _anchor_into(t, contact_geom, geom_distance, model, data, geom_arm, payload_
         for r in range(rel.shape[1]):
             t.rel_then[p, r] = rel[src, r]
     t.state[0], t.state[1] = order.size, 1
-    _copy_into(t.geom_pos, t.pos_then)
-    _copy_into(t.geom_mat, t.mat_then)
+    for g in range(t.geom_pos.shape[0]):
+        row1(t.pos_then, g, t.geom_pos[g])
+        row1(t.mat_then, g, t.geom_mat[g])
     t.motion[:] = 0.0
-
-
-@njit(cache=True, inline="always")
-def _copy_into(src, dest):
-    """``dest[:] = src`` for 2-D arrays of one shape, entry by entry: numba's copy into a
-    slice compiles its shape error's message (string formatting, about 4 s the first time
-    in a process)."""
-    for i in range(src.shape[0]):
-        for j in range(src.shape[1]):
-            dest[i, j] = src[i, j]
 
 
 @njit(cache=True, inline="always")
@@ -635,8 +626,9 @@ def _minima_rows(
             clear, pairs, kinds, cols, dist_then, rel_then = found
             if not clear:
                 return -1
-            _copy_into(geom_pos, pos_then)
-            _copy_into(geom_mat, mat_then)
+            for g in range(geom_pos.shape[0]):
+                row1(pos_then, g, geom_pos[g])
+                row1(mat_then, g, geom_mat[g])
             motion[:] = 0.0
             anchored = True
         row_min[:] = horizon_m
